@@ -1,0 +1,30 @@
+# focalstack: every install step lives here. `make demo` runs the main job, `make test` the tests.
+PYTHON ?= $(shell command -v python3.11 || command -v python3)
+VENV   := .venv
+PY     := $(VENV)/bin/python
+STAMP  := $(VENV)/.installed
+SCENE  ?= disks
+OUT    ?= out
+
+.PHONY: setup demo test test-all bench render clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml tools/ensure-llvm.sh
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PY) -m pip install -q --upgrade pip
+	$(PY) -m pip install -q -e '.[test]'
+	bash tools/ensure-llvm.sh $(PY)
+	@touch $@
+
+demo: $(STAMP)
+	$(PY) -m recon design --near 0.3 --far 3 --focal-length 0.05 --planes 5 --plot $(OUT)/demo/placement.png
+
+test: $(STAMP)
+	$(PY) -m pytest -m "not slow" -q
+
+test-all: $(STAMP)
+	$(PY) -m pytest -q
+
+clean:
+	rm -rf $(OUT) .pytest_cache

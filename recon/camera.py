@@ -1,0 +1,438 @@
+"""Camera description: a thin lens followed by a stack of partially transparent planes.
+
+Everything here follows ``DESIGN.md`` sections 1 and 2: SI metres, the lens at the
+origin, image distances ``F_1 < ... < F_N`` behind it, the light field on the
+reference plane ``F_ref`` (the last plane unless stated) and the aperture sampled
+on a regular ``n_v x n_u`` grid of cells of pitch ``du``.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+
+from .errors import FocalstackError
+from .placement import image_distance, object_distance, place_planes
+
+#: Fraction of normally incident light absorbed by one graphene layer.
+GRAPHENE_ABSORPTION = 0.023
+
+
+def _positive(name: str, value: Any) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise FocalstackError(f"{name} must be a number, got {value!r}") from None
+    if not math.isfinite(value) or value <= 0:
+        raise FocalstackError(f"{name} must be positive and finite, got {value!r}")
+    return value
+
+
+def _fraction(name: str, value: Any, *, allow_zero: bool = False) -> float:
+    try:
+        value = float(value)
+    except (TypeError, ValueError):
+        raise FocalstackError(f"{name} must be a number, got {value!r}") from None
+    low_ok = value >= 0 if allow_zero else value > 0
+    if not (low_ok and value <= 1):
+        interval = "[0, 1]" if allow_zero else "(0, 1]"
+        raise FocalstackError(f"{name} must lie in {interval}, got {value!r}")
+    return value
+
+
+def _count_pair(name: str, value: Any) -> tuple[int, int]:
+    """An ``(rows, columns)`` pair from an int (square) or a two-element sequence."""
+    pair = (value, value) if isinstance(value, (int, np.integer)) else value
+    try:
+        rows, cols = pair
+    except (TypeError, ValueError):
+        raise FocalstackError(f"{name} must be an integer or [rows, columns], got {value!r}") from None
+    out = []
+    for n in (rows, cols):
+        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
+            raise FocalstackError(f"{name} must hold positive integers, got {value!r}")
+        out.append(int(n))
+    return out[0], out[1]
+
+
+def check_keys(section: str, table: Mapping[str, Any], allowed: Sequence[str],
+               required: Sequence[str] = ()) -> None:
+    """Refuse unknown and missing keys of a scene-file or metadata table."""
+    if not isinstance(table, Mapping):
+        raise FocalstackError(f"{section} must be a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise FocalstackError(f"{section}: unknown key {unknown[0]!r} (allowed: {', '.join(allowed)})")
+    missing = [k for k in required if k not in table]
+    if missing:
+        raise FocalstackError(f"{section}: missing key {missing[0]!r}")
+
+
+@dataclass(frozen=True)
+class Plane:
+    """One detector plane.
+
+    Parameters
+    ----------
+    distance : float
+        Image distance ``F_i`` behind the lens [m].
+    absorption : float
+        Fraction ``a_i`` of the incident light the plane detects, in (0, 1].
+    transmission : float
+        Fraction ``gamma_i`` passed on to the planes behind, in (0, 1]; 0 for the
+        opaque last plane.
+    layers : int or None
+        Graphene layers, when ``absorption`` was derived as ``1 - (1 - A1)^k``.
+    """
+
+    distance: float
+    absorption: float
+    transmission: float
+    layers: int | None = None
+
+    @classmethod
+    def graphene(cls, distance: float, layers: int = 1, transmission: float | None = None) -> "Plane":
+        """A transparent plane of ``layers`` graphene sheets (``transmission`` defaults to ``1 - a``)."""
+        if isinstance(layers, bool) or not isinstance(layers, (int, np.integer)) or layers < 1:
+            raise FocalstackError(f"layers must be a positive integer, got {layers!r}")
+        absorption = 1.0 - (1.0 - GRAPHENE_ABSORPTION) ** int(layers)
+        if transmission is None:
+            transmission = 1.0 - absorption
+        return cls(float(distance), absorption, float(transmission), int(layers))
+
+    @classmethod
+    def opaque(cls, distance: float, quantum_efficiency: float = 1.0) -> "Plane":
+        """The conventional last sensor: absorbs ``quantum_efficiency``, transmits nothing."""
+        return cls(float(distance), float(quantum_efficiency), 0.0, None)
+
+    def to_dict(self) -> dict[str, Any]:
+        out = {"distance": self.distance, "absorption": self.absorption, "transmission": self.transmission}
+        if self.layers is not None:
+            out["layers"] = self.layers
+        return out
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A thin lens and ``N`` detector planes, with the light-field sampling grid.
+
+    Parameters
+    ----------
+    focal_length : float
+        Lens focal length ``f`` [m].
+    aperture_diameter : float
+        Diameter ``D`` of the circular aperture [m].
+    pixel_pitch : float
+        Pixel pitch ``dx`` shared by every plane [m].
+    resolution : (int, int)
+        Pixel counts ``(n_y, n_x)`` of every plane (array order: rows, columns).
+    planes : tuple of Plane
+        Planes in strictly increasing image distance; the last one is opaque.
+    views : (int, int), default (1, 1)
+        Aperture cells ``(n_v, n_u)`` of the light-field grid.
+    du : float or None, default None
+        Aperture-cell pitch [m]; ``None`` tiles the diameter, ``du = D / max(n_u, n_v)``.
+    reference_distance : float or None, default None
+        Image distance of the reference plane, which must be one of the planes;
+        ``None`` picks the last plane.
+    working_range : (float, float) or None, default None
+        Object distances ``(z_near, z_far)`` [m] the camera is designed for.
+    """
+
+    focal_length: float
+    aperture_diameter: float
+    pixel_pitch: float
+    resolution: tuple[int, int]
+    planes: tuple[Plane, ...]
+    views: tuple[int, int] = (1, 1)
+    du: float | None = None
+    reference_distance: float | None = None
+    working_range: tuple[float, float] | None = None
+    _open: np.ndarray = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        set_("focal_length", _positive("focal_length", self.focal_length))
+        set_("aperture_diameter", _positive("aperture_diameter", self.aperture_diameter))
+        set_("pixel_pitch", _positive("pixel_pitch", self.pixel_pitch))
+        set_("resolution", _count_pair("resolution", self.resolution))
+        set_("views", _count_pair("views", self.views))
+        planes = tuple(self.planes)
+        if not planes:
+            raise FocalstackError("planes: at least one plane is needed")
+        for i, plane in enumerate(planes):
+            name = f"planes[{i}]"
+            d = _positive(f"{name}.distance", plane.distance)
+            if d <= self.focal_length:
+                raise FocalstackError(
+                    f"{name}.distance {d * 1e3:.4f} mm is at or inside the focal length "
+                    f"{self.focal_length * 1e3:.4f} mm: no real image forms there")
+            _fraction(f"{name}.absorption", plane.absorption)
+            last = i == len(planes) - 1
+            _fraction(f"{name}.transmission", plane.transmission, allow_zero=last)
+            if plane.absorption + plane.transmission > 1 + 1e-12:
+                raise FocalstackError(
+                    f"{name}: absorption {plane.absorption} plus transmission {plane.transmission} "
+                    "exceeds 1 (the plane would create light)")
+        distances = [p.distance for p in planes]
+        for i in range(1, len(distances)):
+            if not distances[i] > distances[i - 1]:
+                raise FocalstackError(
+                    f"planes: distances must be strictly increasing, but planes[{i}] at "
+                    f"{distances[i] * 1e3:.4f} mm is not behind planes[{i - 1}] at {distances[i - 1] * 1e3:.4f} mm")
+        set_("planes", planes)
+        if self.reference_distance is None:
+            set_("reference_distance", distances[-1])
+        else:
+            ref = _positive("reference_distance", self.reference_distance)
+            match = [d for d in distances if math.isclose(d, ref, rel_tol=1e-9)]
+            if not match:
+                raise FocalstackError(
+                    f"reference_distance {ref * 1e3:.4f} mm is not one of the planes "
+                    f"({', '.join(f'{d * 1e3:.4f}' for d in distances)} mm)")
+            set_("reference_distance", match[0])
+        if self.du is None:
+            set_("du", self.aperture_diameter / max(self.views))
+        else:
+            set_("du", _positive("du", self.du))
+        if self.working_range is not None:
+            try:
+                near, far = (float(z) for z in self.working_range)
+            except (TypeError, ValueError):
+                raise FocalstackError(f"working_range must be [near, far] in metres, got {self.working_range!r}") from None
+            if not (self.focal_length < near < far):
+                raise FocalstackError(
+                    f"working_range must satisfy focal_length < near < far, got [{near}, {far}] m")
+            set_("working_range", (near, far))
+        v, u = np.meshgrid(self.v_coords, self.u_coords, indexing="ij")
+        is_open = u**2 + v**2 <= (self.aperture_diameter / 2) ** 2 * (1 + 1e-12)
+        if not is_open.any():
+            raise FocalstackError(
+                f"the aperture is empty: no cell centre of the {self.views[0]} x {self.views[1]} "
+                f"grid with du = {self.du * 1e3:.4f} mm lies inside the {self.aperture_diameter * 1e3:.4f} mm disc")
+        is_open.setflags(write=False)
+        set_("_open", is_open)
+
+    # ------------------------------------------------------------------ geometry
+    @property
+    def n_planes(self) -> int:
+        return len(self.planes)
+
+    @property
+    def plane_distances(self) -> np.ndarray:
+        """Image distances ``F_i`` [m], ascending."""
+        return np.array([p.distance for p in self.planes])
+
+    @property
+    def reference_index(self) -> int:
+        return int(np.flatnonzero(self.plane_distances == self.reference_distance)[0])
+
+    @property
+    def focus_distances(self) -> np.ndarray:
+        """Object distance ``z_i = 1 / (1/f - 1/F_i)`` each plane is focused on [m]."""
+        return object_distance(self.focal_length, self.plane_distances)
+
+    @property
+    def magnifications(self) -> np.ndarray:
+        """``F_ref / F_i``: size of the reference grid relative to each plane's image."""
+        return self.reference_distance / self.plane_distances
+
+    @property
+    def shears(self) -> np.ndarray:
+        """Shear ``b_i = F_ref/F_i - 1`` of the synthetic-focal-length model (dimensionless)."""
+        return self.magnifications - 1.0
+
+    @property
+    def absorptions(self) -> np.ndarray:
+        return np.array([p.absorption for p in self.planes])
+
+    @property
+    def transmissions(self) -> np.ndarray:
+        return np.array([p.transmission for p in self.planes])
+
+    @property
+    def weights(self) -> np.ndarray:
+        r"""Detection weights :math:`w_i = a_i \prod_{j<i}\gamma_j (F_{ref}/F_i)^2`.
+
+        A uniform scene of radiance 1 gives ``S_i = w_i`` away from the field edge.
+        """
+        passed = np.concatenate([[1.0], np.cumprod(self.transmissions[:-1])])
+        return self.absorptions * passed * self.magnifications**2
+
+    @property
+    def x_coords(self) -> np.ndarray:
+        """Pixel centres ``x_m = dx (m - (n_x - 1)/2)`` on the reference plane [m]."""
+        return self.pixel_pitch * (np.arange(self.resolution[1]) - (self.resolution[1] - 1) / 2)
+
+    @property
+    def y_coords(self) -> np.ndarray:
+        return self.pixel_pitch * (np.arange(self.resolution[0]) - (self.resolution[0] - 1) / 2)
+
+    @property
+    def u_coords(self) -> np.ndarray:
+        """Aperture-cell centres ``u_p = du (p - (n_u - 1)/2)`` [m]."""
+        return self.du * (np.arange(self.views[1]) - (self.views[1] - 1) / 2)
+
+    @property
+    def v_coords(self) -> np.ndarray:
+        return self.du * (np.arange(self.views[0]) - (self.views[0] - 1) / 2)
+
+    @property
+    def open_cells(self) -> np.ndarray:
+        """Boolean ``(n_v, n_u)`` mask: cell centre inside the aperture disc (read-only)."""
+        return self._open
+
+    @property
+    def n_open(self) -> int:
+        return int(self._open.sum())
+
+    @property
+    def field_of_view(self) -> tuple[float, float]:
+        """Extent ``(height, width)`` of the reference grid [m]."""
+        return self.resolution[0] * self.pixel_pitch, self.resolution[1] * self.pixel_pitch
+
+    # ------------------------------------------------------------------ variants
+    def with_planes(self, planes: Sequence[Plane], reference_distance: float | None = None) -> "Camera":
+        """The same lens and grid with other planes (the reference stays put unless given)."""
+        ref = self.reference_distance if reference_distance is None else reference_distance
+        return replace(self, planes=tuple(planes), reference_distance=ref)
+
+    def with_grid(self, *, resolution: Any = None, views: Any = None, pixel_pitch: float | None = None,
+                  du: float | None = None) -> "Camera":
+        """The same optics sampled on another grid; ``du`` is re-derived unless given."""
+        return replace(
+            self,
+            resolution=self.resolution if resolution is None else resolution,
+            pixel_pitch=self.pixel_pitch if pixel_pitch is None else pixel_pitch,
+            views=self.views if views is None else views,
+            du=du if du is not None else (self.du if views is None else None),
+        )
+
+    # ------------------------------------------------------------------ (de)serialisation
+    def to_metadata(self) -> dict[str, Any]:
+        """The ``camera``, ``planes`` and ``reference_distance`` entries of a file header."""
+        camera = {
+            "focal_length": self.focal_length,
+            "aperture_diameter": self.aperture_diameter,
+            "pixel_pitch": self.pixel_pitch,
+            "resolution": list(self.resolution),
+            "views": list(self.views),
+            "du": self.du,
+        }
+        if self.working_range is not None:
+            camera["working_range"] = list(self.working_range)
+        planes = []
+        for plane, z, w in zip(self.planes, self.focus_distances, self.weights):
+            planes.append(plane.to_dict() | {"focus_distance": float(z), "weight": float(w)})
+        return {"camera": camera, "planes": planes, "reference_distance": self.reference_distance}
+
+    @classmethod
+    def from_metadata(cls, meta: Mapping[str, Any]) -> "Camera":
+        """Rebuild a camera from a file header and check the derived weights it records."""
+        for key in ("camera", "planes", "reference_distance"):
+            if key not in meta:
+                raise FocalstackError(f"metadata: missing key {key!r}")
+        cam = meta["camera"]
+        check_keys("metadata camera", cam,
+                   ("focal_length", "aperture_diameter", "pixel_pitch", "resolution", "views", "du", "working_range"),
+                   ("focal_length", "aperture_diameter", "pixel_pitch", "resolution"))
+        if not isinstance(meta["planes"], list):
+            raise FocalstackError("metadata planes must be a list")
+        planes = []
+        for i, p in enumerate(meta["planes"]):
+            check_keys(f"metadata planes[{i}]", p,
+                       ("distance", "absorption", "transmission", "layers", "focus_distance", "weight"),
+                       ("distance", "absorption", "transmission"))
+            planes.append(Plane(p["distance"], p["absorption"], p["transmission"], p.get("layers")))
+        camera = cls(cam["focal_length"], cam["aperture_diameter"], cam["pixel_pitch"], cam["resolution"],
+                     tuple(planes), cam.get("views", (1, 1)), cam.get("du"), meta["reference_distance"],
+                     cam.get("working_range"))
+        for i, (p, w) in enumerate(zip(meta["planes"], camera.weights)):
+            if "weight" in p and not math.isclose(float(p["weight"]), w, rel_tol=1e-6):
+                raise FocalstackError(
+                    f"metadata planes[{i}].weight is {p['weight']} but its absorption, transmissions "
+                    f"and distance give {w:.9g}: inconsistent metadata")
+        return camera
+
+    @classmethod
+    def from_scene(cls, table: Mapping[str, Any]) -> "Camera":
+        """Build a camera from the ``[camera]`` table of a scene file.
+
+        ``planes`` is either a list of tables (``distance`` plus ``layers`` or
+        ``absorption``, optional ``transmission``; the last plane is opaque with
+        ``quantum_efficiency``) or a placement table ``{rule, count, layers,
+        transmission}`` designed for ``working_range``.
+        """
+        check_keys("camera", table,
+                   ("focal_length", "aperture_diameter", "pixel_pitch", "resolution", "views", "du",
+                    "working_range", "planes", "quantum_efficiency", "reference_distance"),
+                   ("focal_length", "aperture_diameter", "pixel_pitch", "resolution", "planes"))
+        qe = _fraction("camera.quantum_efficiency", table.get("quantum_efficiency", 1.0))
+        spec = table["planes"]
+        if isinstance(spec, Mapping):
+            check_keys("camera.planes", spec, ("rule", "count", "layers", "transmission"), ("count",))
+            if "working_range" not in table:
+                raise FocalstackError("camera: a placement rule for planes needs camera.working_range")
+            near, far = table["working_range"]
+            placement = place_planes(_positive("camera.focal_length", table["focal_length"]),
+                                     near, far, spec["count"], rule=spec.get("rule", "fourier"))
+            distances = placement.distances
+            layers = [spec.get("layers", 1)] * len(distances)
+            transmissions = [spec.get("transmission")] * len(distances)
+            absorptions = [None] * len(distances)
+        elif isinstance(spec, list) and spec:
+            distances, layers, absorptions, transmissions = [], [], [], []
+            for i, p in enumerate(spec):
+                check_keys(f"camera.planes[{i}]", p, ("distance", "layers", "absorption", "transmission"),
+                           ("distance",))
+                if "layers" in p and "absorption" in p:
+                    raise FocalstackError(f"camera.planes[{i}]: give layers or absorption, not both")
+                distances.append(p["distance"])
+                layers.append(p.get("layers", 1 if "absorption" not in p else None))
+                absorptions.append(p.get("absorption"))
+                transmissions.append(p.get("transmission"))
+        else:
+            raise FocalstackError("camera.planes must be a non-empty list of planes or a placement table")
+        planes = []
+        for i, d in enumerate(distances):
+            if i == len(distances) - 1:
+                planes.append(Plane.opaque(d, qe))
+            elif absorptions[i] is not None:
+                a = _fraction(f"camera.planes[{i}].absorption", absorptions[i])
+                t = 1.0 - a if transmissions[i] is None else transmissions[i]
+                planes.append(Plane(float(d), a, float(t)))
+            else:
+                planes.append(Plane.graphene(d, layers[i], transmissions[i]))
+        return cls(table["focal_length"], table["aperture_diameter"], table["pixel_pitch"], table["resolution"],
+                   tuple(planes), table.get("views", (1, 1)), table.get("du"), table.get("reference_distance"),
+                   table.get("working_range"))
+
+    def describe(self) -> str:
+        """A human-readable summary in millimetres."""
+        lines = [
+            f"f = {self.focal_length * 1e3:.3f} mm, D = {self.aperture_diameter * 1e3:.3f} mm, "
+            f"{self.resolution[0]} x {self.resolution[1]} pixels of {self.pixel_pitch * 1e6:.2f} um, "
+            f"{self.views[0]} x {self.views[1]} views (du = {self.du * 1e3:.4f} mm, {self.n_open} open)",
+            f"{'plane':>5} {'F [mm]':>10} {'focus [mm]':>11} {'absorb':>7} {'transmit':>8} {'weight':>8} {'shear':>9}",
+        ]
+        for i, (p, z, w, b) in enumerate(zip(self.planes, self.focus_distances, self.weights, self.shears)):
+            ref = " (ref)" if p.distance == self.reference_distance else ""
+            lines.append(f"{i + 1:>5} {p.distance * 1e3:>10.4f} {z * 1e3:>11.1f} {p.absorption:>7.4f} "
+                         f"{p.transmission:>8.4f} {w:>8.5f} {b:>+9.5f}{ref}")
+        return "\n".join(lines)
+
+
+def refocus_distance(camera: Camera, *, object_distance_m: float | None = None,
+                     image_distance_m: float | None = None) -> float:
+    """Image distance of a virtual plane given either its object or its image distance [m]."""
+    if (object_distance_m is None) == (image_distance_m is None):
+        raise FocalstackError("give exactly one of an object distance or an image distance")
+    if image_distance_m is not None:
+        return _positive("image distance", image_distance_m)
+    z = _positive("object distance", object_distance_m)
+    if z <= camera.focal_length:
+        raise FocalstackError(f"object distance {z} m is inside the focal length {camera.focal_length} m")
+    return float(image_distance(camera.focal_length, z))

@@ -1,0 +1,82 @@
+"""The ``focalstack`` command line.
+
+Each subcommand lives in its own module and is imported only when it runs (or when
+its help is shown), so the NumPy-only commands never load Mitsuba. Every error
+reaches the user as one line on stderr with exit status 2; an unexpected
+exception is reported in one line too (``FOCALSTACK_DEBUG=1`` shows the traceback).
+"""
+
+from __future__ import annotations
+
+import importlib
+import os
+import sys
+
+import click
+
+from .errors import FocalstackError
+
+#: Subcommand name -> "module:attribute" of its click command.
+COMMANDS = {
+    "design": "recon.commands.design:design",
+}
+
+
+class LazyGroup(click.Group):
+    """A group whose subcommands are imported on first use."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(COMMANDS)
+
+    def get_command(self, ctx: click.Context, name: str) -> click.Command | None:
+        if name not in COMMANDS:
+            return None
+        module, attribute = COMMANDS[name].split(":")
+        return getattr(importlib.import_module(module), attribute)
+
+
+@click.group(cls=LazyGroup, context_settings={"help_option_names": ["-h", "--help"], "max_content_width": 100})
+@click.version_option(package_name="focalstack")
+def cli() -> None:
+    """Simulate and invert a focal-stack light-field camera made of transparent detectors.
+
+    Distances are in metres on the command line and in files.
+    """
+
+
+def _fail(message: str, status: int = 2) -> int:
+    click.echo(f"focalstack: error: {message}", err=True)
+    return status
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Run the CLI and turn every failure into one line on stderr."""
+    debug = os.environ.get("FOCALSTACK_DEBUG") == "1"
+    try:
+        result = cli.main(args=argv, prog_name="focalstack", standalone_mode=False)
+    except click.exceptions.Exit as exc:
+        return exc.exit_code
+    except click.exceptions.Abort:
+        return _fail("interrupted", 130)
+    except KeyboardInterrupt:
+        return _fail("interrupted; finished outputs are kept, partial ones were discarded", 130)
+    except click.ClickException as exc:
+        hint = ""
+        ctx = getattr(exc, "ctx", None)
+        if ctx is not None:
+            hint = f" (see '{ctx.command_path} --help')"
+        return _fail(exc.format_message().replace("\n", " ") + hint)
+    except FocalstackError as exc:
+        return _fail(str(exc).replace("\n", " "))
+    except OSError as exc:
+        where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
+        return _fail(f"{where}{exc.strerror or exc}")
+    except Exception as exc:  # noqa: BLE001 (the promise is: never a traceback)
+        if debug:
+            raise
+        return _fail(f"internal error: {type(exc).__name__}: {exc} (set FOCALSTACK_DEBUG=1 for the traceback)", 1)
+    return result if isinstance(result, int) else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

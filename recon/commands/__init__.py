@@ -1,0 +1,1 @@
+"""One module per ``focalstack`` subcommand, imported lazily by :mod:`recon.cli`."""

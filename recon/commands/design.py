@@ -1,0 +1,42 @@
+"""``focalstack design``: detector placement for a working range."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+from ..placement import RULES, place_planes
+
+
+@click.command()
+@click.option("--near", type=float, required=True, help="Nearest object distance of the working range [m].")
+@click.option("--far", type=float, required=True, help="Farthest object distance [m] ('inf' for infinity).")
+@click.option("--focal-length", type=float, required=True, help="Lens focal length [m].")
+@click.option("--planes", "n_planes", type=int, required=True, help="Number of detector planes.")
+@click.option("--rule", type=click.Choice(RULES), default="fourier", show_default=True,
+              help="Equal Fourier-slice angles or equal image-distance steps.")
+@click.option("--json", "as_json", is_flag=True, help="Print one JSON object (metres, radians).")
+@click.option("--plot", type=click.Path(dir_okay=False), help="Draw the sector and the slices to this PNG.")
+def design(near: float, far: float, focal_length: float, n_planes: int, rule: str, as_json: bool,
+           plot: str | None) -> None:
+    """Place detector planes for objects between NEAR and FAR (DESIGN.md section 4)."""
+    placement = place_planes(focal_length, near, far, n_planes, rule=rule)
+    if plot:
+        from ..plotting import plot_placement
+
+        plot_placement(placement, plot)
+    if as_json:
+        click.echo(json.dumps(placement.to_dict()))
+        return
+    import numpy as np
+
+    name = "Fourier-slice" if rule == "fourier" else "Uniform"
+    click.echo(f"{name} placement: f = {focal_length * 1e3:.2f} mm, objects {near * 1e3:.1f} mm to "
+               f"{far * 1e3:.1f} mm, {n_planes} plane{'s' if n_planes > 1 else ''}")
+    click.echo(f"sector: {np.degrees(placement.sector[0]):.4f} to {np.degrees(placement.sector[1]):.4f} deg")
+    click.echo(f"{'plane':>5}  {'image distance [mm]':>19}  {'focus distance [mm]':>19}  {'angle [deg]':>11}")
+    for i, (d, z, t) in enumerate(zip(placement.distances, placement.focus_distances, placement.angles)):
+        click.echo(f"{i + 1:>5}  {d * 1e3:>19.5f}  {z * 1e3:>19.2f}  {np.degrees(t):>11.4f}")
+    if plot:
+        click.echo(f"plot: {plot}")

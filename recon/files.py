@@ -1,0 +1,347 @@
+"""Focal stacks and light fields as OpenEXR files (``DESIGN.md`` section 7).
+
+A focal stack is one EXR with a channel per plane (``plane00.Y`` or
+``plane00.R/G/B``) and its description as JSON under the header attribute
+``focalstack``; a light field has a channel per open view (``v00u00.Y``) and its
+description under ``lightfield``. Every write goes to a temporary file in the
+target folder and is renamed into place, so an interrupted run leaves no
+truncated result. Every read checks the metadata against the pixels.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import json
+import os
+import platform
+import sys
+import tempfile
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterator, Mapping
+
+import numpy as np
+
+from .camera import Camera
+from .errors import FocalstackError
+
+FORMAT_VERSION = 1
+GRIDS = ("physical", "matched")
+_COLOUR = {1: ("Y",), 3: ("R", "G", "B")}
+
+
+# ---------------------------------------------------------------------- containers
+@dataclass
+class FocalStack:
+    """Detected signal of every plane, ``data[i, y, x]`` (``[..., c]`` for RGB).
+
+    ``grid`` is ``"physical"`` (identical pixels on every plane) or ``"matched"``
+    (every plane resampled or rendered onto the reference field of view).
+    ``extra`` carries further header entries (noise model, solver settings ...).
+    """
+
+    data: np.ndarray
+    camera: Camera
+    grid: str = "physical"
+    provenance: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if self.grid not in GRIDS:
+            raise FocalstackError(f"grid must be one of {', '.join(GRIDS)}, got {self.grid!r}")
+        expected = (self.camera.n_planes, *self.camera.resolution)
+        _check_shape("focal stack", self.data, expected)
+
+    @property
+    def channels(self) -> int:
+        return 1 if self.data.ndim == 3 else self.data.shape[-1]
+
+
+@dataclass
+class LightField:
+    """In-camera light field on the reference plane, ``data[v, u, y, x]`` (``[..., c]`` for RGB).
+
+    The spatial grid is the camera's resolution plus ``margin`` pixels on every
+    side; closed aperture cells hold zeros.
+    """
+
+    data: np.ndarray
+    camera: Camera
+    margin: int = 0
+    provenance: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        if isinstance(self.margin, bool) or not isinstance(self.margin, (int, np.integer)) or self.margin < 0:
+            raise FocalstackError(f"margin must be a non-negative integer of pixels, got {self.margin!r}")
+        self.margin = int(self.margin)
+        ny, nx = self.camera.resolution
+        expected = (*self.camera.views, ny + 2 * self.margin, nx + 2 * self.margin)
+        _check_shape("light field", self.data, expected)
+
+    @property
+    def channels(self) -> int:
+        return 1 if self.data.ndim == 4 else self.data.shape[-1]
+
+    def interior(self) -> np.ndarray:
+        """The light field on the camera's field of view, without the margin."""
+        m = self.margin
+        if m == 0:
+            return self.data
+        return self.data[:, :, m:-m, m:-m]
+
+
+def _check_shape(what: str, data: np.ndarray, expected: tuple[int, ...]) -> None:
+    if not isinstance(data, np.ndarray):
+        raise FocalstackError(f"{what} data must be a NumPy array")
+    ok = data.shape == expected or (data.ndim == len(expected) + 1 and data.shape[:-1] == expected
+                                    and data.shape[-1] == 3)
+    if not ok:
+        raise FocalstackError(f"{what} has shape {data.shape}, but its camera needs {expected} (or with 3 colours)")
+
+
+# ---------------------------------------------------------------------- provenance
+def provenance(**made_by: Any) -> dict[str, Any]:
+    """How a file was made: the command line, versions, time, plus what the caller adds."""
+    from importlib import metadata
+
+    def version(dist: str) -> str | None:
+        try:
+            return metadata.version(dist)
+        except metadata.PackageNotFoundError:
+            return None
+
+    record = {
+        "tool": "focalstack",
+        "version": version("focalstack"),
+        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
+        "python": platform.python_version(),
+        "numpy": np.__version__,
+        "scipy": version("scipy"),
+        "openexr": version("openexr"),
+    }
+    record.update(made_by)
+    return record
+
+
+# ---------------------------------------------------------------------- atomic output
+@contextlib.contextmanager
+def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
+    path = Path(path)
+    if path.parent and not path.parent.exists():
+        path.parent.mkdir(parents=True, exist_ok=True)
+    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent or ".")
+    os.close(fd)
+    tmp = Path(tmp)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    finally:
+        tmp.unlink(missing_ok=True)
+
+
+def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Path:
+    """Call ``writer(tmp)`` and move the finished file onto ``path``."""
+    with atomic_path(path) as tmp:
+        writer(tmp)
+    return Path(path)
+
+
+def write_json(path: str | os.PathLike, obj: Any) -> Path:
+    """Write ``obj`` as indented JSON, atomically."""
+    text = json.dumps(obj, indent=2, default=_json_default) + "\n"
+    return write_atomic(path, lambda tmp: tmp.write_text(text))
+
+
+def _json_default(obj: Any) -> Any:
+    if isinstance(obj, np.ndarray):
+        return obj.tolist()
+    if isinstance(obj, np.generic):
+        return obj.item()
+    if isinstance(obj, Path):
+        return str(obj)
+    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
+
+
+# ---------------------------------------------------------------------- EXR core
+def _write_exr(path: Path, channels: Mapping[str, np.ndarray], attribute: str, meta: Mapping[str, Any]) -> Path:
+    import OpenEXR
+
+    header = {
+        "compression": OpenEXR.ZIP_COMPRESSION,
+        "type": OpenEXR.scanlineimage,
+        attribute: json.dumps(meta, default=_json_default),
+    }
+    pixels = {name: np.ascontiguousarray(img, dtype=np.float32) for name, img in channels.items()}
+
+    def writer(tmp: Path) -> None:
+        with OpenEXR.File(header, pixels) as exr:
+            exr.write(str(tmp))
+
+    return write_atomic(path, writer)
+
+
+def _read_exr(path: str | os.PathLike, attribute: str, what: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    import OpenEXR
+
+    path = Path(path)
+    if not path.is_file():
+        raise FocalstackError(f"{path}: no such file")
+    try:
+        with OpenEXR.File(str(path)) as exr:
+            header = exr.header()
+            channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
+    except Exception as exc:  # OpenEXR reports truncation and foreign formats as RuntimeError
+        raise FocalstackError(f"{path}: not a readable OpenEXR file (truncated or corrupt?): {exc}") from None
+    if attribute not in header:
+        other = [a for a in ("focalstack", "lightfield") if a in header]
+        hint = f"; it is a {'focal stack' if other[0] == 'focalstack' else 'light field'}" if other else ""
+        raise FocalstackError(f"{path}: not a focalstack {what}: the header has no '{attribute}' attribute{hint}")
+    try:
+        meta = json.loads(header[attribute])
+    except (TypeError, ValueError) as exc:
+        raise FocalstackError(f"{path}: the '{attribute}' header is not valid JSON: {exc}") from None
+    if not isinstance(meta, dict):
+        raise FocalstackError(f"{path}: the '{attribute}' header must hold a JSON object")
+    return meta, channels
+
+
+def _gather(path: Path, channels: dict[str, np.ndarray], names: list[str], colours: tuple[str, ...],
+            shape: tuple[int, int]) -> np.ndarray:
+    """Stack channels ``name.colour`` into ``[len(names), *shape, (c)]`` and check them."""
+    wanted = [f"{n}.{c}" for n in names for c in colours]
+    missing = [w for w in wanted if w not in channels]
+    if missing:
+        raise FocalstackError(f"{path}: channel {missing[0]!r} is missing: the metadata does not match the pixels")
+    extra = sorted(set(channels) - set(wanted))
+    if extra:
+        raise FocalstackError(f"{path}: unexpected channel {extra[0]!r}: the metadata does not match the pixels")
+    out = np.empty((len(names), *shape, len(colours)), dtype=np.float32)
+    for i, n in enumerate(names):
+        for c, colour in enumerate(colours):
+            img = channels[f"{n}.{colour}"]
+            if img.shape != shape:
+                raise FocalstackError(f"{path}: channel {n}.{colour} is {img.shape[1]} x {img.shape[0]} pixels, "
+                                      f"the metadata says {shape[1]} x {shape[0]}")
+            out[i, ..., c] = img
+    if not np.isfinite(out).all():
+        bad = int(np.flatnonzero(~np.isfinite(out).reshape(len(names), -1).all(axis=1))[0])
+        raise FocalstackError(f"{path}: channel {names[bad]} contains NaN or infinite values")
+    return out[..., 0] if len(colours) == 1 else out
+
+
+def _colours(path: Path, meta: Mapping[str, Any]) -> tuple[str, ...]:
+    n = meta.get("channels", 1)
+    if n not in _COLOUR:
+        raise FocalstackError(f"{path}: metadata 'channels' must be 1 or 3, got {n!r}")
+    return _COLOUR[n]
+
+
+def _camera(path: Path, meta: Mapping[str, Any]) -> Camera:
+    try:
+        return Camera.from_metadata(meta)
+    except FocalstackError as exc:
+        raise FocalstackError(f"{path}: {exc}") from None
+
+
+_STACK_KEYS = ("format", "version", "channels", "camera", "planes", "reference_distance", "grid", "provenance")
+_LF_KEYS = ("format", "version", "channels", "camera", "planes", "reference_distance", "du", "views",
+            "open_cells", "margin", "provenance")
+
+
+# ---------------------------------------------------------------------- focal stacks
+def plane_channel(i: int) -> str:
+    return f"plane{i:02d}"
+
+
+def write_stack(path: str | os.PathLike, stack: FocalStack) -> Path:
+    """Write a focal stack atomically; the header records camera, planes, grid and provenance."""
+    meta = {"format": "focalstack", "version": FORMAT_VERSION, "channels": stack.channels,
+            **stack.camera.to_metadata(), "grid": stack.grid, "provenance": stack.provenance, **stack.extra}
+    colours = _COLOUR[stack.channels]
+    data = stack.data if stack.channels > 1 else stack.data[..., None]
+    channels = {f"{plane_channel(i)}.{c}": data[i, ..., k]
+                for i in range(stack.camera.n_planes) for k, c in enumerate(colours)}
+    return _write_exr(Path(path), channels, "focalstack", meta)
+
+
+def read_stack(path: str | os.PathLike) -> FocalStack:
+    """Read and check a focal stack written by :func:`write_stack`."""
+    path = Path(path)
+    meta, channels = _read_exr(path, "focalstack", "focal stack")
+    camera = _camera(path, meta)
+    data = _gather(path, channels, [plane_channel(i) for i in range(camera.n_planes)], _colours(path, meta),
+                   camera.resolution)
+    grid = meta.get("grid")
+    if grid not in GRIDS:
+        raise FocalstackError(f"{path}: metadata 'grid' must be one of {', '.join(GRIDS)}, got {grid!r}")
+    extra = {k: v for k, v in meta.items() if k not in _STACK_KEYS}
+    return FocalStack(data, camera, grid, meta.get("provenance", {}), extra)
+
+
+# ---------------------------------------------------------------------- light fields
+def view_channel(q: int, p: int) -> str:
+    return f"v{q:02d}u{p:02d}"
+
+
+def write_lightfield(path: str | os.PathLike, lightfield: LightField) -> Path:
+    """Write the open views of a light field atomically, with ``du``, the view grid and the margin."""
+    cam = lightfield.camera
+    cells = np.argwhere(cam.open_cells)
+    meta = {"format": "lightfield", "version": FORMAT_VERSION, "channels": lightfield.channels,
+            **cam.to_metadata(), "du": cam.du, "views": list(cam.views), "open_cells": cells.tolist(),
+            "margin": lightfield.margin, "provenance": lightfield.provenance, **lightfield.extra}
+    colours = _COLOUR[lightfield.channels]
+    data = lightfield.data if lightfield.channels > 1 else lightfield.data[..., None]
+    channels = {f"{view_channel(q, p)}.{c}": data[q, p, ..., k] for q, p in cells for k, c in enumerate(colours)}
+    return _write_exr(Path(path), channels, "lightfield", meta)
+
+
+def read_lightfield(path: str | os.PathLike) -> LightField:
+    """Read and check a light field written by :func:`write_lightfield`; closed cells come back as zeros."""
+    path = Path(path)
+    meta, channels = _read_exr(path, "lightfield", "light field")
+    for key in ("du", "views", "open_cells", "margin"):
+        if key not in meta:
+            raise FocalstackError(f"{path}: metadata is missing {key!r}")
+    camera = _camera(path, meta)
+    if list(meta["views"]) != list(camera.views):
+        raise FocalstackError(f"{path}: metadata 'views' {meta['views']} differs from the camera's {list(camera.views)}")
+    if not np.isclose(float(meta["du"]), camera.du, rtol=1e-9):
+        raise FocalstackError(f"{path}: metadata 'du' {meta['du']} differs from the camera's {camera.du}")
+    cells = np.argwhere(camera.open_cells).tolist()
+    if sorted(map(list, meta["open_cells"])) != cells:
+        raise FocalstackError(f"{path}: metadata 'open_cells' does not match the aperture of the camera")
+    margin = meta["margin"]
+    if isinstance(margin, bool) or not isinstance(margin, int) or margin < 0:
+        raise FocalstackError(f"{path}: metadata 'margin' must be a non-negative integer, got {margin!r}")
+    ny, nx = camera.resolution
+    views = _gather(path, channels, [view_channel(q, p) for q, p in cells], _colours(path, meta),
+                    (ny + 2 * margin, nx + 2 * margin))
+    data = np.zeros((*camera.views, *views.shape[1:]), dtype=np.float32)
+    data[camera.open_cells] = views
+    extra = {k: v for k, v in meta.items() if k not in _LF_KEYS}
+    return LightField(data, camera, margin, meta.get("provenance", {}), extra)
+
+
+# ---------------------------------------------------------------------- previews
+def write_png(path: str | os.PathLike, image: np.ndarray, *, white: float | None = None) -> Path:
+    """Write a linear image as an 8-bit sRGB PNG, atomically.
+
+    ``white`` is the linear value shown as full white (default: the 99.5th
+    percentile, so a few hot pixels do not darken the preview).
+    """
+    import colour
+    from PIL import Image
+
+    image = np.asarray(image, dtype=np.float64)
+    if white is None:
+        white = float(np.percentile(image, 99.5)) if image.size else 1.0
+    scaled = np.clip(image / (white if white > 0 else 1.0), 0.0, 1.0)
+    encoded = np.round(colour.cctf_encoding(scaled, function="sRGB") * 255).astype(np.uint8)
+    return write_atomic(path, lambda tmp: Image.fromarray(encoded).save(tmp, format="PNG"))
