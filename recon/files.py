@@ -193,8 +193,8 @@ def _read_exr(path: str | os.PathLike, attribute: str, what: str) -> tuple[dict[
     if not path.is_file():
         raise FocalstackError(f"{path}: no such file")
     try:
-        with OpenEXR.File(str(path)) as exr:
-            header = exr.header()
+        with OpenEXR.File(str(path), separate_channels=True) as exr:
+            header = dict(exr.header())  # the File owns its header dict and clears it on close
             channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
     except Exception as exc:  # OpenEXR reports truncation and foreign formats as RuntimeError
         raise FocalstackError(f"{path}: not a readable OpenEXR file (truncated or corrupt?): {exc}") from None

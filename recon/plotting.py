@@ -30,26 +30,39 @@ def plot_placement(placement: Placement, path: str | os.PathLike) -> Path:
     """The working-range sector and each plane's sampling line in the ``(w_x, w_u)`` plane.
 
     Plane ``i`` samples the line through the origin at ``theta_i`` from the
-    ``w_u`` axis; ``theta = pi/2`` (the reference plane) is the ``w_x`` axis.
+    ``w_u`` axis; ``theta = pi/2`` (the reference plane) is the ``w_x`` axis. The
+    left panel shows the whole plane, the right one zooms in on the sector, which
+    is narrow when the planes are close together.
     """
-    fig = new_figure(6.0, 5.0)
-    ax = fig.add_subplot()
+    fig = new_figure(11.0, 4.8)
+    full, zoom = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     t_far, t_near = placement.sector
     wedge = np.linspace(t_far, t_near, 100)
     for sign in (1, -1):
-        ax.fill(np.r_[0, sign * np.cos(wedge), 0], np.r_[0, sign * np.sin(wedge), 0], color="tab:blue",
-                alpha=0.15, lw=0, label="working range" if sign == 1 else None)
+        full.fill(np.r_[0, sign * np.cos(wedge), 0], np.r_[0, sign * np.sin(wedge), 0], color="tab:blue",
+                  alpha=0.2, lw=0, label="working range" if sign == 1 else None)
+    n = len(placement.angles)
+    deg = np.degrees
+    zoom.axvspan(deg(t_far), deg(t_near), color="tab:blue", alpha=0.2, lw=0)
+    for edge in deg(t_far + np.arange(n + 1) * (t_near - t_far) / n):
+        zoom.axvline(edge, color="tab:blue", lw=0.6, ls=":")
     for i, (theta, z) in enumerate(zip(placement.angles, placement.focus_distances)):
         c, s = np.cos(theta), np.sin(theta)
-        ax.plot([-c, c], [-s, s], color="tab:red", lw=1.5, label="planes" if i == 0 else None)
-        ax.annotate(f"{i + 1}: {z * 1e3:.0f} mm", (1.02 * c, 1.02 * s), fontsize=8)
-    ax.set_xlim(-1.25, 1.25)
-    ax.set_ylim(-1.1, 1.1)
-    ax.set_aspect("equal")
-    ax.set_xlabel(r"$\omega_u$ (normalised)")
-    ax.set_ylabel(r"$\omega_x$ (normalised)")
+        full.plot([-c, c], [-s, s], color="tab:red", lw=1.2, label="planes" if i == 0 else None)
+        zoom.axvline(deg(theta), color="tab:red", lw=1.5)
+        zoom.text(deg(theta), 0.5, f" plane {i + 1}: F = {placement.distances[i] * 1e3:.3f} mm, "
+                  f"focus {z * 1e3:.0f} mm", rotation=90, ha="right", va="center", fontsize=8)
+    full.set_xlim(-1.1, 1.1)
+    full.set_ylim(-1.1, 1.1)
+    full.set_aspect("equal")
+    full.set_xlabel(r"$\omega_u$ (normalised)")
+    full.set_ylabel(r"$\omega_x$ (normalised)")
+    full.legend(loc="lower right", fontsize=8)
+    pad = 0.08 * (t_near - t_far)
+    zoom.set_xlim(deg(t_far - pad), deg(t_near + pad))
+    zoom.set_yticks([])
+    zoom.set_xlabel(r"slice angle $\theta$ from the $\omega_u$ axis [deg] (shaded: working range; dotted: bins)")
     name = "Fourier-slice" if placement.rule == "fourier" else "uniform"
-    ax.set_title(f"{name} placement, f = {placement.focal_length * 1e3:.0f} mm, "
-                 f"{placement.near:.2g} m to {placement.far:.2g} m")
-    ax.legend(loc="lower right", fontsize=8)
+    fig.suptitle(f"{name} placement, f = {placement.focal_length * 1e3:.0f} mm, "
+                 f"objects {placement.near:.3g} m to {placement.far:.3g} m, {len(placement.distances)} planes")
     return save_figure(fig, path)
