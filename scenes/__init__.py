@@ -1,0 +1,323 @@
+"""Scene descriptions: TOML files of camera, planes, render settings and objects.
+
+A scene file ``scenes/<name>.toml`` (SI metres) holds the tables
+
+``[scene]``
+    ``builder`` (required: a kind of :data:`scenes.builders.BUILDERS`), ``name``
+    (default: the file stem) and ``description``.
+``[camera]``
+    exactly the keys of :meth:`recon.camera.Camera.from_scene`.
+``[render]``
+    the :class:`RenderSettings`; every key is optional (:data:`RENDER_DEFAULTS`).
+builder tables
+    the objects of the scene kind (``[[disks]]``, ``[[objects]]`` ...), checked by
+    the builder.
+
+Objects are described as seen by a person standing behind the camera: ``x`` to the
+right, ``y`` up, ``z`` the distance in front of the lens. Mitsuba's world frame is the
+camera frame of ``DESIGN.md`` section 2 (lens at the origin, optical axis ``+z``,
+``+y`` up, right-handed), so the builders place a scene point ``(x, y, z)`` at world
+``(-x, y, z)``.
+"""
+
+from __future__ import annotations
+
+import copy
+import math
+import re
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from recon.camera import Camera, check_keys
+from recon.errors import FocalstackError
+from recon.files import GRIDS
+
+#: Folder of the shipped scene files.
+SCENE_DIR = Path(__file__).resolve().parent
+
+#: Aperture models of the focal-stack sensor: the continuous disc or the union of open light-field cells.
+APERTURES = ("disc", "cells")
+
+#: Values of the ``[render]`` keys a scene file leaves out.
+RENDER_DEFAULTS: dict[str, Any] = {
+    "spp": 64,
+    "seed": 0,
+    "variant": "llvm_ad_mono",
+    "grid": "physical",
+    "aperture": "disc",
+    "cos4": False,
+    "margin": "auto",
+    "integrator": {"type": "path", "max_depth": 8},
+}
+
+# Dr.Jit (JIT) variants: the sensors are vectorised and run on the LLVM or CUDA backend.
+_VARIANT = re.compile(r"(llvm|cuda)_(ad_)?(mono|rgb|spectral)(_polarized)?(_double)?")
+
+
+@dataclass(frozen=True)
+class RenderSettings:
+    """How a scene is rendered.
+
+    Parameters
+    ----------
+    spp : int
+        Samples per pixel (focal stack) or per pixel and view (light field).
+    seed : int
+        Seed of Mitsuba's sampler, in ``[0, 2^32)``.
+    variant : str
+        Mitsuba JIT variant (``llvm_*`` or ``cuda_*``), e.g. ``"llvm_ad_mono"``.
+    grid : {"physical", "matched"}
+        Identical pixels on every plane, or pitch ``dx F_i / F_ref`` so that every
+        plane covers the reference field of view.
+    aperture : {"disc", "cells"}
+        Continuous aperture disc, or the union of the open light-field cells.
+    cos4 : bool
+        Apply the off-axis ``cos^4`` fall-off in the focal-stack sensor.
+    margin : int
+        Extra light-field pixels on every side, resolved from ``"auto"`` as
+        ``ceil(max_i |b_i| (D/2) / dx) + 1``: the largest defocus blur radius of a
+        plane, in reference pixels, plus one.
+    integrator : dict
+        The Mitsuba integrator dictionary (``{"type": "path", "max_depth": 8}``).
+    """
+
+    spp: int
+    seed: int
+    variant: str
+    grid: str
+    aperture: str
+    cos4: bool
+    margin: int
+    integrator: dict[str, Any] = field(hash=False)
+
+
+@dataclass(frozen=True)
+class Scene:
+    """A validated scene file.
+
+    ``objects`` holds the builder's tables after validation and defaults (lengths
+    in metres, scene-file frame); ``source`` is the whole parsed TOML after the
+    ``-D`` overrides and the grid scaling, so that writing it back out and loading
+    it again gives the same scene (for provenance).
+    """
+
+    name: str
+    path: Path
+    description: str
+    builder: str
+    camera: Camera
+    render: RenderSettings
+    objects: dict[str, Any] = field(hash=False)
+    source: dict[str, Any] = field(hash=False, repr=False)
+
+
+def available() -> list[str]:
+    """Names of the shipped scenes (the stems of ``SCENE_DIR/*.toml``)."""
+    return sorted(p.stem for p in SCENE_DIR.glob("*.toml"))
+
+
+def scene_path(name_or_path: str | Path) -> Path:
+    """The file of a shipped scene name (``"disks"``) or of a path to a ``.toml`` file."""
+    text = str(name_or_path)
+    if text.endswith(".toml") or "/" in text or Path(text).is_file():
+        path = Path(text)
+        if not path.is_file():
+            raise FocalstackError(f"{path}: no such scene file")
+        return path
+    path = SCENE_DIR / f"{text}.toml"
+    if not path.is_file():
+        raise FocalstackError(f"unknown scene {text!r} (shipped scenes: {', '.join(available())}; "
+                              "or give a path to a .toml file)")
+    return path
+
+
+def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resolution: int | None = None,
+               views: int | None = None) -> Scene:
+    """Read, override, scale and validate a scene file.
+
+    Parameters
+    ----------
+    name_or_path : str or Path
+        A shipped scene name (see :func:`available`) or a path to a ``.toml`` file.
+    overrides : sequence of str
+        ``"key=value"`` strings (the CLI's ``-D``): a dotted key into the TOML, with
+        integers indexing arrays of tables (``"render.spp=16"``,
+        ``"camera.planes.count=3"``, ``"disks.0.distance=0.5"``); the value is a TOML
+        literal (``[1, 2]``, ``{type = "direct"}``, ``true``) or else a bare string.
+        Missing tables on the way are created; a key the schema does not know is
+        refused by the validation.
+    resolution : int, optional
+        Render ``N x N`` pixels with the same field of view: the pitch becomes
+        ``dx * max(n_y, n_x) / N``.
+    views : int, optional
+        Sample the same aperture with ``N x N`` views; ``du = D / N`` is re-derived.
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    FocalstackError
+        One line naming the file and the key: unreadable or malformed TOML, a bad
+        override, unknown or missing keys, out-of-range values.
+    """
+    from . import builders
+
+    path = scene_path(name_or_path)
+    where = path.name if path.parent == SCENE_DIR else str(path)
+    try:
+        source = tomllib.loads(path.read_text(encoding="utf-8"))
+    except tomllib.TOMLDecodeError as exc:
+        raise FocalstackError(f"{where}: malformed TOML: {exc}") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise FocalstackError(f"{where}: cannot read the scene file: {exc}") from None
+    plain = copy.deepcopy(source)
+    for text in overrides:
+        _apply_override(source, text, where)
+    try:
+        return _validate(source, path, resolution, views, builders.BUILDERS)
+    except FocalstackError as exc:
+        if overrides:
+            try:  # blame the file itself when it is wrong without the overrides too
+                _validate(copy.deepcopy(plain), path, None, None, builders.BUILDERS)
+            except FocalstackError:
+                raise FocalstackError(f"{where}: {exc}") from None
+            raise FocalstackError(f"{where} with -D {' '.join(overrides)}: {exc}") from None
+        raise FocalstackError(f"{where}: {exc}") from None
+
+
+def mitsuba_scene(scene: Scene, sensor: Mapping[str, Any]) -> dict[str, Any]:
+    """The ``mi.load_dict`` dictionary of the whole scene with ``sensor`` under ``"sensor"``.
+
+    The Mitsuba variant must be set already (``render.set_variant``); the builder
+    turns the scene's objects into shapes, emitters, materials and textures.
+    """
+    from . import builders
+
+    entries = builders.BUILDERS[scene.builder].build(scene)
+    return {"type": "scene", "integrator": copy.deepcopy(scene.render.integrator), **entries,
+            "sensor": dict(sensor)}
+
+
+# ---------------------------------------------------------------------- overrides
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Split ``"a.b.c=value"`` into the key path and the value (a TOML literal, else a string)."""
+    key, sep, value = str(text).partition("=")
+    key, value = key.strip(), value.strip()
+    parts = key.split(".")
+    if not sep or not key or not all(p.strip() for p in parts):
+        raise FocalstackError(f"-D {text}: expected key=value with a dotted key, e.g. render.spp=16")
+    try:
+        parsed = tomllib.loads(f"v = {value}")["v"]
+    except tomllib.TOMLDecodeError:
+        parsed = value
+    return [p.strip() for p in parts], parsed
+
+
+def _apply_override(source: dict[str, Any], text: str, where: str) -> None:
+    try:
+        parts, value = parse_override(text)
+    except FocalstackError as exc:
+        raise FocalstackError(f"{where}: {exc}") from None
+    node: Any = source
+    for depth, part in enumerate(parts):
+        last = depth == len(parts) - 1
+        here = ".".join(parts[:depth]) or "the top level"
+        if isinstance(node, list):
+            if not part.isdigit() or int(part) >= len(node):
+                raise FocalstackError(f"{where}: -D {text}: {here} is an array of {len(node)} entries: "
+                                      f"index it with 0 to {len(node) - 1}, not {part!r}")
+            part = int(part)
+        elif not isinstance(node, dict):
+            raise FocalstackError(f"{where}: -D {text}: {here} is a value, not a table")
+        if last:
+            node[part] = value
+        else:
+            if isinstance(node, dict) and part not in node:
+                node[part] = {}
+            node = node[part]
+
+
+# ---------------------------------------------------------------------- validation
+def _validate(source: dict[str, Any], path: Path, resolution: int | None, views: int | None,
+              kinds: Mapping[str, Any]) -> Scene:
+    for table in ("scene", "camera"):
+        if table not in source:
+            raise FocalstackError(f"missing table [{table}]")
+    meta = source["scene"]
+    check_keys("scene", meta, ("name", "description", "builder"), ("builder",))
+    kind = meta["builder"]
+    if kind not in kinds:
+        raise FocalstackError(f"scene.builder: unknown builder {kind!r} (choose from {', '.join(sorted(kinds))})")
+    builder = kinds[kind]
+    check_keys("top level", source, ("scene", "camera", "render", *builder.tables))
+    for key in ("name", "description"):
+        if key in meta and not isinstance(meta[key], str):
+            raise FocalstackError(f"scene.{key} must be a string, got {meta[key]!r}")
+
+    camera = _camera(source["camera"])
+    if resolution is not None or views is not None:
+        camera = _scaled(camera, resolution, views)
+        grid = source["camera"]
+        grid.update(resolution=list(camera.resolution), pixel_pitch=camera.pixel_pitch)
+        if views is not None:
+            grid.update(views=list(camera.views))
+            grid.pop("du", None)
+    render = _render_settings(source.get("render", {}), camera)
+    objects = builder.validate({t: source[t] for t in builder.tables if t in source}, camera)
+    return Scene(name=meta.get("name", path.stem), path=path, description=meta.get("description", ""),
+                 builder=kind, camera=camera, render=render, objects=objects, source=source)
+
+
+def _camera(table: Any) -> Camera:
+    try:
+        return Camera.from_scene(table)
+    except (TypeError, ValueError) as exc:  # FocalstackError is a ValueError; unpacking a scalar is a TypeError
+        message = str(exc)
+        raise FocalstackError(message if message.startswith("camera") else f"camera: {message}") from None
+
+
+def _scaled(camera: Camera, resolution: int | None, views: int | None) -> Camera:
+    for name, n in (("resolution", resolution), ("views", views)):
+        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
+            raise FocalstackError(f"--{name} must be a positive integer, got {n!r}")
+    pitch = None if resolution is None else camera.pixel_pitch * max(camera.resolution) / resolution
+    return camera.with_grid(resolution=None if resolution is None else (resolution, resolution),
+                            pixel_pitch=pitch, views=None if views is None else (views, views))
+
+
+def _render_settings(table: Any, camera: Camera) -> RenderSettings:
+    check_keys("render", table, tuple(RENDER_DEFAULTS))
+    s = {**RENDER_DEFAULTS, **table}
+    spp, seed = s["spp"], s["seed"]
+    if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
+        raise FocalstackError(f"render.spp must be a positive integer, got {spp!r}")
+    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
+        raise FocalstackError(f"render.seed must be an integer in [0, 2^32), got {seed!r}")
+    if not isinstance(s["variant"], str) or not _VARIANT.fullmatch(s["variant"]):
+        raise FocalstackError(f"render.variant must name a Mitsuba JIT variant such as llvm_ad_mono, "
+                              f"llvm_ad_rgb or cuda_ad_rgb, got {s['variant']!r}")
+    for key, choices in (("grid", GRIDS), ("aperture", APERTURES)):
+        if s[key] not in choices:
+            raise FocalstackError(f"render.{key} must be one of {', '.join(choices)}, got {s[key]!r}")
+    if not isinstance(s["cos4"], bool):
+        raise FocalstackError(f"render.cos4 must be true or false, got {s['cos4']!r}")
+    margin = s["margin"]
+    if margin == "auto":
+        # Largest defocus blur radius |b_i| D/2 of a plane, in reference pixels, plus one.
+        blur = max(abs(b) for b in camera.shears) * camera.aperture_diameter / 2 / camera.pixel_pitch
+        margin = math.ceil(blur) + 1
+    elif isinstance(margin, bool) or not isinstance(margin, int) or margin < 0:
+        raise FocalstackError(f"render.margin must be \"auto\" or a non-negative integer of pixels, got {margin!r}")
+    integrator = s["integrator"]
+    if not isinstance(integrator, dict) or not isinstance(integrator.get("type"), str) or not integrator["type"]:
+        raise FocalstackError(f"render.integrator must be a table with a 'type' (e.g. {{type = \"path\"}}), "
+                              f"got {integrator!r}")
+    depth = integrator.get("max_depth", -1)
+    if isinstance(depth, bool) or not isinstance(depth, int) or depth < -1:
+        raise FocalstackError(f"render.integrator.max_depth must be an integer >= -1 (-1: unlimited), got {depth!r}")
+    return RenderSettings(spp=spp, seed=seed, variant=s["variant"], grid=s["grid"], aperture=s["aperture"],
+                          cos4=s["cos4"], margin=int(margin), integrator=copy.deepcopy(integrator))
