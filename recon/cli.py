@@ -19,6 +19,12 @@ from .errors import FocalstackError
 #: Subcommand name -> "module:attribute" of its click command.
 COMMANDS = {
     "design": "recon.commands.design:design",
+    "refocus": "recon.commands.refocus:refocus",
+    "views": "recon.commands.views:views",
+    "stereo": "recon.commands.stereo:stereo",
+    "depth": "recon.commands.depth:depth",
+    "synth": "recon.commands.synth:synth",
+    "import-hci": "recon.commands.import_hci:import_hci",
 }
 
 

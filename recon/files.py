@@ -345,3 +345,28 @@ def write_png(path: str | os.PathLike, image: np.ndarray, *, white: float | None
     scaled = np.clip(image / (white if white > 0 else 1.0), 0.0, 1.0)
     encoded = np.round(colour.cctf_encoding(scaled, function="sRGB") * 255).astype(np.uint8)
     return write_atomic(path, lambda tmp: Image.fromarray(encoded).save(tmp, format="PNG"))
+
+
+# ---------------------------------------------------------------------- single images
+def write_image_exr(path: str | os.PathLike, image: np.ndarray, meta_attribute: str, meta: Mapping[str, Any], *,
+                    channels: tuple[str, ...] | None = None) -> Path:
+    """Write one image (a product: refocused image, view, depth map ...) as EXR, atomically.
+
+    ``image`` is ``(H, W)`` (channel ``Y``), ``(H, W, 3)`` (``R, G, B``) or
+    ``(H, W, k)`` with ``k`` names in ``channels``; ``meta`` goes as JSON under the
+    header attribute ``meta_attribute`` and should carry :func:`provenance`.
+    """
+    image = np.asarray(image)
+    planes = image[..., None] if image.ndim == 2 else image
+    if planes.ndim != 3:
+        raise FocalstackError(f"an image must be (H, W) or (H, W, channels), got shape {image.shape}")
+    names = channels if channels is not None else _COLOUR.get(planes.shape[-1])
+    if names is None or len(names) != planes.shape[-1]:
+        raise FocalstackError(f"an image of {planes.shape[-1]} channels needs as many channel names, got {names!r}")
+    return _write_exr(Path(path), {n: planes[..., k] for k, n in enumerate(names)}, meta_attribute, meta)
+
+
+def read_image_exr(path: str | os.PathLike, meta_attribute: str) -> tuple[dict[str, np.ndarray], dict[str, Any]]:
+    """Read an image written by :func:`write_image_exr`: ``(channels by name, metadata)``."""
+    meta, channels = _read_exr(path, meta_attribute, "image")
+    return channels, meta

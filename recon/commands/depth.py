@@ -1,0 +1,71 @@
+"""``focalstack depth``: metric depth with a confidence, by a plane sweep over the light field."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import click
+import numpy as np
+
+from .. import products
+from ..files import read_lightfield
+
+
+def plot_depth(result: products.DepthMap, path: str | Path) -> Path:
+    """Depth [m] and confidence side by side, with colour bars."""
+    from ..plotting import new_figure, save_figure
+
+    ny, nx = result.depth.shape
+    fig = new_figure(10.0, 4.0 * ny / nx + 1.0)
+    finite = result.sweep_depths[np.isfinite(result.sweep_depths)]
+    depth = np.where(np.isfinite(result.depth), result.depth, np.nan)
+    for k, (image, title, cmap, limits) in enumerate((
+            (depth, "depth [m] (blank: at infinity)", "viridis_r", (finite.min(), finite.max())),
+            (result.confidence, "confidence", "gray", (0.0, 1.0)))):
+        ax = fig.add_subplot(1, 2, k + 1)
+        shown = ax.imshow(image, cmap=cmap, vmin=limits[0], vmax=limits[1], interpolation="nearest")
+        ax.set_title(title)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        fig.colorbar(shown, ax=ax, shrink=0.85)
+    fig.suptitle(f"plane sweep over {result.sweep_shears.size} depths, {result.window} x {result.window} window")
+    return save_figure(fig, path)
+
+
+@click.command()
+@click.argument("lightfield", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "prefix", required=True, type=click.Path(dir_okay=False),
+              help="Prefix: writes PREFIX_depth.exr (Z [m], confidence), PREFIX_depth.png (figure) "
+                   "and PREFIX_all_in_focus (.png, .exr).")
+@click.option("--depths", type=int, default=32, show_default=True,
+              help="Sweep steps, even in 1/depth across the range.")
+@click.option("--near", type=float, help="Near end of the sweep [m] (default: the camera's working range).")
+@click.option("--far", type=float, help="Far end of the sweep [m] (default: the camera's working range).")
+@click.option("--window", type=int, default=5, show_default=True, help="Odd side of the cost window [pixels].")
+def depth(lightfield: str, prefix: str, depths: int, near: float | None, far: float | None, window: int) -> None:
+    """Estimate the object distance of every pixel of LIGHTFIELD.
+
+    Each view is read at x + b u for a sweep of shears b = F_ref/F - 1; the depth
+    is where the views agree best (least variance across views), refined between
+    sweep steps and converted to metres with the thin lens 1/F = 1/f - 1/z.
+    """
+    from tqdm import tqdm
+
+    lf = read_lightfield(lightfield)
+    bar = lambda steps: tqdm(steps, desc="plane sweep", unit="depth", leave=False)  # noqa: E731
+    result = products.depth_map(lf, depths=depths, near=near, far=far, window=window, progress=bar)
+    settings = {"source": lightfield, "depths": result.sweep_depths.tolist(), "window": window,
+                "method": "plane sweep, variance across views, cubic-spline view interpolation"}
+    written = products.write_product(f"{prefix}_depth", np.stack([result.depth, result.confidence], axis=-1),
+                                     product="depth", lightfield=lf, channels=("Z", "confidence"), png=False,
+                                     **settings)
+    written.append(plot_depth(result, f"{prefix}_depth.png"))
+    fused = products.all_in_focus(lf, method="fusion", depth=result)
+    written += products.write_product(f"{prefix}_all_in_focus", fused, product="all in focus", lightfield=lf,
+                                      **settings)
+    finite = result.depth[np.isfinite(result.depth)]
+    if finite.size:
+        q = np.percentile(finite, [5, 50, 95])
+        click.echo(f"depth 5/50/95 %: {q[0] * 1e3:.1f} / {q[1] * 1e3:.1f} / {q[2] * 1e3:.1f} mm, "
+                   f"mean confidence {result.confidence.mean():.3f}")
+    click.echo("wrote " + ", ".join(map(str, written)))

@@ -1,0 +1,49 @@
+"""``focalstack refocus``: a light field refocused to a depth, or an all-in-focus image."""
+
+from __future__ import annotations
+
+import click
+
+from .. import products
+from ..camera import refocus_distance
+from ..errors import FocalstackError
+from ..files import read_lightfield
+
+
+@click.command()
+@click.argument("lightfield", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+              help="Output PNG; the linear EXR goes beside it with the same name.")
+@click.option("--depth", type=float, help="Object distance to focus on [m].")
+@click.option("--image-distance", type=float, help="Image distance of the virtual plane behind the lens [m].")
+@click.option("--all-in-focus", "fusion", type=click.Choice(products.FUSIONS),
+              help="Instead of one depth: the central view, or every pixel refocused at its own depth.")
+@click.option("--depths", type=int, default=32, show_default=True,
+              help="Plane-sweep steps of the depth estimate behind --all-in-focus fusion.")
+def refocus(lightfield: str, output: str, depth: float | None, image_distance: float | None,
+            fusion: str | None, depths: int) -> None:
+    """Refocus LIGHTFIELD (an EXR light field) to an object or image distance.
+
+    Exactly one of --depth, --image-distance and --all-in-focus is needed.
+    """
+    if sum(x is not None for x in (depth, image_distance, fusion)) != 1:
+        raise FocalstackError("give exactly one of --depth, --image-distance or --all-in-focus")
+    lf = read_lightfield(lightfield)
+    stem = products.output_stem(output)
+    if fusion is None:
+        distance = refocus_distance(lf.camera, object_distance_m=depth, image_distance_m=image_distance)
+        image = products.refocus(lf, image_distance=distance)
+        z = float(products.depth_of_shear(lf.camera, lf.camera.reference_distance / distance - 1))
+        settings = {"image_distance": distance, "object_distance": z}
+        click.echo(f"refocused to F = {distance * 1e3:.4f} mm (objects at {z * 1e3:.1f} mm)")
+    else:
+        if fusion == "fusion":
+            from tqdm import tqdm
+
+            bar = lambda steps: tqdm(steps, desc="plane sweep", unit="depth", leave=False)  # noqa: E731
+            image = products.all_in_focus(lf, method="fusion", depths=depths, progress=bar)
+        else:
+            image = products.all_in_focus(lf, method="central")
+        settings = {"all_in_focus": fusion, "depths": depths if fusion == "fusion" else None}
+    written = products.write_product(stem, image, product="refocus", lightfield=lf, source=lightfield, **settings)
+    click.echo("wrote " + ", ".join(map(str, written)))

@@ -1,0 +1,34 @@
+"""``focalstack stereo``: a stereo pair for a baseline in metres, side by side and as an anaglyph."""
+
+from __future__ import annotations
+
+import click
+import numpy as np
+
+from .. import products
+from ..files import read_lightfield, write_png
+
+
+@click.command()
+@click.argument("lightfield", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", "prefix", required=True, type=click.Path(dir_okay=False),
+              help="Prefix: writes PREFIX_left/right (.png, .exr), PREFIX_sbs.png, PREFIX_anaglyph.png.")
+@click.option("--baseline", type=float, required=True, help="Distance between the two viewpoints [m].")
+def stereo(lightfield: str, prefix: str, baseline: float) -> None:
+    """Views at U = -B/2 and U = +B/2 of LIGHTFIELD, for parallel (side by side) or red-cyan viewing."""
+    lf = read_lightfield(lightfield)
+    left, right = products.stereo_pair(lf, baseline)
+    white = float(np.percentile(np.concatenate([left.ravel(), right.ravel()]), 99.5)) or None
+    written = []
+    for name, image, u in (("left", left, -baseline / 2), ("right", right, baseline / 2)):
+        written += products.write_product(f"{prefix}_{name}", image, product=f"stereo {name}", lightfield=lf,
+                                          white=white, source=lightfield, baseline=baseline, u=u, v=0.0)
+    written.append(write_png(f"{prefix}_sbs.png", products.side_by_side(left, right), white=white))
+    written.append(write_png(f"{prefix}_anaglyph.png", products.anaglyph(left, right), white=white))
+    cam = lf.camera
+    click.echo(f"baseline {baseline * 1e3:.4f} mm (largest possible {products.max_stereo_baseline(cam) * 1e3:.4f} mm)")
+    if cam.working_range is not None:
+        near, far = (float(products.shear_of_depth(cam, z)) * baseline / cam.pixel_pitch for z in cam.working_range)
+        click.echo(f"disparity x_right - x_left: {near:+.2f} px at the near end to {far:+.2f} px at the far end "
+                   "of the working range")
+    click.echo("wrote " + ", ".join(map(str, written)))

@@ -1,0 +1,65 @@
+"""``focalstack synth``: a focal stack from any light field, through the analytic model, with detector noise."""
+
+from __future__ import annotations
+
+import click
+
+from .. import products
+from ..errors import FocalstackError
+from ..files import read_lightfield, write_stack
+from ..placement import RULES
+
+
+def _plane_spec(text: str):
+    if text == "auto":
+        return text
+    try:
+        return int(text)
+    except ValueError:
+        pass
+    try:
+        return [float(s) for s in text.split(",")]
+    except ValueError:
+        raise FocalstackError(f"--planes wants auto, a count or image distances F1,F2,... in metres, got {text!r}") from None
+
+
+@click.command()
+@click.argument("lightfield", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Focal-stack EXR to write.")
+@click.option("--planes", default="auto", show_default=True,
+              help="auto (the light field's planes), a count N (placed by --rule over the working range, "
+                   "scaled so the last is the light field's reference plane) or image distances F1,F2,... [m].")
+@click.option("--rule", type=click.Choice(RULES), default="fourier", show_default=True, help="Placement rule for a count.")
+@click.option("--layers", type=int, help="Graphene layers per transparent plane (default 1).")
+@click.option("--photons", type=float,
+              help="Photon budget: expected electrons per pixel for radiance 1 at weight 1 (enables noise).")
+@click.option("--read-noise", type=float, default=0.0, show_default=True, help="Read noise [electrons rms].")
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the noise generator.")
+def synth(lightfield: str, output: str, planes: str, rule: str, layers: int | None, photons: float | None,
+          read_noise: float, seed: int) -> None:
+    """Simulate the stack the camera would record of LIGHTFIELD (S = W A L, DESIGN.md section 3).
+
+    Without --photons the stack is noise-free; with it each pixel gets Poisson shot
+    noise and Gaussian read noise (DESIGN.md section 1), recorded in the header.
+    """
+    from ..noise import NoiseModel
+
+    if photons is None and read_noise:
+        raise FocalstackError("--read-noise needs --photons (read noise is in electrons)")
+    noise = None if photons is None else NoiseModel(photons, read_noise, seed)
+    lf = read_lightfield(lightfield)
+    stack = products.synthesize_stack(lf, planes=_plane_spec(planes), rule=rule, layers=layers, noise=noise,
+                                      source=lightfield)
+    write_stack(output, stack)
+    record = stack.extra["synth"]
+    click.echo(stack.camera.describe())
+    if record.get("scale", 1.0) != 1.0:
+        click.echo(f"note: the {rule} rule's planes were scaled by {record['scale']:.6f} onto the light field's "
+                   "reference plane (slice angles kept, focus distances moved)")
+    border = record["boundary"]["unexplained_border_px"]
+    if border:
+        click.echo(f"note: the light field's margin is {record['boundary']['margin']} px, the planes need "
+                   f"{record['boundary']['required_margin']}: the outer {border} px see zeros beyond the grid")
+    if noise is not None:
+        click.echo(f"noise: {photons:g} photons at weight 1, read noise {read_noise:g} e-, seed {seed}")
+    click.echo(f"wrote {output}")

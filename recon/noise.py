@@ -1,0 +1,142 @@
+r"""Detector noise: photon shot noise and read noise as a separate, seeded step.
+
+``DESIGN.md`` section 1 keeps noise out of the optics: a stack is rendered or
+synthesised noise-free and noise is applied afterwards, so a noise study never
+needs a re-render. The model is defined by a photon budget.
+
+Photon budget ``P``
+    The expected number of photo-electrons a pixel collects for a scene of
+    radiance 1 seen with detection weight 1. A pixel with noise-free signal
+    ``s`` (signal units: a uniform scene of radiance 1 gives ``s = w_i``)
+    therefore expects ``P s`` electrons; the weights ``w_i`` already contain
+    the absorption, the transmission of the planes in front and the irradiance
+    factor, so the transparent planes collect far fewer electrons than the
+    opaque sensor.
+
+Per pixel, independently,
+
+.. math::
+
+    n \sim \operatorname{Poisson}(P s), \qquad r \sim \mathcal N(0, R^2), \qquad
+    \tilde s = (n + r) / P,
+
+with ``R`` the read noise in electrons (rms). The noisy signal ``\tilde s`` is
+in signal units again, unbiased, with variance
+
+.. math:: \operatorname{Var}\tilde s = s / P + (R / P)^2 .
+
+The random numbers come from ``numpy.random.Generator(PCG64(seed))``, so a
+seed reproduces a noisy stack bit for bit.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, replace
+from typing import Any, Mapping
+
+import numpy as np
+
+from .camera import check_keys
+from .errors import FocalstackError
+from .files import FocalStack
+
+#: Key of the noise record in a focal stack's metadata ``extra``.
+NOISE_KEY = "noise"
+
+
+@dataclass(frozen=True)
+class NoiseModel:
+    """Poisson shot noise for a photon budget plus Gaussian read noise.
+
+    Parameters
+    ----------
+    photons : float
+        Photon budget ``P``: expected photo-electrons per pixel for radiance 1 at
+        detection weight 1 (dimensionless, > 0).
+    read_noise : float, default 0.0
+        Read noise ``R`` in electrons rms (>= 0).
+    seed : int, default 0
+        Seed of the ``PCG64`` generator (non-negative integer).
+    """
+
+    photons: float
+    read_noise: float = 0.0
+    seed: int = 0
+
+    def __post_init__(self) -> None:
+        try:
+            photons, read_noise = float(self.photons), float(self.read_noise)
+        except (TypeError, ValueError):
+            raise FocalstackError(
+                f"noise: photons and read noise must be numbers, got {self.photons!r} and {self.read_noise!r}") from None
+        if not (math.isfinite(photons) and photons > 0):
+            raise FocalstackError(f"noise: the photon budget must be positive and finite, got {self.photons!r}")
+        if not (math.isfinite(read_noise) and read_noise >= 0):
+            raise FocalstackError(f"noise: the read noise must be a non-negative number of electrons, got {self.read_noise!r}")
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise FocalstackError(f"noise: the seed must be a non-negative integer, got {self.seed!r}")
+        object.__setattr__(self, "photons", photons)
+        object.__setattr__(self, "read_noise", read_noise)
+        object.__setattr__(self, "seed", int(self.seed))
+
+    def variance(self, signal: np.ndarray) -> np.ndarray:
+        r"""Expected variance :math:`s/P + (R/P)^2` of the noisy signal, in signal units squared."""
+        return np.asarray(signal, dtype=np.float64) / self.photons + (self.read_noise / self.photons) ** 2
+
+    def apply(self, signal: np.ndarray) -> np.ndarray:
+        """Draw one noisy realisation of ``signal`` (any shape, signal units) as float64.
+
+        Raises
+        ------
+        FocalstackError
+            When the signal holds NaN, infinite or negative values (a Poisson mean
+            must be a finite, non-negative number of electrons).
+        """
+        signal = np.asarray(signal, dtype=np.float64)
+        if not np.isfinite(signal).all():
+            raise FocalstackError("noise: the signal contains NaN or infinite values")
+        if signal.size and signal.min() < 0:
+            count = int((signal < 0).sum())
+            raise FocalstackError(
+                f"noise: the signal has {count} negative value{'s' if count > 1 else ''} (minimum {signal.min():.3g}); "
+                "shot noise needs a non-negative signal, so clip the input at 0 first")
+        rng = np.random.Generator(np.random.PCG64(self.seed))
+        electrons = rng.poisson(self.photons * signal).astype(np.float64)
+        if self.read_noise > 0:
+            electrons += rng.normal(0.0, self.read_noise, size=signal.shape)
+        return electrons / self.photons
+
+    def to_metadata(self) -> dict[str, Any]:
+        """The ``noise`` record of a stack header (says what the numbers mean)."""
+        return {
+            "model": "poisson+gaussian",
+            "photons": self.photons,
+            "read_noise": self.read_noise,
+            "seed": self.seed,
+            "generator": "numpy PCG64",
+            "definition": "photons: expected electrons per pixel for radiance 1 at weight 1; "
+                          "read_noise: electrons rms; stored signal = (Poisson(photons*s) + N(0, read_noise^2)) / photons",
+        }
+
+    @classmethod
+    def from_metadata(cls, record: Mapping[str, Any]) -> "NoiseModel":
+        """Rebuild the model from the record written by :meth:`to_metadata`."""
+        check_keys("metadata noise", record, ("model", "photons", "read_noise", "seed", "generator", "definition"),
+                   ("photons", "read_noise", "seed"))
+        return cls(record["photons"], record["read_noise"], record["seed"])
+
+
+def add_noise(stack: FocalStack, model: NoiseModel) -> FocalStack:
+    """A copy of ``stack`` with detector noise, recorded under ``extra["noise"]``.
+
+    Raises
+    ------
+    FocalstackError
+        When the stack already carries noise (noise on noise would be recorded wrongly).
+    """
+    if NOISE_KEY in stack.extra:
+        raise FocalstackError("noise: this focal stack already carries detector noise; start from a noise-free stack")
+    # Keep the stack's float precision, so the noisy stack in memory is the one its file holds.
+    noisy = model.apply(stack.data).astype(np.result_type(stack.data.dtype, np.float32))
+    return replace(stack, data=noisy, extra={**stack.extra, NOISE_KEY: model.to_metadata()})

@@ -1,0 +1,343 @@
+r"""The focal-stack forward model ``S = W A L`` and refocusing (``DESIGN.md`` section 3).
+
+Synthetic-focal-length form
+---------------------------
+With every plane resampled to the reference field of view
+(:func:`recon.resample.to_reference_grid`), plane ``i`` at image distance ``F_i``
+is a pure shear of the reference-plane light field with
+:math:`b_i = F_{ref}/F_i - 1` (``Camera.shears``):
+
+.. math:: J_i(x) = \frac{1}{|\Omega|}\int_\Omega l_{ref}(x + b_i u, u)\,du .
+
+A light-field sample ``L[q, p, k, j]`` is the mean radiance over pixel ``(k, j)``
+and aperture cell ``(q, p)`` (rect basis), so pixel ``m`` of plane ``i`` is
+
+.. math:: J_i[m] = \frac{1}{n_{open}} \sum_{(q,p)\ open} (L[q,p] * g^y_{i,q} \otimes g^x_{i,p})[m],
+
+where, in pixel units with :math:`c = b_i u_p / dx` and :math:`h = |b_i|\,du / (2\,dx)`,
+
+.. math:: g^x_{i,p}[n] = \frac{1}{2h}\int_{-h}^{h} \Lambda(n + c + s)\,ds, \qquad
+          \Lambda(t) = \max(0, 1 - |t|).
+
+:math:`\Lambda` is the overlap of the pixel box with a basis box shifted by ``t``
+pixels; averaging it over the cell (a shift range of width ``2h``) gives the
+trapezoid-against-box integral of the exact model. The kernel sums to 1, so a
+uniform radiance 1 gives ``J_i = 1`` and ``S_i = w_i`` away from the edges. Its
+centre sits at ``n = -c``: ``J_i[m]`` reads view ``p`` at ``m + b_i u_p / dx``. An
+object at image distance ``F_obj`` sits at ``x_0 + (F_ref/F_obj - 1) u`` in view
+``u`` (``DESIGN.md`` section 2: a nearer object moves left as ``u`` grows), so it is
+sharp exactly on the plane with ``b_i = F_ref/F_obj - 1``. The ``y`` kernel is the
+same with ``v_q``.
+
+Boundary
+--------
+The light field is zero outside its grid of ``n + 2 margin`` pixels per axis and
+the stack is the interior ``n`` pixels. The convolutions run as batched real 2D
+FFTs zero-padded to ``P >= n + margin + R`` (``R`` the kernel reach), which makes
+the circular convolution equal the linear one on the interior: the operator is
+exact, and its adjoint (correlation, then zero outside the light-field grid) is
+exact too. ``boundary="periodic"`` instead makes the light-field grid itself
+periodic and returns the whole grid; that circulant operator is exactly diagonal
+in the 2D Fourier domain (one ``N x n_open`` matrix per frequency), which is what
+the ``direct`` solver inverts.
+
+All operators act on single-channel float64 arrays; map colour data with
+:func:`recon.linop.apply_per_channel`.
+"""
+
+from __future__ import annotations
+
+import math
+from functools import cached_property
+from typing import Sequence
+
+import numpy as np
+import scipy.fft as sfft
+
+from .camera import Camera
+from .errors import FocalstackError
+from .linop import LinearOperator
+
+BOUNDARIES = ("zero", "periodic")
+
+
+# ---------------------------------------------------------------------- exact box kernels
+def _triangle(t: np.ndarray) -> np.ndarray:
+    return np.maximum(0.0, 1.0 - np.abs(t))
+
+
+def _triangle_mean(lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """Mean of the triangle ``max(0, 1 - |t|)`` over ``[lo, hi]``, exactly.
+
+    The triangle is linear between its kinks -1, 0, 1, so the trapezoid rule on
+    the interval split at the kinks is exact; dividing the weighted sum by the
+    interval length keeps it a convex combination, stable for tiny intervals.
+    """
+    points = [lo] + [np.clip(k, lo, hi) for k in (-1.0, 0.0, 1.0)] + [hi]
+    width = hi - lo
+    area = sum((b - a) * (_triangle(a) + _triangle(b)) / 2 for a, b in zip(points[:-1], points[1:]))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        mean = area / width
+    return np.where(width > 0, mean, _triangle(lo))
+
+
+def box_kernel(shear: float | np.ndarray, cell_centre: float | np.ndarray, *, cell_pitch: float,
+               pixel_pitch: float, reach: int) -> np.ndarray:
+    r"""1D kernel ``g[n]``, ``n = -reach .. reach``, of one aperture cell on a sheared plane.
+
+    .. math:: g[n] = \frac{1}{du}\int_{u_p - du/2}^{u_p + du/2} \Lambda\!\left(n + \frac{b u}{dx}\right) du
+
+    is the mean over pixel ``m`` and aperture cell ``p`` of the rect basis function
+    of light-field pixel ``m - n`` sheared by ``b u`` (``Lambda`` is the pixel box
+    correlated with the basis box).
+
+    Parameters
+    ----------
+    shear : float or ndarray
+        ``b = F_ref/F - 1`` (dimensionless); broadcast against ``cell_centre``.
+    cell_centre : float or ndarray
+        Aperture-cell centre ``u_p`` [m].
+    cell_pitch : float
+        Aperture-cell pitch ``du`` [m].
+    pixel_pitch : float
+        Pixel pitch ``dx`` [m].
+    reach : int
+        Largest offset kept; entries beyond it are dropped (choose it with
+        :func:`kernel_reach`).
+
+    Returns
+    -------
+    ndarray
+        Shape ``broadcast(shear, cell_centre).shape + (2 reach + 1,)``, each kernel
+        summing to 1 when ``reach`` covers its support.
+    """
+    b = np.asarray(shear, dtype=float)[..., None]
+    centre = b * np.asarray(cell_centre, dtype=float)[..., None] / pixel_pitch
+    half = np.abs(b) * cell_pitch / (2 * pixel_pitch)
+    n = np.arange(-reach, reach + 1, dtype=float)
+    return _triangle_mean(n + centre - half, n + centre + half)
+
+
+def kernel_reach(shears: np.ndarray, aperture_reach: float, pixel_pitch: float) -> int:
+    """Largest pixel offset with a non-zero kernel entry: ``ceil(max|b| u_max / dx) + 1``.
+
+    ``aperture_reach`` is ``u_max``, the largest ``|u|`` inside the open cells
+    (outer cell edge) [m]; the ``+ 1`` covers the pixel footprint of the triangle
+    (conservatively: the last non-zero offset is ``ceil(max|b| u_max / dx)``).
+    """
+    return int(math.ceil(float(np.max(np.abs(shears))) * aperture_reach / pixel_pitch - 1e-9)) + 1
+
+
+def _aperture_reach(camera: Camera) -> float:
+    """Largest ``|u|`` or ``|v|`` over the open cells, cell edges included [m]."""
+    q, p = np.nonzero(camera.open_cells)
+    return float(max(np.abs(camera.v_coords[q]).max(), np.abs(camera.u_coords[p]).max()) + camera.du / 2)
+
+
+def _shears(camera: Camera, plane_distances: np.ndarray) -> np.ndarray:
+    return camera.reference_distance / plane_distances - 1.0
+
+
+def _distances(camera: Camera, plane_distances: Sequence[float] | np.ndarray | None) -> np.ndarray:
+    if plane_distances is None:
+        return camera.plane_distances
+    d = np.atleast_1d(np.asarray(plane_distances, dtype=float))
+    if d.ndim != 1 or d.size == 0:
+        raise FocalstackError("plane_distances must be a non-empty list of image distances [m]")
+    if not (np.isfinite(d).all() and (d > camera.focal_length).all()):
+        raise FocalstackError(f"plane_distances must be finite and beyond the focal length "
+                              f"{camera.focal_length} m, got {d.tolist()}")
+    return d
+
+
+def required_margin(camera: Camera, plane_distances: Sequence[float] | np.ndarray | None = None) -> int:
+    """Margin [pixels] that lets the light field explain every pixel of every plane.
+
+    ``ceil(max_i |b_i| u_max / dx) + 1`` with ``u_max`` the outer edge of the open
+    aperture; ``plane_distances`` defaults to the camera's planes.
+    """
+    shears = _shears(camera, _distances(camera, plane_distances))
+    return kernel_reach(shears, _aperture_reach(camera), camera.pixel_pitch)
+
+
+# ---------------------------------------------------------------------- the operator
+class FocalStackOperator(LinearOperator):
+    r"""``S = W A L``: light field on the reference grid to focal stack (synthetic form).
+
+    Parameters
+    ----------
+    camera : Camera
+        Optics and light-field grid (``views``, ``du``, ``resolution``, ``pixel_pitch``).
+    margin : int or None
+        Extra light-field pixels on every side; ``None`` is :func:`required_margin`.
+    plane_distances : sequence of float or None
+        Image distances ``F_i`` of the planes [m], any order; default the camera's.
+    weights : sequence of float or None
+        Detection weights ``w_i``; default ``camera.weights`` (which needs the
+        default planes).
+    boundary : {"zero", "periodic"}
+        ``"zero"``: light field zero outside its grid, output the ``n_y x n_x``
+        interior (the physical model). ``"periodic"``: the light-field grid wraps
+        around and the output is the whole ``(n_y + 2m) x (n_x + 2m)`` grid.
+
+    Attributes
+    ----------
+    shape_in : (n_v, n_u, n_y + 2m, n_x + 2m)
+        Light field ``L[v, u, y, x]``; closed cells are ignored on forward and zero
+        on the adjoint.
+    shape_out : (N, n_y, n_x)
+        Stack ``S[i, y, x]`` (``boundary="zero"``).
+    shears, weights, plane_distances : ndarray
+        Per plane.
+    """
+
+    def __init__(self, camera: Camera, *, margin: int | None = None,
+                 plane_distances: Sequence[float] | np.ndarray | None = None,
+                 weights: Sequence[float] | np.ndarray | None = None, boundary: str = "zero") -> None:
+        if boundary not in BOUNDARIES:
+            raise FocalstackError(f"boundary must be one of {', '.join(BOUNDARIES)}, got {boundary!r}")
+        self.camera = camera
+        self.boundary = boundary
+        self.plane_distances = _distances(camera, plane_distances)
+        n_planes = self.plane_distances.size
+        if weights is None:
+            if plane_distances is not None:
+                raise FocalstackError("weights are needed when plane_distances are given")
+            weights = camera.weights
+        self.weights = np.atleast_1d(np.asarray(weights, dtype=float))
+        if self.weights.shape != (n_planes,) or not np.isfinite(self.weights).all():
+            raise FocalstackError(f"weights must be {n_planes} finite numbers, got {np.asarray(weights).tolist()}")
+        if margin is None:
+            margin = required_margin(camera, self.plane_distances)
+        if isinstance(margin, bool) or not isinstance(margin, (int, np.integer)) or margin < 0:
+            raise FocalstackError(f"margin must be a non-negative integer of pixels, got {margin!r}")
+        self.margin = m = int(margin)
+        self.shears = _shears(camera, self.plane_distances)
+        ny, nx = camera.resolution
+        nv, nu = camera.views
+        self.grid = (ny + 2 * m, nx + 2 * m)
+        self.shape_in = (nv, nu, *self.grid)
+        self.shape_out = (n_planes, ny, nx) if boundary == "zero" else (n_planes, *self.grid)
+        self.reach = kernel_reach(self.shears, _aperture_reach(camera), camera.pixel_pitch)
+        if boundary == "zero":
+            # No wrap-around reaches the interior once P >= n + m + R; the kernel's 2R + 1 taps must fit.
+            self.fft_shape = tuple(sfft.next_fast_len(max(g, n + m + self.reach, 2 * self.reach + 1), real=True)
+                                   for g, n in zip(self.grid, (ny, nx)))
+        else:
+            if 2 * self.reach + 1 > min(self.grid):
+                raise FocalstackError(f"the periodic grid {self.grid} is smaller than the kernel width "
+                                      f"{2 * self.reach + 1}: use a larger margin")
+            self.fft_shape = self.grid
+        self.cells = np.argwhere(camera.open_cells)
+        # Cells of one view row are contiguous in self.cells: (row, first cell, p-slice) for the contraction.
+        self._rows = []
+        for q in np.unique(self.cells[:, 0]):
+            idx = np.flatnonzero(self.cells[:, 0] == q)
+            ps = self.cells[idx, 1]
+            self._rows.append((int(q), slice(idx[0], idx[-1] + 1), ps))
+        self._build_kernels()
+
+    def _build_kernels(self) -> None:
+        cam, r = self.camera, self.reach
+        py, px = self.fft_shape
+        b = self.shears[:, None]
+        common = dict(cell_pitch=cam.du, pixel_pitch=cam.pixel_pitch, reach=r)
+        gy = box_kernel(b, cam.v_coords[None, :], **common)       # (N, n_v, 2r+1)
+        gx = box_kernel(b, cam.u_coords[None, :], **common)       # (N, n_u, 2r+1)
+        offsets = np.arange(-r, r + 1)
+        placed_y = np.zeros((*gy.shape[:2], py))
+        placed_y[..., offsets % py] = gy
+        placed_x = np.zeros((*gx.shape[:2], px))
+        placed_x[..., offsets % px] = gx
+        scale = self.weights / self.camera.n_open
+        self._ky = sfft.fft(placed_y, axis=-1) * scale[:, None, None]     # (N, n_v, P_y), W and 1/n_open folded in
+        self._kx = sfft.rfft(placed_x, axis=-1)                           # (N, n_u, P_x//2 + 1)
+        self.kernels_y, self.kernels_x = gy, gx
+
+    # ------------------------------------------------------------------ spectral pieces
+    def to_spectrum(self, light_field: np.ndarray) -> np.ndarray:
+        """``rfft2`` of the open views on the FFT grid: ``(n_open, P_y, P_x//2 + 1)``."""
+        views = light_field[self.cells[:, 0], self.cells[:, 1]]
+        return sfft.rfft2(views, s=self.fft_shape, workers=-1)
+
+    def from_spectrum(self, spectrum: np.ndarray) -> np.ndarray:
+        """Inverse of :meth:`to_spectrum` onto the light-field grid (closed cells zero)."""
+        views = sfft.irfft2(spectrum, s=self.fft_shape, workers=-1)
+        out = np.zeros(self.shape_in)
+        out[self.cells[:, 0], self.cells[:, 1]] = views[:, :self.grid[0], :self.grid[1]]
+        return out
+
+    def spectral_forward(self, spectrum: np.ndarray) -> np.ndarray:
+        r"""Per frequency ``S(f) = A(f) L(f)``: ``(n_open, P_y, P_xr) -> (N, P_y, P_xr)``.
+
+        ``A(f)[i, (q,p)] = w_i / n_open * Ky[i,q](f_y) * Kx[i,p](f_x)``; contracted one
+        view row at a time (the x kernels first, then the row's y kernel).
+        """
+        out = np.zeros((self.plane_distances.size, *spectrum.shape[1:]), dtype=complex)
+        for q, rows, ps in self._rows:
+            partial = np.einsum("ipx,pyx->iyx", self._kx[:, ps], spectrum[rows], optimize=True)
+            out += self._ky[:, q, :, None] * partial
+        return out
+
+    def spectral_adjoint(self, spectrum: np.ndarray) -> np.ndarray:
+        """Per frequency ``A(f)^H S(f)``: ``(N, P_y, P_xr) -> (n_open, P_y, P_xr)``."""
+        out = np.empty((len(self.cells), *spectrum.shape[1:]), dtype=complex)
+        kx = self._kx.conj()
+        for q, rows, ps in self._rows:
+            along_y = self._ky[:, q, :, None].conj() * spectrum
+            out[rows] = np.einsum("ipx,iyx->pyx", kx[:, ps], along_y, optimize=True)
+        return out
+
+    @cached_property
+    def gram(self) -> np.ndarray:
+        r"""``G(f) = A(f) A(f)^H`` for every frequency: ``(P_y, P_xr, N, N)``, Hermitian.
+
+        Separable sums: ``G_ij = sum_q Ky_iq conj(Ky_jq) sum_{p open in row q} Kx_ip conj(Kx_jp)``.
+        Computed once per operator and cached.
+        """
+        n = self.plane_distances.size
+        g = np.zeros((self.fft_shape[0], self._kx.shape[-1], n, n), dtype=complex)
+        for q, _, ps in self._rows:
+            kx = self._kx[:, ps]
+            gx = np.einsum("ipx,jpx->xij", kx, kx.conj())
+            gy = self._ky[:, q, None, :] * self._ky[None, :, q, :].conj()    # (i, j, y)
+            g += gy.transpose(2, 0, 1)[:, None] * gx[None]
+        return g
+
+    def embed(self, stack: np.ndarray) -> np.ndarray:
+        """Place a stack on the FFT grid: the interior at offset ``margin``, the rest zero."""
+        if self.boundary == "periodic":
+            return stack
+        m = self.margin
+        out = np.zeros((stack.shape[0], *self.fft_shape))
+        out[:, m:m + stack.shape[1], m:m + stack.shape[2]] = stack
+        return out
+
+    # ------------------------------------------------------------------ LinearOperator
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        stack = sfft.irfft2(self.spectral_forward(self.to_spectrum(x)), s=self.fft_shape, workers=-1)
+        if self.boundary == "periodic":
+            return stack
+        m = self.margin
+        ny, nx = self.camera.resolution
+        return stack[:, m:m + ny, m:m + nx]
+
+    def _adjoint(self, y: np.ndarray) -> np.ndarray:
+        spectrum = sfft.rfft2(self.embed(y), s=self.fft_shape, workers=-1)
+        return self.from_spectrum(self.spectral_adjoint(spectrum))
+
+    def __repr__(self) -> str:
+        return (f"FocalStackOperator({self.plane_distances.size} planes, views {self.camera.views}, "
+                f"margin {self.margin}, boundary {self.boundary!r}, shape_in={self.shape_in}, "
+                f"shape_out={self.shape_out})")
+
+
+def refocus_operator(camera: Camera, image_distance: float, *, margin: int | None = None,
+                     boundary: str = "zero") -> FocalStackOperator:
+    """The image a single virtual plane at ``image_distance`` [m] would record, weight 1.
+
+    Output shape ``(1, n_y, n_x)``; ``margin`` must match the light field's margin
+    (``None``: the margin this plane's shear needs).
+    """
+    return FocalStackOperator(camera, margin=margin, plane_distances=[image_distance], weights=[1.0],
+                              boundary=boundary)

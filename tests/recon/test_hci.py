@@ -1,0 +1,174 @@
+"""HCI 4D light-field benchmark import, on small benchmark-layout folders written here.
+
+The synthetic folder renders a textured plane with a disparity ``d`` pixels per
+camera step the way the benchmark does: camera ``k`` in row ``k // n_x`` (top
+first) and column ``k % n_x`` (left first), a near object (``d > 0``) moving left
+as the column grows and up as the row grows.
+"""
+
+import numpy as np
+import pytest
+from PIL import Image
+
+from recon import products
+from recon.cli import main
+from recon.errors import FocalstackError
+from recon.files import read_lightfield
+from recon.hci import read_hci, read_parameters
+
+PARAMETERS = """\
+[intrinsics]
+focal_length_mm = 100
+image_resolution_x_px = {width}
+image_resolution_y_px = {height}
+sensor_size_mm = 35
+fstop = 100
+
+[extrinsics]
+focus_distance_m = 2
+center_cam_x_m = 0.0
+center_cam_y_m = -2.0
+center_cam_z_m = 0.5
+center_cam_rx_rad = 1.5
+center_cam_ry_rad = 0.0
+center_cam_rz_rad = 0.0
+baseline_mm = 50.0
+num_cams_x = {nx}
+num_cams_y = {ny}
+
+[meta]
+disp_min = -2.0
+disp_max = 2.0
+frustum_disp_min = -2.5
+frustum_disp_max = 2.5
+depth_map_scale = 10.0
+scene = plane
+category = test
+authors = focalstack tests
+"""
+
+
+def texture(x, y, seed):
+    rng = np.random.default_rng(seed)
+    kx, ky = rng.uniform(-0.1, 0.1, (2, 8))
+    phase = rng.uniform(0, 2 * np.pi, 8)
+    return 0.45 + 0.3 * np.mean([np.cos(2 * np.pi * (a * x + b * y) + p) for a, b, p in zip(kx, ky, phase)], axis=0)
+
+
+def write_benchmark(folder, *, disparity=1.0, cams=(3, 4), size=(28, 36), parameters=None):
+    """A benchmark-layout folder; returns the linear RGB views ``[row, column, y, x, c]``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    ny, nx = cams
+    height, width = size
+    (folder / "parameters.cfg").write_text(parameters if parameters is not None else
+                                           PARAMETERS.format(width=width, height=height, nx=nx, ny=ny))
+    y, x = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
+    views = np.empty((ny, nx, height, width, 3))
+    for k in range(ny * nx):
+        row, col = divmod(k, nx)
+        # Content at x0 appears at x0 - d (col - centre): sample the texture at x + d (col - centre).
+        xs, ys = x + disparity * (col - (nx - 1) / 2), y + disparity * (row - (ny - 1) / 2)
+        linear = np.stack([texture(xs, ys, 1), texture(xs, ys, 2), np.full_like(xs, 0.2, dtype=float)], axis=-1)
+        encoded = np.round(np.where(linear <= 0.0031308, 12.92 * linear,
+                                    1.055 * linear ** (1 / 2.4) - 0.055) * 255).astype(np.uint8)
+        Image.fromarray(encoded).save(folder / f"input_Cam{k:03d}.png")
+        decoded = encoded / 255.0
+        views[row, col] = np.where(decoded <= 0.04045, decoded / 12.92, ((decoded + 0.055) / 1.055) ** 2.4)
+    return views
+
+
+def test_camera_mapping(tmp_path):
+    write_benchmark(tmp_path)
+    params = read_parameters(tmp_path)
+    cam = params.camera()
+    assert cam.views == (3, 4) and cam.resolution == (28, 36) and cam.n_open == 12
+    assert cam.du == pytest.approx(0.05) and cam.reference_distance == pytest.approx(0.1)
+    assert cam.pixel_pitch == pytest.approx(0.035 / 36)
+    assert cam.focus_distances[-1] == pytest.approx(2.0)
+    # The benchmark's disparity and our shear agree: d px per camera step is -d px per view step here.
+    for d in (-1.7, 0.0, 0.6, 2.0):
+        shear = products.shear_of_depth(cam, params.depth(d))
+        assert float(shear) * cam.du / cam.pixel_pitch == pytest.approx(-d, rel=1e-9, abs=1e-12)
+    near, far = cam.working_range
+    assert near == pytest.approx(float(params.depth(2.0))) and far == pytest.approx(float(params.depth(-2.0)))
+
+
+def test_views_orientation_colour_and_provenance(tmp_path):
+    views = write_benchmark(tmp_path)
+    lf = read_hci(tmp_path)
+    assert lf.data.shape == (3, 4, 28, 36, 3) and lf.margin == 0
+    np.testing.assert_allclose(lf.data, views, atol=1e-6)
+    assert lf.provenance["hci_parameters"]["extrinsics"]["baseline_mm"] == "50.0"
+    assert "baseline_mm" in lf.provenance["hci_mapping"]["du"]
+
+
+@pytest.mark.parametrize("disparity", [1.2, -0.8])
+def test_depth_of_an_imported_plane(tmp_path, disparity):
+    """End to end: the depth map of the imported views is the benchmark's depth of that disparity."""
+    write_benchmark(tmp_path, disparity=disparity)
+    lf = read_hci(tmp_path)
+    params = read_parameters(tmp_path)
+    result = products.depth_map(lf, depths=17)
+    inner = result.depth[5:-5, 5:-5]
+    truth = float(params.depth(disparity))
+    assert np.median(np.abs(1 / inner - 1 / truth)) < 0.02 * abs(1 / float(params.depth(1)) - 1 / 2)
+
+
+def test_cli_import_and_refusals(tmp_path, capsys):
+    write_benchmark(tmp_path / "scene")
+    out = tmp_path / "lf.exr"
+    assert main(["import-hci", str(tmp_path / "scene"), "-o", str(out)]) == 0
+    assert "du = 50.000 mm" in capsys.readouterr().out
+    lf = read_lightfield(out)
+    assert lf.camera.views == (3, 4) and lf.channels == 3
+    assert lf.provenance["importer"] == "recon.hci"
+
+
+def _replace(text, old, new):
+    assert old in text
+    return text.replace(old, new)
+
+
+GOOD = PARAMETERS.format(width=36, height=28, nx=4, ny=3)
+
+
+@pytest.mark.parametrize("parameters, message", [
+    ("this is not an ini file\n", "malformed parameters file"),
+    (_replace(GOOD, "[extrinsics]", "[outside]"), r"missing section \[extrinsics\]"),
+    (_replace(GOOD, "baseline_mm = 50.0\n", ""), "missing baseline_mm"),
+    (_replace(GOOD, "sensor_size_mm = 35", "sensor_size_mm = wide"), "is not a number"),
+    (_replace(GOOD, "num_cams_x = 4", "num_cams_x = 4.5"), "is not an integer"),
+    (_replace(GOOD, "focus_distance_m = 2", "focus_distance_m = 0"), "focused at infinity"),
+    (_replace(GOOD, "baseline_mm = 50.0", "baseline_mm = -50.0"), "must be positive"),
+    (_replace(GOOD, "disp_min = -2.0", "disp_min = 3.0"), "smaller than disp_max"),
+    (_replace(GOOD, "scene = plane", "scene = plane\nscene = again"), "malformed parameters file"),
+])
+def test_malformed_parameters_are_refused_in_one_line(tmp_path, capsys, parameters, message):
+    write_benchmark(tmp_path / "scene", parameters=parameters)
+    with pytest.raises(FocalstackError, match=message) as info:
+        read_hci(tmp_path / "scene")
+    assert "\n" not in str(info.value)
+    out = tmp_path / "lf.exr"
+    assert main(["import-hci", str(tmp_path / "scene"), "-o", str(out)]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and "error" in err and not out.exists()
+
+
+def test_missing_extra_and_wrong_size_views(tmp_path):
+    write_benchmark(tmp_path)
+    (tmp_path / "input_Cam005.png").unlink()
+    with pytest.raises(FocalstackError, match="input_Cam005.png is missing"):
+        read_hci(tmp_path)
+    write_benchmark(tmp_path)
+    Image.new("RGB", (36, 28)).save(tmp_path / "input_Cam012.png")
+    with pytest.raises(FocalstackError, match="input_Cam012.png lies beyond"):
+        read_hci(tmp_path)
+    (tmp_path / "input_Cam012.png").unlink()
+    Image.new("RGB", (30, 28)).save(tmp_path / "input_Cam003.png")
+    with pytest.raises(FocalstackError, match="30 x 28 pixels"):
+        read_hci(tmp_path)
+    (tmp_path / "input_Cam003.png").write_bytes(b"not a png")
+    with pytest.raises(FocalstackError, match="not a readable PNG"):
+        read_hci(tmp_path)
+    with pytest.raises(FocalstackError, match="not a folder"):
+        read_hci(tmp_path / "nowhere")

@@ -1,0 +1,121 @@
+"""The product commands: refocus, views, stereo, depth, synth (import-hci is in test_hci.py)."""
+
+import numpy as np
+import pytest
+
+from recon import products
+from recon.cli import main
+from recon.files import read_image_exr, read_lightfield, read_stack, write_lightfield, write_stack
+from recon.products import PRODUCT_ATTRIBUTE
+from test_products import CAMERA, planar_lightfield
+
+PNG = b"\x89PNG\r\n\x1a\n"
+COMMANDS = ("refocus", "views", "stereo", "depth", "synth", "import-hci")
+
+
+@pytest.fixture(scope="module")
+def lf_path(tmp_path_factory):
+    path = tmp_path_factory.mktemp("lf") / "plane.exr"
+    lf = planar_lightfield(CAMERA, 1.0, margin=6)
+    lf.provenance = {"made": "test_products_cli"}
+    write_lightfield(path, lf)
+    return path
+
+
+@pytest.mark.parametrize("command", COMMANDS)
+def test_help(command, capsys):
+    assert main([command, "--help"]) == 0
+    assert "Usage:" in capsys.readouterr().out
+
+
+def test_refocus_writes_png_and_exr_with_provenance(lf_path, tmp_path, capsys):
+    out = tmp_path / "focus.png"
+    assert main(["refocus", str(lf_path), "-o", str(out), "--depth", "1.0"]) == 0
+    assert "objects at 1000.0 mm" in capsys.readouterr().out
+    assert out.read_bytes()[:8] == PNG
+    channels, meta = read_image_exr(tmp_path / "focus.exr", PRODUCT_ATTRIBUTE)
+    assert channels["Y"].shape == CAMERA.resolution
+    assert meta["product"] == "refocus" and meta["settings"]["object_distance"] == pytest.approx(1.0)
+    assert meta["provenance"]["source_provenance"] == {"made": "test_products_cli"}
+    assert main(["refocus", str(lf_path), "-o", str(tmp_path / "aif.png"), "--all-in-focus", "central"]) == 0
+    centre = read_lightfield(lf_path).interior()[2, 2]
+    np.testing.assert_array_equal(read_image_exr(tmp_path / "aif.exr", PRODUCT_ATTRIBUTE)[0]["Y"], centre)
+
+
+def test_views_at_points_and_all(lf_path, tmp_path):
+    out = tmp_path / "views"
+    assert main(["views", str(lf_path), "-o", str(out), "--at", "0.0005,0", "--all"]) == 0
+    names = sorted(p.name for p in out.iterdir())
+    assert "view_u+0.5000mm_v+0.0000mm.png" in names and "mosaic.png" in names
+    assert sum(n.endswith(".exr") for n in names) == 1 + CAMERA.n_open
+    lf = read_lightfield(lf_path)
+    mid = read_image_exr(out / "view_u+0.5000mm_v+0.0000mm.exr", PRODUCT_ATTRIBUTE)[0]["Y"]
+    np.testing.assert_allclose(mid, 0.5 * (lf.interior()[2, 2] + lf.interior()[2, 3]), rtol=1e-6)
+
+
+def test_stereo_outputs(lf_path, tmp_path, capsys):
+    prefix = tmp_path / "pair"
+    assert main(["stereo", str(lf_path), "-o", str(prefix), "--baseline", "0.002"]) == 0
+    assert "disparity x_right - x_left" in capsys.readouterr().out
+    for name in ("pair_left.png", "pair_left.exr", "pair_right.png", "pair_right.exr", "pair_sbs.png",
+                 "pair_anaglyph.png"):
+        assert (tmp_path / name).stat().st_size > 0
+
+
+def test_depth_outputs(lf_path, tmp_path):
+    prefix = tmp_path / "scene"
+    assert main(["depth", str(lf_path), "-o", str(prefix), "--depths", "9"]) == 0
+    channels, meta = read_image_exr(tmp_path / "scene_depth.exr", PRODUCT_ATTRIBUTE)
+    assert set(channels) == {"Z", "confidence"}
+    assert np.median(channels["Z"]) == pytest.approx(1.0, rel=5e-3)
+    assert len(meta["settings"]["depths"]) == 9
+    assert (tmp_path / "scene_depth.png").read_bytes()[:8] == PNG
+    assert (tmp_path / "scene_all_in_focus.exr").exists() and (tmp_path / "scene_all_in_focus.png").exists()
+
+
+def test_synth_with_noise_records_everything(lf_path, tmp_path, capsys):
+    out = tmp_path / "stack.exr"
+    args = ["synth", str(lf_path), "-o", str(out), "--planes", "4", "--rule", "uniform", "--photons", "2000",
+            "--read-noise", "3", "--seed", "11"]
+    assert main(args) == 0
+    assert "scaled by" in capsys.readouterr().out
+    stack = read_stack(out)
+    assert stack.grid == "matched" and stack.camera.n_planes == 4
+    assert stack.camera.reference_distance == pytest.approx(CAMERA.reference_distance)
+    assert stack.extra["noise"]["photons"] == 2000 and stack.extra["noise"]["seed"] == 11
+    assert stack.extra["synth"]["rule"] == "uniform" and stack.provenance["source"] == str(lf_path)
+    again = tmp_path / "again.exr"
+    assert main([*args[:3], str(again), *args[4:]]) == 0
+    np.testing.assert_array_equal(read_stack(again).data, stack.data)
+    assert main(["synth", str(lf_path), "-o", str(tmp_path / "clean.exr")]) == 0
+    clean = read_stack(tmp_path / "clean.exr")
+    assert clean.camera == CAMERA and "noise" not in clean.extra
+
+
+@pytest.mark.parametrize("args, message", [
+    (["refocus", "{lf}", "-o", "{out}/x.png"], "exactly one of"),
+    (["refocus", "{lf}", "-o", "{out}/x.png", "--depth", "1", "--image-distance", "0.06"], "exactly one of"),
+    (["refocus", "{lf}", "-o", "{out}/x.png", "--depth", "0.01"], "inside the focal length"),
+    (["refocus", "{out}/missing.exr", "-o", "{out}/x.png", "--depth", "1"], "no such file"),
+    (["refocus", "{stack}", "-o", "{out}/x.png", "--depth", "1"], "it is a focal stack"),
+    (["views", "{lf}", "-o", "{out}/v", "--at", "0.001"], "U,V in metres"),
+    (["views", "{lf}", "-o", "{out}/v", "--at", "0.0019,0.0019"], "closed aperture cell"),
+    (["stereo", "{lf}", "-o", "{out}/s", "--baseline", "0.01"], "does not fit the aperture"),
+    (["depth", "{lf}", "-o", "{out}/d", "--window", "4"], "odd"),
+    (["depth", "{lf}", "-o", "{out}/d", "--near", "2", "--far", "1"], "near < far"),
+    (["synth", "{lf}", "-o", "{out}/s.exr", "--read-noise", "2"], "needs --photons"),
+    (["synth", "{lf}", "-o", "{out}/s.exr", "--planes", "0.05x"], "--planes wants"),
+    (["synth", "{lf}", "-o", "{out}/s.exr", "--planes", "0.052,0.053"], "reference plane"),
+    (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "-5"], "photon budget"),
+])
+def test_bad_input_is_one_line_and_writes_nothing(lf_path, tmp_path, capsys, args, message):
+    stack_path = tmp_path / "stack.exr"
+    if "{stack}" in args:
+        write_stack(stack_path, products.synthesize_stack(read_lightfield(lf_path)))
+    out = tmp_path / "out"
+    out.mkdir()
+    argv = [a.format(lf=lf_path, out=out, stack=stack_path) for a in args]
+    assert main(argv) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err
+    assert list(out.iterdir()) == []
