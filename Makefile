@@ -26,5 +26,12 @@ test: $(STAMP)
 test-all: $(STAMP)
 	$(PY) -m pytest -q
 
+render: $(STAMP)
+	$(PY) -m recon render $(SCENE) --out $(OUT)/$(SCENE)
+
+bench: $(STAMP)
+	$(PY) bench/render.py --out $(OUT)/bench/render.json
+
 clean:
 	rm -rf $(OUT) .pytest_cache
+

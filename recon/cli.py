@@ -25,6 +25,7 @@ COMMANDS = {
     "depth": "recon.commands.depth:depth",
     "synth": "recon.commands.synth:synth",
     "import-hci": "recon.commands.import_hci:import_hci",
+    "render": "render.commands:render",
 }
 
 

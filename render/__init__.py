@@ -2,9 +2,47 @@
 
 Importing this package points Dr.Jit at a usable libLLVM (see :mod:`render.llvm`)
 before anything imports Dr.Jit. Mitsuba itself is imported only when a variant is
-chosen, so ``import render`` stays cheap.
+chosen with :func:`set_variant`, so ``import render`` stays cheap.
 """
 
 from . import llvm
 
 llvm.configure()
+
+import importlib  # noqa: E402 (after llvm.configure, which must come first)
+
+from recon.errors import FocalstackError  # noqa: E402
+
+#: Sensor plugin name -> (module, class); the one list of what set_variant registers.
+PLUGINS = {
+    "focalstack": ("render.focalstack_sensor", "FocalStackSensor"),
+    "lightfield": ("render.lightfield_sensor", "LightFieldSensor"),
+}
+
+_registered: set[str] = set()
+
+
+def set_variant(name: str) -> None:
+    """Select the Mitsuba variant ``name`` and register the sensor plugins for it (once per variant).
+
+    Only JIT variants (``llvm_*``, ``cuda_*``) are accepted: the plugins trace
+    vectorised kernels. The plugin modules subclass the current variant's
+    ``mi.Sensor``, so they are (re)imported here for each new variant.
+    """
+    import mitsuba as mi
+
+    jit = [v for v in mi.variants() if v.startswith(("llvm_", "cuda_"))]
+    if name not in jit:
+        raise FocalstackError(f"variant {name!r} is not available; JIT variants here: {', '.join(jit)}")
+    try:
+        mi.set_variant(name)
+    except Exception as exc:  # e.g. a cuda_* variant without a GPU or driver
+        raise FocalstackError(f"cannot use Mitsuba variant {name!r}: {str(exc).splitlines()[0]}") from None
+    if name in _registered:
+        return
+    for plugin, (module_name, class_name) in PLUGINS.items():
+        module = importlib.import_module(module_name)
+        if _registered:  # a second variant: rebuild the classes on its mi.Sensor
+            module = importlib.reload(module)
+        mi.register_sensor(plugin, getattr(module, class_name))
+    _registered.add(name)

@@ -1,0 +1,192 @@
+r"""Mitsuba sensor ``focalstack``: a thin lens followed by ``N`` partially transparent planes.
+
+One ``mi.render`` call renders every plane: the film holds the planes side by
+side (width ``N * n_x``, height ``n_y``) and each sample, through its film
+position, lands on one pixel of one plane. With a box reconstruction filter and
+uniform aperture sampling the pixel value is
+
+.. math:: S_i[m] = w_i \, \frac{1}{|\text{pixel}|\,|\mathcal A|}
+          \int_\text{pixel} \int_{\mathcal A} l_i(x, u)\, du\, dx,
+
+the detection weight ``w_i`` (``DESIGN.md`` section 1) times the mean radiance
+over the pixel and the open aperture ``A``. Registered by
+:func:`render.set_variant`; import it only after a variant is set.
+"""
+
+from __future__ import annotations
+
+import drjit as dr
+import mitsuba as mi
+
+from recon.errors import FocalstackError
+
+from .optics import (check_property_names, cos_theta, film_position, finish_ray, lens_ray, lookup, open_cell_centres,
+                     opaque_floats, opaque_scalars, read_choice, read_list, read_number, read_pair)
+
+PLUGIN = "focalstack"
+GRIDS = ("physical", "matched")
+APERTURES = ("disc", "cells")
+
+
+class FocalStackSensor(mi.Sensor):
+    r"""Focal-stack sensor.
+
+    Parameters (Mitsuba properties; lengths in metres)
+    --------------------------------------------------
+    focal_length : float, required
+        Focal length ``f`` of the thin lens.
+    aperture_diameter : float, required
+        Diameter ``D`` of the circular aperture.
+    distances : str, required
+        Comma-separated image distances ``F_1 < ... < F_N`` of the planes, each ``> f``.
+    weights : str, default ``"1, ..., 1"``
+        Comma-separated detection weights ``w_i`` (non-negative); the pipeline passes
+        ``recon.camera.Camera.weights``.
+    pixel_pitch : float, required
+        Pixel pitch ``dx`` of the detector (of the reference plane for ``grid="matched"``).
+    reference_distance : float, default: the last distance
+        ``F_ref``, used by ``grid="matched"``.
+    grid : str, default ``"physical"``
+        ``"physical"``: pitch ``dx`` on every plane; ``"matched"``: pitch ``dx F_i / F_ref``,
+        so that every plane covers the reference field of view.
+    aperture : str, default ``"disc"``
+        ``"disc"``: the continuous disc of diameter ``D``; ``"cells"``: the union of the
+        open ``du x du`` cells of the light-field grid (``views``, ``du``).
+    views : int or str, default 1
+        Light-field grid ``n`` or ``"n_v, n_u"``; only for ``aperture="cells"``.
+    du : float, default ``D / max(n_v, n_u)``
+        Aperture-cell pitch; only for ``aperture="cells"``.
+    cos4 : bool, default False
+        Multiply by ``cos^4`` of the angle of the in-camera ray (off-axis fall-off,
+        not part of the analytic model).
+    to_world : transform, default identity
+        Camera frame to world (lens at the origin looking along +z, +y up).
+    film : film, required width ``N * n_x``
+        Use ``hdrfilm`` with a ``box`` filter so a pixel is the mean of its samples.
+    sampler : sampler
+        Any Mitsuba sampler; its seed comes from ``mi.render(..., seed=...)``.
+
+    Rays start on the lens (no near clip). The wavelength sample only picks
+    wavelengths (spectral variants); geometry uses the film and aperture samples.
+    """
+
+    def __init__(self, props: mi.Properties) -> None:
+        super().__init__(props)
+        check_property_names(PLUGIN, props, ("focal_length", "aperture_diameter", "distances", "weights",
+                                             "pixel_pitch", "reference_distance", "grid", "aperture", "views",
+                                             "du", "cos4"))
+        self.focal_length = read_number(PLUGIN, props, "focal_length")
+        self.aperture_diameter = read_number(PLUGIN, props, "aperture_diameter")
+        self.pixel_pitch = read_number(PLUGIN, props, "pixel_pitch")
+        distances = read_list(PLUGIN, props, "distances")
+        if any(d <= self.focal_length for d in distances):
+            raise FocalstackError(f"{PLUGIN} sensor: every distance must exceed focal_length "
+                                  f"{self.focal_length} m (no real image forms inside it), got {distances}")
+        if any(b <= a for a, b in zip(distances, distances[1:])):
+            raise FocalstackError(f"{PLUGIN} sensor: distances must be strictly increasing, got {distances}")
+        weights = read_list(PLUGIN, props, "weights", required=False) or [1.0] * len(distances)
+        if len(weights) != len(distances) or min(weights) < 0:
+            raise FocalstackError(f"{PLUGIN} sensor: weights must hold {len(distances)} non-negative numbers "
+                                  f"(one per distance), got {weights}")
+        self.reference_distance = read_number(PLUGIN, props, "reference_distance", distances[-1])
+        self.grid = read_choice(PLUGIN, props, "grid", GRIDS)
+        self.aperture = read_choice(PLUGIN, props, "aperture", APERTURES)
+        views = read_pair(PLUGIN, props, "views")
+        du = read_number(PLUGIN, props, "du", self.aperture_diameter / max(views))
+        if self.aperture == "disc" and ("views" in props or "du" in props):
+            raise FocalstackError(f"{PLUGIN} sensor: views and du only apply to aperture='cells'")
+        self.cos4 = bool(props.get("cos4", False))
+        self.distances, self.weights = distances, weights
+        self.n_planes = len(distances)
+
+        width, height = self.film().size()
+        if width % self.n_planes:
+            raise FocalstackError(f"{PLUGIN} sensor: the film width {width} must be {self.n_planes} planes "
+                                  f"times the plane width")
+        self.plane_size = (width // self.n_planes, height)  # (n_x, n_y)
+        if self.film().rfilter().class_name() != "BoxFilter":
+            raise FocalstackError(f"{PLUGIN} sensor: the film needs rfilter type 'box' so that a pixel is the "
+                                  f"mean over the pixel, got {self.film().rfilter().class_name()}")
+
+        self.cells = open_cell_centres(views, du, self.aperture_diameter) if self.aperture == "cells" else []
+        if self.aperture == "cells" and not self.cells:
+            raise FocalstackError(f"{PLUGIN} sensor: no cell of the {views[0]} x {views[1]} grid with "
+                                  f"du = {du} m lies inside the aperture")
+        self.views, self.du = views, du
+        self.m_needs_sample_3 = True
+
+        # Per-plane values as opaque scalars (kernel parameters picked by plane index), so a
+        # kernel is reused across cameras with the same number of planes.
+        f, ref = self.focal_length, self.reference_distance
+        scale = [d / ref if self.grid == "matched" else 1.0 for d in distances]
+        pitch = [self.pixel_pitch * s for s in scale]
+        object_distance = [f * d / (d - f) for d in distances]  # z_i = 1 / (1/f - 1/F_i)
+        self._object_pitch = opaque_scalars([p * z / d for p, z, d in zip(pitch, object_distance, distances)])
+        self._object_distance = opaque_scalars(object_distance)
+        self._weight = opaque_floats(weights)  # an array, so that mi.traverse can update it
+        self._weights = opaque_scalars(weights)
+        self._pitch, self._distance = opaque_scalars(pitch), opaque_scalars(distances)
+        if self.cells:
+            self._cell_u = opaque_floats([u for u, _ in self.cells])
+            self._cell_v = opaque_floats([v for _, v in self.cells])
+
+    def traverse(self, callback: mi.TraversalCallback) -> None:
+        """Expose the detection ``weights`` (one per plane) to ``mi.traverse``."""
+        super().traverse(callback)
+        callback.put("weights", self._weight, mi.ParamFlags.NonDifferentiable)
+
+    def parameters_changed(self, keys: list[str] | None = None) -> None:
+        if dr.width(self._weight) != self.n_planes:
+            raise FocalstackError(f"{PLUGIN} sensor: weights must hold {self.n_planes} values, "
+                                  f"got {dr.width(self._weight)}")
+        self.weights = [float(w) for w in self._weight]
+        dr.make_opaque(self._weight)
+        self._weights = opaque_scalars(self.weights)
+        super().parameters_changed(keys or [])
+
+    def aperture_point(self, sample: mi.Point2f) -> tuple[mi.Float, mi.Float]:
+        """Stored aperture point ``(u, v)`` [m], uniform on the disc or on the union of open cells."""
+        if self.aperture == "disc":
+            disc = mi.warp.square_to_uniform_disk_concentric(sample) * (self.aperture_diameter / 2)
+            return disc.x, disc.y
+        n = len(self.cells)
+        scaled = sample.x * n
+        cell = dr.minimum(mi.UInt32(scaled), n - 1)
+        along = dr.clip(scaled - mi.Float(cell), 0.0, 1.0)  # sample.x reused within the chosen cell
+        u = dr.gather(mi.Float, self._cell_u, cell) + (along - 0.5) * self.du
+        v = dr.gather(mi.Float, self._cell_v, cell) + (sample.y - 0.5) * self.du
+        return u, v
+
+    def sample_ray(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f, sample3: mi.Point2f,
+                   active: mi.Bool = True) -> tuple[mi.Ray3f, mi.Spectrum]:
+        n_x, n_y = self.plane_size
+        column, row = film_position(self.film(), sample2)
+        plane = dr.minimum(mi.UInt32(column * (1.0 / n_x)), self.n_planes - 1)
+        # Stored pixel coordinates relative to the plane centre, in pixels.
+        px = dr.clip(column - mi.Float(plane * n_x), 0.0, n_x) - 0.5 * n_x
+        py = row - 0.5 * n_y
+        u, v = self.aperture_point(sample3)
+        # Q = (-x z/F, -y z/F, z) with x = px * pitch: the pitch is scaled to object space per plane.
+        object_pitch = lookup(self._object_pitch, plane)
+        origin, direction = lens_ray(-px * object_pitch, -py * object_pitch, lookup(self._object_distance, plane),
+                                     u, v)
+        weight = lookup(self._weights, plane)
+        if self.cos4:
+            pitch = lookup(self._pitch, plane)
+            weight *= dr.square(dr.square(cos_theta(px * pitch, py * pitch, lookup(self._distance, plane), u, v)))
+        return finish_ray(self, time, sample1, origin, direction, weight, active)
+
+    def sample_ray_differential(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f,
+                                sample3: mi.Point2f, active: mi.Bool = True
+                                ) -> tuple[mi.RayDifferential3f, mi.Spectrum]:
+        ray, weight = self.sample_ray(time, sample1, sample2, sample3, active)
+        return mi.RayDifferential3f(ray), weight  # no differentials: pixels are box-averaged by sampling
+
+    def to_string(self) -> str:
+        n_x, n_y = self.plane_size
+        return (f"FocalStackSensor[\n  focal_length = {self.focal_length},\n"
+                f"  aperture_diameter = {self.aperture_diameter},\n  aperture = {self.aperture!r},\n"
+                f"  distances = {self.distances},\n  weights = {self.weights},\n"
+                f"  pixel_pitch = {self.pixel_pitch},\n  grid = {self.grid!r},\n"
+                f"  reference_distance = {self.reference_distance},\n  plane_size = [{n_x}, {n_y}],\n"
+                f"  cos4 = {self.cos4},\n  film = {self.film()}\n]")

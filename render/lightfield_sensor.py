@@ -1,0 +1,135 @@
+r"""Mitsuba sensor ``lightfield``: the ground-truth light field ``L[v, u, y, x]`` on the reference plane.
+
+One ``mi.render`` call renders every open view: the film tiles the open aperture
+cells row-major (cell order of ``np.argwhere(open_cells)``) on a grid of
+:func:`tile_grid` tiles, each ``(n_y + 2 m) x (n_x + 2 m)`` pixels for a margin of
+``m`` pixels. A sample's film position picks the tile (view cell) and the pixel;
+its aperture point is uniform within the cell and its value is the radiance
+(weight 1), so with a box filter
+
+.. math:: L[q, p, y, x] = \frac{1}{|\text{pixel}|\,du^2}
+          \int_\text{pixel} \int_{\text{cell}(q, p)} l(x, u)\, du\, dx .
+
+The few tiles past the last open cell are returned as zeros. Registered by
+:func:`render.set_variant`; import it only after a variant is set.
+"""
+
+from __future__ import annotations
+
+import math
+
+import drjit as dr
+import mitsuba as mi
+
+from recon.errors import FocalstackError
+
+from .optics import (check_property_names, film_position, finish_ray, lens_ray, open_cell_centres, opaque_floats,
+                     read_count, read_number, read_pair)
+
+PLUGIN = "lightfield"
+
+
+def tile_grid(n_open: int) -> tuple[int, int]:
+    """``(rows, columns)`` of tiles for ``n_open`` views: near-square, fewer than ``columns`` spare tiles."""
+    columns = math.ceil(math.sqrt(n_open))
+    return math.ceil(n_open / columns), columns
+
+
+class LightFieldSensor(mi.Sensor):
+    r"""Light-field sensor.
+
+    Parameters (Mitsuba properties; lengths in metres)
+    --------------------------------------------------
+    focal_length : float, required
+        Focal length ``f`` of the thin lens.
+    aperture_diameter : float, required
+        Diameter ``D`` of the circular aperture (decides which cells are open).
+    distance : float, required
+        Image distance ``F_ref > f`` of the reference plane.
+    pixel_pitch : float, required
+        Pixel pitch ``dx`` on the reference plane.
+    views : int or str, required
+        Aperture grid ``n`` or ``"n_v, n_u"``.
+    du : float, default ``D / max(n_v, n_u)``
+        Aperture-cell pitch.
+    margin : int, default 0
+        Extra pixels rendered on every side of each view.
+    to_world : transform, default identity
+        Camera frame to world (lens at the origin looking along +z, +y up).
+    film : film, required size ``columns * (n_x + 2 margin)`` by ``rows * (n_y + 2 margin)``
+        With ``(rows, columns) = tile_grid(n_open)`` and a ``box`` filter; the plugin
+        derives ``n_x, n_y`` from it.
+    sampler : sampler
+        Any Mitsuba sampler; its seed comes from ``mi.render(..., seed=...)``.
+    """
+
+    def __init__(self, props: mi.Properties) -> None:
+        super().__init__(props)
+        check_property_names(PLUGIN, props, ("focal_length", "aperture_diameter", "distance", "pixel_pitch",
+                                             "views", "du", "margin"))
+        self.focal_length = read_number(PLUGIN, props, "focal_length")
+        self.aperture_diameter = read_number(PLUGIN, props, "aperture_diameter")
+        self.distance = read_number(PLUGIN, props, "distance")
+        if self.distance <= self.focal_length:
+            raise FocalstackError(f"{PLUGIN} sensor: distance {self.distance} m must exceed focal_length "
+                                  f"{self.focal_length} m (no real image forms inside it)")
+        self.pixel_pitch = read_number(PLUGIN, props, "pixel_pitch")
+        if "views" not in props:
+            raise FocalstackError(f"{PLUGIN} sensor: parameter 'views' is required")
+        self.views = read_pair(PLUGIN, props, "views")
+        self.du = read_number(PLUGIN, props, "du", self.aperture_diameter / max(self.views))
+        self.margin = read_count(PLUGIN, props, "margin", 0, minimum=0)
+        self.cells = open_cell_centres(self.views, self.du, self.aperture_diameter)
+        if not self.cells:
+            raise FocalstackError(f"{PLUGIN} sensor: no cell of the {self.views[0]} x {self.views[1]} grid "
+                                  f"with du = {self.du} m lies inside the aperture")
+        self.tiles = tile_grid(len(self.cells))
+        width, height = self.film().size()
+        rows, columns = self.tiles
+        if width % columns or height % rows or width // columns <= 2 * self.margin \
+                or height // rows <= 2 * self.margin:
+            raise FocalstackError(
+                f"{PLUGIN} sensor: the film is {width} x {height} pixels, but {len(self.cells)} open views "
+                f"tile as {columns} x {rows} views of (n_x + {2 * self.margin}) x (n_y + {2 * self.margin}) pixels")
+        if self.film().rfilter().class_name() != "BoxFilter":
+            raise FocalstackError(f"{PLUGIN} sensor: the film needs rfilter type 'box' so that a pixel is the "
+                                  f"mean over the pixel, got {self.film().rfilter().class_name()}")
+        self.tile_size = (width // columns, height // rows)  # (n_x + 2m, n_y + 2m)
+        self.m_needs_sample_3 = True
+        self._cell_u = opaque_floats([u for u, _ in self.cells])
+        self._cell_v = opaque_floats([v for _, v in self.cells])
+        object_distance = self.focal_length * self.distance / (self.distance - self.focal_length)
+        self._object_pitch = dr.opaque(mi.Float, self.pixel_pitch * object_distance / self.distance)
+        self._object_distance = dr.opaque(mi.Float, object_distance)
+
+    def sample_ray(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f, sample3: mi.Point2f,
+                   active: mi.Bool = True) -> tuple[mi.Ray3f, mi.Spectrum]:
+        rows, columns = self.tiles
+        tile_x, tile_y = self.tile_size
+        px, py = film_position(self.film(), sample2)
+        column = dr.minimum(mi.UInt32(px * (1.0 / tile_x)), columns - 1)
+        row = dr.minimum(mi.UInt32(py * (1.0 / tile_y)), rows - 1)
+        tile = row * columns + column
+        active = active & (tile < len(self.cells))  # spare tiles past the last open view
+        cell = dr.minimum(tile, len(self.cells) - 1)
+        # Stored pixel coordinates relative to the view centre, in pixels; Q = (-x z/F, -y z/F, z).
+        x = dr.clip(px - mi.Float(column * tile_x), 0.0, tile_x) - 0.5 * tile_x
+        y = dr.clip(py - mi.Float(row * tile_y), 0.0, tile_y) - 0.5 * tile_y
+        u = dr.gather(mi.Float, self._cell_u, cell) + (sample3.x - 0.5) * self.du
+        v = dr.gather(mi.Float, self._cell_v, cell) + (sample3.y - 0.5) * self.du
+        origin, direction = lens_ray(-x * self._object_pitch, -y * self._object_pitch, self._object_distance, u, v)
+        return finish_ray(self, time, sample1, origin, direction, mi.Float(1.0), active)
+
+    def sample_ray_differential(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f,
+                                sample3: mi.Point2f, active: mi.Bool = True
+                                ) -> tuple[mi.RayDifferential3f, mi.Spectrum]:
+        ray, weight = self.sample_ray(time, sample1, sample2, sample3, active)
+        return mi.RayDifferential3f(ray), weight  # no differentials: pixels are box-averaged by sampling
+
+    def to_string(self) -> str:
+        rows, columns = self.tiles
+        return (f"LightFieldSensor[\n  focal_length = {self.focal_length},\n"
+                f"  aperture_diameter = {self.aperture_diameter},\n  distance = {self.distance},\n"
+                f"  pixel_pitch = {self.pixel_pitch},\n  views = {list(self.views)}, du = {self.du},\n"
+                f"  open_views = {len(self.cells)}, tiles = [{columns}, {rows}],\n"
+                f"  view_size = {list(self.tile_size)}, margin = {self.margin},\n  film = {self.film()}\n]")

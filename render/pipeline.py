@@ -1,0 +1,217 @@
+"""Render a scene into a focal stack and a ground-truth light field (``DESIGN.md`` sections 1, 2, 7).
+
+:func:`render_scene` builds the Mitsuba scene of a :class:`scenes.Scene` with the
+two sensor plugins, renders the focal stack (``S[i, y, x]``, all planes in each
+``mi.render`` call) and the light field (``L[v, u, y, x]``, all open views in each
+call) and returns them as :class:`recon.files.FocalStack` and
+:class:`recon.files.LightField` with their camera and provenance.
+
+Large renders are split into passes of at most :data:`MAX_SAMPLES_PER_PASS`
+samples (so memory stays bounded and progress is real). Pass ``k`` of render
+``stream`` uses the seed ``SeedSequence([seed, stream, k])``, so a seed fixes the
+result bit for bit on a given device and variant, and the passes are independent.
+Both sensor dictionaries are available on their own (:func:`stack_sensor`,
+:func:`lightfield_sensor`) for hand-made scenes.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any, Callable
+
+import numpy as np
+
+from recon.camera import Camera
+from recon.errors import FocalstackError
+from recon.files import FocalStack, LightField, provenance
+
+if TYPE_CHECKING:
+    from scenes import Scene
+
+#: Most samples traced by one ``mi.render`` call (one pass); fixed so that results do not
+#: depend on the machine.
+MAX_SAMPLES_PER_PASS = 1 << 23
+
+#: Seed streams of the two renders.
+STACK_STREAM, LIGHTFIELD_STREAM = 0, 1
+
+
+def _csv(values) -> str:
+    return ", ".join(repr(float(v)) for v in values)
+
+
+def film(width: int, height: int, variant: str) -> dict[str, Any]:
+    """An ``hdrfilm`` of float32 radiance with a box filter (a pixel = mean of its samples)."""
+    mono = "_mono" in variant
+    return {"type": "hdrfilm", "width": int(width), "height": int(height), "rfilter": {"type": "box"},
+            "pixel_format": "luminance" if mono else "rgb", "component_format": "float32",
+            "sample_border": False}
+
+
+def stack_sensor(camera: Camera, variant: str, *, grid: str = "physical", aperture: str = "disc",
+                 cos4: bool = False) -> dict[str, Any]:
+    """The ``focalstack`` sensor dictionary for ``camera``: planes side by side, weights ``w_i``."""
+    n_y, n_x = camera.resolution
+    sensor = {"type": "focalstack", "focal_length": camera.focal_length,
+              "aperture_diameter": camera.aperture_diameter, "distances": _csv(camera.plane_distances),
+              "weights": _csv(camera.weights), "pixel_pitch": camera.pixel_pitch,
+              "reference_distance": camera.reference_distance, "grid": grid, "aperture": aperture,
+              "cos4": bool(cos4), "film": film(camera.n_planes * n_x, n_y, variant),
+              "sampler": {"type": "independent"}}
+    if aperture == "cells":
+        sensor |= {"views": f"{camera.views[0]}, {camera.views[1]}", "du": camera.du}
+    return sensor
+
+
+def lightfield_sensor(camera: Camera, variant: str, *, margin: int = 0) -> dict[str, Any]:
+    """The ``lightfield`` sensor dictionary for ``camera`` on its reference plane."""
+    from .lightfield_sensor import tile_grid
+
+    rows, columns = tile_grid(camera.n_open)
+    n_y, n_x = camera.resolution
+    return {"type": "lightfield", "focal_length": camera.focal_length,
+            "aperture_diameter": camera.aperture_diameter, "distance": camera.reference_distance,
+            "pixel_pitch": camera.pixel_pitch, "views": f"{camera.views[0]}, {camera.views[1]}",
+            "du": camera.du, "margin": int(margin),
+            "film": film(columns * (n_x + 2 * margin), rows * (n_y + 2 * margin), variant),
+            "sampler": {"type": "independent"}}
+
+
+def load(scene_dict: dict[str, Any]):
+    """``mi.load_dict`` with a plugin's own error (e.g. a bad sensor parameter) as one line."""
+    import mitsuba as mi
+
+    try:
+        return mi.load_dict(scene_dict)
+    except RuntimeError as exc:
+        lines = [line.strip() for line in str(exc).splitlines() if line.strip()]
+        ours = [line for line in lines if "FocalstackError: " in line]
+        message = ours[-1].split("FocalstackError: ", 1)[1] if ours else (lines[-1] if lines else str(exc))
+        raise FocalstackError(f"Mitsuba cannot load the scene: {message}") from None
+
+
+def pass_plan(pixels: int, spp: int, max_samples: int = MAX_SAMPLES_PER_PASS) -> list[int]:
+    """Samples per pixel of each pass: as few passes as fit ``max_samples``, counts within 1 of each other."""
+    if spp < 1:
+        raise FocalstackError(f"spp must be a positive integer, got {spp}")
+    passes = math.ceil(spp / max(1, max_samples // pixels))
+    base, extra = divmod(spp, passes)
+    return [base + 1] * extra + [base] * (passes - extra)
+
+
+def pass_seed(seed: int, stream: int, index: int) -> int:
+    """Seed of pass ``index`` of render ``stream``: independent streams from one user seed."""
+    return int(np.random.SeedSequence([int(seed), int(stream), int(index)]).generate_state(1, np.uint32)[0])
+
+
+def render_passes(mi_scene, sensor, spp: int, seed: int, stream: int, *,
+                  on_pass: Callable[[int], None] | None = None) -> tuple[np.ndarray, list[int]]:
+    """Render ``spp`` samples per pixel in passes and average them (float64 accumulation).
+
+    Returns the film image ``[height, width, channels]`` and the pass plan.
+    """
+    import mitsuba as mi
+
+    width, height = sensor.film().crop_size()
+    plan = pass_plan(int(width) * int(height), spp)
+    total = None
+    for k, n in enumerate(plan):
+        image = np.array(mi.render(mi_scene, sensor=sensor, spp=n, seed=pass_seed(seed, stream, k)),
+                         dtype=np.float64)
+        total = image * n if total is None else total + image * n
+        if on_pass is not None:
+            on_pass(n)
+    return total / spp, plan
+
+
+def film_to_stack(image: np.ndarray, camera: Camera) -> np.ndarray:
+    """``[n_y, N n_x, c]`` film (planes side by side) to ``S[i, y, x(, c)]``."""
+    n_y, n_x = camera.resolution
+    stack = image.reshape(n_y, camera.n_planes, n_x, -1).transpose(1, 0, 2, 3)
+    return np.ascontiguousarray(stack[..., 0] if stack.shape[-1] == 1 else stack, dtype=np.float32)
+
+
+def film_to_lightfield(image: np.ndarray, camera: Camera, margin: int) -> np.ndarray:
+    """Tiled film of open views to ``L[v, u, y, x(, c)]`` with zeros in the closed cells."""
+    from .lightfield_sensor import tile_grid
+
+    rows, columns = tile_grid(camera.n_open)
+    th, tw = camera.resolution[0] + 2 * margin, camera.resolution[1] + 2 * margin
+    tiles = image.reshape(rows, th, columns, tw, -1).transpose(0, 2, 1, 3, 4).reshape(rows * columns, th, tw, -1)
+    data = np.zeros((*camera.views, th, tw, tiles.shape[-1]), dtype=np.float32)
+    data[camera.open_cells] = tiles[:camera.n_open]
+    return data[..., 0] if data.shape[-1] == 1 else data
+
+
+@dataclass
+class Rendered:
+    """The products of :func:`render_scene`; ``seconds`` maps ``"stack"``/``"lightfield"`` to wall time [s]."""
+
+    stack: FocalStack
+    lightfield: LightField | None
+    seconds: dict[str, float] = field(default_factory=dict)
+
+
+def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = False) -> Rendered:
+    """Render the focal stack (and the light field) of ``scene`` with its render settings.
+
+    Parameters
+    ----------
+    scene : scenes.Scene
+        A loaded scene (camera, render settings, objects).
+    lightfield : bool, default True
+        Also render the ground-truth light field on the reference plane.
+    progress : bool, default False
+        Show a tqdm bar over the samples of both renders.
+
+    Returns
+    -------
+    Rendered
+        Stack and light field with their cameras and provenance (scene, spp, seed,
+        variant, Mitsuba and Dr.Jit versions, passes, render time).
+    """
+    import drjit as dr
+    import mitsuba as mi
+    from tqdm import tqdm
+
+    import scenes
+
+    from . import set_variant
+
+    settings, camera = scene.render, scene.camera
+    set_variant(settings.variant)
+    scene_dict = scenes.mitsuba_scene(scene, stack_sensor(camera, settings.variant, grid=settings.grid,
+                                                          aperture=settings.aperture, cos4=settings.cos4))
+    if lightfield:
+        scene_dict["lightfield_sensor"] = lightfield_sensor(camera, settings.variant, margin=settings.margin)
+    mi_scene = load(scene_dict)
+    sensors = {type(s).__name__: s for s in mi_scene.sensors()}
+
+    jobs = [("stack", sensors["FocalStackSensor"], STACK_STREAM)]
+    if lightfield:
+        jobs.append(("lightfield", sensors["LightFieldSensor"], LIGHTFIELD_STREAM))
+    common = dict(scene=scene.name, scene_file=str(scene.path), scene_source=scene.source, spp=settings.spp,
+                  seed=settings.seed, variant=settings.variant, integrator=settings.integrator,
+                  mitsuba=mi.__version__, drjit=dr.__version__)
+    images, records, seconds = {}, {}, {}
+    samples = sum(settings.spp * int(np.prod(s.film().crop_size())) for _, s, _ in jobs)
+    with tqdm(total=samples, unit="sample", unit_scale=True, disable=not progress, desc="render") as bar:
+        for name, sensor, stream in jobs:
+            bar.set_description(name)
+            pixels = int(np.prod(sensor.film().crop_size()))
+            start = time.perf_counter()
+            images[name], plan = render_passes(mi_scene, sensor, settings.spp, settings.seed, stream,
+                                               on_pass=lambda n, p=pixels: bar.update(n * p))
+            seconds[name] = time.perf_counter() - start
+            records[name] = provenance(**common, sensor=name, passes=plan, seed_stream=stream,
+                                       render_seconds=round(seconds[name], 3))
+
+    stack = FocalStack(film_to_stack(images["stack"], camera), camera, settings.grid, records["stack"],
+                       {"render": {"aperture": settings.aperture, "cos4": settings.cos4}})
+    field_ = None
+    if lightfield:
+        field_ = LightField(film_to_lightfield(images["lightfield"], camera, settings.margin), camera,
+                            settings.margin, records["lightfield"])
+    return Rendered(stack, field_, seconds)

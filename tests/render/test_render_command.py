@@ -1,0 +1,86 @@
+"""``focalstack render`` and the pipeline behind it, on tiny versions of the shipped scenes."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from recon.cli import main
+from recon.files import read_lightfield, read_stack
+from render import pipeline
+
+TINY = ["--resolution", "16", "--views", "3", "--quiet"]
+
+
+def run(capsys, *args):
+    status = main(["render", *args])
+    out, err = capsys.readouterr()
+    return status, out, err
+
+
+def test_uniform_scene_files_hold_the_weights_and_unit_radiance(tmp_path, capsys, mi):
+    status, out, _ = run(capsys, "uniform", "--out", str(tmp_path), *TINY)
+    assert status == 0, out
+    stack, light_field = read_stack(tmp_path / "stack.exr"), read_lightfield(tmp_path / "lightfield.exr")
+    assert np.allclose(stack.data, stack.camera.weights[:, None, None], rtol=1e-6)
+    assert np.allclose(light_field.data[light_field.camera.open_cells], 1.0, rtol=1e-6)
+    assert light_field.margin == light_field.data.shape[2] // 2 - 8 > 0
+    made = stack.provenance
+    for key in ("scene", "spp", "seed", "variant", "mitsuba", "drjit", "render_seconds", "passes"):
+        assert key in made and key in light_field.provenance
+    assert made["scene"] == "uniform" and made["variant"] == "llvm_ad_mono"
+    for name in ("stack_sheet.png", "central_view.png", "lightfield_sheet.png", "previews/plane04.png"):
+        assert (tmp_path / name).is_file()
+    assert "stack: 5 planes of 16 x 16 px in" in out
+
+
+def test_same_seed_same_files_other_seed_only_noise(tmp_path, capsys, mi):
+    runs = {}
+    for name, seed in (("a", 3), ("b", 3), ("c", 4)):
+        status, out, _ = run(capsys, "disks", "--out", str(tmp_path / name), "--spp", "8", "--seed", str(seed),
+                             *TINY)
+        assert status == 0, out
+        runs[name] = (read_stack(tmp_path / name / "stack.exr").data,
+                      read_lightfield(tmp_path / name / "lightfield.exr").data)
+    for first, again, other in zip(runs["a"], runs["b"], runs["c"]):
+        assert np.array_equal(first, again)
+        difference = (other - first).astype(np.float64)
+        assert np.abs(difference).max() > 0
+        assert abs(difference.mean()) < 4 * difference.std() / np.sqrt(difference.size)
+
+
+def test_rgb_variant_writes_colour_files(tmp_path, capsys, mi):
+    status, out, _ = run(capsys, "uniform", "--out", str(tmp_path), "--variant", "llvm_ad_rgb", "--no-lightfield",
+                         *TINY)
+    assert status == 0, out
+    stack = read_stack(tmp_path / "stack.exr")
+    assert stack.data.shape == (5, 16, 16, 3)
+    assert np.allclose(stack.data, stack.camera.weights[:, None, None, None], rtol=1e-5)
+    assert not (tmp_path / "lightfield.exr").exists()
+
+
+@pytest.mark.parametrize("args, words", [
+    (["nowhere"], "unknown scene 'nowhere'"),
+    (["uniform", "-D", "render.colour=1"], "colour"),
+    (["uniform", "--variant", "scalar_rgb"], "scalar_rgb"),
+    (["uniform", "--spp", "0"], "--spp"),
+])
+def test_bad_input_fails_in_one_line_and_writes_nothing(tmp_path, capsys, args, words):
+    status, out, err = run(capsys, *args, "--out", str(tmp_path / "out"), *TINY)
+    assert status == 2
+    assert words in err and err.count("\n") == 1 and "Traceback" not in err
+    assert not (tmp_path / "out").exists()
+
+
+@pytest.mark.parametrize("pixels, spp", [(10, 1), (1000, 64), (3_000_000, 64), (20_000_000, 7)])
+def test_pass_plan_covers_spp_within_the_sample_budget(pixels, spp):
+    plan = pipeline.pass_plan(pixels, spp)
+    assert sum(plan) == spp and max(plan) - min(plan) <= 1
+    assert max(plan) * pixels <= pipeline.MAX_SAMPLES_PER_PASS or max(plan) == 1
+    fits = max(1, pipeline.MAX_SAMPLES_PER_PASS // pixels)  # samples per pixel one pass can hold
+    assert len(plan) == -(-spp // fits)  # as few passes as possible
+
+
+def test_pass_seeds_are_distinct_per_stream_and_pass():
+    seeds = {pipeline.pass_seed(seed, stream, k) for seed in range(3) for stream in range(2) for k in range(50)}
+    assert len(seeds) == 300

@@ -1,0 +1,207 @@
+"""The focal-stack and light-field sensor plugins against geometry, analytic answers and Mitsuba's thinlens."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from conftest import VARIANT, checker, facing_lens, make_camera, scene_dict
+from recon.errors import FocalstackError
+from render import pipeline
+from render.optics import open_cell_centres
+
+
+def render_stack(mi, camera, *shapes, spp=16, seed=0, background=None, **options):
+    scene = pipeline.load(scene_dict(pipeline.stack_sensor(camera, VARIANT, **options), *shapes,
+                                     background=background))
+    image, _ = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.STACK_STREAM)
+    return pipeline.film_to_stack(image, camera)
+
+
+def render_lightfield(mi, camera, *shapes, spp=16, seed=0, margin=0, background=None):
+    scene = pipeline.load(scene_dict(pipeline.lightfield_sensor(camera, VARIANT, margin=margin), *shapes,
+                                     background=background))
+    image, _ = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.LIGHTFIELD_STREAM)
+    return pipeline.film_to_lightfield(image, camera, margin)
+
+
+def centroid(image):
+    """Intensity-weighted ``(column, row)`` of an image."""
+    rows, columns = np.indices(image.shape)
+    total = image.sum()
+    return (image * columns).sum() / total, (image * rows).sum() / total
+
+
+def test_open_cells_follow_the_camera_rule():
+    camera = make_camera(views=7)
+    centres = open_cell_centres(camera.views, camera.du, camera.aperture_diameter)
+    q, p = np.nonzero(camera.open_cells)
+    assert np.allclose(centres, np.c_[camera.u_coords[p], camera.v_coords[q]])
+
+
+def test_orientation_left_is_left_and_up_is_top(mi):
+    """An emitter left of and above the axis lands in the left and top half of every stored image."""
+    camera = make_camera((0.0505, 0.051, 0.0515))
+    emitter = facing_lens(mi, (-0.006, 0.004, camera.focus_distances[-1]), 0.001, 1.0)
+    stack = render_stack(mi, camera, emitter)
+    light_field = render_lightfield(mi, camera, emitter)
+    images = list(stack) + list(light_field[camera.open_cells])
+    for image in images:
+        column, row = centroid(image)
+        assert column < 15.5 - 5 and row < 15.5 - 3
+
+
+def test_parallax_matches_the_refocusing_shear(mi):
+    """Across view columns a near emitter moves left, a far one right, by (F_ref/F_obj - 1) du/dx px per step."""
+    camera = make_camera()
+    near, far = 0.9, 4.0
+    shapes = [facing_lens(mi, (0.0, 0.008, near), 0.0005, 1.0), facing_lens(mi, (0.0, -0.02, far), 0.002, 1.0)]
+    light_field = render_lightfield(mi, camera, *shapes, spp=32, margin=8)
+    centre = light_field.shape[2] // 2
+    for z, rows in ((near, slice(0, centre)), (far, slice(centre, None))):
+        f_obj = 1 / (1 / camera.focal_length - 1 / z)
+        expected = (camera.reference_distance / f_obj - 1) * camera.du / camera.pixel_pitch
+        columns = [centroid(light_field[2, p, rows])[0] for p in range(5)]
+        slope = np.polyfit(np.arange(5), columns, 1)[0]
+        assert np.sign(slope) == (-1 if z < camera.focus_distances[-1] else 1)
+        assert slope == pytest.approx(expected, abs=0.05 * abs(expected) + 0.05)
+
+
+def test_single_plane_matches_mitsuba_thinlens(mi):
+    """One plane at F equals the thinlens camera focused at 1/(1/f - 1/F), within Monte Carlo noise."""
+    camera = make_camera((0.0515,), diameter=0.008)
+    # A checkerboard out of focus (blurred by the aperture) in front of a brighter one in focus.
+    shapes = [facing_lens(mi, (0.002, 0.0, 1.2), 0.004, checker(mi, 6)),
+              facing_lens(mi, (0.0, 0.0, camera.focus_distances[0]), 0.02, checker(mi, 10))]
+    ours = [render_stack(mi, camera, *shapes, spp=256, seed=s)[0] for s in (1, 2)]
+    n = camera.resolution[1]
+    fov = np.degrees(2 * np.arctan(n * camera.pixel_pitch / (2 * camera.reference_distance)))
+    thinlens = {"type": "thinlens", "aperture_radius": camera.aperture_diameter / 2,
+                "focus_distance": float(camera.focus_distances[0]), "fov": fov, "fov_axis": "x",
+                "film": pipeline.film(n, n, VARIANT), "sampler": {"type": "independent"}}
+    scene = pipeline.load(scene_dict(thinlens, *shapes))
+    reference = np.array(mi.render(scene, spp=256, seed=3))[..., 0]
+    assert reference.std() > 0.2  # the scene has structure to compare
+    # Independent renders differ by noise of variance 2 sigma^2; a systematic error would add to it.
+    noise = np.mean((ours[0] - ours[1]) ** 2) / 2
+    error = np.mean((ours[0] - reference) ** 2)
+    assert error < 1.25 * 2 * noise  # a 12 % larger aperture gives 1.4
+    assert ours[0].mean() == pytest.approx(reference.mean(), rel=0.01)
+
+
+def test_uniform_scene_gives_the_weights_and_unit_light_field(mi):
+    camera = make_camera((0.0505, 0.051, 0.0515))
+    stack = render_stack(mi, camera, spp=4, background=1.0)
+    assert np.allclose(stack, camera.weights[:, None, None], rtol=1e-6)
+    light_field = render_lightfield(mi, camera, spp=4, margin=3, background=1.0)
+    assert np.allclose(light_field[camera.open_cells], 1.0, rtol=1e-6)
+    assert np.all(light_field[~camera.open_cells] == 0)
+
+
+def test_cos4_falloff_on_axis_matches_the_disc_average(mi):
+    """On axis, the mean of cos^4 over a disc of radius R at distance F is F^2 / (F^2 + R^2)."""
+    camera = make_camera((0.052,), diameter=0.04, resolution=9)
+    stack = render_stack(mi, camera, spp=1024, background=1.0, cos4=True)
+    distance = camera.plane_distances[0]
+    expected = camera.weights[0] * distance**2 / (distance**2 + 0.02**2)
+    # The central 3 x 3 pixels lie within 30 um of the axis: cos^4 changes by < 1e-5 there.
+    assert stack[0, 3:6, 3:6].mean() == pytest.approx(expected, rel=2e-3)
+    assert stack[0, 0, 0] < expected  # off-axis pixels fall off further
+
+
+def test_matched_grid_keeps_the_reference_field_of_view(mi):
+    """The chief-ray image of an off-axis emitter scales with F_i on physical pixels, stays put on matched ones."""
+    camera = make_camera((0.0505, 0.0525), resolution=48)
+    emitter = facing_lens(mi, (0.008, 0.0, 2.0), 0.003, 1.0)
+    offsets = {}
+    for grid in ("physical", "matched"):
+        stack = render_stack(mi, camera, emitter, spp=256, grid=grid)
+        offsets[grid] = np.array([centroid(image)[0] - 23.5 for image in stack])
+    ratio = camera.plane_distances / camera.reference_distance
+    # Centroid noise is about 0.02 pixels here; the two grids differ by 0.4 pixels on plane 1.
+    assert offsets["physical"] == pytest.approx(offsets["physical"][-1] * ratio, abs=0.1)
+    assert offsets["matched"] == pytest.approx(offsets["matched"][-1], abs=0.1)
+    assert offsets["matched"][-1] == offsets["physical"][-1]  # the reference plane is the same
+
+
+def test_cells_aperture_is_the_mean_of_the_open_views(mi):
+    """On the reference plane, the stack with aperture='cells' is w times the mean of the open views."""
+    camera = make_camera((0.0515,), views=3)  # all 9 cells are open: a square aperture of side D
+    # A small emitter out of focus: its image is the aperture, a square 18.5 pixels wide here.
+    shapes = [facing_lens(mi, (0.0, 0.0, 0.8), 0.0002, 1.0)]
+    cells = [render_stack(mi, camera, *shapes, spp=1024, seed=s, aperture="cells")[0] for s in (1, 2)]
+    light_field = render_lightfield(mi, camera, *shapes, spp=256)
+    expected = camera.weights[0] * light_field[camera.open_cells].mean(axis=0)
+    noise = np.mean((cells[0] - cells[1]) ** 2) / 2
+    lightfield_noise = noise * 1024 / (9 * 256)  # the mean of 9 views of 256 samples
+    assert np.mean((cells[0] - expected) ** 2) < 1.5 * (noise + lightfield_noise)
+    # Pixels 8 to 9 pixels from the centre along both axes lie in the square's corners, outside the disc.
+    corners = np.ix_([7, 24], [7, 24])
+    disc = render_stack(mi, camera, *shapes, spp=1024, seed=1)[0]
+    assert np.all(cells[0][corners] > 0) and np.all(disc[corners] == 0)
+    assert disc[12:20, 12:20].min() > 0
+
+
+def test_same_seed_repeats_and_other_seeds_differ_by_noise(mi):
+    camera = make_camera((0.051, 0.0515))
+    shapes = [facing_lens(mi, (0.0, 0.0, 1.0), 0.02, checker(mi, 12))]
+    first, again, other = (render_stack(mi, camera, *shapes, spp=8, seed=s) for s in (5, 5, 6))
+    assert np.array_equal(first, again)
+    difference = other - first
+    assert np.abs(difference).max() > 0
+    assert abs(difference.mean()) < 4 * difference.std() / np.sqrt(difference.size)  # zero-mean noise
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"focal_length": -0.05}, "focal_length must be positive"),
+    ({"distances": "0.0515, 0.051"}, "strictly increasing"),
+    ({"distances": "0.049"}, "must exceed focal_length"),
+    ({"weights": "1, 2"}, "weights must hold 1"),
+    ({"grid": "curved"}, "grid must be one of"),
+    ({"aperture": "square"}, "aperture must be one of"),
+    ({"pixel_size": 1e-5}, "unknown parameter 'pixel_size'"),
+    ({"film": {"type": "hdrfilm", "width": 33, "height": 32, "rfilter": {"type": "box"}}}, None),
+    ({"film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "gaussian"}}}, "rfilter type 'box'"),
+])
+def test_bad_focalstack_parameters_fail_in_one_line(mi, change, message):
+    camera = make_camera((0.0515,))
+    sensor = pipeline.stack_sensor(camera, VARIANT) | change
+    if message is None:  # two planes on a film 33 pixels wide
+        sensor["distances"], sensor["weights"], message = "0.051, 0.0515", "1, 1", "film width 33"
+    with pytest.raises(FocalstackError, match=message) as error:
+        pipeline.load(scene_dict(sensor))
+    assert "\n" not in str(error.value)
+
+
+@pytest.mark.parametrize("change, message", [
+    ({"distance": 0.04}, "must exceed focal_length"),
+    ({"views": "0, 3"}, "views must be"),
+    ({"margin": -1}, "margin must be an integer >= 0"),
+    ({"film": {"type": "hdrfilm", "width": 161, "height": 160, "rfilter": {"type": "box"}}}, "the film is"),
+])
+def test_bad_lightfield_parameters_fail_in_one_line(mi, change, message):
+    sensor = pipeline.lightfield_sensor(make_camera(), VARIANT) | change
+    with pytest.raises(FocalstackError, match=message) as error:
+        pipeline.load(scene_dict(sensor))
+    assert "\n" not in str(error.value)
+
+
+def test_traversed_weights_update_the_render(mi):
+    """``mi.traverse`` exposes the plane weights; new values reach the next render without a rebuild."""
+    camera = make_camera((0.051, 0.0515))
+    scene = pipeline.load(scene_dict(pipeline.stack_sensor(camera, VARIANT), background=1.0))
+    params = mi.traverse(scene.sensors()[0])
+    params["weights"] = mi.Float([0.25, 0.5])
+    params.update()
+    image, _ = pipeline.render_passes(scene, scene.sensors()[0], 2, 0, pipeline.STACK_STREAM)
+    assert np.allclose(pipeline.film_to_stack(image, camera), np.array([0.25, 0.5])[:, None, None])
+
+
+def test_crop_window_renders_the_planes_it_covers(mi):
+    """A film crop window over the second plane renders that plane (the position sample spans the crop)."""
+    camera = make_camera((0.051, 0.0515))
+    sensor = pipeline.stack_sensor(camera, VARIANT)
+    sensor["film"] |= {"crop_offset_x": 32, "crop_offset_y": 0, "crop_width": 32, "crop_height": 32}
+    scene = pipeline.load(scene_dict(sensor, background=1.0))
+    image = np.array(mi.render(scene, spp=2))[..., 0]
+    assert image.shape == (32, 32) and np.allclose(image, camera.weights[1], rtol=1e-6)
