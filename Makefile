@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 SCENE  ?= disks
 OUT    ?= out
 
-.PHONY: setup demo test test-all bench render clean
+.PHONY: setup demo test test-all bench render clean ranging
 
 setup: $(STAMP)
 
@@ -19,6 +19,9 @@ $(STAMP): pyproject.toml tools/ensure-llvm.sh
 
 demo: $(STAMP)
 	$(PY) -m recon design --near 0.3 --far 3 --focal-length 0.05 --planes 5 --plot $(OUT)/demo/placement.png
+
+ranging: $(STAMP)
+	$(PY) -m recon range ranging --out $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png
 
 test: $(STAMP)
 	$(PY) -m pytest -m "not slow" -q

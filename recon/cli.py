@@ -19,6 +19,7 @@ from .errors import FocalstackError
 #: Subcommand name -> "module:attribute" of its click command.
 COMMANDS = {
     "design": "recon.commands.design:design",
+    "range": "recon.commands.range:range_",
     "refocus": "recon.commands.refocus:refocus",
     "views": "recon.commands.views:views",
     "stereo": "recon.commands.stereo:stereo",
@@ -26,6 +27,8 @@ COMMANDS = {
     "synth": "recon.commands.synth:synth",
     "import-hci": "recon.commands.import_hci:import_hci",
     "render": "render.commands:render",
+    "recon": "recon.commands.recon:recon",
+    "score": "recon.commands.score:score",
 }
 
 

@@ -17,6 +17,7 @@ from recon.errors import FocalstackError  # noqa: E402
 PLUGINS = {
     "focalstack": ("render.focalstack_sensor", "FocalStackSensor"),
     "lightfield": ("render.lightfield_sensor", "LightFieldSensor"),
+    "ranging_pair": ("render.ranging_sensor", "RangingPairSensor"),
 }
 
 _registered: set[str] = set()

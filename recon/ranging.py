@@ -1,0 +1,719 @@
+r"""Depth ranging with two stacked transparent detectors: the analytic model and its inversion.
+
+A thin lens (focal length ``f``, aperture radius ``R = D/2``) images a small
+Lambertian disc source (radius ``r_s``, wavelength ``lambda``) on the axis at
+object distance ``z`` onto detectors at image distances ``F_1 < F_2``
+(``DESIGN.md`` section 1, "depth-ranging variant"). Detector ``i`` is focused on
+the thin-lens conjugate ``z_i = 1/(1/f - 1/F_i)``.
+
+Geometric spot
+    A source point at lateral position ``h`` sends a cone through the aperture that
+    converges to its image at ``F_s = 1/(1/f - 1/z)`` and crosses plane ``F_i`` as a
+    uniform disc centred on the chief ray, at ``-h F_i / z``, of radius
+
+    .. math:: b_i(z) = R \left|1 - \frac{F_i}{F_s}\right| = R F_i \left|\frac1z - \frac1{z_i}\right| ,
+
+    so the point-spread blur is symmetric in the image-space defocus ``1/z - 1/z_i``.
+    The source disc adds its chief-ray image, a uniform disc of radius
+    ``a_i(z) = r_s F_i / z``. The geometric spot is the convolution of the two discs;
+    its radial density (probability per unit radius) is
+
+    .. math:: p(r) = \frac{2 r\, A_\cap(r; a, b)}{\pi a^2 b^2},
+
+    with ``A_cap`` the area of intersection of two discs of radii ``a`` and ``b``
+    whose centres are ``r`` apart. This is exact for the ideal thin lens; only the
+    ``O(NA^2)`` non-uniformity of the irradiance across the aperture is neglected.
+Diffraction
+    The in-focus Airy pattern of the converging cone (image-side numerical aperture
+    ``NA' = R / sqrt(F_i^2 + R^2)``) is replaced by its best-fitting Gaussian,
+    ``sigma_i = 0.21 lambda / NA'`` (Zhang, Zerubia and Olivo-Marin, Appl. Opt. 46,
+    1819 (2007)), convolved with the geometric spot. Diffraction only matters near
+    the detector's own focus, where ``F_s ~ F_i``, so ``sigma_i`` is evaluated there.
+Pixel
+    Detector ``i`` collects the spot over each of its square pixels (pitch ``p_i``):
+    the collected fraction is :math:`\int_0^\infty p(r)\, q(r)\, dr`, with ``q(r)``
+    the exact fraction of the circle of radius ``r`` about the spot centre that lies
+    inside the pixel, and ``p`` the radial density of the spot (geometric, or
+    blurred by the Gaussian with the Rice kernel).
+Signal
+    The lens collects :math:`\Phi(z) = P_s R^2/(z^2 + R^2)` of the source's power
+    ``P_s`` (exact for a small Lambertian disc). Detector ``i`` absorbs ``a_i`` of
+    what reaches it after the planes in front, ``w_i = a_i \prod_{j<i} \gamma_j``,
+    and turns absorbed photons into electrons with quantum efficiency ``eta``:
+
+    .. math:: S_i(z) = \eta \frac{e \lambda}{h c}\, w_i\, \Phi(z)\, \text{fraction}_i(z)
+              \quad [\mathrm{A}].
+
+Object distances are also given normalised to the object-side Rayleigh range
+``z_R = lambda / (pi NA^2)``, ``NA = R / sqrt(z^2 + R^2)``, at the midpoint of the
+two conjugates.
+
+The inversion uses the normalised difference ``d = (S_1 - S_2)/(S_1 + S_2)``, which
+does not depend on the source power and rises monotonically from the near
+conjugate ``z_2`` to the far one ``z_1`` (and a little beyond). Beyond its extrema
+``d`` turns back, so one ``d`` value can come from a source inside and from one
+outside; the calibrated source power breaks the tie: a measurement whose two
+total signal does not match the model's at the estimated distance (tested against
+the detector noise) is reported as outside the usable range instead of being ranged.
+This needs the source power to be known (calibrated), as for the pinhole here.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Any, Mapping, Sequence
+
+import numpy as np
+from scipy.interpolate import PchipInterpolator
+from scipy.special import i0e
+
+from .camera import Plane, _positive, check_keys
+from .errors import FocalstackError
+from .noise import NoiseModel
+from .placement import object_distance
+
+#: Physical constants (SI, exact since 2019).
+ELEMENTARY_CHARGE = 1.602176634e-19
+PLANCK = 6.62607015e-34
+SPEED_OF_LIGHT = 299792458.0
+#: Gaussian fit to the Airy pattern: sigma = AIRY_GAUSS * lambda / NA (paraxial).
+AIRY_GAUSS = 0.21
+
+_GAUSS_NODES, _GAUSS_WEIGHTS = np.polynomial.legendre.leggauss(8)
+
+
+# ---------------------------------------------------------------------- set-up
+@dataclass(frozen=True)
+class RangingSetup:
+    """Lens, stacked transparent detectors, point source and detector noise.
+
+    Parameters
+    ----------
+    focal_length : float
+        Lens focal length ``f`` [m].
+    aperture_diameter : float
+        Lens aperture diameter ``D`` [m].
+    detectors : tuple of Plane
+        The detector planes, front to back (image distances strictly increasing);
+        each absorbs ``absorption`` and passes ``transmission`` on.
+    pixel_pitches : tuple of float
+        Side of each detector's square pixels [m].
+    pixels : (int, int), default (1, 1)
+        Pixels ``(n_y, n_x)`` of every detector, centred on the axis.
+    source_diameter : float
+        Diameter ``2 r_s`` of the Lambertian disc source (the pinhole) [m].
+    wavelength : float
+        Source wavelength ``lambda`` [m].
+    source_power : float
+        Power the source radiates into its forward hemisphere [W].
+    quantum_efficiency : float, default 1
+        Electrons per absorbed photon ``eta``.
+    integration_time : float
+        Exposure of one reading [s].
+    read_noise : float, default 0
+        Read noise [electrons rms].
+    """
+
+    focal_length: float
+    aperture_diameter: float
+    detectors: tuple[Plane, ...]
+    pixel_pitches: tuple[float, ...]
+    source_diameter: float
+    wavelength: float
+    source_power: float
+    integration_time: float
+    quantum_efficiency: float = 1.0
+    read_noise: float = 0.0
+    pixels: tuple[int, int] = (1, 1)
+
+    def __post_init__(self) -> None:
+        set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
+        for name in ("focal_length", "aperture_diameter", "wavelength", "source_power", "integration_time",
+                     "quantum_efficiency"):
+            set_(name, _positive(name, getattr(self, name)))
+        diameter = float(self.source_diameter)
+        if not (math.isfinite(diameter) and diameter >= 0):
+            raise FocalstackError(f"source_diameter must be a non-negative length, got {self.source_diameter!r}")
+        set_("source_diameter", diameter)
+        read = float(self.read_noise)
+        if not (math.isfinite(read) and read >= 0):
+            raise FocalstackError(f"read_noise must be a non-negative number of electrons, got {self.read_noise!r}")
+        set_("read_noise", read)
+        detectors, pitches = tuple(self.detectors), tuple(float(p) for p in self.pixel_pitches)
+        if len(detectors) != 2 or len(pitches) != 2:
+            raise FocalstackError(f"ranging needs exactly two detectors with a pixel pitch each, "
+                                  f"got {len(detectors)} detectors and {len(pitches)} pitches")
+        for i, (plane, pitch) in enumerate(zip(detectors, pitches)):
+            if not plane.distance > self.focal_length:
+                raise FocalstackError(f"detectors[{i}].distance {plane.distance} m must exceed the focal length "
+                                      f"{self.focal_length} m (no real image forms inside it)")
+            if not (0 < plane.absorption <= 1 and 0 <= plane.transmission <= 1 - plane.absorption + 1e-12):
+                raise FocalstackError(f"detectors[{i}]: absorption {plane.absorption} and transmission "
+                                      f"{plane.transmission} must lie in (0, 1] and [0, 1 - absorption]")
+            _positive(f"detectors[{i}].pixel_pitch", pitch)
+        if not detectors[1].distance > detectors[0].distance:
+            raise FocalstackError("detectors: the second detector must lie behind the first")
+        if detectors[0].transmission <= 0:
+            raise FocalstackError("detectors[0]: the front detector must transmit light to the second one")
+        set_("detectors", detectors)
+        set_("pixel_pitches", pitches)
+        rows, cols = (self.pixels, self.pixels) if isinstance(self.pixels, int) else tuple(self.pixels)
+        if min(rows, cols) < 1:
+            raise FocalstackError(f"pixels must be positive, got {self.pixels!r}")
+        set_("pixels", (int(rows), int(cols)))
+
+    # ------------------------------------------------------------------ derived optics
+    @property
+    def aperture_radius(self) -> float:
+        return self.aperture_diameter / 2
+
+    @property
+    def distances(self) -> np.ndarray:
+        """Image distances ``F_i`` of the detectors [m]."""
+        return np.array([d.distance for d in self.detectors])
+
+    @property
+    def conjugates(self) -> np.ndarray:
+        """Object distances ``z_i = 1/(1/f - 1/F_i)`` the detectors are focused on [m] (far first)."""
+        return object_distance(self.focal_length, self.distances)
+
+    @property
+    def detection_weights(self) -> np.ndarray:
+        r"""Absorbed fraction of the light leaving the lens, :math:`w_i = a_i \prod_{j<i}\gamma_j`."""
+        a = np.array([d.absorption for d in self.detectors])
+        t = np.array([d.transmission for d in self.detectors])
+        return a * np.concatenate([[1.0], np.cumprod(t[:-1])])
+
+    @property
+    def responsivities(self) -> np.ndarray:
+        r"""Photocurrent per watt leaving the lens, :math:`\eta\, e\lambda/(hc)\, w_i` [A/W]."""
+        return (self.quantum_efficiency * ELEMENTARY_CHARGE * self.wavelength / (PLANCK * SPEED_OF_LIGHT)
+                * self.detection_weights)
+
+    @property
+    def diffraction_sigmas(self) -> np.ndarray:
+        """Standard deviation of the Gaussian fitted to each detector's in-focus Airy pattern [m]."""
+        na = self.aperture_radius / np.hypot(self.distances, self.aperture_radius)
+        return AIRY_GAUSS * self.wavelength / na
+
+    def numerical_aperture(self, z: float | np.ndarray) -> np.ndarray:
+        """Object-side numerical aperture ``R / sqrt(z^2 + R^2)`` at distance ``z`` [m]."""
+        return self.aperture_radius / np.hypot(z, self.aperture_radius)
+
+    def rayleigh_range(self, z: float | np.ndarray | None = None) -> np.ndarray:
+        """Object-side Rayleigh range ``lambda / (pi NA^2)`` [m] (default: at the mid-conjugate)."""
+        z = self.mid_conjugate if z is None else z
+        return self.wavelength / (math.pi * self.numerical_aperture(z) ** 2)
+
+    @property
+    def mid_conjugate(self) -> float:
+        return float(self.conjugates.mean())
+
+    def normalise(self, z: float | np.ndarray) -> np.ndarray:
+        """Object distance as ``(z - z_mid) / z_R``, ``z_mid`` the midpoint of the conjugates."""
+        return (np.asarray(z, dtype=float) - self.mid_conjugate) / self.rayleigh_range()
+
+    def collected_power(self, z: float | np.ndarray) -> np.ndarray:
+        """Power ``P_s R^2 / (z^2 + R^2)`` of the Lambertian source that enters the lens [W]."""
+        z = np.asarray(z, dtype=float)
+        return self.source_power * self.aperture_radius**2 / (z**2 + self.aperture_radius**2)
+
+    def noise(self, seed: int = 0) -> NoiseModel:
+        """The detector noise model in signal units (amperes): ``t/e`` electrons per ampere."""
+        return NoiseModel(self.integration_time / ELEMENTARY_CHARGE, self.read_noise, seed)
+
+    def pixel_edges(self, detector: int) -> tuple[np.ndarray, np.ndarray]:
+        """Stored pixel edges ``(y_edges, x_edges)`` of a detector [m], centred on the axis."""
+        pitch = self.pixel_pitches[detector]
+        rows, cols = self.pixels
+        return pitch * (np.arange(rows + 1) - rows / 2), pitch * (np.arange(cols + 1) - cols / 2)
+
+    def with_pixels(self, pixels: tuple[int, int]) -> "RangingSetup":
+        return replace(self, pixels=pixels)
+
+    # ------------------------------------------------------------------ (de)serialisation
+    @classmethod
+    def from_scene(cls, source: Mapping[str, Any]) -> "RangingSetup":
+        """Build the set-up from the ``lens``, ``detectors``, ``source`` and ``noise`` tables of a scene."""
+        lens = source.get("lens", {})
+        check_keys("lens", lens, ("focal_length", "aperture_diameter"), ("focal_length", "aperture_diameter"))
+        tables = source.get("detectors")
+        if not isinstance(tables, list) or len(tables) != 2:
+            raise FocalstackError("detectors must be a list of exactly two [[detectors]] tables")
+        planes, pitches = [], []
+        for i, table in enumerate(tables):
+            check_keys(f"detectors[{i}]", table, ("distance", "pixel_pitch", "layers", "transmission"),
+                       ("distance", "pixel_pitch"))
+            planes.append(Plane.graphene(_positive(f"detectors[{i}].distance", table["distance"]),
+                                         table.get("layers", 1), table.get("transmission")))
+            pitches.append(table["pixel_pitch"])
+        src = source.get("source", {})
+        check_keys("source", src, ("diameter", "wavelength", "power"), ("diameter", "wavelength", "power"))
+        noise = source.get("noise", {})
+        check_keys("noise", noise, ("quantum_efficiency", "integration_time", "read_noise"), ("integration_time",))
+        return cls(lens["focal_length"], lens["aperture_diameter"], tuple(planes), tuple(pitches),
+                   src["diameter"], src["wavelength"], src["power"], noise["integration_time"],
+                   noise.get("quantum_efficiency", 1.0), noise.get("read_noise", 0.0))
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "focal_length": self.focal_length, "aperture_diameter": self.aperture_diameter,
+            "detectors": [d.to_dict() | {"pixel_pitch": p, "focus_distance": float(z), "weight": float(w)}
+                          for d, p, z, w in zip(self.detectors, self.pixel_pitches, self.conjugates,
+                                                self.detection_weights)],
+            "pixels": list(self.pixels), "source_diameter": self.source_diameter, "wavelength": self.wavelength,
+            "source_power": self.source_power, "quantum_efficiency": self.quantum_efficiency,
+            "integration_time": self.integration_time, "read_noise": self.read_noise,
+            "responsivities": self.responsivities.tolist(), "diffraction_sigmas": self.diffraction_sigmas.tolist(),
+        }
+
+
+# ---------------------------------------------------------------------- geometric spot
+def spot_radii(setup: RangingSetup, detector: int, z: float | np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    r"""Radii ``(a, b)`` [m] of the source image ``r_s F_i / z`` and the blur disc ``R F_i |1/z - 1/z_i|``."""
+    z = np.asarray(z, dtype=float)
+    f_i = setup.distances[detector]
+    a = setup.source_diameter / 2 * f_i / z
+    b = setup.aperture_radius * f_i * np.abs(1.0 / z - 1.0 / setup.conjugates[detector])
+    return a, b
+
+
+def _overlap_fraction(r: np.ndarray, small: np.ndarray, large: np.ndarray) -> np.ndarray:
+    """Area of intersection of discs of radii ``small <= large`` at centre distance ``r``, over ``pi small^2``."""
+    inner = r <= large - small
+    outer = r >= large + small
+    lens = ~(inner | outer)
+    out = np.where(inner, 1.0, 0.0)
+    if lens.any():
+        d, s, l = (np.broadcast_to(v, r.shape)[lens] for v in (r, small, large))
+        c_s = np.clip((d**2 + s**2 - l**2) / (2 * d * s), -1, 1)
+        c_l = np.clip((d**2 + l**2 - s**2) / (2 * d * l), -1, 1)
+        kite = np.sqrt(np.maximum((-d + s + l) * (d + s - l) * (d - s + l) * (d + s + l), 0.0))
+        # Clipped: for small << large the formula cancels badly, on a range of width 2 small.
+        out[lens] = np.clip((s**2 * np.arccos(c_s) + l**2 * np.arccos(c_l) - 0.5 * kite) / (math.pi * s**2), 0, 1)
+    return out
+
+
+def _radial_nodes(a: np.ndarray, b: np.ndarray, panels: int = 24) -> tuple[np.ndarray, np.ndarray]:
+    r"""Gauss-Legendre nodes and weights of :math:`\int_0^{a+b} p(r)\,dr` for the two-disc spot.
+
+    Returns ``r`` and ``w * p(r)`` of shape ``(len(a), 2 * panels * 8)``: two ranges
+    split at the kink ``|a - b|`` of ``p``, each cut into ``panels`` panels so the
+    kinks of the pixel response are resolved too.
+    """
+    small, large = np.minimum(a, b)[:, None], np.maximum(a, b)[:, None]
+    edges = np.concatenate([np.linspace(0.0, 1.0, panels + 1)[None, :] * (large - small),
+                            (large - small) + np.linspace(0.0, 1.0, panels + 1)[None, 1:] * 2 * small], axis=1)
+    lo, hi = edges[:, :-1, None], edges[:, 1:, None]
+    r = (0.5 * (hi - lo) * _GAUSS_NODES + 0.5 * (hi + lo)).reshape(len(a), -1)
+    w = (0.5 * (hi - lo) * _GAUSS_WEIGHTS).reshape(len(a), -1)
+    density = 2.0 * r * _overlap_fraction(r, small, large) / large**2
+    return r, w * density
+
+
+def _arc_fraction(r: np.ndarray, centre: np.ndarray, rect: Sequence[float]) -> np.ndarray:
+    """Exact fraction of circles of radius ``r`` about ``centre`` that lies inside the pixel ``rect``.
+
+    ``r`` has shape ``(n, k)``, ``centre`` ``(n, 2)`` (x, y) [m]; ``rect`` is
+    ``(x1, x2, y1, y2)``. A circle crosses the pixel's edge lines at up to 8 angles;
+    between consecutive crossings it is wholly inside or outside, decided at the
+    arc midpoint.
+    """
+    x1, x2, y1, y2 = rect
+    cx, cy = centre[:, 0, None, None], centre[:, 1, None, None]
+    r = np.maximum(r[..., None], 1e-300)
+    angles = []
+    for offset, trig in ((x1 - cx, np.arccos), (x2 - cx, np.arccos), (y1 - cy, np.arcsin), (y2 - cy, np.arcsin)):
+        c = offset / r
+        base = trig(np.clip(c, -1, 1))
+        valid = np.abs(c) <= 1
+        for angle in ((base, -base) if trig is np.arccos else (base, math.pi - base)):
+            angles.append(np.where(valid, np.mod(angle, 2 * math.pi), 0.0))
+    ends = np.broadcast_arrays(*angles, np.zeros_like(r), np.full_like(r, 2 * math.pi))
+    cuts = np.sort(np.concatenate(ends, axis=-1), axis=-1)
+    mid = 0.5 * (cuts[..., 1:] + cuts[..., :-1])
+    x, y = cx + r * np.cos(mid), cy + r * np.sin(mid)
+    inside = (x >= x1) & (x <= x2) & (y >= y1) & (y <= y2)
+    return (np.diff(cuts, axis=-1) * inside).sum(axis=-1) / (2 * math.pi)
+
+
+def _diffraction_blur(r: np.ndarray, mass: np.ndarray, sigma: float) -> tuple[np.ndarray, np.ndarray]:
+    r"""Blur a radial distribution by an isotropic 2D Gaussian of standard deviation ``sigma``.
+
+    The point masses ``mass`` at radii ``r`` (shape ``(n, k)``) are shared between
+    the two nearest points of a uniform grid of step ``sigma/4`` (mass conserving),
+    then spread by the Rice kernel, the radial density of ``|s e + g|`` for a
+    Gaussian ``g``:
+
+    .. math:: K(
+ho \mid s) = rac{
+ho}{\sigma^2}
+              e^{-(
+ho - s)^2 / 2\sigma^2}\, I_0^{e}(
+ho s / \sigma^2),
+
+    with ``I0e`` the exponentially scaled Bessel function, each column normalised
+    to unit mass. Returns the grid ``rho`` and the blurred masses ``(n, len(rho))``.
+    """
+    step = sigma / 4
+    grid = step * np.arange(int(np.ceil((r.max() + 8 * sigma) / step)) + 1)
+    pos = r / step
+    low = np.floor(pos).astype(int)
+    upper = pos - low
+    flat = (np.arange(len(r))[:, None] * len(grid) + low).ravel()
+    size = len(r) * len(grid)
+    binned = (np.bincount(flat, (mass * (1 - upper)).ravel(), size)
+              + np.bincount(flat + 1, (mass * upper).ravel(), size)).reshape(len(r), len(grid))
+    rho, s = grid[:, None], grid[None, :]
+    kernel = rho / sigma**2 * np.exp(-(rho - s) ** 2 / (2 * sigma**2)) * i0e(rho * s / sigma**2)
+    kernel /= kernel.sum(axis=0, keepdims=True)
+    return grid, binned @ kernel.T
+
+
+def collected_fraction(setup: RangingSetup, distances: float | Sequence[float], *,
+                       lateral: tuple[float, float] = (0.0, 0.0), diffraction: bool = True) -> np.ndarray:
+    """Fraction of the power entering the lens that falls on each pixel of each detector.
+
+    Parameters
+    ----------
+    setup : RangingSetup
+    distances : float or array_like
+        Object distances ``z`` of the source [m].
+    lateral : (float, float), keyword-only
+        Source position ``(x, y)`` across the axis [m], ``x`` right and ``y`` up as seen
+        from behind the camera; its image is centred at stored ``(x F/z, -y F/z)`` (stored
+        ``y`` grows downwards, ``DESIGN.md`` section 2).
+    diffraction : bool, keyword-only
+        Blur the geometric spot by the Gaussian diffraction spot; ``False`` gives the
+        geometric spot alone (exact arcs on Gauss-Legendre radii).
+
+    Returns
+    -------
+    ndarray
+        ``[detector, distance, row, column]``; before the plane transmissions and absorptions.
+    """
+    z = np.atleast_1d(np.asarray(distances, dtype=float))
+    if not np.all(np.isfinite(z)) or np.any(z <= setup.focal_length):
+        raise FocalstackError(f"object distances must be finite and beyond the focal length {setup.focal_length} m")
+    rows, cols = setup.pixels
+    out = np.empty((2, len(z), rows, cols))
+    for i in range(2):
+        a, b = spot_radii(setup, i, z)
+        r, mass = _radial_nodes(np.maximum(a, 1e-15), b)
+        centre = np.stack([lateral[0] * setup.distances[i] / z, -lateral[1] * setup.distances[i] / z], axis=1)
+        if diffraction:
+            grid, mass = _diffraction_blur(r, mass, float(setup.diffraction_sigmas[i]))
+            r = grid[None, :]
+            if not np.any(lateral):  # on the axis every distance shares one centre and one grid
+                centre = centre[:1]
+        y_edges, x_edges = setup.pixel_edges(i)
+        for m in range(rows):
+            for n in range(cols):
+                rect = (x_edges[n], x_edges[n + 1], y_edges[m], y_edges[m + 1])
+                out[i, :, m, n] = (mass * _arc_fraction(r, centre, rect)).sum(axis=1)
+    return out
+
+
+def detector_signals(setup: RangingSetup, distances: float | Sequence[float], *,
+                     lateral: tuple[float, float] = (0.0, 0.0), diffraction: bool = True) -> np.ndarray:
+    """Noise-free photocurrent of every pixel, ``[detector, distance, row, column]`` [A].
+
+    See :func:`collected_fraction` for the parameters; the signal is
+    ``responsivity_i * collected_power(z) * fraction``.
+    """
+    z = np.atleast_1d(np.asarray(distances, dtype=float))
+    fraction = collected_fraction(setup, z, lateral=lateral, diffraction=diffraction)
+    return fraction * (setup.responsivities[:, None, None, None] * setup.collected_power(z)[None, :, None, None])
+
+
+# ---------------------------------------------------------------------- curve features
+def find_peaks(distances: Sequence[float], signals: np.ndarray) -> np.ndarray:
+    """Sub-sample peak position of each curve by a parabola through the maximum and its neighbours.
+
+    Parameters
+    ----------
+    distances : array_like
+        Strictly monotonic sample positions [m].
+    signals : ndarray
+        ``[curve, sample]``.
+
+    Returns
+    -------
+    ndarray
+        Peak position of each curve [m].
+
+    Raises
+    ------
+    FocalstackError
+        When a maximum lies on the first or last sample: the sweep does not bracket it.
+    """
+    z = np.asarray(distances, dtype=float)
+    signals = np.atleast_2d(np.asarray(signals, dtype=float))
+    peaks = np.empty(len(signals))
+    for c, s in enumerate(signals):
+        k = int(np.argmax(s))
+        if k in (0, len(s) - 1):
+            raise FocalstackError(f"the signal of detector {c + 1} peaks at the end of the sweep "
+                                  f"({z[k] * 1e3:.3f} mm): widen the sweep to bracket it")
+        coeff = np.polyfit(z[k - 1:k + 2] - z[k], s[k - 1:k + 2], 2)
+        peaks[c] = z[k] - coeff[1] / (2 * coeff[0]) if coeff[0] < 0 else z[k]
+    return peaks
+
+
+def full_width_half_maximum(distances: Sequence[float], signal: Sequence[float]) -> float:
+    """Axial FWHM of one curve [m], the half-maximum crossings linearly interpolated (NaN when not bracketed)."""
+    z, s = np.asarray(distances, dtype=float), np.asarray(signal, dtype=float)
+    k = int(np.argmax(s))
+    half = s[k] / 2
+    below = np.flatnonzero(s < half)
+    left, right = below[below < k], below[below > k]
+    if not len(left) or not len(right):
+        return math.nan
+    i, j = left[-1], right[0]
+    z_left = z[i] + (half - s[i]) * (z[i + 1] - z[i]) / (s[i + 1] - s[i])
+    z_right = z[j - 1] + (half - s[j - 1]) * (z[j] - z[j - 1]) / (s[j] - s[j - 1])
+    return float(abs(z_right - z_left))
+
+
+def normalised_difference(s1: np.ndarray, s2: np.ndarray) -> np.ndarray:
+    """``(S1 - S2) / (S1 + S2)``, NaN where the total is not positive."""
+    s1, s2 = np.asarray(s1, dtype=float), np.asarray(s2, dtype=float)
+    total = s1 + s2
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, (s1 - s2) / np.where(total > 0, total, 1.0), np.nan)
+
+
+# ---------------------------------------------------------------------- inversion
+@dataclass(frozen=True)
+class RangeEstimate:
+    """Distances estimated from detector readings.
+
+    ``distance`` is NaN where ``reason`` says why no estimate is given (the
+    source lies outside the usable range); ``reason`` is ``""`` for a valid estimate.
+    """
+
+    distance: np.ndarray
+    reason: tuple[str, ...]
+
+    @property
+    def valid(self) -> np.ndarray:
+        return np.isfinite(self.distance)
+
+
+@dataclass(frozen=True)
+class RangeCalibration:
+    r"""The model's two signals on a dense grid, their normalised difference and the usable range.
+
+    Build it with :func:`calibrate`. The usable range is the part of the interval
+    between the extrema of ``d(z)`` (where ``d`` is strictly monotonic) in which the
+    predicted standard error of the estimate,
+    :math:`\sigma_z = \sigma_d / |\mathrm dd/\mathrm dz|` with :math:`\sigma_d`
+    propagated from the shot and read noise of both signals, stays below
+    ``max_standard_error``.
+    """
+
+    distances: np.ndarray
+    signals: np.ndarray
+    standard_error: np.ndarray
+    usable_range: tuple[float, float]
+    noise: NoiseModel
+    consistency: float
+    _inverse: PchipInterpolator = field(repr=False)
+    _model: PchipInterpolator = field(repr=False)
+
+    @property
+    def difference(self) -> np.ndarray:
+        return normalised_difference(self.signals[0], self.signals[1])
+
+    def inside(self, z: np.ndarray) -> np.ndarray:
+        z = np.asarray(z, dtype=float)
+        return (z >= self.usable_range[0]) & (z <= self.usable_range[1])
+
+    @property
+    def difference_range(self) -> tuple[float, float]:
+        """Smallest and largest normalised difference inside the usable range."""
+        lo, hi = sorted(self._inverse.x[[0, -1]])
+        return float(lo), float(hi)
+
+    def invert(self, d: np.ndarray) -> np.ndarray:
+        """Distance [m] of normalised differences ``d`` by monotone interpolation; NaN outside the range."""
+        d = np.asarray(d, dtype=float)
+        lo, hi = self.difference_range
+        return np.where((d >= lo) & (d <= hi), self._inverse(np.clip(np.nan_to_num(d), lo, hi)), np.nan)
+
+    def estimate(self, s1: np.ndarray, s2: np.ndarray) -> RangeEstimate:
+        """Object distances from the two detector signals (same units as the calibration).
+
+        A reading whose normalised difference falls outside the usable range's, or
+        whose total signal ``S_1 + S_2`` differs from the model's at the estimated
+        distance by more than ``consistency`` standard deviations (shot and read
+        noise of both detectors, plus the model total's change over the estimate's
+        standard error), gets NaN and a reason instead of a distance.
+        """
+        s1, s2 = np.atleast_1d(np.asarray(s1, dtype=float)), np.atleast_1d(np.asarray(s2, dtype=float))
+        d = normalised_difference(s1, s2)
+        lo, hi = self.difference_range
+        z = self.invert(d)
+        at = np.where(np.isfinite(z), z, self.usable_range[0])
+        total = self._model(at).sum(axis=0)
+        # The total's noise plus what the distance error does to the model total.
+        spread = np.interp(at, self.distances, self.standard_error) * self._model.derivative()(at).sum(axis=0)
+        deviation = np.abs(s1 + s2 - total) / np.sqrt(self.noise.variance(np.maximum(total, 0.0)) + spread**2
+                                                     + self.noise.variance(0.0))
+        reasons = []
+        for dk, zk, ck in zip(d, z, deviation):
+            if not np.isfinite(dk):
+                reasons.append("no signal on either detector")
+            elif not np.isfinite(zk):
+                reasons.append(f"normalised difference {dk:+.4f} lies outside the usable range's "
+                               f"[{lo:+.4f}, {hi:+.4f}]")
+            elif ck > self.consistency:
+                reasons.append(f"total signal {ck:.1f} sigma from the model's at the estimated distance: "
+                               "the source lies outside the usable range")
+            else:
+                reasons.append("")
+        return RangeEstimate(np.where([not r for r in reasons], z, np.nan), tuple(reasons))
+
+
+def calibrate(setup: RangingSetup, near: float, far: float, *, samples: int = 1201,
+              max_standard_error: float, consistency: float = 5.0, diffraction: bool = True) -> RangeCalibration:
+    """Tabulate the model between ``near`` and ``far`` and find the usable range.
+
+    Parameters
+    ----------
+    setup : RangingSetup
+        Single-pixel detectors or arrays (the array totals are used).
+    near, far : float
+        Object distances bracketing both conjugates [m].
+    samples : int, keyword-only
+        Grid points of the table.
+    max_standard_error : float, keyword-only
+        Largest acceptable noise-induced standard error of an estimate [m].
+    consistency : float, keyword-only
+        Number of standard deviations beyond which two signals are judged inconsistent.
+    diffraction : bool, keyword-only
+        Calibrate with the diffraction spot (for measured or noisy model data) or
+        without (for geometric ray tracing).
+    """
+    z_i = setup.conjugates
+    if not (setup.focal_length < near < z_i.min() and z_i.max() < far):
+        raise FocalstackError(f"the calibration range [{near}, {far}] m must bracket both conjugates "
+                              f"({z_i[1]:.6f} m and {z_i[0]:.6f} m)")
+    _positive("max_standard_error", max_standard_error)
+    z = np.linspace(near, far, int(samples))
+    signals = detector_signals(setup, z, diffraction=diffraction).sum(axis=(2, 3))
+    noise = setup.noise()
+    d = normalised_difference(*signals)
+    total = signals.sum(axis=0)
+    var = noise.variance(signals)
+    sigma_d = 2.0 * np.sqrt(signals[1] ** 2 * var[0] + signals[0] ** 2 * var[1]) / total**2
+    slope = np.gradient(d, z)
+    with np.errstate(divide="ignore"):
+        standard_error = sigma_d / np.abs(slope)
+    # Strictly monotonic run of d around the mid-conjugate, then the part accurate enough.
+    mid = int(np.argmin(np.abs(z - z_i.mean())))
+    step = np.sign(np.diff(d))
+    lo = mid
+    while lo > 0 and step[lo - 1] == step[mid]:
+        lo -= 1
+    hi = mid
+    while hi < len(step) and step[hi] == step[mid]:
+        hi += 1
+    good = np.zeros(len(z), bool)
+    good[lo + 1:hi] = standard_error[lo + 1:hi] <= max_standard_error  # extrema excluded: slope 0 there
+    if not good[mid]:
+        raise FocalstackError(f"no usable range: the standard error at the mid-conjugate is "
+                              f"{standard_error[mid] * 1e6:.2f} um, above the {max_standard_error * 1e6:.2f} um allowed")
+    a = mid
+    while a > 0 and good[a - 1]:
+        a -= 1
+    b = mid
+    while b < len(z) - 1 and good[b + 1]:
+        b += 1
+    order = slice(a, b + 1) if step[mid] > 0 else slice(b, a - 1 if a else None, -1)
+    inverse = PchipInterpolator(d[order], z[order])
+    model = PchipInterpolator(z, signals, axis=1)
+    return RangeCalibration(z, signals, standard_error, (float(z[a]), float(z[b])), noise, float(consistency),
+                            inverse, model)
+
+
+# ---------------------------------------------------------------------- 3D localisation
+@dataclass(frozen=True)
+class Localisation:
+    """Estimated source positions ``(x, y, z)`` [m] (NaN rows: outside the usable range) and their errors."""
+
+    truth: np.ndarray
+    estimate: np.ndarray
+    reason: tuple[str, ...]
+
+    @property
+    def error(self) -> np.ndarray:
+        return self.estimate - self.truth
+
+    def summary(self) -> dict[str, Any]:
+        err = self.error[np.isfinite(self.estimate).all(axis=1)]
+        rms = np.sqrt(np.mean(err**2, axis=0)) if len(err) else np.full(3, np.nan)
+        worst = np.max(np.abs(err), axis=0) if len(err) else np.full(3, np.nan)
+        return {"rms_error": dict(zip("xyz", rms.tolist())), "max_abs_error": dict(zip("xyz", worst.tolist())),
+                "located": int(len(err)), "positions": len(self.truth)}
+
+
+def centroid(image: np.ndarray, setup: RangingSetup, detector: int) -> np.ndarray:
+    """Signal-weighted centroid ``(x, y)`` of one detector image in stored coordinates [m]."""
+    y_edges, x_edges = setup.pixel_edges(detector)
+    xc, yc = 0.5 * (x_edges[1:] + x_edges[:-1]), 0.5 * (y_edges[1:] + y_edges[:-1])
+    total = image.sum()
+    return np.array([(image.sum(axis=0) * xc).sum() / total, (image.sum(axis=1) * yc).sum() / total])
+
+
+def localise(setup: RangingSetup, calibration: RangeCalibration, images: np.ndarray, *,
+             diffraction: bool = True, probe: float = 1e-6) -> tuple[np.ndarray, str]:
+    r"""Estimate a source's ``(x, y, z)`` [m] from the two detector-array images ``[detector, row, column]``.
+
+    1. ``z`` from the normalised difference of the array totals through
+       ``calibration`` (built on the same arrays, for a source on the axis).
+    2. Each image's centroid ``c_i`` is the chief-ray image ``(x, -y) F_i / z``
+       shrunk by the finite array; the shrink factor ``g_i`` (centroid per unit of
+       image displacement) comes from the model at the estimated ``z`` for a source
+       displaced by ``probe`` [m], so :math:`\hat x_i = c_{i,x} \hat z / (F_i g_{i,x})`.
+       The planes are averaged with weights ``S_i^2`` (the brighter, sharper image
+       is trusted more).
+    3. One correction of ``z`` for the lateral position, ``dz = (d - d_model)/d'``
+       with the model at ``(x, y, z)``, then the total-signal test of
+       :meth:`RangeCalibration.estimate` with the model there. The centroid's
+       residual lateral bias (tens of um for sources ~20 um off the axis) can fail
+       that test for sources inside the range: they are then reported as outside,
+       never mis-ranged.
+
+    Returns
+    -------
+    position : ndarray
+        ``(x, y, z)`` as seen from behind the camera, NaN when not located.
+    reason : str
+        Empty, or why no estimate was given.
+    """
+    totals = images.sum(axis=(-2, -1))
+    d = float(normalised_difference(totals[0], totals[1]))
+    z = float(calibration.invert(d))
+    if not np.isfinite(z):
+        lo, hi = calibration.difference_range
+        return np.full(3, np.nan), f"normalised difference {d:+.4f} lies outside the usable range's [{lo:+.4f}, {hi:+.4f}]"
+    probe_images = detector_signals(setup, z, lateral=(probe, probe), diffraction=diffraction)[:, 0]
+    per_plane = []
+    for i in range(2):
+        expected = np.array([probe, -probe]) * setup.distances[i] / z
+        c = centroid(images[i], setup, i) / (centroid(probe_images[i], setup, i) / expected)
+        per_plane.append(np.array([c[0], -c[1]]) * z / setup.distances[i])
+    weights = totals**2 / np.sum(totals**2)
+    xy = weights[0] * per_plane[0] + weights[1] * per_plane[1]
+    model = detector_signals(setup, z, lateral=(xy[0], xy[1]), diffraction=diffraction)[:, 0].sum(axis=(-2, -1))
+    slope = float(np.interp(z, calibration.distances, np.gradient(calibration.difference, calibration.distances)))
+    z += (d - float(normalised_difference(model[0], model[1]))) / slope
+    model = detector_signals(setup, z, lateral=(xy[0], xy[1]), diffraction=diffraction)[:, 0].sum(axis=(-2, -1))
+    sigma = math.sqrt(float(calibration.noise.variance(model.sum())) + float(calibration.noise.variance(0.0)))
+    deviation = abs(totals.sum() - model.sum()) / sigma
+    if deviation > calibration.consistency:
+        return np.full(3, np.nan), (f"total signal {deviation:.1f} sigma from the model's at the estimated "
+                                    "position: the source lies outside the usable range")
+    return np.array([xy[0], xy[1], z]), ""

@@ -1,0 +1,99 @@
+"""Ray-traced ranging sweep: a small disc source moved along the axis in front of the ``ranging_pair`` sensor.
+
+One Mitsuba scene is built; the source, a Lambertian ``disk`` area emitter of the
+pinhole's diameter facing the lens, is moved between renders by updating its
+``to_world`` through ``mi.traverse`` (an opaque parameter, so every position reuses
+the compiled kernels). Each render returns both detectors' absorbed power, turned
+into photocurrent with the detector responsivity so that the result compares
+directly with :func:`recon.ranging.detector_signals`.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from recon.errors import FocalstackError
+from recon.ranging import RangingSetup
+
+from . import set_variant
+
+def _source_transform(setup: RangingSetup, distance: float, lateral: tuple[float, float]):
+    import mitsuba as mi
+
+    # Disks face +z; turned round they face the lens. Scene x (right, seen from behind) is world -x.
+    return (mi.ScalarTransform4f().translate([-lateral[0], lateral[1], distance])
+            .rotate([1, 0, 0], 180).scale(setup.source_diameter / 2))
+
+
+def scene_dict(setup: RangingSetup, distance: float, *, lateral: tuple[float, float] = (0.0, 0.0),
+               spp: int = 1024) -> dict:
+    """The ``mi.load_dict`` description: sensor, the source at ``distance`` [m] and a direct-emission integrator."""
+    if setup.source_diameter <= 0:
+        raise FocalstackError("ray tracing needs a source of positive diameter")
+    rows, cols = setup.pixels
+    weights = setup.detection_weights
+    # Radiance of a Lambertian disc radiating source_power into its hemisphere: P / (pi A).
+    radiance = setup.source_power / (math.pi * math.pi * (setup.source_diameter / 2) ** 2)
+    return {
+        "type": "scene",
+        "integrator": {"type": "path", "max_depth": 1},  # only light seen directly: the source
+        "sensor": {
+            "type": "ranging_pair",
+            "focal_length": setup.focal_length,
+            "aperture_diameter": setup.aperture_diameter,
+            "front_distance": float(setup.distances[0]), "back_distance": float(setup.distances[1]),
+            "front_pitch": setup.pixel_pitches[0], "back_pitch": setup.pixel_pitches[1],
+            "front_weight": float(weights[0]), "back_weight": float(weights[1]),
+            "film": {"type": "hdrfilm", "width": 2 * cols, "height": rows, "pixel_format": "luminance",
+                     "rfilter": {"type": "box"}},
+            "sampler": {"type": "independent", "sample_count": int(spp)},
+        },
+        "source": {"type": "disk", "to_world": _source_transform(setup, distance, lateral),
+                   "emitter": {"type": "area", "radiance": radiance}},
+    }
+
+
+def raytrace_sweep(setup: RangingSetup, distances: Sequence[float], *, spp: int, seed: int = 0,
+                   lateral: tuple[float, float] = (0.0, 0.0), variant: str = "llvm_ad_mono",
+                   progress: bool = False) -> np.ndarray:
+    """Ray-traced photocurrent of every pixel, ``[detector, distance, row, column]`` [A].
+
+    Parameters
+    ----------
+    setup : RangingSetup
+    distances : sequence of float
+        Object distances of the source [m].
+    spp : int, keyword-only
+        Samples per pixel and position.
+    seed : int, keyword-only
+        Seed of the first render; position ``k`` uses ``seed + k`` (independent noise).
+    lateral : (float, float), keyword-only
+        Source position across the axis [m] (x right, y up, seen from behind the camera).
+    variant : str, keyword-only
+        A JIT Mitsuba variant.
+    progress : bool, keyword-only
+        Show a tqdm bar.
+    """
+    import mitsuba as mi
+    from tqdm import tqdm
+
+    if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
+        raise FocalstackError(f"spp must be a positive integer, got {spp!r}")
+    distances = [float(z) for z in distances]
+    if not distances or min(distances) <= setup.focal_length:
+        raise FocalstackError(f"source distances must lie beyond the focal length {setup.focal_length} m")
+    set_variant(variant)
+    scene = mi.load_dict(scene_dict(setup, distances[0], lateral=lateral, spp=spp))
+    params = mi.traverse(scene)
+    rows, cols = setup.pixels
+    out = np.empty((2, len(distances), rows, cols))
+    scale = setup.responsivities / setup.detection_weights  # A per absorbed W
+    for k, z in enumerate(tqdm(distances, desc="ray tracing", unit="position", disable=not progress)):
+        params["source.to_world"] = mi.Transform4f(_source_transform(setup, z, lateral))
+        params.update()
+        image = np.array(mi.render(scene, params, spp=spp, seed=seed + k), dtype=np.float64)[..., 0]
+        out[0, k], out[1, k] = image[:, :cols] * scale[0], image[:, cols:] * scale[1]
+    return out
