@@ -174,6 +174,9 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
         raise FocalstackError(f"{where}: malformed TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise FocalstackError(f"{where}: cannot read the scene file: {exc}") from None
+    kind = source.get("scene", {}).get("kind") if isinstance(source.get("scene"), dict) else None
+    if kind == "ranging":  # another instrument, with its own reader
+        raise FocalstackError(f"{where}: a ranging experiment, not a camera scene: use 'focalstack range {path.stem}'")
     plain = copy.deepcopy(source)
     for text in overrides:
         _apply_override(source, text, where)

@@ -329,3 +329,8 @@ def test_room_surfaces_seen_by_the_camera_face_it(variant):
     hit = loaded.ray_intersect(mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(*direction.tolist())))
     p = builders.to_world(np.array(hit.p).ravel())  # back to the scene frame
     assert np.all(p >= lo - 1e-4) and np.all(p <= hi + 1e-4)
+
+
+def test_ranging_file_points_to_its_own_command():
+    with pytest.raises(FocalstackError, match="use 'focalstack range ranging'"):
+        scenes.load_scene("ranging")
