@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 SCENE  ?= disks
 OUT    ?= out
 
-.PHONY: setup demo test test-all bench render clean ranging
+.PHONY: setup demo test test-all bench render clean study ranging
 
 setup: $(STAMP)
 
@@ -34,7 +34,12 @@ render: $(STAMP)
 
 bench: $(STAMP)
 	$(PY) bench/render.py --out $(OUT)/bench/render.json
+	$(PY) bench/recon.py --out $(OUT)/bench/recon.json
 
 clean:
 	rm -rf $(OUT) .pytest_cache
 
+# The five studies of issue 7 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
+STUDIES ?= speed-accuracy planes noise stability adaptive
+study: $(STAMP)
+	@for name in $(STUDIES); do $(PY) -m recon study $$name --out $(OUT)/study $(STUDY_FLAGS) || exit $$?; done

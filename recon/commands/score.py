@@ -1,0 +1,74 @@
+"""``focalstack score``: refocusing error sweep and view quality of a reconstruction."""
+
+from __future__ import annotations
+
+import json
+
+import click
+import numpy as np
+
+
+@click.command()
+@click.argument("lightfield", metavar="LF.exr", type=click.Path(dir_okay=False))
+@click.option("--truth", required=True, type=click.Path(dir_okay=False), help="Ground-truth light field (EXR).")
+@click.option("--json", "as_json", is_flag=True,
+              help='Print one JSON object: "re" (list of {"depth", "re"}), "max_re", "mean_re", "psnr", "ssim".')
+@click.option("--plot", type=click.Path(dir_okay=False), help="Draw RE against depth and PSNR per view to this PNG.")
+def score(lightfield: str, truth: str, as_json: bool, plot: str | None) -> None:
+    """Score LF.exr against --truth on the reference field of view.
+
+    RE(z) = ||F_z L - F_z L_true|| / ||F_z L_true|| for 25 object depths across the
+    camera's working range (the refocus operator F_z works on the margin both light
+    fields share), then PSNR and SSIM of every sub-aperture view; "psnr" and "ssim"
+    in the JSON are those of the central view.
+    """
+    from ..files import read_lightfield
+    from ..metrics import common_grid, refocusing_error, view_quality
+
+    rec, true = read_lightfield(lightfield), read_lightfield(truth)
+    rec_data, true_data, margin = common_grid(rec, true)
+    camera = true.camera
+    sweep = refocusing_error(rec_data, true_data, camera, margin=margin)
+    quality = view_quality(rec, true)
+    result = {
+        "re": [{"depth": float(z), "re": float(e)} for z, e in zip(sweep["depths"], sweep["re"])],
+        "max_re": sweep["max_re"], "mean_re": sweep["mean_re"],
+        "psnr": quality["psnr_central"], "ssim": quality["ssim_central"],
+        "psnr_mean": quality["psnr_mean"], "ssim_mean": quality["ssim_mean"],
+        "central_view": quality["central_view"], "margin": margin,
+    }
+    if plot:
+        _plot(sweep, quality, plot)
+    if as_json:
+        click.echo(json.dumps(result))
+        return
+    click.echo(f"refocusing error over {len(sweep['depths'])} depths "
+               f"({sweep['depths'][0] * 1e3:.1f} to {sweep['depths'][-1] * 1e3:.1f} mm): "
+               f"max {sweep['max_re']:.4f}, mean {sweep['mean_re']:.4f}")
+    click.echo(f"{'depth [mm]':>11}  {'RE':>8}")
+    for z, e in zip(sweep["depths"], sweep["re"]):
+        click.echo(f"{z * 1e3:>11.1f}  {e:>8.4f}")
+    click.echo(f"central view {tuple(quality['central_view'])}: PSNR {quality['psnr_central']:.2f} dB, "
+               f"SSIM {quality['ssim_central']:.4f}; mean over views: PSNR {quality['psnr_mean']:.2f} dB, "
+               f"SSIM {quality['ssim_mean']:.4f}")
+    if plot:
+        click.echo(f"plot: {plot}")
+
+
+def _plot(sweep: dict, quality: dict, path: str) -> None:
+    from ..plotting import new_figure, save_figure
+
+    fig = new_figure(10.0, 4.0)
+    ax_re, ax_views = fig.subplots(1, 2, width_ratios=[1.4, 1])
+    ax_re.plot(np.asarray(sweep["depths"]) * 1e3, sweep["re"], "o-", ms=3)
+    ax_re.set_xlabel("object distance [mm]")
+    ax_re.set_ylabel("refocusing error")
+    ax_re.set_title(f"max {sweep['max_re']:.3f}, mean {sweep['mean_re']:.3f}")
+    ax_re.grid(alpha=0.3)
+    finite = np.where(np.isfinite(quality["psnr"]), quality["psnr"], np.nan)
+    image = ax_views.imshow(finite, cmap="viridis")
+    ax_views.set_xlabel("view column u")
+    ax_views.set_ylabel("view row v")
+    ax_views.set_title("PSNR per view [dB]")
+    fig.colorbar(image, ax=ax_views)
+    save_figure(fig, path)

@@ -1,0 +1,39 @@
+"""``focalstack study``: run (or resume) one of the studies and write its report."""
+
+from __future__ import annotations
+
+import click
+
+#: Kept here (not imported from recon.studies) so that --help loads nothing heavy.
+STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive")
+
+
+@click.command()
+@click.argument("name", type=click.Choice(STUDY_NAMES))
+@click.option("--out", type=click.Path(file_okay=False), default="out/study", show_default=True,
+              help="Parent folder; the study writes OUT/NAME/ (plots, results.json, summary.md, points/).")
+@click.option("--scheduler", default="local", show_default=True,
+              help="'local' (a Dask LocalCluster of spawned workers), 'sync' (in this process) or the address "
+                   "of a running Dask scheduler (tcp://host:8786).")
+@click.option("--workers", "n_workers", type=int, help="Local worker processes (default: min(2, cores); "
+                                                        "timing studies use 1).")
+@click.option("--quick", is_flag=True, help="The small configuration (minutes on a laptop).")
+@click.option("--resolution", type=int, help="Pixels per side of the study grid (overrides the configuration).")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: bool, resolution: int | None,
+          no_progress: bool) -> None:
+    """Run study NAME through a Dask sweep; finished points are kept, so a rerun resumes.
+
+    \b
+    speed-accuracy  time against max refocusing error for every solver (Pareto front)
+    planes          max refocusing error against the number of planes, fitted RE = a N^-b
+    noise           error against photon budget for 1-3 graphene layers, automatic regularisation
+    stability       failure boundaries and the toolkit's messages there
+    adaptive        automatic angular resolution / spp / model choice against fixed settings
+    """
+    from ..studies import run_study
+
+    result = run_study(name, out, quick=quick, scheduler=scheduler, n_workers=n_workers,
+                       progress=not no_progress, resolution=resolution)
+    click.echo(f"{name}: {result['ran']} points run, {result['skipped']} reused; report in "
+               f"{result['directory']}/summary.md")

@@ -1,0 +1,218 @@
+r"""Reconstruction quality (``DESIGN.md`` section 5): refocusing error and view quality.
+
+Refocusing error at object depth ``z_p`` (image distance ``F_p``):
+
+.. math:: RE(p) = \frac{\| F_p L_{rec} - F_p L_{true} \|_2}{\| F_p L_{true} \|_2}
+
+with ``F_p`` the one-plane refocus operator of :mod:`recon.operators` on the
+reference field of view (the interior of the light-field grid). PSNR and SSIM
+compare sub-aperture views on the same field of view. Everything accumulates in
+float64; the functions are pure and take options by keyword.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from .camera import Camera
+from .errors import FocalstackError
+from .files import LightField
+from .operators import FocalStackOperator
+from .placement import image_distance
+
+#: Depths of the default refocusing sweep.
+SWEEP_DEPTHS = 25
+
+
+def sweep_depths(camera: Camera, *, count: int = SWEEP_DEPTHS) -> np.ndarray:
+    """Object distances [m] of the default sweep: ``count`` evenly spaced across the working range.
+
+    Without a working range the sweep spans the planes' focus distances. A far end
+    at infinity is swept evenly in image distance instead (evenly in dioptres).
+    """
+    if camera.working_range is not None:
+        near, far = camera.working_range
+    else:
+        focus = camera.focus_distances
+        near, far = float(focus.min()), float(focus.max())
+    if near == far:
+        return np.array([near])
+    if np.isinf(far):
+        f = camera.focal_length
+        return 1.0 / (1.0 / f - 1.0 / np.linspace(image_distance(f, near), f, count))
+    return np.linspace(near, far, count)
+
+
+@lru_cache(maxsize=8)
+def _sweep_operator(camera: Camera, depths: tuple[float, ...], margin: int) -> FocalStackOperator:
+    distances = image_distance(camera.focal_length, np.array(depths))
+    return FocalStackOperator(camera, margin=margin, plane_distances=distances, weights=np.ones(len(depths)))
+
+
+def refocusing_images(light_field: np.ndarray, camera: Camera, *, depths: np.ndarray,
+                      margin: int = 0) -> np.ndarray:
+    """``F_p L`` for every depth: ``(len(depths), n_y, n_x)`` (colour: trailing channel axis)."""
+    op = _sweep_operator(camera, tuple(float(z) for z in np.atleast_1d(depths)), int(margin))
+    lf = np.asarray(light_field, dtype=np.float64)
+    if lf.ndim == len(op.shape_in) + 1:
+        return np.stack([op.forward(lf[..., c]) for c in range(lf.shape[-1])], axis=-1)
+    return op.forward(lf)
+
+
+def refocusing_error(L_rec: np.ndarray, L_true: np.ndarray, camera: Camera, *, depths: np.ndarray | None = None,
+                     margin: int = 0) -> dict[str, Any]:
+    """Refocusing error over a depth sweep.
+
+    Parameters
+    ----------
+    L_rec, L_true : ndarray
+        Light fields ``[v, u, y, x]`` (optionally ``[..., c]``) on the same grid with
+        ``margin`` pixels around the camera's field of view.
+    camera : Camera
+        Their camera.
+    depths : array_like or None
+        Object distances [m]; default :func:`sweep_depths`.
+    margin : int
+        Margin of both light fields [pixels].
+
+    Returns
+    -------
+    dict
+        ``depths`` [m], ``re`` (one value per depth), ``max_re`` and ``mean_re``.
+    """
+    L_rec, L_true = _pair(L_rec, L_true)
+    depths = sweep_depths(camera) if depths is None else np.atleast_1d(np.asarray(depths, dtype=float))
+    truth = refocusing_images(L_true, camera, depths=depths, margin=margin)
+    diff = refocusing_images(L_rec - L_true, camera, depths=depths, margin=margin)
+    return _errors(depths, diff, truth)
+
+
+def refocusing_score(L_true: np.ndarray, camera: Camera, *, depths: np.ndarray | None = None, margin: int = 0):
+    """A function ``L -> max RE`` against a fixed truth (its refocused images are computed once)."""
+    depths = sweep_depths(camera) if depths is None else np.atleast_1d(np.asarray(depths, dtype=float))
+    truth = refocusing_images(L_true, camera, depths=depths, margin=margin)
+
+    def score(L_rec: np.ndarray) -> float:
+        return _errors(depths, refocusing_images(L_rec, camera, depths=depths, margin=margin) - truth,
+                       truth)["max_re"]
+
+    return score
+
+
+def _errors(depths: np.ndarray, diff: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
+    axes = tuple(range(1, diff.ndim))
+    norm_true = np.sqrt((truth**2).sum(axis=axes))
+    if not (norm_true > 0).all():
+        bad = float(depths[np.flatnonzero(~(norm_true > 0))[0]])
+        raise FocalstackError(f"the true light field refocused at {bad:.4g} m is black: the refocusing error "
+                              "is undefined")
+    re = np.sqrt((diff**2).sum(axis=axes)) / norm_true
+    return {"depths": depths, "re": re, "max_re": float(re.max()), "mean_re": float(re.mean())}
+
+
+def _pair(a: np.ndarray, b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    a = np.asarray(a, dtype=np.float64)
+    b = np.asarray(b, dtype=np.float64)
+    if a.shape != b.shape:
+        raise FocalstackError(f"the arrays to compare have shapes {a.shape} and {b.shape}")
+    for name, arr in (("reconstruction", a), ("reference", b)):
+        if not np.isfinite(arr).all():
+            raise FocalstackError(f"the {name} contains NaN or infinite values")
+    return a, b
+
+
+def _data_range(b: np.ndarray, data_range: float | None) -> float:
+    if data_range is None:
+        data_range = float(b.max() - b.min())
+    if not data_range > 0:
+        raise FocalstackError(f"data_range must be positive (the reference is constant?), got {data_range}")
+    return float(data_range)
+
+
+def psnr(a: np.ndarray, b: np.ndarray, *, data_range: float | None = None) -> float:
+    r"""Peak signal-to-noise ratio of ``a`` against the reference ``b`` [dB].
+
+    :math:`10 \log_{10}(R^2 / \mathrm{MSE})` with ``R`` = ``data_range`` (default: the
+    reference's ``max - min``); ``inf`` for identical images.
+    """
+    a, b = _pair(a, b)
+    mse = float(np.mean((a - b) ** 2))
+    r = _data_range(b, data_range)
+    return float("inf") if mse == 0 else float(10 * np.log10(r**2 / mse))
+
+
+def ssim(a: np.ndarray, b: np.ndarray, *, data_range: float | None = None) -> float:
+    """Structural similarity of image ``a`` to the reference ``b`` (scikit-image, 7x7 window, float64).
+
+    A trailing axis of 3 is treated as colour channels.
+    """
+    from skimage.metrics import structural_similarity
+
+    a, b = _pair(a, b)
+    channel_axis = -1 if (b.ndim == 3 and b.shape[-1] == 3) else None
+    return float(structural_similarity(a, b, data_range=_data_range(b, data_range), channel_axis=channel_axis))
+
+
+def _common_interior(lf: LightField, margin: int) -> np.ndarray:
+    drop = lf.margin - margin
+    return lf.data if drop == 0 else lf.data[:, :, drop:-drop, drop:-drop]
+
+
+def check_cameras(a: Camera, b: Camera) -> None:
+    """Refuse, in one line, light-field grids that cannot be compared pixel by pixel."""
+    for what, x, y in (("resolution", a.resolution, b.resolution), ("views", a.views, b.views)):
+        if x != y:
+            raise FocalstackError(f"the light fields differ in {what}: {x} against the truth's {y}")
+    for what, x, y in (("pixel pitch", a.pixel_pitch, b.pixel_pitch), ("aperture-cell pitch du", a.du, b.du),
+                       ("reference distance", a.reference_distance, b.reference_distance),
+                       ("focal length", a.focal_length, b.focal_length)):
+        if not np.isclose(x, y, rtol=1e-9):
+            raise FocalstackError(f"the light fields differ in {what}: {x} against the truth's {y}")
+
+
+def check_comparable(lf_rec: LightField, lf_true: LightField) -> None:
+    """Refuse light fields of different grids or channel counts, in one line."""
+    check_cameras(lf_rec.camera, lf_true.camera)
+    if lf_rec.channels != lf_true.channels:
+        raise FocalstackError(f"the light fields differ in channels: {lf_rec.channels} against the truth's "
+                              f"{lf_true.channels}")
+
+
+def common_grid(lf_rec: LightField, lf_true: LightField) -> tuple[np.ndarray, np.ndarray, int]:
+    """Both light fields cropped to their common margin, and that margin."""
+    check_comparable(lf_rec, lf_true)
+    margin = min(lf_rec.margin, lf_true.margin)
+    return _common_interior(lf_rec, margin), _common_interior(lf_true, margin), margin
+
+
+def view_quality(lf_rec: LightField, lf_true: LightField) -> dict[str, Any]:
+    """PSNR and SSIM of every open sub-aperture view on the reference field of view.
+
+    Each view is scored against its true view with the data range of the whole true
+    light field (so views are comparable). Returns ``psnr`` and ``ssim`` as
+    ``(n_v, n_u)`` arrays (NaN at closed cells), their means over the open views and
+    ``psnr_central`` / ``ssim_central`` of the central view.
+    """
+    check_comparable(lf_rec, lf_true)
+    cam = lf_true.camera
+    rec, true = lf_rec.interior(), lf_true.interior()
+    data_range = _data_range(true[cam.open_cells], None)
+    out_psnr = np.full(cam.views, np.nan)
+    out_ssim = np.full(cam.views, np.nan)
+    for q, p in np.argwhere(cam.open_cells):
+        out_psnr[q, p] = psnr(rec[q, p], true[q, p], data_range=data_range)
+        out_ssim[q, p] = ssim(rec[q, p], true[q, p], data_range=data_range)
+    cq, cp = central_view(cam)
+    return {"psnr": out_psnr, "ssim": out_ssim, "psnr_mean": float(np.nanmean(out_psnr)),
+            "ssim_mean": float(np.nanmean(out_ssim)), "psnr_central": float(out_psnr[cq, cp]),
+            "ssim_central": float(out_ssim[cq, cp]), "central_view": [cq, cp]}
+
+
+def central_view(camera: Camera) -> tuple[int, int]:
+    """The open cell nearest the aperture centre (row, column)."""
+    q, p = np.nonzero(camera.open_cells)
+    k = int(np.argmin(camera.v_coords[q] ** 2 + camera.u_coords[p] ** 2))
+    return int(q[k]), int(p[k])

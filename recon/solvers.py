@@ -1,0 +1,425 @@
+r"""Light field from a focal stack: four solvers with one signature.
+
+``solver(operator, data, *, <options>, truth=None, score=None, callback=None) -> (x, History)``
+
+* :func:`gd` -- the original study's gradient descent on :math:`\tfrac12\|Ax-y\|^2`: start
+  from :math:`A^T y` scaled to a maximum of 1, fixed step :math:`1/\|A\|^2` (power
+  iteration), 25 iterations, clipped to non-negative values at the end.
+* :func:`cg` -- CGLS (conjugate gradients on the normal equations) for
+  :math:`\min \|Ax-y\|^2 + \lambda\|x\|^2`, stopped when :math:`\|A^T r - \lambda x\|` falls
+  below ``tol`` times its start; from zero it converges to the minimum-norm solution.
+* :func:`direct` -- the same Tikhonov / minimum-norm problem solved frequency by
+  frequency on the circulant grid of a :class:`~recon.operators.FocalStackOperator`
+  through the ``N x N`` dual systems :math:`x(f) = A(f)^H (A(f)A(f)^H + \lambda)^{+} y(f)`.
+* :func:`tv` -- Condat-Vu primal-dual splitting for
+  :math:`\tfrac12\|Ax-y\|^2 + \mu\,\mathrm{TV}_4(x)` subject to :math:`x \ge 0`.
+
+Every solver returns a :class:`History` with, per iteration, the elapsed time, the
+data residual :math:`\|Ax-y\|`, the objective and, when ``truth`` or ``score`` is
+given, the score (by default the maximum refocusing error of :mod:`recon.metrics`).
+``callback(iteration, x, history)`` runs after every iteration (a progress bar).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable
+
+import numpy as np
+import scipy.fft as sfft
+
+from .errors import FocalstackError
+from .linop import LinearOperator
+from .operators import FocalStackOperator
+
+SOLVERS = ("direct", "cg", "gd", "tv")
+
+Callback = Callable[[int, np.ndarray, "History"], None]
+Score = Callable[[np.ndarray], float]
+
+
+@dataclass
+class History:
+    """Per-iteration record of a solve.
+
+    Attributes
+    ----------
+    solver : str
+        Solver name.
+    settings : dict
+        The options it ran with (JSON-serialisable).
+    time : list of float
+        Seconds since the start, after each iteration.
+    residual : list of float
+        Data residual ``||A x - y||_2``.
+    objective : list of float
+        The objective the solver minimises.
+    score : list of float
+        Score after each iteration (max refocusing error by default); empty without truth.
+    notes : dict
+        Solver-specific facts (step size, stop reason, iterations run ...).
+    """
+
+    solver: str
+    settings: dict[str, Any]
+    time: list[float] = field(default_factory=list)
+    residual: list[float] = field(default_factory=list)
+    objective: list[float] = field(default_factory=list)
+    score: list[float] = field(default_factory=list)
+    notes: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def iterations(self) -> int:
+        return len(self.residual)
+
+    def to_dict(self) -> dict[str, Any]:
+        return {"solver": self.solver, "settings": self.settings, "time": self.time, "residual": self.residual,
+                "objective": self.objective, "max_re": self.score, "notes": self.notes}
+
+
+class _Recorder:
+    """Fills a History: time, residual, objective, score, then the callback."""
+
+    def __init__(self, history: History, operator: LinearOperator, truth, score, callback) -> None:
+        if score is None and truth is not None:
+            score = default_score(operator, truth)
+        self.history, self.score, self.callback = history, score, callback
+        self.start = time.perf_counter()
+
+    def __call__(self, x: np.ndarray, residual: float, objective: float) -> None:
+        h = self.history
+        h.residual.append(float(residual))
+        h.objective.append(float(objective))
+        if self.score is not None:
+            h.score.append(float(self.score(x)))
+        h.time.append(time.perf_counter() - self.start)
+        if self.callback is not None:
+            self.callback(h.iterations, x, h)
+
+
+def default_score(operator: LinearOperator, truth: np.ndarray) -> Score:
+    """Max refocusing error against ``truth`` over the default sweep (needs a FocalStackOperator)."""
+    from .metrics import refocusing_score
+
+    if not isinstance(operator, FocalStackOperator):
+        raise FocalstackError("a truth-based score needs a FocalStackOperator; pass score= for other operators")
+    truth = operator._checked(truth, operator.shape_in, "truth")
+    return refocusing_score(truth, operator.camera, margin=operator.margin)
+
+
+def _data(operator: LinearOperator, data: np.ndarray) -> np.ndarray:
+    return operator._checked(data, operator.shape_out, "data")
+
+
+def _count(name: str, value: Any, minimum: int = 1) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
+        raise FocalstackError(f"{name} must be an integer >= {minimum}, got {value!r}")
+    return int(value)
+
+
+def _nonnegative(name: str, value: Any) -> float:
+    value = float(value)
+    if not (np.isfinite(value) and value >= 0):
+        raise FocalstackError(f"{name} must be a non-negative number, got {value!r}")
+    return value
+
+
+def norm_squared(operator: LinearOperator, *, iterations: int = 30, rng: int = 0) -> float:
+    r"""Power-iteration estimate of :math:`\|A\|^2`, the largest eigenvalue of :math:`A^T A`.
+
+    Cached on the operator. The estimate approaches the true value from below.
+    """
+    cached = getattr(operator, "_norm_squared", None)
+    if cached is not None and cached[0] >= iterations:
+        return cached[1]
+    x = np.random.default_rng(rng).standard_normal(operator.shape_in)
+    x /= np.linalg.norm(x)
+    estimate = 0.0
+    for _ in range(iterations):
+        z = operator.normal(x)
+        estimate = float(np.linalg.norm(z))
+        if estimate == 0:
+            raise FocalstackError("the operator maps everything to zero")
+        x = z / estimate
+    operator._norm_squared = (iterations, estimate)
+    return estimate
+
+
+# ---------------------------------------------------------------------- gd
+def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step: float | None = None,
+       power_iterations: int = 30, truth: np.ndarray | None = None, score: Score | None = None,
+       callback: Callback | None = None) -> tuple[np.ndarray, History]:
+    r"""Gradient descent of the original study.
+
+    :math:`x_0 = A^T y / \max(A^T y)`, :math:`x_{k+1} = x_k - \tau A^T(Ax_k - y)`, then
+    :math:`x \leftarrow \max(x, 0)`.
+
+    Parameters
+    ----------
+    iterations : int, default 25
+        Number of steps.
+    step : float or None
+        Step ``tau``; default ``1 / ||A||^2`` from ``power_iterations`` power steps
+        (convergent for ``tau < 2 / ||A||^2``).
+
+    Raises
+    ------
+    FocalstackError
+        When the residual grows tenfold or turns non-finite (the step is too large).
+    """
+    y = _data(operator, data)
+    iterations = _count("iterations", iterations)
+    lipschitz = norm_squared(operator, iterations=_count("power_iterations", power_iterations))
+    tau = 1.0 / lipschitz if step is None else float(step)
+    if not (np.isfinite(tau) and tau > 0):
+        raise FocalstackError(f"step must be a positive number, got {step!r}")
+    if tau * lipschitz >= 2:  # refuse up front: a slow divergence can stay under the tenfold test below
+        raise FocalstackError(f"gd step {tau:.3g} is at or past the convergence limit 2/||A||^2 = "
+                              f"{2 / lipschitz:.3g}: the iteration would diverge")
+    history = History("gd", {"iterations": iterations, "step": tau, "power_iterations": power_iterations})
+    history.notes["norm_squared"] = lipschitz
+    record = _Recorder(history, operator, truth, score, callback)
+    x = operator.adjoint(y)
+    peak = x.max()
+    if not peak > 0:
+        raise FocalstackError("A^T y has no positive value to scale to 1: is the stack black?")
+    x /= peak
+    r = operator.forward(x) - y
+    start = np.linalg.norm(r)
+    for k in range(1, iterations + 1):
+        x -= tau * operator.adjoint(r)
+        r = operator.forward(x) - y
+        norm = float(np.linalg.norm(r))
+        if not (np.isfinite(norm) and norm <= 10 * max(start, np.linalg.norm(y))):
+            raise FocalstackError(f"gd diverged at iteration {k}: residual {norm:.3g} from {start:.3g}; the step "
+                                  f"{tau:.3g} must stay below 2/||A||^2 = {2 / lipschitz:.3g}")
+        record(x, norm, 0.5 * norm**2)
+    np.maximum(x, 0.0, out=x)
+    history.notes["residual_after_clipping"] = float(np.linalg.norm(operator.forward(x) - y))
+    return x, history
+
+
+# ---------------------------------------------------------------------- cg
+def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol: float = 1e-6,
+       lambda_: float = 0.0, truth: np.ndarray | None = None, score: Score | None = None,
+       callback: Callback | None = None) -> tuple[np.ndarray, History]:
+    r"""CGLS for :math:`\min_x \|Ax - y\|^2 + \lambda \|x\|^2`, starting from zero.
+
+    Parameters
+    ----------
+    iterations : int, default 100
+        Most iterations.
+    tol : float, default 1e-6
+        Stop once :math:`\|A^T(y - Ax) - \lambda x\| \le` ``tol`` :math:`\|A^T y\|`.
+    lambda_ : float, default 0
+        Tikhonov weight (absolute, in the units of :math:`\|A\|^2`); 0 gives the
+        minimum-norm least-squares solution.
+    """
+    y = _data(operator, data)
+    iterations = _count("iterations", iterations)
+    lam = _nonnegative("lambda", lambda_)
+    tol = _nonnegative("tol", tol)
+    history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam})
+    record = _Recorder(history, operator, truth, score, callback)
+    x = np.zeros(operator.shape_in)
+    r = y.copy()
+    s = operator.adjoint(r)
+    p = s.copy()
+    gamma = float(np.vdot(s, s))
+    stop = tol * np.sqrt(gamma)
+    history.notes["stopped"] = "iterations"
+    if gamma == 0:
+        history.notes["stopped"] = "A^T y = 0"
+        return x, history
+    for _ in range(iterations):
+        q = operator.forward(p)
+        alpha = gamma / (float(np.vdot(q, q)) + lam * float(np.vdot(p, p)))
+        x += alpha * p
+        r -= alpha * q
+        s = operator.adjoint(r) - lam * x
+        gamma_new = float(np.vdot(s, s))
+        norm = float(np.linalg.norm(r))
+        record(x, norm, 0.5 * norm**2 + 0.5 * lam * float(np.vdot(x, x)))
+        if np.sqrt(gamma_new) <= stop:
+            history.notes["stopped"] = "tolerance"
+            break
+        p = s + (gamma_new / gamma) * p
+        gamma = gamma_new
+    return x, history
+
+
+# ---------------------------------------------------------------------- direct
+def _gram_eigen(operator: FocalStackOperator) -> tuple[np.ndarray, np.ndarray]:
+    """Eigen-decomposition of every frequency's ``N x N`` Gram matrix, cached on the operator."""
+    cached = getattr(operator, "_gram_eigen", None)
+    if cached is None:
+        cached = np.linalg.eigh(operator.gram)
+        operator._gram_eigen = cached
+    return cached
+
+
+def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0.0, rcond: float = 1e-10,
+           nonnegative: bool = True, truth: np.ndarray | None = None, score: Score | None = None,
+           callback: Callback | None = None) -> tuple[np.ndarray, History]:
+    r"""Tikhonov / minimum-norm least squares, solved per spatial frequency.
+
+    On the operator's FFT grid the light-field-to-stack map is diagonal in frequency:
+    one ``N x n_open`` matrix ``A(f)`` (:meth:`FocalStackOperator.spectral_forward`). The
+    solution of :math:`\min \|A(f)x - y(f)\|^2 + \lambda\|x\|^2` with least norm is
+
+    .. math:: x(f) = A(f)^H\, U(f)\, \mathrm{diag}\big(g(\sigma_k(f))\big)\, U(f)^H\, y(f),
+              \qquad g(\sigma) = \begin{cases} 1/(\sigma + \lambda) & \sigma > \mathrm{rcond}\,\sigma_{max} \\
+                                              0 & \text{otherwise} \end{cases}
+
+    with :math:`A(f)A(f)^H = U \,\mathrm{diag}(\sigma)\, U^H` (eigen-decomposed once per
+    operator and cached; only ``N x N`` systems, never ``n_open x n_open``).
+
+    Boundary: for ``boundary="periodic"`` operators this is the exact minimiser. For the
+    physical ``"zero"`` boundary the stack covers only the interior of the FFT grid;
+    it is extended to the whole grid by mirror reflection at its edges (which keeps
+    the extension continuous, so the wrap-around seam sits outside the field of view)
+    and the circulant problem on that grid is solved; the light field is then
+    cropped to the operator's grid. The result is exact away from the margin and
+    close to the zero-boundary least-squares solution at the field edge.
+
+    Parameters
+    ----------
+    lambda_ : float, default 0
+        Tikhonov weight (absolute, like :func:`cg`).
+    rcond : float, default 1e-10
+        With ``lambda_ = 0``: eigenvalues below ``rcond`` times the largest over all
+        frequencies count as zero (the minimum-norm pseudo-inverse; e.g. at ``f = 0``
+        every plane sees only the sum of the views).
+    nonnegative : bool, default True
+        Clip the light field to non-negative values at the end.
+    """
+    if not isinstance(operator, FocalStackOperator):
+        raise FocalstackError("the direct solver needs a FocalStackOperator (its per-frequency matrices)")
+    y = _data(operator, data)
+    lam = _nonnegative("lambda", lambda_)
+    rcond = _nonnegative("rcond", rcond)
+    history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative)})
+    record = _Recorder(history, operator, truth, score, callback)
+    eigenvalues, vectors = _gram_eigen(operator)
+    if operator.boundary == "zero":
+        m = operator.margin
+        pads = [(0, 0)] + [(m, size - n - m) for size, n in zip(operator.fft_shape, y.shape[1:])]
+        y_grid = np.pad(y, pads, mode="symmetric")
+    else:
+        y_grid = y
+    spectrum = sfft.rfft2(y_grid, workers=-1)                           # (N, P_y, P_xr)
+    # Tikhonov is defined for every eigenvalue; only the pseudo-inverse (lambda = 0) needs a cut-off.
+    keep = eigenvalues > (rcond * eigenvalues.max() if lam == 0 else -np.inf)
+    gain = np.where(keep, 1.0 / (np.where(keep, np.maximum(eigenvalues, 0.0), 1.0) + lam), 0.0)
+    coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), spectrum)         # U^H y
+    dual = np.einsum("yxik,yxk->iyx", vectors, gain * coeff)            # (A A^H + lam)^+ y
+    x = operator.from_spectrum(operator.spectral_adjoint(dual))
+    history.notes["rank_deficient_fraction"] = float(1.0 - keep.mean())
+    if nonnegative:
+        np.maximum(x, 0.0, out=x)
+    norm = float(np.linalg.norm(operator.forward(x) - y))
+    record(x, norm, 0.5 * norm**2 + 0.5 * lam * float(np.vdot(x, x)))
+    return x, history
+
+
+# ---------------------------------------------------------------------- tv
+class Gradient4D(LinearOperator):
+    r"""Forward differences of a light field along ``v``, ``u``, ``y`` and ``x``.
+
+    Output ``(4, *shape)``; the difference past the last sample is zero (Neumann), and
+    angular differences touching a closed aperture cell are zero. :math:`\|D\|^2 \le 16`.
+    """
+
+    def __init__(self, shape: tuple[int, ...], open_cells: np.ndarray) -> None:
+        self.shape_in = tuple(shape)
+        self.shape_out = (4, *shape)
+        self.open = open_cells
+        self.pair_v = np.zeros(open_cells.shape, bool)
+        self.pair_v[:-1] = open_cells[:-1] & open_cells[1:]
+        self.pair_u = np.zeros(open_cells.shape, bool)
+        self.pair_u[:, :-1] = open_cells[:, :-1] & open_cells[:, 1:]
+
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        d = np.zeros(self.shape_out)
+        d[0, :-1] = x[1:] - x[:-1]
+        d[0][~self.pair_v] = 0.0
+        d[1, :, :-1] = x[:, 1:] - x[:, :-1]
+        d[1][~self.pair_u] = 0.0
+        d[2, :, :, :-1] = x[:, :, 1:] - x[:, :, :-1]
+        d[3, :, :, :, :-1] = x[:, :, :, 1:] - x[:, :, :, :-1]
+        d[2:, ~self.open] = 0.0
+        return d
+
+    def _adjoint(self, d: np.ndarray) -> np.ndarray:
+        d = d.copy()
+        d[0][~self.pair_v] = 0.0
+        d[1][~self.pair_u] = 0.0
+        d[2:, ~self.open] = 0.0
+        x = np.zeros(self.shape_in)
+        for axis in range(4):
+            g = np.moveaxis(d[axis], axis, 0)
+            out = np.moveaxis(x, axis, 0)
+            out[:-1] -= g[:-1]
+            out[1:] += g[:-1]
+        return x
+
+
+def tv(operator: FocalStackOperator, data: np.ndarray, *, iterations: int = 100, weight: float = 1e-3,
+       truth: np.ndarray | None = None, score: Score | None = None,
+       callback: Callback | None = None) -> tuple[np.ndarray, History]:
+    r"""Least squares plus 4D total variation with non-negativity (Condat-Vu primal-dual).
+
+    Minimises :math:`\tfrac12\|Ax-y\|^2 + \mu \sum \|(Dx)_{v,u,y,x}\|_2` over
+    :math:`x \ge 0` (closed cells held at 0), ``D`` = :class:`Gradient4D` (isotropic
+    over its four directions). Iteration, with :math:`L = \|A\|^2`:
+
+    .. math:: x_{k+1} = P_+\big(x_k - \tau(A^T(Ax_k - y) + D^T p_k)\big), \qquad
+              p_{k+1} = P_{\|\cdot\| \le \mu}\big(p_k + \sigma D(2x_{k+1} - x_k)\big)
+
+    with :math:`\sigma = L/16` and :math:`\tau = 0.99/(L/2 + 16\sigma)`, which satisfies
+    the convergence condition :math:`1/\tau - \sigma\|D\|^2 > L/2` (``||D||^2 <= 16``).
+
+    Parameters
+    ----------
+    iterations : int, default 100
+    weight : float, default 1e-3
+        TV weight :math:`\mu` (absolute, in data units times pixels).
+    """
+    y = _data(operator, data)
+    iterations = _count("iterations", iterations)
+    mu = _nonnegative("weight", weight)
+    lipschitz = norm_squared(operator)
+    # Balanced steps: sigma ||D||^2 = L, then tau from the condition with a 1 % safety margin.
+    sigma = lipschitz / 16.0
+    tau = 0.99 / (lipschitz / 2 + 16.0 * sigma)
+    history = History("tv", {"iterations": iterations, "weight": mu, "tau": tau, "sigma": sigma})
+    record = _Recorder(history, operator, truth, score, callback)
+    closed = ~operator.camera.open_cells
+    grad = Gradient4D(operator.shape_in, operator.camera.open_cells)
+    x = np.zeros(operator.shape_in)
+    p = np.zeros(grad.shape_out)
+    r = -y
+    for _ in range(iterations):
+        x_new = x - tau * (operator.adjoint(r) + grad.adjoint(p))
+        np.maximum(x_new, 0.0, out=x_new)
+        x_new[closed] = 0.0
+        p += sigma * grad.forward(2 * x_new - x)
+        if mu > 0:
+            p /= np.maximum(1.0, np.sqrt((p**2).sum(axis=0)) / mu)
+        else:
+            p[:] = 0.0
+        x = x_new
+        r = operator.forward(x) - y
+        norm = float(np.linalg.norm(r))
+        total_variation = float(np.sqrt((grad.forward(x) ** 2).sum(axis=0)).sum())
+        record(x, norm, 0.5 * norm**2 + mu * total_variation)
+    return x, history
+
+
+def solve(name: str, operator: FocalStackOperator, data: np.ndarray, **options: Any) -> tuple[np.ndarray, History]:
+    """Run the solver called ``name`` (one of :data:`SOLVERS`)."""
+    functions = {"direct": direct, "cg": cg, "gd": gd, "tv": tv}
+    if name not in functions:
+        raise FocalstackError(f"unknown solver {name!r} (choose from {', '.join(SOLVERS)})")
+    return functions[name](operator, data, **options)

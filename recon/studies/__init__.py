@@ -1,0 +1,63 @@
+"""The studies of issue 7: sweeps over solvers, planes, noise, failure modes and sampling.
+
+Each study is one module with a :class:`~recon.studies.common.Study` named ``STUDY``:
+its configurations (``quick`` for minutes on a laptop, the full one for ``make study``),
+the sweep points, the task run per point (through :mod:`recon.sweep`) and the report
+written to ``<out>/<name>/`` (PNG plots, ``results.json``, ``summary.md``).
+"""
+
+from __future__ import annotations
+
+import importlib
+from pathlib import Path
+from typing import Any
+
+from ..errors import FocalstackError
+
+#: Study name -> module.
+STUDIES = {
+    "speed-accuracy": "recon.studies.speed_accuracy",
+    "planes": "recon.studies.planes",
+    "noise": "recon.studies.noise",
+    "stability": "recon.studies.stability",
+    "adaptive": "recon.studies.adaptive",
+}
+
+
+def get_study(name: str):
+    if name not in STUDIES:
+        raise FocalstackError(f"unknown study {name!r} (choose from {', '.join(STUDIES)})")
+    return importlib.import_module(STUDIES[name]).STUDY
+
+
+def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, scheduler: str = "local",
+              n_workers: int | None = None, progress: bool = True, **options: Any) -> dict[str, Any]:
+    """Run (or resume) study ``name`` into ``out/<name>/`` and write its report.
+
+    ``options`` override configuration entries (``resolution``, ``views`` ...). Timing
+    studies run on one local worker. Points that fail are reported after the report
+    of the others has been written.
+
+    Returns
+    -------
+    dict
+        ``{"directory", "summary", "ran", "skipped"}``.
+
+    Raises
+    ------
+    FocalstackError
+        After writing the report, when some points failed (one line naming them).
+    """
+    from ..sweep import run_sweep
+
+    study = get_study(name)
+    config = study.configure(quick, **options)
+    directory = Path(out) / name
+    if study.timing and scheduler == "local":
+        n_workers = 1
+    result = run_sweep(name, study.task, study.points(config), directory, scheduler=scheduler,
+                       n_workers=n_workers, renders=study.renders(config), progress=progress)
+    summary = study.report(config, result.table(), directory) if result.records else {}
+    if result.failures:
+        raise FocalstackError(result.failure_summary())
+    return {"directory": str(directory), "summary": summary, "ran": result.ran, "skipped": result.skipped}

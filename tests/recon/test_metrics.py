@@ -1,0 +1,79 @@
+"""Refocusing error, PSNR, SSIM and view quality."""
+
+import numpy as np
+import pytest
+
+from recon.camera import Camera, Plane
+from recon.errors import FocalstackError
+from recon.files import FocalStack, LightField
+from recon.metrics import psnr, refocusing_error, ssim, sweep_depths, view_quality
+from recon.operators import refocus_operator
+from recon.resample import box_resampling_matrix, to_reference_grid
+
+CAMERA = Camera(0.05, 0.006, 10e-6, (12, 14), (Plane.graphene(0.0505), Plane.opaque(0.053)), views=(3, 3),
+                working_range=(0.6, 1.5))
+
+
+def test_sweep_depths():
+    np.testing.assert_allclose(sweep_depths(CAMERA), np.linspace(0.6, 1.5, 25))
+    plain = Camera(0.05, 0.006, 10e-6, (4, 4), CAMERA.planes, views=(3, 3))
+    d = sweep_depths(plain)
+    assert d[0] == pytest.approx(plain.focus_distances.min()) and d[-1] == pytest.approx(plain.focus_distances.max())
+
+
+def test_refocusing_error_is_zero_for_truth_and_matches_its_definition():
+    rng = np.random.default_rng(0)
+    truth = rng.random((3, 3, 16, 18))
+    assert refocusing_error(truth, truth, CAMERA, margin=2)["max_re"] == 0
+    rec = truth + 0.1 * rng.standard_normal(truth.shape)
+    result = refocusing_error(rec, truth, CAMERA, margin=2, depths=[0.8, 1.2])
+    for z, re in zip(result["depths"], result["re"]):
+        op = refocus_operator(CAMERA, 1 / (1 / 0.05 - 1 / z), margin=2)
+        expected = np.linalg.norm(op.forward(rec) - op.forward(truth)) / np.linalg.norm(op.forward(truth))
+        assert re == pytest.approx(expected, rel=1e-12)
+    assert result["max_re"] == max(result["re"]) and result["mean_re"] == pytest.approx(np.mean(result["re"]))
+    # A constant scale error 1.1 gives RE = 0.1 at every depth.
+    np.testing.assert_allclose(refocusing_error(1.1 * truth, truth, CAMERA, margin=2)["re"], 0.1, rtol=1e-9)
+    with pytest.raises(FocalstackError, match="black"):
+        refocusing_error(truth, np.zeros_like(truth), CAMERA, margin=2)
+
+
+def test_psnr_ssim_analytic():
+    a = np.zeros((16, 16))
+    b = a.copy()
+    b[::2] = 1.0                       # range 1, MSE 0.5
+    assert psnr(a, b) == pytest.approx(10 * np.log10(1 / 0.5))
+    assert psnr(b, b) == float("inf") and ssim(b, b) == pytest.approx(1.0)
+    assert ssim(a + 0.5, b) < 0.5
+    with pytest.raises(FocalstackError, match="shapes"):
+        psnr(a, b[:4])
+    with pytest.raises(FocalstackError, match="NaN"):
+        ssim(a * np.nan, b)
+
+
+def test_view_quality_uses_the_field_of_view():
+    rng = np.random.default_rng(1)
+    truth = LightField(rng.random((3, 3, 16, 18)), CAMERA, margin=2)
+    noisy = truth.data.copy()
+    noisy[:, :, :2] += 5.0                 # only the margin is wrong: the scores ignore it
+    q = view_quality(LightField(noisy, CAMERA, margin=2), truth)
+    assert q["psnr_central"] == float("inf") and q["ssim_mean"] == pytest.approx(1.0)
+    assert np.isnan(q["psnr"][~CAMERA.open_cells]).all()
+
+
+def test_box_resampling_conserves_and_maps_the_axis():
+    r = box_resampling_matrix(9, 1.2)
+    np.testing.assert_allclose(r.sum(axis=1), 1.0)
+    np.testing.assert_allclose(r[:, ::-1][::-1], r)      # symmetric about the axis
+    assert r[4, 4] == pytest.approx(1.0)                 # the central pixel lies inside the wider physical pixel
+    # A uniform physical plane stays uniform: S_i = w_i survives resampling.
+    stack = FocalStack(np.broadcast_to(CAMERA.weights[:, None, None], (2, 12, 14)).copy(), CAMERA, "physical")
+    matched = to_reference_grid(stack)
+    assert matched.grid == "matched"
+    np.testing.assert_allclose(matched.data, stack.data)
+    # A linear ramp in physical pixels becomes the ramp scaled by F_i/F_ref about the axis.
+    x = np.arange(14) - 6.5
+    ramp = FocalStack(np.broadcast_to(x, (2, 12, 14)).copy(), CAMERA, "physical")
+    out = to_reference_grid(ramp).data
+    for i, m in enumerate(CAMERA.magnifications):
+        np.testing.assert_allclose(out[i, 5, 2:-2], x[2:-2] / m, atol=0.5 * (1 - 1 / m) + 1e-12)

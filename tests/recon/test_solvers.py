@@ -1,0 +1,182 @@
+"""Solvers against closed-form answers, and against each other."""
+
+import numpy as np
+import pytest
+
+from recon.camera import Camera, Plane
+from recon.errors import FocalstackError
+from recon.linop import LinearOperator, dot_test
+from recon.operators import FocalStackOperator
+from recon.solvers import Gradient4D, cg, direct, gd, norm_squared, solve, tv
+
+
+class Matrix(LinearOperator):
+    def __init__(self, a):
+        self.a = a
+        self.shape_in, self.shape_out = (a.shape[1],), (a.shape[0],)
+
+    def _forward(self, x):
+        return self.a @ x
+
+    def _adjoint(self, y):
+        return self.a.T @ y
+
+
+def dense(op):
+    n = int(np.prod(op.shape_in))
+    return np.stack([op.forward(e.reshape(op.shape_in)).ravel() for e in np.eye(n)], axis=1)
+
+
+def small_camera(distances=(0.0526, 0.0528, 0.053), views=(3, 3), resolution=(5, 6)):
+    planes = tuple(Plane.graphene(d) for d in distances[:-1]) + (Plane.opaque(distances[-1]),)
+    return Camera(0.05, 0.006, 10e-6, resolution, planes, views=views)
+
+
+RNG = np.random.default_rng(7)
+A = RNG.random((6, 10))        # underdetermined, positive: the minimum-norm solution is unique
+Y = RNG.random(6)
+
+
+def test_gd_matches_its_closed_form():
+    op = Matrix(A)
+    x, history = gd(op, Y, iterations=25)
+    tau = 1.0 / norm_squared(op)
+    s, q = np.linalg.eigh(A.T @ A)
+    x0 = A.T @ Y / (A.T @ Y).max()
+    decay = (1 - tau * s) ** 25
+    target = q.T @ (A.T @ Y)
+    # x_K = (I - tau A^T A)^K x0 + sum_j (I - tau A^T A)^j tau A^T y, diagonalised
+    gain = np.where(s > 1e-12, (1 - decay) / np.where(s > 1e-12, s, 1), 25 * tau)
+    expected = q @ (decay * (q.T @ x0) + gain * target)
+    np.testing.assert_allclose(x, np.maximum(expected, 0), atol=1e-10)
+    assert history.iterations == 25 and np.all(np.diff(history.residual) <= 1e-15)
+    assert norm_squared(op) == pytest.approx(np.linalg.norm(A, 2) ** 2, rel=1e-6)
+
+
+def test_gd_divergence_is_one_clear_error():
+    limit = 2.0 / np.linalg.norm(A, 2) ** 2
+    with pytest.raises(FocalstackError, match="convergence limit"):
+        gd(Matrix(A), Y, step=2.5 * limit)
+    # A step inside the estimated limit but past the true one is caught by the residual.
+    op = Matrix(A)
+    estimate = norm_squared(op, iterations=1)
+    assert 1.9 / estimate > limit
+    with pytest.raises(FocalstackError, match="gd diverged at iteration"):
+        gd(op, Y, step=1.9 / estimate, iterations=400, power_iterations=1)
+
+
+@pytest.mark.parametrize("lam", [0.0, 0.05])
+def test_cg_matches_closed_form(lam):
+    x, history = cg(Matrix(A), Y, lambda_=lam, tol=1e-12, iterations=50)
+    expected = np.linalg.pinv(A) @ Y if lam == 0 else np.linalg.solve(A.T @ A + lam * np.eye(10), A.T @ Y)
+    np.testing.assert_allclose(x, expected, atol=1e-9)
+    assert history.notes["stopped"] == "tolerance" and history.iterations <= 12
+
+
+def test_direct_matches_dense_tikhonov():
+    op = FocalStackOperator(small_camera(), boundary="periodic", margin=2)
+    rng = np.random.default_rng(1)
+    y = rng.random(op.shape_out)
+    lam = 1e-3 * norm_squared(op)
+    x, history = direct(op, y, lambda_=lam, nonnegative=False)
+    a = dense(op)
+    open_columns = np.repeat(op.camera.open_cells.ravel(), np.prod(op.grid))
+    expected = np.zeros(a.shape[1])
+    ao = a[:, open_columns]
+    expected[open_columns] = np.linalg.solve(ao.T @ ao + lam * np.eye(ao.shape[1]), ao.T @ y.ravel())
+    np.testing.assert_allclose(x.ravel(), expected, atol=1e-9 * np.abs(expected).max())
+    assert history.iterations == 1
+
+
+def test_cg_and_direct_reach_the_same_minimum_norm_solution():
+    op = FocalStackOperator(small_camera(), boundary="periodic", margin=2)
+    z = np.random.default_rng(2).random(op.shape_out)
+    y = op.forward(op.adjoint(z))        # data whose minimum-norm solution is A^T z
+    minimum_norm = op.adjoint(z)
+    x_direct, _ = direct(op, y, nonnegative=False)
+    x_cg, history = cg(op, y, tol=1e-10, iterations=400)
+    scale = np.abs(minimum_norm).max()
+    np.testing.assert_allclose(x_direct, minimum_norm, atol=1e-6 * scale)
+    np.testing.assert_allclose(x_cg, minimum_norm, atol=1e-4 * scale)
+    np.testing.assert_allclose(x_cg, x_direct, atol=1e-4 * scale)
+
+
+def test_exact_recovery_when_determined():
+    """Two views, two planes: per frequency A(f) is 2 x 2 and invertible except at f_x = 0.
+
+    At ``f_x = 0`` both views look the same to every plane, so a truth whose row means
+    (the ``f_x = 0`` part) agree between the views is recovered exactly.
+    """
+    op = FocalStackOperator(small_camera((0.0528, 0.053), views=(1, 2), resolution=(5, 11)),
+                            boundary="periodic", margin=3)
+    truth = np.random.default_rng(3).random(op.shape_in)
+    truth += 0.5 - truth.mean(axis=3, keepdims=True)
+    x_direct, _ = direct(op, op.forward(truth), nonnegative=False)
+    np.testing.assert_allclose(x_direct, truth, atol=1e-10)
+    x_cg, _ = cg(op, op.forward(truth), tol=1e-13, iterations=300)
+    np.testing.assert_allclose(x_cg, truth, atol=1e-6)
+
+
+def test_direct_beats_gd_on_the_physical_boundary():
+    """Zero boundary, mirror-extended data: direct fits the interior far better than 25 gd steps."""
+    cam = small_camera((0.0505, 0.0515, 0.053), views=(3, 3), resolution=(24, 24))
+    op = FocalStackOperator(cam)
+    yy, xx = np.mgrid[:op.grid[0], :op.grid[1]]
+    scene = 1 + 0.5 * np.sin(xx / 3.0) * np.cos(yy / 4.0)
+    truth = np.where(cam.open_cells[..., None, None], scene, 0.0)
+    y = op.forward(truth)
+    x_gd, h_gd = gd(op, y)
+    x_direct, h_direct = direct(op, y, lambda_=1e-8)
+    assert h_direct.residual[-1] < 0.1 * h_gd.residual[-1]
+    assert h_direct.residual[-1] < 1e-3 * np.linalg.norm(y)
+
+
+def test_tv_limits_have_closed_forms():
+    op = FocalStackOperator(small_camera(), boundary="periodic", margin=2)
+    rng = np.random.default_rng(4)
+    y = rng.random(op.shape_out)
+    # A large weight forces a constant light field c on the open cells: c = <A1, y> / ||A1||^2.
+    ones = np.where(op.camera.open_cells[..., None, None], 1.0, 0.0) * np.ones(op.shape_in)
+    a1 = op.forward(ones)
+    c = float(np.vdot(a1, y) / np.vdot(a1, a1))
+    x, history = tv(op, y, weight=1.0, iterations=800)
+    np.testing.assert_allclose(x[op.camera.open_cells], c, rtol=1e-3)
+    assert not x[~op.camera.open_cells].any()
+    # Without TV it is non-negative least squares: from a positive truth the data is fitted.
+    truth = rng.random(op.shape_in) + 0.5
+    truth[~op.camera.open_cells] = 0
+    x, history = tv(op, op.forward(truth), weight=0.0, iterations=300)
+    assert x.min() >= 0 and history.residual[-1] < 1e-2 * history.residual[0]
+    assert np.all(np.diff(history.objective) <= 1e-12 * history.objective[0])
+
+
+def test_gradient4d_adjoint():
+    cam = small_camera(views=(5, 5))
+    dot_test(Gradient4D((5, 5, 4, 6), cam.open_cells), rng=0, rtol=1e-12)
+
+
+def test_history_score_and_callback():
+    op = FocalStackOperator(small_camera(), margin=2)
+    truth = np.random.default_rng(5).random(op.shape_in)
+    truth[~op.camera.open_cells] = 0
+    seen = []
+    x, history = solve("cg", op, op.forward(truth), iterations=5, truth=truth,
+                       callback=lambda k, x, h: seen.append(k))
+    assert seen == [1, 2, 3, 4, 5] and len(history.score) == 5 and len(history.time) == 5
+    assert history.score[-1] < history.score[0] and np.all(np.diff(history.time) >= 0)
+    assert set(history.to_dict()) >= {"time", "residual", "objective", "max_re"}
+
+
+@pytest.mark.parametrize("call, message", [
+    (lambda op, y: solve("magic", op, y), "unknown solver"),
+    (lambda op, y: cg(op, y[:1]), "shape"),
+    (lambda op, y: cg(op, y * np.nan), "NaN"),
+    (lambda op, y: gd(op, y, iterations=0), "iterations"),
+    (lambda op, y: direct(op, y, lambda_=-1), "lambda"),
+    (lambda op, y: gd(op, np.zeros_like(y)), "black"),
+    (lambda op, y: direct(Matrix(A), Y), "FocalStackOperator"),
+])
+def test_bad_solver_input(call, message):
+    op = FocalStackOperator(small_camera(), margin=1)
+    with pytest.raises(FocalstackError, match=message):
+        call(op, np.ones(op.shape_out))

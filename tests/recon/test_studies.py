@@ -1,0 +1,169 @@
+"""The studies in tiny configurations: geometry of the analytic source, and each report's consistency."""
+
+import json
+import warnings
+
+import numpy as np
+import pytest
+
+from recon.adaptive import DesignWarning, check_design, choose_sampling, views_for_shear
+from recon.cli import main
+from recon.errors import FocalstackError
+from recon.studies import run_study
+from recon.studies.common import (analytic_lightfield, discrepancy_weight, make_problem, pareto_front,
+                                  power_law_fit, problem_point, study_scene)
+from recon.studies.stability import CASES
+
+TINY = dict(quick=True, scheduler="sync", progress=False)
+
+
+def results(directory):
+    return json.loads((directory / "results.json").read_text())
+
+
+# ---------------------------------------------------------------------- the analytic source
+def test_analytic_disk_moves_by_its_shear_per_view():
+    """A lone disk at distance z shifts by (F_ref/F(z) - 1) du/dx pixels per view step (DESIGN.md 2)."""
+    from dataclasses import replace
+
+    scene = study_scene("disks", resolution=40, views=5)
+    disk = {**scene.objects["disks"][0], "center": [0.0, 0.0], "radiance": [1.0, 1.0]}
+    lone = replace(scene, objects={"disks": [disk]})
+    L = analytic_lightfield(lone, margin=0, supersample=4)
+    cam = scene.camera
+    f, z = cam.focal_length, disk["distance"]
+    expected = (cam.reference_distance / (1 / (1 / f - 1 / z)) - 1) * cam.du / cam.pixel_pitch
+    xs = np.arange(L.shape[-1])
+    centroid = [(L[2, p].sum(axis=0) * xs).sum() / L[2, p].sum() for p in range(5)]
+    np.testing.assert_allclose(np.diff(centroid), expected, rtol=0.03)
+    assert expected > 0.5  # a farther object than the reference focus moves right, and visibly
+    ys = np.arange(L.shape[-2])
+    rows = [(L[q, 2].sum(axis=1) * ys).sum() / L[q, 2].sum() for q in range(5)]
+    np.testing.assert_allclose(np.diff(rows), expected, rtol=0.03)
+    # On the reference grid the disk has radius r F_ref / z (its image r F(z)/z, scaled by F_ref/F(z)).
+    radius_px = disk["radius"] * cam.reference_distance / z / cam.pixel_pitch
+    assert L[2, 2].sum() == pytest.approx(np.pi * radius_px**2, rel=0.01)  # radiance 1: the sum is the area
+
+
+def test_analytic_problem_is_consistent_with_the_model():
+    problem = make_problem(problem_point(resolution=16, views=5, supersample=2))
+    assert problem.truth.shape == problem.operator.shape_in
+    np.testing.assert_allclose(problem.stack, problem.operator.forward(problem.truth))
+    assert problem.max_re(problem.truth) == 0.0
+    with pytest.raises(FocalstackError, match="needs a disks scene"):
+        make_problem(problem_point(scene="room", resolution=16, views=3))
+
+
+# ---------------------------------------------------------------------- analysis helpers
+def test_pareto_front_and_power_law_on_known_answers():
+    times, errors = [1, 2, 3, 4, 2.5], [5, 3, 3, 1, 4]
+    assert pareto_front(times, errors) == [0, 1, 3]
+    fit = power_law_fit([2, 4, 8], [0.5 * 2**-1.5, 0.5 * 4**-1.5, 0.5 * 8**-1.5])
+    assert fit["a"] == pytest.approx(0.5) and fit["b"] == pytest.approx(1.5) and fit["r2"] == pytest.approx(1.0)
+    w, r = discrepancy_weight(lambda w: np.sqrt(w), 0.1, low=1e-8, high=1.0, steps=40)
+    assert w == pytest.approx(0.01, rel=1e-6) and r >= 0.1
+
+
+# ---------------------------------------------------------------------- adaptive chooser and checks
+def test_choose_sampling_meets_its_shear_bound():
+    cam = study_scene("disks", resolution=32, views=1).camera
+    choice = choose_sampling(cam)
+    assert choice.views % 2 == 1 and choice.max_shear_px <= 1.0
+    smaller = views_for_shear(cam, max_shear_px=1.0) - 2
+    assert smaller < 3 or cam.aperture_diameter / smaller * 0.1413 / cam.pixel_pitch > 1.0
+    assert choose_sampling(cam, max_shear_px=0.5).views >= 2 * choice.views - 1
+
+
+def test_check_design_warns_on_a_single_plane():
+    cam = study_scene("disks", resolution=16, views=3, planes=1).camera
+    with pytest.warns(DesignWarning, match="single plane records no depth"):
+        assert check_design(cam)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        assert check_design(study_scene("disks", resolution=16, views=5).camera, warn=False) == []
+
+
+# ---------------------------------------------------------------------- the studies
+def test_speed_accuracy_front_is_non_dominated_and_complete(tmp_path):
+    run_study("speed-accuracy", tmp_path, resolution=12, **TINY)
+    out = results(tmp_path / "speed-accuracy")
+    rows = out["rows"]
+    assert {r["solver"] for r in rows} == {"direct", "cg", "gd", "tv"}
+    front = [r for r in rows if r["pareto"]]
+    for r in rows:
+        dominated = any(o["seconds_warm"] <= r["seconds_warm"] and o["max_re"] <= r["max_re"]
+                        and (o["seconds_warm"] < r["seconds_warm"] or o["max_re"] < r["max_re"]) for o in rows)
+        assert r["pareto"] == (not dominated)
+    assert front and out["summary"]["disks"]["gd25"]["max_re"] > 0
+    fastest = out["summary"]["disks"]["fastest_at_gd25_accuracy"]
+    assert fastest["max_re"] <= out["summary"]["disks"]["gd25"]["max_re"]
+    assert (tmp_path / "speed-accuracy" / "pareto_disks.png").stat().st_size > 0
+    assert "Pareto" in (tmp_path / "speed-accuracy" / "summary.md").read_text()
+
+
+def test_planes_fit_reproduces_its_points(tmp_path):
+    run_study("planes", tmp_path, resolution=12, **TINY)
+    out = results(tmp_path / "planes")
+    for rule in ("fourier", "uniform"):
+        fit = out["summary"][rule]["noisy"]
+        n, re = np.array(fit["counts"]), np.array(fit["max_re"])
+        assert list(n) == [2, 3, 4, 5, 7, 10]
+        predicted = fit["a"] * n ** -fit["b"]
+        rms = np.sqrt(np.mean(np.log(re / predicted) ** 2))
+        assert rms == pytest.approx(fit["rms_log_residual"], rel=1e-9)
+        assert fit["r2"] == pytest.approx(1 - np.sum(np.log(re / predicted) ** 2)
+                                          / np.sum((np.log(re) - np.log(re).mean()) ** 2), rel=1e-9)
+    # The light budget is fixed: the photon budget is the same for every design.
+    assert {r["photons"] for r in out["rows"]} == {1e5}
+
+
+def test_noise_best_layers_is_the_minimum(tmp_path):
+    run_study("noise", tmp_path, resolution=12, photons=[1e2, 1e6], tv_iterations=10, **TINY)
+    out = results(tmp_path / "noise")
+    rows = out["rows"]
+    for solver, per in out["summary"]["best_layers"]["per_budget"].items():
+        for budget, layers in per.items():
+            at = [r for r in rows if r["solver"] == solver and f"{r['photons']:g}" == budget]
+            assert layers == min(at, key=lambda r: r["max_re"])["layers"]
+    # The weight searches never fit the noise, and meet the discrepancy principle when the data are starved
+    # (bright data may leave a residual floor of the model above the noise level: the smallest weight then).
+    direct = [r for r in rows if r["solver"] == "direct"]
+    assert all(r["residual_over_delta"] > 0.9 for r in direct)
+    assert all(0.9 < r["residual_over_delta"] < 1.1 for r in direct if r["photons"] == 1e2)
+
+
+def test_stability_every_boundary_carries_a_message(tmp_path):
+    run_study("stability", tmp_path, resolution=12, **TINY)
+    out = results(tmp_path / "stability")
+    found = out["summary"]["boundaries"]
+    assert set(found) == set(CASES)
+    for case, b in found.items():
+        assert b["first_detected"] is not None, case
+        assert b["message"] and "\n" not in b["message"]
+        assert b["silent_garbage"] == []
+    for r in out["rows"]:
+        assert r["detected"] == bool(r["messages"])
+        if r["max_re"] is None:  # refused: the refusal is the message
+            assert r["messages"][-1].startswith("error: ")
+    assert found["step"]["first_detected"] == 1.01 and "convergence limit" in found["step"]["message"]
+
+
+def test_adaptive_choice_meets_target_cheaper_than_fine(tmp_path):
+    run_study("adaptive", tmp_path, resolution=12, **TINY)
+    out = results(tmp_path / "adaptive")
+    verdict = out["summary"]["disks"]
+    assert verdict["meets_target"] and verdict["auto_model_error"] <= out["config"]["accuracy_target"]
+    assert verdict["cost_ratio_fine_over_auto"] > 1
+    errors = {r["views"]: r["model_error"] for r in out["rows"]}
+    assert errors[max(errors)] < errors[min(errors)]  # finer angular sampling models the stack better
+
+
+def test_cli_study_resumes_and_reports_bad_names(tmp_path, capsys):
+    args = ["study", "stability", "--quick", "--scheduler", "sync", "--no-progress", "--resolution", "12",
+            "--out", str(tmp_path)]
+    assert main(args) == 0
+    assert "points run, 0 reused" in capsys.readouterr().out
+    assert main(args) == 0
+    assert " 0 points run" in capsys.readouterr().out
+    assert main(["study", "nonsense"]) == 2
+    assert "nonsense" in capsys.readouterr().err
