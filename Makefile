@@ -17,8 +17,23 @@ $(STAMP): pyproject.toml tools/ensure-llvm.sh
 	bash tools/ensure-llvm.sh $(PY)
 	@touch $@
 
+# The main job: place the planes, render a reduced `disks` scene (151 x 151 px, 11 x 11 views),
+# reconstruct it with three solvers, score them and write $(DEMO)/report.md with its figures.
+DEMO        := $(OUT)/demo
+DEMO_RENDER := --resolution 151 --views 11 --spp 32 --seed 0
+DEMO_TRUTH  := $(DEMO)/render/lightfield.exr
 demo: $(STAMP)
-	$(PY) -m recon design --near 0.3 --far 3 --focal-length 0.05 --planes 5 --plot $(OUT)/demo/placement.png
+	$(PY) -m recon design --near 0.3 --far 3 --focal-length 0.05 --planes 5 --plot $(DEMO)/placement.png
+	$(PY) -m recon render disks --out $(DEMO)/render $(DEMO_RENDER)
+	$(PY) -m recon recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_direct.exr --solver direct --truth $(DEMO_TRUTH)
+	$(PY) -m recon recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_gd.exr --solver gd --truth $(DEMO_TRUTH)
+	$(PY) -m recon recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_cg.exr --solver cg --iterations 30 --truth $(DEMO_TRUTH)
+	$(PY) -m recon score $(DEMO)/recon_direct.exr --truth $(DEMO_TRUTH) --plot $(DEMO)/score_direct.png
+	$(PY) -m recon compare $(DEMO)/recon_direct.exr $(DEMO)/recon_gd.exr $(DEMO)/recon_cg.exr --truth $(DEMO_TRUTH) \
+	    --stack $(DEMO)/render/stack.exr --out $(DEMO) --title "focalstack demo: the disks scene" \
+	    --figure "Detector placement (Fourier-slice rule, 0.3 m to 3 m)=$(DEMO)/placement.png" \
+	    --figure "Rendered focal stack (previews)=$(DEMO)/render/stack_sheet.png"
+	@echo "demo report: $(DEMO)/report.md"
 
 ranging: $(STAMP)
 	$(PY) -m recon range ranging --out $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png

@@ -30,6 +30,7 @@ COMMANDS = {
     "study": "recon.commands.study:study",
     "recon": "recon.commands.recon:recon",
     "score": "recon.commands.score:score",
+    "compare": "recon.commands.compare:compare",
 }
 
 

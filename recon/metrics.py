@@ -156,7 +156,8 @@ def ssim(a: np.ndarray, b: np.ndarray, *, data_range: float | None = None) -> fl
     return float(structural_similarity(a, b, data_range=_data_range(b, data_range), channel_axis=channel_axis))
 
 
-def _common_interior(lf: LightField, margin: int) -> np.ndarray:
+def crop_to_margin(lf: LightField, margin: int) -> np.ndarray:
+    """The light-field data with only ``margin`` (<= ``lf.margin``) pixels kept around the field."""
     drop = lf.margin - margin
     return lf.data if drop == 0 else lf.data[:, :, drop:-drop, drop:-drop]
 
@@ -185,7 +186,7 @@ def common_grid(lf_rec: LightField, lf_true: LightField) -> tuple[np.ndarray, np
     """Both light fields cropped to their common margin, and that margin."""
     check_comparable(lf_rec, lf_true)
     margin = min(lf_rec.margin, lf_true.margin)
-    return _common_interior(lf_rec, margin), _common_interior(lf_true, margin), margin
+    return crop_to_margin(lf_rec, margin), crop_to_margin(lf_true, margin), margin
 
 
 def view_quality(lf_rec: LightField, lf_true: LightField) -> dict[str, Any]:
@@ -216,3 +217,25 @@ def central_view(camera: Camera) -> tuple[int, int]:
     q, p = np.nonzero(camera.open_cells)
     k = int(np.argmin(camera.v_coords[q] ** 2 + camera.u_coords[p] ** 2))
     return int(q[k]), int(p[k])
+
+
+def score_lightfield(lf_rec: LightField, lf_true: LightField, *, depths: np.ndarray | None = None) -> dict[str, Any]:
+    """Everything ``focalstack score`` reports: the RE sweep and the view quality.
+
+    The refocus sweep works on the margin both light fields share; the views are
+    scored on the reference field of view. Returns ``re`` (list of ``{"depth", "re"}``),
+    ``max_re``, ``mean_re``, ``psnr`` / ``ssim`` (central view), their means over the
+    views, the central view, the margin and, for plotting, the raw ``sweep`` and
+    ``quality`` dictionaries.
+    """
+    rec_data, true_data, margin = common_grid(lf_rec, lf_true)
+    sweep = refocusing_error(rec_data, true_data, lf_true.camera, depths=depths, margin=margin)
+    quality = view_quality(lf_rec, lf_true)
+    return {
+        "re": [{"depth": float(z), "re": float(e)} for z, e in zip(sweep["depths"], sweep["re"])],
+        "max_re": sweep["max_re"], "mean_re": sweep["mean_re"],
+        "psnr": quality["psnr_central"], "ssim": quality["ssim_central"],
+        "psnr_mean": quality["psnr_mean"], "ssim_mean": quality["ssim_mean"],
+        "central_view": quality["central_view"], "margin": margin,
+        "sweep": sweep, "quality": quality,
+    }

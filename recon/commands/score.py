@@ -23,20 +23,10 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None) -> None:
     in the JSON are those of the central view.
     """
     from ..files import read_lightfield
-    from ..metrics import common_grid, refocusing_error, view_quality
+    from ..metrics import score_lightfield
 
-    rec, true = read_lightfield(lightfield), read_lightfield(truth)
-    rec_data, true_data, margin = common_grid(rec, true)
-    camera = true.camera
-    sweep = refocusing_error(rec_data, true_data, camera, margin=margin)
-    quality = view_quality(rec, true)
-    result = {
-        "re": [{"depth": float(z), "re": float(e)} for z, e in zip(sweep["depths"], sweep["re"])],
-        "max_re": sweep["max_re"], "mean_re": sweep["mean_re"],
-        "psnr": quality["psnr_central"], "ssim": quality["ssim_central"],
-        "psnr_mean": quality["psnr_mean"], "ssim_mean": quality["ssim_mean"],
-        "central_view": quality["central_view"], "margin": margin,
-    }
+    result = score_lightfield(read_lightfield(lightfield), read_lightfield(truth))
+    sweep, quality = result.pop("sweep"), result.pop("quality")
     if plot:
         _plot(sweep, quality, plot)
     if as_json:

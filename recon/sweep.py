@@ -1,0 +1,363 @@
+"""Parameter sweeps that resume: one Dask task and one JSON file per point.
+
+A sweep is a list of *points* (JSON-serialisable dicts of parameters) and a pure,
+module-level *task* function ``task(point) -> dict`` of results. Every point is
+run as one task and writes ``<directory>/points/<key>.json`` atomically, ``key``
+being a stable hash of the point's parameters (:func:`point_key`). A point whose
+file exists is not run again, so an interrupted sweep picks up where it stopped,
+and the table of results is read back from the point files in the order of the
+point list, whichever order the tasks finished in.
+
+Schedulers
+----------
+``"local"`` (default)
+    a ``dask.distributed.LocalCluster`` of spawned worker processes, one thread
+    each, ``n_workers`` at most the number of CPU cores;
+``"sync"``
+    every point in this process, one after the other (tests, debugging);
+an address (``"tcp://host:8786"``)
+    the ``dask.distributed`` scheduler already running there; its workers must
+    be able to import the task's module.
+
+A point whose task raises is reported as a :class:`PointFailure` (its
+parameters, the one-line error and the traceback, also written to
+``points/<key>.error.json``) and the other points carry on; a failed point has
+no result file, so the next run retries it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import time
+import traceback
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Callable, Iterable, Mapping, Sequence
+
+from .errors import FocalstackError
+from .files import _json_default, provenance, write_json
+
+#: The scheduler names :func:`run_sweep` understands besides an address.
+SCHEDULERS = ("local", "sync")
+
+#: Hex digits of the point key (64 bits: collisions are not a concern at sweep sizes).
+KEY_LENGTH = 16
+
+Task = Callable[[dict[str, Any]], Mapping[str, Any]]
+
+
+# ---------------------------------------------------------------------- points
+def normalise_point(point: Mapping[str, Any]) -> dict[str, Any]:
+    """The point as plain JSON types (tuples become lists, NumPy scalars numbers).
+
+    Raises
+    ------
+    FocalstackError
+        When the point is not a mapping with string keys, or holds something JSON
+        cannot represent, or a non-finite number.
+    """
+    if not isinstance(point, Mapping) or not all(isinstance(k, str) for k in point):
+        raise FocalstackError(f"a sweep point must be a dict with string keys, got {point!r}")
+    try:
+        text = json.dumps(dict(point), sort_keys=True, default=_json_default, allow_nan=False)
+    except (TypeError, ValueError) as exc:
+        raise FocalstackError(f"sweep point {point!r} is not JSON-serialisable: {exc}") from None
+    return json.loads(text)
+
+
+def point_key(point: Mapping[str, Any]) -> str:
+    """Stable hash of a point's parameters: SHA-256 of its canonical JSON, shortened.
+
+    Canonical means sorted keys, no whitespace and Python's shortest round-trip
+    float repr, so the key depends on the values only, not on the dict order or
+    the process; ``1`` and ``1.0`` are different points.
+    """
+    text = json.dumps(normalise_point(point), sort_keys=True, separators=(",", ":"), allow_nan=False)
+    return hashlib.sha256(text.encode()).hexdigest()[:KEY_LENGTH]
+
+
+def describe_point(point: Mapping[str, Any]) -> str:
+    """``a=1, b=x`` in the point's key order (normalised points have sorted keys)."""
+    return ", ".join(f"{k}={v}" for k, v in point.items())
+
+
+# ---------------------------------------------------------------------- results
+@dataclass(frozen=True)
+class PointFailure:
+    """A point whose task raised.
+
+    Attributes
+    ----------
+    key : str
+        The point key.
+    point : dict
+        Its parameters.
+    error : str
+        ``ExceptionType: message`` on one line.
+    traceback : str
+        The formatted traceback from the worker.
+    """
+
+    key: str
+    point: dict[str, Any]
+    error: str
+    traceback: str
+
+    def __str__(self) -> str:
+        return f"point {self.key} ({describe_point(self.point)}): {self.error}"
+
+
+@dataclass
+class SweepResult:
+    """What :func:`run_sweep` did and found.
+
+    Attributes
+    ----------
+    name : str
+        The sweep's name.
+    directory : Path
+        Where its point files live (``directory/points``).
+    records : list of dict
+        One record per finished point, in the order of the point list:
+        ``{"key", "point", "result", "elapsed_s", "provenance"}``.
+    failures : list of PointFailure
+        Points whose task raised in this run, in the order of the point list.
+    ran, skipped : int
+        Points computed in this run, and points found already done.
+    """
+
+    name: str
+    directory: Path
+    records: list[dict[str, Any]]
+    failures: list[PointFailure] = field(default_factory=list)
+    ran: int = 0
+    skipped: int = 0
+
+    def table(self) -> list[dict[str, Any]]:
+        """One flat row per finished point: its parameters, then its results."""
+        return table_rows(self.records)
+
+    def failure_summary(self) -> str:
+        """One line naming every failed point, empty when none failed."""
+        if not self.failures:
+            return ""
+        total = len(self.records) + len(self.failures)
+        return (f"sweep {self.name!r}: {len(self.failures)} of {total} points failed (the other results are "
+                f"saved under {self.directory / 'points'}; rerun to retry): "
+                + "; ".join(str(f) for f in self.failures))
+
+
+def table_rows(records: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """Flatten point records into rows ``{**point, **result}``.
+
+    Raises
+    ------
+    FocalstackError
+        When a result reuses a parameter's name (the row would be ambiguous).
+    """
+    rows = []
+    for record in records:
+        clash = sorted(set(record["point"]) & set(record["result"]))
+        if clash:
+            raise FocalstackError(f"point {record['key']}: result key {clash[0]!r} is also a parameter name")
+        rows.append({**record["point"], **record["result"]})
+    return rows
+
+
+def points_dir(directory: str | os.PathLike) -> Path:
+    return Path(directory) / "points"
+
+
+def point_path(directory: str | os.PathLike, key: str) -> Path:
+    return points_dir(directory) / f"{key}.json"
+
+
+def read_record(path: str | os.PathLike) -> dict[str, Any]:
+    """Read one point file and check its shape."""
+    path = Path(path)
+    try:
+        record = json.loads(path.read_text())
+    except (OSError, ValueError) as exc:
+        raise FocalstackError(f"{path}: not a readable sweep point file: {exc}") from None
+    if not isinstance(record, dict) or not {"key", "point", "result"} <= set(record):
+        raise FocalstackError(f"{path}: not a sweep point file (needs key, point and result)")
+    if record["key"] != path.stem or point_key(record["point"]) != record["key"]:
+        raise FocalstackError(f"{path}: its key does not match its parameters (file renamed or edited?)")
+    return record
+
+
+def load_records(directory: str | os.PathLike, points: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
+    """The records of the finished ``points``, in the order of ``points`` (missing ones left out)."""
+    records = []
+    for point in points:
+        path = point_path(directory, point_key(point))
+        if path.is_file():
+            records.append(read_record(path))
+    return records
+
+
+# ---------------------------------------------------------------------- running one point
+def pin_drjit_threads(threads: int = 1) -> None:
+    """Limit Dr.Jit's thread pool (import ``render`` first, which points Dr.Jit at libLLVM).
+
+    Rendering tasks call this so that ``n_workers`` renders share the cores
+    instead of each spawning a pool the size of the machine.
+    """
+    import render  # noqa: F401 (sets DRJIT_LIBLLVM_PATH before Dr.Jit loads)
+    import drjit as dr
+
+    dr.set_thread_count(int(threads))
+
+
+def _task_name(task: Task) -> str:
+    return f"{getattr(task, '__module__', '?')}:{getattr(task, '__qualname__', repr(task))}"
+
+
+def run_point(task: Task, point: dict[str, Any], directory: str, sweep: str, renders: bool = False,
+              threads: int = 1) -> dict[str, Any]:
+    """Run ``task(point)`` and write its record; what every worker executes.
+
+    Returns ``{"key", "ok": True, "record"}`` or, when the task raises,
+    ``{"key", "ok": False, "error", "traceback"}`` (also written to
+    ``points/<key>.error.json``). Never raises for a failing task, so one bad
+    point cannot take the others down.
+    """
+    key = point_key(point)
+    error_path = points_dir(directory) / f"{key}.error.json"
+    start = time.perf_counter()
+    try:
+        if renders:
+            pin_drjit_threads(threads)
+        result = task(dict(point))
+        if not isinstance(result, Mapping):
+            raise TypeError(f"the task returned {type(result).__name__}, not a dict of results")
+        result = normalise_point(result)  # JSON types now, so a result that cannot be stored fails here
+    except Exception as exc:  # noqa: BLE001 (reported per point; the sweep goes on)
+        message = f"{type(exc).__name__}: {exc}".replace("\n", " ")
+        trace = traceback.format_exc()
+        write_json(error_path, {"key": key, "point": point, "error": message, "traceback": trace,
+                                "provenance": provenance(sweep=sweep, task=_task_name(task))})
+        return {"key": key, "ok": False, "error": message, "traceback": trace}
+    record = {"key": key, "point": point, "result": result, "elapsed_s": time.perf_counter() - start,
+              "provenance": provenance(sweep=sweep, task=_task_name(task), pid=os.getpid())}
+    write_json(point_path(directory, key), record)
+    error_path.unlink(missing_ok=True)
+    return {"key": key, "ok": True, "record": record}
+
+
+# ---------------------------------------------------------------------- the sweep
+def _progress(total: int, name: str, enabled: bool):
+    from tqdm import tqdm
+
+    return tqdm(total=total, desc=name, unit="point", disable=not enabled, leave=False)
+
+
+def _client(scheduler: str, n_workers: int | None):
+    """A ``dask.distributed`` client and the cluster it owns (``None`` for a remote scheduler)."""
+    import dask
+    from distributed import Client, LocalCluster
+
+    if scheduler != "local":
+        try:
+            return Client(scheduler, timeout="10s"), None
+        except (OSError, TimeoutError, ValueError) as exc:
+            raise FocalstackError(f"cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
+    cores = os.cpu_count() or 1
+    workers = min(cores, 2) if n_workers is None else n_workers
+    if not 1 <= workers <= cores:
+        raise FocalstackError(f"n_workers must be between 1 and the {cores} CPU cores, got {workers}")
+    # Spawned processes: a forked worker would inherit Dr.Jit's and the FFT's thread pools in a bad state.
+    with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
+        cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
+                               dashboard_address=":0")  # any free port: no clash with a running cluster
+    return Client(cluster), cluster
+
+
+def run_sweep(name: str, task: Task, points: Sequence[Mapping[str, Any]], directory: str | os.PathLike, *,
+              scheduler: str = "local", n_workers: int | None = None, renders: bool = False, threads: int = 1,
+              progress: bool = True) -> SweepResult:
+    """Run every point of a sweep that has no result file yet.
+
+    Parameters
+    ----------
+    name : str
+        Sweep name (progress bar, provenance, messages).
+    task : callable
+        ``task(point) -> dict`` of JSON-serialisable results; a module-level
+        function, so that worker processes can import it, and pure: the same
+        point gives the same result (timings aside).
+    points : sequence of dict
+        The parameters of each point; no two may be equal.
+    directory : path
+        Sweep folder; point files go to ``directory/points/<key>.json``.
+    scheduler : {"local", "sync"} or str, keyword-only
+        See the module docstring; any other string is a scheduler address.
+    n_workers : int or None, keyword-only
+        Worker processes of the local cluster (default ``min(2, cores)``).
+    renders : bool, keyword-only
+        The task renders with Mitsuba: pin Dr.Jit to ``threads`` threads in the task.
+    threads : int, keyword-only
+        Dr.Jit threads per rendering task.
+    progress : bool, keyword-only
+        Show a tqdm bar that advances as points finish.
+
+    Returns
+    -------
+    SweepResult
+        Records of all finished points (this run's and earlier ones) in point order,
+        and this run's failures.
+
+    Raises
+    ------
+    FocalstackError
+        For duplicate or non-JSON points, an unknown scheduler or one that
+        cannot be reached. A failing task does not raise: see ``failures``.
+    """
+    if not callable(task):
+        raise FocalstackError(f"sweep {name!r}: the task must be callable, got {task!r}")
+    normal = [normalise_point(p) for p in points]
+    keys = [point_key(p) for p in normal]
+    seen: dict[str, int] = {}
+    for i, key in enumerate(keys):
+        if key in seen:
+            raise FocalstackError(f"sweep {name!r}: points {seen[key]} and {i} are the same ({describe_point(normal[i])})")
+        seen[key] = i
+    if scheduler not in SCHEDULERS and "://" not in str(scheduler):
+        raise FocalstackError(f"unknown scheduler {scheduler!r}: use local, sync or an address like tcp://host:8786")
+    directory = Path(directory)
+    points_dir(directory).mkdir(parents=True, exist_ok=True)
+    todo = [p for p, k in zip(normal, keys) if not point_path(directory, k).is_file()]
+    outcomes: dict[str, dict[str, Any]] = {}
+    args = (str(directory), name, renders, threads)
+    if todo and scheduler == "sync":
+        with _progress(len(todo), name, progress) as bar:
+            for point in todo:
+                outcome = run_point(task, point, *args)
+                outcomes[outcome["key"]] = outcome
+                bar.update()
+    elif todo:
+        from distributed import as_completed
+
+        client, cluster = _client(scheduler, n_workers)
+        try:
+            futures = {client.submit(run_point, task, point, *args, key=f"{name}-{key}", pure=False): key
+                       for point, key in ((p, point_key(p)) for p in todo)}
+            with _progress(len(todo), name, progress) as bar:
+                for future in as_completed(futures):
+                    try:
+                        outcome = future.result()
+                    except Exception as exc:  # noqa: BLE001 (a worker died: KilledWorker, lost connection ...)
+                        outcome = {"key": futures[future], "ok": False, "traceback": "",
+                                   "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")}
+                    outcomes[outcome["key"]] = outcome
+                    bar.update()
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    failures = [PointFailure(k, p, outcomes[k]["error"], outcomes[k]["traceback"])
+                for p, k in zip(normal, keys) if k in outcomes and not outcomes[k]["ok"]]
+    return SweepResult(name, directory, load_records(directory, normal), failures,
+                       ran=len(todo), skipped=len(normal) - len(todo))
