@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 SCENE  ?= disks
 OUT    ?= out
 
-.PHONY: setup demo test test-all bench render clean study ranging
+.PHONY: setup demo test test-all bench render clean study ranging validate
 
 setup: $(STAMP)
 
@@ -53,6 +53,12 @@ bench: $(STAMP)
 
 clean:
 	rm -rf $(OUT) .pytest_cache
+
+# Issue 5: the analytic model against ray tracing, reports in $(OUT)/validate/<scene>/report.md.
+# disks: 64 px, views 5-21, 64 spp; room (path-traced RGB): 64 px, views 5-15, 32 spp. Two renders per setting.
+validate: $(STAMP)
+	$(PY) -m recon validate disks --out $(OUT)/validate/disks
+	$(PY) -m recon validate room --out $(OUT)/validate/room --views 5,7,9,11,15 --spp 32
 
 # The five studies of issue 7 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
 STUDIES ?= speed-accuracy planes noise stability adaptive

@@ -27,6 +27,7 @@ COMMANDS = {
     "synth": "recon.commands.synth:synth",
     "import-hci": "recon.commands.import_hci:import_hci",
     "render": "render.commands:render",
+    "validate": "render.validate_command:validate",
     "study": "recon.commands.study:study",
     "recon": "recon.commands.recon:recon",
     "score": "recon.commands.score:score",
