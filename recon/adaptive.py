@@ -98,6 +98,16 @@ def scene_shears(camera: Camera, depth_range: Sequence[float] | None = None) -> 
     return np.concatenate(shears)
 
 
+def shear_per_view_px(camera: Camera, views: int | None = None, *,
+                      depth_range: Sequence[float] | None = None) -> float:
+    r"""Largest shift between neighbouring views [px], :math:`\max|b|\,du/dx`, with ``du = D/views``.
+
+    ``views`` defaults to the camera's own cell pitch ``du``; ``depth_range`` as in :func:`scene_shears`.
+    """
+    du = camera.du if views is None else camera.aperture_diameter / int(views)
+    return float(np.abs(scene_shears(camera, depth_range)).max()) * du / camera.pixel_pitch
+
+
 def views_for_shear(camera: Camera, *, depth_range: Sequence[float] | None = None,
                     max_shear_px: float = MAX_SHEAR_PX, min_views: int = MIN_VIEWS) -> int:
     r"""Smallest odd ``n >= min_views`` with :math:`\max|b|\,(D/n)/dx \le` ``max_shear_px``."""
@@ -153,7 +163,6 @@ def choose_sampling(camera: Camera, *, depth_range: Sequence[float] | None = Non
     if not noise_target > 0:
         raise FocalstackError(f"noise_target must be positive, got {noise_target!r}")
     views = views_for_shear(camera, depth_range=depth_range, max_shear_px=max_shear_px)
-    b = float(np.abs(scene_shears(camera, depth_range)).max())
     spp = per_sample = None
     if pilot is not None:
         per_sample = stack_noise_per_sample(camera, pilot, margin=pilot_margin)
@@ -162,7 +171,7 @@ def choose_sampling(camera: Camera, *, depth_range: Sequence[float] | None = Non
     depths = depth_range if depth_range is not None else (camera.working_range or
                                                           (float(camera.focus_distances.min()),
                                                            float(camera.focus_distances.max())))
-    return Sampling(views, b * camera.aperture_diameter / views / camera.pixel_pitch, spp, per_sample,
+    return Sampling(views, shear_per_view_px(camera, views, depth_range=depth_range), spp, per_sample,
                     shift <= max_shift_px, shift, tuple(float(z) for z in depths))
 
 

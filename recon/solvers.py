@@ -23,6 +23,7 @@ given, the score (by default the maximum refocusing error of :mod:`recon.metrics
 from __future__ import annotations
 
 import time
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Callable
 
@@ -34,6 +35,20 @@ from .linop import LinearOperator
 from .operators import FocalStackOperator
 
 SOLVERS = ("direct", "cg", "gd", "tv")
+
+#: ``direct``'s pseudo-inverse cut-off on the Gram eigenvalues, relative to the largest, per boundary.
+#: A component with eigenvalue ``sigma`` is amplified by ``1/sqrt(sigma)``: data errors at a relative
+#: level ``eps`` grow to ``eps / sqrt(rcond)`` of the solution. Periodic data are consistent up to
+#: float32 storage (``eps ~ 1e-6`` with headroom): ``1e-10``. Mirror-extended (zero-boundary) data are
+#: inconsistent at the seams by ``eps ~ 3e-4`` (measured: the interior residual of the unclipped
+#: solve on the disks problem, 12 to 48 px); keeping ``eps / sqrt(rcond) <= 0.1`` gives ``1e-5``.
+RCOND = {"periodic": 1e-10, "zero": 1e-5}
+#: Rise of the data residual ``||A x - y|| / ||y||`` by the non-negativity clip above which ``direct`` warns.
+CLIP_RESIDUAL_LIMIT = 0.1
+
+
+class SolverWarning(UserWarning):
+    """A solve that finished but whose light field does not explain the data it was given."""
 
 Callback = Callable[[int, np.ndarray, "History"], None]
 Score = Callable[[np.ndarray], float]
@@ -259,7 +274,7 @@ def _gram_eigen(operator: FocalStackOperator) -> tuple[np.ndarray, np.ndarray]:
     return cached
 
 
-def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0.0, rcond: float = 1e-10,
+def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0.0, rcond: float | None = None,
            nonnegative: bool = True, truth: np.ndarray | None = None, score: Score | None = None,
            callback: Callback | None = None) -> tuple[np.ndarray, History]:
     r"""Tikhonov / minimum-norm least squares, solved per spatial frequency.
@@ -287,18 +302,31 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0
     ----------
     lambda_ : float, default 0
         Tikhonov weight (absolute, like :func:`cg`).
-    rcond : float, default 1e-10
+    rcond : float or None, default None
         With ``lambda_ = 0``: eigenvalues below ``rcond`` times the largest over all
         frequencies count as zero (the minimum-norm pseudo-inverse; e.g. at ``f = 0``
-        every plane sees only the sum of the views).
+        every plane sees only the sum of the views). ``None``: :data:`RCOND` of the
+        operator's boundary, set by how consistent its data are.
     nonnegative : bool, default True
         Clip the light field to non-negative values at the end.
+
+    Warns
+    -----
+    SolverWarning
+        When the clip raises the unexplained part of the data by more than
+        :data:`CLIP_RESIDUAL_LIMIT`. Weakly constrained components (small eigenvalues, amplified
+        data errors) are nearly invisible to the operator and to refocusing, but they
+        are large and of both signs; clipping them away breaks their cancellation. The
+        message is also kept in ``history.notes["warnings"]``, next to the residuals
+        before and after the clip and the amplification
+        :math:`\sqrt{\sigma_{max}}\,\|x\| / \|y\|` (about 1 for a light field no larger
+        than the data require).
     """
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the direct solver needs a FocalStackOperator (its per-frequency matrices)")
     y = _data(operator, data)
     lam = _nonnegative("lambda", lambda_)
-    rcond = _nonnegative("rcond", rcond)
+    rcond = RCOND[operator.boundary] if rcond is None else _nonnegative("rcond", rcond)
     history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative)})
     record = _Recorder(history, operator, truth, score, callback)
     eigenvalues, vectors = _gram_eigen(operator)
@@ -315,10 +343,23 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0
     coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), spectrum)         # U^H y
     dual = np.einsum("yxik,yxk->iyx", vectors, gain * coeff)            # (A A^H + lam)^+ y
     x = operator.from_spectrum(operator.spectral_adjoint(dual))
-    history.notes["rank_deficient_fraction"] = float(1.0 - keep.mean())
+    scale = float(np.linalg.norm(y)) or 1.0
+    notes = history.notes
+    notes["rank_deficient_fraction"] = float(1.0 - keep.mean())
+    notes["amplification"] = float(np.sqrt(eigenvalues.max()) * np.linalg.norm(x)) / scale
+    notes["warnings"] = []
     if nonnegative:
+        notes["residual_before_clip"] = float(np.linalg.norm(operator.forward(x) - y)) / scale
         np.maximum(x, 0.0, out=x)
     norm = float(np.linalg.norm(operator.forward(x) - y))
+    # Warn on what the clip adds: a residual the regularisation leaves on purpose is no failure.
+    if nonnegative and norm / scale > notes["residual_before_clip"] + CLIP_RESIDUAL_LIMIT:
+        message = (f"direct: after clipping the negative values the light field leaves {norm / scale:.0%} of the "
+                   f"stack unexplained ({notes['residual_before_clip']:.2g} before the clip; light-field norm "
+                   f"{notes['amplification']:.3g} times the data's): weakly constrained components were amplified; "
+                   f"regularise (lambda > 0) or raise rcond (now {rcond:g})")
+        notes["warnings"].append(message)
+        warnings.warn(message, SolverWarning, stacklevel=2)
     record(x, norm, 0.5 * norm**2 + 0.5 * lam * float(np.vdot(x, x)))
     return x, history
 

@@ -8,8 +8,13 @@ from pathlib import Path
 import click
 import numpy as np
 
+from recon.camera import Camera
 from recon.files import GRIDS
 from scenes import APERTURES
+
+#: Most light-field pixels (open views x pixels per view, per channel) an automatic view count may
+#: ask for: 2^25, a 128 MiB float32 light field per channel (the shipped disks at 11 views hold 15 M).
+MAX_AUTO_LIGHTFIELD_PIXELS = 1 << 25
 
 
 def contact_sheet(images: np.ndarray, columns: int, gap: int = 2) -> np.ndarray:
@@ -46,14 +51,56 @@ def write_previews(out: Path, stack, lightfield) -> list[Path]:
     return written
 
 
+def parse_views(ctx, param, value: str) -> str | int:
+    """``auto``, ``scene`` or a positive view count per side."""
+    text = str(value).strip().lower()
+    if text in ("auto", "scene"):
+        return text
+    if not text.isdigit() or int(text) < 1:
+        raise click.BadParameter(f"expected auto, scene or a positive integer, got {value!r}")
+    return int(text)
+
+
+def auto_views(camera: Camera, margin: int, *,
+               max_pixels: int = MAX_AUTO_LIGHTFIELD_PIXELS) -> tuple[int, str, dict]:
+    r"""Views per side from :func:`recon.adaptive.choose_sampling`, within a light-field budget.
+
+    The count keeps the largest shift between neighbouring views,
+    :math:`\max|b|\,du/dx` over the planes and the working range, at most one pixel.
+    When that light field (``n_open`` views of ``(n + 2 margin)^2`` pixels) would exceed
+    ``max_pixels``, the largest odd count within the budget is used and the reason says
+    by how much the bound is missed. Returns the count, a one-line reason and the record
+    for the provenance.
+    """
+    from recon.adaptive import MIN_VIEWS, choose_sampling, shear_per_view_px
+
+    choice = choose_sampling(camera)
+    pixels = (camera.resolution[0] + 2 * margin) * (camera.resolution[1] + 2 * margin)
+    n = choice.views
+    while n > MIN_VIEWS and camera.with_grid(views=(n, n)).n_open * pixels > max_pixels:
+        n -= 2
+    shear = shear_per_view_px(camera, n)
+    reason = f"views {n} x {n}: largest shear {shear:.3g} px per view cell"
+    if n < choice.views:
+        reason += (f" (the 1 px bound needs {choice.views} x {choice.views}, over the budget of "
+                   f"{max_pixels / 1e6:.1f} M light-field pixels; --views {choice.views} renders it)")
+    record = {"views": n, "rule": "auto", "max_shear_px": shear, "views_for_bound": choice.views,
+              "lightfield_pixel_budget": max_pixels, "depth_range": list(choice.depth_range)}
+    return n, reason, record
+
+
 @click.command()
 @click.argument("scene")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Output folder for stack.exr, lightfield.exr and the previews.")
-@click.option("--spp", type=click.IntRange(min=1), help="Samples per pixel (per pixel and view for the light field).")
+@click.option("--spp", type=click.IntRange(min=1),
+              help="Samples per pixel (per pixel and view for the light field); default the scene's render.spp.")
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), help="Sampler seed; the same seed gives the same files.")
 @click.option("--resolution", type=click.IntRange(min=1), help="Render N x N pixels with the same field of view.")
-@click.option("--views", type=click.IntRange(min=1), help="Render N x N views of the same aperture.")
+@click.option("--views", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
+              help="Views per side of the aperture. auto: the fewest (odd, >= 3) for which neighbouring views "
+                   "shift by at most 1 px over the planes and the working range (recon.adaptive.choose_sampling), "
+                   "within a budget of 2^25 light-field pixels; scene: the scene file's camera.views (after -D); N: N x N.")
 @click.option("--grid", type=click.Choice(GRIDS),
               help="Same pitch on every plane, or pitch scaled to the reference field.")
 @click.option("--aperture", type=click.Choice(APERTURES),
@@ -64,13 +111,16 @@ def write_previews(out: Path, stack, lightfield) -> list[Path]:
 @click.option("--no-lightfield", is_flag=True, help="Render the focal stack only.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
 def render(scene: str, out_dir: Path, spp: int | None, seed: int | None, resolution: int | None,
-           views: int | None, grid: str | None, aperture: str | None, variant: str | None,
+           views: str | int, grid: str | None, aperture: str | None, variant: str | None,
            defines: tuple[str, ...], no_lightfield: bool, quiet: bool) -> None:
     """Render SCENE (a shipped name such as disks, room, uniform, or a .toml path) with Mitsuba.
 
     Writes OUT/stack.exr (one channel per plane, signal w_i J_i), OUT/lightfield.exr
     (one channel per open view, radiance on the reference plane) and sRGB previews.
-    The options override the scene's [render] table; -D overrides any key.
+    The options override the scene's [render] table; -D overrides any key. The chosen
+    views and why are printed and recorded under "sampling" in both files' provenance.
+    The spp stays the scene's (or --spp): recon.adaptive.choose_sampling needs a pilot
+    light field for it, which the study 'adaptive' computes.
     """
     import scenes
     from recon.files import write_lightfield, write_stack
@@ -81,14 +131,28 @@ def render(scene: str, out_dir: Path, spp: int | None, seed: int | None, resolut
     # The options win over -D; JSON numbers and strings are TOML literals.
     overrides = list(defines) + [f"render.{key}={json.dumps(value)}" for key, value in options.items()
                                  if value is not None]
-    loaded = scenes.load_scene(scene, overrides, resolution=resolution, views=views)
+    loaded = scenes.load_scene(scene, overrides, resolution=resolution,
+                               views=views if isinstance(views, int) else None)
+    if views == "auto":
+        n, reason, sampling = auto_views(loaded.camera, loaded.render.margin)
+        loaded = scenes.load_scene(scene, overrides, resolution=resolution, views=n)
+    else:
+        n = loaded.camera.views[0]
+        rule = "scene file" if views == "scene" else "--views"
+        reason = f"views {loaded.camera.views[0]} x {loaded.camera.views[1]} ({rule})"
+        sampling = {"views": n, "rule": "scene" if views == "scene" else "fixed"}
     camera, settings = loaded.camera, loaded.render
+    from recon.adaptive import shear_per_view_px
+
+    sampling |= {"max_shear_px": shear_per_view_px(camera), "spp": settings.spp,
+                 "spp_rule": "--spp" if spp is not None else "scene file"}
     click.echo(f"scene {loaded.name}: {loaded.description}")
+    click.echo(reason)
     click.echo(camera.describe())
     click.echo(f"{settings.variant}, {settings.spp} spp, seed {settings.seed}, grid {settings.grid}, "
                f"aperture {settings.aperture}, light-field margin {settings.margin} px")
 
-    result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet)
+    result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling)
     n_y, n_x = camera.resolution
     stack_path = write_stack(out_dir / "stack.exr", result.stack)
     click.echo(f"stack: {camera.n_planes} planes of {n_x} x {n_y} px in {result.seconds['stack']:.2f} s "

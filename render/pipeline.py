@@ -154,7 +154,8 @@ class Rendered:
     seconds: dict[str, float] = field(default_factory=dict)
 
 
-def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = False) -> Rendered:
+def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = False,
+                 sampling: dict[str, Any] | None = None) -> Rendered:
     """Render the focal stack (and the light field) of ``scene`` with its render settings.
 
     Parameters
@@ -165,6 +166,8 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
         Also render the ground-truth light field on the reference plane.
     progress : bool, default False
         Show a tqdm bar over the samples of both renders.
+    sampling : dict, optional
+        How the views and spp were chosen (``focalstack render``), recorded in the provenance.
 
     Returns
     -------
@@ -195,6 +198,8 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     common = dict(scene=scene.name, scene_file=str(scene.path), scene_source=scene.source, spp=settings.spp,
                   seed=settings.seed, variant=settings.variant, integrator=settings.integrator,
                   mitsuba=mi.__version__, drjit=dr.__version__)
+    if sampling is not None:
+        common["sampling"] = sampling
     images, records, seconds = {}, {}, {}
     samples = sum(settings.spp * int(np.prod(s.film().crop_size())) for _, s, _ in jobs)
     with tqdm(total=samples, unit="sample", unit_scale=True, disable=not progress, desc="render") as bar:

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import warnings
+
 import click
 import numpy as np
 
@@ -41,7 +43,7 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
     from ..metrics import check_cameras, refocusing_score
     from ..operators import FocalStackOperator
     from ..resample import to_reference_grid
-    from ..solvers import norm_squared, solve
+    from ..solvers import SolverWarning, norm_squared, solve
 
     if solver == "gd" and lambda_ is not None:
         raise FocalstackError("--lambda does not apply to gd (the original study's unregularised descent)")
@@ -81,8 +83,10 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
                 truth_c = true_data if true_data.ndim == 4 else true_data[..., c]
                 score_true = refocusing_score(truth_c, camera, margin=common)
                 score = lambda x, s=score_true: s(crop(x, cut_rec))  # noqa: E731
-            x, history = solve(solver, op, data[..., c], score=score,
-                               callback=lambda k, x, h: bar.update(1), **options)
+            with warnings.catch_warnings():  # printed below as one line each, from the history notes
+                warnings.simplefilter("ignore", SolverWarning)
+                x, history = solve(solver, op, data[..., c], score=score,
+                                   callback=lambda k, x, h: bar.update(1), **options)
             if solver == "direct":
                 bar.update(1)
             result[..., c] = x
@@ -100,4 +104,6 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
     if last["max_re"]:
         summary += f", max refocusing error {last['max_re'][-1]:.4g}"
     click.echo(f"{summary}, {last['time'][-1]:.2f} s")
+    for message in dict.fromkeys(m for h in histories for m in h["notes"].get("warnings", [])):
+        click.echo(f"focalstack: warning: {message}", err=True)
     click.echo(f"wrote {output} ({camera.views[0]} x {camera.views[1]} views, margin {op.margin})")

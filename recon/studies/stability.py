@@ -14,11 +14,16 @@ Every case sweeps one parameter from benign to extreme on the analytic ``disks``
 ``aperture``
     the aperture diameter as a multiple of the scene's, at a fixed view count;
 ``noise``
-    the photon budget, reconstructed with ``direct`` and no regularisation.
+    the photon budget, reconstructed with ``direct`` and no regularisation;
+``rcond``
+    ``direct``'s pseudo-inverse cut-off on noise-free data, no regularisation: too small a
+    cut-off amplifies the mirror extension's seam errors into large components of both
+    signs that the final non-negativity clip turns into garbage (from about 32 px).
 
 A row is *detected* when the toolkit raised a :class:`~recon.errors.FocalstackError` or
 produced a message (:func:`recon.adaptive.check_design`,
-:func:`recon.adaptive.check_noise_amplification`). A row is *garbage* when its maximum
+:func:`recon.adaptive.check_noise_amplification`, a
+:class:`~recon.solvers.SolverWarning` of the solve). A row is *garbage* when its maximum
 refocusing error exceeds ``garbage_re``; the study checks that no garbage row is silent,
 and tabulates, per case, the first value at which a failure is reported.
 """
@@ -50,6 +55,7 @@ CASES: dict[str, tuple[list[float], str]] = {
     "outside": ([0.0, 0.1, 0.3, 1.0, -0.2], "plane shift / (F_near - F_far)"),
     "aperture": ([1.0, 0.3, 0.05, 3.0, 10.0], "aperture / scene aperture"),
     "noise": ([1e9, 1e7, 1e5, 1e3], "photon budget P, no regularisation"),
+    "rcond": ([1e-5, 1e-8, 1e-10, 1e-12], "direct rcond, noise-free, no regularisation"),
 }
 
 
@@ -60,9 +66,14 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
     return config
 
 
+#: Smallest resolution [px] of a case whose failure only shows on larger grids (rcond: from about 32 px).
+MIN_RESOLUTION = {"rcond": 32}
+
+
 def points(config: dict[str, Any]) -> list[dict[str, Any]]:
-    common = {k: config[k] for k in ("resolution", "views", "supersample", "spp")}
-    return [problem_point(scene=scene, source=source, case=case, value=value, **common)
+    common = {k: config[k] for k in ("views", "supersample", "spp")}
+    return [problem_point(scene=scene, source=source, case=case, value=value,
+                          resolution=max(config["resolution"], MIN_RESOLUTION.get(case, 0)), **common)
             for scene, source in config["scenes"] for case in config["cases"] for value in CASES[case][0]]
 
 
@@ -90,24 +101,29 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     messages: list[str] = []
     max_re = None
     try:
-        camera = _camera(point)
-        with warnings.catch_warnings():
+        with warnings.catch_warnings():  # the messages are collected from the return values instead
             warnings.simplefilter("ignore", DesignWarning)
+            warnings.simplefilter("ignore", solvers.SolverWarning)
+            camera = _camera(point)
             messages += check_design(camera)
-        problem = make_problem(point, camera=camera)
-        op = problem.operator
-        if point["case"] == "step":
-            x, _ = solvers.gd(op, problem.stack, step=point["value"] * 2 / solvers.norm_squared(op))
-        elif point["case"] == "noise":
-            data, _ = noisy_stack(problem, point["value"])
-            variance = NoiseModel(point["value"]).variance(np.maximum(data, 0.0))
-            x, _ = solvers.direct(op, data)
-            _, message = check_noise_amplification(lambda y: solvers.direct(op, y, nonnegative=False)[0], data,
-                                                   variance, warn=False)
-            messages += [message] if message else []
-        else:
-            x, _ = solvers.direct(op, problem.stack, lambda_=1e-6 * solvers.norm_squared(op))
-        max_re = problem.max_re(x)
+            problem = make_problem(point, camera=camera)
+            op = problem.operator
+            if point["case"] == "step":
+                x, _ = solvers.gd(op, problem.stack, step=point["value"] * 2 / solvers.norm_squared(op))
+            elif point["case"] == "noise":
+                data, _ = noisy_stack(problem, point["value"])
+                variance = NoiseModel(point["value"]).variance(np.maximum(data, 0.0))
+                x, history = solvers.direct(op, data)
+                messages += history.notes["warnings"]
+                _, message = check_noise_amplification(lambda y: solvers.direct(op, y, nonnegative=False)[0], data,
+                                                       variance, warn=False)
+                messages += [message] if message else []
+            else:
+                options = ({"rcond": point["value"]} if point["case"] == "rcond"
+                           else {"lambda_": 1e-6 * solvers.norm_squared(op)})
+                x, history = solvers.direct(op, problem.stack, **options)
+                messages += history.notes["warnings"]
+            max_re = problem.max_re(x)
     except FocalstackError as exc:
         messages.append(f"error: {exc}")
     return {"max_re": max_re, "detected": bool(messages), "messages": messages}

@@ -1,5 +1,7 @@
 """Solvers against closed-form answers, and against each other."""
 
+import warnings
+
 import numpy as np
 import pytest
 
@@ -7,7 +9,8 @@ from recon.camera import Camera, Plane
 from recon.errors import FocalstackError
 from recon.linop import LinearOperator, dot_test
 from recon.operators import FocalStackOperator
-from recon.solvers import Gradient4D, cg, direct, gd, norm_squared, solve, tv
+from recon.solvers import (CLIP_RESIDUAL_LIMIT, RCOND, Gradient4D, SolverWarning, cg, direct, gd, norm_squared,
+                           solve, tv)
 
 
 class Matrix(LinearOperator):
@@ -129,6 +132,25 @@ def test_direct_beats_gd_on_the_physical_boundary():
     x_direct, h_direct = direct(op, y, lambda_=1e-8)
     assert h_direct.residual[-1] < 0.1 * h_gd.residual[-1]
     assert h_direct.residual[-1] < 1e-3 * np.linalg.norm(y)
+
+
+def test_direct_warns_when_the_clip_breaks_an_amplified_solution():
+    """Disks at 32 px, noise-free, lambda 0: rcond 1e-10 amplifies the mirror seams; the clip then fails."""
+    from recon.studies.common import make_problem, problem_point
+
+    problem = make_problem(problem_point(scene="disks", source="analytic", resolution=32, views=7, supersample=2))
+    op, y = problem.operator, problem.stack
+    with pytest.warns(SolverWarning, match="clipping the negative values"):
+        x_bad, h_bad = direct(op, y, rcond=1e-10)
+    assert problem.max_re(x_bad) > 0.5 and h_bad.notes["warnings"]
+    assert h_bad.notes["residual_before_clip"] < 1e-3 < CLIP_RESIDUAL_LIMIT * np.linalg.norm(y) < h_bad.residual[-1]
+    x_bad_raw, _ = direct(op, y, rcond=1e-10, nonnegative=False)
+    assert problem.max_re(x_bad_raw) < 0.02  # unclipped, the amplified components are invisible to refocusing
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SolverWarning)
+        x, history = direct(op, y)
+    assert history.settings["rcond"] == RCOND["zero"] and history.notes["warnings"] == []
+    assert problem.max_re(x) < 0.05 and history.notes["amplification"] < 1.5
 
 
 def test_tv_limits_have_closed_forms():

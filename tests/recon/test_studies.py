@@ -146,6 +146,12 @@ def test_stability_every_boundary_carries_a_message(tmp_path):
         if r["max_re"] is None:  # refused: the refusal is the message
             assert r["messages"][-1].startswith("error: ")
     assert found["step"]["first_detected"] == 1.01 and "convergence limit" in found["step"]["message"]
+    # direct without regularisation on noise-free data at 32 px: the default cut-off is sound, a tiny one
+    # gives garbage after the non-negativity clip, and that row now says so.
+    rcond = {r["value"]: r for r in out["rows"] if r["case"] == "rcond"}
+    assert rcond[1e-5]["max_re"] < 0.05 and not rcond[1e-5]["detected"]
+    assert rcond[1e-10]["max_re"] > out["config"]["garbage_re"] and "clipping" in rcond[1e-10]["messages"][0]
+    assert found["rcond"]["first_detected"] == 1e-8
 
 
 def test_adaptive_choice_meets_target_cheaper_than_fine(tmp_path):

@@ -59,6 +59,54 @@ def test_rgb_variant_writes_colour_files(tmp_path, capsys, mi):
     assert not (tmp_path / "lightfield.exr").exists()
 
 
+def test_auto_views_meet_the_shear_bound_and_are_recorded(tmp_path, capsys, mi):
+    from recon.adaptive import MAX_SHEAR_PX
+
+    status, out, _ = run(capsys, "uniform", "--out", str(tmp_path), "--resolution", "16", "--spp", "1", "--quiet")
+    assert status == 0, out
+    light_field = read_lightfield(tmp_path / "lightfield.exr")
+    cam = light_field.camera
+    shears = np.concatenate([cam.shears, cam.reference_distance / (1 / (1 / cam.focal_length - 1 / np.array(
+        cam.working_range))) - 1])
+    largest = np.abs(shears).max() * cam.du / cam.pixel_pitch
+    n = cam.views[0]
+    assert largest <= MAX_SHEAR_PX < np.abs(shears).max() * cam.aperture_diameter / (n - 2) / cam.pixel_pitch
+    assert n % 2 == 1 and cam.views == (n, n) and n != 11  # the scene file's 11 views are not what it needs
+    for made in (light_field.provenance, read_stack(tmp_path / "stack.exr").provenance):
+        assert made["sampling"]["rule"] == "auto" and made["sampling"]["views"] == n
+        assert made["sampling"]["max_shear_px"] == pytest.approx(largest)
+        assert made["sampling"]["spp"] == 1 and made["sampling"]["spp_rule"] == "--spp"
+    assert f"views {n} x {n}: largest shear {largest:.3g} px per view cell" in out
+
+
+def test_auto_views_stay_within_the_light_field_budget():
+    from render.commands import auto_views
+    from conftest import make_camera
+
+    cam = make_camera((0.0505, 0.0515), diameter=0.02, resolution=32)
+    free, _, record = auto_views(cam, 4)
+    assert record["views_for_bound"] == free and record["max_shear_px"] <= 1.0
+    budget = cam.with_grid(views=(free - 2, free - 2)).n_open * 40**2  # room for two counts fewer
+    n, reason, capped = auto_views(cam, 4, max_pixels=budget)
+    assert n == free - 2 and capped["max_shear_px"] > 1.0 and f"needs {free} x {free}" in reason
+
+
+@pytest.mark.parametrize("views, rule, expected", [("5", "fixed", 5), ("scene", "scene", 11)])
+def test_explicit_views_override_the_automatic_choice(tmp_path, capsys, mi, views, rule, expected):
+    status, out, _ = run(capsys, "uniform", "--out", str(tmp_path), "--resolution", "8", "--views", views,
+                         "--spp", "1", "--no-lightfield", "--quiet")
+    assert status == 0, out
+    stack = read_stack(tmp_path / "stack.exr")
+    assert stack.camera.views == (expected, expected)
+    assert stack.provenance["sampling"]["rule"] == rule and stack.provenance["sampling"]["views"] == expected
+
+
+def test_bad_views_fail_in_one_line(tmp_path, capsys):
+    status, _, err = run(capsys, "uniform", "--out", str(tmp_path / "out"), "--views", "many", "--quiet")
+    assert status == 2 and "--views" in err and "auto, scene or a positive integer" in err
+    assert not (tmp_path / "out").exists()
+
+
 @pytest.mark.parametrize("args, words", [
     (["nowhere"], "unknown scene 'nowhere'"),
     (["uniform", "-D", "render.colour=1"], "colour"),
