@@ -65,7 +65,8 @@ class History:
     settings : dict
         The options it ran with (JSON-serialisable).
     time : list of float
-        Seconds since the start, after each iteration.
+        Seconds of solving since the start, after each iteration (scoring and
+        callbacks excluded, so that timings compare with and without a truth).
     residual : list of float
         Data residual ``||A x - y||_2``.
     objective : list of float
@@ -101,16 +102,19 @@ class _Recorder:
             score = default_score(operator, truth)
         self.history, self.score, self.callback = history, score, callback
         self.start = time.perf_counter()
+        self.excluded = 0.0  # seconds spent scoring and in callbacks: not part of the solve
 
     def __call__(self, x: np.ndarray, residual: float, objective: float) -> None:
         h = self.history
+        now = time.perf_counter()
+        h.time.append(now - self.start - self.excluded)
         h.residual.append(float(residual))
         h.objective.append(float(objective))
         if self.score is not None:
             h.score.append(float(self.score(x)))
-        h.time.append(time.perf_counter() - self.start)
         if self.callback is not None:
             self.callback(h.iterations, x, h)
+        self.excluded += time.perf_counter() - now
 
 
 def default_score(operator: LinearOperator, truth: np.ndarray) -> Score:

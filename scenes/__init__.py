@@ -114,8 +114,14 @@ class Scene:
 
 
 def available() -> list[str]:
-    """Names of the shipped scenes (the stems of ``SCENE_DIR/*.toml``)."""
-    return sorted(p.stem for p in SCENE_DIR.glob("*.toml"))
+    """Names of the shipped camera scenes (``SCENE_DIR/*.toml`` less other instruments, e.g. ``ranging``)."""
+    return sorted(p.stem for p in SCENE_DIR.glob("*.toml") if _kind(tomllib.loads(p.read_text("utf-8"))) is None)
+
+
+def _kind(source: Mapping[str, Any]) -> str | None:
+    """``[scene] kind`` of a parsed scene file: ``None`` for camera scenes."""
+    table = source.get("scene")
+    return table.get("kind") if isinstance(table, Mapping) else None
 
 
 def scene_path(name_or_path: str | Path) -> Path:
@@ -174,8 +180,7 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
         raise FocalstackError(f"{where}: malformed TOML: {exc}") from None
     except (OSError, UnicodeDecodeError) as exc:
         raise FocalstackError(f"{where}: cannot read the scene file: {exc}") from None
-    kind = source.get("scene", {}).get("kind") if isinstance(source.get("scene"), dict) else None
-    if kind == "ranging":  # another instrument, with its own reader
+    if _kind(source) == "ranging":  # another instrument, with its own reader
         raise FocalstackError(f"{where}: a ranging experiment, not a camera scene: use 'focalstack range {path.stem}'")
     plain = copy.deepcopy(source)
     for text in overrides:
