@@ -58,6 +58,21 @@ def _count_pair(name: str, value: Any) -> tuple[int, int]:
     return out[0], out[1]
 
 
+def grid_centres(count: int, pitch: float) -> np.ndarray:
+    """Centres ``pitch (m - (count - 1)/2)``, ``m = 0 .. count-1``, of a grid centred on the axis [m]."""
+    return pitch * (np.arange(count) - (count - 1) / 2)
+
+
+def open_aperture_cells(views: tuple[int, int], du: float, aperture_diameter: float) -> np.ndarray:
+    """Boolean ``(n_v, n_u)`` mask of the cells whose centre lies in the aperture disc.
+
+    Cell ``(q, p)`` is open when ``u_p^2 + v_q^2 <= (D/2)^2`` (``DESIGN.md`` section 2),
+    with a relative tolerance of ``1e-12`` so that centres on the rim count as inside.
+    """
+    v, u = np.meshgrid(grid_centres(views[0], du), grid_centres(views[1], du), indexing="ij")
+    return u**2 + v**2 <= (aperture_diameter / 2) ** 2 * (1 + 1e-12)
+
+
 def check_keys(section: str, table: Mapping[str, Any], allowed: Sequence[str],
                required: Sequence[str] = ()) -> None:
     """Refuse unknown and missing keys of a scene-file or metadata table."""
@@ -95,18 +110,21 @@ class Plane:
 
     @classmethod
     def graphene(cls, distance: float, layers: int = 1, transmission: float | None = None) -> "Plane":
-        """A transparent plane of ``layers`` graphene sheets (``transmission`` defaults to ``1 - a``)."""
+        """A transparent plane of ``layers`` graphene sheets (``transmission`` defaults to ``1 - a``).
+
+        The values are checked (and made floats) by :class:`Camera`, which names the plane.
+        """
         if isinstance(layers, bool) or not isinstance(layers, (int, np.integer)) or layers < 1:
             raise FocalstackError(f"layers must be a positive integer, got {layers!r}")
         absorption = 1.0 - (1.0 - GRAPHENE_ABSORPTION) ** int(layers)
         if transmission is None:
             transmission = 1.0 - absorption
-        return cls(float(distance), absorption, float(transmission), int(layers))
+        return cls(distance, absorption, transmission, int(layers))
 
     @classmethod
     def opaque(cls, distance: float, quantum_efficiency: float = 1.0) -> "Plane":
         """The conventional last sensor: absorbs ``quantum_efficiency``, transmits nothing."""
-        return cls(float(distance), float(quantum_efficiency), 0.0, None)
+        return cls(distance, quantum_efficiency, 0.0, None)
 
     def to_dict(self) -> dict[str, Any]:
         out = {"distance": self.distance, "absorption": self.absorption, "transmission": self.transmission}
@@ -160,23 +178,23 @@ class Camera:
         set_("pixel_pitch", _positive("pixel_pitch", self.pixel_pitch))
         set_("resolution", _count_pair("resolution", self.resolution))
         set_("views", _count_pair("views", self.views))
-        planes = tuple(self.planes)
-        if not planes:
+        if not tuple(self.planes):
             raise FocalstackError("planes: at least one plane is needed")
-        for i, plane in enumerate(planes):
+        planes = []
+        for i, plane in enumerate(self.planes):
             name = f"planes[{i}]"
             d = _positive(f"{name}.distance", plane.distance)
             if d <= self.focal_length:
                 raise FocalstackError(
                     f"{name}.distance {d * 1e3:.4f} mm is at or inside the focal length "
                     f"{self.focal_length * 1e3:.4f} mm: no real image forms there")
-            _fraction(f"{name}.absorption", plane.absorption)
-            last = i == len(planes) - 1
-            _fraction(f"{name}.transmission", plane.transmission, allow_zero=last)
-            if plane.absorption + plane.transmission > 1 + 1e-12:
+            a = _fraction(f"{name}.absorption", plane.absorption)
+            t = _fraction(f"{name}.transmission", plane.transmission, allow_zero=i == len(self.planes) - 1)
+            if a + t > 1 + 1e-12:
                 raise FocalstackError(
-                    f"{name}: absorption {plane.absorption} plus transmission {plane.transmission} "
-                    "exceeds 1 (the plane would create light)")
+                    f"{name}: absorption {a} plus transmission {t} exceeds 1 (the plane would create light)")
+            planes.append(replace(plane, distance=d, absorption=a, transmission=t))
+        planes = tuple(planes)
         distances = [p.distance for p in planes]
         for i in range(1, len(distances)):
             if not distances[i] > distances[i - 1]:
@@ -207,8 +225,7 @@ class Camera:
                 raise FocalstackError(
                     f"working_range must satisfy focal_length < near < far, got [{near}, {far}] m")
             set_("working_range", (near, far))
-        v, u = np.meshgrid(self.v_coords, self.u_coords, indexing="ij")
-        is_open = u**2 + v**2 <= (self.aperture_diameter / 2) ** 2 * (1 + 1e-12)
+        is_open = open_aperture_cells(self.views, self.du, self.aperture_diameter)
         if not is_open.any():
             raise FocalstackError(
                 f"the aperture is empty: no cell centre of the {self.views[0]} x {self.views[1]} "
@@ -265,20 +282,20 @@ class Camera:
     @property
     def x_coords(self) -> np.ndarray:
         """Pixel centres ``x_m = dx (m - (n_x - 1)/2)`` on the reference plane [m]."""
-        return self.pixel_pitch * (np.arange(self.resolution[1]) - (self.resolution[1] - 1) / 2)
+        return grid_centres(self.resolution[1], self.pixel_pitch)
 
     @property
     def y_coords(self) -> np.ndarray:
-        return self.pixel_pitch * (np.arange(self.resolution[0]) - (self.resolution[0] - 1) / 2)
+        return grid_centres(self.resolution[0], self.pixel_pitch)
 
     @property
     def u_coords(self) -> np.ndarray:
         """Aperture-cell centres ``u_p = du (p - (n_u - 1)/2)`` [m]."""
-        return self.du * (np.arange(self.views[1]) - (self.views[1] - 1) / 2)
+        return grid_centres(self.views[1], self.du)
 
     @property
     def v_coords(self) -> np.ndarray:
-        return self.du * (np.arange(self.views[0]) - (self.views[0] - 1) / 2)
+        return grid_centres(self.views[0], self.du)
 
     @property
     def open_cells(self) -> np.ndarray:

@@ -12,9 +12,11 @@ from __future__ import annotations
 
 import contextlib
 import datetime as _dt
+import io
 import json
 import os
 import platform
+import secrets
 import sys
 import tempfile
 from dataclasses import dataclass, field
@@ -127,15 +129,35 @@ def provenance(**made_by: Any) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- atomic output
+def output_folder(folder: str | os.PathLike) -> Path:
+    """Create ``folder`` (and its parents) for output, or say in one line why it cannot be.
+
+    Commands call it before long work, so that an unwritable output fails first.
+    """
+    folder = Path(folder)
+    blocker = next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), None)
+    if blocker is not None:
+        raise FocalstackError(f"cannot create the output folder {folder}: {blocker} is a file, not a folder")
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise FocalstackError(f"cannot create the output folder {folder}: {exc.strerror or exc}") from None
+    return folder
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success."""
+    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success.
+
+    The finished file has the usual permissions (``0o666`` less the umask).
+    """
     path = Path(path)
-    if path.parent and not path.parent.exists():
-        path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=".tmp" + path.suffix, dir=path.parent or ".")
-    os.close(fd)
-    tmp = Path(tmp)
+    if path.is_dir():
+        raise FocalstackError(f"cannot write {path}: it is a folder")
+    output_folder(path.parent)
+    tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp{path.suffix}"
+    # O_EXCL never clobbers; mode 0o666 less the umask, as for any new file (mkstemp would give 0o600).
+    os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
     try:
         yield tmp
         with open(tmp, "rb+") as fh:
@@ -152,10 +174,14 @@ def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Pat
     return Path(path)
 
 
+def write_text(path: str | os.PathLike, text: str) -> Path:
+    """Write ``text`` (UTF-8), atomically."""
+    return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
+
+
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
     """Write ``obj`` as indented JSON, atomically."""
-    text = json.dumps(obj, indent=2, default=_json_default) + "\n"
-    return write_atomic(path, lambda tmp: tmp.write_text(text))
+    return write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
 
 
 def _json_default(obj: Any) -> Any:
@@ -169,9 +195,59 @@ def _json_default(obj: Any) -> Any:
 
 
 # ---------------------------------------------------------------------- EXR core
+#: Most channels one OpenEXR file holds (the library counts them in 16 bits).
+MAX_CHANNELS = 32767
+
+
+@contextlib.contextmanager
+def _native_output() -> Iterator[list[str]]:
+    """Collect what OpenEXR prints while the block runs: on file descriptors 1 and 2 (its C
+    core) and on ``sys.stdout`` / ``sys.stderr`` (its Python binding's warnings).
+
+    The lines go into the yielded list when the block ends, for the one-line error
+    message; the caller passes them on (to stderr) when nothing failed.
+    """
+    lines: list[str] = []
+    sys.stdout.flush()
+    sys.stderr.flush()
+    saved = {fd: os.dup(fd) for fd in (1, 2)}
+    python = io.StringIO()
+    with tempfile.TemporaryFile() as sink:
+        for fd in saved:
+            os.dup2(sink.fileno(), fd)
+        try:
+            with contextlib.redirect_stdout(python), contextlib.redirect_stderr(python):
+                yield lines
+        finally:
+            _flush_c_stdio()  # C's stdout buffer may still hold the library's lines
+            for fd, copy in saved.items():
+                os.dup2(copy, fd)
+                os.close(copy)
+            sink.seek(0)
+            text = sink.read().decode(errors="replace") + python.getvalue()
+            lines.extend(line for line in text.splitlines() if line.strip())
+
+
+def _flush_c_stdio() -> None:
+    import ctypes
+
+    try:
+        ctypes.CDLL(None).fflush(None)
+    except (OSError, AttributeError, TypeError):  # no C library to ask (e.g. Windows): nothing buffered there
+        pass
+
+
+def _echo(lines: list[str]) -> None:
+    if lines:
+        print("\n".join(lines), file=sys.stderr)
+
+
 def _write_exr(path: Path, channels: Mapping[str, np.ndarray], attribute: str, meta: Mapping[str, Any]) -> Path:
     import OpenEXR
 
+    if len(channels) > MAX_CHANNELS:
+        raise FocalstackError(f"cannot write {path}: {len(channels)} channels, but an OpenEXR file holds at most "
+                              f"{MAX_CHANNELS}")
     header = {
         "compression": OpenEXR.ZIP_COMPRESSION,
         "type": OpenEXR.scanlineimage,
@@ -180,8 +256,17 @@ def _write_exr(path: Path, channels: Mapping[str, np.ndarray], attribute: str, m
     pixels = {name: np.ascontiguousarray(img, dtype=np.float32) for name, img in channels.items()}
 
     def writer(tmp: Path) -> None:
-        with OpenEXR.File(header, pixels) as exr:
-            exr.write(str(tmp))
+        with _native_output() as native:
+            try:
+                with OpenEXR.File(header, pixels) as exr:
+                    exr.write(str(tmp))
+            except Exception as exc:  # OpenEXR raises RuntimeError, the details go to fd 2
+                failure = exc
+            else:
+                failure = None
+        if failure is not None:
+            raise FocalstackError(f"cannot write {path}: {native[0] if native else failure}") from None
+        _echo(native)
 
     return write_atomic(path, writer)
 
@@ -192,12 +277,20 @@ def _read_exr(path: str | os.PathLike, attribute: str, what: str) -> tuple[dict[
     path = Path(path)
     if not path.is_file():
         raise FocalstackError(f"{path}: no such file")
-    try:
-        with OpenEXR.File(str(path), separate_channels=True) as exr:
-            header = dict(exr.header())  # the File owns its header dict and clears it on close
-            channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
-    except Exception as exc:  # OpenEXR reports truncation and foreign formats as RuntimeError
-        raise FocalstackError(f"{path}: not a readable OpenEXR file (truncated or corrupt?): {exc}") from None
+    with _native_output() as native:
+        try:
+            with OpenEXR.File(str(path), separate_channels=True) as exr:
+                header = dict(exr.header())  # the File owns its header dict and clears it on close
+                channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
+        except Exception as exc:  # OpenEXR reports truncation and foreign formats as RuntimeError
+            failure = exc
+        else:
+            failure = None
+    if failure is not None:
+        # The library's first line names the damage; the exception often only says "0 parts".
+        detail = native[0].removeprefix(f"{path}: ") if native else str(failure)
+        raise FocalstackError(f"{path}: not a readable OpenEXR file (truncated or corrupt?): {detail}") from None
+    _echo(native)
     if attribute not in header:
         other = [a for a in ("focalstack", "lightfield") if a in header]
         hint = f"; it is a {'focal stack' if other[0] == 'focalstack' else 'light field'}" if other else ""

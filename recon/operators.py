@@ -48,6 +48,7 @@ All operators act on single-channel float64 arrays; map colour data with
 from __future__ import annotations
 
 import math
+import os
 from functools import cached_property
 from typing import Sequence
 
@@ -160,6 +161,25 @@ def required_margin(camera: Camera, plane_distances: Sequence[float] | np.ndarra
     return kernel_reach(shears, _aperture_reach(camera), camera.pixel_pitch)
 
 
+#: Largest share of the physical memory one float64 light field may take: the solvers hold
+#: about four light-field-sized arrays (iterate, residual, direction, spectrum).
+MEMORY_SHARE = 0.25
+
+
+def _check_memory(shape_in: tuple[int, int, int, int]) -> None:
+    """Refuse, in one line, a light-field grid whose arrays cannot fit in memory."""
+    try:
+        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
+    except (AttributeError, ValueError, OSError):  # no sysconf (Windows): no check
+        return
+    need = 8.0 * math.prod(shape_in)
+    if need > MEMORY_SHARE * total:
+        nv, nu, gy, gx = shape_in
+        raise FocalstackError(f"a light field of {nv} x {nu} views of {gx} x {gy} pixels takes {need / 1e9:.3g} GB "
+                              f"per float64 copy; the solvers need about {1 / MEMORY_SHARE:.0f} copies and this "
+                              f"machine has {total / 1e9:.3g} GB: use fewer views or a smaller margin")
+
+
 # ---------------------------------------------------------------------- the operator
 class FocalStackOperator(LinearOperator):
     r"""``S = W A L``: light field on the reference grid to focal stack (synthetic form).
@@ -218,6 +238,7 @@ class FocalStackOperator(LinearOperator):
         self.grid = (ny + 2 * m, nx + 2 * m)
         self.shape_in = (nv, nu, *self.grid)
         self.shape_out = (n_planes, ny, nx) if boundary == "zero" else (n_planes, *self.grid)
+        _check_memory(self.shape_in)
         self.reach = kernel_reach(self.shears, _aperture_reach(camera), camera.pixel_pitch)
         if boundary == "zero":
             # No wrap-around reaches the interior once P >= n + m + R; the kernel's 2R + 1 taps must fit.

@@ -68,7 +68,7 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.special import i0e
 
-from .camera import Plane, _positive, check_keys
+from .camera import Plane, _fraction, _positive, check_keys
 from .errors import FocalstackError
 from .noise import NoiseModel
 from .placement import object_distance
@@ -140,18 +140,24 @@ class RangingSetup:
         if not (math.isfinite(read) and read >= 0):
             raise FocalstackError(f"read_noise must be a non-negative number of electrons, got {self.read_noise!r}")
         set_("read_noise", read)
-        detectors, pitches = tuple(self.detectors), tuple(float(p) for p in self.pixel_pitches)
+        detectors, pitches = tuple(self.detectors), tuple(self.pixel_pitches)
         if len(detectors) != 2 or len(pitches) != 2:
             raise FocalstackError(f"ranging needs exactly two detectors with a pixel pitch each, "
                                   f"got {len(detectors)} detectors and {len(pitches)} pitches")
-        for i, (plane, pitch) in enumerate(zip(detectors, pitches)):
-            if not plane.distance > self.focal_length:
-                raise FocalstackError(f"detectors[{i}].distance {plane.distance} m must exceed the focal length "
+        checked = []
+        for i, plane in enumerate(detectors):
+            d = _positive(f"detectors[{i}].distance", plane.distance)
+            if not d > self.focal_length:
+                raise FocalstackError(f"detectors[{i}].distance {d} m must exceed the focal length "
                                       f"{self.focal_length} m (no real image forms inside it)")
-            if not (0 < plane.absorption <= 1 and 0 <= plane.transmission <= 1 - plane.absorption + 1e-12):
-                raise FocalstackError(f"detectors[{i}]: absorption {plane.absorption} and transmission "
-                                      f"{plane.transmission} must lie in (0, 1] and [0, 1 - absorption]")
-            _positive(f"detectors[{i}].pixel_pitch", pitch)
+            a = _fraction(f"detectors[{i}].absorption", plane.absorption)
+            t = _fraction(f"detectors[{i}].transmission", plane.transmission, allow_zero=True)
+            if t > 1 - a + 1e-12:
+                raise FocalstackError(f"detectors[{i}]: absorption {a} plus transmission {t} exceeds 1 "
+                                      "(the detector would create light)")
+            checked.append(replace(plane, distance=d, absorption=a, transmission=t))
+        detectors = tuple(checked)
+        pitches = tuple(_positive(f"detectors[{i}].pixel_pitch", p) for i, p in enumerate(pitches))
         if not detectors[1].distance > detectors[0].distance:
             raise FocalstackError("detectors: the second detector must lie behind the first")
         if detectors[0].transmission <= 0:

@@ -12,7 +12,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .files import FocalStack, LightField, write_atomic, write_json
+from .files import FocalStack, LightField, write_json, write_text
 from .metrics import central_view, crop_to_margin, refocusing_images, score_lightfield
 from .plotting import new_figure, save_figure
 
@@ -146,4 +146,4 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     for caption, figure in figures:
         lines += [f"{caption}:", "", f"![{caption}]({os.path.relpath(figure, out)})", ""]
     text = "\n".join(lines)
-    return write_atomic(out / "report.md", lambda tmp: tmp.write_text(text))
+    return write_text(out / "report.md", text)

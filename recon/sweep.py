@@ -37,7 +37,7 @@ from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from .errors import FocalstackError
-from .files import _json_default, provenance, write_json
+from .files import _json_default, output_folder, provenance, write_json
 
 #: The scheduler names :func:`run_sweep` understands besides an address.
 SCHEDULERS = ("local", "sync")
@@ -254,6 +254,15 @@ def _progress(total: int, name: str, enabled: bool):
     return tqdm(total=total, desc=name, unit="point", disable=not enabled, leave=False)
 
 
+def _local_workers(n_workers: int | None) -> int:
+    """Worker processes of a local cluster: ``min(2, cores)`` by default, at most the cores."""
+    cores = os.cpu_count() or 1
+    workers = min(cores, 2) if n_workers is None else n_workers
+    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= cores:
+        raise FocalstackError(f"n_workers must be between 1 and the {cores} CPU cores, got {workers!r}")
+    return workers
+
+
 def _client(scheduler: str, n_workers: int | None):
     """A ``dask.distributed`` client and the cluster it owns (``None`` for a remote scheduler)."""
     import dask
@@ -264,10 +273,7 @@ def _client(scheduler: str, n_workers: int | None):
             return Client(scheduler, timeout="10s"), None
         except (OSError, TimeoutError, ValueError) as exc:
             raise FocalstackError(f"cannot reach the Dask scheduler at {scheduler!r}: {exc}") from None
-    cores = os.cpu_count() or 1
-    workers = min(cores, 2) if n_workers is None else n_workers
-    if not 1 <= workers <= cores:
-        raise FocalstackError(f"n_workers must be between 1 and the {cores} CPU cores, got {workers}")
+    workers = _local_workers(n_workers)
     # Spawned processes: a forked worker would inherit Dr.Jit's and the FFT's thread pools in a bad state.
     with dask.config.set({"distributed.worker.multiprocessing-method": "spawn"}):
         cluster = LocalCluster(n_workers=workers, threads_per_worker=1, processes=True,
@@ -326,8 +332,10 @@ def run_sweep(name: str, task: Task, points: Sequence[Mapping[str, Any]], direct
         seen[key] = i
     if scheduler not in SCHEDULERS and "://" not in str(scheduler):
         raise FocalstackError(f"unknown scheduler {scheduler!r}: use local, sync or an address like tcp://host:8786")
+    if scheduler == "local":
+        _local_workers(n_workers)  # refuse before creating any folder
     directory = Path(directory)
-    points_dir(directory).mkdir(parents=True, exist_ok=True)
+    output_folder(points_dir(directory))
     todo = [p for p, k in zip(normal, keys) if not point_path(directory, k).is_file()]
     outcomes: dict[str, dict[str, Any]] = {}
     args = (str(directory), name, renders, threads)

@@ -21,7 +21,8 @@ import mitsuba as mi
 from recon.errors import FocalstackError
 
 from .optics import (check_property_names, cos_theta, film_position, finish_ray, lens_ray, lookup, open_cell_centres,
-                     opaque_floats, opaque_scalars, read_choice, read_list, read_number, read_pair)
+                     opaque_floats, opaque_scalars, read_choice, read_list, read_number, read_pair,
+                     sample_ray_differential)
 
 PLUGIN = "focalstack"
 GRIDS = ("physical", "matched")
@@ -176,11 +177,7 @@ class FocalStackSensor(mi.Sensor):
             weight *= dr.square(dr.square(cos_theta(px * pitch, py * pitch, lookup(self._distance, plane), u, v)))
         return finish_ray(self, time, sample1, origin, direction, weight, active)
 
-    def sample_ray_differential(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f,
-                                sample3: mi.Point2f, active: mi.Bool = True
-                                ) -> tuple[mi.RayDifferential3f, mi.Spectrum]:
-        ray, weight = self.sample_ray(time, sample1, sample2, sample3, active)
-        return mi.RayDifferential3f(ray), weight  # no differentials: pixels are box-averaged by sampling
+    sample_ray_differential = sample_ray_differential  # optics: the ray of sample_ray, no differentials
 
     def to_string(self) -> str:
         n_x, n_y = self.plane_size

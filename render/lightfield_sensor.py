@@ -24,7 +24,7 @@ import mitsuba as mi
 from recon.errors import FocalstackError
 
 from .optics import (check_property_names, film_position, finish_ray, lens_ray, open_cell_centres, opaque_floats,
-                     read_count, read_number, read_pair)
+                     read_count, read_number, read_pair, sample_ray_differential)
 
 PLUGIN = "lightfield"
 
@@ -120,11 +120,7 @@ class LightFieldSensor(mi.Sensor):
         origin, direction = lens_ray(-x * self._object_pitch, -y * self._object_pitch, self._object_distance, u, v)
         return finish_ray(self, time, sample1, origin, direction, mi.Float(1.0), active)
 
-    def sample_ray_differential(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f,
-                                sample3: mi.Point2f, active: mi.Bool = True
-                                ) -> tuple[mi.RayDifferential3f, mi.Spectrum]:
-        ray, weight = self.sample_ray(time, sample1, sample2, sample3, active)
-        return mi.RayDifferential3f(ray), weight  # no differentials: pixels are box-averaged by sampling
+    sample_ray_differential = sample_ray_differential  # optics: the ray of sample_ray, no differentials
 
     def to_string(self) -> str:
         rows, columns = self.tiles

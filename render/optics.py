@@ -1,8 +1,8 @@
-r"""Thin-lens ray geometry and property parsing shared by the two sensor plugins.
+r"""Thin-lens ray geometry and property parsing shared by the sensor plugins.
 
-Both sensors trace a ray from an aperture point to the conjugate of a detector
-point (``DESIGN.md`` sections 1 and 2). A stored pixel ``(x, y)`` on a plane at
-image distance ``F`` is the physical point ``P = (x, y, -F)`` (the physical image
+The focal-stack and light-field sensors trace a ray from an aperture point to the
+conjugate of a detector point (``DESIGN.md`` sections 1 and 2). A stored pixel
+``(x, y)`` on a plane at image distance ``F`` is the physical point ``P = (x, y, -F)`` (the physical image
 is inverted; this mapping makes stored images upright), and a stored aperture
 point ``(u, v)`` is the physical lens point ``A = (-u, -v, 0)``. The thin lens
 images ``P`` onto the object-space point
@@ -24,7 +24,9 @@ from typing import Any, Sequence
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
+from recon.camera import grid_centres, open_aperture_cells
 from recon.errors import FocalstackError
 
 #: Keys the Mitsuba ``Sensor`` base class reads itself.
@@ -109,20 +111,11 @@ def read_pair(plugin: str, props: mi.Properties, name: str) -> tuple[int, int]:
 def open_cell_centres(views: tuple[int, int], du: float, aperture_diameter: float) -> list[tuple[float, float]]:
     """Stored centres ``(u_p, v_q)`` [m] of the open aperture cells, row-major in ``(q, p)``.
 
-    Cell ``(q, p)`` has its centre at ``u_p = du (p - (n_u - 1)/2)``,
-    ``v_q = du (q - (n_v - 1)/2)`` and is open when ``u_p^2 + v_q^2 <= (D/2)^2``
-    (the rule of ``recon.camera.Camera.open_cells``, with the same tolerance).
+    The cells and their centres are those of :class:`recon.camera.Camera`
+    (:func:`recon.camera.open_aperture_cells`).
     """
-    n_v, n_u = views
-    limit = (aperture_diameter / 2) ** 2 * (1 + 1e-12)
-    cells = []
-    for q in range(n_v):
-        v = du * (q - (n_v - 1) / 2)
-        for p in range(n_u):
-            u = du * (p - (n_u - 1) / 2)
-            if u * u + v * v <= limit:
-                cells.append((u, v))
-    return cells
+    u, v = grid_centres(views[1], du), grid_centres(views[0], du)
+    return [(float(u[p]), float(v[q])) for q, p in np.argwhere(open_aperture_cells(views, du, aperture_diameter))]
 
 
 def film_position(film: mi.Film, sample: mi.Point2f) -> tuple[mi.Float, mi.Float]:
@@ -188,3 +181,13 @@ def finish_ray(sensor: mi.Sensor, time: mi.Float, wavelength_sample: mi.Float, o
     to_world = sensor.world_transform()
     ray = mi.Ray3f(to_world @ origin, dr.normalize(to_world @ direction), time, wavelengths)
     return ray, dr.select(active, wav_weight * weight, 0.0)
+
+
+def sample_ray_differential(sensor: mi.Sensor, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f,
+                            sample3: mi.Point2f, active: mi.Bool = True) -> tuple[mi.RayDifferential3f, mi.Spectrum]:
+    """``sensor.sample_ray`` as a ray differential without differentials (the sensors' shared method).
+
+    The pixels are box-averaged by sampling, so the integrators need no footprint.
+    """
+    ray, weight = sensor.sample_ray(time, sample1, sample2, sample3, active)
+    return mi.RayDifferential3f(ray), weight

@@ -31,7 +31,7 @@ import mitsuba as mi
 
 from recon.errors import FocalstackError
 
-from .optics import check_property_names, finish_ray, opaque_floats, read_number
+from .optics import check_property_names, finish_ray, opaque_floats, read_number, sample_ray_differential
 
 PLUGIN = "ranging_pair"
 
@@ -115,11 +115,7 @@ class RangingPairSensor(mi.Sensor):
         weight = dr.gather(mi.Float, self._scale, detector) * dr.square(dr.square(cos_theta))
         return finish_ray(self, time, sample1, origin, direction, weight, active)
 
-    def sample_ray_differential(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f,
-                                sample3: mi.Point2f, active: mi.Bool = True
-                                ) -> tuple[mi.RayDifferential3f, mi.Spectrum]:
-        ray, weight = self.sample_ray(time, sample1, sample2, sample3, active)
-        return mi.RayDifferential3f(ray), weight  # no differentials: pixels are box-averaged by sampling
+    sample_ray_differential = sample_ray_differential  # optics: the ray of sample_ray, no differentials
 
     def to_string(self) -> str:
         n_x, n_y = self.detector_size

@@ -23,7 +23,6 @@ camera frame of ``DESIGN.md`` section 2 (lens at the origin, optical axis ``+z``
 from __future__ import annotations
 
 import copy
-import math
 import re
 import tomllib
 from dataclasses import dataclass, field
@@ -33,6 +32,7 @@ from typing import Any, Mapping, Sequence
 from recon.camera import Camera, check_keys
 from recon.errors import FocalstackError
 from recon.files import GRIDS
+from recon.operators import kernel_reach
 
 #: Folder of the shipped scene files.
 SCENE_DIR = Path(__file__).resolve().parent
@@ -316,8 +316,7 @@ def _render_settings(table: Any, camera: Camera) -> RenderSettings:
     margin = s["margin"]
     if margin == "auto":
         # Largest defocus blur radius |b_i| D/2 of a plane, in reference pixels, plus one.
-        blur = max(abs(b) for b in camera.shears) * camera.aperture_diameter / 2 / camera.pixel_pitch
-        margin = math.ceil(blur) + 1
+        margin = kernel_reach(camera.shears, camera.aperture_diameter / 2, camera.pixel_pitch)
     elif isinstance(margin, bool) or not isinstance(margin, int) or margin < 0:
         raise FocalstackError(f"render.margin must be \"auto\" or a non-negative integer of pixels, got {margin!r}")
     integrator = s["integrator"]

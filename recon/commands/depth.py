@@ -8,7 +8,7 @@ import click
 import numpy as np
 
 from .. import products
-from ..files import read_lightfield
+from ..files import output_folder, read_lightfield
 
 
 def plot_depth(result: products.DepthMap, path: str | Path) -> Path:
@@ -52,6 +52,7 @@ def depth(lightfield: str, prefix: str, depths: int, near: float | None, far: fl
     from tqdm import tqdm
 
     lf = read_lightfield(lightfield)
+    output_folder(Path(prefix).parent)
     bar = lambda steps: tqdm(steps, desc="plane sweep", unit="depth", leave=False)  # noqa: E731
     result = products.depth_map(lf, depths=depths, near=near, far=far, window=window, progress=bar)
     settings = {"source": lightfield, "depths": result.sweep_depths.tolist(), "window": window,

@@ -7,7 +7,7 @@ import click
 from .. import products
 from ..camera import refocus_distance
 from ..errors import FocalstackError
-from ..files import read_lightfield
+from ..files import output_folder, read_lightfield
 
 
 @click.command()
@@ -30,6 +30,7 @@ def refocus(lightfield: str, output: str, depth: float | None, image_distance: f
         raise FocalstackError("give exactly one of --depth, --image-distance or --all-in-focus")
     lf = read_lightfield(lightfield)
     stem = products.output_stem(output)
+    output_folder(stem.parent)
     if fusion is None:
         distance = refocus_distance(lf.camera, object_distance_m=depth, image_distance_m=image_distance)
         image = products.refocus(lf, image_distance=distance)

@@ -2,11 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 import numpy as np
 
 from .. import products
-from ..files import read_lightfield, write_png
+from ..files import output_folder, read_lightfield, write_png
 
 
 @click.command()
@@ -18,6 +20,7 @@ def stereo(lightfield: str, prefix: str, baseline: float) -> None:
     """Views at U = -B/2 and U = +B/2 of LIGHTFIELD, for parallel (side by side) or red-cyan viewing."""
     lf = read_lightfield(lightfield)
     left, right = products.stereo_pair(lf, baseline)
+    output_folder(Path(prefix).parent)
     white = float(np.percentile(np.concatenate([left.ravel(), right.ravel()]), 99.5)) or None
     written = []
     for name, image, u in (("left", left, -baseline / 2), ("right", right, baseline / 2)):

@@ -15,10 +15,10 @@ STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive")
 @click.option("--scheduler", default="local", show_default=True,
               help="'local' (a Dask LocalCluster of spawned workers), 'sync' (in this process) or the address "
                    "of a running Dask scheduler (tcp://host:8786).")
-@click.option("--workers", "n_workers", type=int, help="Local worker processes (default: min(2, cores); "
+@click.option("--workers", "n_workers", type=click.IntRange(min=1), help="Local worker processes (default: min(2, cores); "
                                                         "timing studies use 1).")
 @click.option("--quick", is_flag=True, help="The small configuration (minutes on a laptop).")
-@click.option("--resolution", type=int, help="Pixels per side of the study grid (overrides the configuration).")
+@click.option("--resolution", type=click.IntRange(min=1), help="Pixels per side of the study grid (overrides the configuration).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: bool, resolution: int | None,
           no_progress: bool) -> None:

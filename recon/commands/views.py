@@ -2,14 +2,13 @@
 
 from __future__ import annotations
 
-from pathlib import Path
 
 import click
 import numpy as np
 
 from .. import products
 from ..errors import FocalstackError
-from ..files import read_lightfield, view_channel
+from ..files import output_folder, read_lightfield, view_channel
 
 
 def _aperture_point(text: str) -> tuple[float, float]:
@@ -44,7 +43,6 @@ def _mosaic(lf, images: dict[tuple[int, int], np.ndarray]) -> np.ndarray:
 def views(lightfield: str, output: str, points: tuple[str, ...], every: bool) -> None:
     """Write sub-aperture views of LIGHTFIELD; by default the central one (U = V = 0)."""
     lf = read_lightfield(lightfield)
-    folder = Path(output)
     wanted = [_aperture_point(t) for t in points]
     if not wanted and not every:
         wanted = [(0.0, 0.0)]
@@ -55,8 +53,9 @@ def views(lightfield: str, output: str, points: tuple[str, ...], every: bool) ->
     jobs = [(f"view_u{u * 1e3:+.4f}mm_v{v * 1e3:+.4f}mm", u, v, None) for u, v in wanted]
     if every:
         jobs += [(view_channel(q, p), u, v, (q, p)) for q, p, u, v in products.grid_views(lf.camera)]
-    for u, v in wanted:  # check every point before writing anything
+    for u, v in wanted:  # check every point and the folder before writing anything
         products.view_weights(lf.camera, u, v)
+    folder = output_folder(output)
     grid = {}
     for name, u, v, cell in tqdm(jobs, desc="views", unit="view", leave=False):
         image = products.view(lf, u, v)

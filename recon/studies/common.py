@@ -38,7 +38,7 @@ import numpy as np
 
 from ..camera import Camera, Plane
 from ..errors import FocalstackError
-from ..files import provenance, write_atomic, write_json
+from ..files import provenance, write_json, write_text
 from ..operators import FocalStackOperator, required_margin
 
 SOURCES = ("analytic", "render")
@@ -443,7 +443,7 @@ def write_report(directory: Path, study: str, config: Mapping[str, Any], rows: S
                                             "rows": list(rows), "provenance": provenance(study=study)})
     text = markdown.rstrip() + "\n\n" + f"_Made by `{provenance()['command']}`; every number above comes from " \
         f"`results.json` of this run (points under `points/`)._\n"
-    write_atomic(directory / "summary.md", lambda tmp: tmp.write_text(text))
+    write_text(directory / "summary.md", text)
 
 
 def config_lines(config: Mapping[str, Any]) -> str:

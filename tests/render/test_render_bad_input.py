@@ -1,0 +1,39 @@
+"""Bad scene input to ``focalstack render``: one line naming the file, the override and the key, exit 2.
+
+All cases fail while the scene is loaded, before Mitsuba renders anything, so no
+output folder or file appears.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from recon.cli import main
+
+
+@pytest.mark.parametrize("define, needle", [
+    ("camera.planes=[{distance=0.06},{distance=0.055}]", "distances must be strictly increasing"),
+    ("camera.planes=[{distance=0.055, transmission=1.5},{distance=0.06}]", "planes[0].transmission must lie in (0, 1]"),
+    ("camera.planes=[{distance=0.055, transmission=0},{distance=0.06}]", "planes[0].transmission must lie in (0, 1]"),
+    ("camera.planes.transmission=-0.1", "planes[0].transmission must lie in (0, 1]"),
+    ('camera.planes=[{distance="a"},{distance=0.06}]', "planes[0].distance must be a number, got 'a'"),
+    ('camera.planes=[{distance=0.055, transmission="x"},{distance=0.06}]', "planes[0].transmission must be a number"),
+    ("camera.planes.count=0", "number of planes must be a positive integer"),
+    ("render.spp=0", "render.spp must be a positive integer"),
+])
+def test_bad_overrides_are_one_line(tmp_path, capfd, define, needle):
+    out = tmp_path / "render"
+    status = main(["render", "disks", "--out", str(out), "-D", define, "--quiet"])
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert status == 2 and len(lines) == 1, lines
+    assert lines[0].startswith(f"focalstack: error: disks.toml with -D {define}: ") and needle in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_malformed_scene_file_is_one_line(tmp_path, capfd):
+    scene = tmp_path / "broken.toml"
+    scene.write_text("[scene\nbuilder = ")
+    assert main(["render", str(scene), "--out", str(tmp_path / "render")]) == 2
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert len(lines) == 1 and "broken.toml: malformed TOML" in lines[0], lines
+    assert not (tmp_path / "render").exists()
