@@ -156,10 +156,10 @@ def ssim(a: np.ndarray, b: np.ndarray, *, data_range: float | None = None) -> fl
     return float(structural_similarity(a, b, data_range=_data_range(b, data_range), channel_axis=channel_axis))
 
 
-def crop_to_margin(lf: LightField, margin: int) -> np.ndarray:
-    """The light-field data with only ``margin`` (<= ``lf.margin``) pixels kept around the field."""
-    drop = lf.margin - margin
-    return lf.data if drop == 0 else lf.data[:, :, drop:-drop, drop:-drop]
+def crop_to_margin(data: np.ndarray, margin: int, keep: int) -> np.ndarray:
+    """Light-field data ``[v, u, y, x, (c)]`` with ``margin`` pixels per side cut down to ``keep``."""
+    drop = margin - keep
+    return data if drop == 0 else data[:, :, drop:-drop, drop:-drop]
 
 
 def check_cameras(a: Camera, b: Camera) -> None:
@@ -186,7 +186,8 @@ def common_grid(lf_rec: LightField, lf_true: LightField) -> tuple[np.ndarray, np
     """Both light fields cropped to their common margin, and that margin."""
     check_comparable(lf_rec, lf_true)
     margin = min(lf_rec.margin, lf_true.margin)
-    return crop_to_margin(lf_rec, margin), crop_to_margin(lf_true, margin), margin
+    return (crop_to_margin(lf_rec.data, lf_rec.margin, margin), crop_to_margin(lf_true.data, lf_true.margin, margin),
+            margin)
 
 
 def view_quality(lf_rec: LightField, lf_true: LightField) -> dict[str, Any]:

@@ -11,6 +11,18 @@ from .files import write_atomic
 from .placement import Placement
 
 
+def contact_sheet(images: np.ndarray, columns: int, gap: int = 2) -> np.ndarray:
+    """Tile ``images[k, y, x(, c)]`` row-major on a grid of ``columns``, separated by ``gap`` black pixels."""
+    count, height, width = images.shape[:3]
+    rows = -(-count // columns)
+    sheet = np.zeros((rows * (height + gap) - gap, columns * (width + gap) - gap, *images.shape[3:]),
+                     dtype=np.float64)
+    for k, image in enumerate(images):
+        r, c = divmod(k, columns)
+        sheet[r * (height + gap):r * (height + gap) + height, c * (width + gap):c * (width + gap) + width] = image
+    return sheet
+
+
 def new_figure(width: float = 6.0, height: float = 4.5):
     """A Matplotlib figure on the Agg canvas, independent of any display."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg

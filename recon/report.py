@@ -100,7 +100,8 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     depths = np.asarray(scores[0]["sweep"]["depths"]) if scores else np.array([])
     picks = depths[[0, len(depths) // 2, -1]] if depths.size >= 3 else depths
     margin = min([truth.margin] + [lf.margin for _, lf in reconstructions])
-    refocus_rows = [(name, list(refocusing_images(crop_to_margin(lf, margin), camera, depths=picks, margin=margin)))
+    refocus_rows = [(name, list(refocusing_images(crop_to_margin(lf.data, lf.margin, margin), camera, depths=picks,
+                                                  margin=margin)))
                     for name, lf in [("truth", truth)] + [(label, lf) for label, (_, lf) in
                                                           zip(labels, reconstructions)]]
     _image_grid(refocus_rows, [f"refocused at {z * 1e3:.0f} mm" for z in picks], out / "refocus.png",

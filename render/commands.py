@@ -17,21 +17,11 @@ from scenes import APERTURES
 MAX_AUTO_LIGHTFIELD_PIXELS = 1 << 25
 
 
-def contact_sheet(images: np.ndarray, columns: int, gap: int = 2) -> np.ndarray:
-    """Tile ``images[k, y, x(, c)]`` row-major on a grid of ``columns``, separated by ``gap`` black pixels."""
-    count, height, width = images.shape[:3]
-    rows = -(-count // columns)
-    sheet = np.zeros((rows * (height + gap) - gap, columns * (width + gap) - gap, *images.shape[3:]),
-                     dtype=np.float64)
-    for k, image in enumerate(images):
-        r, c = divmod(k, columns)
-        sheet[r * (height + gap):r * (height + gap) + height, c * (width + gap):c * (width + gap) + width] = image
-    return sheet
-
-
 def write_previews(out: Path, stack, lightfield) -> list[Path]:
     """sRGB previews: each plane (own white level), a contact sheet of ``S_i / w_i``, the central view and all views."""
     from recon.files import write_png
+    from recon.metrics import central_view
+    from recon.plotting import contact_sheet
 
     written = [write_png(out / "previews" / f"plane{i:02d}.png", plane) for i, plane in enumerate(stack.data)]
     weights = stack.camera.weights.reshape(-1, *[1] * (stack.data.ndim - 1))
@@ -39,11 +29,7 @@ def write_previews(out: Path, stack, lightfield) -> list[Path]:
     written.append(write_png(out / "stack_sheet.png", contact_sheet(stack.data / weights, stack.camera.n_planes)))
     if lightfield is not None:
         cam = lightfield.camera
-        q, p = cam.views[0] // 2, cam.views[1] // 2
-        if not cam.open_cells[q, p]:  # even grids: the open cell nearest the centre
-            cells = np.argwhere(cam.open_cells)
-            centre = (np.asarray(cam.views) - 1) / 2
-            q, p = cells[np.argmin(np.hypot(*(cells - centre).T))]
+        q, p = central_view(cam)
         white = float(np.percentile(lightfield.data[cam.open_cells], 99.5))
         written.append(write_png(out / "central_view.png", lightfield.data[q, p], white=white))
         views = lightfield.data.reshape(-1, *lightfield.data.shape[2:])

@@ -40,7 +40,7 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
     from tqdm import tqdm
 
     from ..files import LightField, provenance, read_lightfield, read_stack, write_lightfield
-    from ..metrics import check_cameras, refocusing_score
+    from ..metrics import check_cameras, crop_to_margin, refocusing_score
     from ..operators import FocalStackOperator
     from ..resample import to_reference_grid
     from ..solvers import SolverWarning, norm_squared, solve
@@ -69,9 +69,7 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
         if true_lf.channels != stack.channels:
             raise FocalstackError(f"{truth} has {true_lf.channels} channel(s), the stack {stack.channels}")
         common = min(op.margin, true_lf.margin)
-        cut_true, cut_rec = true_lf.margin - common, op.margin - common
-        crop = lambda a, k: a if k == 0 else a[:, :, k:-k, k:-k]  # noqa: E731
-        true_data = np.asarray(crop(true_lf.data, cut_true), dtype=np.float64)
+        true_data = np.asarray(crop_to_margin(true_lf.data, true_lf.margin, common), dtype=np.float64)
     channels = stack.channels
     data = matched.data if channels > 1 else matched.data[..., None]
     steps = options.get("iterations", 1) * channels
@@ -82,7 +80,7 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
             if truth is not None:
                 truth_c = true_data if true_data.ndim == 4 else true_data[..., c]
                 score_true = refocusing_score(truth_c, camera, margin=common)
-                score = lambda x, s=score_true: s(crop(x, cut_rec))  # noqa: E731
+                score = lambda x, s=score_true: s(crop_to_margin(x, op.margin, common))  # noqa: E731
             with warnings.catch_warnings():  # printed below as one line each, from the history notes
                 warnings.simplefilter("ignore", SolverWarning)
                 x, history = solve(solver, op, data[..., c], score=score,

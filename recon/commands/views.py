@@ -23,13 +23,14 @@ def _aperture_point(text: str) -> tuple[float, float]:
 
 def _mosaic(lf, images: dict[tuple[int, int], np.ndarray]) -> np.ndarray:
     """Views tiled at their grid positions (closed cells black), one pixel gap."""
+    from ..plotting import contact_sheet
+
     n_v, n_u = lf.camera.views
-    ny, nx = lf.camera.resolution
-    tail = next(iter(images.values())).shape[2:]
-    sheet = np.zeros((n_v * (ny + 1) - 1, n_u * (nx + 1) - 1, *tail))
+    first = next(iter(images.values()))
+    cells = np.zeros((n_v * n_u, *first.shape))
     for (q, p), img in images.items():
-        sheet[q * (ny + 1):q * (ny + 1) + ny, p * (nx + 1):p * (nx + 1) + nx] = img
-    return sheet
+        cells[q * n_u + p] = img
+    return contact_sheet(cells, n_u, gap=1)
 
 
 @click.command()
