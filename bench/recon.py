@@ -46,7 +46,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--out", default="out/bench/recon.json", help="JSON result file")
     parser.add_argument("--lightfield", help="rendered ground-truth light field (default: analytic disks)")
     parser.add_argument("--supersample", type=int, default=1, help="rays per pixel/cell axis of the analytic field")
-    parser.add_argument("--lambda", dest="lambda_", type=float, default=1e-3,
+    parser.add_argument("--lambda", dest="lambda_", type=float, default=1e-4,
                         help="Tikhonov weight of direct relative to ||A||^2")
     parser.add_argument("--repeats", type=int, default=3)
     args = parser.parse_args(argv)

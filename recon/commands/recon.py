@@ -11,7 +11,9 @@ from ..errors import FocalstackError
 from ..solvers import SOLVERS
 
 #: Default regularisation relative to ||A||^2 (Tikhonov for direct and cg, TV for tv).
-DEFAULT_LAMBDA = {"direct": 1e-3, "cg": 0.0, "tv": 1e-3}
+# direct's 1e-4: on the demo's rendered disks (151 px, 11 x 11 views, 32 spp) max RE is 0.237, 0.129, 0.055,
+# 0.071 and 0.167 for 1e-2 ... 1e-6; the noise study picks the weight by the discrepancy principle instead.
+DEFAULT_LAMBDA = {"direct": 1e-4, "cg": 0.0, "tv": 1e-3}
 DEFAULT_ITERATIONS = {"gd": 25, "cg": 100, "tv": 100}
 
 
@@ -22,7 +24,7 @@ DEFAULT_ITERATIONS = {"gd": 25, "cg": 100, "tv": 100}
               help="Fourier-domain direct solve, CGLS, the original gradient descent, or TV (primal-dual).")
 @click.option("--iterations", type=int, help="Iterations of gd (25), cg (100) or tv (100).")
 @click.option("--lambda", "lambda_", type=float,
-              help="Regularisation weight relative to ||A||^2: Tikhonov for direct (1e-3) and cg (0), "
+              help="Regularisation weight relative to ||A||^2: Tikhonov for direct (1e-4) and cg (0), "
                    "total variation for tv (1e-3); ignored by gd.")
 @click.option("--views", type=int, help="Reconstruct on an N x N view grid (default: the stack camera's).")
 @click.option("--margin", type=int, help="Extra light-field pixels per side (default: the largest shear).")
