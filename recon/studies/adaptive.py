@@ -7,7 +7,9 @@ the resampling to the reference grid. The study checks the view choice against f
 settings on the analytic ``disks`` scene:
 
 * reference: the stack of a light field with ``reference_views`` per side (fine cells
-  approach the continuous disc aperture), :math:`S_{ref} = W A_{ref} L_{ref}`;
+  approach the continuous disc aperture), :math:`S_{ref} = W A_{ref} L_{ref}`: data
+  consistent with the reference operator (no ray-tracing model error), which the
+  ``n``-view models miss by their angular sampling only;
 * for each view count ``n`` (the automatic one among them): the model error
   :math:`\|W A_n L_n - S_{ref}\| / \|S_{ref}\|` of the stack predicted from the ``n``-view
   light field, and the maximum refocusing error of a reconstruction from
@@ -29,7 +31,7 @@ from .. import solvers
 from ..adaptive import choose_sampling
 from ..metrics import refocusing_images
 from ..plotting import new_figure, save_figure
-from .common import (Study, config_lines, make_problem, markdown_table, problem_point, study_scene,
+from .common import (Study, config_lines, data_label, make_problem, markdown_table, problem_point, study_scene,
                      write_report)
 
 NAME = "adaptive"
@@ -79,8 +81,10 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
-    summary: dict[str, Any] = {"choices": {}}
-    md = ["# Scene-adapted sampling\n", config_lines(config), ""]
+    data = (f"reference stack: {data_label(rows)} of the {config['reference_views']}-view operator; the n-view "
+            "models differ from it by their angular sampling only")
+    summary: dict[str, Any] = {"data": data, "choices": {}}
+    md = ["# Scene-adapted sampling\n", config_lines(config), "", f"Data: {data}.\n"]
     for name in config["report_scenes"]:
         scene = study_scene(name, resolution=config["resolution"], views=1)
         if scene.builder == "disks":
@@ -128,7 +132,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         ax1.axvline(fine["views"], color="tab:red", lw=1, ls="--", label=f"fixed fine: {fine['views']} views")
         ax1.set_yscale("log")
         ax1.set_xlabel("views per side")
-        ax1.legend(fontsize=7)
+        ax1.legend(fontsize=7, title=data_label(sub), title_fontsize=7)
         ax2.plot([r["samples"] for r in sub], [r["model_error"] for r in sub], "o-")
         for r in sub:
             ax2.annotate(str(r["views"]), (r["samples"], r["model_error"]), fontsize=7)

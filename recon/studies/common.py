@@ -18,10 +18,18 @@ distance ``z`` (``1/F_o = 1/f - 1/z``) at ``s = alpha x + (alpha - 1) u``,
 ``Y = -s_y z / F_o``: stored rows grow downwards, the scene's ``y`` upwards). The
 nearest disk the ray meets is the one seen; the background is black.
 
-The focal stack of a problem is synthesised from the true light field with the
-analytic operator (``S = W A L``, the model every solver inverts), or, for the
-``render`` source with ``stack="rendered"``, taken from the ray-traced stack, rendered
-on the matched grid (the model error then shows in the score).
+Stacks
+------
+``"rendered"`` (the default of the ``render`` source)
+    The ray-traced stack of the same render as the light field, on the scene's grid
+    (``physical`` for the shipped scenes, resampled onto the reference field of view
+    with :func:`recon.resample.to_reference_grid`): the data a camera would record, so
+    the model error of the analytic operator (continuous aperture against its cells,
+    Monte Carlo noise, the resampling blur) shows in the score.
+``"synth"`` (the default, and the only choice, of the ``analytic`` source)
+    ``S = W A L`` from the true light field with the very operator every solver
+    inverts: model-consistent data, free of model error (the "inverse crime"). Every
+    report labels such points with :data:`STACK_LABELS`.
 """
 
 from __future__ import annotations
@@ -43,10 +51,18 @@ from ..operators import FocalStackOperator, required_margin
 
 SOURCES = ("analytic", "render")
 
-#: Default keys of a problem point: the scene and how its light field is made.
+#: The stack each light-field source gets when a point names none: a render brings its own ray-traced stack.
+DEFAULT_STACK = {"analytic": "synth", "render": "rendered"}
+
+#: What the data of each stack source are, as every report, summary and legend states it.
+STACK_LABELS = {"synth": "model-consistent data (no model error)",
+                "rendered": "ray-traced stack (model error included)"}
+
+#: Default keys of a problem point: the scene, how its light field is made, and where its stack comes from
+#: (``stack=None``: :data:`DEFAULT_STACK` of the source).
 PROBLEM_DEFAULTS: dict[str, Any] = {
     "scene": "disks", "source": "analytic", "resolution": 24, "views": 7, "supersample": 3,
-    "planes": 5, "rule": "fourier", "layers": 1, "re_depths": 25, "spp": 16, "stack": "synth",
+    "planes": 5, "rule": "fourier", "layers": 1, "re_depths": 25, "spp": 16, "stack": None,
 }
 
 
@@ -126,7 +142,7 @@ def analytic_lightfield(scene, *, margin: int | None = None, supersample: int = 
     return out
 
 
-def _luminance(data: np.ndarray, channels: int) -> np.ndarray:
+def luminance(data: np.ndarray, channels: int) -> np.ndarray:
     """Rec. 709 luminance of colour data (float64); single-channel data as they are."""
     from ..products import LUMINANCE
 
@@ -136,11 +152,11 @@ def _luminance(data: np.ndarray, channels: int) -> np.ndarray:
 
 @lru_cache(maxsize=4)
 def _rendered(scene_name: str, resolution: int, views: int, planes: int, rule: str, layers: int, spp: int):
-    """Render once per worker process and settings (tasks of one sweep share it)."""
+    """Render once per worker process and settings (tasks of one sweep share it), on the scene's own grid."""
     from render.pipeline import render_scene
 
     scene = study_scene(scene_name, resolution=resolution, views=views, planes=planes, rule=rule, layers=layers,
-                        overrides=[f"render.spp={spp}", "render.grid=matched"])
+                        overrides=[f"render.spp={spp}"])
     return scene, render_scene(scene, lightfield=True)
 
 
@@ -157,11 +173,13 @@ class Problem:
     truth : ndarray
         True ``L[v, u, y, x]`` (float64) with the operator's margin.
     stack : ndarray
-        Noise-free data ``S[i, y, x]`` (float64).
+        Noise-free data ``S[i, y, x]`` (float64) on the reference grid.
     depths : ndarray
         Object distances [m] of the refocusing-error sweep.
     setup_seconds : float
         Time to make the light field, the operator and the stack [s].
+    stack_source : {"synth", "rendered"}
+        Where :attr:`stack` comes from (:data:`STACK_LABELS`).
     """
 
     camera: Camera
@@ -170,6 +188,7 @@ class Problem:
     stack: np.ndarray
     depths: np.ndarray
     setup_seconds: float = 0.0
+    stack_source: str = "synth"
     _score: Callable[[np.ndarray], float] | None = field(default=None, repr=False)
 
     def max_re(self, light_field: np.ndarray) -> float:
@@ -188,8 +207,32 @@ class Problem:
 
 
 def problem_point(**keys: Any) -> dict[str, Any]:
-    """A point of :data:`PROBLEM_DEFAULTS` with ``keys`` replaced (unknown keys kept for the study)."""
-    return {**PROBLEM_DEFAULTS, **keys}
+    """A point of :data:`PROBLEM_DEFAULTS` with ``keys`` replaced (unknown keys kept for the study).
+
+    The stack source is resolved (:data:`DEFAULT_STACK`), so that the point record says
+    which data its scores come from.
+
+    Raises
+    ------
+    FocalstackError
+        For an unknown light-field source or stack, or a rendered stack without a render.
+    """
+    p = {**PROBLEM_DEFAULTS, **keys}
+    if p["source"] not in SOURCES:
+        raise FocalstackError(f"unknown light-field source {p['source']!r} (choose from {', '.join(SOURCES)})")
+    if p["stack"] is None:
+        p["stack"] = DEFAULT_STACK[p["source"]]
+    if p["stack"] not in STACK_LABELS:
+        raise FocalstackError(f"unknown stack {p['stack']!r} (choose from {', '.join(STACK_LABELS)})")
+    if p["stack"] == "rendered" and p["source"] != "render":
+        raise FocalstackError("a rendered stack needs source='render' (the analytic source renders nothing)")
+    return p
+
+
+def data_label(rows: Sequence[Mapping[str, Any]]) -> str:
+    """What the stacks of ``rows`` (points or report rows) are: their :data:`STACK_LABELS`, in order of appearance."""
+    sources = dict.fromkeys(problem_point(**r)["stack"] for r in rows)
+    return "; ".join(STACK_LABELS[s] for s in sources)
 
 
 def with_planes(camera: Camera, distances: Sequence[float], layers: int = 1) -> Camera:
@@ -205,9 +248,7 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
     ``camera`` replaces the scene's camera (same lens and grid, other planes or
     aperture) for the analytic source.
     """
-    p = {**PROBLEM_DEFAULTS, **point}
-    if p["source"] not in SOURCES:
-        raise FocalstackError(f"unknown light-field source {p['source']!r} (choose from {', '.join(SOURCES)})")
+    p = problem_point(**point)
     start = time.perf_counter()
     if p["source"] == "analytic":
         scene = study_scene(p["scene"], resolution=p["resolution"], views=p["views"], planes=p["planes"],
@@ -222,15 +263,17 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
                                     p["spp"])
         cam, lf = scene.camera, rendered.lightfield
         operator = FocalStackOperator(cam, margin=lf.margin)
-        truth = _luminance(lf.data, lf.channels)
+        truth = luminance(lf.data, lf.channels)
         if p["stack"] == "rendered":
-            stack = _luminance(rendered.stack.data, rendered.stack.channels)
+            from ..resample import to_reference_grid
+
+            stack = luminance(to_reference_grid(rendered.stack).data, rendered.stack.channels)
         else:
             stack = operator.forward(truth)
     from ..metrics import sweep_depths
 
     depths = sweep_depths(cam, count=int(p["re_depths"]))
-    return Problem(cam, operator, truth, stack, depths, time.perf_counter() - start)
+    return Problem(cam, operator, truth, stack, depths, time.perf_counter() - start, p["stack"])
 
 
 @lru_cache(maxsize=8)

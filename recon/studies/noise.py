@@ -17,8 +17,8 @@ from typing import Any
 import numpy as np
 
 from ..plotting import new_figure, save_figure
-from .common import (Study, auto_regularised, config_lines, make_problem, markdown_table, noisy_stack,
-                     problem_point, write_report)
+from .common import (Study, auto_regularised, config_lines, data_label, make_problem, markdown_table,
+                     noisy_stack, problem_point, write_report)
 
 NAME = "noise"
 SOLVERS = ("direct", "cg", "gd", "tv")
@@ -70,6 +70,7 @@ def best_layers(rows: list[dict[str, Any]]) -> dict[str, Any]:
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     solvers_run = [s for s in config["solvers"] if any(r["solver"] == s for r in rows)]
+    data = data_label(rows)
     fig = new_figure(4 * len(solvers_run), 4)
     styles = {1: "o-", 2: "s--", 3: "^:"}
     for j, s in enumerate(solvers_run):
@@ -84,11 +85,12 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         ax.set_xlabel("photon budget P")
         if j == 0:
             ax.set_ylabel("maximum refocusing error")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, title=data if j == 0 else None, title_fontsize=7)
     save_figure(fig, directory / "noise.png")
     best = best_layers(rows)
-    summary = {"best_layers": best}
+    summary = {"data": data, "best_layers": best}
     md = ["# Refocusing error against photon budget and graphene layers\n", config_lines(config), "",
+          f"Data: {data}.\n",
           "Regularisation chosen automatically by the discrepancy principle (`residual_over_delta` near 1 "
           "when it was met; early stopping reports `stopped_at`).\n", "![noise](noise.png)\n", "## Best layer count\n",
           "| solver | best overall | geometric-mean max RE for 1 / 2 / 3 layers | best per budget |",

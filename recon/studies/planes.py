@@ -18,8 +18,8 @@ import numpy as np
 
 from .. import solvers
 from ..plotting import new_figure, save_figure
-from .common import (Study, auto_regularised, config_lines, make_problem, markdown_table, noisy_stack,
-                     power_law_fit, problem_point, write_report)
+from .common import (Study, auto_regularised, config_lines, data_label, make_problem, markdown_table,
+                     noisy_stack, power_law_fit, problem_point, write_report)
 
 NAME = "planes"
 RULES = ("fourier", "uniform")
@@ -59,10 +59,11 @@ def _mean_by_count(rows: list[dict[str, Any]], key: str) -> tuple[np.ndarray, np
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
-    summary: dict[str, Any] = {}
+    data = data_label(rows)
+    summary: dict[str, Any] = {"data": data}
     fig = new_figure(7, 5)
     ax = fig.add_subplot(1, 1, 1)
-    md = ["# Refocusing error against the number of planes\n", config_lines(config), "",
+    md = ["# Refocusing error against the number of planes\n", config_lines(config), "", f"Data: {data}.\n",
           f"Fixed light budget: photon budget P = {config['photons']:g} for every design; `direct` with the "
           "discrepancy-principle weight (noisy) and with a 1e-6 ||A||^2 weight (noise-free).\n",
           "![RE against N](planes.png)\n",
@@ -86,7 +87,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     ax.set_xlabel("number of planes N")
     ax.set_ylabel("maximum refocusing error (mean over seeds)")
     ax.set_xticks(config["counts"], [str(n) for n in config["counts"]])
-    ax.legend(fontsize=8, title="thin lines: fit a N^-b")
+    ax.legend(fontsize=8, title=f"{data}\nthin lines: fit a N^-b", title_fontsize=8)
     save_figure(fig, directory / "planes.png")
     md += ["", markdown_table(rows, ["rule", "planes", "seed", "max_re", "max_re_clean", "lambda_rel",
                                      "total_weight"],

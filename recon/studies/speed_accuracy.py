@@ -2,7 +2,10 @@
 
 Each point is one solver with one iteration count or regularisation weight on one scene.
 Weights are relative to :math:`\\|A\\|^2` (Tikhonov) or to :math:`\\max A^T y` (TV), so the
-grid means the same on every scene. Two times are measured: ``seconds`` with the
+grid means the same on every scene. Analytic scenes are solved from model-consistent
+data (the stack synthesised by the operator the solvers invert: no model error);
+rendered scenes from the ray-traced stack of the same render (model error included),
+as each report says. Two times are measured: ``seconds`` with the
 operator's per-camera precomputation (kernels, power iteration, the direct solver's
 factorisation) included, and ``seconds_warm`` for a second solve that reuses it. The
 Pareto front (no other point both faster and more accurate) is drawn over the warm
@@ -20,7 +23,8 @@ import numpy as np
 from .. import solvers
 from ..operators import FocalStackOperator
 from ..plotting import new_figure, save_figure
-from .common import Study, config_lines, make_problem, markdown_table, pareto_front, problem_point, write_report
+from .common import (Study, config_lines, data_label, make_problem, markdown_table, pareto_front, problem_point,
+                     write_report)
 
 NAME = "speed-accuracy"
 COLOURS = {"direct": "tab:blue", "cg": "tab:orange", "gd": "tab:green", "tv": "tab:red"}
@@ -88,6 +92,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     scenes = [s for s, _ in config["scenes"] if any(r["scene"] == s for r in rows)]
     for scene in scenes:
         sub = [r for r in rows if r["scene"] == scene]
+        data = data_label(sub)
         front = pareto_front([r["seconds_warm"] for r in sub], [r["max_re"] for r in sub])
         for i, r in enumerate(sub):
             r["pareto"] = i in front
@@ -107,10 +112,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         ax.set_xlabel("reconstruction time, warm operator [s]")
         ax.set_ylabel("maximum refocusing error")
         ax.set_title(f"{scene}: {config['resolution']}^2 px, {config['views']}^2 views")
-        ax.legend(fontsize=8)
+        ax.legend(fontsize=8, title=data, title_fontsize=8)
         save_figure(fig, directory / f"pareto_{scene}.png")
         best = [sub[i] for i in front]
-        entry = {"pareto": [{k: r[k] for k in ("solver", "iterations", "weight", "seconds_warm", "max_re")}
+        entry = {"data": data,
+                 "pareto": [{k: r[k] for k in ("solver", "iterations", "weight", "seconds_warm", "max_re")}
                             for r in best]}
         if baseline is not None:
             entry["gd25"] = {"seconds_warm": baseline["seconds_warm"], "max_re": baseline["max_re"]}
@@ -120,7 +126,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                                                                           "seconds_warm", "max_re")}
             entry["speedup_over_gd25"] = baseline["seconds_warm"] / fastest["seconds_warm"]
         summary[scene] = entry
-        md += [f"## {scene}\n", f"![Pareto front](pareto_{scene}.png)\n"]
+        md += [f"## {scene}\n", f"Data: {data}.\n", f"![Pareto front](pareto_{scene}.png)\n"]
         if baseline is not None:
             f = entry["fastest_at_gd25_accuracy"]
             md.append(f"The original 25-iteration `gd` reaches max RE {baseline['max_re']:.4f} in "

@@ -42,8 +42,8 @@ from ..adaptive import DesignWarning, check_design, check_noise_amplification
 from ..errors import FocalstackError
 from ..noise import NoiseModel
 from ..placement import image_distance
-from .common import (Study, config_lines, make_problem, markdown_table, noisy_stack, problem_point, study_scene,
-                     with_planes, write_report)
+from .common import (Study, config_lines, data_label, make_problem, markdown_table, noisy_stack, problem_point,
+                     study_scene, with_planes, write_report)
 
 NAME = "stability"
 
@@ -151,6 +151,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     from ..plotting import new_figure, save_figure
 
     found = boundaries(rows, config["garbage_re"])
+    data = data_label(rows)
     cases = list(found)
     fig = new_figure(3.2 * len(cases), 3.4)
     for j, case in enumerate(cases):
@@ -165,11 +166,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         ax.set_yscale("log")
         ax.set_title(case, fontsize=9)
         ax.set_xlabel(CASES[case][1], fontsize=7)
-    fig.suptitle("max RE per case (red x: failure reported; dotted: garbage threshold; refused points drawn "
-                 "above it)", fontsize=9)
+    fig.suptitle(f"max RE per case (red x: failure reported; dotted: garbage threshold; refused points drawn "
+                 f"above it); {data}", fontsize=9)
     save_figure(fig, directory / "stability.png")
     silent = sum(len(b["silent_garbage"]) for b in found.values())
-    md = ["# Where the methods fail\n", config_lines(config), "",
+    md = ["# Where the methods fail\n", config_lines(config), "", f"Data: {data}.\n",
           f"Garbage: max RE > {config['garbage_re']}. Silent garbage rows: **{silent}**.\n",
           "![stability](stability.png)\n", "## Boundaries\n",
           "| case | parameter | first value reported | max RE there | message |", "|---|---|---|---|---|"]
@@ -179,7 +180,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     table = [{**r, "messages": " / ".join(r["messages"]) or "-"} for r in rows]
     md += ["", "## Every row\n", markdown_table(table, ["case", "value", "max_re", "detected", "messages"],
                                                formats={"max_re": ".4f", "value": "g"})]
-    summary = {"boundaries": found, "silent_garbage": silent}
+    summary = {"data": data, "boundaries": found, "silent_garbage": silent}
     write_report(directory, NAME, config, rows, summary, "\n".join(md))
     return summary
 

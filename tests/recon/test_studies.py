@@ -173,3 +173,90 @@ def test_cli_study_resumes_and_reports_bad_names(tmp_path, capsys):
     assert " 0 points run" in capsys.readouterr().out
     assert main(["study", "nonsense"]) == 2
     assert "nonsense" in capsys.readouterr().err
+
+
+# ---------------------------------------------------------------------- rendered data (Mitsuba, tiny renders)
+RENDER = dict(scene="disks", source="render", resolution=16, views=3, spp=4)
+
+
+@pytest.fixture
+def drjit_threads():
+    """Sweeps of rendering tasks pin Dr.Jit's thread pool; give the other tests theirs back."""
+    import render  # noqa: F401 (sets DRJIT_LIBLLVM_PATH before Dr.Jit loads)
+    import drjit as dr
+
+    before = dr.thread_count()
+    yield
+    dr.set_thread_count(before)
+
+
+def test_render_points_use_the_ray_traced_stack_of_their_render():
+    from recon.resample import to_reference_grid
+    from recon.studies.common import STACK_LABELS, _rendered, data_label
+
+    point = problem_point(**RENDER)
+    assert point["stack"] == "rendered" and problem_point()["stack"] == "synth"
+    problem = make_problem(point)
+    assert problem.stack_source == "rendered"
+    _, rendered = _rendered("disks", 16, 3, 5, "fourier", 1, 4)
+    assert rendered.stack.grid == "physical"  # the scene's own grid, as the camera records it
+    np.testing.assert_array_equal(problem.stack, to_reference_grid(rendered.stack).data)
+    # The ray-traced data differ from the operator's prediction by the model error, which the score then sees.
+    synth = make_problem({**point, "stack": "synth"})
+    assert synth.stack_source == "synth"
+    np.testing.assert_array_equal(synth.stack, problem.operator.forward(problem.truth))
+    model_error = np.linalg.norm(problem.stack - synth.stack) / np.linalg.norm(synth.stack)
+    assert 0.01 < model_error < 0.5
+    assert data_label([point, problem_point()]) == f"{STACK_LABELS['rendered']}; {STACK_LABELS['synth']}"
+    with pytest.raises(FocalstackError, match="rendered stack needs source='render'"):
+        problem_point(stack="rendered")
+    with pytest.raises(FocalstackError, match="unknown stack"):
+        make_problem({**point, "stack": "both"})
+
+
+def test_speed_accuracy_labels_its_data_per_scene(tmp_path, drjit_threads):
+    run_study("speed-accuracy", tmp_path, scenes=[["disks", "analytic"], ["disks", "render"]], **TINY,
+              **{k: v for k, v in RENDER.items() if k not in ("scene", "source")})
+    out = results(tmp_path / "speed-accuracy")
+    stacks = {(r["source"], r["stack"]) for r in out["rows"]}
+    assert stacks == {("analytic", "synth"), ("render", "rendered")}
+    text = (tmp_path / "speed-accuracy" / "summary.md").read_text()
+    assert out["summary"]["disks"]["data"] in text
+    assert "model-consistent data (no model error)" in out["summary"]["disks"]["data"]
+    assert "ray-traced stack" in out["summary"]["disks"]["data"]
+
+
+def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, capsys):
+    import importlib.util
+    from pathlib import Path
+
+    from recon.files import write_lightfield, write_stack
+    from recon.studies.common import _rendered
+
+    spec = importlib.util.spec_from_file_location("bench_recon", Path(__file__).parents[2] / "bench" / "recon.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    _, rendered = _rendered("disks", 16, 3, 5, "fourier", 1, 4)
+    lf, stack = write_lightfield(tmp_path / "lf.exr", rendered.lightfield), write_stack(tmp_path / "s.exr",
+                                                                                         rendered.stack)
+    args = ["--lightfield", str(lf), "--stack", str(stack), "--out", str(tmp_path / "b.json"), "--repeats", "1"]
+    assert bench.main(args) == 0
+    cases = json.loads((tmp_path / "b.json").read_text())["cases"]
+    assert set(cases) == {"model-consistent", "rendered"}
+    assert cases["model-consistent"]["data"] == "model-consistent data (no model error)"
+    assert cases["rendered"]["stack_model_error"] > 0.01
+    printed = capsys.readouterr().out
+    for c in cases.values():
+        assert c["direct_reaches_gd"] == (c["direct_max_re"] <= c["gd_max_re"])
+        assert (c["speedup_cold"] is None) == (not c["direct_reaches_gd"])
+        assert ("no speed-up claimed" in bench.verdict(c, 1e-4)) == (not c["direct_reaches_gd"])
+        assert bench.verdict(c, 1e-4) in printed
+    # A stack of another render is refused in one line.
+    other = _rendered("disks", 16, 3, 3, "fourier", 1, 4)[1].stack
+    write_stack(tmp_path / "other.exr", other)
+    assert bench.main([*args[:2], "--stack", str(tmp_path / "other.exr"), "--out", str(tmp_path / "c.json")]) == 2
+    err = capsys.readouterr().err
+    assert "is not the stack of the --lightfield's render" in err and err.count("\n") == 1
+    assert not (tmp_path / "c.json").exists()
+    with pytest.raises(SystemExit):
+        bench.main(["--stack", str(stack)])
