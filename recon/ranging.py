@@ -490,6 +490,16 @@ def normalised_difference(s1: np.ndarray, s2: np.ndarray) -> np.ndarray:
         return np.where(total > 0, (s1 - s2) / np.where(total > 0, total, 1.0), np.nan)
 
 
+def difference_variance(signals: np.ndarray, variance: np.ndarray) -> np.ndarray:
+    r"""Variance of the normalised difference from independent errors of both signals (first order).
+
+    :math:`\sigma_d^2 = 4 (S_2^2 \sigma_1^2 + S_1^2 \sigma_2^2) / (S_1 + S_2)^4`;
+    ``signals`` and ``variance`` are ``[detector, ...]``.
+    """
+    s, v = np.asarray(signals, dtype=float), np.asarray(variance, dtype=float)
+    return 4.0 * (s[1] ** 2 * v[0] + s[0] ** 2 * v[1]) / (s[0] + s[1]) ** 4
+
+
 # ---------------------------------------------------------------------- inversion
 @dataclass(frozen=True)
 class RangeEstimate:
@@ -548,7 +558,7 @@ class RangeCalibration:
         lo, hi = self.difference_range
         return np.where((d >= lo) & (d <= hi), self._inverse(np.clip(np.nan_to_num(d), lo, hi)), np.nan)
 
-    def estimate(self, s1: np.ndarray, s2: np.ndarray) -> RangeEstimate:
+    def estimate(self, s1: np.ndarray, s2: np.ndarray, *, extra_variance: np.ndarray | None = None) -> RangeEstimate:
         """Object distances from the two detector signals (same units as the calibration).
 
         A reading whose normalised difference falls outside the usable range's, or
@@ -556,6 +566,11 @@ class RangeCalibration:
         distance by more than ``consistency`` standard deviations (shot and read
         noise of both detectors, plus the model total's change over the estimate's
         standard error), gets NaN and a reason instead of a distance.
+
+        ``extra_variance`` (``[detector, reading]``, signal units squared) is noise
+        the readings carry besides the detector's, e.g. the Monte Carlo noise of
+        ray-traced signals: it adds to the total's variance and, through
+        :func:`difference_variance`, to the estimate's standard error in that test.
         """
         s1, s2 = np.atleast_1d(np.asarray(s1, dtype=float)), np.atleast_1d(np.asarray(s2, dtype=float))
         d = normalised_difference(s1, s2)
@@ -563,10 +578,17 @@ class RangeCalibration:
         z = self.invert(d)
         at = np.where(np.isfinite(z), z, self.usable_range[0])
         total = self._model(at).sum(axis=0)
+        error_variance = np.interp(at, self.distances, self.standard_error) ** 2
+        extra_total = 0.0
+        if extra_variance is not None:
+            extra = np.broadcast_to(np.asarray(extra_variance, dtype=float), (2, len(d)))
+            extra_total = extra.sum(axis=0)
+            slope = np.interp(at, self.distances, np.gradient(self.difference, self.distances))
+            error_variance = error_variance + difference_variance(np.stack([s1, s2]), extra) / slope**2
         # The total's noise plus what the distance error does to the model total.
-        spread = np.interp(at, self.distances, self.standard_error) * self._model.derivative()(at).sum(axis=0)
+        spread = np.sqrt(error_variance) * self._model.derivative()(at).sum(axis=0)
         deviation = np.abs(s1 + s2 - total) / np.sqrt(self.noise.variance(np.maximum(total, 0.0)) + spread**2
-                                                     + self.noise.variance(0.0))
+                                                     + self.noise.variance(0.0) + extra_total)
         reasons = []
         for dk, zk, ck in zip(d, z, deviation):
             if not np.isfinite(dk):
@@ -613,7 +635,7 @@ def calibrate(setup: RangingSetup, near: float, far: float, *, samples: int = 12
     d = normalised_difference(*signals)
     total = signals.sum(axis=0)
     var = noise.variance(signals)
-    sigma_d = 2.0 * np.sqrt(signals[1] ** 2 * var[0] + signals[0] ** 2 * var[1]) / total**2
+    sigma_d = np.sqrt(difference_variance(signals, var))
     slope = np.gradient(d, z)
     with np.errstate(divide="ignore"):
         standard_error = sigma_d / np.abs(slope)

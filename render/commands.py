@@ -9,6 +9,7 @@ import click
 import numpy as np
 
 from recon.camera import Camera
+from recon.errors import FocalstackError
 from recon.files import GRIDS
 from scenes import APERTURES
 
@@ -86,7 +87,8 @@ def auto_views(camera: Camera, margin: int, *,
 @click.option("--views", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
               help="Views per side of the aperture. auto: the fewest (odd, >= 3) for which neighbouring views "
                    "shift by at most 1 px over the planes and the working range (recon.adaptive.choose_sampling), "
-                   "within a budget of 2^25 light-field pixels; scene: the scene file's camera.views (after -D); N: N x N.")
+                   "within a budget of 2^25 light-field pixels; scene: the scene file's camera.views (after -D; "
+                   "-D camera.views or camera.du implies it); N: N x N.")
 @click.option("--grid", type=click.Choice(GRIDS),
               help="Same pitch on every plane, or pitch scaled to the reference field.")
 @click.option("--aperture", type=click.Choice(APERTURES),
@@ -109,7 +111,7 @@ def render(scene: str, out_dir: Path, spp: int | None, seed: int | None, resolut
     light field for it, which the study 'adaptive' computes.
     """
     import scenes
-    from recon.files import write_lightfield, write_stack
+    from recon.files import output_folder, write_lightfield, write_stack
 
     from .pipeline import render_scene
 
@@ -117,8 +119,15 @@ def render(scene: str, out_dir: Path, spp: int | None, seed: int | None, resolut
     # The options win over -D; JSON numbers and strings are TOML literals.
     overrides = list(defines) + [f"render.{key}={json.dumps(value)}" for key, value in options.items()
                                  if value is not None]
+    grid_overrides = " ".join(f"-D {text}" for text in scenes.view_grid_overrides(defines))
+    if isinstance(views, int) and grid_overrides:
+        raise FocalstackError(f"--views {views} and {grid_overrides} both set the view grid: give one of them "
+                              "(--views scene uses the -D value)")
     loaded = scenes.load_scene(scene, overrides, resolution=resolution,
                                views=views if isinstance(views, int) else None)
+    if views == "auto" and grid_overrides:
+        views = "scene"  # an explicit view grid is what the user asked for, not the automatic one
+        click.echo(f"{grid_overrides} sets the view grid: --views scene")
     if views == "auto":
         n, reason, sampling = auto_views(loaded.camera, loaded.render.margin)
         loaded = scenes.load_scene(scene, overrides, resolution=resolution, views=n)
@@ -138,6 +147,7 @@ def render(scene: str, out_dir: Path, spp: int | None, seed: int | None, resolut
     click.echo(f"{settings.variant}, {settings.spp} spp, seed {settings.seed}, grid {settings.grid}, "
                f"aperture {settings.aperture}, light-field margin {settings.margin} px")
 
+    output_folder(out_dir)  # an unusable --out fails now, not after the render
     result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling)
     n_y, n_x = camera.resolution
     stack_path = write_stack(out_dir / "stack.exr", result.stack)

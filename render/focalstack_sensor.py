@@ -96,7 +96,10 @@ class FocalStackSensor(mi.Sensor):
         du = read_number(PLUGIN, props, "du", self.aperture_diameter / max(views))
         if self.aperture == "disc" and ("views" in props or "du" in props):
             raise FocalstackError(f"{PLUGIN} sensor: views and du only apply to aperture='cells'")
-        self.cos4 = bool(props.get("cos4", False))
+        self.cos4 = props.get("cos4", False)
+        if not isinstance(self.cos4, bool):  # a string "false" would otherwise read as True
+            raise FocalstackError(f"{PLUGIN} sensor: cos4 must be a boolean property (true or false), "
+                                  f"got {self.cos4!r}")
         self.distances, self.weights = distances, weights
         self.n_planes = len(distances)
 

@@ -28,6 +28,27 @@ def _source_transform(setup: RangingSetup, distance: float, lateral: tuple[float
             .rotate([1, 0, 0], 180).scale(setup.source_diameter / 2))
 
 
+def source_radiance(setup: RangingSetup) -> float:
+    """Radiance ``P / (pi A)`` [W m^-2 sr^-1] of the Lambertian disc radiating ``source_power`` into its hemisphere."""
+    return setup.source_power / (math.pi * math.pi * (setup.source_diameter / 2) ** 2)
+
+
+def monte_carlo_variance(setup: RangingSetup, signals: np.ndarray, spp: int) -> np.ndarray:
+    r"""Variance [A^2] of ray-traced pixel signals ``[detector, ...]`` from the ``spp`` samples of each pixel.
+
+    A sample (uniform on the pixel and the lens) carries
+    :math:`S_\mathrm{full} = \rho_i L A_p \pi R^2 \cos^4\theta / F_i^2` when its ray
+    meets the source and 0 otherwise, so with ``cos^4 ~ 1`` (paraxial) it is a
+    Bernoulli variable of mean ``S``: the pixel mean has variance
+    :math:`S (S_\mathrm{full} - S) / \mathrm{spp}`.
+    """
+    signals = np.asarray(signals, dtype=float)
+    full = (setup.responsivities * source_radiance(setup) * np.square(setup.pixel_pitches)
+            * math.pi * setup.aperture_radius**2 / setup.distances**2)
+    full = full.reshape(2, *[1] * (signals.ndim - 1))
+    return np.maximum(signals * (full - signals), 0.0) / spp
+
+
 def scene_dict(setup: RangingSetup, distance: float, *, lateral: tuple[float, float] = (0.0, 0.0),
                spp: int = 1024) -> dict:
     """The ``mi.load_dict`` description: sensor, the source at ``distance`` [m] and a direct-emission integrator."""
@@ -35,8 +56,7 @@ def scene_dict(setup: RangingSetup, distance: float, *, lateral: tuple[float, fl
         raise FocalstackError("ray tracing needs a source of positive diameter")
     rows, cols = setup.pixels
     weights = setup.detection_weights
-    # Radiance of a Lambertian disc radiating source_power into its hemisphere: P / (pi A).
-    radiance = setup.source_power / (math.pi * math.pi * (setup.source_diameter / 2) ** 2)
+    radiance = source_radiance(setup)
     return {
         "type": "scene",
         "integrator": {"type": "path", "max_depth": 1},  # only light seen directly: the source
@@ -94,6 +114,6 @@ def raytrace_sweep(setup: RangingSetup, distances: Sequence[float], *, spp: int,
     for k, z in enumerate(tqdm(distances, desc="ray tracing", unit="position", disable=not progress)):
         params["source.to_world"] = mi.Transform4f(_source_transform(setup, z, lateral))
         params.update()
-        image = np.array(mi.render(scene, params, spp=spp, seed=seed + k), dtype=np.float64)[..., 0]
+        image = np.array(mi.render(scene, spp=spp, seed=seed + k), dtype=np.float64)[..., 0]
         out[0, k], out[1, k] = image[:, :cols] * scale[0], image[:, cols:] * scale[1]
     return out

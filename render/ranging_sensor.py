@@ -31,7 +31,8 @@ import mitsuba as mi
 
 from recon.errors import FocalstackError
 
-from .optics import check_property_names, finish_ray, opaque_floats, read_number, sample_ray_differential
+from .optics import (check_property_names, film_position, finish_ray, opaque_floats, read_number,
+                     sample_ray_differential)
 
 PLUGIN = "ranging_pair"
 
@@ -99,12 +100,12 @@ class RangingPairSensor(mi.Sensor):
     def sample_ray(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f, sample3: mi.Point2f,
                    active: mi.Bool = True) -> tuple[mi.Ray3f, mi.Spectrum]:
         n_x, n_y = self.detector_size
-        column = sample2.x * (2 * n_x)  # continuous film column
+        column, row = film_position(self.film(), sample2)  # on the whole film, across the crop window
         detector = dr.minimum(mi.UInt32(column * (1.0 / n_x)), 1)
         local = dr.clip(column - mi.Float(detector * n_x), 0.0, n_x)
         pitch = dr.gather(mi.Float, self._pitch, detector)
         x = (local - 0.5 * n_x) * pitch
-        y = (sample2.y - 0.5) * n_y * pitch
+        y = (row - 0.5 * n_y) * pitch
         distance = dr.gather(mi.Float, self._distance, detector)
         conjugate = dr.gather(mi.Float, self._conjugate_scale, detector)
         lens = mi.warp.square_to_uniform_disk_concentric(sample3) * (self.aperture_diameter / 2)

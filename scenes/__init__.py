@@ -159,6 +159,8 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
         ``dx * max(n_y, n_x) / N``.
     views : int, optional
         Sample the same aperture with ``N x N`` views; ``du = D / N`` is re-derived.
+        Refused together with an override of ``camera.views`` or ``camera.du``
+        (:func:`view_grid_overrides`), which it would silently replace.
 
     Returns
     -------
@@ -183,6 +185,9 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
     if _kind(source) == "ranging":  # another instrument, with its own reader
         raise FocalstackError(f"{where}: a ranging experiment, not a camera scene: use 'focalstack range {path.stem}'")
     plain = copy.deepcopy(source)
+    if views is not None and view_grid_overrides(overrides):
+        raise FocalstackError(f"{where}: views={views} and -D {' '.join(view_grid_overrides(overrides))} both set "
+                              "the view grid: give one of them")
     for text in overrides:
         _apply_override(source, text, where)
     try:
@@ -223,6 +228,16 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     except tomllib.TOMLDecodeError:
         parsed = value
     return [p.strip() for p in parts], parsed
+
+
+def view_grid_overrides(overrides: Sequence[str]) -> list[str]:
+    """The ``-D`` overrides that set the light-field view grid (``camera.views`` or ``camera.du``)."""
+    grid = []
+    for text in overrides:
+        key = str(text).partition("=")[0].split(".")
+        if [part.strip() for part in key[:2]] in (["camera", "views"], ["camera", "du"]):
+            grid.append(text)
+    return grid
 
 
 def _apply_override(source: dict[str, Any], text: str, where: str) -> None:

@@ -85,6 +85,9 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
     peak against the thin-lens conjugate and its axial FWHM against the Rayleigh
     range, inverts the normalised difference of noisy detector readings to a
     distance, and locates sources in 3D with the [array] detector arrays.
+    The ray-traced sweep, with the same seeded detector noise, is inverted too,
+    against the geometric model (the ray tracer has no diffraction): its error
+    and its bias against the analytic inversion are reported per distance.
     """
     source, path = load_ranging_scene(scene)
     setup = RangingSetup.from_scene(source)
@@ -98,19 +101,28 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
 
     analytic = detector_signals(setup, distances).sum(axis=(2, 3))
     geometric = detector_signals(setup, distances, diffraction=False).sum(axis=(2, 3))
-    raytraced = None
-    if not no_raytrace:
-        from render.ranging import raytrace_sweep
-
-        raytraced = raytrace_sweep(setup, distances, spp=spp, seed=seed, variant=variant,
-                                   progress=not as_json).sum(axis=(2, 3))
-    calibration = calibrate(setup, near, far, samples=int(inversion.get("samples", 1201)),
-                            max_standard_error=inversion["max_standard_error"],
-                            consistency=inversion.get("consistency", 5.0))
+    calibration_options = {"samples": int(inversion.get("samples", 1201)),
+                           "max_standard_error": inversion["max_standard_error"],
+                           "consistency": inversion.get("consistency", 5.0)}
+    calibration = calibrate(setup, near, far, **calibration_options)
     noisy = setup.noise(seed).apply(analytic)
     found = calibration.estimate(noisy[0], noisy[1])
     error = found.distance - distances
     inside = calibration.inside(distances)
+    raytraced, traced = None, None
+    if not no_raytrace:
+        from render.ranging import monte_carlo_variance, raytrace_sweep
+
+        pixels = raytrace_sweep(setup, distances, spp=spp, seed=seed, variant=variant, progress=not as_json)
+        raytraced = pixels.sum(axis=(2, 3))
+        # The ray tracer has no diffraction: invert against the geometric model, with the same
+        # seeded detector noise, and let the consistency test know the Monte Carlo noise.
+        geometric_calibration = calibrate(setup, near, far, diffraction=False, **calibration_options)
+        traced_noisy = setup.noise(seed).apply(raytraced)
+        traced_found = geometric_calibration.estimate(
+            traced_noisy[0], traced_noisy[1],
+            extra_variance=monte_carlo_variance(setup, pixels, spp).sum(axis=(2, 3)))
+        traced = {"noisy": traced_noisy, "found": traced_found, "calibration": geometric_calibration}
     z_r = float(setup.rayleigh_range())
     fwhm = [full_width_half_maximum(distances[::-1], s[::-1]) for s in analytic]
     located = _localisation(setup, source["array"], inversion, seed, near, far) if "array" in source else None
@@ -138,6 +150,8 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
         "misranged": int(np.sum(np.abs(np.nan_to_num(error)) > calibration.consistency
                                 * inversion["max_standard_error"])),
         "rms_error_inside": float(np.sqrt(np.nanmean(error[inside] ** 2))) if inside.any() else None,
+        **_raytraced_inversion(traced, distances, found.distance, calibration.consistency
+                               * inversion["max_standard_error"]),
         "localisation_3d": None if located is None else {
             "truth": located.truth.tolist(), "estimate": [_nan_to_none(e) for e in located.estimate],
             "error": [_nan_to_none(e) for e in located.error], "status": [r or "ok" for r in located.reason],
@@ -154,6 +168,35 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
         click.echo(json.dumps(result))
         return
     _report(setup, result, located, out, plot)
+
+
+def _micrometres(value: float | None) -> str:
+    return "-" if value is None else f"{value * 1e6:+.2f}"
+
+
+def _raytraced_inversion(traced: dict[str, Any] | None, distances: np.ndarray, analytic_estimate: np.ndarray,
+                         misranged_limit: float) -> dict[str, Any]:
+    """The JSON entries of the inversion of the noisy ray-traced sweep (all None without ray tracing).
+
+    ``raytraced_estimate_error`` is the estimate minus the true distance and
+    ``raytraced_bias`` the estimate minus the analytic inversion's [m], per distance,
+    None where either gives no estimate (outside its usable range).
+    """
+    keys = ("raytraced_noisy_signals", "raytraced_calibration", "raytraced_usable_range", "raytraced_estimate_error",
+            "raytraced_bias", "raytraced_estimate_status", "raytraced_rms_error_inside", "raytraced_accepted_outside",
+            "raytraced_misranged")
+    if traced is None:
+        return dict.fromkeys(keys)
+    found, cal = traced["found"], traced["calibration"]
+    error = found.distance - distances
+    inside = cal.inside(distances)
+    return dict(zip(keys, (
+        traced["noisy"].tolist(), "geometric (diffraction=False: the ray tracer has no diffraction)",
+        list(cal.usable_range), _nan_to_none(error), _nan_to_none(found.distance - analytic_estimate),
+        [r or "ok" for r in found.reason],
+        float(np.sqrt(np.nanmean(error[inside] ** 2))) if np.isfinite(error[inside]).any() else None,
+        int(np.sum(found.valid & ~inside)),
+        int(np.sum(np.abs(np.nan_to_num(error)) > misranged_limit)))))
 
 
 def _report(setup: RangingSetup, result: dict[str, Any], located: Localisation | None, out: str | None,
@@ -174,6 +217,18 @@ def _report(setup: RangingSetup, result: dict[str, Any], located: Localisation |
                f"{'n/a' if rms is None else f'{rms * 1e6:.2f} um'}; outside: "
                f"{sum(s != 'ok' for s in result['estimate_status'])} reported as outside, "
                f"{result['accepted_outside']} accepted just outside, {result['misranged']} mis-ranged")
+    if result["raytraced_estimate_error"] is not None:
+        lo, hi = result["raytraced_usable_range"]
+        rms = result["raytraced_rms_error_inside"]
+        click.echo(f"ray-traced inversion, {result['raytraced_calibration']}: usable range {lo * 1e3:.4f} to "
+                   f"{hi * 1e3:.4f} mm; rms error inside {'n/a' if rms is None else f'{rms * 1e6:.2f} um'}; "
+                   f"{result['raytraced_accepted_outside']} accepted outside, {result['raytraced_misranged']} "
+                   "mis-ranged (Monte Carlo noise widens the total-signal test)")
+        click.echo(f"{'z [mm]':>9} {'analytic error [um]':>20} {'ray-traced error [um]':>22} {'bias [um]':>10}")
+        for z, e, t, b in zip(result["distances"], result["estimate_error"], result["raytraced_estimate_error"],
+                              result["raytraced_bias"]):
+            if e is not None or t is not None:
+                click.echo(f"{z * 1e3:>9.4f} {_micrometres(e):>20} {_micrometres(t):>22} {_micrometres(b):>10}")
     if located is not None:
         summary = located.summary()
         rms3 = summary["rms_error"]

@@ -126,6 +126,22 @@ def test_noisy_inversion_error_matches_prediction(setup, calibration):
     assert np.std(found.distance[found.valid] - 0.2003) == pytest.approx(predicted, rel=0.1)
 
 
+def test_extra_variance_widens_the_consistency_test(setup, calibration):
+    """Readings with noise beyond the detector's (e.g. Monte Carlo) pass the total test once it is declared."""
+    z = np.full(4000, 0.2003)
+    s = R.detector_signals(setup, z)[..., 0, 0]
+    extra = (0.08 * s) ** 2  # 8 % per reading: Monte Carlo noise of a defocused pixel at a few thousand spp
+    noisy = setup.noise(3).apply(s) + np.sqrt(extra) * np.random.default_rng(4).standard_normal(s.shape)
+    assert calibration.estimate(noisy[0], noisy[1]).valid.mean() < 0.7
+    found = calibration.estimate(noisy[0], noisy[1], extra_variance=extra)
+    assert found.valid.mean() > 0.999  # 5 sigma of the declared noise
+    # ... and the estimate's error is the detector's and the extra noise's, propagated through d(z).
+    slope = np.interp(0.2003, calibration.distances, np.gradient(calibration.difference, calibration.distances))
+    variance = setup.noise().variance(s[:, :1]) + extra[:, :1]
+    predicted = np.sqrt(R.difference_variance(s[:, :1], variance))[0] / abs(slope)
+    assert np.std(found.distance[found.valid] - 0.2003) == pytest.approx(predicted, rel=0.1)
+
+
 def test_localise_3d(setup, scene):
     arrays = setup.with_pixels((4, 4))
     cal = R.calibrate(arrays, scene["sweep"]["near"], scene["sweep"]["far"], samples=801,
@@ -161,6 +177,7 @@ def test_cli_json_without_raytracing(capsys, tmp_path):
     for z, e in zip(result["distances"], result["estimate_error"]):
         assert (e is None) or (lo - 0.2e-3 <= z <= hi + 0.2e-3)
     assert result["misranged"] == 0
+    assert result["raytraced_estimate_error"] is None and result["raytraced_bias"] is None
     assert plot.stat().st_size > 10_000
     assert "provenance" in json.loads(out.read_text())
 

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from recon.cli import main
+from recon.errors import FocalstackError
 from recon.files import read_lightfield, read_stack
 from render import pipeline
 
@@ -99,6 +100,39 @@ def test_explicit_views_override_the_automatic_choice(tmp_path, capsys, mi, view
     stack = read_stack(tmp_path / "stack.exr")
     assert stack.camera.views == (expected, expected)
     assert stack.provenance["sampling"]["rule"] == rule and stack.provenance["sampling"]["views"] == expected
+
+
+@pytest.mark.parametrize("define, expected", [("camera.views=7", 7), ("camera.du=0.0005", 11)])
+def test_view_grid_override_implies_views_scene(tmp_path, capsys, mi, define, expected):
+    status, out, _ = run(capsys, "uniform", "--out", str(tmp_path), "--resolution", "8", "-D", define, "--spp", "1",
+                         "--no-lightfield", "--quiet")
+    assert status == 0, out
+    stack = read_stack(tmp_path / "stack.exr")
+    assert stack.camera.views == (expected, expected)  # uniform.toml: 11 views
+    if define.startswith("camera.du"):
+        assert stack.camera.du == pytest.approx(0.0005)  # not D / 11 = 0.545 mm
+    assert stack.provenance["sampling"]["rule"] == "scene"
+    assert f"-D {define} sets the view grid: --views scene" in out
+
+
+def test_view_grid_override_with_fixed_views_fails_in_one_line(tmp_path, capsys):
+    status, _, err = run(capsys, "uniform", "--out", str(tmp_path / "out"), "--views", "5", "-D", "camera.du=0.002",
+                         "--quiet")
+    assert status == 2 and err.count("\n") == 1 and "--views 5 and -D camera.du=0.002" in err
+    assert not (tmp_path / "out").exists()
+    import scenes  # the library refuses it too instead of dropping the override
+
+    with pytest.raises(FocalstackError, match="views=5 and -D camera.views=7 both set the view grid"):
+        scenes.load_scene("uniform", ["camera.views=7"], views=5)
+
+
+def test_out_under_a_file_fails_before_rendering(tmp_path, capsys, monkeypatch):
+    from render import pipeline as rendering
+
+    monkeypatch.setattr(rendering, "render_scene", lambda *a, **k: pytest.fail("rendered before checking --out"))
+    (tmp_path / "file").write_text("")
+    status, out, err = run(capsys, "uniform", "--out", str(tmp_path / "file" / "out"), *TINY)
+    assert status == 2 and err.count("\n") == 1 and "is a file, not a folder" in err
 
 
 def test_bad_views_fail_in_one_line(tmp_path, capsys):

@@ -51,20 +51,57 @@ def test_orientation_left_is_left_and_up_is_top(mi):
         assert column < 15.5 - 5 and row < 15.5 - 3
 
 
-def test_parallax_matches_the_refocusing_shear(mi):
-    """Across view columns a near emitter moves left, a far one right, by (F_ref/F_obj - 1) du/dx px per step."""
+@pytest.mark.parametrize("axis", ["column", "row"])
+def test_parallax_matches_the_refocusing_shear(mi, axis):
+    """Across view columns (rows) a near emitter moves left (up), a far one right (down).
+
+    By (F_ref/F_obj - 1) du/dx pixels per view step.
+    """
     camera = make_camera()
     near, far = 0.9, 4.0
-    shapes = [facing_lens(mi, (0.0, 0.008, near), 0.0005, 1.0), facing_lens(mi, (0.0, -0.02, far), 0.002, 1.0)]
+    # The near emitter up (left), the far one down (right): each in its own half of the image.
+    place = (lambda a: (0.0, a)) if axis == "column" else (lambda a: (-a, 0.0))
+    shapes = [facing_lens(mi, (*place(0.008), near), 0.0005, 1.0), facing_lens(mi, (*place(-0.02), far), 0.002, 1.0)]
     light_field = render_lightfield(mi, camera, *shapes, spp=32, margin=8)
     centre = light_field.shape[2] // 2
-    for z, rows in ((near, slice(0, centre)), (far, slice(centre, None))):
+    for z, half in ((near, slice(0, centre)), (far, slice(centre, None))):
         f_obj = 1 / (1 / camera.focal_length - 1 / z)
         expected = (camera.reference_distance / f_obj - 1) * camera.du / camera.pixel_pitch
-        columns = [centroid(light_field[2, p, rows])[0] for p in range(5)]
-        slope = np.polyfit(np.arange(5), columns, 1)[0]
+        if axis == "column":
+            positions = [centroid(light_field[2, p, half])[0] for p in range(5)]
+        else:
+            positions = [centroid(light_field[q, 2, :, half])[1] for q in range(5)]
+        slope = np.polyfit(np.arange(5), positions, 1)[0]
         assert np.sign(slope) == (-1 if z < camera.focus_distances[-1] else 1)
         assert slope == pytest.approx(expected, abs=0.05 * abs(expected) + 0.05)
+
+
+def test_blur_disc_radius_measures_the_aperture(mi):
+    r"""A small emitter out of focus images as the aperture: a uniform disc of radius |b| (D/2) / dx pixels.
+
+    ``b = F/F_s - 1`` for the emitter's image distance ``F_s``. The second moment of
+    the image about its centroid is :math:`\rho^2/2` of the disc, plus :math:`2 s^2/3`
+    of the emitter's square image (half-side ``s = h F / z``) and Sheppard's pixel
+    correction :math:`2/12`. The stack is the mean over the aperture, so its total
+    does not depend on ``D``: only the blur size does (which the thinlens
+    comparison barely sees).
+    """
+    camera = make_camera((0.0515,))
+    z, half_size, spp = 0.8, 0.0005, 1024
+    stack = render_stack(mi, camera, facing_lens(mi, (0.0, 0.0, z), half_size, 1.0), spp=spp, seed=4)[0]
+    distance = camera.plane_distances[0]
+    blur = abs(distance / (1 / (1 / camera.focal_length - 1 / z)) - 1) * camera.aperture_diameter / 2
+    rho, s = blur / camera.pixel_pitch, half_size * distance / z / camera.pixel_pitch  # 8.6 and 1.6 px
+    column, row = centroid(stack)
+    rows, columns = np.indices(stack.shape)
+    r2 = (columns - column) ** 2 + (rows - row) ** 2
+    moment = (stack * r2).sum() / stack.sum()
+    # Monte Carlo error of the moment: a sample that sees the emitter adds 1/spp to its pixel.
+    hits = stack.sum() * spp / camera.weights[0]
+    sigma = np.sqrt((stack * (r2 - moment) ** 2).sum() / stack.sum() / hits)
+    measured = 2 * (moment - 2 * s**2 / 3 - 1 / 6)  # rho^2
+    assert 2 * 5 * sigma < 0.1 * rho**2 / 2  # the tolerance is under half the shift of a 5 % aperture error
+    assert measured == pytest.approx(rho**2, abs=2 * 5 * sigma)
 
 
 def test_single_plane_matches_mitsuba_thinlens(mi):
@@ -160,6 +197,8 @@ def test_same_seed_repeats_and_other_seeds_differ_by_noise(mi):
     ({"grid": "curved"}, "grid must be one of"),
     ({"aperture": "square"}, "aperture must be one of"),
     ({"pixel_size": 1e-5}, "unknown parameter 'pixel_size'"),
+    ({"cos4": "false"}, "cos4 must be a boolean"),
+    ({"cos4": 1}, "cos4 must be a boolean"),
     ({"film": {"type": "hdrfilm", "width": 33, "height": 32, "rfilter": {"type": "box"}}}, None),
     ({"film": {"type": "hdrfilm", "width": 32, "height": 32, "rfilter": {"type": "gaussian"}}}, "rfilter type 'box'"),
 ])
