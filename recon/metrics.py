@@ -82,6 +82,16 @@ def refocusing_error(L_rec: np.ndarray, L_true: np.ndarray, camera: Camera, *, d
     -------
     dict
         ``depths`` [m], ``re`` (one value per depth), ``max_re`` and ``mean_re``.
+
+    Notes
+    -----
+    The default sweep (:func:`sweep_depths`) is linear in object distance across the
+    working range. Refocusing to its ends can shear further than the light field's
+    margin covers (:func:`recon.operators.required_margin` of the sweep against that of
+    the planes: 49 against 44 px for the ``disks`` camera at 301 px, 11x11 views). The
+    light field is zero outside its grid (``DESIGN.md`` section 3), so the outermost
+    image pixels at those depths see zeros in both truth and reconstruction: they are
+    scored, but on the part of the aperture the light field carries only.
     """
     L_rec, L_true = _pair(L_rec, L_true)
     depths = sweep_depths(camera) if depths is None else np.atleast_1d(np.asarray(depths, dtype=float))

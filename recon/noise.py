@@ -27,6 +27,18 @@ in signal units again, unbiased, with variance
 
 The random numbers come from ``numpy.random.Generator(PCG64(seed))``, so a
 seed reproduces a noisy stack bit for bit.
+
+Which pixels
+    Noise is drawn per pixel of the grid the stack is on. For a ``physical``-grid
+    stack those are the detector pixels, as in the instrument; resample after adding
+    noise. On a ``matched`` grid (rendered that way, or resampled by
+    :func:`recon.resample.to_reference_grid`) each reference pixel is treated as an
+    independent detector pixel. A front plane magnified by ``M_i = F_ref/F_i > 1``
+    really covers the reference field with only ``n^2 / M_i^2`` of its pixels, each
+    spread over ``M_i^2`` reference pixels with one noise value; drawing them
+    independently overstates that plane's information (its number of independent
+    samples) by ``M_i^2``: 1.30 for plane 1 of the ``disks`` camera (``M_1 = 1.141``),
+    falling to 1 at the reference plane.
 """
 
 from __future__ import annotations

@@ -16,16 +16,44 @@ the reference grid (``DESIGN.md`` section 3). The synthetic-focal-length model o
 Values are mean signal per pixel, so a uniform plane ``S_i = w_i`` stays ``w_i``. The
 resampled planes integrate over ``dx / M_i`` of the physical plane instead of
 ``dx``; that residual blur of at most one physical pixel is the model error of this
-step (a ``matched``-grid render has none). A plane behind the reference plane
-(``M_i < 1``) cannot fill the reference field: its outer pixels average over the
-covered part only.
+step (a ``matched``-grid render has none).
+
+A plane behind the reference plane (``M_i < 1``, possible when the reference is not
+the last plane) sees a narrower field than the reference grid: its image covers
+``M_i n`` of the ``n`` reference pixels. A border pixel that is only partly covered
+gets the mean over its covered part (the row of the resampling matrix is
+renormalised, so a uniform plane stays uniform, but that pixel integrates over less
+than ``dx``). Once ``n (1 - M_i) / 2 >= 1`` whole border pixels receive no light at
+all; there is no value to give them, so the stack is refused with a
+:class:`~recon.errors.FocalstackError` instead (render it on the ``matched`` grid, or
+take the last plane as reference).
 """
 
 from __future__ import annotations
 
 import numpy as np
 
+from .errors import FocalstackError
 from .files import FocalStack
+
+
+def _overlap(n: int, magnification: float) -> np.ndarray:
+    """``O[k, j]``: length (in ``dx``) shared by reference pixel ``k`` and physical pixel ``j``."""
+    edges = np.arange(n + 1) - n / 2
+    ref_lo, ref_hi = edges[:-1, None], edges[1:, None]
+    phys_lo, phys_hi = magnification * edges[None, :-1], magnification * edges[None, 1:]
+    return np.clip(np.minimum(ref_hi, phys_hi) - np.maximum(ref_lo, phys_lo), 0.0, None)
+
+
+def uncovered_pixels(n: int, magnification: float) -> int:
+    r"""Reference pixels on each side that a plane of magnification ``M`` leaves without any light.
+
+    The plane's image spans ``[-M n/2, M n/2]`` (in ``dx`` about the axis), so the pixels
+    ``k`` with ``k + 1 - n/2 <= -M n/2`` get nothing: :math:`\lfloor n (1 - M)/2 \rfloor`
+    of them, 0 for ``M >= 1``.
+    """
+    # Counted on the overlap itself, so that it agrees with box_resampling_matrix to the last bit.
+    return int(np.count_nonzero(_overlap(n, magnification).sum(axis=1) == 0)) // 2
 
 
 def box_resampling_matrix(n: int, magnification: float) -> np.ndarray:
@@ -33,13 +61,21 @@ def box_resampling_matrix(n: int, magnification: float) -> np.ndarray:
 
     With pixel edges in units of ``dx`` about the axis, physical pixel ``j`` spans
     ``M [j - n/2, j + 1 - n/2]`` and reference pixel ``k`` spans ``[k - n/2, k + 1 - n/2]``;
-    ``R[k, j]`` is their overlap divided by the covered part of pixel ``k``.
+    ``R[k, j]`` is their overlap divided by the covered part of pixel ``k`` (a partly covered
+    border pixel, ``M < 1``, gets the mean over its covered part).
+
+    Raises
+    ------
+    FocalstackError
+        When ``M < 1`` leaves whole border pixels uncovered (:func:`uncovered_pixels`):
+        their rows would be 0/0.
     """
-    edges = np.arange(n + 1) - n / 2
-    ref_lo, ref_hi = edges[:-1, None], edges[1:, None]
-    phys_lo, phys_hi = magnification * edges[None, :-1], magnification * edges[None, 1:]
-    overlap = np.clip(np.minimum(ref_hi, phys_hi) - np.maximum(ref_lo, phys_lo), 0.0, None)
-    return overlap / overlap.sum(axis=1, keepdims=True)
+    overlap = _overlap(n, magnification)
+    covered = overlap.sum(axis=1, keepdims=True)
+    if not covered.all():
+        raise FocalstackError(f"magnification {magnification:.4g} leaves {np.count_nonzero(covered == 0) // 2} "
+                              f"of {n} reference pixels on each side without any physical pixel")
+    return overlap / covered
 
 
 def to_reference_grid(stack: FocalStack) -> FocalStack:
@@ -47,12 +83,26 @@ def to_reference_grid(stack: FocalStack) -> FocalStack:
 
     A ``matched`` stack is returned unchanged. The result records the step under
     ``extra["resampled"]``.
+
+    Raises
+    ------
+    FocalstackError
+        When a plane behind the reference plane leaves border pixels of the reference
+        grid uncovered (see the module docstring).
     """
     if stack.grid == "matched":
         return stack
     cam = stack.camera
     ny, nx = cam.resolution
     data = np.asarray(stack.data, dtype=np.float64)
+    for i, magnification in enumerate(cam.magnifications):
+        missing = max(uncovered_pixels(ny, magnification), uncovered_pixels(nx, magnification))
+        if missing:
+            raise FocalstackError(
+                f"plane {i + 1} at {cam.plane_distances[i] * 1e3:.4f} mm lies behind the reference plane "
+                f"({cam.reference_distance * 1e3:.4f} mm, F_ref/F_i = {magnification:.4g}): on the physical grid it "
+                f"leaves up to {missing} border pixel(s) on each side of the {ny} x {nx} reference grid without light; "
+                f"render with --grid matched or take the last plane as reference")
     out = np.empty(data.shape)
     for i, magnification in enumerate(cam.magnifications):
         ry = box_resampling_matrix(ny, magnification)

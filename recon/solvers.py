@@ -36,6 +36,9 @@ from .operators import FocalStackOperator
 
 SOLVERS = ("direct", "cg", "gd", "tv")
 
+#: Factor on the power-iteration estimate of ``||A||^2`` (an estimate from below) in ``gd``'s step check.
+POWER_SAFETY = 1.01
+
 #: ``direct``'s pseudo-inverse cut-off on the Gram eigenvalues, relative to the largest, per boundary.
 #: A component with eigenvalue ``sigma`` is amplified by ``1/sqrt(sigma)``: data errors at a relative
 #: level ``eps`` grow to ``eps / sqrt(rcond)`` of the solution. Periodic data are consistent up to
@@ -43,8 +46,18 @@ SOLVERS = ("direct", "cg", "gd", "tv")
 #: inconsistent at the seams by ``eps ~ 3e-4`` (measured: the interior residual of the unclipped
 #: solve on the disks problem, 12 to 48 px); keeping ``eps / sqrt(rcond) <= 0.1`` gives ``1e-5``.
 RCOND = {"periodic": 1e-10, "zero": 1e-5}
-#: Rise of the data residual ``||A x - y|| / ||y||`` by the non-negativity clip above which ``direct`` warns.
+#: ``direct`` warns when the non-negativity clip raises the relative data residual ``||A x - y|| / ||y||``
+#: by more than this (absolute rise) ...
 CLIP_RESIDUAL_LIMIT = 0.1
+#: ... or multiplies it by more than this factor, ending above :data:`CLIP_RESIDUAL_FLOOR`: a rise from
+#: 0.02 % to 8 % stays under the absolute limit but is a failure all the same.
+CLIP_RESIDUAL_FACTOR = 10.0
+#: Relative residual after the clip below which it never counts as a failure. Measured on the analytic
+#: disks problem (24 to 48 px, 7x7 views, rcond 1e-5 to 1e-10): the residual after the clip tracks the
+#: maximum refocusing error within 10 %, and noise-free data leave only ~3e-4 before the clip, so every
+#: clip multiplies the residual; a well-posed solve still ends at 1 to 5 % (3.3 % RE at 32 px), the
+#: amplified ones at 6 to 70 %. 5 % separates them.
+CLIP_RESIDUAL_FLOOR = 0.05
 
 
 class SolverWarning(UserWarning):
@@ -180,7 +193,8 @@ def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step
         Number of steps.
     step : float or None
         Step ``tau``; default ``1 / ||A||^2`` from ``power_iterations`` power steps
-        (convergent for ``tau < 2 / ||A||^2``).
+        (convergent for ``tau < 2 / ||A||^2``; steps at or past ``2 / (1.01 L_est)`` are
+        refused, :data:`POWER_SAFETY`, since the estimate ``L_est`` lies below ``||A||^2``).
 
     Raises
     ------
@@ -193,9 +207,12 @@ def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step
     tau = 1.0 / lipschitz if step is None else float(step)
     if not (np.isfinite(tau) and tau > 0):
         raise FocalstackError(f"step must be a positive number, got {step!r}")
-    if tau * lipschitz >= 2:  # refuse up front: a slow divergence can stay under the tenfold test below
+    # Refuse up front: a slow divergence can stay under the tenfold test below. Power iteration
+    # approaches ||A||^2 from below, so the true limit may lie under 2/L_est: keep a 1 % safety margin.
+    limit = 2.0 / (POWER_SAFETY * lipschitz)
+    if tau >= limit:
         raise FocalstackError(f"gd step {tau:.3g} is at or past the convergence limit 2/||A||^2 = "
-                              f"{2 / lipschitz:.3g}: the iteration would diverge")
+                              f"{limit:.3g} (power-iteration estimate, 1 % margin): the iteration would diverge")
     history = History("gd", {"iterations": iterations, "step": tau, "power_iterations": power_iterations})
     history.notes["norm_squared"] = lipschitz
     record = _Recorder(history, operator, truth, score, callback)
@@ -293,6 +310,7 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0
 
     with :math:`A(f)A(f)^H = U \,\mathrm{diag}(\sigma)\, U^H` (eigen-decomposed once per
     operator and cached; only ``N x N`` systems, never ``n_open x n_open``).
+    The cut-off at ``rcond`` is applied for ``lambda = 0`` only (see ``rcond``).
 
     Boundary: for ``boundary="periodic"`` operators this is the exact minimiser. For the
     physical ``"zero"`` boundary the stack covers only the interior of the FFT grid;
@@ -309,16 +327,22 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0
     rcond : float or None, default None
         With ``lambda_ = 0``: eigenvalues below ``rcond`` times the largest over all
         frequencies count as zero (the minimum-norm pseudo-inverse; e.g. at ``f = 0``
-        every plane sees only the sum of the views). ``None``: :data:`RCOND` of the
-        operator's boundary, set by how consistent its data are.
+        every plane sees only the sum of the views). With ``lambda_ > 0`` every
+        eigenvalue is kept, so a weight below ``rcond/4`` of the largest amplifies the
+        components near ``lambda_`` by up to ``1/(2 sqrt(lambda))``, more than the
+        pseudo-inverse's cut-off does. ``None``: :data:`RCOND` of the operator's
+        boundary, set by how consistent its data are.
     nonnegative : bool, default True
         Clip the light field to non-negative values at the end.
 
     Warns
     -----
     SolverWarning
-        When the clip raises the unexplained part of the data by more than
-        :data:`CLIP_RESIDUAL_LIMIT`. Weakly constrained components (small eigenvalues, amplified
+        When the clip leaves the data unexplained: with :math:`\rho = \|Ax - y\|/\|y\|`
+        before and :math:`\rho'` after it, when :math:`\rho' > \rho +` :data:`CLIP_RESIDUAL_LIMIT`
+        or :math:`\rho' > \max(` :data:`CLIP_RESIDUAL_FACTOR` :math:`\rho,` :data:`CLIP_RESIDUAL_FLOOR` :math:`)`
+        (a tenfold rise to a meaningful level; a residual the regularisation leaves on
+        purpose, :math:`\rho \approx \rho'`, is no failure). Weakly constrained components (small eigenvalues, amplified
         data errors) are nearly invisible to the operator and to refocusing, but they
         are large and of both signs; clipping them away breaks their cancellation. The
         message is also kept in ``history.notes["warnings"]``, next to the residuals
@@ -357,7 +381,7 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0
         np.maximum(x, 0.0, out=x)
     norm = float(np.linalg.norm(operator.forward(x) - y))
     # Warn on what the clip adds: a residual the regularisation leaves on purpose is no failure.
-    if nonnegative and norm / scale > notes["residual_before_clip"] + CLIP_RESIDUAL_LIMIT:
+    if nonnegative and _clip_failed(notes["residual_before_clip"], norm / scale):
         message = (f"direct: after clipping the negative values the light field leaves {norm / scale:.0%} of the "
                    f"stack unexplained ({notes['residual_before_clip']:.2g} before the clip; light-field norm "
                    f"{notes['amplification']:.3g} times the data's): weakly constrained components were amplified; "
@@ -366,6 +390,12 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0
         warnings.warn(message, SolverWarning, stacklevel=2)
     record(x, norm, 0.5 * norm**2 + 0.5 * lam * float(np.vdot(x, x)))
     return x, history
+
+
+def _clip_failed(before: float, after: float) -> bool:
+    """Whether the clip raised the relative residual ``before -> after`` enough to warn (see :func:`direct`)."""
+    return (after > before + CLIP_RESIDUAL_LIMIT
+            or after > max(CLIP_RESIDUAL_FACTOR * before, CLIP_RESIDUAL_FLOOR))
 
 
 # ---------------------------------------------------------------------- tv

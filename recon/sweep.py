@@ -8,6 +8,12 @@ file exists is not run again, so an interrupted sweep picks up where it stopped,
 and the table of results is read back from the point files in the order of the
 point list, whichever order the tasks finished in.
 
+Every record also says which code made it (:func:`code_version`: the focalstack
+version and, when the package runs from a git checkout, the commit). A record made
+by other code is not reused: the point is computed again (the progress output says
+so once) and, until it is, left out of the results. Uncommitted edits do not change
+the commit: after editing a task without committing, start a fresh sweep folder.
+
 Schedulers
 ----------
 ``"local"`` (default)
@@ -27,9 +33,12 @@ no result file, so the next run retries it.
 
 from __future__ import annotations
 
+import functools
 import hashlib
 import json
 import os
+import subprocess
+import sys
 import time
 import traceback
 from dataclasses import dataclass, field
@@ -83,6 +92,41 @@ def describe_point(point: Mapping[str, Any]) -> str:
     return ", ".join(f"{k}={v}" for k, v in point.items())
 
 
+def code_version() -> dict[str, str | None]:
+    """``{"focalstack": version, "commit": git HEAD}`` of the code running now (``None`` where unknown).
+
+    The commit is read only when this module is a tracked file of a git checkout (an
+    editable install); an installed copy has none. Computed once per process.
+    """
+    return dict(_code_version())
+
+
+@functools.lru_cache(maxsize=1)
+def _code_version() -> dict[str, str | None]:
+    from importlib import metadata
+
+    try:
+        version = metadata.version("focalstack")
+    except metadata.PackageNotFoundError:
+        version = None
+    here = Path(__file__).resolve()
+
+    def git(*args: str) -> str | None:
+        try:
+            done = subprocess.run(["git", "-C", str(here.parent), *args], capture_output=True, text=True, timeout=10)
+        except (OSError, subprocess.SubprocessError):
+            return None
+        return done.stdout.strip() if done.returncode == 0 else None
+
+    tracked = git("ls-files", "--error-unmatch", here.name) is not None
+    return {"focalstack": version, "commit": git("rev-parse", "HEAD") if tracked else None}
+
+
+def is_current(record: Mapping[str, Any]) -> bool:
+    """Whether a point record was made by the code running now (records without ``code`` were not)."""
+    return record.get("code") == code_version()
+
+
 # ---------------------------------------------------------------------- results
 @dataclass(frozen=True)
 class PointFailure:
@@ -121,11 +165,13 @@ class SweepResult:
         Where its point files live (``directory/points``).
     records : list of dict
         One record per finished point, in the order of the point list:
-        ``{"key", "point", "result", "elapsed_s", "provenance"}``.
+        ``{"key", "point", "result", "elapsed_s", "code", "provenance"}``.
     failures : list of PointFailure
         Points whose task raised in this run, in the order of the point list.
     ran, skipped : int
         Points computed in this run, and points found already done.
+    stale : int
+        Of ``ran``, the points whose earlier record was made by other code (:func:`code_version`).
     """
 
     name: str
@@ -134,6 +180,7 @@ class SweepResult:
     failures: list[PointFailure] = field(default_factory=list)
     ran: int = 0
     skipped: int = 0
+    stale: int = 0
 
     def table(self) -> list[dict[str, Any]]:
         """One flat row per finished point: its parameters, then its results."""
@@ -189,12 +236,17 @@ def read_record(path: str | os.PathLike) -> dict[str, Any]:
 
 
 def load_records(directory: str | os.PathLike, points: Sequence[Mapping[str, Any]]) -> list[dict[str, Any]]:
-    """The records of the finished ``points``, in the order of ``points`` (missing ones left out)."""
+    """The current records of the finished ``points``, in the order of ``points``.
+
+    Missing points and records made by other code (:func:`is_current`) are left out.
+    """
     records = []
     for point in points:
         path = point_path(directory, point_key(point))
         if path.is_file():
-            records.append(read_record(path))
+            record = read_record(path)
+            if is_current(record):
+                records.append(record)
     return records
 
 
@@ -241,7 +293,7 @@ def run_point(task: Task, point: dict[str, Any], directory: str, sweep: str, ren
                                 "provenance": provenance(sweep=sweep, task=_task_name(task))})
         return {"key": key, "ok": False, "error": message, "traceback": trace}
     record = {"key": key, "point": point, "result": result, "elapsed_s": time.perf_counter() - start,
-              "provenance": provenance(sweep=sweep, task=_task_name(task), pid=os.getpid())}
+              "code": code_version(), "provenance": provenance(sweep=sweep, task=_task_name(task), pid=os.getpid())}
     write_json(point_path(directory, key), record)
     error_path.unlink(missing_ok=True)
     return {"key": key, "ok": True, "record": record}
@@ -336,7 +388,13 @@ def run_sweep(name: str, task: Task, points: Sequence[Mapping[str, Any]], direct
         _local_workers(n_workers)  # refuse before creating any folder
     directory = Path(directory)
     output_folder(points_dir(directory))
-    todo = [p for p, k in zip(normal, keys) if not point_path(directory, k).is_file()]
+    done = {k for k in keys if point_path(directory, k).is_file()}
+    current = {record["key"] for record in load_records(directory, [p for p, k in zip(normal, keys) if k in done])}
+    todo = [p for p, k in zip(normal, keys) if k not in current]
+    stale = len(done - current)
+    if stale and progress:
+        print(f"sweep {name!r}: {stale} saved point(s) were made by other code (now {code_version()}); "
+              f"computing them again", file=sys.stderr)
     outcomes: dict[str, dict[str, Any]] = {}
     args = (str(directory), name, renders, threads)
     if todo and scheduler == "sync":
@@ -365,7 +423,11 @@ def run_sweep(name: str, task: Task, points: Sequence[Mapping[str, Any]], direct
             client.close()
             if cluster is not None:
                 cluster.close()
+    for key, outcome in outcomes.items():
+        if outcome["ok"] and not is_current(outcome["record"]):  # a remote worker on other code: not a result
+            outcome.update(ok=False, traceback="", error=f"the worker ran other code ({outcome['record']['code']}) "
+                                                         f"than this process ({code_version()})")
     failures = [PointFailure(k, p, outcomes[k]["error"], outcomes[k]["traceback"])
                 for p, k in zip(normal, keys) if k in outcomes and not outcomes[k]["ok"]]
     return SweepResult(name, directory, load_records(directory, normal), failures,
-                       ran=len(todo), skipped=len(normal) - len(todo))
+                       ran=len(todo), skipped=len(normal) - len(todo), stale=stale)

@@ -8,7 +8,7 @@ from recon.errors import FocalstackError
 from recon.files import FocalStack, LightField
 from recon.metrics import psnr, refocusing_error, ssim, sweep_depths, view_quality
 from recon.operators import refocus_operator
-from recon.resample import box_resampling_matrix, to_reference_grid
+from recon.resample import box_resampling_matrix, to_reference_grid, uncovered_pixels
 
 CAMERA = Camera(0.05, 0.006, 10e-6, (12, 14), (Plane.graphene(0.0505), Plane.opaque(0.053)), views=(3, 3),
                 working_range=(0.6, 1.5))
@@ -77,3 +77,25 @@ def test_box_resampling_conserves_and_maps_the_axis():
     out = to_reference_grid(ramp).data
     for i, m in enumerate(CAMERA.magnifications):
         np.testing.assert_allclose(out[i, 5, 2:-2], x[2:-2] / m, atol=0.5 * (1 - 1 / m) + 1e-12)
+
+
+def test_a_plane_behind_a_middle_reference_is_resampled_or_refused_never_nan():
+    """Reference in the middle: the plane behind it (M < 1) cannot fill the reference field."""
+    planes = (Plane.graphene(0.0505), Plane.graphene(0.051), Plane.opaque(0.053))
+    small = Camera(0.05, 0.006, 10e-6, (12, 14), planes, views=(3, 3), reference_distance=0.051)
+    m_behind = small.magnifications[2]                    # 0.962: n (1 - M) / 2 < 1 at 12 and 14 px
+    assert m_behind < 1 and 14 * (1 - m_behind) / 2 < 1
+    # Every border pixel is partly covered: rows renormalised to the covered part, uniform stays uniform.
+    r = box_resampling_matrix(14, m_behind)
+    np.testing.assert_allclose(r.sum(axis=1), 1.0)
+    stack = FocalStack(np.broadcast_to(small.weights[:, None, None], (3, 12, 14)).copy(), small, "physical")
+    np.testing.assert_allclose(to_reference_grid(stack).data, stack.data)
+    # 0.97 over 100 px: n (1 - M)/2 = 1.5, one whole pixel per side gets no light; 0.98 exactly 1.
+    assert [uncovered_pixels(100, m) for m in (0.97, 0.98, 0.985, 1.2)] == [1, 1, 0, 0]
+    with pytest.raises(FocalstackError, match="leaves 1 of 100 reference pixels on each side"):
+        box_resampling_matrix(100, 0.97)
+    wide = FocalStack(np.ones((3, 60, 100)), small.with_grid(resolution=(60, 100)), "physical")
+    with pytest.raises(FocalstackError, match=r"plane 3 at 53\.0000 mm lies behind the reference plane .*"
+                                              r"1 border pixel\(s\) .* --grid matched") as info:
+        to_reference_grid(wide)
+    assert "\n" not in str(info.value)

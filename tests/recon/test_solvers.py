@@ -9,8 +9,8 @@ from recon.camera import Camera, Plane
 from recon.errors import FocalstackError
 from recon.linop import LinearOperator, dot_test
 from recon.operators import FocalStackOperator
-from recon.solvers import (CLIP_RESIDUAL_LIMIT, RCOND, Gradient4D, SolverWarning, cg, direct, gd, norm_squared,
-                           solve, tv)
+from recon.solvers import (CLIP_RESIDUAL_FLOOR, CLIP_RESIDUAL_LIMIT, POWER_SAFETY, RCOND, Gradient4D, SolverWarning,
+                           cg, direct, gd, norm_squared, solve, tv)
 
 
 class Matrix(LinearOperator):
@@ -66,6 +66,17 @@ def test_gd_divergence_is_one_clear_error():
     assert 1.9 / estimate > limit
     with pytest.raises(FocalstackError, match="gd diverged at iteration"):
         gd(op, Y, step=1.9 / estimate, iterations=400, power_iterations=1)
+
+
+def test_gd_refuses_steps_within_the_power_iteration_safety_margin():
+    """The power estimate lies below ||A||^2: steps in [2/(1.01 L_est), 2/L_est) are refused too."""
+    op = Matrix(A)
+    estimate = norm_squared(op)
+    assert estimate <= np.linalg.norm(A, 2) ** 2 * (1 + 1e-12)
+    with pytest.raises(FocalstackError, match="convergence limit"):
+        gd(op, Y, step=1.995 / estimate)
+    assert 1.995 / estimate > 2 / (POWER_SAFETY * estimate)
+    gd(op, Y, step=1.97 / estimate)  # inside the margin: runs
 
 
 @pytest.mark.parametrize("lam", [0.0, 0.05])
@@ -151,6 +162,35 @@ def test_direct_warns_when_the_clip_breaks_an_amplified_solution():
         x, history = direct(op, y)
     assert history.settings["rcond"] == RCOND["zero"] and history.notes["warnings"] == []
     assert problem.max_re(x) < 0.05 and history.notes["amplification"] < 1.5
+
+
+def _disks_32():
+    from recon.studies.common import make_problem, problem_point
+
+    return make_problem(problem_point(scene="disks", source="analytic", resolution=32, views=7, supersample=2))
+
+
+def test_direct_default_weight_is_at_least_as_accurate_as_gd():
+    """Noise-free disks, 32 px, 7x7 views: RE of direct at the CLI weight (1e-4 ||A||^2) against 25 gd steps."""
+    problem = _disks_32()
+    op, y = problem.operator, problem.stack
+    scale = norm_squared(op)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", SolverWarning)     # the CLI default solves cleanly
+        x_direct, _ = direct(op, y, lambda_=1e-4 * scale)
+    x_gd, _ = gd(op, y, iterations=25)
+    assert problem.max_re(x_direct) <= problem.max_re(x_gd)
+
+
+def test_direct_warns_on_a_tenfold_clip_rise_below_the_absolute_limit():
+    """rcond 3e-7 on the disks: the clip takes the residual from 0.02 % to 8 %, under the absolute 10 % rise."""
+    problem = _disks_32()
+    op, y = problem.operator, problem.stack
+    with pytest.warns(SolverWarning, match="clipping the negative values"):
+        x, history = direct(op, y, rcond=3e-7)
+    before, after = history.notes["residual_before_clip"], history.residual[-1] / np.linalg.norm(y)
+    assert after < before + CLIP_RESIDUAL_LIMIT and after > max(10 * before, CLIP_RESIDUAL_FLOOR)
+    assert problem.max_re(x) > 0.07    # the warning is deserved: the clipped light field refocuses badly
 
 
 def test_tv_limits_have_closed_forms():

@@ -118,3 +118,37 @@ def test_local_cluster_gives_the_same_table_as_sync(tmp_path):
     sync = run_sweep("demo", fragile, POINTS, tmp_path / "sync", scheduler="sync", progress=False)
     assert dask.table() == sync.table()
     assert all(r["provenance"]["sweep"] == "demo" for r in dask.records)
+
+
+def test_records_made_by_other_code_are_recomputed(tmp_path, monkeypatch, capsys):
+    from recon import sweep
+
+    first = run_sweep("demo", damped, POINTS[:3], tmp_path, scheduler="sync", progress=False)
+    now = sweep.code_version()
+    assert set(now) == {"focalstack", "commit"} and all(r["code"] == now for r in first.records)
+    # One record from an older commit, one from before records carried a code version.
+    older = point_path(tmp_path, point_key(POINTS[0]))
+    record = json.loads(older.read_text())
+    record["code"] = {**now, "commit": "0" * 40}
+    record["result"]["max_re"] = -1.0                      # a stale result that must not leak into the table
+    older.write_text(json.dumps(record))
+    unversioned = point_path(tmp_path, point_key(POINTS[1]))
+    record = json.loads(unversioned.read_text())
+    del record["code"]
+    unversioned.write_text(json.dumps(record))
+    assert [r["key"] for r in load_records(tmp_path, POINTS[:3])] == [point_key(POINTS[2])]
+    capsys.readouterr()
+    resumed = run_sweep("demo", damped, POINTS[:3], tmp_path, scheduler="sync", progress=True)
+    assert (resumed.ran, resumed.stale, resumed.skipped) == (2, 2, 1)
+    assert capsys.readouterr().err.count("made by other code") == 1
+    assert resumed.table() == run_sweep("demo", damped, POINTS[:3], tmp_path / "ref", scheduler="sync",
+                                        progress=False).table()
+    # A new version of the package invalidates every point.
+    monkeypatch.setattr(sweep, "code_version", lambda: {"focalstack": "9.9", "commit": None})
+    upgraded = run_sweep("demo", damped, POINTS[:3], tmp_path, scheduler="sync", progress=False)
+    assert (upgraded.ran, upgraded.stale) == (3, 3)
+    assert all(r["code"] == {"focalstack": "9.9", "commit": None} for r in upgraded.records)
+    # A worker on other code than the driver (a remote scheduler) gives failures, not results.
+    monkeypatch.setattr(sweep, "is_current", lambda record: record["code"]["focalstack"] == "1.0")
+    mixed = run_sweep("demo", damped, POINTS[:2], tmp_path / "mixed", scheduler="sync", progress=False)
+    assert mixed.records == [] and all("the worker ran other code" in f.error for f in mixed.failures)
