@@ -22,6 +22,7 @@ settings on the analytic ``disks`` scene:
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -69,7 +70,9 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
         raise ValueError(f"margins differ: {op.margin} against the reference's {ref.operator.margin}")
     model_error = float(np.linalg.norm(problem.stack - ref.stack) / np.linalg.norm(ref.stack))
     start = time.perf_counter()
-    x, _ = solvers.direct(op, ref.stack, lambda_=1e-6 * solvers.norm_squared(op))
+    with warnings.catch_warnings():  # kept in the row instead of printed
+        warnings.simplefilter("ignore", solvers.SolverWarning)
+        x, history = solvers.direct(op, ref.stack, lambda_=1e-6 * solvers.norm_squared(op))
     seconds = time.perf_counter() - start
     rec = refocusing_images(x, problem.camera, depths=ref.depths, margin=op.margin)
     true = refocusing_images(ref.truth, ref.camera, depths=ref.depths, margin=op.margin)
@@ -77,7 +80,8 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     cam = problem.camera
     return {"model_error": model_error, "max_re": float(re.max()), "n_open": cam.n_open,
             "samples": cam.n_open * int(np.prod(op.grid)), "seconds": seconds,
-            "shear_per_view_px": float(np.abs(cam.shears).max() * cam.du / cam.pixel_pitch)}
+            "shear_per_view_px": float(np.abs(cam.shears).max() * cam.du / cam.pixel_pitch),
+            "warnings": list(history.notes.get("warnings", []))}
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:

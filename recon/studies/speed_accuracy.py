@@ -15,6 +15,7 @@ times, with the original study's 25-iteration gradient descent marked.
 from __future__ import annotations
 
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
@@ -59,17 +60,22 @@ def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def _solve(operator: FocalStackOperator, data: np.ndarray, point: dict[str, Any]) -> np.ndarray:
+def _solve(operator: FocalStackOperator, data: np.ndarray, point: dict[str, Any]) -> tuple[np.ndarray, list[str]]:
+    """The point's solve and the solver's warnings (kept in the row, not printed)."""
     name, k, weight = point["solver"], point["iterations"], point["weight"]
-    if name == "direct":
-        x, _ = solvers.direct(operator, data, lambda_=weight * solvers.norm_squared(operator))
-    elif name == "cg":
-        x, _ = solvers.cg(operator, data, iterations=k, tol=0.0, lambda_=weight * solvers.norm_squared(operator))
-    elif name == "gd":
-        x, _ = solvers.gd(operator, data, iterations=k)
-    else:
-        x, _ = solvers.tv(operator, data, iterations=k, weight=weight * float(np.abs(operator.adjoint(data)).max()))
-    return x
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", solvers.SolverWarning)
+        if name == "direct":
+            x, history = solvers.direct(operator, data, lambda_=weight * solvers.norm_squared(operator))
+        elif name == "cg":
+            x, history = solvers.cg(operator, data, iterations=k, tol=0.0,
+                                    lambda_=weight * solvers.norm_squared(operator))
+        elif name == "gd":
+            x, history = solvers.gd(operator, data, iterations=k)
+        else:
+            x, history = solvers.tv(operator, data, iterations=k,
+                                    weight=weight * float(np.abs(operator.adjoint(data)).max()))
+    return x, list(history.notes.get("warnings", []))
 
 
 def task(point: dict[str, Any]) -> dict[str, Any]:
@@ -80,10 +86,11 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     _solve(operator, problem.stack, point)
     cold = time.perf_counter() - start
     start = time.perf_counter()
-    x = _solve(operator, problem.stack, point)
+    x, messages = _solve(operator, problem.stack, point)
     warm = time.perf_counter() - start
     score = problem.refocusing_error(x)
-    return {"seconds": cold, "seconds_warm": warm, "max_re": score["max_re"], "mean_re": score["mean_re"]}
+    return {"seconds": cold, "seconds_warm": warm, "max_re": score["max_re"], "mean_re": score["mean_re"],
+            "warnings": messages}
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
@@ -138,6 +145,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                                        "mean_re", "pareto"],
                                  formats={"seconds": ".4f", "seconds_warm": ".4f", "max_re": ".4f", "mean_re": ".4f",
                                           "weight": "g"}))
+        warned = [r for r in sub if r.get("warnings")]
+        if warned:
+            md.append(f"\n{len(warned)} point(s) finished with a solver warning, kept in `results.json`: "
+                      + ", ".join(f"`{r['solver']}` (iterations {r['iterations']}, weight {r['weight']:g})"
+                                  for r in warned) + ".")
         md.append("")
     md.append("Times come from one worker process (points never share cores); `seconds` includes the "
               "per-camera precomputation, `seconds_warm` reuses it.")
