@@ -55,10 +55,11 @@ clean:
 	rm -rf $(OUT) .pytest_cache
 
 # Issue 5: the analytic model against ray tracing, reports in $(OUT)/validate/<scene>/report.md.
-# disks: 64 px, views 5-21, 64 spp; room (path-traced RGB): 64 px, views 5-15, 32 spp. Two renders per setting.
+# disks: 64 px, views 5-21, light field 64 spp, stacks 256 spp; room (path-traced RGB): 64 px, views 5-15,
+# light field 32 spp, stacks 128 spp. Three renders per setting (the noise floor).
 validate: $(STAMP)
-	$(PY) -m recon validate disks --out $(OUT)/validate/disks
-	$(PY) -m recon validate room --out $(OUT)/validate/room --views 5,7,9,11,15 --spp 32
+	$(PY) -m recon validate disks --out $(OUT)/validate/disks --renders 3
+	$(PY) -m recon validate room --out $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
 
 # The five studies of issue 7 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
 STUDIES ?= speed-accuracy planes noise stability adaptive

@@ -23,8 +23,17 @@ plane ``i`` on the region ``R`` the model explains are
 ``\bar r`` and ``\bar S`` the means over the renders and ``s^2`` the per-pixel sample
 variance of the ``r_k`` (``ddof = 1``). ``n_i`` is the expected relative norm of
 the noise left in ``\bar r`` (``E\|\bar r\|^2 = \|b\|^2 + \sum s^2/K`` for a model bias
-``b``), so ``m_i`` is the noise-debiased model error: an error ``e_i`` that is not
-clearly above ``n_i`` is not a model error.
+``b``), so ``m_i`` is the noise-debiased model error. An error ``e_i`` below
+:data:`NOISE_FLOOR_RATIO` ``n_i`` is not a model error: the report calls that plane
+*at the noise floor* and never quotes its ``m_i``; a setting none of whose planes
+rise above the floor is at the noise floor as a whole.
+
+Scope
+-----
+The renderer's lens is an ideal thin lens, the same lens as the model's; the
+validation therefore measures the model's discretisation (views, pixels, aperture
+cells), its magnification-free form, the missing ``cos^4`` and the boundary, but no
+lens aberration.
 
 The shear per view cell
 -----------------------
@@ -53,6 +62,12 @@ from recon.resample import to_reference_grid
 
 #: The sweeps :func:`run_validation` knows, in report order.
 SWEEPS = ("views", "aperture", "grid", "cos4", "margin", "spp", "resolution", "break")
+
+#: ``e_i < NOISE_FLOOR_RATIO * n_i``: plane ``i`` is at the noise floor (no model error is quoted).
+NOISE_FLOOR_RATIO = 1.5
+
+#: In the breaking configuration, an error above this multiple of its reference counts as broken.
+BROKEN_RATIO = 3.0
 
 #: Stack variants: name -> render keys (``[render]`` table of the scene file).
 STACK_VARIANTS: dict[str, dict[str, Any]] = {
@@ -126,8 +141,14 @@ class PlaneErrors:
     def worst_plane(self) -> int:
         return int(np.argmax(self.model))
 
-    def to_dict(self) -> dict[str, list[float]]:
-        return {"error": self.error.tolist(), "noise": self.noise.tolist(), "model": self.model.tolist()}
+    @property
+    def resolved(self) -> np.ndarray:
+        """``e_i >= NOISE_FLOOR_RATIO n_i``: the planes whose model error rises above the noise floor."""
+        return self.error >= NOISE_FLOOR_RATIO * self.noise
+
+    def to_dict(self) -> dict[str, list]:
+        return {"error": self.error.tolist(), "noise": self.noise.tolist(), "model": self.model.tolist(),
+                "resolved": self.resolved.tolist()}
 
 
 def plane_errors(predicted: Sequence[np.ndarray], measured: Sequence[np.ndarray], *,
@@ -292,8 +313,10 @@ def breaking_overrides(scene: str, overrides: Sequence[str] = (), *, half_field_
     The aperture grows to ``D = f / f_number`` (unless it is already larger) and the
     pixel pitch so that the reference plane sees ``+-half_field_deg`` degrees; the
     ``disks`` scene's disks are scaled with the field so that they still fill it.
-    At such angles the off-axis ``cos^4`` fall-off and the magnification of the
-    physical planes are far from the paraxial, magnification-free model.
+    The renderer's lens stays the ideal thin lens of the model, so the refocusing
+    transform itself still holds; what such angles break are the model's
+    simplifications: the magnification-free form (physical planes compared without
+    resampling) and the missing off-axis ``cos^4`` fall-off.
     """
     loaded = load_case_scene(scene, overrides, resolution=None, views=None)
     cam = loaded.camera
@@ -324,7 +347,11 @@ class Sizes:
     base_views : int
         Views of the base setting (``aperture``, ``grid``, ``cos4``, ``margin``, ``spp``).
     spp : int
-        Base samples per pixel.
+        Base samples per pixel and view of the light field.
+    stack_spp_factor : int
+        Samples per pixel of the stacks in units of ``spp``: a stack render costs a
+        small fraction of a light-field render and its noise dominates the residual,
+        so more stack samples are the cheap way to lower the noise floor.
     spp_factors : tuple of float
         ``spp`` multipliers of the ``spp`` sweep.
     resolution_factors : tuple of float
@@ -337,13 +364,15 @@ class Sizes:
     views: tuple[int, ...]
     base_views: int
     spp: int
+    stack_spp_factor: int = 4
     spp_factors: tuple[float, ...] = (0.25, 1.0, 4.0)
     resolution_factors: tuple[float, ...] = (0.5, 1.0, 2.0)
     seeds: int = 2
 
     def __post_init__(self) -> None:
-        if self.resolution < 8 or self.spp < 1 or self.seeds < 2:
-            raise FocalstackError("validation sizes need resolution >= 8, spp >= 1 and at least 2 seeds")
+        if self.resolution < 8 or self.spp < 1 or self.stack_spp_factor < 1 or self.seeds < 2:
+            raise FocalstackError("validation sizes need resolution >= 8, spp >= 1, a stack spp factor >= 1 "
+                                  "and at least 2 seeds")
         if not self.views or any(v < 1 for v in self.views) or list(self.views) != sorted(set(self.views)):
             raise FocalstackError(f"views must be distinct positive counts in ascending order, got {list(self.views)}")
         if self.base_views not in self.views:
@@ -380,14 +409,14 @@ def run_validation(scene: str, *, sizes: Sizes = FULL, overrides: Sequence[str] 
              margin: int | str = "auto", variants: Sequence[str] = ("disc",), extra: Sequence[str] = ()) -> Case:
         say(f"{label}: {resolution} px, {views} views, {spp} spp")
         return render_case(scene, [*overrides, *extra], resolution=resolution, views=views, spp=spp,
-                           seeds=seeds, margin=margin, variants=variants,
+                           stack_spp=spp * sizes.stack_spp_factor, seeds=seeds, margin=margin, variants=variants,
                            progress=lambda what: say(f"  {label}: {what}"))
 
     def row(sweep: str, setting: str, c: Case, errors: PlaneErrors, **notes: Any) -> dict[str, Any]:
         cam = c.camera
         entry = {"sweep": sweep, "setting": setting, "resolution": cam.resolution[1], "views": cam.views[1],
                  "n_open": cam.n_open, "pixel_pitch": cam.pixel_pitch, "du": cam.du, "spp": c.spp,
-                 "margin": c.margin, "shear_per_cell_px": shear_per_cell(cam),
+                 "stack_spp": c.stack_spp, "margin": c.margin, "shear_per_cell_px": shear_per_cell(cam),
                  "seconds": {k: round(v / len(seeds), 3) for k, v in c.seconds.items()},
                  **errors.to_dict(), **notes}
         rows.append(entry)
@@ -474,8 +503,15 @@ def _error_map(c: Case, variant: str, errors: PlaneErrors, *, title: str) -> dic
 
 
 # ---------------------------------------------------------------------- report
-def _max_model(row: Mapping[str, Any]) -> float:
-    return float(max(row["model"]))
+def _max_model(row: Mapping[str, Any]) -> float | None:
+    """Largest model error ``m_i`` over the planes above the noise floor; None: the row is at the noise floor."""
+    values = [m for m, above in zip(row["model"], row["resolved"]) if above]
+    return float(max(values)) if values else None
+
+
+def _model_text(row: Mapping[str, Any]) -> str:
+    value = _max_model(row)
+    return "at the noise floor" if value is None else _pct(value)
 
 
 def _rows(results: Mapping[str, Any], sweep: str, match: str = "") -> list[dict[str, Any]]:
@@ -483,14 +519,17 @@ def _rows(results: Mapping[str, Any], sweep: str, match: str = "") -> list[dict[
 
 
 def loglog_slope(x: Sequence[float], y: Sequence[float]) -> float | None:
-    """Least-squares slope of ``log y`` against ``log x`` over the points with ``y > 0`` (None if < 2)."""
-    pts = [(a, b) for a, b in zip(x, y) if a > 0 and b > 0]
+    """Least-squares slope of ``log y`` against ``log x`` over the points with ``y > 0`` (None if < 2).
+
+    Points with ``y`` None (a setting at the noise floor) are left out.
+    """
+    pts = [(a, b) for a, b in zip(x, y) if b is not None and a > 0 and b > 0]
     if len(pts) < 2 or len({a for a, _ in pts}) < 2:
         return None
     return float(np.polyfit(np.log([a for a, _ in pts]), np.log([b for _, b in pts]), 1)[0])
 
 
-def error_budget(results: Mapping[str, Any]) -> dict[str, float]:
+def error_budget(results: Mapping[str, Any]) -> dict[str, float | None]:
     """Size of each model-error term at the base setting (max over planes, noise-debiased).
 
     ``angular``: the part of the base error that more views remove; ``spatial``: the
@@ -498,42 +537,50 @@ def error_budget(results: Mapping[str, Any]) -> dict[str, float]:
     blur on sheared planes); ``aperture``: cells against disc stacks; ``resampling``:
     physical-resampled against matched; ``magnification``: physical planes compared
     without resampling; ``cos4``: what ``cos^4`` adds; ``margin``: what a zero
-    margin adds on the full field. Terms whose sweep did not run are left out.
+    margin adds on the full field. Terms whose sweep did not run are left out; a term
+    that rests on a setting at the noise floor (:data:`NOISE_FLOOR_RATIO`) is None.
     """
-    out: dict[str, float] = {}
+    out: dict[str, float | None] = {}
     quad = lambda a, b: math.sqrt(max(a * a - b * b, 0.0))  # noqa: E731 (difference in quadrature)
+
+    def term(name: str, combine: Callable[..., float], *settings: Mapping[str, Any]) -> None:
+        values = [_max_model(r) for r in settings]
+        out[name] = None if None in values else combine(*values)
+
+    alone = lambda a: a  # noqa: E731
     views = _rows(results, "views", "disc")
     base_views = results["sizes"]["base_views"]
     base = [r for r in views if r["views"] == base_views]
     if base and views:
-        out["angular"] = quad(_max_model(base[0]), _max_model(views[-1]))
+        term("angular", quad, base[0], views[-1])
     matched = [r for r in _rows(results, "resolution", "matched") if r["resolution"] == results["sizes"]["resolution"]]
     if matched:
-        out["spatial"] = _max_model(matched[0])
+        term("spatial", alone, matched[0])
     cells = [r for r in _rows(results, "aperture") if r["views"] == base_views]
     if cells:
-        out["aperture"] = _max_model(cells[0])
+        term("aperture", alone, cells[0])
     grid = {r["setting"].split(",")[0] + ("" if "not" not in r["setting"] else " raw"): r
             for r in _rows(results, "grid")}
     if grid:
-        out["resampling"] = abs(_max_model(grid["physical"]) - _max_model(grid["matched"]))
-        out["magnification"] = quad(_max_model(grid["physical raw"]), _max_model(grid["physical"]))
+        term("resampling", lambda a, b: abs(a - b), grid["physical"], grid["matched"])
+        term("magnification", quad, grid["physical raw"], grid["physical"])
     cos4 = _rows(results, "cos4")
     if cos4:
-        out["cos4"] = quad(_max_model(cos4[1]), _max_model(cos4[0]))
+        term("cos4", quad, cos4[1], cos4[0])
     margin = _rows(results, "margin")
     if margin:
-        out["margin"] = quad(_max_model(margin[1]), _max_model(margin[0]))
+        term("margin", quad, margin[1], margin[0])
     return out
 
 
 def needed_shear(results: Mapping[str, Any], target: float) -> float | None:
     """Largest shear per view cell [px] whose max-plane model error is at most ``target``.
 
-    Interpolated log-log between the views-sweep points that bracket ``target``;
-    None when no sampled setting reaches it.
+    Interpolated log-log between the views-sweep points that bracket ``target``, over
+    the settings above the noise floor; None when none of them reaches it.
     """
-    pts = sorted(((r["shear_per_cell_px"], _max_model(r)) for r in _rows(results, "views", "disc")), reverse=True)
+    pts = sorted(((r["shear_per_cell_px"], _max_model(r)) for r in _rows(results, "views", "disc")
+                  if _max_model(r) is not None), reverse=True)
     for (s0, e0), (s1, e1) in zip(pts, pts[1:]):
         if e0 <= target:
             return s0
@@ -551,20 +598,21 @@ def _pct(x: float) -> str:
 
 def _table(rows: Sequence[Mapping[str, Any]]) -> list[str]:
     n = len(rows[0]["error"])
-    head = ("| setting | views | px | dx [um] | du [mm] | spp | shear/cell [px] | "
+    head = ("| setting | views | px | dx [um] | du [mm] | spp (LF, stack) | shear/cell [px] | "
             + " | ".join(f"plane {i + 1}: e (noise)" for i in range(n)) + " | max model error | render s (stack, LF) |")
     lines = [head, "|" + "---|" * (8 + n + 1)]
     for r in rows:
-        cells = " | ".join(f"{_pct(e)} ({_pct(s)})" for e, s in zip(r["error"], r["noise"]))
+        cells = " | ".join(f"{_pct(e)} ({_pct(s)}){'' if above else ' floor'}"
+                           for e, s, above in zip(r["error"], r["noise"], r["resolved"]))
         sec = r["seconds"]
         lines.append(f"| {r['setting']} | {r['views']} | {r['resolution']} | {r['pixel_pitch'] * 1e6:.2f} | "
-                     f"{r['du'] * 1e3:.3f} | {r['spp']} | {r['shear_per_cell_px']:.2f} | {cells} | "
-                     f"{_pct(_max_model(r))} | {sec.get('stack', 0):.2f}, {sec.get('lightfield', 0):.2f} |")
+                     f"{r['du'] * 1e3:.3f} | {r['spp']}, {r['stack_spp']} | {r['shear_per_cell_px']:.2f} | {cells} | "
+                     f"{_model_text(r)} | {sec.get('stack', 0):.2f}, {sec.get('lightfield', 0):.2f} |")
     return lines
 
 
 def _plot_sweep(rows: Sequence[Mapping[str, Any]], key: str, label: str, path: Path, title: str) -> float | None:
-    """Log-log error (total and noise-debiased) against ``key`` per plane, with the fitted slope of the maximum."""
+    """Log-log error against ``key`` per plane (total; debiased above the noise floor), slope of the maximum."""
     from recon.plotting import new_figure, save_figure
 
     x = np.array([r[key] for r in rows])
@@ -572,17 +620,18 @@ def _plot_sweep(rows: Sequence[Mapping[str, Any]], key: str, label: str, path: P
     ax = fig.add_subplot(1, 1, 1)
     n = len(rows[0]["error"])
     for i in range(n):
-        line, = ax.loglog(x, [r["model"][i] if r["model"][i] > 0 else np.nan for r in rows], "o-",
-                          label=f"plane {i + 1} model")
+        line, = ax.loglog(x, [r["model"][i] if r["resolved"][i] and r["model"][i] > 0 else np.nan for r in rows],
+                          "o-", label=f"plane {i + 1} model")
         ax.loglog(x, [r["error"][i] for r in rows], ":", color=line.get_color(), lw=0.8)
     noise = [max(r["noise"]) for r in rows]
     ax.loglog(x, noise, "k--", label="noise floor (max plane)")
     worst = [_max_model(r) for r in rows]
     slope = loglog_slope(x, worst)
     if slope is not None:
-        ax.loglog(x, worst, "ks-", ms=4, lw=1.5, label=f"max model error, slope {slope:.2f}")
+        ax.loglog(x, [np.nan if w is None else w for w in worst], "ks-", ms=4, lw=1.5,
+                  label=f"max model error, slope {slope:.2f}")
     ax.set_xlabel(label)
-    ax.set_ylabel("relative error (dotted: with noise)")
+    ax.set_ylabel("relative error (dotted: with noise; planes at the noise floor left out)")
     ax.set_title(title, fontsize=9)
     ax.legend(fontsize=7)
     save_figure(fig, path)
@@ -614,10 +663,9 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     The conclusion is assembled from ``results`` only; ``made_by`` is the
     :func:`recon.files.provenance` record.
     """
-    from recon.files import write_atomic, write_json
+    from recon.files import output_folder, write_atomic, write_json
 
-    out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
+    out = output_folder(out)
     rows = results["rows"]
     sizes = results["sizes"]
     lines = [f"# Validation of the analytic model against ray tracing: `{results['scene']}`", ""]
@@ -625,13 +673,20 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     if camera is not None:
         lines += ["Base camera (the field of view is the scene's; sweeps change one thing at a time):", "",
                   "```", camera.describe(), "```", ""]
-    lines += [f"Sizes: {sizes['resolution']} px base, views {list(sizes['views'])} (base {sizes['base_views']}), "
-              f"{sizes['spp']} spp, {sizes['seeds']} independent renders per setting (seeds {results['seeds']}). "
+    lines += ["Scope: the ray tracer's lens is an ideal thin lens, the same lens as the model's. This validation "
+              "measures the model's discretisation (views, pixels, aperture cells), its magnification-free form, the "
+              "missing cos^4 fall-off and the field boundary; lens aberrations (spherical, coma, field curvature, "
+              "distortion) of a real lens are out of its scope.", "",
+              f"Sizes: {sizes['resolution']} px base, views {list(sizes['views'])} (base {sizes['base_views']}), "
+              f"{sizes['spp']} spp per view for the light field and {sizes['spp'] * sizes['stack_spp_factor']} spp for "
+              f"the stacks, {sizes['seeds']} independent renders per setting (seeds {results['seeds']}). "
               f"Overrides: {' '.join(results['overrides']) or 'none'}.", "",
               "Each cell gives `e (noise)`: `e` is the relative error of the model `W A L` (applied to the rendered "
               "light field) against the ray-traced stack on the field the model explains, averaged over the renders; "
               "`noise` is the Monte Carlo noise left in that average (from the spread of the renders). The model error "
-              "is `sqrt(e^2 - noise^2)`; an `e` not clearly above its noise is not a model error. Render times are wall "
+              f"is `sqrt(e^2 - noise^2)`. A plane with `e < {NOISE_FLOOR_RATIO:g} noise` is marked `floor`: it is at the "
+              "noise floor and no model error is quoted for it; the max model error is taken over the other planes, and "
+              "a setting with every plane at the floor is at the noise floor as a whole. Render times are wall "
               "seconds per seed: all stack variants of the setting together, then the light field (the first render of "
               "a session includes the kernel compilation).", ""]
     names = {"views": "Angular resolution (views per side; disc and open-cell apertures)",
@@ -681,27 +736,40 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
 
 
 def conclusion(results: Mapping[str, Any]) -> list[str]:
-    """Plain-language findings; every number comes from ``results``."""
+    """Plain-language findings; every number comes from ``results``.
+
+    Settings at the noise floor are named as such; no term of the error budget and
+    no dominant term rests on them.
+    """
     budget = error_budget(results)
     sizes = results["sizes"]
     lines = []
-    modelled = {k: v for k, v in budget.items() if k in ("angular", "spatial", "aperture")}
     base = [r for r in _rows(results, "views", "disc") if r["views"] == sizes["base_views"]]
     if base:
         b = base[0]
-        lines.append(f"- At the base setting ({b['views']} views, {b['resolution']} px, {b['spp']} spp, shear "
-                     f"{b['shear_per_cell_px']:.2f} px per view cell) the largest plane error is {_pct(max(b['error']))} "
-                     f"against a noise floor of {_pct(max(b['noise']))}; the noise-debiased model error is "
-                     f"{_pct(_max_model(b))}.")
+        m = _max_model(b)
+        lines.append(f"- At the base setting ({b['views']} views, {b['resolution']} px, {b['spp']} spp light field, "
+                     f"{b['stack_spp']} spp stacks, shear {b['shear_per_cell_px']:.2f} px per view cell) the largest "
+                     f"plane error is {_pct(max(b['error']))} against a noise floor of {_pct(max(b['noise']))}; "
+                     + (f"the noise-debiased model error (planes above the noise floor) is {_pct(m)}." if m is not None
+                        else f"every plane is at the noise floor (e < {NOISE_FLOOR_RATIO:g} x noise), so no model "
+                             f"error can be quoted at these sample counts."))
+    modelled = {k: budget[k] for k in ("angular", "spatial", "aperture") if k in budget}
     if modelled:
-        order = sorted(modelled.items(), key=lambda kv: -kv[1])
         words = {"angular": "angular discretisation (removed by more views)",
                  "spatial": "the spatial rect basis (one pixel of extra blur on sheared planes, seen on matched planes)",
                  "aperture": "the disc against the union of open cells"}
-        text = (f"- Error budget at the base setting (max over planes): "
-                + "; ".join(f"{words[k]} {_pct(v)}" for k, v in order)
-                + f". The dominant term is {words[order[0][0]]}.")
-        if "spatial" in budget and "resampling" in budget:
+        resolved = sorted(((k, v) for k, v in modelled.items() if v is not None), key=lambda kv: -kv[1])
+        floor = [k for k, v in modelled.items() if v is None]
+        text = ("- Error budget at the base setting (max over the planes above the noise floor): "
+                + "; ".join([f"{words[k]} {_pct(v)}" for k, v in resolved]
+                            + [f"{words[k]} at the noise floor" for k in floor]) + ".")
+        if resolved:
+            text += (f" The dominant term{' of those above the noise floor' if floor else ''} is "
+                     f"{words[resolved[0][0]]}.")
+        else:
+            text += " No term rises above the noise floor, so none is dominant at these sample counts."
+        if budget.get("spatial") is not None and budget.get("resampling") is not None:
             text += (f" On physical planes the box resampling blurs the rendered stack as well, which partly cancels "
                      f"the model's extra blur: physical and matched planes differ by {_pct(budget['resampling'])} "
                      f"in model error at the base setting.")
@@ -710,46 +778,77 @@ def conclusion(results: Mapping[str, Any]) -> list[str]:
     if views and results.get("camera"):
         cam = Camera.from_metadata(results["camera"])
         spread = float(np.max(np.abs(cam.shears)) * cam.aperture_diameter / cam.pixel_pitch)
-        floor = min(_max_model(r) for r in views)
+        values = [v for v in map(_max_model, views) if v is not None]
         parts = []
         for target in (0.01, 0.02, 0.05):
             s = needed_shear(results, target)
             if s is None:
-                parts.append(f"{_pct(target)}: not reached by the sampled views (floor {_pct(floor)})")
+                parts.append(f"{_pct(target)}: not reached by the settings above the noise floor"
+                             + (f" (lowest {_pct(min(values))})" if values else ""))
             else:
                 parts.append(f"{_pct(target)}: at most {s:.2f} px per view cell, i.e. at least "
                              f"{math.ceil(spread / s)} views per side at {cam.resolution[1]} px")
-        lines.append("- Angular resolution needed (max-plane model error): " + "; ".join(parts) + ".")
+        text = "- Angular resolution needed (max-plane model error): " + "; ".join(parts) + "."
+        if len(values) < len(views):
+            text += f" {len(views) - len(values)} of the {len(views)} settings are at the noise floor and left out."
+        lines.append(text)
     if "magnification" in budget:
         grid = _rows(results, "grid")
+        mag = budget["magnification"]
         lines.append(f"- Physical planes must be resampled: compared directly with the magnification-free model the "
                      f"error is {_pct(max(grid[1]['error']))} instead of {_pct(max(grid[0]['error']))} (shift at the "
-                     f"field edge of the most magnified plane: "
-                     f"{_edge_shift(results):.1f} px), so the magnification term is {_pct(budget['magnification'])}.")
+                     f"field edge of the most magnified plane: {_edge_shift(results):.1f} px), so the magnification "
+                     f"term is {'at the noise floor' if mag is None else _pct(mag)}.")
     if "cos4" in budget:
-        brk = _rows(results, "break", "cos^4 on")
-        text = f"- cos^4 fall-off adds {_pct(budget['cos4'])} at the base field"
-        if brk:
-            off = _rows(results, "break", "cos^4 off, resampled")[0]
-            broken = math.sqrt(max(_max_model(brk[0]) ** 2 - _max_model(off) ** 2, 0))
-            text += (f" {'but' if broken > budget['cos4'] else 'and'} {_pct(broken)} at "
-                     f"f/{brk[0]['f_number']:.2f} and a half field of {brk[0]['half_field_deg']:.1f} deg, where the "
-                     f"model (no cos^4, magnification-free without resampling: "
-                     f"{_pct(max(_rows(results, 'break', 'not resampled')[0]['error']))}) is visibly wrong")
         noise = max(_rows(results, "cos4")[0]["noise"])
-        verdict = "below" if budget["cos4"] < noise else "above"
-        lines.append(text + f"; at the base field it is {verdict} the noise floor ({_pct(noise)}).")
+        added = budget["cos4"]
+        lines.append("- cos^4 fall-off at the base field "
+                     + (f"is not resolved: the comparison is at the noise floor ({_pct(noise)})." if added is None
+                        else f"adds {_pct(added)} to the model error, {'below' if added < noise else 'above'} "
+                             f"the noise floor ({_pct(noise)})."))
+    if _rows(results, "break"):
+        lines.append(_break_finding(results))
     if "margin" in budget:
-        lines.append(f"- A light field without margin leaves the field edge unexplained: it adds {_pct(budget['margin'])} "
-                     f"on the full field; scored on the region the model explains, the error is back to "
-                     f"{_pct(_max_model(_rows(results, 'margin', 'explained')[0]))}.")
+        explained = _rows(results, "margin", "explained")[0]
+        added = budget["margin"]
+        lines.append("- A light field without margin leaves the field edge unexplained: "
+                     + ("on the full field the difference is at the noise floor" if added is None
+                        else f"it adds {_pct(added)} on the full field")
+                     + f"; scored on the region the model explains, the model error is {_model_text(explained)}.")
     spp = _rows(results, "spp")
     if len(spp) >= 2:
         slope = loglog_slope([r["spp"] for r in spp], [max(r["noise"]) for r in spp])
         lines.append(f"- The noise floor falls with spp with a log-log slope of "
-                     f"{'n/a' if slope is None else f'{slope:.2f}'} (Monte Carlo: -0.5); the model error stays at "
-                     + ", ".join(f"{_pct(_max_model(r))} ({r['spp']} spp)" for r in spp) + ".")
+                     f"{'n/a' if slope is None else f'{slope:.2f}'} (Monte Carlo: -0.5); the model error is "
+                     + ", ".join(f"{_model_text(r)} ({r['spp']} spp)" for r in spp) + ".")
     return lines
+
+
+def _break_finding(results: Mapping[str, Any]) -> str:
+    """What the breaking configuration breaks, each part judged by :data:`BROKEN_RATIO` on the largest plane error.
+
+    The reference of the resampled, cos^4-free comparison is the base setting; the
+    references of the magnification-free form (not resampled) and of the missing
+    cos^4 are that resampled, cos^4-free comparison of the same configuration.
+    """
+    peak = lambda r: max(r["error"])  # noqa: E731
+    fits = _rows(results, "break", "cos^4 off, resampled")[0]
+    base = [r for r in _rows(results, "views", "disc") if r["views"] == results["sizes"]["base_views"]]
+    holds = not base or peak(fits) <= BROKEN_RATIO * peak(base[0])
+    text = (f"- Breaking configuration (f/{fits['f_number']:.2f}, half field of view {fits['half_field_deg']:.1f} "
+            f"deg): the renderer's lens is an ideal thin lens like the model's, so a wide aperture and field test the "
+            f"model's simplifications, not a paraxial approximation. Resampled and rendered without cos^4, the model "
+            f"{'still fits' if holds else 'no longer fits'}: largest plane error {_pct(peak(fits))}, model error {_model_text(fits)}"
+            + (f" (base setting: {_pct(peak(base[0]))}, model error {_model_text(base[0])})." if base else "."))
+    parts = {"the magnification-free form applied without resampling": _rows(results, "break", "not resampled")[0],
+             "the missing cos^4 fall-off": _rows(results, "break", "cos^4 on")[0]}
+    broken = [f"{name} ({_pct(peak(r))}, {peak(r) / peak(fits):.1f} x)" for name, r in parts.items()
+              if peak(r) > BROKEN_RATIO * peak(fits)]
+    kept = [f"{name} ({_pct(peak(r))})" for name, r in parts.items() if peak(r) <= BROKEN_RATIO * peak(fits)]
+    text += (" What breaks is " + " and ".join(broken) if broken else " Neither simplification breaks")
+    if kept:
+        text += f"; {' and '.join(kept)} stays within {BROKEN_RATIO:g} x of the resampled, cos^4-free error"
+    return text + ". Lens aberrations are out of the scope of this validation (the renderer has none)."
 
 
 def _edge_shift(results: Mapping[str, Any]) -> float:

@@ -26,7 +26,9 @@ def _views(text: str | None) -> tuple[int, ...] | None:
 @click.option("--resolution", type=click.IntRange(min=8), help="Base pixels per side at the scene's field of view.")
 @click.option("--views", "views_text", metavar="N,N,...", help="Views per side of the angular sweep, e.g. 5,7,9,11,15,21.")
 @click.option("--base-views", type=click.IntRange(min=1), help="Views of the base setting (one of --views).")
-@click.option("--spp", type=click.IntRange(min=1), help="Base samples per pixel.")
+@click.option("--spp", type=click.IntRange(min=1), help="Base samples per pixel and view of the light field.")
+@click.option("--stack-spp-factor", type=click.IntRange(min=1),
+              help="Stack samples per pixel as a multiple of --spp (default 4: stacks are cheap to render).")
 @click.option("--seed", type=click.IntRange(0, 2**32 - 2), default=0, show_default=True,
               help="First seed; each setting is rendered with --renders consecutive seeds.")
 @click.option("--renders", type=click.IntRange(min=2), help="Independent renders per setting (noise floor).")
@@ -35,8 +37,8 @@ def _views(text: str | None) -> tuple[int, ...] | None:
 @click.option("-D", "defines", multiple=True, metavar="KEY=VALUE", help="Override a scene-file entry (repeatable).")
 @click.option("--quiet", is_flag=True, help="No progress lines.")
 def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | None, views_text: str | None,
-             base_views: int | None, spp: int | None, seed: int, renders: int | None, sweeps: tuple[str, ...],
-             defines: tuple[str, ...], quiet: bool) -> None:
+             base_views: int | None, spp: int | None, stack_spp_factor: int | None, seed: int, renders: int | None,
+             sweeps: tuple[str, ...], defines: tuple[str, ...], quiet: bool) -> None:
     """Render SCENE's light field and focal stacks, apply the analytic model, report the errors.
 
     Every setting is rendered with independent seeds so that the Monte Carlo noise
@@ -45,7 +47,7 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
     """
     import dataclasses
 
-    from recon.files import provenance
+    from recon.files import output_folder, provenance
 
     from .validate import FULL, QUICK, load_case_scene, run_validation, write_report
 
@@ -53,10 +55,11 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
 
     sizes = QUICK if quick else FULL
     views = _views(views_text) or sizes.views
-    changes = {"resolution": resolution, "spp": spp, "seeds": renders, "views": views,
+    changes = {"resolution": resolution, "spp": spp, "stack_spp_factor": stack_spp_factor, "seeds": renders,
+               "views": views,
                "base_views": base_views or (sizes.base_views if sizes.base_views in views else views[len(views) // 2])}
     sizes = dataclasses.replace(sizes, **{k: v for k, v in changes.items() if v is not None})
-    out_dir = out_dir or Path("out") / "validate" / Path(scene).stem
+    out_dir = output_folder(out_dir or Path("out") / "validate" / Path(scene).stem)  # before minutes of renders
     import time
 
     from tqdm import tqdm

@@ -106,3 +106,90 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
     assert len(err) == 1 and "unknown scene" in err[0]
     assert main(["validate", "disks", "--views", "3,x", "--out", str(tmp_path / "v")]) == 2
     assert not (tmp_path / "v" / "report.md").exists()
+
+
+# ---------------------------------------------------------------------- the report, from synthetic numbers
+def result_row(sweep, setting, error, noise, *, views=9, resolution=64, **notes):
+    """A results row as run_validation writes it, for per-plane errors ``error`` and noise floors ``noise``."""
+    errors = validate.PlaneErrors(np.array(error), np.array(noise),
+                                  np.sqrt(np.maximum(np.square(error) - np.square(noise), 0)), None, None)
+    return {"sweep": sweep, "setting": setting, "views": views, "resolution": resolution, "n_open": 69,
+            "pixel_pitch": 47e-6, "du": 6e-3 / views, "spp": 64, "stack_spp": 256, "margin": 11,
+            "shear_per_cell_px": 18.0 / views, "seconds": {"stack": 0.1, "lightfield": 1.0},
+            **errors.to_dict(), **notes}
+
+
+def synthetic_results(raw_break_error=0.46):
+    """Base (9 views) resolved on plane 2 only; the finest views and the matched grid at the noise floor."""
+    brk = {"f_number": 1.0, "half_field_deg": 30.0}
+    rows = [result_row("views", "9 views, disc", [0.030, 0.050], [0.025, 0.010], aperture="disc"),
+            result_row("views", "21 views, disc", [0.020, 0.020], [0.020, 0.020], views=21, aperture="disc"),
+            result_row("aperture", "9 views: cells vs disc stack", [0.020, 0.020], [0.001, 0.001]),
+            # e = 1.4 noise: a debiased 9.80 % that must not be quoted, nor win the budget.
+            result_row("resolution", "64 px, physical", [0.030, 0.030], [0.010, 0.010], views=21, grid="physical"),
+            result_row("resolution", "64 px, matched", [0.14, 0.14], [0.10, 0.10], views=21, grid="matched"),
+            result_row("break", "cos^4 off, resampled", [0.036, 0.030], [0.010, 0.010], **brk),
+            result_row("break", "cos^4 off, not resampled", [raw_break_error, 0.030], [0.010, 0.010], **brk),
+            result_row("break", "cos^4 on, resampled", [0.40, 0.39], [0.010, 0.010], **brk)]
+    sizes = {"resolution": 64, "views": [9, 21], "base_views": 9, "spp": 64, "stack_spp_factor": 4, "seeds": 3,
+             "spp_factors": [1.0], "resolution_factors": [1.0]}
+    return {"scene": "synthetic", "overrides": [], "seeds": [0, 1, 2], "render": {}, "sizes": sizes,
+            "camera": None, "rows": rows, "maps": {}}
+
+
+def test_noise_floor_settings_are_never_quoted_as_model_errors(tmp_path):
+    """e < 1.5 noise: 'at the noise floor' in the table and the budget; the dominant term is a resolved one."""
+    results = synthetic_results()
+    matched = results["rows"][4]
+    assert not any(matched["resolved"]) and max(matched["model"]) == pytest.approx(0.098, abs=1e-4)
+    budget = validate.error_budget(results)
+    assert budget["spatial"] is None and budget["angular"] is None  # both rest on a noise-floor setting
+    assert budget["aperture"] == pytest.approx(np.sqrt(0.02**2 - 0.001**2))
+    text = "\n".join(validate.conclusion(results))
+    assert "9.80 %" not in text
+    assert "the spatial rect basis (one pixel of extra blur on sheared planes, seen on matched planes) at the " \
+           "noise floor" in text
+    assert "The dominant term of those above the noise floor is the disc against the union of open cells." in text
+    # The base setting's model error comes from plane 2 alone (plane 1 is at the floor).
+    assert f"model error (planes above the noise floor) is {100 * np.sqrt(0.05**2 - 0.01**2):.2f} %" in text
+    report = validate.write_report(results, tmp_path / "r", made_by={"test": True}).read_text()
+    line = next(t for t in report.splitlines() if t.startswith("| 64 px, matched"))
+    assert line.count("%) floor") == 2 and "| at the noise floor |" in line and "9.80" not in line
+    assert "Scope: the ray tracer's lens is an ideal thin lens" in report and "aberrations" in report
+
+
+def test_break_finding_names_what_breaks_from_the_numbers():
+    """The ideal thin lens still fits; only the parts above BROKEN_RATIO x the resampled error are called broken."""
+    text = validate._break_finding(synthetic_results())
+    assert "ideal thin lens" in text and "still fits" in text and "aberrations are out of the scope" in text
+    assert ("What breaks is the magnification-free form applied without resampling (46.00 %, 12.8 x) and the "
+            "missing cos^4 fall-off (40.00 %, 11.1 x)") in text
+    mild = validate._break_finding(synthetic_results(raw_break_error=0.05))
+    assert "What breaks is the missing cos^4 fall-off" in mild
+    assert "the magnification-free form applied without resampling (5.00 %) stays within 3 x" in mild
+
+
+def test_stacks_get_more_samples_than_the_light_field(monkeypatch):
+    """run_validation renders the stacks with stack_spp_factor x spp (default 4)."""
+    calls = []
+
+    def fake_render_case(scene, overrides, **kwargs):
+        calls.append(kwargs)
+        raise FocalstackError("stop after the first case")
+
+    monkeypatch.setattr(validate, "render_case", fake_render_case)
+    with pytest.raises(FocalstackError, match="stop"):
+        validate.run_validation("disks", sizes=validate.QUICK, sweeps=("cos4",))
+    assert validate.QUICK.stack_spp_factor == 4
+    assert calls[0]["spp"] == validate.QUICK.spp and calls[0]["stack_spp"] == 4 * validate.QUICK.spp
+
+
+def test_cli_refuses_an_unwritable_out_before_rendering(tmp_path, capsys, monkeypatch):
+    calls = []
+    monkeypatch.setattr(validate, "run_validation", lambda *a, **k: calls.append(1) or {})
+    blocker = tmp_path / "blocker"
+    blocker.write_text("a file, not a folder")
+    assert main(["validate", "disks", "--quick", "--quiet", "--out", str(blocker / "v")]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "cannot create the output folder" in err[0] and "is a file" in err[0]
+    assert calls == []
