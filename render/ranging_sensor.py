@@ -31,8 +31,8 @@ import mitsuba as mi
 
 from recon.errors import FocalstackError
 
-from .optics import (check_property_names, film_position, finish_ray, opaque_floats, read_number,
-                     sample_ray_differential)
+from .optics import (check_property_names, cos_theta, film_position, finish_ray, lens_ray, opaque_floats,
+                     read_number, sample_ray_differential)
 
 PLUGIN = "ranging_pair"
 
@@ -110,10 +110,9 @@ class RangingPairSensor(mi.Sensor):
         conjugate = dr.gather(mi.Float, self._conjugate_scale, detector)
         lens = mi.warp.square_to_uniform_disk_concentric(sample3) * (self.aperture_diameter / 2)
         # Stored P = (x, y) is the physical point (x, y, -F); its conjugate is Q = -(x, y) z/F at z.
-        origin = mi.Point3f(lens.x, lens.y, 0.0)
-        direction = mi.Vector3f(-x * conjugate - lens.x, -y * conjugate - lens.y, conjugate * distance)
-        cos_theta = distance * dr.rsqrt(dr.square(lens.x - x) + dr.square(lens.y - y) + dr.square(distance))
-        weight = dr.gather(mi.Float, self._scale, detector) * dr.square(dr.square(cos_theta))
+        origin, direction = lens_ray(-x * conjugate, -y * conjugate, conjugate * distance, lens.x, lens.y)
+        cosine = cos_theta(x, y, distance, lens.x, lens.y)
+        weight = dr.gather(mi.Float, self._scale, detector) * dr.square(dr.square(cosine))
         return finish_ray(self, time, sample1, origin, direction, weight, active)
 
     sample_ray_differential = sample_ray_differential  # optics: the ray of sample_ray, no differentials
