@@ -27,6 +27,7 @@ from .optics import (check_property_names, cos_theta, film_position, finish_ray,
 PLUGIN = "focalstack"
 GRIDS = ("physical", "matched")
 APERTURES = ("disc", "cells")
+LENSES = ("thin", "none")
 
 
 class FocalStackSensor(mi.Sensor):
@@ -60,6 +61,13 @@ class FocalStackSensor(mi.Sensor):
     cos4 : bool, default False
         Multiply by ``cos^4`` of the angle of the in-camera ray (off-axis fall-off,
         not part of the analytic model).
+    lens : str, default ``"thin"``
+        ``"thin"``: the ideal thin lens bends every ray to the conjugate point ``Q``
+        (:func:`render.optics.lens_ray`); ``"none"``: no bending, the sensor emits the
+        straight in-camera ray from the pixel point ``P = (x, y, -F)`` through the
+        aperture point ``A = (-u, -v, 0)`` and on, so the scene must hold a physical
+        lens (e.g. :class:`scenes.builders.PlanoConvexLens`) and the aperture disc
+        is the stop on ``z = 0``.
     to_world : transform, default identity
         Camera frame to world (lens at the origin looking along +z, +y up).
     film : film, required width ``N * n_x``
@@ -67,15 +75,16 @@ class FocalStackSensor(mi.Sensor):
     sampler : sampler
         Any Mitsuba sampler; its seed comes from ``mi.render(..., seed=...)``.
 
-    Rays start on the lens (no near clip). The wavelength sample only picks
-    wavelengths (spectral variants); geometry uses the film and aperture samples.
+    Rays start on the lens (``lens="thin"``) or on the pixel (``"none"``), with no near
+    clip. The wavelength sample only picks wavelengths (spectral variants); geometry
+    uses the film and aperture samples.
     """
 
     def __init__(self, props: mi.Properties) -> None:
         super().__init__(props)
         check_property_names(PLUGIN, props, ("focal_length", "aperture_diameter", "distances", "weights",
                                              "pixel_pitch", "reference_distance", "grid", "aperture", "views",
-                                             "du", "cos4"))
+                                             "du", "cos4", "lens"))
         self.focal_length = read_number(PLUGIN, props, "focal_length")
         self.aperture_diameter = read_number(PLUGIN, props, "aperture_diameter")
         self.pixel_pitch = read_number(PLUGIN, props, "pixel_pitch")
@@ -92,6 +101,7 @@ class FocalStackSensor(mi.Sensor):
         self.reference_distance = read_number(PLUGIN, props, "reference_distance", distances[-1])
         self.grid = read_choice(PLUGIN, props, "grid", GRIDS)
         self.aperture = read_choice(PLUGIN, props, "aperture", APERTURES)
+        self.lens = read_choice(PLUGIN, props, "lens", LENSES)
         views = read_pair(PLUGIN, props, "views")
         du = read_number(PLUGIN, props, "du", self.aperture_diameter / max(views))
         if self.aperture == "disc" and ("views" in props or "du" in props):
@@ -170,10 +180,15 @@ class FocalStackSensor(mi.Sensor):
         px = dr.clip(column - mi.Float(plane * n_x), 0.0, n_x) - 0.5 * n_x
         py = row - 0.5 * n_y
         u, v = self.aperture_point(sample3)
-        # Q = (-x z/F, -y z/F, z) with x = px * pitch: the pitch is scaled to object space per plane.
-        object_pitch = lookup(self._object_pitch, plane)
-        origin, direction = lens_ray(-px * object_pitch, -py * object_pitch, lookup(self._object_distance, plane),
-                                     u, v)
+        if self.lens == "thin":
+            # Q = (-x z/F, -y z/F, z) with x = px * pitch: the pitch is scaled to object space per plane.
+            object_pitch = lookup(self._object_pitch, plane)
+            origin, direction = lens_ray(-px * object_pitch, -py * object_pitch,
+                                         lookup(self._object_distance, plane), u, v)
+        else:  # straight from P = (x, y, -F) along A - P; the scene's glass does the bending
+            pitch, distance = lookup(self._pitch, plane), lookup(self._distance, plane)
+            x, y = px * pitch, py * pitch
+            origin, direction = mi.Point3f(x, y, -distance), mi.Vector3f(-u - x, -v - y, distance)
         weight = lookup(self._weights, plane)
         if self.cos4:
             pitch = lookup(self._pitch, plane)
@@ -189,4 +204,4 @@ class FocalStackSensor(mi.Sensor):
                 f"  distances = {self.distances},\n  weights = {self.weights},\n"
                 f"  pixel_pitch = {self.pixel_pitch},\n  grid = {self.grid!r},\n"
                 f"  reference_distance = {self.reference_distance},\n  plane_size = [{n_x}, {n_y}],\n"
-                f"  cos4 = {self.cos4},\n  film = {self.film()}\n]")
+                f"  cos4 = {self.cos4},\n  lens = {self.lens!r},\n  film = {self.film()}\n]")

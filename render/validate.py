@@ -30,10 +30,11 @@ rise above the floor is at the noise floor as a whole.
 
 Scope
 -----
-The renderer's lens is an ideal thin lens, the same lens as the model's; the
-validation therefore measures the model's discretisation (views, pixels, aperture
-cells), its magnification-free form, the missing ``cos^4`` and the boundary, but no
-lens aberration.
+Every sweep renders through an ideal thin lens, the same lens as the model's, so it
+measures the model's discretisation (views, pixels, aperture cells), its
+magnification-free form, the missing ``cos^4`` and the boundary. Only the breaking
+configuration also renders through a real (plano-convex BK7) glass lens, which adds
+the aberrations of a real lens: the paraxial thin-lens assumption itself.
 
 The shear per view cell
 -----------------------
@@ -333,6 +334,54 @@ def breaking_overrides(scene: str, overrides: Sequence[str] = (), *, half_field_
     return out
 
 
+#: f-numbers of the real-lens cases of the breaking configuration (slow, then fast).
+REAL_LENS_F_NUMBERS = (8.0, 2.0)
+#: Integrator of the real-lens renders: two refractions plus room for internal reflections.
+REAL_LENS_INTEGRATOR = {"type": "path", "max_depth": 8}
+
+
+def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolution: int | None = None,
+                            views: int | None = None, spp: int, seeds: Sequence[int],
+                            progress: Callable[[str], None] | None = None) -> list[FocalStack]:
+    """Stacks of ``scene`` ray-traced through a real glass lens instead of the ideal thin lens, one per seed.
+
+    The scene gets a :class:`scenes.builders.PlanoConvexLens` (BK7) of the camera's
+    ``f`` and stop ``D`` and the focal-stack sensor traces straight in-camera rays
+    (``lens="none"``, disc aperture, physical grid, no ``cos^4``); the integrator is
+    :data:`REAL_LENS_INTEGRATOR`. The data are divided by the lens's paraxial Fresnel
+    transmission, so that the stacks compare with the model of an ideally coated lens;
+    what remains is aberration, vignetting by the glass and the angle dependence of
+    the Fresnel losses.
+    """
+    import scenes
+    from scenes.builders import PlanoConvexLens
+
+    from . import pipeline, set_variant
+    from recon.files import provenance
+
+    out = []
+    for seed in seeds:
+        loaded = load_case_scene(scene, overrides, resolution=resolution, views=views, spp=spp, seed=seed,
+                                 **STACK_VARIANTS["disc"])
+        camera, variant = loaded.camera, loaded.render.variant
+        set_variant(variant)
+        lens = PlanoConvexLens(camera.focal_length, camera.aperture_diameter)
+        scene_dict = scenes.mitsuba_scene(loaded, pipeline.stack_sensor(camera, variant) | {"lens": "none"})
+        scene_dict |= {"integrator": dict(REAL_LENS_INTEGRATOR), **lens.entries()}
+        mi_scene = pipeline.load(scene_dict)
+        if progress is not None:
+            progress(f"real lens f/{lens.f_number:.3g}, seed {seed}")
+        image, plan = pipeline.render_passes(mi_scene, mi_scene.sensors()[0], spp, seed, pipeline.STACK_STREAM)
+        data = (pipeline.film_to_stack(image, camera) / lens.fresnel_transmission).astype(np.float32)
+        record = provenance(scene=loaded.name, scene_source=loaded.source, spp=spp, seed=seed, variant=variant,
+                            integrator=REAL_LENS_INTEGRATOR, passes=plan, seed_stream=pipeline.STACK_STREAM,
+                            lens={"type": "plano-convex", "ior": lens.ior, "radius": lens.radius,
+                                  "thickness": lens.thickness, "z_back": lens.z_back,
+                                  "fresnel_transmission_divided_out": lens.fresnel_transmission})
+        out.append(FocalStack(data, camera, "physical", record, {"render": {"lens": "real"}}))
+    return out
+
+
 # ---------------------------------------------------------------------- sweeps
 @dataclass(frozen=True)
 class Sizes:
@@ -483,6 +532,19 @@ def run_validation(scene: str, *, sizes: Sizes = FULL, overrides: Sequence[str] 
         cos4 = c.compare("cos4")
         row("break", "cos^4 on, resampled", c, cos4, **notes)
         maps["break"] = _error_map(c, "cos4", cos4, title="breaking configuration (cos^4 on)")
+        for f_number in REAL_LENS_F_NUMBERS:  # a real glass lens against the model of the ideal light field
+            extra = breaking_overrides(scene, overrides, f_number=f_number)[len(overrides):]
+            c = case(f"real lens f/{f_number:g}", views=sizes.base_views, extra=extra)
+            c.stacks["real"] = render_real_lens_stacks(
+                scene, [*overrides, *extra], resolution=sizes.resolution, views=sizes.base_views,
+                spp=sizes.spp * sizes.stack_spp_factor, seeds=seeds, progress=lambda what: say(f"  {what}"))
+            notes = {"f_number": c.camera.focal_length / c.camera.aperture_diameter,
+                     "half_field_deg": math.degrees(math.atan(c.camera.field_of_view[1] / 2
+                                                              / c.camera.reference_distance))}
+            row("break", f"f/{f_number:g}: ideal thin lens", c, c.compare("disc"), lens="thin", **notes)
+            real = c.compare("real")
+            row("break", f"f/{f_number:g}: real plano-convex lens", c, real, lens="real", **notes)
+            maps[f"real f/{f_number:g}"] = _error_map(c, "real", real, title=f"real lens f/{f_number:g}")
     first = next(iter(view_cases.values()), None)
     rendered = {} if first is None else {k: first.stacks["disc"][0].provenance.get(k)
                                          for k in ("variant", "integrator", "mitsuba", "drjit")}
@@ -673,10 +735,11 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     if camera is not None:
         lines += ["Base camera (the field of view is the scene's; sweeps change one thing at a time):", "",
                   "```", camera.describe(), "```", ""]
-    lines += ["Scope: the ray tracer's lens is an ideal thin lens, the same lens as the model's. This validation "
-              "measures the model's discretisation (views, pixels, aperture cells), its magnification-free form, the "
-              "missing cos^4 fall-off and the field boundary; lens aberrations (spherical, coma, field curvature, "
-              "distortion) of a real lens are out of its scope.", "",
+    lines += ["Scope: the ray tracer's lens is an ideal thin lens, the same lens as the model's, in every sweep but "
+              "the breaking configuration. The sweeps measure the model's discretisation (views, pixels, aperture "
+              "cells), its magnification-free form, the missing cos^4 fall-off and the field boundary; the breaking "
+              "configuration adds a real plano-convex glass lens, whose aberrations (spherical, coma, field curvature, "
+              "distortion) test the paraxial thin-lens assumption itself.", "",
               f"Sizes: {sizes['resolution']} px base, views {list(sizes['views'])} (base {sizes['base_views']}), "
               f"{sizes['spp']} spp per view for the light field and {sizes['spp'] * sizes['stack_spp_factor']} spp for "
               f"the stacks, {sizes['seeds']} independent renders per setting (seeds {results['seeds']}). "
@@ -724,6 +787,10 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
             r = chosen[0]
             lines += [f"f/{r['f_number']:.2f}, half field of view {r['half_field_deg']:.1f} deg.", "",
                       "![breaking configuration: worst plane](break_map.png)", ""]
+            for key in [k for k in results["maps"] if k.startswith("real f/")]:
+                name = f"real_lens_f{key.split('/')[1]}_map.png"
+                _plot_map(results["maps"][key], out / name)
+                lines += [f"![{key}: worst plane]({name})", ""]
     if "base" in results["maps"]:
         _plot_map(results["maps"]["base"], out / "error_map.png")
         lines += ["## Error map of the worst plane (base setting)", "", "![worst plane](error_map.png)", ""]
@@ -808,6 +875,8 @@ def conclusion(results: Mapping[str, Any]) -> list[str]:
                              f"the noise floor ({_pct(noise)})."))
     if _rows(results, "break"):
         lines.append(_break_finding(results))
+    if _rows(results, "break", "real plano-convex lens"):
+        lines.append(_real_lens_finding(results))
     if "margin" in budget:
         explained = _rows(results, "margin", "explained")[0]
         added = budget["margin"]
@@ -848,7 +917,32 @@ def _break_finding(results: Mapping[str, Any]) -> str:
     text += (" What breaks is " + " and ".join(broken) if broken else " Neither simplification breaks")
     if kept:
         text += f"; {' and '.join(kept)} stays within {BROKEN_RATIO:g} x of the resampled, cos^4-free error"
-    return text + ". Lens aberrations are out of the scope of this validation (the renderer has none)."
+    return text + ". The aberrations of a real lens are judged separately, with the glass lens below."
+
+
+def _real_lens_finding(results: Mapping[str, Any]) -> str:
+    """Whether the paraxial thin-lens assumption holds for a real lens, per aperture, by :data:`BROKEN_RATIO`.
+
+    Each real-lens stack is judged against the ideal thin-lens stack of the same
+    configuration (same light field, same model): the real lens breaks the model when
+    its largest plane error exceeds ``BROKEN_RATIO`` times the thin-lens one.
+    """
+    peak = lambda r: max(r["error"])  # noqa: E731
+    parts = []
+    for real in _rows(results, "break", "real plano-convex lens"):
+        thin = _rows(results, "break", real["setting"].split(":")[0] + ": ideal thin lens")[0]
+        broken = peak(real) > BROKEN_RATIO * peak(thin)
+        parts.append(f"at f/{real['f_number']:.2f} the largest plane error is {_pct(peak(real))} through the real lens "
+                     f"against {_pct(peak(thin))} through the ideal one ({peak(real) / peak(thin):.1f} x, model error "
+                     f"{_model_text(real)}): the paraxial thin-lens model {'is visibly wrong' if broken else 'holds'}")
+    half = _rows(results, "break", "real plano-convex lens")[0]["half_field_deg"]
+    text = (f"- Real lens (plano-convex BK7 singlet of the same f, stop at the rear principal plane, half field "
+            f"{half:.1f} deg, paraxial Fresnel loss divided out): " + "; ".join(parts) + ".")
+    errors = [peak(r) for r in sorted(_rows(results, "break", "real plano-convex lens"), key=lambda r: -r["f_number"])]
+    if len(errors) >= 2:
+        text += (" The error grows with the aperture (spherical aberration, with field curvature and distortion at "
+                 "the field edge)." if errors[-1] > errors[0] else " The error does not grow with the aperture here.")
+    return text
 
 
 def _edge_shift(results: Mapping[str, Any]) -> float:

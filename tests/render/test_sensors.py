@@ -244,3 +244,64 @@ def test_crop_window_renders_the_planes_it_covers(mi):
     scene = pipeline.load(scene_dict(sensor, background=1.0))
     image = np.array(mi.render(scene, spp=2))[..., 0]
     assert image.shape == (32, 32) and np.allclose(image, camera.weights[1], rtol=1e-6)
+
+
+def real_lens_stack(mi, camera, *shapes, spp, seed):
+    """The stack of ``lens="none"`` through the plano-convex glass lens of ``camera``'s ``f`` and ``D``."""
+    from scenes.builders import PlanoConvexLens
+
+    d = scene_dict(pipeline.stack_sensor(camera, VARIANT) | {"lens": "none"}, *shapes)
+    lens = PlanoConvexLens(camera.focal_length, camera.aperture_diameter)
+    d |= lens.entries()
+    d["integrator"] = {"type": "path", "max_depth": 8}  # two refractions and internal reflections
+    scene = pipeline.load(d)
+    image, _ = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.STACK_STREAM)
+    return pipeline.film_to_stack(image, camera) / lens.fresnel_transmission
+
+
+def test_lens_none_traces_straight_rays_through_the_aperture(mi):
+    """Without glass, a small emitter images as the straight-line shadow of the aperture.
+
+    Rays from the emitter at scene ``(X, Y, Z)`` through the aperture disc reach plane ``F`` in a
+    uniform disc of radius ``(D/2)(1 + F/Z)`` centred on the straight line through the lens
+    centre, stored ``(X F/Z, -Y F/Z)``: mean squared radius ``rho^2/2`` (plus the pixel box).
+    The thin lens would focus it to a point (the emitter sits at the plane's focus distance).
+    """
+    camera = make_camera((0.0515,), diameter=2e-4, pitch=20e-6, resolution=32)
+    F, z = camera.reference_distance, camera.focus_distances[-1]
+    X, Y = 5 * 20e-6 * z / F, -3 * 20e-6 * z / F  # 5 px right, 3 px down
+    emitter = facing_lens(mi, (X, Y, z), 2e-4, 1.0)
+    scene = pipeline.load(scene_dict(pipeline.stack_sensor(camera, VARIANT) | {"lens": "none"}, emitter))
+    image = pipeline.film_to_stack(pipeline.render_passes(scene, scene.sensors()[0], 256, 0, 0)[0], camera)[0]
+    column, row = centroid(image)
+    assert column - 15.5 == pytest.approx(5.0, abs=0.1) and row - 15.5 == pytest.approx(3.0, abs=0.1)
+    rows, columns = np.indices(image.shape)
+    mean_r2 = (image * ((columns - column) ** 2 + (rows - row) ** 2)).sum() / image.sum()
+    rho = camera.aperture_diameter / 2 * (1 + F / z) / camera.pixel_pitch
+    emitter_px = 2e-4 * F / z / camera.pixel_pitch  # half-size of the emitter's image
+    expected = rho**2 / 2 + 2 * (1 / 12 + emitter_px**2 / 3)
+    assert mean_r2 == pytest.approx(expected, rel=0.05)
+    thin = render_stack(mi, camera, emitter, spp=64)[0]
+    c, r = centroid(thin)
+    assert (thin * ((columns - c) ** 2 + (rows - r) ** 2)).sum() / thin.sum() < 0.1 * expected
+
+
+def test_real_lens_agrees_with_the_thin_lens_only_in_the_paraxial_limit(mi):
+    """A plano-convex BK7 lens of the same f: within noise at f/16, clearly not at f/2 (spherical aberration).
+
+    The uncoated lens's paraxial Fresnel transmission is divided out; a checker in focus of the last plane.
+    """
+    from render.validate import plane_errors
+
+    errors = {}
+    for f_number in (16, 2):
+        camera = make_camera((0.0505, 0.0515), diameter=0.05 / f_number, pitch=20e-6, resolution=32)
+        z = camera.focus_distances[-1]
+        target = facing_lens(mi, (0.0, 0.0, z), 16 * camera.pixel_pitch * z / camera.reference_distance,
+                             checker(mi, 4))
+        thin = [render_stack(mi, camera, target, spp=64, seed=s) for s in (0, 1)]
+        real = [real_lens_stack(mi, camera, target, spp=64, seed=s) for s in (2, 3)]
+        errors[f_number] = plane_errors(thin, real)
+    paraxial, fast = errors[16], errors[2]
+    assert not paraxial.resolved.any(), (paraxial.error, paraxial.noise)
+    assert fast.resolved.all() and fast.error.min() > 0.2 and fast.model.min() > 3 * paraxial.error.max()

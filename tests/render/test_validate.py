@@ -156,12 +156,13 @@ def test_noise_floor_settings_are_never_quoted_as_model_errors(tmp_path):
     line = next(t for t in report.splitlines() if t.startswith("| 64 px, matched"))
     assert line.count("%) floor") == 2 and "| at the noise floor |" in line and "9.80" not in line
     assert "Scope: the ray tracer's lens is an ideal thin lens" in report and "aberrations" in report
+    assert "real plano-convex glass lens" in report
 
 
 def test_break_finding_names_what_breaks_from_the_numbers():
     """The ideal thin lens still fits; only the parts above BROKEN_RATIO x the resampled error are called broken."""
     text = validate._break_finding(synthetic_results())
-    assert "ideal thin lens" in text and "still fits" in text and "aberrations are out of the scope" in text
+    assert "ideal thin lens" in text and "still fits" in text and "aberrations of a real lens are judged separately" in text
     assert ("What breaks is the magnification-free form applied without resampling (46.00 %, 12.8 x) and the "
             "missing cos^4 fall-off (40.00 %, 11.1 x)") in text
     mild = validate._break_finding(synthetic_results(raw_break_error=0.05))
@@ -193,3 +194,18 @@ def test_cli_refuses_an_unwritable_out_before_rendering(tmp_path, capsys, monkey
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "cannot create the output folder" in err[0] and "is a file" in err[0]
     assert calls == []
+
+
+def test_real_lens_finding_judges_each_aperture_against_its_thin_lens_row():
+    """Broken only where the real-lens error exceeds BROKEN_RATIO x the ideal thin lens's, and it grows with D."""
+    results = synthetic_results()
+    for f_number, thin, real in ((8.0, 0.05, 0.06), (2.0, 0.05, 0.30)):
+        notes = {"f_number": f_number, "half_field_deg": 30.0}
+        results["rows"] += [result_row("break", f"f/{f_number:g}: ideal thin lens", [thin], [0.01], **notes),
+                            result_row("break", f"f/{f_number:g}: real plano-convex lens", [real], [0.01], **notes)]
+    text = validate._real_lens_finding(results)
+    assert "at f/8.00 the largest plane error is 6.00 % through the real lens against 5.00 %" in text
+    assert "(1.2 x, model error 5.92 %): the paraxial thin-lens model holds" in text
+    assert "at f/2.00 the largest plane error is 30.00 %" in text and "(6.0 x" in text
+    assert text.count("is visibly wrong") == 1 and "The error grows with the aperture" in text
+    assert validate._real_lens_finding(results) in "\n".join(validate.conclusion(results))
