@@ -13,7 +13,9 @@ Sampling (:func:`choose_sampling`)
       :math:`A_i(L^2) - (A_i L)^2` (the operator of :mod:`recon.operators` applied to the
       squared light field, exact for the rect basis). The relative rms noise of a stack at
       ``spp`` samples is :math:`\sqrt{\sum \mathrm{Var} / (spp \sum J^2)}`, which fixes the
-      spp for a noise target from a pilot light field.
+      spp for a noise target from a pilot light field. Without one, :func:`spp_for_noise`
+      extrapolates the noise measured on two cheap pilot renders of the stack
+      (:func:`render.pipeline.pilot_noise`): :math:`spp = \lceil spp_p (\sigma_p/\sigma_t)^2 \rceil`.
     * Magnification: the synthetic-focal-length model without resampling misplaces the
       field edge of plane ``i`` by :math:`|M_i - 1|\, n/2` pixels (``M_i = F_ref/F_i``); below
       ``max_shift_px`` the magnification-free model suffices.
@@ -46,6 +48,8 @@ MAX_SHIFT_PX = 0.5
 MIN_BLUR_SEPARATION_PX = 0.5
 #: Relative noise in the reconstruction above which the regularisation is too weak.
 MAX_NOISE_GAIN = 0.2
+#: Most samples per pixel :func:`spp_for_noise` asks for.
+MAX_AUTO_SPP = 1024
 
 
 class DesignWarning(UserWarning):
@@ -135,6 +139,29 @@ def stack_noise_per_sample(camera: Camera, light_field: np.ndarray, *, margin: i
     if not power > 0:
         raise FocalstackError("the pilot light field is black: no noise target can be met")
     return math.sqrt(float(variance.sum()) / power)
+
+
+def spp_for_noise(pilot_noise: Sequence[float] | np.ndarray, pilot_spp: int, noise_target: float, *,
+                  max_spp: int = MAX_AUTO_SPP) -> tuple[int, int]:
+    r"""Samples per pixel that bring every plane's relative Monte Carlo noise to ``noise_target``.
+
+    Monte Carlo noise falls as :math:`1/\sqrt{spp}`, so from the relative rms noise
+    :math:`\sigma_i` of plane ``i`` measured at ``pilot_spp``,
+
+    .. math:: spp = \lceil spp_p \, (\max_i \sigma_i / \sigma_t)^2 \rceil,
+
+    clipped to ``[1, max_spp]``. Returns ``(spp, needed)``, ``needed`` before the cap
+    (``needed > spp`` means the target is missed).
+    """
+    noise = np.asarray(pilot_noise, dtype=np.float64)
+    if not noise_target > 0:
+        raise FocalstackError(f"noise_target must be positive, got {noise_target!r}")
+    if int(pilot_spp) < 1 or int(max_spp) < 1:
+        raise FocalstackError(f"pilot_spp and max_spp must be positive integers, got {pilot_spp!r} and {max_spp!r}")
+    if noise.size == 0 or not np.isfinite(noise).all() or (noise < 0).any():
+        raise FocalstackError("the pilot noise must be finite and non-negative for every plane")
+    needed = max(1, math.ceil(int(pilot_spp) * (float(noise.max()) / noise_target) ** 2 - 1e-9))
+    return min(needed, int(max_spp)), needed
 
 
 def choose_sampling(camera: Camera, *, depth_range: Sequence[float] | None = None,

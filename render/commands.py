@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import json
+from dataclasses import replace
 from pathlib import Path
 
 import click
@@ -16,6 +17,9 @@ from scenes import APERTURES
 #: Most light-field pixels (open views x pixels per view, per channel) an automatic view count may
 #: ask for: 2^25, a 128 MiB float32 light field per channel (the shipped disks at 11 views hold 15 M).
 MAX_AUTO_LIGHTFIELD_PIXELS = 1 << 25
+#: Most samples (stack and light field together) an automatic spp may trace: 2^32, about what the
+#: shipped room at 512 px and its automatic views cost at 90 spp (an hour on two cores).
+MAX_AUTO_SAMPLES = 1 << 32
 
 
 def write_previews(out: Path, stack, lightfield) -> list[Path]:
@@ -39,7 +43,7 @@ def write_previews(out: Path, stack, lightfield) -> list[Path]:
 
 
 def parse_views(ctx, param, value: str) -> str | int:
-    """``auto``, ``scene`` or a positive view count per side."""
+    """``auto``, ``scene`` or a positive count (views per side, or samples per pixel for ``--spp``)."""
     text = str(value).strip().lower()
     if text in ("auto", "scene"):
         return text
@@ -76,12 +80,54 @@ def auto_views(camera: Camera, margin: int, *,
     return n, reason, record
 
 
+def auto_spp(scene, *, noise_target: float, pilot_spp: int, lightfield: bool,
+             max_samples: int = MAX_AUTO_SAMPLES) -> tuple[int, str, dict]:
+    r"""Samples per pixel for a relative noise target, from two pilot renders of the stack.
+
+    :func:`render.pipeline.pilot_noise` measures each plane's relative rms noise at
+    ``pilot_spp`` on the scene's grid; :func:`recon.adaptive.spp_for_noise` scales the
+    worst plane's to ``noise_target`` (:math:`\sigma \propto 1/\sqrt{spp}`), capped at
+    :data:`recon.adaptive.MAX_AUTO_SPP` and at ``max_samples`` traced samples (the stack's
+    ``N n^2`` pixels and, with ``lightfield``, the ``n_open (n + 2 margin)^2`` of the light
+    field, per spp). Returns the spp, a one-line reason and the record for the provenance.
+    """
+    from recon.adaptive import MAX_AUTO_SPP, spp_for_noise
+
+    from .pipeline import pilot_noise
+
+    camera, margin = scene.camera, scene.render.margin
+    pixels = camera.n_planes * camera.resolution[0] * camera.resolution[1]
+    if lightfield:
+        pixels += camera.n_open * (camera.resolution[0] + 2 * margin) * (camera.resolution[1] + 2 * margin)
+    cap = max(1, min(MAX_AUTO_SPP, max_samples // pixels))
+    pilot = pilot_noise(scene, spp=pilot_spp)
+    spp, needed = spp_for_noise(pilot.noise, pilot_spp, noise_target, max_spp=cap)
+    worst = int(np.argmax(pilot.noise))
+    predicted = float(pilot.noise.max() * np.sqrt(pilot_spp / spp))
+    reason = (f"spp {spp}: pilot 2 x {pilot_spp} spp in {pilot.seconds:.2f} s, worst plane {worst + 1} "
+              f"{pilot.noise[worst]:.3g} relative noise -> {predicted:.3g} predicted (target {noise_target:g})")
+    if needed > spp:
+        reason += (f" (the target needs {needed} spp, over the cap of {cap} = min({MAX_AUTO_SPP}, "
+                   f"{max_samples / 1e9:.2g} G samples); --spp {needed} renders it)")
+    record = {"spp": spp, "spp_rule": "auto", "noise_target": noise_target, "pilot_spp": pilot_spp,
+              "pilot_noise": [float(v) for v in pilot.noise], "predicted_noise": predicted, "spp_needed": needed,
+              "spp_cap": cap, "pilot_seconds": round(pilot.seconds, 3)}
+    return spp, reason, record
+
+
 @click.command()
 @click.argument("scene")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Output folder for stack.exr, lightfield.exr and the previews.")
-@click.option("--spp", type=click.IntRange(min=1),
-              help="Samples per pixel (per pixel and view for the light field); default the scene's render.spp.")
+@click.option("--spp", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
+              help="Samples per pixel (per pixel and view for the light field). auto: for --noise-target on the "
+                   "worst plane, from two pilot stack renders at --pilot-spp (recon.adaptive.spp_for_noise), at "
+                   "most 1024 and 2^32 traced samples; scene: the scene file's render.spp (after -D; -D render.spp implies it); N: N.")
+@click.option("--noise-target", type=click.FloatRange(min=0, min_open=True), default=0.05, show_default=True,
+              help="Relative Monte Carlo noise that --spp auto aims for: rms over the pixels of the worst plane "
+                   "divided by its mean signal (0.05 = 5 %).")
+@click.option("--pilot-spp", type=click.IntRange(min=1), default=4, show_default=True,
+              help="Samples per pixel of each of the two pilot renders of --spp auto.")
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), help="Sampler seed; the same seed gives the same files.")
 @click.option("--resolution", type=click.IntRange(min=1), help="Render N x N pixels with the same field of view.")
 @click.option("--views", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
@@ -98,24 +144,27 @@ def auto_views(camera: Camera, margin: int, *,
               help="Override a scene-file entry, e.g. -D render.spp=16 -D camera.planes.count=3 (repeatable).")
 @click.option("--no-lightfield", is_flag=True, help="Render the focal stack only.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def render(scene: str, out_dir: Path, spp: int | None, seed: int | None, resolution: int | None,
-           views: str | int, grid: str | None, aperture: str | None, variant: str | None,
+def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot_spp: int, seed: int | None,
+           resolution: int | None, views: str | int, grid: str | None, aperture: str | None, variant: str | None,
            defines: tuple[str, ...], no_lightfield: bool, quiet: bool) -> None:
     """Render SCENE (a shipped name such as disks, room, uniform, or a .toml path) with Mitsuba.
 
     Writes OUT/stack.exr (one channel per plane, signal w_i J_i), OUT/lightfield.exr
     (one channel per open view, radiance on the reference plane) and sRGB previews.
     The options override the scene's [render] table; -D overrides any key. The chosen
-    views and why are printed and recorded under "sampling" in both files' provenance.
-    The spp stays the scene's (or --spp): recon.adaptive.choose_sampling needs a pilot
-    light field for it, which the study 'adaptive' computes.
+    views and spp and why (with the pilot's noise measurement) are printed and recorded
+    under "sampling" in both files' provenance.
     """
     import scenes
     from recon.files import output_folder, write_lightfield, write_stack
 
     from .pipeline import render_scene
 
-    options = {"spp": spp, "seed": seed, "grid": grid, "aperture": aperture, "variant": variant}
+    if spp == "auto" and any(d.split("=", 1)[0].strip() == "render.spp" for d in defines):
+        spp = "scene"  # an explicit -D render.spp is what the user asked for
+        click.echo("-D render.spp sets the samples per pixel: --spp scene")
+    options = {"spp": spp if isinstance(spp, int) else None, "seed": seed, "grid": grid, "aperture": aperture,
+               "variant": variant}
     # The options win over -D; JSON numbers and strings are TOML literals.
     overrides = list(defines) + [f"render.{key}={json.dumps(value)}" for key, value in options.items()
                                  if value is not None]
@@ -136,18 +185,26 @@ def render(scene: str, out_dir: Path, spp: int | None, seed: int | None, resolut
         rule = "scene file" if views == "scene" else "--views"
         reason = f"views {loaded.camera.views[0]} x {loaded.camera.views[1]} ({rule})"
         sampling = {"views": n, "rule": "scene" if views == "scene" else "fixed"}
-    camera, settings = loaded.camera, loaded.render
+    camera = loaded.camera
     from recon.adaptive import shear_per_view_px
 
-    sampling |= {"max_shear_px": shear_per_view_px(camera), "spp": settings.spp,
-                 "spp_rule": "--spp" if spp is not None else "scene file"}
     click.echo(f"scene {loaded.name}: {loaded.description}")
     click.echo(reason)
+    output_folder(out_dir)  # an unusable --out fails now, not after the pilot or the render
+    if spp == "auto":
+        chosen, spp_reason, spp_record = auto_spp(loaded, noise_target=noise_target, pilot_spp=pilot_spp,
+                                                      lightfield=not no_lightfield)
+        loaded = replace(loaded, render=replace(loaded.render, spp=chosen))
+    else:
+        spp_reason = f"spp {loaded.render.spp} ({'--spp' if isinstance(spp, int) else 'scene file'})"
+        spp_record = {"spp": loaded.render.spp, "spp_rule": "--spp" if isinstance(spp, int) else "scene file"}
+    settings = loaded.render
+    sampling |= {"max_shear_px": shear_per_view_px(camera), **spp_record}
+    click.echo(spp_reason)
     click.echo(camera.describe())
     click.echo(f"{settings.variant}, {settings.spp} spp, seed {settings.seed}, grid {settings.grid}, "
                f"aperture {settings.aperture}, light-field margin {settings.margin} px")
 
-    output_folder(out_dir)  # an unusable --out fails now, not after the render
     result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling)
     n_y, n_x = camera.resolution
     stack_path = write_stack(out_dir / "stack.exr", result.stack)

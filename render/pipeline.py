@@ -36,6 +36,8 @@ MAX_SAMPLES_PER_PASS = 1 << 23
 
 #: Seed streams of the two renders.
 STACK_STREAM, LIGHTFIELD_STREAM = 0, 1
+#: Seed streams of the two pilot stack renders of :func:`pilot_noise` (independent of the final renders).
+PILOT_STREAMS = (2, 3)
 
 
 def _csv(values) -> str:
@@ -143,6 +145,65 @@ def film_to_lightfield(image: np.ndarray, camera: Camera, margin: int) -> np.nda
     data = np.zeros((*camera.views, th, tw, tiles.shape[-1]), dtype=np.float32)
     data[camera.open_cells] = tiles[:camera.n_open]
     return data[..., 0] if data.shape[-1] == 1 else data
+
+
+@dataclass(frozen=True)
+class PilotNoise:
+    """What :func:`pilot_noise` measured.
+
+    Attributes
+    ----------
+    spp : int
+        Samples per pixel of each pilot render.
+    noise : ndarray
+        Relative rms Monte Carlo noise of each plane at ``spp``, shape ``(N,)``.
+    seconds : float
+        Wall time of both pilot renders [s].
+    """
+
+    spp: int
+    noise: np.ndarray
+    seconds: float
+
+
+def pilot_noise(scene: "Scene", *, spp: int = 4) -> PilotNoise:
+    r"""Relative Monte Carlo noise of each plane of the focal stack, from two cheap renders.
+
+    Two independent renders ``S^a``, ``S^b`` of the stack at ``spp`` samples per pixel
+    (seed streams :data:`PILOT_STREAMS` of the scene's seed, the scene's grid) differ by
+    pure noise, :math:`E[d] = 0` and :math:`\mathrm{Var}\,d = 2\,\mathrm{Var}\,S` for
+    :math:`d = S^a - S^b`, so plane ``i``'s relative rms noise is
+
+    .. math:: \sigma_i = \sqrt{\langle d_i^2 \rangle / 2} \,/\, \langle (S^a_i + S^b_i)/2 \rangle
+
+    (means over the plane's pixels and channels). It falls as :math:`1/\sqrt{spp}`,
+    which is what :func:`recon.adaptive.spp_for_noise` extrapolates.
+
+    Raises
+    ------
+    FocalstackError
+        When a plane is black (no relative noise is defined).
+    """
+    import scenes
+
+    from . import set_variant
+
+    settings, camera = scene.render, scene.camera
+    set_variant(settings.variant)
+    mi_scene = load(scenes.mitsuba_scene(scene, stack_sensor(camera, settings.variant, grid=settings.grid,
+                                                             aperture=settings.aperture, cos4=settings.cos4)))
+    sensor = mi_scene.sensors()[0]
+    start = time.perf_counter()
+    a, b = (film_to_stack(render_passes(mi_scene, sensor, spp, settings.seed, stream)[0], camera).astype(np.float64)
+            for stream in PILOT_STREAMS)
+    seconds = time.perf_counter() - start
+    axes = tuple(range(1, a.ndim))
+    signal = ((a + b) / 2).mean(axis=axes)
+    if not (signal > 0).all():
+        dark = int(np.argmin(signal))
+        raise FocalstackError(f"plane {dark + 1} of the pilot render is black: no relative noise target can be met")
+    noise = np.sqrt(((a - b) ** 2).mean(axis=axes) / 2) / signal
+    return PilotNoise(int(spp), noise, seconds)
 
 
 @dataclass

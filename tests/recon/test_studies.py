@@ -164,6 +164,25 @@ def test_adaptive_choice_meets_target_cheaper_than_fine(tmp_path):
     assert errors[max(errors)] < errors[min(errors)]  # finer angular sampling models the stack better
 
 
+def test_adaptive_rendered_scene_scores_above_its_noise_floor(tmp_path, drjit_threads):
+    run_study("adaptive", tmp_path, scenes=[["disks", "render"]], render_resolution=12, render_spp=4,
+              render_views=[3, 5], render_fine_views={"disks": 5}, **TINY)
+    out = results(tmp_path / "adaptive")
+    rows, verdict = out["rows"], out["summary"]["disks-render"]
+    assert {r["stack"] for r in rows} == {"rendered"} and "ray-traced" in verdict["data"]
+    for r in rows:  # two seeds: the raw error splits into the noise floor and the angular-sampling part
+        assert r["noise_floor"] > 0 and r["render_seconds"] > 0
+        assert r["model_error"] ** 2 == pytest.approx(max(r["raw_model_error"] ** 2 - r["noise_floor"] ** 2, 0),
+                                                      abs=1e-12)
+    by_views = {r["views"]: r for r in rows}
+    auto, fine = by_views[verdict["auto_views"]], by_views[verdict["fine_views"]]
+    assert verdict["meets_target"] == (auto["model_error"] <= out["config"]["accuracy_target"])
+    assert verdict["cost_ratio_fine_over_auto"] == pytest.approx(fine["samples"] / auto["samples"])
+    assert verdict["auto_noise_floor"] == auto["noise_floor"]
+    assert verdict["resolved"] == (auto["noise_floor"] <= out["config"]["accuracy_target"])
+    assert "above the Monte Carlo noise floor" in (tmp_path / "adaptive" / "summary.md").read_text()
+
+
 def test_cli_study_resumes_and_reports_bad_names(tmp_path, capsys):
     args = ["study", "stability", "--quick", "--scheduler", "sync", "--no-progress", "--resolution", "12",
             "--out", str(tmp_path)]

@@ -166,3 +166,62 @@ def test_pass_plan_covers_spp_within_the_sample_budget(pixels, spp):
 def test_pass_seeds_are_distinct_per_stream_and_pass():
     seeds = {pipeline.pass_seed(seed, stream, k) for seed in range(3) for stream in range(2) for k in range(50)}
     assert len(seeds) == 300
+
+
+# ---------------------------------------------------------------------- --spp auto (pilot renders)
+def plane_noise(a, b):
+    """Relative rms noise of each plane from two independent renders: sqrt(<d^2>/2) / <mean signal>."""
+    a, b = a.astype(np.float64), b.astype(np.float64)
+    return np.sqrt(((a - b) ** 2).mean(axis=(1, 2)) / 2) / ((a + b) / 2).mean(axis=(1, 2))
+
+
+def test_auto_spp_meets_the_noise_target_and_is_recorded(tmp_path, capsys, mi):
+    target, small = 0.1, ["--resolution", "16", "--views", "3", "--no-lightfield", "--quiet"]
+    status, out, _ = run(capsys, "disks", "--out", str(tmp_path / "a"), "--noise-target", str(target), "--seed", "1",
+                         *small)
+    assert status == 0, out
+    first = read_stack(tmp_path / "a" / "stack.exr")
+    sampling = first.provenance["sampling"]
+    spp = sampling["spp"]
+    assert sampling["spp_rule"] == "auto" and first.provenance["spp"] == spp and sampling["noise_target"] == target
+    assert len(sampling["pilot_noise"]) == 5 and sampling["pilot_spp"] == 4 and spp < sampling["spp_cap"]
+    # The chosen count is the pilot's worst-plane noise scaled by 1/sqrt(spp), rounded up.
+    assert spp == int(np.ceil(4 * (max(sampling["pilot_noise"]) / target) ** 2))
+    assert sampling["predicted_noise"] == pytest.approx(target, rel=0.05)
+    assert f"spp {spp}: pilot 2 x 4 spp in" in out
+    # A second, independent render at that spp measures the noise actually reached.
+    status, out, _ = run(capsys, "disks", "--out", str(tmp_path / "b"), "--spp", str(spp), "--seed", "2", *small)
+    assert status == 0, out
+    achieved = plane_noise(first.data, read_stack(tmp_path / "b" / "stack.exr").data).max()
+    assert 0.75 * target < achieved < 1.25 * target  # within the sampling error of two 256-pixel estimates
+
+
+@pytest.mark.parametrize("args, spp, rule", [(["--spp", "3"], 3, "--spp"), (["--spp", "scene"], 4, "scene file"),
+                                             (["-D", "render.spp=5"], 5, "scene file"), ([], 1, "auto")])
+def test_explicit_spp_overrides_the_automatic_choice(tmp_path, capsys, mi, args, spp, rule):
+    status, out, _ = run(capsys, "uniform", "--out", str(tmp_path), "--resolution", "8", "--views", "3",
+                         "--no-lightfield", "--quiet", *args)
+    assert status == 0, out
+    made = read_stack(tmp_path / "stack.exr").provenance
+    assert made["spp"] == spp and made["sampling"]["spp"] == spp and made["sampling"]["spp_rule"] == rule
+    assert ("pilot_noise" in made["sampling"]) == (rule == "auto")
+    if rule == "auto":  # every ray of the uniform scene sees radiance 1: no noise, one sample suffices
+        assert made["sampling"]["pilot_noise"] == [0.0] * 5
+    assert ("-D render.spp sets the samples per pixel: --spp scene" in out) == (args[:1] == ["-D"])
+
+
+def test_spp_for_noise_scales_the_worst_plane_and_caps():
+    from recon.adaptive import spp_for_noise
+
+    assert spp_for_noise([0.05, 0.2, 0.1], 4, 0.1) == (16, 16)  # (0.2 / 0.1)^2 x 4
+    assert spp_for_noise([0.2], 4, 0.01, max_spp=100) == (100, 1600)
+    assert spp_for_noise([0.0, 0.0], 8, 0.01) == (1, 1)
+    for bad, words in (([0.1], "noise_target"), ([np.nan], "finite"), ([-0.1], "non-negative")):
+        with pytest.raises(FocalstackError, match=words):
+            spp_for_noise(bad, 4, 0.0 if words == "noise_target" else 0.01)
+
+
+def test_black_pilot_fails_in_one_line(tmp_path, capsys, mi):
+    status, _, err = run(capsys, "disks", "--out", str(tmp_path / "out"), "-D", "disks.0.radiance=[0.0, 0.0]",
+                         "-D", "disks.1.radiance=[0.0, 0.0]", *TINY)
+    assert status == 2 and err.count("\n") == 1 and "pilot render is black" in err
