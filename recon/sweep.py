@@ -92,6 +92,10 @@ def describe_point(point: Mapping[str, Any]) -> str:
     return ", ".join(f"{k}={v}" for k, v in point.items())
 
 
+#: Failed points named in :meth:`SweepResult.failure_summary` (the rest are counted).
+FAILURES_SHOWN = 3
+
+
 def code_version() -> dict[str, str | None]:
     """``{"focalstack": version, "commit": git HEAD}`` of the code running now (``None`` where unknown).
 
@@ -191,9 +195,12 @@ class SweepResult:
         if not self.failures:
             return ""
         total = len(self.records) + len(self.failures)
+        shown = "; ".join(str(f) for f in self.failures[:FAILURES_SHOWN])
+        more = len(self.failures) - FAILURES_SHOWN
+        if more > 0:
+            shown += f"; and {more} more (points/*.error.json)"
         return (f"sweep {self.name!r}: {len(self.failures)} of {total} points failed (the other results are "
-                f"saved under {self.directory / 'points'}; rerun to retry): "
-                + "; ".join(str(f) for f in self.failures))
+                f"saved under {self.directory / 'points'}; rerun to retry): {shown}")
 
 
 def table_rows(records: Iterable[Mapping[str, Any]]) -> list[dict[str, Any]]:
@@ -268,8 +275,12 @@ def _task_name(task: Task) -> str:
 
 
 def run_point(task: Task, point: dict[str, Any], directory: str, sweep: str, renders: bool = False,
-              threads: int = 1) -> dict[str, Any]:
+              threads: int = 1, code: Mapping[str, Any] | None = None) -> dict[str, Any]:
     """Run ``task(point)`` and write its record; what every worker executes.
+
+    ``code`` is the driver's :func:`code_version`, stamped on the record: a sweep's
+    records say which code launched it, also when a spawned worker starts after a
+    commit made while the sweep runs (default: this process's version).
 
     Returns ``{"key", "ok": True, "record"}`` or, when the task raises,
     ``{"key", "ok": False, "error", "traceback"}`` (also written to
@@ -293,7 +304,8 @@ def run_point(task: Task, point: dict[str, Any], directory: str, sweep: str, ren
                                 "provenance": provenance(sweep=sweep, task=_task_name(task))})
         return {"key": key, "ok": False, "error": message, "traceback": trace}
     record = {"key": key, "point": point, "result": result, "elapsed_s": time.perf_counter() - start,
-              "code": code_version(), "provenance": provenance(sweep=sweep, task=_task_name(task), pid=os.getpid())}
+              "code": dict(code) if code is not None else code_version(),
+              "provenance": provenance(sweep=sweep, task=_task_name(task), pid=os.getpid())}
     write_json(point_path(directory, key), record)
     error_path.unlink(missing_ok=True)
     return {"key": key, "ok": True, "record": record}
@@ -396,7 +408,7 @@ def run_sweep(name: str, task: Task, points: Sequence[Mapping[str, Any]], direct
         print(f"sweep {name!r}: {stale} saved point(s) were made by other code (now {code_version()}); "
               f"computing them again", file=sys.stderr)
     outcomes: dict[str, dict[str, Any]] = {}
-    args = (str(directory), name, renders, threads)
+    args = (str(directory), name, renders, threads, code_version())
     if todo and scheduler == "sync":
         with _progress(len(todo), name, progress) as bar:
             for point in todo:
@@ -423,10 +435,6 @@ def run_sweep(name: str, task: Task, points: Sequence[Mapping[str, Any]], direct
             client.close()
             if cluster is not None:
                 cluster.close()
-    for key, outcome in outcomes.items():
-        if outcome["ok"] and not is_current(outcome["record"]):  # a remote worker on other code: not a result
-            outcome.update(ok=False, traceback="", error=f"the worker ran other code ({outcome['record']['code']}) "
-                                                         f"than this process ({code_version()})")
     failures = [PointFailure(k, p, outcomes[k]["error"], outcomes[k]["traceback"])
                 for p, k in zip(normal, keys) if k in outcomes and not outcomes[k]["ok"]]
     return SweepResult(name, directory, load_records(directory, normal), failures,

@@ -148,7 +148,21 @@ def test_records_made_by_other_code_are_recomputed(tmp_path, monkeypatch, capsys
     upgraded = run_sweep("demo", damped, POINTS[:3], tmp_path, scheduler="sync", progress=False)
     assert (upgraded.ran, upgraded.stale) == (3, 3)
     assert all(r["code"] == {"focalstack": "9.9", "commit": None} for r in upgraded.records)
-    # A worker on other code than the driver (a remote scheduler) gives failures, not results.
-    monkeypatch.setattr(sweep, "is_current", lambda record: record["code"]["focalstack"] == "1.0")
-    mixed = run_sweep("demo", damped, POINTS[:2], tmp_path / "mixed", scheduler="sync", progress=False)
-    assert mixed.records == [] and all("the worker ran other code" in f.error for f in mixed.failures)
+    # Records carry the driver's version, even from a worker that started after a commit.
+    from recon.sweep import run_point
+    record = run_point(damped, POINTS[0], str(tmp_path / "w"), "demo", code={"focalstack": "9.9", "commit": "abc"})
+    assert record["ok"] and record["record"]["code"] == {"focalstack": "9.9", "commit": "abc"}
+
+
+def always_fails(point):
+    raise ValueError(f"no result for {point['iterations']}")
+
+
+def test_many_failures_are_summarised_in_one_short_line(tmp_path):
+    from recon.sweep import FAILURES_SHOWN
+
+    result = run_sweep("broken", always_fails, POINTS, tmp_path, scheduler="sync", progress=False)
+    summary = result.failure_summary()
+    assert "\n" not in summary and f"{len(POINTS)} of {len(POINTS)} points failed" in summary
+    assert summary.count("ValueError") == FAILURES_SHOWN
+    assert f"and {len(POINTS) - FAILURES_SHOWN} more (points/*.error.json)" in summary
