@@ -308,10 +308,11 @@ def render_case(scene: str, overrides: Sequence[str] = (), *, resolution: int | 
 
 # ---------------------------------------------------------------------- the configuration that breaks the model
 def breaking_overrides(scene: str, overrides: Sequence[str] = (), *, half_field_deg: float = 30.0,
-                       f_number: float = 1.0) -> list[str]:
+                       f_number: float = 1.0, exact_aperture: bool = False) -> list[str]:
     """Overrides that turn a scene into a fast, wide-field camera.
 
-    The aperture grows to ``D = f / f_number`` (unless it is already larger) and the
+    The aperture grows to ``D = f / f_number`` (unless it is already larger; with
+    ``exact_aperture`` it is set to that, as a real lens of that f-number needs) and the
     pixel pitch so that the reference plane sees ``+-half_field_deg`` degrees; the
     ``disks`` scene's disks are scaled with the field so that they still fill it.
     The renderer's lens stays the ideal thin lens of the model, so the refocusing
@@ -321,7 +322,7 @@ def breaking_overrides(scene: str, overrides: Sequence[str] = (), *, half_field_
     """
     loaded = load_case_scene(scene, overrides, resolution=None, views=None)
     cam = loaded.camera
-    aperture = max(cam.aperture_diameter, cam.focal_length / f_number)
+    aperture = cam.focal_length / f_number if exact_aperture else max(cam.aperture_diameter, cam.focal_length / f_number)
     width = 2 * cam.reference_distance * math.tan(math.radians(half_field_deg))
     pitch = width / max(cam.resolution)
     out = [*overrides, f"camera.aperture_diameter={aperture!r}", f"camera.pixel_pitch={pitch!r}"]
@@ -533,7 +534,7 @@ def run_validation(scene: str, *, sizes: Sizes = FULL, overrides: Sequence[str] 
         row("break", "cos^4 on, resampled", c, cos4, **notes)
         maps["break"] = _error_map(c, "cos4", cos4, title="breaking configuration (cos^4 on)")
         for f_number in REAL_LENS_F_NUMBERS:  # a real glass lens against the model of the ideal light field
-            extra = breaking_overrides(scene, overrides, f_number=f_number)[len(overrides):]
+            extra = breaking_overrides(scene, overrides, f_number=f_number, exact_aperture=True)[len(overrides):]
             c = case(f"real lens f/{f_number:g}", views=sizes.base_views, extra=extra)
             c.stacks["real"] = render_real_lens_stacks(
                 scene, [*overrides, *extra], resolution=sizes.resolution, views=sizes.base_views,

@@ -209,3 +209,14 @@ def test_real_lens_finding_judges_each_aperture_against_its_thin_lens_row():
     assert "at f/2.00 the largest plane error is 30.00 %" in text and "(6.0 x" in text
     assert text.count("is visibly wrong") == 1 and "The error grows with the aperture" in text
     assert validate._real_lens_finding(results) in "\n".join(validate.conclusion(results))
+
+
+def test_real_lens_cases_get_exactly_their_f_number():
+    # room's synthetic 160 mm aperture is faster than any real-lens case: it must be set, not kept
+    from render.validate import breaking_overrides
+    from scenes import load_scene
+
+    kept = load_scene("room", breaking_overrides("room", f_number=8.0)).camera
+    exact = load_scene("room", breaking_overrides("room", f_number=8.0, exact_aperture=True)).camera
+    assert kept.aperture_diameter == pytest.approx(0.16)
+    assert exact.focal_length / exact.aperture_diameter == pytest.approx(8.0)
