@@ -10,10 +10,12 @@ OUT    ?= out
 
 setup: $(STAMP)
 
-$(STAMP): pyproject.toml tools/ensure-llvm.sh
+# The core and both extras (render: Mitsuba/Dr.Jit/trimesh, studies: Dask), at the exact
+# versions of constraints.txt; then a libLLVM that Dr.Jit can use.
+$(STAMP): pyproject.toml constraints.txt tools/ensure-llvm.sh
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
-	$(PY) -m pip install -q -e '.[test]'
+	$(PY) -m pip install -q -c constraints.txt -e '.[render,studies,test]'
 	bash tools/ensure-llvm.sh $(PY)
 	@touch $@
 
@@ -23,20 +25,20 @@ DEMO        := $(OUT)/demo
 DEMO_RENDER := --resolution 151 --views 11 --spp 32 --seed 0
 DEMO_TRUTH  := $(DEMO)/render/lightfield.exr
 demo: $(STAMP)
-	$(PY) -m recon design --near 0.3 --far 3 --focal-length 0.05 --planes 5 --plot $(DEMO)/placement.png
-	$(PY) -m recon render disks --out $(DEMO)/render $(DEMO_RENDER)
-	$(PY) -m recon recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_direct.exr --solver direct --truth $(DEMO_TRUTH)
-	$(PY) -m recon recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_gd.exr --solver gd --truth $(DEMO_TRUTH)
-	$(PY) -m recon recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_cg.exr --solver cg --iterations 30 --truth $(DEMO_TRUTH)
-	$(PY) -m recon score $(DEMO)/recon_direct.exr --truth $(DEMO_TRUTH) --plot $(DEMO)/score_direct.png
-	$(PY) -m recon compare $(DEMO)/recon_direct.exr $(DEMO)/recon_gd.exr $(DEMO)/recon_cg.exr --truth $(DEMO_TRUTH) \
+	$(PY) -m focalstack design --near 0.3 --far 3 --focal-length 0.05 --planes 5 --plot $(DEMO)/placement.png
+	$(PY) -m focalstack render disks --out $(DEMO)/render $(DEMO_RENDER)
+	$(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_direct.exr --solver direct --truth $(DEMO_TRUTH)
+	$(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_gd.exr --solver gd --truth $(DEMO_TRUTH)
+	$(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_cg.exr --solver cg --iterations 30 --truth $(DEMO_TRUTH)
+	$(PY) -m focalstack score $(DEMO)/recon_direct.exr --truth $(DEMO_TRUTH) --plot $(DEMO)/score_direct.png
+	$(PY) -m focalstack compare $(DEMO)/recon_direct.exr $(DEMO)/recon_gd.exr $(DEMO)/recon_cg.exr --truth $(DEMO_TRUTH) \
 	    --stack $(DEMO)/render/stack.exr --out $(DEMO) --title "focalstack demo: the disks scene" \
 	    --figure "Detector placement (Fourier-slice rule, 0.3 m to 3 m)=$(DEMO)/placement.png" \
 	    --figure "Rendered focal stack (previews)=$(DEMO)/render/stack_sheet.png"
 	@echo "demo report: $(DEMO)/report.md"
 
 ranging: $(STAMP)
-	$(PY) -m recon range ranging --out $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png
+	$(PY) -m focalstack range ranging --out $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png
 
 test: $(STAMP)
 	$(PY) -m pytest -m "not slow" -q
@@ -45,7 +47,7 @@ test-all: $(STAMP)
 	$(PY) -m pytest -q
 
 render: $(STAMP)
-	$(PY) -m recon render $(SCENE) --out $(OUT)/$(SCENE)
+	$(PY) -m focalstack render $(SCENE) --out $(OUT)/$(SCENE)
 
 bench: $(STAMP)
 	$(PY) bench/render.py --out $(OUT)/bench/render.json
@@ -58,10 +60,10 @@ clean:
 # disks: 64 px, views 5-21, light field 64 spp, stacks 256 spp; room (path-traced RGB): 64 px, views 5-15,
 # light field 32 spp, stacks 128 spp. Three renders per setting (the noise floor).
 validate: $(STAMP)
-	$(PY) -m recon validate disks --out $(OUT)/validate/disks --renders 3
-	$(PY) -m recon validate room --out $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
+	$(PY) -m focalstack validate disks --out $(OUT)/validate/disks --renders 3
+	$(PY) -m focalstack validate room --out $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
 
 # The five studies of issue 7 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
 STUDIES ?= speed-accuracy planes noise stability adaptive
 study: $(STAMP)
-	@for name in $(STUDIES); do $(PY) -m recon study $$name --out $(OUT)/study $(STUDY_FLAGS) || exit $$?; done
+	@for name in $(STUDIES); do $(PY) -m focalstack study $$name --out $(OUT)/study $(STUDY_FLAGS) || exit $$?; done

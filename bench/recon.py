@@ -32,16 +32,14 @@ from pathlib import Path
 import numpy as np
 import scipy.fft as sfft
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from recon import solvers  # noqa: E402
-from recon.commands.recon import DEFAULT_LAMBDA  # noqa: E402
-from recon.errors import FocalstackError  # noqa: E402
-from recon.files import provenance, read_lightfield, read_stack, write_json  # noqa: E402
-from recon.metrics import check_cameras, refocusing_error  # noqa: E402
-from recon.operators import FocalStackOperator  # noqa: E402
-from recon.resample import to_reference_grid  # noqa: E402
-from recon.studies.common import STACK_LABELS, luminance  # noqa: E402
+from focalstack.recon import solvers
+from focalstack.recon.commands.recon import DEFAULT_LAMBDA
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.files import provenance, read_lightfield, read_stack, write_json
+from focalstack.recon.metrics import check_cameras, refocusing_error
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.resample import to_reference_grid
+from focalstack.recon.studies.common import STACK_LABELS, luminance
 
 #: Benchmark case -> the study's stack source it corresponds to.
 CASES = {"model-consistent": "synth", "rendered": "rendered"}
@@ -131,7 +129,7 @@ def main(argv: list[str] | None = None) -> int:
 
 
 def run(args: argparse.Namespace) -> int:
-    import scenes
+    from focalstack import scenes
 
     stacks = {}
     if args.lightfield:
@@ -141,7 +139,7 @@ def run(args: argparse.Namespace) -> int:
         if args.stack:
             stacks["rendered"] = rendered_stack(args.stack, lf)
     else:
-        from recon.studies.common import analytic_lightfield
+        from focalstack.recon.studies.common import analytic_lightfield
 
         scene = scenes.load_scene("disks")
         camera = scene.camera

@@ -22,12 +22,10 @@ from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-import render  # noqa: E402 (before Mitsuba: picks libLLVM)
-import scenes  # noqa: E402
-from recon.files import provenance, write_json  # noqa: E402
-from render import pipeline  # noqa: E402
+from focalstack import render
+from focalstack import scenes
+from focalstack.recon.files import provenance, write_json
+from focalstack.render import pipeline
 
 
 def sensor_ratio(scene_name: str, spp: int, repeats: int) -> dict:
@@ -68,7 +66,7 @@ def sensor_ratio(scene_name: str, spp: int, repeats: int) -> dict:
 
 
 def scene_time(name: str, lightfield: bool) -> dict:
-    """Wall time of :func:`render.pipeline.render_scene` for a shipped scene at its default size."""
+    """Wall time of :func:`focalstack.render.pipeline.render_scene` for a shipped scene at its default size."""
     scene = scenes.load_scene(name)
     start = time.perf_counter()
     result = pipeline.render_scene(scene, lightfield=lightfield, progress=True)

@@ -1,4 +1,4 @@
-"""``python -m recon`` is the ``focalstack`` command line."""
+"""``python -m focalstack.recon`` is the ``focalstack`` command line too."""
 
 from .cli import main
 

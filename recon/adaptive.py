@@ -10,12 +10,12 @@ Sampling (:func:`choose_sampling`)
       count so that a central view exists, and at least :data:`MIN_VIEWS`.
     * Samples per pixel: one Monte Carlo sample of plane ``i``'s pixel is the radiance of a
       random ray through the pixel and the aperture, so its variance is
-      :math:`A_i(L^2) - (A_i L)^2` (the operator of :mod:`recon.operators` applied to the
+      :math:`A_i(L^2) - (A_i L)^2` (the operator of :mod:`focalstack.recon.operators` applied to the
       squared light field, exact for the rect basis). The relative rms noise of a stack at
       ``spp`` samples is :math:`\sqrt{\sum \mathrm{Var} / (spp \sum J^2)}`, which fixes the
       spp for a noise target from a pilot light field. Without one, :func:`spp_for_noise`
       extrapolates the noise measured on two cheap pilot renders of the stack
-      (:func:`render.pipeline.pilot_noise`): :math:`spp = \lceil spp_p (\sigma_p/\sigma_t)^2 \rceil`.
+      (:func:`focalstack.render.pipeline.pilot_noise`): :math:`spp = \lceil spp_p (\sigma_p/\sigma_t)^2 \rceil`.
     * Magnification: the synthetic-focal-length model without resampling misplaces the
       field edge of plane ``i`` by :math:`|M_i - 1|\, n/2` pixels (``M_i = F_ref/F_i``); below
       ``max_shift_px`` the magnification-free model suffices.

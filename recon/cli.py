@@ -18,20 +18,20 @@ from .errors import FocalstackError
 
 #: Subcommand name -> "module:attribute" of its click command.
 COMMANDS = {
-    "design": "recon.commands.design:design",
-    "range": "recon.commands.range:range_",
-    "refocus": "recon.commands.refocus:refocus",
-    "views": "recon.commands.views:views",
-    "stereo": "recon.commands.stereo:stereo",
-    "depth": "recon.commands.depth:depth",
-    "synth": "recon.commands.synth:synth",
-    "import-hci": "recon.commands.import_hci:import_hci",
-    "render": "render.commands:render",
-    "validate": "render.validate_command:validate",
-    "study": "recon.commands.study:study",
-    "recon": "recon.commands.recon:recon",
-    "score": "recon.commands.score:score",
-    "compare": "recon.commands.compare:compare",
+    "design": "focalstack.recon.commands.design:design",
+    "range": "focalstack.recon.commands.range:range_",
+    "refocus": "focalstack.recon.commands.refocus:refocus",
+    "views": "focalstack.recon.commands.views:views",
+    "stereo": "focalstack.recon.commands.stereo:stereo",
+    "depth": "focalstack.recon.commands.depth:depth",
+    "synth": "focalstack.recon.commands.synth:synth",
+    "import-hci": "focalstack.recon.commands.import_hci:import_hci",
+    "render": "focalstack.render.commands:render",
+    "validate": "focalstack.render.validate_command:validate",
+    "study": "focalstack.recon.commands.study:study",
+    "recon": "focalstack.recon.commands.recon:recon",
+    "score": "focalstack.recon.commands.score:score",
+    "compare": "focalstack.recon.commands.compare:compare",
 }
 
 
@@ -55,6 +55,10 @@ def cli() -> None:
 
     Distances are in metres on the command line and in files.
     """
+
+
+#: Optional dependency -> the extra that installs it.
+EXTRAS = {"mitsuba": "render", "drjit": "render", "trimesh": "render", "dask": "studies", "distributed": "studies"}
 
 
 def _fail(message: str, status: int = 2) -> int:
@@ -81,6 +85,13 @@ def main(argv: list[str] | None = None) -> int:
         return _fail(exc.format_message().replace("\n", " ") + hint)
     except FocalstackError as exc:
         return _fail(str(exc).replace("\n", " "))
+    except ModuleNotFoundError as exc:
+        top = (exc.name or "").split(".")[0]
+        if top not in EXTRAS:
+            if debug:
+                raise
+            return _fail(f"internal error: {exc} (set FOCALSTACK_DEBUG=1 for the traceback)", 1)
+        return _fail(f"this command needs {top}, which is not installed: pip install 'focalstack[{EXTRAS[top]}]'")
     except OSError as exc:
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
         return _fail(f"{where}{exc.strerror or exc}")

@@ -4,7 +4,7 @@ Refocusing error at object depth ``z_p`` (image distance ``F_p``):
 
 .. math:: RE(p) = \frac{\| F_p L_{rec} - F_p L_{true} \|_2}{\| F_p L_{true} \|_2}
 
-with ``F_p`` the one-plane refocus operator of :mod:`recon.operators` on the
+with ``F_p`` the one-plane refocus operator of :mod:`focalstack.recon.operators` on the
 reference field of view (the interior of the light-field grid). PSNR and SSIM
 compare sub-aperture views on the same field of view. Everything accumulates in
 float64; the functions are pure and take options by keyword.
@@ -87,7 +87,7 @@ def refocusing_error(L_rec: np.ndarray, L_true: np.ndarray, camera: Camera, *, d
     -----
     The default sweep (:func:`sweep_depths`) is linear in object distance across the
     working range. Refocusing to its ends can shear further than the light field's
-    margin covers (:func:`recon.operators.required_margin` of the sweep against that of
+    margin covers (:func:`focalstack.recon.operators.required_margin` of the sweep against that of
     the planes: 49 against 44 px for the ``disks`` camera at 301 px, 11x11 views). The
     light field is zero outside its grid (``DESIGN.md`` section 3), so the outermost
     image pixels at those depths see zeros in both truth and reconstruction: they are

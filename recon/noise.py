@@ -32,7 +32,7 @@ Which pixels
     Noise is drawn per pixel of the grid the stack is on. For a ``physical``-grid
     stack those are the detector pixels, as in the instrument; resample after adding
     noise. On a ``matched`` grid (rendered that way, or resampled by
-    :func:`recon.resample.to_reference_grid`) each reference pixel is treated as an
+    :func:`focalstack.recon.resample.to_reference_grid`) each reference pixel is treated as an
     independent detector pixel. A front plane magnified by ``M_i = F_ref/F_i > 1``
     really covers the reference field with only ``n^2 / M_i^2`` of its pixels, each
     spread over ``M_i^2`` reference pixels with one noise value; drawing them

@@ -3,7 +3,7 @@ r"""The focal-stack forward model ``S = W A L`` and refocusing (``DESIGN.md`` se
 Synthetic-focal-length form
 ---------------------------
 With every plane resampled to the reference field of view
-(:func:`recon.resample.to_reference_grid`), plane ``i`` at image distance ``F_i``
+(:func:`focalstack.recon.resample.to_reference_grid`), plane ``i`` at image distance ``F_i``
 is a pure shear of the reference-plane light field with
 :math:`b_i = F_{ref}/F_i - 1` (``Camera.shears``):
 
@@ -42,7 +42,7 @@ in the 2D Fourier domain (one ``N x n_open`` matrix per frequency), which is wha
 the ``direct`` solver inverts.
 
 All operators act on single-channel float64 arrays; map colour data with
-:func:`recon.linop.apply_per_channel`.
+:func:`focalstack.recon.linop.apply_per_channel`.
 """
 
 from __future__ import annotations

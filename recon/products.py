@@ -1,6 +1,6 @@
 r"""Light-field products: sub-aperture views, refocusing, stereo pairs, depth maps.
 
-Everything works on a :class:`recon.files.LightField` ``L[v, u, y, x]`` (``[..., c]``
+Everything works on a :class:`focalstack.recon.files.LightField` ``L[v, u, y, x]`` (``[..., c]``
 for colour) on the reference plane ``F_ref`` and returns images of the camera's
 field of view (``n_y x n_x``, the margin removed), in the light field's radiance
 units, as float64.
@@ -9,7 +9,7 @@ Geometry (``DESIGN.md`` sections 2 and 3): an object at image distance ``F_obj``
 appears in view ``u`` at ``x_0 + b u`` with the shear ``b = F_ref/F_obj - 1``, so
 
 - refocusing to a virtual plane ``F`` averages the views read at ``x + b u``
-  (the refocus operator of :mod:`recon.operators`, one plane, weight 1);
+  (the refocus operator of :mod:`focalstack.recon.operators`, one plane, weight 1);
 - the disparity between views ``u_1 < u_2`` is ``b (u_2 - u_1) / dx`` pixels, negative
   (leftwards) for objects nearer than the reference focus;
 - a depth ``z`` and a shear are related through the thin lens,
@@ -125,7 +125,7 @@ def refocus(lightfield: LightField, *, image_distance: float | None = None,
             object_distance: float | None = None) -> np.ndarray:
     """The image of a virtual plane at an image distance ``F`` or focused on an object distance [m].
 
-    Applies :func:`recon.operators.refocus_operator` (weight 1, the exact box
+    Applies :func:`focalstack.recon.operators.refocus_operator` (weight 1, the exact box
     kernels of ``DESIGN.md`` section 3) on the light field's own margin: pixels
     within the plane's shear reach of the border of a margin-free light field see
     zeros outside the grid.
@@ -522,10 +522,10 @@ def synthesize_stack(lightfield: LightField, *, planes: str | int | Sequence[flo
     """A focal stack (grid ``"matched"``) from a light field through the analytic model ``S = W A L``.
 
     The planes come from :func:`synthesis_planes`; the operator is
-    :class:`recon.operators.FocalStackOperator` on the light field's own margin
+    :class:`focalstack.recon.operators.FocalStackOperator` on the light field's own margin
     (pixels within ``required_margin - margin`` of the border see zeros outside
     the grid, recorded under ``synth.boundary``). ``noise`` (a
-    :class:`recon.noise.NoiseModel`) is applied afterwards and recorded under
+    :class:`focalstack.recon.noise.NoiseModel`) is applied afterwards and recorded under
     ``noise``.
     """
     from .files import FocalStack

@@ -76,7 +76,7 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
             title: str = "Reconstruction report") -> Path:
     """Score each reconstruction against ``truth`` and write ``out/report.md`` with its figures.
 
-    Writes ``scores.json`` (the numbers of :func:`recon.metrics.score_lightfield`
+    Writes ``scores.json`` (the numbers of :func:`focalstack.recon.metrics.score_lightfield`
     per reconstruction), ``refocus_error.png`` (RE against depth), ``views.png``
     (central views and their errors), ``refocus.png`` (refocused images at the
     near end, middle and far end of the sweep) and, given the stack, ``stack.png``

@@ -4,7 +4,7 @@ Every physical plane carries the same pixels (pitch ``dx``), so plane ``i`` at i
 distance ``F_i`` sees a field of view ``F_ref/F_i`` times wider than the reference
 plane: its pixel centred at ``x_j`` on the plane corresponds to ``(F_ref/F_i) x_j`` on
 the reference grid (``DESIGN.md`` section 3). The synthetic-focal-length model of
-:mod:`recon.operators` wants every plane on the reference pixels, so each plane is
+:mod:`focalstack.recon.operators` wants every plane on the reference pixels, so each plane is
 
 1. scaled by ``M_i = F_ref/F_i`` about the optical axis: physical pixel ``j`` covers
    ``[M_i (x_j - dx/2), M_i (x_j + dx/2)]`` on the reference grid, and
@@ -25,7 +25,7 @@ gets the mean over its covered part (the row of the resampling matrix is
 renormalised, so a uniform plane stays uniform, but that pixel integrates over less
 than ``dx``). Once ``n (1 - M_i) / 2 >= 1`` whole border pixels receive no light at
 all; there is no value to give them, so the stack is refused with a
-:class:`~recon.errors.FocalstackError` instead (render it on the ``matched`` grid, or
+:class:`~focalstack.recon.errors.FocalstackError` instead (render it on the ``matched`` grid, or
 take the last plane as reference).
 """
 

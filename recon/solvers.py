@@ -9,14 +9,14 @@ r"""Light field from a focal stack: four solvers with one signature.
   :math:`\min \|Ax-y\|^2 + \lambda\|x\|^2`, stopped when :math:`\|A^T r - \lambda x\|` falls
   below ``tol`` times its start; from zero it converges to the minimum-norm solution.
 * :func:`direct` -- the same Tikhonov / minimum-norm problem solved frequency by
-  frequency on the circulant grid of a :class:`~recon.operators.FocalStackOperator`
+  frequency on the circulant grid of a :class:`~focalstack.recon.operators.FocalStackOperator`
   through the ``N x N`` dual systems :math:`x(f) = A(f)^H (A(f)A(f)^H + \lambda)^{+} y(f)`.
 * :func:`tv` -- Condat-Vu primal-dual splitting for
   :math:`\tfrac12\|Ax-y\|^2 + \mu\,\mathrm{TV}_4(x)` subject to :math:`x \ge 0`.
 
 Every solver returns a :class:`History` with, per iteration, the elapsed time, the
 data residual :math:`\|Ax-y\|`, the objective and, when ``truth`` or ``score`` is
-given, the score (by default the maximum refocusing error of :mod:`recon.metrics`).
+given, the score (by default the maximum refocusing error of :mod:`focalstack.recon.metrics`).
 ``callback(iteration, x, history)`` runs after every iteration (a progress bar).
 """
 

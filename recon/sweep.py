@@ -259,12 +259,14 @@ def load_records(directory: str | os.PathLike, points: Sequence[Mapping[str, Any
 
 # ---------------------------------------------------------------------- running one point
 def pin_drjit_threads(threads: int = 1) -> None:
-    """Limit Dr.Jit's thread pool (import ``render`` first, which points Dr.Jit at libLLVM).
+    """Limit Dr.Jit's thread pool (after pointing Dr.Jit at a usable libLLVM).
 
     Rendering tasks call this so that ``n_workers`` renders share the cores
     instead of each spawning a pool the size of the machine.
     """
-    import render  # noqa: F401 (sets DRJIT_LIBLLVM_PATH before Dr.Jit loads)
+    from ..render.llvm import configure
+
+    configure()  # before Dr.Jit loads
     import drjit as dr
 
     dr.set_thread_count(int(threads))

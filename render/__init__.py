@@ -1,23 +1,22 @@
 """focalstack renderer: Mitsuba 3 sensor plugins for the transparent focal stack.
 
-Importing this package points Dr.Jit at a usable libLLVM (see :mod:`render.llvm`)
-before anything imports Dr.Jit. Mitsuba itself is imported only when a variant is
-chosen with :func:`set_variant`, so ``import render`` stays cheap.
+Importing this package has no side effects. Mitsuba (and Dr.Jit) are imported only
+when a variant is chosen with :func:`set_variant`, which first points Dr.Jit at a
+usable libLLVM (:func:`focalstack.render.llvm.configure`, a no-op when
+``DRJIT_LIBLLVM_PATH`` is set). Code that imports Dr.Jit without a variant calls
+:func:`focalstack.render.llvm.configure` itself first.
 """
 
+import importlib
+
+from ..recon.errors import FocalstackError
 from . import llvm
-
-llvm.configure()
-
-import importlib  # noqa: E402 (after llvm.configure, which must come first)
-
-from recon.errors import FocalstackError  # noqa: E402
 
 #: Sensor plugin name -> (module, class); the one list of what set_variant registers.
 PLUGINS = {
-    "focalstack": ("render.focalstack_sensor", "FocalStackSensor"),
-    "lightfield": ("render.lightfield_sensor", "LightFieldSensor"),
-    "ranging_pair": ("render.ranging_sensor", "RangingPairSensor"),
+    "focalstack": ("focalstack.render.focalstack_sensor", "FocalStackSensor"),
+    "lightfield": ("focalstack.render.lightfield_sensor", "LightFieldSensor"),
+    "ranging_pair": ("focalstack.render.ranging_sensor", "RangingPairSensor"),
 }
 
 _registered: set[str] = set()
@@ -30,6 +29,7 @@ def set_variant(name: str) -> None:
     vectorised kernels. The plugin modules subclass the current variant's
     ``mi.Sensor``, so they are (re)imported here for each new variant.
     """
+    llvm.configure()  # before Dr.Jit loads: LLVM 15 crashes it (DESIGN.md section 8)
     import mitsuba as mi
 
     jit = [v for v in mi.variants() if v.startswith(("llvm_", "cuda_"))]

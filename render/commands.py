@@ -9,10 +9,10 @@ from pathlib import Path
 import click
 import numpy as np
 
-from recon.camera import Camera
-from recon.errors import FocalstackError
-from recon.files import GRIDS
-from scenes import APERTURES
+from ..recon.camera import Camera
+from ..recon.errors import FocalstackError
+from ..recon.files import GRIDS
+from ..scenes import APERTURES
 
 #: Most light-field pixels (open views x pixels per view, per channel) an automatic view count may
 #: ask for: 2^25, a 128 MiB float32 light field per channel (the shipped disks at 11 views hold 15 M).
@@ -24,9 +24,9 @@ MAX_AUTO_SAMPLES = 1 << 32
 
 def write_previews(out: Path, stack, lightfield) -> list[Path]:
     """sRGB previews: each plane (own white level), a contact sheet of ``S_i / w_i``, the central view and all views."""
-    from recon.files import write_png
-    from recon.metrics import central_view
-    from recon.plotting import contact_sheet
+    from ..recon.files import write_png
+    from ..recon.metrics import central_view
+    from ..recon.plotting import contact_sheet
 
     written = [write_png(out / "previews" / f"plane{i:02d}.png", plane) for i, plane in enumerate(stack.data)]
     weights = stack.camera.weights.reshape(-1, *[1] * (stack.data.ndim - 1))
@@ -54,7 +54,7 @@ def parse_views(ctx, param, value: str) -> str | int:
 
 def auto_views(camera: Camera, margin: int, *,
                max_pixels: int = MAX_AUTO_LIGHTFIELD_PIXELS) -> tuple[int, str, dict]:
-    r"""Views per side from :func:`recon.adaptive.choose_sampling`, within a light-field budget.
+    r"""Views per side from :func:`focalstack.recon.adaptive.choose_sampling`, within a light-field budget.
 
     The count keeps the largest shift between neighbouring views,
     :math:`\max|b|\,du/dx` over the planes and the working range, at most one pixel.
@@ -63,7 +63,7 @@ def auto_views(camera: Camera, margin: int, *,
     by how much the bound is missed. Returns the count, a one-line reason and the record
     for the provenance.
     """
-    from recon.adaptive import MIN_VIEWS, choose_sampling, shear_per_view_px
+    from ..recon.adaptive import MIN_VIEWS, choose_sampling, shear_per_view_px
 
     choice = choose_sampling(camera)
     pixels = (camera.resolution[0] + 2 * margin) * (camera.resolution[1] + 2 * margin)
@@ -84,14 +84,14 @@ def auto_spp(scene, *, noise_target: float, pilot_spp: int, lightfield: bool,
              max_samples: int = MAX_AUTO_SAMPLES) -> tuple[int, str, dict]:
     r"""Samples per pixel for a relative noise target, from two pilot renders of the stack.
 
-    :func:`render.pipeline.pilot_noise` measures each plane's relative rms noise at
-    ``pilot_spp`` on the scene's grid; :func:`recon.adaptive.spp_for_noise` scales the
+    :func:`focalstack.render.pipeline.pilot_noise` measures each plane's relative rms noise at
+    ``pilot_spp`` on the scene's grid; :func:`focalstack.recon.adaptive.spp_for_noise` scales the
     worst plane's to ``noise_target`` (:math:`\sigma \propto 1/\sqrt{spp}`), capped at
-    :data:`recon.adaptive.MAX_AUTO_SPP` and at ``max_samples`` traced samples (the stack's
+    :data:`focalstack.recon.adaptive.MAX_AUTO_SPP` and at ``max_samples`` traced samples (the stack's
     ``N n^2`` pixels and, with ``lightfield``, the ``n_open (n + 2 margin)^2`` of the light
     field, per spp). Returns the spp, a one-line reason and the record for the provenance.
     """
-    from recon.adaptive import MAX_AUTO_SPP, spp_for_noise
+    from ..recon.adaptive import MAX_AUTO_SPP, spp_for_noise
 
     from .pipeline import pilot_noise
 
@@ -155,8 +155,8 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     views and spp and why (with the pilot's noise measurement) are printed and recorded
     under "sampling" in both files' provenance.
     """
-    import scenes
-    from recon.files import output_folder, write_lightfield, write_stack
+    from .. import scenes
+    from ..recon.files import output_folder, write_lightfield, write_stack
 
     from .pipeline import render_scene
 
@@ -186,7 +186,7 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
         reason = f"views {loaded.camera.views[0]} x {loaded.camera.views[1]} ({rule})"
         sampling = {"views": n, "rule": "scene" if views == "scene" else "fixed"}
     camera = loaded.camera
-    from recon.adaptive import shear_per_view_px
+    from ..recon.adaptive import shear_per_view_px
 
     click.echo(f"scene {loaded.name}: {loaded.description}")
     click.echo(reason)

@@ -10,7 +10,7 @@ uniform aperture sampling the pixel value is
 
 the detection weight ``w_i`` (``DESIGN.md`` section 1) times the mean radiance
 over the pixel and the open aperture ``A``. Registered by
-:func:`render.set_variant`; import it only after a variant is set.
+:func:`focalstack.render.set_variant`; import it only after a variant is set.
 """
 
 from __future__ import annotations
@@ -18,7 +18,7 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from recon.errors import FocalstackError
+from ..recon.errors import FocalstackError
 
 from .optics import (check_property_names, cos_theta, film_position, finish_ray, lens_ray, lookup, open_cell_centres,
                      opaque_floats, opaque_scalars, read_choice, read_list, read_number, read_pair,
@@ -63,10 +63,10 @@ class FocalStackSensor(mi.Sensor):
         not part of the analytic model).
     lens : str, default ``"thin"``
         ``"thin"``: the ideal thin lens bends every ray to the conjugate point ``Q``
-        (:func:`render.optics.lens_ray`); ``"none"``: no bending, the sensor emits the
+        (:func:`focalstack.render.optics.lens_ray`); ``"none"``: no bending, the sensor emits the
         straight in-camera ray from the pixel point ``P = (x, y, -F)`` through the
         aperture point ``A = (-u, -v, 0)`` and on, so the scene must hold a physical
-        lens (e.g. :class:`scenes.builders.PlanoConvexLens`) and the aperture disc
+        lens (e.g. :class:`focalstack.scenes.builders.PlanoConvexLens`) and the aperture disc
         is the stop on ``z = 0``.
     to_world : transform, default identity
         Camera frame to world (lens at the origin looking along +z, +y up).

@@ -11,7 +11,7 @@ its aperture point is uniform within the cell and its value is the radiance
           \int_\text{pixel} \int_{\text{cell}(q, p)} l(x, u)\, du\, dx .
 
 The few tiles past the last open cell are returned as zeros. Registered by
-:func:`render.set_variant`; import it only after a variant is set.
+:func:`focalstack.render.set_variant`; import it only after a variant is set.
 """
 
 from __future__ import annotations
@@ -21,7 +21,7 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-from recon.errors import FocalstackError
+from ..recon.errors import FocalstackError
 
 from .optics import (check_property_names, film_position, finish_ray, lens_ray, open_cell_centres, opaque_floats,
                      read_count, read_number, read_pair, sample_ray_differential)

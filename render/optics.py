@@ -26,8 +26,8 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from recon.camera import grid_centres, open_aperture_cells
-from recon.errors import FocalstackError
+from ..recon.camera import grid_centres, open_aperture_cells
+from ..recon.errors import FocalstackError
 
 #: Keys the Mitsuba ``Sensor`` base class reads itself.
 BASE_PROPERTIES = ("to_world", "shutter_open", "shutter_close", "srf", "id")
@@ -111,8 +111,8 @@ def read_pair(plugin: str, props: mi.Properties, name: str) -> tuple[int, int]:
 def open_cell_centres(views: tuple[int, int], du: float, aperture_diameter: float) -> list[tuple[float, float]]:
     """Stored centres ``(u_p, v_q)`` [m] of the open aperture cells, row-major in ``(q, p)``.
 
-    The cells and their centres are those of :class:`recon.camera.Camera`
-    (:func:`recon.camera.open_aperture_cells`).
+    The cells and their centres are those of :class:`focalstack.recon.camera.Camera`
+    (:func:`focalstack.recon.camera.open_aperture_cells`).
     """
     u, v = grid_centres(views[1], du), grid_centres(views[0], du)
     return [(float(u[p]), float(v[q])) for q, p in np.argwhere(open_aperture_cells(views, du, aperture_diameter))]

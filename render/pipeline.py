@@ -1,10 +1,10 @@
 """Render a scene into a focal stack and a ground-truth light field (``DESIGN.md`` sections 1, 2, 7).
 
-:func:`render_scene` builds the Mitsuba scene of a :class:`scenes.Scene` with the
+:func:`render_scene` builds the Mitsuba scene of a :class:`focalstack.scenes.Scene` with the
 two sensor plugins, renders the focal stack (``S[i, y, x]``, all planes in each
 ``mi.render`` call) and the light field (``L[v, u, y, x]``, all open views in each
-call) and returns them as :class:`recon.files.FocalStack` and
-:class:`recon.files.LightField` with their camera and provenance.
+call) and returns them as :class:`focalstack.recon.files.FocalStack` and
+:class:`focalstack.recon.files.LightField` with their camera and provenance.
 
 Large renders are split into passes of at most :data:`MAX_SAMPLES_PER_PASS`
 samples (so memory stays bounded and progress is real). Pass ``k`` of render
@@ -23,12 +23,12 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
-from recon.camera import Camera
-from recon.errors import FocalstackError
-from recon.files import FocalStack, LightField, provenance
+from ..recon.camera import Camera
+from ..recon.errors import FocalstackError
+from ..recon.files import FocalStack, LightField, provenance
 
 if TYPE_CHECKING:
-    from scenes import Scene
+    from ..scenes import Scene
 
 #: Most samples traced by one ``mi.render`` call (one pass); fixed so that results do not
 #: depend on the machine.
@@ -177,14 +177,14 @@ def pilot_noise(scene: "Scene", *, spp: int = 4) -> PilotNoise:
     .. math:: \sigma_i = \sqrt{\langle d_i^2 \rangle / 2} \,/\, \langle (S^a_i + S^b_i)/2 \rangle
 
     (means over the plane's pixels and channels). It falls as :math:`1/\sqrt{spp}`,
-    which is what :func:`recon.adaptive.spp_for_noise` extrapolates.
+    which is what :func:`focalstack.recon.adaptive.spp_for_noise` extrapolates.
 
     Raises
     ------
     FocalstackError
         When a plane is black (no relative noise is defined).
     """
-    import scenes
+    from .. import scenes
 
     from . import set_variant
 
@@ -240,7 +240,7 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     import mitsuba as mi
     from tqdm import tqdm
 
-    import scenes
+    from .. import scenes
 
     from . import set_variant
 

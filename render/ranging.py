@@ -5,7 +5,7 @@ pinhole's diameter facing the lens, is moved between renders by updating its
 ``to_world`` through ``mi.traverse`` (an opaque parameter, so every position reuses
 the compiled kernels). Each render returns both detectors' absorbed power, turned
 into photocurrent with the detector responsivity so that the result compares
-directly with :func:`recon.ranging.detector_signals`.
+directly with :func:`focalstack.recon.ranging.detector_signals`.
 """
 
 from __future__ import annotations
@@ -15,8 +15,8 @@ from typing import Sequence
 
 import numpy as np
 
-from recon.errors import FocalstackError
-from recon.ranging import RangingSetup
+from ..recon.errors import FocalstackError
+from ..recon.ranging import RangingSetup
 
 from . import set_variant
 

@@ -18,7 +18,7 @@ detection weight ``w_i = a_i prod_{j<i} gamma_j`` (absorbed fraction behind the
 planes in front). With a ``box`` reconstruction filter the film then holds the
 absorbed power [W] of every pixel, radiance in W m^-2 sr^-1 and lengths in metres.
 
-Import this module after a Mitsuba variant is set; :func:`render.set_variant`
+Import this module after a Mitsuba variant is set; :func:`focalstack.render.set_variant`
 sets one and registers the plugin.
 """
 
@@ -29,7 +29,7 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-from recon.errors import FocalstackError
+from ..recon.errors import FocalstackError
 
 from .optics import (check_property_names, cos_theta, film_position, finish_ray, lens_ray, opaque_floats,
                      read_number, sample_ray_differential)

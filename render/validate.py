@@ -1,11 +1,11 @@
 r"""Validation of the analytic focal-stack model against the ray tracer (issue 5).
 
 For a scene, the ground-truth light field ``L`` and the focal stack ``S`` are rendered
-with Mitsuba (:func:`render.pipeline.render_scene`), the analytic operator of
-``DESIGN.md`` section 3 (:class:`recon.operators.FocalStackOperator`, synthetic form)
+with Mitsuba (:func:`focalstack.render.pipeline.render_scene`), the analytic operator of
+``DESIGN.md`` section 3 (:class:`focalstack.recon.operators.FocalStackOperator`, synthetic form)
 is applied to the rendered light field, and the prediction is compared plane by
 plane with the ray-traced stack (resampled to the reference grid with
-:func:`recon.resample.to_reference_grid` unless stated).
+:func:`focalstack.recon.resample.to_reference_grid` unless stated).
 
 Monte Carlo noise floor
 -----------------------
@@ -54,12 +54,12 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from recon.camera import Camera
-from recon.errors import FocalstackError
-from recon.files import FocalStack, LightField
-from recon.linop import apply_per_channel
-from recon.operators import FocalStackOperator, required_margin
-from recon.resample import to_reference_grid
+from ..recon.camera import Camera
+from ..recon.errors import FocalstackError
+from ..recon.files import FocalStack, LightField
+from ..recon.linop import apply_per_channel
+from ..recon.operators import FocalStackOperator, required_margin
+from ..recon.resample import to_reference_grid
 
 #: The sweeps :func:`run_validation` knows, in report order.
 SWEEPS = ("views", "aperture", "grid", "cos4", "margin", "spp", "resolution", "break")
@@ -88,7 +88,7 @@ def shear_per_cell(camera: Camera) -> float:
 def explained_region(camera: Camera, margin: int) -> np.ndarray:
     """Boolean ``(n_y, n_x)`` mask of the stack pixels a light field with ``margin`` pixels explains.
 
-    Pixel ``m`` of a plane reads the light field up to :func:`recon.operators.required_margin`
+    Pixel ``m`` of a plane reads the light field up to :func:`focalstack.recon.operators.required_margin`
     pixels away; with a smaller margin the outer ``required - margin`` pixels see the
     zero boundary of the operator and are left out.
     """
@@ -236,8 +236,8 @@ class Case:
 
 def load_case_scene(scene: str, overrides: Sequence[str], *, resolution: int | None, views: int | None,
                     **render_keys: Any):
-    """:func:`scenes.load_scene` with ``render.<key>`` overrides for ``render_keys`` (JSON -> TOML literals)."""
-    import scenes
+    """:func:`focalstack.scenes.load_scene` with ``render.<key>`` overrides for ``render_keys`` (JSON -> TOML literals)."""
+    from .. import scenes
 
     extra = [f"render.{key}={json.dumps(value)}" for key, value in render_keys.items() if value is not None]
     return scenes.load_scene(scene, [*overrides, *extra], resolution=resolution, views=views)
@@ -256,7 +256,7 @@ def render_case(scene: str, overrides: Sequence[str] = (), *, resolution: int | 
     overrides : sequence of str
         ``-D key=value`` overrides applied before the case's own settings.
     resolution, views : int, optional
-        Grid scaling of :func:`scenes.load_scene` (same field, same aperture).
+        Grid scaling of :func:`focalstack.scenes.load_scene` (same field, same aperture).
     spp : int
         Samples per pixel and view of the light field.
     stack_spp : int, optional
@@ -346,7 +346,7 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
                             progress: Callable[[str], None] | None = None) -> list[FocalStack]:
     """Stacks of ``scene`` ray-traced through a real glass lens instead of the ideal thin lens, one per seed.
 
-    The scene gets a :class:`scenes.builders.PlanoConvexLens` (BK7) of the camera's
+    The scene gets a :class:`focalstack.scenes.builders.PlanoConvexLens` (BK7) of the camera's
     ``f`` and stop ``D`` and the focal-stack sensor traces straight in-camera rays
     (``lens="none"``, disc aperture, physical grid, no ``cos^4``); the integrator is
     :data:`REAL_LENS_INTEGRATOR`. The data are divided by the lens's paraxial Fresnel
@@ -354,11 +354,11 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
     what remains is aberration, vignetting by the glass and the angle dependence of
     the Fresnel losses.
     """
-    import scenes
-    from scenes.builders import PlanoConvexLens
+    from .. import scenes
+    from ..scenes.builders import PlanoConvexLens
 
     from . import pipeline, set_variant
-    from recon.files import provenance
+    from ..recon.files import provenance
 
     out = []
     for seed in seeds:
@@ -676,7 +676,7 @@ def _table(rows: Sequence[Mapping[str, Any]]) -> list[str]:
 
 def _plot_sweep(rows: Sequence[Mapping[str, Any]], key: str, label: str, path: Path, title: str) -> float | None:
     """Log-log error against ``key`` per plane (total; debiased above the noise floor), slope of the maximum."""
-    from recon.plotting import new_figure, save_figure
+    from ..recon.plotting import new_figure, save_figure
 
     x = np.array([r[key] for r in rows])
     fig = new_figure(6.4, 4.6)
@@ -702,7 +702,7 @@ def _plot_sweep(rows: Sequence[Mapping[str, Any]], key: str, label: str, path: P
 
 
 def _plot_map(m: Mapping[str, Any], path: Path) -> Path:
-    from recon.plotting import new_figure, save_figure
+    from ..recon.plotting import new_figure, save_figure
 
     fig = new_figure(12.0, 3.4)
     lim = float(np.max(np.abs(m["residual"]))) or 1.0
@@ -724,9 +724,9 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     """Write ``report.md``, ``results.json`` and the figures of a validation run into ``out``.
 
     The conclusion is assembled from ``results`` only; ``made_by`` is the
-    :func:`recon.files.provenance` record.
+    :func:`focalstack.recon.files.provenance` record.
     """
-    from recon.files import output_folder, write_atomic, write_json
+    from ..recon.files import output_folder, write_atomic, write_json
 
     out = output_folder(out)
     rows = results["rows"]

@@ -47,7 +47,7 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
     """
     import dataclasses
 
-    from recon.files import output_folder, provenance
+    from ..recon.files import output_folder, provenance
 
     from .validate import FULL, QUICK, load_case_scene, run_validation, write_report
 

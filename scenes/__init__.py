@@ -3,10 +3,10 @@
 A scene file ``scenes/<name>.toml`` (SI metres) holds the tables
 
 ``[scene]``
-    ``builder`` (required: a kind of :data:`scenes.builders.BUILDERS`), ``name``
+    ``builder`` (required: a kind of :data:`focalstack.scenes.builders.BUILDERS`), ``name``
     (default: the file stem) and ``description``.
 ``[camera]``
-    exactly the keys of :meth:`recon.camera.Camera.from_scene`.
+    exactly the keys of :meth:`focalstack.recon.camera.Camera.from_scene`.
 ``[render]``
     the :class:`RenderSettings`; every key is optional (:data:`RENDER_DEFAULTS`).
 builder tables
@@ -29,10 +29,10 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from recon.camera import Camera, check_keys
-from recon.errors import FocalstackError
-from recon.files import GRIDS
-from recon.operators import kernel_reach
+from ..recon.camera import Camera, check_keys
+from ..recon.errors import FocalstackError
+from ..recon.files import GRIDS
+from ..recon.operators import kernel_reach
 
 #: Folder of the shipped scene files.
 SCENE_DIR = Path(__file__).resolve().parent

@@ -22,9 +22,9 @@ from typing import TYPE_CHECKING, Any, Callable, Mapping
 
 import numpy as np
 
-from recon.camera import Camera, check_keys
-from recon.errors import FocalstackError
-from recon.placement import image_distance
+from ..recon.camera import Camera, check_keys
+from ..recon.errors import FocalstackError
+from ..recon.placement import image_distance
 
 if TYPE_CHECKING:
     import trimesh

@@ -3,7 +3,7 @@
 # Installs Debian's libllvm19 when none is found and apt is usable, else explains and fails.
 set -eu
 py=${1:-.venv/bin/python}
-check() { "$py" -c "import sys, render.llvm as l; sys.exit(l.main())"; }
+check() { "$py" -c "import sys, focalstack.render.llvm as l; sys.exit(l.main())"; }
 if check >/dev/null 2>&1; then
   exit 0
 fi

@@ -1,1 +1,1 @@
-"""One module per ``focalstack`` subcommand, imported lazily by :mod:`recon.cli`."""
+"""One module per ``focalstack`` subcommand, imported lazily by :mod:`focalstack.recon.cli`."""

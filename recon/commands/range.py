@@ -22,7 +22,7 @@ _TABLES = ("scene", "lens", "detectors", "source", "noise", "sweep", "inversion"
 
 def load_ranging_scene(name_or_path: str) -> tuple[dict[str, Any], str]:
     """Read a ranging scene (a shipped name such as ``ranging`` or a ``.toml`` path) and check its tables."""
-    from scenes import scene_path
+    from ...scenes import scene_path
 
     path = scene_path(name_or_path)
     try:
@@ -111,7 +111,7 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
     inside = calibration.inside(distances)
     raytraced, traced = None, None
     if not no_raytrace:
-        from render.ranging import monte_carlo_variance, raytrace_sweep
+        from ...render.ranging import monte_carlo_variance, raytrace_sweep
 
         pixels = raytrace_sweep(setup, distances, spp=spp, seed=seed, variant=variant, progress=not as_json)
         raytraced = pixels.sum(axis=(2, 3))

@@ -1,8 +1,8 @@
 """The studies of issue 7: sweeps over solvers, planes, noise, failure modes and sampling.
 
-Each study is one module with a :class:`~recon.studies.common.Study` named ``STUDY``:
+Each study is one module with a :class:`~focalstack.recon.studies.common.Study` named ``STUDY``:
 its configurations (``quick`` for minutes on a laptop, the full one for ``make study``),
-the sweep points, the task run per point (through :mod:`recon.sweep`) and the report
+the sweep points, the task run per point (through :mod:`focalstack.recon.sweep`) and the report
 written to ``<out>/<name>/`` (PNG plots, ``results.json``, ``summary.md``).
 """
 
@@ -16,11 +16,11 @@ from ..errors import FocalstackError
 
 #: Study name -> module.
 STUDIES = {
-    "speed-accuracy": "recon.studies.speed_accuracy",
-    "planes": "recon.studies.planes",
-    "noise": "recon.studies.noise",
-    "stability": "recon.studies.stability",
-    "adaptive": "recon.studies.adaptive",
+    "speed-accuracy": "focalstack.recon.studies.speed_accuracy",
+    "planes": "focalstack.recon.studies.planes",
+    "noise": "focalstack.recon.studies.noise",
+    "stability": "focalstack.recon.studies.stability",
+    "adaptive": "focalstack.recon.studies.adaptive",
 }
 
 

@@ -1,6 +1,6 @@
 r"""``adaptive``: model no more than the scene needs.
 
-:func:`recon.adaptive.choose_sampling` picks the views per side from the scene's depth
+:func:`focalstack.recon.adaptive.choose_sampling` picks the views per side from the scene's depth
 range (largest shift between neighbouring views about one pixel), the samples per pixel
 for a Monte Carlo noise target from a pilot light field, and whether the planes may skip
 the resampling to the reference grid. The study checks the view choice against fixed
@@ -136,10 +136,10 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
 def rendered_problem(scene: str, resolution: int, views: int, spp: int, seed: int, re_depths: int) -> Problem:
     """The scene rendered with ``seed`` at study size: its ray-traced stack (on the reference grid) and light field.
 
-    As the ``render`` source of :func:`recon.studies.common.make_problem`, with the seed
+    As the ``render`` source of :func:`focalstack.recon.studies.common.make_problem`, with the seed
     free; ``setup_seconds`` is the light-field render time.
     """
-    from render.pipeline import render_scene
+    from ...render.pipeline import render_scene
 
     from ..resample import to_reference_grid
 
@@ -189,7 +189,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                                      noise_target=config["noise_target"])
         else:
             choice = choose_sampling(scene.camera, max_shear_px=config["max_shear_px"])
-        import scenes
+        from ... import scenes
 
         full = scenes.load_scene(name).camera
         at_native = choose_sampling(full, max_shear_px=config["max_shear_px"])

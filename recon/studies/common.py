@@ -3,12 +3,12 @@ r"""What the studies share: scenes and light fields, problems, automatic regular
 Light-field sources
 -------------------
 ``"analytic"``
-    The radiance of a ``disks``-builder scene (:func:`scenes.builders.disk_radiance`)
+    The radiance of a ``disks``-builder scene (:func:`focalstack.scenes.builders.disk_radiance`)
     carried through the thin-lens geometry of ``DESIGN.md`` section 2 into
     ``L[v, u, y, x]`` on the reference plane, averaged over each pixel and aperture
     cell by supersampling. No Mitsuba: this is what the tests use.
 ``"render"``
-    The scene rendered with Mitsuba through :func:`render.pipeline.render_scene`
+    The scene rendered with Mitsuba through :func:`focalstack.render.pipeline.render_scene`
     (any shipped scene, e.g. ``room``; colour is reduced to luminance).
 
 Ray geometry of the analytic source: the stored ray through reference-plane point
@@ -23,7 +23,7 @@ Stacks
 ``"rendered"`` (the default of the ``render`` source)
     The ray-traced stack of the same render as the light field, on the scene's grid
     (``physical`` for the shipped scenes, resampled onto the reference field of view
-    with :func:`recon.resample.to_reference_grid`): the data a camera would record, so
+    with :func:`focalstack.recon.resample.to_reference_grid`): the data a camera would record, so
     the model error of the analytic operator (continuous aperture against its cells,
     Monte Carlo noise, the resampling blur) shows in the score.
 ``"synth"`` (the default, and the only choice, of the ``analytic`` source)
@@ -74,7 +74,7 @@ def study_scene(scene: str, *, resolution: int, views: int, planes: int | None =
     ``planes``, ``rule`` and ``layers`` replace the scene's placement table (its planes
     must be a placement rule, as in the shipped scenes).
     """
-    import scenes
+    from ... import scenes
 
     extra = [f"camera.planes.{k}={json.dumps(v)}"
              for k, v in (("count", planes), ("rule", rule), ("layers", layers)) if v is not None]
@@ -104,9 +104,9 @@ def analytic_lightfield(scene, *, margin: int | None = None, supersample: int = 
 
     Each sample is the mean over ``supersample^4`` rays (``s x s`` in the pixel, ``s x s``
     in the aperture cell) of the radiance of the nearest disk the ray meets; closed cells
-    are zero. ``margin`` defaults to :func:`recon.operators.required_margin`.
+    are zero. ``margin`` defaults to :func:`focalstack.recon.operators.required_margin`.
     """
-    from scenes.builders import disk_radiance
+    from ...scenes.builders import disk_radiance
 
     if scene.builder != "disks":
         raise FocalstackError(f"the analytic source needs a disks scene, {scene.name!r} is built by "
@@ -153,7 +153,7 @@ def luminance(data: np.ndarray, channels: int) -> np.ndarray:
 @lru_cache(maxsize=4)
 def _rendered(scene_name: str, resolution: int, views: int, planes: int, rule: str, layers: int, spp: int):
     """Render once per worker process and settings (tasks of one sweep share it), on the scene's own grid."""
-    from render.pipeline import render_scene
+    from ...render.pipeline import render_scene
 
     scene = study_scene(scene_name, resolution=resolution, views=views, planes=planes, rule=rule, layers=layers,
                         overrides=[f"render.spp={spp}"])

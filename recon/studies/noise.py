@@ -2,9 +2,9 @@ r"""``noise``: refocusing error against the photon budget, for 1 to 3 graphene l
 
 More layers make each transparent plane absorb more, :math:`a = 1 - (1 - 0.023)^k`:
 the front planes collect more signal and pass less on. For each photon budget ``P``
-(:mod:`recon.noise`; the opaque plane collects about ``P`` electrons per unit radiance)
+(:mod:`focalstack.recon.noise`; the opaque plane collects about ``P`` electrons per unit radiance)
 each solver runs with its regularisation chosen by the discrepancy principle
-:math:`\|Ax - y\| = \delta` (:func:`recon.studies.common.auto_regularised`: Tikhonov
+:math:`\|Ax - y\| = \delta` (:func:`focalstack.recon.studies.common.auto_regularised`: Tikhonov
 weight for ``direct``, TV weight for ``tv``, early stopping for ``cg`` and ``gd``),
 where :math:`\delta^2` is the expected noise energy estimated from the data.
 """

@@ -1,7 +1,7 @@
 r"""``planes``: maximum refocusing error against the number of planes, Fourier-slice and uniform.
 
 Every design sees the same light: the photon budget ``P`` (expected electrons per pixel
-for radiance 1 at detection weight 1, :mod:`recon.noise`) is held fixed, so the total
+for radiance 1 at detection weight 1, :mod:`focalstack.recon.noise`) is held fixed, so the total
 light entering the lens is the same for every ``N`` and each extra graphene plane takes
 its 2.3 % from the planes behind it. The reconstruction is the ``direct`` solver with
 its Tikhonov weight chosen by the discrepancy principle; the noise-free error (weight

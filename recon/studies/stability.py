@@ -20,10 +20,10 @@ Every case sweeps one parameter from benign to extreme on the analytic ``disks``
     cut-off amplifies the mirror extension's seam errors into large components of both
     signs that the final non-negativity clip turns into garbage (from about 32 px).
 
-A row is *detected* when the toolkit raised a :class:`~recon.errors.FocalstackError` or
-produced a message (:func:`recon.adaptive.check_design`,
-:func:`recon.adaptive.check_noise_amplification`, a
-:class:`~recon.solvers.SolverWarning` of the solve). A row is *garbage* when its maximum
+A row is *detected* when the toolkit raised a :class:`~focalstack.recon.errors.FocalstackError` or
+produced a message (:func:`focalstack.recon.adaptive.check_design`,
+:func:`focalstack.recon.adaptive.check_noise_amplification`, a
+:class:`~focalstack.recon.solvers.SolverWarning` of the solve). A row is *garbage* when its maximum
 refocusing error exceeds ``garbage_re``; the study checks that no garbage row is silent,
 and tabulates, per case, the first value at which a failure is reported.
 """

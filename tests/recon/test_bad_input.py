@@ -13,13 +13,13 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from recon.camera import Camera, Plane
-from recon.cli import main
-from recon.errors import FocalstackError
-from recon.files import MAX_CHANNELS, LightField, read_lightfield, write_image_exr, write_lightfield, write_stack
-from recon.operators import FocalStackOperator
-from recon.products import synthesize_stack
-from recon.ranging import RangingSetup
+from focalstack.recon.camera import Camera, Plane
+from focalstack.recon.cli import main
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.files import MAX_CHANNELS, LightField, read_lightfield, write_image_exr, write_lightfield, write_stack
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.products import synthesize_stack
+from focalstack.recon.ranging import RangingSetup
 
 CAMERA = Camera.from_scene({"focal_length": 0.05, "aperture_diameter": 0.004, "pixel_pitch": 20e-6,
                             "resolution": [12, 14], "views": 3, "working_range": [0.5, 3.0],

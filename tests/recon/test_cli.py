@@ -7,13 +7,13 @@ import sys
 import numpy as np
 import pytest
 
-from recon.cli import COMMANDS, main
+from focalstack.recon.cli import COMMANDS, main
 
 DESIGN = ["design", "--near", "0.3", "--far", "3", "--focal-length", "0.05", "--planes", "5"]
 
 
 def run(*args):
-    return subprocess.run([sys.executable, "-m", "recon", *args], capture_output=True, text=True, timeout=120)
+    return subprocess.run([sys.executable, "-m", "focalstack", *args], capture_output=True, text=True, timeout=120)
 
 
 def test_every_subcommand_has_help(capsys):

@@ -6,9 +6,9 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from recon.camera import Camera, Plane
-from recon.errors import FocalstackError
-from recon.files import (FocalStack, LightField, atomic_path, provenance, read_lightfield, read_stack,
+from focalstack.recon.camera import Camera, Plane
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.files import (FocalStack, LightField, atomic_path, provenance, read_lightfield, read_stack,
                          write_lightfield, write_png, write_stack)
 
 

@@ -10,11 +10,11 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from recon import products
-from recon.cli import main
-from recon.errors import FocalstackError
-from recon.files import read_lightfield
-from recon.hci import read_hci, read_parameters
+from focalstack.recon import products
+from focalstack.recon.cli import main
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.files import read_lightfield
+from focalstack.recon.hci import read_hci, read_parameters
 
 PARAMETERS = """\
 [intrinsics]
@@ -121,7 +121,7 @@ def test_cli_import_and_refusals(tmp_path, capsys):
     assert "du = 50.000 mm" in capsys.readouterr().out
     lf = read_lightfield(out)
     assert lf.camera.views == (3, 4) and lf.channels == 3
-    assert lf.provenance["importer"] == "recon.hci"
+    assert lf.provenance["importer"] == "focalstack.recon.hci"
 
 
 def _replace(text, old, new):

@@ -3,12 +3,12 @@
 import numpy as np
 import pytest
 
-from recon.camera import Camera, Plane
-from recon.errors import FocalstackError
-from recon.files import FocalStack, LightField
-from recon.metrics import psnr, refocusing_error, ssim, sweep_depths, view_quality
-from recon.operators import refocus_operator
-from recon.resample import box_resampling_matrix, to_reference_grid, uncovered_pixels
+from focalstack.recon.camera import Camera, Plane
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.files import FocalStack, LightField
+from focalstack.recon.metrics import psnr, refocusing_error, ssim, sweep_depths, view_quality
+from focalstack.recon.operators import refocus_operator
+from focalstack.recon.resample import box_resampling_matrix, to_reference_grid, uncovered_pixels
 
 CAMERA = Camera(0.05, 0.006, 10e-6, (12, 14), (Plane.graphene(0.0505), Plane.opaque(0.053)), views=(3, 3),
                 working_range=(0.6, 1.5))

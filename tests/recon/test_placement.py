@@ -5,8 +5,8 @@ import math
 import numpy as np
 import pytest
 
-from recon.errors import FocalstackError
-from recon.placement import (fourier_slice_distances, image_distance, object_distance, place_planes,
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.placement import (fourier_slice_distances, image_distance, object_distance, place_planes,
                              slice_angle, uniform_distances)
 
 CASES = [(0.05, 0.3, 3.0, 5), (0.05, 0.3, 3.0, 1), (0.05, 1.97, 2.56, 5), (0.1, 0.5, np.inf, 7),

@@ -9,12 +9,12 @@ import numpy as np
 import pytest
 from scipy import ndimage, optimize
 
-from recon import products
-from recon.camera import Camera
-from recon.errors import FocalstackError
-from recon.files import LightField
-from recon.noise import NoiseModel
-from recon.placement import place_planes
+from focalstack.recon import products
+from focalstack.recon.camera import Camera
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.files import LightField
+from focalstack.recon.noise import NoiseModel
+from focalstack.recon.placement import place_planes
 
 
 def make_camera(views=(5, 5), resolution=(40, 48), planes=3) -> Camera:

@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from recon import products
-from recon.cli import main
-from recon.files import read_image_exr, read_lightfield, read_stack, write_lightfield, write_stack
-from recon.products import PRODUCT_ATTRIBUTE
+from focalstack.recon import products
+from focalstack.recon.cli import main
+from focalstack.recon.files import read_image_exr, read_lightfield, read_stack, write_lightfield, write_stack
+from focalstack.recon.products import PRODUCT_ATTRIBUTE
 from test_products import CAMERA, planar_lightfield
 
 PNG = b"\x89PNG\r\n\x1a\n"

@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from recon import ranging as R
-from recon.cli import main
-from recon.errors import FocalstackError
-from scenes import scene_path
+from focalstack.recon import ranging as R
+from focalstack.recon.cli import main
+from focalstack.recon.errors import FocalstackError
+from focalstack.scenes import scene_path
 
 
 @pytest.fixture(scope="module")

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from recon.camera import Camera, Plane
-from recon.cli import main
-from recon.files import FocalStack, LightField, read_lightfield, write_lightfield, write_stack
-from recon.operators import FocalStackOperator, refocus_operator
+from focalstack.recon.camera import Camera, Plane
+from focalstack.recon.cli import main
+from focalstack.recon.files import FocalStack, LightField, read_lightfield, write_lightfield, write_stack
+from focalstack.recon.operators import FocalStackOperator, refocus_operator
 
 CAMERA = Camera(0.05, 0.006, 10e-6, (20, 22),
                 (Plane.graphene(0.0505), Plane.graphene(0.0515), Plane.opaque(0.053)), views=(3, 3),

@@ -5,10 +5,10 @@ import json
 import numpy as np
 import pytest
 
-from recon.cli import main
-from recon.files import LightField, write_lightfield
-from recon.metrics import score_lightfield
-from recon.operators import FocalStackOperator
+from focalstack.recon.cli import main
+from focalstack.recon.files import LightField, write_lightfield
+from focalstack.recon.metrics import score_lightfield
+from focalstack.recon.operators import FocalStackOperator
 
 from test_recon_cli import CAMERA, smooth_lightfield
 

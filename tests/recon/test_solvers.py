@@ -5,11 +5,11 @@ import warnings
 import numpy as np
 import pytest
 
-from recon.camera import Camera, Plane
-from recon.errors import FocalstackError
-from recon.linop import LinearOperator, dot_test
-from recon.operators import FocalStackOperator
-from recon.solvers import (CLIP_RESIDUAL_FLOOR, CLIP_RESIDUAL_LIMIT, POWER_SAFETY, RCOND, Gradient4D, SolverWarning,
+from focalstack.recon.camera import Camera, Plane
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.linop import LinearOperator, dot_test
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.solvers import (CLIP_RESIDUAL_FLOOR, CLIP_RESIDUAL_LIMIT, POWER_SAFETY, RCOND, Gradient4D, SolverWarning,
                            cg, direct, gd, norm_squared, solve, tv)
 
 
@@ -147,7 +147,7 @@ def test_direct_beats_gd_on_the_physical_boundary():
 
 def test_direct_warns_when_the_clip_breaks_an_amplified_solution():
     """Disks at 32 px, noise-free, lambda 0: rcond 1e-10 amplifies the mirror seams; the clip then fails."""
-    from recon.studies.common import make_problem, problem_point
+    from focalstack.recon.studies.common import make_problem, problem_point
 
     problem = make_problem(problem_point(scene="disks", source="analytic", resolution=32, views=7, supersample=2))
     op, y = problem.operator, problem.stack
@@ -165,7 +165,7 @@ def test_direct_warns_when_the_clip_breaks_an_amplified_solution():
 
 
 def _disks_32():
-    from recon.studies.common import make_problem, problem_point
+    from focalstack.recon.studies.common import make_problem, problem_point
 
     return make_problem(problem_point(scene="disks", source="analytic", resolution=32, views=7, supersample=2))
 

@@ -6,13 +6,13 @@ import warnings
 import numpy as np
 import pytest
 
-from recon.adaptive import DesignWarning, check_design, choose_sampling, views_for_shear
-from recon.cli import main
-from recon.errors import FocalstackError
-from recon.studies import run_study
-from recon.studies.common import (analytic_lightfield, discrepancy_weight, make_problem, pareto_front,
+from focalstack.recon.adaptive import DesignWarning, check_design, choose_sampling, views_for_shear
+from focalstack.recon.cli import main
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.studies import run_study
+from focalstack.recon.studies.common import (analytic_lightfield, discrepancy_weight, make_problem, pareto_front,
                                   power_law_fit, problem_point, study_scene)
-from recon.studies.stability import CASES
+from focalstack.recon.studies.stability import CASES
 
 TINY = dict(quick=True, scheduler="sync", progress=False)
 
@@ -201,7 +201,9 @@ RENDER = dict(scene="disks", source="render", resolution=16, views=3, spp=4)
 @pytest.fixture
 def drjit_threads():
     """Sweeps of rendering tasks pin Dr.Jit's thread pool; give the other tests theirs back."""
-    import render  # noqa: F401 (sets DRJIT_LIBLLVM_PATH before Dr.Jit loads)
+    from focalstack.render.llvm import configure
+
+    configure()  # before Dr.Jit loads
     import drjit as dr
 
     before = dr.thread_count()
@@ -210,8 +212,8 @@ def drjit_threads():
 
 
 def test_render_points_use_the_ray_traced_stack_of_their_render():
-    from recon.resample import to_reference_grid
-    from recon.studies.common import STACK_LABELS, _rendered, data_label
+    from focalstack.recon.resample import to_reference_grid
+    from focalstack.recon.studies.common import STACK_LABELS, _rendered, data_label
 
     point = problem_point(**RENDER)
     assert point["stack"] == "rendered" and problem_point()["stack"] == "synth"
@@ -249,8 +251,8 @@ def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, ca
     import importlib.util
     from pathlib import Path
 
-    from recon.files import write_lightfield, write_stack
-    from recon.studies.common import _rendered
+    from focalstack.recon.files import write_lightfield, write_stack
+    from focalstack.recon.studies.common import _rendered
 
     spec = importlib.util.spec_from_file_location("bench_recon", Path(__file__).parents[2] / "bench" / "recon.py")
     bench = importlib.util.module_from_spec(spec)

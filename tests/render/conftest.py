@@ -9,8 +9,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-import render
-from recon.camera import Camera, Plane
+from focalstack import render
+from focalstack.recon.camera import Camera, Plane
 
 VARIANT = "llvm_ad_mono"
 

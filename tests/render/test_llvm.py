@@ -2,7 +2,7 @@
 
 import pytest
 
-from render import llvm
+from focalstack.render import llvm
 
 
 @pytest.mark.parametrize("path, major", [

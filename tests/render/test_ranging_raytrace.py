@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from recon import ranging as R
-from recon.errors import FocalstackError
-from scenes import scene_path
+from focalstack.recon import ranging as R
+from focalstack.recon.errors import FocalstackError
+from focalstack.scenes import scene_path
 
 SPP = 4096
 
@@ -23,7 +23,7 @@ def setup():
 @pytest.fixture(scope="module")
 def raytrace():
     pytest.importorskip("mitsuba")
-    from render.ranging import raytrace_sweep
+    from focalstack.render.ranging import raytrace_sweep
 
     return raytrace_sweep
 
@@ -31,8 +31,8 @@ def raytrace():
 @pytest.fixture
 def mi_ranging(raytrace):
     """Mitsuba with the ranging plugin registered, and the ranging scene description."""
-    import render
-    from render.ranging import scene_dict
+    from focalstack import render
+    from focalstack.render.ranging import scene_dict
 
     render.set_variant("llvm_ad_mono")
     import mitsuba
@@ -42,7 +42,7 @@ def mi_ranging(raytrace):
 
 def monte_carlo_sigma(setup, signal, spp=SPP):
     """Standard deviation of a ray-traced pixel: each sample hits the source or not (render.ranging)."""
-    from render.ranging import monte_carlo_variance
+    from focalstack.render.ranging import monte_carlo_variance
 
     return np.sqrt(monte_carlo_variance(setup, signal, spp))
 
@@ -129,7 +129,7 @@ def test_crop_window_renders_the_detector_it_covers(setup, mi_ranging):
 
 
 def test_cli_inverts_the_raytraced_sweep(capsys):
-    from recon.cli import main
+    from focalstack.recon.cli import main
 
     assert main(["range", "ranging", "--positions", "81", "--spp", "16384", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

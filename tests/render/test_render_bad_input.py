@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from recon.cli import main
+from focalstack.recon.cli import main
 
 
 @pytest.mark.parametrize("define, needle", [

@@ -5,10 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from recon.cli import main
-from recon.errors import FocalstackError
-from recon.files import read_lightfield, read_stack
-from render import pipeline
+from focalstack.recon.cli import main
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.files import read_lightfield, read_stack
+from focalstack.render import pipeline
 
 TINY = ["--resolution", "16", "--views", "3", "--quiet"]
 
@@ -61,7 +61,7 @@ def test_rgb_variant_writes_colour_files(tmp_path, capsys, mi):
 
 
 def test_auto_views_meet_the_shear_bound_and_are_recorded(tmp_path, capsys, mi):
-    from recon.adaptive import MAX_SHEAR_PX
+    from focalstack.recon.adaptive import MAX_SHEAR_PX
 
     status, out, _ = run(capsys, "uniform", "--out", str(tmp_path), "--resolution", "16", "--spp", "1", "--quiet")
     assert status == 0, out
@@ -81,7 +81,7 @@ def test_auto_views_meet_the_shear_bound_and_are_recorded(tmp_path, capsys, mi):
 
 
 def test_auto_views_stay_within_the_light_field_budget():
-    from render.commands import auto_views
+    from focalstack.render.commands import auto_views
     from conftest import make_camera
 
     cam = make_camera((0.0505, 0.0515), diameter=0.02, resolution=32)
@@ -120,14 +120,14 @@ def test_view_grid_override_with_fixed_views_fails_in_one_line(tmp_path, capsys)
                          "--quiet")
     assert status == 2 and err.count("\n") == 1 and "--views 5 and -D camera.du=0.002" in err
     assert not (tmp_path / "out").exists()
-    import scenes  # the library refuses it too instead of dropping the override
+    from focalstack import scenes  # the library refuses it too instead of dropping the override
 
     with pytest.raises(FocalstackError, match="views=5 and -D camera.views=7 both set the view grid"):
         scenes.load_scene("uniform", ["camera.views=7"], views=5)
 
 
 def test_out_under_a_file_fails_before_rendering(tmp_path, capsys, monkeypatch):
-    from render import pipeline as rendering
+    from focalstack.render import pipeline as rendering
 
     monkeypatch.setattr(rendering, "render_scene", lambda *a, **k: pytest.fail("rendered before checking --out"))
     (tmp_path / "file").write_text("")
@@ -211,7 +211,7 @@ def test_explicit_spp_overrides_the_automatic_choice(tmp_path, capsys, mi, args,
 
 
 def test_spp_for_noise_scales_the_worst_plane_and_caps():
-    from recon.adaptive import spp_for_noise
+    from focalstack.recon.adaptive import spp_for_noise
 
     assert spp_for_noise([0.05, 0.2, 0.1], 4, 0.1) == (16, 16)  # (0.2 / 0.1)^2 x 4
     assert spp_for_noise([0.2], 4, 0.01, max_spp=100) == (100, 1600)

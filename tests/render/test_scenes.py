@@ -7,12 +7,12 @@ import math
 import numpy as np
 import pytest
 
-import render
-import scenes
-from recon.camera import Camera
-from recon.errors import FocalstackError
-from recon.placement import place_planes
-from scenes import builders
+from focalstack import render
+from focalstack import scenes
+from focalstack.recon.camera import Camera
+from focalstack.recon.errors import FocalstackError
+from focalstack.recon.placement import place_planes
+from focalstack.scenes import builders
 
 
 @pytest.fixture

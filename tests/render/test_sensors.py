@@ -6,9 +6,9 @@ import numpy as np
 import pytest
 
 from conftest import VARIANT, checker, facing_lens, make_camera, scene_dict
-from recon.errors import FocalstackError
-from render import pipeline
-from render.optics import open_cell_centres
+from focalstack.recon.errors import FocalstackError
+from focalstack.render import pipeline
+from focalstack.render.optics import open_cell_centres
 
 
 def render_stack(mi, camera, *shapes, spp=16, seed=0, background=None, **options):
@@ -248,7 +248,7 @@ def test_crop_window_renders_the_planes_it_covers(mi):
 
 def real_lens_stack(mi, camera, *shapes, spp, seed):
     """The stack of ``lens="none"`` through the plano-convex glass lens of ``camera``'s ``f`` and ``D``."""
-    from scenes.builders import PlanoConvexLens
+    from focalstack.scenes.builders import PlanoConvexLens
 
     d = scene_dict(pipeline.stack_sensor(camera, VARIANT) | {"lens": "none"}, *shapes)
     lens = PlanoConvexLens(camera.focal_length, camera.aperture_diameter)
@@ -291,7 +291,7 @@ def test_real_lens_agrees_with_the_thin_lens_only_in_the_paraxial_limit(mi):
 
     The uncoated lens's paraxial Fresnel transmission is divided out; a checker in focus of the last plane.
     """
-    from render.validate import plane_errors
+    from focalstack.render.validate import plane_errors
 
     errors = {}
     for f_number in (16, 2):

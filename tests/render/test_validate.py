@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from conftest import VARIANT
-from recon.cli import main
-from recon.errors import FocalstackError
-from render import validate
+from focalstack.recon.cli import main
+from focalstack.recon.errors import FocalstackError
+from focalstack.render import validate
 
 VIEWS = (3, 5, 9)
 #: Largest accepted ratio of the error to its Monte Carlo noise floor at the finest angular setting.
@@ -33,7 +33,7 @@ def cases(mi):
 @pytest.fixture(scope="module")
 def mi():
     """The variant is set once for the module (the package conftest's fixture is per test)."""
-    import render
+    from focalstack import render
 
     render.set_variant(VARIANT)
     import mitsuba
@@ -213,8 +213,8 @@ def test_real_lens_finding_judges_each_aperture_against_its_thin_lens_row():
 
 def test_real_lens_cases_get_exactly_their_f_number():
     # room's synthetic 160 mm aperture is faster than any real-lens case: it must be set, not kept
-    from render.validate import breaking_overrides
-    from scenes import load_scene
+    from focalstack.render.validate import breaking_overrides
+    from focalstack.scenes import load_scene
 
     kept = load_scene("room", breaking_overrides("room", f_number=8.0)).camera
     exact = load_scene("room", breaking_overrides("room", f_number=8.0, exact_aperture=True)).camera
