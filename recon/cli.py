@@ -90,7 +90,7 @@ def main(argv: list[str] | None = None) -> int:
         if top not in EXTRAS:
             if debug:
                 raise
-            return _fail(f"internal error: {exc} (set FOCALSTACK_DEBUG=1 for the traceback)", 1)
+            return _fail(f"internal error: {exc} (set FOCALSTACK_DEBUG=1 for the traceback)")
         return _fail(f"this command needs {top}, which is not installed: pip install 'focalstack[{EXTRAS[top]}]'")
     except OSError as exc:
         where = f"{exc.filename}: " if getattr(exc, "filename", None) else ""
@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     except Exception as exc:  # noqa: BLE001 (the promise is: never a traceback)
         if debug:
             raise
-        return _fail(f"internal error: {type(exc).__name__}: {exc} (set FOCALSTACK_DEBUG=1 for the traceback)", 1)
+        return _fail(f"internal error: {type(exc).__name__}: {exc} (set FOCALSTACK_DEBUG=1 for the traceback)")
     return result if isinstance(result, int) else 0
 
 
