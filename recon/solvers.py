@@ -1,22 +1,28 @@
-r"""Light field from a focal stack: four solvers with one signature.
+r"""Light field from a focal stack: solvers with one signature.
 
 ``solver(operator, data, *, <options>, truth=None, score=None, callback=None) -> (x, History)``
 
 * :func:`gd` -- the original study's gradient descent on :math:`\tfrac12\|Ax-y\|^2`: start
-  from :math:`A^T y` scaled to a maximum of 1, fixed step :math:`1/\|A\|^2` (power
-  iteration), 25 iterations, clipped to non-negative values at the end.
+  from the least-squares multiple of :math:`A^T y`, fixed step :math:`1/\|A\|^2`, 25
+  iterations, optionally projected onto :math:`x \ge 0` at every step.
+* :func:`fista` -- the same problem, accelerated (Beck and Teboulle, 2009) and projected
+  onto :math:`x \ge 0`, stopped when the residual reaches the noise.
 * :func:`cg` -- CGLS (conjugate gradients on the normal equations) for
-  :math:`\min \|Ax-y\|^2 + \lambda\|x\|^2`, stopped when :math:`\|A^T r - \lambda x\|` falls
-  below ``tol`` times its start; from zero it converges to the minimum-norm solution.
+  :math:`\min \|Ax-y\|^2 + \lambda\|x\|^2`, stopped at the noise (``stop_residual``) or
+  when :math:`\|A^T r - \lambda x\|` falls below ``tol`` times its start.
 * :func:`direct` -- the same Tikhonov / minimum-norm problem solved frequency by
   frequency on the circulant grid of a :class:`~focalstack.recon.operators.FocalStackOperator`
-  through the ``N x N`` dual systems :math:`x(f) = A(f)^H (A(f)A(f)^H + \lambda)^{+} y(f)`.
+  through the ``N x N`` dual systems :math:`x(f) = A(f)^H (A(f)A(f)^H + \lambda)^{+} y(f)`,
+  with :math:`\lambda` from the discrepancy principle when the noise is given.
 * :func:`tv` -- Condat-Vu primal-dual splitting for
   :math:`\tfrac12\|Ax-y\|^2 + \mu\,\mathrm{TV}_4(x)` subject to :math:`x \ge 0`.
+* :func:`~focalstack.recon.priors.prior` and :func:`~focalstack.recon.priors.layers` --
+  light-field priors (dimensionality gap, disparity layers), in :mod:`focalstack.recon.priors`.
 
 Every solver returns a :class:`History` with, per iteration, the elapsed time, the
 data residual :math:`\|Ax-y\|`, the objective and, when ``truth`` or ``score`` is
-given, the score (by default the maximum refocusing error of :mod:`focalstack.recon.metrics`).
+given, the score (by default the maximum refocusing error of :mod:`focalstack.recon.metrics`),
+all of the iterate the solver returns after that iteration.
 ``callback(iteration, x, history)`` runs after every iteration (a progress bar).
 """
 
@@ -34,7 +40,7 @@ from .errors import FocalstackError
 from .linop import LinearOperator
 from .operators import FocalStackOperator
 
-SOLVERS = ("direct", "cg", "gd", "tv")
+SOLVERS = ("prior", "direct", "layers", "fista", "gd", "cg", "tv")
 
 #: Factor on the power-iteration estimate of ``||A||^2`` (an estimate from below) in ``gd``'s step check.
 POWER_SAFETY = 1.01
@@ -158,10 +164,17 @@ def _nonnegative(name: str, value: Any) -> float:
 
 
 def norm_squared(operator: LinearOperator, *, iterations: int = 30, rng: int = 0) -> float:
-    r"""Power-iteration estimate of :math:`\|A\|^2`, the largest eigenvalue of :math:`A^T A`.
+    r""":math:`\|A\|^2`, the largest eigenvalue of :math:`A^T A`; cached on the operator.
 
-    Cached on the operator. The estimate approaches the true value from below.
+    For a :class:`~focalstack.recon.operators.FocalStackOperator` it is read off the spectrum
+    for free: every kernel is non-negative and sums to one, so :math:`|A(f)| \le A(0)`
+    entry by entry and :math:`\|A\|^2 \le \|A(0)\|^2 = \|w\|^2 / n_{open}` (the zero-boundary
+    operator is a restriction of the circulant one), with equality for a uniform light
+    field far from the edges. An upper bound is what a step size needs. Other operators
+    get ``iterations`` power steps (an estimate from below).
     """
+    if isinstance(operator, FocalStackOperator):
+        return float(np.sum(operator.weights**2)) / operator.camera.n_open
     cached = getattr(operator, "_norm_squared", None)
     if cached is not None and cached[0] >= iterations:
         return cached[1]
@@ -178,67 +191,117 @@ def norm_squared(operator: LinearOperator, *, iterations: int = 30, rng: int = 0
     return estimate
 
 
-# ---------------------------------------------------------------------- gd
-def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step: float | None = None,
-       power_iterations: int = 30, truth: np.ndarray | None = None, score: Score | None = None,
-       callback: Callback | None = None) -> tuple[np.ndarray, History]:
-    r"""Gradient descent of the original study.
+def scaled_backprojection(operator: LinearOperator, y: np.ndarray) -> np.ndarray:
+    r"""The least-squares multiple of :math:`A^T y`: :math:`c\,A^T y` with
+    :math:`c = \langle A A^T y, y\rangle / \|A A^T y\|^2` (minimises :math:`\|c A A^T y - y\|`)."""
+    x = operator.adjoint(y)
+    ax = operator.forward(x)
+    energy = float(np.vdot(ax, ax))
+    if energy == 0:
+        raise FocalstackError("A^T y is zero: is the stack black?")
+    return x * (float(np.vdot(ax, y)) / energy)
 
-    :math:`x_0 = A^T y / \max(A^T y)`, :math:`x_{k+1} = x_k - \tau A^T(Ax_k - y)`, then
-    :math:`x \leftarrow \max(x, 0)`.
+
+# ---------------------------------------------------------------------- gd, fista
+def _step(operator: LinearOperator, step: float | None) -> tuple[float, float]:
+    """``(tau, L)``: the step (default ``1/L``) checked against the convergence limit ``2/L``."""
+    lipschitz = norm_squared(operator)
+    tau = 1.0 / lipschitz if step is None else float(step)
+    if not (np.isfinite(tau) and tau > 0):
+        raise FocalstackError(f"step must be a positive number, got {step!r}")
+    if tau >= 2.0 / (POWER_SAFETY * lipschitz):
+        raise FocalstackError(f"step {tau:.3g} is at or past the convergence limit 2/||A||^2 = "
+                              f"{2 / lipschitz:.3g} (1 % margin): the iteration would diverge")
+    return tau, lipschitz
+
+
+def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step: float | None = None,
+       nonnegative: bool = True, truth: np.ndarray | None = None, score: Score | None = None,
+       callback: Callback | None = None) -> tuple[np.ndarray, History]:
+    r"""Gradient descent of the original study on :math:`\tfrac12\|Ax - y\|^2`.
+
+    :math:`x_0 = c A^T y` (:func:`scaled_backprojection`),
+    :math:`x_{k+1} = P(x_k - \tau A^T(Ax_k - y))` with ``P`` the projection onto
+    :math:`x \ge 0` (``nonnegative``) or the identity. The weighting of the problem
+    (``operator`` and ``data`` already weighted) decides which planes count.
 
     Parameters
     ----------
     iterations : int, default 25
-        Number of steps.
+        Number of steps (the original study's 25).
     step : float or None
-        Step ``tau``; default ``1 / ||A||^2`` from ``power_iterations`` power steps
-        (convergent for ``tau < 2 / ||A||^2``; steps at or past ``2 / (1.01 L_est)`` are
-        refused, :data:`POWER_SAFETY`, since the estimate ``L_est`` lies below ``||A||^2``).
-
-    Raises
-    ------
-    FocalstackError
-        When the residual grows tenfold or turns non-finite (the step is too large).
+        Step ``tau``; default ``1 / ||A||^2`` (:func:`norm_squared`; convergent below ``2 / ||A||^2``).
+    nonnegative : bool, default True
+        Project onto non-negative light fields at every step.
     """
     y = _data(operator, data)
     iterations = _count("iterations", iterations)
-    lipschitz = norm_squared(operator, iterations=_count("power_iterations", power_iterations))
-    tau = 1.0 / lipschitz if step is None else float(step)
-    if not (np.isfinite(tau) and tau > 0):
-        raise FocalstackError(f"step must be a positive number, got {step!r}")
-    # Refuse up front: a slow divergence can stay under the tenfold test below. Power iteration
-    # approaches ||A||^2 from below, so the true limit may lie under 2/L_est: keep a 1 % safety margin.
-    limit = 2.0 / (POWER_SAFETY * lipschitz)
-    if tau >= limit:
-        raise FocalstackError(f"gd step {tau:.3g} is at or past the convergence limit 2/||A||^2 = "
-                              f"{limit:.3g} (power-iteration estimate, 1 % margin): the iteration would diverge")
-    history = History("gd", {"iterations": iterations, "step": tau, "power_iterations": power_iterations})
+    tau, lipschitz = _step(operator, step)
+    history = History("gd", {"iterations": iterations, "step": tau, "nonnegative": bool(nonnegative)})
     history.notes["norm_squared"] = lipschitz
     record = _Recorder(history, operator, truth, score, callback)
-    x = operator.adjoint(y)
-    peak = x.max()
-    if not peak > 0:
-        raise FocalstackError("A^T y has no positive value to scale to 1: is the stack black?")
-    x /= peak
+    x = scaled_backprojection(operator, y)
+    if nonnegative:
+        np.maximum(x, 0.0, out=x)
     r = operator.forward(x) - y
-    start = np.linalg.norm(r)
-    for k in range(1, iterations + 1):
+    for _ in range(iterations):
         x -= tau * operator.adjoint(r)
+        if nonnegative:
+            np.maximum(x, 0.0, out=x)
         r = operator.forward(x) - y
         norm = float(np.linalg.norm(r))
-        if not (np.isfinite(norm) and norm <= 10 * max(start, np.linalg.norm(y))):
-            raise FocalstackError(f"gd diverged at iteration {k}: residual {norm:.3g} from {start:.3g}; the step "
-                                  f"{tau:.3g} must stay below 2/||A||^2 = {2 / lipschitz:.3g}")
         record(x, norm, 0.5 * norm**2)
-    np.maximum(x, 0.0, out=x)
-    history.notes["residual_after_clipping"] = float(np.linalg.norm(operator.forward(x) - y))
+    return x, history
+
+
+def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, stop_residual: float | None = None,
+          step: float | None = None, truth: np.ndarray | None = None, score: Score | None = None,
+          callback: Callback | None = None) -> tuple[np.ndarray, History]:
+    r"""Accelerated projected gradient (FISTA) for :math:`\min_{x \ge 0} \tfrac12\|Ax - y\|^2`.
+
+    .. math:: x_k = P_+\big(z_k - \tau A^T(A z_k - y)\big), \quad
+              t_{k+1} = \tfrac{1 + \sqrt{1 + 4 t_k^2}}{2}, \quad
+              z_{k+1} = x_k + \tfrac{t_k - 1}{t_{k+1}} (x_k - x_{k-1}),
+
+    from :math:`x_0 = z_1 = P_+(c A^T y)`, with a restart (``t = 1``) whenever the residual
+    grows (O'Donoghue and Candes, 2015).
+
+    Parameters
+    ----------
+    iterations : int, default 200
+        Most iterations.
+    stop_residual : float or None
+        Stop once :math:`\|Ax - y\|` is at most this (the noise's norm: early stopping
+        by the discrepancy principle); ``None`` runs every iteration.
+    step : float or None
+        Default ``1 / ||A||^2``.
+    """
+    y = _data(operator, data)
+    iterations = _count("iterations", iterations)
+    tau, lipschitz = _step(operator, step)
+    history = History("fista", {"iterations": iterations, "step": tau, "stop_residual": stop_residual})
+    record = _Recorder(history, operator, truth, score, callback)
+    x = np.maximum(scaled_backprojection(operator, y), 0.0)
+    z, t, previous = x.copy(), 1.0, np.inf
+    history.notes["stopped"] = "iterations"
+    for _ in range(iterations):
+        x_new = np.maximum(z - tau * operator.adjoint(operator.forward(z) - y), 0.0)
+        norm = float(np.linalg.norm(operator.forward(x_new) - y))
+        t_new = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
+        if norm > previous:  # adaptive restart: momentum that raises the residual is dropped
+            t_new = 1.0
+        z = x_new + ((t - 1.0) / t_new) * (x_new - x)
+        x, t, previous = x_new, t_new, norm
+        record(x, norm, 0.5 * norm**2)
+        if stop_residual is not None and norm <= stop_residual:
+            history.notes["stopped"] = "noise level"
+            break
     return x, history
 
 
 # ---------------------------------------------------------------------- cg
 def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol: float = 1e-6,
-       lambda_: float = 0.0, truth: np.ndarray | None = None, score: Score | None = None,
+       lambda_: float = 0.0, stop_residual: float | None = None, truth: np.ndarray | None = None, score: Score | None = None,
        callback: Callback | None = None) -> tuple[np.ndarray, History]:
     r"""CGLS for :math:`\min_x \|Ax - y\|^2 + \lambda \|x\|^2`, starting from zero.
 
@@ -251,12 +314,15 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
     lambda_ : float, default 0
         Tikhonov weight (absolute, in the units of :math:`\|A\|^2`); 0 gives the
         minimum-norm least-squares solution.
+    stop_residual : float or None
+        Also stop once :math:`\|y - Ax\|` is at most this (the noise's norm: CGLS is
+        itself a regularisation, and its iterates past the noise level fit noise).
     """
     y = _data(operator, data)
     iterations = _count("iterations", iterations)
     lam = _nonnegative("lambda", lambda_)
     tol = _nonnegative("tol", tol)
-    history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam})
+    history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam, "stop_residual": stop_residual})
     record = _Recorder(history, operator, truth, score, callback)
     x = np.zeros(operator.shape_in)
     r = y.copy()
@@ -280,6 +346,9 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
         if np.sqrt(gamma_new) <= stop:
             history.notes["stopped"] = "tolerance"
             break
+        if stop_residual is not None and norm <= stop_residual:
+            history.notes["stopped"] = "noise level"
+            break
         p = s + (gamma_new / gamma) * p
         gamma = gamma_new
     return x, history
@@ -295,8 +364,8 @@ def _gram_eigen(operator: FocalStackOperator) -> tuple[np.ndarray, np.ndarray]:
     return cached
 
 
-def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0.0, rcond: float | None = None,
-           nonnegative: bool = True, truth: np.ndarray | None = None, score: Score | None = None,
+def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | None = 0.0,
+           noise_variance: Any = None, rcond: float | None = None, nonnegative: bool = True, truth: np.ndarray | None = None, score: Score | None = None,
            callback: Callback | None = None) -> tuple[np.ndarray, History]:
     r"""Tikhonov / minimum-norm least squares, solved per spatial frequency.
 
@@ -322,8 +391,12 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0
 
     Parameters
     ----------
-    lambda_ : float, default 0
-        Tikhonov weight (absolute, like :func:`cg`).
+    lambda_ : float or None, default 0
+        Tikhonov weight (absolute, like :func:`cg`); ``None`` chooses it by the
+        discrepancy principle (:func:`~focalstack.recon.priors.discrepancy_weight`: the
+        residual equals the noise of ``noise_variance``), in closed form per frequency.
+    noise_variance : float or array of N floats or None
+        Noise variance of each plane of ``data``; needed with ``lambda_=None``.
     rcond : float or None, default None
         With ``lambda_ = 0``: eigenvalues below ``rcond`` times the largest over all
         frequencies count as zero (the minimum-norm pseudo-inverse; e.g. at ``f = 0``
@@ -352,23 +425,28 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float = 0
     """
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the direct solver needs a FocalStackOperator (its per-frequency matrices)")
+    from .priors import _noise_spectrum, discrepancy_weight, mirrored_spectrum, rfft_multiplicity
+
     y = _data(operator, data)
-    lam = _nonnegative("lambda", lambda_)
     rcond = RCOND[operator.boundary] if rcond is None else _nonnegative("rcond", rcond)
-    history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative)})
-    record = _Recorder(history, operator, truth, score, callback)
     eigenvalues, vectors = _gram_eigen(operator)
-    if operator.boundary == "zero":
-        m = operator.margin
-        pads = [(0, 0)] + [(m, size - n - m) for size, n in zip(operator.fft_shape, y.shape[1:])]
-        y_grid = np.pad(y, pads, mode="symmetric")
+    spectrum = mirrored_spectrum(operator, y)                            # (N, P_y, P_xr)
+    coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), spectrum)         # U^H y
+    if lambda_ is None:
+        if noise_variance is None:
+            raise FocalstackError("direct needs lambda_ or the noise variance (discrepancy principle)")
+        py, pxr = coeff.shape[:2]
+        multiplicity = np.broadcast_to(rfft_multiplicity(operator.fft_shape[1]), (py, pxr)).reshape(-1)
+        target = float(_noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
+        lam = discrepancy_weight(eigenvalues.reshape(py * pxr, -1), coeff.reshape(py * pxr, -1), multiplicity, target)
     else:
-        y_grid = y
-    spectrum = sfft.rfft2(y_grid, workers=-1)                           # (N, P_y, P_xr)
+        lam = _nonnegative("lambda", lambda_)
+    history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative),
+                                 "choice": "discrepancy" if lambda_ is None else "given"})
+    record = _Recorder(history, operator, truth, score, callback)
     # Tikhonov is defined for every eigenvalue; only the pseudo-inverse (lambda = 0) needs a cut-off.
     keep = eigenvalues > (rcond * eigenvalues.max() if lam == 0 else -np.inf)
     gain = np.where(keep, 1.0 / (np.where(keep, np.maximum(eigenvalues, 0.0), 1.0) + lam), 0.0)
-    coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), spectrum)         # U^H y
     dual = np.einsum("yxik,yxk->iyx", vectors, gain * coeff)            # (A A^H + lam)^+ y
     x = operator.from_spectrum(operator.spectral_adjoint(dual))
     scale = float(np.linalg.norm(y)) or 1.0
@@ -494,7 +572,10 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, iterations: int = 100,
 
 def solve(name: str, operator: FocalStackOperator, data: np.ndarray, **options: Any) -> tuple[np.ndarray, History]:
     """Run the solver called ``name`` (one of :data:`SOLVERS`)."""
-    functions = {"direct": direct, "cg": cg, "gd": gd, "tv": tv}
+    from . import priors
+
+    functions = {"prior": priors.prior, "direct": direct, "layers": priors.layers, "fista": fista, "gd": gd,
+                 "cg": cg, "tv": tv}
     if name not in functions:
         raise FocalstackError(f"unknown solver {name!r} (choose from {', '.join(SOLVERS)})")
     return functions[name](operator, data, **options)

@@ -1,0 +1,319 @@
+r"""Light-field priors solved frequency by frequency: the dimensionality gap and disparity layers.
+
+Disparity layers
+----------------
+A Lambertian layer at image distance ``F_obj`` appears in view ``(q, p)`` shifted by
+``s (p - (n_u - 1)/2)`` pixels along ``x`` (and ``s (q - (n_v - 1)/2)`` along ``y``), with
+the disparity :math:`s = (F_{ref}/F_{obj} - 1)\,du/dx` pixels per view step (``DESIGN.md``
+section 2). A light-field sample averages over its aperture cell, so the shift is also
+averaged over one view step: in the spatial Fourier domain (``f`` in cycles per pixel)
+layer ``k`` seen by cell ``(q, p)`` is
+
+.. math:: E_{(q,p),k}(f) = e^{-2\pi i s_k (f_x \bar p + f_y \bar q)}\,
+          \mathrm{sinc}(s_k f_x)\,\mathrm{sinc}(s_k f_y), \qquad \bar p = p - \tfrac{n_u - 1}{2}.
+
+Disparities span the camera's working range (:func:`layer_disparities`), spaced so that
+neighbouring layers differ by at most half a pixel across the open aperture.
+
+Both solvers work in the layer coefficients :math:`z(f) \in \mathbb C^K` of one
+frequency: the stack sees :math:`B(f) = A(f) E(f)` (``N x K``), and the light field is
+:math:`x(f) = E(f) z(f)`. Like :func:`focalstack.recon.solvers.direct`, they run on the
+circulant FFT grid with the stack mirror-extended, so only ``N x N`` systems are solved.
+
+:func:`prior` -- the dimensionality-gap Wiener filter
+    Levin and Durand (CVPR 2010): the spectrum of a Lambertian scene inside the working
+    range lies on a 3D subset of the 4D light-field spectrum. As a Gaussian prior
+    :math:`z_k(f) \sim \mathcal{CN}(0, P(f)\,d_k)` with the spatial spectrum
+    :math:`P(f) = 1/(|f|^2 + f_0^2)` and layer weights ``d_k``, and plane noise of
+    variance :math:`v_i`, the posterior mean is
+
+    .. math:: x(f) = E\,P D B^H \big(B\,P D\,B^H + V\big)^{-1} y(f),
+
+    an ``N x N`` solve per frequency. No weight is tuned: ``V`` is the noise of the
+    weighted data (:mod:`focalstack.recon.weighting`) and the layer weights are
+    learned from the data by expectation-maximisation on the marginal likelihood
+    (empirical Bayes), which finds the depths present in the scene:
+
+    .. math:: d_k \leftarrow \mathrm{mean}_f\,\frac{|\mu_k(f)|^2 + \Sigma_{kk}(f)}{P(f)}.
+
+:func:`layers` -- Fourier disparity layers
+    Le Pendu, Guillemot and Smolic (IEEE TIP 2019): the light field is the sum of the
+    ``K`` layers, each shifted into every view; per frequency
+    :math:`\min_z \|B z - y\|^2 + \lambda \|z\|^2`, i.e.
+    :math:`z = B^H (B B^H + \lambda)^{-1} y`, with ``lambda`` chosen by the discrepancy
+    principle (residual equal to the noise) when not given.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.fft as sfft
+
+from .errors import FocalstackError
+from .operators import FocalStackOperator
+
+
+def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
+    r"""Disparities ``s_k`` [pixels per view step] spanning the working range.
+
+    The range is the camera's ``working_range`` (object distances), else the planes'
+    focus distances; ``spacing`` defaults to one over the number of view steps across
+    the open aperture, so neighbouring layers differ by at most half a pixel at its edge.
+    """
+    f, f_ref = camera.focal_length, camera.reference_distance
+    if camera.working_range is not None:
+        image = np.array([1.0 / (1.0 / f - 1.0 / z) for z in camera.working_range])
+    else:
+        image = camera.plane_distances
+    shears = f_ref / image - 1.0
+    per_step = camera.du / camera.pixel_pitch
+    lo, hi = float(shears.min()) * per_step, float(shears.max()) * per_step
+    q, p = np.nonzero(camera.open_cells)
+    steps = max(np.ptp(p), np.ptp(q), 1)
+    spacing = 1.0 / steps if spacing is None else float(spacing)
+    if not spacing > 0:
+        raise FocalstackError(f"layer spacing must be positive, got {spacing!r}")
+    count = max(int(np.ceil((hi - lo) / spacing - 1e-9)) + 1, 2)
+    return np.linspace(lo, hi, count)
+
+
+class LayerBasis:
+    """Disparity layers on the FFT grid of ``operator``: ``E(f)`` and ``B(f) = A(f) E(f)``.
+
+    Attributes
+    ----------
+    disparities : ndarray, shape (K,)
+    ex, ey : ndarray
+        Separable factors of ``E``: ``ex[p, k, f_x]`` and ``ey[q, k, f_y]``.
+    projected : ndarray, shape (Py, Pxr, N, K)
+        ``B(f)`` per frequency.
+    """
+
+    def __init__(self, operator: FocalStackOperator, disparities: np.ndarray) -> None:
+        cam = operator.camera
+        self.operator = operator
+        self.disparities = s = np.asarray(disparities, dtype=float)
+        py, px = operator.fft_shape
+        fy, fx = sfft.fftfreq(py), sfft.rfftfreq(px)
+        nv, nu = cam.views
+        pc = np.arange(nu) - (nu - 1) / 2
+        qc = np.arange(nv) - (nv - 1) / 2
+        self.ex = np.exp(-2j * np.pi * pc[:, None, None] * s[None, :, None] * fx) * np.sinc(s[:, None] * fx)
+        self.ey = np.exp(-2j * np.pi * qc[:, None, None] * s[None, :, None] * fy) * np.sinc(s[:, None] * fy)
+        n = operator.plane_distances.size
+        b = np.zeros((n, s.size, py, fx.size), dtype=complex)
+        for q, _, ps in operator._rows:
+            along_x = np.einsum("ipx,pkx->ikx", operator._kx[:, ps], self.ex[ps], optimize=True)
+            b += (operator._ky[:, q, None, :] * self.ey[q][None])[..., None] * along_x[:, :, None, :]
+        self.projected = np.ascontiguousarray(b.transpose(2, 3, 0, 1))
+
+    def synthesise(self, coefficients: np.ndarray) -> np.ndarray:
+        """Light-field spectrum ``x(f) = E(f) z(f)`` of the open views from ``z[k, f_y, f_x]``."""
+        op = self.operator
+        out = np.empty((len(op.cells), *coefficients.shape[1:]), dtype=complex)
+        for q, rows, ps in op._rows:
+            out[rows] = np.einsum("pkx,kyx->pyx", self.ex[ps], self.ey[q][:, :, None] * coefficients, optimize=True)
+        return out
+
+
+def mirrored_spectrum(operator: FocalStackOperator, data: np.ndarray) -> np.ndarray:
+    """``rfft2`` of the stack, mirror-extended onto the operator's FFT grid: ``(N, Py, Pxr)``."""
+    if operator.boundary == "zero":
+        m = operator.margin
+        pads = [(0, 0)] + [(m, size - n - m) for size, n in zip(operator.fft_shape, data.shape[1:])]
+        data = np.pad(data, pads, mode="symmetric")
+    return sfft.rfft2(data, workers=-1)
+
+
+def rfft_multiplicity(px: int) -> np.ndarray:
+    """How often each ``rfft`` column stands in the full spectrum (1 at DC and Nyquist, else 2)."""
+    count = np.full(px // 2 + 1, 2.0)
+    count[0] = 1.0
+    if px % 2 == 0:
+        count[-1] = 1.0
+    return count
+
+
+def _noise_spectrum(operator: FocalStackOperator, noise_variance) -> np.ndarray:
+    """Per-plane noise variance of the unnormalised spectrum: ``v_i * P_y * P_x``."""
+    n = operator.plane_distances.size
+    v = np.broadcast_to(np.asarray(noise_variance, dtype=float), (n,))
+    if not (np.isfinite(v).all() and (v > 0).all()):
+        raise FocalstackError(f"noise_variance must be {n} positive numbers, got {np.asarray(noise_variance).tolist()}")
+    return v * float(np.prod(operator.fft_shape))
+
+
+def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarray, *, covariance: bool = False):
+    r"""Per frequency :math:`\mu = C B^H (B C B^H + V)^{-1} y`, ``C = diag(prior)``.
+
+    ``b`` is ``(F, N, K)``, ``prior`` ``(F, K)``, ``noise`` ``(N,)``, ``y`` ``(F, N)``. With
+    ``covariance``, also the posterior variances :math:`\Sigma_{kk}` ``(F, K)`` and
+    :math:`\log\det` of the data covariance plus the quadratic form (the negative log
+    evidence, up to constants).
+    """
+    bc = b * prior[:, None, :]
+    cy = np.einsum("fik,fjk->fij", bc, b.conj())
+    cy[:, np.arange(noise.size), np.arange(noise.size)] += noise
+    chol = np.linalg.cholesky(cy)
+    g = np.linalg.solve(cy, y[..., None])[..., 0]
+    mu = np.einsum("fik,fi->fk", bc.conj(), g)
+    if not covariance:
+        return mu
+    solved = np.linalg.solve(cy, bc)                                   # Cy^-1 B C
+    var = prior - np.einsum("fik,fik->fk", bc.conj(), solved).real
+    logdet = 2 * np.log(np.abs(np.diagonal(chol, axis1=1, axis2=2))).sum(axis=1)
+    nll = float((logdet + np.einsum("fi,fi->f", y.conj(), g).real).sum())
+    return mu, np.maximum(var, 0.0), nll
+
+
+def spatial_spectrum(operator: FocalStackOperator) -> np.ndarray:
+    r""":math:`P(f) = 1/(|f|^2 + f_0^2)` on the rfft grid, ``f_0`` the lowest non-zero frequency."""
+    py, px = operator.fft_shape
+    fy, fx = sfft.fftfreq(py), sfft.rfftfreq(px)
+    f0 = 1.0 / max(py, px)
+    return 1.0 / (fy[:, None] ** 2 + fx[None, :] ** 2 + f0**2)
+
+
+#: Exponent on the EM update ratio of the layer weights (1: plain EM); measured on the disks and room
+#: scenes at other sizes than the demo's, 3 reaches in 10 steps what plain EM reaches in 30 and keeps
+#: the evidence falling.
+RELAXATION = 3.0
+
+
+def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 30,
+          disparities: np.ndarray | None = None, truth: np.ndarray | None = None, score=None, callback=None):
+    r"""Dimensionality-gap Wiener filter with layer weights learned from the data (empirical Bayes).
+
+    Parameters
+    ----------
+    noise_variance : float or array of N floats
+        Noise variance of each plane of ``data`` (the weighted stack on the reference grid).
+    iterations : int, default 30
+        Expectation-maximisation steps for the layer weights ``d_k`` (0: uniform
+        weights, scaled to the data's power).
+    disparities : ndarray or None
+        Layer disparities [pixels per view step]; default :func:`layer_disparities`.
+
+    Returns
+    -------
+    x, History
+        ``history.notes`` holds the layer disparities, the learned weights and the
+        negative log evidence per EM step (it must fall).
+    """
+    from .solvers import History, _count, _data, _Recorder
+
+    if not isinstance(operator, FocalStackOperator):
+        raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
+    y = _data(operator, data)
+    iterations = _count("iterations", iterations, minimum=0)
+    basis = LayerBasis(operator, layer_disparities(operator.camera) if disparities is None else disparities)
+    noise = _noise_spectrum(operator, noise_variance)
+    history = History("prior", {"iterations": iterations, "layers": int(basis.disparities.size)})
+    record = _Recorder(history, operator, truth, score, callback)
+    spectrum = mirrored_spectrum(operator, y)
+    py, pxr = spectrum.shape[1:]
+    b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
+    yf = spectrum.reshape(spectrum.shape[0], -1).T
+    power = spatial_spectrum(operator).reshape(-1)
+    multiplicity = np.broadcast_to(rfft_multiplicity(operator.fft_shape[1]), (py, pxr)).reshape(-1)
+    # Start: uniform layer weights whose expected data power matches the measured power above the noise.
+    gain = np.einsum("fik,fik->f", b, b.conj()).real * power
+    excess = max(float((multiplicity * ((np.abs(yf) ** 2).sum(axis=1) - noise.sum())).sum()), 1e-300)
+    weights = np.full(b.shape[2], excess / max(float((multiplicity * gain).sum()), 1e-300))
+    evidence, noise_scale = [], 1.0
+    for _ in range(iterations):
+        prior_var = power[:, None] * weights
+        mu, var, nll = _posterior(b, prior_var, noise_scale * noise, yf, covariance=True)
+        evidence.append(nll)
+        second = (np.abs(mu) ** 2 + var) / power[:, None]
+        update = np.maximum((multiplicity[:, None] * second).sum(axis=0) / multiplicity.sum(), 1e-300)
+        # Over-relaxed EM (a power of the EM ratio): plain EM moves the weights by a few per cent a step.
+        weights = weights * (update / weights) ** RELAXATION
+        # The noise the data show (model error included; MacKay's update): weighted residual over the
+        # degrees of freedom the fit leaves, gamma = sum_k (1 - var_k / prior_k) per frequency.
+        residual = np.abs(yf - np.einsum("fik,fk->fi", b, mu)) ** 2 / noise
+        dof = yf.shape[1] - (1.0 - var / prior_var).sum(axis=1)
+        noise_scale = float((multiplicity * residual.sum(axis=1)).sum() / max((multiplicity * dof).sum(), 1e-300))
+    mu = _posterior(b, power[:, None] * weights, noise_scale * noise, yf)
+    x = operator.from_spectrum(basis.synthesise(mu.T.reshape(-1, py, pxr)))
+    norm = float(np.linalg.norm(operator.forward(x) - y))
+    history.notes.update(disparities=basis.disparities.tolist(), layer_weights=(weights / weights.max()).tolist(),
+                         negative_log_evidence=evidence, noise_scale=noise_scale)
+    record(x, norm, 0.5 * norm**2)
+    return x, history
+
+
+def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray,
+                       target: float) -> float:
+    r"""The ``lambda`` whose Tikhonov residual equals ``target`` (the discrepancy principle).
+
+    Per frequency the residual of :math:`(G + \lambda)^{-1}`-filtered data is
+    :math:`\sum_k (\lambda / (\sigma_k + \lambda))^2 |c_k|^2`, with ``G = U diag(sigma) U^H``
+    and ``c = U^H y``; it grows monotonically with ``lambda``, so bisection in
+    :math:`\log\lambda` finds the root. ``eigenvalues`` and ``coefficients`` are
+    ``(F, N)``, ``multiplicity`` ``(F,)`` (rfft columns counted twice).
+
+    Returns the smallest weight tried (``1e-16`` of the largest eigenvalue) when even
+    that leaves more than ``target`` (model error above the noise), and the largest
+    (``1e8`` of it) when the data are all noise.
+    """
+    sig = np.maximum(eigenvalues, 0.0)
+    c2 = np.abs(coefficients) ** 2 * multiplicity[:, None]
+    top = float(sig.max())
+
+    def residual(lam: float) -> float:
+        return float(((lam / (sig + lam)) ** 2 * c2).sum())
+
+    lo, hi = np.log(top * 1e-16), np.log(top * 1e8)
+    if residual(np.exp(lo)) >= target:
+        return float(np.exp(lo))
+    if residual(np.exp(hi)) <= target:
+        return float(np.exp(hi))
+    for _ in range(80):
+        mid = 0.5 * (lo + hi)
+        lo, hi = (mid, hi) if residual(np.exp(mid)) < target else (lo, mid)
+    return float(np.exp(0.5 * (lo + hi)))
+
+
+def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=None, lambda_: float | None = None,
+           disparities: np.ndarray | None = None, truth: np.ndarray | None = None, score=None, callback=None):
+    r"""Fourier disparity layers: :math:`z(f) = B^H (B B^H + \lambda)^{-1} y(f)`, views ``x = E z``.
+
+    Parameters
+    ----------
+    noise_variance : float or array of N floats or None
+        Noise variance of each plane; with ``lambda_=None`` the weight is chosen so that
+        the residual equals the noise (discrepancy principle).
+    lambda_ : float or None
+        Absolute weight (units of ``||B||^2``); overrides the discrepancy choice.
+    """
+    from .solvers import History, _data, _nonnegative, _Recorder
+
+    if not isinstance(operator, FocalStackOperator):
+        raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
+    y = _data(operator, data)
+    basis = LayerBasis(operator, layer_disparities(operator.camera) if disparities is None else disparities)
+    spectrum = mirrored_spectrum(operator, y)
+    py, pxr = spectrum.shape[1:]
+    b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
+    yf = spectrum.reshape(spectrum.shape[0], -1).T
+    sigma, vectors = np.linalg.eigh(np.einsum("fik,fjk->fij", b, b.conj()))
+    coeff = np.einsum("fik,fi->fk", vectors.conj(), yf)
+    if lambda_ is None:
+        if noise_variance is None:
+            raise FocalstackError("the layers solver needs lambda_ or the noise variance (discrepancy principle)")
+        multiplicity = np.broadcast_to(rfft_multiplicity(operator.fft_shape[1]), (py, pxr)).reshape(-1)
+        target = float(_noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
+        lam = discrepancy_weight(sigma, coeff, multiplicity, target)
+    else:
+        lam = _nonnegative("lambda", lambda_)
+    history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size),
+                                 "choice": "discrepancy" if lambda_ is None else "given"})
+    record = _Recorder(history, operator, truth, score, callback)
+    dual = np.einsum("fik,fk->fi", vectors, coeff / (np.maximum(sigma, 0.0) + lam))
+    z = np.einsum("fik,fi->fk", b.conj(), dual)
+    x = operator.from_spectrum(basis.synthesise(z.T.reshape(-1, py, pxr)))
+    norm = float(np.linalg.norm(operator.forward(x) - y))
+    history.notes["disparities"] = basis.disparities.tolist()
+    record(x, norm, 0.5 * norm**2)
+    return x, history

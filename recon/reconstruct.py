@@ -1,0 +1,223 @@
+r"""From a focal stack to a light field in one call: the pipeline the CLI, studies and benchmarks share.
+
+:func:`reconstruct` resamples a physical-grid stack to the reference field of view,
+weights every plane by what its data are worth (:mod:`focalstack.recon.weighting`),
+chooses every regularisation weight and iteration count from the data, solves each
+colour channel and returns a :class:`~focalstack.recon.files.LightField` whose
+``extra["reconstruction"]`` says how it was made.
+
+Parameter choice without the truth. With the data weighted by ``d_i``, plane ``i``'s
+noise has variance :math:`v_i = d_i^2 \sigma_i^2 \rho_i` on the reference grid
+(:math:`\sigma_i` from :func:`~focalstack.recon.weighting.plane_noise`, :math:`\rho_i`
+the variance the box resampling leaves). A fit whose residual falls below the noise
+fits noise, so
+
+* ``direct`` and ``layers`` take the Tikhonov weight whose residual equals the noise
+  (Morozov's discrepancy principle, solved in closed form per frequency);
+* ``cg`` and ``fista`` stop when their residual reaches the noise (early stopping on
+  the residual), at most ``iterations`` steps;
+* ``gd`` runs the original study's 25 steps;
+* ``prior`` needs no weight: its noise is :math:`v_i` and its layer weights are learned
+  from the data (empirical Bayes).
+
+Everything is scale-free: multiplying the stack by any factor multiplies the noise
+estimate by the same factor and leaves the weighted problem, and so every choice,
+unchanged (for ``weighting="none"`` and ``"paper"`` too, since ``v_i`` scales with the data).
+"""
+
+from __future__ import annotations
+
+import warnings
+from dataclasses import dataclass
+from typing import Any, Callable
+
+import numpy as np
+
+from .errors import FocalstackError
+from .files import FocalStack, LightField, provenance
+from .operators import FocalStackOperator
+from .resample import to_reference_grid
+from .weighting import WEIGHTINGS, data_weights, plane_noise
+
+#: Default data weighting: "paper" and "noise" measure alike on rendered stacks (Monte Carlo noise scales
+#: with w_i) and "noise" also covers detector noise, so it is the default; "none" ignores the transparent planes.
+DEFAULT_WEIGHTING = "noise"
+
+#: The solvers of :func:`reconstruct`, best first.
+SOLVERS = ("prior", "direct", "layers", "fista", "gd", "cg", "tv")
+
+#: Iteration limits: gd's 25 are the original study's; the others stop at the noise before.
+DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 100, "prior": 30}
+
+#: tv's weight relative to ||A||^2 (it has no data-driven choice; see the README).
+TV_WEIGHT = 1e-3
+
+
+@dataclass(frozen=True)
+class Problem:
+    """One channel's weighted problem ``min ||A x - y||``: operator, data and noise.
+
+    Attributes
+    ----------
+    operator : FocalStackOperator
+        ``D W A`` (detection weights times data weights).
+    data : ndarray
+        ``D S`` on the reference grid.
+    noise_variance : ndarray, shape (N,)
+        Per-plane noise variance of ``data``.
+    """
+
+    operator: FocalStackOperator
+    data: np.ndarray
+    noise_variance: np.ndarray
+
+    @property
+    def noise_norm(self) -> float:
+        """Expected norm of the noise, :math:`\\sqrt{\\sum_i v_i n_{pixels}}`: where a fit starts to fit noise."""
+        pixels = float(np.prod(self.data.shape[1:]))
+        return float(np.sqrt(self.noise_variance.sum() * pixels))
+
+
+def trivial_lightfield(stack: FocalStack, *, margin: int = 0) -> LightField:
+    """The answer every reconstruction must beat: every view is ``S_ref / w_ref``.
+
+    The reference plane resampled to the reference grid, divided by its weight, copied
+    into every open view (mirror-extended into the margin); closed cells are zero.
+    """
+    matched = to_reference_grid(stack)
+    cam = stack.camera
+    reference = np.asarray(matched.data[cam.reference_index], dtype=np.float64) / cam.weights[cam.reference_index]
+    pads = [(margin, margin), (margin, margin)] + [(0, 0)] * (reference.ndim - 2)
+    image = np.pad(reference, pads, mode="symmetric")
+    data = np.zeros((*cam.views, *image.shape), dtype=np.float32)
+    data[cam.open_cells] = image
+    record = {"solver": "trivial", "definition": "every view = S_ref / w_ref"}
+    return LightField(data, cam, margin, provenance(solver="trivial"), {"reconstruction": record})
+
+
+def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int | None = None,
+            margin: int | None = None) -> tuple[FocalStack, list[Problem], dict[str, Any]]:
+    """The weighted problem of every channel of ``stack`` (resampled to the reference grid).
+
+    Returns the resampled stack, one :class:`Problem` per channel (sharing one operator)
+    and a record of the weighting: the data weights, the noise and where it came from.
+    """
+    if weighting not in WEIGHTINGS:
+        raise FocalstackError(f"unknown weighting {weighting!r} (choose from {', '.join(WEIGHTINGS)})")
+    noise = plane_noise(stack)
+    matched = to_reference_grid(stack)
+    factors = np.asarray(matched.extra.get("resampled", {}).get("noise_variance_factors",
+                                                                 np.ones(stack.camera.n_planes)))
+    sigma = noise.sigma * np.sqrt(factors)
+    camera = stack.camera if views is None else stack.camera.with_grid(views=(views, views))
+    d = data_weights(weighting, camera.weights, sigma)
+    op = FocalStackOperator(camera, margin=margin, plane_distances=camera.plane_distances, weights=d * camera.weights)
+    data = np.asarray(matched.data, dtype=np.float64)
+    channels = [data] if data.ndim == 3 else [data[..., c] for c in range(data.shape[-1])]
+    variance = (d * sigma) ** 2
+    problems = [Problem(op, channel * d[:, None, None], variance) for channel in channels]
+    record = {"weighting": weighting, "data_weights": d.tolist(), "noise_sigma": sigma.tolist(),
+              "noise_sources": list(noise.sources)}
+    return matched, problems, record
+
+
+def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, lambda_: float | None = None,
+                  truth: np.ndarray | None = None, score: Callable | None = None,
+                  callback: Callable | None = None) -> tuple[np.ndarray, Any]:
+    """Solve one :class:`Problem` with ``solver``, every unset parameter chosen from the data."""
+    from . import priors, solvers
+
+    op, y = prob.operator, prob.data
+    common = dict(truth=truth, score=score, callback=callback)
+    limit = DEFAULT_ITERATIONS.get(solver) if iterations is None else iterations
+    if solver != "direct" and solver != "layers" and lambda_ is not None and solver not in ("cg", "tv"):
+        raise FocalstackError(f"--lambda does not apply to {solver}")
+    if solver == "prior":
+        return priors.prior(op, y, noise_variance=prob.noise_variance, iterations=limit, **common)
+    if solver == "layers":
+        return priors.layers(op, y, noise_variance=prob.noise_variance, lambda_=lambda_, **common)
+    if solver == "direct":
+        if iterations is not None:
+            raise FocalstackError("--iterations does not apply to the direct solver")
+        return solvers.direct(op, y, lambda_=lambda_, noise_variance=prob.noise_variance, **common)
+    if solver == "gd":
+        return solvers.gd(op, y, iterations=limit, **common)
+    if solver == "fista":
+        return solvers.fista(op, y, iterations=limit, stop_residual=prob.noise_norm, **common)
+    if solver == "cg":
+        return solvers.cg(op, y, iterations=limit, lambda_=lambda_ or 0.0,
+                          stop_residual=prob.noise_norm if lambda_ is None else None, **common)
+    if solver == "tv":
+        weight = (TV_WEIGHT if lambda_ is None else lambda_) * solvers.norm_squared(op)
+        return solvers.tv(op, y, iterations=limit, weight=weight, **common)
+    raise FocalstackError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})")
+
+
+def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DEFAULT_WEIGHTING,
+                views: int | None = None, margin: int | None = None, iterations: int | None = None,
+                lambda_: float | None = None, truth: LightField | None = None,
+                progress: Callable[[int], None] | None = None, source: str | None = None) -> LightField:
+    """Reconstruct the light field of ``stack`` on the reference plane, per colour channel.
+
+    Parameters
+    ----------
+    stack : FocalStack
+        Physical- or matched-grid stack.
+    solver : str, default "prior"
+        One of :data:`SOLVERS`.
+    weighting : {"none", "paper", "noise"}, default :data:`DEFAULT_WEIGHTING`
+    views : int or None
+        Reconstruct on a ``views x views`` grid (default: the stack camera's).
+    margin : int or None
+        Extra light-field pixels per side (default: the largest shear's reach).
+    iterations, lambda_ : optional
+        Override the data-chosen iteration limit / regularisation weight (absolute, in the
+        units of the weighted operator's ``||A||^2``).
+    truth : LightField or None
+        Record the maximum refocusing error after every iteration (never used to choose anything).
+    progress : callable or None
+        Called with 1 after every iteration of every channel (a progress bar).
+    source : str or None
+        Path of the stack, for the provenance.
+
+    Returns
+    -------
+    LightField
+        float32, with ``extra["reconstruction"]``: solver, weighting record, margin,
+        views and each channel's history.
+    """
+    from .metrics import check_cameras, crop_to_margin, refocusing_score
+    from .solvers import SolverWarning
+
+    if solver not in SOLVERS:
+        raise FocalstackError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})")
+    _, problems, weighting_record = problem(stack, weighting=weighting, views=views, margin=margin)
+    op = problems[0].operator
+    true_data = None
+    if truth is not None:
+        check_cameras(op.camera, truth.camera)
+        if truth.channels != stack.channels:
+            raise FocalstackError(f"the true light field has {truth.channels} channel(s), the stack {stack.channels}")
+        common = min(op.margin, truth.margin)
+        true_data = np.asarray(crop_to_margin(truth.data, truth.margin, common), dtype=np.float64)
+    result = np.zeros((*op.shape_in, len(problems)), dtype=np.float32)
+    histories = []
+    for c, prob in enumerate(problems):
+        score = None
+        if true_data is not None:
+            truth_c = true_data if true_data.ndim == 4 else true_data[..., c]
+            score_true = refocusing_score(truth_c, op.camera, margin=common)
+            score = lambda x, s=score_true: s(crop_to_margin(x, op.margin, common))  # noqa: E731
+        callback = None if progress is None else (lambda k, x, h: progress(1))
+        with warnings.catch_warnings():  # kept in the history notes; the CLI prints them once
+            warnings.simplefilter("ignore", SolverWarning)
+            x, history = solve_problem(solver, prob, iterations=iterations, lambda_=lambda_, score=score,
+                                       callback=callback)
+        result[..., c] = x
+        histories.append(history.to_dict())
+    record = {"solver": solver, **weighting_record, "margin": op.margin, "views": list(op.camera.views),
+              "resampled": stack.grid == "physical", "stack": source,
+              "history": histories if len(problems) > 1 else histories[0]}
+    data = result if stack.channels > 1 else result[..., 0]
+    made = provenance(stack=source, stack_provenance=stack.provenance, solver=solver, weighting=weighting)
+    return LightField(data, op.camera, op.margin, made, {"reconstruction": record})
