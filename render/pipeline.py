@@ -8,15 +8,22 @@ call) and returns them as :class:`focalstack.recon.files.FocalStack` and
 
 Large renders are split into passes of at most :data:`MAX_SAMPLES_PER_PASS`
 samples (so memory stays bounded and progress is real). Pass ``k`` of render
-``stream`` uses the seed ``SeedSequence([seed, stream, k])``, so a seed fixes the
-result bit for bit on a given device and variant, and the passes are independent.
+``stream`` uses the seed ``SeedSequence([seed, stream, k])`` and the passes are
+averaged in float64 in a fixed order, so a seed fixes the result bit for bit on a
+given device and variant (LLVM), at any spp. Within a pass, the film adds a pixel's
+samples (consecutive lanes) in float32 with atomic scatter-adds; Dr.Jit's LLVM
+backend runs the lanes in blocks of :data:`LLVM_BLOCK_SIZE` on its threads, and a
+pixel whose samples straddle two blocks gets them in a thread-dependent order
+(measured: relative differences up to 1e-6 at 160 spp, 3e-4 at 32768). So every
+pass traces a power of two of at most :data:`LLVM_BLOCK_SIZE` samples per pixel,
+which keeps each pixel inside one block (:func:`pass_plan`). CUDA variants reduce
+in hardware order and are not bit for bit reproducible.
 Both sensor dictionaries are available on their own (:func:`stack_sensor`,
 :func:`lightfield_sensor`) for hand-made scenes.
 """
 
 from __future__ import annotations
 
-import math
 import time
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any, Callable
@@ -33,6 +40,9 @@ if TYPE_CHECKING:
 #: Most samples traced by one ``mi.render`` call (one pass); fixed so that results do not
 #: depend on the machine.
 MAX_SAMPLES_PER_PASS = 1 << 23
+#: Lanes per work block of Dr.Jit's LLVM backend (``jit_llvm_block_size()``, 16384 in Dr.Jit 1.5):
+#: a pass of a power of two up to this many samples per pixel keeps every pixel's samples in one block.
+LLVM_BLOCK_SIZE = 1 << 14
 
 #: Seed streams of the two renders.
 STACK_STREAM, LIGHTFIELD_STREAM = 0, 1
@@ -95,12 +105,19 @@ def load(scene_dict: dict[str, Any]):
 
 
 def pass_plan(pixels: int, spp: int, max_samples: int = MAX_SAMPLES_PER_PASS) -> list[int]:
-    """Samples per pixel of each pass: as few passes as fit ``max_samples``, counts within 1 of each other."""
+    """Samples per pixel of each pass: powers of two, so that the result is bit for bit reproducible.
+
+    Every pass holds ``cap`` samples per pixel, the largest power of two within
+    ``max_samples // pixels`` (at least 1) and :data:`LLVM_BLOCK_SIZE`, while that many
+    remain; the rest goes in one pass per binary digit, largest first (at most
+    ``log2(cap)`` more passes).
+    """
     if spp < 1:
         raise FocalstackError(f"spp must be a positive integer, got {spp}")
-    passes = math.ceil(spp / max(1, max_samples // pixels))
-    base, extra = divmod(spp, passes)
-    return [base + 1] * extra + [base] * (passes - extra)
+    fits = max(1, max_samples // pixels)
+    cap = min(LLVM_BLOCK_SIZE, 1 << (fits.bit_length() - 1))
+    full, rest = divmod(spp, cap)
+    return [cap] * full + [1 << k for k in reversed(range(cap.bit_length())) if rest >> k & 1]
 
 
 def pass_seed(seed: int, stream: int, index: int) -> int:

@@ -154,13 +154,43 @@ def test_bad_input_fails_in_one_line_and_writes_nothing(tmp_path, capsys, args, 
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("pixels, spp", [(10, 1), (1000, 64), (3_000_000, 64), (20_000_000, 7)])
-def test_pass_plan_covers_spp_within_the_sample_budget(pixels, spp):
+@pytest.mark.parametrize("pixels, spp", [(10, 1), (1000, 64), (1000, 40_000), (114_005, 160), (3_000_000, 64),
+                                         (20_000_000, 7)])
+def test_pass_plan_covers_spp_in_powers_of_two_within_the_sample_budget(pixels, spp):
     plan = pipeline.pass_plan(pixels, spp)
-    assert sum(plan) == spp and max(plan) - min(plan) <= 1
+    assert sum(plan) == spp
+    assert all(n & (n - 1) == 0 for n in plan)  # a power of two divides the LLVM block: no pixel straddles two
+    assert max(plan) <= pipeline.LLVM_BLOCK_SIZE
     assert max(plan) * pixels <= pipeline.MAX_SAMPLES_PER_PASS or max(plan) == 1
     fits = max(1, pipeline.MAX_SAMPLES_PER_PASS // pixels)  # samples per pixel one pass can hold
-    assert len(plan) == -(-spp // fits)  # as few passes as possible
+    cap = min(fits, pipeline.LLVM_BLOCK_SIZE)
+    assert len(plan) <= -(-spp // cap) + cap.bit_length()  # few passes: full ones, then one per binary digit
+
+
+def test_llvm_block_size_is_dr_jits():
+    """The determinism of the pass plan rests on Dr.Jit's LLVM work-block size; ask the library for it."""
+    import ctypes
+    import os
+
+    drjit = pytest.importorskip("drjit")
+    core = ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), "libdrjit-core.so"))
+    try:
+        block_size = getattr(core, "_Z19jit_llvm_block_sizev")  # C++ symbol jit_llvm_block_size()
+    except AttributeError:
+        pytest.skip("this Dr.Jit build does not export jit_llvm_block_size")
+    block_size.restype = ctypes.c_uint32
+    assert block_size() == pipeline.LLVM_BLOCK_SIZE
+
+
+@pytest.mark.parametrize("spp", [160, 1000])
+def test_same_seed_same_pixels_at_high_spp(mi, spp):
+    """Not a power of two: before the power-of-two passes, 160 spp differed by ~1e-6 between runs."""
+    from focalstack import scenes
+
+    scene = scenes.load_scene("disks", [f"render.spp={spp}"], resolution=16, views=3)
+    first, again = (pipeline.render_scene(scene, lightfield=False).stack for _ in range(2))
+    assert first.provenance["passes"] == pipeline.pass_plan(5 * 16 * 16, spp)
+    assert np.array_equal(first.data, again.data)
 
 
 def test_pass_seeds_are_distinct_per_stream_and_pass():
