@@ -5,7 +5,12 @@ A focal stack is one EXR with a channel per plane (``plane00.Y`` or
 ``focalstack``; a light field has a channel per open view (``v00u00.Y``) and its
 description under ``lightfield``. Every write goes to a temporary file in the
 target folder and is renamed into place, so an interrupted run leaves no
-truncated result. Every read checks the metadata against the pixels.
+truncated result; files that belong together (a render's stack, light field and
+previews) are staged in a temporary folder and moved into place together
+(:func:`file_set`), and carry the same render id (:func:`render_of`). Temporary
+files of killed writers are removed by the next write into their folder
+(:func:`clean_stale_temporaries`). Every read checks the metadata against the
+pixels and refuses format versions it does not know.
 """
 
 from __future__ import annotations
@@ -14,10 +19,16 @@ import contextlib
 import datetime as _dt
 import io
 import json
+import math
 import os
 import platform
+import re
 import secrets
+import shutil
+import socket
 import sys
+import time
+import zlib
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -29,6 +40,11 @@ from .camera import Camera
 from .errors import FocalstackError
 
 FORMAT_VERSION = 1
+#: Format versions the readers understand; a file without a version is version 1.
+READABLE_VERSIONS = (1,)
+#: Largest relative difference between a header's ``focus_distance`` and the thin-lens
+#: ``1/(1/f - 1/F)`` of its plane that a reader accepts (the JSON round trip is exact).
+FOCUS_RTOL = 1e-6
 GRIDS = ("physical", "matched")
 _COLOUR = {1: ("Y",), 3: ("R", "G", "B")}
 
@@ -128,6 +144,37 @@ def provenance(**made_by: Any) -> dict[str, Any]:
     return record
 
 
+def new_render_id() -> str:
+    """A random id for one render, recorded as ``render_id`` in the provenance of all its files."""
+    return secrets.token_hex(8)
+
+
+def render_of(record: Any) -> str | None:
+    """The render id of the render a file's pixels come from: its own ``render_id``, else its stack's.
+
+    A reconstruction records its stack's provenance under ``stack_provenance``; files
+    from before render ids, or not from a render, give ``None``.
+    """
+    if not isinstance(record, Mapping):
+        return None
+    own = record.get("render_id")
+    return own if isinstance(own, str) else render_of(record.get("stack_provenance"))
+
+
+def warn_if_different_renders(first: "FocalStack | LightField", second: "FocalStack | LightField",
+                              first_name: str | os.PathLike, second_name: str | os.PathLike) -> bool:
+    """Warn in one line on stderr when two files come from different renders; say whether it warned.
+
+    Both must carry a render id (:func:`render_of`): files without one are not judged.
+    """
+    ids = render_of(first.provenance), render_of(second.provenance)
+    if None in ids or ids[0] == ids[1]:
+        return False
+    print(f"focalstack: warning: {first_name} and {second_name} come from different renders (render ids "
+          f"{ids[0]} and {ids[1]}): they do not describe the same scene and noise", file=sys.stderr)
+    return True
+
+
 # ---------------------------------------------------------------------- atomic output
 def output_folder(folder: str | os.PathLike) -> Path:
     """Create ``folder`` (and its parents) for output, or say in one line why it cannot be.
@@ -145,19 +192,95 @@ def output_folder(folder: str | os.PathLike) -> Path:
     return folder
 
 
+#: Seconds after its last change that a temporary file or stage folder counts as abandoned
+#: whatever its owner: no single write takes this long without touching it.
+STALE_AFTER = 600.0
+_HOST = f"{zlib.crc32(socket.gethostname().encode()):08x}"
+# ".NAME.HOST-PID-RANDOM.tmp[.ext]"; the older ".NAME.RANDOM12.tmp[.ext]" has no owner.
+_TEMPORARY = re.compile(r"\..+\.(?:(?P<host>[0-9a-f]{8})-(?P<pid>\d+)-[0-9a-f]{8}|[0-9a-f]{12})\.tmp(?:\.[^.]*)?")
+
+
+def temporary_name(name: str, suffix: str = "") -> str:
+    """A hidden temporary name for ``name`` that records this machine and process (see :func:`is_stale`)."""
+    return f".{name}.{_HOST}-{os.getpid()}-{secrets.token_hex(4)}.tmp{suffix}"
+
+
+def _running(pid: int) -> bool:
+    if os.name != "posix":  # no signal 0 to ask with: leave it to the age rule
+        return True
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except OSError:  # it exists but belongs to someone else
+        return True
+    return True
+
+
+def is_stale(path: Path, *, now: float | None = None) -> bool:
+    """Whether ``path`` is a temporary file or stage folder of a writer that will not finish it.
+
+    The rule: its name has the pattern of :func:`temporary_name` and either the process
+    named in it no longer runs on this machine (the name records the host, so a
+    folder shared with other machines is not judged by the PIDs here) or it has not
+    changed for :data:`STALE_AFTER` seconds (any host, and temporaries of older
+    versions, which record no owner).
+    """
+    match = _TEMPORARY.fullmatch(path.name)
+    if match is None:
+        return False
+    try:
+        age = (time.time() if now is None else now) - path.lstat().st_mtime
+    except FileNotFoundError:
+        return False
+    if age > STALE_AFTER:
+        return True
+    pid = match["pid"]
+    return pid is not None and match["host"] == _HOST and int(pid) != os.getpid() and not _running(int(pid))
+
+
+def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
+    """Remove the stale temporaries (:func:`is_stale`) in ``folder``; return what was removed.
+
+    Every write calls it on its folder, so a writer killed by SIGKILL leaves its
+    hidden ``.tmp`` files only until the next write there.
+    """
+    removed = []
+    try:
+        entries = list(Path(folder).iterdir())
+    except OSError:
+        return removed
+    for entry in entries:
+        if is_stale(entry):
+            try:
+                if entry.is_dir() and not entry.is_symlink():
+                    shutil.rmtree(entry)
+                else:
+                    entry.unlink()
+            except OSError:  # another writer cleaned it, or we may not: not ours to fail on
+                continue
+            removed.append(entry)
+    return removed
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; rename it onto ``path`` only on success.
 
-    The finished file has the usual permissions (``0o666`` less the umask).
+    The finished file has the usual permissions (``0o666`` less the umask); stale
+    temporaries in the folder are removed first (:func:`clean_stale_temporaries`).
     """
     path = Path(path)
     if path.is_dir():
         raise FocalstackError(f"cannot write {path}: it is a folder")
     output_folder(path.parent)
-    tmp = path.parent / f".{path.name}.{secrets.token_hex(6)}.tmp{path.suffix}"
+    clean_stale_temporaries(path.parent)
+    tmp = path.parent / temporary_name(path.name, path.suffix)
     # O_EXCL never clobbers; mode 0o666 less the umask, as for any new file (mkstemp would give 0o600).
-    os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+    try:
+        os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
+    except OSError as exc:  # name the user's path, not the hidden one
+        raise FocalstackError(f"cannot write {path}: {exc.strerror or exc}") from None
     try:
         yield tmp
         with open(tmp, "rb+") as fh:
@@ -165,6 +288,44 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         os.replace(tmp, path)
     finally:
         tmp.unlink(missing_ok=True)
+
+
+@contextlib.contextmanager
+def file_set(folder: str | os.PathLike, *, drop: tuple[str, ...] = ()) -> Iterator[Path]:
+    """Write files that belong together into ``folder`` as one set.
+
+    Yields a hidden stage folder inside ``folder``; write the files there under their
+    relative paths. When the block ends normally, every staged file is renamed onto
+    the same path in ``folder`` and the old files matching the glob patterns ``drop``
+    that the new set does not have are removed (so no member of an older set stays
+    beside the new one). When the block fails or is interrupted, the stage is removed
+    and ``folder`` keeps its old set. Errors name the paths in ``folder``, not the stage.
+    """
+    folder = output_folder(folder)
+    clean_stale_temporaries(folder)
+    stage = folder / temporary_name("set")
+    try:
+        stage.mkdir()
+    except OSError as exc:
+        raise FocalstackError(f"cannot write into {folder}: {exc.strerror or exc}") from None
+    try:
+        try:
+            yield stage
+        except FocalstackError as exc:
+            raise FocalstackError(str(exc).replace(str(stage), str(folder))) from None
+        staged = sorted(p.relative_to(stage) for p in stage.rglob("*") if p.is_file())
+        for rel in staged:  # refuse before moving anything, so that a refusal leaves the old set whole
+            if (folder / rel).is_dir():
+                raise FocalstackError(f"cannot write {folder / rel}: it is a folder")
+        for rel in staged:
+            output_folder((folder / rel).parent)
+            os.replace(stage / rel, folder / rel)
+        for pattern in drop:
+            for old in folder.glob(pattern):
+                if old.is_file() and old.relative_to(folder) not in staged:
+                    old.unlink()
+    finally:
+        shutil.rmtree(stage, ignore_errors=True)
 
 
 def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Path:
@@ -265,7 +426,8 @@ def _write_exr(path: Path, channels: Mapping[str, np.ndarray], attribute: str, m
             else:
                 failure = None
         if failure is not None:
-            raise FocalstackError(f"cannot write {path}: {native[0] if native else failure}") from None
+            detail = (native[0] if native else str(failure)).replace(str(tmp), str(path))
+            raise FocalstackError(f"cannot write {path}: {detail}") from None
         _echo(native)
 
     return write_atomic(path, writer)
@@ -335,11 +497,31 @@ def _colours(path: Path, meta: Mapping[str, Any]) -> tuple[str, ...]:
     return _COLOUR[n]
 
 
+def _check_version(path: Path, meta: Mapping[str, Any]) -> None:
+    version = meta.get("version", 1)
+    if isinstance(version, bool) or version not in READABLE_VERSIONS:
+        known = ", ".join(map(str, READABLE_VERSIONS))
+        raise FocalstackError(f"{path}: format version {version!r} is not one this focalstack reads ({known}): "
+                              "written by a newer version?")
+
+
 def _camera(path: Path, meta: Mapping[str, Any]) -> Camera:
+    """The camera of a header, with each plane's recorded ``focus_distance`` checked against the thin lens."""
     try:
-        return Camera.from_metadata(meta)
+        camera = Camera.from_metadata(meta)
     except FocalstackError as exc:
         raise FocalstackError(f"{path}: {exc}") from None
+    for i, (plane, z) in enumerate(zip(meta["planes"], camera.focus_distances)):
+        recorded = plane.get("focus_distance")
+        if recorded is None:
+            continue
+        if isinstance(recorded, bool) or not isinstance(recorded, (int, float)) or not math.isclose(
+                recorded, z, rel_tol=FOCUS_RTOL):
+            raise FocalstackError(
+                f"{path}: metadata planes[{i}].focus_distance is {recorded!r} m but its distance "
+                f"{camera.plane_distances[i]} m and the focal length {camera.focal_length} m give {z:.9g} m "
+                f"(thin lens 1/f = 1/z + 1/F, relative tolerance {FOCUS_RTOL:g}): inconsistent metadata")
+    return camera
 
 
 _STACK_KEYS = ("format", "version", "channels", "camera", "planes", "reference_distance", "grid", "provenance")
@@ -367,6 +549,7 @@ def read_stack(path: str | os.PathLike) -> FocalStack:
     """Read and check a focal stack written by :func:`write_stack`."""
     path = Path(path)
     meta, channels = _read_exr(path, "focalstack", "focal stack")
+    _check_version(path, meta)
     camera = _camera(path, meta)
     data = _gather(path, channels, [plane_channel(i) for i in range(camera.n_planes)], _colours(path, meta),
                    camera.resolution)
@@ -399,6 +582,7 @@ def read_lightfield(path: str | os.PathLike) -> LightField:
     """Read and check a light field written by :func:`write_lightfield`; closed cells come back as zeros."""
     path = Path(path)
     meta, channels = _read_exr(path, "lightfield", "light field")
+    _check_version(path, meta)
     for key in ("du", "views", "open_cells", "margin"):
         if key not in meta:
             raise FocalstackError(f"{path}: metadata is missing {key!r}")

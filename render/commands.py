@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 from dataclasses import replace
 from pathlib import Path
 
@@ -20,6 +19,9 @@ MAX_AUTO_LIGHTFIELD_PIXELS = 1 << 25
 #: Most samples (stack and light field together) an automatic spp may trace: 2^32, about what the
 #: shipped room at 512 px and its automatic views cost at 90 spp (an hour on two cores).
 MAX_AUTO_SAMPLES = 1 << 32
+#: The files of one render in its output folder (glob patterns): a new render replaces them all.
+RENDER_SET = ("stack.exr", "lightfield.exr", "stack_sheet.png", "central_view.png", "lightfield_sheet.png",
+              "previews/plane*.png")
 
 
 def write_previews(out: Path, stack, lightfield) -> list[Path]:
@@ -153,33 +155,37 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     (one channel per open view, radiance on the reference plane) and sRGB previews.
     The options override the scene's [render] table; -D overrides any key. The chosen
     views and spp and why (with the pilot's noise measurement) are printed and recorded
-    under "sampling" in both files' provenance.
+    under "sampling" in both files' provenance. The files are written as one set
+    with one render id: an interrupted or failed render leaves the old set as it was,
+    and a new one replaces every file of the old (RENDER_SET).
     """
     from .. import scenes
-    from ..recon.files import output_folder, write_lightfield, write_stack
+    from ..recon.files import file_set, output_folder, write_lightfield, write_stack
 
     from .pipeline import render_scene
 
-    if spp == "auto" and any(d.split("=", 1)[0].strip() == "render.spp" for d in defines):
+    if spp == "auto" and scenes.overrides_of(defines, "render.spp"):
         spp = "scene"  # an explicit -D render.spp is what the user asked for
         click.echo("-D render.spp sets the samples per pixel: --spp scene")
     options = {"spp": spp if isinstance(spp, int) else None, "seed": seed, "grid": grid, "aperture": aperture,
                "variant": variant}
-    # The options win over -D; JSON numbers and strings are TOML literals.
-    overrides = list(defines) + [f"render.{key}={json.dumps(value)}" for key, value in options.items()
-                                 if value is not None]
+    options = {key: value for key, value in options.items() if value is not None}
+    for key, value in options.items():
+        contrary = " ".join(f"-D {text}" for text in scenes.overrides_of(defines, f"render.{key}"))
+        if contrary:
+            raise FocalstackError(f"--{key} {value} and {contrary} both set render.{key}: give one of them")
     grid_overrides = " ".join(f"-D {text}" for text in scenes.view_grid_overrides(defines))
     if isinstance(views, int) and grid_overrides:
         raise FocalstackError(f"--views {views} and {grid_overrides} both set the view grid: give one of them "
                               "(--views scene uses the -D value)")
-    loaded = scenes.load_scene(scene, overrides, resolution=resolution,
-                               views=views if isinstance(views, int) else None)
+    loaded = scenes.load_scene(scene, defines, resolution=resolution,
+                               views=views if isinstance(views, int) else None, settings=options)
     if views == "auto" and grid_overrides:
         views = "scene"  # an explicit view grid is what the user asked for, not the automatic one
         click.echo(f"{grid_overrides} sets the view grid: --views scene")
     if views == "auto":
         n, reason, sampling = auto_views(loaded.camera, loaded.render.margin)
-        loaded = scenes.load_scene(scene, overrides, resolution=resolution, views=n)
+        loaded = scenes.load_scene(scene, defines, resolution=resolution, views=n, settings=options)
     else:
         n = loaded.camera.views[0]
         rule = "scene file" if views == "scene" else "--views"
@@ -207,14 +213,16 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
 
     result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling)
     n_y, n_x = camera.resolution
-    stack_path = write_stack(out_dir / "stack.exr", result.stack)
+    with file_set(out_dir, drop=RENDER_SET) as stage:
+        write_stack(stage / "stack.exr", result.stack)
+        if result.lightfield is not None:
+            write_lightfield(stage / "lightfield.exr", result.lightfield)
+        previews = write_previews(stage, result.stack, result.lightfield)
     click.echo(f"stack: {camera.n_planes} planes of {n_x} x {n_y} px in {result.seconds['stack']:.2f} s "
-               f"({len(result.stack.provenance['passes'])} passes) -> {stack_path}")
+               f"({len(result.stack.provenance['passes'])} passes) -> {out_dir / 'stack.exr'}")
     if result.lightfield is not None:
-        lf_path = write_lightfield(out_dir / "lightfield.exr", result.lightfield)
         m = settings.margin
         click.echo(f"light field: {camera.n_open} views of {n_x + 2 * m} x {n_y + 2 * m} px in "
                    f"{result.seconds['lightfield']:.2f} s ({len(result.lightfield.provenance['passes'])} passes) "
-                   f"-> {lf_path}")
-    previews = write_previews(out_dir, result.stack, result.lightfield)
-    click.echo(f"previews: {len(previews)} PNG files in {out_dir}")
+                   f"-> {out_dir / 'lightfield.exr'}")
+    click.echo(f"previews: {len(previews)} PNG files in {out_dir} (render {result.stack.provenance['render_id']})")

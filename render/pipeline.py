@@ -32,7 +32,7 @@ import numpy as np
 
 from ..recon.camera import Camera
 from ..recon.errors import FocalstackError
-from ..recon.files import FocalStack, LightField, provenance
+from ..recon.files import FocalStack, LightField, new_render_id, provenance
 
 if TYPE_CHECKING:
     from ..scenes import Scene
@@ -250,8 +250,9 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     Returns
     -------
     Rendered
-        Stack and light field with their cameras and provenance (scene, spp, seed,
-        variant, Mitsuba and Dr.Jit versions, passes, render time).
+        Stack and light field with their cameras and provenance (one ``render_id``
+        for both, scene, spp, seed, variant, Mitsuba and Dr.Jit versions, passes,
+        render time).
     """
     import drjit as dr
     import mitsuba as mi
@@ -273,7 +274,7 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     jobs = [("stack", sensors["FocalStackSensor"], STACK_STREAM)]
     if lightfield:
         jobs.append(("lightfield", sensors["LightFieldSensor"], LIGHTFIELD_STREAM))
-    common = dict(scene=scene.name, scene_file=str(scene.path), scene_source=scene.source, spp=settings.spp,
+    common = dict(render_id=new_render_id(), scene=scene.name, scene_file=str(scene.path), scene_source=scene.source, spp=settings.spp,
                   seed=settings.seed, variant=settings.variant, integrator=settings.integrator,
                   mitsuba=mi.__version__, drjit=dr.__version__)
     if sampling is not None:

@@ -140,7 +140,7 @@ def scene_path(name_or_path: str | Path) -> Path:
 
 
 def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resolution: int | None = None,
-               views: int | None = None) -> Scene:
+               views: int | None = None, settings: Mapping[str, Any] | None = None) -> Scene:
     """Read, override, scale and validate a scene file.
 
     Parameters
@@ -161,6 +161,11 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
         Sample the same aperture with ``N x N`` views; ``du = D / N`` is re-derived.
         Refused together with an override of ``camera.views`` or ``camera.du``
         (:func:`view_grid_overrides`), which it would silently replace.
+    settings : mapping, optional
+        ``[render]`` entries set by a command's own options (``--spp`` ...), applied
+        after ``overrides``; error messages list only ``overrides`` (what the user
+        typed after ``-D``). Refusing an option that contradicts a ``-D`` is the
+        command's job (:func:`overrides_of`).
 
     Returns
     -------
@@ -190,16 +195,28 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
                               "the view grid: give one of them")
     for text in overrides:
         _apply_override(source, text, where)
+    defined = copy.deepcopy(source)
+    if settings:
+        table = source.setdefault("render", {})
+        if not isinstance(table, dict):
+            raise FocalstackError(f"{where}: render must be a table, got {table!r}")
+        table.update(copy.deepcopy(dict(settings)))
     try:
         return _validate(source, path, resolution, views, builders.BUILDERS)
     except FocalstackError as exc:
-        if overrides:
-            try:  # blame the file itself when it is wrong without the overrides too
-                _validate(copy.deepcopy(plain), path, None, None, builders.BUILDERS)
-            except FocalstackError:
-                raise FocalstackError(f"{where}: {exc}") from None
+        if overrides and _valid(plain, path, builders.BUILDERS) and (
+                not settings or not _valid(defined, path, builders.BUILDERS)):
             raise FocalstackError(f"{where} with -D {' '.join(overrides)}: {exc}") from None
+        # the file itself is wrong, or a command option's value is: the message names the key
         raise FocalstackError(f"{where}: {exc}") from None
+
+
+def _valid(source: dict[str, Any], path: Path, kinds: Mapping[str, Any]) -> bool:
+    try:
+        _validate(copy.deepcopy(source), path, None, None, kinds)
+    except FocalstackError:
+        return False
+    return True
 
 
 def mitsuba_scene(scene: Scene, sensor: Mapping[str, Any]) -> dict[str, Any]:
@@ -230,14 +247,20 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return [p.strip() for p in parts], parsed
 
 
+def overrides_of(overrides: Sequence[str], *keys: str) -> list[str]:
+    """The ``-D`` overrides that set one of the dotted ``keys`` (``"render.spp"``) or an entry inside it."""
+    wanted = [key.split(".") for key in keys]
+    found = []
+    for text in overrides:
+        parts = [part.strip() for part in str(text).partition("=")[0].split(".")]
+        if any(parts[:len(key)] == key for key in wanted):
+            found.append(text)
+    return found
+
+
 def view_grid_overrides(overrides: Sequence[str]) -> list[str]:
     """The ``-D`` overrides that set the light-field view grid (``camera.views`` or ``camera.du``)."""
-    grid = []
-    for text in overrides:
-        key = str(text).partition("=")[0].split(".")
-        if [part.strip() for part in key[:2]] in (["camera", "views"], ["camera", "du"]):
-            grid.append(text)
-    return grid
+    return overrides_of(overrides, "camera.views", "camera.du")
 
 
 def _apply_override(source: dict[str, Any], text: str, where: str) -> None:
