@@ -113,9 +113,10 @@ class Scene:
     source: dict[str, Any] = field(hash=False, repr=False)
 
 
-def available() -> list[str]:
-    """Names of the shipped camera scenes (``SCENE_DIR/*.toml`` less other instruments, e.g. ``ranging``)."""
-    return sorted(p.stem for p in SCENE_DIR.glob("*.toml") if _kind(tomllib.loads(p.read_text("utf-8"))) is None)
+def available(kind: str | None = None) -> list[str]:
+    """Names of the shipped scenes of ``kind`` (``SCENE_DIR/*.toml``): camera scenes for ``None``, else the
+    experiments of that ``[scene] kind`` (``"ranging"``)."""
+    return sorted(p.stem for p in SCENE_DIR.glob("*.toml") if _kind(tomllib.loads(p.read_text("utf-8"))) == kind)
 
 
 def _kind(source: Mapping[str, Any]) -> str | None:
@@ -124,8 +125,11 @@ def _kind(source: Mapping[str, Any]) -> str | None:
     return table.get("kind") if isinstance(table, Mapping) else None
 
 
-def scene_path(name_or_path: str | Path) -> Path:
-    """The file of a shipped scene name (``"disks"``) or of a path to a ``.toml`` file."""
+def scene_path(name_or_path: str | Path, kind: str | None = None) -> Path:
+    """The file of a shipped scene name (``"disks"``) or of a path to a ``.toml`` file.
+
+    An unknown name is refused with the shipped scenes of ``kind`` (see :func:`available`).
+    """
     text = str(name_or_path)
     if text.endswith(".toml") or "/" in text or Path(text).is_file():
         path = Path(text)
@@ -134,7 +138,8 @@ def scene_path(name_or_path: str | Path) -> Path:
         return path
     path = SCENE_DIR / f"{text}.toml"
     if not path.is_file():
-        raise FocalstackError(f"unknown scene {text!r} (shipped scenes: {', '.join(available())}; "
+        what = "scenes" if kind is None else f"{kind} scenes"
+        raise FocalstackError(f"unknown scene {text!r} (shipped {what}: {', '.join(available(kind)) or 'none'}; "
                               "or give a path to a .toml file)")
     return path
 

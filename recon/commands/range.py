@@ -22,13 +22,17 @@ _TABLES = ("scene", "lens", "detectors", "source", "noise", "sweep", "inversion"
 
 def load_ranging_scene(name_or_path: str) -> tuple[dict[str, Any], str]:
     """Read a ranging scene (a shipped name such as ``ranging`` or a ``.toml`` path) and check its tables."""
-    from ...scenes import scene_path
+    from ...scenes import SCENE_DIR, available, scene_path
 
-    path = scene_path(name_or_path)
+    path = scene_path(name_or_path, kind="ranging")
     try:
         source = tomllib.loads(path.read_text(encoding="utf-8"))
     except tomllib.TOMLDecodeError as exc:
         raise FocalstackError(f"{path.name}: malformed TOML: {exc}") from None
+    if "camera" in source and "lens" not in source:
+        raise FocalstackError(f"{path.name}: a camera scene, not a ranging experiment: use 'focalstack render "
+                              f"{path.stem if path.parent == SCENE_DIR else path}' (ranging scenes: "
+                              f"{', '.join(available('ranging'))})")
     try:
         check_keys("scene file", source, _TABLES, ("lens", "detectors", "source", "noise", "sweep", "inversion"))
         check_keys("sweep", source["sweep"], ("near", "far", "positions"), ("near", "far"))

@@ -41,7 +41,7 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
     """
     from tqdm import tqdm
 
-    from ..files import LightField, provenance, read_lightfield, read_stack, write_lightfield
+    from ..files import LightField, provenance, read_lightfield, read_stack, warn_if_different_renders, write_lightfield
     from ..metrics import check_cameras, crop_to_margin, refocusing_score
     from ..operators import FocalStackOperator
     from ..resample import to_reference_grid
@@ -67,6 +67,7 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
     score = None
     if truth is not None:
         true_lf = read_lightfield(truth)
+        warn_if_different_renders(stack, true_lf, stack_path, truth)
         check_cameras(camera, true_lf.camera)
         if true_lf.channels != stack.channels:
             raise FocalstackError(f"{truth} has {true_lf.channels} channel(s), the stack {stack.channels}")

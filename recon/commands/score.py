@@ -22,10 +22,12 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None) -> None:
     fields share), then PSNR and SSIM of every sub-aperture view; "psnr" and "ssim"
     in the JSON are those of the central view.
     """
-    from ..files import read_lightfield
+    from ..files import read_lightfield, warn_if_different_renders
     from ..metrics import score_lightfield
 
-    result = score_lightfield(read_lightfield(lightfield), read_lightfield(truth))
+    reconstruction, true = read_lightfield(lightfield), read_lightfield(truth)
+    warn_if_different_renders(reconstruction, true, lightfield, truth)  # a reconstruction's render is its stack's
+    result = score_lightfield(reconstruction, true)
     sweep, quality = result.pop("sweep"), result.pop("quality")
     if plot:
         _plot(sweep, quality, plot)

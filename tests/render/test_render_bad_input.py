@@ -37,3 +37,30 @@ def test_malformed_scene_file_is_one_line(tmp_path, capfd):
     lines = capfd.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "broken.toml: malformed TOML" in lines[0], lines
     assert not (tmp_path / "render").exists()
+
+
+@pytest.mark.parametrize("option, define", [(["--spp", "8"], "render.spp=16"), (["--seed", "3"], "render.seed=4"),
+                                            (["--grid", "matched"], "render.grid=physical")])
+def test_an_option_contradicting_a_define_is_refused(tmp_path, capfd, option, define):
+    """The option used to win silently over the -D; the contradiction is named instead."""
+    out = tmp_path / "render"
+    status = main(["render", "disks", "--out", str(out), *option, "-D", define, "--quiet"])
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert status == 2 and len(lines) == 1, lines
+    assert f"{option[0]} {option[1]} and -D {define} both set {define.split('=')[0]}" in lines[0], lines[0]
+    assert not out.exists()
+
+
+def test_define_errors_list_only_what_the_user_typed(tmp_path, capfd):
+    out = tmp_path / "render"
+    status = main(["render", "disks", "--out", str(out), "--spp", "8", "--seed", "3", "--grid", "matched",
+                   "-D", "camera.planes.count=0", "--quiet"])
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert status == 2 and len(lines) == 1, lines
+    assert lines[0].startswith("focalstack: error: disks.toml with -D camera.planes.count=0: "), lines[0]
+    # a bad option value next to a good -D is not blamed on the -D
+    status = main(["render", "disks", "--out", str(out), "--variant", "scalar_rgb", "-D", "render.margin=2",
+                   "--quiet"])
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert status == 2 and len(lines) == 1 and lines[0].startswith("focalstack: error: disks.toml: render.variant")
+    assert not out.exists()

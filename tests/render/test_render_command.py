@@ -255,3 +255,41 @@ def test_black_pilot_fails_in_one_line(tmp_path, capsys, mi):
     status, _, err = run(capsys, "disks", "--out", str(tmp_path / "out"), "-D", "disks.0.radiance=[0.0, 0.0]",
                          "-D", "disks.1.radiance=[0.0, 0.0]", *TINY)
     assert status == 2 and err.count("\n") == 1 and "pilot render is black" in err
+
+
+# ---------------------------------------------------------------------- one set of files per render
+def folder_state(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_render_is_one_set_with_one_render_id(tmp_path, capsys, mi):
+    args = ["uniform", "--out", str(tmp_path), "--spp", "1", *TINY]
+    assert run(capsys, *args)[0] == 0
+    first = read_stack(tmp_path / "stack.exr").provenance["render_id"]
+    assert read_lightfield(tmp_path / "lightfield.exr").provenance["render_id"] == first
+    assert run(capsys, *args)[0] == 0
+    again = read_stack(tmp_path / "stack.exr").provenance["render_id"]
+    assert again != first and read_lightfield(tmp_path / "lightfield.exr").provenance["render_id"] == again
+    assert not [p for p in tmp_path.rglob(".*")]  # no stage or temporary left
+    # a stack-only render replaces the whole set: no light field of the old render stays beside it
+    assert run(capsys, *args, "--no-lightfield")[0] == 0
+    assert not (tmp_path / "lightfield.exr").exists() and not (tmp_path / "central_view.png").exists()
+    assert (tmp_path / "stack.exr").is_file() and (tmp_path / "stack_sheet.png").is_file()
+
+
+def test_a_render_failing_while_writing_leaves_the_old_set(tmp_path, capsys, mi, monkeypatch):
+    from focalstack.render import commands
+
+    args = ["uniform", "--out", str(tmp_path), "--spp", "1", *TINY]
+    assert run(capsys, *args)[0] == 0
+    before = folder_state(tmp_path)
+
+    def fail(out, stack, lightfield):  # after stack.exr and lightfield.exr of the new render are written
+        assert (out / "stack.exr").is_file() and (out / "lightfield.exr").is_file()
+        raise FocalstackError(f"cannot write {out / 'stack_sheet.png'}: No space left on device")
+
+    monkeypatch.setattr(commands, "write_previews", fail)
+    status, out, err = run(capsys, *args, "--seed", "5")
+    assert status == 2 and err.count("\n") == 1
+    assert f"cannot write {tmp_path / 'stack_sheet.png'}" in err and ".tmp" not in err  # the user's path
+    assert folder_state(tmp_path) == before  # the old set, whole, and nothing hidden beside it
