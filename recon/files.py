@@ -161,7 +161,7 @@ def render_of(record: Any) -> str | None:
     return own if isinstance(own, str) else render_of(record.get("stack_provenance"))
 
 
-def warn_if_different_renders(first: "FocalStack | LightField", second: "FocalStack | LightField",
+def warn_if_different_renders(first: FocalStack | LightField, second: FocalStack | LightField,
                               first_name: str | os.PathLike, second_name: str | os.PathLike) -> bool:
     """Warn in one line on stderr when two files come from different renders; say whether it warned.
 
@@ -283,9 +283,12 @@ def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
         raise FocalstackError(f"cannot write {path}: {exc.strerror or exc}") from None
     try:
         yield tmp
-        with open(tmp, "rb+") as fh:
-            os.fsync(fh.fileno())
-        os.replace(tmp, path)
+        try:
+            with open(tmp, "rb+") as fh:
+                os.fsync(fh.fileno())
+            os.replace(tmp, path)
+        except OSError as exc:
+            raise FocalstackError(f"cannot write {path}: {exc.strerror or exc}") from None
     finally:
         tmp.unlink(missing_ok=True)
 
@@ -315,11 +318,14 @@ def file_set(folder: str | os.PathLike, *, drop: tuple[str, ...] = ()) -> Iterat
             raise FocalstackError(str(exc).replace(str(stage), str(folder))) from None
         staged = sorted(p.relative_to(stage) for p in stage.rglob("*") if p.is_file())
         for rel in staged:  # refuse before moving anything, so that a refusal leaves the old set whole
+            output_folder((folder / rel).parent)
             if (folder / rel).is_dir():
                 raise FocalstackError(f"cannot write {folder / rel}: it is a folder")
         for rel in staged:
-            output_folder((folder / rel).parent)
-            os.replace(stage / rel, folder / rel)
+            try:
+                os.replace(stage / rel, folder / rel)
+            except OSError as exc:
+                raise FocalstackError(f"cannot write {folder / rel}: {exc.strerror or exc}") from None
         for pattern in drop:
             for old in folder.glob(pattern):
                 if old.is_file() and old.relative_to(folder) not in staged:
@@ -329,9 +335,12 @@ def file_set(folder: str | os.PathLike, *, drop: tuple[str, ...] = ()) -> Iterat
 
 
 def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Path:
-    """Call ``writer(tmp)`` and move the finished file onto ``path``."""
+    """Call ``writer(tmp)`` and move the finished file onto ``path``; an ``OSError`` names ``path``."""
     with atomic_path(path) as tmp:
-        writer(tmp)
+        try:
+            writer(tmp)
+        except OSError as exc:  # e.g. a full disk: the message names the hidden temporary
+            raise FocalstackError(f"cannot write {path}: {exc.strerror or exc}") from None
     return Path(path)
 
 
@@ -428,7 +437,7 @@ def _write_exr(path: Path, channels: Mapping[str, np.ndarray], attribute: str, m
         if failure is not None:
             detail = (native[0] if native else str(failure)).replace(str(tmp), str(path))
             raise FocalstackError(f"cannot write {path}: {detail}") from None
-        _echo(native)
+        _echo([line.replace(str(tmp), str(path)) for line in native])
 
     return write_atomic(path, writer)
 

@@ -153,9 +153,10 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
 
     Writes OUT/stack.exr (one channel per plane, signal w_i J_i), OUT/lightfield.exr
     (one channel per open view, radiance on the reference plane) and sRGB previews.
-    The options override the scene's [render] table; -D overrides any key. The chosen
-    views and spp and why (with the pilot's noise measurement) are printed and recorded
-    under "sampling" in both files' provenance. The files are written as one set
+    The options override the scene's [render] table (refused with a -D of the same
+    key); -D overrides any key. The chosen views and spp and why (with the pilot's
+    noise measurement) are printed and recorded under "sampling" in both files'
+    provenance. The files are written as one set
     with one render id: an interrupted or failed render leaves the old set as it was,
     and a new one replaces every file of the old (RENDER_SET).
     """

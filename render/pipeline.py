@@ -274,7 +274,8 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     jobs = [("stack", sensors["FocalStackSensor"], STACK_STREAM)]
     if lightfield:
         jobs.append(("lightfield", sensors["LightFieldSensor"], LIGHTFIELD_STREAM))
-    common = dict(render_id=new_render_id(), scene=scene.name, scene_file=str(scene.path), scene_source=scene.source, spp=settings.spp,
+    common = dict(render_id=new_render_id(), scene=scene.name, scene_file=str(scene.path),
+                  scene_source=scene.source, spp=settings.spp,
                   seed=settings.seed, variant=settings.variant, integrator=settings.integrator,
                   mitsuba=mi.__version__, drjit=dr.__version__)
     if sampling is not None:

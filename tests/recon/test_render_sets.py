@@ -264,3 +264,24 @@ def test_range_lists_the_ranging_scenes(capfd):
     assert main(["range", "disks", "--no-raytrace"]) == 2
     err = capfd.readouterr().err.strip().splitlines()
     assert len(err) == 1 and "a camera scene, not a ranging experiment" in err[0]
+
+
+def test_a_set_blocked_by_a_file_where_a_folder_goes_moves_nothing(tmp_path):
+    (tmp_path / "stack.exr").write_text("old")
+    (tmp_path / "previews").write_text("a file where the set needs a folder")
+    with pytest.raises(FocalstackError, match="previews is a file, not a folder"):
+        with file_set(tmp_path, drop=("stack.exr",)) as stage:
+            write_text(stage / "stack.exr", "new")
+            write_text(stage / "previews" / "plane00.png", "new")
+    assert (tmp_path / "stack.exr").read_text() == "old"
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["previews", "stack.exr"]
+
+
+def test_os_errors_while_writing_name_the_users_path(tmp_path):
+    def full_disk(tmp):
+        raise OSError(28, "No space left on device", str(tmp))
+
+    with pytest.raises(FocalstackError) as caught:
+        files.write_atomic(tmp_path / "report.md", full_disk)
+    assert str(caught.value) == f"cannot write {tmp_path / 'report.md'}: No space left on device"
+    assert list(tmp_path.iterdir()) == []
