@@ -113,9 +113,10 @@ class Scene:
     source: dict[str, Any] = field(hash=False, repr=False)
 
 
-def available() -> list[str]:
-    """Names of the shipped camera scenes (``SCENE_DIR/*.toml`` less other instruments, e.g. ``ranging``)."""
-    return sorted(p.stem for p in SCENE_DIR.glob("*.toml") if _kind(tomllib.loads(p.read_text("utf-8"))) is None)
+def available(kind: str | None = None) -> list[str]:
+    """Names of the shipped scenes of ``kind`` (``SCENE_DIR/*.toml``): camera scenes for ``None``, else the
+    experiments of that ``[scene] kind`` (``"ranging"``)."""
+    return sorted(p.stem for p in SCENE_DIR.glob("*.toml") if _kind(tomllib.loads(p.read_text("utf-8"))) == kind)
 
 
 def _kind(source: Mapping[str, Any]) -> str | None:
@@ -124,8 +125,11 @@ def _kind(source: Mapping[str, Any]) -> str | None:
     return table.get("kind") if isinstance(table, Mapping) else None
 
 
-def scene_path(name_or_path: str | Path) -> Path:
-    """The file of a shipped scene name (``"disks"``) or of a path to a ``.toml`` file."""
+def scene_path(name_or_path: str | Path, kind: str | None = None) -> Path:
+    """The file of a shipped scene name (``"disks"``) or of a path to a ``.toml`` file.
+
+    An unknown name is refused with the shipped scenes of ``kind`` (see :func:`available`).
+    """
     text = str(name_or_path)
     if text.endswith(".toml") or "/" in text or Path(text).is_file():
         path = Path(text)
@@ -134,13 +138,14 @@ def scene_path(name_or_path: str | Path) -> Path:
         return path
     path = SCENE_DIR / f"{text}.toml"
     if not path.is_file():
-        raise FocalstackError(f"unknown scene {text!r} (shipped scenes: {', '.join(available())}; "
+        what = "scenes" if kind is None else f"{kind} scenes"
+        raise FocalstackError(f"unknown scene {text!r} (shipped {what}: {', '.join(available(kind)) or 'none'}; "
                               "or give a path to a .toml file)")
     return path
 
 
 def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resolution: int | None = None,
-               views: int | None = None) -> Scene:
+               views: int | None = None, settings: Mapping[str, Any] | None = None) -> Scene:
     """Read, override, scale and validate a scene file.
 
     Parameters
@@ -161,6 +166,11 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
         Sample the same aperture with ``N x N`` views; ``du = D / N`` is re-derived.
         Refused together with an override of ``camera.views`` or ``camera.du``
         (:func:`view_grid_overrides`), which it would silently replace.
+    settings : mapping, optional
+        ``[render]`` entries set by a command's own options (``--spp`` ...), applied
+        after ``overrides``; error messages list only ``overrides`` (what the user
+        typed after ``-D``). Refusing an option that contradicts a ``-D`` is the
+        command's job (:func:`overrides_of`).
 
     Returns
     -------
@@ -190,16 +200,28 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
                               "the view grid: give one of them")
     for text in overrides:
         _apply_override(source, text, where)
+    defined = copy.deepcopy(source)
+    if settings:
+        table = source.setdefault("render", {})
+        if not isinstance(table, dict):
+            raise FocalstackError(f"{where}: render must be a table, got {table!r}")
+        table.update(copy.deepcopy(dict(settings)))
     try:
         return _validate(source, path, resolution, views, builders.BUILDERS)
     except FocalstackError as exc:
-        if overrides:
-            try:  # blame the file itself when it is wrong without the overrides too
-                _validate(copy.deepcopy(plain), path, None, None, builders.BUILDERS)
-            except FocalstackError:
-                raise FocalstackError(f"{where}: {exc}") from None
+        if overrides and _valid(plain, path, builders.BUILDERS) and (
+                not settings or not _valid(defined, path, builders.BUILDERS)):
             raise FocalstackError(f"{where} with -D {' '.join(overrides)}: {exc}") from None
+        # the file itself is wrong, or a command option's value is: the message names the key
         raise FocalstackError(f"{where}: {exc}") from None
+
+
+def _valid(source: dict[str, Any], path: Path, kinds: Mapping[str, Any]) -> bool:
+    try:
+        _validate(copy.deepcopy(source), path, None, None, kinds)
+    except FocalstackError:
+        return False
+    return True
 
 
 def mitsuba_scene(scene: Scene, sensor: Mapping[str, Any]) -> dict[str, Any]:
@@ -230,14 +252,20 @@ def parse_override(text: str) -> tuple[list[str], Any]:
     return [p.strip() for p in parts], parsed
 
 
+def overrides_of(overrides: Sequence[str], *keys: str) -> list[str]:
+    """The ``-D`` overrides that set one of the dotted ``keys`` (``"render.spp"``) or an entry inside it."""
+    wanted = [key.split(".") for key in keys]
+    found = []
+    for text in overrides:
+        parts = [part.strip() for part in str(text).partition("=")[0].split(".")]
+        if any(parts[:len(key)] == key for key in wanted):
+            found.append(text)
+    return found
+
+
 def view_grid_overrides(overrides: Sequence[str]) -> list[str]:
     """The ``-D`` overrides that set the light-field view grid (``camera.views`` or ``camera.du``)."""
-    grid = []
-    for text in overrides:
-        key = str(text).partition("=")[0].split(".")
-        if [part.strip() for part in key[:2]] in (["camera", "views"], ["camera", "du"]):
-            grid.append(text)
-    return grid
+    return overrides_of(overrides, "camera.views", "camera.du")
 
 
 def _apply_override(source: dict[str, Any], text: str, where: str) -> None:

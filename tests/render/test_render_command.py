@@ -154,13 +154,43 @@ def test_bad_input_fails_in_one_line_and_writes_nothing(tmp_path, capsys, args, 
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("pixels, spp", [(10, 1), (1000, 64), (3_000_000, 64), (20_000_000, 7)])
-def test_pass_plan_covers_spp_within_the_sample_budget(pixels, spp):
+@pytest.mark.parametrize("pixels, spp", [(10, 1), (1000, 64), (1000, 40_000), (114_005, 160), (3_000_000, 64),
+                                         (20_000_000, 7)])
+def test_pass_plan_covers_spp_in_powers_of_two_within_the_sample_budget(pixels, spp):
     plan = pipeline.pass_plan(pixels, spp)
-    assert sum(plan) == spp and max(plan) - min(plan) <= 1
+    assert sum(plan) == spp
+    assert all(n & (n - 1) == 0 for n in plan)  # a power of two divides the LLVM block: no pixel straddles two
+    assert max(plan) <= pipeline.LLVM_BLOCK_SIZE
     assert max(plan) * pixels <= pipeline.MAX_SAMPLES_PER_PASS or max(plan) == 1
     fits = max(1, pipeline.MAX_SAMPLES_PER_PASS // pixels)  # samples per pixel one pass can hold
-    assert len(plan) == -(-spp // fits)  # as few passes as possible
+    cap = min(fits, pipeline.LLVM_BLOCK_SIZE)
+    assert len(plan) <= -(-spp // cap) + cap.bit_length()  # few passes: full ones, then one per binary digit
+
+
+def test_llvm_block_size_is_dr_jits():
+    """The determinism of the pass plan rests on Dr.Jit's LLVM work-block size; ask the library for it."""
+    import ctypes
+    import os
+
+    drjit = pytest.importorskip("drjit")
+    core = ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), "libdrjit-core.so"))
+    try:
+        block_size = getattr(core, "_Z19jit_llvm_block_sizev")  # C++ symbol jit_llvm_block_size()
+    except AttributeError:
+        pytest.skip("this Dr.Jit build does not export jit_llvm_block_size")
+    block_size.restype = ctypes.c_uint32
+    assert block_size() == pipeline.LLVM_BLOCK_SIZE
+
+
+@pytest.mark.parametrize("spp", [160, 1000])
+def test_same_seed_same_pixels_at_high_spp(mi, spp):
+    """Not a power of two: before the power-of-two passes, 160 spp differed by ~1e-6 between runs."""
+    from focalstack import scenes
+
+    scene = scenes.load_scene("disks", [f"render.spp={spp}"], resolution=16, views=3)
+    first, again = (pipeline.render_scene(scene, lightfield=False).stack for _ in range(2))
+    assert first.provenance["passes"] == pipeline.pass_plan(5 * 16 * 16, spp)
+    assert np.array_equal(first.data, again.data)
 
 
 def test_pass_seeds_are_distinct_per_stream_and_pass():
@@ -225,3 +255,41 @@ def test_black_pilot_fails_in_one_line(tmp_path, capsys, mi):
     status, _, err = run(capsys, "disks", "--out", str(tmp_path / "out"), "-D", "disks.0.radiance=[0.0, 0.0]",
                          "-D", "disks.1.radiance=[0.0, 0.0]", *TINY)
     assert status == 2 and err.count("\n") == 1 and "pilot render is black" in err
+
+
+# ---------------------------------------------------------------------- one set of files per render
+def folder_state(folder):
+    return {str(p.relative_to(folder)): p.read_bytes() for p in sorted(folder.rglob("*")) if p.is_file()}
+
+
+def test_a_render_is_one_set_with_one_render_id(tmp_path, capsys, mi):
+    args = ["uniform", "--out", str(tmp_path), "--spp", "1", *TINY]
+    assert run(capsys, *args)[0] == 0
+    first = read_stack(tmp_path / "stack.exr").provenance["render_id"]
+    assert read_lightfield(tmp_path / "lightfield.exr").provenance["render_id"] == first
+    assert run(capsys, *args)[0] == 0
+    again = read_stack(tmp_path / "stack.exr").provenance["render_id"]
+    assert again != first and read_lightfield(tmp_path / "lightfield.exr").provenance["render_id"] == again
+    assert not [p for p in tmp_path.rglob(".*")]  # no stage or temporary left
+    # a stack-only render replaces the whole set: no light field of the old render stays beside it
+    assert run(capsys, *args, "--no-lightfield")[0] == 0
+    assert not (tmp_path / "lightfield.exr").exists() and not (tmp_path / "central_view.png").exists()
+    assert (tmp_path / "stack.exr").is_file() and (tmp_path / "stack_sheet.png").is_file()
+
+
+def test_a_render_failing_while_writing_leaves_the_old_set(tmp_path, capsys, mi, monkeypatch):
+    from focalstack.render import commands
+
+    args = ["uniform", "--out", str(tmp_path), "--spp", "1", *TINY]
+    assert run(capsys, *args)[0] == 0
+    before = folder_state(tmp_path)
+
+    def fail(out, stack, lightfield):  # after stack.exr and lightfield.exr of the new render are written
+        assert (out / "stack.exr").is_file() and (out / "lightfield.exr").is_file()
+        raise FocalstackError(f"cannot write {out / 'stack_sheet.png'}: No space left on device")
+
+    monkeypatch.setattr(commands, "write_previews", fail)
+    status, out, err = run(capsys, *args, "--seed", "5")
+    assert status == 2 and err.count("\n") == 1
+    assert f"cannot write {tmp_path / 'stack_sheet.png'}" in err and ".tmp" not in err  # the user's path
+    assert folder_state(tmp_path) == before  # the old set, whole, and nothing hidden beside it
