@@ -2,109 +2,82 @@
 
 from __future__ import annotations
 
-import warnings
-
 import click
-import numpy as np
 
-from ..errors import FocalstackError
-from ..solvers import SOLVERS
-
-#: Default regularisation relative to ||A||^2 (Tikhonov for direct and cg, TV for tv).
-# direct's 1e-4: on the demo's rendered disks (151 px, 11 x 11 views, 32 spp) max RE is 0.237, 0.129, 0.055,
-# 0.071 and 0.167 for 1e-2 ... 1e-6; the noise study picks the weight by the discrepancy principle instead.
-DEFAULT_LAMBDA = {"direct": 1e-4, "cg": 0.0, "tv": 1e-3}
-DEFAULT_ITERATIONS = {"gd": 25, "cg": 100, "tv": 100}
+from ..reconstruct import DEFAULT_ITERATIONS, DEFAULT_WEIGHTING, SOLVERS
+from ..weighting import WEIGHTINGS
 
 
 @click.command()
 @click.argument("stack_path", metavar="STACK.exr", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Light field to write (EXR).")
-@click.option("--solver", type=click.Choice(SOLVERS), default="direct", show_default=True,
-              help="Fourier-domain direct solve, CGLS, the original gradient descent, or TV (primal-dual).")
-@click.option("--iterations", type=int, help="Iterations of gd (25), cg (100) or tv (100).")
+@click.option("--solver", type=click.Choice(SOLVERS), default="prior", show_default=True,
+              help="prior: dimensionality-gap Wiener filter with learned layer weights; direct: Tikhonov per "
+                   "frequency; layers: Fourier disparity layers; fista / gd: (accelerated) projected gradient; "
+                   "cg: CGLS; tv: total variation (slow).")
+@click.option("--weighting", type=click.Choice(WEIGHTINGS), default=DEFAULT_WEIGHTING, show_default=True,
+              help="Per-plane data weighting: noise (1/sigma_i, from the detector model, the render's Monte Carlo "
+                   "variance or the data), paper (1/w_i, the original study's) or none.")
+@click.option("--iterations", type=int,
+              help="Most iterations (default " + ", ".join(f"{k} {v}" for k, v in DEFAULT_ITERATIONS.items())
+                   + "; fista and cg stop at the noise level first; prior: EM steps).")
 @click.option("--lambda", "lambda_", type=float,
-              help="Regularisation weight relative to ||A||^2: Tikhonov for direct (1e-4) and cg (0), "
-                   "total variation for tv (1e-3); ignored by gd.")
+              help="Regularisation weight, absolute in units of the weighted ||A||^2 (default: chosen from the "
+                   "data by the discrepancy principle for direct and layers; 0 for cg; 1e-3 ||A||^2 for tv).")
 @click.option("--views", type=int, help="Reconstruct on an N x N view grid (default: the stack camera's).")
 @click.option("--margin", type=int, help="Extra light-field pixels per side (default: the largest shear).")
 @click.option("--truth", type=click.Path(dir_okay=False),
-              help="True light field: record the maximum refocusing error after every iteration.")
-def recon(stack_path: str, output: str, solver: str, iterations: int | None, lambda_: float | None,
-          views: int | None, margin: int | None, truth: str | None) -> None:
+              help="True light field: record the maximum refocusing error after every iteration (never used "
+                   "to choose a parameter).")
+def recon(stack_path: str, output: str, solver: str, weighting: str, iterations: int | None,
+          lambda_: float | None, views: int | None, margin: int | None, truth: str | None) -> None:
     """Reconstruct the light field on the reference plane from STACK.exr.
 
     A physical-grid stack is first resampled to the reference field of view (each
-    plane scaled by F_ref/F_i about the axis, box filter, cropped). The light field
-    covers the field of view plus MARGIN pixels, so that every stack pixel is
-    explained; LF.exr records the solver, its settings and the per-iteration history.
+    plane scaled by F_ref/F_i about the axis, box filter, cropped). Every plane's
+    residual is weighted by its noise, every parameter is chosen from the data, and
+    LF.exr records the solver, the weighting, the parameters and the history.
     """
     from tqdm import tqdm
 
-    from ..files import LightField, provenance, read_lightfield, read_stack, warn_if_different_renders, write_lightfield
-    from ..metrics import check_cameras, crop_to_margin, refocusing_score
-    from ..operators import FocalStackOperator
-    from ..resample import to_reference_grid
-    from ..solvers import SolverWarning, norm_squared, solve
+    from ..errors import FocalstackError
+    from ..files import read_lightfield, read_stack, warn_if_different_renders, write_lightfield
+    from ..reconstruct import reconstruct
 
-    if solver == "gd" and lambda_ is not None:
-        raise FocalstackError("--lambda does not apply to gd (the original study's unregularised descent)")
-    if solver == "direct" and iterations is not None:
-        raise FocalstackError("--iterations does not apply to the direct solver")
+    if lambda_ is not None and solver in ("gd", "fista", "prior"):
+        raise FocalstackError(f"--lambda does not apply to {solver} (its parameters come from the data)")
     stack = read_stack(stack_path)
-    matched = to_reference_grid(stack)
-    camera = stack.camera if views is None else stack.camera.with_grid(views=views)
-    op = FocalStackOperator(camera, margin=margin)
-    options: dict = {}
-    if solver != "direct":
-        options["iterations"] = DEFAULT_ITERATIONS[solver] if iterations is None else iterations
-    relative = DEFAULT_LAMBDA.get(solver) if lambda_ is None else lambda_
-    if solver != "gd":
-        if not (np.isfinite(relative) and relative >= 0):
-            raise FocalstackError(f"--lambda must be a non-negative number, got {relative}")
-        absolute = relative * norm_squared(op)
-        options["weight" if solver == "tv" else "lambda_"] = absolute
-    score = None
+    true_lf = None
     if truth is not None:
         true_lf = read_lightfield(truth)
         warn_if_different_renders(stack, true_lf, stack_path, truth)
-        check_cameras(camera, true_lf.camera)
-        if true_lf.channels != stack.channels:
-            raise FocalstackError(f"{truth} has {true_lf.channels} channel(s), the stack {stack.channels}")
-        common = min(op.margin, true_lf.margin)
-        true_data = np.asarray(crop_to_margin(true_lf.data, true_lf.margin, common), dtype=np.float64)
-    channels = stack.channels
-    data = matched.data if channels > 1 else matched.data[..., None]
-    steps = options.get("iterations", 1) * channels
-    result = np.zeros((*op.shape_in, channels), dtype=np.float32)
-    histories = []
-    with tqdm(total=steps, desc=f"recon ({solver})", unit="it", leave=False) as bar:
-        for c in range(channels):
-            if truth is not None:
-                truth_c = true_data if true_data.ndim == 4 else true_data[..., c]
-                score_true = refocusing_score(truth_c, camera, margin=common)
-                score = lambda x, s=score_true: s(crop_to_margin(x, op.margin, common))  # noqa: E731
-            with warnings.catch_warnings():  # printed below as one line each, from the history notes
-                warnings.simplefilter("ignore", SolverWarning)
-                x, history = solve(solver, op, data[..., c], score=score,
-                                   callback=lambda k, x, h: bar.update(1), **options)
-            if solver == "direct":
-                bar.update(1)
-            result[..., c] = x
-            histories.append(history.to_dict())
-    record = {"solver": solver, "lambda_relative": None if solver == "gd" else relative,
-              "margin": op.margin, "views": list(camera.views), "stack": stack_path,
-              "resampled": stack.grid == "physical", "truth": truth,
-              "history": histories if channels > 1 else histories[0]}
-    lf = LightField(result if channels > 1 else result[..., 0], camera, op.margin,
-                    provenance(stack=stack_path, stack_provenance=stack.provenance, solver=solver),
-                    {"reconstruction": record})
+    steps = (DEFAULT_ITERATIONS.get(solver, 1) if iterations is None else iterations) * stack.channels
+    bars = []  # opened at the first iteration, so that a refused input prints only its error line
+
+    def progress(n: int) -> None:
+        if not bars:
+            bars.append(tqdm(total=steps, desc=f"recon ({solver})", unit="it", leave=False))
+        bars[0].update(n)
+
+    try:
+        lf = reconstruct(stack, solver=solver, weighting=weighting, views=views, margin=margin,
+                         iterations=iterations, lambda_=lambda_, truth=true_lf, progress=progress,
+                         source=stack_path)
+    finally:
+        for bar in bars:
+            bar.close()
     write_lightfield(output, lf)
+    record = lf.extra["reconstruction"]
+    histories = record["history"] if isinstance(record["history"], list) else [record["history"]]
     last = histories[-1]
-    summary = f"{solver}: {len(last['residual'])} iteration(s), residual {last['residual'][-1]:.4g}"
+    summary = f"{solver} ({weighting} weighting): {len(last['residual'])} iteration(s)"
+    for key in ("lambda", "stopped"):
+        value = last["settings"].get(key, last["notes"].get(key))
+        if value is not None:
+            summary += f", {key} {value:.4g}" if isinstance(value, float) else f", {key} {value}"
     if last["max_re"]:
         summary += f", max refocusing error {last['max_re'][-1]:.4g}"
     click.echo(f"{summary}, {last['time'][-1]:.2f} s")
     for message in dict.fromkeys(m for h in histories for m in h["notes"].get("warnings", [])):
         click.echo(f"focalstack: warning: {message}", err=True)
-    click.echo(f"wrote {output} ({camera.views[0]} x {camera.views[1]} views, margin {op.margin})")
+    click.echo(f"wrote {output} ({lf.camera.views[0]} x {lf.camera.views[1]} views, margin {lf.margin})")

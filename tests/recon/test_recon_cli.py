@@ -46,12 +46,13 @@ def test_help(command, capsys):
 def test_recon_records_solver_and_history_and_refits_the_stack(files, capsys):
     root, truth, stack = files
     out = root / "direct.exr"
-    assert main(["recon", str(root / "stack.exr"), "-o", str(out), "--lambda", "1e-6",
-                 "--truth", str(root / "truth.exr")]) == 0
+    assert main(["recon", str(root / "stack.exr"), "-o", str(out), "--solver", "direct", "--weighting", "paper",
+                 "--lambda", "1e-8", "--truth", str(root / "truth.exr")]) == 0
     assert "max refocusing error" in capsys.readouterr().out
     lf = read_lightfield(out)
     record = lf.extra["reconstruction"]
-    assert record["solver"] == "direct" and record["lambda_relative"] == 1e-6
+    assert record["solver"] == "direct" and record["history"]["settings"]["lambda"] == 1e-8
+    assert record["weighting"] == "paper" and np.allclose(record["data_weights"], 1 / CAMERA.weights)
     assert len(record["history"]["max_re"]) == 1 and lf.provenance["stack_provenance"] == {"made": "test"}
     # Refocusing the reconstruction at a measured plane (with its weight) returns the measured image.
     for i, (d, w) in enumerate(zip(CAMERA.plane_distances, CAMERA.weights)):
