@@ -6,7 +6,7 @@ STAMP  := $(VENV)/.installed
 SCENE  ?= disks
 OUT    ?= out
 
-.PHONY: setup demo test test-all bench render clean study ranging validate
+.PHONY: setup demo test test-slow test-all bench render clean study ranging validate
 
 setup: $(STAMP)
 
@@ -40,8 +40,13 @@ demo: $(STAMP)
 ranging: $(STAMP)
 	$(PY) -m focalstack range ranging --out $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png
 
+# Two tiers: `test` the fast tests (about a minute on 2 cores), `test-slow` those marked slow
+# (studies and long ray traces, each over a few seconds); `test-all` runs both in one session.
 test: $(STAMP)
 	$(PY) -m pytest -m "not slow" -q
+
+test-slow: $(STAMP)
+	$(PY) -m pytest -m slow -q
 
 test-all: $(STAMP)
 	$(PY) -m pytest -q

@@ -101,6 +101,7 @@ def test_speed_accuracy_front_is_non_dominated_and_complete(tmp_path):
     assert "Pareto" in (tmp_path / "speed-accuracy" / "summary.md").read_text()
 
 
+@pytest.mark.slow
 def test_planes_fit_reproduces_its_points(tmp_path):
     run_study("planes", tmp_path, resolution=12, **TINY)
     out = results(tmp_path / "planes")
@@ -117,6 +118,7 @@ def test_planes_fit_reproduces_its_points(tmp_path):
     assert {r["photons"] for r in out["rows"]} == {1e5}
 
 
+@pytest.mark.slow
 def test_noise_best_layers_is_the_minimum(tmp_path):
     run_study("noise", tmp_path, resolution=12, photons=[1e2, 1e6], tv_iterations=10, **TINY)
     out = results(tmp_path / "noise")
@@ -132,6 +134,7 @@ def test_noise_best_layers_is_the_minimum(tmp_path):
     assert all(0.9 < r["residual_over_delta"] < 1.1 for r in direct if r["photons"] == 1e2)
 
 
+@pytest.mark.slow
 def test_stability_every_boundary_carries_a_message(tmp_path):
     run_study("stability", tmp_path, resolution=12, **TINY)
     out = results(tmp_path / "stability")
@@ -183,6 +186,7 @@ def test_adaptive_rendered_scene_scores_above_its_noise_floor(tmp_path, drjit_th
     assert "above the Monte Carlo noise floor" in (tmp_path / "adaptive" / "summary.md").read_text()
 
 
+@pytest.mark.slow
 def test_cli_study_resumes_and_reports_bad_names(tmp_path, capsys):
     args = ["study", "stability", "--quick", "--scheduler", "sync", "--no-progress", "--resolution", "12",
             "--out", str(tmp_path)]
@@ -235,6 +239,7 @@ def test_render_points_use_the_ray_traced_stack_of_their_render():
         make_problem({**point, "stack": "both"})
 
 
+@pytest.mark.slow
 def test_speed_accuracy_labels_its_data_per_scene(tmp_path, drjit_threads):
     run_study("speed-accuracy", tmp_path, scenes=[["disks", "analytic"], ["disks", "render"]], **TINY,
               **{k: v for k, v in RENDER.items() if k not in ("scene", "source")})

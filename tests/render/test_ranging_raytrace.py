@@ -22,8 +22,7 @@ def setup():
 
 @pytest.fixture(scope="module")
 def raytrace():
-    pytest.importorskip("mitsuba")
-    from focalstack.render.ranging import raytrace_sweep
+    from focalstack.render.ranging import raytrace_sweep  # Mitsuba is a dependency: a broken install fails
 
     return raytrace_sweep
 
@@ -128,6 +127,7 @@ def test_crop_window_renders_the_detector_it_covers(setup, mi_ranging):
     assert image.shape == (1, 1) and abs(image[0, 0] - expected[1]) < 5 * sigma[1]
 
 
+@pytest.mark.slow  # 81 positions at 16384 spp
 def test_cli_inverts_the_raytraced_sweep(capsys):
     from focalstack.recon.cli import main
 
