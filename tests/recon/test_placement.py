@@ -7,7 +7,7 @@ import pytest
 
 from focalstack.recon.errors import FocalstackError
 from focalstack.recon.placement import (fourier_slice_distances, image_distance, object_distance, place_planes,
-                             slice_angle, uniform_distances)
+                             uniform_distances)
 
 CASES = [(0.05, 0.3, 3.0, 5), (0.05, 0.3, 3.0, 1), (0.05, 1.97, 2.56, 5), (0.1, 0.5, np.inf, 7),
          (0.025, 0.1, 10.0, 10)]
@@ -16,15 +16,24 @@ CASES = [(0.05, 0.3, 3.0, 5), (0.05, 0.3, 3.0, 1), (0.05, 1.97, 2.56, 5), (0.1, 
 @pytest.mark.parametrize("f, near, far, n", CASES)
 def test_fourier_rule_equal_angles_centred_in_bins(f, near, far, n):
     p = place_planes(f, near, far, n, rule="fourier")
-    t_far, t_near = p.sector
-    dtheta = (t_near - t_far) / n
-    expected = t_far + (np.arange(1, n + 1) - 0.5) * dtheta
-    np.testing.assert_allclose(p.angles, expected, rtol=0, atol=1e-10)
-    assert p.angles[-1] == pytest.approx(math.pi / 2, abs=1e-12)
-    # the sector is that of the working range, seen from the reference plane
+    # Angles measured from the placed distances alone, by the slice geometry (DESIGN.md 4): the line of
+    # plane F in the (w_x, w_u) plane has direction (F / F_ref, 1 - F / F_ref).
     f_ref = p.distances[-1]
-    assert t_far == pytest.approx(float(slice_angle(image_distance(f, far) / f_ref)))
-    assert t_near == pytest.approx(float(slice_angle(image_distance(f, near) / f_ref)))
+
+    def angle(distance):
+        return math.atan2(distance / f_ref, 1 - distance / f_ref)
+
+    # The working range's ends, imaged by the thin lens 1/z + 1/F = 1/f.
+    t_far = angle(f if math.isinf(far) else 1 / (1 / f - 1 / far))
+    t_near = angle(1 / (1 / f - 1 / near))
+    assert p.sector == pytest.approx((t_far, t_near), abs=1e-12)
+    measured = np.array([angle(d) for d in p.distances])
+    np.testing.assert_allclose(p.angles, measured, atol=1e-12)
+    step = (t_near - t_far) / n  # n equal bins across the sector, one line at the centre of each
+    np.testing.assert_allclose(np.diff(measured), step, atol=1e-10)
+    assert measured[0] - t_far == pytest.approx(step / 2, abs=1e-10)
+    assert t_near - measured[-1] == pytest.approx(step / 2, abs=1e-10)
+    assert measured[-1] == pytest.approx(math.pi / 2, abs=1e-12)
 
 
 @pytest.mark.parametrize("rule", ["fourier", "uniform"])

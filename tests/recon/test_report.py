@@ -1,44 +1,65 @@
 """``focalstack compare``: the report's numbers are the scores of the files it was given."""
 
 import json
+import re
 
 import numpy as np
 import pytest
 
 from focalstack.recon.cli import main
 from focalstack.recon.files import LightField, write_lightfield
-from focalstack.recon.metrics import score_lightfield
 from focalstack.recon.operators import FocalStackOperator
 
 from test_recon_cli import CAMERA, smooth_lightfield
 
 
+#: Relative errors of the two reconstructions: each is the truth scaled by 1 + e.
+ERRORS = {"small": 0.01, "large": 0.1}
+
+
 @pytest.fixture(scope="module")
 def lightfields(tmp_path_factory):
+    """The truth and reconstructions ``(1 + e) truth``, whose scores are known without the metrics code.
+
+    The refocus operator is linear, so every refocused image of ``(1 + e) L`` is ``(1 + e)`` times
+    that of ``L``: RE(p) = e at every depth. Each view's error is ``e`` times the true view, so its
+    PSNR is ``20 log10(R / (e rms(view)))`` with ``R`` the range of the true views.
+    """
     root = tmp_path_factory.mktemp("report")
     margin = FocalStackOperator(CAMERA).margin
     truth = LightField(smooth_lightfield(CAMERA, margin).astype(np.float32), CAMERA, margin, {"scene": "test"})
-    rng = np.random.default_rng(1)
-    noisy = [LightField((truth.data + s * rng.standard_normal(truth.data.shape)).astype(np.float32), CAMERA, margin)
-             for s in (0.01, 0.1)]
-    paths = [write_lightfield(root / name, lf) for name, lf in zip(("small.exr", "large.exr"), noisy)]
+    scaled = [LightField((truth.data * np.float32(1 + e)), CAMERA, margin) for e in ERRORS.values()]
+    paths = [write_lightfield(root / f"{name}.exr", lf) for name, lf in zip(ERRORS, scaled)]
     write_lightfield(root / "truth.exr", truth)
-    return root, truth, noisy, paths
+    return root, truth, scaled, paths
+
+
+def table_row(text, label):
+    """The cells of the score table's row for ``label``."""
+    line = next(t for t in text.splitlines() if t.startswith(f"| {label} |"))
+    return [c.strip() for c in line.strip("|").split("|")]
 
 
 def test_report_tabulates_the_scores(lightfields):
-    root, truth, noisy, paths = lightfields
+    root, truth, _, paths = lightfields
     out = root / "out"
     assert main(["compare", *map(str, paths), "--truth", str(root / "truth.exr"), "-o", str(out)]) == 0
     scores = json.loads((out / "scores.json").read_text())["reconstructions"]
-    for record, lf in zip(scores, noisy):
-        expected = score_lightfield(lf, truth)
-        assert record["max_re"] == pytest.approx(expected["max_re"], rel=1e-6)
-        assert record["psnr"] == pytest.approx(expected["psnr"], rel=1e-6)
-    assert scores[0]["max_re"] < scores[1]["max_re"]  # ten times the noise scores worse
+    m = truth.margin
+    views = truth.data[CAMERA.open_cells][:, m:-m, m:-m].astype(np.float64)  # the reference field of view
+    data_range = views.max() - views.min()
+    q, p = [int(c) for c in np.argwhere(CAMERA.open_cells).mean(axis=0).round()]
+    central = truth.data[q, p, m:-m, m:-m].astype(np.float64)
     text = (out / "report.md").read_text()
-    assert f"{scores[0]['max_re']:.4f}" in text and f"{scores[1]['max_re']:.4f}" in text
-    assert "Lowest maximum refocusing error: **small**" in text
+    for record, (label, e) in zip(scores, ERRORS.items()):
+        psnr = 20 * np.log10(data_range / (e * np.sqrt(np.mean(central**2))))
+        assert record["max_re"] == pytest.approx(e, rel=1e-4) and record["mean_re"] == pytest.approx(e, rel=1e-4)
+        assert all(r["re"] == pytest.approx(e, rel=1e-4) for r in record["re"])
+        assert record["psnr"] == pytest.approx(psnr, abs=1e-3)
+        cells = table_row(text, label)
+        assert float(cells[2]) == pytest.approx(e, abs=1e-4) and float(cells[3]) == pytest.approx(e, abs=1e-4)
+        assert float(cells[4]) == pytest.approx(psnr, abs=0.006)
+    assert re.findall(r"\*\*(\w+)\*\* \(([0-9.]+)\)", text) == [("small", "0.0100")]  # the winner and its RE
     for figure in ("refocus_error.png", "views.png", "refocus.png"):
         assert (out / figure).read_bytes()[:4] == b"\x89PNG" and f"({figure})" in text
 

@@ -55,13 +55,25 @@ def test_analytic_problem_is_consistent_with_the_model():
 
 
 # ---------------------------------------------------------------------- analysis helpers
-def test_pareto_front_and_power_law_on_known_answers():
+def test_pareto_front_and_discrepancy_weight_on_known_answers():
     times, errors = [1, 2, 3, 4, 2.5], [5, 3, 3, 1, 4]
     assert pareto_front(times, errors) == [0, 1, 3]
-    fit = power_law_fit([2, 4, 8], [0.5 * 2**-1.5, 0.5 * 4**-1.5, 0.5 * 8**-1.5])
-    assert fit["a"] == pytest.approx(0.5) and fit["b"] == pytest.approx(1.5) and fit["r2"] == pytest.approx(1.0)
     w, r = discrepancy_weight(lambda w: np.sqrt(w), 0.1, low=1e-8, high=1.0, steps=40)
     assert w == pytest.approx(0.01, rel=1e-6) and r >= 0.1
+
+
+def test_power_law_fit_recovers_a_known_law_through_noise():
+    """Points drawn from y = 0.5 N^-1.5 with 5 % log-normal scatter give back a, b and the scatter."""
+    rng = np.random.default_rng(11)
+    n = np.geomspace(2, 64, 400)
+    y = 0.5 * n**-1.5 * np.exp(rng.normal(0, 0.05, n.size))
+    fit = power_law_fit(n, y)
+    # The slope's standard error is 0.05 / (std(ln n) sqrt(400)) = 0.0025: 4 sigma.
+    assert fit["b"] == pytest.approx(1.5, abs=0.01) and fit["a"] == pytest.approx(0.5, rel=0.04)
+    assert fit["rms_log_residual"] == pytest.approx(0.05, rel=0.1)
+    assert 0.98 < fit["r2"] < 1.0  # the scatter is small against the 3.5 decades of the law
+    flat = power_law_fit(n, np.exp(rng.normal(0, 0.05, n.size)))  # no law at all
+    assert abs(flat["b"]) < 0.01 and flat["r2"] < 0.05
 
 
 # ---------------------------------------------------------------------- adaptive chooser and checks
@@ -109,11 +121,15 @@ def test_planes_fit_reproduces_its_points(tmp_path):
         fit = out["summary"][rule]["noisy"]
         n, re = np.array(fit["counts"]), np.array(fit["max_re"])
         assert list(n) == [2, 3, 4, 5, 7, 10]
-        predicted = fit["a"] * n ** -fit["b"]
-        rms = np.sqrt(np.mean(np.log(re / predicted) ** 2))
-        assert rms == pytest.approx(fit["rms_log_residual"], rel=1e-9)
-        assert fit["r2"] == pytest.approx(1 - np.sum(np.log(re / predicted) ** 2)
-                                          / np.sum((np.log(re) - np.log(re).mean()) ** 2), rel=1e-9)
+        # The stored law is the least-squares line through these points: its log residuals satisfy
+        # the normal equations (orthogonal to 1 and to ln N), and no nearby line fits better.
+        residual = np.log(re) - np.log(fit["a"]) + fit["b"] * np.log(n)
+        assert abs(residual.sum()) < 1e-9 and abs((residual * np.log(n)).sum()) < 1e-9
+        for da, db in ((1.01, 0), (1, 0.01), (0.99, -0.01)):
+            worse = np.log(re) - np.log(fit["a"] * da) + (fit["b"] + db) * np.log(n)
+            assert np.sum(worse**2) > np.sum(residual**2)
+        assert fit["rms_log_residual"] == pytest.approx(np.sqrt(np.mean(residual**2)), rel=1e-9)
+        assert fit["b"] > 0  # more planes, less error
     # The light budget is fixed: the photon budget is the same for every design.
     assert {r["photons"] for r in out["rows"]} == {1e5}
 

@@ -154,13 +154,21 @@ def test_bad_input_fails_in_one_line_and_writes_nothing(tmp_path, capsys, args, 
     assert not (tmp_path / "out").exists()
 
 
-@pytest.mark.parametrize("pixels, spp", [(10, 1), (1000, 64), (3_000_000, 64), (20_000_000, 7)])
+@pytest.mark.parametrize("pixels, spp", [(10, 1), (1000, 64), (3_000_000, 64), (1 << 22, 5), ((1 << 22) + 1, 5),
+                                         (20_000_000, 7)])
 def test_pass_plan_covers_spp_within_the_sample_budget(pixels, spp):
+    """Every sample is traced once, no pass exceeds the budget, and no plan with fewer passes would do."""
+    budget = pipeline.MAX_SAMPLES_PER_PASS
     plan = pipeline.pass_plan(pixels, spp)
-    assert sum(plan) == spp and max(plan) - min(plan) <= 1
-    assert max(plan) * pixels <= pipeline.MAX_SAMPLES_PER_PASS or max(plan) == 1
-    fits = max(1, pipeline.MAX_SAMPLES_PER_PASS // pixels)  # samples per pixel one pass can hold
-    assert len(plan) == -(-spp // fits)  # as few passes as possible
+    assert sum(plan) == spp and all(n >= 1 for n in plan) and max(plan) - min(plan) <= 1
+    if pixels <= budget:
+        assert max(plan) * pixels <= budget
+    else:  # a film larger than the budget: one sample per pixel per pass is the least a pass can trace
+        assert plan == [1] * spp
+    # Search every shorter plan: its largest pass would have to hold ceil(spp / k) samples per pixel.
+    shorter = [k for k in range(1, len(plan)) if -(-spp // k) * pixels <= budget]
+    assert shorter == []
+    assert pipeline.pass_plan(3, 10, max_samples=12) == [4, 3, 3]  # by hand: 12 samples hold 4 per pixel of 3
 
 
 def test_pass_seeds_are_distinct_per_stream_and_pass():

@@ -74,23 +74,68 @@ def test_physical_planes_need_the_resampling(cases):
 
 
 def test_plane_errors_recovers_a_known_bias_through_the_noise():
-    """Two noisy copies of truth + bias: the debiased error is the bias, the noise floor the noise."""
+    """Two noisy copies of truth + bias: the debiased error is the bias."""
     rng = np.random.default_rng(3)
     truth = rng.uniform(1, 2, (2, 64, 64))
     bias = 0.05 * truth
     measured = [truth + rng.normal(0, 0.1, truth.shape) for _ in range(2)]
     predicted = [truth + bias] * 2
     e = validate.plane_errors(predicted, measured)
-    expected_noise = 0.1 / np.sqrt(2) * 64 / np.linalg.norm(truth, axis=(1, 2))
     assert e.model == pytest.approx(0.05, rel=0.1)
-    assert e.noise == pytest.approx(expected_noise, rel=0.05)
+    assert np.all(e.error > e.model)
     with pytest.raises(FocalstackError, match="at least 2"):
         validate.plane_errors(predicted[:1], measured[:1])
 
 
-def test_explained_region_and_shear_per_cell(cases):
+def test_noise_floor_is_the_spread_of_the_error_over_realisations():
+    """Without bias, the floor is what the measured error scatters by: the empirical spread of many renders.
+
+    Each of 400 trials draws K = 3 noisy renders of a 24 x 24 plane; the oracle is the rms, over the
+    trials, of the relative norm of the mean residual (its spread around zero), which the floor of
+    a single trial must match on average, and the debiased model error must vanish.
+    """
+    rng = np.random.default_rng(5)
+    truth = rng.uniform(1, 2, (1, 24, 24))
+    sigma = 0.05 * (1 + truth)  # a noise level that varies over the field
+    trials = [[truth + sigma * rng.standard_normal(truth.shape) for _ in range(3)] for _ in range(400)]
+    results = [validate.plane_errors([truth] * 3, measured) for measured in trials]
+    spread = [np.linalg.norm(np.mean(measured, axis=0) - truth) / np.linalg.norm(truth) for measured in trials]
+    empirical = np.sqrt(np.mean(np.square(spread)))
+    assert np.sqrt(np.mean([r.noise[0] ** 2 for r in results])) == pytest.approx(empirical, rel=0.03)
+    assert np.sqrt(np.mean([r.error[0] ** 2 for r in results])) == pytest.approx(empirical, rel=0.03)
+    assert np.mean([r.model[0] for r in results]) < 0.3 * empirical  # no bias: mostly at the floor
+
+
+def traced_image(height, depth, lens_point, focal_length, distance):
+    """Where the ray from an object point through a thin-lens point lands on a plane behind the lens.
+
+    1D paraxial ray tracing: the ray leaves the object (``height`` at ``depth`` in front of the lens),
+    reaches the lens at ``lens_point``, is bent by ``-lens_point / focal_length`` and travels
+    ``distance`` to the plane.
+    """
+    slope = (lens_point - height) / depth - lens_point / focal_length
+    return lens_point + slope * distance
+
+
+def test_shear_per_cell_is_the_image_motion_between_neighbouring_cells(cases):
+    """A point in focus on plane i, seen through two neighbouring aperture cells, lands on the reference
+    plane that many pixels apart; the largest such motion over the planes is shear_per_cell."""
     cam = cases[5].camera
-    assert validate.shear_per_cell(cam) == pytest.approx(np.abs(cam.shears).max() * cam.du / cam.pixel_pitch)
+    f, dx, du, f_ref = cam.focal_length, cam.pixel_pitch, cam.du, cam.plane_distances[-1]
+    motions = []
+    for distance in cam.plane_distances:
+        depth = 1 / (1 / f - 1 / distance)  # the object plane that plane i images sharply
+        for height in (0.0, 0.004):
+            on_plane = [traced_image(height, depth, u, f, distance) for u in (0.3 * du, 1.3 * du)]
+            assert on_plane[0] == pytest.approx(on_plane[1], abs=1e-12)  # in focus: both cells agree
+            on_ref = [traced_image(height, depth, u, f, f_ref) for u in (0.3 * du, 1.3 * du)]
+            motions.append(abs(on_ref[1] - on_ref[0]) / dx)
+    assert validate.shear_per_cell(cam) == pytest.approx(max(motions), rel=1e-9)
+    assert max(motions) > 0.5  # the camera has planes away from the reference one
+
+
+def test_explained_region(cases):
+    cam = cases[5].camera
     full = validate.explained_region(cam, 100)
     assert full.all()
     inner = validate.explained_region(cam, 0)
