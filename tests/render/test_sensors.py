@@ -135,6 +135,67 @@ def test_uniform_scene_gives_the_weights_and_unit_light_field(mi):
     assert np.all(light_field[~camera.open_cells] == 0)
 
 
+def flux_through_disc(x, y, distance, diameter, pitch, n=48):
+    """Irradiance [W m^-2 per unit radiance] on a pixel of a plane ``distance`` behind a disc aperture.
+
+    Straight in-camera rays from a uniform Lambertian source of radiance 1 filling the aperture:
+    ``E = int cos(t) cos(t') / r^2 dA = int F^2 / r^4 dA`` over the disc (both surfaces are normal to
+    the axis), averaged over the pixel centred at ``(x, y)`` (Gauss-Legendre in radius, pixel and
+    the midpoint rule in angle). Also returns the per-sample variance of a uniform sample of the
+    pixel and the disc with weight ``cos^4`` (Monte Carlo tolerance of a render).
+    """
+    nodes, weights = np.polynomial.legendre.leggauss(n)
+    radius = (nodes + 1) / 2 * diameter / 2  # rho in [0, D/2], weight rho d rho
+    d_rho = weights * diameter / 4 * radius
+    angle = (np.arange(2 * n) + 0.5) * np.pi / n
+    pixel_nodes, pixel_weights = np.polynomial.legendre.leggauss(6)
+    px, py = x + pixel_nodes * pitch / 2, y + pixel_nodes * pitch / 2
+    rho, phi, xx, yy = np.meshgrid(radius, angle, px, py, indexing="ij")
+    quad = (d_rho[:, None, None, None] * (np.pi / n) * pixel_weights[None, None, :, None]
+            * pixel_weights[None, None, None, :] / 4)
+    r2 = (xx - rho * np.cos(phi)) ** 2 + (yy - rho * np.sin(phi)) ** 2 + distance**2
+    cos4 = distance**4 / r2**2
+    area = np.pi * diameter**2 / 4
+    irradiance = np.sum(quad * cos4) / distance**2
+    mean4, mean8 = np.sum(quad * cos4) / area, np.sum(quad * cos4**2) / area
+    return irradiance, mean8 - mean4**2
+
+
+def test_uniform_scene_irradiance_follows_from_the_ray_geometry(mi):
+    """The rendered S_i of a uniform radiance-1 scene, with cos^4, is the flux the ray geometry delivers.
+
+    Independent of the camera's weight formula: the flux onto a pixel of plane i through the disc
+    (:func:`flux_through_disc`), times what the plane absorbs (``1 - 0.977^k`` for ``k`` graphene
+    layers, 1 for the opaque plane) and what the planes before it let through (``0.977^k`` each),
+    in units of the reference plane's paraxial irradiance ``A / F_ref^2``. In the paraxial limit
+    (a pinhole aperture, on axis) the same integral gives the camera's ``w_i``.
+    """
+    from focalstack.recon.camera import Camera, Plane
+
+    layers, distances, diameter, pitch = (1, 2), (0.0505, 0.0512, 0.052), 0.03, 3e-3
+    camera = Camera(0.05, diameter, pitch, (9, 9), (Plane.graphene(distances[0], layers[0]),
+                                                    Plane.graphene(distances[1], layers[1]),
+                                                    Plane.opaque(distances[2])), (5, 5))
+    absorbed = [1 - 0.977**k for k in layers] + [1.0]
+    passed = np.cumprod([1.0] + [0.977**k for k in layers])  # what reaches plane i
+    spp = 2048
+    stack = render_stack(mi, camera, spp=spp, background=1.0, cos4=True)
+    f_ref, area = distances[-1], np.pi * diameter**2 / 4
+    for i, distance in enumerate(distances):
+        for row, column in ((4, 4), (0, 8)):  # the centre and a corner 17 mm off axis (cos^4 field loss)
+            x, y = pitch * (column - 4), pitch * (4 - row)
+            irradiance, variance = flux_through_disc(x, y, distance, diameter, pitch)
+            expected = absorbed[i] * passed[i] * irradiance * f_ref**2 / area
+            sigma = absorbed[i] * passed[i] * (f_ref / distance) ** 2 * np.sqrt(variance / spp)
+            assert stack[i, row, column] == pytest.approx(expected, abs=5 * sigma + 1e-6 * expected), (i, row)
+        assert stack[i, 0, 8] < 0.9 * stack[i, 4, 4]  # the corner is visibly darker: the test sees cos^4
+        # The paraxial limit of the same integral: a 1 um aperture, on axis, gives the detection weight.
+        pinhole, _ = flux_through_disc(0.0, 0.0, distance, 1e-6, 1e-9)
+        paraxial = absorbed[i] * passed[i] * pinhole * f_ref**2 / (np.pi * 1e-12 / 4)
+        assert paraxial == pytest.approx(camera.weights[i], rel=1e-9)
+        assert camera.weights[i] == pytest.approx(absorbed[i] * passed[i] * (f_ref / distance) ** 2, rel=1e-12)
+
+
 def test_cos4_falloff_on_axis_matches_the_disc_average(mi):
     """On axis, the mean of cos^4 over a disc of radius R at distance F is F^2 / (F^2 + R^2)."""
     camera = make_camera((0.052,), diameter=0.04, resolution=9)
