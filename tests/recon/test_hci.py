@@ -13,8 +13,9 @@ from PIL import Image
 from focalstack.recon import products
 from focalstack.recon.cli import main
 from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import read_lightfield
+from focalstack.recon.files import read_image_exr, read_lightfield
 from focalstack.recon.hci import read_hci, read_parameters
+from focalstack.recon.products import PRODUCT_ATTRIBUTE
 
 PARAMETERS = """\
 [intrinsics]
@@ -172,3 +173,61 @@ def test_missing_extra_and_wrong_size_views(tmp_path):
         read_hci(tmp_path)
     with pytest.raises(FocalstackError, match="not a folder"):
         read_hci(tmp_path / "nowhere")
+
+
+# ---------------------------------------------------------------------- the sign, against the camera array itself
+def simulate_camera_array(folder, depth, *, cams=5, size=(40, 48), focal_length=0.1, sensor=0.035, baseline=0.05,
+                          focus=2.0, supersample=4):
+    """Views of a textured plane at ``depth`` [m] by the benchmark's camera array, by pinhole projection.
+
+    Independent of the importer: the geometry is the benchmark's Blender set-up (Honauer et al. 2016,
+    lightfield-analysis/blender-addon). Cameras are parallel pinholes in a plane, ``baseline`` apart,
+    created row by row from the top-left one as seen from behind them (camera ``k`` at
+    ``x = b (k % n - (n-1)/2)`` to the right, ``y = b ((n-1)/2 - k // n)`` up) and written as
+    ``input_Cam{k:03d}.png``; each sensor is shifted by ``-x f / focus`` (and ``-y f / focus``) so that
+    the focus plane projects to the same pixel in every view (zero disparity there); images upright,
+    ``sensor`` spanning the larger image side. A world point ``(X, Y, depth)`` thus lands at sensor
+    coordinate ``f (X - x) / depth + x f / focus`` (right), and each pixel is the mean of the texture
+    over its footprint on the plane.
+    """
+    folder.mkdir(parents=True, exist_ok=True)
+    height, width = size
+    pitch = sensor / max(size)
+    (folder / "parameters.cfg").write_text(
+        _replace(_replace(PARAMETERS.format(width=width, height=height, nx=cams, ny=cams), "focal_length_mm = 100",
+                          f"focal_length_mm = {focal_length * 1e3:g}"), "focus_distance_m = 2",
+                 f"focus_distance_m = {focus:g}"))
+    sub = (np.arange(supersample) + 0.5) / supersample
+    cols = (np.arange(width)[:, None] + sub[None, :]).ravel()
+    rows = (np.arange(height)[:, None] + sub[None, :]).ravel()
+    rng = np.random.default_rng(4)
+    waves = rng.uniform(-1, 1, (12, 2)) * 2 * np.pi / 0.08  # features of about 4 cm on the plane
+    phases = rng.uniform(0, 2 * np.pi, 12)
+    for k in range(cams * cams):
+        x_cam = baseline * (k % cams - (cams - 1) / 2)
+        y_cam = baseline * ((cams - 1) / 2 - k // cams)
+        right = (cols - width / 2) * pitch  # sensor coordinates of the sub-pixel samples
+        up = (height / 2 - rows) * pitch
+        X = x_cam + depth * (right - x_cam * focal_length / focus) / focal_length
+        Y = y_cam + depth * (up - y_cam * focal_length / focus) / focal_length
+        Xg, Yg = np.meshgrid(X, Y)
+        value = 0.4 + 0.25 * np.mean([np.cos(a * Xg + b * Yg + p) for (a, b), p in zip(waves, phases)], axis=0)
+        value = value.reshape(height, supersample, width, supersample).mean(axis=(1, 3))
+        encoded = np.where(value <= 0.0031308, 12.92 * value, 1.055 * value ** (1 / 2.4) - 0.055)
+        Image.fromarray(np.round(np.repeat(encoded[..., None], 3, axis=2) * 255).astype(np.uint8)).save(
+            folder / f"input_Cam{k:03d}.png")
+
+
+@pytest.mark.parametrize("depth", [1.6, 2.6])
+def test_a_plane_at_a_known_depth_imports_at_that_depth(tmp_path, depth):
+    """Views simulated from the benchmark's camera geometry, imported and swept: the plane is found at its depth.
+
+    Nearer (1.6 m) and farther (2.6 m) than the 2 m focus: a sign error in the import would put
+    the plane at the mirror depth (2.67 m and 1.13 m) instead.
+    """
+    simulate_camera_array(tmp_path / "scene", depth)
+    assert main(["import-hci", str(tmp_path / "scene"), "-o", str(tmp_path / "lf.exr")]) == 0
+    assert main(["depth", str(tmp_path / "lf.exr"), "-o", str(tmp_path / "plane"), "--depths", "17"]) == 0
+    channels, _ = read_image_exr(tmp_path / "plane_depth.exr", PRODUCT_ATTRIBUTE)
+    found = np.median(channels["Z"][6:-6, 6:-6])
+    assert found == pytest.approx(depth, rel=0.02)
