@@ -110,7 +110,8 @@ def test_speed_accuracy_front_is_non_dominated_and_complete(tmp_path):
     fastest = out["summary"]["disks"]["fastest_at_gd25_accuracy"]
     assert fastest["max_re"] <= out["summary"]["disks"]["gd25"]["max_re"]
     assert (tmp_path / "speed-accuracy" / "pareto_disks.png").stat().st_size > 0
-    assert "Pareto" in (tmp_path / "speed-accuracy" / "summary.md").read_text()
+    summary = (tmp_path / "speed-accuracy" / "summary.md").read_text()
+    assert f"{out['summary']['disks']['gd25']['max_re']:.4f}" in summary  # the numbers of this run
 
 
 @pytest.mark.slow
@@ -199,7 +200,9 @@ def test_adaptive_rendered_scene_scores_above_its_noise_floor(tmp_path, drjit_th
     assert verdict["cost_ratio_fine_over_auto"] == pytest.approx(fine["samples"] / auto["samples"])
     assert verdict["auto_noise_floor"] == auto["noise_floor"]
     assert verdict["resolved"] == (auto["noise_floor"] <= out["config"]["accuracy_target"])
-    assert "above the Monte Carlo noise floor" in (tmp_path / "adaptive" / "summary.md").read_text()
+    summary = (tmp_path / "adaptive" / "summary.md").read_text()
+    for r in (auto, fine):  # the summary quotes this run's numbers: model error and noise floor of both settings
+        assert f"{r['model_error']:.4f}" in summary and f"{r['noise_floor']:.4f}" in summary
 
 
 @pytest.mark.slow

@@ -7,6 +7,8 @@ apertures); every test reads those renders. A few seconds on 2 cores.
 
 from __future__ import annotations
 
+import re
+
 import numpy as np
 import pytest
 
@@ -22,6 +24,18 @@ NOISE_FACTOR = 2.0
 
 def rms(x):
     return float(np.sqrt(np.mean(np.square(x))))
+
+
+def percents(text):
+    """Every percentage quoted in ``text``, as fractions."""
+    return [float(v) / 100 for v in re.findall(r"(-?[0-9.]+) %", text)]
+
+
+def clause(text, needle):
+    """The one clause (between semicolons or sentence ends) of ``text`` that contains ``needle``."""
+    found = [c for c in re.split(r"; |\. ", text) if needle in c]
+    assert len(found) == 1, (needle, found)
+    return found[0]
 
 
 @pytest.fixture(scope="module")
@@ -190,29 +204,36 @@ def test_noise_floor_settings_are_never_quoted_as_model_errors(tmp_path):
     budget = validate.error_budget(results)
     assert budget["spatial"] is None and budget["angular"] is None  # both rest on a noise-floor setting
     assert budget["aperture"] == pytest.approx(np.sqrt(0.02**2 - 0.001**2))
-    text = "\n".join(validate.conclusion(results))
-    assert "9.80 %" not in text
-    assert "the spatial rect basis (one pixel of extra blur on sheared planes, seen on matched planes) at the " \
-           "noise floor" in text
-    assert "The dominant term of those above the noise floor is the disc against the union of open cells." in text
-    # The base setting's model error comes from plane 2 alone (plane 1 is at the floor).
-    assert f"model error (planes above the noise floor) is {100 * np.sqrt(0.05**2 - 0.01**2):.2f} %" in text
+    lines = validate.conclusion(results)
+    text = "\n".join(lines)
+    assert not any(abs(v - 0.098) < 5e-5 for v in percents(text))  # the debiased 9.80 % is never quoted
+    # The budget line quotes one number, the aperture term; the other two are named without one.
+    budget_line = next(line for line in lines if "budget" in line)
+    assert percents(budget_line) == [pytest.approx(budget["aperture"], abs=5e-5)]
+    assert percents(clause(budget_line, "spatial")) == [] and percents(clause(budget_line, "angular")) == []
+    assert "open cells" in clause(budget_line, "dominant")  # the aperture term, the only resolved one
+    # The base setting: largest error 5.00 % against a floor of 2.50 %, model error from plane 2 alone
+    # (plane 1 is at the floor).
+    base_line = lines[0]
+    assert percents(base_line) == pytest.approx([0.05, 0.025, np.sqrt(0.05**2 - 0.01**2)], abs=5e-5)
     report = validate.write_report(results, tmp_path / "r", made_by={"test": True}).read_text()
-    line = next(t for t in report.splitlines() if t.startswith("| 64 px, matched"))
-    assert line.count("%) floor") == 2 and "| at the noise floor |" in line and "9.80" not in line
-    assert "Scope: the ray tracer's lens is an ideal thin lens" in report and "aberrations" in report
-    assert "real plano-convex glass lens" in report
+    row = [c.strip() for c in next(t for t in report.splitlines() if t.startswith("| 64 px, matched")).split("|")]
+    assert not any("9.80" in c for c in row) and row.count("at the noise floor") == 1
+    assert sum("floor" in c and "14.00" in c for c in row) == 2  # both planes: their error, marked floor
+    assert "ideal thin lens" in report and "plano-convex" in report  # the scope names both lenses
 
 
 def test_break_finding_names_what_breaks_from_the_numbers():
     """The ideal thin lens still fits; only the parts above BROKEN_RATIO x the resampled error are called broken."""
     text = validate._break_finding(synthetic_results())
-    assert "ideal thin lens" in text and "still fits" in text and "aberrations of a real lens are judged separately" in text
-    assert ("What breaks is the magnification-free form applied without resampling (46.00 %, 12.8 x) and the "
-            "missing cos^4 fall-off (40.00 %, 11.1 x)") in text
+    assert "still fits" in clause(text, "3.60 %")  # resampled, cos^4 off: 3.60 % against the base 5.00 %
+    broken = clause(text, "What breaks")
+    # 0.46 / 0.036 = 12.8 x and 0.40 / 0.036 = 11.1 x, both above BROKEN_RATIO = 3
+    assert percents(broken) == pytest.approx([0.46, 0.40]) and re.findall(r"([0-9.]+) x", broken) == ["12.8", "11.1"]
     mild = validate._break_finding(synthetic_results(raw_break_error=0.05))
-    assert "What breaks is the missing cos^4 fall-off" in mild
-    assert "the magnification-free form applied without resampling (5.00 %) stays within 3 x" in mild
+    assert percents(clause(mild, "What breaks")) == pytest.approx([0.40])
+    kept = clause(mild, "stays within")
+    assert percents(kept) == pytest.approx([0.05]) and f"{validate.BROKEN_RATIO:g} x" in kept  # 1.4 x: kept
 
 
 def test_stacks_get_more_samples_than_the_light_field(monkeypatch):
@@ -249,10 +270,13 @@ def test_real_lens_finding_judges_each_aperture_against_its_thin_lens_row():
         results["rows"] += [result_row("break", f"f/{f_number:g}: ideal thin lens", [thin], [0.01], **notes),
                             result_row("break", f"f/{f_number:g}: real plano-convex lens", [real], [0.01], **notes)]
     text = validate._real_lens_finding(results)
-    assert "at f/8.00 the largest plane error is 6.00 % through the real lens against 5.00 %" in text
-    assert "(1.2 x, model error 5.92 %): the paraxial thin-lens model holds" in text
-    assert "at f/2.00 the largest plane error is 30.00 %" in text and "(6.0 x" in text
-    assert text.count("is visibly wrong") == 1 and "The error grows with the aperture" in text
+    slow, fast = clause(text, "f/8.00"), clause(text, "f/2.00")
+    # f/8: 6 % against 5 % (1.2 x, model error sqrt(0.06^2 - 0.01^2)): holds; f/2: 30 % against 5 % (6.0 x): broken.
+    assert percents(slow) == pytest.approx([0.06, 0.05, np.sqrt(0.06**2 - 0.01**2)], abs=5e-5)
+    assert "1.2 x" in slow and "holds" in slow and "wrong" not in slow
+    assert percents(fast) == pytest.approx([0.30, 0.05, np.sqrt(0.30**2 - 0.01**2)], abs=5e-5)
+    assert "6.0 x" in fast and "wrong" in fast and "holds" not in fast
+    assert "grows" in text  # 30 % at f/2 against 6 % at f/8
     assert validate._real_lens_finding(results) in "\n".join(validate.conclusion(results))
 
 
