@@ -64,8 +64,11 @@ def test_console_script_and_module_agree():
     assert result.returncode == 0 and json.loads(result.stdout)["rule"] == "fourier"
 
 
-def test_numpy_commands_do_not_import_mitsuba():
-    code = ("import sys; from recon.cli import main; main(['design', '--near', '0.3', '--far', '3', "
-            "'--focal-length', '0.05', '--planes', '3', '--json']); "
-            "sys.exit(1 if {'mitsuba', 'drjit'} & set(sys.modules) else 0)")
-    assert subprocess.run([sys.executable, "-c", code], capture_output=True, timeout=120).returncode == 0
+def test_numpy_commands_do_not_import_mitsuba(tmp_path):
+    # Run outside the repository, so that only the installed package can be imported; 3 = Mitsuba was loaded
+    # (an import failure exits 1 and fails the test too, with its message).
+    code = ("import sys; from focalstack.recon.cli import main; status = main(['design', '--near', '0.3', "
+            "'--far', '3', '--focal-length', '0.05', '--planes', '3', '--json']); "
+            "sys.exit(3 if {'mitsuba', 'drjit'} & set(sys.modules) else status)")
+    result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)
+    assert result.returncode == 0, result.stderr
