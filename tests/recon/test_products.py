@@ -109,7 +109,8 @@ def test_stereo_disparity_sign_and_size(depth, steps, tolerance):
     lf = planar_lightfield(CAMERA, depth)
     baseline = steps * CAMERA.du
     left, right = products.stereo_pair(lf, baseline)
-    expected = float(products.shear_of_depth(CAMERA, depth)) * baseline / CAMERA.pixel_pitch
+    image_distance = 1 / (1 / CAMERA.focal_length - 1 / depth)  # thin lens, independent of products
+    expected = (CAMERA.reference_distance / image_distance - 1) * baseline / CAMERA.pixel_pitch
     assert np.sign(expected) == (-1 if depth < CAMERA.focus_distances[-1] else 1)
     assert _disparity(left, right) == pytest.approx(expected, abs=tolerance)
 

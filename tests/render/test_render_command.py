@@ -193,8 +193,10 @@ def test_auto_spp_meets_the_noise_target_and_is_recorded(tmp_path, capsys, mi):
     spp = sampling["spp"]
     assert sampling["spp_rule"] == "auto" and first.provenance["spp"] == spp and sampling["noise_target"] == target
     assert len(sampling["pilot_noise"]) == 5 and sampling["pilot_spp"] == 4 and spp < sampling["spp_cap"]
-    # The chosen count is the pilot's worst-plane noise scaled by 1/sqrt(spp), rounded up.
-    assert spp == int(np.ceil(4 * (max(sampling["pilot_noise"]) / target) ** 2))
+    # The chosen count is the fewest spp whose predicted worst-plane noise (the pilot's, falling as
+    # 1/sqrt(spp) from 4 spp) meets the target.
+    worst = max(sampling["pilot_noise"])
+    assert worst * np.sqrt(4 / spp) <= target * (1 + 1e-12) < worst * np.sqrt(4 / (spp - 1))
     assert sampling["predicted_noise"] == pytest.approx(target, rel=0.05)
     assert f"spp {spp}: pilot 2 x 4 spp in" in out
     # A second, independent render at that spp measures the noise actually reached.
