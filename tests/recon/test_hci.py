@@ -1,9 +1,11 @@
 """HCI 4D light-field benchmark import, on small benchmark-layout folders written here.
 
-The synthetic folder renders a textured plane with a disparity ``d`` pixels per
-camera step the way the benchmark does: camera ``k`` in row ``k // n_x`` (top
-first) and column ``k % n_x`` (left first), a near object (``d > 0``) moving left
-as the column grows and up as the row grows.
+``write_benchmark`` shifts a texture by a disparity ``d`` pixels per camera step in the
+importer's convention (camera ``k`` in row ``k // n_x``, top first, and column
+``k % n_x``, left first; a near object, ``d > 0``, moving left as the column grows and
+up as the row grows): it tests orientation, colour and refusals. The sign itself is
+checked by ``simulate_camera_array``, which projects a plane at a known depth through
+the benchmark's own camera-array geometry, independently of the importer.
 """
 
 import numpy as np
