@@ -57,6 +57,49 @@ from .files import FocalStack
 NOISE_KEY = "noise"
 
 
+#: Negative values down to this fraction of the signal's largest magnitude count as zero: the FFT
+#: round trip of the synthetic model leaves about 1e-16 of the scale beside exact zeros.
+ROUND_OFF = 1e-9
+#: Largest photon budget: far beyond any detector's full well, and small enough that
+#: ``photons * signal`` and the variances stay exact float64 numbers (below 2^53 electrons).
+MAX_PHOTONS = 1e15
+#: Most expected electrons in one pixel (2^53: float64 integers are exact up to here).
+MAX_ELECTRONS = float(2**53)
+#: Largest read noise [electrons rms], for the same reason.
+MAX_READ_NOISE = 1e15
+
+
+def nonnegative_signal(signal: np.ndarray, what: str) -> np.ndarray:
+    """``signal`` as float64 with round-off negatives set to zero; refuse real negatives.
+
+    Values in ``[-ROUND_OFF * max|signal|, 0)`` are rounding errors of a non-negative
+    quantity (for example the FFT round trip of :class:`focalstack.recon.operators.FocalStackOperator`
+    beside exact zeros) and become 0. ``what`` starts the one-line message, e.g.
+    ``"lf.exr"`` or ``"noise: the signal"``.
+
+    Raises
+    ------
+    FocalstackError
+        For NaN or infinite values, or negatives beyond round-off (a reconstructed light
+        field, for example): shot noise needs a non-negative expected count.
+    """
+    signal = np.asarray(signal, dtype=np.float64)
+    if not np.isfinite(signal).all():
+        raise FocalstackError(f"{what} contains NaN or infinite values")
+    if not signal.size:
+        return signal
+    low, scale = float(signal.min()), float(np.abs(signal).max())
+    if low >= 0:
+        return signal
+    if low >= -ROUND_OFF * scale:
+        return np.maximum(signal, 0.0)
+    count = int((signal < -ROUND_OFF * scale).sum())
+    raise FocalstackError(
+        f"{what} has {count} negative value{'s' if count > 1 else ''} (minimum {low:.3g}, {low / scale:.2g} of its "
+        f"largest magnitude, beyond round-off {ROUND_OFF:g}): shot noise needs a non-negative signal; add noise to "
+        "a rendered or non-negative light field (a reconstruction can undershoot zero), or leave out --photons")
+
+
 @dataclass(frozen=True)
 class NoiseModel:
     """Poisson shot noise for a photon budget plus Gaussian read noise.
@@ -82,10 +125,12 @@ class NoiseModel:
         except (TypeError, ValueError):
             raise FocalstackError(
                 f"noise: photons and read noise must be numbers, got {self.photons!r} and {self.read_noise!r}") from None
-        if not (math.isfinite(photons) and photons > 0):
-            raise FocalstackError(f"noise: the photon budget must be positive and finite, got {self.photons!r}")
-        if not (math.isfinite(read_noise) and read_noise >= 0):
-            raise FocalstackError(f"noise: the read noise must be a non-negative number of electrons, got {self.read_noise!r}")
+        if not (math.isfinite(photons) and 0 < photons <= MAX_PHOTONS):
+            raise FocalstackError(f"noise: the photon budget must be positive and at most {MAX_PHOTONS:g} electrons "
+                                  f"(beyond, float64 counts lose precision), got {self.photons!r}")
+        if not (math.isfinite(read_noise) and 0 <= read_noise <= MAX_READ_NOISE):
+            raise FocalstackError(f"noise: the read noise must be a non-negative number of electrons up to "
+                                  f"{MAX_READ_NOISE:g}, got {self.read_noise!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise FocalstackError(f"noise: the seed must be a non-negative integer, got {self.seed!r}")
         object.__setattr__(self, "photons", photons)
@@ -99,20 +144,21 @@ class NoiseModel:
     def apply(self, signal: np.ndarray) -> np.ndarray:
         """Draw one noisy realisation of ``signal`` (any shape, signal units) as float64.
 
+        Negative values within round-off of zero are taken as zero (see
+        :func:`nonnegative_signal`).
+
         Raises
         ------
         FocalstackError
-            When the signal holds NaN, infinite or negative values (a Poisson mean
-            must be a finite, non-negative number of electrons).
+            When the signal holds NaN, infinite or negative values beyond round-off (a
+            Poisson mean must be a finite, non-negative number of electrons).
         """
-        signal = np.asarray(signal, dtype=np.float64)
-        if not np.isfinite(signal).all():
-            raise FocalstackError("noise: the signal contains NaN or infinite values")
-        if signal.size and signal.min() < 0:
-            count = int((signal < 0).sum())
+        signal = nonnegative_signal(signal, "noise: the signal")
+        if signal.size and self.photons * signal.max() > MAX_ELECTRONS:
             raise FocalstackError(
-                f"noise: the signal has {count} negative value{'s' if count > 1 else ''} (minimum {signal.min():.3g}); "
-                "shot noise needs a non-negative signal, so clip the input at 0 first")
+                f"noise: {self.photons:g} photons on a signal of up to {signal.max():.3g} expect "
+                f"{self.photons * signal.max():.3g} electrons in a pixel, more than float64 counts exactly "
+                f"({MAX_ELECTRONS:.3g}): use a smaller --photons")
         rng = np.random.Generator(np.random.PCG64(self.seed))
         electrons = rng.poisson(self.photons * signal).astype(np.float64)
         if self.read_noise > 0:
@@ -151,4 +197,7 @@ def add_noise(stack: FocalStack, model: NoiseModel) -> FocalStack:
         raise FocalstackError("noise: this focal stack already carries detector noise; start from a noise-free stack")
     # Keep the stack's float precision, so the noisy stack in memory is the one its file holds.
     noisy = model.apply(stack.data).astype(np.result_type(stack.data.dtype, np.float32))
+    if not np.isfinite(noisy).all():
+        raise FocalstackError(f"noise: the noisy stack overflows {noisy.dtype} (read noise {model.read_noise:g} e- "
+                              f"over {model.photons:g} photons): use a smaller --read-noise or a larger --photons")
     return replace(stack, data=noisy, extra={**stack.extra, NOISE_KEY: model.to_metadata()})

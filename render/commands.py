@@ -3,12 +3,14 @@
 from __future__ import annotations
 
 import json
+import math
 from dataclasses import replace
 from pathlib import Path
 
 import click
 import numpy as np
 
+from ..recon.budget import Count
 from ..recon.camera import Camera
 from ..recon.errors import FocalstackError
 from ..recon.files import GRIDS
@@ -20,6 +22,9 @@ MAX_AUTO_LIGHTFIELD_PIXELS = 1 << 25
 #: Most samples (stack and light field together) an automatic spp may trace: 2^32, about what the
 #: shipped room at 512 px and its automatic views cost at 90 spp (an hour on two cores).
 MAX_AUTO_SAMPLES = 1 << 32
+#: Bytes a render holds per film value: the float64 sum and pass image, Mitsuba's float32 film and
+#: the float32 result.
+BYTES_PER_FILM_VALUE = 24
 
 
 def write_previews(out: Path, stack, lightfield) -> list[Path]:
@@ -43,13 +48,17 @@ def write_previews(out: Path, stack, lightfield) -> list[Path]:
 
 
 def parse_views(ctx, param, value: str) -> str | int:
-    """``auto``, ``scene`` or a positive count (views per side, or samples per pixel for ``--spp``)."""
+    """``auto``, ``scene`` or a positive count (views per side, or samples per pixel for ``--spp``).
+
+    A count may be written ``1e4``; the size checks then judge it.
+    """
     text = str(value).strip().lower()
     if text in ("auto", "scene"):
         return text
-    if not text.isdigit() or int(text) < 1:
-        raise click.BadParameter(f"expected auto, scene or a positive integer, got {value!r}")
-    return int(text)
+    try:
+        return Count().convert(text, param, ctx)
+    except click.BadParameter:
+        raise click.BadParameter(f"expected auto, scene or a positive integer, got {value!r}") from None
 
 
 def auto_views(camera: Camera, margin: int, *,
@@ -67,7 +76,9 @@ def auto_views(camera: Camera, margin: int, *,
 
     choice = choose_sampling(camera)
     pixels = (camera.resolution[0] + 2 * margin) * (camera.resolution[1] + 2 * margin)
-    n = choice.views
+    # n_open > n^2 / 2 for n >= 3 (a disc covers pi/4 of the grid), so larger counts cannot fit:
+    # starting below them keeps a huge --resolution from building a camera per odd count.
+    n = min(choice.views, max(MIN_VIEWS, 2 * int(math.isqrt(2 * max_pixels // pixels) // 2) + 1))
     while n > MIN_VIEWS and camera.with_grid(views=(n, n)).n_open * pixels > max_pixels:
         n -= 2
     shear = shear_per_view_px(camera, n)
@@ -115,6 +126,39 @@ def auto_spp(scene, *, noise_target: float, pilot_spp: int, lightfield: bool,
     return spp, reason, record
 
 
+def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int | None, pilot_spp: int) -> None:
+    r"""Refuse, before any rendering, a render that cannot fit in memory or an EXR file, or runs too long.
+
+    Memory: each film (the stack's ``N n^2`` pixels, the light field's
+    ``n_open (n + 2 margin)^2``, times the colours) costs about
+    :data:`BYTES_PER_FILM_VALUE` per value. Time: the traced samples, ``spp`` per film
+    pixel (for ``spp=None``, the automatic choice: its two pilot stack renders of
+    ``pilot_spp``; the render itself is capped at :data:`MAX_AUTO_SAMPLES`), at
+    :data:`focalstack.recon.budget.RENDER_SAMPLES_PER_SECOND`.
+    """
+    from ..recon import budget
+    from ..recon.files import MAX_CHANNELS
+
+    colours = 3 if "rgb" in settings.variant else 1
+    n_y, n_x = camera.resolution
+    stack_px = camera.n_planes * n_y * n_x
+    lf_px = budget.lightfield_samples(camera.n_open, camera.resolution, settings.margin) if lightfield else 0
+    grid = f"{camera.views[0]} x {camera.views[1]} views ({camera.n_open} open) of {n_x + 2 * settings.margin} x " \
+           f"{n_y + 2 * settings.margin} px"
+    if lightfield and camera.n_open * colours > MAX_CHANNELS:
+        raise FocalstackError(f"the light field of {grid} needs {camera.n_open * colours} EXR channels, more than "
+                              f"the {MAX_CHANNELS} one file holds: use fewer --views or --no-lightfield")
+    budget.check_memory(BYTES_PER_FILM_VALUE * colours * (stack_px + lf_px),
+                        f"rendering {camera.n_planes} planes of {n_x} x {n_y} px"
+                        + (f" and a light field of {grid}" if lightfield else ""),
+                        "use a smaller --resolution" + (", fewer --views or --no-lightfield" if lightfield else ""))
+    samples = 2 * pilot_spp * stack_px if spp is None else spp * (stack_px + lf_px)
+    what = (f"the --spp auto pilot (2 x {pilot_spp} spp)" if spp is None else f"rendering {spp} spp") + \
+        f" ({samples:.3g} samples at {budget.RENDER_SAMPLES_PER_SECOND:.0e} per second)"
+    budget.check_time(samples / budget.RENDER_SAMPLES_PER_SECOND, what,
+                      "use a smaller --pilot-spp" if spp is None else "use a smaller --spp, --resolution or --views")
+
+
 @click.command()
 @click.argument("scene")
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
@@ -126,10 +170,10 @@ def auto_spp(scene, *, noise_target: float, pilot_spp: int, lightfield: bool,
 @click.option("--noise-target", type=click.FloatRange(min=0, min_open=True), default=0.05, show_default=True,
               help="Relative Monte Carlo noise that --spp auto aims for: rms over the pixels of the worst plane "
                    "divided by its mean signal (0.05 = 5 %).")
-@click.option("--pilot-spp", type=click.IntRange(min=1), default=4, show_default=True,
+@click.option("--pilot-spp", type=Count(), default=4, show_default=True,
               help="Samples per pixel of each of the two pilot renders of --spp auto.")
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), help="Sampler seed; the same seed gives the same files.")
-@click.option("--resolution", type=click.IntRange(min=1), help="Render N x N pixels with the same field of view.")
+@click.option("--resolution", type=Count(), help="Render N x N pixels with the same field of view.")
 @click.option("--views", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
               help="Views per side of the aperture. auto: the fewest (odd, >= 3) for which neighbouring views "
                    "shift by at most 1 px over the planes and the working range (recon.adaptive.choose_sampling), "
@@ -186,6 +230,8 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
         reason = f"views {loaded.camera.views[0]} x {loaded.camera.views[1]} ({rule})"
         sampling = {"views": n, "rule": "scene" if views == "scene" else "fixed"}
     camera = loaded.camera
+    check_render_budget(camera, loaded.render, lightfield=not no_lightfield,
+                        spp=None if spp == "auto" else loaded.render.spp, pilot_spp=pilot_spp)
     from ..recon.adaptive import shear_per_view_px
 
     click.echo(f"scene {loaded.name}: {loaded.description}")
