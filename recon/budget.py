@@ -28,8 +28,8 @@ MAX_HOURS_ENV = "FOCALSTACK_MAX_HOURS"
 #: shipped room at 512 px traces about 1.2 M per second on two cores.
 RENDER_SAMPLES_PER_SECOND = 1e7
 #: Light-field samples (views x pixels) one solver iteration processes per second, per
-#: channel: an upper bound; one CGLS iteration (two FFT operator passes) of a 4 M sample
-#: light field takes about 0.5 s on two cores.
+#: channel: an upper bound; one CGLS iteration (two FFT operator passes) of a 3.8 M sample
+#: light field takes about 0.3 s on two cores (1.4e7 per second).
 SOLVER_SAMPLES_PER_SECOND = 1e8
 #: Light-field samples the plane sweep of ``depth`` shifts per second: an upper bound
 #: (a cubic-spline shift of every view per depth).
@@ -153,3 +153,40 @@ class Count(click.ParamType):
 
     def __repr__(self) -> str:
         return f"Count(minimum={self.minimum})"
+
+
+#: Light-field-sized float64 arrays a solver holds (iterate, residual, direction, spectrum, as in
+#: :data:`focalstack.recon.operators.MEMORY_SHARE`), plus the float32 result of every channel.
+SOLVER_COPIES = 4
+
+
+def check_reconstruction(camera, *, views: int | None, margin: int | None, iterations: int, channels: int) -> None:
+    """Refuse a ``recon`` whose light field cannot fit in memory or whose iterations run too long.
+
+    ``camera`` is the stack's; ``views`` (per side) and ``margin`` default to the
+    stack camera's view grid and the margin its planes need; ``iterations`` is 1 for
+    the direct solver. Runs before the light-field grid is built.
+    """
+    from .operators import required_margin
+
+    grid = camera.views if views is None else (views, views)
+    m = required_margin(camera) if margin is None else margin
+    samples = lightfield_samples(grid, camera.resolution, m)
+    ny, nx = camera.resolution
+    size = f"{grid[0]} x {grid[1]} views of {nx + 2 * m} x {ny + 2 * m} px"
+    check_memory(samples * (8 * SOLVER_COPIES + 4 * channels), f"recon: the light field of {size}",
+                 "use fewer --views or a smaller --margin")
+    seconds = iterations * samples * channels / SOLVER_SAMPLES_PER_SECOND
+    check_time(seconds, f"recon: {iterations} iteration(s) on {size} ({channels} channel(s))",
+               "use fewer --iterations or --views")
+
+
+def check_sweep(lightfield, depths: int) -> None:
+    """Refuse a ``depth`` plane sweep whose cost volume (``depths`` float64 images of the light
+    field's grid) cannot fit in memory or whose shifts of every view run too long."""
+    gy, gx = lightfield.data.shape[2:4]
+    size = f"{depths} depths of {gx} x {gy} px"
+    check_memory(8.0 * depths * gx * gy, f"depth: the cost volume of {size}", "use fewer --depths")
+    shifts = depths * lightfield.camera.n_open * gx * gy
+    check_time(shifts / SWEEP_SAMPLES_PER_SECOND, f"depth: the sweep of {size} over {lightfield.camera.n_open} "
+               "views", "use fewer --depths")

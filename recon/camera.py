@@ -14,6 +14,7 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
+from .budget import check_memory
 from .errors import FocalstackError
 from .placement import image_distance, object_distance, place_planes
 
@@ -225,6 +226,9 @@ class Camera:
                 raise FocalstackError(
                     f"working_range must satisfy focal_length < near < far, got [{near}, {far}] m")
             set_("working_range", (near, far))
+        # The mask is built from three float64 grids of the view count: refuse one that cannot fit.
+        check_memory(24.0 * self.views[0] * self.views[1],
+                     f"a {self.views[0]} x {self.views[1]} view grid (its aperture mask)", "use fewer views")
         is_open = open_aperture_cells(self.views, self.du, self.aperture_diameter)
         if not is_open.any():
             raise FocalstackError(

@@ -314,14 +314,15 @@ def _gather(path: Path, channels: dict[str, np.ndarray], names: list[str], colou
     extra = sorted(set(channels) - set(wanted))
     if extra:
         raise FocalstackError(f"{path}: unexpected channel {extra[0]!r}: the metadata does not match the pixels")
+    # Every size is checked before the array is made: a header claiming 1e12 pixels fails here, in one line.
+    for name in wanted:
+        if channels[name].shape != shape:
+            raise FocalstackError(f"{path}: channel {name} is {channels[name].shape[1]} x {channels[name].shape[0]} "
+                                  f"pixels, the metadata says {shape[1]} x {shape[0]}")
     out = np.empty((len(names), *shape, len(colours)), dtype=np.float32)
     for i, n in enumerate(names):
         for c, colour in enumerate(colours):
-            img = channels[f"{n}.{colour}"]
-            if img.shape != shape:
-                raise FocalstackError(f"{path}: channel {n}.{colour} is {img.shape[1]} x {img.shape[0]} pixels, "
-                                      f"the metadata says {shape[1]} x {shape[0]}")
-            out[i, ..., c] = img
+            out[i, ..., c] = channels[f"{n}.{colour}"]
     if not np.isfinite(out).all():
         bad = int(np.flatnonzero(~np.isfinite(out).reshape(len(names), -1).all(axis=1))[0])
         raise FocalstackError(f"{path}: channel {names[bad]} contains NaN or infinite values")

@@ -60,13 +60,9 @@ NOISE_KEY = "noise"
 #: Negative values down to this fraction of the signal's largest magnitude count as zero: the FFT
 #: round trip of the synthetic model leaves about 1e-16 of the scale beside exact zeros.
 ROUND_OFF = 1e-9
-#: Largest photon budget: far beyond any detector's full well, and small enough that
-#: ``photons * signal`` and the variances stay exact float64 numbers (below 2^53 electrons).
-MAX_PHOTONS = 1e15
-#: Most expected electrons in one pixel (2^53: float64 integers are exact up to here).
+#: Most expected electrons in one pixel, and the largest read noise [electrons rms]: 2^53, up to
+#: which float64 counts are exact (far beyond any detector's full well).
 MAX_ELECTRONS = float(2**53)
-#: Largest read noise [electrons rms], for the same reason.
-MAX_READ_NOISE = 1e15
 
 
 def nonnegative_signal(signal: np.ndarray, what: str) -> np.ndarray:
@@ -125,12 +121,11 @@ class NoiseModel:
         except (TypeError, ValueError):
             raise FocalstackError(
                 f"noise: photons and read noise must be numbers, got {self.photons!r} and {self.read_noise!r}") from None
-        if not (math.isfinite(photons) and 0 < photons <= MAX_PHOTONS):
-            raise FocalstackError(f"noise: the photon budget must be positive and at most {MAX_PHOTONS:g} electrons "
-                                  f"(beyond, float64 counts lose precision), got {self.photons!r}")
-        if not (math.isfinite(read_noise) and 0 <= read_noise <= MAX_READ_NOISE):
+        if not (math.isfinite(photons) and photons > 0):
+            raise FocalstackError(f"noise: the photon budget must be positive and finite, got {self.photons!r}")
+        if not (math.isfinite(read_noise) and 0 <= read_noise <= MAX_ELECTRONS):
             raise FocalstackError(f"noise: the read noise must be a non-negative number of electrons up to "
-                                  f"{MAX_READ_NOISE:g}, got {self.read_noise!r}")
+                                  f"{MAX_ELECTRONS:.3g} (float64 counts are exact up to there), got {self.read_noise!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise FocalstackError(f"noise: the seed must be a non-negative integer, got {self.seed!r}")
         object.__setattr__(self, "photons", photons)

@@ -157,3 +157,38 @@ def place_planes(focal_length: float, near: float, far: float, n_planes: int, *,
     sector = (float(slice_angle(image_distance(f, far) / f_ref)), float(slice_angle(image_distance(f, near) / f_ref)))
     return Placement(rule, f, float(near), float(far), distances, object_distance(f, distances),
                      slice_angle(distances / f_ref), sector)
+
+
+def near_for_reference(focal_length: float, far: float, n_planes: int, reference_distance: float, *,
+                       rule: str = "fourier") -> float:
+    """Near end [m] of the working range ``[near, far]`` whose ``rule`` puts its last plane at ``reference_distance``.
+
+    A light field whose reference plane is focused inside its working range (an
+    imported HCI scene is focused mid-range) cannot take the rule's planes for the
+    whole range: the last plane must be the reference plane. This is the range its
+    planes can serve; the rule's last plane lies inside its own sector, so ``near``
+    is somewhat nearer than the reference plane's focus distance.
+
+    Raises
+    ------
+    FocalstackError
+        When the reference plane is not focused nearer than ``far``.
+    """
+    if rule not in RULES:
+        raise FocalstackError(f"unknown placement rule {rule!r} (choose from {', '.join(RULES)})")
+    designer = fourier_slice_distances if rule == "fourier" else uniform_distances
+    f = float(focal_length)
+    f_far = float(image_distance(f, far))
+    if not reference_distance > f_far:
+        raise FocalstackError(f"the reference plane at {reference_distance * 1e3:.4f} mm is focused at or beyond "
+                              f"the far end {far} m of the working range: no planes can lie in front of it")
+
+    def mismatch(f_near: float) -> float:
+        return float(designer(f, float(object_distance(f, f_near)), far, n_planes)[-1]) - reference_distance
+
+    # The last plane lies inside the sector (F_N < F_near): search F_near beyond the reference plane.
+    low, step = reference_distance, reference_distance - f_far
+    high = reference_distance + step
+    while mismatch(high) < 0:
+        low, high, step = high, high + 2 * step, 2 * step
+    return float(object_distance(f, brentq(mismatch, low, high, xtol=1e-15, rtol=1e-14, maxiter=200)))

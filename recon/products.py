@@ -449,6 +449,11 @@ def write_product(stem: str | os.PathLike, image: np.ndarray, *, product: str, l
 
 
 # ---------------------------------------------------------------------- synthetic stacks
+#: Relative distance within which a given plane is taken to be the light field's reference plane
+#: (and moved onto it): 50 nm at 50 mm, far below any shear the grid resolves.
+REFERENCE_SNAP = 1e-6
+
+
 def synthesis_planes(camera: Camera, planes: str | int | Sequence[float] = "auto", *, rule: str = "fourier",
                      layers: int | None = None) -> tuple[Camera, dict]:
     """The camera of a synthetic stack from a light field on ``camera``, and how its planes were chosen.
@@ -470,7 +475,8 @@ def synthesis_planes(camera: Camera, planes: str | int | Sequence[float] = "auto
         and weights (the stack is the one the rule's camera would record of a
         light field equal to this one on its reference plane); the focus
         distances move with the scale, which is recorded. A sequence: image
-        distances [m], one of which must be ``F_ref``.
+        distances [m], one of which must be ``F_ref`` (within a relative
+        :data:`REFERENCE_SNAP`, then set to it).
     rule : {"fourier", "uniform"}
         Placement rule for a count.
     layers : int or None
@@ -480,7 +486,7 @@ def synthesis_planes(camera: Camera, planes: str | int | Sequence[float] = "auto
         quantum efficiency of the light field's reference plane.
     """
     from .camera import Plane
-    from .placement import RULES, place_planes
+    from .placement import RULES, near_for_reference, place_planes
 
     f_ref = camera.reference_distance
     record: dict = {"spec": planes if isinstance(planes, (str, int)) else [float(d) for d in planes]}
@@ -499,16 +505,23 @@ def synthesis_planes(camera: Camera, planes: str | int | Sequence[float] = "auto
                                   "give the image distances instead")
         placement = place_planes(camera.focal_length, *camera.working_range, int(planes), rule=rule)
         scale = f_ref / placement.distances[-1]
+        if scale * placement.distances[0] <= camera.focal_length:
+            # The reference plane is focused inside the range (an HCI import): scaling would put planes
+            # inside the focal length, so the rule covers the part of the range in front of it instead.
+            near = near_for_reference(camera.focal_length, camera.working_range[1], int(planes), f_ref, rule=rule)
+            placement = place_planes(camera.focal_length, near, camera.working_range[1], int(planes), rule=rule)
+            scale = f_ref / placement.distances[-1]
+            record["covered_range"] = [near, camera.working_range[1]]
         distances = placement.distances * scale
         distances[-1] = f_ref
         record.update(rule=rule, working_range=list(camera.working_range),
                       rule_distances=placement.distances.tolist(), scale=float(scale))
     else:
         distances = np.sort(np.asarray(planes, dtype=float).ravel())
-        match = np.isclose(distances, f_ref, rtol=1e-9, atol=0)
+        match = np.isclose(distances, f_ref, rtol=REFERENCE_SNAP, atol=0)
         if not match.any():
             raise FocalstackError(f"the planes must include the light field's reference plane at "
-                                  f"{f_ref:.9g} m ({f_ref * 1e3:.4f} mm)")
+                                  f"{f_ref:.9g} m ({f_ref * 1e3:.4f} mm, within {REFERENCE_SNAP:g} of it)")
         distances[match] = f_ref
     qe = camera.planes[camera.reference_index].absorption
     k = 1 if layers is None else layers

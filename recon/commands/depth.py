@@ -8,6 +8,7 @@ import click
 import numpy as np
 
 from .. import products
+from ..budget import Count, check_sweep
 from ..files import output_folder, read_lightfield
 
 
@@ -37,7 +38,7 @@ def plot_depth(result: products.DepthMap, path: str | Path) -> Path:
 @click.option("-o", "--output", "prefix", required=True, type=click.Path(dir_okay=False),
               help="Prefix: writes PREFIX_depth.exr (Z [m], confidence), PREFIX_depth.png (figure) "
                    "and PREFIX_all_in_focus (.png, .exr).")
-@click.option("--depths", type=int, default=32, show_default=True,
+@click.option("--depths", type=Count(), default=32, show_default=True,
               help="Sweep steps, even in 1/depth across the range.")
 @click.option("--near", type=float, help="Near end of the sweep [m] (default: the camera's working range).")
 @click.option("--far", type=float, help="Far end of the sweep [m] (default: the camera's working range).")
@@ -52,6 +53,7 @@ def depth(lightfield: str, prefix: str, depths: int, near: float | None, far: fl
     from tqdm import tqdm
 
     lf = read_lightfield(lightfield)
+    check_sweep(lf, depths)
     output_folder(Path(prefix).parent)
     bar = lambda steps: tqdm(steps, desc="plane sweep", unit="depth", leave=False)  # noqa: E731
     result = products.depth_map(lf, depths=depths, near=near, far=far, window=window, progress=bar)

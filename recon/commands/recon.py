@@ -7,6 +7,7 @@ import warnings
 import click
 import numpy as np
 
+from ..budget import Count, check_reconstruction
 from ..errors import FocalstackError
 from ..solvers import SOLVERS
 
@@ -22,12 +23,12 @@ DEFAULT_ITERATIONS = {"gd": 25, "cg": 100, "tv": 100}
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Light field to write (EXR).")
 @click.option("--solver", type=click.Choice(SOLVERS), default="direct", show_default=True,
               help="Fourier-domain direct solve, CGLS, the original gradient descent, or TV (primal-dual).")
-@click.option("--iterations", type=int, help="Iterations of gd (25), cg (100) or tv (100).")
+@click.option("--iterations", type=Count(), help="Iterations of gd (25), cg (100) or tv (100).")
 @click.option("--lambda", "lambda_", type=float,
               help="Regularisation weight relative to ||A||^2: Tikhonov for direct (1e-4) and cg (0), "
                    "total variation for tv (1e-3); ignored by gd.")
-@click.option("--views", type=int, help="Reconstruct on an N x N view grid (default: the stack camera's).")
-@click.option("--margin", type=int, help="Extra light-field pixels per side (default: the largest shear).")
+@click.option("--views", type=Count(), help="Reconstruct on an N x N view grid (default: the stack camera's).")
+@click.option("--margin", type=Count(minimum=0), help="Extra light-field pixels per side (default: the largest shear).")
 @click.option("--truth", type=click.Path(dir_okay=False),
               help="True light field: record the maximum refocusing error after every iteration.")
 def recon(stack_path: str, output: str, solver: str, iterations: int | None, lambda_: float | None,
@@ -52,6 +53,8 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
     if solver == "direct" and iterations is not None:
         raise FocalstackError("--iterations does not apply to the direct solver")
     stack = read_stack(stack_path)
+    check_reconstruction(stack.camera, views=views, margin=margin, channels=stack.channels,
+                         iterations=1 if solver == "direct" else iterations or DEFAULT_ITERATIONS[solver])
     matched = to_reference_grid(stack)
     camera = stack.camera if views is None else stack.camera.with_grid(views=views)
     op = FocalStackOperator(camera, margin=margin)

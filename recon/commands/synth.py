@@ -10,7 +10,8 @@ from ..files import read_lightfield, write_stack
 from ..placement import RULES
 
 
-def _plane_spec(text: str):
+def _plane_spec(text: str, f_ref: float):
+    """``auto``, a count, or distances with ``ref`` standing for the light field's ``F_ref``."""
     if text == "auto":
         return text
     try:
@@ -18,9 +19,10 @@ def _plane_spec(text: str):
     except ValueError:
         pass
     try:
-        return [float(s) for s in text.split(",")]
+        return [f_ref if s.strip().lower() == "ref" else float(s) for s in text.split(",")]
     except ValueError:
-        raise FocalstackError(f"--planes wants auto, a count or image distances F1,F2,... in metres, got {text!r}") from None
+        raise FocalstackError(f"--planes wants auto, a count or image distances F1,F2,... in metres (ref: the light "
+                              f"field's reference plane), got {text!r}") from None
 
 
 @click.command()
@@ -28,7 +30,8 @@ def _plane_spec(text: str):
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Focal-stack EXR to write.")
 @click.option("--planes", default="auto", show_default=True,
               help="auto (the light field's planes), a count N (placed by --rule over the working range, "
-                   "scaled so the last is the light field's reference plane) or image distances F1,F2,... [m].")
+                   "scaled so the last is the light field's reference plane) or image distances F1,F2,... [m], "
+                   "one of them the reference plane: 'ref' or its distance to 1e-6.")
 @click.option("--rule", type=click.Choice(RULES), default="fourier", show_default=True, help="Placement rule for a count.")
 @click.option("--layers", type=int, help="Graphene layers per transparent plane (default 1).")
 @click.option("--photons", type=float,
@@ -42,18 +45,26 @@ def synth(lightfield: str, output: str, planes: str, rule: str, layers: int | No
     Without --photons the stack is noise-free; with it each pixel gets Poisson shot
     noise and Gaussian read noise (DESIGN.md section 1), recorded in the header.
     """
-    from ..noise import NoiseModel
+    from ..noise import NoiseModel, nonnegative_signal
 
     if photons is None and read_noise:
         raise FocalstackError("--read-noise needs --photons (read noise is in electrons)")
     noise = None if photons is None else NoiseModel(photons, read_noise, seed)
     lf = read_lightfield(lightfield)
-    stack = products.synthesize_stack(lf, planes=_plane_spec(planes), rule=rule, layers=layers, noise=noise,
+    if noise is not None:
+        nonnegative_signal(lf.data, lightfield)  # names the file, not the stack made from it
+    spec = _plane_spec(planes, lf.camera.reference_distance)
+    stack = products.synthesize_stack(lf, planes=spec, rule=rule, layers=layers, noise=noise,
                                       source=lightfield)
     write_stack(output, stack)
     record = stack.extra["synth"]
     click.echo(stack.camera.describe())
-    if record.get("scale", 1.0) != 1.0:
+    if "covered_range" in record:
+        near, far = record["covered_range"]
+        click.echo(f"note: the light field's reference plane is focused at {stack.camera.focus_distances[-1] * 1e3:.1f} "
+                   f"mm, inside the working range: the {rule} rule's planes cover {near * 1e3:.1f} to "
+                   f"{far * 1e3:.1f} mm, the part its planes in front of it can focus on")
+    elif record.get("scale", 1.0) != 1.0:
         click.echo(f"note: the {rule} rule's planes were scaled by {record['scale']:.6f} onto the light field's "
                    "reference plane (slice angles kept, focus distances moved)")
     border = record["boundary"]["unexplained_border_px"]
