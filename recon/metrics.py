@@ -200,24 +200,35 @@ def common_grid(lf_rec: LightField, lf_true: LightField) -> tuple[np.ndarray, np
             margin)
 
 
+#: Why a constant true light field gets no PSNR or SSIM (both are relative to its data range).
+UNDEFINED_QUALITY = "PSNR and SSIM are undefined: the true light field is constant (its data range is 0)"
+
+
 def view_quality(lf_rec: LightField, lf_true: LightField) -> dict[str, Any]:
     """PSNR and SSIM of every open sub-aperture view on the reference field of view.
 
     Each view is scored against its true view with the data range of the whole true
     light field (so views are comparable). Returns ``psnr`` and ``ssim`` as
     ``(n_v, n_u)`` arrays (NaN at closed cells), their means over the open views and
-    ``psnr_central`` / ``ssim_central`` of the central view.
+    ``psnr_central`` / ``ssim_central`` of the central view. For a constant true light
+    field (no data range) the arrays are NaN, the numbers ``None`` and ``undefined``
+    says why.
     """
     check_comparable(lf_rec, lf_true)
     cam = lf_true.camera
     rec, true = lf_rec.interior(), lf_true.interior()
-    data_range = _data_range(true[cam.open_cells], None)
     out_psnr = np.full(cam.views, np.nan)
     out_ssim = np.full(cam.views, np.nan)
+    cq, cp = central_view(cam)
+    open_true = true[cam.open_cells]
+    if not open_true.max() > open_true.min():
+        # A constant truth (the uniform scene) has no data range: PSNR and SSIM are undefined, RE is not.
+        return {"psnr": out_psnr, "ssim": out_ssim, "psnr_mean": None, "ssim_mean": None, "psnr_central": None,
+                "ssim_central": None, "central_view": [cq, cp], "undefined": UNDEFINED_QUALITY}
+    data_range = _data_range(open_true, None)
     for q, p in np.argwhere(cam.open_cells):
         out_psnr[q, p] = psnr(rec[q, p], true[q, p], data_range=data_range)
         out_ssim[q, p] = ssim(rec[q, p], true[q, p], data_range=data_range)
-    cq, cp = central_view(cam)
     return {"psnr": out_psnr, "ssim": out_ssim, "psnr_mean": float(np.nanmean(out_psnr)),
             "ssim_mean": float(np.nanmean(out_ssim)), "psnr_central": float(out_psnr[cq, cp]),
             "ssim_central": float(out_ssim[cq, cp]), "central_view": [cq, cp]}
@@ -236,8 +247,9 @@ def score_lightfield(lf_rec: LightField, lf_true: LightField, *, depths: np.ndar
     The refocus sweep works on the margin both light fields share; the views are
     scored on the reference field of view. Returns ``re`` (list of ``{"depth", "re"}``),
     ``max_re``, ``mean_re``, ``psnr`` / ``ssim`` (central view), their means over the
-    views, the central view, the margin and, for plotting, the raw ``sweep`` and
-    ``quality`` dictionaries.
+    views (``None`` for a constant truth, with the reason under ``undefined``), the
+    central view, the margin and, for plotting, the raw ``sweep`` and ``quality``
+    dictionaries.
     """
     rec_data, true_data, margin = common_grid(lf_rec, lf_true)
     sweep = refocusing_error(rec_data, true_data, lf_true.camera, depths=depths, margin=margin)
@@ -248,5 +260,6 @@ def score_lightfield(lf_rec: LightField, lf_true: LightField, *, depths: np.ndar
         "psnr": quality["psnr_central"], "ssim": quality["ssim_central"],
         "psnr_mean": quality["psnr_mean"], "ssim_mean": quality["ssim_mean"],
         "central_view": quality["central_view"], "margin": margin,
+        **({"undefined": quality["undefined"]} if "undefined" in quality else {}),
         "sweep": sweep, "quality": quality,
     }

@@ -13,7 +13,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from .files import FocalStack, LightField, write_json, write_text
-from .metrics import central_view, crop_to_margin, refocusing_images, score_lightfield
+from .metrics import UNDEFINED_QUALITY, central_view, crop_to_margin, refocusing_images, score_lightfield
 from .plotting import new_figure, save_figure
 
 
@@ -31,6 +31,11 @@ def _label(lf: LightField, path: Path) -> str:
 def _seconds(lf: LightField) -> float | None:
     times = lf.extra.get("reconstruction", {}).get("history", {}).get("time")
     return float(times[-1]) if times else None
+
+
+def _number(value: float | None, digits: int) -> str:
+    """A table cell: ``value`` to ``digits`` decimals, ``n/a`` when undefined."""
+    return "n/a" if value is None else f"{value:.{digits}f}"
 
 
 def _grey(image: np.ndarray) -> np.ndarray:
@@ -132,8 +137,11 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
               "|---|---:|---:|---:|---:|---:|---:|---:|"]
     for r in records:
         seconds = "" if r["seconds"] is None else f"{r['seconds']:.2f}"
-        lines.append(f"| {r['label']} | {seconds} | {r['max_re']:.4f} | {r['mean_re']:.4f} | {r['psnr']:.2f} | "
-                     f"{r['ssim']:.4f} | {r['psnr_mean']:.2f} | {r['ssim_mean']:.4f} |")
+        quality = [_number(r[k], digits) for k, digits in (("psnr", 2), ("ssim", 4), ("psnr_mean", 2),
+                                                               ("ssim_mean", 4))]
+        lines.append(f"| {r['label']} | {seconds} | {r['max_re']:.4f} | {r['mean_re']:.4f} | {' | '.join(quality)} |")
+    if any("undefined" in r for r in records):
+        lines += ["", f"n/a: {UNDEFINED_QUALITY}; the refocusing error is defined."]
     if records:
         best = min(records, key=lambda r: r["max_re"])
         lines += ["", f"Lowest maximum refocusing error: **{best['label']}** ({best['max_re']:.4f})."]

@@ -16,6 +16,9 @@ from ..solvers import SOLVERS
 # 0.071 and 0.167 for 1e-2 ... 1e-6; the noise study picks the weight by the discrepancy principle instead.
 DEFAULT_LAMBDA = {"direct": 1e-4, "cg": 0.0, "tv": 1e-3}
 DEFAULT_ITERATIONS = {"gd": 25, "cg": 100, "tv": 100}
+#: Largest relative weight: Tikhonov shrinks every frequency of the solution by at least 1 + lambda,
+#: so beyond 1e6 the light field is below float32 round-off of the data scale.
+MAX_LAMBDA = 1e6
 
 
 @click.command()
@@ -63,8 +66,11 @@ def recon(stack_path: str, output: str, solver: str, iterations: int | None, lam
         options["iterations"] = DEFAULT_ITERATIONS[solver] if iterations is None else iterations
     relative = DEFAULT_LAMBDA.get(solver) if lambda_ is None else lambda_
     if solver != "gd":
-        if not (np.isfinite(relative) and relative >= 0):
-            raise FocalstackError(f"--lambda must be a non-negative number, got {relative}")
+        if not (np.isfinite(relative) and 0 <= relative <= MAX_LAMBDA):
+            raise FocalstackError(f"--lambda must be a non-negative number up to {MAX_LAMBDA:g} (relative to ||A||^2: "
+                                  f"beyond, the regularisation outweighs the data at every frequency and the light "
+                                  f"field comes out numerically zero; useful weights lie near 1e-6 to 1e-1), got "
+                                  f"{relative:g}")
         absolute = relative * norm_squared(op)
         options["weight" if solver == "tv" else "lambda_"] = absolute
     score = None

@@ -12,7 +12,8 @@ import numpy as np
 @click.argument("lightfield", metavar="LF.exr", type=click.Path(dir_okay=False))
 @click.option("--truth", required=True, type=click.Path(dir_okay=False), help="Ground-truth light field (EXR).")
 @click.option("--json", "as_json", is_flag=True,
-              help='Print one JSON object: "re" (list of {"depth", "re"}), "max_re", "mean_re", "psnr", "ssim".')
+              help='Print one JSON object: "re" (list of {"depth", "re"}), "max_re", "mean_re", "psnr", "ssim" '
+                   '(null with "undefined" for a constant truth).')
 @click.option("--plot", type=click.Path(dir_okay=False), help="Draw RE against depth and PSNR per view to this PNG.")
 def score(lightfield: str, truth: str, as_json: bool, plot: str | None) -> None:
     """Score LF.exr against --truth on the reference field of view.
@@ -38,9 +39,12 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None) -> None:
     click.echo(f"{'depth [mm]':>11}  {'RE':>8}")
     for z, e in zip(sweep["depths"], sweep["re"]):
         click.echo(f"{z * 1e3:>11.1f}  {e:>8.4f}")
-    click.echo(f"central view {tuple(quality['central_view'])}: PSNR {quality['psnr_central']:.2f} dB, "
-               f"SSIM {quality['ssim_central']:.4f}; mean over views: PSNR {quality['psnr_mean']:.2f} dB, "
-               f"SSIM {quality['ssim_mean']:.4f}")
+    if "undefined" in quality:
+        click.echo(quality["undefined"])
+    else:
+        click.echo(f"central view {tuple(quality['central_view'])}: PSNR {quality['psnr_central']:.2f} dB, "
+                   f"SSIM {quality['ssim_central']:.4f}; mean over views: PSNR {quality['psnr_mean']:.2f} dB, "
+                   f"SSIM {quality['ssim_mean']:.4f}")
     if plot:
         click.echo(f"plot: {plot}")
 
@@ -55,10 +59,13 @@ def _plot(sweep: dict, quality: dict, path: str) -> None:
     ax_re.set_ylabel("refocusing error")
     ax_re.set_title(f"max {sweep['max_re']:.3f}, mean {sweep['mean_re']:.3f}")
     ax_re.grid(alpha=0.3)
-    finite = np.where(np.isfinite(quality["psnr"]), quality["psnr"], np.nan)
-    image = ax_views.imshow(finite, cmap="viridis")
     ax_views.set_xlabel("view column u")
     ax_views.set_ylabel("view row v")
-    ax_views.set_title("PSNR per view [dB]")
-    fig.colorbar(image, ax=ax_views)
+    if "undefined" in quality:
+        ax_views.set_title("PSNR undefined (constant truth)")
+    else:
+        finite = np.where(np.isfinite(quality["psnr"]), quality["psnr"], np.nan)
+        image = ax_views.imshow(finite, cmap="viridis")
+        ax_views.set_title("PSNR per view [dB]")
+        fig.colorbar(image, ax=ax_views)
     save_figure(fig, path)
