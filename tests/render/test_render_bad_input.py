@@ -37,3 +37,23 @@ def test_malformed_scene_file_is_one_line(tmp_path, capfd):
     lines = capfd.readouterr().err.strip().splitlines()
     assert len(lines) == 1 and "broken.toml: malformed TOML" in lines[0], lines
     assert not (tmp_path / "render").exists()
+
+
+@pytest.mark.parametrize("args, needles", [
+    (["--views", "300"], ["300 x 300 views", "EXR channels, more than the 32767", "--no-lightfield"]),
+    (["--views", "3e2"], ["300 x 300 views"]),
+    (["--spp", "1e9"], ["rendering 1000000000 spp", "years, over the limit", "smaller --spp"]),
+    (["--spp", "1.5"], ["expected auto, scene or a positive integer, got '1.5'"]),
+    (["--resolution", "100000"], ["5 planes of 100000 x 100000 px", "TB, more than 50%", "smaller --resolution"]),
+    (["--resolution", "100000", "--no-lightfield"], ["5 planes of 100000 x 100000 px", "TB"]),
+    (["--pilot-spp", "1e8"], ["the --spp auto pilot (2 x 100000000 spp)", "smaller --pilot-spp"]),
+])
+def test_sizes_are_refused_before_rendering(tmp_path, capfd, args, needles):
+    """Estimated memory, EXR channels or time beyond the limits: one line with the estimate, nothing written."""
+    out = tmp_path / "render"
+    status = main(["render", "disks", "--out", str(out), "--quiet", *args])
+    lines = capfd.readouterr().err.strip().splitlines()
+    assert status == 2 and len(lines) == 1 and lines[0].startswith("focalstack: error: "), lines
+    for needle in needles:
+        assert needle in lines[0], lines[0]
+    assert not out.exists()
