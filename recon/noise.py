@@ -125,7 +125,8 @@ class NoiseModel:
             raise FocalstackError(f"noise: the photon budget must be positive and finite, got {self.photons!r}")
         if not (math.isfinite(read_noise) and 0 <= read_noise <= MAX_ELECTRONS):
             raise FocalstackError(f"noise: the read noise must be a non-negative number of electrons up to "
-                                  f"{MAX_ELECTRONS:.3g} (float64 counts are exact up to there), got {self.read_noise!r}")
+                                  f"{MAX_ELECTRONS:.3g} (float64 counts are exact up to there), "
+                                  f"got {self.read_noise!r}")
         if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
             raise FocalstackError(f"noise: the seed must be a non-negative integer, got {self.seed!r}")
         object.__setattr__(self, "photons", photons)

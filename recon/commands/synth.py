@@ -61,9 +61,9 @@ def synth(lightfield: str, output: str, planes: str, rule: str, layers: int | No
     click.echo(stack.camera.describe())
     if "covered_range" in record:
         near, far = record["covered_range"]
-        click.echo(f"note: the light field's reference plane is focused at {stack.camera.focus_distances[-1] * 1e3:.1f} "
-                   f"mm, inside the working range: the {rule} rule's planes cover {near * 1e3:.1f} to "
-                   f"{far * 1e3:.1f} mm, the part its planes in front of it can focus on")
+        z_ref = stack.camera.focus_distances[-1]
+        click.echo(f"note: the light field's reference plane is focused at {z_ref * 1e3:.1f} mm, inside the working range: the {rule} rule's planes cover {near * 1e3:.1f} to "
+                   f"{far * 1e3:.1f} mm (planes in front of the reference plane cannot focus nearer)")
     elif record.get("scale", 1.0) != 1.0:
         click.echo(f"note: the {rule} rule's planes were scaled by {record['scale']:.6f} onto the light field's "
                    "reference plane (slice angles kept, focus distances moved)")

@@ -92,12 +92,13 @@ def test_nonnegative_signal_threshold():
         nonnegative_signal(np.array([np.inf]), "s")
 
 
-@pytest.mark.slow
 def test_synth_with_photons_on_a_rendered_disks_light_field(tmp_path, capfd):
     pytest.importorskip("mitsuba")
     assert main(["render", "disks", "--resolution", "32", "--views", "3", "--spp", "4", "--out",
                  str(tmp_path / "r"), "--quiet"]) == 0
     capfd.readouterr()
+    clean = synthesize_stack(read_lightfield(tmp_path / "r" / "lightfield.exr")).data
+    assert clean.min() < 0  # the rendered disks' black background gives round-off negatives
     status, out, err = run(["synth", tmp_path / "r" / "lightfield.exr", "-o", tmp_path / "n.exr", "--photons",
                             PHOTONS], capfd)
     assert status == 0, err
