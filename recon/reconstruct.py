@@ -52,6 +52,10 @@ DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 100, "prior": 30}
 #: tv's weight relative to ||A||^2 (it has no data-driven choice; see the README).
 TV_WEIGHT = 1e-3
 
+#: Largest weight relative to ||A||^2: Tikhonov shrinks every frequency of the solution by at least
+#: 1 + lambda, so beyond 1e6 the light field is below float32 round-off of the data scale.
+MAX_LAMBDA = 1e6
+
 
 @dataclass(frozen=True)
 class Problem:
@@ -130,8 +134,15 @@ def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, 
     op, y = prob.operator, prob.data
     common = dict(truth=truth, score=score, callback=callback)
     limit = DEFAULT_ITERATIONS.get(solver) if iterations is None else iterations
-    if solver != "direct" and solver != "layers" and lambda_ is not None and solver not in ("cg", "tv"):
-        raise FocalstackError(f"--lambda does not apply to {solver}")
+    if lambda_ is not None:
+        if solver not in ("direct", "layers", "cg", "tv"):
+            raise FocalstackError(f"--lambda does not apply to {solver} (its parameters come from the data)")
+        if not (np.isfinite(lambda_) and 0 <= lambda_ <= MAX_LAMBDA):
+            raise FocalstackError(f"--lambda must be a non-negative number up to {MAX_LAMBDA:g} (relative to ||A||^2: "
+                                  f"beyond, the regularisation outweighs the data at every frequency and the light "
+                                  f"field comes out numerically zero; useful weights lie near 1e-6 to 1e-1), got "
+                                  f"{lambda_:g}")
+        lambda_ = lambda_ * solvers.norm_squared(op)  # relative -> absolute
     if solver == "prior":
         return priors.prior(op, y, noise_variance=prob.noise_variance, iterations=limit, **common)
     if solver == "layers":
@@ -148,7 +159,7 @@ def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, 
         return solvers.cg(op, y, iterations=limit, lambda_=lambda_ or 0.0,
                           stop_residual=prob.noise_norm if lambda_ is None else None, **common)
     if solver == "tv":
-        weight = (TV_WEIGHT if lambda_ is None else lambda_) * solvers.norm_squared(op)
+        weight = TV_WEIGHT * solvers.norm_squared(op) if lambda_ is None else lambda_
         return solvers.tv(op, y, iterations=limit, weight=weight, **common)
     raise FocalstackError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})")
 
@@ -171,8 +182,8 @@ def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DE
     margin : int or None
         Extra light-field pixels per side (default: the largest shear's reach).
     iterations, lambda_ : optional
-        Override the data-chosen iteration limit / regularisation weight (absolute, in the
-        units of the weighted operator's ``||A||^2``).
+        Override the data-chosen iteration limit / regularisation weight (relative to the
+        weighted operator's ``||A||^2``, at most :data:`MAX_LAMBDA`).
     truth : LightField or None
         Record the maximum refocusing error after every iteration (never used to choose anything).
     progress : callable or None

@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from ..reconstruct import DEFAULT_ITERATIONS, DEFAULT_WEIGHTING, SOLVERS
+from ..budget import Count, check_reconstruction
+from ..reconstruct import DEFAULT_ITERATIONS, DEFAULT_WEIGHTING, MAX_LAMBDA, SOLVERS
 from ..weighting import WEIGHTINGS
 
 
@@ -18,14 +19,14 @@ from ..weighting import WEIGHTINGS
 @click.option("--weighting", type=click.Choice(WEIGHTINGS), default=DEFAULT_WEIGHTING, show_default=True,
               help="Per-plane data weighting: noise (1/sigma_i, from the detector model, the render's Monte Carlo "
                    "variance or the data), paper (1/w_i, the original study's) or none.")
-@click.option("--iterations", type=int,
+@click.option("--iterations", type=Count(),
               help="Most iterations (default " + ", ".join(f"{k} {v}" for k, v in DEFAULT_ITERATIONS.items())
                    + "; fista and cg stop at the noise level first; prior: EM steps).")
 @click.option("--lambda", "lambda_", type=float,
-              help="Regularisation weight, absolute in units of the weighted ||A||^2 (default: chosen from the "
-                   "data by the discrepancy principle for direct and layers; 0 for cg; 1e-3 ||A||^2 for tv).")
-@click.option("--views", type=int, help="Reconstruct on an N x N view grid (default: the stack camera's).")
-@click.option("--margin", type=int, help="Extra light-field pixels per side (default: the largest shear).")
+              help="Regularisation weight relative to the weighted ||A||^2 (default: chosen from the data by the "
+                   f"discrepancy principle for direct and layers; 0 for cg; 1e-3 for tv; at most {MAX_LAMBDA:g}).")
+@click.option("--views", type=Count(), help="Reconstruct on an N x N view grid (default: the stack camera's).")
+@click.option("--margin", type=Count(minimum=0), help="Extra light-field pixels per side (default: the largest shear).")
 @click.option("--truth", type=click.Path(dir_okay=False),
               help="True light field: record the maximum refocusing error after every iteration (never used "
                    "to choose a parameter).")
@@ -47,6 +48,8 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     if lambda_ is not None and solver in ("gd", "fista", "prior"):
         raise FocalstackError(f"--lambda does not apply to {solver} (its parameters come from the data)")
     stack = read_stack(stack_path)
+    check_reconstruction(stack.camera, views=views, margin=margin, channels=stack.channels,
+                         iterations=iterations or DEFAULT_ITERATIONS.get(solver, 1))
     true_lf = None
     if truth is not None:
         true_lf = read_lightfield(truth)
