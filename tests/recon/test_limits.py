@@ -145,7 +145,7 @@ def stack_file(tmp_path_factory):
     (["recon", "{stack}", "-o", "{out}/l.exr", "--views", "1e5"], ["100000 x 100000 views"]),
     (["recon", "{stack}", "-o", "{out}/l.exr", "--solver", "cg", "--iterations", "1e12"],
      ["1000000000000 iteration(s)", "years", "fewer --iterations"]),
-    (["recon", "{stack}", "-o", "{out}/l.exr", "--lambda", "1e300"], ["--lambda", "up to 1e+06", "1e+300"]),
+    (["recon", "{stack}", "-o", "{out}/l.exr", "--solver", "direct", "--lambda", "1e300"], ["--lambda", "up to 1e+06", "1e+300"]),
     (["depth", "{lf}", "-o", "{out}/d", "--depths", "1e9"], ["1000000000 depths", "fewer --depths"]),
     (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "1e308"], ["1e+308 photons", "smaller --photons"]),
     (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "inf"], ["photon budget must be positive and finite"]),
@@ -161,7 +161,7 @@ def test_absurd_sizes_are_refused_up_front(stack_file, tmp_path, capfd, args, ne
 
 def test_lambda_limit_is_where_the_light_field_vanishes(stack_file, tmp_path):
     """Just inside the limit the solution is ~1/lambda of the truth: the limit marks numerical zero."""
-    assert main(["recon", str(stack_file / "stack.exr"), "-o", str(tmp_path / "l.exr"), "--lambda", "1e6"]) == 0
+    assert main(["recon", str(stack_file / "stack.exr"), "-o", str(tmp_path / "l.exr"), "--solver", "direct", "--lambda", "1e6"]) == 0
     shrunk = read_lightfield(tmp_path / "l.exr").interior()
     truth = read_lightfield(stack_file / "lf.exr").interior()
     assert 0 < np.abs(shrunk).max() < 1e-5 * np.abs(truth).max()

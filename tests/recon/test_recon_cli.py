@@ -47,11 +47,11 @@ def test_recon_records_solver_and_history_and_refits_the_stack(files, capsys):
     root, truth, stack = files
     out = root / "direct.exr"
     assert main(["recon", str(root / "stack.exr"), "-o", str(out), "--solver", "direct", "--weighting", "paper",
-                 "--lambda", "1e-8", "--truth", str(root / "truth.exr")]) == 0
+                 "--lambda", "1e-6", "--truth", str(root / "truth.exr")]) == 0
     assert "max refocusing error" in capsys.readouterr().out
     lf = read_lightfield(out)
     record = lf.extra["reconstruction"]
-    assert record["solver"] == "direct" and record["history"]["settings"]["lambda"] == 1e-8
+    assert record["solver"] == "direct" and record["history"]["settings"]["lambda"] == pytest.approx(1e-6 * CAMERA.n_planes / CAMERA.n_open)
     assert record["weighting"] == "paper" and np.allclose(record["data_weights"], 1 / CAMERA.weights)
     assert len(record["history"]["max_re"]) == 1 and lf.provenance["stack_provenance"] == {"made": "test"}
     # Refocusing the reconstruction at a measured plane (with its weight) returns the measured image.

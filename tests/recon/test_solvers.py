@@ -9,8 +9,8 @@ from focalstack.recon.camera import Camera, Plane
 from focalstack.recon.errors import FocalstackError
 from focalstack.recon.linop import LinearOperator, dot_test
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.solvers import (CLIP_RESIDUAL_FLOOR, CLIP_RESIDUAL_LIMIT, POWER_SAFETY, RCOND, Gradient4D, SolverWarning,
-                           cg, direct, gd, norm_squared, solve, tv)
+from focalstack.recon.solvers import (CLIP_RESIDUAL_FLOOR, CLIP_RESIDUAL_LIMIT, RCOND, Gradient4D, SolverWarning,
+                           cg, direct, fista, gd, norm_squared, solve, tv)
 
 
 class Matrix(LinearOperator):
@@ -40,43 +40,58 @@ A = RNG.random((6, 10))        # underdetermined, positive: the minimum-norm sol
 Y = RNG.random(6)
 
 
-def test_gd_matches_its_closed_form():
+def test_projected_gd_and_fista_converge_to_the_nonnegative_least_squares_solution():
+    """Oracle: scipy's active-set NNLS (Lawson-Hanson), an independent algorithm."""
+    from scipy.optimize import nnls
+
+    a = RNG.standard_normal((12, 8))   # overdetermined, mixed signs: the constraint is active somewhere
+    y = RNG.standard_normal(12)
+    expected, _ = nnls(a, y)
+    assert (expected == 0).any() and (expected > 0).any()
+    x_gd, history_gd = gd(Matrix(a), y, iterations=4000)
+    x_fista, history_fista = fista(Matrix(a), y, iterations=4000)
+    np.testing.assert_allclose(x_gd, expected, atol=1e-6)
+    np.testing.assert_allclose(x_fista, expected, atol=1e-6)
+    # Projected gradient with step 1/L decreases the objective monotonically; FISTA reaches it sooner.
+    assert np.all(np.diff(history_gd.residual) <= 1e-12)
+    first = lambda h: next(k for k, r in enumerate(h.residual) if r <= h.residual[-1] * (1 + 1e-6))  # noqa: E731
+    assert first(history_fista) < first(history_gd) / 3
+
+
+def test_gd_without_projection_converges_to_the_least_squares_solution():
+    a = RNG.standard_normal((12, 8))
+    y = RNG.standard_normal(12)
+    x, history = gd(Matrix(a), y, iterations=4000, nonnegative=False)
+    np.testing.assert_allclose(x, np.linalg.lstsq(a, y, rcond=None)[0], atol=1e-8)
+    # The history is of the returned array: its last residual is the residual of x.
+    assert history.residual[-1] == pytest.approx(np.linalg.norm(a @ x - y), rel=1e-12)
+
+
+def test_gd_starts_from_the_least_squares_multiple_of_the_backprojection():
+    """One step of size 0 leaves x_0: c A^T y with the c that minimises ||c A A^T y - y|| (scalar least squares)."""
     op = Matrix(A)
-    x, history = gd(op, Y, iterations=25)
-    tau = 1.0 / norm_squared(op)
-    s, q = np.linalg.eigh(A.T @ A)
-    x0 = A.T @ Y / (A.T @ Y).max()
-    decay = (1 - tau * s) ** 25
-    target = q.T @ (A.T @ Y)
-    # x_K = (I - tau A^T A)^K x0 + sum_j (I - tau A^T A)^j tau A^T y, diagonalised
-    gain = np.where(s > 1e-12, (1 - decay) / np.where(s > 1e-12, s, 1), 25 * tau)
-    expected = q @ (decay * (q.T @ x0) + gain * target)
-    np.testing.assert_allclose(x, np.maximum(expected, 0), atol=1e-10)
-    assert history.iterations == 25 and np.all(np.diff(history.residual) <= 1e-15)
-    assert norm_squared(op) == pytest.approx(np.linalg.norm(A, 2) ** 2, rel=1e-6)
+    x, _ = gd(op, Y, iterations=1, step=1e-300, nonnegative=False)
+    b = A @ (A.T @ Y)
+    c = np.linalg.lstsq(b[:, None], Y, rcond=None)[0][0]
+    np.testing.assert_allclose(x, c * (A.T @ Y), rtol=1e-12)
+    # Scale-free: the same start for data times 1000.
+    x_big, _ = gd(op, 1000 * Y, iterations=1, step=1e-300, nonnegative=False)
+    np.testing.assert_allclose(x_big, 1000 * x, rtol=1e-12)
 
 
-def test_gd_divergence_is_one_clear_error():
+def test_steps_past_the_convergence_limit_are_refused():
     limit = 2.0 / np.linalg.norm(A, 2) ** 2
-    with pytest.raises(FocalstackError, match="convergence limit"):
-        gd(Matrix(A), Y, step=2.5 * limit)
-    # A step inside the estimated limit but past the true one is caught by the residual.
-    op = Matrix(A)
-    estimate = norm_squared(op, iterations=1)
-    assert 1.9 / estimate > limit
-    with pytest.raises(FocalstackError, match="gd diverged at iteration"):
-        gd(op, Y, step=1.9 / estimate, iterations=400, power_iterations=1)
+    for solver in (gd, fista):
+        with pytest.raises(FocalstackError, match="convergence limit"):
+            solver(Matrix(A), Y, step=1.001 * limit)
 
 
-def test_gd_refuses_steps_within_the_power_iteration_safety_margin():
-    """The power estimate lies below ||A||^2: steps in [2/(1.01 L_est), 2/L_est) are refused too."""
-    op = Matrix(A)
-    estimate = norm_squared(op)
-    assert estimate <= np.linalg.norm(A, 2) ** 2 * (1 + 1e-12)
-    with pytest.raises(FocalstackError, match="convergence limit"):
-        gd(op, Y, step=1.995 / estimate)
-    assert 1.995 / estimate > 2 / (POWER_SAFETY * estimate)
-    gd(op, Y, step=1.97 / estimate)  # inside the margin: runs
+def test_norm_of_the_focal_stack_operator_bounds_its_dense_spectral_norm():
+    """||A||^2 from the spectrum (free) against the largest singular value of the dense matrix."""
+    op = FocalStackOperator(small_camera(resolution=(6, 7)), margin=2)
+    exact = np.linalg.norm(dense(op), 2) ** 2
+    bound = norm_squared(op)
+    assert exact <= bound * (1 + 1e-12) and bound <= 1.3 * exact
 
 
 @pytest.mark.parametrize("lam", [0.0, 0.05])
