@@ -178,6 +178,7 @@ def spatial_spectrum(operator: FocalStackOperator) -> np.ndarray:
 #: scenes at other sizes than the demo's, 3 reaches in 10 steps what plain EM reaches in 30 and keeps
 #: the evidence falling.
 RELAXATION = 3.0
+EM_MIN_FREQUENCY = 0.0
 
 
 def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 30,
@@ -220,13 +221,15 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     gain = np.einsum("fik,fik->f", b, b.conj()).real * power
     excess = max(float((multiplicity * ((np.abs(yf) ** 2).sum(axis=1) - noise.sum())).sum()), 1e-300)
     weights = np.full(b.shape[2], excess / max(float((multiplicity * gain).sum()), 1e-300))
+    radius = np.sqrt(sfft.fftfreq(py)[:, None] ** 2 + sfft.rfftfreq(operator.fft_shape[1])[None, :] ** 2).reshape(-1)
+    em_weight = multiplicity * (radius >= EM_MIN_FREQUENCY)
     evidence, noise_scale = [], 1.0
     for _ in range(iterations):
         prior_var = power[:, None] * weights
         mu, var, nll = _posterior(b, prior_var, noise_scale * noise, yf, covariance=True)
         evidence.append(nll)
         second = (np.abs(mu) ** 2 + var) / power[:, None]
-        update = np.maximum((multiplicity[:, None] * second).sum(axis=0) / multiplicity.sum(), 1e-300)
+        update = np.maximum((em_weight[:, None] * second).sum(axis=0) / em_weight.sum(), 1e-300)
         # Over-relaxed EM (a power of the EM ratio): plain EM moves the weights by a few per cent a step.
         weights = weights * (update / weights) ** RELAXATION
         # The noise the data show (model error included; MacKay's update): weighted residual over the

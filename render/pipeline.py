@@ -33,6 +33,7 @@ import numpy as np
 from ..recon.camera import Camera
 from ..recon.errors import FocalstackError
 from ..recon.files import FocalStack, LightField, new_render_id, provenance
+from ..recon.weighting import MC_VARIANCE_KEY
 
 if TYPE_CHECKING:
     from ..scenes import Scene
@@ -104,20 +105,26 @@ def load(scene_dict: dict[str, Any]):
         raise FocalstackError(f"Mitsuba cannot load the scene: {message}") from None
 
 
-def pass_plan(pixels: int, spp: int, max_samples: int = MAX_SAMPLES_PER_PASS) -> list[int]:
+def pass_plan(pixels: int, spp: int, max_samples: int = MAX_SAMPLES_PER_PASS, *, min_passes: int = 1) -> list[int]:
     """Samples per pixel of each pass: powers of two, so that the result is bit for bit reproducible.
 
     Every pass holds ``cap`` samples per pixel, the largest power of two within
     ``max_samples // pixels`` (at least 1) and :data:`LLVM_BLOCK_SIZE`, while that many
     remain; the rest goes in one pass per binary digit, largest first (at most
-    ``log2(cap)`` more passes).
+    ``log2(cap)`` more passes). While there are fewer than ``min_passes`` passes the
+    largest one (of at least 2 spp) is split in halves: independent passes are what
+    the Monte Carlo variance is measured from (:func:`render_passes`).
     """
     if spp < 1:
         raise FocalstackError(f"spp must be a positive integer, got {spp}")
     fits = max(1, max_samples // pixels)
     cap = min(LLVM_BLOCK_SIZE, 1 << (fits.bit_length() - 1))
     full, rest = divmod(spp, cap)
-    return [cap] * full + [1 << k for k in reversed(range(cap.bit_length())) if rest >> k & 1]
+    plan = [cap] * full + [1 << k for k in reversed(range(cap.bit_length())) if rest >> k & 1]
+    while len(plan) < min_passes and max(plan) > 1:
+        k = plan.index(max(plan))
+        plan[k:k + 1] = [plan[k] // 2] * 2
+    return plan
 
 
 def pass_seed(seed: int, stream: int, index: int) -> int:
@@ -125,24 +132,48 @@ def pass_seed(seed: int, stream: int, index: int) -> int:
     return int(np.random.SeedSequence([int(seed), int(stream), int(index)]).generate_state(1, np.uint32)[0])
 
 
-def render_passes(mi_scene, sensor, spp: int, seed: int, stream: int, *,
-                  on_pass: Callable[[int], None] | None = None) -> tuple[np.ndarray, list[int]]:
-    """Render ``spp`` samples per pixel in passes and average them (float64 accumulation).
+@dataclass(frozen=True)
+class Passes:
+    r"""What :func:`render_passes` returns.
 
-    Returns the film image ``[height, width, channels]`` and the pass plan.
+    Attributes
+    ----------
+    image : ndarray
+        Mean over all samples, ``[height, width, channels]``.
+    plan : list of int
+        Samples per pixel of each pass.
+    variance : ndarray or None
+        Per-pixel Monte Carlo variance of ``image`` estimated from the spread of the
+        independent passes (``None`` for a single pass): with pass means ``x_k`` of
+        ``n_k`` samples and overall mean ``x``,
+        :math:`\sum_k n_k (x_k - x)^2 / ((P - 1)\, n)`, unbiased for any pass sizes.
     """
+
+    image: np.ndarray
+    plan: list[int]
+    variance: np.ndarray | None
+
+
+def render_passes(mi_scene, sensor, spp: int, seed: int, stream: int, *, min_passes: int = 1,
+                  on_pass: Callable[[int], None] | None = None) -> Passes:
+    """Render ``spp`` samples per pixel in passes and average them (float64 accumulation)."""
     import mitsuba as mi
 
     width, height = sensor.film().crop_size()
-    plan = pass_plan(int(width) * int(height), spp)
-    total = None
+    plan = pass_plan(int(width) * int(height), spp, min_passes=min_passes)
+    total = squares = None
     for k, n in enumerate(plan):
         image = np.array(mi.render(mi_scene, sensor=sensor, spp=n, seed=pass_seed(seed, stream, k)),
                          dtype=np.float64)
         total = image * n if total is None else total + image * n
+        squares = image**2 * n if squares is None else squares + image**2 * n
         if on_pass is not None:
             on_pass(n)
-    return total / spp, plan
+    mean = total / spp
+    variance = None
+    if len(plan) > 1:  # sum_k n_k (x_k - x)^2 = sum_k n_k x_k^2 - n x^2
+        variance = np.maximum(squares - spp * mean**2, 0.0) / ((len(plan) - 1) * spp)
+    return Passes(mean, plan, variance)
 
 
 def film_to_stack(image: np.ndarray, camera: Camera) -> np.ndarray:
@@ -211,7 +242,7 @@ def pilot_noise(scene: "Scene", *, spp: int = 4) -> PilotNoise:
                                                              aperture=settings.aperture, cos4=settings.cos4)))
     sensor = mi_scene.sensors()[0]
     start = time.perf_counter()
-    a, b = (film_to_stack(render_passes(mi_scene, sensor, spp, settings.seed, stream)[0], camera).astype(np.float64)
+    a, b = (film_to_stack(render_passes(mi_scene, sensor, spp, settings.seed, stream).image, camera).astype(np.float64)
             for stream in PILOT_STREAMS)
     seconds = time.perf_counter() - start
     axes = tuple(range(1, a.ndim))
@@ -287,11 +318,18 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
             bar.set_description(name)
             pixels = int(np.prod(sensor.film().crop_size()))
             start = time.perf_counter()
-            images[name], plan = render_passes(mi_scene, sensor, settings.spp, settings.seed, stream,
-                                               on_pass=lambda n, p=pixels: bar.update(n * p))
+            # The stack in at least two passes: their spread is the Monte Carlo variance the solvers weight by.
+            passes = render_passes(mi_scene, sensor, settings.spp, settings.seed, stream,
+                                   min_passes=2 if name == "stack" else 1,
+                                   on_pass=lambda n, p=pixels: bar.update(n * p))
+            images[name] = passes.image
             seconds[name] = time.perf_counter() - start
-            records[name] = provenance(**common, sensor=name, passes=plan, seed_stream=stream,
-                                       render_seconds=round(seconds[name], 3))
+            extra = {}
+            if name == "stack" and passes.variance is not None:
+                per_plane = film_to_stack(passes.variance, camera).astype(np.float64)
+                extra[MC_VARIANCE_KEY] = per_plane.mean(axis=tuple(range(1, per_plane.ndim))).tolist()
+            records[name] = provenance(**common, sensor=name, passes=passes.plan, seed_stream=stream,
+                                       render_seconds=round(seconds[name], 3), **extra)
 
     stack = FocalStack(film_to_stack(images["stack"], camera), camera, settings.grid, records["stack"],
                        {"render": {"aperture": settings.aperture, "cos4": settings.cos4}})

@@ -372,7 +372,8 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
         mi_scene = pipeline.load(scene_dict)
         if progress is not None:
             progress(f"real lens f/{lens.f_number:.3g}, seed {seed}")
-        image, plan = pipeline.render_passes(mi_scene, mi_scene.sensors()[0], spp, seed, pipeline.STACK_STREAM)
+        passes = pipeline.render_passes(mi_scene, mi_scene.sensors()[0], spp, seed, pipeline.STACK_STREAM)
+        image, plan = passes.image, passes.plan
         data = (pipeline.film_to_stack(image, camera) / lens.fresnel_transmission).astype(np.float32)
         record = provenance(scene=loaded.name, scene_source=loaded.source, spp=spp, seed=seed, variant=variant,
                             integrator=REAL_LENS_INTEGRATOR, passes=plan, seed_stream=pipeline.STACK_STREAM,

@@ -14,14 +14,14 @@ from focalstack.render.optics import open_cell_centres
 def render_stack(mi, camera, *shapes, spp=16, seed=0, background=None, **options):
     scene = pipeline.load(scene_dict(pipeline.stack_sensor(camera, VARIANT, **options), *shapes,
                                      background=background))
-    image, _ = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.STACK_STREAM)
+    image = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.STACK_STREAM).image
     return pipeline.film_to_stack(image, camera)
 
 
 def render_lightfield(mi, camera, *shapes, spp=16, seed=0, margin=0, background=None):
     scene = pipeline.load(scene_dict(pipeline.lightfield_sensor(camera, VARIANT, margin=margin), *shapes,
                                      background=background))
-    image, _ = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.LIGHTFIELD_STREAM)
+    image = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.LIGHTFIELD_STREAM).image
     return pipeline.film_to_lightfield(image, camera, margin)
 
 
@@ -293,7 +293,7 @@ def test_traversed_weights_update_the_render(mi):
     params = mi.traverse(scene.sensors()[0])
     params["weights"] = mi.Float([0.25, 0.5])
     params.update()
-    image, _ = pipeline.render_passes(scene, scene.sensors()[0], 2, 0, pipeline.STACK_STREAM)
+    image = pipeline.render_passes(scene, scene.sensors()[0], 2, 0, pipeline.STACK_STREAM).image
     assert np.allclose(pipeline.film_to_stack(image, camera), np.array([0.25, 0.5])[:, None, None])
 
 
@@ -316,7 +316,7 @@ def real_lens_stack(mi, camera, *shapes, spp, seed):
     d |= lens.entries()
     d["integrator"] = {"type": "path", "max_depth": 8}  # two refractions and internal reflections
     scene = pipeline.load(d)
-    image, _ = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.STACK_STREAM)
+    image = pipeline.render_passes(scene, scene.sensors()[0], spp, seed, pipeline.STACK_STREAM).image
     return pipeline.film_to_stack(image, camera) / lens.fresnel_transmission
 
 
@@ -333,7 +333,7 @@ def test_lens_none_traces_straight_rays_through_the_aperture(mi):
     X, Y = 5 * 20e-6 * z / F, -3 * 20e-6 * z / F  # 5 px right, 3 px down
     emitter = facing_lens(mi, (X, Y, z), 2e-4, 1.0)
     scene = pipeline.load(scene_dict(pipeline.stack_sensor(camera, VARIANT) | {"lens": "none"}, emitter))
-    image = pipeline.film_to_stack(pipeline.render_passes(scene, scene.sensors()[0], 256, 0, 0)[0], camera)[0]
+    image = pipeline.film_to_stack(pipeline.render_passes(scene, scene.sensors()[0], 256, 0, 0).image, camera)[0]
     column, row = centroid(image)
     assert column - 15.5 == pytest.approx(5.0, abs=0.1) and row - 15.5 == pytest.approx(3.0, abs=0.1)
     rows, columns = np.indices(image.shape)
