@@ -13,7 +13,7 @@ layer ``k`` seen by cell ``(q, p)`` is
           \mathrm{sinc}(s_k f_x)\,\mathrm{sinc}(s_k f_y), \qquad \bar p = p - \tfrac{n_u - 1}{2}.
 
 Disparities span the camera's working range (:func:`layer_disparities`), spaced so that
-neighbouring layers differ by at most half a pixel across the open aperture.
+neighbouring layers differ by at most one pixel across the open aperture.
 
 Both solvers work in the layer coefficients :math:`z(f) \in \mathbb C^K` of one
 frequency: the stack sees :math:`B(f) = A(f) E(f)` (``N x K``), and the light field is
@@ -57,8 +57,9 @@ def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
     r"""Disparities ``s_k`` [pixels per view step] spanning the working range.
 
     The range is the camera's ``working_range`` (object distances), else the planes'
-    focus distances; ``spacing`` defaults to one over the number of view steps across
-    the open aperture, so neighbouring layers differ by at most half a pixel at its edge.
+    focus distances; ``spacing`` defaults to two over the number of view steps across
+    the open aperture, so neighbouring layers differ by at most one pixel at its edge
+    (half that spacing measured no better on the disks and room scenes, at twice the cost).
     """
     f, f_ref = camera.focal_length, camera.reference_distance
     if camera.working_range is not None:
@@ -70,7 +71,7 @@ def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
     lo, hi = float(shears.min()) * per_step, float(shears.max()) * per_step
     q, p = np.nonzero(camera.open_cells)
     steps = max(np.ptp(p), np.ptp(q), 1)
-    spacing = 1.0 / steps if spacing is None else float(spacing)
+    spacing = 2.0 / steps if spacing is None else float(spacing)
     if not spacing > 0:
         raise FocalstackError(f"layer spacing must be positive, got {spacing!r}")
     count = max(int(np.ceil((hi - lo) / spacing - 1e-9)) + 1, 2)
@@ -166,23 +167,54 @@ def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarra
     return mu, np.maximum(var, 0.0), nll
 
 
-def spatial_spectrum(operator: FocalStackOperator) -> np.ndarray:
-    r""":math:`P(f) = 1/(|f|^2 + f_0^2)` on the rfft grid, ``f_0`` the lowest non-zero frequency."""
+def spatial_spectrum(operator: FocalStackOperator, exponent: float = 1.0) -> np.ndarray:
+    r""":math:`P(f) = (|f|^2 + f_0^2)^{-\gamma}` on the rfft grid, ``f_0`` the lowest non-zero frequency."""
     py, px = operator.fft_shape
     fy, fx = sfft.fftfreq(py), sfft.rfftfreq(px)
     f0 = 1.0 / max(py, px)
-    return 1.0 / (fy[:, None] ** 2 + fx[None, :] ** 2 + f0**2)
+    return (fy[:, None] ** 2 + fx[None, :] ** 2 + f0**2) ** -exponent
 
 
 #: Exponent on the EM update ratio of the layer weights (1: plain EM); measured on the disks and room
 #: scenes at other sizes than the demo's, 3 reaches in 10 steps what plain EM reaches in 30 and keeps
 #: the evidence falling.
 RELAXATION = 3.0
-EM_MIN_FREQUENCY = 0.0
+
+#: Exponents of the spatial power spectrum the evidence chooses among (natural images: about 1 to 2).
+SPECTRAL_EXPONENTS = (1.0, 1.5, 2.0)
+#: EM steps per exponent before the choice.
+SELECTION_ITERATIONS = 8
+
+
+def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, weights=None, noise_scale=1.0):
+    """EM steps for the layer weights and the noise scale; returns ``(weights, noise_scale, evidence)``.
+
+    ``weights=None`` starts from uniform weights whose expected data power matches the
+    measured power above the noise.
+    """
+    if weights is None:
+        gain = np.einsum("fik,fik->f", b, b.conj()).real * power
+        excess = max(float((multiplicity * ((np.abs(yf) ** 2).sum(axis=1) - noise.sum())).sum()), 1e-300)
+        weights = np.full(b.shape[2], excess / max(float((multiplicity * gain).sum()), 1e-300))
+    evidence = []
+    for _ in range(iterations):
+        prior_var = power[:, None] * weights
+        mu, var, nll = _posterior(b, prior_var, noise_scale * noise, yf, covariance=True)
+        evidence.append(nll)
+        second = (np.abs(mu) ** 2 + var) / power[:, None]
+        update = np.maximum((multiplicity[:, None] * second).sum(axis=0) / multiplicity.sum(), 1e-300)
+        # Over-relaxed EM (a power of the EM ratio): plain EM moves the weights by a few per cent a step.
+        weights = weights * (update / weights) ** RELAXATION
+        # The noise the data show (model error included; MacKay's update): weighted residual over the
+        # degrees of freedom the fit leaves, gamma = sum_k (1 - var_k / prior_k) per frequency.
+        residual = np.abs(yf - np.einsum("fik,fk->fi", b, mu)) ** 2 / noise
+        dof = yf.shape[1] - (1.0 - var / prior_var).sum(axis=1)
+        noise_scale = float((multiplicity * residual.sum(axis=1)).sum() / max((multiplicity * dof).sum(), 1e-300))
+    return weights, noise_scale, evidence
 
 
 def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 30,
-          disparities: np.ndarray | None = None, truth: np.ndarray | None = None, score=None, callback=None):
+          disparities: np.ndarray | None = None, spectral_exponent: float | None = None, truth: np.ndarray | None = None, score=None, callback=None):
     r"""Dimensionality-gap Wiener filter with layer weights learned from the data (empirical Bayes).
 
     Parameters
@@ -194,6 +226,9 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         weights, scaled to the data's power).
     disparities : ndarray or None
         Layer disparities [pixels per view step]; default :func:`layer_disparities`.
+    spectral_exponent : float or None
+        :math:`\gamma` of :func:`spatial_spectrum`; ``None`` picks it among
+        :data:`SPECTRAL_EXPONENTS` by the evidence after :data:`SELECTION_ITERATIONS` EM steps.
 
     Returns
     -------
@@ -215,33 +250,28 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     py, pxr = spectrum.shape[1:]
     b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
     yf = spectrum.reshape(spectrum.shape[0], -1).T
-    power = spatial_spectrum(operator).reshape(-1)
     multiplicity = np.broadcast_to(rfft_multiplicity(operator.fft_shape[1]), (py, pxr)).reshape(-1)
-    # Start: uniform layer weights whose expected data power matches the measured power above the noise.
-    gain = np.einsum("fik,fik->f", b, b.conj()).real * power
-    excess = max(float((multiplicity * ((np.abs(yf) ** 2).sum(axis=1) - noise.sum())).sum()), 1e-300)
-    weights = np.full(b.shape[2], excess / max(float((multiplicity * gain).sum()), 1e-300))
-    radius = np.sqrt(sfft.fftfreq(py)[:, None] ** 2 + sfft.rfftfreq(operator.fft_shape[1])[None, :] ** 2).reshape(-1)
-    em_weight = multiplicity * (radius >= EM_MIN_FREQUENCY)
-    evidence, noise_scale = [], 1.0
-    for _ in range(iterations):
-        prior_var = power[:, None] * weights
-        mu, var, nll = _posterior(b, prior_var, noise_scale * noise, yf, covariance=True)
-        evidence.append(nll)
-        second = (np.abs(mu) ** 2 + var) / power[:, None]
-        update = np.maximum((em_weight[:, None] * second).sum(axis=0) / em_weight.sum(), 1e-300)
-        # Over-relaxed EM (a power of the EM ratio): plain EM moves the weights by a few per cent a step.
-        weights = weights * (update / weights) ** RELAXATION
-        # The noise the data show (model error included; MacKay's update): weighted residual over the
-        # degrees of freedom the fit leaves, gamma = sum_k (1 - var_k / prior_k) per frequency.
-        residual = np.abs(yf - np.einsum("fik,fk->fi", b, mu)) ** 2 / noise
-        dof = yf.shape[1] - (1.0 - var / prior_var).sum(axis=1)
-        noise_scale = float((multiplicity * residual.sum(axis=1)).sum() / max((multiplicity * dof).sum(), 1e-300))
+    exponents = SPECTRAL_EXPONENTS if spectral_exponent is None else (float(spectral_exponent),)
+    # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data
+    # find likeliest (lowest negative log evidence) goes on. Disks prefer 1, the room 2.
+    trials = {}
+    for exponent in exponents:
+        power = spatial_spectrum(operator, exponent).reshape(-1)
+        state = _expectation_maximisation(b, yf, power, noise, multiplicity,
+                                          min(iterations, SELECTION_ITERATIONS) if len(exponents) > 1 else iterations)
+        trials[exponent] = (power, *state)
+    exponent = min(trials, key=lambda e: trials[e][3][-1] if trials[e][3] else 0.0)
+    power, weights, noise_scale, evidence = trials[exponent]
+    if len(exponents) > 1 and iterations > SELECTION_ITERATIONS:
+        weights, noise_scale, more = _expectation_maximisation(b, yf, power, noise, multiplicity,
+                                                               iterations - SELECTION_ITERATIONS, weights, noise_scale)
+        evidence = evidence + more
     mu = _posterior(b, power[:, None] * weights, noise_scale * noise, yf)
     x = operator.from_spectrum(basis.synthesise(mu.T.reshape(-1, py, pxr)))
     norm = float(np.linalg.norm(operator.forward(x) - y))
     history.notes.update(disparities=basis.disparities.tolist(), layer_weights=(weights / weights.max()).tolist(),
-                         negative_log_evidence=evidence, noise_scale=noise_scale)
+                         negative_log_evidence=evidence, noise_scale=noise_scale, spectral_exponent=exponent,
+                         exponent_evidence={str(e): (trial[3][-1] if trial[3] else None) for e, trial in trials.items()})
     record(x, norm, 0.5 * norm**2)
     return x, history
 

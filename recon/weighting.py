@@ -33,8 +33,9 @@ The noise of a plane (:func:`plane_noise`) adds, per plane, what is known about 
    (two renders with different seeds): within 3 % of the true Monte Carlo noise on the
    opaque plane and 6 % on the transparent ones.
 
-A floor of :data:`STORAGE_FLOOR` times the plane's rms keeps the weights finite for
-noise-free (synthesised) data: float32 storage itself rounds at about that level.
+A floor of :data:`NOISE_FLOOR` times the plane's rms keeps the weights finite for
+noise-free (synthesised) data: float32 rendering, resampling and storage round at
+about that level, and the per-frequency solves stay well conditioned.
 """
 
 from __future__ import annotations
@@ -48,8 +49,9 @@ from .files import FocalStack
 
 WEIGHTINGS = ("none", "paper", "noise")
 
-#: Noise floor relative to a plane's rms: float32 storage rounds at 2^-24 (uniform error, rms 2^-24/sqrt(3)).
-STORAGE_FLOOR = 2.0**-24 / np.sqrt(3.0)
+#: Noise floor relative to a plane's rms: float32 arithmetic (eps 1.2e-7) accumulated over a render,
+#: a resampling and a write; it caps the per-frequency signal-to-noise ratio at 1e12 in power.
+NOISE_FLOOR = 1e-6
 
 #: Key of the per-plane Monte Carlo variance in a rendered stack's provenance.
 MC_VARIANCE_KEY = "mc_variance"
@@ -64,7 +66,7 @@ class PlaneNoise:
     sigma : ndarray, shape (N,)
         Per-plane noise standard deviation on the stack's own grid.
     sources : tuple of str
-        What contributed: ``"detector"``, ``"monte-carlo"``, ``"estimated"``, ``"storage"``.
+        What contributed: ``"detector"``, ``"monte-carlo"``, ``"estimated"``, ``"floor"``.
     """
 
     sigma: np.ndarray
@@ -114,9 +116,9 @@ def plane_noise(stack: FocalStack) -> PlaneNoise:
     if not sources:
         variance = haar_noise(data) ** 2
         sources.append("estimated")
-    floor = STORAGE_FLOOR * np.sqrt((data**2).mean(axis=(1, 2)))
+    floor = NOISE_FLOOR * np.sqrt((data**2).mean(axis=(1, 2)))
     if (np.sqrt(variance) < floor).any():
-        sources.append("storage")
+        sources.append("floor")
     sigma = np.maximum(np.sqrt(variance), floor)
     if not (sigma > 0).all():
         raise FocalstackError("noise: a plane is all zero, its noise (and weight) is undefined: is the stack black?")
