@@ -184,6 +184,8 @@ RELAXATION = 3.0
 SPECTRAL_EXPONENTS = (1.0, 1.5, 2.0)
 #: EM steps per exponent before the choice.
 SELECTION_ITERATIONS = 8
+#: Smallest layer weight relative to the largest.
+WEIGHT_FLOOR = 1e-8
 
 
 def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, weights=None, noise_scale=1.0):
@@ -205,6 +207,7 @@ def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, wei
         update = np.maximum((multiplicity[:, None] * second).sum(axis=0) / multiplicity.sum(), 1e-300)
         # Over-relaxed EM (a power of the EM ratio): plain EM moves the weights by a few per cent a step.
         weights = weights * (update / weights) ** RELAXATION
+        weights = np.maximum(weights, WEIGHT_FLOOR * weights.max())  # a pruned layer keeps a finite prior
         # The noise the data show (model error included; MacKay's update): weighted residual over the
         # degrees of freedom the fit leaves, gamma = sum_k (1 - var_k / prior_k) per frequency.
         residual = np.abs(yf - np.einsum("fik,fk->fi", b, mu)) ** 2 / noise

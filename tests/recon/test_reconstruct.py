@@ -1,0 +1,150 @@
+"""The reconstruction pipeline: noise estimates, data weighting, data-chosen parameters, the light-field prior.
+
+Oracles: noise of known variance, light fields built by shifting a texture (a Lambertian plane, made
+here with explicit Fourier shifts, not with the solvers' layer basis), the noise model's own draws.
+"""
+
+import numpy as np
+import pytest
+
+from focalstack.recon.camera import Camera, Plane
+from focalstack.recon.files import FocalStack, LightField
+from focalstack.recon.metrics import psnr, score_lightfield
+from focalstack.recon.noise import NoiseModel, add_noise
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.reconstruct import problem, reconstruct, trivial_lightfield
+from focalstack.recon.weighting import data_weights, haar_noise, plane_noise
+
+CAMERA = Camera(0.05, 0.006, 20e-6, (48, 48),
+                (Plane.graphene(0.0516), Plane.graphene(0.0533), Plane.graphene(0.0551), Plane.opaque(0.0589)),
+                views=(5, 5), working_range=(0.3, 3.0))
+
+
+def texture(shape, rng, smooth=2.0):
+    """A random non-negative texture with a 1/f-like spectrum."""
+    fy, fx = np.fft.fftfreq(shape[0])[:, None], np.fft.fftfreq(shape[1])[None, :]
+    spectrum = (rng.standard_normal(shape) + 1j * rng.standard_normal(shape)) / (np.hypot(fy, fx) * 50 + 1) ** smooth
+    image = np.fft.ifft2(spectrum).real
+    return 1.0 + 0.6 * image / np.abs(image).max()
+
+
+def plane_lightfield(camera, margin, disparity, rng):
+    """A Lambertian plane at ``disparity`` pixels per view step: view (q, p) is the texture shifted by
+    disparity * (p - c, q - c), averaged over the cell (mean of 81 sub-shifts), by exact Fourier shifts."""
+    ny, nx = camera.resolution[0] + 2 * margin, camera.resolution[1] + 2 * margin
+    base = np.fft.fft2(texture((ny, nx), rng))
+    fy, fx = np.fft.fftfreq(ny)[:, None], np.fft.fftfreq(nx)[None, :]
+    nv, nu = camera.views
+    out = np.zeros((nv, nu, ny, nx))
+    sub = (np.arange(9) - 4) / 9
+    for q, p in np.argwhere(camera.open_cells):
+        views = [np.fft.ifft2(base * np.exp(-2j * np.pi * disparity * (fx * (p - (nu - 1) / 2 + a)
+                                                                     + fy * (q - (nv - 1) / 2 + b)))).real
+                 for a in sub for b in sub]
+        out[q, p] = np.mean(views, axis=0)
+    return out
+
+
+def test_haar_noise_recovers_white_noise_on_a_smooth_image():
+    rng = np.random.default_rng(0)
+    smooth = np.stack([texture((128, 128), rng, smooth=3.0) for _ in range(3)])
+    sigma = np.array([0.01, 0.03, 0.1])
+    noisy = smooth + sigma[:, None, None] * rng.standard_normal(smooth.shape)
+    # The smooth texture's own finest detail adds to the smallest noise: a bias upward, a few per cent.
+    np.testing.assert_allclose(haar_noise(noisy), sigma, rtol=0.08)
+    assert (haar_noise(noisy) >= 0.97 * sigma).all()
+
+
+def test_plane_noise_of_a_noisy_stack_is_the_spread_of_its_draws():
+    """Two draws of the detector model: Var(a - b) / 2 is each plane's noise variance."""
+    op = FocalStackOperator(CAMERA)
+    clean = FocalStack(op.forward(plane_lightfield(CAMERA, op.margin, 1.0, np.random.default_rng(1))),
+                       CAMERA, "matched")
+    a = add_noise(clean, NoiseModel(2000.0, 3.0, seed=1))
+    b = add_noise(clean, NoiseModel(2000.0, 3.0, seed=2))
+    spread = ((a.data - b.data) ** 2).mean(axis=(1, 2)) / 2
+    noise = plane_noise(a)
+    assert noise.sources == ("detector",)
+    np.testing.assert_allclose(noise.sigma**2, spread, rtol=0.1)
+
+
+def test_weightings():
+    w = CAMERA.weights
+    np.testing.assert_allclose(data_weights("none", w), 1)
+    np.testing.assert_allclose(data_weights("paper", w) * w, 1)
+    np.testing.assert_allclose(data_weights("noise", w, np.array([1, 2, 4, 8.0])), [1, 0.5, 0.25, 0.125])
+
+
+#: Disparity [pixels per view step] of the test plane: 0.8 of the shear of a plane focused at F = 54.5 mm.
+PLANE_DISPARITY = 0.8 * (CAMERA.reference_distance / 0.0545 - 1) * CAMERA.du / CAMERA.pixel_pitch
+
+
+@pytest.fixture(scope="module")
+def noisy_plane():
+    """A textured Lambertian plane inside the working range, through the model, with detector noise."""
+    op = FocalStackOperator(CAMERA)
+    truth = plane_lightfield(CAMERA, op.margin, PLANE_DISPARITY, np.random.default_rng(2))
+    stack = add_noise(FocalStack(op.forward(truth), CAMERA, "matched"), NoiseModel(5e4, 2.0, seed=3))
+    return stack, LightField(truth.astype(np.float32), CAMERA, op.margin)
+
+
+@pytest.mark.parametrize("solver, factor", [("prior", 0.25), ("direct", 0.4), ("layers", 0.4)])
+def test_the_spectral_solvers_beat_the_trivial_light_field_of_a_plane(noisy_plane, solver, factor):
+    """Model-consistent data with photon noise; the rendered disks are in tests/render/test_reconstruct_rendered.py."""
+    stack, truth = noisy_plane
+    trivial = score_lightfield(trivial_lightfield(stack, margin=truth.margin), truth)["max_re"]
+    score = score_lightfield(reconstruct(stack, solver=solver), truth)["max_re"]
+    assert score < factor * trivial, (score, trivial)
+
+
+def test_one_layer_at_the_planes_disparity_gives_its_views(noisy_plane):
+    """The layer model against a plane built by explicit sub-cell shifts: given the plane's disparity, the
+    posterior views match the truth to the noise; at another disparity they do not."""
+    from focalstack.recon.priors import prior
+
+    stack, truth = noisy_plane
+    _, (prob,), _ = problem(stack)
+    m = truth.margin
+
+    def mean_view_psnr(disparity):
+        x, _ = prior(prob.operator, prob.data, noise_variance=prob.noise_variance, disparities=np.array([disparity]),
+                     iterations=5, spectral_exponent=1.0)
+        return np.mean([psnr(x[q, p, m:-m, m:-m], truth.interior()[q, p], data_range=2.0)
+                        for q, p in np.argwhere(CAMERA.open_cells)])
+
+    assert mean_view_psnr(PLANE_DISPARITY) > 27
+    assert mean_view_psnr(PLANE_DISPARITY + 2.0) < mean_view_psnr(PLANE_DISPARITY) - 3
+
+
+@pytest.mark.parametrize("solver", ["prior", "direct", "layers", "fista", "gd", "cg"])
+def test_defaults_are_scale_free(noisy_plane, solver):
+    """The same stack times 1000: every data-chosen parameter is the same and the light field scales."""
+    stack, _ = noisy_plane
+    big = FocalStack(stack.data * 1000.0, stack.camera, stack.grid, stack.provenance,
+                     {k: v for k, v in stack.extra.items() if k != "noise"})
+    small = FocalStack(stack.data, stack.camera, stack.grid, stack.provenance,
+                       {k: v for k, v in stack.extra.items() if k != "noise"})  # both: the noise estimated from data
+    a = reconstruct(small, solver=solver)
+    b = reconstruct(big, solver=solver)
+    ha, hb = a.extra["reconstruction"]["history"], b.extra["reconstruction"]["history"]
+    assert len(ha["residual"]) == len(hb["residual"])
+    np.testing.assert_allclose(b.data, 1000.0 * a.data, rtol=1e-4, atol=1e-4 * 1000 * np.abs(a.data).max())
+
+
+def test_discrepancy_principle_fits_to_the_noise(noisy_plane):
+    """direct's data-chosen weight leaves a weighted residual of about one noise standard deviation per datum."""
+    stack, _ = noisy_plane
+    _, (prob,), _ = problem(stack)
+    from focalstack.recon.solvers import direct
+
+    x, history = direct(prob.operator, prob.data, lambda_=None, noise_variance=prob.noise_variance, nonnegative=False)
+    assert history.settings["choice"] == "discrepancy"
+    assert history.residual[-1] == pytest.approx(prob.noise_norm, rel=0.15)
+
+
+def test_prior_evidence_falls_and_the_chosen_exponent_is_recorded(noisy_plane):
+    stack, _ = noisy_plane
+    history = reconstruct(stack, solver="prior").extra["reconstruction"]["history"]
+    evidence = history["notes"]["negative_log_evidence"]
+    assert evidence[-1] < evidence[0]
+    assert str(history["notes"]["spectral_exponent"]) in history["notes"]["exponent_evidence"]
