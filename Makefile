@@ -20,19 +20,26 @@ $(STAMP): pyproject.toml constraints.txt tools/ensure-llvm.sh
 	@touch $@
 
 # The main job: place the planes, render a reduced `disks` scene (151 x 151 px, 11 x 11 views),
-# reconstruct it with three solvers, score them and write $(DEMO)/report.md with its figures.
-DEMO        := $(OUT)/demo
-DEMO_RENDER := --resolution 151 --views 11 --spp 32 --seed 0
-DEMO_TRUTH  := $(DEMO)/render/lightfield.exr
+# reconstruct it with four solvers at their data-chosen defaults (--truth only records the error per
+# iteration), score them and write $(DEMO)/report.md with its figures: the trivial baseline
+# (every view = S_ref / w_ref) as the first row, refocused images at the two disks' depths.
+DEMO         := $(OUT)/demo
+DEMO_RENDER  := --resolution 151 --views 11 --spp 32 --seed 0
+DEMO_TRUTH   := $(DEMO)/render/lightfield.exr
+DEMO_SOLVERS := prior direct fista gd
+# The disks' distances [m], read from the scene (0.467 and 0.6481).
+DEMO_DEPTHS   = $(shell $(PY) -c "from focalstack.scenes import load_scene; \
+                  print(' '.join(str(d['distance']) for d in load_scene('disks').objects['disks']))")
 demo: $(STAMP)
 	$(PY) -m focalstack design --near 0.3 --far 3 --focal-length 0.05 --planes 5 --plot $(DEMO)/placement.png
 	$(PY) -m focalstack render disks --out $(DEMO)/render $(DEMO_RENDER)
-	$(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_direct.exr --solver direct --truth $(DEMO_TRUTH)
-	$(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_gd.exr --solver gd --truth $(DEMO_TRUTH)
-	$(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_cg.exr --solver cg --iterations 30 --truth $(DEMO_TRUTH)
-	$(PY) -m focalstack score $(DEMO)/recon_direct.exr --truth $(DEMO_TRUTH) --plot $(DEMO)/score_direct.png
-	$(PY) -m focalstack compare $(DEMO)/recon_direct.exr $(DEMO)/recon_gd.exr $(DEMO)/recon_cg.exr --truth $(DEMO_TRUTH) \
+	for solver in $(DEMO_SOLVERS); do \
+	    $(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_$$solver.exr --solver $$solver \
+	        --truth $(DEMO_TRUTH) || exit $$?; done
+	$(PY) -m focalstack score $(DEMO)/recon_prior.exr --truth $(DEMO_TRUTH) --plot $(DEMO)/score_prior.png
+	$(PY) -m focalstack compare $(foreach s,$(DEMO_SOLVERS),$(DEMO)/recon_$(s).exr) --truth $(DEMO_TRUTH) \
 	    --stack $(DEMO)/render/stack.exr --out $(DEMO) --title "focalstack demo: the disks scene" \
+	    $(foreach z,$(DEMO_DEPTHS),--refocus-depth $(z)) \
 	    --figure "Detector placement (Fourier-slice rule, 0.3 m to 3 m)=$(DEMO)/placement.png" \
 	    --figure "Rendered focal stack (previews)=$(DEMO)/render/stack_sheet.png"
 	@echo "demo report: $(DEMO)/report.md"

@@ -7,30 +7,73 @@ written into the text by hand. Used by ``focalstack compare`` and ``make demo``.
 from __future__ import annotations
 
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Sequence
 
 import numpy as np
 
 from .files import FocalStack, LightField, write_json, write_text
-from .metrics import UNDEFINED_QUALITY, central_view, crop_to_margin, refocusing_images, score_lightfield
+from .metrics import UNDEFINED_QUALITY, central_view, score_lightfield
 from .plotting import new_figure, save_figure
 
 
-def _label(lf: LightField, path: Path) -> str:
-    """``solver (settings)`` from the reconstruction record, else the file name."""
-    record = lf.extra.get("reconstruction")
-    if not record:
-        return path.stem
-    settings = record.get("history", {}).get("settings", {})
-    iterations = len(record.get("history", {}).get("time", []))
-    detail = f"{iterations} it" if record["solver"] != "direct" else f"lambda {settings.get('lambda', 0):.2g}"
-    return f"{record['solver']} ({detail})"
+def _histories(lf: LightField) -> list[dict[str, Any]]:
+    """The per-channel solve histories of a reconstruction record (none for a file without one)."""
+    history = lf.extra.get("reconstruction", {}).get("history")
+    if not history:
+        return []
+    return history if isinstance(history, list) else [history]
+
+
+def _labels(reconstructions: Sequence[tuple[Path, LightField]]) -> list[str]:
+    """The solver of each reconstruction record (else the file name); the file name too where solvers repeat."""
+    solvers = [lf.extra.get("reconstruction", {}).get("solver") or path.stem for path, lf in reconstructions]
+    return [s if solvers.count(s) == 1 or s == path.stem else f"{s} ({path.stem})"
+            for s, (path, _) in zip(solvers, reconstructions)]
 
 
 def _seconds(lf: LightField) -> float | None:
-    times = lf.extra.get("reconstruction", {}).get("history", {}).get("time")
-    return float(times[-1]) if times else None
+    """Solving time [s] of every channel together (resampling and scoring excluded)."""
+    times = [h["time"][-1] for h in _histories(lf) if h.get("time")]
+    return float(sum(times)) if times else None
+
+
+#: Label of the trivial baseline's row.
+BASELINE = "trivial baseline"
+
+#: How each solver's parameters are chosen when none is given (``focalstack.recon.reconstruct``).
+CHOICES = {"discrepancy": "discrepancy principle", "given": "given"}
+
+
+def _parameters(record: dict[str, Any]) -> str:
+    """The parameters a reconstruction ran with, as the record holds them (one channel: ``R: ...; G: ...``)."""
+    if record.get("solver") == "trivial":
+        return "none: " + record.get("definition", "every view = S_ref / w_ref")
+    histories = record["history"] if isinstance(record["history"], list) else [record["history"]]
+    texts = []
+    for h in histories:
+        settings, notes, solver, done = h.get("settings", {}), h.get("notes", {}), record["solver"], len(h["residual"])
+        parts = []
+        if solver in ("direct", "layers") or settings.get("lambda"):  # cg: only a given, non-zero weight
+            parts.append(f"lambda {settings['lambda']:.3g} ({CHOICES.get(settings.get('choice'), 'given')})")
+        if solver in ("prior", "layers"):
+            parts.append(f"{settings.get('layers')} disparity layers")
+        if solver == "prior":
+            parts.append(f"{settings.get('iterations')} EM steps, noise scale {notes.get('noise_scale', float('nan')):.3g}")
+        if solver in ("gd", "fista", "cg", "tv"):
+            stop = notes.get("stopped", "fixed count")
+            parts.append(f"{done} of {settings.get('iterations')} iterations (stop: {stop})")
+        if solver in ("gd", "fista") and settings.get("step") is not None:
+            parts.append(f"step {settings['step']:.3g}")
+        if solver == "tv":
+            parts.append(f"weight {settings.get('weight', float('nan')):.3g}")
+        if settings.get("nonnegative"):
+            parts.append("L >= 0")
+        texts.append(", ".join(parts))
+    if len(texts) > 1:
+        texts = [f"{name}: {t}" for name, t in zip("RGB" if len(texts) == 3 else map(str, range(len(texts))), texts)]
+    return f"{record.get('weighting', '?')} weighting; " + "; ".join(texts)
 
 
 def _number(value: float | None, digits: int) -> str:
@@ -76,41 +119,73 @@ def _image_grid(rows: Sequence[tuple[str, Sequence[np.ndarray]]], columns: Seque
     save_figure(fig, path)
 
 
+def _file_names(names: Sequence[str]) -> list[str]:
+    """File-name stems for ``names``: unsafe characters replaced, repeats numbered."""
+    safe = ["".join(c if c.isalnum() or c in "-_." else "_" for c in n) for n in names]
+    return [n if safe.count(n) == 1 else f"{n}_{k}" for k, n in enumerate(safe)]
+
+
+def _refocus_images(named: Sequence[tuple[str, LightField]], depths: Sequence[float], folder: Path, *,
+                    white: float) -> list[list[np.ndarray]]:
+    """Every light field refocused at every object distance, written as ``folder/NAME_ZZZmm.exr`` / ``.png``.
+
+    The images are :func:`focalstack.recon.products.refocus` (what ``focalstack refocus
+    --depth`` writes); the PNGs share the linear white ``white``. Returns ``images[depth][k]``.
+    """
+    from .products import refocus, write_product
+
+    images = [[refocus(lf, object_distance=z) for _, lf in named] for z in depths]
+    for z, row in zip(depths, images):
+        for stem, (_, lf), image in zip(_file_names([n for n, _ in named]), named, row):
+            write_product(folder / f"{stem}_{z * 1e3:.1f}mm", image, product="refocus", lightfield=lf, white=white,
+                          object_distance=float(z))
+    return images
+
+
 def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightField, out: str | os.PathLike, *,
             stack: FocalStack | None = None, figures: Sequence[tuple[str, str]] = (),
-            title: str = "Reconstruction report") -> Path:
+            title: str = "Reconstruction report", refocus_depths: Sequence[float] = ()) -> Path:
     """Score each reconstruction against ``truth`` and write ``out/report.md`` with its figures.
 
-    Writes ``scores.json`` (the numbers of :func:`focalstack.recon.metrics.score_lightfield`
-    per reconstruction), ``refocus_error.png`` (RE against depth), ``views.png``
-    (central views and their errors), ``refocus.png`` (refocused images at the
-    near end, middle and far end of the sweep) and, given the stack, ``stack.png``
-    (each plane divided by its weight). ``figures`` adds ``(caption, path)`` images.
+    Given the measured ``stack``, the trivial baseline
+    (:func:`focalstack.recon.reconstruct.trivial_lightfield`: every view is ``S_ref / w_ref``)
+    is scored too, as the first row and the answer every solver must beat. Writes
+    ``scores.json`` (the numbers of :func:`focalstack.recon.metrics.score_lightfield` per
+    reconstruction and for the baseline), ``refocus_error.png`` (RE against depth),
+    ``views.png`` (central views and their errors side by side), ``refocus.png`` and
+    ``refocus/NAME_ZZZmm.exr``/``.png`` (truth, baseline and every reconstruction refocused
+    at each of ``refocus_depths`` [m], default the near end, middle and far end of the
+    sweep) and, given the stack, ``stack.png`` (each plane divided by its weight).
+    ``figures`` adds ``(caption, path)`` images.
     """
+    from .reconstruct import trivial_lightfield
+
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     camera = truth.camera
-    labels = [_label(lf, path) for path, lf in reconstructions]
-    scores = [score_lightfield(lf, truth) for _, lf in reconstructions]
-    _plot_re(scores, labels, camera, out / "refocus_error.png")
+    labels = _labels(reconstructions)
+    rows = list(zip(labels, [lf for _, lf in reconstructions], [str(path) for path, _ in reconstructions]))
+    if stack is not None:
+        if stack.camera.views != camera.views:  # the view grid samples the light field; the stack does not fix it
+            stack = replace(stack, camera=stack.camera.with_grid(views=camera.views))
+        rows.insert(0, (BASELINE, trivial_lightfield(stack, margin=truth.margin), None))
+    scores = [score_lightfield(lf, truth) for _, lf, _ in rows]
+    _plot_re(scores, [label for label, _, _ in rows], camera, out / "refocus_error.png")
 
     cq, cp = central_view(camera)
     true_view = truth.interior()[cq, cp]
     white = float(np.percentile(_grey(true_view), 99.5)) or 1.0
-    view_rows = [("truth", [true_view, np.zeros_like(true_view)])]
-    view_rows += [(label, [lf.interior()[cq, cp], np.abs(lf.interior()[cq, cp] - true_view)])
-                  for label, (_, lf) in zip(labels, reconstructions)]
-    _image_grid(view_rows, ["central view", "|error|"], out / "views.png", white=white)
+    named = [("truth", truth)] + [(label, lf) for label, lf, _ in rows]
+    views = [lf.interior()[cq, cp] for _, lf in named]
+    _image_grid([("central view", views), ("|error|", [np.abs(v - true_view) for v in views])],
+                [name for name, _ in named], out / "views.png", white=white)
 
     depths = np.asarray(scores[0]["sweep"]["depths"]) if scores else np.array([])
-    picks = depths[[0, len(depths) // 2, -1]] if depths.size >= 3 else depths
-    margin = min([truth.margin] + [lf.margin for _, lf in reconstructions])
-    refocus_rows = [(name, list(refocusing_images(crop_to_margin(lf.data, lf.margin, margin), camera, depths=picks,
-                                                  margin=margin)))
-                    for name, lf in [("truth", truth)] + [(label, lf) for label, (_, lf) in
-                                                          zip(labels, reconstructions)]]
-    _image_grid(refocus_rows, [f"refocused at {z * 1e3:.0f} mm" for z in picks], out / "refocus.png",
-                white=white)
+    picks = np.asarray(refocus_depths, dtype=float) if len(refocus_depths) else (
+        depths[[0, len(depths) // 2, -1]] if depths.size >= 3 else depths)
+    refocused = _refocus_images(named, picks, out / "refocus", white=white)
+    _image_grid([(f"refocused at {z * 1e3:.1f} mm", images) for z, images in zip(picks, refocused)],
+                [name for name, _ in named], out / "refocus.png", white=white)
 
     if stack is not None:
         planes = [stack.data[i] / w for i, w in enumerate(stack.camera.weights)]
@@ -118,10 +193,13 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
                                                enumerate(stack.camera.focus_distances)], out / "stack.png",
                     white=float(np.percentile(_grey(planes[-1]), 99.5)) or 1.0)
 
-    records = [{"file": str(path), "label": label, "seconds": _seconds(lf),
+    records = [{"file": path, "label": label, "seconds": _seconds(lf),
+                "parameters": _parameters(lf.extra["reconstruction"]) if "reconstruction" in lf.extra else None,
                 **{k: v for k, v in score.items() if k not in ("sweep", "quality")}}
-               for (path, lf), label, score in zip(reconstructions, labels, scores)]
-    write_json(out / "scores.json", {"truth": truth.provenance, "reconstructions": records})
+               for (label, lf, path), score in zip(rows, scores)]
+    baseline = records.pop(0) if stack is not None else None
+    write_json(out / "scores.json", {"truth": truth.provenance, "baseline": baseline, "reconstructions": records,
+                                     "refocus_depths": picks.tolist()})
 
     lines = [f"# {title}", "", "## Camera", "", "```", camera.describe(), "```", ""]
     if truth.provenance:
@@ -132,22 +210,37 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     lines += ["## Scores", "",
               "Refocusing error (RE) over the sweep of "
               f"{len(depths)} object depths from {depths[0] * 1e3:.0f} mm to {depths[-1] * 1e3:.0f} mm; "
-              "PSNR and SSIM of the central view and the mean over all open views.", "",
-              "| reconstruction | time [s] | max RE | mean RE | PSNR [dB] | SSIM | mean PSNR [dB] | mean SSIM |",
-              "|---|---:|---:|---:|---:|---:|---:|---:|"]
-    for r in records:
+              "PSNR and SSIM of the central view and the mean over all open views; time: the solve, every "
+              "channel (resampling and file input/output excluded)."]
+    if baseline is not None:
+        lines += ["", f"The first row, the **{BASELINE}**, is no reconstruction at all: every view is the reference "
+                  "plane divided by its weight, S_ref / w_ref. It is the answer to beat; `/ baseline` is each "
+                  "reconstruction's max RE as a fraction of the baseline's (below 1: better)."]
+    lines += ["", "| reconstruction | time [s] | max RE | / baseline | mean RE | PSNR [dB] | SSIM | mean PSNR [dB] | "
+                  "mean SSIM |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    for r in ([baseline] if baseline else []) + records:
         seconds = "" if r["seconds"] is None else f"{r['seconds']:.2f}"
+        fraction = "" if baseline is None else f"{r['max_re'] / baseline['max_re']:.3f}"
         quality = [_number(r[k], digits) for k, digits in (("psnr", 2), ("ssim", 4), ("psnr_mean", 2),
                                                                ("ssim_mean", 4))]
-        lines.append(f"| {r['label']} | {seconds} | {r['max_re']:.4f} | {r['mean_re']:.4f} | {' | '.join(quality)} |")
-    if any("undefined" in r for r in records):
+        lines.append(f"| {r['label']} | {seconds} | {r['max_re']:.4f} | {fraction} | {r['mean_re']:.4f} | "
+                     f"{' | '.join(quality)} |")
+    if any("undefined" in r for r in records + ([baseline] if baseline else [])):
         lines += ["", f"n/a: {UNDEFINED_QUALITY}; the refocusing error is defined."]
     if records:
         best = min(records, key=lambda r: r["max_re"])
         lines += ["", f"Lowest maximum refocusing error: **{best['label']}** ({best['max_re']:.4f})."]
+    described = [r for r in ([baseline] if baseline else []) + records if r["parameters"]]
+    if described:
+        lines += ["", "Parameters, as each file records them (every one chosen from the data unless marked "
+                  "given; lambda on the weighted problem):", "", "| reconstruction | parameters |", "|---|---|"]
+        lines += [f"| {r['label']} | {r['parameters']} |" for r in described]
     lines += ["", "![refocusing error against depth](refocus_error.png)", "",
-              "## Images", "", "Central view and its absolute error (same grey scale as the truth):", "",
-              "![central views](views.png)", "", "Refocused images across the working range:", "",
+              "## Images", "", "Central view of the truth, " + ("the baseline, " if baseline else "") +
+              "and each reconstruction, with its absolute error (same grey scale as the truth):", "",
+              "![central views](views.png)", "",
+              "Refocused at " + ", ".join(f"{z * 1e3:.1f} mm" for z in picks) + " (`refocus/`: each image as EXR "
+              "and PNG); a wrong light field shows as blur or ghosts where the truth is sharp:", "",
               "![refocused images](refocus.png)", ""]
     if stack is not None:
         lines += ["The measured focal stack, each plane divided by its detection weight:", "",

@@ -42,26 +42,36 @@ def check_stack_camera(stack: Camera, truth: Camera, stack_path: str, truth_path
 @click.command()
 @click.argument("lightfields", metavar="LF.exr...", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--truth", required=True, type=click.Path(dir_okay=False), help="Ground-truth light field (EXR).")
-@click.option("--stack", type=click.Path(dir_okay=False), help="The measured focal stack, shown in the report.")
+@click.option("--stack", type=click.Path(dir_okay=False),
+              help="The measured focal stack: shown in the report, and its trivial baseline (every view = "
+                   "S_ref / w_ref) scored as the first row.")
 @click.option("-o", "--out", required=True, type=click.Path(file_okay=False), help="Folder for report.md and figures.")
 @click.option("--figure", "figures", multiple=True, callback=_figure, metavar="CAPTION=FILE.png",
               help="Add a figure to the report (repeatable).")
 @click.option("--title", default="Reconstruction report", show_default=True, help="Report title.")
+@click.option("--refocus-depth", "refocus_depths", type=float, multiple=True, metavar="METRES",
+              help="Object distance [m] to refocus truth, baseline and every reconstruction at (repeatable; "
+                   "default: the near end, middle and far end of the working range).")
 def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: str,
-            figures: list[tuple[str, str]], title: str) -> None:
+            figures: list[tuple[str, str]], title: str, refocus_depths: tuple[float, ...]) -> None:
     """Score every LF.exr against --truth and write OUT/report.md with its figures.
 
     The report tabulates time, maximum and mean refocusing error, PSNR and SSIM of
-    each reconstruction, draws RE against depth, the central views with their
-    errors and refocused images across the working range; scores.json holds the
-    numbers.
+    each reconstruction (and, with --stack, of the trivial baseline, with each max RE
+    as a fraction of the baseline's) and the parameters each file records, draws RE
+    against depth, the central views side by side with their errors and the refocused
+    images at every --refocus-depth (also written to OUT/refocus/); scores.json holds
+    the numbers.
     """
     from tqdm import tqdm
 
+    from ..camera import refocus_distance
     from ..files import read_lightfield, read_stack, warn_if_different_renders
     from ..report import compare as write_report
 
     true = read_lightfield(truth)
+    for z in refocus_depths:  # refused before anything is written
+        refocus_distance(true.camera, object_distance_m=z)
     measured = None
     if stack:
         measured = read_stack(stack)
@@ -70,5 +80,6 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
     recs = [(Path(p), read_lightfield(p)) for p in tqdm(lightfields, desc="reading", unit="file", leave=False)]
     for path, rec in recs:
         warn_if_different_renders(rec, true, path, truth)
-    report = write_report(recs, true, out, stack=measured, figures=figures, title=title)
+    report = write_report(recs, true, out, stack=measured, figures=figures, title=title,
+                          refocus_depths=refocus_depths)
     click.echo(f"report: {report}")
