@@ -16,11 +16,12 @@ import numpy as np
 from .files import FocalStack, LightField, write_json, write_text
 from .metrics import UNDEFINED_QUALITY, central_view, score_lightfield
 from .plotting import new_figure, save_figure
+from .reconstruct import trivial_lightfield
 
 
-def _histories(lf: LightField) -> list[dict[str, Any]]:
+def _histories(record: dict[str, Any]) -> list[dict[str, Any]]:
     """The per-channel solve histories of a reconstruction record (none for a file without one)."""
-    history = lf.extra.get("reconstruction", {}).get("history")
+    history = record.get("history")
     if not history:
         return []
     return history if isinstance(history, list) else [history]
@@ -35,7 +36,7 @@ def _labels(reconstructions: Sequence[tuple[Path, LightField]]) -> list[str]:
 
 def _seconds(lf: LightField) -> float | None:
     """Solving time [s] of every channel together (resampling and scoring excluded)."""
-    times = [h["time"][-1] for h in _histories(lf) if h.get("time")]
+    times = [h["time"][-1] for h in _histories(lf.extra.get("reconstruction", {})) if h.get("time")]
     return float(sum(times)) if times else None
 
 
@@ -47,23 +48,23 @@ CHOICES = {"discrepancy": "discrepancy principle", "given": "given"}
 
 
 def _parameters(record: dict[str, Any]) -> str:
-    """The parameters a reconstruction ran with, as the record holds them (one channel: ``R: ...; G: ...``)."""
+    """The parameters a reconstruction ran with, as its record holds them (colour: ``R: ...; G: ...; B: ...``)."""
     if record.get("solver") == "trivial":
         return "none: " + record.get("definition", "every view = S_ref / w_ref")
-    histories = record["history"] if isinstance(record["history"], list) else [record["history"]]
     texts = []
-    for h in histories:
-        settings, notes, solver, done = h.get("settings", {}), h.get("notes", {}), record["solver"], len(h["residual"])
+    for h in _histories(record):
+        settings, notes, solver = h.get("settings", {}), h.get("notes", {}), record.get("solver")
         parts = []
         if solver in ("direct", "layers") or settings.get("lambda"):  # cg: only a given, non-zero weight
             parts.append(f"lambda {settings['lambda']:.3g} ({CHOICES.get(settings.get('choice'), 'given')})")
         if solver in ("prior", "layers"):
             parts.append(f"{settings.get('layers')} disparity layers")
         if solver == "prior":
-            parts.append(f"{settings.get('iterations')} EM steps, noise scale {notes.get('noise_scale', float('nan')):.3g}")
+            parts.append(f"{settings.get('iterations')} EM steps, learned noise scale "
+                         f"{notes.get('noise_scale', float('nan')):.3g}")
         if solver in ("gd", "fista", "cg", "tv"):
             stop = notes.get("stopped", "fixed count")
-            parts.append(f"{done} of {settings.get('iterations')} iterations (stop: {stop})")
+            parts.append(f"{len(h.get('residual', []))} of {settings.get('iterations')} iterations (stop: {stop})")
         if solver in ("gd", "fista") and settings.get("step") is not None:
             parts.append(f"step {settings['step']:.3g}")
         if solver == "tv":
@@ -158,8 +159,6 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     sweep) and, given the stack, ``stack.png`` (each plane divided by its weight).
     ``figures`` adds ``(caption, path)`` images.
     """
-    from .reconstruct import trivial_lightfield
-
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     camera = truth.camera
@@ -216,15 +215,16 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
         lines += ["", f"The first row, the **{BASELINE}**, is no reconstruction at all: every view is the reference "
                   "plane divided by its weight, S_ref / w_ref. It is the answer to beat; `/ baseline` is each "
                   "reconstruction's max RE as a fraction of the baseline's (below 1: better)."]
-    lines += ["", "| reconstruction | time [s] | max RE | / baseline | mean RE | PSNR [dB] | SSIM | mean PSNR [dB] | "
-                  "mean SSIM |", "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
+    fraction = [] if baseline is None else ["/ baseline"]
+    lines += ["", "| " + " | ".join(["reconstruction", "time [s]", "max RE", *fraction, "mean RE", "PSNR [dB]", "SSIM",
+                                     "mean PSNR [dB]", "mean SSIM"]) + " |",
+              "|---|" + "---:|" * (8 + len(fraction))]
     for r in ([baseline] if baseline else []) + records:
-        seconds = "" if r["seconds"] is None else f"{r['seconds']:.2f}"
-        fraction = "" if baseline is None else f"{r['max_re'] / baseline['max_re']:.3f}"
-        quality = [_number(r[k], digits) for k, digits in (("psnr", 2), ("ssim", 4), ("psnr_mean", 2),
-                                                               ("ssim_mean", 4))]
-        lines.append(f"| {r['label']} | {seconds} | {r['max_re']:.4f} | {fraction} | {r['mean_re']:.4f} | "
-                     f"{' | '.join(quality)} |")
+        cells = [r["label"], "" if r["seconds"] is None else f"{r['seconds']:.2f}", f"{r['max_re']:.4f}"]
+        cells += [f"{r['max_re'] / baseline['max_re']:.3f}" for _ in fraction]
+        cells += [f"{r['mean_re']:.4f}"] + [_number(r[k], digits) for k, digits in
+                                             (("psnr", 2), ("ssim", 4), ("psnr_mean", 2), ("ssim_mean", 4))]
+        lines.append("| " + " | ".join(cells) + " |")
     if any("undefined" in r for r in records + ([baseline] if baseline else [])):
         lines += ["", f"n/a: {UNDEFINED_QUALITY}; the refocusing error is defined."]
     if records:

@@ -44,7 +44,9 @@ def test_report_tabulates_the_scores(lightfields):
     root, truth, _, paths = lightfields
     out = root / "out"
     assert main(["compare", *map(str, paths), "--truth", str(root / "truth.exr"), "-o", str(out)]) == 0
-    scores = json.loads((out / "scores.json").read_text())["reconstructions"]
+    written = json.loads((out / "scores.json").read_text())
+    scores = written["reconstructions"]
+    assert written["baseline"] is None   # no --stack: no trivial baseline to score
     m = truth.margin
     views = truth.data[CAMERA.open_cells][:, m:-m, m:-m].astype(np.float64)  # the reference field of view
     data_range = views.max() - views.min()
@@ -57,8 +59,8 @@ def test_report_tabulates_the_scores(lightfields):
         assert all(r["re"] == pytest.approx(e, rel=1e-4) for r in record["re"])
         assert record["psnr"] == pytest.approx(psnr, abs=1e-3)
         cells = table_row(text, label)
-        assert float(cells[2]) == pytest.approx(e, abs=1e-4) and float(cells[4]) == pytest.approx(e, abs=1e-4)
-        assert float(cells[5]) == pytest.approx(psnr, abs=0.006)
+        assert float(cells[2]) == pytest.approx(e, abs=1e-4) and float(cells[3]) == pytest.approx(e, abs=1e-4)
+        assert float(cells[4]) == pytest.approx(psnr, abs=0.006)
     assert re.findall(r"\*\*(\w+)\*\* \(([0-9.]+)\)", text) == [("small", "0.0100")]  # the winner and its RE
     for figure in ("refocus_error.png", "views.png", "refocus.png"):
         assert (out / figure).read_bytes()[:4] == b"\x89PNG" and f"({figure})" in text
