@@ -218,7 +218,7 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     fraction = [] if baseline is None else ["/ baseline"]
     lines += ["", "| " + " | ".join(["reconstruction", "time [s]", "max RE", *fraction, "mean RE", "PSNR [dB]", "SSIM",
                                      "mean PSNR [dB]", "mean SSIM"]) + " |",
-              "|---|" + "---:|" * (8 + len(fraction))]
+              "|---|" + "---:|" * (7 + len(fraction))]
     for r in ([baseline] if baseline else []) + records:
         cells = [r["label"], "" if r["seconds"] is None else f"{r['seconds']:.2f}", f"{r['max_re']:.4f}"]
         cells += [f"{r['max_re'] / baseline['max_re']:.3f}" for _ in fraction]

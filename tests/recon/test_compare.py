@@ -64,6 +64,9 @@ def test_baseline_row_is_the_trivial_light_field_scored(report):
     fraction = float(table_row(text, "direct")[3])
     assert fraction == pytest.approx(direct["max_re"] / baseline["max_re"], abs=1e-3) and fraction < 0.5
     assert text.index("| trivial baseline |") < text.index("| direct |")
+    lines = text.splitlines()
+    separator = lines[lines.index(next(t for t in lines if t.startswith("| reconstruction |"))) + 1]
+    assert separator.count("|") == len(cells) + 1   # one alignment cell per column
 
 
 def test_parameters_are_those_the_file_records(report):
