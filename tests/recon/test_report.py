@@ -44,7 +44,9 @@ def test_report_tabulates_the_scores(lightfields):
     root, truth, _, paths = lightfields
     out = root / "out"
     assert main(["compare", *map(str, paths), "--truth", str(root / "truth.exr"), "-o", str(out)]) == 0
-    scores = json.loads((out / "scores.json").read_text())["reconstructions"]
+    written = json.loads((out / "scores.json").read_text())
+    scores = written["reconstructions"]
+    assert written["baseline"] is None   # no --stack: no trivial baseline to score
     m = truth.margin
     views = truth.data[CAMERA.open_cells][:, m:-m, m:-m].astype(np.float64)  # the reference field of view
     data_range = views.max() - views.min()
