@@ -22,6 +22,19 @@ PLUGINS = {
 _registered: set[str] = set()
 
 
+def require_renderer() -> None:
+    """Fail at once, before any output is made, when Mitsuba or Dr.Jit is not installed.
+
+    Raises ``ModuleNotFoundError`` (the CLI names the ``focalstack[render]`` extra) without
+    importing either, so that :func:`set_variant` can still point Dr.Jit at libLLVM first.
+    """
+    from importlib.util import find_spec
+
+    for module in ("drjit", "mitsuba", "trimesh"):
+        if find_spec(module) is None:
+            raise ModuleNotFoundError(f"No module named {module!r}", name=module)
+
+
 def set_variant(name: str) -> None:
     """Select the Mitsuba variant ``name`` and register the sensor plugins for it (once per variant).
 

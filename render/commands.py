@@ -208,8 +208,10 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     from .. import scenes
     from ..recon.files import file_set, output_folder, write_lightfield, write_stack
 
+    from . import require_renderer
     from .pipeline import render_scene
 
+    require_renderer()
     if spp == "auto" and scenes.overrides_of(defines, "render.spp"):
         spp = "scene"  # an explicit -D render.spp is what the user asked for
         click.echo("-D render.spp sets the samples per pixel: --spp scene")

@@ -49,6 +49,7 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
 
     from ..recon.files import output_folder, provenance
 
+    from . import require_renderer
     from .validate import FULL, QUICK, load_case_scene, run_validation, write_report
 
     load_case_scene(scene, defines, resolution=None, views=None)  # a bad scene fails before any output
@@ -59,6 +60,7 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
                "views": views,
                "base_views": base_views or (sizes.base_views if sizes.base_views in views else views[len(views) // 2])}
     sizes = dataclasses.replace(sizes, **{k: v for k, v in changes.items() if v is not None})
+    require_renderer()
     out_dir = output_folder(out_dir or Path("out") / "validate" / Path(scene).stem)  # before minutes of renders
     import time
 
