@@ -18,7 +18,8 @@ neighbouring layers differ by at most one pixel across the open aperture.
 Both solvers work in the layer coefficients :math:`z(f) \in \mathbb C^K` of one
 frequency: the stack sees :math:`B(f) = A(f) E(f)` (``N x K``), and the light field is
 :math:`x(f) = E(f) z(f)`. Like :func:`focalstack.recon.solvers.direct`, they run on the
-circulant FFT grid with the stack mirror-extended, so only ``N x N`` systems are solved.
+circulant FFT grid with the stack extended beyond its edges (:func:`extended_spectrum`),
+so only ``N x N`` systems are solved.
 
 :func:`prior` -- the dimensionality-gap Wiener filter
     Levin and Durand (CVPR 2010): the spectrum of a Lambertian scene inside the working
@@ -117,12 +118,26 @@ class LayerBasis:
         return out
 
 
-def mirrored_spectrum(operator: FocalStackOperator, data: np.ndarray) -> np.ndarray:
-    """``rfft2`` of the stack, mirror-extended onto the operator's FFT grid: ``(N, Py, Pxr)``."""
+def extended_spectrum(operator: FocalStackOperator, data: np.ndarray, *, mode: str = "symmetric") -> np.ndarray:
+    """``rfft2`` of the stack extended from its interior onto the operator's FFT grid: ``(N, Py, Pxr)``.
+
+    ``mode="symmetric"`` mirrors the stack at its edges (continuous, so the wrap-around seam
+    lies outside the field of view): what :func:`~focalstack.recon.solvers.direct` and
+    :func:`layers` solve. ``mode="ramp"`` lets every plane fall linearly to zero across the
+    extension instead: a mirror image has the mirrored parallax (disparity ``-s`` for a layer
+    at ``s``), which the disparity layers of :func:`prior` cannot explain but by putting weight
+    on the nearest layers of the range (measured on the full-size disks: max RE 0.097 mirrored,
+    0.054 ramped; on ``direct`` and ``layers`` the ramp measured worse, 0.066 against 0.053).
+    """
     if operator.boundary == "zero":
         m = operator.margin
         pads = [(0, 0)] + [(m, size - n - m) for size, n in zip(operator.fft_shape, data.shape[1:])]
-        data = np.pad(data, pads, mode="symmetric")
+        if mode == "ramp":
+            data = np.pad(data, pads, mode="linear_ramp", end_values=0.0)
+        elif mode == "symmetric":
+            data = np.pad(data, pads, mode="symmetric")
+        else:
+            raise FocalstackError(f"extension mode must be 'symmetric' or 'ramp', got {mode!r}")
     return sfft.rfft2(data, workers=-1)
 
 
@@ -249,7 +264,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     noise = _noise_spectrum(operator, noise_variance)
     history = History("prior", {"iterations": iterations, "layers": int(basis.disparities.size)})
     record = _Recorder(history, operator, truth, score, callback)
-    spectrum = mirrored_spectrum(operator, y)
+    spectrum = extended_spectrum(operator, y, mode="ramp")
     py, pxr = spectrum.shape[1:]
     b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
     yf = spectrum.reshape(spectrum.shape[0], -1).T
@@ -329,7 +344,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
         raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
     y = _data(operator, data)
     basis = LayerBasis(operator, layer_disparities(operator.camera) if disparities is None else disparities)
-    spectrum = mirrored_spectrum(operator, y)
+    spectrum = extended_spectrum(operator, y)
     py, pxr = spectrum.shape[1:]
     b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
     yf = spectrum.reshape(spectrum.shape[0], -1).T

@@ -425,12 +425,12 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     """
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the direct solver needs a FocalStackOperator (its per-frequency matrices)")
-    from .priors import _noise_spectrum, discrepancy_weight, mirrored_spectrum, rfft_multiplicity
+    from .priors import _noise_spectrum, discrepancy_weight, extended_spectrum, rfft_multiplicity
 
     y = _data(operator, data)
     rcond = RCOND[operator.boundary] if rcond is None else _nonnegative("rcond", rcond)
     eigenvalues, vectors = _gram_eigen(operator)
-    spectrum = mirrored_spectrum(operator, y)                            # (N, P_y, P_xr)
+    spectrum = extended_spectrum(operator, y)                            # (N, P_y, P_xr)
     coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), spectrum)         # U^H y
     if lambda_ is None:
         if noise_variance is None:
