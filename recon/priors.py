@@ -198,7 +198,7 @@ RELAXATION = 3.0
 #: Exponents of the spatial power spectrum the evidence chooses among (natural images: about 1 to 2).
 SPECTRAL_EXPONENTS = (1.0, 1.5, 2.0)
 #: EM steps per exponent before the choice.
-SELECTION_ITERATIONS = 8
+SELECTION_ITERATIONS = 6
 #: Smallest layer weight relative to the largest.
 WEIGHT_FLOOR = 1e-8
 
@@ -231,15 +231,16 @@ def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, wei
     return weights, noise_scale, evidence
 
 
-def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 30,
-          disparities: np.ndarray | None = None, spectral_exponent: float | None = None, truth: np.ndarray | None = None, score=None, callback=None):
+def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 12,
+          disparities: np.ndarray | None = None, spectral_exponent: float | None = None,
+          truth: np.ndarray | None = None, score=None, callback=None):
     r"""Dimensionality-gap Wiener filter with layer weights learned from the data (empirical Bayes).
 
     Parameters
     ----------
     noise_variance : float or array of N floats
         Noise variance of each plane of ``data`` (the weighted stack on the reference grid).
-    iterations : int, default 30
+    iterations : int, default 12
         Expectation-maximisation steps for the layer weights ``d_k`` (0: uniform
         weights, scaled to the data's power).
     disparities : ndarray or None

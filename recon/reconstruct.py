@@ -47,7 +47,7 @@ DEFAULT_WEIGHTING = "noise"
 SOLVERS = ("prior", "direct", "layers", "fista", "gd", "cg", "tv")
 
 #: Iteration limits: gd's 25 are the original study's; the others stop at the noise before.
-DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 100, "prior": 30}
+DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 100, "prior": 12}
 
 #: tv's weight relative to ||A||^2 (it has no data-driven choice; see the README).
 TV_WEIGHT = 1e-3
