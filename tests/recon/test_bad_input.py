@@ -87,12 +87,13 @@ def test_foreign_and_swapped_files_are_named(files, tmp_path, capfd):
                                      ["stereo", "{lf}", "--baseline", "0.001", "-o", "{bad}/pair"],
                                      ["depth", "{lf}", "--depths", "3", "-o", "{bad}/d"],
                                      ["synth", "{lf}", "-o", "{bad}/s.exr"],
+                                     ["recon", "{stack}", "-o", "{bad}/l.exr"],
                                      ["design", "--near", "0.3", "--far", "3", "--focal-length", "0.05",
                                       "--planes", "3", "--plot", "{bad}/p.png"],
                                      ["study", "planes", "--quick", "--scheduler", "sync", "--out", "{bad}"]])
 def test_output_under_a_file_fails_before_any_work(files, capfd, command):
     """The message names the file in the way; no progress bar or temporary name leaks out."""
-    args = [a.format(lf=files / "lf.exr", bad=files / "a_file" / "sub") for a in command]
+    args = [a.format(lf=files / "lf.exr", stack=files / "stack.exr", bad=files / "a_file" / "sub") for a in command]
     status, out, err = run(args, capfd)
     assert_one_line_error(status, out, err, "a_file is a file, not a folder")
     assert ".tmp" not in err and "%|" not in err
