@@ -118,6 +118,18 @@ class LayerBasis:
         return out
 
 
+def layer_basis(operator: FocalStackOperator, disparities: np.ndarray | None = None) -> LayerBasis:
+    """The :class:`LayerBasis` of ``operator`` (default :func:`layer_disparities`), cached on the operator:
+    the colour channels of one stack share it."""
+    d = layer_disparities(operator.camera) if disparities is None else np.asarray(disparities, dtype=float)
+    cache = operator.__dict__.setdefault("_layer_bases", {})
+    key = d.tobytes()
+    if key not in cache:
+        cache.clear()  # one basis at a time: it is the size of N x K spectra
+        cache[key] = LayerBasis(operator, d)
+    return cache[key]
+
+
 def extended_spectrum(operator: FocalStackOperator, data: np.ndarray, *, mode: str = "symmetric") -> np.ndarray:
     """``rfft2`` of the stack extended from its interior onto the operator's FFT grid: ``(N, Py, Pxr)``.
 
@@ -261,7 +273,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
     y = _data(operator, data)
     iterations = _count("iterations", iterations, minimum=0)
-    basis = LayerBasis(operator, layer_disparities(operator.camera) if disparities is None else disparities)
+    basis = layer_basis(operator, disparities)
     noise = _noise_spectrum(operator, noise_variance)
     history = History("prior", {"iterations": iterations, "layers": int(basis.disparities.size)})
     record = _Recorder(history, operator, truth, score, callback)
@@ -344,7 +356,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
     y = _data(operator, data)
-    basis = LayerBasis(operator, layer_disparities(operator.camera) if disparities is None else disparities)
+    basis = layer_basis(operator, disparities)
     spectrum = extended_spectrum(operator, y)
     py, pxr = spectrum.shape[1:]
     b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
