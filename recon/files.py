@@ -176,15 +176,27 @@ def warn_if_different_renders(first: FocalStack | LightField, second: FocalStack
 
 
 # ---------------------------------------------------------------------- atomic output
-def output_folder(folder: str | os.PathLike) -> Path:
-    """Create ``folder`` (and its parents) for output, or say in one line why it cannot be.
+def check_output_folder(folder: str | os.PathLike) -> Path:
+    """Say in one line why ``folder`` could not hold output, without creating anything.
 
-    Commands call it before long work, so that an unwritable output fails first.
+    For commands that check their input after this and must leave nothing behind when it is refused.
     """
     folder = Path(folder)
     blocker = next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), None)
     if blocker is not None:
         raise FocalstackError(f"cannot create the output folder {folder}: {blocker} is a file, not a folder")
+    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
+    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
+        raise FocalstackError(f"cannot create the output folder {folder}: {existing} is not writable")
+    return folder
+
+
+def output_folder(folder: str | os.PathLike) -> Path:
+    """Create ``folder`` (and its parents) for output, or say in one line why it cannot be.
+
+    Commands call it before long work, so that an unwritable output fails first.
+    """
+    folder = check_output_folder(folder)
     try:
         folder.mkdir(parents=True, exist_ok=True)
     except OSError as exc:

@@ -47,6 +47,8 @@ so only ``N x N`` systems are solved.
 
 from __future__ import annotations
 
+import warnings
+
 import numpy as np
 import scipy.fft as sfft
 
@@ -135,21 +137,20 @@ def extended_spectrum(operator: FocalStackOperator, data: np.ndarray, *, mode: s
 
     ``mode="symmetric"`` mirrors the stack at its edges (continuous, so the wrap-around seam
     lies outside the field of view): what :func:`~focalstack.recon.solvers.direct` and
-    :func:`layers` solve. ``mode="ramp"`` lets every plane fall linearly to zero across the
-    extension instead: a mirror image has the mirrored parallax (disparity ``-s`` for a layer
-    at ``s``), which the disparity layers of :func:`prior` cannot explain but by putting weight
-    on the nearest layers of the range (measured on the full-size disks: max RE 0.097 mirrored,
-    0.054 ramped; on ``direct`` and ``layers`` the ramp measured worse, 0.066 against 0.053).
+    :func:`layers` solve. ``mode="edge"`` repeats each plane's edge pixels outwards instead: a
+    mirror image has the mirrored parallax (disparity ``-s`` for a layer at ``s``), which the
+    disparity layers of :func:`prior` can explain only by weighting the nearest layers of the
+    range, and repeated edges have no parallax across the edge. Measured (max RE): full-size
+    disks 0.097 mirrored, 0.054 ramped to zero; demo disks 0.040 for both and for edges; a
+    bright-edged synthetic scene 0.18 mirrored, 0.86 ramped to zero, 0.13 with edges. On
+    ``direct`` and ``layers`` anything but the mirror measured worse (demo: 0.066 against 0.053).
     """
     if operator.boundary == "zero":
         m = operator.margin
         pads = [(0, 0)] + [(m, size - n - m) for size, n in zip(operator.fft_shape, data.shape[1:])]
-        if mode == "ramp":
-            data = np.pad(data, pads, mode="linear_ramp", end_values=0.0)
-        elif mode == "symmetric":
-            data = np.pad(data, pads, mode="symmetric")
-        else:
-            raise FocalstackError(f"extension mode must be 'symmetric' or 'ramp', got {mode!r}")
+        if mode not in ("symmetric", "edge"):
+            raise FocalstackError(f"extension mode must be 'symmetric' or 'edge', got {mode!r}")
+        data = np.pad(data, pads, mode=mode)
     return sfft.rfft2(data, workers=-1)
 
 
@@ -211,6 +212,10 @@ RELAXATION = 3.0
 SPECTRAL_EXPONENTS = (1.0, 1.5, 2.0)
 #: EM steps per exponent before the choice.
 SELECTION_ITERATIONS = 6
+#: Learned noise scale above which the prior warns that the data do not follow its model. Measured:
+#: 0.5 to 1.3 on rendered disks and room (demo, full size, 128 px room), 8.3 on a scene whose parallax
+#: differs in x and y (no Lambertian layer explains it).
+MISFIT_NOISE_SCALE = 3.0
 #: Smallest layer weight relative to the largest.
 WEIGHT_FLOOR = 1e-8
 
@@ -267,7 +272,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         ``history.notes`` holds the layer disparities, the learned weights and the
         negative log evidence per EM step (it must fall).
     """
-    from .solvers import History, _count, _data, _Recorder
+    from .solvers import History, SolverWarning, _count, _data, _Recorder
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -277,7 +282,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     noise = _noise_spectrum(operator, noise_variance)
     history = History("prior", {"iterations": iterations, "layers": int(basis.disparities.size)})
     record = _Recorder(history, operator, truth, score, callback)
-    spectrum = extended_spectrum(operator, y, mode="ramp")
+    spectrum = extended_spectrum(operator, y, mode="edge")
     py, pxr = spectrum.shape[1:]
     b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
     yf = spectrum.reshape(spectrum.shape[0], -1).T
@@ -302,7 +307,14 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     norm = float(np.linalg.norm(operator.forward(x) - y))
     history.notes.update(disparities=basis.disparities.tolist(), layer_weights=(weights / weights.max()).tolist(),
                          negative_log_evidence=evidence, noise_scale=noise_scale, spectral_exponent=exponent,
-                         exponent_evidence={str(e): (trial[3][-1] if trial[3] else None) for e, trial in trials.items()})
+                         exponent_evidence={str(e): (trial[3][-1] if trial[3] else None) for e, trial in trials.items()},
+                         warnings=[])
+    if noise_scale > MISFIT_NOISE_SCALE:
+        message = (f"prior: the data need {noise_scale:.3g} times the noise the stack records to fit the layer model "
+                   f"(rendered Lambertian scenes need 0.5 to 1.3): the scene is outside the model (not Lambertian, "
+                   f"outside the working range, or another camera); compare with --solver direct")
+        history.notes["warnings"].append(message)
+        warnings.warn(message, SolverWarning, stacklevel=2)
     record(x, norm, 0.5 * norm**2)
     return x, history
 

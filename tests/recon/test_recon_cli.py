@@ -74,7 +74,7 @@ def test_recon_iterative_solvers(files, solver, extra):
 
 def test_score_json_and_plot(files, capsys):
     root, truth, stack = files
-    main(["recon", str(root / "stack.exr"), "-o", str(root / "rec.exr")])
+    main(["recon", str(root / "stack.exr"), "-o", str(root / "rec.exr"), "--solver", "direct"])
     capsys.readouterr()
     plot = root / "score.png"
     assert main(["score", str(root / "rec.exr"), "--truth", str(root / "truth.exr"), "--json",

@@ -152,3 +152,26 @@ def test_prior_evidence_falls_and_the_chosen_exponent_is_recorded(noisy_plane):
     evidence = history["notes"]["negative_log_evidence"]
     assert evidence[-1] < evidence[0]
     assert str(history["notes"]["spectral_exponent"]) in history["notes"]["exponent_evidence"]
+
+
+def test_prior_warns_on_a_scene_outside_its_model(recwarn):
+    """Parallax of 1.5 px per view step along x and 0.5 along y: no Lambertian layer explains it."""
+    from focalstack.recon.solvers import SolverWarning
+
+    camera = Camera(0.05, 0.006, 10e-6, (20, 22), (Plane.graphene(0.0505), Plane.graphene(0.0515),
+                                                    Plane.opaque(0.053)), views=(3, 3), working_range=(0.6, 1.5))
+    op = FocalStackOperator(camera)
+    yy, xx = np.mgrid[:op.grid[0], :op.grid[1]].astype(float)
+    truth = np.zeros(op.shape_in)
+    for q, p in np.argwhere(camera.open_cells):
+        shift = 1.5 * (p - 1) + 0.5 * (q - 1)
+        truth[q, p] = 1.0 + 0.4 * np.sin((xx + shift) / 2.5) * np.cos((yy - shift) / 3.0)
+    lf = reconstruct(FocalStack(op.forward(truth), camera, "matched"), solver="prior")
+    notes = lf.extra["reconstruction"]["history"]["notes"]
+    assert notes["noise_scale"] > 3 and any("outside the model" in m for m in notes["warnings"])
+
+
+def test_prior_does_not_warn_on_a_plane_inside_the_working_range(noisy_plane):
+    stack, _ = noisy_plane
+    notes = reconstruct(stack, solver="prior").extra["reconstruction"]["history"]["notes"]
+    assert notes["noise_scale"] < 3 and not notes["warnings"]

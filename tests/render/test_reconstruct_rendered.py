@@ -43,3 +43,10 @@ def test_weighting_by_noise_uses_the_transparent_planes(rendered):
               for w in ("none", "paper", "noise")}
     assert scores["none"] > 0.7 * trivial
     assert scores["paper"] < 0.4 * trivial and scores["noise"] < 0.4 * trivial, scores
+
+
+def test_the_prior_finds_the_rendered_scene_inside_its_model(rendered):
+    """No misfit warning: the learned noise scale stays near the Monte Carlo noise the render measured."""
+    stack, truth, _ = rendered
+    notes = reconstruct(stack, solver="prior").extra["reconstruction"]["history"]["notes"]
+    assert 0.2 < notes["noise_scale"] < 3 and not notes["warnings"]
