@@ -37,7 +37,7 @@ from __future__ import annotations
 import json
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
@@ -46,7 +46,7 @@ import numpy as np
 
 from ..camera import Camera, Plane
 from ..errors import FocalstackError
-from ..files import provenance, write_json, write_text
+from ..files import FocalStack, provenance, write_json, write_text
 from ..operators import FocalStackOperator, required_margin
 
 SOURCES = ("analytic", "render")
@@ -180,6 +180,10 @@ class Problem:
         Time to make the light field, the operator and the stack [s].
     stack_source : {"synth", "rendered"}
         Where :attr:`stack` comes from (:data:`STACK_LABELS`).
+    focal_stack : FocalStack or None
+        The stack as a camera delivers it, the input of the library's pipeline
+        (:func:`solve`): the ray-traced stack on the scene's grid (luminance), or
+        :attr:`stack` on the matched grid.
     """
 
     camera: Camera
@@ -189,6 +193,7 @@ class Problem:
     depths: np.ndarray
     setup_seconds: float = 0.0
     stack_source: str = "synth"
+    focal_stack: FocalStack | None = None
     _score: Callable[[np.ndarray], float] | None = field(default=None, repr=False)
 
     def max_re(self, light_field: np.ndarray) -> float:
@@ -256,6 +261,7 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
         cam = scene.camera if camera is None else camera
         truth, operator = _analytic(scene, cam, p["supersample"])
         stack = operator.forward(truth)
+        focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the analytic light field"))
     else:
         if camera is not None:
             raise FocalstackError("a replacement camera needs the analytic source (the render fixes the camera)")
@@ -267,13 +273,16 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
         if p["stack"] == "rendered":
             from ..resample import to_reference_grid
 
-            stack = luminance(to_reference_grid(rendered.stack).data, rendered.stack.channels)
+            focal_stack = rendered.stack if rendered.stack.channels == 1 else \
+                replace(rendered.stack, data=luminance(rendered.stack.data, rendered.stack.channels))
+            stack = to_reference_grid(focal_stack).data
         else:
             stack = operator.forward(truth)
+            focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the rendered light field"))
     from ..metrics import sweep_depths
 
     depths = sweep_depths(cam, count=int(p["re_depths"]))
-    return Problem(cam, operator, truth, stack, depths, time.perf_counter() - start, p["stack"])
+    return Problem(cam, operator, truth, stack, depths, time.perf_counter() - start, p["stack"], focal_stack)
 
 
 @lru_cache(maxsize=8)
@@ -303,96 +312,56 @@ def noisy_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, se
     return data, delta
 
 
-#: Morozov's safety factor: the residual aimed at is ``TAU`` times the expected noise norm.
-TAU = 1.0
+def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack: FocalStack | None = None,
+          iterations: int | None = None) -> dict[str, Any]:
+    """Solve a study problem through the library's pipeline, every parameter chosen from the data.
 
+    :func:`focalstack.recon.reconstruct.problem` weights ``stack`` (default: the problem's
+    :attr:`Problem.focal_stack`) on the problem's grid and margin, and
+    :func:`~focalstack.recon.reconstruct.solve_problem` solves it, scoring the maximum
+    refocusing error after every iteration (never used to choose anything).
 
-def discrepancy_weight(residual_of: Callable[[float], float], target: float, *, low: float, high: float,
-                       steps: int = 24) -> tuple[float, float]:
-    r"""The weight ``w`` in ``[low, high]`` whose residual meets ``target`` (Morozov's principle).
-
-    Geometric bisection for :math:`\|A x_w - y\| = \tau\delta`, assuming the residual
-    grows with the weight (Tikhonov, TV). Returns ``(w, residual(w))``; the ends are
-    returned when the target lies outside what the interval reaches.
+    Returns
+    -------
+    dict
+        ``x``, ``history`` (the solver's), ``problem`` (the weighted one), ``seconds``
+        (wall time of the solve, its precomputation included, scoring excluded),
+        ``setup_seconds`` (before the first iteration), ``time`` (``setup_seconds`` plus
+        the history's times), ``max_re_curve`` and ``max_re`` (of the returned light field).
     """
-    r_low = residual_of(low)
-    if r_low >= target:
-        return low, r_low
-    r_high = residual_of(high)
-    if r_high <= target:
-        return high, r_high
-    for _ in range(steps):
-        mid = math.sqrt(low * high)
-        r_mid = residual_of(mid)
-        if r_mid < target:
-            low = mid
-        else:
-            high, r_high = mid, r_mid
-    return high, r_high
+    import warnings
 
+    from ..reconstruct import DEFAULT_WEIGHTING, problem as weighted_problem, solve_problem
+    from ..solvers import SolverWarning
 
-class _Stopped(Exception):
-    """Raised from a solver callback once the discrepancy principle is met."""
+    stack = problem.focal_stack if stack is None else stack
+    _, (prob, *_), _ = weighted_problem(stack, weighting=weighting or DEFAULT_WEIGHTING,
+                                        margin=problem.operator.margin)
+    scoring = [0.0]
 
+    def score(x: np.ndarray) -> float:
+        start = time.perf_counter()
+        value = problem.max_re(x)
+        scoring[0] += time.perf_counter() - start
+        return value
 
-def early_stopping(solver: Callable, operator, data, target: float, *, iterations: int, **options: Any):
-    """Run an iterative solver until its residual first falls to ``target`` (iterations as regulariser).
-
-    Returns ``(x, history, stopped_at)``; ``stopped_at`` is ``None`` when the target
-    was never reached within ``iterations``.
-    """
-    kept: dict[str, Any] = {}
-
-    def stop(k: int, x: np.ndarray, history) -> None:
-        if history.residual[-1] <= target:
-            kept["x"], kept["k"] = x.copy(), k
-            raise _Stopped
-
-    try:
-        x, history = solver(operator, data, iterations=iterations, callback=stop, **options)
-    except _Stopped:
-        return kept["x"], None, kept["k"]
-    return x, history, None
-
-
-def auto_regularised(solver: str, operator, data, delta: float, *, iterations: int = 200,
-                     tv_iterations: int = 60) -> dict[str, Any]:
-    """Solve with the regularisation chosen by the discrepancy principle ``||Ax - y|| = TAU delta``.
-
-    ``direct``: Tikhonov weight by bisection; ``cg`` and ``gd``: early stopping; ``tv``: TV
-    weight by bisection. Returns ``{"x", "weight", "iterations", "residual", "seconds"}``.
-    """
-    from .. import solvers
-
-    target = TAU * delta
     start = time.perf_counter()
-    scale = solvers.norm_squared(operator)
-    weight, iters = None, None
-    if solver == "direct":
-        def residual(lam: float) -> float:
-            x, _ = solvers.direct(operator, data, lambda_=lam, nonnegative=False)
-            return float(np.linalg.norm(operator.forward(x) - data))
+    with warnings.catch_warnings():  # kept in the history's notes
+        warnings.simplefilter("ignore", SolverWarning)
+        x, history = solve_problem(solver, prob, iterations=iterations, score=score)
+    seconds = time.perf_counter() - start - scoring[0]
+    setup = max(seconds - history.time[-1], 0.0)
+    return {"x": x, "history": history, "problem": prob, "seconds": seconds, "setup_seconds": setup,
+            "time": [setup + t for t in history.time], "max_re_curve": list(history.score),
+            "max_re": problem.max_re(x)}
 
-        weight, _ = discrepancy_weight(residual, target, low=1e-10 * scale, high=10 * scale)
-        x, _ = solvers.direct(operator, data, lambda_=weight)
-    elif solver in ("cg", "gd"):
-        x, _, iters = early_stopping(getattr(solvers, solver), operator, data, target, iterations=iterations)
-        iters = iterations if iters is None else iters
-        x = np.maximum(x, 0.0)
-    elif solver == "tv":
-        found: dict[float, np.ndarray] = {}
 
-        def residual(mu: float) -> float:
-            found[mu], _ = solvers.tv(operator, data, iterations=tv_iterations, weight=mu)
-            return float(np.linalg.norm(operator.forward(found[mu]) - data))
+def noisy_focal_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, seed: int = 0) -> FocalStack:
+    """The problem's focal stack with detector noise (on its own grid, as the camera adds it), recorded in it."""
+    from ..noise import NoiseModel, add_noise
 
-        peak = float(np.abs(operator.adjoint(data)).max())
-        weight, _ = discrepancy_weight(residual, target, low=1e-6 * peak, high=10 * peak, steps=8)
-        x = found[weight]
-    else:
-        raise FocalstackError(f"unknown solver {solver!r}")
-    return {"x": x, "weight": weight, "iterations": iters,
-            "residual": float(np.linalg.norm(operator.forward(x) - data)), "seconds": time.perf_counter() - start}
+    stack = problem.focal_stack
+    return add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(photons, read_noise, seed))
 
 
 # ---------------------------------------------------------------------- analysis
