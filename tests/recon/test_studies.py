@@ -10,8 +10,8 @@ from focalstack.recon.adaptive import DesignWarning, check_design, choose_sampli
 from focalstack.recon.cli import main
 from focalstack.recon.errors import FocalstackError
 from focalstack.recon.studies import run_study
-from focalstack.recon.studies.common import (analytic_lightfield, discrepancy_weight, make_problem, pareto_front,
-                                  power_law_fit, problem_point, study_scene)
+from focalstack.recon.studies.common import (analytic_lightfield, make_problem, pareto_front, power_law_fit,
+                                             problem_point, solve, study_scene)
 from focalstack.recon.studies.stability import CASES
 
 TINY = dict(quick=True, scheduler="sync", progress=False)
@@ -55,11 +55,24 @@ def test_analytic_problem_is_consistent_with_the_model():
 
 
 # ---------------------------------------------------------------------- analysis helpers
-def test_pareto_front_and_discrepancy_weight_on_known_answers():
+def test_pareto_front_on_a_known_answer():
     times, errors = [1, 2, 3, 4, 2.5], [5, 3, 3, 1, 4]
     assert pareto_front(times, errors) == [0, 1, 3]
-    w, r = discrepancy_weight(lambda w: np.sqrt(w), 0.1, low=1e-8, high=1.0, steps=40)
-    assert w == pytest.approx(0.01, rel=1e-6) and r >= 0.1
+
+
+def test_study_solve_is_the_library_pipeline():
+    """A study's solve gives what reconstruct() gives on the same stack, and scores the light field it returns."""
+    from focalstack.recon.reconstruct import reconstruct
+
+    problem = make_problem(problem_point(resolution=16, views=5, supersample=2))
+    for solver in ("direct", "gd"):
+        run = solve(problem, solver)
+        lf = reconstruct(problem.focal_stack, solver=solver, margin=problem.operator.margin)
+        np.testing.assert_allclose(run["x"], lf.data, rtol=1e-5, atol=1e-6 * float(np.abs(lf.data).max()))
+        assert run["max_re_curve"][-1] == pytest.approx(run["max_re"], rel=1e-9)
+        assert run["max_re"] == pytest.approx(problem.refocusing_error(run["x"])["max_re"], rel=1e-9)
+        assert len(run["time"]) == run["history"].iterations and np.all(np.diff(run["time"]) >= 0)
+        assert run["setup_seconds"] <= run["time"][0] <= run["seconds"]
 
 
 def test_power_law_fit_recovers_a_known_law_through_noise():
@@ -97,29 +110,42 @@ def test_check_design_warns_on_a_single_plane():
 
 # ---------------------------------------------------------------------- the studies
 def test_speed_accuracy_front_is_non_dominated_and_complete(tmp_path):
-    run_study("speed-accuracy", tmp_path, resolution=12, **TINY)
+    run_study("speed-accuracy", tmp_path, resolution=12, scenes=[["disks", "analytic"]], **TINY)
     out = results(tmp_path / "speed-accuracy")
-    rows = out["rows"]
-    assert {r["solver"] for r in rows} == {"direct", "cg", "gd", "tv"}
-    front = [r for r in rows if r["pareto"]]
-    for r in rows:
-        dominated = any(o["seconds_warm"] <= r["seconds_warm"] and o["max_re"] <= r["max_re"]
-                        and (o["seconds_warm"] < r["seconds_warm"] or o["max_re"] < r["max_re"]) for o in rows)
-        assert r["pareto"] == (not dominated)
-    assert front and out["summary"]["disks"]["gd25"]["max_re"] > 0
-    fastest = out["summary"]["disks"]["fastest_at_gd25_accuracy"]
-    assert fastest["max_re"] <= out["summary"]["disks"]["gd25"]["max_re"]
-    assert (tmp_path / "speed-accuracy" / "pareto_disks.png").stat().st_size > 0
-    summary = (tmp_path / "speed-accuracy" / "summary.md").read_text()
-    assert f"{out['summary']['disks']['gd25']['max_re']:.4f}" in summary  # the numbers of this run
+    rows, summary = out["rows"], out["summary"]["disks-analytic"]
+    runs = {(r["solver"], r["weighting"]) for r in rows}
+    assert runs == {("trivial", "-"), *map(tuple, out["config"]["runs"])}
+    assert {s for s, _ in runs} == {"trivial", "prior", "direct", "layers", "fista", "gd", "cg"}  # tv: full only
+    assert {("gd", "none"), ("gd", "paper"), ("gd", "noise")} <= runs
+    # The front runs over every iteration of every curve: none of its points is dominated, every other one is.
+    everything = [(t, e) for r in rows for t, e in zip(r["time"], r["max_re_curve"])]
+    front = {(p["seconds"], p["max_re"]) for p in summary["pareto"]}
+    for t, e in everything:
+        dominated = any(o[0] <= t and o[1] <= e and (o[0] < t or o[1] < e) for o in everything)
+        assert ((t, e) in front) == (not dominated)
+    for r in rows:  # the history is scored on the returned light field, after every iteration
+        assert r["max_re_curve"][-1] == pytest.approx(r["max_re"], rel=1e-9)
+        assert len(r["time"]) == max(r["iterations"], 1) and r["time"][-1] == pytest.approx(r["seconds"], rel=1e-6)
+    trivial = summary["trivial"]["max_re"]
+    assert all(r["over_trivial"] == pytest.approx(r["max_re"] / trivial) for r in rows)
+    # Unweighted, the opaque plane drowns the transparent ones (issue 10): gd then barely beats doing nothing.
+    by = {(r["solver"], r["weighting"]): r for r in rows}
+    assert by["gd", "none"]["max_re"] > 0.6 * trivial
+    assert by["gd", "paper"]["max_re"] < 0.3 * by["gd", "none"]["max_re"]
+    fastest = summary["fastest_at_gd25_accuracy"]
+    assert fastest["max_re"] <= summary["gd25"]["max_re"] and fastest["seconds"] <= summary["gd25"]["seconds"]
+    assert (tmp_path / "speed-accuracy" / "pareto_disks-analytic.png").stat().st_size > 0
+    text = (tmp_path / "speed-accuracy" / "summary.md").read_text()
+    assert f"{summary['gd25']['max_re']:.4f}" in text and f"Trivial baseline: max RE {trivial:.4f}" in text
 
 
 @pytest.mark.slow
 def test_planes_fit_reproduces_its_points(tmp_path):
     run_study("planes", tmp_path, resolution=12, **TINY)
     out = results(tmp_path / "planes")
+    assert {(r["source"], r["stack"]) for r in out["rows"]} == {("analytic", "synth"), ("render", "rendered")}
     for rule in ("fourier", "uniform"):
-        fit = out["summary"][rule]["noisy"]
+        fit = out["summary"]["disks-analytic"]["prior"][rule]["noisy"]
         n, re = np.array(fit["counts"]), np.array(fit["max_re"])
         assert list(n) == [2, 3, 4, 5, 7, 10]
         # The stored law is the least-squares line through these points: its log residuals satisfy
@@ -133,22 +159,37 @@ def test_planes_fit_reproduces_its_points(tmp_path):
         assert fit["b"] > 0  # more planes, less error
     # The light budget is fixed: the photon budget is the same for every design.
     assert {r["photons"] for r in out["rows"]} == {1e5}
+    for r in out["rows"]:  # every noisy point is held against the trivial baseline of its own stack
+        assert r["over_trivial"] == pytest.approx(r["max_re"] / r["max_re_trivial"])
+    assert "score no better than the trivial baseline" in (tmp_path / "planes" / "summary.md").read_text()
 
 
 @pytest.mark.slow
 def test_noise_best_layers_is_the_minimum(tmp_path):
-    run_study("noise", tmp_path, resolution=12, photons=[1e2, 1e6], tv_iterations=10, **TINY)
+    from focalstack.recon.reconstruct import DEFAULT_ITERATIONS
+
+    run_study("noise", tmp_path, resolution=12, photons=[1e2, 1e6], **TINY)
     out = results(tmp_path / "noise")
     rows = out["rows"]
-    for solver, per in out["summary"]["best_layers"]["per_budget"].items():
-        for budget, layers in per.items():
-            at = [r for r in rows if r["solver"] == solver and f"{r['photons']:g}" == budget]
-            assert layers == min(at, key=lambda r: r["max_re"])["layers"]
-    # The weight searches never fit the noise, and meet the discrepancy principle when the data are starved
-    # (bright data may leave a residual floor of the model above the noise level: the smallest weight then).
-    direct = [r for r in rows if r["solver"] == "direct"]
-    assert all(r["residual_over_delta"] > 0.9 for r in direct)
-    assert all(0.9 < r["residual_over_delta"] < 1.1 for r in direct if r["photons"] == 1e2)
+    assert {r["source"] for r in rows} == {"analytic", "render"}
+    for name in ("disks-analytic", "disks-render"):
+        group = [r for r in rows if f"{r['scene']}-{r['source']}" == name]
+        summary = out["summary"][name]
+        for solver, per in summary["best_layers"]["per_budget"].items():
+            for budget, layers in per.items():
+                at = [r for r in group if r["solver"] == solver and f"{r['photons']:g}" == budget]
+                assert layers == min(at, key=lambda r: r["max_re"])["layers"]
+        trivial = {(r["layers"], r["photons"]): r["max_re"] for r in group if r["solver"] == "trivial"}
+        for solver, count in summary["beats_trivial"].items():
+            assert count == sum(r["max_re"] < trivial[r["layers"], r["photons"]] for r in group
+                                if r["solver"] == solver)
+    # The data-chosen parameters never fit the noise: direct's discrepancy weight leaves at least the noise
+    # (the clip only adds to it), and an early stop happens when the residual reaches it.
+    for r in rows:
+        if r["solver"] == "direct":
+            assert r["residual_over_delta"] > 0.9
+        if r["solver"] in ("fista", "cg") and r["stopped_at"] < DEFAULT_ITERATIONS[r["solver"]]:
+            assert r["residual_over_delta"] <= 1.0 + 1e-9
 
 
 @pytest.mark.slow
@@ -245,6 +286,7 @@ def test_render_points_use_the_ray_traced_stack_of_their_render():
     _, rendered = _rendered("disks", 16, 3, 5, "fourier", 1, 4)
     assert rendered.stack.grid == "physical"  # the scene's own grid, as the camera records it
     np.testing.assert_array_equal(problem.stack, to_reference_grid(rendered.stack).data)
+    assert problem.focal_stack is rendered.stack  # the library's pipeline gets the stack the camera delivers
     # The ray-traced data differ from the operator's prediction by the model error, which the score then sees.
     synth = make_problem({**point, "stack": "synth"})
     assert synth.stack_source == "synth"
@@ -266,37 +308,76 @@ def test_speed_accuracy_labels_its_data_per_scene(tmp_path, drjit_threads):
     stacks = {(r["source"], r["stack"]) for r in out["rows"]}
     assert stacks == {("analytic", "synth"), ("render", "rendered")}
     text = (tmp_path / "speed-accuracy" / "summary.md").read_text()
-    assert out["summary"]["disks"]["data"] in text
-    assert "model-consistent data (no model error)" in out["summary"]["disks"]["data"]
-    assert "ray-traced stack" in out["summary"]["disks"]["data"]
+    analytic, rendered = out["summary"]["disks-analytic"]["data"], out["summary"]["disks-render"]["data"]
+    assert analytic in text and rendered in text
+    assert analytic == "model-consistent data (no model error)" and rendered.startswith("ray-traced stack")
 
 
-def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, capsys):
+def load_bench():
     import importlib.util
     from pathlib import Path
-
-    from focalstack.recon.files import write_lightfield, write_stack
-    from focalstack.recon.studies.common import _rendered
 
     spec = importlib.util.spec_from_file_location("bench_recon", Path(__file__).parents[2] / "bench" / "recon.py")
     bench = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(bench)
+    return bench
+
+
+def test_bench_times_solvers_at_the_better_of_two_errors():
+    """Known curves: the target is the lower final error, each time the first iteration at or below it."""
+    bench = load_bench()
+    slow = {"solver": "gd", "time": [1.0, 2.0, 3.0], "max_re_curve": [0.5, 0.3, 0.2]}
+    fast = {"solver": "direct", "time": [0.5], "max_re_curve": [0.25]}
+    pair = bench.equal_error(fast, slow)
+    assert pair["target_max_re"] == 0.2 and pair["seconds"] == [None, 3.0] and pair["speedup"] is None
+    assert bench.verdict(pair).endswith("direct not reached, gd 3 s: no speed-up claimed")
+    better = {"solver": "prior", "time": [0.5], "max_re_curve": [0.3]}
+    rising = {**slow, "max_re_curve": [0.5, 0.3, 0.35]}
+    pair = bench.equal_error(better, rising)  # gd reaches 0.3 after its second iteration, prior after 0.5 s
+    assert pair["target_max_re"] == 0.3 and pair["seconds"] == [0.5, 2.0] and pair["speedup"] == 4.0
+    assert "prior 4x faster" in bench.verdict(pair)
+    # A curve that dips below the target before its end reaches it there, not at its end.
+    dipping = {"solver": "cg", "time": [1.0, 2.0], "max_re_curve": [0.1, 0.4]}
+    assert bench.equal_error(dipping, better)["seconds"] == [1.0, 0.5]
+
+
+def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, capsys):
+    from focalstack.recon.files import write_lightfield, write_stack
+    from focalstack.recon.studies.common import _rendered
+
+    bench = load_bench()
     _, rendered = _rendered("disks", 16, 3, 5, "fourier", 1, 4)
     lf, stack = write_lightfield(tmp_path / "lf.exr", rendered.lightfield), write_stack(tmp_path / "s.exr",
                                                                                          rendered.stack)
-    args = ["--lightfield", str(lf), "--stack", str(stack), "--out", str(tmp_path / "b.json"), "--repeats", "1"]
+    args = ["--lightfield", str(lf), "--stack", str(stack), "--out", str(tmp_path / "b.json"), "--repeats", "1",
+            "--solvers", "direct,fista,gd"]
     assert bench.main(args) == 0
-    cases = json.loads((tmp_path / "b.json").read_text())["cases"]
+    out = json.loads((tmp_path / "b.json").read_text())
+    cases = out["cases"]
     assert set(cases) == {"model-consistent", "rendered"}
     assert cases["model-consistent"]["data"] == "model-consistent data (no model error)"
+    assert cases["rendered"]["data"].startswith("ray-traced stack")
     assert cases["rendered"]["stack_model_error"] > 0.01
     printed = capsys.readouterr().out
     for c in cases.values():
-        assert c["direct_reaches_gd"] == (c["direct_max_re"] <= c["gd_max_re"])
-        assert (c["speedup_cold"] is None) == (not c["direct_reaches_gd"])
-        assert ("no speed-up claimed" in bench.verdict(c, 1e-4)) == (not c["direct_reaches_gd"])
-        assert bench.verdict(c, 1e-4) in printed
-    # A stack of another render is refused in one line.
+        assert set(c["solvers"]) == {"direct", "fista", "gd"} and len(c["pairs"]) == 3
+        assert c["trivial"]["max_re"] > 0
+        for run in c["solvers"].values():  # the curve ends at the score of the returned light field
+            assert run["max_re_curve"][-1] == pytest.approx(run["max_re"], rel=1e-6)
+            assert run["time"][-1] == pytest.approx(run["seconds"], rel=1e-6)
+        for pair in c["pairs"]:
+            a, b = (c["solvers"][name] for name in pair["pair"])
+            winner = 0 if a["max_re_curve"][-1] <= b["max_re_curve"][-1] else 1
+            assert pair["seconds"][winner] is not None  # the better solver always reaches its own error
+            assert bench.verdict(pair) in printed
+    # The end-to-end ratio divides the CLI's time by a round trip over the light field, both of this run.
+    e2e = out["end_to_end"]
+    cam, margin = rendered.lightfield.camera, rendered.lightfield.margin
+    assert e2e["lightfield_shape"] == [cam.n_open, 16 + 2 * margin, 16 + 2 * margin]
+    assert e2e["ratio"] == pytest.approx(e2e["cli_s"] / e2e["fft_round_trip_s"])
+    assert set(e2e["stages_s"]) >= {"read", "resample", "gram eigen", "write"}
+    assert f"end-to-end ratio {e2e['ratio']:.2f}" in printed
+    # A stack of another render is refused in one line, before anything is written.
     other = _rendered("disks", 16, 3, 3, "fourier", 1, 4)[1].stack
     write_stack(tmp_path / "other.exr", other)
     assert bench.main([*args[:2], "--stack", str(tmp_path / "other.exr"), "--out", str(tmp_path / "c.json")]) == 2
@@ -304,4 +385,4 @@ def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, ca
     assert "is not the stack of the --lightfield's render" in err and err.count("\n") == 1
     assert not (tmp_path / "c.json").exists()
     with pytest.raises(SystemExit):
-        bench.main(["--stack", str(stack)])
+        bench.main(["--stack", str(stack), "--solvers", "gd"])
