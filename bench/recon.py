@@ -22,7 +22,8 @@ focal stack and the ground-truth light field of the same render):
    first iteration) plus ``history.time`` up to the first iteration at or below it
    (scoring excluded). For every pair of solvers, the target is the better of their two
    final errors, and the speed-up is the ratio of their times to reach it; a solver that
-   never reaches it is "not reached" and no speed-up is claimed. The trivial baseline
+   never reaches it is "not reached" and no speed-up is claimed (the times to the worse of
+   the two errors, which both reach, are printed beside it). The trivial baseline
    (:func:`~focalstack.recon.reconstruct.trivial_lightfield`, every view ``S_ref / w_ref``)
    is a row of every case.
 
@@ -246,11 +247,18 @@ def time_to_reach(run: dict, target: float) -> float | None:
 
 
 def equal_error(a: dict, b: dict) -> dict:
-    """``a`` against ``b`` at the better of their final errors: each one's time to reach it, and the speed-up."""
-    target = min(a["max_re_curve"][-1], b["max_re_curve"][-1])
-    ta, tb = time_to_reach(a, target), time_to_reach(b, target)
-    return {"pair": [a["solver"], b["solver"]], "target_max_re": target, "seconds": [ta, tb],
-            "speedup": tb / ta if ta is not None and tb is not None and ta > 0 else None}
+    """``a`` against ``b`` at the better of their final errors: each one's time to reach it, and the speed-up.
+
+    The same at the worse of the two errors (which both reach) is kept beside it: how much
+    sooner the more accurate solver gets as far as the other.
+    """
+    finals = (a["max_re_curve"][-1], b["max_re_curve"][-1])
+    out = {"pair": [a["solver"], b["solver"]]}
+    for key, target in (("", min(finals)), ("_at_worse", max(finals))):
+        ta, tb = time_to_reach(a, target), time_to_reach(b, target)
+        out.update({f"target_max_re{key}": target, f"seconds{key}": [ta, tb],
+                    f"speedup{key}": tb / ta if ta is not None and tb is not None and ta > 0 else None})
+    return out
 
 
 def verdict(pair: dict) -> str:
@@ -261,9 +269,9 @@ def verdict(pair: dict) -> str:
         return "not reached" if t is None else f"{t:.3g} s"
 
     line = f"{a} vs {b} at max RE {pair['target_max_re']:.4f}: {a} {when(ta)}, {b} {when(tb)}"
-    if pair["speedup"] is None:
-        return line + ": no speed-up claimed"
-    return line + f": {a} {pair['speedup']:.3g}x faster"
+    line += ": no speed-up claimed" if pair["speedup"] is None else f": {a} {pair['speedup']:.3g}x faster"
+    wa, wb = pair["seconds_at_worse"]
+    return line + f" (at the worse max RE {pair['target_max_re_at_worse']:.4f}: {a} {when(wa)}, {b} {when(wb)})"
 
 
 def compare_case(stack: FocalStack, truth: LightField, names: tuple[str, ...]) -> dict:
@@ -319,8 +327,8 @@ def run(args: argparse.Namespace, names: tuple[str, ...]) -> int:
         print(f"  {stage:<34} {seconds:>8.3f}  {seconds / e2e['cli_s']:>6.1%} of the CLI run")
     print(f"  dominant stage: {e2e['dominant_stage']} ({e2e['dominant_fraction']:.0%} of the stages)")
 
-    stacks = {"rendered": luminance_stack(stack), "model-consistent": model_consistent_stack(luminance_lightfield(lf))}
     truth = luminance_lightfield(lf)
+    stacks = {"rendered": luminance_stack(stack), "model-consistent": model_consistent_stack(truth)}
     cases = {}
     for case, data in stacks.items():
         result = {"data": STACK_LABELS[CASES[case]], **compare_case(data, truth, names)}

@@ -1,4 +1,4 @@
-r"""What the studies share: scenes and light fields, problems, automatic regularisation, reports.
+r"""What the studies share: scenes and light fields, problems, the library pipeline's solve, reports.
 
 Light-field sources
 -------------------

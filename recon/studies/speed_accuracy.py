@@ -43,7 +43,8 @@ RUNS = [[s, DEFAULT_WEIGHTING] for s in ("prior", "direct", "layers", "fista", "
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
     config = {
         "scenes": [["disks", "analytic"], ["disks", "render"], ["room", "render"]],
-        "resolution": 24 if quick else 32, "views": 7, "supersample": 2 if quick else 3, "spp": 16 if quick else 32,
+        "resolution": 32 if quick else 48, "views": 7 if quick else 9, "supersample": 2 if quick else 3,
+        "spp": 32 if quick else 64,
         "runs": RUNS if quick else RUNS + [["tv", DEFAULT_WEIGHTING]],
     }
     config.update({k: v for k, v in options.items() if v is not None and k in config})
@@ -147,7 +148,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         md += [f"## {scene} ({source})\n", f"Data: {data}.\n", f"![Pareto front](pareto_{name}.png)\n"]
         if trivial is not None and best is not None:
             md.append(f"Trivial baseline: max RE {trivial['max_re']:.4f}. Best: `{label(best)}` with max RE "
-                      f"{best['max_re']:.4f} ({best['over_trivial']:.2f}x the baseline's) in {best['seconds']:.3g} s.\n")
+                      f"{best['max_re']:.4f} ({best['over_trivial']:.2f}x the baseline's) in "
+                      f"{best['seconds']:.3g} s.\n")
         if gd25 is not None:
             f = entry["fastest_at_gd25_accuracy"]
             md.append(f"`gd` (25 iterations, {DEFAULT_WEIGHTING} weighting) reaches max RE {gd25['max_re']:.4f} in "

@@ -330,7 +330,10 @@ def test_bench_times_solvers_at_the_better_of_two_errors():
     fast = {"solver": "direct", "time": [0.5], "max_re_curve": [0.25]}
     pair = bench.equal_error(fast, slow)
     assert pair["target_max_re"] == 0.2 and pair["seconds"] == [None, 3.0] and pair["speedup"] is None
-    assert bench.verdict(pair).endswith("direct not reached, gd 3 s: no speed-up claimed")
+    assert "direct not reached, gd 3 s: no speed-up claimed" in bench.verdict(pair)
+    # At the worse error (0.25) both get there: gd after its third iteration.
+    assert pair["target_max_re_at_worse"] == 0.25 and pair["seconds_at_worse"] == [0.5, 3.0]
+    assert pair["speedup_at_worse"] == 6.0
     better = {"solver": "prior", "time": [0.5], "max_re_curve": [0.3]}
     rising = {**slow, "max_re_curve": [0.5, 0.3, 0.35]}
     pair = bench.equal_error(better, rising)  # gd reaches 0.3 after its second iteration, prior after 0.5 s
@@ -369,6 +372,7 @@ def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, ca
             a, b = (c["solvers"][name] for name in pair["pair"])
             winner = 0 if a["max_re_curve"][-1] <= b["max_re_curve"][-1] else 1
             assert pair["seconds"][winner] is not None  # the better solver always reaches its own error
+            assert None not in pair["seconds_at_worse"]  # and both reach the worse one
             assert bench.verdict(pair) in printed
     # The end-to-end ratio divides the CLI's time by a round trip over the light field, both of this run.
     e2e = out["end_to_end"]
