@@ -35,7 +35,9 @@ Colour files are reduced to luminance.
 Inputs: ``--stack`` and ``--lightfield``; by default ``out/disks/stack.exr`` and
 ``out/disks/lightfield.exr`` as ``make render`` writes them (the full disks scene), which
 are rendered first with ``focalstack render disks --out out/disks`` when missing (about
-4 minutes on 2 cores). Prints a table and writes ``--out`` (JSON).
+4 minutes on 2 cores). On the full scene the whole benchmark takes about 40 minutes on
+2 cores, mostly scoring every iteration and ``prior``; ``--cases`` and ``--solvers``
+trim it. Prints a table and writes ``--out`` (JSON).
 """
 
 from __future__ import annotations
@@ -290,22 +292,27 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--lightfield", help="its ground-truth light field (default: lightfield.exr beside --stack)")
     parser.add_argument("--solvers", default=",".join(DEFAULT_SOLVERS),
                         help=f"comma-separated solvers to compare (default: {','.join(DEFAULT_SOLVERS)})")
+    parser.add_argument("--cases", default=",".join(CASES),
+                        help=f"comma-separated data cases of the solver comparison (default: {','.join(CASES)})")
     parser.add_argument("--repeats", type=int, default=3, help="runs of each timed step (median)")
     args = parser.parse_args(argv)
     names = tuple(s.strip() for s in args.solvers.split(",") if s.strip())
     unknown = [s for s in names if s not in SOLVERS]
     if unknown or len(names) < 2:
         parser.error(f"--solvers needs two or more of {', '.join(SOLVERS)}, got {args.solvers!r}")
+    cases = tuple(c.strip() for c in args.cases.split(",") if c.strip())
+    if not cases or any(c not in CASES for c in cases):
+        parser.error(f"--cases takes one or more of {', '.join(CASES)}, got {args.cases!r}")
     if args.repeats < 1:
         parser.error("--repeats must be at least 1")
     try:
-        return run(args, names)
+        return run(args, names, cases)
     except FocalstackError as exc:
         print(f"error: {exc}", file=sys.stderr)
         return 2
 
 
-def run(args: argparse.Namespace, names: tuple[str, ...]) -> int:
+def run(args: argparse.Namespace, names: tuple[str, ...], case_names: tuple[str, ...]) -> int:
     stack_path, lf_path = default_inputs(args.stack, args.lightfield)
     stack, lf = read_stack(stack_path), read_lightfield(lf_path)
     check_same_render(stack, lf, stack_path)
@@ -330,7 +337,8 @@ def run(args: argparse.Namespace, names: tuple[str, ...]) -> int:
     truth = luminance_lightfield(lf)
     stacks = {"rendered": luminance_stack(stack), "model-consistent": model_consistent_stack(truth)}
     cases = {}
-    for case, data in stacks.items():
+    for case in case_names:
+        data = stacks[case]
         result = {"data": STACK_LABELS[CASES[case]], **compare_case(data, truth, names)}
         if case == "rendered":
             synth = to_reference_grid(stacks["model-consistent"]).data.astype(np.float64)
