@@ -363,7 +363,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     lambda_ : float or None
         Absolute weight (units of ``||B||^2``); overrides the discrepancy choice.
     """
-    from .solvers import History, _data, _nonnegative, _Recorder
+    from .solvers import MIN_DISCREPANCY_WEIGHT, History, _data, _nonnegative, _Recorder
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -380,7 +380,9 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
             raise FocalstackError("the layers solver needs lambda_ or the noise variance (discrepancy principle)")
         multiplicity = np.broadcast_to(rfft_multiplicity(operator.fft_shape[1]), (py, pxr)).reshape(-1)
         target = float(_noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
-        lam = discrepancy_weight(sigma, coeff, multiplicity, target)
+        # At least the floor of direct's data-chosen weight, for the same reason.
+        lam = max(discrepancy_weight(sigma, coeff, multiplicity, target),
+                  MIN_DISCREPANCY_WEIGHT * float(sigma.max()))
     else:
         lam = _nonnegative("lambda", lambda_)
     history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size),
