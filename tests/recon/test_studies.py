@@ -145,7 +145,7 @@ def test_planes_fit_reproduces_its_points(tmp_path):
     out = results(tmp_path / "planes")
     assert {(r["source"], r["stack"]) for r in out["rows"]} == {("analytic", "synth"), ("render", "rendered")}
     for rule in ("fourier", "uniform"):
-        fit = out["summary"]["disks-analytic"]["prior"][rule]["noisy"]
+        fit = out["summary"]["disks-analytic"]["direct"][rule]["noisy"]
         n, re = np.array(fit["counts"]), np.array(fit["max_re"])
         assert list(n) == [2, 3, 4, 5, 7, 10]
         # The stored law is the least-squares line through these points: its log residuals satisfy
