@@ -186,8 +186,13 @@ def check_output_folder(folder: str | os.PathLike) -> Path:
     if blocker is not None:
         raise FocalstackError(f"cannot create the output folder {folder}: {blocker} is a file, not a folder")
     existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
-    if existing is not None and not os.access(existing, os.W_OK | os.X_OK):
-        raise FocalstackError(f"cannot create the output folder {folder}: {existing} is not writable")
+    if existing is not None:
+        try:  # a probe, not os.access: root may "access" folders (/proc, read-only mounts) it cannot write
+            with tempfile.TemporaryFile(dir=existing):
+                pass
+        except OSError as exc:
+            raise FocalstackError(f"cannot create the output folder {folder}: {existing} is not writable "
+                                  f"({exc.strerror or exc})") from None
     return folder
 
 

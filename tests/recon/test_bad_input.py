@@ -144,3 +144,10 @@ def test_non_numeric_plane_values_are_named():
                      1e-4, 633e-9, 1e-3, 1e-3)
     with pytest.raises(FocalstackError, match=r"detectors\[1\]\.pixel_pitch must be a number"):
         RangingSetup(0.05, 0.01, (Plane.graphene(0.06), Plane.opaque(0.061)), (1e-3, "x"), 1e-4, 633e-9, 1e-3, 1e-3)
+
+
+def test_recon_into_an_unwritable_folder_fails_before_the_solve(files, capfd):
+    """/proc is listed as writable to root (os.access) but takes no files: the probe says so at once."""
+    status, out, err = run(["recon", files / "stack.exr", "-o", "/proc/focalstack_test.exr"], capfd)
+    assert_one_line_error(status, out, err, "/proc is not writable")
+    assert "%|" not in err
