@@ -93,7 +93,7 @@ def test_nonnegative_signal_threshold():
 
 
 def test_synth_with_photons_on_a_rendered_disks_light_field(tmp_path, capfd):
-    pytest.importorskip("mitsuba")
+    import mitsuba  # noqa: F401 (a dependency of this test: a broken install fails)
     assert main(["render", "disks", "--resolution", "32", "--views", "3", "--spp", "4", "--out",
                  str(tmp_path / "r"), "--quiet"]) == 0
     capfd.readouterr()

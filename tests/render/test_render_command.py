@@ -172,7 +172,7 @@ def test_llvm_block_size_is_dr_jits():
     import ctypes
     import os
 
-    drjit = pytest.importorskip("drjit")
+    import drjit
     core = ctypes.CDLL(os.path.join(os.path.dirname(drjit.__file__), "libdrjit-core.so"))
     try:
         block_size = getattr(core, "_Z19jit_llvm_block_sizev")  # C++ symbol jit_llvm_block_size()
