@@ -97,6 +97,7 @@ def test_the_spectral_solvers_beat_the_trivial_light_field_of_a_plane(noisy_plan
     assert score < factor * trivial, (score, trivial)
 
 
+@pytest.mark.filterwarnings("ignore:prior. the data need:UserWarning")  # one layer fits the field's edges badly
 def test_one_layer_fits_best_at_the_planes_disparity(noisy_plane):
     """The layer model's geometry (sign and scale of the parallax) against a plane built by explicit
     sub-cell shifts: scanning one layer's disparity, the views match best at the plane's own."""
