@@ -244,7 +244,9 @@ def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, wei
         # degrees of freedom the fit leaves, gamma = sum_k (1 - var_k / prior_k) per frequency.
         residual = np.abs(yf - np.einsum("fik,fk->fi", b, mu)) ** 2 / noise
         dof = yf.shape[1] - (1.0 - var / prior_var).sum(axis=1)
-        noise_scale = float((multiplicity * residual.sum(axis=1)).sum() / max((multiplicity * dof).sum(), 1e-300))
+        # Never below 1: the recorded noise is measured, and model error only adds to it.
+        noise_scale = max(1.0, float((multiplicity * residual.sum(axis=1)).sum()
+                                     / max((multiplicity * dof).sum(), 1e-300)))
     return weights, noise_scale, evidence
 
 
