@@ -203,9 +203,8 @@ def spatial_spectrum(operator: FocalStackOperator, exponent: float = 1.0) -> np.
     return (fy[:, None] ** 2 + fx[None, :] ** 2 + f0**2) ** -exponent
 
 
-#: Exponent on the EM update ratio of the layer weights (1: plain EM); measured on the disks and room
-#: scenes at other sizes than the demo's, 3 reaches in 10 steps what plain EM reaches in 30 and keeps
-#: the evidence falling.
+#: Exponent on the EM update ratio of the layer weights (1: plain EM). Measured on the demo disks:
+#: 10 steps at 3 end where 30 plain steps do (the same layer weights and max RE), with the evidence falling.
 RELAXATION = 3.0
 
 #: Exponents of the spatial power spectrum the evidence chooses among (natural images: about 1 to 2).
@@ -213,7 +212,7 @@ SPECTRAL_EXPONENTS = (1.0, 1.5, 2.0)
 #: EM steps per exponent before the choice.
 SELECTION_ITERATIONS = 6
 #: Learned noise scale above which the prior warns that the data do not follow its model. Measured:
-#: 0.5 to 1.3 on rendered disks and room (demo, full size, 128 px room), 8.3 on a scene whose parallax
+#: 1 to 1.3 on rendered disks and room (demo, full size, 128 px room), 8.3 on a scene whose parallax
 #: differs in x and y (no Lambertian layer explains it).
 MISFIT_NOISE_SCALE = 3.0
 #: Smallest layer weight relative to the largest.
@@ -313,7 +312,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
                          warnings=[])
     if noise_scale > MISFIT_NOISE_SCALE:
         message = (f"prior: the data need {noise_scale:.3g} times the noise the stack records to fit the layer model "
-                   f"(rendered Lambertian scenes need 0.5 to 1.3): the scene is outside the model (not Lambertian, "
+                   f"(rendered Lambertian scenes need 1 to 1.3): the scene is outside the model (not Lambertian, "
                    f"outside the working range, or another camera); compare with --solver direct")
         history.notes["warnings"].append(message)
         warnings.warn(message, SolverWarning, stacklevel=2)
