@@ -22,6 +22,7 @@ from focalstack.recon.noise import ROUND_OFF, NoiseModel, nonnegative_signal
 from focalstack.recon.placement import near_for_reference, object_distance, place_planes
 from focalstack.recon.products import synthesize_stack
 
+from test_bad_input import assert_one_line_error, run
 from test_hci import write_benchmark
 
 CAMERA = Camera.from_scene({"focal_length": 0.05, "aperture_diameter": 0.004, "pixel_pitch": 20e-6,
@@ -30,17 +31,6 @@ CAMERA = Camera.from_scene({"focal_length": 0.05, "aperture_diameter": 0.004, "p
 PHOTONS = 1000.0
 
 
-def run(args, capfd):
-    status = main([str(a) for a in args])
-    return (status, *capfd.readouterr())
-
-
-def assert_one_line_error(status, out, err, *needles):
-    lines = err.strip().splitlines()
-    assert status == 2 and len(lines) == 1 and lines[0].startswith("focalstack: error: "), (status, out, err)
-    assert "Traceback" not in err
-    for needle in needles:
-        assert needle in lines[0], lines[0]
 
 
 def files_under(folder):
