@@ -32,6 +32,7 @@ COMMANDS = {
     "recon": "focalstack.recon.commands.recon:recon",
     "score": "focalstack.recon.commands.score:score",
     "compare": "focalstack.recon.commands.compare:compare",
+    "view": "focalstack.recon.commands.view:view",
 }
 
 
