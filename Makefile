@@ -11,12 +11,13 @@ OUT    ?= out
 setup: $(STAMP)
 
 # The core and both extras (render: Mitsuba/Dr.Jit/trimesh, studies: Dask), at the exact
-# versions of constraints.txt; then a libLLVM that Dr.Jit can use.
-$(STAMP): pyproject.toml constraints.txt tools/ensure-llvm.sh
+# versions of constraints.txt; then a libLLVM that Dr.Jit can use and the browser of the viewer tests.
+$(STAMP): pyproject.toml constraints.txt tools/ensure-llvm.sh tools/ensure-chromium.sh
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PY) -m pip install -q --upgrade pip
 	$(PY) -m pip install -q -c constraints.txt -e '.[render,studies,test]'
 	bash tools/ensure-llvm.sh $(PY)
+	bash tools/ensure-chromium.sh
 	@touch $@
 
 # The main job: place the planes, render a reduced `disks` scene (151 x 151 px, 11 x 11 views),
@@ -42,7 +43,10 @@ demo: $(STAMP)
 	    $(foreach z,$(DEMO_DEPTHS),--refocus-depth $(z)) \
 	    --figure "Detector placement (Fourier-slice rule, 0.3 m to 3 m)=$(DEMO)/placement.png" \
 	    --figure "Rendered focal stack (previews)=$(DEMO)/render/stack_sheet.png"
+	$(PY) -m focalstack view $(DEMO)/recon_prior.exr --truth $(DEMO_TRUTH) --stack $(DEMO)/render/stack.exr -o $(DEMO)/viewer
+	printf '\n[Interactive viewer of the prior reconstruction](viewer/index.html) (open it in a browser).\n' >> $(DEMO)/report.md
 	@echo "demo report: $(DEMO)/report.md"
+	@echo "demo viewer: $(DEMO)/viewer/index.html"
 
 ranging: $(STAMP)
 	$(PY) -m focalstack range ranging --out $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png

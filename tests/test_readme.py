@@ -40,6 +40,7 @@ NOT_RUN = {
     "focalstack validate": "renders for minutes (tests/render/test_validate.py runs the harness on tiny renders)",
     "focalstack range": "ray traces 81 positions by default (tests/render/test_ranging_raytrace.py)",
     "focalstack study": "NAME is a placeholder; each study runs for minutes",
+    "focalstack view": "LF.exr is a placeholder (tests/recon/test_viewer.py runs view and drives the page)",
     "focalstack compare": "rec_a.exr rec_b.exr ... are placeholders (tests/recon/test_report.py runs compare)",
 }
 #: Run as written (options in brackets dropped, then added one at a time) in the fast tier.

@@ -6,7 +6,6 @@
   const cam = D.camera;
   const [NY, NX] = cam.resolution;
   const [NV, NU] = cam.views;
-  const SCALE = 3;          // screen pixels per image pixel
   const GAP = 4;            // image pixels between the panels of the main canvas
   const DIFF_GAIN = 4;      // the difference panel is shown 4 times brighter
   const STEPS = 400;        // depth slider steps, even in 1/z
@@ -15,6 +14,7 @@
   const HALF_U = cam.du * (NU - 1) / 2, HALF_V = cam.du * (NV - 1) / 2;
   const layerOf = new Map(cam.cells.map(([q, p], i) => [q * NU + p, i]));
   const panes = D.truth ? [["reconstruction", 0], ["truth", 1], [`|difference| \u00d7 ${DIFF_GAIN}`, 2]] : [["light field", 0]];
+  const SCALE = panes.length > 1 ? 2 : 3;  // screen pixels per image pixel
 
   const state = { depth: Math.sqrt(NEAR * FAR), u: 0, v: 0, aperture: 1, exposure: 0, panel: "" };
   const $ = (id) => document.getElementById(id);

@@ -26,7 +26,6 @@ from test_products import make_camera, texture
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 CAMERA = make_camera(views=(7, 7), resolution=(48, 64))
 NEAR_Z, FAR_Z = 0.6, 2.2  # the left and the right half of the scene [m]
-SCALE = 3  # screen pixels per image pixel in viewer.js
 
 
 def two_planes(camera, margin: int) -> LightField:
@@ -153,6 +152,11 @@ def _pixels(driver, element_id: str = "main") -> np.ndarray:
     return np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("L"), dtype=float)
 
 
+def _scale(driver) -> float:
+    """Screen pixels per image pixel of the main canvas."""
+    return driver.execute_script("const c = document.getElementById('main'); return c.clientWidth / c.width")
+
+
 def _pane(canvas: np.ndarray, k: int) -> np.ndarray:
     ny, nx = CAMERA.resolution
     return canvas[:, k * (nx + 4): k * (nx + 4) + nx]
@@ -242,14 +246,14 @@ def test_sliders_and_drag_change_the_fragment_and_the_picture(browser, files):
     assert _corr(_pane(_pixels(browser), 0), _srgb(products.view(rec, 0, 0), white)) >= 0.99
 
     canvas = browser.find_element(By.ID, "main")
-    width = canvas.size["width"]
+    width, scale = canvas.size["width"], _scale(browser)
     ActionChains(browser).move_to_element_with_offset(canvas, -width // 2 + 90, 0).click_and_hold() \
         .move_by_offset(40, -20).release().perform()
     _settle(browser)
     state = _state(browser)
     grid = CAMERA.du * (CAMERA.views[1] - 1)  # one image width of drag crosses the whole grid
-    assert state["u"] == pytest.approx(40 / (CAMERA.resolution[1] * SCALE) * grid, rel=0.05)
-    assert state["v"] == pytest.approx(-20 / (CAMERA.resolution[0] * SCALE) * grid, rel=0.05)
+    assert state["u"] == pytest.approx(40 / (CAMERA.resolution[1] * scale) * grid, rel=0.05)
+    assert state["v"] == pytest.approx(-20 / (CAMERA.resolution[0] * scale) * grid, rel=0.05)
     assert _corr(_pane(_pixels(browser), 0), _srgb(products.view(rec, state["u"], state["v"]), white)) >= 0.99
 
     canvas.send_keys(Keys.ARROW_LEFT)
@@ -264,8 +268,9 @@ def test_click_focuses_on_the_depth_there(browser, files, column, depth):
 
     _open(browser, files["page"], "depth=1&aperture=1")
     canvas = browser.find_element(By.ID, "main")
-    x = (column + 0.5) * SCALE - canvas.size["width"] / 2
-    y = (CAMERA.resolution[0] / 2 + 0.5) * SCALE - canvas.size["height"] / 2
+    scale = _scale(browser)
+    x = (column + 0.5) * scale - canvas.size["width"] / 2
+    y = (CAMERA.resolution[0] / 2 + 0.5) * scale - canvas.size["height"] / 2
     ActionChains(browser).move_to_element_with_offset(canvas, int(x), int(y)).click().perform()
     _settle(browser)
     found = _state(browser)["depth"]
