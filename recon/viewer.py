@@ -1,6 +1,6 @@
 """A self-contained static page to explore a light field in the browser (``focalstack view``).
 
-The page (``index.html`` and ``viewer.js`` of ``viewer_page/``) refocuses by the same
+The page (``index.html`` and ``viewer.js`` of ``viewer-page/``) refocuses by the same
 shift-and-add as :func:`focalstack.recon.products.refocus` on WebGL2 and reads every
 number from ``data.js``, a script that sets ``window.FOCALSTACK``: a page opened from
 the file system cannot ``fetch()`` its neighbours, but it may load scripts. Nothing
@@ -127,7 +127,7 @@ def page_data(lightfield: LightField, *, truth: LightField | None = None, stack:
 def write_viewer(folder: str | Path, data: dict[str, Any]) -> Path:
     """Write ``index.html``, ``viewer.js`` and ``data.js`` into ``folder`` as one set; returns the page."""
     folder = check_output_folder(folder)
-    page = resources.files(__package__).joinpath("viewer_page")
+    page = resources.files(__package__).joinpath("viewer-page")
     script = "window.FOCALSTACK = " + json.dumps(data, separators=(",", ":"), default=_json_default) + ";\n"
     with file_set(folder) as stage:
         for name in PAGE_FILES:

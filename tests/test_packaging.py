@@ -76,5 +76,6 @@ def test_the_wheel_holds_one_top_level_package(tmp_path):
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith((".dist-info", ".data"))}
     assert tops == {"focalstack"}, tops
     assert "focalstack/scenes/disks.toml" in names and "focalstack/recon/cli.py" in names
+    assert {"focalstack/recon/viewer-page/index.html", "focalstack/recon/viewer-page/viewer.js"} <= set(names)
     entry = next(n for n in names if n.endswith("entry_points.txt"))
     assert "focalstack = focalstack.recon.cli:main" in zipfile.ZipFile(wheel).read(entry).decode()
