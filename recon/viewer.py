@@ -69,8 +69,8 @@ def _lightfield_entry(lightfield: LightField) -> dict[str, Any]:
 
 def check_inputs(lightfield: LightField, truth: LightField | None, stack: FocalStack | None,
                  paths: dict[str, str]) -> None:
-    """Refuse, in one line naming the file, a truth or stack of another camera."""
-    from .metrics import check_cameras, check_comparable
+    """Refuse, in one line naming the file, a truth or a stack of another camera than the light field's."""
+    from .metrics import check_comparable
 
     if truth is not None:
         try:
@@ -78,12 +78,12 @@ def check_inputs(lightfield: LightField, truth: LightField | None, stack: FocalS
         except FocalstackError as exc:
             raise FocalstackError(f"--truth {paths['truth']} does not match {paths['lightfield']}: {exc}") from None
     if stack is not None:
-        try:
-            check_cameras(lightfield.camera, stack.camera)
-            if stack.channels != lightfield.channels:
-                raise FocalstackError(f"{stack.channels} channels against {lightfield.channels}")
-        except FocalstackError as exc:
-            raise FocalstackError(f"--stack {paths['stack']} does not match {paths['lightfield']}: {exc}") from None
+        from .commands.compare import check_stack_camera
+
+        check_stack_camera(stack.camera, lightfield.camera, paths["stack"], paths["lightfield"])
+        if stack.channels != lightfield.channels:
+            raise FocalstackError(f"{paths['stack']} has {stack.channels} channels against {lightfield.channels} "
+                                  f"of {paths['lightfield']}")
 
 
 def page_data(lightfield: LightField, *, truth: LightField | None = None, stack: FocalStack | None = None,

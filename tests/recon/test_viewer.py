@@ -96,12 +96,16 @@ def test_view_bad_input(files, tmp_path, capsys):
     assert str(other) in err and "views" in err
     err = _refusal(["view", str(files["lf"]), "--stack", str(files["truth"]), "-o", str(out)], capsys)
     assert str(files["truth"]) in err
+    small = tmp_path / "small_stack.exr"
+    write_stack(small, products.synthesize_stack(two_planes(make_camera(views=(5, 5), resolution=(40, 64)), margin=4)))
+    err = _refusal(["view", str(files["lf"]), "--stack", str(small), "-o", str(out)], capsys)
+    assert str(small) in err and "resolution" in err
     assert not out.exists()
     blocker = tmp_path / "file"
     blocker.write_text("")
     err = _refusal(["view", str(files["lf"]), "-o", str(blocker / "page")], capsys)
     assert str(blocker) in err
-    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "other.exr"]
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["file", "other.exr", "small_stack.exr"]
 
 
 # ---------------------------------------------------------------------- the page in Chromium
@@ -277,6 +281,21 @@ def test_click_focuses_on_the_depth_there(browser, files, column, depth):
     # Within a quarter pixel of disparity per view step of the plane there.
     shear = products.shear_of_depth(CAMERA, [found, depth])
     assert abs(shear[0] - shear[1]) * CAMERA.du / CAMERA.pixel_pitch < 0.25
+
+
+def test_colour_light_field(browser, tmp_path):
+    grey = two_planes(CAMERA, margin=4)
+    lf = LightField(np.stack([grey.data, 0.5 * grey.data, grey.data[:, :, :, ::-1]], axis=-1), CAMERA, 4)
+    write_lightfield(tmp_path / "rgb.exr", lf)
+    assert main(["view", str(tmp_path / "rgb.exr"), "-o", str(tmp_path / "page")]) == 0
+    _open(browser, tmp_path / "page", "depth=0.6")
+    url = browser.execute_script("return document.getElementById('main').toDataURL('image/png')")
+    from PIL import Image
+
+    canvas = np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("RGB"), dtype=float)
+    expected = _srgb(products.refocus(lf, object_distance=0.6), viewer.white_level(lf))
+    for c in range(3):
+        assert _corr(canvas[..., c], expected[..., c]) >= 0.99
 
 
 def test_panels_stack_and_header(browser, files):
