@@ -8,13 +8,14 @@ leaves the file system.
 
 Light fields travel as 8 bits per sample on a square-root scale,
 ``x = lo + (b / 255)^2 (hi - lo)``, which keeps the relative precision roughly even
-over the dark and bright parts and the data near 1 byte per sample.
+over the dark and bright parts and the data near 1 byte per sample before compression.
 """
 
 from __future__ import annotations
 
 import base64
 import json
+import zlib
 from importlib import resources
 from pathlib import Path
 from typing import Any
@@ -31,8 +32,13 @@ PAGE_FILES = ("index.html", "viewer.js")
 SWEEP_DEPTHS = 32
 
 
-def _b64(array: np.ndarray) -> str:
-    return base64.b64encode(np.ascontiguousarray(array).tobytes()).decode("ascii")
+def _pack(array: np.ndarray) -> str:
+    """The array's bytes, zlib-compressed (the page inflates them with ``DecompressionStream``), in base64."""
+    return base64.b64encode(zlib.compress(np.ascontiguousarray(array).tobytes(), 9)).decode("ascii")
+
+
+def _unpack(text: str, dtype: type) -> np.ndarray:
+    return np.frombuffer(zlib.decompress(base64.b64decode(text)), dtype=dtype)
 
 
 def encode(data: np.ndarray) -> dict[str, Any]:
@@ -41,12 +47,12 @@ def encode(data: np.ndarray) -> dict[str, Any]:
     lo, hi = float(data.min()), float(data.max())
     span = hi - lo if hi > lo else 1.0
     code = np.round(255.0 * np.sqrt((data - lo) / span)).astype(np.uint8)
-    return {"lo": lo, "hi": lo + span, "bytes": _b64(code)}
+    return {"lo": lo, "hi": lo + span, "bytes": _pack(code)}
 
 
 def decode(entry: dict[str, Any], shape: tuple[int, ...]) -> np.ndarray:
     """Inverse of :func:`encode` (what the page computes), for tests and checks."""
-    code = np.frombuffer(base64.b64decode(entry["bytes"]), dtype=np.uint8).reshape(shape)
+    code = _unpack(entry["bytes"], np.uint8).reshape(shape)
     return entry["lo"] + (code / 255.0) ** 2 * (entry["hi"] - entry["lo"])
 
 
@@ -106,7 +112,7 @@ def page_data(lightfield: LightField, *, truth: LightField | None = None, stack:
         "margin": lightfield.margin, "channels": lightfield.channels,
         "white": white_level(lightfield),
         "lightfield": _lightfield_entry(lightfield),
-        "depth_map": _b64(depth),
+        "depth_map": _pack(depth),
         "header": {"camera": cam.to_metadata(), "provenance": lightfield.provenance, "extra": lightfield.extra},
     }
     if truth is not None:

@@ -1,7 +1,7 @@
 // focalstack light-field viewer: refocusing by shift-and-add on WebGL2, state in the URL fragment.
 // The data come from data.js (window.FOCALSTACK, written by `focalstack view`); nothing is fetched.
 "use strict";
-(function () {
+(async function () {
   const D = window.FOCALSTACK;
   const cam = D.camera;
   const [NY, NX] = cam.resolution;
@@ -26,16 +26,21 @@
     for (let i = 0; i < bin.length; i++) out[i] = bin.charCodeAt(i);
     return out;
   }
+  async function inflate(text) {  // zlib-compressed bytes (focalstack.recon.viewer._pack)
+    const stream = new Blob([bytesOf(text)]).stream().pipeThrough(new DecompressionStream("deflate"));
+    return new Uint8Array(await new Response(stream).arrayBuffer());
+  }
   // x = lo + (b / 255)^2 (hi - lo), the square-root code of focalstack.recon.viewer.encode
-  function decode(entry) {
+  async function decode(entry) {
     const lut = new Float32Array(256);
     for (let k = 0; k < 256; k++) lut[k] = entry.lo + (k / 255) ** 2 * (entry.hi - entry.lo);
-    const code = bytesOf(entry.bytes);
+    const code = await inflate(entry.bytes);
     const out = new Float32Array(code.length);
     for (let i = 0; i < code.length; i++) out[i] = lut[code[i]];
     return out;
   }
-  const depthMap = new Float32Array(bytesOf(D.depth_map).buffer);
+  const depthMap = new Float32Array((await inflate(D.depth_map)).buffer);
+  const stackPlanes = D.stack ? await decode(D.stack) : null;
 
   // sRGB OETF (IEC 61966-2-1), the transfer colour.cctf_encoding(..., "sRGB") applies to the PNG previews.
   function srgb(x) {
@@ -89,7 +94,6 @@
   canvas.style.height = `${canvas.height * SCALE}px`;
   const gl = canvas.getContext("webgl2", { preserveDrawingBuffer: true, antialias: false });
   if (!gl) {
-    $("error").textContent = "This page needs WebGL2.";
     throw new Error("focalstack viewer: WebGL2 is not available");
   }
 
@@ -173,7 +177,6 @@
   const sum = link(SUM, ["lf", "taps", "ntaps", "grey", "off", "border", "size"]);
   const show = link(SHOW, ["sumA", "sumB", "kernel", "reach", "mode", "border", "gain", "diffGain", "rows", "origin"]);
   if (!gl.getExtension("EXT_color_buffer_float")) {
-    $("error").textContent = "This page needs WebGL2 with EXT_color_buffer_float.";
     throw new Error("focalstack viewer: EXT_color_buffer_float is not available");
   }
 
@@ -195,9 +198,9 @@
 
   // One texture array per light field (units 0, 1), its views padded by one zero pixel: with
   // CLAMP_TO_EDGE every read outside the grid is zero, as in the refocus operator.
-  function uploadLightField(unit, entry, margin) {
+  function uploadLightField(unit, values, margin) {
     const gy = NY + 2 * margin + 2, gx = NX + 2 * margin + 2, c = D.channels, n = cam.cells.length;
-    const values = decode(entry), padded = new Float32Array(n * gy * gx * c);
+    const padded = new Float32Array(n * gy * gx * c);
     const row = (NX + 2 * margin) * c;
     for (let k = 0; k < n; k++) for (let y = 0; y < gy - 2; y++) {
       const from = (k * (gy - 2) + y) * row, to = ((k * gy + y + 1) * gx + 1) * c;
@@ -213,8 +216,8 @@
       gl.texParameteri(gl.TEXTURE_2D_ARRAY, key, value);
     return { unit, size: [gx, gy], off: margin + 1 };
   }
-  const fields = [uploadLightField(0, D.lightfield, D.margin)];
-  if (D.truth) fields.push(uploadLightField(1, D.truth, D.truth.margin));
+  const fields = [uploadLightField(0, await decode(D.lightfield), D.margin)];
+  if (D.truth) fields.push(uploadLightField(1, await decode(D.truth), D.truth.margin));
   const tapTexture = texture2D(2, gl.NEAREST);
   // The sums of pass 1 (units 3, 4), each the colour attachment of its framebuffer.
   const sums = fields.map((_, k) => {
@@ -305,12 +308,10 @@
     g.strokeStyle = "#fa4"; g.beginPath(); g.moveTo(X(state.depth), pad); g.lineTo(X(state.depth), H - pad); g.stroke();
   }
 
-  let stackPlanes = null;
   function drawStack() {
     if (!D.stack) return;
     const c = D.channels;
-    if (!stackPlanes) {
-      stackPlanes = decode(D.stack);
+    if (!$("stack").children.length) {
       D.stack.weights.forEach((w, i) => {
         const fig = document.createElement("figure");
         fig.style.display = "inline-block";
@@ -462,4 +463,7 @@
   readHash();
   update();
   window.focalstackViewer = { state, benchmark, ready: true };
-})();
+})().catch((error) => {
+  document.getElementById("error").textContent = `The viewer failed: ${error.message}`;
+  console.error(error);
+});

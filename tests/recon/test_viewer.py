@@ -133,8 +133,10 @@ def browser():
 def _open(driver, page: Path, fragment: str = ""):
     driver.get("about:blank")
     driver.get(page.resolve().as_uri() + "/index.html" + (f"#{fragment}" if fragment else ""))
-    assert driver.execute_script("return !!(window.focalstackViewer && window.focalstackViewer.ready)"), \
-        driver.get_log("browser")
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    WebDriverWait(driver, 30).until(  # the data are inflated asynchronously after the load event
+        lambda d: d.execute_script("return !!(window.focalstackViewer && window.focalstackViewer.ready)"))
     _settle(driver)
 
 
