@@ -10,7 +10,8 @@ fi
 if command -v apt-get >/dev/null 2>&1 && [ "$(id -u)" = 0 ]; then
   echo "focalstack: installing Debian's chromium and chromium-driver for the browser tests" >&2
   DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver >/dev/null 2>&1 \
-    || { apt-get update -q >/dev/null && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver >/dev/null; }
+    || { apt-get update -q >/dev/null 2>&1 \
+         && DEBIAN_FRONTEND=noninteractive apt-get install -y -q chromium chromium-driver >/dev/null 2>&1; } || true
   have && exit 0
 fi
 echo "focalstack: no /usr/bin/chromium and /usr/bin/chromedriver (install Debian's chromium and chromium-driver as root); the browser tests will fail" >&2

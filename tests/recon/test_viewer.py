@@ -11,7 +11,6 @@ import base64
 import io
 import json
 import os
-import shutil
 from pathlib import Path
 from urllib.parse import parse_qs
 
@@ -111,7 +110,7 @@ def test_view_bad_input(files, tmp_path, capsys):
 # ---------------------------------------------------------------------- the page in Chromium
 @pytest.fixture(scope="module")
 def browser():
-    missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not (os.access(p, os.X_OK) or shutil.which(p))]
+    missing = [p for p in (CHROMIUM, CHROMEDRIVER) if not os.access(p, os.X_OK)]
     if missing:
         pytest.fail(f"the browser tests need Debian's chromium and chromium-driver ({', '.join(missing)} missing): "
                     "run `make setup` as root or `apt-get install chromium chromium-driver`")
