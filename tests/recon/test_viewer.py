@@ -178,17 +178,26 @@ def _corr(a: np.ndarray, b: np.ndarray) -> float:
 
 
 def _oracle(lf: LightField, state: dict) -> np.ndarray:
-    """What `focalstack refocus --depth` (aperture 1, centred) or `focalstack views --at` (pinhole) gives."""
+    """What `focalstack refocus --depth` (aperture 1, centred) or `focalstack views --at` (pinhole) gives.
+
+    A partly closed aperture keeps the cells within that fraction of the outermost open cell's
+    radius: `refocus` of the light field with the other cells zeroed, rescaled to their count.
+    """
     if state["aperture"] == 0:
         return products.view(lf, state["u"], state["v"])
     assert state["u"] == state["v"] == 0
-    return products.refocus(lf, object_distance=state["depth"])
+    cam = lf.camera
+    radius = np.hypot(*np.meshgrid(cam.v_coords, cam.u_coords, indexing="ij"))
+    keep = cam.open_cells & (radius <= state["aperture"] * radius[cam.open_cells].max() * (1 + 1e-9))
+    masked = LightField(lf.data * keep[:, :, None, None], cam, lf.margin)
+    return products.refocus(masked, object_distance=state["depth"]) * cam.n_open / keep.sum()
 
 
 STATES = {  # fragment -> the depth whose picture it must not resemble
     "refocus-near": ("depth=0.6&u=0&v=0&aperture=1", 2.2),
     "refocus-far": ("depth=2.2&u=0&v=0&aperture=1", 0.6),
     "view-off-centre": ("depth=1&u=0.0011&v=-0.0006&aperture=0&exposure=-1", None),
+    "half-aperture": ("depth=0.6&u=0&v=0&aperture=0.5", None),
 }
 
 
