@@ -183,14 +183,14 @@ def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarra
     bc = b * prior[:, None, :]
     cy = np.einsum("fik,fjk->fij", bc, b.conj())
     cy[:, np.arange(noise.size), np.arange(noise.size)] += noise
-    chol = np.linalg.cholesky(cy)
-    g = np.linalg.solve(cy, y[..., None])[..., 0]
-    mu = np.einsum("fik,fi->fk", bc.conj(), g)
     if not covariance:
-        return mu
-    solved = np.linalg.solve(cy, bc)                                   # Cy^-1 B C
+        g = np.linalg.solve(cy, y[..., None])[..., 0]
+        return np.einsum("fik,fi->fk", bc.conj(), g)
+    solved = np.linalg.solve(cy, np.concatenate([y[..., None], bc], axis=2))   # Cy^-1 [y, B C] in one solve
+    g, solved = solved[..., 0], solved[..., 1:]
+    mu = np.einsum("fik,fi->fk", bc.conj(), g)
     var = prior - np.einsum("fik,fik->fk", bc.conj(), solved).real
-    logdet = 2 * np.log(np.abs(np.diagonal(chol, axis1=1, axis2=2))).sum(axis=1)
+    logdet = np.linalg.slogdet(cy)[1]
     nll = float((logdet + np.einsum("fi,fi->f", y.conj(), g).real).sum())
     return mu, np.maximum(var, 0.0), nll
 
