@@ -154,13 +154,15 @@ def extended_spectrum(operator: FocalStackOperator, data: np.ndarray, *, mode: s
     return sfft.rfft2(data, workers=-1)
 
 
-def rfft_multiplicity(px: int) -> np.ndarray:
-    """How often each ``rfft`` column stands in the full spectrum (1 at DC and Nyquist, else 2)."""
+def frequency_multiplicity(operator: FocalStackOperator) -> np.ndarray:
+    """How often each frequency of the operator's ``rfft2`` grid stands in the full spectrum, flattened:
+    1 for the DC and Nyquist columns, else 2 (their conjugates are left out)."""
+    py, px = operator.fft_shape
     count = np.full(px // 2 + 1, 2.0)
     count[0] = 1.0
     if px % 2 == 0:
         count[-1] = 1.0
-    return count
+    return np.broadcast_to(count, (py, count.size)).reshape(-1)
 
 
 def _noise_spectrum(operator: FocalStackOperator, noise_variance) -> np.ndarray:
@@ -287,7 +289,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     py, pxr = spectrum.shape[1:]
     b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
     yf = spectrum.reshape(spectrum.shape[0], -1).T
-    multiplicity = np.broadcast_to(rfft_multiplicity(operator.fft_shape[1]), (py, pxr)).reshape(-1)
+    multiplicity = frequency_multiplicity(operator)
     exponents = SPECTRAL_EXPONENTS if spectral_exponent is None else (float(spectral_exponent),)
     # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data
     # find likeliest (lowest negative log evidence) goes on. Disks prefer 1, the room 2.
@@ -352,6 +354,29 @@ def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multip
     return float(np.exp(0.5 * (lo + hi)))
 
 
+#: Smallest data-chosen Tikhonov weight of ``direct`` and ``layers``, relative to the largest eigenvalue
+#: (``||A||^2``). Noise-free, model-consistent stacks make the discrepancy principle pick ~1e-12, which
+#: amplifies the mirror seams' inconsistency: max RE 0.35 at 1e-5 and 0.064 at 1e-3 on the demo disks'
+#: model-consistent stack, 0.0036 and 0.0048 on the room's; rendered stacks' weights lie above it
+#: (0.05 on the demo disks), so it changes nothing there.
+MIN_DISCREPANCY_WEIGHT = 1e-3
+
+
+def data_chosen_weight(operator: FocalStackOperator, eigenvalues: np.ndarray, coefficients: np.ndarray,
+                       noise_variance) -> float:
+    """The Tikhonov weight of ``direct`` and ``layers`` chosen from the data.
+
+    :func:`discrepancy_weight` against the noise of ``noise_variance`` (per plane) on the
+    operator's extended FFT grid, and at least :data:`MIN_DISCREPANCY_WEIGHT` times the largest
+    eigenvalue. ``eigenvalues`` and ``coefficients`` are ``(F, N)`` over the flattened frequencies.
+    """
+    target = float(_noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
+    weight = discrepancy_weight(eigenvalues, coefficients, frequency_multiplicity(operator), target)
+    # A noise estimate under the model error (noise-free data, whose mirror seams are inconsistent)
+    # would otherwise pick a weight that amplifies it.
+    return max(weight, MIN_DISCREPANCY_WEIGHT * float(np.max(eigenvalues)))
+
+
 def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=None, lambda_: float | None = None,
            disparities: np.ndarray | None = None, truth: np.ndarray | None = None, score=None, callback=None):
     r"""Fourier disparity layers: :math:`z(f) = B^H (B B^H + \lambda)^{-1} y(f)`, views ``x = E z``.
@@ -364,7 +389,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     lambda_ : float or None
         Absolute weight (units of ``||B||^2``); overrides the discrepancy choice.
     """
-    from .solvers import MIN_DISCREPANCY_WEIGHT, History, _data, _nonnegative, _Recorder
+    from .solvers import History, _data, _nonnegative, _Recorder
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -379,11 +404,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     if lambda_ is None:
         if noise_variance is None:
             raise FocalstackError("the layers solver needs lambda_ or the noise variance (discrepancy principle)")
-        multiplicity = np.broadcast_to(rfft_multiplicity(operator.fft_shape[1]), (py, pxr)).reshape(-1)
-        target = float(_noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
-        # At least the floor of direct's data-chosen weight, for the same reason.
-        lam = max(discrepancy_weight(sigma, coeff, multiplicity, target),
-                  MIN_DISCREPANCY_WEIGHT * float(sigma.max()))
+        lam = data_chosen_weight(operator, sigma, coeff, noise_variance)
     else:
         lam = _nonnegative("lambda", lambda_)
     history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size),

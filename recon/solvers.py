@@ -34,7 +34,6 @@ from dataclasses import dataclass, field
 from typing import Any, Callable
 
 import numpy as np
-import scipy.fft as sfft
 
 from .errors import FocalstackError
 from .linop import LinearOperator
@@ -42,7 +41,8 @@ from .operators import FocalStackOperator
 
 SOLVERS = ("prior", "direct", "layers", "fista", "gd", "cg", "tv")
 
-#: Factor on the power-iteration estimate of ``||A||^2`` (an estimate from below) in ``gd``'s step check.
+#: Safety factor on ``||A||^2`` in the step check of ``gd`` and ``fista``: exact (an upper bound) for a
+#: FocalStackOperator, but estimated from below by power iteration for other operators.
 POWER_SAFETY = 1.01
 
 #: ``direct``'s pseudo-inverse cut-off on the Gram eigenvalues, relative to the largest, per boundary.
@@ -52,12 +52,6 @@ POWER_SAFETY = 1.01
 #: inconsistent at the seams by ``eps ~ 3e-4`` (measured: the interior residual of the unclipped
 #: solve on the disks problem, 12 to 48 px); keeping ``eps / sqrt(rcond) <= 0.1`` gives ``1e-5``.
 RCOND = {"periodic": 1e-10, "zero": 1e-5}
-#: Smallest data-chosen Tikhonov weight of ``direct`` and ``layers``, relative to the largest eigenvalue
-#: (``||A||^2``). Noise-free, model-consistent stacks make the discrepancy principle pick ~1e-12, which
-#: amplifies the mirror seams' inconsistency: max RE 0.35 at 1e-5 and 0.064 at 1e-3 on the demo disks'
-#: model-consistent stack, 0.0036 and 0.0048 on the room's; rendered stacks' weights lie above it
-#: (0.05 on the demo disks), so it changes nothing there.
-MIN_DISCREPANCY_WEIGHT = 1e-3
 #: ``direct`` warns when the non-negativity clip raises the relative data residual ``||A x - y|| / ||y||``
 #: by more than this (absolute rise) ...
 CLIP_RESIDUAL_LIMIT = 0.1
@@ -399,9 +393,9 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     ----------
     lambda_ : float or None, default 0
         Tikhonov weight (absolute, like :func:`cg`); ``None`` chooses it by the
-        discrepancy principle (:func:`~focalstack.recon.priors.discrepancy_weight`: the
+        discrepancy principle (:func:`~focalstack.recon.priors.data_chosen_weight`: the
         residual equals the noise of ``noise_variance``), in closed form per frequency, and
-        at least :data:`MIN_DISCREPANCY_WEIGHT` times the largest eigenvalue.
+        at least :data:`~focalstack.recon.priors.MIN_DISCREPANCY_WEIGHT` times the largest eigenvalue.
     noise_variance : float or array of N floats or None
         Noise variance of each plane of ``data``; needed with ``lambda_=None``.
     rcond : float or None, default None
@@ -432,7 +426,7 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     """
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the direct solver needs a FocalStackOperator (its per-frequency matrices)")
-    from .priors import _noise_spectrum, discrepancy_weight, extended_spectrum, rfft_multiplicity
+    from .priors import data_chosen_weight, extended_spectrum
 
     y = _data(operator, data)
     rcond = RCOND[operator.boundary] if rcond is None else _nonnegative("rcond", rcond)
@@ -442,13 +436,8 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     if lambda_ is None:
         if noise_variance is None:
             raise FocalstackError("direct needs lambda_ or the noise variance (discrepancy principle)")
-        py, pxr = coeff.shape[:2]
-        multiplicity = np.broadcast_to(rfft_multiplicity(operator.fft_shape[1]), (py, pxr)).reshape(-1)
-        target = float(_noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
-        lam = discrepancy_weight(eigenvalues.reshape(py * pxr, -1), coeff.reshape(py * pxr, -1), multiplicity, target)
-        # Never below MIN_DISCREPANCY_WEIGHT: a noise estimate under the model error (noise-free data, whose
-        # mirror seams are inconsistent) would otherwise pick a weight that amplifies it.
-        lam = max(lam, MIN_DISCREPANCY_WEIGHT * float(eigenvalues.max()))
+        n = operator.plane_distances.size
+        lam = data_chosen_weight(operator, eigenvalues.reshape(-1, n), coeff.reshape(-1, n), noise_variance)
     else:
         lam = _nonnegative("lambda", lambda_)
     history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative),
