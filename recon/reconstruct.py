@@ -125,15 +125,10 @@ def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int
     return matched, problems, record
 
 
-def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, lambda_: float | None = None,
-                  truth: np.ndarray | None = None, score: Callable | None = None,
-                  callback: Callable | None = None) -> tuple[np.ndarray, Any]:
-    """Solve one :class:`Problem` with ``solver``, every unset parameter chosen from the data."""
-    from . import priors, solvers
-
-    op, y = prob.operator, prob.data
-    common = dict(truth=truth, score=score, callback=callback)
-    limit = DEFAULT_ITERATIONS.get(solver) if iterations is None else iterations
+def check_options(solver: str, *, iterations: int | None = None, lambda_: float | None = None) -> None:
+    """Refuse, in one line, a solver or an override it does not take (before any work is done)."""
+    if solver not in SOLVERS:
+        raise FocalstackError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})")
     if lambda_ is not None:
         if solver not in ("direct", "layers", "cg", "tv"):
             raise FocalstackError(f"--lambda does not apply to {solver} (its parameters come from the data)")
@@ -142,14 +137,27 @@ def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, 
                                   f"beyond, the regularisation outweighs the data at every frequency and the light "
                                   f"field comes out numerically zero; useful weights lie near 1e-6 to 1e-1), got "
                                   f"{lambda_:g}")
+    if solver == "direct" and iterations is not None:
+        raise FocalstackError("--iterations does not apply to the direct solver")
+
+
+def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, lambda_: float | None = None,
+                  truth: np.ndarray | None = None, score: Callable | None = None,
+                  callback: Callable | None = None) -> tuple[np.ndarray, Any]:
+    """Solve one :class:`Problem` with ``solver``, every unset parameter chosen from the data."""
+    from . import priors, solvers
+
+    check_options(solver, iterations=iterations, lambda_=lambda_)
+    op, y = prob.operator, prob.data
+    common = dict(truth=truth, score=score, callback=callback)
+    limit = DEFAULT_ITERATIONS.get(solver) if iterations is None else iterations
+    if lambda_ is not None:
         lambda_ = lambda_ * solvers.norm_squared(op)  # relative -> absolute
     if solver == "prior":
         return priors.prior(op, y, noise_variance=prob.noise_variance, iterations=limit, **common)
     if solver == "layers":
         return priors.layers(op, y, noise_variance=prob.noise_variance, lambda_=lambda_, **common)
     if solver == "direct":
-        if iterations is not None:
-            raise FocalstackError("--iterations does not apply to the direct solver")
         return solvers.direct(op, y, lambda_=lambda_, noise_variance=prob.noise_variance, **common)
     if solver == "gd":
         return solvers.gd(op, y, iterations=limit, **common)
@@ -158,10 +166,8 @@ def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, 
     if solver == "cg":
         return solvers.cg(op, y, iterations=limit, lambda_=lambda_ or 0.0,
                           stop_residual=prob.noise_norm if lambda_ is None else None, **common)
-    if solver == "tv":
-        weight = TV_WEIGHT * solvers.norm_squared(op) if lambda_ is None else lambda_
-        return solvers.tv(op, y, iterations=limit, weight=weight, **common)
-    raise FocalstackError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})")
+    weight = TV_WEIGHT * solvers.norm_squared(op) if lambda_ is None else lambda_  # tv: the last of SOLVERS
+    return solvers.tv(op, y, iterations=limit, weight=weight, **common)
 
 
 def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DEFAULT_WEIGHTING,
@@ -200,8 +206,7 @@ def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DE
     from .metrics import check_cameras, crop_to_margin, refocusing_score
     from .solvers import SolverWarning
 
-    if solver not in SOLVERS:
-        raise FocalstackError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})")
+    check_options(solver, iterations=iterations, lambda_=lambda_)
     _, problems, weighting_record = problem(stack, weighting=weighting, views=views, margin=margin)
     op = problems[0].operator
     true_data = None

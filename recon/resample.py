@@ -108,10 +108,9 @@ def to_reference_grid(stack: FocalStack) -> FocalStack:
     for i, magnification in enumerate(cam.magnifications):
         ry = box_resampling_matrix(ny, magnification)
         rx = box_resampling_matrix(nx, magnification)
-        # Two matrix products per channel (separable): milliseconds, where a three-operand einsum loops naively.
-        planes = data[i] if data.ndim == 3 else np.moveaxis(data[i], -1, 0)
-        resampled = [ry @ plane @ rx.T for plane in (planes[None] if data.ndim == 3 else planes)]
-        out[i] = resampled[0] if data.ndim == 3 else np.stack(resampled, axis=-1)
+        # Separable: optimize=True contracts one axis at a time (matrix products, milliseconds); without it a
+        # three-operand einsum loops naively (DESIGN.md section 8).
+        out[i] = np.einsum("ky,yx...,jx->kj...", ry, data[i], rx, optimize=True)
         # White noise of variance s^2 leaves the box average with variance s^2 sum_j R[k, j]^2 per pixel.
         variance_factors.append(float((ry**2).sum(axis=1).mean() * (rx**2).sum(axis=1).mean()))
     note = {"from": "physical", "method": "box (pixel-area exact), scaled by F_ref/F_i about the axis",

@@ -41,14 +41,12 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     """
     from tqdm import tqdm
 
-    from ..errors import FocalstackError
     from pathlib import Path
 
     from ..files import check_output_folder, read_lightfield, read_stack, warn_if_different_renders, write_lightfield
-    from ..reconstruct import reconstruct
+    from ..reconstruct import check_options, reconstruct
 
-    if lambda_ is not None and solver in ("gd", "fista", "prior"):
-        raise FocalstackError(f"--lambda does not apply to {solver} (its parameters come from the data)")
+    check_options(solver, iterations=iterations, lambda_=lambda_)
     check_output_folder(Path(output).parent)  # an unusable -o fails now, not after the solve
     stack = read_stack(stack_path)
     check_reconstruction(stack.camera, views=views, margin=margin, channels=stack.channels,
