@@ -89,8 +89,8 @@ class LayerBasis:
     disparities : ndarray, shape (K,)
     ex, ey : ndarray
         Separable factors of ``E``: ``ex[p, k, f_x]`` and ``ey[q, k, f_y]``.
-    projected : ndarray, shape (Py, Pxr, N, K)
-        ``B(f)`` per frequency.
+    projected : ndarray, shape (Py * Pxr, N, K)
+        ``B(f)`` per frequency of the flattened rfft grid.
     """
 
     def __init__(self, operator: FocalStackOperator, disparities: np.ndarray) -> None:
@@ -109,7 +109,7 @@ class LayerBasis:
         for q, _, ps in operator._rows:
             along_x = np.einsum("ipx,pkx->ikx", operator._kx[:, ps], self.ex[ps], optimize=True)
             b += (operator._ky[:, q, None, :] * self.ey[q][None])[..., None] * along_x[:, :, None, :]
-        self.projected = np.ascontiguousarray(b.transpose(2, 3, 0, 1))
+        self.projected = np.ascontiguousarray(b.transpose(2, 3, 0, 1)).reshape(-1, n, s.size)
 
     def synthesise(self, coefficients: np.ndarray) -> np.ndarray:
         """Light-field spectrum ``x(f) = E(f) z(f)`` of the open views from ``z[k, f_y, f_x]``."""
@@ -287,12 +287,12 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     record = _Recorder(history, operator, truth, score, callback)
     spectrum = extended_spectrum(operator, y, mode="edge")
     py, pxr = spectrum.shape[1:]
-    b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
+    b = basis.projected
     yf = spectrum.reshape(spectrum.shape[0], -1).T
     multiplicity = frequency_multiplicity(operator)
     exponents = SPECTRAL_EXPONENTS if spectral_exponent is None else (float(spectral_exponent),)
     # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data
-    # find likeliest (lowest negative log evidence) goes on. Disks prefer 1, the room 2.
+    # find likeliest (lowest negative log evidence) goes on (measured: the disks pick 1.5, the room 2).
     trials = {}
     for exponent in exponents:
         power = spatial_spectrum(operator, exponent).reshape(-1)
@@ -397,7 +397,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     basis = layer_basis(operator, disparities)
     spectrum = extended_spectrum(operator, y)
     py, pxr = spectrum.shape[1:]
-    b = basis.projected.reshape(py * pxr, *basis.projected.shape[2:])
+    b = basis.projected
     yf = spectrum.reshape(spectrum.shape[0], -1).T
     sigma, vectors = np.linalg.eigh(np.einsum("fik,fjk->fij", b, b.conj()))
     coeff = np.einsum("fik,fi->fk", vectors.conj(), yf)
