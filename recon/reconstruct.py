@@ -37,7 +37,7 @@ from .errors import FocalstackError
 from .files import FocalStack, LightField, provenance
 from .operators import FocalStackOperator
 from .resample import to_reference_grid
-from .weighting import WEIGHTINGS, data_weights, plane_noise
+from .weighting import data_weights, plane_noise
 
 #: Default data weighting: "paper" and "noise" measure alike on rendered stacks (Monte Carlo noise scales
 #: with w_i) and "noise" also covers detector noise, so it is the default; "none" ignores the transparent planes.
@@ -106,8 +106,6 @@ def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int
     Returns the resampled stack, one :class:`Problem` per channel (sharing one operator)
     and a record of the weighting: the data weights, the noise and where it came from.
     """
-    if weighting not in WEIGHTINGS:
-        raise FocalstackError(f"unknown weighting {weighting!r} (choose from {', '.join(WEIGHTINGS)})")
     noise = plane_noise(stack)
     matched = to_reference_grid(stack)
     factors = np.asarray(matched.extra.get("resampled", {}).get("noise_variance_factors",
