@@ -1,0 +1,105 @@
+"""Argument checks shared by the whole package, each raising a one-line :class:`FocalstackError`.
+
+One owner per kind of value, so that every function that takes a count, a number or a
+choice words its refusal the same way. ``name`` is what the message calls the value
+(``"iterations"``, ``"disks sensor: views"``, ``"scene.toml: objects.disks[0].distance"``).
+
+Booleans are refused where numbers are expected: ``True`` is an ``int`` in Python, and a
+flag passed for a count is a bug, not a request for one.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+from .errors import FocalstackError
+
+
+def is_integer(value: Any) -> bool:
+    """True for a Python or NumPy integer that is not a boolean."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, (bool, np.bool_))
+
+
+def is_number(value: Any) -> bool:
+    """True for a Python or NumPy integer or float that is not a boolean."""
+    return is_integer(value) or isinstance(value, (float, np.floating))
+
+
+def integer(name: str, value: Any, *, minimum: int | None = None, maximum: int | None = None) -> int:
+    """``value`` as an ``int`` after checking it is an integer in ``[minimum, maximum]``.
+
+    Parameters
+    ----------
+    name : str
+        What the message calls the value.
+    value : object
+        The value to check.
+    minimum, maximum : int, optional
+        Inclusive bounds (none by default).
+
+    Raises
+    ------
+    FocalstackError
+        ``"<name> must be <a positive integer | a non-negative integer | an integer >= m |
+        an integer in [m, M]>, got <value>"``.
+    """
+    low_ok = minimum is None or (is_integer(value) and value >= minimum)
+    high_ok = maximum is None or (is_integer(value) and value <= maximum)
+    if not (is_integer(value) and low_ok and high_ok):
+        raise FocalstackError(f"{name} must be {_integer_range(minimum, maximum)}, got {value!r}")
+    return int(value)
+
+
+def _integer_range(minimum: int | None, maximum: int | None) -> str:
+    if maximum is not None:
+        return f"an integer in [{minimum}, {maximum}]" if minimum is not None else f"an integer <= {maximum}"
+    if minimum == 1:
+        return "a positive integer"
+    if minimum == 0:
+        return "a non-negative integer"
+    return f"an integer >= {minimum}" if minimum is not None else "an integer"
+
+
+def number(name: str, value: Any, *, low: float | None = None, high: float | None = None,
+           low_inclusive: bool = False, high_inclusive: bool = True) -> float:
+    """``value`` as a finite ``float`` after checking it lies between ``low`` and ``high``.
+
+    Parameters
+    ----------
+    name : str
+        What the message calls the value.
+    value : object
+        The value to check: a Python or NumPy number, not a boolean or a string.
+    low, high : float, optional
+        Bounds (none by default); ``low`` is exclusive unless ``low_inclusive``, ``high``
+        inclusive unless ``high_inclusive=False``. ``low=0`` asks for a positive number.
+
+    Raises
+    ------
+    FocalstackError
+        When ``value`` is not a number, not finite, or out of bounds (the message gives the
+        interval).
+    """
+    if not is_number(value) or not math.isfinite(value):
+        raise FocalstackError(f"{name} must be a finite number, got {value!r}")
+    if low is not None and not (value >= low if low_inclusive else value > low):
+        raise FocalstackError(f"{name} must be {'>=' if low_inclusive else '>'} {low:g}, got {value!r}")
+    if high is not None and not (value <= high if high_inclusive else value < high):
+        raise FocalstackError(f"{name} must be {'<=' if high_inclusive else '<'} {high:g}, got {value!r}")
+    return float(value)
+
+
+def choice(name: str, value: Any, choices: Sequence[str]) -> str:
+    """``value`` after checking it is one of ``choices``.
+
+    Raises
+    ------
+    FocalstackError
+        ``"unknown <name> <value> (choose from a, b, c)"``.
+    """
+    if not isinstance(value, str) or value not in choices:
+        raise FocalstackError(f"unknown {name} {value!r} (choose from {', '.join(choices)})")
+    return value
