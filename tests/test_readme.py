@@ -3,7 +3,9 @@
 Every command line of the README's indented code blocks is either run here (in a
 temporary folder) or listed in :data:`NOT_RUN` with the reason, so a new line in the
 README must be classified before the suite passes. Every ``focalstack`` subcommand
-shown gets ``--help`` (exit 0) and a bad option (exit 2, one line on stderr).
+shown gets ``--help`` (exit 0) and a bad option (exit 2, one line on stderr). Every Python
+block (an indented block starting with ``import`` or ``from``) is executed: the Scenes snippet
+with the sensor dictionary it assumes, the Python API section's blocks in order in one namespace.
 """
 
 from __future__ import annotations
@@ -83,6 +85,11 @@ def shell_lines(block: list[str]) -> list[str]:
 
 BLOCKS = code_blocks(README)
 PYTHON = [b for b in BLOCKS if b[0].startswith(("import ", "from "))]
+#: The Python API section's blocks: one session, run in order by :func:`test_python_api_blocks_run_in_order`.
+API = [b for b in code_blocks(README.split("\n## Python API\n", 1)[1].split("\n## ", 1)[0])
+       if b[0].startswith(("import ", "from "))]
+#: The Scenes section's snippet, which assumes a sensor dictionary (:func:`test_python_block_runs`).
+SNIPPET = [b for b in PYTHON if b not in API]
 LISTINGS = [b for b in BLOCKS if b[0].startswith("recon/")]  # the Layout section
 COMMAND_LINES = [line for b in BLOCKS if b not in PYTHON and b not in LISTINGS for line in shell_lines(b)]
 SUBCOMMANDS = sorted({line.split()[1] for line in COMMAND_LINES if line.startswith("focalstack ")})
@@ -107,7 +114,7 @@ def test_every_command_line_is_run_or_has_a_reason():
         assert line.startswith(classified), f"README line neither run nor explained in NOT_RUN: {line!r}"
     for start in classified:
         assert any(line.startswith(start) for line in COMMAND_LINES), f"{start!r} is not in the README any more"
-    assert len(PYTHON) == 1 and len(LISTINGS) == 1 and len(SUBCOMMANDS) >= 10
+    assert len(SNIPPET) == 1 and len(API) == 5 and len(LISTINGS) == 1 and len(SUBCOMMANDS) >= 10
 
 
 @pytest.mark.parametrize("name", SUBCOMMANDS)
@@ -147,12 +154,31 @@ def test_python_block_runs():
 
     render.set_variant("llvm_ad_mono")
     namespace: dict = {}
-    lines = PYTHON[0]
+    lines = SNIPPET[0]
     exec("\n".join(lines[:-1]), namespace)  # noqa: S102 - the README's own code
     namespace["sensor_dict"] = pipeline.stack_sensor(namespace["scene"].camera, "llvm_ad_mono")
     exec(lines[-1].split("  #")[0], namespace)  # noqa: S102
     assert namespace["scene_dict"]["type"] == "scene"
     assert namespace["scene"].camera.resolution == (101, 101) and namespace["scene"].camera.views == (5, 5)
+
+
+def test_python_api_blocks_run_in_order(tmp_path, monkeypatch, capsys):
+    """Render -> reconstruct -> score -> refocus -> a user's lsmr, as written, in one namespace (a few seconds)."""
+    monkeypatch.chdir(tmp_path)
+    namespace: dict = {}
+    for block in API:
+        exec("\n".join(block), namespace)  # noqa: S102 - the README's own code
+    out = capsys.readouterr().out
+    assert (tmp_path / "stack.exr").is_file() and (tmp_path / "near.png").read_bytes()[:4] == b"\x89PNG"
+    rec, truth, mine = namespace["rec"], namespace["truth"], namespace["mine"]
+    assert rec.data.shape == mine.data.shape and namespace["near"].shape == truth.camera.resolution
+    # Both reconstructions beat the trivial light field (every view S_ref / w_ref) by the refocusing error.
+    from focalstack.recon.metrics import score_lightfield
+    from focalstack.recon.reconstruct import trivial_lightfield
+
+    trivial = score_lightfield(trivial_lightfield(namespace["stack"], margin=rec.margin), truth)["max_re"]
+    assert namespace["scores"]["max_re"] < trivial and score_lightfield(mine, truth)["max_re"] < trivial
+    assert f"maximum refocusing error {namespace['scores']['max_re']:.1%}" in out and "lsmr: maximum" in out
 
 
 def test_layout_lists_files_that_exist():
