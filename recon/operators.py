@@ -42,8 +42,8 @@ in the 2D Fourier domain (one ``N x n_open`` matrix per frequency), which is wha
 the ``direct`` solver inverts.
 
 All operators act on single-channel float64 arrays; map colour data with
-:func:`focalstack.recon.linop.apply_per_channel`. They are
-:class:`~focalstack.recon.linop.LinearOperator` s, so they compose (``Diagonal(d) @ op``,
+:func:`focalstack.recon.linop.apply_per_channel`. Being
+:class:`~focalstack.recon.linop.LinearOperator` subclasses, they compose (``Diagonal(d) @ op``,
 ``op.H``, ``op1 - op2``) and ``op.to_scipy()`` hands them to SciPy's ``lsqr`` / ``lsmr``.
 """
 
