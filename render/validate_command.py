@@ -6,7 +6,7 @@ from pathlib import Path
 
 import click
 
-from .validate import SWEEPS
+from .validate_sweeps import SWEEPS
 
 
 def _views(text: str | None) -> tuple[int, ...] | None:
@@ -50,7 +50,9 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
     from ..recon.files import output_folder, provenance
 
     from . import require_renderer
-    from .validate import FULL, QUICK, load_case_scene, run_validation, write_report
+    from .validate_cases import load_case_scene
+    from .validate_report import write_report
+    from .validate_sweeps import FULL, QUICK, run_validation
 
     load_case_scene(scene, defines, resolution=None, views=None)  # a bad scene fails before any output
 

@@ -352,7 +352,7 @@ def test_real_lens_agrees_with_the_thin_lens_only_in_the_paraxial_limit(mi):
 
     The uncoated lens's paraxial Fresnel transmission is divided out; a checker in focus of the last plane.
     """
-    from focalstack.render.validate import plane_errors
+    from focalstack.recon.plane_errors import plane_errors
 
     errors = {}
     for f_number in (16, 2):

@@ -15,7 +15,9 @@ import pytest
 from conftest import VARIANT
 from focalstack.recon.cli import main
 from focalstack.recon.errors import FocalstackError
-from focalstack.render import validate
+from focalstack.recon.operators import required_margin
+from focalstack.recon.plane_errors import PlaneErrors
+from focalstack.render import validate_cases, validate_report, validate_sweeps
 
 VIEWS = (3, 5, 9)
 #: Largest accepted ratio of the error to its Monte Carlo noise floor at the finest angular setting.
@@ -40,7 +42,7 @@ def clause(text, needle):
 
 @pytest.fixture(scope="module")
 def cases(mi):
-    return {v: validate.render_case("disks", [f"render.variant=\"{VARIANT}\""], resolution=48, views=v, spp=32,
+    return {v: validate_cases.render_case("disks", [f"render.variant=\"{VARIANT}\""], resolution=48, views=v, spp=32,
                                     stack_spp=128, seeds=(0, 1), variants=("disc", "cells")) for v in VIEWS}
 
 
@@ -87,39 +89,6 @@ def test_physical_planes_need_the_resampling(cases):
     assert raw.error[-1] == pytest.approx(resampled.error[-1], rel=1e-9)
 
 
-def test_plane_errors_recovers_a_known_bias_through_the_noise():
-    """Two noisy copies of truth + bias: the debiased error is the bias."""
-    rng = np.random.default_rng(3)
-    truth = rng.uniform(1, 2, (2, 64, 64))
-    bias = 0.05 * truth
-    measured = [truth + rng.normal(0, 0.1, truth.shape) for _ in range(2)]
-    predicted = [truth + bias] * 2
-    e = validate.plane_errors(predicted, measured)
-    assert e.model == pytest.approx(0.05, rel=0.1)
-    assert np.all(e.error > e.model)
-    with pytest.raises(FocalstackError, match="at least 2"):
-        validate.plane_errors(predicted[:1], measured[:1])
-
-
-def test_noise_floor_is_the_spread_of_the_error_over_realisations():
-    """Without bias, the floor is what the measured error scatters by: the empirical spread of many renders.
-
-    Each of 400 trials draws K = 3 noisy renders of a 24 x 24 plane; the oracle is the rms, over the
-    trials, of the relative norm of the mean residual (its spread around zero), which the floor of
-    a single trial must match on average, and the debiased model error must vanish.
-    """
-    rng = np.random.default_rng(5)
-    truth = rng.uniform(1, 2, (1, 24, 24))
-    sigma = 0.05 * (1 + truth)  # a noise level that varies over the field
-    trials = [[truth + sigma * rng.standard_normal(truth.shape) for _ in range(3)] for _ in range(400)]
-    results = [validate.plane_errors([truth] * 3, measured) for measured in trials]
-    spread = [np.linalg.norm(np.mean(measured, axis=0) - truth) / np.linalg.norm(truth) for measured in trials]
-    empirical = np.sqrt(np.mean(np.square(spread)))
-    assert np.sqrt(np.mean([r.noise[0] ** 2 for r in results])) == pytest.approx(empirical, rel=0.03)
-    assert np.sqrt(np.mean([r.error[0] ** 2 for r in results])) == pytest.approx(empirical, rel=0.03)
-    assert np.mean([r.model[0] for r in results]) < 0.3 * empirical  # no bias: mostly at the floor
-
-
 def traced_image(height, depth, lens_point, focal_length, distance):
     """Where the ray from an object point through a thin-lens point lands on a plane behind the lens.
 
@@ -144,19 +113,19 @@ def test_shear_per_cell_is_the_image_motion_between_neighbouring_cells(cases):
             assert on_plane[0] == pytest.approx(on_plane[1], abs=1e-12)  # in focus: both cells agree
             on_ref = [traced_image(height, depth, u, f, f_ref) for u in (0.3 * du, 1.3 * du)]
             motions.append(abs(on_ref[1] - on_ref[0]) / dx)
-    assert validate.shear_per_cell(cam) == pytest.approx(max(motions), rel=1e-9)
+    assert validate_cases.shear_per_cell(cam) == pytest.approx(max(motions), rel=1e-9)
     assert max(motions) > 0.5  # the camera has planes away from the reference one
 
 
 def test_explained_region(cases):
     cam = cases[5].camera
-    full = validate.explained_region(cam, 100)
+    full = validate_cases.explained_region(cam, 100)
     assert full.all()
-    inner = validate.explained_region(cam, 0)
-    edge = validate.required_margin(cam)
+    inner = validate_cases.explained_region(cam, 0)
+    edge = required_margin(cam)
     assert inner.sum() == (48 - 2 * edge) ** 2
     with pytest.raises(FocalstackError, match="explains no pixel"):
-        validate.explained_region(cam.with_grid(resolution=(edge, edge)), 0)
+        validate_cases.explained_region(cam.with_grid(resolution=(edge, edge)), 0)
 
 
 def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
@@ -170,7 +139,7 @@ def test_cli_refuses_bad_input_in_one_line(tmp_path, capsys):
 # ---------------------------------------------------------------------- the report, from synthetic numbers
 def result_row(sweep, setting, error, noise, *, views=9, resolution=64, **notes):
     """A results row as run_validation writes it, for per-plane errors ``error`` and noise floors ``noise``."""
-    errors = validate.PlaneErrors(np.array(error), np.array(noise),
+    errors = PlaneErrors(np.array(error), np.array(noise),
                                   np.sqrt(np.maximum(np.square(error) - np.square(noise), 0)), None, None)
     return {"sweep": sweep, "setting": setting, "views": views, "resolution": resolution, "n_open": 69,
             "pixel_pitch": 47e-6, "du": 6e-3 / views, "spp": 64, "stack_spp": 256, "margin": 11,
@@ -201,10 +170,10 @@ def test_noise_floor_settings_are_never_quoted_as_model_errors(tmp_path):
     results = synthetic_results()
     matched = results["rows"][4]
     assert not any(matched["resolved"]) and max(matched["model"]) == pytest.approx(0.098, abs=1e-4)
-    budget = validate.error_budget(results)
+    budget = validate_report.error_budget(results)
     assert budget["spatial"] is None and budget["angular"] is None  # both rest on a noise-floor setting
     assert budget["aperture"] == pytest.approx(np.sqrt(0.02**2 - 0.001**2))
-    lines = validate.conclusion(results)
+    lines = validate_report.conclusion(results)
     text = "\n".join(lines)
     assert not any(abs(v - 0.098) < 5e-5 for v in percents(text))  # the debiased 9.80 % is never quoted
     # The budget line quotes one number, the aperture term; the other two are named without one.
@@ -216,7 +185,7 @@ def test_noise_floor_settings_are_never_quoted_as_model_errors(tmp_path):
     # (plane 1 is at the floor).
     base_line = lines[0]
     assert percents(base_line) == pytest.approx([0.05, 0.025, np.sqrt(0.05**2 - 0.01**2)], abs=5e-5)
-    report = validate.write_report(results, tmp_path / "r", made_by={"test": True}).read_text()
+    report = validate_report.write_report(results, tmp_path / "r", made_by={"test": True}).read_text()
     row = [c.strip() for c in next(t for t in report.splitlines() if t.startswith("| 64 px, matched")).split("|")]
     assert not any("9.80" in c for c in row) and row.count("at the noise floor") == 1
     assert sum("floor" in c and "14.00" in c for c in row) == 2  # both planes: their error, marked floor
@@ -225,15 +194,15 @@ def test_noise_floor_settings_are_never_quoted_as_model_errors(tmp_path):
 
 def test_break_finding_names_what_breaks_from_the_numbers():
     """The ideal thin lens still fits; only the parts above BROKEN_RATIO x the resampled error are called broken."""
-    text = validate._break_finding(synthetic_results())
+    text = validate_report._break_finding(synthetic_results())
     assert "still fits" in clause(text, "3.60 %")  # resampled, cos^4 off: 3.60 % against the base 5.00 %
     broken = clause(text, "What breaks")
     # 0.46 / 0.036 = 12.8 x and 0.40 / 0.036 = 11.1 x, both above BROKEN_RATIO = 3
     assert percents(broken) == pytest.approx([0.46, 0.40]) and re.findall(r"([0-9.]+) x", broken) == ["12.8", "11.1"]
-    mild = validate._break_finding(synthetic_results(raw_break_error=0.05))
+    mild = validate_report._break_finding(synthetic_results(raw_break_error=0.05))
     assert percents(clause(mild, "What breaks")) == pytest.approx([0.40])
     kept = clause(mild, "stays within")
-    assert percents(kept) == pytest.approx([0.05]) and f"{validate.BROKEN_RATIO:g} x" in kept  # 1.4 x: kept
+    assert percents(kept) == pytest.approx([0.05]) and f"{validate_report.BROKEN_RATIO:g} x" in kept  # 1.4 x: kept
 
 
 def test_stacks_get_more_samples_than_the_light_field(monkeypatch):
@@ -244,16 +213,16 @@ def test_stacks_get_more_samples_than_the_light_field(monkeypatch):
         calls.append(kwargs)
         raise FocalstackError("stop after the first case")
 
-    monkeypatch.setattr(validate, "render_case", fake_render_case)
+    monkeypatch.setattr(validate_sweeps, "render_case", fake_render_case)
     with pytest.raises(FocalstackError, match="stop"):
-        validate.run_validation("disks", sizes=validate.QUICK, sweeps=("cos4",))
-    assert validate.QUICK.stack_spp_factor == 4
-    assert calls[0]["spp"] == validate.QUICK.spp and calls[0]["stack_spp"] == 4 * validate.QUICK.spp
+        validate_sweeps.run_validation("disks", sizes=validate_sweeps.QUICK, sweeps=("cos4",))
+    assert validate_sweeps.QUICK.stack_spp_factor == 4
+    assert calls[0]["spp"] == validate_sweeps.QUICK.spp and calls[0]["stack_spp"] == 4 * validate_sweeps.QUICK.spp
 
 
 def test_cli_refuses_an_unwritable_out_before_rendering(tmp_path, capsys, monkeypatch):
     calls = []
-    monkeypatch.setattr(validate, "run_validation", lambda *a, **k: calls.append(1) or {})
+    monkeypatch.setattr(validate_sweeps, "run_validation", lambda *a, **k: calls.append(1) or {})
     blocker = tmp_path / "blocker"
     blocker.write_text("a file, not a folder")
     assert main(["validate", "disks", "--quick", "--quiet", "--out", str(blocker / "v")]) == 2
@@ -269,7 +238,7 @@ def test_real_lens_finding_judges_each_aperture_against_its_thin_lens_row():
         notes = {"f_number": f_number, "half_field_deg": 30.0}
         results["rows"] += [result_row("break", f"f/{f_number:g}: ideal thin lens", [thin], [0.01], **notes),
                             result_row("break", f"f/{f_number:g}: real plano-convex lens", [real], [0.01], **notes)]
-    text = validate._real_lens_finding(results)
+    text = validate_report._real_lens_finding(results)
     slow, fast = clause(text, "f/8.00"), clause(text, "f/2.00")
     # f/8: 6 % against 5 % (1.2 x, model error sqrt(0.06^2 - 0.01^2)): holds; f/2: 30 % against 5 % (6.0 x): broken.
     assert percents(slow) == pytest.approx([0.06, 0.05, np.sqrt(0.06**2 - 0.01**2)], abs=5e-5)
@@ -277,12 +246,12 @@ def test_real_lens_finding_judges_each_aperture_against_its_thin_lens_row():
     assert percents(fast) == pytest.approx([0.30, 0.05, np.sqrt(0.30**2 - 0.01**2)], abs=5e-5)
     assert "6.0 x" in fast and "wrong" in fast and "holds" not in fast
     assert "grows" in text  # 30 % at f/2 against 6 % at f/8
-    assert validate._real_lens_finding(results) in "\n".join(validate.conclusion(results))
+    assert validate_report._real_lens_finding(results) in "\n".join(validate_report.conclusion(results))
 
 
 def test_real_lens_cases_get_exactly_their_f_number():
     # room's synthetic 160 mm aperture is faster than any real-lens case: it must be set, not kept
-    from focalstack.render.validate import breaking_overrides
+    from focalstack.render.validate_cases import breaking_overrides
     from focalstack.scenes import load_scene
 
     kept = load_scene("room", breaking_overrides("room", f_number=8.0)).camera
