@@ -92,6 +92,31 @@ def number(name: str, value: Any, *, low: float | None = None, high: float | Non
     return float(value)
 
 
+
+def vector(name: str, value: Any, length: int, **bounds: Any) -> tuple[float, ...]:
+    """``value`` as a tuple of ``length`` floats after checking each entry with :func:`number`.
+
+    Parameters
+    ----------
+    name : str
+        What the message calls the value; entry ``k`` is called ``name[k]``.
+    value : object
+        The value to check: a list (a TOML array) or tuple of ``length`` numbers.
+    length : int
+        The number of entries.
+    **bounds
+        ``low``, ``high``, ``low_inclusive``, ``high_inclusive`` of :func:`number`, for every entry.
+
+    Raises
+    ------
+    FocalstackError
+        ``"<name> must be a list of <length> numbers, got <value>"``, or the message of
+        :func:`number` for the first bad entry.
+    """
+    if not isinstance(value, (list, tuple)) or len(value) != length:
+        raise FocalstackError(f"{name} must be a list of {length} numbers, got {value!r}")
+    return tuple(number(f"{name}[{k}]", v, **bounds) for k, v in enumerate(value))
+
 def choice(name: str, value: Any, choices: Sequence[str]) -> str:
     """``value`` after checking it is one of ``choices``.
 

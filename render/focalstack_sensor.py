@@ -66,7 +66,7 @@ class FocalStackSensor(mi.Sensor):
         (:func:`focalstack.render.optics.lens_ray`); ``"none"``: no bending, the sensor emits the
         straight in-camera ray from the pixel point ``P = (x, y, -F)`` through the
         aperture point ``A = (-u, -v, 0)`` and on, so the scene must hold a physical
-        lens (e.g. :class:`focalstack.scenes.builders.PlanoConvexLens`) and the aperture disc
+        lens (e.g. :class:`focalstack.render.lens.PlanoConvexLens`) and the aperture disc
         is the stop on ``z = 0``.
     to_world : transform, default identity
         Camera frame to world (lens at the origin looking along +z, +y up).

@@ -237,7 +237,7 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
                             progress: Callable[[str], None] | None = None) -> list[FocalStack]:
     """Stacks of ``scene`` ray-traced through a real glass lens instead of the ideal thin lens, one per seed.
 
-    The scene gets a :class:`focalstack.scenes.builders.PlanoConvexLens` (BK7) of the camera's
+    The scene gets a :class:`focalstack.render.lens.PlanoConvexLens` (BK7) of the camera's
     ``f`` and stop ``D`` and the focal-stack sensor traces straight in-camera rays
     (``lens="none"``, disc aperture, physical grid, no ``cos^4``); the integrator is
     :data:`REAL_LENS_INTEGRATOR`. The data are divided by the lens's paraxial Fresnel
@@ -246,10 +246,9 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
     the Fresnel losses.
     """
     from .. import scenes
-    from ..scenes.builders import PlanoConvexLens
-
-    from . import pipeline, set_variant
     from ..recon.files import provenance
+    from . import pipeline, set_variant
+    from .lens import PlanoConvexLens
 
     out = []
     for seed in seeds:

@@ -29,6 +29,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+from ..recon import checks
 from ..recon.camera import Camera, check_keys
 from ..recon.errors import FocalstackError
 from ..recon.files import GRIDS
@@ -333,8 +334,8 @@ def _camera(table: Any) -> Camera:
 
 def _scaled(camera: Camera, resolution: int | None, views: int | None) -> Camera:
     for name, n in (("resolution", resolution), ("views", views)):
-        if n is not None and (isinstance(n, bool) or not isinstance(n, int) or n < 1):
-            raise FocalstackError(f"--{name} must be a positive integer, got {n!r}")
+        if n is not None:
+            checks.integer(f"--{name}", n, minimum=1)
     pitch = None if resolution is None else camera.pixel_pitch * max(camera.resolution) / resolution
     return camera.with_grid(resolution=None if resolution is None else (resolution, resolution),
                             pixel_pitch=pitch, views=None if views is None else (views, views))
@@ -343,31 +344,27 @@ def _scaled(camera: Camera, resolution: int | None, views: int | None) -> Camera
 def _render_settings(table: Any, camera: Camera) -> RenderSettings:
     check_keys("render", table, tuple(RENDER_DEFAULTS))
     s = {**RENDER_DEFAULTS, **table}
-    spp, seed = s["spp"], s["seed"]
-    if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
-        raise FocalstackError(f"render.spp must be a positive integer, got {spp!r}")
-    if isinstance(seed, bool) or not isinstance(seed, int) or not 0 <= seed < 2**32:
-        raise FocalstackError(f"render.seed must be an integer in [0, 2^32), got {seed!r}")
+    spp = checks.integer("render.spp", s["spp"], minimum=1)
+    seed = checks.integer("render.seed", s["seed"], minimum=0, maximum=2**32 - 1)
     if not isinstance(s["variant"], str) or not _VARIANT.fullmatch(s["variant"]):
         raise FocalstackError(f"render.variant must name a Mitsuba JIT variant such as llvm_ad_mono, "
                               f"llvm_ad_rgb or cuda_ad_rgb, got {s['variant']!r}")
     for key, choices in (("grid", GRIDS), ("aperture", APERTURES)):
-        if s[key] not in choices:
-            raise FocalstackError(f"render.{key} must be one of {', '.join(choices)}, got {s[key]!r}")
+        checks.choice(f"render.{key}", s[key], choices)
     if not isinstance(s["cos4"], bool):
         raise FocalstackError(f"render.cos4 must be true or false, got {s['cos4']!r}")
     margin = s["margin"]
     if margin == "auto":
         # Largest defocus blur radius |b_i| D/2 of a plane, in reference pixels, plus one.
         margin = kernel_reach(camera.shears, camera.aperture_diameter / 2, camera.pixel_pitch)
-    elif isinstance(margin, bool) or not isinstance(margin, int) or margin < 0:
+    elif not checks.is_integer(margin) or margin < 0:
         raise FocalstackError(f"render.margin must be \"auto\" or a non-negative integer of pixels, got {margin!r}")
     integrator = s["integrator"]
     if not isinstance(integrator, dict) or not isinstance(integrator.get("type"), str) or not integrator["type"]:
         raise FocalstackError(f"render.integrator must be a table with a 'type' (e.g. {{type = \"path\"}}), "
                               f"got {integrator!r}")
     depth = integrator.get("max_depth", -1)
-    if isinstance(depth, bool) or not isinstance(depth, int) or depth < -1:
+    if not checks.is_integer(depth) or depth < -1:
         raise FocalstackError(f"render.integrator.max_depth must be an integer >= -1 (-1: unlimited), got {depth!r}")
     return RenderSettings(spp=spp, seed=seed, variant=s["variant"], grid=s["grid"], aperture=s["aperture"],
                           cos4=s["cos4"], margin=int(margin), integrator=copy.deepcopy(integrator))

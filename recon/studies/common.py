@@ -3,7 +3,7 @@ r"""What the studies share: scenes and light fields, problems, the library pipel
 Light-field sources
 -------------------
 ``"analytic"``
-    The radiance of a ``disks``-builder scene (:func:`focalstack.scenes.builders.disk_radiance`)
+    The radiance of a ``disks``-builder scene (:func:`focalstack.scenes.disks.disk_radiance`)
     carried through the thin-lens geometry of ``DESIGN.md`` section 2 into
     ``L[v, u, y, x]`` on the reference plane, averaged over each pixel and aperture
     cell by supersampling. No Mitsuba: this is what the tests use.
@@ -106,7 +106,7 @@ def analytic_lightfield(scene, *, margin: int | None = None, supersample: int = 
     in the aperture cell) of the radiance of the nearest disk the ray meets; closed cells
     are zero. ``margin`` defaults to :func:`focalstack.recon.operators.required_margin`.
     """
-    from ...scenes.builders import disk_radiance
+    from ...scenes.disks import disk_radiance
 
     if scene.builder != "disks":
         raise FocalstackError(f"the analytic source needs a disks scene, {scene.name!r} is built by "

@@ -44,3 +44,15 @@ def test_choice():
     assert checks.choice("solver", "cg", ("cg", "gd")) == "cg"
     with pytest.raises(FocalstackError, match=r"^unknown solver 'sgd' \(choose from cg, gd\)$"):
         checks.choice("solver", "sgd", ("cg", "gd"))
+
+
+def test_vector_checks_its_length_and_every_entry():
+    assert checks.vector("c", [1, 2.5], 2, low=0) == (1.0, 2.5)
+    assert checks.vector("c", (np.float64(-1), 0), 2) == (-1.0, 0.0)  # no bounds: any finite numbers
+    for value, words in [([1.0], "c must be a list of 2 numbers, got [1.0]"),
+                         ("1, 2", "c must be a list of 2 numbers, got '1, 2'"),
+                         ([1.0, 0.0], "c[1] must be > 0, got 0.0"),
+                         ([True, 1.0], "c[0] must be a finite number, got True")]:
+        with pytest.raises(FocalstackError) as error:
+            checks.vector("c", value, 2, low=0)
+        assert str(error.value) == words

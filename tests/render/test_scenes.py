@@ -12,7 +12,7 @@ from focalstack import scenes
 from focalstack.recon.camera import Camera
 from focalstack.recon.errors import FocalstackError
 from focalstack.recon.placement import place_planes
-from focalstack.scenes import builders
+from focalstack.scenes import disks, frame, room, textures
 
 
 @pytest.fixture
@@ -89,11 +89,11 @@ def test_overrides_reach_every_level():
     assert scene.camera.n_planes == 3 and scene.camera.aperture_diameter == 0.004 and scene.camera.du == 0.0005
     assert scene.objects["disks"][1]["distance"] == 0.7 and scene.description == "a test run"
     assert scene.source["render"]["spp"] == 16
-    room = scenes.load_scene("room", ["objects.2.yaw=10", "materials.red.color=[0.1, 0.2, 0.3]",
-                                      "environment.radiance=[0.1, 0.1, 0.2]"])
-    assert room.objects["objects"][2]["yaw"] == 10.0
-    assert room.objects["materials"]["red"]["color"] == (0.1, 0.2, 0.3)
-    assert room.objects["environment"]["radiance"] == (0.1, 0.1, 0.2)
+    room_scene = scenes.load_scene("room", ["objects.2.yaw=10", "materials.red.color=[0.1, 0.2, 0.3]",
+                                            "environment.radiance=[0.1, 0.1, 0.2]"])
+    assert room_scene.objects["objects"][2]["yaw"] == 10.0
+    assert room_scene.objects["materials"]["red"]["color"] == (0.1, 0.2, 0.3)
+    assert room_scene.objects["environment"]["radiance"] == (0.1, 0.1, 0.2)
 
 
 @pytest.mark.parametrize("override, words", [
@@ -171,7 +171,7 @@ def near_an_edge(x_mm, y_mm, tol=1e-4):
 
 def test_disk_texture_is_the_exact_pattern():
     disk = scenes.load_scene("disks").objects["disks"][0]
-    texture = builders.disk_texture(disk)
+    texture = disks.disk_texture(disk)
     assert texture.shape == (8, 32)  # ring edges every 0.25 mm: no texel straddles one
     rng = np.random.default_rng(1)
     r, phi = 8.0 * np.sqrt(rng.random(20000)), 2 * np.pi * rng.random(20000)
@@ -182,12 +182,12 @@ def test_disk_texture_is_the_exact_pattern():
     # the two halves and their ring radii, by hand
     for (xm, ym), value in [((0.7, 0.7), 1), ((-0.7, -0.7), 1), ((1.41, 1.41), 2), ((-1.41, -1.41), 1),
                             ((0.25, 0.0), 2), ((-2.0, -2.0), 2), ((3.0, 0.0), 1), ((0.0, -3.0), 2)]:
-        assert builders.disk_radiance(disk, xm * 1e-3, ym * 1e-3) == value == analytic_disk(xm, ym)
+        assert disks.disk_radiance(disk, xm * 1e-3, ym * 1e-3) == value == analytic_disk(xm, ym)
 
 
 def test_irrational_ring_periods_fall_back_to_fine_texels():
-    assert builders.radial_texels(8e-3, (2e-3, 3e-3)) == 32
-    assert builders.radial_texels(8e-3, (math.pi * 1e-3, 3e-3)) == builders.DISK_MAX_RADIAL_TEXELS
+    assert disks.radial_texels(8e-3, (2e-3, 3e-3)) == 32
+    assert disks.radial_texels(8e-3, (math.pi * 1e-3, 3e-3)) == disks.DISK_MAX_RADIAL_TEXELS
 
 
 def test_mitsuba_disks_emit_the_pattern_with_the_front_one_in_front(variant):
@@ -208,7 +208,7 @@ def test_mitsuba_disks_emit_the_pattern_with_the_front_one_in_front(variant):
     expected = np.where(hits_front, analytic_disk(fx * 1e3, fy * 1e3), analytic_disk(bx * 1e3, by * 1e3))
     ambiguous = np.where(hits_front, near_an_edge(fx * 1e3, fy * 1e3, 1e-3), near_an_edge(bx * 1e3, by * 1e3, 1e-3))
     ambiguous |= np.abs(np.hypot(fx, fy) - front["radius"]) < 1e-6
-    direction = builders.to_world(np.stack([px, py, np.full_like(px, back["distance"])], -1))
+    direction = frame.to_world(np.stack([px, py, np.full_like(px, back["distance"])], -1))
     ray = mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(*(mi.Float(c.astype(np.float32)) for c in direction.T)))
     si = loaded.ray_intersect(ray)
     value = np.array(si.emitter(loaded).eval(si)).ravel()
@@ -248,7 +248,7 @@ def test_room_objects_lie_in_the_depth_range_and_the_field_of_view():
     cam = scene.camera
     near, far = cam.working_range
     half = np.array(cam.field_of_view[::-1]) / 2  # (x, y) half-widths on the reference plane
-    meshes = builders.room_meshes(scene.objects)
+    meshes = room.room_meshes(scene.objects)
     assert len(meshes) >= 6
     for name, mesh in meshes.items():
         v = mesh.vertices
@@ -258,7 +258,7 @@ def test_room_objects_lie_in_the_depth_range_and_the_field_of_view():
 
 def test_room_meshes_are_closed_outward_and_of_the_right_volume():
     objects = scenes.load_scene("room").objects["objects"]
-    for obj, mesh in zip(objects, builders.room_meshes({"objects": objects}).values()):
+    for obj, mesh in zip(objects, room.room_meshes({"objects": objects}).values()):
         volume = {"box": lambda o: np.prod(o["size"]), "sphere": lambda o: 4 / 3 * np.pi * o["radius"] ** 3,
                   "cylinder": lambda o: np.pi * o["radius"] ** 2 * o["height"]}[obj["shape"]](obj)
         corners = mesh.vertices[mesh.faces]
@@ -274,7 +274,7 @@ def test_room_textures_are_tileable_and_bounded():
         if "texture" not in material:
             continue
         spec = material["texture"]
-        tile = builders.texture_image(spec)
+        tile = textures.texture_image(spec)
         lo, hi = np.minimum(*spec["colors"]), np.maximum(*spec["colors"])
         assert tile.shape == (spec["resolution"], spec["resolution"], 3)
         assert np.all(tile >= lo - 1e-6) and np.all(tile <= hi + 1e-6)
@@ -324,10 +324,10 @@ def test_room_surfaces_seen_by_the_camera_face_it(variant):
     assert np.all(facing < 0)
     assert np.all(np.array(dr.dot(si.sh_frame.n, si.n))[valid] > 0.5)
     crate = next(o for o in scene.objects["objects"] if o["name"] == "crate")
-    lo, hi = builders.object_mesh(crate).bounds
-    direction = builders.to_world(crate["center"])
+    lo, hi = room.object_mesh(crate).bounds
+    direction = frame.to_world(crate["center"])
     hit = loaded.ray_intersect(mi.Ray3f(mi.Point3f(0, 0, 0), mi.Vector3f(*direction.tolist())))
-    p = builders.to_world(np.array(hit.p).ravel())  # back to the scene frame
+    p = frame.to_world(np.array(hit.p).ravel())  # back to the scene frame
     assert np.all(p >= lo - 1e-4) and np.all(p <= hi + 1e-4)
 
 

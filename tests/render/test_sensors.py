@@ -309,7 +309,7 @@ def test_crop_window_renders_the_planes_it_covers(mi):
 
 def real_lens_stack(mi, camera, *shapes, spp, seed):
     """The stack of ``lens="none"`` through the plano-convex glass lens of ``camera``'s ``f`` and ``D``."""
-    from focalstack.scenes.builders import PlanoConvexLens
+    from focalstack.render.lens import PlanoConvexLens
 
     d = scene_dict(pipeline.stack_sensor(camera, VARIANT) | {"lens": "none"}, *shapes)
     lens = PlanoConvexLens(camera.focal_length, camera.aperture_diameter)
