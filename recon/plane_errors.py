@@ -116,4 +116,3 @@ def plane_errors(predicted: Sequence[np.ndarray], measured: Sequence[np.ndarray]
     noise = np.sqrt(np.sum(noise_map**2, axis=axes)) / signal
     model = np.sqrt(np.maximum(error**2 - noise**2, 0.0))
     return PlaneErrors(error, noise, model, mean, noise_map)
-

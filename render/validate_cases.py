@@ -227,7 +227,6 @@ def breaking_overrides(scene: str, overrides: Sequence[str] = (), *, half_field_
     return out
 
 
-
 #: Integrator of the real-lens renders: two refractions plus room for internal reflections.
 REAL_LENS_INTEGRATOR = {"type": "path", "max_depth": 8}
 
@@ -272,4 +271,3 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
                                   "fresnel_transmission_divided_out": lens.fresnel_transmission})
         out.append(FocalStack(data, camera, "physical", record, {"render": {"lens": "real"}}))
     return out
-

@@ -204,4 +204,3 @@ def _error_map(c: Case, variant: str, errors: PlaneErrors, *, title: str) -> dic
     return {"title": title, "plane": i, "variant": variant, "measured": flat(measured), "model": flat(predicted),
             "residual": flat(errors.residual[i]), "noise": flat(errors.noise_map[i]),
             "error": float(errors.error[i]), "noise_floor": float(errors.noise[i])}
-

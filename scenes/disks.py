@@ -121,4 +121,3 @@ def disks(scene: "Scene") -> dict[str, Any]:
             "bsdf": {"type": "diffuse", "reflectance": {"type": "uniform", "value": 0.0}},
         }
     return entries
-

@@ -66,7 +66,6 @@ def check_bounds(where: str, camera: Camera, lower: Any, upper: Any) -> None:
                               f"|y| <= {h_y:.4g} m at z = {z1:.4g} m): check its units and signs")
 
 
-
 def mitsuba_mesh(name: str, mesh: "trimesh.Trimesh", bsdf: dict[str, Any]) -> Any:
     """A ``mi.Mesh`` of a scene-frame trimesh, mirrored to the world frame."""
     import mitsuba as mi
@@ -85,4 +84,3 @@ def mitsuba_mesh(name: str, mesh: "trimesh.Trimesh", bsdf: dict[str, Any]) -> An
     params["faces"] = mi.UInt32(np.arange(len(order), dtype=np.uint32))
     params.update()
     return out
-

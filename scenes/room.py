@@ -119,7 +119,6 @@ def validate_room(tables: dict[str, Any], camera: Camera) -> dict[str, Any]:
     return out
 
 
-
 def _yaw_matrix(degrees: float) -> np.ndarray:
     a = math.radians(degrees)
     return np.array([[math.cos(a), 0, -math.sin(a)], [0, 1, 0], [math.sin(a), 0, math.cos(a)]])
@@ -202,7 +201,6 @@ def _bsdf(material: Mapping[str, Any]) -> dict[str, Any]:
     return out
 
 
-
 def room(scene: "Scene") -> dict[str, Any]:
     """Textured trimesh objects, rectangular area lights and an optional constant fill light."""
     import mitsuba as mi
@@ -225,4 +223,3 @@ def room(scene: "Scene") -> dict[str, Any]:
     if "environment" in objects:
         entries["environment"] = {"type": "constant", "radiance": spectrum(objects["environment"]["radiance"])}
     return entries
-

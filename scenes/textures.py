@@ -79,4 +79,3 @@ def texture_image(spec: Mapping[str, Any]) -> np.ndarray:
     ``spec["size"]`` metres of surface (see :func:`object_mesh` for the mapping).
     """
     return _texture_cached(spec["pattern"], tuple(spec["colors"]), spec["resolution"], spec["seed"])
-
