@@ -309,7 +309,7 @@ def test_crop_window_renders_the_planes_it_covers(mi):
 
 def real_lens_stack(mi, camera, *shapes, spp, seed):
     """The stack of ``lens="none"`` through the plano-convex glass lens of ``camera``'s ``f`` and ``D``."""
-    from focalstack.scenes.builders import PlanoConvexLens
+    from focalstack.render.lens import PlanoConvexLens
 
     d = scene_dict(pipeline.stack_sensor(camera, VARIANT) | {"lens": "none"}, *shapes)
     lens = PlanoConvexLens(camera.focal_length, camera.aperture_diameter)
@@ -352,7 +352,7 @@ def test_real_lens_agrees_with_the_thin_lens_only_in_the_paraxial_limit(mi):
 
     The uncoated lens's paraxial Fresnel transmission is divided out; a checker in focus of the last plane.
     """
-    from focalstack.render.validate import plane_errors
+    from focalstack.recon.plane_errors import plane_errors
 
     errors = {}
     for f_number in (16, 2):
