@@ -18,11 +18,12 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
+from ..recon import checks
 from ..recon.errors import FocalstackError
 
-from .optics import (check_property_names, cos_theta, film_position, finish_ray, lens_ray, lookup, open_cell_centres,
-                     opaque_floats, opaque_scalars, read_choice, read_list, read_number, read_pair,
-                     sample_ray_differential)
+from .optics import (check_box_filter, check_property_names, conjugate_distance, cos_theta, film_position, finish_ray,
+                     lens_ray, lookup, open_cell_centres, opaque_floats, opaque_scalars, parameter, per_plane,
+                     read_choice, read_list, read_number, read_pair, sample_ray_differential, unsupported)
 
 PLUGIN = "focalstack"
 GRIDS = ("physical", "matched")
@@ -89,11 +90,7 @@ class FocalStackSensor(mi.Sensor):
         self.aperture_diameter = read_number(PLUGIN, props, "aperture_diameter")
         self.pixel_pitch = read_number(PLUGIN, props, "pixel_pitch")
         distances = read_list(PLUGIN, props, "distances")
-        if any(d <= self.focal_length for d in distances):
-            raise FocalstackError(f"{PLUGIN} sensor: every distance must exceed focal_length "
-                                  f"{self.focal_length} m (no real image forms inside it), got {distances}")
-        if any(b <= a for a, b in zip(distances, distances[1:])):
-            raise FocalstackError(f"{PLUGIN} sensor: distances must be strictly increasing, got {distances}")
+        self.check_distances(distances)
         weights = read_list(PLUGIN, props, "weights", required=False) or [1.0] * len(distances)
         if len(weights) != len(distances) or min(weights) < 0:
             raise FocalstackError(f"{PLUGIN} sensor: weights must hold {len(distances)} non-negative numbers "
@@ -110,7 +107,6 @@ class FocalStackSensor(mi.Sensor):
         if not isinstance(self.cos4, bool):  # a string "false" would otherwise read as True
             raise FocalstackError(f"{PLUGIN} sensor: cos4 must be a boolean property (true or false), "
                                   f"got {self.cos4!r}")
-        self.distances, self.weights = distances, weights
         self.n_planes = len(distances)
 
         width, height = self.film().size()
@@ -118,50 +114,82 @@ class FocalStackSensor(mi.Sensor):
             raise FocalstackError(f"{PLUGIN} sensor: the film width {width} must be {self.n_planes} planes "
                                   f"times the plane width")
         self.plane_size = (width // self.n_planes, height)  # (n_x, n_y)
-        if self.film().rfilter().class_name() != "BoxFilter":
-            raise FocalstackError(f"{PLUGIN} sensor: the film needs rfilter type 'box' so that a pixel is the "
-                                  f"mean over the pixel, got {self.film().rfilter().class_name()}")
-
-        self.cells = open_cell_centres(views, du, self.aperture_diameter) if self.aperture == "cells" else []
-        if self.aperture == "cells" and not self.cells:
-            raise FocalstackError(f"{PLUGIN} sensor: no cell of the {views[0]} x {views[1]} grid with "
-                                  f"du = {du} m lies inside the aperture")
+        check_box_filter(PLUGIN, self.film())
         self.views, self.du = views, du
         self.m_needs_sample_3 = True
 
-        # Per-plane values as opaque scalars (kernel parameters picked by plane index), so a
-        # kernel is reused across cameras with the same number of planes.
-        f, ref = self.focal_length, self.reference_distance
-        scale = [d / ref if self.grid == "matched" else 1.0 for d in distances]
-        pitch = [self.pixel_pitch * s for s in scale]
-        object_distance = [f * d / (d - f) for d in distances]  # z_i = 1 / (1/f - 1/F_i)
-        self._object_pitch = opaque_scalars([p * z / d for p, z, d in zip(pitch, object_distance, distances)])
-        self._object_distance = opaque_scalars(object_distance)
+        # Differentiable parameters (double precision, see optics.parameter) and the weights;
+        # parameters_changed derives the per-plane kernel values from them.
+        self._focal_length = parameter([self.focal_length])
+        self._aperture_diameter = parameter([self.aperture_diameter])
+        self._distances = parameter(distances)
         self._weight = opaque_floats(weights)  # an array, so that mi.traverse can update it
-        self._weights = opaque_scalars(weights)
-        self._pitch, self._distance = opaque_scalars(pitch), opaque_scalars(distances)
-        if self.cells:
-            self._cell_u = opaque_floats([u for u, _ in self.cells])
-            self._cell_v = opaque_floats([v for _, v in self.cells])
+        self._reference = parameter([self.reference_distance])
+        self.parameters_changed()
+
+    def check_distances(self, distances: list[float]) -> None:
+        """Refuse image distances ``F_i`` [m] that are not strictly increasing beyond ``focal_length``."""
+        if any(d <= self.focal_length for d in distances):
+            raise FocalstackError(f"{PLUGIN} sensor: every distance must exceed focal_length "
+                                  f"{self.focal_length} m (no real image forms inside it), got {distances}")
+        if any(b <= a for a, b in zip(distances, distances[1:])):
+            raise FocalstackError(f"{PLUGIN} sensor: distances must be strictly increasing, got {distances}")
 
     def traverse(self, callback: mi.TraversalCallback) -> None:
-        """Expose the detection ``weights`` (one per plane) to ``mi.traverse``."""
+        """Expose ``distances`` ``F_i``, ``focal_length`` ``f`` and ``aperture_diameter`` ``D`` [m] (differentiable)
+        and the detection ``weights`` (one per plane) to ``mi.traverse``."""
         super().traverse(callback)
+        callback.put("distances", self._distances, mi.ParamFlags.Differentiable)
+        callback.put("focal_length", self._focal_length, mi.ParamFlags.Differentiable)
+        callback.put("aperture_diameter", self._aperture_diameter, mi.ParamFlags.Differentiable)
         callback.put("weights", self._weight, mi.ParamFlags.NonDifferentiable)
 
     def parameters_changed(self, keys: list[str] | None = None) -> None:
-        if dr.width(self._weight) != self.n_planes:
-            raise FocalstackError(f"{PLUGIN} sensor: weights must hold {self.n_planes} values, "
-                                  f"got {dr.width(self._weight)}")
-        self.weights = [float(w) for w in self._weight]
-        dr.make_opaque(self._weight)
+        """Check the parameters and derive the per-plane values the kernel reads from them.
+
+        With ``z_i = f F_i / (F_i - f)`` and the pitch ``dx_i`` (``dx F_i / F_ref`` on the
+        matched grid), the kernel reads ``z_i``, ``dx_i z_i / F_i`` (object-space pitch),
+        ``dx_i``, ``F_i``, ``w_i`` and ``D / 2``, all computed here from the Dr.Jit
+        parameters, so that gradients flow from them into ``sample_ray``.
+        """
+        for name, array in (("distances", self._distances), ("weights", self._weight),
+                            ("focal_length", self._focal_length), ("aperture_diameter", self._aperture_diameter)):
+            expected = 1 if name in ("focal_length", "aperture_diameter") else self.n_planes
+            if dr.width(array) != expected:
+                raise FocalstackError(f"{PLUGIN} sensor: {name} must hold {expected} value(s), got {dr.width(array)}")
+        self.focal_length = checks.number(f"{PLUGIN} sensor: focal_length", float(self._focal_length[0]), low=0.0)
+        self.aperture_diameter = checks.number(f"{PLUGIN} sensor: aperture_diameter",
+                                               float(self._aperture_diameter[0]), low=0.0)
+        distances = [float(d) for d in self._distances]
+        self.check_distances(distances)
+        self.distances, self.weights = distances, [float(w) for w in self._weight]
+        self.cells = (open_cell_centres(self.views, self.du, self.aperture_diameter)
+                      if self.aperture == "cells" else [])
+        if self.aperture == "cells" and not self.cells:
+            raise FocalstackError(f"{PLUGIN} sensor: no cell of the {self.views[0]} x {self.views[1]} grid with "
+                                  f"du = {self.du} m lies inside the aperture")
+        for array in (self._distances, self._focal_length, self._aperture_diameter, self._weight):
+            dr.make_opaque(array)
+
+        # Per-plane values as evaluated scalars (kernel parameters picked by plane index), so a
+        # kernel is reused across cameras with the same number of planes.
+        f, d = self._focal_length, self._distances
+        pitch = self.pixel_pitch * (d / self._reference if self.grid == "matched" else dr.ones(mi.Float64, self.n_planes))
+        object_distance = conjugate_distance(f, d)
+        self._object_pitch = per_plane(pitch * object_distance / d)
+        self._object_distance = per_plane(object_distance)
+        self._pitch, self._distance = per_plane(pitch), per_plane(d)
         self._weights = opaque_scalars(self.weights)
+        self._aperture_radius = per_plane(self._aperture_diameter / 2)[0]
+        if self.cells:
+            self._cell_u = opaque_floats([u for u, _ in self.cells])
+            self._cell_v = opaque_floats([v for _, v in self.cells])
         super().parameters_changed(keys or [])
 
     def aperture_point(self, sample: mi.Point2f) -> tuple[mi.Float, mi.Float]:
         """Stored aperture point ``(u, v)`` [m], uniform on the disc or on the union of open cells."""
         if self.aperture == "disc":
-            disc = mi.warp.square_to_uniform_disk_concentric(sample) * (self.aperture_diameter / 2)
+            disc = mi.warp.square_to_uniform_disk_concentric(sample) * self._aperture_radius
             return disc.x, disc.y
         n = len(self.cells)
         scaled = sample.x * n
@@ -196,6 +224,8 @@ class FocalStackSensor(mi.Sensor):
         return finish_ray(self, time, sample1, origin, direction, weight, active)
 
     sample_ray_differential = sample_ray_differential  # optics: the ray of sample_ray, no differentials
+    sample_direction = unsupported(PLUGIN, "sample_direction")
+    pdf_direction = unsupported(PLUGIN, "pdf_direction")
 
     def to_string(self) -> str:
         n_x, n_y = self.plane_size

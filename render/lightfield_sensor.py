@@ -21,10 +21,12 @@ import math
 import drjit as dr
 import mitsuba as mi
 
+from ..recon import checks
 from ..recon.errors import FocalstackError
 
-from .optics import (check_property_names, film_position, finish_ray, lens_ray, open_cell_centres, opaque_floats,
-                     read_count, read_number, read_pair, sample_ray_differential)
+from .optics import (check_box_filter, check_property_names, conjugate_distance, film_position, finish_ray, lens_ray,
+                     open_cell_centres, opaque_floats, parameter, per_plane, read_count, read_number, read_pair,
+                     sample_ray_differential, unsupported)
 
 PLUGIN = "lightfield"
 
@@ -70,9 +72,6 @@ class LightFieldSensor(mi.Sensor):
         self.focal_length = read_number(PLUGIN, props, "focal_length")
         self.aperture_diameter = read_number(PLUGIN, props, "aperture_diameter")
         self.distance = read_number(PLUGIN, props, "distance")
-        if self.distance <= self.focal_length:
-            raise FocalstackError(f"{PLUGIN} sensor: distance {self.distance} m must exceed focal_length "
-                                  f"{self.focal_length} m (no real image forms inside it)")
         self.pixel_pitch = read_number(PLUGIN, props, "pixel_pitch")
         if "views" not in props:
             raise FocalstackError(f"{PLUGIN} sensor: parameter 'views' is required")
@@ -91,16 +90,41 @@ class LightFieldSensor(mi.Sensor):
             raise FocalstackError(
                 f"{PLUGIN} sensor: the film is {width} x {height} pixels, but {len(self.cells)} open views "
                 f"tile as {columns} x {rows} views of (n_x + {2 * self.margin}) x (n_y + {2 * self.margin}) pixels")
-        if self.film().rfilter().class_name() != "BoxFilter":
-            raise FocalstackError(f"{PLUGIN} sensor: the film needs rfilter type 'box' so that a pixel is the "
-                                  f"mean over the pixel, got {self.film().rfilter().class_name()}")
+        check_box_filter(PLUGIN, self.film())
         self.tile_size = (width // columns, height // rows)  # (n_x + 2m, n_y + 2m)
         self.m_needs_sample_3 = True
         self._cell_u = opaque_floats([u for u, _ in self.cells])
         self._cell_v = opaque_floats([v for _, v in self.cells])
-        object_distance = self.focal_length * self.distance / (self.distance - self.focal_length)
-        self._object_pitch = dr.opaque(mi.Float, self.pixel_pitch * object_distance / self.distance)
-        self._object_distance = dr.opaque(mi.Float, object_distance)
+        # Differentiable parameters (double precision, see optics.parameter).
+        self._focal_length = parameter([self.focal_length])
+        self._distance = parameter([self.distance])
+        self.parameters_changed()
+
+    def traverse(self, callback: mi.TraversalCallback) -> None:
+        """Expose ``distance`` ``F_ref`` and ``focal_length`` ``f`` [m] to ``mi.traverse`` (differentiable).
+
+        The aperture diameter only decides which cells are open, and so the film's
+        tiling: it is fixed at construction.
+        """
+        super().traverse(callback)
+        callback.put("distance", self._distance, mi.ParamFlags.Differentiable)
+        callback.put("focal_length", self._focal_length, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys: list[str] | None = None) -> None:
+        """Check ``f < F_ref`` and derive the kernel's ``z = f F_ref / (F_ref - f)`` and object-space pitch ``dx z / F_ref``."""
+        for name, array in (("distance", self._distance), ("focal_length", self._focal_length)):
+            if dr.width(array) != 1:
+                raise FocalstackError(f"{PLUGIN} sensor: {name} must hold one value, got {dr.width(array)}")
+            dr.make_opaque(array)
+        self.focal_length = checks.number(f"{PLUGIN} sensor: focal_length", float(self._focal_length[0]), low=0.0)
+        self.distance = checks.number(f"{PLUGIN} sensor: distance", float(self._distance[0]), low=0.0)
+        if self.distance <= self.focal_length:
+            raise FocalstackError(f"{PLUGIN} sensor: distance {self.distance} m must exceed focal_length "
+                                  f"{self.focal_length} m (no real image forms inside it)")
+        object_distance = conjugate_distance(self._focal_length, self._distance)
+        self._object_pitch = per_plane(self.pixel_pitch * object_distance / self._distance)[0]
+        self._object_distance = per_plane(object_distance)[0]
+        super().parameters_changed(keys or [])
 
     def sample_ray(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f, sample3: mi.Point2f,
                    active: mi.Bool = True) -> tuple[mi.Ray3f, mi.Spectrum]:
@@ -121,6 +145,8 @@ class LightFieldSensor(mi.Sensor):
         return finish_ray(self, time, sample1, origin, direction, mi.Float(1.0), active)
 
     sample_ray_differential = sample_ray_differential  # optics: the ray of sample_ray, no differentials
+    sample_direction = unsupported(PLUGIN, "sample_direction")
+    pdf_direction = unsupported(PLUGIN, "pdf_direction")
 
     def to_string(self) -> str:
         rows, columns = self.tiles

@@ -20,12 +20,13 @@ Import this module only after a Mitsuba variant is set (``render.set_variant``).
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Sequence
 
 import drjit as dr
 import mitsuba as mi
 import numpy as np
 
+from ..recon import checks
 from ..recon.camera import grid_centres, open_aperture_cells
 from ..recon.errors import FocalstackError
 
@@ -49,22 +50,12 @@ def read_number(plugin: str, props: mi.Properties, name: str, default: float | N
         if default is None:
             raise FocalstackError(f"{plugin} sensor: parameter {name!r} is required")
         return float(default)
-    value = props[name]
-    if isinstance(value, bool) or not isinstance(value, (int, float)):
-        raise FocalstackError(f"{plugin} sensor: {name} must be a number, got {value!r}")
-    value = float(value)
-    if not math.isfinite(value) or (positive and value <= 0):
-        raise FocalstackError(f"{plugin} sensor: {name} must be {'positive and ' if positive else ''}finite, "
-                              f"got {value!r}")
-    return value
+    return checks.number(f"{plugin} sensor: {name}", props[name], low=0.0 if positive else None)
 
 
 def read_count(plugin: str, props: mi.Properties, name: str, default: int, *, minimum: int = 1) -> int:
     """An integer property of at least ``minimum``."""
-    value = props.get(name, default)
-    if isinstance(value, bool) or not isinstance(value, int) or value < minimum:
-        raise FocalstackError(f"{plugin} sensor: {name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
+    return checks.integer(f"{plugin} sensor: {name}", props.get(name, default), minimum=minimum)
 
 
 def read_choice(plugin: str, props: mi.Properties, name: str, choices: Sequence[str]) -> str:
@@ -101,7 +92,7 @@ def read_pair(plugin: str, props: mi.Properties, name: str) -> tuple[int, int]:
         except ValueError:
             pair = []
     else:
-        pair = [value, value] if isinstance(value, int) and not isinstance(value, bool) else []
+        pair = [value, value] if checks.is_integer(value) else []
     if len(pair) != 2 or min(pair) < 1:
         raise FocalstackError(f"{plugin} sensor: {name} must be a positive integer or 'rows, columns', "
                               f"got {value!r}")
@@ -142,6 +133,59 @@ def lookup(values: Sequence[mi.Float], index: mi.UInt32) -> mi.Float:
     for i in range(1, len(values)):
         out = dr.select(index == i, values[i], out)
     return out
+
+
+def check_box_filter(plugin: str, film: mi.Film) -> None:
+    """Refuse a film whose reconstruction filter is not ``box``: only then is a pixel the mean of its samples."""
+    name = film.rfilter().class_name()
+    if name != "BoxFilter":
+        raise FocalstackError(f"{plugin} sensor: the film needs rfilter type 'box' so that a pixel is the "
+                              f"mean over the pixel, got {name}")
+
+
+def conjugate_distance(focal_length, image_distance):
+    r"""Thin-lens conjugate :math:`z = 1 / (1/f - 1/F) = f F / (F - f)` [m] of image distance ``F > f``.
+
+    :func:`focalstack.recon.placement.object_distance` for Dr.Jit arrays (and floats):
+    plain arithmetic, so automatic differentiation flows through ``f`` and ``F``. The
+    form ``f F / (F - f)`` rounds once less than ``1 / (1/f - 1/F)``.
+    """
+    return focal_length * image_distance / (image_distance - focal_length)
+
+
+def parameter(values: Sequence[float]) -> mi.Float64:
+    """A differentiable sensor parameter: an evaluated double-precision array [SI units].
+
+    Double precision because the thin-lens conjugate ``f F / (F - f)`` cancels in
+    ``F - f``: in single precision a plane 1.5 mm behind ``f = 50 mm`` would shift its
+    focus by about 2.5e-6 of the object distance.
+    """
+    array = mi.Float64(list(values))
+    dr.make_opaque(array)
+    return array
+
+
+def per_plane(values: mi.Float64) -> list[mi.Float]:
+    """``values[i]`` as evaluated single-precision scalars, for :func:`lookup` (gradients flow through)."""
+    single = mi.Float(values)
+    scalars = [dr.gather(mi.Float, single, mi.UInt32(i)) for i in range(dr.width(single))]
+    dr.make_opaque(*scalars)
+    return scalars
+
+
+def unsupported(plugin: str, method: str):
+    """A ``Sensor`` method that refuses: the sensors only trace rays from the camera.
+
+    ``sample_direction`` and ``pdf_direction`` connect a scene point to the sensor,
+    which particle tracers (``ptracer``) and bidirectional methods need; the stack's
+    planes have no such connection (a point images onto every plane at once).
+    """
+    def refuse(self, *args, **kwargs):
+        raise FocalstackError(f"{plugin} sensor: {method} is not supported (the sensor only traces rays from "
+                              f"the camera: use a camera-side integrator such as path or direct, not ptracer)")
+
+    refuse.__name__ = method
+    return refuse
 
 
 def lens_ray(target_x: mi.Float, target_y: mi.Float, object_distance: mi.Float, u: mi.Float,

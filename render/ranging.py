@@ -15,6 +15,7 @@ from typing import Sequence
 
 import numpy as np
 
+from ..recon import checks
 from ..recon.errors import FocalstackError
 from ..recon.ranging import RangingSetup
 
@@ -100,8 +101,7 @@ def raytrace_sweep(setup: RangingSetup, distances: Sequence[float], *, spp: int,
     import mitsuba as mi
     from tqdm import tqdm
 
-    if isinstance(spp, bool) or not isinstance(spp, int) or spp < 1:
-        raise FocalstackError(f"spp must be a positive integer, got {spp!r}")
+    spp = checks.integer("spp", spp, minimum=1)
     distances = [float(z) for z in distances]
     if not distances or min(distances) <= setup.focal_length:
         raise FocalstackError(f"source distances must lie beyond the focal length {setup.focal_length} m")

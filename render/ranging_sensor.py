@@ -29,10 +29,11 @@ import math
 import drjit as dr
 import mitsuba as mi
 
+from ..recon import checks
 from ..recon.errors import FocalstackError
 
-from .optics import (check_property_names, cos_theta, film_position, finish_ray, lens_ray, opaque_floats,
-                     read_number, sample_ray_differential)
+from .optics import (check_box_filter, check_property_names, conjugate_distance, cos_theta, film_position, finish_ray,
+                     lens_ray, lookup, parameter, per_plane, read_number, sample_ray_differential, unsupported)
 
 PLUGIN = "ranging_pair"
 
@@ -72,30 +73,60 @@ class RangingPairSensor(mi.Sensor):
         self.pitches = [read_number(PLUGIN, props, f"{side}_pitch") for side in ("front", "back")]
         self.weights = [read_number(PLUGIN, props, f"{side}_weight", 1.0, positive=False)
                         for side in ("front", "back")]
-        if min(self.distances) <= self.focal_length:
-            raise FocalstackError(f"{PLUGIN} sensor: both distances must exceed focal_length {self.focal_length} m "
-                                  f"(no real image forms inside it), got {self.distances}")
-        if self.distances[1] <= self.distances[0]:
-            raise FocalstackError(f"{PLUGIN} sensor: back_distance must exceed front_distance, got {self.distances}")
         if min(self.weights) < 0:
             raise FocalstackError(f"{PLUGIN} sensor: weights must be non-negative, got {self.weights}")
         width, height = self.film().size()
         if width % 2:
             raise FocalstackError(f"{PLUGIN} sensor: the film width {width} must be twice the detector width")
-        if self.film().rfilter().class_name() != "BoxFilter":
-            raise FocalstackError(f"{PLUGIN} sensor: the film needs rfilter type 'box' so that a pixel is the "
-                                  f"mean over the pixel, got {self.film().rfilter().class_name()}")
+        check_box_filter(PLUGIN, self.film())
         self.detector_size = (width // 2, height)  # (n_x, n_y)
         self.m_needs_sample_3 = True
-        # Per-detector tables gathered in the kernel: opaque arrays, not literals, so one
-        # kernel serves every geometry. The scale folds A_p pi R^2 / F^2 into the weight.
-        radius = self.aperture_diameter / 2
-        f = self.focal_length
-        self._distance = opaque_floats(self.distances)
-        self._conjugate_scale = opaque_floats([f / (d - f) for d in self.distances])  # z_i / F_i
-        self._pitch = opaque_floats(self.pitches)
-        self._scale = opaque_floats([w * p * p * math.pi * radius**2 / d**2
-                                     for w, p, d in zip(self.weights, self.pitches, self.distances)])
+        # Differentiable parameters (double precision, see optics.parameter).
+        self._focal_length = parameter([self.focal_length])
+        self._aperture_diameter = parameter([self.aperture_diameter])
+        self._distances = [parameter([d]) for d in self.distances]
+        self.parameters_changed()
+
+    def traverse(self, callback: mi.TraversalCallback) -> None:
+        """Expose ``front_distance``, ``back_distance``, ``focal_length`` and ``aperture_diameter`` [m] (differentiable)."""
+        super().traverse(callback)
+        for side, array in zip(("front", "back"), self._distances):
+            callback.put(f"{side}_distance", array, mi.ParamFlags.Differentiable)
+        callback.put("focal_length", self._focal_length, mi.ParamFlags.Differentiable)
+        callback.put("aperture_diameter", self._aperture_diameter, mi.ParamFlags.Differentiable)
+
+    def parameters_changed(self, keys: list[str] | None = None) -> None:
+        r"""Check ``f < F_1 < F_2`` and derive the kernel's per-detector values.
+
+        ``F_i``, the conjugate scale ``z_i / F_i = f / (F_i - f)``, the pitch and the
+        weight scale ``w_i A_p \pi R^2 / F_i^2``, from the Dr.Jit parameters so that
+        gradients flow into ``sample_ray``.
+        """
+        arrays = {"front_distance": self._distances[0], "back_distance": self._distances[1],
+                  "focal_length": self._focal_length, "aperture_diameter": self._aperture_diameter}
+        for name, array in arrays.items():
+            if dr.width(array) != 1:
+                raise FocalstackError(f"{PLUGIN} sensor: {name} must hold one value, got {dr.width(array)}")
+            dr.make_opaque(array)
+        front, back, self.focal_length, self.aperture_diameter = (
+            checks.number(f"{PLUGIN} sensor: {name}", float(array[0]), low=0.0) for name, array in arrays.items())
+        self.distances = [front, back]
+        if min(self.distances) <= self.focal_length:
+            raise FocalstackError(f"{PLUGIN} sensor: both distances must exceed focal_length {self.focal_length} m "
+                                  f"(no real image forms inside it), got {self.distances}")
+        if self.distances[1] <= self.distances[0]:
+            raise FocalstackError(f"{PLUGIN} sensor: back_distance must exceed front_distance, got {self.distances}")
+        # Per-detector values as evaluated scalars picked by detector index: one kernel serves
+        # every geometry. The scale folds A_p pi R^2 / F^2 into the weight.
+        radius = self._aperture_diameter / 2
+        f = self._focal_length
+        self._distance = [per_plane(d)[0] for d in self._distances]
+        self._conjugate_scale = [per_plane(conjugate_distance(f, d) / d)[0] for d in self._distances]  # z_i / F_i
+        self._pitch = per_plane(mi.Float64(self.pitches))
+        self._radius = per_plane(radius)[0]
+        self._scale = [per_plane(w * p * p * math.pi * dr.square(radius) / dr.square(d))[0]
+                       for w, p, d in zip(self.weights, self.pitches, self._distances)]
+        super().parameters_changed(keys or [])
 
     def sample_ray(self, time: mi.Float, sample1: mi.Float, sample2: mi.Point2f, sample3: mi.Point2f,
                    active: mi.Bool = True) -> tuple[mi.Ray3f, mi.Spectrum]:
@@ -103,19 +134,21 @@ class RangingPairSensor(mi.Sensor):
         column, row = film_position(self.film(), sample2)  # on the whole film, across the crop window
         detector = dr.minimum(mi.UInt32(column * (1.0 / n_x)), 1)
         local = dr.clip(column - mi.Float(detector * n_x), 0.0, n_x)
-        pitch = dr.gather(mi.Float, self._pitch, detector)
+        pitch = lookup(self._pitch, detector)
         x = (local - 0.5 * n_x) * pitch
         y = (row - 0.5 * n_y) * pitch
-        distance = dr.gather(mi.Float, self._distance, detector)
-        conjugate = dr.gather(mi.Float, self._conjugate_scale, detector)
-        lens = mi.warp.square_to_uniform_disk_concentric(sample3) * (self.aperture_diameter / 2)
+        distance = lookup(self._distance, detector)
+        conjugate = lookup(self._conjugate_scale, detector)
+        lens = mi.warp.square_to_uniform_disk_concentric(sample3) * self._radius
         # Stored P = (x, y) is the physical point (x, y, -F); its conjugate is Q = -(x, y) z/F at z.
         origin, direction = lens_ray(-x * conjugate, -y * conjugate, conjugate * distance, lens.x, lens.y)
         cosine = cos_theta(x, y, distance, lens.x, lens.y)
-        weight = dr.gather(mi.Float, self._scale, detector) * dr.square(dr.square(cosine))
+        weight = lookup(self._scale, detector) * dr.square(dr.square(cosine))
         return finish_ray(self, time, sample1, origin, direction, weight, active)
 
     sample_ray_differential = sample_ray_differential  # optics: the ray of sample_ray, no differentials
+    sample_direction = unsupported(PLUGIN, "sample_direction")
+    pdf_direction = unsupported(PLUGIN, "pdf_direction")
 
     def to_string(self) -> str:
         n_x, n_y = self.detector_size

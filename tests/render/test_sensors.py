@@ -251,7 +251,8 @@ def test_same_seed_repeats_and_other_seeds_differ_by_noise(mi):
 
 
 @pytest.mark.parametrize("change, message", [
-    ({"focal_length": -0.05}, "focal_length must be positive"),
+    ({"focal_length": -0.05}, "focalstack sensor: focal_length must be > 0, got -0.05"),
+    ({"pixel_pitch": float("nan")}, "focalstack sensor: pixel_pitch must be a finite number"),
     ({"distances": "0.0515, 0.051"}, "strictly increasing"),
     ({"distances": "0.049"}, "must exceed focal_length"),
     ({"weights": "1, 2"}, "weights must hold 1"),
@@ -276,7 +277,7 @@ def test_bad_focalstack_parameters_fail_in_one_line(mi, change, message):
 @pytest.mark.parametrize("change, message", [
     ({"distance": 0.04}, "must exceed focal_length"),
     ({"views": "0, 3"}, "views must be"),
-    ({"margin": -1}, "margin must be an integer >= 0"),
+    ({"margin": -1}, "lightfield sensor: margin must be a non-negative integer, got -1"),
     ({"film": {"type": "hdrfilm", "width": 161, "height": 160, "rfilter": {"type": "box"}}}, "the film is"),
 ])
 def test_bad_lightfield_parameters_fail_in_one_line(mi, change, message):
