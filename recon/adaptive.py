@@ -34,7 +34,7 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .camera import Camera
+from .camera import Camera, shear_of_distance
 from .errors import FocalstackError
 from .placement import image_distance
 
@@ -98,7 +98,8 @@ def scene_shears(camera: Camera, depth_range: Sequence[float] | None = None) -> 
         near, far = (float(z) for z in depths)
         if not camera.focal_length < near <= far:
             raise FocalstackError(f"depth range must satisfy focal length < near <= far, got [{near}, {far}] m")
-        shears.append(camera.reference_distance / image_distance(camera.focal_length, np.array([near, far])) - 1.0)
+        ends = image_distance(camera.focal_length, np.array([near, far]))
+        shears.append(shear_of_distance(camera.reference_distance, ends))
     return np.concatenate(shears)
 
 

@@ -59,6 +59,15 @@ def _count_pair(name: str, value: Any) -> tuple[int, int]:
     return out[0], out[1]
 
 
+def shear_of_distance(reference_distance: float, image_distance: float | np.ndarray) -> np.ndarray:
+    r"""Shear :math:`b = F_{ref}/F - 1` (dimensionless) of a plane, or of the image of an object, at ``F`` [m].
+
+    A point imaged at ``F`` appears in view ``u`` of the reference-plane light field
+    at ``x_0 + b u`` (``DESIGN.md`` section 3); ``b = 0`` on the reference plane.
+    """
+    return reference_distance / np.asarray(image_distance, dtype=float) - 1.0
+
+
 def grid_centres(count: int, pitch: float) -> np.ndarray:
     """Centres ``pitch (m - (count - 1)/2)``, ``m = 0 .. count-1``, of a grid centred on the axis [m]."""
     return pitch * (np.arange(count) - (count - 1) / 2)
@@ -264,7 +273,7 @@ class Camera:
     @property
     def shears(self) -> np.ndarray:
         """Shear ``b_i = F_ref/F_i - 1`` of the synthetic-focal-length model (dimensionless)."""
-        return self.magnifications - 1.0
+        return shear_of_distance(self.reference_distance, self.plane_distances)
 
     @property
     def absorptions(self) -> np.ndarray:

@@ -55,7 +55,7 @@ from typing import Sequence
 import numpy as np
 import scipy.fft as sfft
 
-from .camera import Camera
+from .camera import Camera, shear_of_distance
 from .errors import FocalstackError
 from .linop import LinearOperator
 
@@ -135,10 +135,6 @@ def _aperture_reach(camera: Camera) -> float:
     return float(max(np.abs(camera.v_coords[q]).max(), np.abs(camera.u_coords[p]).max()) + camera.du / 2)
 
 
-def _shears(camera: Camera, plane_distances: np.ndarray) -> np.ndarray:
-    return camera.reference_distance / plane_distances - 1.0
-
-
 def _distances(camera: Camera, plane_distances: Sequence[float] | np.ndarray | None) -> np.ndarray:
     if plane_distances is None:
         return camera.plane_distances
@@ -157,7 +153,7 @@ def required_margin(camera: Camera, plane_distances: Sequence[float] | np.ndarra
     ``ceil(max_i |b_i| u_max / dx) + 1`` with ``u_max`` the outer edge of the open
     aperture; ``plane_distances`` defaults to the camera's planes.
     """
-    shears = _shears(camera, _distances(camera, plane_distances))
+    shears = shear_of_distance(camera.reference_distance, _distances(camera, plane_distances))
     return kernel_reach(shears, _aperture_reach(camera), camera.pixel_pitch)
 
 
@@ -232,7 +228,7 @@ class FocalStackOperator(LinearOperator):
         if isinstance(margin, bool) or not isinstance(margin, (int, np.integer)) or margin < 0:
             raise FocalstackError(f"margin must be a non-negative integer of pixels, got {margin!r}")
         self.margin = m = int(margin)
-        self.shears = _shears(camera, self.plane_distances)
+        self.shears = shear_of_distance(camera.reference_distance, self.plane_distances)
         ny, nx = camera.resolution
         nv, nu = camera.views
         self.grid = (ny + 2 * m, nx + 2 * m)

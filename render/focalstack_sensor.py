@@ -76,6 +76,11 @@ class FocalStackSensor(mi.Sensor):
     sampler : sampler
         Any Mitsuba sampler; its seed comes from ``mi.render(..., seed=...)``.
 
+    ``mi.traverse`` exposes ``distances``, ``focal_length`` and ``aperture_diameter``
+    (differentiable, so a detector layout can be optimised) and ``weights``. With
+    ``aperture="cells"`` the cell pitch ``du`` stays that of construction, and ``D``
+    only decides which cells are open (its derivative is zero).
+
     Rays start on the lens (``lens="thin"``) or on the pixel (``"none"``), with no near
     clip. The wavelength sample only picks wavelengths (spectral variants); geometry
     uses the film and aperture samples.
@@ -136,8 +141,12 @@ class FocalStackSensor(mi.Sensor):
             raise FocalstackError(f"{PLUGIN} sensor: distances must be strictly increasing, got {distances}")
 
     def traverse(self, callback: mi.TraversalCallback) -> None:
-        """Expose ``distances`` ``F_i``, ``focal_length`` ``f`` and ``aperture_diameter`` ``D`` [m] (differentiable)
-        and the detection ``weights`` (one per plane) to ``mi.traverse``."""
+        """Expose the geometry (differentiable) and the detection weights to ``mi.traverse``.
+
+        ``distances`` ``F_i``, ``focal_length`` ``f`` and ``aperture_diameter`` ``D`` [m] are
+        double-precision arrays (:func:`focalstack.render.optics.parameter`); ``weights``
+        ``w_i`` (one per plane) is not differentiable.
+        """
         super().traverse(callback)
         callback.put("distances", self._distances, mi.ParamFlags.Differentiable)
         callback.put("focal_length", self._focal_length, mi.ParamFlags.Differentiable)
@@ -174,7 +183,8 @@ class FocalStackSensor(mi.Sensor):
         # Per-plane values as evaluated scalars (kernel parameters picked by plane index), so a
         # kernel is reused across cameras with the same number of planes.
         f, d = self._focal_length, self._distances
-        pitch = self.pixel_pitch * (d / self._reference if self.grid == "matched" else dr.ones(mi.Float64, self.n_planes))
+        scale = d / self._reference if self.grid == "matched" else dr.ones(mi.Float64, self.n_planes)
+        pitch = self.pixel_pitch * scale
         object_distance = conjugate_distance(f, d)
         self._object_pitch = per_plane(pitch * object_distance / d)
         self._object_distance = per_plane(object_distance)

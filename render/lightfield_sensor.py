@@ -63,6 +63,8 @@ class LightFieldSensor(mi.Sensor):
         derives ``n_x, n_y`` from it.
     sampler : sampler
         Any Mitsuba sampler; its seed comes from ``mi.render(..., seed=...)``.
+
+    ``mi.traverse`` exposes ``distance`` and ``focal_length`` (differentiable).
     """
 
     def __init__(self, props: mi.Properties) -> None:
@@ -111,7 +113,7 @@ class LightFieldSensor(mi.Sensor):
         callback.put("focal_length", self._focal_length, mi.ParamFlags.Differentiable)
 
     def parameters_changed(self, keys: list[str] | None = None) -> None:
-        """Check ``f < F_ref`` and derive the kernel's ``z = f F_ref / (F_ref - f)`` and object-space pitch ``dx z / F_ref``."""
+        """Check ``f < F_ref``; derive the kernel's ``z = f F_ref / (F_ref - f)`` and pitch ``dx z / F_ref`` at ``z``."""
         for name, array in (("distance", self._distance), ("focal_length", self._focal_length)):
             if dr.width(array) != 1:
                 raise FocalstackError(f"{PLUGIN} sensor: {name} must hold one value, got {dr.width(array)}")

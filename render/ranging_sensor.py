@@ -60,6 +60,9 @@ class RangingPairSensor(mi.Sensor):
         ``hdrfilm`` with a ``box`` filter, so a pixel is the mean of its samples.
     sampler : sampler
         Any Mitsuba sampler; its seed comes from ``mi.render(..., seed=...)``.
+
+    ``mi.traverse`` exposes ``front_distance``, ``back_distance``, ``focal_length`` and
+    ``aperture_diameter`` (differentiable).
     """
 
     def __init__(self, props: mi.Properties) -> None:
@@ -88,7 +91,7 @@ class RangingPairSensor(mi.Sensor):
         self.parameters_changed()
 
     def traverse(self, callback: mi.TraversalCallback) -> None:
-        """Expose ``front_distance``, ``back_distance``, ``focal_length`` and ``aperture_diameter`` [m] (differentiable)."""
+        """Expose ``front_distance``, ``back_distance``, ``focal_length``, ``aperture_diameter`` [m], differentiable."""
         super().traverse(callback)
         for side, array in zip(("front", "back"), self._distances):
             callback.put(f"{side}_distance", array, mi.ParamFlags.Differentiable)

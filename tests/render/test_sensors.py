@@ -39,6 +39,25 @@ def test_open_cells_follow_the_camera_rule():
     assert np.allclose(centres, np.c_[camera.u_coords[p], camera.v_coords[q]])
 
 
+def test_conjugate_distance_is_the_placement_conjugate(mi):
+    """The Dr.Jit thin-lens conjugate of the sensors equals placement.object_distance and obeys 1/z + 1/F = 1/f."""
+    import drjit as dr
+
+    from focalstack.recon.placement import object_distance
+    from focalstack.render.optics import conjugate_distance
+
+    f, image = 0.05, np.array([0.0501, 0.0505, 0.0515, 0.06, 0.2])
+    expected = object_distance(f, image)
+    for value in (conjugate_distance(f, image), conjugate_distance(mi.Float64(f), mi.Float64(image)).numpy()):
+        assert np.allclose(value, expected, rtol=1e-13, atol=0)
+        assert np.allclose(1 / value + 1 / image, 1 / f, rtol=1e-12, atol=0)
+    distance = mi.Float64(image)
+    dr.enable_grad(distance)
+    z = conjugate_distance(mi.Float64(f), distance)
+    dr.backward(dr.sum(z))
+    assert np.allclose(dr.grad(distance).numpy(), -(f / (image - f)) ** 2, rtol=1e-12)  # dz/dF = -f^2/(F-f)^2
+
+
 def test_orientation_left_is_left_and_up_is_top(mi):
     """An emitter left of and above the axis lands in the left and top half of every stored image."""
     camera = make_camera((0.0505, 0.051, 0.0515))
