@@ -157,8 +157,9 @@ def parameter(values: Sequence[float]) -> mi.Float64:
     """A differentiable sensor parameter: an evaluated double-precision array [SI units].
 
     Double precision because the thin-lens conjugate ``f F / (F - f)`` cancels in
-    ``F - f``: in single precision a plane 1.5 mm behind ``f = 50 mm`` would shift its
-    focus by about 2.5e-6 of the object distance.
+    ``F - f``: rounded to single precision, a plane 1.5 mm behind ``f = 50 mm`` would
+    shift its focus by up to about 1e-6 of the object distance (half a float32 step
+    of ``F`` over ``F - f``). The kernel reads single-precision values derived from it.
     """
     array = mi.Float64(list(values))
     dr.make_opaque(array)
@@ -166,7 +167,10 @@ def parameter(values: Sequence[float]) -> mi.Float64:
 
 
 def per_plane(values: mi.Float64) -> list[mi.Float]:
-    """``values[i]`` as evaluated single-precision scalars, for :func:`lookup` (gradients flow through)."""
+    """``values[i]`` (one per plane or detector) as evaluated single-precision scalars for :func:`lookup`.
+
+    Gathers and casts keep the AD graph, so gradients flow from the parameters.
+    """
     single = mi.Float(values)
     scalars = [dr.gather(mi.Float, single, mi.UInt32(i)) for i in range(dr.width(single))]
     dr.make_opaque(*scalars)
