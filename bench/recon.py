@@ -61,9 +61,10 @@ from focalstack.recon.files import (FocalStack, LightField, provenance, read_lig
                                     write_lightfield)
 from focalstack.recon.metrics import check_cameras, crop_to_margin, refocusing_score, score_lightfield
 from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.products import luminance
 from focalstack.recon.reconstruct import SOLVERS, problem, solve_problem, trivial_lightfield
 from focalstack.recon.resample import to_reference_grid
-from focalstack.recon.studies.common import STACK_LABELS, luminance
+from focalstack.recon.studies.problems import STACK_LABELS
 
 #: Where ``make render`` writes the disks scene, and the files the benchmark takes from there by default.
 DEFAULT_DIR = Path("out/disks")

@@ -27,6 +27,7 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 from scipy import ndimage
 
+from . import checks
 from .camera import Camera, refocus_distance
 from .errors import FocalstackError
 from .files import LightField, provenance, write_image_exr, write_png
@@ -39,8 +40,10 @@ LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
 Progress = Callable[[Iterable], Iterable]
 
 
-def _luminance(data: np.ndarray, colour: bool) -> np.ndarray:
-    return data @ LUMINANCE if colour else data
+def luminance(data: np.ndarray, channels: int) -> np.ndarray:
+    """Rec. 709 luminance of colour data (float64); single-channel data as they are."""
+    data = np.asarray(data, dtype=np.float64)
+    return data @ LUMINANCE if channels > 1 else data
 
 
 def _is_colour(lightfield: LightField) -> bool:
@@ -257,7 +260,7 @@ def sweep_shears(camera: Camera, depths: int | Sequence[float] = 32, *, near: fl
     the focus distances of its first and last planes; or it is a sequence of object
     distances [m].
     """
-    if not isinstance(depths, (int, np.integer)) or isinstance(depths, bool):
+    if not checks.is_integer(depths):
         shears = np.sort(shear_of_depth(camera, np.asarray(depths, dtype=float).ravel()))
         if shears.size < 3:
             raise FocalstackError("a plane sweep needs at least 3 depths")
@@ -339,10 +342,10 @@ def depth_map(lightfield: LightField, *, depths: int | Sequence[float] = 32, nea
     camera = lightfield.camera
     if camera.n_open < 2:
         raise FocalstackError("a depth map needs a light field with at least 2 open views")
-    if isinstance(window, bool) or not isinstance(window, (int, np.integer)) or window < 1 or window % 2 == 0:
+    if not checks.is_integer(window) or window < 1 or window % 2 == 0:
         raise FocalstackError(f"the cost window must be an odd positive number of pixels, got {window!r}")
     shears = sweep_shears(camera, depths, near=near, far=far)
-    grey = _luminance(lightfield.data.astype(np.float64), _is_colour(lightfield))
+    grey = luminance(lightfield.data, lightfield.channels)
     views = grid_views(camera)
     coefficients = _spline_views(grey, views)
     cost = np.empty((shears.size, *grey.shape[2:]))
@@ -396,8 +399,7 @@ def all_in_focus(lightfield: LightField, *, method: str = "fusion", depth: Depth
     options when not given) and cubic-spline sampling; it keeps the light of the whole
     aperture and so the signal-to-noise ratio of refocusing.
     """
-    if method not in FUSIONS:
-        raise FocalstackError(f"unknown all-in-focus method {method!r} (choose from {', '.join(FUSIONS)})")
+    checks.choice("all-in-focus method", method, FUSIONS)
     if method == "central":
         return view(lightfield, 0.0, 0.0)
     if depth is None:
@@ -409,10 +411,10 @@ def all_in_focus(lightfield: LightField, *, method: str = "fusion", depth: Depth
     data = lightfield.data.astype(np.float64)
     planes = [data] if not _is_colour(lightfield) else [data[..., c] for c in range(data.shape[-1])]
     fused = []
+    views = grid_views(camera)
     for plane in planes:
         total = np.zeros((ny, nx))
-        for q, p, u, v in grid_views(camera):
-            coefficients = ndimage.spline_filter(plane[q, p], **_SPLINE)
+        for (_, _, u, v), coefficients in zip(views, _spline_views(plane, views)):
             coords = np.stack([rows + shift * v, cols + shift * u])
             total += ndimage.map_coordinates(coefficients, coords, prefilter=False, **_SPLINE)
         fused.append(total / camera.n_open)
@@ -446,112 +448,3 @@ def write_product(stem: str | os.PathLike, image: np.ndarray, *, product: str, l
     if png:
         written.append(write_png(stem.parent / f"{stem.name}.png", image, white=white))
     return written
-
-
-# ---------------------------------------------------------------------- synthetic stacks
-#: Relative distance within which a given plane is taken to be the light field's reference plane
-#: (and moved onto it): 50 nm at 50 mm, far below any shear the grid resolves.
-REFERENCE_SNAP = 1e-6
-
-
-def synthesis_planes(camera: Camera, planes: str | int | Sequence[float] = "auto", *, rule: str = "fourier",
-                     layers: int | None = None) -> tuple[Camera, dict]:
-    """The camera of a synthetic stack from a light field on ``camera``, and how its planes were chosen.
-
-    The stack shares the light field's grid, and its reference plane is the light
-    field's reference plane ``F_ref``, so every plane is a shear
-    ``b_i = F_ref/F_i - 1`` of the light field.
-
-    Parameters
-    ----------
-    camera : Camera
-        The light field's camera.
-    planes : "auto", int or sequence of float
-        ``"auto"``: the light field's own planes when it has several, else 5
-        planes by ``rule``. An int ``N``: ``N`` planes by ``rule`` over the
-        camera's working range; the rule fixes its own last plane ``F_N``, so when
-        ``F_N != F_ref`` all distances are scaled by ``F_ref / F_N``. That keeps
-        every ``alpha_i = F_i / F_N`` and so the rule's Fourier-slice angles, shears
-        and weights (the stack is the one the rule's camera would record of a
-        light field equal to this one on its reference plane); the focus
-        distances move with the scale, which is recorded. A sequence: image
-        distances [m], one of which must be ``F_ref`` (within a relative
-        :data:`REFERENCE_SNAP`, then set to it).
-    rule : {"fourier", "uniform"}
-        Placement rule for a count.
-    layers : int or None
-        Graphene layers of each transparent plane (default 1). ``"auto"`` keeps
-        the light field's planes as they are unless ``layers`` is given, which
-        rebuilds them at the same distances. The last plane is opaque with the
-        quantum efficiency of the light field's reference plane.
-    """
-    from .camera import Plane
-    from .placement import RULES, near_for_reference, place_planes
-
-    f_ref = camera.reference_distance
-    record: dict = {"spec": planes if isinstance(planes, (str, int)) else [float(d) for d in planes]}
-    if isinstance(planes, str):
-        if planes != "auto":
-            raise FocalstackError(f"planes must be 'auto', a count or image distances, got {planes!r}")
-        if camera.n_planes > 1 and layers is None:
-            record.update(source="the light field's own planes", distances=camera.plane_distances.tolist())
-            return camera, record
-        planes = camera.plane_distances if camera.n_planes > 1 else 5
-    if isinstance(planes, (int, np.integer)) and not isinstance(planes, bool):
-        if rule not in RULES:
-            raise FocalstackError(f"unknown placement rule {rule!r} (choose from {', '.join(RULES)})")
-        if camera.working_range is None:
-            raise FocalstackError("placing planes by a rule needs the light field's working range; "
-                                  "give the image distances instead")
-        placement = place_planes(camera.focal_length, *camera.working_range, int(planes), rule=rule)
-        scale = f_ref / placement.distances[-1]
-        if scale * placement.distances[0] <= camera.focal_length:
-            # The reference plane is focused inside the range (an HCI import): scaling would put planes
-            # inside the focal length, so the rule covers the part of the range in front of it instead.
-            near = near_for_reference(camera.focal_length, camera.working_range[1], int(planes), f_ref, rule=rule)
-            placement = place_planes(camera.focal_length, near, camera.working_range[1], int(planes), rule=rule)
-            scale = f_ref / placement.distances[-1]
-            record["covered_range"] = [near, camera.working_range[1]]
-        distances = placement.distances * scale
-        distances[-1] = f_ref
-        record.update(rule=rule, working_range=list(camera.working_range),
-                      rule_distances=placement.distances.tolist(), scale=float(scale))
-    else:
-        distances = np.sort(np.asarray(planes, dtype=float).ravel())
-        match = np.isclose(distances, f_ref, rtol=REFERENCE_SNAP, atol=0)
-        if not match.any():
-            raise FocalstackError(f"the planes must include the light field's reference plane at "
-                                  f"{f_ref:.9g} m ({f_ref * 1e3:.4f} mm, within {REFERENCE_SNAP:g} of it)")
-        distances[match] = f_ref
-    qe = camera.planes[camera.reference_index].absorption
-    k = 1 if layers is None else layers
-    stack_planes = [Plane.graphene(float(d), k) for d in distances[:-1]] + [Plane.opaque(float(distances[-1]), qe)]
-    record["distances"] = [float(d) for d in distances]
-    return camera.with_planes(stack_planes, reference_distance=f_ref), record
-
-
-def synthesize_stack(lightfield: LightField, *, planes: str | int | Sequence[float] = "auto", rule: str = "fourier",
-                     layers: int | None = None, noise=None, source: str | None = None):
-    """A focal stack (grid ``"matched"``) from a light field through the analytic model ``S = W A L``.
-
-    The planes come from :func:`synthesis_planes`; the operator is
-    :class:`focalstack.recon.operators.FocalStackOperator` on the light field's own margin
-    (pixels within ``required_margin - margin`` of the border see zeros outside
-    the grid, recorded under ``synth.boundary``). ``noise`` (a
-    :class:`focalstack.recon.noise.NoiseModel`) is applied afterwards and recorded under
-    ``noise``.
-    """
-    from .files import FocalStack
-    from .noise import add_noise
-    from .operators import FocalStackOperator, required_margin
-
-    stack_camera, record = synthesis_planes(lightfield.camera, planes, rule=rule, layers=layers)
-    op = FocalStackOperator(stack_camera, margin=lightfield.margin)
-    data = apply_per_channel(op.forward, lightfield.data) if _is_colour(lightfield) else op.forward(lightfield.data)
-    needed = required_margin(stack_camera)
-    record["boundary"] = {"margin": lightfield.margin, "required_margin": needed,
-                          "unexplained_border_px": max(0, needed - lightfield.margin)}
-    made = provenance(source=source, model="FocalStackOperator (synthetic focal length, exact box kernels)",
-                      source_provenance=lightfield.provenance)
-    stack = FocalStack(data, stack_camera, "matched", made, {"synth": record})
-    return stack if noise is None else add_noise(stack, noise)

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from .. import products
+from .. import synthesis
 from ..errors import FocalstackError
 from ..files import read_lightfield, write_stack
 from ..placement import RULES
@@ -54,8 +54,8 @@ def synth(lightfield: str, output: str, planes: str, rule: str, layers: int | No
     if noise is not None:
         nonnegative_signal(lf.data, lightfield)  # names the file, not the stack made from it
     spec = _plane_spec(planes, lf.camera.reference_distance)
-    stack = products.synthesize_stack(lf, planes=spec, rule=rule, layers=layers, noise=noise,
-                                      source=lightfield)
+    stack = synthesis.synthesize_stack(lf, planes=spec, rule=rule, layers=layers, noise=noise,
+                                       source=lightfield)
     write_stack(output, stack)
     record = stack.extra["synth"]
     click.echo(stack.camera.describe())

@@ -18,7 +18,7 @@ from focalstack.recon.cli import main
 from focalstack.recon.errors import FocalstackError
 from focalstack.recon.files import MAX_CHANNELS, LightField, read_lightfield, write_image_exr, write_lightfield, write_stack
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.products import synthesize_stack
+from focalstack.recon.synthesis import synthesize_stack
 from focalstack.recon.ranging import RangingSetup
 
 CAMERA = Camera.from_scene({"focal_length": 0.05, "aperture_diameter": 0.004, "pixel_pitch": 20e-6,

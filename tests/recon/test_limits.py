@@ -20,7 +20,7 @@ from focalstack.recon.errors import FocalstackError
 from focalstack.recon.files import LightField, read_lightfield, read_stack, write_lightfield
 from focalstack.recon.noise import ROUND_OFF, NoiseModel, nonnegative_signal
 from focalstack.recon.placement import near_for_reference, object_distance, place_planes
-from focalstack.recon.products import synthesize_stack
+from focalstack.recon.synthesis import synthesize_stack
 
 from test_bad_input import assert_one_line_error, run
 from test_hci import write_benchmark
@@ -254,13 +254,13 @@ def test_explicit_planes_accept_ref_and_snap_to_it(hci_lightfield, tmp_path, cap
 
 # ---------------------------------------------------------------------- fault 6: internal errors
 def test_unexpected_exception_is_one_line_with_status_2(stack_file, tmp_path, capfd, monkeypatch):
-    from focalstack.recon import products
+    from focalstack.recon import synthesis
 
     def broken(*args, **kwargs):
         raise RuntimeError("something broke")
 
     monkeypatch.delenv("FOCALSTACK_DEBUG", raising=False)
-    monkeypatch.setattr(products, "synthesize_stack", broken)
+    monkeypatch.setattr(synthesis, "synthesize_stack", broken)
     status, out, err = run(["synth", stack_file / "lf.exr", "-o", tmp_path / "s.exr"], capfd)
     assert_one_line_error(status, out, err, "internal error: RuntimeError: something broke", "FOCALSTACK_DEBUG=1")
     assert not files_under(tmp_path)

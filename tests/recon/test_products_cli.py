@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from focalstack.recon import products
+from focalstack.recon import synthesis
 from focalstack.recon.cli import main
 from focalstack.recon.files import read_image_exr, read_lightfield, read_stack, write_lightfield, write_stack
 from focalstack.recon.products import PRODUCT_ATTRIBUTE
@@ -111,7 +111,7 @@ def test_synth_with_noise_records_everything(lf_path, tmp_path, capsys):
 def test_bad_input_is_one_line_and_writes_nothing(lf_path, tmp_path, capsys, args, message):
     stack_path = tmp_path / "stack.exr"
     if "{stack}" in args:
-        write_stack(stack_path, products.synthesize_stack(read_lightfield(lf_path)))
+        write_stack(stack_path, synthesis.synthesize_stack(read_lightfield(lf_path)))
     out = tmp_path / "out"
     out.mkdir()
     argv = [a.format(lf=lf_path, out=out, stack=stack_path) for a in args]

@@ -17,7 +17,7 @@ from urllib.parse import parse_qs
 import numpy as np
 import pytest
 
-from focalstack.recon import products, viewer
+from focalstack.recon import products, synthesis, viewer
 from focalstack.recon.cli import main
 from focalstack.recon.files import LightField, read_lightfield, write_lightfield, write_stack
 from test_products import make_camera, texture
@@ -49,7 +49,7 @@ def files(tmp_path_factory):
     paths = {"lf": folder / "rec.exr", "truth": folder / "truth.exr", "stack": folder / "stack.exr"}
     write_lightfield(paths["lf"], noisy)
     write_lightfield(paths["truth"], truth)
-    write_stack(paths["stack"], products.synthesize_stack(truth))
+    write_stack(paths["stack"], synthesis.synthesize_stack(truth))
     assert main(["view", str(paths["lf"]), "--truth", str(paths["truth"]), "--stack", str(paths["stack"]),
                  "-o", str(folder / "page")]) == 0
     return {**paths, "page": folder / "page"}
@@ -96,7 +96,7 @@ def test_view_bad_input(files, tmp_path, capsys):
     err = _refusal(["view", str(files["lf"]), "--stack", str(files["truth"]), "-o", str(out)], capsys)
     assert str(files["truth"]) in err
     small = tmp_path / "small_stack.exr"
-    write_stack(small, products.synthesize_stack(two_planes(make_camera(views=(5, 5), resolution=(40, 64)), margin=4)))
+    write_stack(small, synthesis.synthesize_stack(two_planes(make_camera(views=(5, 5), resolution=(40, 64)), margin=4)))
     err = _refusal(["view", str(files["lf"]), "--stack", str(small), "-o", str(out)], capsys)
     assert str(small) in err and "resolution" in err
     assert not out.exists()
@@ -314,7 +314,7 @@ def test_panels_stack_and_header(browser, files):
     _open(browser, files["page"], "depth=1&panel=stack")
     assert browser.find_element(By.ID, "panel-stack").is_displayed()
     assert not browser.find_element(By.ID, "panel-camera").is_displayed()
-    stack = products.synthesize_stack(read_lightfield(files["truth"]))
+    stack = synthesis.synthesize_stack(read_lightfield(files["truth"]))
     white = viewer.white_level(read_lightfield(files["lf"]))
     plane = browser.execute_script("const c = document.querySelector('#stack canvas'); c.id = 'plane0'; return c.id")
     assert _corr(_pixels(browser, plane), _srgb(stack.data[0] / stack.camera.weights[0], white)) >= 0.99
