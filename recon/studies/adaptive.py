@@ -47,8 +47,10 @@ from ..metrics import refocusing_images
 from ..plotting import new_figure, save_figure
 from ..metrics import sweep_depths
 from ..operators import FocalStackOperator
-from .common import (Problem, Study, config_lines, data_label, luminance, make_problem, markdown_table, problem_point,
-                     study_scene, write_report)
+from ..products import luminance
+from .common import Study
+from .problems import Problem, make_problem, problem_point, study_scene
+from .reports import config_lines, data_label, markdown_table, write_report
 
 NAME = "adaptive"
 
@@ -136,7 +138,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
 def rendered_problem(scene: str, resolution: int, views: int, spp: int, seed: int, re_depths: int) -> Problem:
     """The scene rendered with ``seed`` at study size: its ray-traced stack (on the reference grid) and light field.
 
-    As the ``render`` source of :func:`focalstack.recon.studies.common.make_problem`, with the seed
+    As the ``render`` source of :func:`focalstack.recon.studies.problems.make_problem`, with the seed
     free; ``setup_seconds`` is the light-field render time.
     """
     from ...render.pipeline import render_scene

@@ -5,7 +5,7 @@ the front planes collect more signal and pass less on. For each photon budget ``
 (:mod:`focalstack.recon.noise`; the opaque plane collects about ``P`` electrons per unit radiance)
 detector noise is added to the stack the camera delivers and recorded in it, and each
 solver reconstructs it through the library's pipeline
-(:func:`focalstack.recon.studies.common.solve`) with its parameters chosen from the data: the
+(:func:`focalstack.recon.studies.problems.solve`) with its parameters chosen from the data: the
 noise weighting reads the recorded detector model, ``direct`` and ``layers`` take the
 discrepancy-principle weight, ``fista`` and ``cg`` stop when the residual reaches the noise,
 ``gd`` runs its 25 steps and ``prior`` learns its layer weights. The trivial baseline
@@ -26,8 +26,9 @@ from .. import solvers
 from ..plotting import new_figure, save_figure
 from ..reconstruct import trivial_lightfield
 from ..resample import to_reference_grid
-from .common import (Study, config_lines, data_label, make_problem, markdown_table, noisy_focal_stack, problem_point,
-                     solve, write_report)
+from .common import Study
+from .problems import make_problem, noisy_focal_stack, problem_point, solve
+from .reports import config_lines, data_label, markdown_table, write_report
 
 NAME = "noise"
 SOLVERS = ("trivial", "prior", "direct", "layers", "fista", "gd", "cg")

@@ -6,7 +6,7 @@ light entering the lens is the same for every ``N`` and each extra graphene plan
 its 2.3 % from the planes behind it. Detector noise is added to the stack the camera
 delivers (:func:`focalstack.recon.noise.add_noise`, recorded in the stack), and each solver
 reconstructs it through the library's pipeline with its parameters chosen from the data
-(:func:`focalstack.recon.studies.common.solve`: the default weighting, the discrepancy
+(:func:`focalstack.recon.studies.problems.solve`: the default weighting, the discrepancy
 principle for ``direct``, the learned prior for ``prior``); the same solve of the stack
 without detector noise is reported beside it. Both are fitted with :math:`RE = a N^{-b}`
 per data source, solver and placement rule. Data: the analytic disks (model-consistent
@@ -24,8 +24,10 @@ import numpy as np
 from .. import solvers
 from ..plotting import new_figure, save_figure
 from ..reconstruct import trivial_lightfield
-from .common import (Study, config_lines, data_label, make_problem, markdown_table, noisy_focal_stack, power_law_fit,
-                     problem_point, solve, write_report)
+from .analysis import power_law_fit
+from .common import Study
+from .problems import make_problem, noisy_focal_stack, problem_point, solve
+from .reports import config_lines, data_label, markdown_table, write_report
 
 NAME = "planes"
 RULES = ("fourier", "uniform")

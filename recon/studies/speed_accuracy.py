@@ -1,7 +1,7 @@
 """``speed-accuracy``: reconstruction time against maximum refocusing error, for every solver.
 
 Each point is one solver with one data weighting on one scene, solved through the
-library's pipeline (:func:`focalstack.recon.studies.common.solve`: the weighted problem of
+library's pipeline (:func:`focalstack.recon.studies.problems.solve`: the weighted problem of
 :func:`focalstack.recon.reconstruct.problem` and
 :func:`~focalstack.recon.reconstruct.solve_problem`) with every parameter chosen from the
 data, as ``focalstack recon`` does. Its maximum refocusing error is recorded after every
@@ -27,8 +27,10 @@ from typing import Any
 
 from ..plotting import new_figure, save_figure
 from ..reconstruct import DEFAULT_WEIGHTING, trivial_lightfield
-from .common import (Study, config_lines, data_label, make_problem, markdown_table, pareto_front, problem_point,
-                     solve, write_report)
+from .analysis import pareto_front
+from .common import Study
+from .problems import make_problem, problem_point, solve
+from .reports import config_lines, data_label, markdown_table, write_report
 
 NAME = "speed-accuracy"
 COLOURS = {"prior": "tab:purple", "direct": "tab:blue", "layers": "tab:cyan", "fista": "tab:olive",

@@ -35,15 +35,13 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-import numpy as np
-
 from .. import solvers
 from ..adaptive import DesignWarning, check_design, check_noise_amplification
 from ..errors import FocalstackError
-from ..noise import NoiseModel
 from ..placement import image_distance
-from .common import (Study, config_lines, data_label, make_problem, markdown_table, noisy_stack, problem_point,
-                     study_scene, with_planes, write_report)
+from .common import Study
+from .problems import make_problem, noisy_stack, problem_point, study_scene, with_planes
+from .reports import config_lines, data_label, markdown_table, write_report
 
 NAME = "stability"
 
@@ -111,8 +109,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
             if point["case"] == "step":
                 x, _ = solvers.gd(op, problem.stack, step=point["value"] * 2 / solvers.norm_squared(op))
             elif point["case"] == "noise":
-                data, _ = noisy_stack(problem, point["value"])
-                variance = NoiseModel(point["value"]).variance(np.maximum(data, 0.0))
+                data, variance = noisy_stack(problem, point["value"])
                 x, history = solvers.direct(op, data)
                 messages += history.notes["warnings"]
                 _, message = check_noise_amplification(lambda y: solvers.direct(op, y, nonnegative=False)[0], data,

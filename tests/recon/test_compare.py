@@ -17,7 +17,7 @@ from focalstack.recon.files import FocalStack, LightField, read_image_exr, write
 from focalstack.recon.metrics import score_lightfield
 from focalstack.recon.products import PRODUCT_ATTRIBUTE
 from focalstack.recon.reconstruct import reconstruct, trivial_lightfield
-from focalstack.recon.studies.common import make_problem, problem_point, study_scene
+from focalstack.recon.studies.problems import make_problem, problem_point, study_scene
 
 from test_report import table_row
 

@@ -162,7 +162,7 @@ def test_direct_beats_gd_on_the_physical_boundary():
 
 def test_direct_warns_when_the_clip_breaks_an_amplified_solution():
     """Disks at 32 px, noise-free, lambda 0: rcond 1e-10 amplifies the mirror seams; the clip then fails."""
-    from focalstack.recon.studies.common import make_problem, problem_point
+    from focalstack.recon.studies.problems import make_problem, problem_point
 
     problem = make_problem(problem_point(scene="disks", source="analytic", resolution=32, views=7, supersample=2))
     op, y = problem.operator, problem.stack
@@ -180,7 +180,7 @@ def test_direct_warns_when_the_clip_breaks_an_amplified_solution():
 
 
 def _disks_32():
-    from focalstack.recon.studies.common import make_problem, problem_point
+    from focalstack.recon.studies.problems import make_problem, problem_point
 
     return make_problem(problem_point(scene="disks", source="analytic", resolution=32, views=7, supersample=2))
 

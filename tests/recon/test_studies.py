@@ -10,9 +10,10 @@ from focalstack.recon.adaptive import DesignWarning, check_design, choose_sampli
 from focalstack.recon.cli import main
 from focalstack.recon.errors import FocalstackError
 from focalstack.recon.studies import run_study
-from focalstack.recon.studies.common import (analytic_lightfield, make_problem, pareto_front, power_law_fit,
-                                             problem_point, solve, study_scene)
+from focalstack.recon.studies.analysis import pareto_front, power_law_fit
+from focalstack.recon.studies.problems import make_problem, problem_point, solve, study_scene
 from focalstack.recon.studies.stability import CASES
+from focalstack.scenes.analytic import analytic_lightfield
 
 TINY = dict(quick=True, scheduler="sync", progress=False)
 
@@ -277,7 +278,8 @@ def drjit_threads():
 
 def test_render_points_use_the_ray_traced_stack_of_their_render():
     from focalstack.recon.resample import to_reference_grid
-    from focalstack.recon.studies.common import STACK_LABELS, _rendered, data_label
+    from focalstack.recon.studies.problems import STACK_LABELS, _rendered
+    from focalstack.recon.studies.reports import data_label
 
     point = problem_point(**RENDER)
     assert point["stack"] == "rendered" and problem_point()["stack"] == "synth"
@@ -346,7 +348,7 @@ def test_bench_times_solvers_at_the_better_of_two_errors():
 
 def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, capsys):
     from focalstack.recon.files import write_lightfield, write_stack
-    from focalstack.recon.studies.common import _rendered
+    from focalstack.recon.studies.problems import _rendered
 
     bench = load_bench()
     _, rendered = _rendered("disks", 16, 3, 5, "fourier", 1, 4)

@@ -1,0 +1,284 @@
+r"""The problems the studies solve: scenes and light fields, stacks, noise, and the library pipeline's solve.
+
+Light-field sources
+-------------------
+``"analytic"``
+    The light field of a ``disks``-builder scene computed in closed form by
+    :func:`focalstack.scenes.analytic.analytic_lightfield` (no Mitsuba: this is what the
+    tests use).
+``"render"``
+    The scene rendered with Mitsuba through :func:`focalstack.render.pipeline.render_scene`
+    (any shipped scene, e.g. ``room``; colour is reduced to luminance).
+
+Stacks
+------
+``"rendered"`` (the default of the ``render`` source)
+    The ray-traced stack of the same render as the light field, on the scene's grid
+    (``physical`` for the shipped scenes, resampled onto the reference field of view
+    with :func:`focalstack.recon.resample.to_reference_grid`): the data a camera would record, so
+    the model error of the analytic operator (continuous aperture against its cells,
+    Monte Carlo noise, the resampling blur) shows in the score.
+``"synth"`` (the default, and the only choice, of the ``analytic`` source)
+    ``S = W A L`` from the true light field with the very operator every solver
+    inverts: model-consistent data, free of model error (the "inverse crime"). Every
+    report labels such points with :data:`STACK_LABELS`
+    (:func:`focalstack.recon.studies.reports.data_label`).
+
+The regularisation of every solve is chosen from the data by the library itself
+(:func:`focalstack.recon.reconstruct.problem` and
+:func:`~focalstack.recon.reconstruct.solve_problem`, see :func:`solve`): the studies
+have no choice rule of their own.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass, field, replace
+from functools import lru_cache
+from typing import Any, Callable, Mapping, Sequence
+
+import numpy as np
+
+from ...scenes.analytic import analytic_lightfield
+from ..camera import Camera, Plane
+from ..errors import FocalstackError
+from ..files import FocalStack, provenance
+from ..operators import FocalStackOperator
+from ..products import luminance
+
+SOURCES = ("analytic", "render")
+
+#: The stack each light-field source gets when a point names none: a render brings its own ray-traced stack.
+DEFAULT_STACK = {"analytic": "synth", "render": "rendered"}
+
+#: What the data of each stack source are, as every report, summary and legend states it.
+STACK_LABELS = {"synth": "model-consistent data (no model error)",
+                "rendered": "ray-traced stack (model error included)"}
+
+#: Default keys of a problem point: the scene, how its light field is made, and where its stack comes from
+#: (``stack=None``: :data:`DEFAULT_STACK` of the source).
+PROBLEM_DEFAULTS: dict[str, Any] = {
+    "scene": "disks", "source": "analytic", "resolution": 24, "views": 7, "supersample": 3,
+    "planes": 5, "rule": "fourier", "layers": 1, "re_depths": 25, "spp": 16, "stack": None,
+}
+
+
+# ---------------------------------------------------------------------- scenes
+def study_scene(scene: str, *, resolution: int, views: int, planes: int | None = None, rule: str | None = None,
+                layers: int | None = None, overrides: Sequence[str] = ()):
+    """A shipped scene at study size: ``resolution`` pixels and ``views`` views per side, same optics.
+
+    ``planes``, ``rule`` and ``layers`` replace the scene's placement table (its planes
+    must be a placement rule, as in the shipped scenes).
+    """
+    from ... import scenes
+
+    extra = [f"camera.planes.{k}={json.dumps(v)}"
+             for k, v in (("count", planes), ("rule", rule), ("layers", layers)) if v is not None]
+    return scenes.load_scene(scene, [*extra, *overrides], resolution=resolution, views=views)
+
+
+@lru_cache(maxsize=4)
+def _rendered(scene_name: str, resolution: int, views: int, planes: int, rule: str, layers: int, spp: int):
+    """Render once per worker process and settings (tasks of one sweep share it), on the scene's own grid."""
+    from ...render.pipeline import render_scene
+
+    scene = study_scene(scene_name, resolution=resolution, views=views, planes=planes, rule=rule, layers=layers,
+                        overrides=[f"render.spp={spp}"])
+    return scene, render_scene(scene, lightfield=True)
+
+
+# ---------------------------------------------------------------------- problems
+@dataclass
+class Problem:
+    """A camera, its operator, the true light field and the noise-free stack.
+
+    Attributes
+    ----------
+    camera : Camera
+    operator : FocalStackOperator
+        ``S = W A L`` on the light-field grid with ``margin``.
+    truth : ndarray
+        True ``L[v, u, y, x]`` (float64) with the operator's margin.
+    stack : ndarray
+        Noise-free data ``S[i, y, x]`` (float64) on the reference grid.
+    depths : ndarray
+        Object distances [m] of the refocusing-error sweep.
+    setup_seconds : float
+        Time to make the light field, the operator and the stack [s].
+    stack_source : {"synth", "rendered"}
+        Where :attr:`stack` comes from (:data:`STACK_LABELS`).
+    focal_stack : FocalStack or None
+        The stack as a camera delivers it, the input of the library's pipeline
+        (:func:`solve`): the ray-traced stack on the scene's grid (luminance), or
+        :attr:`stack` on the matched grid.
+    """
+
+    camera: Camera
+    operator: FocalStackOperator
+    truth: np.ndarray
+    stack: np.ndarray
+    depths: np.ndarray
+    setup_seconds: float = 0.0
+    stack_source: str = "synth"
+    focal_stack: FocalStack | None = None
+    _score: Callable[[np.ndarray], float] | None = field(default=None, repr=False)
+
+    def max_re(self, light_field: np.ndarray) -> float:
+        """Maximum refocusing error of ``light_field`` over :attr:`depths` (truth refocused once)."""
+        if self._score is None:
+            from ..metrics import refocusing_score
+
+            self._score = refocusing_score(self.truth, self.camera, depths=self.depths, margin=self.operator.margin)
+        return self._score(light_field)
+
+    def refocusing_error(self, light_field: np.ndarray) -> dict[str, Any]:
+        from ..metrics import refocusing_error
+
+        return refocusing_error(light_field, self.truth, self.camera, depths=self.depths,
+                                margin=self.operator.margin)
+
+
+def problem_point(**keys: Any) -> dict[str, Any]:
+    """A point of :data:`PROBLEM_DEFAULTS` with ``keys`` replaced (unknown keys kept for the study).
+
+    The stack source is resolved (:data:`DEFAULT_STACK`), so that the point record says
+    which data its scores come from.
+
+    Raises
+    ------
+    FocalstackError
+        For an unknown light-field source or stack, or a rendered stack without a render.
+    """
+    p = {**PROBLEM_DEFAULTS, **keys}
+    if p["source"] not in SOURCES:
+        raise FocalstackError(f"unknown light-field source {p['source']!r} (choose from {', '.join(SOURCES)})")
+    if p["stack"] is None:
+        p["stack"] = DEFAULT_STACK[p["source"]]
+    if p["stack"] not in STACK_LABELS:
+        raise FocalstackError(f"unknown stack {p['stack']!r} (choose from {', '.join(STACK_LABELS)})")
+    if p["stack"] == "rendered" and p["source"] != "render":
+        raise FocalstackError("a rendered stack needs source='render' (the analytic source renders nothing)")
+    return p
+
+
+def with_planes(camera: Camera, distances: Sequence[float], layers: int = 1) -> Camera:
+    """``camera`` with graphene planes at ``distances`` [m] (the last opaque), referenced on the last."""
+    distances = [float(d) for d in distances]
+    planes = [Plane.graphene(d, layers) for d in distances[:-1]] + [Plane.opaque(distances[-1])]
+    return camera.with_planes(planes, reference_distance=distances[-1])
+
+
+def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> Problem:
+    """The problem of a point's scene keys (see :data:`PROBLEM_DEFAULTS`).
+
+    ``camera`` replaces the scene's camera (same lens and grid, other planes or
+    aperture) for the analytic source.
+    """
+    p = problem_point(**point)
+    start = time.perf_counter()
+    if p["source"] == "analytic":
+        scene = study_scene(p["scene"], resolution=p["resolution"], views=p["views"], planes=p["planes"],
+                            rule=p["rule"], layers=p["layers"])
+        cam = scene.camera if camera is None else camera
+        truth, operator = _analytic(scene, cam, p["supersample"])
+        stack = operator.forward(truth)
+        focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the analytic light field"))
+    else:
+        if camera is not None:
+            raise FocalstackError("a replacement camera needs the analytic source (the render fixes the camera)")
+        scene, rendered = _rendered(p["scene"], p["resolution"], p["views"], p["planes"], p["rule"], p["layers"],
+                                    p["spp"])
+        cam, lf = scene.camera, rendered.lightfield
+        operator = FocalStackOperator(cam, margin=lf.margin)
+        truth = luminance(lf.data, lf.channels)
+        if p["stack"] == "rendered":
+            from ..resample import to_reference_grid
+
+            focal_stack = rendered.stack if rendered.stack.channels == 1 else \
+                replace(rendered.stack, data=luminance(rendered.stack.data, rendered.stack.channels))
+            stack = to_reference_grid(focal_stack).data
+        else:
+            stack = operator.forward(truth)
+            focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the rendered light field"))
+    from ..metrics import sweep_depths
+
+    depths = sweep_depths(cam, count=int(p["re_depths"]))
+    return Problem(cam, operator, truth, stack, depths, time.perf_counter() - start, p["stack"], focal_stack)
+
+
+@lru_cache(maxsize=8)
+def _analytic(scene, camera: Camera, supersample: int) -> tuple[np.ndarray, FocalStackOperator]:
+    """Analytic light field (on ``camera``'s reference plane and grid) and operator, cached per process."""
+    shown = replace(scene, camera=camera)
+    operator = FocalStackOperator(camera)
+    truth = analytic_lightfield(shown, margin=operator.margin, supersample=supersample)
+    truth.setflags(write=False)
+    return truth, operator
+
+
+# ---------------------------------------------------------------------- noise and the library's solve
+def noisy_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, seed: int = 0):
+    """The problem's noise-free stack :attr:`Problem.stack` with detector noise, and its variance per pixel.
+
+    The variance is estimated from the data themselves, clipped at zero, as a user
+    without the truth would: :math:`\\sigma^2 = \\max(\\tilde s, 0)/P + (R/P)^2`.
+    """
+    from ..noise import NoiseModel
+
+    model = NoiseModel(photons, read_noise, seed)
+    data = model.apply(np.maximum(problem.stack, 0.0))
+    return data, model.variance(np.maximum(data, 0.0))
+
+
+def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack: FocalStack | None = None,
+          iterations: int | None = None) -> dict[str, Any]:
+    """Solve a study problem through the library's pipeline, every parameter chosen from the data.
+
+    :func:`focalstack.recon.reconstruct.problem` weights ``stack`` (default: the problem's
+    :attr:`Problem.focal_stack`) on the problem's grid and margin, and
+    :func:`~focalstack.recon.reconstruct.solve_problem` solves it, scoring the maximum
+    refocusing error after every iteration (never used to choose anything).
+
+    Returns
+    -------
+    dict
+        ``x``, ``history`` (the solver's), ``problem`` (the weighted one), ``seconds``
+        (wall time of the solve, its precomputation included, scoring excluded),
+        ``setup_seconds`` (before the first iteration), ``time`` (``setup_seconds`` plus
+        the history's times), ``max_re_curve`` and ``max_re`` (of the returned light field).
+    """
+    import warnings
+
+    from ..reconstruct import DEFAULT_WEIGHTING, problem as weighted_problem, solve_problem
+    from ..solvers import SolverWarning
+
+    stack = problem.focal_stack if stack is None else stack
+    _, (prob, *_), _ = weighted_problem(stack, weighting=weighting or DEFAULT_WEIGHTING,
+                                        margin=problem.operator.margin)
+    scoring = [0.0]
+
+    def score(x: np.ndarray) -> float:
+        start = time.perf_counter()
+        value = problem.max_re(x)
+        scoring[0] += time.perf_counter() - start
+        return value
+
+    start = time.perf_counter()
+    with warnings.catch_warnings():  # kept in the history's notes
+        warnings.simplefilter("ignore", SolverWarning)
+        x, history = solve_problem(solver, prob, iterations=iterations, score=score)
+    seconds = time.perf_counter() - start - scoring[0]
+    setup = max(seconds - history.time[-1], 0.0)
+    return {"x": x, "history": history, "problem": prob, "seconds": seconds, "setup_seconds": setup,
+            "time": [setup + t for t in history.time], "max_re_curve": list(history.score),
+            "max_re": problem.max_re(x)}
+
+
+def noisy_focal_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, seed: int = 0) -> FocalStack:
+    """The problem's focal stack with detector noise (on its own grid, as the camera adds it), recorded in it."""
+    from ..noise import NoiseModel, add_noise
+
+    stack = problem.focal_stack
+    return add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(photons, read_noise, seed))

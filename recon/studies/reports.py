@@ -1,0 +1,49 @@
+"""The written part of a study: markdown tables, the settings line, data labels, ``results.json`` and ``summary.md``."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any, Mapping, Sequence
+
+from ..files import provenance, write_json, write_text
+from .problems import STACK_LABELS, problem_point
+
+
+def data_label(rows: Sequence[Mapping[str, Any]]) -> str:
+    """What the stacks of ``rows`` (points or report rows) are: their :data:`STACK_LABELS`, in order of appearance."""
+    sources = dict.fromkeys(problem_point(**r)["stack"] for r in rows)
+    return "; ".join(STACK_LABELS[s] for s in sources)
+
+
+def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], *,
+                   formats: Mapping[str, str] | None = None) -> str:
+    """A GitHub markdown table of ``columns`` (``formats`` maps a column to a format spec)."""
+    formats = formats or {}
+
+    def cell(row: Mapping[str, Any], c: str) -> str:
+        v = row.get(c, "")
+        if v is None:
+            return "-"
+        if c in formats and isinstance(v, (int, float)) and not isinstance(v, bool):
+            return format(v, formats[c])
+        return str(v).replace("|", "\\|")
+
+    lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
+    lines += ["| " + " | ".join(cell(r, c) for c in columns) + " |" for r in rows]
+    return "\n".join(lines)
+
+
+def write_report(directory: Path, study: str, config: Mapping[str, Any], rows: Sequence[Mapping[str, Any]],
+                 summary: Mapping[str, Any], markdown: str) -> None:
+    """``results.json`` (config, every row, the summary, provenance) and ``summary.md``."""
+    write_json(directory / "results.json", {"study": study, "config": dict(config), "summary": dict(summary),
+                                            "rows": list(rows), "provenance": provenance(study=study)})
+    text = markdown.rstrip() + "\n\n" + f"_Made by `{provenance()['command']}`; every number above comes from " \
+        f"`results.json` of this run (points under `points/`)._\n"
+    write_text(directory / "summary.md", text)
+
+
+def config_lines(config: Mapping[str, Any]) -> str:
+    """The settings of a run as a compact markdown line."""
+    return "Settings: " + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in config.items())
