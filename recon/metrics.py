@@ -142,28 +142,50 @@ def _data_range(b: np.ndarray, data_range: float | None) -> float:
     return float(data_range)
 
 
-def psnr(a: np.ndarray, b: np.ndarray, *, data_range: float | None = None) -> float:
-    r"""Peak signal-to-noise ratio of ``a`` against the reference ``b`` [dB].
+def psnr(image_true: np.ndarray, image_test: np.ndarray, *, data_range: float | None = None) -> float:
+    r"""Peak signal-to-noise ratio of ``image_test`` against ``image_true`` [dB].
 
-    :math:`10 \log_{10}(R^2 / \mathrm{MSE})` with ``R`` = ``data_range`` (default: the
-    reference's ``max - min``); ``inf`` for identical images.
+    .. math:: \mathrm{PSNR} = 10 \log_{10} \frac{R^2}{\mathrm{MSE}}, \qquad
+              \mathrm{MSE} = \frac{1}{n} \sum_k (t_k - s_k)^2
+
+    accumulated in float64; ``inf`` for identical images. The argument order is
+    scikit-image's ``peak_signal_noise_ratio(image_true, image_test, *, data_range)``.
+
+    Parameters
+    ----------
+    image_true : ndarray
+        The ground truth ``t``.
+    image_test : ndarray
+        The image ``s`` to score, of the same shape.
+    data_range : float, optional
+        ``R``, in the images' units. Default: the truth's ``max - min`` (scikit-image
+        takes the range of the dtype instead, 1 or 2 for floats), so that the PSNR of
+        a radiance image does not depend on its units.
+
+    Raises
+    ------
+    FocalstackError
+        For different shapes, NaN or infinite values, or a data range that is not
+        positive (a constant truth without ``data_range``).
     """
-    a, b = _pair(a, b)
-    mse = float(np.mean((a - b) ** 2))
-    r = _data_range(b, data_range)
+    test, true = _pair(image_test, image_true)
+    mse = float(np.mean((test - true) ** 2))
+    r = _data_range(true, data_range)
     return float("inf") if mse == 0 else float(10 * np.log10(r**2 / mse))
 
 
-def ssim(a: np.ndarray, b: np.ndarray, *, data_range: float | None = None) -> float:
-    """Structural similarity of image ``a`` to the reference ``b`` (scikit-image, 7x7 window, float64).
+def ssim(image_true: np.ndarray, image_test: np.ndarray, *, data_range: float | None = None) -> float:
+    """Structural similarity of ``image_test`` to ``image_true`` (scikit-image, 7x7 window, float64).
 
-    A trailing axis of 3 is treated as colour channels.
+    The argument order and ``data_range`` default are those of :func:`psnr`. A trailing
+    axis of 3 is treated as colour channels.
     """
     from skimage.metrics import structural_similarity
 
-    a, b = _pair(a, b)
-    channel_axis = -1 if (b.ndim == 3 and b.shape[-1] == 3) else None
-    return float(structural_similarity(a, b, data_range=_data_range(b, data_range), channel_axis=channel_axis))
+    test, true = _pair(image_test, image_true)
+    channel_axis = -1 if (true.ndim == 3 and true.shape[-1] == 3) else None
+    return float(structural_similarity(test, true, data_range=_data_range(true, data_range),
+                                       channel_axis=channel_axis))
 
 
 def crop_to_margin(data: np.ndarray, margin: int, keep: int) -> np.ndarray:
@@ -227,8 +249,8 @@ def view_quality(lf_rec: LightField, lf_true: LightField) -> dict[str, Any]:
                 "ssim_central": None, "central_view": [cq, cp], "undefined": UNDEFINED_QUALITY}
     data_range = _data_range(open_true, None)
     for q, p in np.argwhere(cam.open_cells):
-        out_psnr[q, p] = psnr(rec[q, p], true[q, p], data_range=data_range)
-        out_ssim[q, p] = ssim(rec[q, p], true[q, p], data_range=data_range)
+        out_psnr[q, p] = psnr(true[q, p], rec[q, p], data_range=data_range)
+        out_ssim[q, p] = ssim(true[q, p], rec[q, p], data_range=data_range)
     return {"psnr": out_psnr, "ssim": out_ssim, "psnr_mean": float(np.nanmean(out_psnr)),
             "ssim_mean": float(np.nanmean(out_ssim)), "psnr_central": float(out_psnr[cq, cp]),
             "ssim_central": float(out_ssim[cq, cp]), "central_view": [cq, cp]}

@@ -1,5 +1,7 @@
 """Refocusing error, PSNR, SSIM and view quality."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -42,13 +44,47 @@ def test_psnr_ssim_analytic():
     a = np.zeros((16, 16))
     b = a.copy()
     b[::2] = 1.0                       # range 1, MSE 0.5
-    assert psnr(a, b) == pytest.approx(10 * np.log10(1 / 0.5))
+    assert psnr(b, a) == pytest.approx(10 * np.log10(1 / 0.5))
     assert psnr(b, b) == float("inf") and ssim(b, b) == pytest.approx(1.0)
-    assert ssim(a + 0.5, b) < 0.5
+    assert ssim(b, a + 0.5) < 0.5
     with pytest.raises(FocalstackError, match="shapes"):
-        psnr(a, b[:4])
-    with pytest.raises(FocalstackError, match="NaN"):
-        ssim(a * np.nan, b)
+        psnr(b[:4], a)
+    with pytest.raises(FocalstackError, match="reconstruction contains NaN"):
+        ssim(b, a * np.nan)
+    with pytest.raises(FocalstackError, match="data_range must be positive"):
+        psnr(a, b)                     # a constant truth has no data range
+
+
+def test_psnr_takes_the_truth_first_as_scikit_image():
+    """``psnr(image_true, image_test)``: a constant error e on a truth of range R gives 20 log10(R / e)."""
+    truth = np.linspace(0.0, 4.0, 64 * 48).reshape(64, 48)   # R = 4
+    test = truth + 0.01                                       # e = 0.01
+    assert psnr(truth, test) == pytest.approx(20 * math.log10(4.0 / 0.01), rel=1e-12)   # 52.04 dB
+    assert psnr(truth, test, data_range=1.0) == pytest.approx(20 * math.log10(1.0 / 0.01), rel=1e-12)
+    # The default range is the truth's: a test image twice as bright has twice the range, and the
+    # (symmetric) MSE is scored 20 log10(2) = 6.02 dB higher when that image is taken for the truth.
+    brighter = 2 * truth
+    assert psnr(brighter, truth) - psnr(truth, brighter) == pytest.approx(20 * math.log10(2.0), rel=1e-12)
+    with pytest.raises(TypeError):
+        psnr(truth, test, 4.0)         # data_range is keyword-only, as in scikit-image
+    # scikit-image's own PSNR, given the same data range (its default is the dtype's range).
+    from skimage.metrics import peak_signal_noise_ratio
+
+    noisy = truth + np.random.default_rng(3).normal(0, 0.05, truth.shape)
+    assert psnr(truth, noisy) == pytest.approx(peak_signal_noise_ratio(truth, noisy, data_range=4.0), rel=1e-12)
+    assert psnr(truth, 1.1 * truth, data_range=2.0) == pytest.approx(
+        peak_signal_noise_ratio(truth, 1.1 * truth, data_range=2.0), rel=1e-12)
+
+
+def test_psnr_accumulates_in_float64():
+    """float32 images score exactly as their float64 copies (a float32 mean of the squares would not)."""
+    rng = np.random.default_rng(5)
+    truth = (1000 + rng.random((256, 256))).astype(np.float32)
+    test = truth + rng.normal(0, 1e-3, truth.shape).astype(np.float32)
+    expected = psnr(truth.astype(np.float64), test.astype(np.float64))
+    assert psnr(truth, test) == expected
+    float32_mse = float(np.mean((test - truth) ** 2, dtype=np.float32))
+    assert float32_mse != float(np.mean((test.astype(np.float64) - truth) ** 2))  # so float32 sums would fail above
 
 
 def test_view_quality_uses_the_field_of_view():

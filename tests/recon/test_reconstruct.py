@@ -111,7 +111,7 @@ def test_one_layer_fits_best_at_the_planes_disparity(noisy_plane):
         x, _ = prior(prob.operator, prob.data, noise_variance=prob.noise_variance, disparities=np.array([disparity]),
                      iterations=5, spectral_exponent=1.0)
         crop = (slice(inner, -inner),) * 2
-        return np.mean([psnr(x[q, p][crop], truth.data[q, p][crop], data_range=2.0)
+        return np.mean([psnr(truth.data[q, p][crop], x[q, p][crop], data_range=2.0)
                         for q, p in np.argwhere(CAMERA.open_cells)])
 
     scan = PLANE_DISPARITY + np.array([-2.0, -1.0, -0.5, 0.0, 0.5, 1.0, 2.0, -2 * PLANE_DISPARITY])
