@@ -232,6 +232,14 @@ def noisy_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, se
     return data, model.variance(np.maximum(data, 0.0))
 
 
+def noisy_focal_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, seed: int = 0) -> FocalStack:
+    """The problem's focal stack with detector noise (on its own grid, as the camera adds it), recorded in it."""
+    from ..noise import NoiseModel, add_noise
+
+    stack = problem.focal_stack
+    return add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(photons, read_noise, seed))
+
+
 def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack: FocalStack | None = None,
           iterations: int | None = None) -> dict[str, Any]:
     """Solve a study problem through the library's pipeline, every parameter chosen from the data.
@@ -274,11 +282,3 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
     return {"x": x, "history": history, "problem": prob, "seconds": seconds, "setup_seconds": setup,
             "time": [setup + t for t in history.time], "max_re_curve": list(history.score),
             "max_re": problem.max_re(x)}
-
-
-def noisy_focal_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, seed: int = 0) -> FocalStack:
-    """The problem's focal stack with detector noise (on its own grid, as the camera adds it), recorded in it."""
-    from ..noise import NoiseModel, add_noise
-
-    stack = problem.focal_stack
-    return add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(photons, read_noise, seed))
