@@ -48,6 +48,7 @@ so only ``N x N`` systems are solved.
 from __future__ import annotations
 
 import warnings
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft as sfft
@@ -251,6 +252,87 @@ def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, wei
     return weights, noise_scale, evidence
 
 
+@dataclass
+class PriorFit:
+    """The dimensionality-gap prior fitted to one stack (what :func:`prior` and the layer TV share).
+
+    Attributes
+    ----------
+    basis : LayerBasis
+    data_spectrum : ndarray, shape (F, N)
+        Extended stack spectrum over the flattened rfft grid (``mode="edge"``).
+    noise : ndarray, shape (N,)
+        Noise variance of the unnormalised spectrum, times the learned ``noise_scale``.
+    power : ndarray, shape (F,)
+        :math:`P(f)` of the chosen spectral exponent.
+    weights : ndarray, shape (K,)
+        Learned layer weights :math:`d_k` (absolute).
+    mean : ndarray, shape (F, K)
+        Posterior mean of the layer coefficients :math:`z(f)`.
+    notes : dict
+        Disparities, normalised weights, evidence per EM step, noise scale, exponent.
+    """
+
+    basis: LayerBasis
+    data_spectrum: np.ndarray
+    noise: np.ndarray
+    power: np.ndarray
+    weights: np.ndarray
+    mean: np.ndarray
+    notes: dict
+
+
+def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, iterations: int = 12,
+              disparities: np.ndarray | None = None, spectral_exponent: float | None = None) -> PriorFit:
+    """Learn the layer weights, noise scale and spectral exponent of :func:`prior` from the data ``y``."""
+    basis = layer_basis(operator, disparities)
+    noise = _noise_spectrum(operator, noise_variance)
+    spectrum = extended_spectrum(operator, y, mode="edge")
+    b = basis.projected
+    yf = spectrum.reshape(spectrum.shape[0], -1).T
+    multiplicity = frequency_multiplicity(operator)
+    exponents = SPECTRAL_EXPONENTS if spectral_exponent is None else (float(spectral_exponent),)
+    # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data
+    # find likeliest (lowest negative log evidence) goes on (measured: the disks pick 1.5, the room 2).
+    trials = {}
+    for exponent in exponents:
+        power = spatial_spectrum(operator, exponent).reshape(-1)
+        state = _expectation_maximisation(b, yf, power, noise, multiplicity,
+                                          min(iterations, SELECTION_ITERATIONS) if len(exponents) > 1 else iterations)
+        trials[exponent] = (power, *state)
+    exponent = min(trials, key=lambda e: trials[e][3][-1] if trials[e][3] else 0.0)
+    power, weights, noise_scale, evidence = trials[exponent]
+    if len(exponents) > 1 and iterations > SELECTION_ITERATIONS:
+        weights, noise_scale, more = _expectation_maximisation(b, yf, power, noise, multiplicity,
+                                                               iterations - SELECTION_ITERATIONS, weights, noise_scale)
+        evidence = evidence + more
+    mean = _posterior(b, power[:, None] * weights, noise_scale * noise, yf)
+    notes = dict(disparities=basis.disparities.tolist(), layer_weights=(weights / weights.max()).tolist(),
+                 negative_log_evidence=evidence, noise_scale=noise_scale, spectral_exponent=exponent,
+                 exponent_evidence={str(e): (trial[3][-1] if trial[3] else None) for e, trial in trials.items()},
+                 warnings=[])
+    if noise_scale > MISFIT_NOISE_SCALE:
+        message = (f"prior: the data need {noise_scale:.3g} times the noise the stack records to fit the layer model "
+                   f"(rendered Lambertian scenes need 1 to 1.3): the scene is outside the model (not Lambertian, "
+                   f"outside the working range, or another camera); compare with --solver direct")
+        notes["warnings"].append(message)
+        from .solvers import SolverWarning
+        warnings.warn(message, SolverWarning, stacklevel=3)
+    return PriorFit(basis, yf, noise_scale * noise, power, weights, mean, notes)
+
+
+def layer_images(operator: FocalStackOperator, coefficients: np.ndarray) -> np.ndarray:
+    """Real layer images ``z[k, y, x]`` on the FFT grid from their flattened spectra ``(F, K)``."""
+    return sfft.irfft2(coefficients.T.reshape(coefficients.shape[1], operator.fft_shape[0], -1),
+                       s=operator.fft_shape, workers=-1)
+
+
+def layers_to_lightfield(basis: LayerBasis, coefficients: np.ndarray) -> np.ndarray:
+    """The light field ``x = E z`` of the layer coefficients ``(F, K)`` (flattened rfft grid)."""
+    op = basis.operator
+    return op.from_spectrum(basis.synthesise(coefficients.T.reshape(coefficients.shape[1], op.fft_shape[0], -1)))
+
+
 def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 12,
           disparities: np.ndarray | None = None, spectral_exponent: float | None = None,
           truth: np.ndarray | None = None, score=None, callback=None):
@@ -275,49 +357,19 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         ``history.notes`` holds the layer disparities, the learned weights and the
         negative log evidence per EM step (it must fall).
     """
-    from .solvers import History, SolverWarning, _count, _data, _Recorder
+    from .solvers import History, _count, _data, _Recorder
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
     y = _data(operator, data)
     iterations = _count("iterations", iterations, minimum=0)
-    basis = layer_basis(operator, disparities)
-    noise = _noise_spectrum(operator, noise_variance)
-    history = History("prior", {"iterations": iterations, "layers": int(basis.disparities.size)})
+    fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=iterations, disparities=disparities,
+                    spectral_exponent=spectral_exponent)
+    history = History("prior", {"iterations": iterations, "layers": int(fit.basis.disparities.size)})
     record = _Recorder(history, operator, truth, score, callback)
-    spectrum = extended_spectrum(operator, y, mode="edge")
-    py, pxr = spectrum.shape[1:]
-    b = basis.projected
-    yf = spectrum.reshape(spectrum.shape[0], -1).T
-    multiplicity = frequency_multiplicity(operator)
-    exponents = SPECTRAL_EXPONENTS if spectral_exponent is None else (float(spectral_exponent),)
-    # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data
-    # find likeliest (lowest negative log evidence) goes on (measured: the disks pick 1.5, the room 2).
-    trials = {}
-    for exponent in exponents:
-        power = spatial_spectrum(operator, exponent).reshape(-1)
-        state = _expectation_maximisation(b, yf, power, noise, multiplicity,
-                                          min(iterations, SELECTION_ITERATIONS) if len(exponents) > 1 else iterations)
-        trials[exponent] = (power, *state)
-    exponent = min(trials, key=lambda e: trials[e][3][-1] if trials[e][3] else 0.0)
-    power, weights, noise_scale, evidence = trials[exponent]
-    if len(exponents) > 1 and iterations > SELECTION_ITERATIONS:
-        weights, noise_scale, more = _expectation_maximisation(b, yf, power, noise, multiplicity,
-                                                               iterations - SELECTION_ITERATIONS, weights, noise_scale)
-        evidence = evidence + more
-    mu = _posterior(b, power[:, None] * weights, noise_scale * noise, yf)
-    x = operator.from_spectrum(basis.synthesise(mu.T.reshape(-1, py, pxr)))
+    x = layers_to_lightfield(fit.basis, fit.mean)
     norm = float(np.linalg.norm(operator.forward(x) - y))
-    history.notes.update(disparities=basis.disparities.tolist(), layer_weights=(weights / weights.max()).tolist(),
-                         negative_log_evidence=evidence, noise_scale=noise_scale, spectral_exponent=exponent,
-                         exponent_evidence={str(e): (trial[3][-1] if trial[3] else None) for e, trial in trials.items()},
-                         warnings=[])
-    if noise_scale > MISFIT_NOISE_SCALE:
-        message = (f"prior: the data need {noise_scale:.3g} times the noise the stack records to fit the layer model "
-                   f"(rendered Lambertian scenes need 1 to 1.3): the scene is outside the model (not Lambertian, "
-                   f"outside the working range, or another camera); compare with --solver direct")
-        history.notes["warnings"].append(message)
-        warnings.warn(message, SolverWarning, stacklevel=2)
+    history.notes.update(fit.notes)
     record(x, norm, 0.5 * norm**2)
     return x, history
 
@@ -396,7 +448,6 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     y = _data(operator, data)
     basis = layer_basis(operator, disparities)
     spectrum = extended_spectrum(operator, y)
-    py, pxr = spectrum.shape[1:]
     b = basis.projected
     yf = spectrum.reshape(spectrum.shape[0], -1).T
     sigma, vectors = np.linalg.eigh(np.einsum("fik,fjk->fij", b, b.conj()))
@@ -412,7 +463,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     record = _Recorder(history, operator, truth, score, callback)
     dual = np.einsum("fik,fk->fi", vectors, coeff / (np.maximum(sigma, 0.0) + lam))
     z = np.einsum("fik,fi->fk", b.conj(), dual)
-    x = operator.from_spectrum(basis.synthesise(z.T.reshape(-1, py, pxr)))
+    x = layers_to_lightfield(basis, z)
     norm = float(np.linalg.norm(operator.forward(x) - y))
     history.notes["disparities"] = basis.disparities.tolist()
     record(x, norm, 0.5 * norm**2)
