@@ -35,6 +35,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from .camera import Camera
+from .checks import integer, number
 from .errors import FocalstackError
 from .placement import image_distance
 
@@ -115,8 +116,7 @@ def shear_per_view_px(camera: Camera, views: int | None = None, *,
 def views_for_shear(camera: Camera, *, depth_range: Sequence[float] | None = None,
                     max_shear_px: float = MAX_SHEAR_PX, min_views: int = MIN_VIEWS) -> int:
     r"""Smallest odd ``n >= min_views`` with :math:`\max|b|\,(D/n)/dx \le` ``max_shear_px``."""
-    if not max_shear_px > 0:
-        raise FocalstackError(f"max_shear_px must be positive, got {max_shear_px!r}")
+    number("max_shear_px", max_shear_px, low=0)
     blur = float(np.abs(scene_shears(camera, depth_range)).max()) * camera.aperture_diameter / camera.pixel_pitch
     n = max(int(min_views), math.ceil(blur / max_shear_px - 1e-9))
     return n if n % 2 else n + 1
@@ -154,14 +154,12 @@ def spp_for_noise(pilot_noise: Sequence[float] | np.ndarray, pilot_spp: int, noi
     (``needed > spp`` means the target is missed).
     """
     noise = np.asarray(pilot_noise, dtype=np.float64)
-    if not noise_target > 0:
-        raise FocalstackError(f"noise_target must be positive, got {noise_target!r}")
-    if int(pilot_spp) < 1 or int(max_spp) < 1:
-        raise FocalstackError(f"pilot_spp and max_spp must be positive integers, got {pilot_spp!r} and {max_spp!r}")
+    number("noise_target", noise_target, low=0)
+    pilot_spp, max_spp = integer("pilot_spp", pilot_spp, minimum=1), integer("max_spp", max_spp, minimum=1)
     if noise.size == 0 or not np.isfinite(noise).all() or (noise < 0).any():
         raise FocalstackError("the pilot noise must be finite and non-negative for every plane")
-    needed = max(1, math.ceil(int(pilot_spp) * (float(noise.max()) / noise_target) ** 2 - 1e-9))
-    return min(needed, int(max_spp)), needed
+    needed = max(1, math.ceil(pilot_spp * (float(noise.max()) / noise_target) ** 2 - 1e-9))
+    return min(needed, max_spp), needed
 
 
 def choose_sampling(camera: Camera, *, depth_range: Sequence[float] | None = None,
@@ -187,8 +185,7 @@ def choose_sampling(camera: Camera, *, depth_range: Sequence[float] | None = Non
     max_shift_px : float, keyword-only
         Field-edge displacement [pixels] below which the magnification-free model is used.
     """
-    if not noise_target > 0:
-        raise FocalstackError(f"noise_target must be positive, got {noise_target!r}")
+    number("noise_target", noise_target, low=0)
     views = views_for_shear(camera, depth_range=depth_range, max_shear_px=max_shear_px)
     spp = per_sample = None
     if pilot is not None:

@@ -14,6 +14,7 @@ import os
 
 import click
 
+from .checks import is_integer
 from .errors import FocalstackError
 
 #: Share of the available memory one command may plan to fill: the rest is left for the
@@ -133,8 +134,8 @@ class Count(click.ParamType):
         self.minimum = minimum
 
     def convert(self, value, param, ctx):
-        if isinstance(value, int) and not isinstance(value, bool):
-            number = value
+        if is_integer(value):
+            number = int(value)
         else:
             text = str(value).strip()
             try:

@@ -15,48 +15,12 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 
 from .budget import check_memory
+from .checks import integer, integer_pair, number
 from .errors import FocalstackError
 from .placement import image_distance, object_distance, place_planes
 
 #: Fraction of normally incident light absorbed by one graphene layer.
 GRAPHENE_ABSORPTION = 0.023
-
-
-def _positive(name: str, value: Any) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise FocalstackError(f"{name} must be a number, got {value!r}") from None
-    if not math.isfinite(value) or value <= 0:
-        raise FocalstackError(f"{name} must be positive and finite, got {value!r}")
-    return value
-
-
-def _fraction(name: str, value: Any, *, allow_zero: bool = False) -> float:
-    try:
-        value = float(value)
-    except (TypeError, ValueError):
-        raise FocalstackError(f"{name} must be a number, got {value!r}") from None
-    low_ok = value >= 0 if allow_zero else value > 0
-    if not (low_ok and value <= 1):
-        interval = "[0, 1]" if allow_zero else "(0, 1]"
-        raise FocalstackError(f"{name} must lie in {interval}, got {value!r}")
-    return value
-
-
-def _count_pair(name: str, value: Any) -> tuple[int, int]:
-    """An ``(rows, columns)`` pair from an int (square) or a two-element sequence."""
-    pair = (value, value) if isinstance(value, (int, np.integer)) else value
-    try:
-        rows, cols = pair
-    except (TypeError, ValueError):
-        raise FocalstackError(f"{name} must be an integer or [rows, columns], got {value!r}") from None
-    out = []
-    for n in (rows, cols):
-        if isinstance(n, bool) or not isinstance(n, (int, np.integer)) or n < 1:
-            raise FocalstackError(f"{name} must hold positive integers, got {value!r}")
-        out.append(int(n))
-    return out[0], out[1]
 
 
 def grid_centres(count: int, pitch: float) -> np.ndarray:
@@ -115,12 +79,11 @@ class Plane:
 
         The values are checked (and made floats) by :class:`Camera`, which names the plane.
         """
-        if isinstance(layers, bool) or not isinstance(layers, (int, np.integer)) or layers < 1:
-            raise FocalstackError(f"layers must be a positive integer, got {layers!r}")
-        absorption = 1.0 - (1.0 - GRAPHENE_ABSORPTION) ** int(layers)
+        layers = integer("layers", layers, minimum=1)
+        absorption = 1.0 - (1.0 - GRAPHENE_ABSORPTION) ** layers
         if transmission is None:
             transmission = 1.0 - absorption
-        return cls(distance, absorption, transmission, int(layers))
+        return cls(distance, absorption, transmission, layers)
 
     @classmethod
     def opaque(cls, distance: float, quantum_efficiency: float = 1.0) -> "Plane":
@@ -174,23 +137,24 @@ class Camera:
 
     def __post_init__(self) -> None:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
-        set_("focal_length", _positive("focal_length", self.focal_length))
-        set_("aperture_diameter", _positive("aperture_diameter", self.aperture_diameter))
-        set_("pixel_pitch", _positive("pixel_pitch", self.pixel_pitch))
-        set_("resolution", _count_pair("resolution", self.resolution))
-        set_("views", _count_pair("views", self.views))
+        set_("focal_length", number("focal_length", self.focal_length, low=0))
+        set_("aperture_diameter", number("aperture_diameter", self.aperture_diameter, low=0))
+        set_("pixel_pitch", number("pixel_pitch", self.pixel_pitch, low=0))
+        set_("resolution", integer_pair("resolution", self.resolution))
+        set_("views", integer_pair("views", self.views))
         if not tuple(self.planes):
             raise FocalstackError("planes: at least one plane is needed")
         planes = []
         for i, plane in enumerate(self.planes):
             name = f"planes[{i}]"
-            d = _positive(f"{name}.distance", plane.distance)
+            d = number(f"{name}.distance", plane.distance, low=0)
             if d <= self.focal_length:
                 raise FocalstackError(
                     f"{name}.distance {d * 1e3:.4f} mm is at or inside the focal length "
                     f"{self.focal_length * 1e3:.4f} mm: no real image forms there")
-            a = _fraction(f"{name}.absorption", plane.absorption)
-            t = _fraction(f"{name}.transmission", plane.transmission, allow_zero=i == len(self.planes) - 1)
+            a = number(f"{name}.absorption", plane.absorption, low=0, high=1)
+            t = number(f"{name}.transmission", plane.transmission, low=0, high=1,
+                       low_inclusive=i == len(self.planes) - 1)
             if a + t > 1 + 1e-12:
                 raise FocalstackError(
                     f"{name}: absorption {a} plus transmission {t} exceeds 1 (the plane would create light)")
@@ -206,7 +170,7 @@ class Camera:
         if self.reference_distance is None:
             set_("reference_distance", distances[-1])
         else:
-            ref = _positive("reference_distance", self.reference_distance)
+            ref = number("reference_distance", self.reference_distance, low=0)
             match = [d for d in distances if math.isclose(d, ref, rel_tol=1e-9)]
             if not match:
                 raise FocalstackError(
@@ -216,7 +180,7 @@ class Camera:
         if self.du is None:
             set_("du", self.aperture_diameter / max(self.views))
         else:
-            set_("du", _positive("du", self.du))
+            set_("du", number("du", self.du, low=0))
         if self.working_range is not None:
             try:
                 near, far = (float(z) for z in self.working_range)
@@ -391,14 +355,14 @@ class Camera:
                    ("focal_length", "aperture_diameter", "pixel_pitch", "resolution", "views", "du",
                     "working_range", "planes", "quantum_efficiency", "reference_distance"),
                    ("focal_length", "aperture_diameter", "pixel_pitch", "resolution", "planes"))
-        qe = _fraction("camera.quantum_efficiency", table.get("quantum_efficiency", 1.0))
+        qe = number("camera.quantum_efficiency", table.get("quantum_efficiency", 1.0), low=0, high=1)
         spec = table["planes"]
         if isinstance(spec, Mapping):
             check_keys("camera.planes", spec, ("rule", "count", "layers", "transmission"), ("count",))
             if "working_range" not in table:
                 raise FocalstackError("camera: a placement rule for planes needs camera.working_range")
             near, far = table["working_range"]
-            placement = place_planes(_positive("camera.focal_length", table["focal_length"]),
+            placement = place_planes(number("camera.focal_length", table["focal_length"], low=0),
                                      near, far, spec["count"], rule=spec.get("rule", "fourier"))
             distances = placement.distances
             layers = [spec.get("layers", 1)] * len(distances)
@@ -422,7 +386,7 @@ class Camera:
             if i == len(distances) - 1:
                 planes.append(Plane.opaque(d, qe))
             elif absorptions[i] is not None:
-                a = _fraction(f"camera.planes[{i}].absorption", absorptions[i])
+                a = number(f"camera.planes[{i}].absorption", absorptions[i], low=0, high=1)
                 t = 1.0 - a if transmissions[i] is None else transmissions[i]
                 planes.append(Plane(float(d), a, float(t)))
             else:
@@ -452,8 +416,8 @@ def refocus_distance(camera: Camera, *, object_distance_m: float | None = None,
     if (object_distance_m is None) == (image_distance_m is None):
         raise FocalstackError("give exactly one of an object distance or an image distance")
     if image_distance_m is not None:
-        return _positive("image distance", image_distance_m)
-    z = _positive("object distance", object_distance_m)
+        return number("image distance", image_distance_m, low=0)
+    z = number("object distance", object_distance_m, low=0)
     if z <= camera.focal_length:
         raise FocalstackError(f"object distance {z} m is inside the focal length {camera.focal_length} m")
     return float(image_distance(camera.focal_length, z))

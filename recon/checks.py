@@ -53,6 +53,34 @@ def integer(name: str, value: Any, *, minimum: int | None = None, maximum: int |
     return int(value)
 
 
+def integer_pair(name: str, value: Any, *, minimum: int = 1) -> tuple[int, int]:
+    """``(rows, columns)`` from one integer (a square) or a two-element sequence of integers.
+
+    Parameters
+    ----------
+    name : str
+        What the message calls the value.
+    value : int or sequence of two int
+        One count for both axes, or ``[rows, columns]``.
+    minimum : int, default 1
+        Inclusive lower bound of each count.
+
+    Raises
+    ------
+    FocalstackError
+        ``"<name> must be <a positive integer | ...> or a pair [rows, columns] of them, got <value>"``.
+    """
+    pair = (value, value) if is_integer(value) else value
+    try:
+        rows, columns = pair
+    except (TypeError, ValueError):
+        rows = columns = None
+    if not all(is_integer(n) and n >= minimum for n in (rows, columns)):
+        raise FocalstackError(f"{name} must be {_integer_range(minimum, None)} or a pair [rows, columns] of them, "
+                              f"got {value!r}")
+    return int(rows), int(columns)
+
+
 def _integer_range(minimum: int | None, maximum: int | None) -> str:
     if maximum is not None:
         return f"an integer in [{minimum}, {maximum}]" if minimum is not None else f"an integer <= {maximum}"

@@ -37,6 +37,7 @@ from typing import Any, Callable, Iterator, Mapping
 import numpy as np
 
 from .camera import Camera
+from .checks import integer, is_number
 from .errors import FocalstackError
 
 FORMAT_VERSION = 1
@@ -91,9 +92,7 @@ class LightField:
     extra: dict[str, Any] = field(default_factory=dict)
 
     def __post_init__(self) -> None:
-        if isinstance(self.margin, bool) or not isinstance(self.margin, (int, np.integer)) or self.margin < 0:
-            raise FocalstackError(f"margin must be a non-negative integer of pixels, got {self.margin!r}")
-        self.margin = int(self.margin)
+        self.margin = integer("margin [pixels]", self.margin, minimum=0)
         ny, nx = self.camera.resolution
         expected = (*self.camera.views, ny + 2 * self.margin, nx + 2 * self.margin)
         _check_shape("light field", self.data, expected)
@@ -542,8 +541,7 @@ def _camera(path: Path, meta: Mapping[str, Any]) -> Camera:
         recorded = plane.get("focus_distance")
         if recorded is None:
             continue
-        if isinstance(recorded, bool) or not isinstance(recorded, (int, float)) or not math.isclose(
-                recorded, z, rel_tol=FOCUS_RTOL):
+        if not is_number(recorded) or not math.isclose(recorded, z, rel_tol=FOCUS_RTOL):
             raise FocalstackError(
                 f"{path}: metadata planes[{i}].focus_distance is {recorded!r} m but its distance "
                 f"{camera.plane_distances[i]} m and the focal length {camera.focal_length} m give {z:.9g} m "
@@ -621,9 +619,7 @@ def read_lightfield(path: str | os.PathLike) -> LightField:
     cells = np.argwhere(camera.open_cells).tolist()
     if sorted(map(list, meta["open_cells"])) != cells:
         raise FocalstackError(f"{path}: metadata 'open_cells' does not match the aperture of the camera")
-    margin = meta["margin"]
-    if isinstance(margin, bool) or not isinstance(margin, int) or margin < 0:
-        raise FocalstackError(f"{path}: metadata 'margin' must be a non-negative integer, got {margin!r}")
+    margin = integer(f"{path}: metadata 'margin'", meta["margin"], minimum=0)
     ny, nx = camera.resolution
     views = _gather(path, channels, [view_channel(q, p) for q, p in cells], _colours(path, meta),
                     (ny + 2 * margin, nx + 2 * margin))

@@ -50,6 +50,7 @@ from typing import Any, Mapping
 import numpy as np
 
 from .camera import check_keys
+from .checks import integer, number
 from .errors import FocalstackError
 from .files import FocalStack
 
@@ -116,22 +117,13 @@ class NoiseModel:
     seed: int = 0
 
     def __post_init__(self) -> None:
-        try:
-            photons, read_noise = float(self.photons), float(self.read_noise)
-        except (TypeError, ValueError):
-            raise FocalstackError(
-                f"noise: photons and read noise must be numbers, got {self.photons!r} and {self.read_noise!r}") from None
-        if not (math.isfinite(photons) and photons > 0):
-            raise FocalstackError(f"noise: the photon budget must be positive and finite, got {self.photons!r}")
-        if not (math.isfinite(read_noise) and 0 <= read_noise <= MAX_ELECTRONS):
-            raise FocalstackError(f"noise: the read noise must be a non-negative number of electrons up to "
-                                  f"{MAX_ELECTRONS:.3g} (float64 counts are exact up to there), "
-                                  f"got {self.read_noise!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise FocalstackError(f"noise: the seed must be a non-negative integer, got {self.seed!r}")
+        photons = number("noise: the photon budget", self.photons, low=0)
+        # float64 counts are exact up to MAX_ELECTRONS.
+        read_noise = number("noise: the read noise [electrons]", self.read_noise, low=0, low_inclusive=True,
+                            high=MAX_ELECTRONS)
         object.__setattr__(self, "photons", photons)
         object.__setattr__(self, "read_noise", read_noise)
-        object.__setattr__(self, "seed", int(self.seed))
+        object.__setattr__(self, "seed", integer("noise: the seed", self.seed, minimum=0))
 
     def variance(self, signal: np.ndarray) -> np.ndarray:
         r"""Expected variance :math:`s/P + (R/P)^2` of the noisy signal, in signal units squared."""

@@ -56,6 +56,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from .camera import Camera
+from .checks import choice, integer
 from .errors import FocalstackError
 from .linop import LinearOperator
 
@@ -214,10 +215,8 @@ class FocalStackOperator(LinearOperator):
     def __init__(self, camera: Camera, *, margin: int | None = None,
                  plane_distances: Sequence[float] | np.ndarray | None = None,
                  weights: Sequence[float] | np.ndarray | None = None, boundary: str = "zero") -> None:
-        if boundary not in BOUNDARIES:
-            raise FocalstackError(f"boundary must be one of {', '.join(BOUNDARIES)}, got {boundary!r}")
         self.camera = camera
-        self.boundary = boundary
+        self.boundary = choice("boundary", boundary, BOUNDARIES)
         self.plane_distances = _distances(camera, plane_distances)
         n_planes = self.plane_distances.size
         if weights is None:
@@ -229,9 +228,7 @@ class FocalStackOperator(LinearOperator):
             raise FocalstackError(f"weights must be {n_planes} finite numbers, got {np.asarray(weights).tolist()}")
         if margin is None:
             margin = required_margin(camera, self.plane_distances)
-        if isinstance(margin, bool) or not isinstance(margin, (int, np.integer)) or margin < 0:
-            raise FocalstackError(f"margin must be a non-negative integer of pixels, got {margin!r}")
-        self.margin = m = int(margin)
+        self.margin = m = integer("margin [pixels]", margin, minimum=0)
         self.shears = _shears(camera, self.plane_distances)
         ny, nx = camera.resolution
         nv, nu = camera.views

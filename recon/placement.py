@@ -19,6 +19,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
+from .checks import choice, integer, number
 from .errors import FocalstackError
 
 RULES = ("fourier", "uniform")
@@ -84,17 +85,14 @@ class Placement:
 
 
 def _check(focal_length: float, near: float, far: float, n_planes: int) -> tuple[float, float, float, int]:
-    if isinstance(n_planes, bool) or not isinstance(n_planes, (int, np.integer)) or n_planes < 1:
-        raise FocalstackError(f"the number of planes must be a positive integer, got {n_planes!r}")
-    f, near, far = float(focal_length), float(near), float(far)
-    if not (math.isfinite(f) and f > 0):
-        raise FocalstackError(f"focal length must be positive, got {focal_length!r} m")
+    n_planes = integer("the number of planes", n_planes, minimum=1)
+    f, near, far = number("focal length [m]", focal_length, low=0), float(near), float(far)
     if not near > f:
         raise FocalstackError(
             f"near distance {near} m must lie beyond the focal length {f} m: closer objects form no real image")
     if not far > near:
         raise FocalstackError(f"near distance {near} m must be smaller than far distance {far} m")
-    return f, near, far, int(n_planes)
+    return f, near, far, n_planes
 
 
 def fourier_slice_distances(focal_length: float, near: float, far: float, n_planes: int) -> np.ndarray:
@@ -148,9 +146,7 @@ def place_planes(focal_length: float, near: float, far: float, n_planes: int, *,
     rule : {"fourier", "uniform"}, keyword-only
         Equal Fourier-slice angles (``DESIGN.md`` section 4) or equal image-distance steps.
     """
-    if rule not in RULES:
-        raise FocalstackError(f"unknown placement rule {rule!r} (choose from {', '.join(RULES)})")
-    designer = fourier_slice_distances if rule == "fourier" else uniform_distances
+    designer = fourier_slice_distances if choice("placement rule", rule, RULES) == "fourier" else uniform_distances
     distances = designer(focal_length, near, far, n_planes)
     f = float(focal_length)
     f_ref = distances[-1]
@@ -174,9 +170,7 @@ def near_for_reference(focal_length: float, far: float, n_planes: int, reference
     FocalstackError
         When the reference plane is not focused nearer than ``far``.
     """
-    if rule not in RULES:
-        raise FocalstackError(f"unknown placement rule {rule!r} (choose from {', '.join(RULES)})")
-    designer = fourier_slice_distances if rule == "fourier" else uniform_distances
+    designer = fourier_slice_distances if choice("placement rule", rule, RULES) == "fourier" else uniform_distances
     f = float(focal_length)
     f_far = float(image_distance(f, far))
     if not reference_distance > f_far:

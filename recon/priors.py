@@ -275,7 +275,8 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         ``history.notes`` holds the layer disparities, the learned weights and the
         negative log evidence per EM step (it must fall).
     """
-    from .solvers import History, SolverWarning, _count, _data, _Recorder
+    from .checks import integer as _count
+    from .solvers import History, SolverWarning, _data, _Recorder
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")

@@ -68,7 +68,8 @@ import numpy as np
 from scipy.interpolate import PchipInterpolator
 from scipy.special import i0e
 
-from .camera import Plane, _fraction, _positive, check_keys
+from .camera import Plane, check_keys
+from .checks import integer_pair, number
 from .errors import FocalstackError
 from .noise import NoiseModel
 from .placement import object_distance
@@ -131,43 +132,34 @@ class RangingSetup:
         set_ = lambda name, value: object.__setattr__(self, name, value)  # noqa: E731 (frozen)
         for name in ("focal_length", "aperture_diameter", "wavelength", "source_power", "integration_time",
                      "quantum_efficiency"):
-            set_(name, _positive(name, getattr(self, name)))
-        diameter = float(self.source_diameter)
-        if not (math.isfinite(diameter) and diameter >= 0):
-            raise FocalstackError(f"source_diameter must be a non-negative length, got {self.source_diameter!r}")
-        set_("source_diameter", diameter)
-        read = float(self.read_noise)
-        if not (math.isfinite(read) and read >= 0):
-            raise FocalstackError(f"read_noise must be a non-negative number of electrons, got {self.read_noise!r}")
-        set_("read_noise", read)
+            set_(name, number(name, getattr(self, name), low=0))
+        set_("source_diameter", number("source_diameter [m]", self.source_diameter, low=0, low_inclusive=True))
+        set_("read_noise", number("read_noise [electrons]", self.read_noise, low=0, low_inclusive=True))
         detectors, pitches = tuple(self.detectors), tuple(self.pixel_pitches)
         if len(detectors) != 2 or len(pitches) != 2:
             raise FocalstackError(f"ranging needs exactly two detectors with a pixel pitch each, "
                                   f"got {len(detectors)} detectors and {len(pitches)} pitches")
         checked = []
         for i, plane in enumerate(detectors):
-            d = _positive(f"detectors[{i}].distance", plane.distance)
+            d = number(f"detectors[{i}].distance", plane.distance, low=0)
             if not d > self.focal_length:
                 raise FocalstackError(f"detectors[{i}].distance {d} m must exceed the focal length "
                                       f"{self.focal_length} m (no real image forms inside it)")
-            a = _fraction(f"detectors[{i}].absorption", plane.absorption)
-            t = _fraction(f"detectors[{i}].transmission", plane.transmission, allow_zero=True)
+            a = number(f"detectors[{i}].absorption", plane.absorption, low=0, high=1)
+            t = number(f"detectors[{i}].transmission", plane.transmission, low=0, high=1, low_inclusive=True)
             if t > 1 - a + 1e-12:
                 raise FocalstackError(f"detectors[{i}]: absorption {a} plus transmission {t} exceeds 1 "
                                       "(the detector would create light)")
             checked.append(replace(plane, distance=d, absorption=a, transmission=t))
         detectors = tuple(checked)
-        pitches = tuple(_positive(f"detectors[{i}].pixel_pitch", p) for i, p in enumerate(pitches))
+        pitches = tuple(number(f"detectors[{i}].pixel_pitch", p, low=0) for i, p in enumerate(pitches))
         if not detectors[1].distance > detectors[0].distance:
             raise FocalstackError("detectors: the second detector must lie behind the first")
         if detectors[0].transmission <= 0:
             raise FocalstackError("detectors[0]: the front detector must transmit light to the second one")
         set_("detectors", detectors)
         set_("pixel_pitches", pitches)
-        rows, cols = (self.pixels, self.pixels) if isinstance(self.pixels, int) else tuple(self.pixels)
-        if min(rows, cols) < 1:
-            raise FocalstackError(f"pixels must be positive, got {self.pixels!r}")
-        set_("pixels", (int(rows), int(cols)))
+        set_("pixels", integer_pair("pixels", self.pixels))
 
     # ------------------------------------------------------------------ derived optics
     @property
@@ -251,7 +243,7 @@ class RangingSetup:
         for i, table in enumerate(tables):
             check_keys(f"detectors[{i}]", table, ("distance", "pixel_pitch", "layers", "transmission"),
                        ("distance", "pixel_pitch"))
-            planes.append(Plane.graphene(_positive(f"detectors[{i}].distance", table["distance"]),
+            planes.append(Plane.graphene(number(f"detectors[{i}].distance", table["distance"], low=0),
                                          table.get("layers", 1), table.get("transmission")))
             pitches.append(table["pixel_pitch"])
         src = source.get("source", {})
@@ -628,7 +620,7 @@ def calibrate(setup: RangingSetup, near: float, far: float, *, samples: int = 12
     if not (setup.focal_length < near < z_i.min() and z_i.max() < far):
         raise FocalstackError(f"the calibration range [{near}, {far}] m must bracket both conjugates "
                               f"({z_i[1]:.6f} m and {z_i[0]:.6f} m)")
-    _positive("max_standard_error", max_standard_error)
+    number("max_standard_error", max_standard_error, low=0)
     z = np.linspace(near, far, int(samples))
     signals = detector_signals(setup, z, diffraction=diffraction).sum(axis=(2, 3))
     noise = setup.noise()

@@ -35,6 +35,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from .checks import choice, integer, number
 from .errors import FocalstackError
 from .linop import LinearOperator
 from .operators import FocalStackOperator
@@ -150,17 +151,8 @@ def _data(operator: LinearOperator, data: np.ndarray) -> np.ndarray:
     return operator._checked(data, operator.shape_out, "data")
 
 
-def _count(name: str, value: Any, minimum: int = 1) -> int:
-    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < minimum:
-        raise FocalstackError(f"{name} must be an integer >= {minimum}, got {value!r}")
-    return int(value)
-
-
 def _nonnegative(name: str, value: Any) -> float:
-    value = float(value)
-    if not (np.isfinite(value) and value >= 0):
-        raise FocalstackError(f"{name} must be a non-negative number, got {value!r}")
-    return value
+    return number(name, value, low=0, low_inclusive=True)
 
 
 def norm_squared(operator: LinearOperator, *, iterations: int = 30, rng: int = 0) -> float:
@@ -206,9 +198,7 @@ def scaled_backprojection(operator: LinearOperator, y: np.ndarray) -> np.ndarray
 def _step(operator: LinearOperator, step: float | None) -> tuple[float, float]:
     """``(tau, L)``: the step (default ``1/L``) checked against the convergence limit ``2/L``."""
     lipschitz = norm_squared(operator)
-    tau = 1.0 / lipschitz if step is None else float(step)
-    if not (np.isfinite(tau) and tau > 0):
-        raise FocalstackError(f"step must be a positive number, got {step!r}")
+    tau = 1.0 / lipschitz if step is None else number("step", step, low=0)
     if tau >= 2.0 / (POWER_SAFETY * lipschitz):
         raise FocalstackError(f"step {tau:.3g} is at or past the convergence limit 2/||A||^2 = "
                               f"{2 / lipschitz:.3g} (1 % margin): the iteration would diverge")
@@ -235,7 +225,7 @@ def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step
         Project onto non-negative light fields at every step.
     """
     y = _data(operator, data)
-    iterations = _count("iterations", iterations)
+    iterations = integer("iterations", iterations, minimum=1)
     tau, lipschitz = _step(operator, step)
     history = History("gd", {"iterations": iterations, "step": tau, "nonnegative": bool(nonnegative)})
     history.notes["norm_squared"] = lipschitz
@@ -277,7 +267,7 @@ def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, 
         Default ``1 / ||A||^2``.
     """
     y = _data(operator, data)
-    iterations = _count("iterations", iterations)
+    iterations = integer("iterations", iterations, minimum=1)
     tau, lipschitz = _step(operator, step)
     history = History("fista", {"iterations": iterations, "step": tau, "stop_residual": stop_residual})
     record = _Recorder(history, operator, truth, score, callback)
@@ -319,7 +309,7 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
         itself a regularisation, and its iterates past the noise level fit noise).
     """
     y = _data(operator, data)
-    iterations = _count("iterations", iterations)
+    iterations = integer("iterations", iterations, minimum=1)
     lam = _nonnegative("lambda", lambda_)
     tol = _nonnegative("tol", tol)
     history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam, "stop_residual": stop_residual})
@@ -539,7 +529,7 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, iterations: int = 100,
         TV weight :math:`\mu` (absolute, in data units times pixels).
     """
     y = _data(operator, data)
-    iterations = _count("iterations", iterations)
+    iterations = integer("iterations", iterations, minimum=1)
     mu = _nonnegative("weight", weight)
     lipschitz = norm_squared(operator)
     # Balanced steps: sigma ||D||^2 = L, then tau from the condition with a 1 % safety margin.
@@ -575,6 +565,4 @@ def solve(name: str, operator: FocalStackOperator, data: np.ndarray, **options: 
 
     functions = {"prior": priors.prior, "direct": direct, "layers": priors.layers, "fista": fista, "gd": gd,
                  "cg": cg, "tv": tv}
-    if name not in functions:
-        raise FocalstackError(f"unknown solver {name!r} (choose from {', '.join(SOLVERS)})")
-    return functions[name](operator, data, **options)
+    return functions[choice("solver", name, SOLVERS)](operator, data, **options)

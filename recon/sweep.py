@@ -45,6 +45,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
+from .checks import integer
 from .errors import FocalstackError
 from .files import _json_default, output_folder, provenance, write_json
 
@@ -324,9 +325,7 @@ def _local_workers(n_workers: int | None) -> int:
     """Worker processes of a local cluster: ``min(2, cores)`` by default, at most the cores."""
     cores = os.cpu_count() or 1
     workers = min(cores, 2) if n_workers is None else n_workers
-    if isinstance(workers, bool) or not isinstance(workers, int) or not 1 <= workers <= cores:
-        raise FocalstackError(f"n_workers must be between 1 and the {cores} CPU cores, got {workers!r}")
-    return workers
+    return integer(f"n_workers (this machine has {cores} CPU cores)", workers, minimum=1, maximum=cores)
 
 
 def _client(scheduler: str, n_workers: int | None):

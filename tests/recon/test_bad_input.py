@@ -133,16 +133,16 @@ def test_operator_refuses_a_light_field_larger_than_memory():
 
 def test_non_numeric_plane_values_are_named():
     """Plane values are checked by the camera (or ranging set-up), which names the plane."""
-    with pytest.raises(FocalstackError, match=r"planes\[0\]\.distance must be a number"):
+    with pytest.raises(FocalstackError, match=r"planes\[0\]\.distance must be a finite number, got 'a'"):
         Camera(0.05, 0.004, 20e-6, 8, (Plane.graphene("a"), Plane.opaque(0.0525)))
-    with pytest.raises(FocalstackError, match=r"planes\[0\]\.transmission must lie in \(0, 1\]"):
+    with pytest.raises(FocalstackError, match=r"planes\[0\]\.transmission must be <= 1, got 1\.5"):
         Camera(0.05, 0.004, 20e-6, 8, (Plane.graphene(0.0515, transmission=1.5), Plane.opaque(0.0525)))
     camera = Camera(0.05, 0.004, 20e-6, 8, (Plane(0.0515, 0.5, 0.5), Plane.opaque(0.0525)))
     assert all(isinstance(p.distance, float) for p in camera.planes)
-    with pytest.raises(FocalstackError, match=r"detectors\[0\]\.transmission must be a number"):
+    with pytest.raises(FocalstackError, match=r"detectors\[0\]\.transmission must be a finite number, got 'a'"):
         RangingSetup(0.05, 0.01, (Plane.graphene(0.06, transmission="a"), Plane.opaque(0.061)), (1e-3, 1e-3),
                      1e-4, 633e-9, 1e-3, 1e-3)
-    with pytest.raises(FocalstackError, match=r"detectors\[1\]\.pixel_pitch must be a number"):
+    with pytest.raises(FocalstackError, match=r"detectors\[1\]\.pixel_pitch must be a finite number, got 'x'"):
         RangingSetup(0.05, 0.01, (Plane.graphene(0.06), Plane.opaque(0.061)), (1e-3, "x"), 1e-4, 633e-9, 1e-3, 1e-3)
 
 

@@ -44,3 +44,15 @@ def test_choice():
     assert checks.choice("solver", "cg", ("cg", "gd")) == "cg"
     with pytest.raises(FocalstackError, match=r"^unknown solver 'sgd' \(choose from cg, gd\)$"):
         checks.choice("solver", "sgd", ("cg", "gd"))
+
+
+def test_integer_pair_takes_a_square_or_rows_and_columns():
+    assert checks.integer_pair("views", 3) == (3, 3)
+    assert checks.integer_pair("views", [np.int64(2), 5]) == (2, 5)
+    assert all(type(n) is int for n in checks.integer_pair("views", (np.uint8(2), 5)))
+    for value in [(3, 2.5), (0, 10), True, (True, 2), "ab", (1, 2, 3), None]:
+        with pytest.raises(FocalstackError) as error:
+            checks.integer_pair("views", value)
+        assert str(error.value) == f"views must be a positive integer or a pair [rows, columns] of them, got {value!r}"
+    with pytest.raises(FocalstackError, match=r"^pixels must be an integer >= 2 or a pair"):
+        checks.integer_pair("pixels", (1, 4), minimum=2)

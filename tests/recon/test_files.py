@@ -121,7 +121,7 @@ def rewrite(path, attribute, edit, channels_edit=None):
     (lambda m: m.pop("grid"), "'grid' must be one of"),
     (lambda m: [p.pop("weight") for p in m["planes"]] and m["planes"].pop(0), "unexpected channel .plane02.Y."),
     (lambda m: m["planes"][0].update(weight=0.5), "inconsistent metadata"),
-    (lambda m: m["planes"][1].update(transmission=1.5), r"transmission must lie in \(0, 1\]"),
+    (lambda m: m["planes"][1].update(transmission=1.5), r"planes\[1\]\.transmission must be <= 1, got 1\.5"),
     (lambda m: m["camera"].update(resolution=[12, 15]), "metadata says"),
     (lambda m: m["camera"].update(lens="zeiss"), "unknown key 'lens'"),
 ])

@@ -71,7 +71,7 @@ def test_stack_noise_is_recorded_and_survives_a_file(tmp_path):
 @pytest.mark.parametrize("kwargs, message", [
     (dict(photons=0), "photon budget"), (dict(photons=float("nan")), "photon budget"),
     (dict(photons=10, read_noise=-1), "read noise"), (dict(photons=10, seed=-2), "seed"),
-    (dict(photons=10, seed=1.5), "seed"), (dict(photons="many"), "must be numbers"),
+    (dict(photons=10, seed=1.5), "seed"), (dict(photons="many"), "photon budget must be a finite number, got 'many'"),
 ])
 def test_bad_parameters(kwargs, message):
     with pytest.raises(FocalstackError, match=message):

@@ -13,11 +13,11 @@ from focalstack.recon.cli import main
 
 @pytest.mark.parametrize("define, needle", [
     ("camera.planes=[{distance=0.06},{distance=0.055}]", "distances must be strictly increasing"),
-    ("camera.planes=[{distance=0.055, transmission=1.5},{distance=0.06}]", "planes[0].transmission must lie in (0, 1]"),
-    ("camera.planes=[{distance=0.055, transmission=0},{distance=0.06}]", "planes[0].transmission must lie in (0, 1]"),
-    ("camera.planes.transmission=-0.1", "planes[0].transmission must lie in (0, 1]"),
-    ('camera.planes=[{distance="a"},{distance=0.06}]', "planes[0].distance must be a number, got 'a'"),
-    ('camera.planes=[{distance=0.055, transmission="x"},{distance=0.06}]', "planes[0].transmission must be a number"),
+    ("camera.planes=[{distance=0.055, transmission=1.5},{distance=0.06}]", "planes[0].transmission must be <= 1, got 1.5"),
+    ("camera.planes=[{distance=0.055, transmission=0},{distance=0.06}]", "planes[0].transmission must be > 0, got 0"),
+    ("camera.planes.transmission=-0.1", "planes[0].transmission must be > 0, got -0.1"),
+    ('camera.planes=[{distance="a"},{distance=0.06}]', "planes[0].distance must be a finite number, got 'a'"),
+    ('camera.planes=[{distance=0.055, transmission="x"},{distance=0.06}]', "planes[0].transmission must be a finite number, got 'x'"),
     ("camera.planes.count=0", "number of planes must be a positive integer"),
     ("render.spp=0", "render.spp must be a positive integer"),
 ])
