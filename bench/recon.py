@@ -57,10 +57,11 @@ import scipy.fft as sfft
 
 from focalstack.recon import solvers
 from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import (FocalStack, LightField, provenance, read_lightfield, read_stack, write_json,
-                                    write_lightfield)
+from focalstack.recon.files import FocalStack, LightField, read_lightfield, read_stack, write_lightfield
 from focalstack.recon.metrics import check_cameras, crop_to_margin, refocusing_score, score_lightfield
 from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.output import write_json
+from focalstack.recon.provenance import provenance
 from focalstack.recon.reconstruct import SOLVERS, problem, solve_problem, trivial_lightfield
 from focalstack.recon.resample import to_reference_grid
 from focalstack.recon.studies.common import STACK_LABELS, luminance

@@ -24,7 +24,8 @@ import numpy as np
 
 from focalstack import render
 from focalstack import scenes
-from focalstack.recon.files import provenance, write_json
+from focalstack.recon.output import write_json
+from focalstack.recon.provenance import provenance
 from focalstack.render import pipeline
 
 

@@ -1,44 +1,32 @@
-"""Focal stacks and light fields as OpenEXR files (``DESIGN.md`` section 7).
+"""Focal stacks and light fields, and their OpenEXR files (``DESIGN.md`` section 7).
 
 A focal stack is one EXR with a channel per plane (``plane00.Y`` or
 ``plane00.R/G/B``) and its description as JSON under the header attribute
 ``focalstack``; a light field has a channel per open view (``v00u00.Y``) and its
-description under ``lightfield``. Every write goes to a temporary file in the
-target folder and is renamed into place, so an interrupted run leaves no
-truncated result; files that belong together (a render's stack, light field and
-previews) are staged in a temporary folder and moved into place together
-(:func:`file_set`), and carry the same render id (:func:`render_of`). Temporary
-files of killed writers are removed by the next write into their folder
-(:func:`clean_stale_temporaries`). Every read checks the metadata against the
-pixels and refuses format versions it does not know.
+description under ``lightfield``. Every write is atomic (:mod:`focalstack.recon.output`)
+and records its provenance (:mod:`focalstack.recon.provenance`). Every read checks the
+metadata against the pixels and refuses format versions it does not know.
 """
 
 from __future__ import annotations
 
 import contextlib
-import datetime as _dt
 import io
 import json
 import math
 import os
-import platform
-import re
-import secrets
-import shutil
-import socket
 import sys
-import time
-import zlib
 import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Iterator, Mapping
+from typing import Any, Iterator, Mapping
 
 import numpy as np
 
 from .camera import Camera
 from .checks import integer, is_number
 from .errors import FocalstackError
+from .output import _json_default, write_atomic
 
 FORMAT_VERSION = 1
 #: Format versions the readers understand; a file without a version is version 1.
@@ -116,268 +104,6 @@ def _check_shape(what: str, data: np.ndarray, expected: tuple[int, ...]) -> None
                                     and data.shape[-1] == 3)
     if not ok:
         raise FocalstackError(f"{what} has shape {data.shape}, but its camera needs {expected} (or with 3 colours)")
-
-
-# ---------------------------------------------------------------------- provenance
-def provenance(**made_by: Any) -> dict[str, Any]:
-    """How a file was made: the command line, versions, time, plus what the caller adds."""
-    from importlib import metadata
-
-    def version(dist: str) -> str | None:
-        try:
-            return metadata.version(dist)
-        except metadata.PackageNotFoundError:
-            return None
-
-    record = {
-        "tool": "focalstack",
-        "version": version("focalstack"),
-        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
-        "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
-        "python": platform.python_version(),
-        "numpy": np.__version__,
-        "scipy": version("scipy"),
-        "openexr": version("openexr"),
-    }
-    record.update(made_by)
-    return record
-
-
-def new_render_id() -> str:
-    """A random id for one render, recorded as ``render_id`` in the provenance of all its files."""
-    return secrets.token_hex(8)
-
-
-def render_of(record: Any) -> str | None:
-    """The render id of the render a file's pixels come from: its own ``render_id``, else its stack's.
-
-    A reconstruction records its stack's provenance under ``stack_provenance``; files
-    from before render ids, or not from a render, give ``None``.
-    """
-    if not isinstance(record, Mapping):
-        return None
-    own = record.get("render_id")
-    return own if isinstance(own, str) else render_of(record.get("stack_provenance"))
-
-
-def warn_if_different_renders(first: FocalStack | LightField, second: FocalStack | LightField,
-                              first_name: str | os.PathLike, second_name: str | os.PathLike) -> bool:
-    """Warn in one line on stderr when two files come from different renders; say whether it warned.
-
-    Both must carry a render id (:func:`render_of`): files without one are not judged.
-    """
-    ids = render_of(first.provenance), render_of(second.provenance)
-    if None in ids or ids[0] == ids[1]:
-        return False
-    print(f"focalstack: warning: {first_name} and {second_name} come from different renders (render ids "
-          f"{ids[0]} and {ids[1]}): they do not describe the same scene and noise", file=sys.stderr)
-    return True
-
-
-# ---------------------------------------------------------------------- atomic output
-def check_output_folder(folder: str | os.PathLike) -> Path:
-    """Say in one line why ``folder`` could not hold output, without creating anything.
-
-    For commands that check their input after this and must leave nothing behind when it is refused.
-    """
-    folder = Path(folder)
-    blocker = next((p for p in (folder, *folder.parents) if p.exists() and not p.is_dir()), None)
-    if blocker is not None:
-        raise FocalstackError(f"cannot create the output folder {folder}: {blocker} is a file, not a folder")
-    existing = next((p for p in (folder, *folder.parents) if p.exists()), None)
-    if existing is not None:
-        try:  # a probe, not os.access: root may "access" folders (/proc, read-only mounts) it cannot write
-            with tempfile.TemporaryFile(dir=existing):
-                pass
-        except OSError as exc:
-            raise FocalstackError(f"cannot create the output folder {folder}: {existing} is not writable "
-                                  f"({exc.strerror or exc})") from None
-    return folder
-
-
-def output_folder(folder: str | os.PathLike) -> Path:
-    """Create ``folder`` (and its parents) for output, or say in one line why it cannot be.
-
-    Commands call it before long work, so that an unwritable output fails first.
-    """
-    folder = check_output_folder(folder)
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-    except OSError as exc:
-        raise FocalstackError(f"cannot create the output folder {folder}: {exc.strerror or exc}") from None
-    return folder
-
-
-#: Seconds after its last change that a temporary file or stage folder counts as abandoned
-#: whatever its owner: no single write takes this long without touching it.
-STALE_AFTER = 600.0
-_HOST = f"{zlib.crc32(socket.gethostname().encode()):08x}"
-# ".NAME.HOST-PID-RANDOM.tmp[.ext]"; the older ".NAME.RANDOM12.tmp[.ext]" has no owner.
-_TEMPORARY = re.compile(r"\..+\.(?:(?P<host>[0-9a-f]{8})-(?P<pid>\d+)-[0-9a-f]{8}|[0-9a-f]{12})\.tmp(?:\.[^.]*)?")
-
-
-def temporary_name(name: str, suffix: str = "") -> str:
-    """A hidden temporary name for ``name`` that records this machine and process (see :func:`is_stale`)."""
-    return f".{name}.{_HOST}-{os.getpid()}-{secrets.token_hex(4)}.tmp{suffix}"
-
-
-def _running(pid: int) -> bool:
-    if os.name != "posix":  # no signal 0 to ask with: leave it to the age rule
-        return True
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    except OSError:  # it exists but belongs to someone else
-        return True
-    return True
-
-
-def is_stale(path: Path, *, now: float | None = None) -> bool:
-    """Whether ``path`` is a temporary file or stage folder of a writer that will not finish it.
-
-    The rule: its name has the pattern of :func:`temporary_name` and either the process
-    named in it no longer runs on this machine (the name records the host, so a
-    folder shared with other machines is not judged by the PIDs here) or it has not
-    changed for :data:`STALE_AFTER` seconds (any host, and temporaries of older
-    versions, which record no owner).
-    """
-    match = _TEMPORARY.fullmatch(path.name)
-    if match is None:
-        return False
-    try:
-        age = (time.time() if now is None else now) - path.lstat().st_mtime
-    except FileNotFoundError:
-        return False
-    if age > STALE_AFTER:
-        return True
-    pid = match["pid"]
-    return pid is not None and match["host"] == _HOST and int(pid) != os.getpid() and not _running(int(pid))
-
-
-def clean_stale_temporaries(folder: str | os.PathLike) -> list[Path]:
-    """Remove the stale temporaries (:func:`is_stale`) in ``folder``; return what was removed.
-
-    Every write calls it on its folder, so a writer killed by SIGKILL leaves its
-    hidden ``.tmp`` files only until the next write there.
-    """
-    removed = []
-    try:
-        entries = list(Path(folder).iterdir())
-    except OSError:
-        return removed
-    for entry in entries:
-        if is_stale(entry):
-            try:
-                if entry.is_dir() and not entry.is_symlink():
-                    shutil.rmtree(entry)
-                else:
-                    entry.unlink()
-            except OSError:  # another writer cleaned it, or we may not: not ours to fail on
-                continue
-            removed.append(entry)
-    return removed
-
-
-@contextlib.contextmanager
-def atomic_path(path: str | os.PathLike) -> Iterator[Path]:
-    """Yield a temporary path beside ``path``; rename it onto ``path`` only on success.
-
-    The finished file has the usual permissions (``0o666`` less the umask); stale
-    temporaries in the folder are removed first (:func:`clean_stale_temporaries`).
-    """
-    path = Path(path)
-    if path.is_dir():
-        raise FocalstackError(f"cannot write {path}: it is a folder")
-    output_folder(path.parent)
-    clean_stale_temporaries(path.parent)
-    tmp = path.parent / temporary_name(path.name, path.suffix)
-    # O_EXCL never clobbers; mode 0o666 less the umask, as for any new file (mkstemp would give 0o600).
-    try:
-        os.close(os.open(tmp, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o666))
-    except OSError as exc:  # name the user's path, not the hidden one
-        raise FocalstackError(f"cannot write {path}: {exc.strerror or exc}") from None
-    try:
-        yield tmp
-        try:
-            with open(tmp, "rb+") as fh:
-                os.fsync(fh.fileno())
-            os.replace(tmp, path)
-        except OSError as exc:
-            raise FocalstackError(f"cannot write {path}: {exc.strerror or exc}") from None
-    finally:
-        tmp.unlink(missing_ok=True)
-
-
-@contextlib.contextmanager
-def file_set(folder: str | os.PathLike, *, drop: tuple[str, ...] = ()) -> Iterator[Path]:
-    """Write files that belong together into ``folder`` as one set.
-
-    Yields a hidden stage folder inside ``folder``; write the files there under their
-    relative paths. When the block ends normally, every staged file is renamed onto
-    the same path in ``folder`` and the old files matching the glob patterns ``drop``
-    that the new set does not have are removed (so no member of an older set stays
-    beside the new one). When the block fails or is interrupted, the stage is removed
-    and ``folder`` keeps its old set. Errors name the paths in ``folder``, not the stage.
-    """
-    folder = output_folder(folder)
-    clean_stale_temporaries(folder)
-    stage = folder / temporary_name("set")
-    try:
-        stage.mkdir()
-    except OSError as exc:
-        raise FocalstackError(f"cannot write into {folder}: {exc.strerror or exc}") from None
-    try:
-        try:
-            yield stage
-        except FocalstackError as exc:
-            raise FocalstackError(str(exc).replace(str(stage), str(folder))) from None
-        staged = sorted(p.relative_to(stage) for p in stage.rglob("*") if p.is_file())
-        for rel in staged:  # refuse before moving anything, so that a refusal leaves the old set whole
-            output_folder((folder / rel).parent)
-            if (folder / rel).is_dir():
-                raise FocalstackError(f"cannot write {folder / rel}: it is a folder")
-        for rel in staged:
-            try:
-                os.replace(stage / rel, folder / rel)
-            except OSError as exc:
-                raise FocalstackError(f"cannot write {folder / rel}: {exc.strerror or exc}") from None
-        for pattern in drop:
-            for old in folder.glob(pattern):
-                if old.is_file() and old.relative_to(folder) not in staged:
-                    old.unlink()
-    finally:
-        shutil.rmtree(stage, ignore_errors=True)
-
-
-def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Path:
-    """Call ``writer(tmp)`` and move the finished file onto ``path``; an ``OSError`` names ``path``."""
-    with atomic_path(path) as tmp:
-        try:
-            writer(tmp)
-        except OSError as exc:  # e.g. a full disk: the message names the hidden temporary
-            raise FocalstackError(f"cannot write {path}: {exc.strerror or exc}") from None
-    return Path(path)
-
-
-def write_text(path: str | os.PathLike, text: str) -> Path:
-    """Write ``text`` (UTF-8), atomically."""
-    return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
-
-
-def write_json(path: str | os.PathLike, obj: Any) -> Path:
-    """Write ``obj`` as indented JSON, atomically."""
-    return write_text(path, json.dumps(obj, indent=2, default=_json_default) + "\n")
-
-
-def _json_default(obj: Any) -> Any:
-    if isinstance(obj, np.ndarray):
-        return obj.tolist()
-    if isinstance(obj, np.generic):
-        return obj.item()
-    if isinstance(obj, Path):
-        return str(obj)
-    raise TypeError(f"{type(obj).__name__} is not JSON serialisable")
 
 
 # ---------------------------------------------------------------------- EXR core
@@ -654,7 +380,8 @@ def write_image_exr(path: str | os.PathLike, image: np.ndarray, meta_attribute: 
 
     ``image`` is ``(H, W)`` (channel ``Y``), ``(H, W, 3)`` (``R, G, B``) or
     ``(H, W, k)`` with ``k`` names in ``channels``; ``meta`` goes as JSON under the
-    header attribute ``meta_attribute`` and should carry :func:`provenance`.
+    header attribute ``meta_attribute`` and should carry a
+    :func:`~focalstack.recon.provenance.provenance` record.
     """
     image = np.asarray(image)
     planes = image[..., None] if image.ndim == 2 else image

@@ -58,7 +58,8 @@ import numpy as np
 
 from .camera import Camera, Plane
 from .errors import FocalstackError
-from .files import LightField, provenance
+from .files import LightField
+from .provenance import provenance
 
 #: Keys of parameters.cfg the import needs: section -> keys.
 REQUIRED = {

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .files import write_atomic
+from .output import write_atomic
 from .placement import Placement
 
 

@@ -29,9 +29,10 @@ from scipy import ndimage
 
 from .camera import Camera, refocus_distance
 from .errors import FocalstackError
-from .files import LightField, provenance, write_image_exr, write_png
+from .files import LightField, write_image_exr, write_png
 from .linop import apply_per_channel
 from .placement import image_distance, object_distance
+from .provenance import provenance
 
 #: Linear-RGB (Rec. 709) luminance weights.
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])

@@ -34,8 +34,9 @@ from typing import Any, Callable
 import numpy as np
 
 from .errors import FocalstackError
-from .files import FocalStack, LightField, provenance
+from .files import FocalStack, LightField
 from .operators import FocalStackOperator
+from .provenance import provenance
 from .resample import to_reference_grid
 from .weighting import data_weights, plane_noise
 

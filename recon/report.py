@@ -13,8 +13,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .files import FocalStack, LightField, write_json, write_text
+from .files import FocalStack, LightField
 from .metrics import UNDEFINED_QUALITY, central_view, score_lightfield
+from .output import write_json, write_text
 from .plotting import new_figure, save_figure
 from .reconstruct import trivial_lightfield
 

@@ -47,7 +47,8 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from .checks import integer
 from .errors import FocalstackError
-from .files import _json_default, output_folder, provenance, write_json
+from .output import _json_default, output_folder, write_json
+from .provenance import provenance
 
 #: The scheduler names :func:`run_sweep` understands besides an address.
 SCHEDULERS = ("local", "sync")

@@ -24,7 +24,8 @@ import numpy as np
 
 from . import products
 from .errors import FocalstackError
-from .files import FocalStack, LightField, _json_default, check_output_folder, file_set
+from .files import FocalStack, LightField
+from .output import _json_default, check_output_folder, file_set
 
 #: The page's own files, copied unchanged into the output folder.
 PAGE_FILES = ("index.html", "viewer.js")

@@ -205,7 +205,8 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     and a new one replaces every file of the old (RENDER_SET).
     """
     from .. import scenes
-    from ..recon.files import file_set, output_folder, write_lightfield, write_stack
+    from ..recon.files import write_lightfield, write_stack
+    from ..recon.output import file_set, output_folder
 
     from . import require_renderer
     from .pipeline import render_scene

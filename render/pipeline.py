@@ -32,7 +32,8 @@ import numpy as np
 
 from ..recon.camera import Camera
 from ..recon.errors import FocalstackError
-from ..recon.files import FocalStack, LightField, new_render_id, provenance
+from ..recon.files import FocalStack, LightField
+from ..recon.provenance import new_render_id, provenance
 from ..recon.weighting import MC_VARIANCE_KEY
 
 if TYPE_CHECKING:

@@ -358,7 +358,7 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
     from ..scenes.builders import PlanoConvexLens
 
     from . import pipeline, set_variant
-    from ..recon.files import provenance
+    from ..recon.provenance import provenance
 
     out = []
     for seed in seeds:
@@ -727,7 +727,7 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     The conclusion is assembled from ``results`` only; ``made_by`` is the
     :func:`focalstack.recon.files.provenance` record.
     """
-    from ..recon.files import output_folder, write_atomic, write_json
+    from ..recon.output import output_folder, write_atomic, write_json
 
     out = output_folder(out)
     rows = results["rows"]

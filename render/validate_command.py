@@ -47,7 +47,8 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
     """
     import dataclasses
 
-    from ..recon.files import output_folder, provenance
+    from ..recon.output import output_folder
+    from ..recon.provenance import provenance
 
     from . import require_renderer
     from .validate import FULL, QUICK, load_case_scene, run_validation, write_report

@@ -66,7 +66,8 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
     from tqdm import tqdm
 
     from ..camera import refocus_distance
-    from ..files import read_lightfield, read_stack, warn_if_different_renders
+    from ..files import read_lightfield, read_stack
+    from ..provenance import warn_if_different_renders
     from ..report import compare as write_report
 
     true = read_lightfield(truth)

@@ -9,7 +9,8 @@ import numpy as np
 
 from .. import products
 from ..budget import Count, check_sweep
-from ..files import output_folder, read_lightfield
+from ..files import read_lightfield
+from ..output import output_folder
 
 
 def plot_depth(result: products.DepthMap, path: str | Path) -> Path:

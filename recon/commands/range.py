@@ -12,8 +12,9 @@ import numpy as np
 
 from ..camera import check_keys
 from ..errors import FocalstackError
-from ..files import provenance, write_json
+from ..output import write_json
 from ..plotting import new_figure, save_figure
+from ..provenance import provenance
 from ..ranging import (RangingSetup, calibrate, detector_signals, find_peaks, full_width_half_maximum, localise,
                        Localisation)
 

@@ -43,7 +43,9 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
 
     from pathlib import Path
 
-    from ..files import check_output_folder, read_lightfield, read_stack, warn_if_different_renders, write_lightfield
+    from ..files import read_lightfield, read_stack, write_lightfield
+    from ..output import check_output_folder
+    from ..provenance import warn_if_different_renders
     from ..reconstruct import check_options, reconstruct
 
     check_options(solver, iterations=iterations, lambda_=lambda_)

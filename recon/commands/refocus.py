@@ -7,7 +7,8 @@ import click
 from .. import products
 from ..camera import refocus_distance
 from ..errors import FocalstackError
-from ..files import output_folder, read_lightfield
+from ..files import read_lightfield
+from ..output import output_folder
 
 
 @click.command()

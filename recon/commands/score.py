@@ -23,8 +23,9 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None) -> None:
     fields share), then PSNR and SSIM of every sub-aperture view; "psnr" and "ssim"
     in the JSON are those of the central view.
     """
-    from ..files import read_lightfield, warn_if_different_renders
+    from ..files import read_lightfield
     from ..metrics import score_lightfield
+    from ..provenance import warn_if_different_renders
 
     reconstruction, true = read_lightfield(lightfield), read_lightfield(truth)
     warn_if_different_renders(reconstruction, true, lightfield, truth)  # a reconstruction's render is its stack's

@@ -8,7 +8,8 @@ import click
 import numpy as np
 
 from .. import products
-from ..files import output_folder, read_lightfield, write_png
+from ..files import read_lightfield, write_png
+from ..output import output_folder
 
 
 @click.command()

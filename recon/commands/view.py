@@ -4,7 +4,8 @@ from __future__ import annotations
 
 import click
 
-from ..files import check_output_folder, read_lightfield, read_stack
+from ..files import read_lightfield, read_stack
+from ..output import check_output_folder
 
 
 @click.command()

@@ -8,7 +8,8 @@ import numpy as np
 
 from .. import products
 from ..errors import FocalstackError
-from ..files import output_folder, read_lightfield, view_channel
+from ..files import read_lightfield, view_channel
+from ..output import output_folder
 
 
 def _aperture_point(text: str) -> tuple[float, float]:

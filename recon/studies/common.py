@@ -46,8 +46,10 @@ import numpy as np
 
 from ..camera import Camera, Plane
 from ..errors import FocalstackError
-from ..files import FocalStack, provenance, write_json, write_text
+from ..files import FocalStack
 from ..operators import FocalStackOperator, required_margin
+from ..output import write_json, write_text
+from ..provenance import provenance
 
 SOURCES = ("analytic", "render")
 

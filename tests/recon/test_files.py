@@ -8,8 +8,10 @@ import pytest
 
 from focalstack.recon.camera import Camera, Plane
 from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import (FocalStack, LightField, atomic_path, provenance, read_lightfield, read_stack,
-                         write_lightfield, write_png, write_stack)
+from focalstack.recon.files import (FocalStack, LightField, read_lightfield, read_stack, write_lightfield, write_png,
+                                    write_stack)
+from focalstack.recon.output import atomic_path
+from focalstack.recon.provenance import provenance
 
 
 @pytest.fixture

@@ -18,13 +18,14 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from focalstack.recon import files
+from focalstack.recon import output
 from focalstack.recon.camera import Camera, Plane
 from focalstack.recon.cli import main
 from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import (FocalStack, LightField, file_set, read_lightfield, read_stack, write_lightfield,
-                                    write_stack, write_text)
+from focalstack.recon.files import FocalStack, LightField, read_lightfield, read_stack, write_lightfield, write_stack
 from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.output import file_set, write_text
+from focalstack.recon.provenance import render_of
 
 CAMERA = Camera(0.05, 0.006, 10e-6, (10, 12), (Plane.graphene(0.0505), Plane.opaque(0.052)), views=(3, 3))
 
@@ -111,7 +112,7 @@ def dead_pid():
 
 
 def test_stale_temporaries_are_removed_by_the_next_write(tmp_path):
-    host = files._HOST
+    host = output._HOST
     dead = tmp_path / f".stack.exr.{host}-{dead_pid()}-0123abcd.tmp.exr"
     old_format = tmp_path / ".lightfield.exr.0123456789ab.tmp.exr"  # no owner recorded: the age rule
     abandoned_stage = tmp_path / f".set.{host}-{dead_pid()}-89abcdef.tmp"
@@ -122,7 +123,7 @@ def test_stale_temporaries_are_removed_by_the_next_write(tmp_path):
     (abandoned_stage / "stack.exr").write_text("half")
     for path in (dead, old_format, live, other_host, users):
         path.write_text("half")
-    long_ago = time.time() - files.STALE_AFTER - 60
+    long_ago = time.time() - output.STALE_AFTER - 60
     os.utime(old_format, (long_ago, long_ago))
     write_text(tmp_path / "notes.txt", "new")
     assert sorted(p.name for p in tmp_path.iterdir()) == sorted([live.name, other_host.name, users.name,
@@ -137,7 +138,7 @@ def test_stale_temporaries_are_removed_by_the_next_write(tmp_path):
 WRITER = """
 import sys, time
 from pathlib import Path
-from focalstack.recon.files import write_atomic
+from focalstack.recon.output import write_atomic
 
 def hang(tmp):
     tmp.write_text("half written")
@@ -165,9 +166,9 @@ def test_a_writer_killed_by_sigkill_leaves_nothing_after_the_next_write(tmp_path
 
 # ---------------------------------------------------------------------- render ids
 def test_render_of_follows_a_reconstruction_to_its_stack():
-    assert files.render_of({"render_id": "a"}) == "a"
-    assert files.render_of({"solver": "direct", "stack_provenance": {"render_id": "b"}}) == "b"
-    assert files.render_of({"made": "test"}) is None and files.render_of(None) is None
+    assert render_of({"render_id": "a"}) == "a"
+    assert render_of({"solver": "direct", "stack_provenance": {"render_id": "b"}}) == "b"
+    assert render_of({"made": "test"}) is None and render_of(None) is None
 
 
 @pytest.fixture
@@ -282,6 +283,6 @@ def test_os_errors_while_writing_name_the_users_path(tmp_path):
         raise OSError(28, "No space left on device", str(tmp))
 
     with pytest.raises(FocalstackError) as caught:
-        files.write_atomic(tmp_path / "report.md", full_disk)
+        output.write_atomic(tmp_path / "report.md", full_disk)
     assert str(caught.value) == f"cannot write {tmp_path / 'report.md'}: No space left on device"
     assert list(tmp_path.iterdir()) == []
