@@ -57,6 +57,7 @@ from typing import Any
 import numpy as np
 
 from .camera import Camera, Plane
+from .checks import number
 from .errors import FocalstackError
 from .files import LightField
 from .provenance import provenance
@@ -192,14 +193,12 @@ def read_parameters(folder: str | os.PathLike) -> HCIParameters:
         "baseline_mm": get("extrinsics", "baseline_mm"),
     }
     for key, value in values.items():
-        if not value > 0:
-            raise FocalstackError(f"{path}: {key} must be positive, got {value}")
+        number(f"{path}: {key}", value, low=0)
     focus = get("extrinsics", "focus_distance_m")
     if focus == 0:
         raise FocalstackError(f"{path}: focus_distance_m = 0 (focused at infinity) is not supported: "
                               "the equivalent thin lens needs a finite focus distance")
-    if not focus > 0:
-        raise FocalstackError(f"{path}: focus_distance_m must be positive, got {focus}")
+    number(f"{path}: focus_distance_m", focus, low=0)
     if values["num_cams_x"] * values["num_cams_y"] < 2:
         raise FocalstackError(f"{path}: a light field needs at least 2 cameras, got "
                               f"{values['num_cams_x']} x {values['num_cams_y']}")

@@ -142,7 +142,7 @@ GOOD = PARAMETERS.format(width=36, height=28, nx=4, ny=3)
     (_replace(GOOD, "sensor_size_mm = 35", "sensor_size_mm = wide"), "is not a number"),
     (_replace(GOOD, "num_cams_x = 4", "num_cams_x = 4.5"), "is not an integer"),
     (_replace(GOOD, "focus_distance_m = 2", "focus_distance_m = 0"), "focused at infinity"),
-    (_replace(GOOD, "baseline_mm = 50.0", "baseline_mm = -50.0"), "must be positive"),
+    (_replace(GOOD, "baseline_mm = 50.0", "baseline_mm = -50.0"), "baseline_mm must be > 0, got -50.0"),
     (_replace(GOOD, "disp_min = -2.0", "disp_min = 3.0"), "smaller than disp_max"),
     (_replace(GOOD, "scene = plane", "scene = plane\nscene = again"), "malformed parameters file"),
 ])
