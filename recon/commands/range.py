@@ -15,8 +15,8 @@ from ..errors import FocalstackError
 from ..output import write_json
 from ..plotting import new_figure, save_figure
 from ..provenance import provenance
-from ..ranging import (RangingSetup, calibrate, detector_signals, find_peaks, full_width_half_maximum, localise,
-                       Localisation)
+from ..ranging import RangingSetup, detector_signals
+from ..ranging_inversion import Localisation, calibrate, find_peaks, full_width_half_maximum, localise
 
 _TABLES = ("scene", "lens", "detectors", "source", "noise", "sweep", "inversion", "array", "render")
 

@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from focalstack.recon import ranging as R
+from focalstack.recon import ranging_inversion as RI
 from focalstack.recon.cli import main
 from focalstack.recon.errors import FocalstackError
 from focalstack.scenes import scene_path
@@ -27,7 +28,7 @@ def setup(scene):
 @pytest.fixture(scope="module")
 def calibration(setup, scene):
     inv = scene["inversion"]
-    return R.calibrate(setup, scene["sweep"]["near"], scene["sweep"]["far"], samples=inv["samples"],
+    return RI.calibrate(setup, scene["sweep"]["near"], scene["sweep"]["far"], samples=inv["samples"],
                        max_standard_error=inv["max_standard_error"], consistency=inv["consistency"])
 
 
@@ -73,7 +74,7 @@ def test_peaks_at_thin_lens_conjugates(setup, scene):
     z = np.linspace(sweep["near"], sweep["far"], sweep["positions"])
     step = z[1] - z[0]
     for diffraction in (False, True):
-        peaks = R.find_peaks(z, R.detector_signals(setup, z, diffraction=diffraction)[..., 0, 0])
+        peaks = RI.find_peaks(z, R.detector_signals(setup, z, diffraction=diffraction)[..., 0, 0])
         # A parabola through the three highest samples of a peak whose curvature changes little
         # over one step finds it to a small fraction of the step; 1/z^2 power tilt moves it < 2 um.
         assert np.all(np.abs(peaks - setup.conjugates) < step / 20)
@@ -81,13 +82,13 @@ def test_peaks_at_thin_lens_conjugates(setup, scene):
 
 def test_fwhm_of_a_gaussian():
     z = np.linspace(-5, 5, 2001)
-    assert R.full_width_half_maximum(z, np.exp(-z**2 / 2)) == pytest.approx(2 * math.sqrt(2 * math.log(2)), rel=1e-5)
+    assert RI.full_width_half_maximum(z, np.exp(-z**2 / 2)) == pytest.approx(2 * math.sqrt(2 * math.log(2)), rel=1e-5)
 
 
 def test_peak_outside_sweep_is_refused(setup):
     z = np.linspace(0.1992, 0.1999, 20)
     with pytest.raises(FocalstackError, match="peaks at the end of the sweep"):
-        R.find_peaks(z, R.detector_signals(setup, z)[..., 0, 0])
+        RI.find_peaks(z, R.detector_signals(setup, z)[..., 0, 0])
 
 
 def test_inversion_exact_without_noise(setup, calibration):
@@ -99,7 +100,7 @@ def test_inversion_exact_without_noise(setup, calibration):
     np.testing.assert_allclose(found.distance, z, atol=2e-9)
     # the normalised difference does not depend on the source power
     brighter = calibration.estimate(3 * s[0], 3 * s[1])
-    np.testing.assert_allclose(calibration.invert(R.normalised_difference(3 * s[0], 3 * s[1])), z, atol=2e-9)
+    np.testing.assert_allclose(calibration.invert(RI.normalised_difference(3 * s[0], 3 * s[1])), z, atol=2e-9)
     assert not brighter.valid.any()  # but the total no longer matches the calibrated source
 
 
@@ -138,20 +139,20 @@ def test_extra_variance_widens_the_consistency_test(setup, calibration):
     # ... and the estimate's error is the detector's and the extra noise's, propagated through d(z).
     slope = np.interp(0.2003, calibration.distances, np.gradient(calibration.difference, calibration.distances))
     variance = setup.noise().variance(s[:, :1]) + extra[:, :1]
-    predicted = np.sqrt(R.difference_variance(s[:, :1], variance))[0] / abs(slope)
+    predicted = np.sqrt(RI.difference_variance(s[:, :1], variance))[0] / abs(slope)
     assert np.std(found.distance[found.valid] - 0.2003) == pytest.approx(predicted, rel=0.1)
 
 
 def test_localise_3d(setup, scene):
     arrays = setup.with_pixels((4, 4))
-    cal = R.calibrate(arrays, scene["sweep"]["near"], scene["sweep"]["far"], samples=801,
+    cal = RI.calibrate(arrays, scene["sweep"]["near"], scene["sweep"]["far"], samples=801,
                       max_standard_error=scene["inversion"]["max_standard_error"])
     truth = np.array([6e-6, -4e-6, 0.2002])
     images = R.detector_signals(arrays, truth[2], lateral=tuple(truth[:2]))[:, 0]
-    found, reason = R.localise(arrays, cal, images)
+    found, reason = RI.localise(arrays, cal, images)
     assert reason == ""
     assert np.all(np.abs(found - truth) < [2e-6, 2e-6, 3e-6])
-    outside, reason = R.localise(arrays, cal, R.detector_signals(arrays, 0.2035)[:, 0])
+    outside, reason = RI.localise(arrays, cal, R.detector_signals(arrays, 0.2035)[:, 0])
     assert np.isnan(outside).all() and "outside the usable range" in reason
 
 
