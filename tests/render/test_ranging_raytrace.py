@@ -9,6 +9,7 @@ import numpy as np
 import pytest
 
 from focalstack.recon import ranging as R
+from focalstack.recon import ranging_inversion as RI
 from focalstack.recon.errors import FocalstackError
 from focalstack.scenes import scene_path
 
@@ -74,7 +75,7 @@ def test_bad_spp_refused(setup, raytrace):
 def test_raytraced_inversion_within_monte_carlo_noise(setup, raytrace):
     """Ray-traced readings invert, against the geometric model, to the true distance within their MC noise."""
     spp = 65536
-    cal = R.calibrate(setup, 0.196, 0.204, samples=1601, max_standard_error=20e-6, diffraction=False)
+    cal = RI.calibrate(setup, 0.196, 0.204, samples=1601, max_standard_error=20e-6, diffraction=False)
     z = np.array([0.1995, 0.2000, 0.2005, 0.2008])
     traced = raytrace(setup, z, spp=spp, seed=11)[..., 0, 0]
     variance = monte_carlo_sigma(setup, traced, spp) ** 2
@@ -83,7 +84,7 @@ def test_raytraced_inversion_within_monte_carlo_noise(setup, raytrace):
     # sigma_z = sigma_d / |dd/dz|, sigma_d propagated from the Monte Carlo noise of both signals.
     model = R.detector_signals(setup, z, diffraction=False)[..., 0, 0]
     slope = np.interp(z, cal.distances, np.gradient(cal.difference, cal.distances))
-    sigma_z = np.sqrt(R.difference_variance(model, monte_carlo_sigma(setup, model, spp) ** 2)) / np.abs(slope)
+    sigma_z = np.sqrt(RI.difference_variance(model, monte_carlo_sigma(setup, model, spp) ** 2)) / np.abs(slope)
     assert np.all(sigma_z < 10e-6)  # a few um: tight enough to show a bias of the ray tracer or the inversion
     assert np.all(np.abs(found.distance - z) < 5 * sigma_z)
 
