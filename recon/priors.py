@@ -357,12 +357,13 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         ``history.notes`` holds the layer disparities, the learned weights and the
         negative log evidence per EM step (it must fall).
     """
-    from .solvers import History, _count, _data, _Recorder
+    from .checks import integer
+    from .solvers import History, _data, _Recorder
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
     y = _data(operator, data)
-    iterations = _count("iterations", iterations, minimum=0)
+    iterations = integer("iterations", iterations, minimum=0)
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=iterations, disparities=disparities,
                     spectral_exponent=spectral_exponent)
     history = History("prior", {"iterations": iterations, "layers": int(fit.basis.disparities.size)})

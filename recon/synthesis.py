@@ -16,7 +16,8 @@ import numpy as np
 from . import checks
 from .camera import Camera, Plane
 from .errors import FocalstackError
-from .files import LightField, provenance
+from .files import LightField
+from .provenance import provenance
 from .linop import apply_per_channel
 
 #: Relative distance within which a given plane is taken to be the light field's reference plane

@@ -245,7 +245,7 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
     the Fresnel losses.
     """
     from .. import scenes
-    from ..recon.files import provenance
+    from ..recon.provenance import provenance
     from . import pipeline, set_variant
     from .lens import PlanoConvexLens
 

@@ -181,9 +181,9 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     """Write ``report.md``, ``results.json`` and the figures of a validation run into ``out``.
 
     The conclusion is assembled from ``results`` only; ``made_by`` is the
-    :func:`focalstack.recon.files.provenance` record.
+    :func:`focalstack.recon.provenance.provenance` record.
     """
-    from ..recon.files import output_folder, write_atomic, write_json
+    from ..recon.output import output_folder, write_atomic, write_json
 
     out = output_folder(out)
     rows = results["rows"]

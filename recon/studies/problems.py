@@ -43,7 +43,8 @@ import numpy as np
 from ...scenes.analytic import analytic_lightfield
 from ..camera import Camera, Plane
 from ..errors import FocalstackError
-from ..files import FocalStack, provenance
+from ..files import FocalStack
+from ..provenance import provenance
 from ..operators import FocalStackOperator
 from ..products import luminance
 

@@ -6,7 +6,8 @@ import json
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ..files import provenance, write_json, write_text
+from ..output import write_json, write_text
+from ..provenance import provenance
 from .problems import STACK_LABELS, problem_point
 
 
