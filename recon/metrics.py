@@ -204,7 +204,7 @@ def common_grid(lf_rec: LightField, lf_true: LightField) -> tuple[np.ndarray, np
 UNDEFINED_QUALITY = "PSNR and SSIM are undefined: the true light field is constant (its data range is 0)"
 
 
-def view_quality(lf_rec: LightField, lf_true: LightField) -> dict[str, Any]:
+def view_quality(lf_rec: LightField, lf_true: LightField, *, structural: bool = True) -> dict[str, Any]:
     """PSNR and SSIM of every open sub-aperture view on the reference field of view.
 
     Each view is scored against its true view with the data range of the whole true
@@ -212,7 +212,7 @@ def view_quality(lf_rec: LightField, lf_true: LightField) -> dict[str, Any]:
     ``(n_v, n_u)`` arrays (NaN at closed cells), their means over the open views and
     ``psnr_central`` / ``ssim_central`` of the central view. For a constant true light
     field (no data range) the arrays are NaN, the numbers ``None`` and ``undefined``
-    says why.
+    says why. ``structural=False`` skips SSIM (its arrays stay NaN), the costly part.
     """
     check_comparable(lf_rec, lf_true)
     cam = lf_true.camera
@@ -228,10 +228,11 @@ def view_quality(lf_rec: LightField, lf_true: LightField) -> dict[str, Any]:
     data_range = _data_range(open_true, None)
     for q, p in np.argwhere(cam.open_cells):
         out_psnr[q, p] = psnr(rec[q, p], true[q, p], data_range=data_range)
-        out_ssim[q, p] = ssim(rec[q, p], true[q, p], data_range=data_range)
+        if structural:
+            out_ssim[q, p] = ssim(rec[q, p], true[q, p], data_range=data_range)
     return {"psnr": out_psnr, "ssim": out_ssim, "psnr_mean": float(np.nanmean(out_psnr)),
-            "ssim_mean": float(np.nanmean(out_ssim)), "psnr_central": float(out_psnr[cq, cp]),
-            "ssim_central": float(out_ssim[cq, cp]), "central_view": [cq, cp]}
+            "ssim_mean": float(np.nanmean(out_ssim)) if structural else None, "psnr_central": float(out_psnr[cq, cp]),
+            "ssim_central": float(out_ssim[cq, cp]) if structural else None, "central_view": [cq, cp]}
 
 
 def central_view(camera: Camera) -> tuple[int, int]:
@@ -263,3 +264,56 @@ def score_lightfield(lf_rec: LightField, lf_true: LightField, *, depths: np.ndar
         **({"undefined": quality["undefined"]} if "undefined" in quality else {}),
         "sweep": sweep, "quality": quality,
     }
+
+
+#: Decibels between the PSNR of two independent truths scored against each other and that of one
+#: truth against the noise-free field: the difference of two carries twice the variance.
+PAIR_TO_FLOOR_DB = 10 * np.log10(2.0)
+
+
+def truth_noise_floor(lf_a: LightField, lf_b: LightField, *, depths: np.ndarray | None = None) -> dict[str, Any]:
+    r"""The Monte Carlo noise floor of a rendered truth, from two renders with different seeds.
+
+    Two renders ``L_a = L + n_a`` and ``L_b = L + n_b`` of one scene differ by pure noise
+    (:math:`E[n] = 0`, ``n_a`` and ``n_b`` independent with the variance of one render),
+    so :math:`\|F_p(L_a - L_b)\|^2 \approx 2 \|F_p n\|^2`: the refocusing error of one
+    against the other is :math:`\sqrt 2` times the truth's own floor
+
+    .. math:: RE_0(p) = \|F_p n\| / \|F_p L\| \approx RE(L_a; L_b)(p) / \sqrt 2 ,
+
+    and the views' PSNR is :data:`PAIR_TO_FLOOR_DB` (3.01 dB) below theirs. The floor
+    is what is reported: it is the RE of a perfect reconstruction scored against one
+    noisy truth, and, the truth's noise being independent of a reconstruction's error,
+    it adds in quadrature, :math:`RE_{measured}^2 \approx RE^2 + RE_0^2`. The
+    refocused images average the open views, so the measured :math:`RE_0` holds
+    whatever correlation between views there is (none is assumed). The pair's own
+    numbers are returned too. The data range of the PSNR is ``L_b``'s, as
+    :func:`view_quality` takes it: noise widens it a little, so at a few samples per
+    pixel the PSNR floor reads slightly high.
+
+    Parameters
+    ----------
+    lf_a, lf_b : LightField
+        Two renders of the same light field with independent seeds (``lf_b`` as the truth).
+    depths : array_like or None
+        Object distances [m] of the sweep; default :func:`sweep_depths`.
+
+    Returns
+    -------
+    dict
+        ``re`` (floor per depth), ``max_re`` / ``mean_re`` (its maximum and mean over the
+        depths, as the refocusing error reports), ``psnr`` (floor of every view,
+        ``(n_v, n_u)``, NaN at closed cells), ``psnr_central`` and ``psnr_min`` (worst
+        open view) [dB], ``None`` for a constant truth, ``depths`` [m] and ``pair``
+        (``max_re``, ``mean_re`` and ``psnr_central`` of ``lf_a`` scored against ``lf_b``).
+    """
+    rec_data, true_data, margin = common_grid(lf_a, lf_b)
+    sweep = refocusing_error(rec_data, true_data, lf_b.camera, depths=depths, margin=margin)
+    quality = view_quality(lf_a, lf_b, structural=False)
+    re = sweep["re"] / np.sqrt(2.0)
+    views = quality["psnr"] + PAIR_TO_FLOOR_DB
+    defined = "undefined" not in quality
+    return {"depths": sweep["depths"], "re": re, "max_re": float(re.max()), "mean_re": float(re.mean()),
+            "psnr": views, "psnr_central": quality["psnr_central"] + PAIR_TO_FLOOR_DB if defined else None,
+            "psnr_min": float(np.nanmin(views)) if defined else None,
+            "pair": {"max_re": sweep["max_re"], "mean_re": sweep["mean_re"], "psnr_central": quality["psnr_central"]}}

@@ -24,6 +24,17 @@ MAX_AUTO_SAMPLES = 1 << 32
 #: The files of one render in its output folder (glob patterns): a new render replaces them all.
 RENDER_SET = ("stack.exr", "lightfield.exr", "stack_sheet.png", "central_view.png", "lightfield_sheet.png",
               "previews/plane*.png")
+#: Samples per pixel and view of each of the two pilot light-field renders of ``--lightfield-spp auto``:
+#: two renders at 1 spp cost 2 spp of the light field and measure its noise on every pixel of every view.
+LIGHTFIELD_PILOT_SPP = 1
+#: Default truth noise floor ``--lightfield-spp auto`` aims for, as the max refocusing error over the sweep:
+#: 10 % of the 0.04 the demo's reconstructions reach, so it raises such an RE by 0.5 % (in quadrature).
+TRUTH_RE_TARGET = 0.004
+#: Default floor of the worst view's PSNR [dB] (rms noise 1 % of the data range): 15 dB above the
+#: demo's 24.8 dB, so it lowers such a PSNR by 0.14 dB.
+TRUTH_PSNR_TARGET = 40.0
+#: The light field's spp rules of ``--lightfield-spp`` besides a count.
+LIGHTFIELD_SPP_RULES = ("auto", "same")
 #: Bytes a render holds per film value: the float64 sum and pass image, Mitsuba's float32 film and
 #: the float32 result.
 BYTES_PER_FILM_VALUE = 24
@@ -61,6 +72,17 @@ def parse_views(ctx, param, value: str) -> str | int:
         return Count().convert(text, param, ctx)
     except click.BadParameter:
         raise click.BadParameter(f"expected auto, scene or a positive integer, got {value!r}") from None
+
+
+def parse_lightfield_spp(ctx, param, value: str) -> str | int:
+    """``auto``, ``same`` or a positive count of samples per pixel and view (``1e3`` allowed)."""
+    text = str(value).strip().lower()
+    if text in LIGHTFIELD_SPP_RULES:
+        return text
+    try:
+        return Count().convert(text, param, ctx)
+    except click.BadParameter:
+        raise click.BadParameter(f"expected auto, same or a positive integer, got {value!r}") from None
 
 
 def auto_views(camera: Camera, margin: int, *,
@@ -128,7 +150,63 @@ def auto_spp(scene, *, noise_target: float, pilot_spp: int, lightfield: bool,
     return spp, reason, record
 
 
-def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int | None, pilot_spp: int) -> None:
+def auto_lightfield_spp(scene, *, re_target: float, psnr_target: float, pilot_spp: int = LIGHTFIELD_PILOT_SPP,
+                        stack_samples: int = 0, max_samples: int = MAX_AUTO_SAMPLES) -> tuple[int, str, dict]:
+    r"""Samples per pixel and view of the ground-truth light field for its own noise floor.
+
+    :func:`focalstack.render.pipeline.pilot_lightfields` renders the light field twice at
+    ``pilot_spp`` with independent seeds and :func:`focalstack.recon.metrics.truth_noise_floor`
+    measures the truth's floor at that spp: the refocusing error :math:`RE_0` of the
+    noise itself (max over the sweep depths; the refocused images average the open
+    views, and the pair measures that average's noise as it is) and the PSNR of the
+    worst view. Both follow :math:`1/\sqrt{spp}` in rms, so
+
+    .. math:: spp = \max\left(\lceil spp_p (RE_0 / RE_t)^2 ceil,\;
+              \lceil spp_p\, 10^{(PSNR_t - PSNR_0)/10} ceilight)
+
+    (:func:`focalstack.recon.adaptive.spp_for_noise` on each), capped at
+    :data:`focalstack.recon.adaptive.MAX_AUTO_SPP` and at what ``max_samples`` leaves after
+    the stack's ``stack_samples``. A constant truth (no data range) is judged on the RE
+    alone. Returns the spp, a one-line reason and the record for the provenance.
+    """
+    from ..recon.adaptive import MAX_AUTO_SPP, spp_for_noise
+    from ..recon.metrics import truth_noise_floor
+
+    from .pipeline import pilot_lightfields
+
+    camera, margin = scene.camera, scene.render.margin
+    pixels = camera.n_open * (camera.resolution[0] + 2 * margin) * (camera.resolution[1] + 2 * margin)
+    cap = max(1, min(MAX_AUTO_SPP, (max_samples - stack_samples) // pixels))
+    a, b, seconds = pilot_lightfields(scene, spp=pilot_spp)
+    floor = truth_noise_floor(a, b)
+    spp, needed = spp_for_noise([floor["max_re"]], pilot_spp, re_target, max_spp=cap)
+    binds = "the RE floor"
+    if floor["psnr_min"] is not None:  # PSNR as a relative rms, 10^(-PSNR/20) of the data range
+        by_view = spp_for_noise([10 ** (-floor["psnr_min"] / 20)], pilot_spp, 10 ** (-psnr_target / 20), max_spp=cap)
+        if by_view[1] > needed:
+            (spp, needed), binds = by_view, "the PSNR floor"
+    gain = pilot_spp / spp  # variance ratio of the render to the pilot
+    predicted = {"max_re": floor["max_re"] * math.sqrt(gain), "mean_re": floor["mean_re"] * math.sqrt(gain),
+                 "psnr_min": None if floor["psnr_min"] is None else floor["psnr_min"] - 10 * math.log10(gain),
+                 "psnr_central": None if floor["psnr_central"] is None
+                 else floor["psnr_central"] - 10 * math.log10(gain)}
+    view = "PSNR undefined (constant truth)" if predicted["psnr_min"] is None else \
+        f"worst view PSNR {floor['psnr_min']:.1f} -> {predicted['psnr_min']:.1f} dB"
+    reason = (f"light-field spp {spp}: pilot 2 x {pilot_spp} spp in {seconds:.2f} s, truth noise floor max RE "
+              f"{floor['max_re']:.3g} -> {predicted['max_re']:.3g} predicted, {view} (targets RE {re_target:g}, "
+              f"PSNR {psnr_target:g} dB; {binds} sets the spp)")
+    if needed > spp:
+        reason += (f" (the targets need {needed} spp, over the cap of {cap} = min({MAX_AUTO_SPP}, what "
+                   f"{max_samples / 1e9:.2g} G samples leave after the stack); --lightfield-spp {needed} renders it)")
+    record = {"spp": spp, "spp_rule": "auto", "re_target": re_target, "psnr_target_db": psnr_target,
+              "pilot_spp": pilot_spp, "pilot_floor": {key: floor[key] for key in predicted},
+              "predicted_floor": predicted, "binding": binds, "spp_needed": needed, "spp_cap": cap,
+              "pilot_seconds": round(seconds, 3)}
+    return spp, reason, record
+
+
+def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int | None, pilot_spp: int,
+                        lightfield_spp: int | str = "same") -> None:
     r"""Refuse, before any rendering, a render that cannot fit in memory or an EXR file, or runs too long.
 
     Memory: each film (the stack's ``N n^2`` pixels, the light field's
@@ -136,7 +214,9 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
     :data:`BYTES_PER_FILM_VALUE` per value. Time: the traced samples, ``spp`` per film
     pixel (for ``spp=None``, the automatic choice: its two pilot stack renders of
     ``pilot_spp``; the render itself is capped at :data:`MAX_AUTO_SAMPLES`), at
-    :data:`focalstack.recon.budget.RENDER_SAMPLES_PER_SECOND`.
+    :data:`focalstack.recon.budget.RENDER_SAMPLES_PER_SECOND`. The light field traces
+    ``lightfield_spp`` per pixel: a count, ``"same"`` (the stack's) or ``"auto"`` (its
+    two pilot renders of :data:`LIGHTFIELD_PILOT_SPP`; the render itself is capped too).
     """
     from ..recon import budget
     from ..recon.files import MAX_CHANNELS
@@ -154,11 +234,21 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
                         f"rendering {camera.n_planes} planes of {n_x} x {n_y} px"
                         + (f" and a light field of {grid}" if lightfield else ""),
                         "use a smaller --resolution" + (", fewer --views or --no-lightfield" if lightfield else ""))
-    samples = 2 * pilot_spp * stack_px if spp is None else spp * (stack_px + lf_px)
-    what = (f"the --spp auto pilot (2 x {pilot_spp} spp)" if spp is None else f"rendering {spp} spp") + \
-        f" ({samples:.3g} samples at {budget.RENDER_SAMPLES_PER_SECOND:.0e} per second)"
-    budget.check_time(samples / budget.RENDER_SAMPLES_PER_SECOND, what,
-                      "use a smaller --pilot-spp" if spp is None else "use a smaller --spp, --resolution or --views")
+    samples = 2 * pilot_spp * stack_px if spp is None else spp * stack_px
+    parts = [f"the --spp auto pilot (2 x {pilot_spp} spp)" if spp is None else f"rendering {spp} spp"]
+    if lightfield_spp == "auto":
+        samples += 2 * LIGHTFIELD_PILOT_SPP * lf_px
+        parts.append(f"the --lightfield-spp auto pilot (2 x {LIGHTFIELD_PILOT_SPP} spp)")
+    elif lightfield_spp == "same":
+        samples += 0 if spp is None else spp * lf_px
+    else:
+        samples += lightfield_spp * lf_px
+        parts.append(f"a light field of {lightfield_spp} spp")
+    what = " and ".join(parts) + f" ({samples:.3g} samples at {budget.RENDER_SAMPLES_PER_SECOND:.0e} per second)"
+    advice = "use a smaller --pilot-spp" if spp is None else "use a smaller --spp, --resolution or --views"
+    if isinstance(lightfield_spp, int) and lightfield:
+        advice += " or --lightfield-spp"
+    budget.check_time(samples / budget.RENDER_SAMPLES_PER_SECOND, what, advice)
 
 
 @click.command()
@@ -174,6 +264,20 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
                    "divided by its mean signal (0.05 = 5 %).")
 @click.option("--pilot-spp", type=Count(), default=4, show_default=True,
               help="Samples per pixel of each of the two pilot renders of --spp auto.")
+@click.option("--lightfield-spp", default="auto", show_default=True, callback=parse_lightfield_spp,
+              metavar="auto|same|N",
+              help="Samples per pixel and view of the ground-truth light field. auto: the fewest that bring the "
+                   "truth's own noise floor to --truth-re-target and --truth-psnr-target, from two pilot light-field "
+                   "renders at 1 spp (their difference is pure noise; recon.metrics.truth_noise_floor), at most 1024; "
+                   "same: the stack's spp; N: N.")
+@click.option("--truth-re-target", type=click.FloatRange(min=0, min_open=True), default=TRUTH_RE_TARGET,
+              show_default=True,
+              help="Noise floor of the truth that --lightfield-spp auto aims for: the refocusing error of its noise, "
+                   "max over the sweep depths (10 % of a reconstruction's RE raises it by 0.5 %).")
+@click.option("--truth-psnr-target", type=click.FloatRange(min=0, min_open=True), default=TRUTH_PSNR_TARGET,
+              show_default=True,
+              help="Floor of the worst view's PSNR [dB] (the truth's noise against its data range) that "
+                   "--lightfield-spp auto aims for.")
 @click.option("--seed", type=click.IntRange(0, 2**32 - 1), help="Sampler seed; the same seed gives the same files.")
 @click.option("--resolution", type=Count(), help="Render N x N pixels with the same field of view.")
 @click.option("--views", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
@@ -190,7 +294,8 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
               help="Override a scene-file entry, e.g. -D render.spp=16 -D camera.planes.count=3 (repeatable).")
 @click.option("--no-lightfield", is_flag=True, help="Render the focal stack only.")
 @click.option("--quiet", is_flag=True, help="No progress bar.")
-def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot_spp: int, seed: int | None,
+def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot_spp: int,
+           lightfield_spp: str | int, truth_re_target: float, truth_psnr_target: float, seed: int | None,
            resolution: int | None, views: str | int, grid: str | None, aperture: str | None, variant: str | None,
            defines: tuple[str, ...], no_lightfield: bool, quiet: bool) -> None:
     """Render SCENE (a shipped name such as disks, room, uniform, or a .toml path) with Mitsuba.
@@ -200,7 +305,8 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     The options override the scene's [render] table (refused with a -D of the same
     key); -D overrides any key. The chosen views and spp and why (with the pilot's
     noise measurement) are printed and recorded under "sampling" in both files'
-    provenance. The files are written as one set
+    provenance, the light field's spp and its predicted noise floor under
+    "sampling.lightfield". The files are written as one set
     with one render id: an interrupted or failed render leaves the old set as it was,
     and a new one replaces every file of the old (RENDER_SET).
     """
@@ -240,7 +346,8 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
         sampling = {"views": n, "rule": "scene" if views == "scene" else "fixed"}
     camera = loaded.camera
     check_render_budget(camera, loaded.render, lightfield=not no_lightfield,
-                        spp=None if spp == "auto" else loaded.render.spp, pilot_spp=pilot_spp)
+                        spp=None if spp == "auto" else loaded.render.spp, pilot_spp=pilot_spp,
+                        lightfield_spp=lightfield_spp)
     from ..recon.adaptive import shear_per_view_px
 
     click.echo(f"scene {loaded.name}: {loaded.description}")
@@ -248,7 +355,7 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     output_folder(out_dir)  # an unusable --out fails now, not after the pilot or the render
     if spp == "auto":
         chosen, spp_reason, spp_record = auto_spp(loaded, noise_target=noise_target, pilot_spp=pilot_spp,
-                                                      lightfield=not no_lightfield)
+                                                  lightfield=not no_lightfield and lightfield_spp == "same")
         loaded = replace(loaded, render=replace(loaded.render, spp=chosen))
     else:
         spp_reason = f"spp {loaded.render.spp} ({'--spp' if isinstance(spp, int) else 'scene file'})"
@@ -256,11 +363,24 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     settings = loaded.render
     sampling |= {"max_shear_px": shear_per_view_px(camera), **spp_record}
     click.echo(spp_reason)
+    lf_spp = None
+    if not no_lightfield:
+        if lightfield_spp == "auto":
+            lf_spp, lf_reason, sampling["lightfield"] = auto_lightfield_spp(
+                loaded, re_target=truth_re_target, psnr_target=truth_psnr_target,
+                stack_samples=settings.spp * camera.n_planes * camera.resolution[0] * camera.resolution[1])
+        else:
+            lf_spp = settings.spp if lightfield_spp == "same" else lightfield_spp
+            rule = "same as the stack" if lightfield_spp == "same" else "--lightfield-spp"
+            lf_reason, sampling["lightfield"] = f"light-field spp {lf_spp} ({rule})", {"spp": lf_spp, "spp_rule": rule}
+        click.echo(lf_reason)
     click.echo(camera.describe())
-    click.echo(f"{settings.variant}, {settings.spp} spp, seed {settings.seed}, grid {settings.grid}, "
-               f"aperture {settings.aperture}, light-field margin {settings.margin} px")
+    click.echo(f"{settings.variant}, {settings.spp} spp" + ("" if lf_spp is None else f" (light field {lf_spp})")
+               + f", seed {settings.seed}, grid {settings.grid}, aperture {settings.aperture}, "
+               f"light-field margin {settings.margin} px")
 
-    result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling)
+    result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling,
+                          lightfield_spp=lf_spp)
     n_y, n_x = camera.resolution
     with file_set(out_dir, drop=RENDER_SET) as stage:
         write_stack(stage / "stack.exr", result.stack)

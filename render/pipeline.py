@@ -30,6 +30,7 @@ from typing import TYPE_CHECKING, Any, Callable
 
 import numpy as np
 
+from ..recon import checks
 from ..recon.camera import Camera
 from ..recon.errors import FocalstackError
 from ..recon.files import FocalStack, LightField, new_render_id, provenance
@@ -49,6 +50,10 @@ LLVM_BLOCK_SIZE = 1 << 14
 STACK_STREAM, LIGHTFIELD_STREAM = 0, 1
 #: Seed streams of the two pilot stack renders of :func:`pilot_noise` (independent of the final renders).
 PILOT_STREAMS = (2, 3)
+#: Seed streams of the two pilot light-field renders of :func:`pilot_lightfields`.
+LIGHTFIELD_PILOT_STREAMS = (4, 5)
+#: Key of the per-view Monte Carlo variance in a rendered light field's provenance.
+VIEW_VARIANCE_KEY = "mc_variance_per_view"
 
 
 def _csv(values) -> str:
@@ -232,19 +237,13 @@ def pilot_noise(scene: "Scene", *, spp: int = 4) -> PilotNoise:
     FocalstackError
         When a plane is black (no relative noise is defined).
     """
-    from .. import scenes
-
     from . import set_variant
 
     settings, camera = scene.render, scene.camera
     set_variant(settings.variant)
-    mi_scene = load(scenes.mitsuba_scene(scene, stack_sensor(camera, settings.variant, grid=settings.grid,
-                                                             aperture=settings.aperture, cos4=settings.cos4)))
-    sensor = mi_scene.sensors()[0]
-    start = time.perf_counter()
-    a, b = (film_to_stack(render_passes(mi_scene, sensor, spp, settings.seed, stream).image, camera).astype(np.float64)
-            for stream in PILOT_STREAMS)
-    seconds = time.perf_counter() - start
+    sensor = stack_sensor(camera, settings.variant, grid=settings.grid, aperture=settings.aperture, cos4=settings.cos4)
+    (a, b), seconds = _pilot_pair(scene, sensor, spp, PILOT_STREAMS)
+    a, b = (film_to_stack(image, camera).astype(np.float64) for image in (a, b))
     axes = tuple(range(1, a.ndim))
     signal = ((a + b) / 2).mean(axis=axes)
     if not (signal > 0).all():
@@ -252,6 +251,35 @@ def pilot_noise(scene: "Scene", *, spp: int = 4) -> PilotNoise:
         raise FocalstackError(f"plane {dark + 1} of the pilot render is black: no relative noise target can be met")
     noise = np.sqrt(((a - b) ** 2).mean(axis=axes) / 2) / signal
     return PilotNoise(int(spp), noise, seconds)
+
+
+def _pilot_pair(scene: "Scene", sensor: dict[str, Any], spp: int, streams: tuple[int, int]):
+    """Two films of ``sensor`` in ``scene`` at ``spp``, seed streams ``streams``, and their wall time [s]."""
+    from .. import scenes
+
+    mi_scene = load(scenes.mitsuba_scene(scene, sensor))
+    mi_sensor = mi_scene.sensors()[0]
+    start = time.perf_counter()
+    images = [render_passes(mi_scene, mi_sensor, spp, scene.render.seed, stream).image for stream in streams]
+    return images, time.perf_counter() - start
+
+
+def pilot_lightfields(scene: "Scene", *, spp: int = 1) -> tuple[LightField, LightField, float]:
+    """Two independent renders of the light field at ``spp`` (seed streams :data:`LIGHTFIELD_PILOT_STREAMS`).
+
+    Their difference is pure Monte Carlo noise, which
+    :func:`focalstack.recon.metrics.truth_noise_floor` turns into the truth's noise floor at
+    ``spp`` (``focalstack render --lightfield-spp auto`` extrapolates it as
+    :math:`1/\sqrt{spp}`). Returns both light fields and the wall time of the two renders [s].
+    """
+    from . import set_variant
+
+    settings, camera = scene.render, scene.camera
+    set_variant(settings.variant)  # before the sensor's plugin module is imported
+    sensor = lightfield_sensor(camera, settings.variant, margin=settings.margin)
+    images, seconds = _pilot_pair(scene, sensor, spp, LIGHTFIELD_PILOT_STREAMS)
+    a, b = (LightField(film_to_lightfield(image, camera, settings.margin), camera, settings.margin) for image in images)
+    return a, b, seconds
 
 
 @dataclass
@@ -264,7 +292,7 @@ class Rendered:
 
 
 def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = False,
-                 sampling: dict[str, Any] | None = None) -> Rendered:
+                 sampling: dict[str, Any] | None = None, lightfield_spp: int | None = None) -> Rendered:
     """Render the focal stack (and the light field) of ``scene`` with its render settings.
 
     Parameters
@@ -277,13 +305,18 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
         Show a tqdm bar over the samples of both renders.
     sampling : dict, optional
         How the views and spp were chosen (``focalstack render``), recorded in the provenance.
+    lightfield_spp : int, optional
+        Samples per pixel and view of the light field; default the scene's ``render.spp``
+        (that of the stack).
 
     Returns
     -------
     Rendered
         Stack and light field with their cameras and provenance (one ``render_id``
-        for both, scene, spp, seed, variant, Mitsuba and Dr.Jit versions, passes,
-        render time).
+        for both, scene, spp (each file its own), seed, variant, Mitsuba and Dr.Jit
+        versions, passes, render time, and the Monte Carlo variance from the spread of
+        the passes: per plane for the stack, per open view for a light field rendered
+        in two or more passes).
     """
     import drjit as dr
     import mitsuba as mi
@@ -302,24 +335,27 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     mi_scene = load(scene_dict)
     sensors = {type(s).__name__: s for s in mi_scene.sensors()}
 
-    jobs = [("stack", sensors["FocalStackSensor"], STACK_STREAM)]
+    jobs = [("stack", sensors["FocalStackSensor"], STACK_STREAM, settings.spp)]
     if lightfield:
-        jobs.append(("lightfield", sensors["LightFieldSensor"], LIGHTFIELD_STREAM))
+        jobs.append(("lightfield", sensors["LightFieldSensor"], LIGHTFIELD_STREAM, settings.spp if lightfield_spp is None
+                     else checks.integer("lightfield_spp", lightfield_spp, minimum=1)))
     common = dict(render_id=new_render_id(), scene=scene.name, scene_file=str(scene.path),
-                  scene_source=scene.source, spp=settings.spp,
+                  scene_source=scene.source,
                   seed=settings.seed, variant=settings.variant, integrator=settings.integrator,
                   mitsuba=mi.__version__, drjit=dr.__version__)
     if sampling is not None:
         common["sampling"] = sampling
     images, records, seconds = {}, {}, {}
-    samples = sum(settings.spp * int(np.prod(s.film().crop_size())) for _, s, _ in jobs)
+    samples = sum(spp * int(np.prod(s.film().crop_size())) for _, s, _, spp in jobs)
     with tqdm(total=samples, unit="sample", unit_scale=True, disable=not progress, desc="render") as bar:
-        for name, sensor, stream in jobs:
+        for name, sensor, stream, spp in jobs:
             bar.set_description(name)
             pixels = int(np.prod(sensor.film().crop_size()))
             start = time.perf_counter()
             # The stack in at least two passes: their spread is the Monte Carlo variance the solvers weight by.
-            passes = render_passes(mi_scene, sensor, settings.spp, settings.seed, stream,
+            # The light field's passes are left as they were (its pixels too); when there are two or more,
+            # their spread is recorded as its noise.
+            passes = render_passes(mi_scene, sensor, spp, settings.seed, stream,
                                    min_passes=2 if name == "stack" else 1,
                                    on_pass=lambda n, p=pixels: bar.update(n * p))
             images[name] = passes.image
@@ -328,7 +364,12 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
             if name == "stack" and passes.variance is not None:
                 per_plane = film_to_stack(passes.variance, camera).astype(np.float64)
                 extra[MC_VARIANCE_KEY] = per_plane.mean(axis=tuple(range(1, per_plane.ndim))).tolist()
-            records[name] = provenance(**common, sensor=name, passes=passes.plan, seed_stream=stream,
+            if name == "lightfield" and passes.variance is not None:
+                per_view = film_to_lightfield(passes.variance, camera, settings.margin)[camera.open_cells]
+                # One number per open view (row-major order of the open cells): the mean over its pixels.
+                extra[VIEW_VARIANCE_KEY] = per_view.astype(np.float64).mean(
+                    axis=tuple(range(1, per_view.ndim))).tolist()
+            records[name] = provenance(**common, sensor=name, spp=spp, passes=passes.plan, seed_stream=stream,
                                        render_seconds=round(seconds[name], 3), **extra)
 
     stack = FocalStack(film_to_stack(images["stack"], camera), camera, settings.grid, records["stack"],

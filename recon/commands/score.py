@@ -15,21 +15,35 @@ import numpy as np
               help='Print one JSON object: "re" (list of {"depth", "re"}), "max_re", "mean_re", "psnr", "ssim" '
                    '(null with "undefined" for a constant truth).')
 @click.option("--plot", type=click.Path(dir_okay=False), help="Draw RE against depth and PSNR per view to this PNG.")
-def score(lightfield: str, truth: str, as_json: bool, plot: str | None) -> None:
+@click.option("--truth-floor", "other_truth", type=click.Path(dir_okay=False), metavar="OTHER_TRUTH.exr",
+              help="A second render of the truth with another seed: report the truth's own Monte Carlo noise floor "
+                   "(recon.metrics.truth_noise_floor) beside the scores.")
+def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_truth: str | None) -> None:
     """Score LF.exr against --truth on the reference field of view.
 
     RE(z) = ||F_z L - F_z L_true|| / ||F_z L_true|| for 25 object depths across the
     camera's working range (the refocus operator F_z works on the margin both light
     fields share), then PSNR and SSIM of every sub-aperture view; "psnr" and "ssim"
     in the JSON are those of the central view.
+
+    With --truth-floor, OTHER_TRUTH.exr (the same scene rendered with another seed)
+    is scored against --truth: its RE over sqrt(2), and its PSNR plus 3.01 dB, are the
+    noise floor of one truth, the score a perfect reconstruction would get. It adds
+    in quadrature (RE^2 = RE_rec^2 + RE_floor^2), so an RE near the floor says the
+    truth, not the reconstruction, limits the score ("truth_floor" in the JSON).
     """
     from ..files import read_lightfield, warn_if_different_renders
-    from ..metrics import score_lightfield
+    from ..metrics import score_lightfield, truth_noise_floor
 
     reconstruction, true = read_lightfield(lightfield), read_lightfield(truth)
+    floor = truth_noise_floor(read_lightfield(other_truth), true) if other_truth else None
     warn_if_different_renders(reconstruction, true, lightfield, truth)  # a reconstruction's render is its stack's
     result = score_lightfield(reconstruction, true)
     sweep, quality = result.pop("sweep"), result.pop("quality")
+    if floor is not None:
+        result["truth_floor"] = {"max_re": floor["max_re"], "mean_re": floor["mean_re"],
+                                 "psnr": floor["psnr_central"], "psnr_min": floor["psnr_min"], "pair": floor["pair"],
+                                 "re": [float(e) for e in floor["re"]]}
     if plot:
         _plot(sweep, quality, plot)
     if as_json:
@@ -47,6 +61,10 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None) -> None:
         click.echo(f"central view {tuple(quality['central_view'])}: PSNR {quality['psnr_central']:.2f} dB, "
                    f"SSIM {quality['ssim_central']:.4f}; mean over views: PSNR {quality['psnr_mean']:.2f} dB, "
                    f"SSIM {quality['ssim_mean']:.4f}")
+    if floor is not None:
+        view = "" if floor["psnr_central"] is None else f"; central-view PSNR {floor['psnr_central']:.2f} dB"
+        click.echo(f"noise floor of the truth (against {other_truth}, pair / sqrt 2): max RE {floor['max_re']:.4f}, "
+                   f"mean {floor['mean_re']:.4f}{view}")
     if plot:
         click.echo(f"plot: {plot}")
 
