@@ -265,7 +265,7 @@ def _pilot_pair(scene: "Scene", sensor: dict[str, Any], spp: int, streams: tuple
 
 
 def pilot_lightfields(scene: "Scene", *, spp: int = 1) -> tuple[LightField, LightField, float]:
-    """Two independent renders of the light field at ``spp`` (seed streams :data:`LIGHTFIELD_PILOT_STREAMS`).
+    r"""Two independent renders of the light field at ``spp`` (seed streams :data:`LIGHTFIELD_PILOT_STREAMS`).
 
     Their difference is pure Monte Carlo noise, which
     :func:`focalstack.recon.metrics.truth_noise_floor` turns into the truth's noise floor at
