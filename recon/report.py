@@ -206,6 +206,11 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
         lines += [f"Ground truth: scene `{made.get('scene', '?')}`, {made.get('spp', '?')} spp, seed "
                   f"{made.get('seed', '?')}, variant `{made.get('variant', '?')}`, light-field margin "
                   f"{truth.margin} px.", ""]
+        predicted = made.get("sampling", {}).get("lightfield", {}).get("predicted_floor")
+        if predicted:  # rendered with --lightfield-spp auto
+            view = "" if predicted["psnr_min"] is None else f", worst-view PSNR {predicted['psnr_min']:.1f} dB"
+            lines += [f"Its Monte Carlo noise floor, predicted by its pilot (`focalstack render --lightfield-spp "
+                      f"auto`): max RE {predicted['max_re']:.4f}{view}.", ""]
     lines += ["## Scores", "",
               "Refocusing error (RE) over the sweep of "
               f"{len(depths)} object depths from {depths[0] * 1e3:.0f} mm to {depths[-1] * 1e3:.0f} mm; "

@@ -69,7 +69,7 @@ def test_define_errors_list_only_what_the_user_typed(tmp_path, capfd):
 @pytest.mark.parametrize("args, needles", [
     (["--views", "300"], ["300 x 300 views", "EXR channels, more than the 32767", "--no-lightfield"]),
     (["--views", "3e2"], ["300 x 300 views"]),
-    (["--spp", "1e9"], ["rendering 1000000000 spp", "years, over the limit", "smaller --spp"]),
+    (["--spp", "1e9"], ["rendering 1000000000 spp", "days, over the limit", "smaller --spp"]),  # the stack alone
     (["--spp", "1.5"], ["expected auto, scene or a positive integer, got '1.5'"]),
     (["--resolution", "100000"], ["5 planes of 100000 x 100000 px", "TB, more than 50%", "smaller --resolution"]),
     (["--resolution", "100000", "--no-lightfield"], ["5 planes of 100000 x 100000 px", "TB"]),
