@@ -161,8 +161,8 @@ def auto_lightfield_spp(scene, *, re_target: float, psnr_target: float, pilot_sp
     views, and the pair measures that average's noise as it is) and the PSNR of the
     worst view. Both follow :math:`1/\sqrt{spp}` in rms, so
 
-    .. math:: spp = \max\left(\lceil spp_p (RE_0 / RE_t)^2 ceil,\;
-              \lceil spp_p\, 10^{(PSNR_t - PSNR_0)/10} ceilight)
+    .. math:: spp = \max\left(\lceil spp_p (RE_0 / RE_t)^2 \rceil,\;
+              \lceil spp_p\, 10^{(PSNR_t - PSNR_0)/10} \rceil\right)
 
     (:func:`focalstack.recon.adaptive.spp_for_noise` on each), capped at
     :data:`focalstack.recon.adaptive.MAX_AUTO_SPP` and at what ``max_samples`` leaves after
@@ -236,17 +236,17 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
                         "use a smaller --resolution" + (", fewer --views or --no-lightfield" if lightfield else ""))
     samples = 2 * pilot_spp * stack_px if spp is None else spp * stack_px
     parts = [f"the --spp auto pilot (2 x {pilot_spp} spp)" if spp is None else f"rendering {spp} spp"]
-    if lightfield_spp == "auto":
+    if lightfield and lightfield_spp == "auto":
         samples += 2 * LIGHTFIELD_PILOT_SPP * lf_px
         parts.append(f"the --lightfield-spp auto pilot (2 x {LIGHTFIELD_PILOT_SPP} spp)")
     elif lightfield_spp == "same":
-        samples += 0 if spp is None else spp * lf_px
-    else:
+        samples += 0 if spp is None else spp * lf_px  # lf_px is 0 without a light field
+    elif lightfield:
         samples += lightfield_spp * lf_px
         parts.append(f"a light field of {lightfield_spp} spp")
     what = " and ".join(parts) + f" ({samples:.3g} samples at {budget.RENDER_SAMPLES_PER_SECOND:.0e} per second)"
     advice = "use a smaller --pilot-spp" if spp is None else "use a smaller --spp, --resolution or --views"
-    if isinstance(lightfield_spp, int) and lightfield:
+    if lightfield and isinstance(lightfield_spp, int):
         advice += " or --lightfield-spp"
     budget.check_time(samples / budget.RENDER_SAMPLES_PER_SECOND, what, advice)
 
