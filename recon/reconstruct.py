@@ -18,7 +18,9 @@ fits noise, so
   the residual), at most ``iterations`` steps;
 * ``gd`` runs the original study's 25 steps;
 * ``prior`` needs no weight: its noise is :math:`v_i` and its layer weights are learned
-  from the data (empirical Bayes).
+  from the data (empirical Bayes);
+* ``tv`` starts from the prior and takes the total-variation weight whose residual on the
+  measured pixels equals the noise (the discrepancy principle, by bisection).
 
 Everything is scale-free: multiplying the stack by any factor multiplies the noise
 estimate by the same factor and leaves the weighted problem, and so every choice,
@@ -45,13 +47,10 @@ from .weighting import data_weights, plane_noise
 DEFAULT_WEIGHTING = "noise"
 
 #: The solvers of :func:`reconstruct`, best first.
-SOLVERS = ("prior", "direct", "layers", "fista", "gd", "cg", "tv")
+SOLVERS = ("tv", "prior", "direct", "layers", "fista", "gd", "cg")
 
 #: Iteration limits: gd's 25 are the original study's; the others stop at the noise before.
-DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 100, "prior": 12}
-
-#: tv's weight relative to ||A||^2 (it has no data-driven choice; see the README).
-TV_WEIGHT = 1e-3
+DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 20, "prior": 12}
 
 #: Largest weight relative to ||A||^2: Tikhonov shrinks every frequency of the solution by at least
 #: 1 + lambda, so beyond 1e6 the light field is below float32 round-off of the data scale.
@@ -140,16 +139,28 @@ def check_options(solver: str, *, iterations: int | None = None, lambda_: float 
         raise FocalstackError("--iterations does not apply to the direct solver")
 
 
+def recorded_iterations(solver: str, *, iterations: int | None = None, lambda_: float | None = None) -> int:
+    """How many iterations one channel's history records (at most): the length of a progress bar."""
+    from .layer_tv import TRIAL_ITERATIONS, WEIGHT_TRIALS
+
+    limit = DEFAULT_ITERATIONS.get(solver, 1) if iterations is None else iterations
+    if solver == "tv":
+        return limit + (WEIGHT_TRIALS * TRIAL_ITERATIONS if lambda_ is None else 0)
+    return limit if solver in ("gd", "fista", "cg") else 1
+
+
 def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, lambda_: float | None = None,
                   truth: np.ndarray | None = None, score: Callable | None = None,
                   callback: Callable | None = None) -> tuple[np.ndarray, Any]:
     """Solve one :class:`Problem` with ``solver``, every unset parameter chosen from the data."""
-    from . import priors, solvers
+    from . import layer_tv, priors, solvers
 
     check_options(solver, iterations=iterations, lambda_=lambda_)
     op, y = prob.operator, prob.data
     common = dict(truth=truth, score=score, callback=callback)
     limit = DEFAULT_ITERATIONS.get(solver) if iterations is None else iterations
+    if solver == "tv":  # its weight is relative to the noise already
+        return layer_tv.tv(op, y, noise_variance=prob.noise_variance, iterations=limit, weight=lambda_, **common)
     if lambda_ is not None:
         lambda_ = lambda_ * solvers.norm_squared(op)  # relative -> absolute
     if solver == "prior":
@@ -162,11 +173,8 @@ def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, 
         return solvers.gd(op, y, iterations=limit, **common)
     if solver == "fista":
         return solvers.fista(op, y, iterations=limit, stop_residual=prob.noise_norm, **common)
-    if solver == "cg":
-        return solvers.cg(op, y, iterations=limit, lambda_=lambda_ or 0.0,
-                          stop_residual=prob.noise_norm if lambda_ is None else None, **common)
-    weight = TV_WEIGHT * solvers.norm_squared(op) if lambda_ is None else lambda_  # tv: the last of SOLVERS
-    return solvers.tv(op, y, iterations=limit, weight=weight, **common)
+    return solvers.cg(op, y, iterations=limit, lambda_=lambda_ or 0.0,  # cg: the last of SOLVERS
+                      stop_residual=prob.noise_norm if lambda_ is None else None, **common)
 
 
 def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DEFAULT_WEIGHTING,
@@ -203,7 +211,7 @@ def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DE
         views and each channel's history.
     """
     from .metrics import check_cameras, crop_to_margin, refocusing_score
-    from .solvers import SolverWarning
+    from .solvers import SolverWarning, progress_callback
 
     check_options(solver, iterations=iterations, lambda_=lambda_)
     _, problems, weighting_record = problem(stack, weighting=weighting, views=views, margin=margin)
@@ -223,7 +231,7 @@ def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DE
             truth_c = true_data if true_data.ndim == 4 else true_data[..., c]
             score_true = refocusing_score(truth_c, op.camera, margin=common)
             score = lambda x, s=score_true: s(crop_to_margin(x, op.margin, common))  # noqa: E731
-        callback = None if progress is None else (lambda k, x, h: progress(1))
+        callback = None if progress is None else progress_callback(progress)
         with warnings.catch_warnings():  # kept in the history notes; the CLI prints them once
             warnings.simplefilter("ignore", SolverWarning)
             x, history = solve_problem(solver, prob, iterations=iterations, lambda_=lambda_, score=score,

@@ -63,13 +63,17 @@ def _parameters(record: dict[str, Any]) -> str:
         if solver == "prior":
             parts.append(f"{settings.get('iterations')} EM steps, learned noise scale "
                          f"{notes.get('noise_scale', float('nan')):.3g}")
-        if solver in ("gd", "fista", "cg", "tv"):
+        if solver in ("gd", "fista", "cg"):
             stop = notes.get("stopped", "fixed count")
             parts.append(f"{len(h.get('residual', []))} of {settings.get('iterations')} iterations (stop: {stop})")
         if solver in ("gd", "fista") and settings.get("step") is not None:
             parts.append(f"step {settings['step']:.3g}")
         if solver == "tv":
-            parts.append(f"weight {settings.get('weight', float('nan')):.3g}")
+            chosen = CHOICES.get(settings.get("choice"), "given")
+            parts.append(f"TV weight {settings.get('weight', float('nan')):.3g} ({chosen}, misfit "
+                         f"{notes.get('misfit_over_noise', float('nan')):.2f} x noise) on "
+                         f"{len(notes.get('disparities', []))} layers, {settings.get('iterations')} x "
+                         f"{settings.get('steps_per_iteration')} steps from the prior")
         if settings.get("nonnegative"):
             parts.append("L >= 0")
         texts.append(", ".join(parts))

@@ -124,17 +124,30 @@ class _Recorder:
         self.start = time.perf_counter()
         self.excluded = 0.0  # seconds spent scoring and in callbacks: not part of the solve
 
-    def __call__(self, x: np.ndarray, residual: float, objective: float) -> None:
+    def __call__(self, x: np.ndarray | Callable[[], np.ndarray], residual: float, objective: float) -> None:
+        """Record one iteration; ``x`` may be a function that makes the iterate (made only if needed)."""
         h = self.history
         now = time.perf_counter()
         h.time.append(now - self.start - self.excluded)
         h.residual.append(float(residual))
         h.objective.append(float(objective))
+        wanted = self.score is not None or getattr(self.callback, "wants_iterate", self.callback is not None)
+        if callable(x):
+            x = x() if wanted else None
         if self.score is not None:
             h.score.append(float(self.score(x)))
         if self.callback is not None:
             self.callback(h.iterations, x, h)
         self.excluded += time.perf_counter() - now
+
+
+def progress_callback(step: Callable[[int], None]) -> Callback:
+    """A callback that only counts iterations (``step(1)`` each): solvers need not make the iterate for it."""
+    def callback(iteration: int, x: np.ndarray | None, history: History) -> None:
+        step(1)
+
+    callback.wants_iterate = False
+    return callback
 
 
 def default_score(operator: LinearOperator, truth: np.ndarray) -> Score:
@@ -465,104 +478,10 @@ def _clip_failed(before: float, after: float) -> bool:
             or after > max(CLIP_RESIDUAL_FACTOR * before, CLIP_RESIDUAL_FLOOR))
 
 
-# ---------------------------------------------------------------------- tv
-class Gradient4D(LinearOperator):
-    r"""Forward differences of a light field along ``v``, ``u``, ``y`` and ``x``.
-
-    Output ``(4, *shape)``; the difference past the last sample is zero (Neumann), and
-    angular differences touching a closed aperture cell are zero. :math:`\|D\|^2 \le 16`.
-    """
-
-    def __init__(self, shape: tuple[int, ...], open_cells: np.ndarray) -> None:
-        self.shape_in = tuple(shape)
-        self.shape_out = (4, *shape)
-        self.open = open_cells
-        self.pair_v = np.zeros(open_cells.shape, bool)
-        self.pair_v[:-1] = open_cells[:-1] & open_cells[1:]
-        self.pair_u = np.zeros(open_cells.shape, bool)
-        self.pair_u[:, :-1] = open_cells[:, :-1] & open_cells[:, 1:]
-
-    def _forward(self, x: np.ndarray) -> np.ndarray:
-        d = np.zeros(self.shape_out)
-        d[0, :-1] = x[1:] - x[:-1]
-        d[0][~self.pair_v] = 0.0
-        d[1, :, :-1] = x[:, 1:] - x[:, :-1]
-        d[1][~self.pair_u] = 0.0
-        d[2, :, :, :-1] = x[:, :, 1:] - x[:, :, :-1]
-        d[3, :, :, :, :-1] = x[:, :, :, 1:] - x[:, :, :, :-1]
-        d[2:, ~self.open] = 0.0
-        return d
-
-    def _adjoint(self, d: np.ndarray) -> np.ndarray:
-        d = d.copy()
-        d[0][~self.pair_v] = 0.0
-        d[1][~self.pair_u] = 0.0
-        d[2:, ~self.open] = 0.0
-        x = np.zeros(self.shape_in)
-        for axis in range(4):
-            g = np.moveaxis(d[axis], axis, 0)
-            out = np.moveaxis(x, axis, 0)
-            out[:-1] -= g[:-1]
-            out[1:] += g[:-1]
-        return x
-
-
-def tv(operator: FocalStackOperator, data: np.ndarray, *, iterations: int = 100, weight: float = 1e-3,
-       truth: np.ndarray | None = None, score: Score | None = None,
-       callback: Callback | None = None) -> tuple[np.ndarray, History]:
-    r"""Least squares plus 4D total variation with non-negativity (Condat-Vu primal-dual).
-
-    Minimises :math:`\tfrac12\|Ax-y\|^2 + \mu \sum \|(Dx)_{v,u,y,x}\|_2` over
-    :math:`x \ge 0` (closed cells held at 0), ``D`` = :class:`Gradient4D` (isotropic
-    over its four directions). Iteration, with :math:`L = \|A\|^2`:
-
-    .. math:: x_{k+1} = P_+\big(x_k - \tau(A^T(Ax_k - y) + D^T p_k)\big), \qquad
-              p_{k+1} = P_{\|\cdot\| \le \mu}\big(p_k + \sigma D(2x_{k+1} - x_k)\big)
-
-    with :math:`\sigma = L/16` and :math:`\tau = 0.99/(L/2 + 16\sigma)`, which satisfies
-    the convergence condition :math:`1/\tau - \sigma\|D\|^2 > L/2` (``||D||^2 <= 16``).
-
-    Parameters
-    ----------
-    iterations : int, default 100
-    weight : float, default 1e-3
-        TV weight :math:`\mu` (absolute, in data units times pixels).
-    """
-    y = _data(operator, data)
-    iterations = integer("iterations", iterations, minimum=1)
-    mu = _nonnegative("weight", weight)
-    lipschitz = norm_squared(operator)
-    # Balanced steps: sigma ||D||^2 = L, then tau from the condition with a 1 % safety margin.
-    sigma = lipschitz / 16.0
-    tau = 0.99 / (lipschitz / 2 + 16.0 * sigma)
-    history = History("tv", {"iterations": iterations, "weight": mu, "tau": tau, "sigma": sigma})
-    record = _Recorder(history, operator, truth, score, callback)
-    closed = ~operator.camera.open_cells
-    grad = Gradient4D(operator.shape_in, operator.camera.open_cells)
-    x = np.zeros(operator.shape_in)
-    p = np.zeros(grad.shape_out)
-    r = -y
-    for _ in range(iterations):
-        x_new = x - tau * (operator.adjoint(r) + grad.adjoint(p))
-        np.maximum(x_new, 0.0, out=x_new)
-        x_new[closed] = 0.0
-        p += sigma * grad.forward(2 * x_new - x)
-        if mu > 0:
-            p /= np.maximum(1.0, np.sqrt((p**2).sum(axis=0)) / mu)
-        else:
-            p[:] = 0.0
-        x = x_new
-        r = operator.forward(x) - y
-        norm = float(np.linalg.norm(r))
-        total_variation = float(np.sqrt((grad.forward(x) ** 2).sum(axis=0)).sum())
-        record(x, norm, 0.5 * norm**2 + mu * total_variation)
-    return x, history
-
-
 def solve(name: str, operator: FocalStackOperator, data: np.ndarray, **options: Any) -> tuple[np.ndarray, History]:
     """Run the solver called ``name`` (one of :data:`SOLVERS`)."""
-    from . import priors
+    from . import layer_tv, priors
 
     functions = {"prior": priors.prior, "direct": direct, "layers": priors.layers, "fista": fista, "gd": gd,
-                 "cg": cg, "tv": tv}
+                 "cg": cg, "tv": layer_tv.tv}
     return functions[choice("solver", name, SOLVERS)](operator, data, **options)

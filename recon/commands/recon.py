@@ -15,7 +15,8 @@ from ..weighting import WEIGHTINGS
 @click.option("--solver", type=click.Choice(SOLVERS), default="prior", show_default=True,
               help="prior: dimensionality-gap Wiener filter with learned layer weights; direct: Tikhonov per "
                    "frequency; layers: Fourier disparity layers; fista / gd: (accelerated) projected gradient; "
-                   "cg: CGLS; tv: total variation (slow).")
+                   "cg: CGLS; tv: total variation on the prior's disparity layers, started from prior (sharper edges, "
+                   "about 4x prior's time).")
 @click.option("--weighting", type=click.Choice(WEIGHTINGS), default=DEFAULT_WEIGHTING, show_default=True,
               help="Per-plane data weighting: noise (1/sigma_i, from the detector model, the render's Monte Carlo "
                    "variance or the data), paper (1/w_i, the original study's) or none.")
@@ -24,7 +25,8 @@ from ..weighting import WEIGHTINGS
                    + "; fista and cg stop at the noise level first; prior: EM steps).")
 @click.option("--lambda", "lambda_", type=float,
               help="Regularisation weight relative to the weighted ||A||^2 (default: chosen from the data by the "
-                   f"discrepancy principle for direct and layers; 0 for cg; 1e-3 for tv; at most {MAX_LAMBDA:g}).")
+                   f"discrepancy principle for direct, layers and tv; 0 for cg; at most {MAX_LAMBDA:g}; "
+                   "tv: relative to sqrt of its data term's Lipschitz constant, as it records).")
 @click.option("--views", type=Count(), help="Reconstruct on an N x N view grid (default: the stack camera's).")
 @click.option("--margin", type=Count(minimum=0), help="Extra light-field pixels per side (default: the largest shear).")
 @click.option("--truth", type=click.Path(dir_okay=False),
@@ -46,7 +48,7 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     from ..files import read_lightfield, read_stack, write_lightfield
     from ..output import check_output_folder
     from ..provenance import warn_if_different_renders
-    from ..reconstruct import check_options, reconstruct
+    from ..reconstruct import check_options, reconstruct, recorded_iterations
 
     check_options(solver, iterations=iterations, lambda_=lambda_)
     check_output_folder(Path(output).parent)  # an unusable -o fails now, not after the solve
@@ -57,7 +59,7 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     if truth is not None:
         true_lf = read_lightfield(truth)
         warn_if_different_renders(stack, true_lf, stack_path, truth)
-    steps = (DEFAULT_ITERATIONS.get(solver, 1) if iterations is None else iterations) * stack.channels
+    steps = recorded_iterations(solver, iterations=iterations, lambda_=lambda_) * stack.channels
     bars = []  # opened at the first iteration, so that a refused input prints only its error line
 
     def progress(n: int) -> None:

@@ -8,6 +8,7 @@ import pytest
 from focalstack.recon.camera import Camera, Plane
 from focalstack.recon.cli import main
 from focalstack.recon.files import FocalStack, LightField, read_lightfield, write_lightfield, write_stack
+from focalstack.recon.layer_tv import TRIAL_ITERATIONS, WEIGHT_TRIALS
 from focalstack.recon.operators import FocalStackOperator, refocus_operator
 
 CAMERA = Camera(0.05, 0.006, 10e-6, (20, 22),
@@ -68,8 +69,12 @@ def test_recon_iterative_solvers(files, solver, extra):
                  "--margin", "4", *extra]) == 0
     lf = read_lightfield(out)
     history = lf.extra["reconstruction"]["history"]
-    assert lf.margin == 4 and len(history["residual"]) == (25 if solver == "gd" else 5)
-    assert history["residual"][-1] < history["residual"][0]
+    expected = {"gd": 25, "cg": 5, "tv": 5 + WEIGHT_TRIALS * TRIAL_ITERATIONS}  # tv: the weight's bisection first
+    assert lf.margin == 4 and len(history["residual"]) == expected[solver]
+    if solver == "tv":  # starts from the prior's fit and regularises it: the residual grows to the noise
+        assert 0 < history["settings"]["weight"] and history["notes"]["weight_trials"]
+    else:
+        assert history["residual"][-1] < history["residual"][0]
 
 
 def test_score_json_and_plot(files, capsys):

@@ -88,7 +88,7 @@ def noisy_plane():
     return stack, LightField(truth.astype(np.float32), CAMERA, op.margin)
 
 
-@pytest.mark.parametrize("solver, factor", [("prior", 0.4), ("direct", 0.4), ("layers", 0.4)])
+@pytest.mark.parametrize("solver, factor", [("tv", 0.4), ("prior", 0.4), ("direct", 0.4), ("layers", 0.4)])
 def test_the_spectral_solvers_beat_the_trivial_light_field_of_a_plane(noisy_plane, solver, factor):
     """Model-consistent data with photon noise; the rendered disks are in tests/render/test_reconstruct_rendered.py."""
     stack, truth = noisy_plane
@@ -121,7 +121,7 @@ def test_one_layer_fits_best_at_the_planes_disparity(noisy_plane):
     assert quality[-1] < max(quality) - 5  # the mirrored parallax (-s): far off
 
 
-@pytest.mark.parametrize("solver", ["prior", "direct", "layers", "fista", "gd", "cg"])
+@pytest.mark.parametrize("solver", ["tv", "prior", "direct", "layers", "fista", "gd", "cg"])
 def test_defaults_are_scale_free(noisy_plane, solver):
     """The same stack times 1000: every data-chosen parameter is the same and the light field scales."""
     stack, _ = noisy_plane
@@ -147,6 +147,21 @@ def test_discrepancy_principle_fits_to_the_noise(noisy_plane):
     assert history.residual[-1] == pytest.approx(prob.noise_norm, rel=0.15)
 
 
+def test_tv_weight_fits_the_measured_pixels_to_the_noise(noisy_plane):
+    """tv's bisection brings the weighted misfit of its trials to one noise variance per measured datum;
+    the final run, converged further at the chosen weight, ends a little above it (never below 0.9)."""
+    stack, _ = noisy_plane
+    rec = reconstruct(stack, solver="tv")
+    history = rec.extra["reconstruction"]["history"]
+    assert history["settings"]["choice"] == "discrepancy"
+    trials = np.array(history["notes"]["weight_trials"])
+    # Bisection: the trial weights close in on the chosen one from both sides, their misfits on the noise.
+    assert (trials[:, 1] < 1).any() and (trials[:, 1] > 1).any()
+    assert trials[:, 0].min() < history["settings"]["weight"] < trials[:, 0].max()
+    assert abs(trials[-1, 1] - 1.0) < 0.1
+    assert 0.9 < history["notes"]["misfit_over_noise"] < 1.5
+
+
 def test_prior_evidence_falls_and_the_chosen_exponent_is_recorded(noisy_plane):
     stack, _ = noisy_plane
     history = reconstruct(stack, solver="prior").extra["reconstruction"]["history"]
@@ -157,8 +172,6 @@ def test_prior_evidence_falls_and_the_chosen_exponent_is_recorded(noisy_plane):
 
 def test_prior_warns_on_a_scene_outside_its_model(recwarn):
     """Parallax of 1.5 px per view step along x and 0.5 along y: no Lambertian layer explains it."""
-    from focalstack.recon.solvers import SolverWarning
-
     camera = Camera(0.05, 0.006, 10e-6, (20, 22), (Plane.graphene(0.0505), Plane.graphene(0.0515),
                                                     Plane.opaque(0.053)), views=(3, 3), working_range=(0.6, 1.5))
     op = FocalStackOperator(camera)

@@ -7,10 +7,10 @@ import pytest
 
 from focalstack.recon.camera import Camera, Plane
 from focalstack.recon.errors import FocalstackError
-from focalstack.recon.linop import LinearOperator, dot_test
+from focalstack.recon.linop import LinearOperator
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.solvers import (CLIP_RESIDUAL_FLOOR, CLIP_RESIDUAL_LIMIT, RCOND, Gradient4D, SolverWarning,
-                           cg, direct, fista, gd, norm_squared, solve, tv)
+from focalstack.recon.solvers import (CLIP_RESIDUAL_FLOOR, CLIP_RESIDUAL_LIMIT, RCOND, SolverWarning,
+                           cg, direct, fista, gd, norm_squared, solve)
 
 
 class Matrix(LinearOperator):
@@ -206,30 +206,6 @@ def test_direct_warns_on_a_tenfold_clip_rise_below_the_absolute_limit():
     before, after = history.notes["residual_before_clip"], history.residual[-1] / np.linalg.norm(y)
     assert after < before + CLIP_RESIDUAL_LIMIT and after > max(10 * before, CLIP_RESIDUAL_FLOOR)
     assert problem.max_re(x) > 0.07    # the warning is deserved: the clipped light field refocuses badly
-
-
-def test_tv_limits_have_closed_forms():
-    op = FocalStackOperator(small_camera(), boundary="periodic", margin=2)
-    rng = np.random.default_rng(4)
-    y = rng.random(op.shape_out)
-    # A large weight forces a constant light field c on the open cells: c = <A1, y> / ||A1||^2.
-    ones = np.where(op.camera.open_cells[..., None, None], 1.0, 0.0) * np.ones(op.shape_in)
-    a1 = op.forward(ones)
-    c = float(np.vdot(a1, y) / np.vdot(a1, a1))
-    x, history = tv(op, y, weight=1.0, iterations=800)
-    np.testing.assert_allclose(x[op.camera.open_cells], c, rtol=1e-3)
-    assert not x[~op.camera.open_cells].any()
-    # Without TV it is non-negative least squares: from a positive truth the data is fitted.
-    truth = rng.random(op.shape_in) + 0.5
-    truth[~op.camera.open_cells] = 0
-    x, history = tv(op, op.forward(truth), weight=0.0, iterations=300)
-    assert x.min() >= 0 and history.residual[-1] < 1e-2 * history.residual[0]
-    assert np.all(np.diff(history.objective) <= 1e-12 * history.objective[0])
-
-
-def test_gradient4d_adjoint():
-    cam = small_camera(views=(5, 5))
-    dot_test(Gradient4D((5, 5, 4, 6), cam.open_cells), rng=0, rtol=1e-12)
 
 
 def test_history_score_and_callback():

@@ -4,7 +4,6 @@ The stack is rendered on the physical grid, so resampling, the continuous apertu
 cells and Monte Carlo noise all separate it from the analytic model the solvers invert.
 """
 
-import numpy as np
 import pytest
 
 from focalstack.recon.metrics import score_lightfield
@@ -24,7 +23,7 @@ def rendered():
 
 
 #: Largest max RE as a fraction of the trivial light field's (every view = S_ref / w_ref).
-FACTORS = {"prior": 0.3, "direct": 0.4, "layers": 0.4, "fista": 0.4, "gd": 0.4}
+FACTORS = {"tv": 0.3, "prior": 0.3, "direct": 0.4, "layers": 0.4, "fista": 0.4, "gd": 0.4}
 
 
 @pytest.mark.parametrize("solver", sorted(FACTORS))
@@ -50,3 +49,13 @@ def test_the_prior_finds_the_rendered_scene_inside_its_model(rendered):
     stack, truth, _ = rendered
     notes = reconstruct(stack, solver="prior").extra["reconstruction"]["history"]["notes"]
     assert 0.2 < notes["noise_scale"] < 3 and not notes["warnings"]
+
+
+def test_tv_keeps_the_edges_the_prior_blurs(rendered):
+    """The disks' sharp ring edges: the prior (a Wiener filter) loses the frequencies every plane sees
+    defocused; total variation on its layers restores them (measured: 27.2 dB against 25.0 dB)."""
+    stack, truth, _ = rendered
+    tv = score_lightfield(reconstruct(stack, solver="tv"), truth)
+    prior = score_lightfield(reconstruct(stack, solver="prior"), truth)
+    assert tv["psnr"] > prior["psnr"] + 1.5, (tv["psnr"], prior["psnr"])
+    assert tv["max_re"] < prior["max_re"], (tv["max_re"], prior["max_re"])

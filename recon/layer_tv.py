@@ -1,0 +1,198 @@
+r"""Total variation on the disparity layers: the edges a Gaussian prior cannot keep.
+
+The dimensionality-gap prior (:func:`focalstack.recon.priors.prior`) is a Wiener filter:
+at spatial frequencies where every plane sees a layer through a strong defocus blur it
+returns almost nothing (measured on the demo disks: the error of the central view equals
+the truth's own power above 0.2 cycles per pixel). Scenes made of surfaces have sharp
+edges, which a sparsity prior on the gradients of the layer images restores. With the
+layer images :math:`z_k(\mathbf x)` at the disparities :math:`s_k` of
+:func:`~focalstack.recon.priors.layer_disparities`, the stack they make
+:math:`B z` (per frequency :math:`B(f) = A(f) E(f)`, :class:`~focalstack.recon.priors.LayerBasis`)
+and the plane noise variances :math:`v_i`, :func:`tv` minimises
+
+.. math:: \tfrac12 \sum_i \frac{\|(B z)_i - y_i\|^2}{v_i}
+          + \mu \sum_k \frac{\mathrm{TV}(z_k)}{\sqrt{d_k / \max_j d_j}},
+          \qquad \mathrm{TV}(z_k) = \sum_{\mathbf x} \|\nabla z_k(\mathbf x)\|_2,
+
+and returns the light field :math:`x = E z`. The layer weights :math:`d_k` are those the
+prior learns from the data (empirical Bayes): a layer the scene does not occupy costs more
+to use, as a Laplace prior of scale :math:`\sqrt{d_k}` would make it.
+
+Solver: Condat-Vu primal-dual iterations (Condat, JOTA 2013), started from the prior's
+posterior mean, with :math:`L = \max_f \lambda_{max}(V^{-1/2} B B^H V^{-1/2})`,
+:math:`\sigma = L/8` and :math:`\tau = 0.99 / (L/2 + 8\sigma)`
+(:math:`\|\nabla\|^2 \le 8`), which satisfies :math:`1/\tau - \sigma\|\nabla\|^2 > L/2`.
+
+The weight :math:`\mu` is chosen from the data by the discrepancy principle: the
+residual on the measured pixels equals the noise,
+:math:`\sum_i \|(Bz)_i - y_i\|^2_{\text{measured}} / v_i = n_{pixels} N`, found by
+bisection in :math:`\log\mu` over :data:`WEIGHT_RANGE`, each trial :data:`TRIAL_ITERATIONS`
+iterations from the prior. The trials stop early, so the final run, converged further at the
+chosen weight, ends above the noise (measured misfit over noise: 1.11 on the demo disks, 1.31 on
+a noisy textured plane): it errs on the side of regularising more. The weight is relative, :math:`\mu = \mu_{rel} \sqrt L`: the misfit is in units of the
+noise and the layers in units of the data over :math:`\|V^{-1/2}B\|`, so scaling the stack
+leaves :math:`\mu_{rel}`, and the choice, unchanged.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import scipy.fft as sfft
+
+from .checks import integer, number
+from .errors import FocalstackError
+from .linop import LinearOperator
+from .operators import FocalStackOperator
+from .priors import PriorFit, fit_prior, layers_to_lightfield
+
+#: Primal-dual steps per recorded iteration (the light field is made only when it is recorded).
+STEPS_PER_ITERATION = 10
+#: Bisection trials of the discrepancy principle, and recorded iterations per trial.
+WEIGHT_TRIALS = 6
+TRIAL_ITERATIONS = 4
+#: Bracket of the relative weight ``mu_rel`` that the bisection searches (the rendered disks choose ~0.1).
+WEIGHT_RANGE = (1e-4, 1e0)
+#: Smallest relative layer weight ``d_k / max d`` in the TV weights: an unused layer costs at most 100x.
+LAYER_WEIGHT_FLOOR = 1e-4
+
+
+class LayerGradient(LinearOperator):
+    r"""Periodic forward differences of ``K`` images: ``(K, P_y, P_x) -> (2, K, P_y, P_x)``.
+
+    :math:`(\nabla z)_0 = z(x+1) - z(x)`, :math:`(\nabla z)_1 = z(y+1) - z(y)`, wrapping at
+    the edges like the FFT grid the layers live on; :math:`\|\nabla\|^2 \le 8`.
+    """
+
+    def __init__(self, shape: tuple[int, int, int]) -> None:
+        self.shape_in = tuple(int(n) for n in shape)
+        self.shape_out = (2, *self.shape_in)
+
+    def _forward(self, z: np.ndarray) -> np.ndarray:
+        return np.stack([np.roll(z, -1, axis=-1) - z, np.roll(z, -1, axis=-2) - z])
+
+    def _adjoint(self, p: np.ndarray) -> np.ndarray:
+        return (np.roll(p[0], 1, axis=-1) - p[0]) + (np.roll(p[1], 1, axis=-2) - p[1])
+
+
+class _LayerProblem:
+    """The weighted data term of the layers on the operator's extended FFT grid."""
+
+    def __init__(self, operator: FocalStackOperator, y: np.ndarray, noise_variance: np.ndarray, fit: PriorFit) -> None:
+        self.operator, self.fit = operator, fit
+        self.b = fit.basis.projected
+        self.shape = operator.fft_shape
+        self.v = np.broadcast_to(np.asarray(noise_variance, dtype=float), (y.shape[0],)).copy()
+        # The data as the prior sees them (extended onto the FFT grid), back in pixels.
+        self.y = sfft.irfft2(fit.data_spectrum.T.reshape(y.shape[0], self.shape[0], -1), s=self.shape, workers=-1)
+        m = operator.margin
+        self.measured = (slice(None), slice(m, m + y.shape[1]), slice(m, m + y.shape[2]))
+        bw = self.b / np.sqrt(self.v)[None, :, None]
+        self.lipschitz = float(np.linalg.eigvalsh(np.einsum("fik,fjk->fij", bw, bw.conj())).max())
+        self.target = float(y[0].size * y.shape[0])  # one unit of noise per measured datum
+
+    def stack(self, z: np.ndarray) -> np.ndarray:
+        spectrum = sfft.rfft2(z, workers=-1).reshape(z.shape[0], -1).T
+        return sfft.irfft2(np.einsum("fik,fk->fi", self.b, spectrum).T.reshape(-1, self.shape[0], self.shape[1] // 2 + 1),
+                           s=self.shape, workers=-1)
+
+    def back(self, r: np.ndarray) -> np.ndarray:
+        spectrum = sfft.rfft2(r, workers=-1).reshape(r.shape[0], -1).T
+        return sfft.irfft2(np.einsum("fik,fi->fk", self.b.conj(), spectrum).T.reshape(-1, self.shape[0],
+                                                                                      self.shape[1] // 2 + 1),
+                           s=self.shape, workers=-1)
+
+    def misfit(self, z: np.ndarray) -> tuple[float, float]:
+        """``(sum over measured pixels of r^2 / v, ||r||_2 there in data units)``."""
+        r = (self.stack(z) - self.y)[self.measured]
+        return float((r**2 / self.v[:, None, None]).sum()), float(np.linalg.norm(r))
+
+    def lightfield(self, z: np.ndarray) -> np.ndarray:
+        return layers_to_lightfield(self.fit.basis, sfft.rfft2(z, workers=-1).reshape(z.shape[0], -1).T)
+
+
+def _primal_dual(problem: _LayerProblem, z: np.ndarray, p: np.ndarray, mu: np.ndarray, steps: int):
+    """``steps`` Condat-Vu iterations from ``(z, p)`` with per-layer TV weights ``mu[k]``."""
+    grad = LayerGradient(z.shape)
+    sigma = problem.lipschitz / 8.0
+    tau = 0.99 / (problem.lipschitz / 2.0 + 8.0 * sigma)
+    inv_v = 1.0 / problem.v[:, None, None]
+    for _ in range(steps):
+        z_new = z - tau * (problem.back((problem.stack(z) - problem.y) * inv_v) + grad._adjoint(p))
+        p = p + sigma * grad._forward(2.0 * z_new - z)
+        p /= np.maximum(1.0, np.sqrt((p**2).sum(axis=0)) / mu[:, None, None])  # project onto |p| <= mu_k
+        z = z_new
+    return z, p
+
+
+def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 20,
+       weight: float | None = None, prior_iterations: int = 12, truth: np.ndarray | None = None,
+       score=None, callback=None):
+    r"""Total variation on the disparity layers, started from the learned prior (module docstring).
+
+    Parameters
+    ----------
+    noise_variance : float or array of N floats
+        Noise variance of each plane of ``data`` (the weighted stack on the reference grid).
+    iterations : int, default 20
+        Recorded iterations at the chosen weight, each :data:`STEPS_PER_ITERATION`
+        primal-dual steps; the weight's bisection adds ``WEIGHT_TRIALS * TRIAL_ITERATIONS``.
+    weight : float or None
+        Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it by the
+        discrepancy principle.
+    prior_iterations : int, default 12
+        EM steps of the prior that gives the start and the layer weights.
+
+    Returns
+    -------
+    x, History
+        ``history.notes``: the chosen weight, the bisection's trials ``(mu_rel, misfit /
+        target)`` and the prior's notes.
+    """
+    from .solvers import History, _data, _Recorder
+
+    if not isinstance(operator, FocalStackOperator):
+        raise FocalstackError("the tv solver needs a FocalStackOperator (its per-frequency matrices)")
+    y = _data(operator, data)
+    iterations = integer("iterations", iterations, minimum=1)
+    if weight is not None:
+        weight = number("tv weight", weight, low=0, low_inclusive=True)
+    fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
+    problem = _LayerProblem(operator, y, noise_variance, fit)
+    relative = np.maximum(fit.weights / fit.weights.max(), LAYER_WEIGHT_FLOOR)
+    per_layer = np.sqrt(problem.lipschitz / relative)  # mu_k / mu_rel
+    history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
+                             "choice": "discrepancy" if weight is None else "given"})
+    record = _Recorder(history, operator, truth, score, callback)
+    start = sfft.irfft2(fit.mean.T.reshape(fit.mean.shape[1], operator.fft_shape[0], -1), s=operator.fft_shape,
+                        workers=-1)
+
+    def run(mu_rel: float, count: int):
+        # Every run starts from the prior: the misfit is then a function of the weight alone (no
+        # memory of earlier trials), which the bisection needs.
+        nonlocal z
+        z, p = start, np.zeros((2, *start.shape))
+        for _ in range(count):
+            z, p = _primal_dual(problem, z, p, mu_rel * per_layer, STEPS_PER_ITERATION)
+            misfit, norm = problem.misfit(z)
+            tv_value = float((np.sqrt((LayerGradient(z.shape)._forward(z) ** 2).sum(axis=0)).sum(axis=(1, 2))
+                              * per_layer).sum()) * mu_rel
+            record(lambda: problem.lightfield(z), norm, 0.5 * misfit + tv_value)
+        return misfit
+
+    z = start
+    trials = []
+    if weight is None:
+        lo, hi = np.log(WEIGHT_RANGE[0]), np.log(WEIGHT_RANGE[1])
+        for _ in range(WEIGHT_TRIALS):
+            mid = 0.5 * (lo + hi)
+            ratio = run(float(np.exp(mid)), TRIAL_ITERATIONS) / problem.target
+            trials.append([float(np.exp(mid)), ratio])
+            lo, hi = (mid, hi) if ratio < 1.0 else (lo, mid)  # the misfit grows with the weight
+        weight = float(np.exp(0.5 * (lo + hi)))
+    misfit = run(weight, iterations)
+    x = problem.lightfield(z)
+    history.settings["weight"] = weight
+    history.notes.update(fit.notes)
+    history.notes.update(weight_trials=trials, misfit_over_noise=misfit / problem.target,
+                         lipschitz=problem.lipschitz)
+    return x, history
