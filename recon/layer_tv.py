@@ -43,7 +43,7 @@ from .checks import integer, number
 from .errors import FocalstackError
 from .linop import LinearOperator
 from .operators import FocalStackOperator
-from .priors import PriorFit, fit_prior, layers_to_lightfield
+from .priors import PriorFit, fit_prior, layer_images, layers_to_lightfield
 
 #: Primal-dual steps per recorded iteration (the light field is made only when it is recorded).
 STEPS_PER_ITERATION = 10
@@ -148,7 +148,8 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
         ``history.notes``: the chosen weight, the bisection's trials ``(mu_rel, misfit /
         target)`` and the prior's notes.
     """
-    from .solvers import History, _data, _Recorder
+    from .history import History, Recorder
+    from .solvers import _data
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the tv solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -162,9 +163,8 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     per_layer = np.sqrt(problem.lipschitz / relative)  # mu_k / mu_rel
     history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
                              "choice": "discrepancy" if weight is None else "given"})
-    record = _Recorder(history, operator, truth, score, callback)
-    start = sfft.irfft2(fit.mean.T.reshape(fit.mean.shape[1], operator.fft_shape[0], -1), s=operator.fft_shape,
-                        workers=-1)
+    record = Recorder(history, operator, truth, score, callback)
+    start = layer_images(operator, fit.mean)
 
     def run(mu_rel: float, count: int):
         # Every run starts from the prior: the misfit is then a function of the weight alone (no

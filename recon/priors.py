@@ -55,6 +55,7 @@ import scipy.fft as sfft
 
 from .errors import FocalstackError
 from .operators import FocalStackOperator
+from .regularisation import data_chosen_weight, frequency_multiplicity, noise_spectrum
 
 
 def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
@@ -153,26 +154,6 @@ def extended_spectrum(operator: FocalStackOperator, data: np.ndarray, *, mode: s
             raise FocalstackError(f"extension mode must be 'symmetric' or 'edge', got {mode!r}")
         data = np.pad(data, pads, mode=mode)
     return sfft.rfft2(data, workers=-1)
-
-
-def frequency_multiplicity(operator: FocalStackOperator) -> np.ndarray:
-    """How often each frequency of the operator's ``rfft2`` grid stands in the full spectrum, flattened:
-    1 for the DC and Nyquist columns, else 2 (their conjugates are left out)."""
-    py, px = operator.fft_shape
-    count = np.full(px // 2 + 1, 2.0)
-    count[0] = 1.0
-    if px % 2 == 0:
-        count[-1] = 1.0
-    return np.broadcast_to(count, (py, count.size)).reshape(-1)
-
-
-def _noise_spectrum(operator: FocalStackOperator, noise_variance) -> np.ndarray:
-    """Per-plane noise variance of the unnormalised spectrum: ``v_i * P_y * P_x``."""
-    n = operator.plane_distances.size
-    v = np.broadcast_to(np.asarray(noise_variance, dtype=float), (n,))
-    if not (np.isfinite(v).all() and (v > 0).all()):
-        raise FocalstackError(f"noise_variance must be {n} positive numbers, got {np.asarray(noise_variance).tolist()}")
-    return v * float(np.prod(operator.fft_shape))
 
 
 def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarray, *, covariance: bool = False):
@@ -286,7 +267,7 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
               disparities: np.ndarray | None = None, spectral_exponent: float | None = None) -> PriorFit:
     """Learn the layer weights, noise scale and spectral exponent of :func:`prior` from the data ``y``."""
     basis = layer_basis(operator, disparities)
-    noise = _noise_spectrum(operator, noise_variance)
+    noise = noise_spectrum(operator, noise_variance)
     spectrum = extended_spectrum(operator, y, mode="edge")
     b = basis.projected
     yf = spectrum.reshape(spectrum.shape[0], -1).T
@@ -316,7 +297,7 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
                    f"(rendered Lambertian scenes need 1 to 1.3): the scene is outside the model (not Lambertian, "
                    f"outside the working range, or another camera); compare with --solver direct")
         notes["warnings"].append(message)
-        from .solvers import SolverWarning
+        from .history import SolverWarning
         warnings.warn(message, SolverWarning, stacklevel=3)
     return PriorFit(basis, yf, noise_scale * noise, power, weights, mean, notes)
 
@@ -358,7 +339,8 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         negative log evidence per EM step (it must fall).
     """
     from .checks import integer
-    from .solvers import History, _data, _Recorder
+    from .history import History, Recorder
+    from .solvers import _data
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -367,67 +349,12 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=iterations, disparities=disparities,
                     spectral_exponent=spectral_exponent)
     history = History("prior", {"iterations": iterations, "layers": int(fit.basis.disparities.size)})
-    record = _Recorder(history, operator, truth, score, callback)
+    record = Recorder(history, operator, truth, score, callback)
     x = layers_to_lightfield(fit.basis, fit.mean)
     norm = float(np.linalg.norm(operator.forward(x) - y))
     history.notes.update(fit.notes)
     record(x, norm, 0.5 * norm**2)
     return x, history
-
-
-def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray,
-                       target: float) -> float:
-    r"""The ``lambda`` whose Tikhonov residual equals ``target`` (the discrepancy principle).
-
-    Per frequency the residual of :math:`(G + \lambda)^{-1}`-filtered data is
-    :math:`\sum_k (\lambda / (\sigma_k + \lambda))^2 |c_k|^2`, with ``G = U diag(sigma) U^H``
-    and ``c = U^H y``; it grows monotonically with ``lambda``, so bisection in
-    :math:`\log\lambda` finds the root. ``eigenvalues`` and ``coefficients`` are
-    ``(F, N)``, ``multiplicity`` ``(F,)`` (rfft columns counted twice).
-
-    Returns the smallest weight tried (``1e-16`` of the largest eigenvalue) when even
-    that leaves more than ``target`` (model error above the noise), and the largest
-    (``1e8`` of it) when the data are all noise.
-    """
-    sig = np.maximum(eigenvalues, 0.0)
-    c2 = np.abs(coefficients) ** 2 * multiplicity[:, None]
-    top = float(sig.max())
-
-    def residual(lam: float) -> float:
-        return float(((lam / (sig + lam)) ** 2 * c2).sum())
-
-    lo, hi = np.log(top * 1e-16), np.log(top * 1e8)
-    if residual(np.exp(lo)) >= target:
-        return float(np.exp(lo))
-    if residual(np.exp(hi)) <= target:
-        return float(np.exp(hi))
-    for _ in range(80):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if residual(np.exp(mid)) < target else (lo, mid)
-    return float(np.exp(0.5 * (lo + hi)))
-
-
-#: Smallest data-chosen Tikhonov weight of ``direct`` and ``layers``, relative to the largest eigenvalue
-#: (``||A||^2``). Noise-free, model-consistent stacks make the discrepancy principle pick ~1e-12, which
-#: amplifies the mirror seams' inconsistency: max RE 0.35 at 1e-5 and 0.064 at 1e-3 on the demo disks'
-#: model-consistent stack, 0.0036 and 0.0048 on the room's; rendered stacks' weights lie above it
-#: (0.05 on the demo disks), so it changes nothing there.
-MIN_DISCREPANCY_WEIGHT = 1e-3
-
-
-def data_chosen_weight(operator: FocalStackOperator, eigenvalues: np.ndarray, coefficients: np.ndarray,
-                       noise_variance) -> float:
-    """The Tikhonov weight of ``direct`` and ``layers`` chosen from the data.
-
-    :func:`discrepancy_weight` against the noise of ``noise_variance`` (per plane) on the
-    operator's extended FFT grid, and at least :data:`MIN_DISCREPANCY_WEIGHT` times the largest
-    eigenvalue. ``eigenvalues`` and ``coefficients`` are ``(F, N)`` over the flattened frequencies.
-    """
-    target = float(_noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
-    weight = discrepancy_weight(eigenvalues, coefficients, frequency_multiplicity(operator), target)
-    # A noise estimate under the model error (noise-free data, whose mirror seams are inconsistent)
-    # would otherwise pick a weight that amplifies it.
-    return max(weight, MIN_DISCREPANCY_WEIGHT * float(np.max(eigenvalues)))
 
 
 def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=None, lambda_: float | None = None,
@@ -442,7 +369,8 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     lambda_ : float or None
         Absolute weight (units of ``||B||^2``); overrides the discrepancy choice.
     """
-    from .solvers import History, _data, _nonnegative, _Recorder
+    from .history import History, Recorder
+    from .solvers import _data, _nonnegative
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -461,7 +389,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
         lam = _nonnegative("lambda", lambda_)
     history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size),
                                  "choice": "discrepancy" if lambda_ is None else "given"})
-    record = _Recorder(history, operator, truth, score, callback)
+    record = Recorder(history, operator, truth, score, callback)
     dual = np.einsum("fik,fk->fi", vectors, coeff / (np.maximum(sigma, 0.0) + lam))
     z = np.einsum("fik,fi->fk", b.conj(), dual)
     x = layers_to_lightfield(basis, z)

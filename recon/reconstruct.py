@@ -40,14 +40,13 @@ from .files import FocalStack, LightField
 from .operators import FocalStackOperator
 from .provenance import provenance
 from .resample import to_reference_grid
+from .solvers import SOLVERS
 from .weighting import data_weights, plane_noise
 
 #: Default data weighting: "paper" and "noise" measure alike on rendered stacks (Monte Carlo noise scales
 #: with w_i) and "noise" also covers detector noise, so it is the default; "none" ignores the transparent planes.
 DEFAULT_WEIGHTING = "noise"
 
-#: The solvers of :func:`reconstruct`, best first.
-SOLVERS = ("tv", "prior", "direct", "layers", "fista", "gd", "cg")
 
 #: Iteration limits: gd's 25 are the original study's; the others stop at the noise before.
 DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 20, "prior": 12}
@@ -211,7 +210,7 @@ def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DE
         views and each channel's history.
     """
     from .metrics import check_cameras, crop_to_margin, refocusing_score
-    from .solvers import SolverWarning, progress_callback
+    from .history import SolverWarning, progress_callback
 
     check_options(solver, iterations=iterations, lambda_=lambda_)
     _, problems, weighting_record = problem(stack, weighting=weighting, views=views, margin=margin)

@@ -14,12 +14,11 @@ r"""Light field from a focal stack: solvers with one signature.
   frequency on the circulant grid of a :class:`~focalstack.recon.operators.FocalStackOperator`
   through the ``N x N`` dual systems :math:`x(f) = A(f)^H (A(f)A(f)^H + \lambda)^{+} y(f)`,
   with :math:`\lambda` from the discrepancy principle when the noise is given.
-* :func:`tv` -- Condat-Vu primal-dual splitting for
-  :math:`\tfrac12\|Ax-y\|^2 + \mu\,\mathrm{TV}_4(x)` subject to :math:`x \ge 0`.
 * :func:`~focalstack.recon.priors.prior` and :func:`~focalstack.recon.priors.layers` --
-  light-field priors (dimensionality gap, disparity layers), in :mod:`focalstack.recon.priors`.
+  light-field priors (dimensionality gap, disparity layers), in :mod:`focalstack.recon.priors`;
+  :func:`~focalstack.recon.layer_tv.tv` -- total variation on those layers.
 
-Every solver returns a :class:`History` with, per iteration, the elapsed time, the
+Every solver returns a :class:`~focalstack.recon.history.History` with, per iteration, the elapsed time, the
 data residual :math:`\|Ax-y\|`, the objective and, when ``truth`` or ``score`` is
 given, the score (by default the maximum refocusing error of :mod:`focalstack.recon.metrics`),
 all of the iterate the solver returns after that iteration.
@@ -28,19 +27,19 @@ all of the iterate the solver returns after that iteration.
 
 from __future__ import annotations
 
-import time
 import warnings
-from dataclasses import dataclass, field
-from typing import Any, Callable
+from typing import Any
 
 import numpy as np
 
 from .checks import choice, integer, number
 from .errors import FocalstackError
+from .history import Callback, History, Recorder, Score, SolverWarning
 from .linop import LinearOperator
 from .operators import FocalStackOperator
 
-SOLVERS = ("prior", "direct", "layers", "fista", "gd", "cg", "tv")
+#: Every solver :func:`solve` runs, best first (measured on the rendered disks and room).
+SOLVERS = ("tv", "prior", "direct", "layers", "fista", "gd", "cg")
 
 #: Safety factor on ``||A||^2`` in the step check of ``gd`` and ``fista``: exact (an upper bound) for a
 #: FocalStackOperator, but estimated from below by power iteration for other operators.
@@ -65,99 +64,6 @@ CLIP_RESIDUAL_FACTOR = 10.0
 #: clip multiplies the residual; a well-posed solve still ends at 1 to 5 % (3.3 % RE at 32 px), the
 #: amplified ones at 6 to 70 %. 5 % separates them.
 CLIP_RESIDUAL_FLOOR = 0.05
-
-
-class SolverWarning(UserWarning):
-    """A solve that finished but whose light field does not explain the data it was given."""
-
-Callback = Callable[[int, np.ndarray, "History"], None]
-Score = Callable[[np.ndarray], float]
-
-
-@dataclass
-class History:
-    """Per-iteration record of a solve.
-
-    Attributes
-    ----------
-    solver : str
-        Solver name.
-    settings : dict
-        The options it ran with (JSON-serialisable).
-    time : list of float
-        Seconds of solving since the start, after each iteration (scoring and
-        callbacks excluded, so that timings compare with and without a truth).
-    residual : list of float
-        Data residual ``||A x - y||_2``.
-    objective : list of float
-        The objective the solver minimises.
-    score : list of float
-        Score after each iteration (max refocusing error by default); empty without truth.
-    notes : dict
-        Solver-specific facts (step size, stop reason, iterations run ...).
-    """
-
-    solver: str
-    settings: dict[str, Any]
-    time: list[float] = field(default_factory=list)
-    residual: list[float] = field(default_factory=list)
-    objective: list[float] = field(default_factory=list)
-    score: list[float] = field(default_factory=list)
-    notes: dict[str, Any] = field(default_factory=dict)
-
-    @property
-    def iterations(self) -> int:
-        return len(self.residual)
-
-    def to_dict(self) -> dict[str, Any]:
-        return {"solver": self.solver, "settings": self.settings, "time": self.time, "residual": self.residual,
-                "objective": self.objective, "max_re": self.score, "notes": self.notes}
-
-
-class _Recorder:
-    """Fills a History: time, residual, objective, score, then the callback."""
-
-    def __init__(self, history: History, operator: LinearOperator, truth, score, callback) -> None:
-        if score is None and truth is not None:
-            score = default_score(operator, truth)
-        self.history, self.score, self.callback = history, score, callback
-        self.start = time.perf_counter()
-        self.excluded = 0.0  # seconds spent scoring and in callbacks: not part of the solve
-
-    def __call__(self, x: np.ndarray | Callable[[], np.ndarray], residual: float, objective: float) -> None:
-        """Record one iteration; ``x`` may be a function that makes the iterate (made only if needed)."""
-        h = self.history
-        now = time.perf_counter()
-        h.time.append(now - self.start - self.excluded)
-        h.residual.append(float(residual))
-        h.objective.append(float(objective))
-        wanted = self.score is not None or getattr(self.callback, "wants_iterate", self.callback is not None)
-        if callable(x):
-            x = x() if wanted else None
-        if self.score is not None:
-            h.score.append(float(self.score(x)))
-        if self.callback is not None:
-            self.callback(h.iterations, x, h)
-        self.excluded += time.perf_counter() - now
-
-
-def progress_callback(step: Callable[[int], None]) -> Callback:
-    """A callback that only counts iterations (``step(1)`` each): solvers need not make the iterate for it."""
-    def callback(iteration: int, x: np.ndarray | None, history: History) -> None:
-        step(1)
-
-    callback.wants_iterate = False
-    return callback
-
-
-def default_score(operator: LinearOperator, truth: np.ndarray) -> Score:
-    """Max refocusing error against ``truth`` over the default sweep (needs a FocalStackOperator)."""
-    from .metrics import refocusing_score
-
-    if not isinstance(operator, FocalStackOperator):
-        raise FocalstackError("a truth-based score needs a FocalStackOperator; pass score= for other operators")
-    truth = operator._checked(truth, operator.shape_in, "truth")
-    return refocusing_score(truth, operator.camera, margin=operator.margin)
 
 
 def _data(operator: LinearOperator, data: np.ndarray) -> np.ndarray:
@@ -242,7 +148,7 @@ def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step
     tau, lipschitz = _step(operator, step)
     history = History("gd", {"iterations": iterations, "step": tau, "nonnegative": bool(nonnegative)})
     history.notes["norm_squared"] = lipschitz
-    record = _Recorder(history, operator, truth, score, callback)
+    record = Recorder(history, operator, truth, score, callback)
     x = scaled_backprojection(operator, y)
     if nonnegative:
         np.maximum(x, 0.0, out=x)
@@ -283,7 +189,7 @@ def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, 
     iterations = integer("iterations", iterations, minimum=1)
     tau, lipschitz = _step(operator, step)
     history = History("fista", {"iterations": iterations, "step": tau, "stop_residual": stop_residual})
-    record = _Recorder(history, operator, truth, score, callback)
+    record = Recorder(history, operator, truth, score, callback)
     x = np.maximum(scaled_backprojection(operator, y), 0.0)
     z, t, previous = x.copy(), 1.0, np.inf
     history.notes["stopped"] = "iterations"
@@ -326,7 +232,7 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
     lam = _nonnegative("lambda", lambda_)
     tol = _nonnegative("tol", tol)
     history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam, "stop_residual": stop_residual})
-    record = _Recorder(history, operator, truth, score, callback)
+    record = Recorder(history, operator, truth, score, callback)
     x = np.zeros(operator.shape_in)
     r = y.copy()
     s = operator.adjoint(r)
@@ -396,9 +302,9 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     ----------
     lambda_ : float or None, default 0
         Tikhonov weight (absolute, like :func:`cg`); ``None`` chooses it by the
-        discrepancy principle (:func:`~focalstack.recon.priors.data_chosen_weight`: the
+        discrepancy principle (:func:`~focalstack.recon.regularisation.data_chosen_weight`: the
         residual equals the noise of ``noise_variance``), in closed form per frequency, and
-        at least :data:`~focalstack.recon.priors.MIN_DISCREPANCY_WEIGHT` times the largest eigenvalue.
+        at least :data:`~focalstack.recon.regularisation.MIN_DISCREPANCY_WEIGHT` times the largest eigenvalue.
     noise_variance : float or array of N floats or None
         Noise variance of each plane of ``data``; needed with ``lambda_=None``.
     rcond : float or None, default None
@@ -429,7 +335,8 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     """
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the direct solver needs a FocalStackOperator (its per-frequency matrices)")
-    from .priors import data_chosen_weight, extended_spectrum
+    from .priors import extended_spectrum
+    from .regularisation import data_chosen_weight
 
     y = _data(operator, data)
     rcond = RCOND[operator.boundary] if rcond is None else _nonnegative("rcond", rcond)
@@ -445,7 +352,7 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
         lam = _nonnegative("lambda", lambda_)
     history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative),
                                  "choice": "discrepancy" if lambda_ is None else "given"})
-    record = _Recorder(history, operator, truth, score, callback)
+    record = Recorder(history, operator, truth, score, callback)
     # Tikhonov is defined for every eigenvalue; only the pseudo-inverse (lambda = 0) needs a cut-off.
     keep = eigenvalues > (rcond * eigenvalues.max() if lam == 0 else -np.inf)
     gain = np.where(keep, 1.0 / (np.where(keep, np.maximum(eigenvalues, 0.0), 1.0) + lam), 0.0)
