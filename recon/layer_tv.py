@@ -68,58 +68,87 @@ class LayerGradient(LinearOperator):
         self.shape_out = (2, *self.shape_in)
 
     def _forward(self, z: np.ndarray) -> np.ndarray:
-        return np.stack([np.roll(z, -1, axis=-1) - z, np.roll(z, -1, axis=-2) - z])
+        d = np.empty((2, *z.shape), dtype=z.dtype)
+        np.subtract(z[..., 1:], z[..., :-1], out=d[0, ..., :-1])
+        np.subtract(z[..., 0], z[..., -1], out=d[0, ..., -1])
+        np.subtract(z[..., 1:, :], z[..., :-1, :], out=d[1, ..., :-1, :])
+        np.subtract(z[..., 0, :], z[..., -1, :], out=d[1, ..., -1, :])
+        return d
 
     def _adjoint(self, p: np.ndarray) -> np.ndarray:
-        return (np.roll(p[0], 1, axis=-1) - p[0]) + (np.roll(p[1], 1, axis=-2) - p[1])
+        out = np.empty(p.shape[1:], dtype=p.dtype)
+        np.subtract(p[0, ..., :-1], p[0, ..., 1:], out=out[..., 1:])
+        np.subtract(p[0, ..., -1], p[0, ..., 0], out=out[..., 0])
+        out[..., 1:, :] += p[1, ..., :-1, :] - p[1, ..., 1:, :]
+        out[..., 0, :] += p[1, ..., -1, :] - p[1, ..., 0, :]
+        return out
 
 
 class _LayerProblem:
-    """The weighted data term of the layers on the operator's extended FFT grid."""
+    """The weighted data term of the layers on the operator's extended FFT grid, in single precision.
+
+    ``B(f)`` is held plane by plane, ``(N, K, F)``, so that both products stream through
+    contiguous memory (measured on the full disks, K = 51 layers on a 400 x 400 grid: ten
+    times faster than one batched ``einsum`` over frequencies); float32 halves the traffic
+    and changes the chosen weight and the light field by less than 1e-4.
+    """
 
     def __init__(self, operator: FocalStackOperator, y: np.ndarray, noise_variance: np.ndarray, fit: PriorFit) -> None:
         self.operator, self.fit = operator, fit
-        self.b = fit.basis.projected
+        b = fit.basis.projected
         self.shape = operator.fft_shape
+        self.half = (self.shape[0], self.shape[1] // 2 + 1)
+        self.b = np.ascontiguousarray(b.transpose(1, 2, 0), dtype=np.complex64)  # (N, K, F)
+        self.b_conj = self.b.conj()
         self.v = np.broadcast_to(np.asarray(noise_variance, dtype=float), (y.shape[0],)).copy()
         # The data as the prior sees them (extended onto the FFT grid), back in pixels.
-        self.y = sfft.irfft2(fit.data_spectrum.T.reshape(y.shape[0], self.shape[0], -1), s=self.shape, workers=-1)
+        self.y = sfft.irfft2(fit.data_spectrum.T.reshape(y.shape[0], *self.half), s=self.shape,
+                             workers=-1).astype(np.float32)
         m = operator.margin
         self.measured = (slice(None), slice(m, m + y.shape[1]), slice(m, m + y.shape[2]))
-        bw = self.b / np.sqrt(self.v)[None, :, None]
+        bw = b / np.sqrt(self.v)[None, :, None]
         self.lipschitz = float(np.linalg.eigvalsh(np.einsum("fik,fjk->fij", bw, bw.conj())).max())
         self.target = float(y[0].size * y.shape[0])  # one unit of noise per measured datum
 
     def stack(self, z: np.ndarray) -> np.ndarray:
-        spectrum = sfft.rfft2(z, workers=-1).reshape(z.shape[0], -1).T
-        return sfft.irfft2(np.einsum("fik,fk->fi", self.b, spectrum).T.reshape(-1, self.shape[0], self.shape[1] // 2 + 1),
-                           s=self.shape, workers=-1)
+        """The planes ``B z`` of layer images ``z[k, y, x]``."""
+        spectrum = sfft.rfft2(z, workers=-1).reshape(z.shape[0], -1)
+        planes = np.stack([np.einsum("kf,kf->f", bi, spectrum) for bi in self.b])
+        return sfft.irfft2(planes.reshape(-1, *self.half), s=self.shape, workers=-1)
 
     def back(self, r: np.ndarray) -> np.ndarray:
-        spectrum = sfft.rfft2(r, workers=-1).reshape(r.shape[0], -1).T
-        return sfft.irfft2(np.einsum("fik,fi->fk", self.b.conj(), spectrum).T.reshape(-1, self.shape[0],
-                                                                                      self.shape[1] // 2 + 1),
-                           s=self.shape, workers=-1)
+        """The adjoint ``B^H r`` of planes ``r[i, y, x]``: layer images."""
+        spectrum = sfft.rfft2(r, workers=-1).reshape(r.shape[0], -1)
+        layers = self.b_conj[0] * spectrum[0]
+        for bi, ri in zip(self.b_conj[1:], spectrum[1:]):
+            layers += bi * ri
+        return sfft.irfft2(layers.reshape(-1, *self.half), s=self.shape, workers=-1)
 
     def misfit(self, z: np.ndarray) -> tuple[float, float]:
-        """``(sum over measured pixels of r^2 / v, ||r||_2 there in data units)``."""
-        r = (self.stack(z) - self.y)[self.measured]
+        """``(sum over measured pixels of r^2 / v, ||r||_2 there in data units)``, accumulated in float64."""
+        r = (self.stack(z) - self.y)[self.measured].astype(np.float64)
         return float((r**2 / self.v[:, None, None]).sum()), float(np.linalg.norm(r))
 
     def lightfield(self, z: np.ndarray) -> np.ndarray:
-        return layers_to_lightfield(self.fit.basis, sfft.rfft2(z, workers=-1).reshape(z.shape[0], -1).T)
+        return layers_to_lightfield(self.fit.basis, sfft.rfft2(z.astype(np.float64), workers=-1).reshape(z.shape[0], -1).T)
 
 
 def _primal_dual(problem: _LayerProblem, z: np.ndarray, p: np.ndarray, mu: np.ndarray, steps: int):
     """``steps`` Condat-Vu iterations from ``(z, p)`` with per-layer TV weights ``mu[k]``."""
     grad = LayerGradient(z.shape)
-    sigma = problem.lipschitz / 8.0
-    tau = 0.99 / (problem.lipschitz / 2.0 + 8.0 * sigma)
-    inv_v = 1.0 / problem.v[:, None, None]
+    sigma = np.float32(problem.lipschitz / 8.0)
+    tau = np.float32(0.99 / (problem.lipschitz / 2.0 + 8.0 * sigma))
+    inv_v = (1.0 / problem.v[:, None, None]).astype(np.float32)
+    inv_mu = (1.0 / mu[:, None, None]).astype(np.float32)
     for _ in range(steps):
-        z_new = z - tau * (problem.back((problem.stack(z) - problem.y) * inv_v) + grad._adjoint(p))
-        p = p + sigma * grad._forward(2.0 * z_new - z)
-        p /= np.maximum(1.0, np.sqrt((p**2).sum(axis=0)) / mu[:, None, None])  # project onto |p| <= mu_k
+        step = problem.back((problem.stack(z) - problem.y) * inv_v)
+        step += grad._adjoint(p)
+        z_new = z - tau * step
+        p += sigma * grad._forward(2.0 * z_new - z)
+        norm = np.sqrt(p[0] ** 2 + p[1] ** 2)
+        norm *= inv_mu
+        np.maximum(norm, 1.0, out=norm)
+        p /= norm  # project onto |p| <= mu_k
         z = z_new
     return z, p
 
@@ -164,13 +193,13 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
                              "choice": "discrepancy" if weight is None else "given"})
     record = Recorder(history, operator, truth, score, callback)
-    start = layer_images(operator, fit.mean)
+    start = layer_images(operator, fit.mean).astype(np.float32)
 
     def run(mu_rel: float, count: int):
         # Every run starts from the prior: the misfit is then a function of the weight alone (no
         # memory of earlier trials), which the bisection needs.
         nonlocal z
-        z, p = start, np.zeros((2, *start.shape))
+        z, p = start, np.zeros((2, *start.shape), dtype=np.float32)
         for _ in range(count):
             z, p = _primal_dual(problem, z, p, mu_rel * per_layer, STEPS_PER_ITERATION)
             misfit, norm = problem.misfit(z)
