@@ -21,13 +21,13 @@ $(STAMP): pyproject.toml constraints.txt tools/ensure-llvm.sh tools/ensure-chrom
 	@touch $@
 
 # The main job: place the planes, render a reduced `disks` scene (151 x 151 px, 11 x 11 views),
-# reconstruct it with four solvers at their data-chosen defaults (--truth only records the error per
+# reconstruct it with five solvers at their data-chosen defaults (--truth only records the error per
 # iteration), score them and write $(DEMO)/report.md with its figures: the trivial baseline
 # (every view = S_ref / w_ref) as the first row, refocused images at the two disks' depths.
 DEMO         := $(OUT)/demo
 DEMO_RENDER  := --resolution 151 --views 11 --spp 32 --seed 0
 DEMO_TRUTH   := $(DEMO)/render/lightfield.exr
-DEMO_SOLVERS := prior direct fista gd
+DEMO_SOLVERS := tv prior direct fista gd
 # The disks' distances [m], read from the scene (0.467 and 0.6481).
 DEMO_DEPTHS   = $(shell $(PY) -c "from focalstack.scenes import load_scene; \
                   print(' '.join(str(d['distance']) for d in load_scene('disks').objects['disks']))")
@@ -37,14 +37,14 @@ demo: $(STAMP)
 	for solver in $(DEMO_SOLVERS); do \
 	    $(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_$$solver.exr --solver $$solver \
 	        --truth $(DEMO_TRUTH) || exit $$?; done
-	$(PY) -m focalstack score $(DEMO)/recon_prior.exr --truth $(DEMO_TRUTH) --plot $(DEMO)/score_prior.png
+	$(PY) -m focalstack score $(DEMO)/recon_tv.exr --truth $(DEMO_TRUTH) --plot $(DEMO)/score_tv.png
 	$(PY) -m focalstack compare $(foreach s,$(DEMO_SOLVERS),$(DEMO)/recon_$(s).exr) --truth $(DEMO_TRUTH) \
 	    --stack $(DEMO)/render/stack.exr --out $(DEMO) --title "focalstack demo: the disks scene" \
 	    $(foreach z,$(DEMO_DEPTHS),--refocus-depth $(z)) \
 	    --figure "Detector placement (Fourier-slice rule, 0.3 m to 3 m)=$(DEMO)/placement.png" \
 	    --figure "Rendered focal stack (previews)=$(DEMO)/render/stack_sheet.png"
-	$(PY) -m focalstack view $(DEMO)/recon_prior.exr --truth $(DEMO_TRUTH) --stack $(DEMO)/render/stack.exr -o $(DEMO)/viewer
-	printf '\n[Interactive viewer of the prior reconstruction](viewer/index.html) (open it in a browser).\n' >> $(DEMO)/report.md
+	$(PY) -m focalstack view $(DEMO)/recon_tv.exr --truth $(DEMO_TRUTH) --stack $(DEMO)/render/stack.exr -o $(DEMO)/viewer
+	printf '\n[Interactive viewer of the tv reconstruction](viewer/index.html) (open it in a browser).\n' >> $(DEMO)/report.md
 	@echo "demo report: $(DEMO)/report.md"
 	@echo "demo viewer: $(DEMO)/viewer/index.html"
 
