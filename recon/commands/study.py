@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 #: Kept here (not imported from recon.studies) so that --help loads nothing heavy.
-STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive")
+STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "scaling")
 
 
 @click.command()
@@ -30,6 +30,7 @@ def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: boo
     noise           error against photon budget for 1-3 graphene layers, automatic regularisation
     stability       failure boundaries and the toolkit's messages there
     adaptive        automatic angular resolution / spp / model choice against fixed settings
+    scaling         time and memory of every step against pixels x views, fitted exponents
     """
     from ..studies import run_study
 

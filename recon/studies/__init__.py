@@ -21,6 +21,7 @@ STUDIES = {
     "noise": "focalstack.recon.studies.noise",
     "stability": "focalstack.recon.studies.stability",
     "adaptive": "focalstack.recon.studies.adaptive",
+    "scaling": "focalstack.recon.studies.scaling",
 }
 
 
