@@ -35,7 +35,8 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
               n_workers: int | None = None, progress: bool = True, **options: Any) -> dict[str, Any]:
     """Run (or resume) study ``name`` into ``out/<name>/`` and write its report.
 
-    ``options`` override configuration entries (``resolution``, ``views`` ...). Timing
+    ``options`` override configuration entries (``resolution``, ``views`` ...); an entry
+    ``render_cache`` left ``None`` becomes ``out/<name>/renders`` (where the study keeps its renders). Timing
     studies run on one local worker. Points that fail are reported after the report
     of the others has been written.
 
@@ -54,6 +55,8 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
     study = get_study(name)
     config = study.configure(quick, **options)
     directory = Path(out) / name
+    if "render_cache" in config and config["render_cache"] is None:  # the study keeps its renders in its folder
+        config["render_cache"] = str(directory / "renders")
     if study.timing and scheduler == "local":
         n_workers = 1
     result = run_sweep(name, study.task, study.points(config), directory, scheduler=scheduler,

@@ -206,6 +206,7 @@ def exponents(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
             entry[key] = {"exponent": -fit["b"], "low": -fit["b_high"], "high": -fit["b_low"], "r2": fit["r2"]}
         timing = entry["time"]
         entry["superlinear"] = timing is not None and timing["exponent"] > LINEAR_LIMIT
+        entry["significant"] = timing is not None and timing["low"] > LINEAR_LIMIT  # the whole interval above
         entry["expected"] = step in EXPECTED_SUPERLINEAR
         out[step] = entry
     return out
@@ -257,15 +258,25 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
           f"n = {sizes[0]} to {sizes[-1]} pixels x views ({sizes[-1] / sizes[0]:.3g}x).\n",
           "Times on this machine, one worker process and one render thread; the machine is shared, so "
           "absolute times are inflated and noisy, the exponents less so. Memory: tracemalloc peak above the "
-          "step's start for the NumPy steps (a solver's is that of its whole solve, shown on both its rows); growth of ru_maxrss of a fresh render subprocess for the renders.\n",
+          "step's start for the NumPy steps (a solver's is that of its whole solve, shown on both its rows); "
+          "growth of ru_maxrss of a fresh render subprocess for the renders (\"-\": no growth over the "
+          "imports' level at some size).\n",
           "![scaling](scaling.png)\n", "## Exponents (time, memory ~ n^p, 95 % interval)\n"]
-    table = [{"step": s, "time": _interval(f["time"]), "memory": _interval(f["memory"]),
-              "above": ("yes (expected)" if f["expected"] else "**yes**") if f["superlinear"] else "no"}
+    def above(f: dict[str, Any]) -> str:
+        if not f["superlinear"]:
+            return "no"
+        word = "yes (expected)" if f["expected"] else "**yes**"
+        return word + ("" if f["significant"] else f", interval reaches {LINEAR_LIMIT}")
+
+    table = [{"step": s, "time": _interval(f["time"]), "memory": _interval(f["memory"]), f"above {LINEAR_LIMIT}": above(f)}
              for s, f in fits.items()]
-    md.append(markdown_table(table, ["step", "time", "memory", "above"]))
+    md.append(markdown_table(table, ["step", "time", "memory", f"above {LINEAR_LIMIT}"]))
+    significant = [s for s in unexpected if fits[s]["significant"]]
     md.append(f"\nSteps with a time exponent above {LINEAR_LIMIT}: "
               + (", ".join(f"`{s}` ({fits[s]['time']['exponent']:.2f})" for s in flagged) or "none")
-              + (f"; not expected: {', '.join(f'`{s}`' for s in unexpected)}." if unexpected else "."))
+              + (f"; not expected: {', '.join(f'`{s}`' for s in unexpected)}" if unexpected else "")
+              + (f"; with the whole interval above {LINEAR_LIMIT}: "
+                 + (", ".join(f"`{s}`" for s in significant) or "none") if unexpected else "") + ".")
     md += ["", "## Measurements\n"]
     per_size = [{"n": r["size"], "step": s, "seconds": v["seconds"], "MiB": v["bytes"] / 2**20,
                  "per sample [ns]": v["seconds_per_sample"] * 1e9 if "seconds_per_sample" in v else None}
@@ -273,7 +284,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     md.append(markdown_table(per_size, ["n", "step", "seconds", "MiB", "per sample [ns]"],
                              formats={"seconds": ".4g", "MiB": ".4g", "per sample [ns]": ".3g"}))
     summary = {"data": f"ray-traced {config['scene']}", "sizes": sizes, "exponents": fits,
-               "superlinear": flagged, "unexpected_superlinear": unexpected}
+               "superlinear": flagged, "unexpected_superlinear": unexpected,
+               "significantly_superlinear": significant}
     write_report(directory, NAME, config, rows, summary, "\n".join(md))
     return summary
 
