@@ -50,7 +50,7 @@ from ..operators import FocalStackOperator
 from ..products import luminance
 from .common import Study
 from .problems import Problem, make_problem, problem_point, study_scene
-from .reports import config_lines, data_label, markdown_table, write_report
+from .reports import config_lines, data_label, data_statement, markdown_table, write_report
 
 NAME = "adaptive"
 
@@ -179,7 +179,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         (["rendered scenes: the ray-traced stack, predicted from each n-view rendered light field"]
          if len(analytic) < len(rows) else []))
     summary: dict[str, Any] = {"data": data, "choices": {}}
-    md = ["# Scene-adapted sampling\n", config_lines(config), "", f"Data: {data}.\n"]
+    md = ["# Scene-adapted sampling\n", config_lines(config), "", f"Data: {data}.\n",
+          f"Sizes and sampling: {data_statement(rows)}.\n"]
     for name in config["report_scenes"]:
         scene = study_scene(name, resolution=config["resolution"], views=1)
         if scene.builder == "disks":

@@ -28,7 +28,7 @@ from ..reconstruct import trivial_lightfield
 from ..resample import to_reference_grid
 from .common import Study
 from .problems import make_problem, noisy_focal_stack, problem_point, solve
-from .reports import config_lines, data_label, markdown_table, write_report
+from .reports import config_lines, data_label, data_statement, markdown_table, write_report
 
 NAME = "noise"
 SOLVERS = ("trivial", "prior", "direct", "layers", "fista", "gd", "cg")
@@ -121,7 +121,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                   for s in solvers_run if s != "trivial"}
         settings = len({(r["layers"], r["photons"]) for r in group})
         summary[name] = {"data": data, "best_layers": best, "beats_trivial": beaten, "settings": settings}
-        md += [f"## {scene} ({source})\n", f"Data: {data}.\n",
+        md += [f"## {scene} ({source})\n", f"Data: {data_statement(group)}.\n",
                "| solver | best overall | geometric-mean max RE for 1 / 2 / 3 layers | best per budget | "
                "settings where it beats the trivial baseline |", "|---|---|---|---|---|"]
         for s, b in best["overall"].items():

@@ -17,6 +17,26 @@ def data_label(rows: Sequence[Mapping[str, Any]]) -> str:
     return "; ".join(STACK_LABELS[s] for s in sources)
 
 
+def data_statement(rows: Sequence[Mapping[str, Any]]) -> str:
+    """What the points of ``rows`` were computed from, per light-field source: data, sizes and sampling.
+
+    E.g. ``"model-consistent data (no model error), analytic disks at 24 px x 7^2 views, no Monte Carlo
+    sampling; ray-traced stack (model error included), disks ray traced at 24 px x 7^2 views, 16 spp (stack)"``.
+    """
+    parts = []
+    for source in dict.fromkeys(r["source"] for r in rows):
+        sub = [r for r in rows if r["source"] == source]
+        scenes = ", ".join(dict.fromkeys(r["scene"] for r in sub))
+        sizes = ", ".join(f"{res} px x {v}^2 views" for res, v in
+                          sorted({(r["resolution"], r["views"]) for r in sub}))
+        if source == "render":
+            spp = "/".join(str(s) for s in sorted({r["spp"] for r in sub}))
+            parts.append(f"{data_label(sub)}, {scenes} ray traced at {sizes}, {spp} spp (stack)")
+        else:
+            parts.append(f"{data_label(sub)}, analytic {scenes} at {sizes}, no Monte Carlo sampling")
+    return "; ".join(parts)
+
+
 def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], *,
                    formats: Mapping[str, str] | None = None) -> str:
     """A GitHub markdown table of ``columns`` (``formats`` maps a column to a format spec)."""

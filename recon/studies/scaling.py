@@ -254,7 +254,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     grids = ", ".join(f"{r['resolution']} px x {r['views']}^2 views" for r in rows)
     md = ["# Cost of each step against pixels x views\n", config_lines(config), "",
           f"Data: ray-traced `{config['scene']}` (Mitsuba, {config['spp']} spp for the stack, "
-          f"{config['lightfield_spp']} spp per view for the light field; solved from the ray-traced stack), at {grids}: "
+          f"{config['lightfield_spp']} spp per view for the light field; solved from the ray-traced stack), "
+          f"at {grids}: "
           f"n = {sizes[0]} to {sizes[-1]} pixels x views ({sizes[-1] / sizes[0]:.3g}x).\n",
           "Times on this machine, one worker process and one render thread; the machine is shared, so "
           "absolute times are inflated and noisy, the exponents less so. Memory: tracemalloc peak above the "
@@ -268,8 +269,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         word = "yes (expected)" if f["expected"] else "**yes**"
         return word + ("" if f["significant"] else f", interval reaches {LINEAR_LIMIT}")
 
-    table = [{"step": s, "time": _interval(f["time"]), "memory": _interval(f["memory"]), f"above {LINEAR_LIMIT}": above(f)}
-             for s, f in fits.items()]
+    table = [{"step": s, "time": _interval(f["time"]), "memory": _interval(f["memory"]),
+              f"above {LINEAR_LIMIT}": above(f)} for s, f in fits.items()]
     md.append(markdown_table(table, ["step", "time", "memory", f"above {LINEAR_LIMIT}"]))
     significant = [s for s in unexpected if fits[s]["significant"]]
     md.append(f"\nSteps with a time exponent above {LINEAR_LIMIT}: "

@@ -348,7 +348,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                 f"supersampling {config['supersample']}, no Monte Carlo sampling")
         found, lines = _section(analytic, CASES, config["garbage_re"], directory, "stability.png", data)
         md += ["## Analytic disks\n", *lines]
-        summary.update(data=data, boundaries=found, silent_garbage=sum(len(b["silent_garbage"]) for b in found.values()))
+        summary.update(data=data, boundaries=found,
+                       silent_garbage=sum(len(b["silent_garbage"]) for b in found.values()))
     if scaled:
         data = (f"{data_label(scaled)}; disks ray traced at {config['scale_resolution']} px, "
                 f"{config['scale_views']}^2 views (fewer in the views case), stack {config['scale_spp']} spp, "
@@ -360,7 +361,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                f"`step`, `noise` and `rcond` as on the analytic disks; {', '.join(f'`{c}`' for c in PIPELINE_CASES)} "
                "solved by the library's pipeline (`direct`, data-chosen weight), as `focalstack recon` would.\n",
                "Messages of the kinds the nominal full-size design itself gets (kept apart on every row, not "
-               "counted as reporting a failure): " + (" / ".join(f"\"{m}\"" for m in standing) or "none") + ".\n", *lines]
+               "counted as reporting a failure): " + (" / ".join(f"\"{m}\"" for m in standing) or "none") + ".\n",
+               *lines]
         summary["at_scale"] = {"data": data, "boundaries": found, "standing_messages": standing,
                                "silent_garbage": sum(len(b["silent_garbage"]) for b in found.values())}
     write_report(directory, NAME, config, rows, summary, "\n".join(md))
