@@ -79,7 +79,7 @@ validate: $(STAMP)
 	$(PY) -m focalstack validate disks --out $(OUT)/validate/disks --renders 3
 	$(PY) -m focalstack validate room --out $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
 
-# The five studies of issue 7 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
+# The studies of issues 7 and 14 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
 STUDIES ?= speed-accuracy planes noise stability adaptive scaling
 study: $(STAMP)
 	@for name in $(STUDIES); do $(PY) -m focalstack study $$name --out $(OUT)/study $(STUDY_FLAGS) || exit $$?; done

@@ -67,7 +67,7 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
     config = {"scene": "disks",
               "grids": [[16, 3], [24, 5], [32, 7], [48, 7]] if quick else
               [[24, 5], [32, 7], [48, 7], [64, 9], [96, 9], [128, 11]],
-              "spp": 4, "lightfield_spp": 1, "solvers": list(SOLVERS), "iterations": 3,
+              "spp": 64, "lightfield_spp": 8, "solvers": list(SOLVERS), "iterations": 3,
               "repeats": 3 if quick else 5}
     config.update({k: v for k, v in options.items() if v is not None and k in config})
     return config
@@ -96,15 +96,21 @@ def _render_child() -> None:
     scene = scenes.load_scene(spec["scene"], [f"render.spp={spec['spp']}"], resolution=spec["resolution"],
                               views=spec["views"])
     base = _maxrss_bytes()
-    stack_only = render_scene(scene, lightfield=False)
+    stack_seconds = []
+    for _ in range(spec["repeats"]):  # the median leaves out the first call's kernel compilation
+        stack_only = render_scene(scene, lightfield=False)
+        stack_seconds.append(stack_only.seconds["stack"])
     after_stack = _maxrss_bytes()
-    both = render_scene(scene, lightfield=True, lightfield_spp=spec["lightfield_spp"])
+    field_seconds = []
+    for _ in range(spec["repeats"]):
+        both = render_scene(scene, lightfield=True, lightfield_spp=spec["lightfield_spp"])
+        field_seconds.append(both.seconds["lightfield"])
     cam, lf = scene.camera, both.lightfield
     with open(spec["stack_path"], "wb") as fh:
         pickle.dump(stack_only.stack, fh)
-    json.dump({"render_stack": {"seconds": stack_only.seconds["stack"], "bytes": after_stack - base,
+    json.dump({"render_stack": {"seconds": statistics.median(stack_seconds), "bytes": after_stack - base,
                                 "samples": spec["spp"] * cam.n_planes * cam.resolution[0] * cam.resolution[1]},
-               "render_lightfield": {"seconds": both.seconds["lightfield"], "bytes": _maxrss_bytes() - base,
+               "render_lightfield": {"seconds": statistics.median(field_seconds), "bytes": _maxrss_bytes() - base,
                                      "samples": spec["lightfield_spp"] * lf.data.shape[-1] * lf.data.shape[-2]
                                      * cam.n_open}}, sys.stdout)
 
@@ -112,7 +118,7 @@ def _render_child() -> None:
 def _render(point: dict[str, Any]):
     """Render the point's scene in a fresh subprocess: its measurements and the ray-traced stack."""
     with tempfile.TemporaryDirectory() as tmp:
-        spec = {k: point[k] for k in ("scene", "resolution", "views", "spp", "lightfield_spp")}
+        spec = {k: point[k] for k in ("scene", "resolution", "views", "spp", "lightfield_spp", "repeats")}
         spec["stack_path"] = str(Path(tmp) / "stack.pkl")
         code = "from focalstack.recon.studies.scaling import _render_child; _render_child()"
         done = subprocess.run([sys.executable, "-c", code, json.dumps(spec)], capture_output=True, text=True)
@@ -226,6 +232,13 @@ def _interval(fit: dict[str, Any] | None) -> str:
     return "-" if fit is None else f"{fit['exponent']:.2f} [{fit['low']:.2f}, {fit['high']:.2f}]"
 
 
+def _colour(k: int):
+    """The ``k``-th of 20 distinct colours (one per step, the same in both panels)."""
+    from matplotlib import colormaps
+
+    return colormaps["tab20"](k % 20)
+
+
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     from ..plotting import new_figure, save_figure
 
@@ -233,19 +246,22 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     fits = exponents(rows)
     sizes = [r["size"] for r in rows]
     fig = new_figure(12, 5)
+    colours = {step: _colour(k) for k, step in enumerate(fits)}
     for j, (field, label) in enumerate((("seconds", "time [s]"), ("bytes", "memory peak [B]"))):
         ax = fig.add_subplot(1, 2, j + 1)
         for step in fits:
-            values = [r["steps"][step][field] for r in rows if step in r["steps"]]
+            have = [r for r in rows if step in r["steps"]]
+            values = [r["steps"][step][field] for r in have]
             if min(values) > 0:
-                ax.plot(sizes[:len(values)], values, "o-" if ":" not in step else ".--", lw=1, ms=3, label=step)
-        low = ax.get_ylim()[0]
-        ax.plot(sizes, [low * 2 * n / sizes[0] for n in sizes], "k:", lw=1.5, label="linear (n^1)")
+                ax.plot([r["size"] for r in have], values, "o-" if ":" not in step else ".--", lw=1, ms=3,
+                        color=colours[step], label=step)
+        first = rows[0]["steps"]["forward"][field]
+        ax.plot(sizes, [first * n / sizes[0] for n in sizes], "k:", lw=2, label="linear (n^1) from forward")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("pixels x views")
         ax.set_ylabel(label)
-    fig.axes[1].legend(fontsize=6, ncol=2, loc="upper left")
+        ax.legend(fontsize=6, ncol=2, loc="upper left")
     fig.suptitle(f"cost of each step, {config['scene']} (ray-traced stack), one worker", fontsize=9)
     save_figure(fig, directory / "scaling.png")
 

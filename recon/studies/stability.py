@@ -268,8 +268,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     if rendered:
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DesignWarning)
-            nominal = {_kind(m) for m in check_design(study_scene(
-                point["scene"], resolution=point["resolution"], views=point["views"], planes=point["planes"]).camera)}
+            nominal = {_kind(m) for m in check_design(_camera({**point, "case": None}))}
         standing = [m for m in messages if _kind(m) in nominal]
         messages = [m for m in messages if _kind(m) not in nominal]
     return {"max_re": max_re, "detected": bool(messages), "messages": messages, "standing": standing}
@@ -356,12 +355,14 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                 f"light field (the truth) {config['scale_lightfield_spp']} spp per view")
         cases = {c: (v, SCALE_CASES[c][1]) for c, v in scale_values(config).items()}
         found, lines = _section(scaled, cases, config["garbage_re"], directory, "stability_at_scale.png", data)
-        standing = list(dict.fromkeys(m for r in scaled for m in r.get("standing", [])))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", DesignWarning)
+            standing = check_design(_camera({**scaled[0], "case": None}))  # the nominal design's own messages
         md += ["## At scale: ray-traced disks\n",
                f"`step`, `noise` and `rcond` as on the analytic disks; {', '.join(f'`{c}`' for c in PIPELINE_CASES)} "
                "solved by the library's pipeline (`direct`, data-chosen weight), as `focalstack recon` would.\n",
-               "Messages of the kinds the nominal full-size design itself gets (kept apart on every row, not "
-               "counted as reporting a failure): " + (" / ".join(f"\"{m}\"" for m in standing) or "none") + ".\n",
+               "Messages the nominal full-size design itself gets (those of the same kinds, numbers aside, are "
+               "kept apart on every row as `standing`, not counted as reporting a failure): " + (" / ".join(f"\"{m}\"" for m in standing) or "none") + ".\n",
                *lines]
         summary["at_scale"] = {"data": data, "boundaries": found, "standing_messages": standing,
                                "silent_garbage": sum(len(b["silent_garbage"]) for b in found.values())}

@@ -195,7 +195,7 @@ def test_noise_best_layers_is_the_minimum(tmp_path):
 
 @pytest.mark.slow
 def test_stability_every_boundary_carries_a_message(tmp_path):
-    run_study("stability", tmp_path, resolution=12, **TINY)
+    run_study("stability", tmp_path, resolution=12, scenes=[["disks", "analytic"]], **TINY)  # at scale: elsewhere
     out = results(tmp_path / "stability")
     found = out["summary"]["boundaries"]
     assert set(found) == set(CASES)
@@ -248,7 +248,7 @@ def test_adaptive_rendered_scene_scores_above_its_noise_floor(tmp_path, drjit_th
 
 
 @pytest.mark.slow
-def test_cli_study_resumes_and_reports_bad_names(tmp_path, capsys):
+def test_cli_study_resumes_and_reports_bad_names(tmp_path, capsys, drjit_threads):
     args = ["study", "stability", "--quick", "--scheduler", "sync", "--no-progress", "--resolution", "12",
             "--out", str(tmp_path)]
     assert main(args) == 0
