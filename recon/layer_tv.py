@@ -27,10 +27,11 @@ The weight :math:`\mu` is chosen from the data by the discrepancy principle: the
 residual on the measured pixels equals the noise,
 :math:`\sum_i \|(Bz)_i - y_i\|^2_{\text{measured}} / v_i = n_{pixels} N`, found by
 bisection in :math:`\log\mu` over :data:`WEIGHT_RANGE`, each trial :data:`TRIAL_ITERATIONS`
-iterations from the prior. The trials stop early, so the final run, converged further at the
-chosen weight, ends above the noise (measured misfit over noise: 1.11 on the demo disks, 1.31 on
-a noisy textured plane): it errs on the side of regularising more. The weight is relative, :math:`\mu = \mu_{rel} \sqrt L`: the misfit is in units of the
-noise and the layers in units of the data over :math:`\|V^{-1/2}B\|`, so scaling the stack
+iterations from the prior. The trials stop early, so the final run, converged further at
+the chosen weight, ends above the noise (measured misfit over noise: 1.11 on the demo disks,
+1.17 on the full-size disks, 1.57 on a noisy textured plane): it errs on the side of
+regularising more. The weight is relative, :math:`\mu = \mu_{rel} \sqrt L`: the misfit is in
+units of the noise and the layers in units of the data over :math:`\|V^{-1/2}B\|`, so scaling the stack
 leaves :math:`\mu_{rel}`, and the choice, unchanged.
 """
 
@@ -153,7 +154,7 @@ def _primal_dual(problem: _LayerProblem, z: np.ndarray, p: np.ndarray, mu: np.nd
     return z, p
 
 
-def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 20,
+def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 50,
        weight: float | None = None, prior_iterations: int = 12, truth: np.ndarray | None = None,
        score=None, callback=None):
     r"""Total variation on the disparity layers, started from the learned prior (module docstring).
@@ -162,9 +163,12 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     ----------
     noise_variance : float or array of N floats
         Noise variance of each plane of ``data`` (the weighted stack on the reference grid).
-    iterations : int, default 20
+    iterations : int, default 50
         Recorded iterations at the chosen weight, each :data:`STEPS_PER_ITERATION`
         primal-dual steps; the weight's bisection adds ``WEIGHT_TRIALS * TRIAL_ITERATIONS``.
+        A fixed count, not a convergence test: on the 128 px room (not a scene the
+        defaults are reported on) the objective still falls by 0.07 to 0.5 % per iteration
+        at 50, and every further iteration costs as much as the last.
     weight : float or None
         Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it by the
         discrepancy principle.

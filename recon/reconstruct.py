@@ -49,7 +49,7 @@ DEFAULT_WEIGHTING = "noise"
 
 
 #: Iteration limits: gd's 25 are the original study's; the others stop at the noise before.
-DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 20, "prior": 12}
+DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 50, "prior": 12}
 
 #: Largest weight relative to ||A||^2: Tikhonov shrinks every frequency of the solution by at least
 #: 1 + lambda, so beyond 1e6 the light field is below float32 round-off of the data scale.
