@@ -66,13 +66,18 @@ class History:
 
 
 class Recorder:
-    """Fills a History: time, residual, objective, score, then the callback."""
+    """Fills a History: time, residual, objective, score, then the callback.
 
-    def __init__(self, history: History, operator: LinearOperator, truth, score, callback) -> None:
+    ``start`` (a ``time.perf_counter()`` reading, default now) is when the solve began, so that
+    a solver's set-up (a Gram eigen-decomposition, a weight choice) counts in its time.
+    """
+
+    def __init__(self, history: History, operator: LinearOperator, truth, score, callback, *,
+                 start: float | None = None) -> None:
         if score is None and truth is not None:
             score = default_score(operator, truth)
         self.history, self.score, self.callback = history, score, callback
-        self.start = time.perf_counter()
+        self.start = time.perf_counter() if start is None else start
         self.excluded = 0.0  # seconds spent scoring and in callbacks: not part of the solve
 
     def __call__(self, x: np.ndarray | Callable[[], np.ndarray], residual: float, objective: float) -> None:

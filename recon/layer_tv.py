@@ -190,13 +190,13 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     iterations = integer("iterations", iterations, minimum=1)
     if weight is not None:
         weight = number("tv weight", weight, low=0, low_inclusive=True)
+    history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
+                             "choice": "discrepancy" if weight is None else "given"})
+    record = Recorder(history, operator, truth, score, callback)  # before the prior: its time is the solve's
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     problem = _LayerProblem(operator, y, noise_variance, fit)
     relative = np.maximum(fit.weights / fit.weights.max(), LAYER_WEIGHT_FLOOR)
     per_layer = np.sqrt(problem.lipschitz / relative)  # mu_k / mu_rel
-    history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
-                             "choice": "discrepancy" if weight is None else "given"})
-    record = Recorder(history, operator, truth, score, callback)
     start = layer_images(operator, fit.mean).astype(np.float32)
 
     def run(mu_rel: float, count: int):

@@ -47,6 +47,7 @@ so only ``N x N`` systems are solved.
 
 from __future__ import annotations
 
+import time
 import warnings
 from dataclasses import dataclass
 
@@ -346,10 +347,11 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
     y = _data(operator, data)
     iterations = integer("iterations", iterations, minimum=0)
+    history = History("prior", {"iterations": iterations})
+    record = Recorder(history, operator, truth, score, callback)  # before the fit: its time is the solve's
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=iterations, disparities=disparities,
                     spectral_exponent=spectral_exponent)
-    history = History("prior", {"iterations": iterations, "layers": int(fit.basis.disparities.size)})
-    record = Recorder(history, operator, truth, score, callback)
+    history.settings["layers"] = int(fit.basis.disparities.size)
     x = layers_to_lightfield(fit.basis, fit.mean)
     norm = float(np.linalg.norm(operator.forward(x) - y))
     history.notes.update(fit.notes)
@@ -372,6 +374,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     from .history import History, Recorder
     from .solvers import _data, _nonnegative
 
+    start = time.perf_counter()
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
     y = _data(operator, data)
@@ -389,7 +392,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
         lam = _nonnegative("lambda", lambda_)
     history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size),
                                  "choice": "discrepancy" if lambda_ is None else "given"})
-    record = Recorder(history, operator, truth, score, callback)
+    record = Recorder(history, operator, truth, score, callback, start=start)
     dual = np.einsum("fik,fk->fi", vectors, coeff / (np.maximum(sigma, 0.0) + lam))
     z = np.einsum("fik,fi->fk", b.conj(), dual)
     x = layers_to_lightfield(basis, z)

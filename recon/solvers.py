@@ -27,6 +27,7 @@ all of the iterate the solver returns after that iteration.
 
 from __future__ import annotations
 
+import time
 import warnings
 from typing import Any
 
@@ -333,6 +334,7 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
         :math:`\sqrt{\sigma_{max}}\,\|x\| / \|y\|` (about 1 for a light field no larger
         than the data require).
     """
+    start = time.perf_counter()
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the direct solver needs a FocalStackOperator (its per-frequency matrices)")
     from .priors import extended_spectrum
@@ -352,7 +354,7 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
         lam = _nonnegative("lambda", lambda_)
     history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative),
                                  "choice": "discrepancy" if lambda_ is None else "given"})
-    record = Recorder(history, operator, truth, score, callback)
+    record = Recorder(history, operator, truth, score, callback, start=start)
     # Tikhonov is defined for every eigenvalue; only the pseudo-inverse (lambda = 0) needs a cut-off.
     keep = eigenvalues > (rcond * eigenvalues.max() if lam == 0 else -np.inf)
     gain = np.where(keep, 1.0 / (np.where(keep, np.maximum(eigenvalues, 0.0), 1.0) + lam), 0.0)
