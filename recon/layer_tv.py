@@ -189,7 +189,7 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     y = _data(operator, data)
     iterations = integer("iterations", iterations, minimum=1)
     if weight is not None:
-        weight = number("tv weight", weight, low=0, low_inclusive=True)
+        weight = number("tv weight", weight, low=0)  # zero would leave the layers' null space unbounded
     history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
                              "choice": "discrepancy" if weight is None else "given"})
     record = Recorder(history, operator, truth, score, callback)  # before the prior: its time is the solve's
@@ -209,6 +209,7 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
             misfit, norm = problem.misfit(z)
             tv_value = float((np.sqrt((LayerGradient(z.shape)._forward(z) ** 2).sum(axis=0)).sum(axis=(1, 2))
                               * per_layer).sum()) * mu_rel
+            # The objective as the user's data see it: the misfit on the measured pixels only.
             record(lambda: problem.lightfield(z), norm, 0.5 * misfit + tv_value)
         return misfit
 

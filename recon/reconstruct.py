@@ -134,6 +134,9 @@ def check_options(solver: str, *, iterations: int | None = None, lambda_: float 
                                   f"beyond, the regularisation outweighs the data at every frequency and the light "
                                   f"field comes out numerically zero; useful weights lie near 1e-6 to 1e-1), got "
                                   f"{lambda_:g}")
+    if solver == "tv" and lambda_ == 0:
+        raise FocalstackError("--lambda must be positive for tv (without total variation the layers' null space "
+                              "is unbounded); use --solver layers for unregularised layers")
     if solver == "direct" and iterations is not None:
         raise FocalstackError("--iterations does not apply to the direct solver")
 

@@ -124,6 +124,8 @@ def _plain_exr(root):
      "differ in views"),
     (lambda r: ["recon", str(r / "stack.exr"), "-o", str(r / "bad.exr"), "--solver", "gd", "--lambda", "1"],
      "does not apply to gd"),
+    (lambda r: ["recon", str(r / "stack.exr"), "-o", str(r / "bad.exr"), "--solver", "tv", "--lambda", "0"],
+     "must be positive for tv"),
     (lambda r: ["recon", str(r / "stack.exr"), "-o", str(r / "bad.exr"), "--margin", "-2"], "margin"),
     (lambda r: ["score", str(_plain_exr(r)), "--truth", str(r / "truth.exr")], "no 'lightfield' attribute"),
     (lambda r: ["score", str(r / "truth.exr"), "--truth", str(_other_truth(r))], "differ in views"),
