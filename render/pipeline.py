@@ -293,7 +293,8 @@ class Rendered:
 
 
 def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = False,
-                 sampling: dict[str, Any] | None = None, lightfield_spp: int | None = None) -> Rendered:
+                 sampling: dict[str, Any] | None = None, lightfield_spp: int | None = None,
+                 render_id: str | None = None) -> Rendered:
     """Render the focal stack (and the light field) of ``scene`` with its render settings.
 
     Parameters
@@ -309,6 +310,11 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     lightfield_spp : int, optional
         Samples per pixel and view of the light field; default the scene's ``render.spp``
         (that of the stack).
+    render_id : str, optional
+        The render id to record (default a new one): a stack rendered on its own to pair
+        with the light field of an earlier render of the same scene (a study's one truth
+        and its many designs) takes that render's id, so that
+        :func:`focalstack.recon.provenance.warn_if_different_renders` judges them one render.
 
     Returns
     -------
@@ -340,7 +346,7 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     if lightfield:
         jobs.append(("lightfield", sensors["LightFieldSensor"], LIGHTFIELD_STREAM, settings.spp if lightfield_spp is None
                      else checks.integer("lightfield_spp", lightfield_spp, minimum=1)))
-    common = dict(render_id=new_render_id(), scene=scene.name, scene_file=str(scene.path),
+    common = dict(render_id=render_id or new_render_id(), scene=scene.name, scene_file=str(scene.path),
                   scene_source=scene.source,
                   seed=settings.seed, variant=settings.variant, integrator=settings.integrator,
                   mitsuba=mi.__version__, drjit=dr.__version__)

@@ -34,7 +34,9 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
               n_workers: int | None = None, progress: bool = True, **options: Any) -> dict[str, Any]:
     """Run (or resume) study ``name`` into ``out/<name>/`` and write its report.
 
-    ``options`` override configuration entries (``resolution``, ``views`` ...). Timing
+    ``options`` override configuration entries (``resolution``, ``views`` ...). A study
+    with a ``prepare`` step renders its data into the cache ``out/renders/`` first
+    (:mod:`~focalstack.recon.studies.renders`: reused by every study and rerun). Timing
     studies run on one local worker. Points that fail are reported after the report
     of the others has been written.
 
@@ -53,6 +55,9 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
     study = get_study(name)
     config = study.configure(quick, **options)
     directory = Path(out) / name
+    if study.prepare is not None:  # renders shared by every point (and study), traced once before the sweep
+        config["renders"] = str(Path(out) / "renders")
+        config["render_data"] = study.prepare(config, Path(config["renders"]))
     if study.timing and scheduler == "local":
         n_workers = 1
     result = run_sweep(name, study.task, study.points(config), directory, scheduler=scheduler,

@@ -31,6 +31,11 @@ class Study:
         plots and the markdown summary.
     timing : bool
         The task measures time: run it on one worker so that points do not share cores.
+    prepare : callable or None
+        ``prepare(config, renders) -> dict``: ray trace what the points share into the
+        render cache folder ``renders`` (:mod:`~focalstack.recon.studies.renders`) before the
+        sweep, once; returns what the report states about the data (under
+        ``config["render_data"]``). Its points find the folder as ``config["renders"]``.
     """
 
     name: str
@@ -39,7 +44,8 @@ class Study:
     task: Callable[[dict[str, Any]], dict[str, Any]]
     report: Callable[[dict[str, Any], list[dict[str, Any]], Path], dict[str, Any]]
     timing: bool = False
+    prepare: Callable[[dict[str, Any], Path], dict[str, Any]] | None = None
 
     def renders(self, config: dict[str, Any]) -> bool:
         """Whether a configuration renders with Mitsuba (its ``scenes`` hold ``[name, source]`` pairs)."""
-        return any(source == "render" for _, source in config.get("scenes", []))
+        return self.prepare is not None or any(source == "render" for _, source in config.get("scenes", []))

@@ -1,17 +1,28 @@
-r"""``planes``: maximum refocusing error against the number of planes, Fourier-slice and uniform.
+r"""``planes``: refocusing error against the number of planes, Fourier-slice and uniform, at the original scale.
 
-Every design sees the same light: the photon budget ``P`` (expected electrons per pixel
-for radiance 1 at detection weight 1, :mod:`focalstack.recon.noise`) is held fixed, so the total
-light entering the lens is the same for every ``N`` and each extra graphene plane takes
-its 2.3 % from the planes behind it. Detector noise is added to the stack the camera
-delivers (:func:`focalstack.recon.noise.add_noise`, recorded in the stack), and each solver
-reconstructs it through the library's pipeline with its parameters chosen from the data
-(:func:`focalstack.recon.studies.problems.solve`: the default weighting, the discrepancy
-principle for ``direct``, the learned prior for ``prior``); the same solve of the stack
-without detector noise is reported beside it. Both are fitted with :math:`RE = a N^{-b}`
-per data source, solver and placement rule. Data: the analytic disks (model-consistent
-stack) and the disks rendered with every design (ray-traced stack, with its Monte Carlo
-noise under the detector noise).
+The original study's experiment on a ray-traced scene: the ``room`` (512 px of 40 um,
+9 x 9 views, 160 mm aperture, working range 1.97-2.56 m in the full configuration) is
+ray traced once as the ground-truth light field, and the focal stack of every design
+(N = 2, 3, 4, 5, 10, 20 planes placed by the Fourier-slice rule and by uniform
+spacing) on its own (:mod:`focalstack.recon.studies.renders`: a disk cache shared with
+the other studies and reruns). Each stack is reconstructed through the library's
+pipeline (:func:`focalstack.recon.studies.problems.solve`) by the original 25-step
+``gd`` with the ``paper`` weighting and by the best solvers that fit the time budget
+(each run of the configuration names the largest N it is run for), and scored by the
+maximum and mean refocusing error over 25 depths of the working range, beside the
+truth's own noise floor.
+
+Two data per design: the ray-traced stack as rendered (its Monte Carlo noise only),
+and the same stack at a fixed photon budget ``P`` (expected electrons per pixel for
+radiance 1 at detection weight 1, :mod:`focalstack.recon.noise`): the total light
+entering the lens is the same for every ``N``, each extra graphene plane takes its
+2.3 % from the planes behind it, and the detector noise is added to the stack as the
+camera delivers it (:func:`focalstack.recon.noise.add_noise`).
+
+The fit is the original study's,
+:math:`\max RE(N) - \max RE(N_{max}) = a N^{-b}` over the counts below the largest
+(:func:`focalstack.recon.studies.analysis.power_law_fit`, with the 95 % interval of
+``b``), per data, solver and rule.
 """
 
 from __future__ import annotations
@@ -20,107 +31,195 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from matplotlib import colormaps
 
-from .. import solvers
+from ..errors import FocalstackError
 from ..plotting import new_figure, save_figure
 from ..reconstruct import trivial_lightfield
 from .analysis import power_law_fit
 from .common import Study
-from .problems import make_problem, noisy_focal_stack, problem_point, solve
-from .reports import config_lines, data_label, markdown_table, write_report
+from .problems import make_problem, noisy_focal_stack, problem_point, render_spec, solve
+from .renders import floor_value, prepare as prepare_renders
+from .reports import config_lines, markdown_table, write_report
 
 NAME = "planes"
 RULES = ("fourier", "uniform")
+#: The two data of every design: the ray-traced stack, and the same stack at the fixed photon budget.
+DATA = {"": "ray-traced stack (Monte Carlo noise only)", "_photons": "fixed photon budget (detector noise added)"}
 
 
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
-    config = {"scenes": [["disks", "analytic"], ["disks", "render"]], "resolution": 20 if quick else 32, "views": 7,
-              "supersample": 2 if quick else 3, "spp": 16, "counts": [2, 3, 4, 5, 7, 10], "rules": list(RULES),
-              "photons": 1e5, "seeds": [0] if quick else [0, 1, 2], "solvers": ["direct", "prior"]}
+    """Full: the original scale; quick: the same study at 24 px and 5 x 5 views (minutes)."""
+    config = {"scene": "room", "resolution": 24 if quick else 512, "views": 5 if quick else 9,
+              "spp": 4 if quick else 32, "lightfield_spp": 16 if quick else 64, "render_seed": 0,
+              "floor": "measured" if quick else "predicted",
+              "counts": [2, 3, 4, 5, 10, 20], "rules": list(RULES),
+              # [solver, weighting, largest N]: the cost of a solve grows with N (measured in the summary).
+              "runs": [["gd", "paper", 20], ["direct", "noise", 20], ["prior", "noise", 20 if quick else 5]],
+              "photons": 1e5, "seeds": [0]}
     config.update({k: v for k, v in options.items() if v is not None and k in config})
     return config
 
 
+def designs(config: dict[str, Any]) -> list[tuple[str, int]]:
+    return [(rule, n) for rule in config["rules"] for n in config["counts"]]
+
+
+def prepare(config: dict[str, Any], renders: Path) -> dict[str, Any]:
+    """The truth and every design's stack, ray traced into the cache (once)."""
+    return prepare_renders(renders, render_spec(config), designs(config), floor=config["floor"])
+
+
 def points(config: dict[str, Any]) -> list[dict[str, Any]]:
-    common = {k: config[k] for k in ("resolution", "views", "supersample", "spp")}
-    return [problem_point(scene=scene, source=source, planes=n, rule=rule, photons=config["photons"], seed=seed,
-                          solver=s, **common)
-            for scene, source in config["scenes"] for rule in config["rules"] for n in config["counts"]
-            for seed in config["seeds"] for s in config["solvers"]]
+    common = {k: config[k] for k in ("resolution", "views", "spp", "lightfield_spp", "render_seed", "renders")}
+    return [problem_point(scene=config["scene"], source="render", planes=n, rule=rule, photons=config["photons"],
+                          seed=seed, solver=solver, weighting=weighting, **common)
+            for rule, n in designs(config) for solver, weighting, largest in config["runs"] if n <= largest
+            for seed in config["seeds"]]
 
 
 def task(point: dict[str, Any]) -> dict[str, Any]:
     problem = make_problem(point)
-    clean = solve(problem, point["solver"])
-    stack = noisy_focal_stack(problem, point["photons"], seed=point["seed"])
-    noisy = solve(problem, point["solver"], stack=stack)
-    trivial = problem.max_re(trivial_lightfield(stack, margin=problem.operator.margin).data)
-    lam = noisy["history"].settings.get("lambda")
-    return {"max_re": noisy["max_re"], "max_re_clean": clean["max_re"], "max_re_trivial": trivial,
-            "over_trivial": noisy["max_re"] / trivial,
-            "lambda_rel": None if lam is None else lam / solvers.norm_squared(noisy["problem"].operator),
-            "warnings": list(noisy["history"].notes.get("warnings", [])),
-            "total_weight": float(problem.camera.weights.sum()),
-            "plane_distances": problem.camera.plane_distances.tolist()}
+    out: dict[str, Any] = {"depths": problem.depths.tolist(), "total_weight": float(problem.camera.weights.sum()),
+                           "plane_distances": problem.camera.plane_distances.tolist()}
+    stacks = {"": problem.focal_stack, "_photons": noisy_focal_stack(problem, point["photons"], seed=point["seed"])}
+    for suffix, stack in stacks.items():
+        run = solve(problem, point["solver"], weighting=point["weighting"], stack=stack, curve="none")
+        score = problem.refocusing_error(run["x"])
+        trivial = problem.max_re(trivial_lightfield(stack, margin=problem.operator.margin).data)
+        out |= {f"max_re{suffix}": score["max_re"], f"mean_re{suffix}": score["mean_re"],
+                f"re{suffix}": np.asarray(score["re"]).tolist(), f"max_re_trivial{suffix}": trivial,
+                f"seconds{suffix}": run["seconds"], f"iterations{suffix}": run["history"].iterations,
+                f"warnings{suffix}": list(run["history"].notes.get("warnings", []))}
+    return out
 
 
-def _mean_by_count(rows: list[dict[str, Any]], key: str) -> tuple[np.ndarray, np.ndarray]:
-    counts = sorted({r["planes"] for r in rows})
-    return np.array(counts, float), np.array([np.mean([r[key] for r in rows if r["planes"] == n]) for n in counts])
+def fits(rows: list[dict[str, Any]], suffix: str) -> dict[str, dict[str, Any]]:
+    """The fit of max RE(N) - max RE(N_max) = a N^-b for each solver and rule (counts below the largest)."""
+    out: dict[str, dict[str, Any]] = {}
+    for solver in dict.fromkeys(r["solver"] for r in rows):
+        for rule in dict.fromkeys(r["rule"] for r in rows):
+            sub = sorted((r for r in rows if r["solver"] == solver and r["rule"] == rule), key=lambda r: r["planes"])
+            counts = sorted({r["planes"] for r in sub})
+            if len(counts) < 3:
+                continue
+            re = [float(np.mean([r[f"max_re{suffix}"] for r in sub if r["planes"] == n])) for n in counts]
+            entry: dict[str, Any] = {"counts": counts, "max_re": re, "offset_count": counts[-1]}
+            try:
+                entry |= power_law_fit(counts[:-1], re[:-1], offset=re[-1])
+            except FocalstackError as exc:  # no law (every RE at or below the offset): said so
+                entry["no_fit"] = str(exc)
+            out[f"{solver}/{rule}"] = entry
+    return out
+
+
+def _ci(fit: dict[str, Any]) -> str:
+    if "no_fit" in fit:
+        return "no fit"
+    ci = fit.get("b_ci")
+    return f"{fit['b']:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else f"{fit['b']:.2f} (2 points: no interval)"
+
+
+def data_sentence(config: dict[str, Any]) -> tuple[str, float, str]:
+    """What the data are (ray traced, sizes, spp, truth noise floor), and the floor's max RE and method."""
+    d = config["render_data"]
+    floor, method = floor_value(d)
+    mean_floor, _ = floor_value(d, "mean_re")
+    how = d["floor"][method]["method"]
+    text = (f"Data: {d['data']}: `{d['scene']}`, {d['resolution']} x {d['resolution']} px, {d['views']} x "
+            f"{d['views']} views ({d['open_views']} open); every stack at {d['stack_spp']} spp, the ground-truth "
+            f"light field once at {d['lightfield_spp']} spp (rendered on the reference plane of "
+            f"{d['truth_design'][0]} {d['truth_design'][1]}, {d['truth_margin']} px margin, "
+            f"{d['lightfield_seconds']} s), other designs' reference planes by resampling along the rays. "
+            f"Truth noise floor: max RE {floor:.4f}, mean RE {mean_floor:.4f} ({method}: {how}).")
+    if method == "predicted" and "measured" not in d["floor"]:
+        text += " No second truth render was made at this size (it would cost as much as the truth)."
+    return text, floor, method
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
-    summary: dict[str, Any] = {"data": data_label(rows)}
-    groups = list(dict.fromkeys((r["scene"], r["source"]) for r in rows))
-    fig = new_figure(6 * len(groups), 5)
-    md = ["# Refocusing error against the number of planes\n", config_lines(config), "",
-          f"Fixed light budget: photon budget P = {config['photons']:g} for every design; each solver with its "
-          "data-chosen parameters on the stack with detector noise (noisy) and without it (no detector noise).\n",
-          "![RE against N](planes.png)\n",
-          "| data | solver | rule | stack | a | b | R^2 | rms log residual |", "|---|---|---|---|---|---|---|---|"]
-    colours = {("fourier", "direct"): "tab:blue", ("uniform", "direct"): "tab:orange",
-               ("fourier", "prior"): "tab:purple", ("uniform", "prior"): "tab:red"}
-    for j, (scene, source) in enumerate(groups):
-        name = f"{scene}-{source}"
-        group = [r for r in rows if (r["scene"], r["source"]) == (scene, source)]
-        data = data_label(group)
-        summary[name] = {"data": data}
-        ax = fig.add_subplot(1, len(groups), j + 1)
-        for solver in dict.fromkeys(r["solver"] for r in group):
-            summary[name][solver] = {}
-            for rule in RULES:
-                sub = [r for r in group if r["rule"] == rule and r["solver"] == solver]
-                if len(sub) < 2:
-                    continue
-                summary[name][solver][rule] = {}
-                colour = colours.get((rule, solver), "tab:gray")
-                for key, style, label in (("max_re", "o-", "noisy"), ("max_re_clean", "s:", "no detector noise")):
-                    n, re = _mean_by_count(sub, key)
-                    fit = power_law_fit(n, re)
-                    summary[name][solver][rule][label] = {**fit, "counts": n.tolist(), "max_re": re.tolist()}
-                    ax.plot(n, re, style, color=colour, label=f"{solver}, {rule}, {label}")
-                    grid = np.linspace(n.min(), n.max(), 50)
-                    ax.plot(grid, fit["a"] * grid ** -fit["b"], "-", color=colour, lw=0.6, alpha=0.6)
-                    md.append(f"| {name} | {solver} | {rule} | {label} | {fit['a']:.4g} | {fit['b']:.3f} | "
-                              f"{fit['r2']:.3f} | {fit['rms_log_residual']:.3f} |")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("number of planes N")
-        ax.set_ylabel("maximum refocusing error (mean over seeds)")
-        ax.set_xticks(config["counts"], [str(n) for n in config["counts"]])
-        ax.set_title(f"{scene} ({source})", fontsize=9)
-        ax.legend(fontsize=6, title=f"{data}\nthin lines: fit a N^-b", title_fontsize=7)
-    save_figure(fig, directory / "planes.png")
-    worse = [r for r in rows if r["over_trivial"] >= 1]
-    md += ["", f"{len(worse)} of {len(rows)} noisy point(s) score no better than the trivial baseline (every view "
-           f"S_ref / w_ref of the same noisy stack, `max_re_trivial`); {sum(bool(r['warnings']) for r in rows)} "
-           "finished with a solver warning (kept in `results.json`).\n",
-           markdown_table(rows, ["source", "solver", "rule", "planes", "seed", "max_re", "max_re_clean",
-                                 "max_re_trivial", "over_trivial", "lambda_rel", "total_weight"],
-                          formats={"max_re": ".4f", "max_re_clean": ".4f", "max_re_trivial": ".4f",
-                                   "over_trivial": ".3g", "lambda_rel": ".3g", "total_weight": ".4f"})]
+    sentence, floor, method = data_sentence(config)
+    summary: dict[str, Any] = {"data": config["render_data"], "floor_max_re": floor, "floor_method": method}
+    md = ["# Refocusing error against the number of planes\n", config_lines(
+        {k: v for k, v in config.items() if k not in ("render_data", "renders")}), "", sentence + "\n",
+        f"Each stack reconstructed through the library's pipeline with every parameter chosen from the data; "
+        f"scored over {len(rows[0]['depths'])} depths of the working range. Fixed photon budget: P = "
+        f"{config['photons']:g} for every design.\n",
+        "![max RE against N](planes.png)\n"]
+    for suffix, label in DATA.items():
+        summary["fits" + suffix] = fits(rows, suffix)
+    md += ["## Fitted max RE(N) - max RE(N_max) = a N^-b (95 % interval of b)\n",
+           "| data | solver | rule | N_max | max RE(N_max) | a | b [95 % CI] | R^2 |", "|---|---|---|---|---|---|---|---|"]
+    for suffix, label in DATA.items():
+        for key, fit in summary["fits" + suffix].items():
+            solver, rule = key.split("/")
+            md.append(f"| {label} | {solver} | {rule} | {fit['offset_count']} | {fit['max_re'][-1]:.4f} | "
+                      + ("- | no fit | - |" if "no_fit" in fit else
+                         f"{fit['a']:.3g} | {_ci(fit)} | {fit['r2']:.3f} |"))
+    _plot_counts(rows, summary, directory / "planes.png")
+    for suffix, label in DATA.items():
+        name = f"re_depth{suffix}.png"
+        _plot_depths(rows, suffix, label, floor, directory / name)
+        md += ["", f"## RE against depth, {label}\n", f"![RE against depth]({name})\n"]
+    worse = [r for r in rows if r["max_re_photons"] >= r["max_re_trivial_photons"]]
+    md += ["", "## Every point\n",
+           f"`floor`: the truth's own noise floor (max RE {floor:.4f}): a perfect reconstruction scores about "
+           f"sqrt(RE^2 + floor^2). {len(worse)} of {len(rows)} photon-budget point(s) score no better than the "
+           "trivial baseline (every view S_ref / w_ref of the same stack). Seconds: one solve on a shared worker.\n",
+           markdown_table([{**r, "floor": floor} for r in rows],
+                          ["rule", "planes", "solver", "weighting", "max_re", "mean_re", "floor", "max_re_trivial",
+                           "max_re_photons", "mean_re_photons", "max_re_trivial_photons", "seconds",
+                           "seconds_photons"],
+                          formats={k: ".4f" for k in ("max_re", "mean_re", "floor", "max_re_trivial", "max_re_photons",
+                                                      "mean_re_photons", "max_re_trivial_photons")}
+                          | {"seconds": ".1f", "seconds_photons": ".1f"})]
     write_report(directory, NAME, config, rows, summary, "\n".join(md))
     return summary
 
 
-STUDY = Study(NAME, configure, points, task, report)
+def _plot_counts(rows: list[dict[str, Any]], summary: dict[str, Any], path: Path) -> None:
+    fig = new_figure(12, 5)
+    colours = dict(zip(dict.fromkeys(r["solver"] for r in rows), ("tab:green", "tab:blue", "tab:purple", "tab:red",
+                                                                  "tab:olive", "tab:cyan", "tab:orange")))
+    for j, (suffix, label) in enumerate(DATA.items()):
+        ax = fig.add_subplot(1, 2, j + 1)
+        for key, fit in summary["fits" + suffix].items():
+            solver, rule = key.split("/")
+            style = "o-" if rule == "fourier" else "s--"
+            ax.plot(fit["counts"], fit["max_re"], style, color=colours[solver], label=f"{solver}, {rule}, b = {_ci(fit)}")
+            if "no_fit" not in fit:
+                grid = np.linspace(min(fit["counts"]), max(fit["counts"]), 60)
+                ax.plot(grid, fit["max_re"][-1] + fit["a"] * grid ** -fit["b"], "-", color=colours[solver], lw=0.6)
+        ax.set_xscale("log")
+        ax.set_xlabel("number of planes N")
+        ax.set_ylabel("maximum refocusing error")
+        counts = sorted({r["planes"] for r in rows})
+        ax.set_xticks(counts, [str(n) for n in counts])
+        ax.set_title(label, fontsize=9)
+        ax.legend(fontsize=6, title="thin: max RE(N_max) + a N^-b", title_fontsize=7)
+    save_figure(fig, path)
+
+
+def _plot_depths(rows: list[dict[str, Any]], suffix: str, label: str, floor: float, path: Path) -> None:
+    """One panel per rule and solver, one curve per N: the form of the original study's figure."""
+    panels = list(dict.fromkeys((r["rule"], r["solver"]) for r in rows))
+    columns = len(dict.fromkeys(s for _, s in panels))
+    lines = -(-len(panels) // columns)
+    fig = new_figure(4.5 * columns, 3.6 * lines)
+    counts = sorted({r["planes"] for r in rows})
+    cmap = colormaps["viridis"]
+    for k, (rule, solver) in enumerate(panels):
+        ax = fig.add_subplot(lines, columns, k + 1)
+        for r in sorted((r for r in rows if (r["rule"], r["solver"]) == (rule, solver)), key=lambda r: r["planes"]):
+            ax.plot(r["depths"], r[f"re{suffix}"], color=cmap(counts.index(r["planes"]) / max(len(counts) - 1, 1)),
+                    lw=1, label=f"N = {r['planes']}")
+        ax.axhline(floor, color="k", ls=":", lw=0.8, label="truth noise floor")
+        ax.set_title(f"{solver}, {rule} planes", fontsize=9)
+        ax.set_xlabel("object distance [m]")
+        ax.set_ylabel("refocusing error")
+        ax.legend(fontsize=6, ncol=2)
+    fig.suptitle(label, fontsize=9)
+    save_figure(fig, path)
+
+
+STUDY = Study(NAME, configure, points, task, report, prepare=prepare)

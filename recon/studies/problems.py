@@ -33,10 +33,11 @@ have no choice rule of their own.
 from __future__ import annotations
 
 import json
+import math
 import time
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
-from typing import Any, Callable, Mapping, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
@@ -90,6 +91,33 @@ def _rendered(scene_name: str, resolution: int, views: int, planes: int, rule: s
     return scene, render_scene(scene, lightfield=True)
 
 
+def render_spec(point: Mapping[str, Any]):
+    """The :class:`~focalstack.recon.studies.renders.RenderSpec` of a cached-render point (or configuration).
+
+    ``lightfield_spp`` (the truth's) defaults to the stack's ``spp``; ``render_seed`` to 0.
+    """
+    from .renders import RenderSpec
+
+    return RenderSpec(point["scene"], int(point["resolution"]), int(point["views"]), int(point["spp"]),
+                      int(point.get("lightfield_spp") or point["spp"]), int(point.get("render_seed", 0)))
+
+
+def cached_render(point: Mapping[str, Any]):
+    """Scene, ray-traced stack (luminance, the camera's grid) and truth on its reference plane of a point
+    whose ``renders`` names a render cache (:mod:`focalstack.recon.studies.renders`, filled by the study's
+    ``prepare``; a missing stack is rendered now)."""
+    from ..files import read_stack
+    from .renders import design_truth, ensure_stack
+
+    spec = render_spec(point)
+    rule, count = str(point["rule"]), int(point["planes"])
+    stack = read_stack(ensure_stack(point["renders"], spec, rule, count))
+    if stack.channels > 1:
+        stack = replace(stack, data=luminance(stack.data, stack.channels))
+    scene, truth = design_truth(str(point["renders"]), spec, rule, count)
+    return scene, stack, truth
+
+
 # ---------------------------------------------------------------------- problems
 @dataclass
 class Problem:
@@ -124,21 +152,22 @@ class Problem:
     setup_seconds: float = 0.0
     stack_source: str = "synth"
     focal_stack: FocalStack | None = None
-    _score: Callable[[np.ndarray], float] | None = field(default=None, repr=False)
+    _truth_images: np.ndarray | None = field(default=None, repr=False)
 
     def max_re(self, light_field: np.ndarray) -> float:
         """Maximum refocusing error of ``light_field`` over :attr:`depths` (truth refocused once)."""
-        if self._score is None:
-            from ..metrics import refocusing_score
-
-            self._score = refocusing_score(self.truth, self.camera, depths=self.depths, margin=self.operator.margin)
-        return self._score(light_field)
+        return self.refocusing_error(light_field)["max_re"]
 
     def refocusing_error(self, light_field: np.ndarray) -> dict[str, Any]:
-        from ..metrics import refocusing_error
+        """:func:`focalstack.recon.metrics.refocusing_error` of ``light_field``, the truth refocused once."""
+        from ..metrics import _errors, refocusing_images
 
-        return refocusing_error(light_field, self.truth, self.camera, depths=self.depths,
-                                margin=self.operator.margin)
+        def images(lf: np.ndarray) -> np.ndarray:
+            return refocusing_images(lf, self.camera, depths=self.depths, margin=self.operator.margin)
+
+        if self._truth_images is None:
+            self._truth_images = images(self.truth)
+        return _errors(self.depths, images(light_field) - self._truth_images, self._truth_images)
 
 
 def problem_point(**keys: Any) -> dict[str, Any]:
@@ -186,6 +215,20 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
         truth, operator = _analytic(scene, cam, p["supersample"])
         stack = operator.forward(truth)
         focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the analytic light field"))
+    elif p.get("renders"):
+        if camera is not None:
+            raise FocalstackError("a replacement camera needs the analytic source (the render fixes the camera)")
+        scene, focal_stack, truth_lf = cached_render(p)
+        cam = scene.camera
+        operator = FocalStackOperator(cam, margin=truth_lf.margin)
+        truth = truth_lf.data
+        if p["stack"] == "rendered":
+            from ..resample import to_reference_grid
+
+            stack = to_reference_grid(focal_stack).data
+        else:
+            stack = operator.forward(truth)
+            focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the rendered light field"))
     else:
         if camera is not None:
             raise FocalstackError("a replacement camera needs the analytic source (the render fixes the camera)")
@@ -242,13 +285,17 @@ def noisy_focal_stack(problem: Problem, photons: float, *, read_noise: float = 0
 
 
 def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack: FocalStack | None = None,
-          iterations: int | None = None) -> dict[str, Any]:
+          iterations: int | None = None, curve: str = "every") -> dict[str, Any]:
     """Solve a study problem through the library's pipeline, every parameter chosen from the data.
 
     :func:`focalstack.recon.reconstruct.problem` weights ``stack`` (default: the problem's
     :attr:`Problem.focal_stack`) on the problem's grid and margin, and
     :func:`~focalstack.recon.reconstruct.solve_problem` solves it, scoring the maximum
-    refocusing error after every iteration (never used to choose anything).
+    refocusing error (never used to choose anything) after the iterations ``curve``
+    names (:data:`CURVES`): ``"every"`` one, the ``"sparse"`` ones of
+    :func:`sparse_iteration` (NaN at the others; a sweep at full size costs as much as
+    several iterations), or ``"none"`` (an empty curve). The returned light field is
+    always scored; the curve's last entry is its score.
 
     Returns
     -------
@@ -263,12 +310,19 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
     from ..reconstruct import DEFAULT_WEIGHTING, problem as weighted_problem, solve_problem
     from ..solvers import SolverWarning
 
+    from .. import checks
+
+    checks.choice("curve", curve, CURVES)
     stack = problem.focal_stack if stack is None else stack
     _, (prob, *_), _ = weighted_problem(stack, weighting=weighting or DEFAULT_WEIGHTING,
                                         margin=problem.operator.margin)
     scoring = [0.0]
+    calls = [0]
 
     def score(x: np.ndarray) -> float:
+        calls[0] += 1
+        if curve == "sparse" and not sparse_iteration(calls[0]):
+            return math.nan
         start = time.perf_counter()
         value = problem.max_re(x)
         scoring[0] += time.perf_counter() - start
@@ -277,9 +331,21 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
     start = time.perf_counter()
     with warnings.catch_warnings():  # kept in the history's notes
         warnings.simplefilter("ignore", SolverWarning)
-        x, history = solve_problem(solver, prob, iterations=iterations, score=score)
+        x, history = solve_problem(solver, prob, iterations=iterations, score=None if curve == "none" else score)
     seconds = time.perf_counter() - start - scoring[0]
     setup = max(seconds - history.time[-1], 0.0)
+    max_re = problem.max_re(x)
+    scores = list(history.score)
+    if scores:
+        scores[-1] = max_re
     return {"x": x, "history": history, "problem": prob, "seconds": seconds, "setup_seconds": setup,
-            "time": [setup + t for t in history.time], "max_re_curve": list(history.score),
-            "max_re": problem.max_re(x)}
+            "time": [setup + t for t in history.time], "max_re_curve": scores, "max_re": max_re}
+
+
+#: Which iterations :func:`solve` scores.
+CURVES = ("every", "sparse", "none")
+
+
+def sparse_iteration(k: int) -> bool:
+    """Whether iteration ``k`` (from 1) is on a sparse curve: 1, 2, 3, 4, 6, 8, 12, 16, 24 ... (2^j and 3 2^j)."""
+    return k >> ((k & -k).bit_length() - 1) in (1, 3)
