@@ -39,8 +39,8 @@ from ..reconstruct import trivial_lightfield
 from .analysis import power_law_fit
 from .common import Study
 from .problems import make_problem, noisy_focal_stack, problem_point, render_spec, solve
-from .renders import floor_value, prepare as prepare_renders
-from .reports import config_lines, markdown_table, write_report
+from .renders import prepare as prepare_renders
+from .reports import config_lines, markdown_table, render_data_sentence, write_report
 
 NAME = "planes"
 RULES = ("fourier", "uniform")
@@ -85,10 +85,8 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     stacks = {"": problem.focal_stack, "_photons": noisy_focal_stack(problem, point["photons"], seed=point["seed"])}
     for suffix, stack in stacks.items():
         run = solve(problem, point["solver"], weighting=point["weighting"], stack=stack, curve="none")
-        score = problem.refocusing_error(run["x"])
         trivial = problem.max_re(trivial_lightfield(stack, margin=problem.operator.margin).data)
-        out |= {f"max_re{suffix}": score["max_re"], f"mean_re{suffix}": score["mean_re"],
-                f"re{suffix}": np.asarray(score["re"]).tolist(), f"max_re_trivial{suffix}": trivial,
+        out |= {f"max_re{suffix}": run["max_re"], f"mean_re{suffix}": run["mean_re"], f"re{suffix}": run["re"], f"max_re_trivial{suffix}": trivial,
                 f"seconds{suffix}": run["seconds"], f"iterations{suffix}": run["history"].iterations,
                 f"warnings{suffix}": list(run["history"].notes.get("warnings", []))}
     return out
@@ -120,25 +118,8 @@ def _ci(fit: dict[str, Any]) -> str:
     return f"{fit['b']:.2f} [{ci[0]:.2f}, {ci[1]:.2f}]" if ci else f"{fit['b']:.2f} (2 points: no interval)"
 
 
-def data_sentence(config: dict[str, Any]) -> tuple[str, float, str]:
-    """What the data are (ray traced, sizes, spp, truth noise floor), and the floor's max RE and method."""
-    d = config["render_data"]
-    floor, method = floor_value(d)
-    mean_floor, _ = floor_value(d, "mean_re")
-    how = d["floor"][method]["method"]
-    text = (f"Data: {d['data']}: `{d['scene']}`, {d['resolution']} x {d['resolution']} px, {d['views']} x "
-            f"{d['views']} views ({d['open_views']} open); every stack at {d['stack_spp']} spp, the ground-truth "
-            f"light field once at {d['lightfield_spp']} spp (rendered on the reference plane of "
-            f"{d['truth_design'][0]} {d['truth_design'][1]}, {d['truth_margin']} px margin, "
-            f"{d['lightfield_seconds']} s), other designs' reference planes by resampling along the rays. "
-            f"Truth noise floor: max RE {floor:.4f}, mean RE {mean_floor:.4f} ({method}: {how}).")
-    if method == "predicted" and "measured" not in d["floor"]:
-        text += " No second truth render was made at this size (it would cost as much as the truth)."
-    return text, floor, method
-
-
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
-    sentence, floor, method = data_sentence(config)
+    sentence, floor, method = render_data_sentence(config["render_data"])
     summary: dict[str, Any] = {"data": config["render_data"], "floor_max_re": floor, "floor_method": method}
     md = ["# Refocusing error against the number of planes\n", config_lines(
         {k: v for k, v in config.items() if k not in ("render_data", "renders")}), "", sentence + "\n",

@@ -303,7 +303,8 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
         ``x``, ``history`` (the solver's), ``problem`` (the weighted one), ``seconds``
         (wall time of the solve, its precomputation included, scoring excluded),
         ``setup_seconds`` (before the first iteration), ``time`` (``setup_seconds`` plus
-        the history's times), ``max_re_curve`` and ``max_re`` (of the returned light field).
+        the history's times), ``max_re_curve``, and ``max_re``, ``mean_re`` and ``re`` (per
+        depth) of the returned light field.
     """
     import warnings
 
@@ -334,12 +335,13 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
         x, history = solve_problem(solver, prob, iterations=iterations, score=None if curve == "none" else score)
     seconds = time.perf_counter() - start - scoring[0]
     setup = max(seconds - history.time[-1], 0.0)
-    max_re = problem.max_re(x)
+    final = problem.refocusing_error(x)
     scores = list(history.score)
     if scores:
-        scores[-1] = max_re
+        scores[-1] = final["max_re"]
     return {"x": x, "history": history, "problem": prob, "seconds": seconds, "setup_seconds": setup,
-            "time": [setup + t for t in history.time], "max_re_curve": scores, "max_re": max_re}
+            "time": [setup + t for t in history.time], "max_re_curve": scores, "max_re": final["max_re"],
+            "mean_re": final["mean_re"], "re": np.asarray(final["re"]).tolist()}
 
 
 #: Which iterations :func:`solve` scores.

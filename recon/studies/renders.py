@@ -226,6 +226,7 @@ def describe(root: str | Path, spec: RenderSpec, designs: Sequence[Sequence[Any]
     return {"data": "ray traced (Mitsuba 3)", "scene": spec.scene, "resolution": spec.resolution, "views": spec.views,
             "open_views": truth.camera.n_open, "stack_spp": spec.spp, "lightfield_spp": spec.lightfield_spp,
             "seed": spec.seed, "truth_margin": truth.margin, "truth_design": list(truth_design(spec)),
+            "designs": [[str(rule), int(count)] for rule, count in designs],
             "lightfield_seconds": truth.provenance.get("render_seconds"),
             "stack_seconds": {k: p.get("render_seconds") for k, p in stacks.items()},
             "floor": {k: {n: v for n, v in rec.items() if n != "re"} for k, rec in floor.items() if k != "spec"}}

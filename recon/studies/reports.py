@@ -48,3 +48,24 @@ def write_report(directory: Path, study: str, config: Mapping[str, Any], rows: S
 def config_lines(config: Mapping[str, Any]) -> str:
     """The settings of a run as a compact markdown line."""
     return "Settings: " + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in config.items())
+
+
+def render_data_sentence(d: Mapping[str, Any]) -> tuple[str, float, str]:
+    """What cached renders are (:func:`focalstack.recon.studies.renders.describe`: ray traced, sizes, spp,
+    the truth's noise floor) as a summary states them; and the floor's max RE and how it was obtained."""
+    from .renders import floor_value
+
+    floor, method = floor_value(d)
+    mean_floor, _ = floor_value(d, "mean_re")
+    how = d["floor"][method]["method"]
+    text = (f"Data: {d['data']}: `{d['scene']}`, {d['resolution']} x {d['resolution']} px, {d['views']} x "
+            f"{d['views']} views ({d['open_views']} open); every stack at {d['stack_spp']} spp, the ground-truth "
+            f"light field once at {d['lightfield_spp']} spp (rendered on the reference plane of "
+            f"{d['truth_design'][0]} {d['truth_design'][1]}, {d['truth_margin']} px margin, "
+            f"{d['lightfield_seconds']} s)"
+            + (", other designs' reference planes by resampling along the rays. " if any(
+                design != d["truth_design"] for design in d["designs"]) else ". ")
+            + f"Truth noise floor: max RE {floor:.4f}, mean RE {mean_floor:.4f} ({method}: {how}).")
+    if method == "predicted":
+        text += " No second truth render was made at this size (it would cost as much as the truth)."
+    return text, floor, method

@@ -15,8 +15,14 @@ chart. The Pareto front (no other point, of any curve, both faster and more accu
 runs over every iteration of every curve and the baseline.
 
 Analytic scenes are solved from model-consistent data (the stack synthesised by the
-operator the solvers invert: no model error); rendered scenes from the ray-traced stack
-of the same render (model error and Monte Carlo noise included), as each report says.
+operator the solvers invert: no model error); rendered scenes from their ray-traced
+stack (model error and Monte Carlo noise included), as each report says, with the
+truth ray traced once at its own spp into the render cache shared with the other
+studies (:mod:`focalstack.recon.studies.renders`) and its noise floor stated beside the
+errors. The full configuration runs the shipped ``disks`` (301 px, 11 x 11 views) and
+``room`` (512 px, 9 x 9 views) at their own sizes; there a sweep of 25 refocused
+depths costs several iterations, so the curves are scored after the sparse iterations
+of :func:`~focalstack.recon.studies.problems.sparse_iteration` (and the last).
 """
 
 from __future__ import annotations
@@ -29,8 +35,9 @@ from ..plotting import new_figure, save_figure
 from ..reconstruct import DEFAULT_WEIGHTING, trivial_lightfield
 from .analysis import pareto_front
 from .common import Study
-from .problems import make_problem, problem_point, solve
-from .reports import config_lines, data_label, markdown_table, write_report
+from .problems import make_problem, problem_point, render_spec, solve
+from .renders import floor_value, prepare as prepare_renders, truth_design
+from .reports import config_lines, data_label, markdown_table, render_data_sentence, write_report
 
 NAME = "speed-accuracy"
 COLOURS = {"prior": "tab:purple", "direct": "tab:blue", "layers": "tab:cyan", "fista": "tab:olive",
@@ -43,21 +50,54 @@ RUNS = [[s, DEFAULT_WEIGHTING] for s in ("prior", "direct", "layers", "fista", "
 
 
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
+    """Scenes are ``[name, source]`` at the configuration's ``resolution`` and ``views``, or
+    ``[name, source, resolution, views]`` (full: the shipped sizes); rendered ones come from the cache,
+    stacks at ``spp``, truths at ``lightfield_spp``, their noise floor ``floor`` (per scene name or one
+    for all: ``"measured"`` by a second render, ``"predicted"`` from pilots)."""
     config = {
-        "scenes": [["disks", "analytic"], ["disks", "render"], ["room", "render"]],
-        "resolution": 32 if quick else 48, "views": 7 if quick else 9, "supersample": 2 if quick else 3,
-        "spp": 32 if quick else 64,
+        "scenes": [["disks", "analytic"], ["disks", "render"], ["room", "render"]] if quick else
+        [["disks", "render", 301, 11], ["room", "render", 512, 9]],
+        "resolution": 32, "views": 7, "supersample": 2,
+        "spp": 16 if quick else 32, "lightfield_spp": 32 if quick else 64, "render_seed": 0,
+        "floor": "measured" if quick else {"disks": "measured", "room": "predicted"},
+        "curve": "every" if quick else "sparse",
         "runs": RUNS if quick else RUNS + [["tv", DEFAULT_WEIGHTING]],
     }
     config.update({k: v for k, v in options.items() if v is not None and k in config})
     return config
 
 
-def points(config: dict[str, Any]) -> list[dict[str, Any]]:
-    common = {k: config[k] for k in ("resolution", "views", "supersample", "spp")}
+def _scene_points(config: dict[str, Any]) -> list[dict[str, Any]]:
+    """The problem point of every scene of ``config`` (cached renders: the truth's own design)."""
     out = []
-    for scene, source in config["scenes"]:
-        base = problem_point(scene=scene, source=source, **common)
+    for scene, source, *size in config["scenes"]:
+        resolution, views = size if size else (config["resolution"], config["views"])
+        keys = dict(scene=scene, source=source, resolution=resolution, views=views,
+                    supersample=config["supersample"], spp=config["spp"])
+        if source == "render":
+            keys |= {"lightfield_spp": config["lightfield_spp"], "render_seed": config["render_seed"],
+                     "renders": config.get("renders")}
+            rule, count = truth_design(render_spec(keys))
+            keys |= {"rule": rule, "planes": count}
+        out.append(problem_point(**keys))
+    return out
+
+
+def prepare(config: dict[str, Any], renders: Path) -> dict[str, Any]:
+    """Each rendered scene's truth and stack, ray traced into the cache (once); what the report says of them."""
+    floors = config["floor"]
+    out = {}
+    for p in _scene_points({**config, "renders": str(renders)}):
+        if p["source"] == "render":
+            floor = floors if isinstance(floors, str) else floors.get(p["scene"], "predicted")
+            out[p["scene"]] = prepare_renders(renders, render_spec(p), [(p["rule"], p["planes"])], floor=floor)
+    return out
+
+
+def points(config: dict[str, Any]) -> list[dict[str, Any]]:
+    out = []
+    for base in _scene_points(config):
+        base = {**base, "curve": config["curve"]}
         out.append({**base, "solver": "trivial", "weighting": "-"})
         out += [{**base, "solver": s, "weighting": w} for s, w in config["runs"]]
     return out
@@ -78,7 +118,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
         return {"seconds": seconds, "setup_seconds": seconds, "iterations": 0, "max_re": re["max_re"],
                 "mean_re": re["mean_re"], "time": [seconds], "max_re_curve": [re["max_re"]], "settings": {},
                 "warnings": []}
-    run = solve(problem, point["solver"], weighting=point["weighting"])
+    run = solve(problem, point["solver"], weighting=point["weighting"], curve=point.get("curve", "every"))
     history = run["history"]
     return {"seconds": run["seconds"], "setup_seconds": run["setup_seconds"], "iterations": history.iterations,
             "max_re": run["max_re"], "mean_re": problem.refocusing_error(run["x"])["mean_re"], "time": run["time"],
@@ -87,22 +127,51 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
 
 
 def curve_points(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
-    """Every (run, iteration) of ``rows``: a solver could stop at any of them."""
+    """Every scored (run, iteration) of ``rows``: a solver could stop at any of them."""
     return [{"run": label(r), "iteration": k + 1 if r["solver"] != "trivial" else 0, "seconds": t, "max_re": e}
-            for r in rows for k, (t, e) in enumerate(zip(r["time"], r["max_re_curve"]))]
+            for r in rows for k, (t, e) in enumerate(zip(r["time"], r["max_re_curve"])) if e == e]
+
+
+def time_to_reach(front: list[dict[str, Any]], trivial: dict[str, Any] | None,
+                  fractions: tuple[float, ...] = (1.0, 0.8, 0.6, 0.5, 0.4, 0.3, 0.25, 0.2)) -> list[dict[str, Any]]:
+    """For max RE targets (``fractions`` of the trivial baseline's): the first Pareto point at or below each.
+
+    The front is sorted by time with falling error, so its first point below a target is
+    the fastest way any run reaches it.
+    """
+    if trivial is None:
+        return []
+    out = []
+    for f in fractions:
+        target = f * trivial["max_re"]
+        first = next((p for p in front if p["max_re"] <= target), None)
+        if first is not None:
+            out.append({"max_re_target": target, "fraction_of_trivial": f, **first})
+    return out
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     summary: dict[str, Any] = {}
-    md = ["# Speed against accuracy\n", config_lines(config), "",
+    md = ["# Speed against accuracy\n", config_lines({k: v for k, v in config.items()
+                                                    if k not in ("render_data", "renders")}), "",
           "Every solver with its data-chosen parameters (as `focalstack recon`), the default weighting "
           f"`{DEFAULT_WEIGHTING}`, and `gd` also with `paper` and `none`. Times: one worker, the solver's "
-          "precomputation included, scoring excluded; each curve is the max RE after every iteration.\n"]
+          "precomputation included, scoring excluded; each curve is the max RE after "
+          + ("every iteration" if config["curve"] == "every" else
+             "iterations 1, 2, 3, 4, 6, 8, 12, 16, 24 ... and the last") + ".\n"]
     keys = list(dict.fromkeys((r["scene"], r["source"]) for r in rows))
     for scene, source in keys:
         name = f"{scene}-{source}"
         sub = [r for r in rows if (r["scene"], r["source"]) == (scene, source)]
         data = data_label(sub)
+        size = f"{sub[0]['resolution']} x {sub[0]['resolution']} px, {sub[0]['views']} x {sub[0]['views']} views"
+        floor = None
+        if source == "render" and scene in config.get("render_data", {}):
+            sentence, floor, _ = render_data_sentence(config["render_data"][scene])
+        else:
+            sentence = (f"Data: synthesised: the closed-form light field of `{scene}` ({size}, supersampled "
+                        f"{sub[0]['supersample']}x) and its stack W A L, model-consistent; the truth is exact "
+                        "(no noise floor)." if source == "analytic" else f"Data: ray traced in this process ({size}).")
         trivial = next((r for r in sub if r["solver"] == "trivial"), None)
         everything = curve_points(sub)
         front = [everything[i] for i in pareto_front([p["seconds"] for p in everything],
@@ -123,16 +192,19 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
             ax.scatter([r["seconds"]], [r["max_re"]], color=colour, s=25, label=label(r))
         ax.plot([p["seconds"] for p in front], [p["max_re"] for p in front], "k--", lw=0.8, alpha=0.6,
                 label="Pareto front")
+        if floor is not None:
+            ax.axhline(floor, color="0.5", ls=":", lw=0.8, label="truth noise floor")
         ax.set_xscale("log")
         ax.set_yscale("log")
         ax.set_xlabel("reconstruction time [s]")
         ax.set_ylabel("maximum refocusing error")
-        ax.set_title(f"{scene} ({source}): {config['resolution']}^2 px, {config['views']}^2 views")
+        ax.set_title(f"{scene} ({source}): {size}", fontsize=9)
         ax.legend(fontsize=7, title=data, title_fontsize=7, ncol=2)
         save_figure(fig, directory / f"pareto_{name}.png")
         solved = [r for r in sub if r["solver"] != "trivial"]
         best = min(solved, key=lambda r: r["max_re"]) if solved else None
-        entry: dict[str, Any] = {"data": data, "pareto": front,
+        entry: dict[str, Any] = {"data": data, "data_sentence": sentence, "floor_max_re": floor, "pareto": front,
+                                 "time_to_reach": time_to_reach(front, trivial),
                                  "runs": {label(r): {k: r[k] for k in ("seconds", "iterations", "max_re",
                                                                        "over_trivial")} for r in sub}}
         if trivial is not None:
@@ -147,7 +219,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
             entry["fastest_at_gd25_accuracy"] = fastest
             entry["speedup_over_gd25"] = gd25["seconds"] / fastest["seconds"]
         summary[name] = entry
-        md += [f"## {scene} ({source})\n", f"Data: {data}.\n", f"![Pareto front](pareto_{name}.png)\n"]
+        md += [f"## {scene} ({source})\n", f"{sentence} Stack: {data}.\n", f"![Pareto front](pareto_{name}.png)\n"]
+        if entry["time_to_reach"]:
+            md += ["Time to reach each max RE (the first point of the Pareto front at or below it):\n",
+                   markdown_table(entry["time_to_reach"], ["max_re_target", "run", "iteration", "seconds", "max_re"],
+                                  formats={"max_re_target": ".3f", "seconds": ".3g", "max_re": ".4f"}), ""]
         if trivial is not None and best is not None:
             md.append(f"Trivial baseline: max RE {trivial['max_re']:.4f}. Best: `{label(best)}` with max RE "
                       f"{best['max_re']:.4f} ({best['over_trivial']:.2f}x the baseline's) in "
@@ -174,4 +250,4 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     return summary
 
 
-STUDY = Study(NAME, configure, points, task, report, timing=True)
+STUDY = Study(NAME, configure, points, task, report, timing=True, prepare=prepare)
