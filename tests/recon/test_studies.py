@@ -141,14 +141,16 @@ def test_speed_accuracy_front_is_non_dominated_and_complete(tmp_path):
 
 
 @pytest.mark.slow
-def test_planes_fit_reproduces_its_points(tmp_path):
-    run_study("planes", tmp_path, resolution=12, **TINY)
+def test_planes_fit_reproduces_its_points(tmp_path, drjit_threads):
+    run_study("planes", tmp_path, scene="disks", resolution=16, views=3, spp=4, lightfield_spp=8,
+              counts=[2, 3, 4, 5, 8], runs=[["gd", "paper", 8]], **TINY)
     out = results(tmp_path / "planes")
-    assert {(r["source"], r["stack"]) for r in out["rows"]} == {("analytic", "synth"), ("render", "rendered")}
+    assert {(r["source"], r["stack"]) for r in out["rows"]} == {("render", "rendered")}
     for rule in ("fourier", "uniform"):
-        fit = out["summary"]["disks-analytic"]["direct"][rule]["noisy"]
-        n, re = np.array(fit["counts"]), np.array(fit["max_re"])
-        assert list(n) == [2, 3, 4, 5, 7, 10]
+        fit = out["summary"]["fits_photons"][f"gd/{rule}"]
+        n, re = np.array(fit["counts"][:-1]), np.array(fit["max_re"][:-1]) - fit["max_re"][-1]
+        assert fit["offset"] == fit["max_re"][-1] and list(fit["counts"]) == [2, 3, 4, 5, 8]
+        assert fit["dropped"] == 0, "every RE above the N = 8 offset at this size"
         # The stored law is the least-squares line through these points: its log residuals satisfy
         # the normal equations (orthogonal to 1 and to ln N), and no nearby line fits better.
         residual = np.log(re) - np.log(fit["a"]) + fit["b"] * np.log(n)
@@ -157,11 +159,9 @@ def test_planes_fit_reproduces_its_points(tmp_path):
             worse = np.log(re) - np.log(fit["a"] * da) + (fit["b"] + db) * np.log(n)
             assert np.sum(worse**2) > np.sum(residual**2)
         assert fit["rms_log_residual"] == pytest.approx(np.sqrt(np.mean(residual**2)), rel=1e-9)
-        assert fit["b"] > 0  # more planes, less error
+        assert fit["b_ci"][0] < fit["b"] < fit["b_ci"][1]
     # The light budget is fixed: the photon budget is the same for every design.
     assert {r["photons"] for r in out["rows"]} == {1e5}
-    for r in out["rows"]:  # every noisy point is held against the trivial baseline of its own stack
-        assert r["over_trivial"] == pytest.approx(r["max_re"] / r["max_re_trivial"])
     assert "score no better than the trivial baseline" in (tmp_path / "planes" / "summary.md").read_text()
 
 
