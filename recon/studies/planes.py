@@ -27,6 +27,7 @@ The fit is the original study's,
 
 from __future__ import annotations
 
+import time
 from pathlib import Path
 from typing import Any
 
@@ -51,11 +52,13 @@ DATA = {"": "ray-traced stack (Monte Carlo noise only)", "_photons": "fixed phot
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
     """Full: the original scale; quick: the same study at 24 px and 5 x 5 views (minutes)."""
     config = {"scene": "room", "resolution": 24 if quick else 512, "views": 5 if quick else 9,
-              "spp": 4 if quick else 32, "lightfield_spp": 16 if quick else 64, "render_seed": 0,
+              "spp": 4 if quick else 32, "lightfield_spp": 16 if quick else 32, "render_seed": 0,
               "floor": "measured" if quick else "predicted",
               "counts": [2, 3, 4, 5, 10, 20], "rules": list(RULES),
               # [solver, weighting, largest N]: the cost of a solve grows with N (measured in the summary).
               "runs": [["gd", "paper", 20], ["direct", "noise", 20], ["prior", "noise", 20 if quick else 5]],
+              # The solvers also run at the fixed photon budget (the trivial baseline always does).
+              "photon_solvers": ["gd", "direct", "prior"] if quick else ["gd", "direct"],
               "photons": 1e5, "seeds": [0]}
     config.update({k: v for k, v in options.items() if v is not None and k in config})
     return config
@@ -71,33 +74,45 @@ def prepare(config: dict[str, Any], renders: Path) -> dict[str, Any]:
 
 
 def points(config: dict[str, Any]) -> list[dict[str, Any]]:
+    """Per design: the trivial baseline, then each run up to its largest N (cheap designs first)."""
     common = {k: config[k] for k in ("resolution", "views", "spp", "lightfield_spp", "render_seed", "renders")}
+    runs = [["trivial", "-", max(config["counts"])], *config["runs"]]
     return [problem_point(scene=config["scene"], source="render", planes=n, rule=rule, photons=config["photons"],
-                          seed=seed, solver=solver, weighting=weighting, **common)
-            for rule, n in designs(config) for solver, weighting, largest in config["runs"] if n <= largest
-            for seed in config["seeds"]]
+                          seed=seed, solver=solver, weighting=weighting,
+                          photon_budget=solver == "trivial" or solver in config["photon_solvers"], **common)
+            for rule, n in sorted(designs(config), key=lambda d: d[1]) for solver, weighting, largest in runs
+            if n <= largest for seed in config["seeds"]]
 
 
 def task(point: dict[str, Any]) -> dict[str, Any]:
     problem = make_problem(point)
     out: dict[str, Any] = {"depths": problem.depths.tolist(), "total_weight": float(problem.camera.weights.sum()),
                            "plane_distances": problem.camera.plane_distances.tolist()}
-    stacks = {"": problem.focal_stack, "_photons": noisy_focal_stack(problem, point["photons"], seed=point["seed"])}
+    stacks = {"": problem.focal_stack}
+    if point["photon_budget"]:
+        stacks["_photons"] = noisy_focal_stack(problem, point["photons"], seed=point["seed"])
     for suffix, stack in stacks.items():
-        run = solve(problem, point["solver"], weighting=point["weighting"], stack=stack, curve="none")
-        trivial = problem.max_re(trivial_lightfield(stack, margin=problem.operator.margin).data)
-        out |= {f"max_re{suffix}": run["max_re"], f"mean_re{suffix}": run["mean_re"], f"re{suffix}": run["re"], f"max_re_trivial{suffix}": trivial,
-                f"seconds{suffix}": run["seconds"], f"iterations{suffix}": run["history"].iterations,
-                f"warnings{suffix}": list(run["history"].notes.get("warnings", []))}
+        if point["solver"] == "trivial":
+            start = time.perf_counter()
+            x = trivial_lightfield(stack, margin=problem.operator.margin).data
+            run = {"seconds": time.perf_counter() - start, "iterations": 0, "warnings": [],
+                   **problem.refocusing_error(x)}
+        else:
+            run = solve(problem, point["solver"], weighting=point["weighting"], stack=stack, curve="none")
+            run |= {"iterations": run["history"].iterations,
+                    "warnings": list(run["history"].notes.get("warnings", []))}
+        out |= {f"{key}{suffix}": run[key] for key in ("max_re", "mean_re", "seconds", "iterations", "warnings")}
+        out[f"re{suffix}"] = np.asarray(run["re"]).tolist()
     return out
 
 
 def fits(rows: list[dict[str, Any]], suffix: str) -> dict[str, dict[str, Any]]:
     """The fit of max RE(N) - max RE(N_max) = a N^-b for each solver and rule (counts below the largest)."""
     out: dict[str, dict[str, Any]] = {}
+    rows = [r for r in rows if f"max_re{suffix}" in r]
     for solver in dict.fromkeys(r["solver"] for r in rows):
         for rule in dict.fromkeys(r["rule"] for r in rows):
-            sub = sorted((r for r in rows if r["solver"] == solver and r["rule"] == rule), key=lambda r: r["planes"])
+            sub = [r for r in rows if r["solver"] == solver and r["rule"] == rule]
             counts = sorted({r["planes"] for r in sub})
             if len(counts) < 3:
                 continue
@@ -119,6 +134,9 @@ def _ci(fit: dict[str, Any]) -> str:
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
+    trivial = {(r["rule"], r["planes"], r["seed"]): r for r in rows if r["solver"] == "trivial"}
+    rows = [{**r, **{f"max_re_trivial{k}": trivial[r["rule"], r["planes"], r["seed"]][f"max_re{k}"] for k in DATA
+                     if (r["rule"], r["planes"], r["seed"]) in trivial}} for r in rows]
     sentence, floor, method = render_data_sentence(config["render_data"])
     summary: dict[str, Any] = {"data": config["render_data"], "floor_max_re": floor, "floor_method": method}
     md = ["# Refocusing error against the number of planes\n", config_lines(
@@ -129,6 +147,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         "![max RE against N](planes.png)\n"]
     for suffix, label in DATA.items():
         summary["fits" + suffix] = fits(rows, suffix)
+    solved = [r for r in rows if r["solver"] != "trivial"]
     md += ["## Fitted max RE(N) - max RE(N_max) = a N^-b (95 % interval of b)\n",
            "| data | solver | rule | N_max | max RE(N_max) | a | b [95 % CI] | R^2 |", "|---|---|---|---|---|---|---|---|"]
     for suffix, label in DATA.items():
@@ -140,13 +159,16 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     _plot_counts(rows, summary, directory / "planes.png")
     for suffix, label in DATA.items():
         name = f"re_depth{suffix}.png"
-        _plot_depths(rows, suffix, label, floor, directory / name)
+        _plot_depths([r for r in solved if f"re{suffix}" in r], suffix, label, floor, directory / name)
         md += ["", f"## RE against depth, {label}\n", f"![RE against depth]({name})\n"]
-    worse = [r for r in rows if r["max_re_photons"] >= r["max_re_trivial_photons"]]
+    photons = [r for r in solved if "max_re_photons" in r and "max_re_trivial_photons" in r]
+    worse = [r for r in photons if r["max_re_photons"] >= r["max_re_trivial_photons"]]
     md += ["", "## Every point\n",
            f"`floor`: the truth's own noise floor (max RE {floor:.4f}): a perfect reconstruction scores about "
-           f"sqrt(RE^2 + floor^2). {len(worse)} of {len(rows)} photon-budget point(s) score no better than the "
-           "trivial baseline (every view S_ref / w_ref of the same stack). Seconds: one solve on a shared worker.\n",
+           f"sqrt(RE^2 + floor^2). {len(worse)} of {len(photons)} photon-budget point(s) score no better than the "
+           "trivial baseline (every view S_ref / w_ref of the same stack; its rows are `trivial`). Runs at the "
+           f"photon budget: {', '.join(config['photon_solvers'])} (and the baseline). Seconds: one solve on one "
+           "worker (of two sharing the machine).\n",
            markdown_table([{**r, "floor": floor} for r in rows],
                           ["rule", "planes", "solver", "weighting", "max_re", "mean_re", "floor", "max_re_trivial",
                            "max_re_photons", "mean_re_photons", "max_re_trivial_photons", "seconds",

@@ -118,6 +118,20 @@ def cached_render(point: Mapping[str, Any]):
     return scene, stack, truth
 
 
+@lru_cache(maxsize=2)
+def _truth_images(renders: str, spec, rule: str, count: int, re_depths: int) -> np.ndarray:
+    """The refocused truth of a cached design, once per worker process (a sweep at full size costs
+    as much as several solver iterations, and every solver of a design shares it)."""
+    from ..metrics import refocusing_images, sweep_depths
+    from .renders import design_truth
+
+    scene, truth = design_truth(renders, spec, rule, count)
+    images = refocusing_images(truth.data, scene.camera, depths=sweep_depths(scene.camera, count=re_depths),
+                               margin=truth.margin)
+    images.setflags(write=False)
+    return images
+
+
 # ---------------------------------------------------------------------- problems
 @dataclass
 class Problem:
@@ -229,6 +243,12 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
         else:
             stack = operator.forward(truth)
             focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the rendered light field"))
+        from ..metrics import sweep_depths
+
+        depths = sweep_depths(cam, count=int(p["re_depths"]))
+        images = _truth_images(p["renders"], render_spec(p), str(p["rule"]), int(p["planes"]), int(p["re_depths"]))
+        return Problem(cam, operator, truth, stack, depths, time.perf_counter() - start, p["stack"], focal_stack,
+                       images)
     else:
         if camera is not None:
             raise FocalstackError("a replacement camera needs the analytic source (the render fixes the camera)")

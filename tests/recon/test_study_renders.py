@@ -147,8 +147,12 @@ def test_planes_report_states_its_data_fit_and_floor(tmp_path, drjit_threads):
     run_study("planes", tmp_path, **PLANES)
     out = json.loads((tmp_path / "planes" / "results.json").read_text())
     rows, summary = out["rows"], out["summary"]
-    assert {(r["solver"], r["planes"]) for r in rows} == {("gd", n) for n in (2, 3, 4, 6)} | {
-        ("direct", n) for n in (2, 3)}  # each run up to its largest N
+    assert {(r["solver"], r["planes"]) for r in rows} == {(s, n) for s in ("trivial", "gd") for n in (2, 3, 4, 6)} | {
+        ("direct", n) for n in (2, 3)}  # each run up to its largest N, and the baseline once per design
+    trivial = {r["planes"]: r for r in rows if r["solver"] == "trivial"}
+    for r in rows:  # every point beside its design's trivial baseline, with and without detector noise
+        assert r["max_re_trivial"] == trivial[r["planes"]]["max_re"]
+        assert r["max_re_trivial_photons"] == trivial[r["planes"]]["max_re_photons"]
     assert all(len(r["re"]) == len(r["re_photons"]) == 25 for r in rows)
     for r in rows:
         assert r["max_re"] == pytest.approx(max(r["re"])) and r["mean_re"] == pytest.approx(np.mean(r["re"]))
