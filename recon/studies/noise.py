@@ -87,6 +87,27 @@ def best_layers(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def data_statement(config: dict[str, Any], scene: str, source: str) -> tuple[str, float | None]:
+    """What a group's data are (synthesised or ray traced, sizes, spp) and its truth's noise floor (max RE).
+
+    A rendered truth's floor is predicted from two pilot renders
+    (:func:`focalstack.recon.studies.renders.predicted_noise_floor`) of the scene with one
+    graphene layer: its light field does not depend on the planes' absorption.
+    """
+    size = f"{config['resolution']} x {config['resolution']} px, {config['views']} x {config['views']} views"
+    if source == "analytic":
+        return (f"Data: synthesised: the closed-form light field of `{scene}` ({size}, supersampled "
+                f"{config['supersample']}x) and its stack W A L; the truth is exact (no noise floor).", None)
+    from .problems import study_scene
+    from .renders import predicted_noise_floor
+
+    floor = predicted_noise_floor(study_scene(scene, resolution=config["resolution"], views=config["views"]),
+                                  config["spp"])
+    return (f"Data: ray traced (Mitsuba 3): `{scene}`, {size}, stack and light field of each layer count at "
+            f"{config['spp']} spp; truth noise floor max RE {floor['max_re']:.4f} ({floor['method']}).",
+            floor["max_re"])
+
+
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     groups = list(dict.fromkeys((r["scene"], r["source"]) for r in rows))
     solvers_run = [s for s in config["solvers"] if any(r["solver"] == s for r in rows)]
@@ -120,8 +141,10 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                          if r["solver"] == s)
                   for s in solvers_run if s != "trivial"}
         settings = len({(r["layers"], r["photons"]) for r in group})
-        summary[name] = {"data": data, "best_layers": best, "beats_trivial": beaten, "settings": settings}
-        md += [f"## {scene} ({source})\n", f"Data: {data}.\n",
+        described, floor = data_statement(config, scene, source)
+        summary[name] = {"data": data, "data_statement": described, "floor_max_re": floor, "best_layers": best,
+                         "beats_trivial": beaten, "settings": settings}
+        md += [f"## {scene} ({source})\n", f"{described} Stack: {data}.\n",
                "| solver | best overall | geometric-mean max RE for 1 / 2 / 3 layers | best per budget | "
                "settings where it beats the trivial baseline |", "|---|---|---|---|---|"]
         for s, b in best["overall"].items():

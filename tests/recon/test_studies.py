@@ -184,6 +184,11 @@ def test_noise_best_layers_is_the_minimum(tmp_path):
         for solver, count in summary["beats_trivial"].items():
             assert count == sum(r["max_re"] < trivial[r["layers"], r["photons"]] for r in group
                                 if r["solver"] == solver)
+    # Each group states its data: synthesised with an exact truth, or ray traced with its truth's noise floor.
+    text = (tmp_path / "noise" / "summary.md").read_text()
+    assert out["summary"]["disks-analytic"]["floor_max_re"] is None and "Data: synthesised" in text
+    floor = out["summary"]["disks-render"]["floor_max_re"]
+    assert 0 < floor < 1 and f"truth noise floor max RE {floor:.4f}" in text and "12 x 12 px, 7 x 7 views" in text
     # The data-chosen parameters never fit the noise: direct's discrepancy weight leaves at least the noise
     # (the clip only adds to it), and an early stop happens when the residual reaches it.
     for r in rows:
