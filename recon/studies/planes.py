@@ -109,7 +109,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
 def fits(rows: list[dict[str, Any]], suffix: str) -> dict[str, dict[str, Any]]:
     """The fit of max RE(N) - max RE(N_max) = a N^-b for each solver and rule (counts below the largest)."""
     out: dict[str, dict[str, Any]] = {}
-    rows = [r for r in rows if f"max_re{suffix}" in r]
+    rows = [r for r in rows if f"max_re{suffix}" in r and r["solver"] != "trivial"]  # the baseline has no law
     for solver in dict.fromkeys(r["solver"] for r in rows):
         for rule in dict.fromkeys(r["rule"] for r in rows):
             sub = [r for r in rows if r["solver"] == solver and r["rule"] == rule]

@@ -58,7 +58,7 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
         "scenes": [["disks", "analytic"], ["disks", "render"], ["room", "render"]] if quick else
         [["disks", "render", 301, 11], ["room", "render", 512, 9]],
         "resolution": 32, "views": 7, "supersample": 2,
-        "spp": 16 if quick else 32, "lightfield_spp": 32 if quick else 64, "render_seed": 0,
+        "spp": 16 if quick else 32, "lightfield_spp": 32, "render_seed": 0,
         "floor": "measured" if quick else {"disks": "measured", "room": "predicted"},
         "curve": "every" if quick else "sparse",
         "runs": RUNS if quick else RUNS + [["tv", DEFAULT_WEIGHTING]],
