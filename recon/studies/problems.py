@@ -313,8 +313,8 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
     :func:`~focalstack.recon.reconstruct.solve_problem` solves it, scoring the maximum
     refocusing error (never used to choose anything) after the iterations ``curve``
     names (:data:`CURVES`): ``"every"`` one, the ``"sparse"`` ones of
-    :func:`sparse_iteration` (NaN at the others; a sweep at full size costs as much as
-    several iterations), or ``"none"`` (an empty curve). The returned light field is
+    :func:`sparse_iteration` (a sweep at full size costs as much as
+    several iterations; ``None`` at the others), or ``"none"`` (an empty curve). The returned light field is
     always scored; the curve's last entry is its score.
 
     Returns
@@ -343,7 +343,7 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
     def score(x: np.ndarray) -> float:
         calls[0] += 1
         if curve == "sparse" and not sparse_iteration(calls[0]):
-            return math.nan
+            return math.nan  # the history's score must be a number; the curve says None (JSON null)
         start = time.perf_counter()
         value = problem.max_re(x)
         scoring[0] += time.perf_counter() - start
@@ -356,7 +356,7 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
     seconds = time.perf_counter() - start - scoring[0]
     setup = max(seconds - history.time[-1], 0.0)
     final = problem.refocusing_error(x)
-    scores = list(history.score)
+    scores = [None if math.isnan(v) else v for v in history.score]
     if scores:
         scores[-1] = final["max_re"]
     return {"x": x, "history": history, "problem": prob, "seconds": seconds, "setup_seconds": setup,

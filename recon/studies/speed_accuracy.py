@@ -129,7 +129,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
 def curve_points(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
     """Every scored (run, iteration) of ``rows``: a solver could stop at any of them."""
     return [{"run": label(r), "iteration": k + 1 if r["solver"] != "trivial" else 0, "seconds": t, "max_re": e}
-            for r in rows for k, (t, e) in enumerate(zip(r["time"], r["max_re_curve"])) if e == e]
+            for r in rows for k, (t, e) in enumerate(zip(r["time"], r["max_re_curve"])) if e is not None]
 
 
 def time_to_reach(front: list[dict[str, Any]], trivial: dict[str, Any] | None,
@@ -188,7 +188,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                 ax.scatter([r["seconds"]], [r["max_re"]], color="k", marker="s", s=30, label="trivial baseline")
                 continue
             colour = COLOURS.get(r["solver"], "tab:gray")
-            ax.plot(r["time"], r["max_re_curve"], LINES.get(r["weighting"], "-"), color=colour, lw=1)
+            scored = [(t, e) for t, e in zip(r["time"], r["max_re_curve"]) if e is not None]
+            ax.plot(*zip(*scored), LINES.get(r["weighting"], "-"), color=colour, lw=1)
             ax.scatter([r["seconds"]], [r["max_re"]], color=colour, s=25, label=label(r))
         ax.plot([p["seconds"] for p in front], [p["max_re"] for p in front], "k--", lw=0.8, alpha=0.6,
                 label="Pareto front")

@@ -184,3 +184,17 @@ def test_speed_accuracy_states_the_floor_of_its_rendered_scenes(tmp_path, drjit_
     for target in entry["time_to_reach"]:  # the fastest point of any curve at or below each target
         reached = [p for p in entry["pareto"] if p["max_re"] <= target["max_re_target"]]
         assert target["seconds"] == min(p["seconds"] for p in reached)
+
+
+def test_sparse_curve_scores_the_iterations_it_names_and_the_last():
+    from focalstack.recon.studies.problems import make_problem, problem_point, solve
+
+    problem = make_problem(problem_point(resolution=12, views=3, supersample=1))
+    every = solve(problem, "gd", curve="every")["max_re_curve"]
+    sparse = solve(problem, "gd", curve="sparse")["max_re_curve"]
+    scored = [k for k, e in enumerate(sparse, 1) if e is not None]
+    assert scored == [1, 2, 3, 4, 6, 8, 12, 16, 24, 25] and len(sparse) == len(every) == 25
+    np.testing.assert_allclose([sparse[k - 1] for k in scored], [every[k - 1] for k in scored], rtol=1e-12)
+    assert solve(problem, "gd", curve="none")["max_re_curve"] == []
+    with pytest.raises(FocalstackError, match="curve"):
+        solve(problem, "gd", curve="some")
