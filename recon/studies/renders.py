@@ -161,8 +161,10 @@ def ensure_truth(root: str | Path, spec: RenderSpec, *, floor: str = "predicted"
     :func:`predicted_noise_floor`. Both are written when measured.
     """
     from ...render.pipeline import render_scene
+    from .. import checks
     from ..metrics import truth_noise_floor
 
+    checks.choice("floor", floor, FLOOR_METHODS)
     folder = truth_dir(root, spec)
     path = folder / "lightfield.exr"
     if not path.exists():

@@ -57,6 +57,8 @@ def test_render_cache_traces_each_render_once_and_pairs_them(tmp_path, capsys):
         assert stack.provenance["spp"] == 4 and stack.camera.n_planes == count
         assert not warn_if_different_renders(stack, truth, "stack", "truth")
     assert capsys.readouterr().err == ""
+    with pytest.raises(FocalstackError, match="floor"):
+        R.ensure_truth(tmp_path, spec, floor="guessed")
     # The check the pairing passes can fail: a stack rendered on its own, without the truth's id, warns.
     from focalstack.render.pipeline import render_scene
 
