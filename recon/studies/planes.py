@@ -142,8 +142,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     md = ["# Refocusing error against the number of planes\n", config_lines(
         {k: v for k, v in config.items() if k not in ("render_data", "renders")}), "", sentence + "\n",
         f"Each stack reconstructed through the library's pipeline with every parameter chosen from the data; "
-        f"scored over {len(rows[0]['depths'])} depths of the working range. Fixed photon budget: P = "
-        f"{config['photons']:g} for every design.\n",
+        f"scored over {len(rows[0]['depths'])} depths of the working range. Runs: "
+        + ", ".join(f"`{s}` ({w} weighting) for N <= {n}" for s, w, n in config["runs"])
+        + f"; at the fixed photon budget P = {config['photons']:g} (every design): "
+        + ", ".join(f"`{s}`" for s in config["photon_solvers"]) + ". `tv` is not run here: at 512 px and five "
+        "planes one solve took 338 s against 57 s for `gd` (shared 2-core machine).\n",
         "![max RE against N](planes.png)\n"]
     for suffix, label in DATA.items():
         summary["fits" + suffix] = fits(rows, suffix)
