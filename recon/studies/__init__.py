@@ -35,8 +35,10 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
               n_workers: int | None = None, progress: bool = True, **options: Any) -> dict[str, Any]:
     """Run (or resume) study ``name`` into ``out/<name>/`` and write its report.
 
-    ``options`` override configuration entries (``resolution``, ``views`` ...); an entry
-    ``render_cache`` left ``None`` becomes ``out/<name>/renders`` (where the study keeps its renders). Timing
+    ``options`` override configuration entries (``resolution``, ``views`` ...). A study
+    with a ``prepare`` step renders its data into the cache ``out/renders/`` first
+    (:mod:`~focalstack.recon.studies.renders`: reused by every study and rerun); an entry
+    ``render_cache`` left ``None`` becomes ``out/<name>/renders`` (where the study keeps its own renders). Timing
     studies run on one local worker. Points that fail are reported after the report
     of the others has been written.
 
@@ -57,6 +59,9 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
     directory = Path(out) / name
     if "render_cache" in config and config["render_cache"] is None:  # the study keeps its renders in its folder
         config["render_cache"] = str(directory / "renders")
+    if study.prepare is not None:  # renders shared by every point (and study), traced once before the sweep
+        config["renders"] = str(Path(out) / "renders")
+        config["render_data"] = study.prepare(config, Path(config["renders"]))
     if study.timing and scheduler == "local":
         n_workers = 1
     result = run_sweep(name, study.task, study.points(config), directory, scheduler=scheduler,

@@ -35,6 +35,8 @@ Timings run on one worker process; Dr.Jit renders on one thread.
 
 from __future__ import annotations
 
+import math
+
 import json
 import pickle
 import resource
@@ -209,7 +211,8 @@ def exponents(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
                 entry[key] = None
                 continue
             fit = power_law_fit(n, values)  # y = a n^-b: the exponent is -b
-            entry[key] = {"exponent": -fit["b"], "low": -fit["b_high"], "high": -fit["b_low"], "r2": fit["r2"]}
+            low, high = fit["b_ci"] or (-math.inf, math.inf)  # two points: no scatter estimate
+            entry[key] = {"exponent": -fit["b"], "low": -high, "high": -low, "r2": fit["r2"]}
         timing = entry["time"]
         entry["superlinear"] = timing is not None and timing["exponent"] > LINEAR_LIMIT
         entry["significant"] = timing is not None and timing["low"] > LINEAR_LIMIT  # the whole interval above

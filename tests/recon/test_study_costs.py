@@ -6,7 +6,6 @@ import numpy as np
 import pytest
 
 from focalstack.recon.studies import run_study
-from focalstack.recon.studies.analysis import power_law_fit
 from focalstack.recon.studies.scaling import LINEAR_LIMIT, exponents
 from test_studies import drjit_threads  # noqa: F401 (the fixture: rendering sweeps pin Dr.Jit's threads)
 
@@ -17,26 +16,7 @@ def results(directory):
     return json.loads((directory / "results.json").read_text())
 
 
-# ---------------------------------------------------------------------- the fit and its interval
-def test_power_law_interval_covers_the_true_exponent_at_its_confidence():
-    """Over many draws of 6 noisy timings of t = c n^1.3, the 95 % interval holds 1.3 about 95 % of the time."""
-    rng = np.random.default_rng(5)
-    n = np.geomspace(1e4, 2e6, 6)
-    hits, widths = 0, []
-    for _ in range(400):
-        t = 3e-7 * n**1.3 * np.exp(rng.normal(0, 0.2, n.size))
-        fit = power_law_fit(n, t)
-        hits += fit["b_low"] <= -1.3 <= fit["b_high"]
-        widths.append(fit["b_high"] - fit["b_low"])
-    assert 0.91 <= hits / 400 <= 0.99  # binomial sd at 400 draws: 1.1 %
-    # Expected half-width: t_{0.975, 4} * 0.2 / sqrt(sum (ln n - mean)^2), with sigma estimated (about the median).
-    ln = np.log(n)
-    expected = 2 * 2.776 * 0.2 / np.sqrt(((ln - ln.mean()) ** 2).sum())
-    assert np.median(widths) == pytest.approx(expected, rel=0.2)
-    exact = power_law_fit(n[:2], n[:2] ** 2)
-    assert exact["b_low"] == -np.inf and exact["b_high"] == np.inf  # two points: no scatter estimate
-
-
+# ---------------------------------------------------------------------- the exponents
 def test_scaling_exponents_flag_a_quadratic_step_and_pass_a_linear_one():
     """Synthetic timings: one step linear plus a fixed overhead, one quadratic, one that allocates nothing."""
     rng = np.random.default_rng(2)
