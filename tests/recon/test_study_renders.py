@@ -2,7 +2,6 @@
 interval, and what the planes and speed-accuracy reports state about their data."""
 
 import json
-from dataclasses import replace
 
 import numpy as np
 import pytest
