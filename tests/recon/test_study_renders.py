@@ -13,22 +13,10 @@ from focalstack.recon.provenance import warn_if_different_renders
 from focalstack.recon.studies import run_study
 from focalstack.recon.studies import renders as R
 from focalstack.recon.studies.analysis import power_law_fit
+from test_studies import drjit_threads  # noqa: F401 (the fixture: rendering sweeps pin Dr.Jit's threads)
 
 TINY = dict(quick=True, scheduler="sync", progress=False)
 DESIGNS = [("fourier", 2), ("fourier", 5), ("uniform", 3)]
-
-
-@pytest.fixture
-def drjit_threads():
-    """Sweeps of rendering tasks pin Dr.Jit's thread pool; give the other tests theirs back."""
-    from focalstack.render.llvm import configure
-
-    configure()  # before Dr.Jit loads
-    import drjit as dr
-
-    before = dr.thread_count()
-    yield
-    dr.set_thread_count(before)
 
 
 def files(root):
