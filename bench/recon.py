@@ -66,6 +66,7 @@ from focalstack.recon.provenance import provenance
 from focalstack.recon.reconstruct import SOLVERS, problem, solve_problem, trivial_lightfield
 from focalstack.recon.resample import to_reference_grid
 from focalstack.recon.studies.problems import STACK_LABELS
+from focalstack.recon.studies.scaling import median_seconds
 
 #: Where ``make render`` writes the disks scene, and the files the benchmark takes from there by default.
 DEFAULT_DIR = Path("out/disks")
@@ -80,20 +81,11 @@ CASES = {"rendered": "rendered", "model-consistent": "synth"}
 AIM = 10.0
 
 
-def median_time(fn, repeats: int) -> float:
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def fft_round_trip(shape: tuple[int, ...], repeats: int, grid: tuple[int, int] | None = None) -> float:
     """Median seconds of one ``rfft2`` + ``irfft2`` over a float64 array of ``shape`` (padded to ``grid``)."""
     views = np.random.default_rng(0).standard_normal(shape)
     s = shape[-2:] if grid is None else grid
-    return median_time(lambda: sfft.irfft2(sfft.rfft2(views, s=s, workers=-1), s=s, workers=-1), repeats)
+    return median_seconds(lambda: sfft.irfft2(sfft.rfft2(views, s=s, workers=-1), s=s, workers=-1), repeats)
 
 
 # ---------------------------------------------------------------------- inputs
@@ -154,7 +146,7 @@ def end_to_end(stack_path: str, repeats: int, subprocess_run: bool = True) -> di
             if cli(args) != 0:
                 raise FocalstackError(f"focalstack recon {stack_path} --solver direct failed")
 
-        cli_s = median_time(run_cli, repeats)
+        cli_s = median_seconds(run_cli, repeats)
         written = Path(out).stat().st_size
         sub_s = None
         if subprocess_run:

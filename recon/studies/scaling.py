@@ -143,7 +143,8 @@ def _peak_bytes(run: Callable[[], Any]) -> int:
         tracemalloc.stop()
 
 
-def _median_seconds(run: Callable[[], Any], repeats: int) -> float:
+def median_seconds(run: Callable[[], Any], repeats: int) -> float:
+    """Median wall time [s] of ``repeats`` calls of ``run`` (robust to the odd slow call on a shared machine)."""
     times = []
     for _ in range(repeats):
         start = time.perf_counter()
@@ -164,7 +165,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     for name, r in rendered.items():
         steps[name] = {"seconds": r["seconds"], "bytes": r["bytes"], "samples": r["samples"],
                        "seconds_per_sample": r["seconds"] / r["samples"]}
-    steps["resample"] = {"seconds": _median_seconds(lambda: to_reference_grid(stack), repeats),
+    steps["resample"] = {"seconds": median_seconds(lambda: to_reference_grid(stack), repeats),
                          "bytes": _peak_bytes(lambda: to_reference_grid(stack))}
     prob = problem(stack)[1][0]
     op = prob.operator
@@ -172,7 +173,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     y = prob.data
     for name, run in (("forward", lambda: op.forward(x)), ("adjoint", lambda: op.adjoint(y))):
         run()  # first call: plans and kernels
-        steps[name] = {"seconds": _median_seconds(run, repeats), "bytes": _peak_bytes(run)}
+        steps[name] = {"seconds": median_seconds(run, repeats), "bytes": _peak_bytes(run)}
     iterations = {}
     for solver in point["solvers"]:
         limit = point["iterations"] if solver in DEFAULT_ITERATIONS else None
