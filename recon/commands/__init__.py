@@ -1,1 +1,0 @@
-"""One module per ``focalstack`` subcommand, imported lazily by :mod:`focalstack.recon.cli`."""
