@@ -55,18 +55,20 @@ from pathlib import Path
 import numpy as np
 import scipy.fft as sfft
 
+from focalstack.camera import check_same_camera
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, LightField, read_lightfield, read_stack, write_lightfield
+from focalstack.lightfield.products import luminance
+from focalstack.output import write_json
+from focalstack.provenance import provenance
 from focalstack.recon import solvers
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import FocalStack, LightField, read_lightfield, read_stack, write_lightfield
-from focalstack.recon.metrics import check_cameras, crop_to_margin, refocusing_score, score_lightfield
+from focalstack.recon.metrics import crop_to_margin, refocusing_score, score_lightfield
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.products import luminance
-from focalstack.recon.output import write_json
-from focalstack.recon.provenance import provenance
-from focalstack.recon.reconstruct import SOLVERS, problem, solve_problem, trivial_lightfield
+from focalstack.recon.reconstruct import problem, solve_problem, trivial_lightfield
+from focalstack.recon.registry import SOLVERS
 from focalstack.recon.resample import to_reference_grid
-from focalstack.recon.studies.problems import STACK_LABELS
-from focalstack.recon.studies.scaling import median_seconds
+from focalstack.studies.problems import STACK_LABELS
+from focalstack.studies.scaling import median_seconds
 
 #: Where ``make render`` writes the disks scene, and the files the benchmark takes from there by default.
 DEFAULT_DIR = Path("out/disks")
@@ -105,7 +107,7 @@ def check_same_render(stack: FocalStack, lightfield: LightField, path: str) -> N
     """Refuse a stack that is not of the light field's render (camera, planes, channels), in one line."""
     a, b = stack.camera, lightfield.camera
     try:
-        check_cameras(a, b)
+        check_same_camera(a, b, aspects=("grid",), what="the light fields differ in")
         if a.n_planes != b.n_planes or not np.allclose(a.plane_distances, b.plane_distances, rtol=1e-9, atol=0.0):
             raise FocalstackError(f"the planes differ: {a.plane_distances.tolist()} m against "
                                   f"{b.plane_distances.tolist()} m")
@@ -136,7 +138,7 @@ def default_inputs(stack: str | None, lightfield: str | None) -> tuple[str, str]
 # ---------------------------------------------------------------------- 1. end to end
 def end_to_end(stack_path: str, repeats: int, subprocess_run: bool = True) -> dict:
     """The CLI's ``direct`` reconstruction timed end to end, its stages, and the FFT round trip it is held to."""
-    from focalstack.recon.cli import main as cli
+    from focalstack.cli import main as cli
 
     with tempfile.TemporaryDirectory() as tmp:
         out = str(Path(tmp) / "direct.exr")
@@ -182,7 +184,7 @@ def stage_times(stack_path: str, out: Path, repeats: int) -> tuple[dict[str, flo
         stages["weighting + operator"] = time.perf_counter() - t0
         op = problems[0].operator
         t0 = time.perf_counter()
-        solvers._gram_eigen(op)  # cached on the operator: the solve below reuses it
+        op.gram_eigen  # cached on the operator: the solve below reuses it
         stages["gram eigen"] = time.perf_counter() - t0
         stages["solve: weight choice"] = stages["solve: filter + clip"] = 0.0
         result = []

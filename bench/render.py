@@ -22,10 +22,9 @@ from pathlib import Path
 
 import numpy as np
 
-from focalstack import render
-from focalstack import scenes
-from focalstack.recon.output import write_json
-from focalstack.recon.provenance import provenance
+from focalstack import render, scenes
+from focalstack.output import write_json
+from focalstack.provenance import provenance
 from focalstack.render import pipeline
 
 

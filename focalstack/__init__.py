@@ -1,16 +1,25 @@
 """focalstack: simulate and invert a focal-stack light-field camera of transparent detectors.
 
-The distribution installs one import package, ``focalstack``, with three parts:
+The distribution installs one import package, ``focalstack``. Its root holds the shared core
+that every part uses (:mod:`~focalstack.camera`, :mod:`~focalstack.placement`,
+:mod:`~focalstack.files`, :mod:`~focalstack.output`, :mod:`~focalstack.provenance`,
+:mod:`~focalstack.checks`, :mod:`~focalstack.errors`, :mod:`~focalstack.noise`,
+:mod:`~focalstack.limits`, :mod:`~focalstack.hci`, :mod:`~focalstack.plotting`); beside it:
 
 :mod:`focalstack.recon`
-    the NumPy/SciPy core (camera, placement, files, operators, solvers, metrics,
-    products, the command line); needs no renderer.
+    the inversion (operators, solvers, priors, the pipeline, metrics); NumPy and SciPy only.
 :mod:`focalstack.render`
     the Mitsuba 3 sensor plugins and the rendering pipeline (extra ``focalstack[render]``).
 :mod:`focalstack.scenes`
     scene descriptions (TOML) and their trimesh builders (trimesh comes with ``[render]``).
-
-``python -m focalstack`` is the ``focalstack`` command line.
+:mod:`focalstack.lightfield`
+    what a light field gives: refocusing, views, stereo, depth, stack synthesis, the viewer,
+    the comparison report.
+:mod:`focalstack.design`, :mod:`focalstack.ranging`, :mod:`focalstack.studies`, :mod:`focalstack.validation`
+    camera sampling design, the depth-ranging instrument, the studies (on Dask) and the
+    analytic model against ray tracing.
+:mod:`focalstack.cli`
+    the ``focalstack`` command line, one module per subcommand (``python -m focalstack``).
 """
 
 from importlib.metadata import PackageNotFoundError, version

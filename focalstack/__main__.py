@@ -1,5 +1,5 @@
 """``python -m focalstack`` is the ``focalstack`` command line."""
 
-from .recon.cli import main
+from focalstack.cli import main
 
 raise SystemExit(main())

@@ -14,13 +14,17 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .budget import check_memory
-from .checks import integer, integer_pair, number
-from .errors import FocalstackError
-from .placement import image_distance, object_distance, place_planes
+from focalstack.checks import check_keys, integer, integer_pair, number
+from focalstack.errors import FocalstackError
+from focalstack.limits import check_memory
+from focalstack.placement import image_distance, object_distance, place_planes
 
 #: Fraction of normally incident light absorbed by one graphene layer.
 GRAPHENE_ABSORPTION = 0.023
+#: Pixel grids of a stack: identical pixels on every plane, or every plane on the reference field of view.
+GRIDS = ("physical", "matched")
+#: Aperture models of a rendered stack: the continuous disc, or the union of the open light-field cells.
+APERTURES = ("disc", "cells")
 
 
 def shear_of_distance(reference_distance: float, image_distance: float | np.ndarray) -> np.ndarray:
@@ -45,19 +49,6 @@ def open_aperture_cells(views: tuple[int, int], du: float, aperture_diameter: fl
     """
     v, u = np.meshgrid(grid_centres(views[0], du), grid_centres(views[1], du), indexing="ij")
     return u**2 + v**2 <= (aperture_diameter / 2) ** 2 * (1 + 1e-12)
-
-
-def check_keys(section: str, table: Mapping[str, Any], allowed: Sequence[str],
-               required: Sequence[str] = ()) -> None:
-    """Refuse unknown and missing keys of a scene-file or metadata table."""
-    if not isinstance(table, Mapping):
-        raise FocalstackError(f"{section} must be a table, got {type(table).__name__}")
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise FocalstackError(f"{section}: unknown key {unknown[0]!r} (allowed: {', '.join(allowed)})")
-    missing = [k for k in required if k not in table]
-    if missing:
-        raise FocalstackError(f"{section}: missing key {missing[0]!r}")
 
 
 @dataclass(frozen=True)
@@ -430,3 +421,87 @@ def refocus_distance(camera: Camera, *, object_distance_m: float | None = None,
     if z <= camera.focal_length:
         raise FocalstackError(f"object distance {z} m is inside the focal length {camera.focal_length} m")
     return float(image_distance(camera.focal_length, z))
+
+
+# ---------------------------------------------------------------------- the light field's margin
+def kernel_reach(shears: np.ndarray, aperture_reach: float, pixel_pitch: float) -> int:
+    """Largest pixel offset a sheared plane reads from the light field: ``ceil(max|b| u_max / dx) + 1``.
+
+    ``aperture_reach`` is ``u_max``, the largest ``|u|`` the aperture admits [m] (the
+    outer edge of the open cells, or ``D/2`` for the disc); the ``+ 1`` covers the pixel
+    footprint (conservatively: the last non-zero kernel offset is ``ceil(max|b| u_max / dx)``).
+    """
+    return int(math.ceil(float(np.max(np.abs(shears))) * aperture_reach / pixel_pitch - 1e-9)) + 1
+
+
+def aperture_reach(camera: "Camera") -> float:
+    """Largest ``|u|`` or ``|v|`` over the open cells, cell edges included [m]."""
+    q, p = np.nonzero(camera.open_cells)
+    return float(max(np.abs(camera.v_coords[q]).max(), np.abs(camera.u_coords[p]).max()) + camera.du / 2)
+
+
+def plane_distances_or_default(camera: "Camera", plane_distances: Sequence[float] | np.ndarray | None) -> np.ndarray:
+    """``plane_distances`` [m] checked (finite, beyond the focal length), or the camera's planes for ``None``."""
+    if plane_distances is None:
+        return camera.plane_distances
+    d = np.atleast_1d(np.asarray(plane_distances, dtype=float))
+    if d.ndim != 1 or d.size == 0:
+        raise FocalstackError("plane_distances must be a non-empty list of image distances [m]")
+    if not (np.isfinite(d).all() and (d > camera.focal_length).all()):
+        raise FocalstackError(f"plane_distances must be finite and beyond the focal length "
+                              f"{camera.focal_length} m, got {d.tolist()}")
+    return d
+
+
+def required_margin(camera: "Camera", plane_distances: Sequence[float] | np.ndarray | None = None) -> int:
+    """Margin [pixels] that lets the light field explain every pixel of every plane.
+
+    ``ceil(max_i |b_i| u_max / dx) + 1`` (:func:`kernel_reach`) with ``u_max`` the outer
+    edge of the open aperture cells; ``plane_distances`` defaults to the camera's planes.
+    """
+    shears = shear_of_distance(camera.reference_distance, plane_distances_or_default(camera, plane_distances))
+    return kernel_reach(shears, aperture_reach(camera), camera.pixel_pitch)
+
+
+# ---------------------------------------------------------------------- comparing cameras
+#: What :func:`check_same_camera` compares: the optics and planes (what took a stack), and the
+#: light-field sampling grid (what makes two light fields comparable pixel by pixel).
+CAMERA_ASPECTS = ("optics", "planes", "grid")
+
+
+def check_same_camera(a: Camera, b: Camera, *, aspects: Sequence[str] = CAMERA_ASPECTS,
+                      what: str = "the cameras differ in") -> None:
+    """Refuse, in one line naming the first difference, two cameras that differ in ``aspects``.
+
+    ``"optics"``: resolution, focal length, aperture diameter, pixel pitch, reference distance;
+    ``"planes"``: the number and distances of the planes; ``"grid"``: the resolution, view grid,
+    pixel pitch, cell pitch ``du``, reference distance and focal length (the view grid is how a
+    light field is sampled, not the camera, so a stack is compared without it). Lengths agree to
+    a relative ``1e-9``. The message is ``f"{what} {name}: {a's} against {b's}"``.
+    """
+    unknown = sorted(set(aspects) - set(CAMERA_ASPECTS))
+    if unknown:
+        raise FocalstackError(f"unknown camera aspect {unknown[0]!r} (choose from {', '.join(CAMERA_ASPECTS)})")
+    counts, lengths = {}, {}
+    if "optics" in aspects or "grid" in aspects:
+        counts["resolution"] = (a.resolution, b.resolution)
+    if "planes" in aspects:
+        counts["planes"] = (a.n_planes, b.n_planes)
+    if "grid" in aspects:
+        counts["views"] = (a.views, b.views)
+    if "optics" in aspects or "grid" in aspects:
+        lengths["focal length"] = (a.focal_length, b.focal_length)
+        lengths["pixel pitch"] = (a.pixel_pitch, b.pixel_pitch)
+        lengths["reference distance"] = (a.reference_distance, b.reference_distance)
+    if "optics" in aspects:
+        lengths["aperture diameter"] = (a.aperture_diameter, b.aperture_diameter)
+    if "grid" in aspects:
+        lengths["aperture-cell pitch du"] = (a.du, b.du)
+    for name, (x, y) in counts.items():
+        if x != y:
+            raise FocalstackError(f"{what} {name}: {x} against {y}")
+    for name, (x, y) in lengths.items():
+        if not math.isclose(x, y, rel_tol=1e-9):
+            raise FocalstackError(f"{what} {name}: {x} m against {y} m")
+    if "planes" in aspects and not np.allclose(a.plane_distances, b.plane_distances, rtol=1e-9, atol=0):
+        raise FocalstackError(f"{what} plane distances: {a.plane_distances} m against {b.plane_distances} m")

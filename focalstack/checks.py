@@ -11,11 +11,11 @@ flag passed for a count is a bug, not a request for one.
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
+from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from .errors import FocalstackError
+from focalstack.errors import FocalstackError
 
 
 def is_integer(value: Any) -> bool:
@@ -156,3 +156,21 @@ def choice(name: str, value: Any, choices: Sequence[str]) -> str:
     if not isinstance(value, str) or value not in choices:
         raise FocalstackError(f"unknown {name} {value!r} (choose from {', '.join(choices)})")
     return value
+
+
+def nonnegative_number(name: str, value: Any) -> float:
+    """``value`` as a finite ``float >= 0`` (a weight, a tolerance, a cut-off)."""
+    return number(name, value, low=0, low_inclusive=True)
+
+
+def check_keys(section: str, table: Mapping[str, Any], allowed: Sequence[str],
+               required: Sequence[str] = ()) -> None:
+    """Refuse unknown and missing keys of a scene-file or metadata table."""
+    if not isinstance(table, Mapping):
+        raise FocalstackError(f"{section} must be a table, got {type(table).__name__}")
+    unknown = sorted(set(table) - set(allowed))
+    if unknown:
+        raise FocalstackError(f"{section}: unknown key {unknown[0]!r} (allowed: {', '.join(allowed)})")
+    missing = [k for k in required if k not in table]
+    if missing:
+        raise FocalstackError(f"{section}: missing key {missing[0]!r}")

@@ -3,8 +3,8 @@
 A focal stack is one EXR with a channel per plane (``plane00.Y`` or
 ``plane00.R/G/B``) and its description as JSON under the header attribute
 ``focalstack``; a light field has a channel per open view (``v00u00.Y``) and its
-description under ``lightfield``. Every write is atomic (:mod:`focalstack.recon.output`)
-and records its provenance (:mod:`focalstack.recon.provenance`). Every read checks the
+description under ``lightfield``. Every write is atomic (:mod:`focalstack.output`)
+and records its provenance (:mod:`focalstack.provenance`). Every read checks the
 metadata against the pixels and refuses format versions it does not know.
 """
 
@@ -23,10 +23,10 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from .camera import Camera
-from .checks import integer, is_number
-from .errors import FocalstackError
-from .output import _json_default, write_atomic
+from focalstack.camera import GRIDS, Camera
+from focalstack.checks import integer, is_number
+from focalstack.errors import FocalstackError
+from focalstack.output import json_default, write_atomic
 
 FORMAT_VERSION = 1
 #: Format versions the readers understand; a file without a version is version 1.
@@ -34,7 +34,6 @@ READABLE_VERSIONS = (1,)
 #: Largest relative difference between a header's ``focus_distance`` and the thin-lens
 #: ``1/(1/f - 1/F)`` of its plane that a reader accepts (the JSON round trip is exact).
 FOCUS_RTOL = 1e-6
-GRIDS = ("physical", "matched")
 _COLOUR = {1: ("Y",), 3: ("R", "G", "B")}
 
 
@@ -163,7 +162,7 @@ def _write_exr(path: Path, channels: Mapping[str, np.ndarray], attribute: str, m
     header = {
         "compression": OpenEXR.ZIP_COMPRESSION,
         "type": OpenEXR.scanlineimage,
-        attribute: json.dumps(meta, default=_json_default),
+        attribute: json.dumps(meta, default=json_default),
     }
     pixels = {name: np.ascontiguousarray(img, dtype=np.float32) for name, img in channels.items()}
 
@@ -381,7 +380,7 @@ def write_image_exr(path: str | os.PathLike, image: np.ndarray, meta_attribute: 
     ``image`` is ``(H, W)`` (channel ``Y``), ``(H, W, 3)`` (``R, G, B``) or
     ``(H, W, k)`` with ``k`` names in ``channels``; ``meta`` goes as JSON under the
     header attribute ``meta_attribute`` and should carry a
-    :func:`~focalstack.recon.provenance.provenance` record.
+    :func:`~focalstack.provenance.provenance` record.
     """
     image = np.asarray(image)
     planes = image[..., None] if image.ndim == 2 else image

@@ -56,11 +56,11 @@ from typing import Any
 
 import numpy as np
 
-from .camera import Camera, Plane
-from .checks import number
-from .errors import FocalstackError
-from .files import LightField
-from .provenance import provenance
+from focalstack.camera import Camera, Plane
+from focalstack.checks import number
+from focalstack.errors import FocalstackError
+from focalstack.files import LightField
+from focalstack.provenance import provenance
 
 #: Keys of parameters.cfg the import needs: section -> keys.
 REQUIRED = {
@@ -278,6 +278,6 @@ def read_hci(folder: str | os.PathLike, *, progress=None) -> LightField:
     indices = range(expected) if progress is None else progress(range(expected))
     for k in indices:
         data[k // n_u, k % n_u] = _read_view(folder / f"input_Cam{k:03d}.png", params.resolution)
-    record = provenance(source=str(folder.resolve()), importer="focalstack.recon.hci", hci_parameters=params.raw,
+    record = provenance(source=str(folder.resolve()), importer="focalstack.hci", hci_parameters=params.raw,
                         hci_mapping=params.mapping())
     return LightField(data, camera, 0, record)

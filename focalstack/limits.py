@@ -12,10 +12,7 @@ from __future__ import annotations
 import math
 import os
 
-import click
-
-from .checks import is_integer
-from .errors import FocalstackError
+from focalstack.errors import FocalstackError
 
 #: Share of the available memory one command may plan to fill: the rest is left for the
 #: temporaries the estimates leave out and for the other programs on the machine.
@@ -121,73 +118,20 @@ def lightfield_samples(views: tuple[int, int] | int, resolution: tuple[int, int]
     return cells * (resolution[0] + 2 * margin) * (resolution[1] + 2 * margin)
 
 
-class Count(click.ParamType):
-    """A positive integer option that also reads exact integers written as ``1e6``.
-
-    ``--iterations 1e12`` then reaches the size checks (and their estimate) as the
-    number the user meant, instead of failing as "not a valid integer".
-    """
-
-    name = "integer"
-
-    def __init__(self, minimum: int = 1) -> None:
-        self.minimum = minimum
-
-    def convert(self, value, param, ctx):
-        if is_integer(value):
-            number = int(value)
-        else:
-            text = str(value).strip()
-            try:
-                number = int(text)
-            except ValueError:
-                try:
-                    real = float(text)
-                except ValueError:
-                    real = math.nan
-                if not (math.isfinite(real) and real == int(real)):
-                    self.fail(f"{value!r} is not a whole number", param, ctx)
-                number = int(real)
-        if number < self.minimum:
-            self.fail(f"{value!r} must be at least {self.minimum}", param, ctx)
-        return number
-
-    def __repr__(self) -> str:
-        return f"Count(minimum={self.minimum})"
-
-
-#: Light-field-sized float64 arrays a solver holds (iterate, residual, direction, spectrum, as in
-#: :data:`focalstack.recon.operators.MEMORY_SHARE`), plus the float32 result of every channel.
+#: Light-field-sized float64 arrays a solver holds (iterate, residual, direction, spectrum).
 SOLVER_COPIES = 4
 
 
-def check_reconstruction(camera, *, views: int | None, margin: int | None, iterations: int, channels: int) -> None:
-    """Refuse a ``recon`` whose light field cannot fit in memory or whose iterations run too long.
+def check_lightfield_memory(shape: tuple[int, ...], *, channels: int = 1, what: str = "a light field",
+                            advice: str = "use fewer views or a smaller margin") -> None:
+    """Refuse a light-field grid ``(n_v, n_u, g_y, g_x)`` whose solver arrays cannot fit in memory.
 
-    ``camera`` is the stack's; ``views`` (per side) and ``margin`` default to the
-    stack camera's view grid and the margin its planes need; ``iterations`` is 1 for
-    the direct solver. Runs before the light-field grid is built.
+    A solve holds :data:`SOLVER_COPIES` float64 copies of one channel and the float32 result of
+    every channel (:func:`check_memory`, the one memory rule of the package).
     """
-    from .operators import required_margin
-
-    grid = camera.views if views is None else (views, views)
-    m = required_margin(camera) if margin is None else margin
-    samples = lightfield_samples(grid, camera.resolution, m)
-    ny, nx = camera.resolution
-    size = f"{grid[0]} x {grid[1]} views of {nx + 2 * m} x {ny + 2 * m} px"
-    check_memory(samples * (8 * SOLVER_COPIES + 4 * channels), f"recon: the light field of {size}",
-                 "use fewer --views or a smaller --margin")
-    seconds = iterations * samples * channels / SOLVER_SAMPLES_PER_SECOND
-    check_time(seconds, f"recon: {iterations} iteration(s) on {size} ({channels} channel(s))",
-               "use fewer --iterations or --views")
+    nv, nu, gy, gx = shape
+    samples = nv * nu * gy * gx
+    check_memory(samples * (8 * SOLVER_COPIES + 4 * channels),
+                 f"{what} of {nv} x {nu} views of {gx} x {gy} px", advice)
 
 
-def check_sweep(lightfield, depths: int) -> None:
-    """Refuse a ``depth`` plane sweep whose cost volume (``depths`` float64 images of the light
-    field's grid) cannot fit in memory or whose shifts of every view run too long."""
-    gy, gx = lightfield.data.shape[2:4]
-    size = f"{depths} depths of {gx} x {gy} px"
-    check_memory(8.0 * depths * gx * gy, f"depth: the cost volume of {size}", "use fewer --depths")
-    shifts = depths * lightfield.camera.n_open * gx * gy
-    check_time(shifts / SWEEP_SAMPLES_PER_SECOND, f"depth: the sweep of {size} over {lightfield.camera.n_open} "
-               "views", "use fewer --depths")

@@ -48,13 +48,14 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from .camera import check_keys
-from .checks import integer, number
-from .errors import FocalstackError
-from .files import FocalStack
+from focalstack.checks import check_keys, integer, number
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack
 
 #: Key of the noise record in a focal stack's metadata ``extra``.
 NOISE_KEY = "noise"
+#: Key of the per-plane Monte Carlo variance in a rendered stack's provenance.
+MC_VARIANCE_KEY = "mc_variance"
 
 
 #: Negative values down to this fraction of the signal's largest magnitude count as zero: the FFT

@@ -19,8 +19,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.optimize import brentq
 
-from .checks import choice, integer, number
-from .errors import FocalstackError
+from focalstack.checks import choice, integer, number
+from focalstack.errors import FocalstackError
 
 RULES = ("fourier", "uniform")
 

@@ -7,8 +7,8 @@ from pathlib import Path
 
 import numpy as np
 
-from .output import write_atomic
-from .placement import Placement
+from focalstack.output import write_atomic
+from focalstack.placement import Placement
 
 
 def contact_sheet(images: np.ndarray, columns: int, gap: int = 2) -> np.ndarray:

@@ -13,12 +13,11 @@ import platform
 import secrets
 import sys
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
-if TYPE_CHECKING:
-    from .files import FocalStack, LightField
+from focalstack.files import FocalStack, LightField
 
 
 def provenance(**made_by: Any) -> dict[str, Any]:

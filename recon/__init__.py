@@ -1,14 +1,19 @@
-"""focalstack reconstruction core: camera, placement, files, operators, solvers, metrics.
+"""focalstack.recon: the inversion, from a focal stack to its light field.
 
-Depends on NumPy and SciPy only; nothing here imports Mitsuba.
+The analytic forward model and its adjoint (:mod:`~focalstack.recon.operators`,
+:mod:`~focalstack.recon.linop`), resampling and weighting, regularisation, the solvers
+(:mod:`~focalstack.recon.solvers`, :mod:`~focalstack.recon.priors`,
+:mod:`~focalstack.recon.layer_tv`, collected in :mod:`~focalstack.recon.registry`), the
+pipeline :func:`reconstruct` and the refocusing-error metric. Depends on NumPy, SciPy and
+the shared core only: never on Mitsuba, Dask, click, the CLI, ``render`` or ``scenes``.
 """
 
-from .camera import GRAPHENE_ABSORPTION, Camera, Plane
-from .errors import FocalstackError
-from .files import FocalStack, LightField, read_lightfield, read_stack, write_lightfield, write_stack
-from .placement import place_planes
+from focalstack.recon.linop import LinearOperator, dot_test
+from focalstack.recon.metrics import refocusing_error, score_lightfield
+from focalstack.recon.operators import FocalStackOperator, refocus_operator
+from focalstack.recon.problem import Problem, Solver
+from focalstack.recon.reconstruct import reconstruct, trivial_lightfield
+from focalstack.recon.registry import SOLVERS, register
 
-__all__ = [
-    "GRAPHENE_ABSORPTION", "Camera", "Plane", "FocalstackError", "FocalStack", "LightField",
-    "read_lightfield", "read_stack", "write_lightfield", "write_stack", "place_planes",
-]
+__all__ = ["SOLVERS", "FocalStackOperator", "LinearOperator", "Problem", "Solver", "dot_test", "reconstruct",
+           "refocus_operator", "refocusing_error", "register", "score_lightfield", "trivial_lightfield"]

@@ -13,9 +13,10 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .errors import FocalstackError
-from .linop import LinearOperator
-from .operators import FocalStackOperator
+from focalstack.errors import FocalstackError
+from focalstack.recon.linop import LinearOperator
+from focalstack.recon.metrics import refocusing_score
+from focalstack.recon.operators import FocalStackOperator
 
 
 class SolverWarning(UserWarning):
@@ -108,9 +109,8 @@ def progress_callback(step: Callable[[int], None]) -> Callback:
 
 def default_score(operator: LinearOperator, truth: np.ndarray) -> Score:
     """Max refocusing error against ``truth`` over the default sweep (needs a FocalStackOperator)."""
-    from .metrics import refocusing_score
 
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("a truth-based score needs a FocalStackOperator; pass score= for other operators")
-    truth = operator._checked(truth, operator.shape_in, "truth")
+    truth = operator.checked(truth, operator.shape_in, "truth")
     return refocusing_score(truth, operator.camera, margin=operator.margin)

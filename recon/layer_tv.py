@@ -6,8 +6,8 @@ returns almost nothing (measured on the demo disks: the error of the central vie
 the truth's own power above 0.2 cycles per pixel). Scenes made of surfaces have sharp
 edges, which a sparsity prior on the gradients of the layer images restores. With the
 layer images :math:`z_k(\mathbf x)` at the disparities :math:`s_k` of
-:func:`~focalstack.recon.priors.layer_disparities`, the stack they make
-:math:`B z` (per frequency :math:`B(f) = A(f) E(f)`, :class:`~focalstack.recon.priors.LayerBasis`)
+:func:`~focalstack.recon.layers.layer_disparities`, the stack they make
+:math:`B z` (per frequency :math:`B(f) = A(f) E(f)`, :class:`~focalstack.recon.layers.LayerBasis`)
 and the plane noise variances :math:`v_i`, :func:`tv` minimises
 
 .. math:: \tfrac12 \sum_i \frac{\|(B z)_i - y_i\|^2}{v_i}
@@ -40,11 +40,14 @@ from __future__ import annotations
 import numpy as np
 import scipy.fft as sfft
 
-from .checks import integer, number
-from .errors import FocalstackError
-from .linop import LinearOperator
-from .operators import FocalStackOperator
-from .priors import PriorFit, fit_prior, layer_images, layers_to_lightfield
+from focalstack.checks import integer, number
+from focalstack.errors import FocalstackError
+from focalstack.recon.history import History, Recorder
+from focalstack.recon.layers import layer_images, layers_to_lightfield
+from focalstack.recon.linop import LinearOperator
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.priors import PriorFit, fit_prior
+from focalstack.recon.problem import Problem, Solver
 
 #: Primal-dual steps per recorded iteration (the light field is made only when it is recorded).
 STEPS_PER_ITERATION = 10
@@ -181,12 +184,9 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
         ``history.notes``: the chosen weight, the bisection's trials ``(mu_rel, misfit /
         target)`` and the prior's notes.
     """
-    from .history import History, Recorder
-    from .solvers import _data
-
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the tv solver needs a FocalStackOperator (its per-frequency matrices)")
-    y = _data(operator, data)
+    y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=1)
     if weight is not None:
         weight = number("tv weight", weight, low=0)  # zero would leave the layers' null space unbounded
@@ -230,3 +230,24 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     history.notes.update(weight_trials=trials, misfit_over_noise=misfit / problem.target,
                          lipschitz=problem.lipschitz)
     return x, history
+
+
+# ---------------------------------------------------------------------- the record of the registry
+def _run_tv(problem: Problem, *, iterations=None, lambda_=None, **common):
+    # The weight is relative to the noise already (module docstring): no conversion.
+    return tv(problem.operator, problem.data, noise_variance=problem.noise_variance,
+              iterations=TV.iterations if iterations is None else iterations, weight=lambda_, **common)
+
+
+def _recorded(iterations: int | None, lambda_: float | None) -> int:
+    """The chosen weight's iterations, after the bisection's trials when the weight is chosen from the data."""
+    return (TV.iterations if iterations is None else iterations) + (WEIGHT_TRIALS * TRIAL_ITERATIONS
+                                                                    if lambda_ is None else 0)
+
+
+TV = Solver("tv", _run_tv, "total variation on the prior's disparity layers, weight by the discrepancy principle",
+            iterations=50, recorded=_recorded,
+            weight_help="the TV weight relative to the square root of its data term's Lipschitz constant (default: "
+                        "the discrepancy principle)",
+            weight_zero="without total variation the layers' null space is unbounded; use --solver layers for "
+                        "unregularised layers")

@@ -26,7 +26,7 @@ adjoint and :meth:`~LinearOperator.normal`, so :func:`dot_test` and every solver
 * ``c * A``, ``A * c``, ``-A`` -- :math:`cA` for a finite real number ``c``;
 * ``A @ x`` for an array ``x`` -- ``A.forward(x)``, as in PyLops.
 
-Incompatible shapes are refused in one line (:class:`~focalstack.recon.errors.FocalstackError`).
+Incompatible shapes are refused in one line (:class:`~focalstack.errors.FocalstackError`).
 :class:`Diagonal` multiplies elementwise by fixed weights and :class:`Identity` is the
 identity, so the per-plane data weighting :math:`D = \mathrm{diag}(d_i)` of
 :mod:`focalstack.recon.weighting` is one composition on a focal-stack operator ``A``::
@@ -37,7 +37,7 @@ identity, so the per-plane data weighting :math:`D = \mathrm{diag}(d_i)` of
 which is the operator :func:`focalstack.recon.reconstruct.problem` builds with the weights
 folded into the kernels. The solvers that use the operator's spectrum (``direct``,
 ``prior``, ``layers``, ``tv``, and the closed-form :math:`\|A\|^2` of
-:func:`~focalstack.recon.solvers.norm_squared`) need a bare
+:meth:`~LinearOperator.norm_squared`) need a bare
 :class:`~focalstack.recon.operators.FocalStackOperator`; ``cg``, ``gd`` and ``fista`` take
 any operator (the last two estimate :math:`\|A\|^2` of a composite by power iteration).
 
@@ -52,8 +52,8 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .checks import is_integer, is_number, number
-from .errors import FocalstackError
+from focalstack.checks import is_integer, is_number, number
+from focalstack.errors import FocalstackError
 
 
 class LinearOperator:
@@ -128,15 +128,40 @@ class LinearOperator:
 
     def forward(self, x: np.ndarray) -> np.ndarray:
         """``A x`` for ``x`` of shape ``shape_in``."""
-        return self._forward(self._checked(x, self.shape_in, "input"))
+        return self._forward(self.checked(x, self.shape_in, "input"))
 
     def adjoint(self, y: np.ndarray) -> np.ndarray:
         """``A^T y`` for ``y`` of shape ``shape_out``."""
-        return self._adjoint(self._checked(y, self.shape_out, "adjoint input"))
+        return self._adjoint(self.checked(y, self.shape_out, "adjoint input"))
 
     def normal(self, x: np.ndarray) -> np.ndarray:
         """``A^T A x``, the gradient of ``||A x||^2 / 2``."""
         return self.adjoint(self.forward(x))
+
+    def check_data(self, data: np.ndarray) -> np.ndarray:
+        """The data ``y`` of a problem ``min ||A x - y||`` as float64 of ``shape_out`` (:meth:`checked`)."""
+        return self.checked(data, self.shape_out, "data")
+
+    def norm_squared(self, iterations: int = 30, rng: int = 0) -> float:
+        r""":math:`\|A\|^2`, the largest eigenvalue of :math:`A^T A`, by ``iterations`` power steps (cached).
+
+        An estimate from below; operators that know theirs in closed form override this
+        (:meth:`focalstack.recon.operators.FocalStackOperator.norm_squared`, an upper bound).
+        """
+        cached = self.__dict__.get("_norm_squared_estimate")
+        if cached is not None and cached[0] >= iterations:
+            return cached[1]
+        x = np.random.default_rng(rng).standard_normal(self.shape_in)
+        x /= np.linalg.norm(x)
+        estimate = 0.0
+        for _ in range(iterations):
+            z = self.normal(x)
+            estimate = float(np.linalg.norm(z))
+            if estimate == 0:
+                raise FocalstackError("the operator maps everything to zero")
+            x = z / estimate
+        self._norm_squared_estimate = (iterations, estimate)
+        return estimate
 
     def _forward(self, x: np.ndarray) -> np.ndarray:
         raise NotImplementedError
@@ -144,7 +169,8 @@ class LinearOperator:
     def _adjoint(self, y: np.ndarray) -> np.ndarray:
         raise NotImplementedError
 
-    def _checked(self, a: np.ndarray, shape: tuple[int, ...], what: str) -> np.ndarray:
+    def checked(self, a: np.ndarray, shape: tuple[int, ...], what: str) -> np.ndarray:
+        """``a`` as a float64 array of ``shape``, or a one-line refusal naming ``what`` (wrong shape, NaN, inf)."""
         a = np.asarray(a)
         if a.shape != tuple(shape):
             raise FocalstackError(f"{type(self).__name__} {what} has shape {a.shape}, expected {tuple(shape)}")

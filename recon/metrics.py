@@ -17,11 +17,11 @@ from typing import Any
 
 import numpy as np
 
-from .camera import Camera
-from .errors import FocalstackError
-from .files import LightField
-from .operators import FocalStackOperator
-from .placement import image_distance
+from focalstack.camera import Camera, check_same_camera
+from focalstack.errors import FocalstackError
+from focalstack.files import LightField
+from focalstack.placement import image_distance
+from focalstack.recon.operators import FocalStackOperator
 
 #: Depths of the default refocusing sweep.
 SWEEP_DEPTHS = 25
@@ -97,7 +97,7 @@ def refocusing_error(L_rec: np.ndarray, L_true: np.ndarray, camera: Camera, *, d
     depths = sweep_depths(camera) if depths is None else np.atleast_1d(np.asarray(depths, dtype=float))
     truth = refocusing_images(L_true, camera, depths=depths, margin=margin)
     diff = refocusing_images(L_rec - L_true, camera, depths=depths, margin=margin)
-    return _errors(depths, diff, truth)
+    return refocusing_error_of_images(depths, diff, truth)
 
 
 def refocusing_score(L_true: np.ndarray, camera: Camera, *, depths: np.ndarray | None = None, margin: int = 0):
@@ -106,13 +106,19 @@ def refocusing_score(L_true: np.ndarray, camera: Camera, *, depths: np.ndarray |
     truth = refocusing_images(L_true, camera, depths=depths, margin=margin)
 
     def score(L_rec: np.ndarray) -> float:
-        return _errors(depths, refocusing_images(L_rec, camera, depths=depths, margin=margin) - truth,
+        return refocusing_error_of_images(depths, refocusing_images(L_rec, camera, depths=depths, margin=margin) - truth,
                        truth)["max_re"]
 
     return score
 
 
-def _errors(depths: np.ndarray, diff: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
+def refocusing_error_of_images(depths: np.ndarray, diff: np.ndarray, truth: np.ndarray) -> dict[str, Any]:
+    """The refocusing error at every depth from images already refocused: ``||diff_p|| / ||truth_p||``.
+
+    ``diff`` and ``truth`` are ``(depths, y, x[, c])``: the refocused difference of the two light
+    fields and the refocused truth; returns what :func:`refocusing_error` returns. Refused in one
+    line where the truth is black at a depth (the error is undefined there).
+    """
     axes = tuple(range(1, diff.ndim))
     norm_true = np.sqrt((truth**2).sum(axis=axes))
     if not (norm_true > 0).all():
@@ -194,21 +200,9 @@ def crop_to_margin(data: np.ndarray, margin: int, keep: int) -> np.ndarray:
     return data if drop == 0 else data[:, :, drop:-drop, drop:-drop]
 
 
-def check_cameras(a: Camera, b: Camera) -> None:
-    """Refuse, in one line, light-field grids that cannot be compared pixel by pixel."""
-    for what, x, y in (("resolution", a.resolution, b.resolution), ("views", a.views, b.views)):
-        if x != y:
-            raise FocalstackError(f"the light fields differ in {what}: {x} against the truth's {y}")
-    for what, x, y in (("pixel pitch", a.pixel_pitch, b.pixel_pitch), ("aperture-cell pitch du", a.du, b.du),
-                       ("reference distance", a.reference_distance, b.reference_distance),
-                       ("focal length", a.focal_length, b.focal_length)):
-        if not np.isclose(x, y, rtol=1e-9):
-            raise FocalstackError(f"the light fields differ in {what}: {x} against the truth's {y}")
-
-
 def check_comparable(lf_rec: LightField, lf_true: LightField) -> None:
     """Refuse light fields of different grids or channel counts, in one line."""
-    check_cameras(lf_rec.camera, lf_true.camera)
+    check_same_camera(lf_rec.camera, lf_true.camera, aspects=("grid",), what="the light fields differ in")
     if lf_rec.channels != lf_true.channels:
         raise FocalstackError(f"the light fields differ in channels: {lf_rec.channels} against the truth's "
                               f"{lf_true.channels}")

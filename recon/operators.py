@@ -49,18 +49,25 @@ All operators act on single-channel float64 arrays; map colour data with
 
 from __future__ import annotations
 
-import math
-import os
 from functools import cached_property
 from typing import Sequence
 
 import numpy as np
 import scipy.fft as sfft
 
-from .camera import Camera, shear_of_distance
-from .checks import choice, integer
-from .errors import FocalstackError
-from .linop import LinearOperator
+from focalstack.camera import (
+    Camera,
+    aperture_reach,
+    kernel_reach,
+    plane_distances_or_default,
+    required_margin,
+    shear_of_distance,
+)
+from focalstack.checks import choice, integer
+from focalstack.errors import FocalstackError
+from focalstack.limits import check_lightfield_memory
+from focalstack.recon.layers import LayerBasis, layer_disparities
+from focalstack.recon.linop import LinearOperator
 
 BOUNDARIES = ("zero", "periodic")
 
@@ -122,63 +129,6 @@ def box_kernel(shear: float | np.ndarray, cell_centre: float | np.ndarray, *, ce
     return _triangle_mean(n + centre - half, n + centre + half)
 
 
-def kernel_reach(shears: np.ndarray, aperture_reach: float, pixel_pitch: float) -> int:
-    """Largest pixel offset with a non-zero kernel entry: ``ceil(max|b| u_max / dx) + 1``.
-
-    ``aperture_reach`` is ``u_max``, the largest ``|u|`` inside the open cells
-    (outer cell edge) [m]; the ``+ 1`` covers the pixel footprint of the triangle
-    (conservatively: the last non-zero offset is ``ceil(max|b| u_max / dx)``).
-    """
-    return int(math.ceil(float(np.max(np.abs(shears))) * aperture_reach / pixel_pitch - 1e-9)) + 1
-
-
-def _aperture_reach(camera: Camera) -> float:
-    """Largest ``|u|`` or ``|v|`` over the open cells, cell edges included [m]."""
-    q, p = np.nonzero(camera.open_cells)
-    return float(max(np.abs(camera.v_coords[q]).max(), np.abs(camera.u_coords[p]).max()) + camera.du / 2)
-
-
-def _distances(camera: Camera, plane_distances: Sequence[float] | np.ndarray | None) -> np.ndarray:
-    if plane_distances is None:
-        return camera.plane_distances
-    d = np.atleast_1d(np.asarray(plane_distances, dtype=float))
-    if d.ndim != 1 or d.size == 0:
-        raise FocalstackError("plane_distances must be a non-empty list of image distances [m]")
-    if not (np.isfinite(d).all() and (d > camera.focal_length).all()):
-        raise FocalstackError(f"plane_distances must be finite and beyond the focal length "
-                              f"{camera.focal_length} m, got {d.tolist()}")
-    return d
-
-
-def required_margin(camera: Camera, plane_distances: Sequence[float] | np.ndarray | None = None) -> int:
-    """Margin [pixels] that lets the light field explain every pixel of every plane.
-
-    ``ceil(max_i |b_i| u_max / dx) + 1`` with ``u_max`` the outer edge of the open
-    aperture; ``plane_distances`` defaults to the camera's planes.
-    """
-    shears = shear_of_distance(camera.reference_distance, _distances(camera, plane_distances))
-    return kernel_reach(shears, _aperture_reach(camera), camera.pixel_pitch)
-
-
-#: Largest share of the physical memory one float64 light field may take: the solvers hold
-#: about four light-field-sized arrays (iterate, residual, direction, spectrum).
-MEMORY_SHARE = 0.25
-
-
-def _check_memory(shape_in: tuple[int, int, int, int]) -> None:
-    """Refuse, in one line, a light-field grid whose arrays cannot fit in memory."""
-    try:
-        total = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES")
-    except (AttributeError, ValueError, OSError):  # no sysconf (Windows): no check
-        return
-    need = 8.0 * math.prod(shape_in)
-    if need > MEMORY_SHARE * total:
-        nv, nu, gy, gx = shape_in
-        raise FocalstackError(f"a light field of {nv} x {nu} views of {gx} x {gy} pixels takes {need / 1e9:.3g} GB "
-                              f"per float64 copy; the solvers need about {1 / MEMORY_SHARE:.0f} copies and this "
-                              f"machine has {total / 1e9:.3g} GB: use fewer views or a smaller margin")
-
-
 # ---------------------------------------------------------------------- the operator
 class FocalStackOperator(LinearOperator):
     r"""``S = W A L``: light field on the reference grid to focal stack (synthetic form).
@@ -208,6 +158,15 @@ class FocalStackOperator(LinearOperator):
         Stack ``S[i, y, x]`` (``boundary="zero"``).
     shears, weights, plane_distances : ndarray
         Per plane.
+    cells : ndarray, shape (n_open, 2)
+        ``(q, p)`` of every open cell, row by row.
+    view_rows : list of (int, slice, ndarray)
+        Per view row ``q``: the slice of its cells in ``cells`` and their columns ``p``.
+    kernels_y, kernels_x : ndarray
+        The box kernels ``g^y[i, q, n]`` and ``g^x[i, p, n]``, ``n = -reach .. reach``.
+    kernel_spectra_y, kernel_spectra_x : ndarray
+        Their spectra on the FFT grid, ``(N, n_v, P_y)`` (with ``w_i / n_open`` folded in)
+        and ``(N, n_u, P_x // 2 + 1)``: ``A(f)[i, (q, p)] = Ky[i, q](f_y) Kx[i, p](f_x)``.
     """
 
     def __init__(self, camera: Camera, *, margin: int | None = None,
@@ -215,7 +174,7 @@ class FocalStackOperator(LinearOperator):
                  weights: Sequence[float] | np.ndarray | None = None, boundary: str = "zero") -> None:
         self.camera = camera
         self.boundary = choice("boundary", boundary, BOUNDARIES)
-        self.plane_distances = _distances(camera, plane_distances)
+        self.plane_distances = plane_distances_or_default(camera, plane_distances)
         n_planes = self.plane_distances.size
         if weights is None:
             if plane_distances is not None:
@@ -233,8 +192,8 @@ class FocalStackOperator(LinearOperator):
         self.grid = (ny + 2 * m, nx + 2 * m)
         self.shape_in = (nv, nu, *self.grid)
         self.shape_out = (n_planes, ny, nx) if boundary == "zero" else (n_planes, *self.grid)
-        _check_memory(self.shape_in)
-        self.reach = kernel_reach(self.shears, _aperture_reach(camera), camera.pixel_pitch)
+        check_lightfield_memory(self.shape_in)
+        self.reach = kernel_reach(self.shears, aperture_reach(camera), camera.pixel_pitch)
         if boundary == "zero":
             # No wrap-around reaches the interior once P >= n + m + R; the kernel's 2R + 1 taps must fit.
             self.fft_shape = tuple(sfft.next_fast_len(max(g, n + m + self.reach, 2 * self.reach + 1), real=True)
@@ -245,13 +204,14 @@ class FocalStackOperator(LinearOperator):
                                       f"{2 * self.reach + 1}: use a larger margin")
             self.fft_shape = self.grid
         self.cells = np.argwhere(camera.open_cells)
-        # Cells of one view row are contiguous in self.cells: (row, first cell, p-slice) for the contraction.
-        self._rows = []
+        # Cells of one view row are contiguous in self.cells: (row q, slice of its cells, their columns p).
+        self.view_rows = []
         for q in np.unique(self.cells[:, 0]):
             idx = np.flatnonzero(self.cells[:, 0] == q)
             ps = self.cells[idx, 1]
-            self._rows.append((int(q), slice(idx[0], idx[-1] + 1), ps))
+            self.view_rows.append((int(q), slice(idx[0], idx[-1] + 1), ps))
         self._build_kernels()
+        self._layer_basis: tuple[bytes, LayerBasis] | None = None
 
     def _build_kernels(self) -> None:
         cam, r = self.camera, self.reach
@@ -266,8 +226,8 @@ class FocalStackOperator(LinearOperator):
         placed_x = np.zeros((*gx.shape[:2], px))
         placed_x[..., offsets % px] = gx
         scale = self.weights / self.camera.n_open
-        self._ky = sfft.fft(placed_y, axis=-1) * scale[:, None, None]     # (N, n_v, P_y), W and 1/n_open folded in
-        self._kx = sfft.rfft(placed_x, axis=-1)                           # (N, n_u, P_x//2 + 1)
+        self.kernel_spectra_y = sfft.fft(placed_y, axis=-1) * scale[:, None, None]     # (N, n_v, P_y), W and 1/n_open folded in
+        self.kernel_spectra_x = sfft.rfft(placed_x, axis=-1)                           # (N, n_u, P_x//2 + 1)
         self.kernels_y, self.kernels_x = gy, gx
 
     # ------------------------------------------------------------------ spectral pieces
@@ -290,17 +250,17 @@ class FocalStackOperator(LinearOperator):
         view row at a time (the x kernels first, then the row's y kernel).
         """
         out = np.zeros((self.plane_distances.size, *spectrum.shape[1:]), dtype=complex)
-        for q, rows, ps in self._rows:
-            partial = np.einsum("ipx,pyx->iyx", self._kx[:, ps], spectrum[rows], optimize=True)
-            out += self._ky[:, q, :, None] * partial
+        for q, rows, ps in self.view_rows:
+            partial = np.einsum("ipx,pyx->iyx", self.kernel_spectra_x[:, ps], spectrum[rows], optimize=True)
+            out += self.kernel_spectra_y[:, q, :, None] * partial
         return out
 
     def spectral_adjoint(self, spectrum: np.ndarray) -> np.ndarray:
         """Per frequency ``A(f)^H S(f)``: ``(N, P_y, P_xr) -> (n_open, P_y, P_xr)``."""
         out = np.empty((len(self.cells), *spectrum.shape[1:]), dtype=complex)
-        kx = self._kx.conj()
-        for q, rows, ps in self._rows:
-            along_y = self._ky[:, q, :, None].conj() * spectrum
+        kx = self.kernel_spectra_x.conj()
+        for q, rows, ps in self.view_rows:
+            along_y = self.kernel_spectra_y[:, q, :, None].conj() * spectrum
             out[rows] = np.einsum("ipx,iyx->pyx", kx[:, ps], along_y, optimize=True)
         return out
 
@@ -312,13 +272,63 @@ class FocalStackOperator(LinearOperator):
         Computed once per operator and cached.
         """
         n = self.plane_distances.size
-        g = np.zeros((self.fft_shape[0], self._kx.shape[-1], n, n), dtype=complex)
-        for q, _, ps in self._rows:
-            kx = self._kx[:, ps]
+        g = np.zeros((self.fft_shape[0], self.kernel_spectra_x.shape[-1], n, n), dtype=complex)
+        for q, _, ps in self.view_rows:
+            kx = self.kernel_spectra_x[:, ps]
             gx = np.einsum("ipx,jpx->xij", kx, kx.conj())
-            gy = self._ky[:, q, None, :] * self._ky[None, :, q, :].conj()    # (i, j, y)
+            gy = self.kernel_spectra_y[:, q, None, :] * self.kernel_spectra_y[None, :, q, :].conj()    # (i, j, y)
             g += gy.transpose(2, 0, 1)[:, None] * gx[None]
         return g
+
+    @cached_property
+    def gram_eigen(self) -> tuple[np.ndarray, np.ndarray]:
+        """Eigen-decomposition ``(sigma, U)`` of every frequency's Gram matrix :attr:`gram` (cached)."""
+        return np.linalg.eigh(self.gram)
+
+    def norm_squared(self, iterations: int = 30, rng: int = 0) -> float:
+        r""":math:`\|A\|^2`, read off the spectrum for free (``iterations`` and ``rng`` are unused).
+
+        Every kernel is non-negative and sums to one, so :math:`|A(f)| \le A(0)` entry by
+        entry and :math:`\|A\|^2 \le \|A(0)\|^2 = \|w\|^2 / n_{open}` (the zero-boundary
+        operator is a restriction of the circulant one), with equality for a uniform light
+        field far from the edges: an upper bound, which is what a step size needs.
+        """
+        return float(np.sum(self.weights**2)) / self.camera.n_open
+
+    def extended_spectrum(self, data: np.ndarray, *, mode: str = "symmetric") -> np.ndarray:
+        """``rfft2`` of a stack extended from its interior onto the FFT grid: ``(N, P_y, P_xr)``.
+
+        ``mode="symmetric"`` mirrors the stack at its edges (continuous, so the wrap-around seam
+        lies outside the field of view): what :func:`~focalstack.recon.solvers.direct` and
+        :func:`~focalstack.recon.priors.layers` solve. ``mode="edge"`` repeats each plane's edge
+        pixels outwards instead: a mirror image has the mirrored parallax (disparity ``-s`` for a
+        layer at ``s``), which the disparity layers of :func:`~focalstack.recon.priors.prior` can
+        explain only by weighting the nearest layers of the range, and repeated edges have no
+        parallax across the edge. Measured (max RE): full-size disks 0.097 mirrored, 0.054 ramped
+        to zero; demo disks 0.040 for both and for edges; a bright-edged synthetic scene 0.18
+        mirrored, 0.86 ramped to zero, 0.13 with edges. On ``direct`` and ``layers`` anything but
+        the mirror measured worse (demo: 0.066 against 0.053).
+        """
+        if self.boundary == "zero":
+            m = self.margin
+            pads = [(0, 0)] + [(m, size - n - m) for size, n in zip(self.fft_shape, data.shape[1:])]
+            if mode not in ("symmetric", "edge"):
+                raise FocalstackError(f"extension mode must be 'symmetric' or 'edge', got {mode!r}")
+            data = np.pad(data, pads, mode=mode)
+        return sfft.rfft2(data, workers=-1)
+
+    def layer_basis(self, disparities: np.ndarray | None = None) -> LayerBasis:
+        """The :class:`~focalstack.recon.layers.LayerBasis` of disparity layers on this operator's grid, cached.
+
+        ``disparities`` default to :func:`~focalstack.recon.layers.layer_disparities` of the
+        camera. One basis is kept at a time (it is the size of ``N x K`` spectra), so the colour
+        channels of one stack, which share the operator, build it once.
+        """
+        d = layer_disparities(self.camera) if disparities is None else np.asarray(disparities, dtype=float)
+        key = d.tobytes()
+        if self._layer_basis is None or self._layer_basis[0] != key:
+            self._layer_basis = (key, LayerBasis(self, d))
+        return self._layer_basis[1]
 
     def embed(self, stack: np.ndarray) -> np.ndarray:
         """Place a stack on the FFT grid: the interior at offset ``margin``, the rest zero."""

@@ -1,24 +1,13 @@
 r"""Light-field priors solved frequency by frequency: the dimensionality gap and disparity layers.
 
-Disparity layers
-----------------
-A Lambertian layer at image distance ``F_obj`` appears in view ``(q, p)`` shifted by
-``s (p - (n_u - 1)/2)`` pixels along ``x`` (and ``s (q - (n_v - 1)/2)`` along ``y``), with
-the disparity :math:`s = (F_{ref}/F_{obj} - 1)\,du/dx` pixels per view step (``DESIGN.md``
-section 2). A light-field sample averages over its aperture cell, so the shift is also
-averaged over one view step: in the spatial Fourier domain (``f`` in cycles per pixel)
-layer ``k`` seen by cell ``(q, p)`` is
-
-.. math:: E_{(q,p),k}(f) = e^{-2\pi i s_k (f_x \bar p + f_y \bar q)}\,
-          \mathrm{sinc}(s_k f_x)\,\mathrm{sinc}(s_k f_y), \qquad \bar p = p - \tfrac{n_u - 1}{2}.
-
-Disparities span the camera's working range (:func:`layer_disparities`), spaced so that
+Both solvers work on the disparity layers of :mod:`focalstack.recon.layers`, which span the
+camera's working range (:func:`~focalstack.recon.layers.layer_disparities`), spaced so that
 neighbouring layers differ by at most one pixel across the open aperture.
 
 Both solvers work in the layer coefficients :math:`z(f) \in \mathbb C^K` of one
 frequency: the stack sees :math:`B(f) = A(f) E(f)` (``N x K``), and the light field is
 :math:`x(f) = E(f) z(f)`. Like :func:`focalstack.recon.solvers.direct`, they run on the
-circulant FFT grid with the stack extended beyond its edges (:func:`extended_spectrum`),
+circulant FFT grid with the stack extended beyond its edges (:meth:`~focalstack.recon.operators.FocalStackOperator.extended_spectrum`),
 so only ``N x N`` systems are solved.
 
 :func:`prior` -- the dimensionality-gap Wiener filter
@@ -54,107 +43,13 @@ from dataclasses import dataclass
 import numpy as np
 import scipy.fft as sfft
 
-from .errors import FocalstackError
-from .operators import FocalStackOperator
-from .regularisation import data_chosen_weight, frequency_multiplicity, noise_spectrum
-
-
-def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
-    r"""Disparities ``s_k`` [pixels per view step] spanning the working range.
-
-    The range is the camera's ``working_range`` (object distances), else the planes'
-    focus distances; ``spacing`` defaults to two over the number of view steps across
-    the open aperture, so neighbouring layers differ by at most one pixel at its edge
-    (half that spacing measured no better on the disks and room scenes, at twice the cost).
-    """
-    f, f_ref = camera.focal_length, camera.reference_distance
-    if camera.working_range is not None:
-        image = np.array([1.0 / (1.0 / f - 1.0 / z) for z in camera.working_range])
-    else:
-        image = camera.plane_distances
-    shears = f_ref / image - 1.0
-    per_step = camera.du / camera.pixel_pitch
-    lo, hi = float(shears.min()) * per_step, float(shears.max()) * per_step
-    q, p = np.nonzero(camera.open_cells)
-    steps = max(np.ptp(p), np.ptp(q), 1)
-    spacing = 2.0 / steps if spacing is None else float(spacing)
-    if not spacing > 0:
-        raise FocalstackError(f"layer spacing must be positive, got {spacing!r}")
-    count = max(int(np.ceil((hi - lo) / spacing - 1e-9)) + 1, 2)
-    return np.linspace(lo, hi, count)
-
-
-class LayerBasis:
-    """Disparity layers on the FFT grid of ``operator``: ``E(f)`` and ``B(f) = A(f) E(f)``.
-
-    Attributes
-    ----------
-    disparities : ndarray, shape (K,)
-    ex, ey : ndarray
-        Separable factors of ``E``: ``ex[p, k, f_x]`` and ``ey[q, k, f_y]``.
-    projected : ndarray, shape (Py * Pxr, N, K)
-        ``B(f)`` per frequency of the flattened rfft grid.
-    """
-
-    def __init__(self, operator: FocalStackOperator, disparities: np.ndarray) -> None:
-        cam = operator.camera
-        self.operator = operator
-        self.disparities = s = np.asarray(disparities, dtype=float)
-        py, px = operator.fft_shape
-        fy, fx = sfft.fftfreq(py), sfft.rfftfreq(px)
-        nv, nu = cam.views
-        pc = np.arange(nu) - (nu - 1) / 2
-        qc = np.arange(nv) - (nv - 1) / 2
-        self.ex = np.exp(-2j * np.pi * pc[:, None, None] * s[None, :, None] * fx) * np.sinc(s[:, None] * fx)
-        self.ey = np.exp(-2j * np.pi * qc[:, None, None] * s[None, :, None] * fy) * np.sinc(s[:, None] * fy)
-        n = operator.plane_distances.size
-        b = np.zeros((n, s.size, py, fx.size), dtype=complex)
-        for q, _, ps in operator._rows:
-            along_x = np.einsum("ipx,pkx->ikx", operator._kx[:, ps], self.ex[ps], optimize=True)
-            b += (operator._ky[:, q, None, :] * self.ey[q][None])[..., None] * along_x[:, :, None, :]
-        self.projected = np.ascontiguousarray(b.transpose(2, 3, 0, 1)).reshape(-1, n, s.size)
-
-    def synthesise(self, coefficients: np.ndarray) -> np.ndarray:
-        """Light-field spectrum ``x(f) = E(f) z(f)`` of the open views from ``z[k, f_y, f_x]``."""
-        op = self.operator
-        out = np.empty((len(op.cells), *coefficients.shape[1:]), dtype=complex)
-        for q, rows, ps in op._rows:
-            out[rows] = np.einsum("pkx,kyx->pyx", self.ex[ps], self.ey[q][:, :, None] * coefficients, optimize=True)
-        return out
-
-
-def layer_basis(operator: FocalStackOperator, disparities: np.ndarray | None = None) -> LayerBasis:
-    """The :class:`LayerBasis` of ``operator`` (default :func:`layer_disparities`), cached on the operator:
-    the colour channels of one stack share it."""
-    d = layer_disparities(operator.camera) if disparities is None else np.asarray(disparities, dtype=float)
-    cache = operator.__dict__.setdefault("_layer_bases", {})
-    key = d.tobytes()
-    if key not in cache:
-        cache.clear()  # one basis at a time: it is the size of N x K spectra
-        cache[key] = LayerBasis(operator, d)
-    return cache[key]
-
-
-def extended_spectrum(operator: FocalStackOperator, data: np.ndarray, *, mode: str = "symmetric") -> np.ndarray:
-    """``rfft2`` of the stack extended from its interior onto the operator's FFT grid: ``(N, Py, Pxr)``.
-
-    ``mode="symmetric"`` mirrors the stack at its edges (continuous, so the wrap-around seam
-    lies outside the field of view): what :func:`~focalstack.recon.solvers.direct` and
-    :func:`layers` solve. ``mode="edge"`` repeats each plane's edge pixels outwards instead: a
-    mirror image has the mirrored parallax (disparity ``-s`` for a layer at ``s``), which the
-    disparity layers of :func:`prior` can explain only by weighting the nearest layers of the
-    range, and repeated edges have no parallax across the edge. Measured (max RE): full-size
-    disks 0.097 mirrored, 0.054 ramped to zero; demo disks 0.040 for both and for edges; a
-    bright-edged synthetic scene 0.18 mirrored, 0.86 ramped to zero, 0.13 with edges. On
-    ``direct`` and ``layers`` anything but the mirror measured worse (demo: 0.066 against 0.053).
-    """
-    if operator.boundary == "zero":
-        m = operator.margin
-        pads = [(0, 0)] + [(m, size - n - m) for size, n in zip(operator.fft_shape, data.shape[1:])]
-        if mode not in ("symmetric", "edge"):
-            raise FocalstackError(f"extension mode must be 'symmetric' or 'edge', got {mode!r}")
-        data = np.pad(data, pads, mode=mode)
-    return sfft.rfft2(data, workers=-1)
+from focalstack.checks import integer, nonnegative_number
+from focalstack.errors import FocalstackError
+from focalstack.recon.history import History, Recorder, SolverWarning
+from focalstack.recon.layers import LayerBasis, layers_to_lightfield
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.problem import Problem, Solver
+from focalstack.recon.regularisation import data_chosen_weight, frequency_multiplicity, noise_spectrum
 
 
 def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarray, *, covariance: bool = False):
@@ -267,9 +162,9 @@ class PriorFit:
 def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, iterations: int = 12,
               disparities: np.ndarray | None = None, spectral_exponent: float | None = None) -> PriorFit:
     """Learn the layer weights, noise scale and spectral exponent of :func:`prior` from the data ``y``."""
-    basis = layer_basis(operator, disparities)
+    basis = operator.layer_basis(disparities)
     noise = noise_spectrum(operator, noise_variance)
-    spectrum = extended_spectrum(operator, y, mode="edge")
+    spectrum = operator.extended_spectrum(y, mode="edge")
     b = basis.projected
     yf = spectrum.reshape(spectrum.shape[0], -1).T
     multiplicity = frequency_multiplicity(operator)
@@ -298,21 +193,8 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
                    f"(rendered Lambertian scenes need 1 to 1.3): the scene is outside the model (not Lambertian, "
                    f"outside the working range, or another camera); compare with --solver direct")
         notes["warnings"].append(message)
-        from .history import SolverWarning
         warnings.warn(message, SolverWarning, stacklevel=3)
     return PriorFit(basis, yf, noise_scale * noise, power, weights, mean, notes)
-
-
-def layer_images(operator: FocalStackOperator, coefficients: np.ndarray) -> np.ndarray:
-    """Real layer images ``z[k, y, x]`` on the FFT grid from their flattened spectra ``(F, K)``."""
-    return sfft.irfft2(coefficients.T.reshape(coefficients.shape[1], operator.fft_shape[0], -1),
-                       s=operator.fft_shape, workers=-1)
-
-
-def layers_to_lightfield(basis: LayerBasis, coefficients: np.ndarray) -> np.ndarray:
-    """The light field ``x = E z`` of the layer coefficients ``(F, K)`` (flattened rfft grid)."""
-    op = basis.operator
-    return op.from_spectrum(basis.synthesise(coefficients.T.reshape(coefficients.shape[1], op.fft_shape[0], -1)))
 
 
 def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 12,
@@ -339,13 +221,9 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         ``history.notes`` holds the layer disparities, the learned weights and the
         negative log evidence per EM step (it must fall).
     """
-    from .checks import integer
-    from .history import History, Recorder
-    from .solvers import _data
-
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
-    y = _data(operator, data)
+    y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=0)
     history = History("prior", {"iterations": iterations})
     record = Recorder(history, operator, truth, score, callback)  # before the fit: its time is the solve's
@@ -371,15 +249,12 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     lambda_ : float or None
         Absolute weight (units of ``||B||^2``); overrides the discrepancy choice.
     """
-    from .history import History, Recorder
-    from .solvers import _data, _nonnegative
-
     start = time.perf_counter()
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
-    y = _data(operator, data)
-    basis = layer_basis(operator, disparities)
-    spectrum = extended_spectrum(operator, y)
+    y = operator.check_data(data)
+    basis = operator.layer_basis(disparities)
+    spectrum = operator.extended_spectrum(y)
     b = basis.projected
     yf = spectrum.reshape(spectrum.shape[0], -1).T
     sigma, vectors = np.linalg.eigh(np.einsum("fik,fjk->fij", b, b.conj()))
@@ -389,7 +264,7 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
             raise FocalstackError("the layers solver needs lambda_ or the noise variance (discrepancy principle)")
         lam = data_chosen_weight(operator, sigma, coeff, noise_variance)
     else:
-        lam = _nonnegative("lambda", lambda_)
+        lam = nonnegative_number("lambda", lambda_)
     history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size),
                                  "choice": "discrepancy" if lambda_ is None else "given"})
     record = Recorder(history, operator, truth, score, callback, start=start)
@@ -400,3 +275,21 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     history.notes["disparities"] = basis.disparities.tolist()
     record(x, norm, 0.5 * norm**2)
     return x, history
+
+
+# ---------------------------------------------------------------------- the records of the registry
+def _run_prior(problem: Problem, *, iterations=None, lambda_=None, **common):
+    return prior(problem.operator, problem.data, noise_variance=problem.noise_variance,
+                 iterations=PRIOR.iterations if iterations is None else iterations, **common)
+
+
+def _run_layers(problem: Problem, *, iterations=None, lambda_=None, **common):
+    lam = None if lambda_ is None else lambda_ * problem.operator.norm_squared()
+    return layers(problem.operator, problem.data, noise_variance=problem.noise_variance, lambda_=lam, **common)
+
+
+#: The default solver: its iterations are EM steps, recorded as one solve.
+PRIOR = Solver("prior", _run_prior, "dimensionality-gap prior, layer weights learned from the data (empirical Bayes)",
+               iterations=12, recorded=lambda iterations, lambda_: 1)
+LAYERS = Solver("layers", _run_layers, "Fourier disparity layers, weight by the discrepancy principle",
+                weight_help="the Tikhonov weight relative to ||A||^2 (default: the discrepancy principle)")

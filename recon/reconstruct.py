@@ -3,7 +3,7 @@ r"""From a focal stack to a light field in one call: the pipeline the CLI, studi
 :func:`reconstruct` resamples a physical-grid stack to the reference field of view,
 weights every plane by what its data are worth (:mod:`focalstack.recon.weighting`),
 chooses every regularisation weight and iteration count from the data, solves each
-colour channel and returns a :class:`~focalstack.recon.files.LightField` whose
+colour channel and returns a :class:`~focalstack.files.LightField` whose
 ``extra["reconstruction"]`` says how it was made.
 
 Parameter choice without the truth. With the data weighted by ``d_i``, plane ``i``'s
@@ -30,55 +30,25 @@ unchanged (for ``weighting="none"`` and ``"paper"`` too, since ``v_i`` scales wi
 from __future__ import annotations
 
 import warnings
-from dataclasses import dataclass
 from typing import Any, Callable
 
 import numpy as np
 
-from .errors import FocalstackError
-from .files import FocalStack, LightField
-from .operators import FocalStackOperator
-from .provenance import provenance
-from .resample import to_reference_grid
-from .solvers import SOLVERS
-from .weighting import data_weights, plane_noise
+from focalstack.camera import check_same_camera
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, LightField
+from focalstack.provenance import provenance
+from focalstack.recon.history import SolverWarning, progress_callback
+from focalstack.recon.metrics import crop_to_margin, refocusing_score
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.problem import Problem
+from focalstack.recon.registry import DEFAULT_SOLVER, get_solver
+from focalstack.recon.resample import to_reference_grid
+from focalstack.recon.weighting import data_weights, plane_noise
 
 #: Default data weighting: "paper" and "noise" measure alike on rendered stacks (Monte Carlo noise scales
 #: with w_i) and "noise" also covers detector noise, so it is the default; "none" ignores the transparent planes.
 DEFAULT_WEIGHTING = "noise"
-
-
-#: Iteration limits: gd's 25 are the original study's; the others stop at the noise before.
-DEFAULT_ITERATIONS = {"gd": 25, "fista": 200, "cg": 200, "tv": 50, "prior": 12}
-
-#: Largest weight relative to ||A||^2: Tikhonov shrinks every frequency of the solution by at least
-#: 1 + lambda, so beyond 1e6 the light field is below float32 round-off of the data scale.
-MAX_LAMBDA = 1e6
-
-
-@dataclass(frozen=True)
-class Problem:
-    """One channel's weighted problem ``min ||A x - y||``: operator, data and noise.
-
-    Attributes
-    ----------
-    operator : FocalStackOperator
-        ``D W A`` (detection weights times data weights).
-    data : ndarray
-        ``D S`` on the reference grid.
-    noise_variance : ndarray, shape (N,)
-        Per-plane noise variance of ``data``.
-    """
-
-    operator: FocalStackOperator
-    data: np.ndarray
-    noise_variance: np.ndarray
-
-    @property
-    def noise_norm(self) -> float:
-        """Expected norm of the noise, :math:`\\sqrt{\\sum_i v_i n_{pixels}}`: where a fit starts to fit noise."""
-        pixels = float(np.prod(self.data.shape[1:]))
-        return float(np.sqrt(self.noise_variance.sum() * pixels))
 
 
 def trivial_lightfield(stack: FocalStack, *, margin: int = 0) -> LightField:
@@ -122,64 +92,17 @@ def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int
     return matched, problems, record
 
 
-def check_options(solver: str, *, iterations: int | None = None, lambda_: float | None = None) -> None:
-    """Refuse, in one line, a solver or an override it does not take (before any work is done)."""
-    if solver not in SOLVERS:
-        raise FocalstackError(f"unknown solver {solver!r} (choose from {', '.join(SOLVERS)})")
-    if lambda_ is not None:
-        if solver not in ("direct", "layers", "cg", "tv"):
-            raise FocalstackError(f"--lambda does not apply to {solver} (its parameters come from the data)")
-        if not (np.isfinite(lambda_) and 0 <= lambda_ <= MAX_LAMBDA):
-            raise FocalstackError(f"--lambda must be a non-negative number up to {MAX_LAMBDA:g} (relative to ||A||^2: "
-                                  f"beyond, the regularisation outweighs the data at every frequency and the light "
-                                  f"field comes out numerically zero; useful weights lie near 1e-6 to 1e-1), got "
-                                  f"{lambda_:g}")
-    if solver == "tv" and lambda_ == 0:
-        raise FocalstackError("--lambda must be positive for tv (without total variation the layers' null space "
-                              "is unbounded); use --solver layers for unregularised layers")
-    if solver == "direct" and iterations is not None:
-        raise FocalstackError("--iterations does not apply to the direct solver")
-
-
-def recorded_iterations(solver: str, *, iterations: int | None = None, lambda_: float | None = None) -> int:
-    """How many iterations one channel's history records (at most): the length of a progress bar."""
-    from .layer_tv import TRIAL_ITERATIONS, WEIGHT_TRIALS
-
-    limit = DEFAULT_ITERATIONS.get(solver, 1) if iterations is None else iterations
-    if solver == "tv":
-        return limit + (WEIGHT_TRIALS * TRIAL_ITERATIONS if lambda_ is None else 0)
-    return limit if solver in ("gd", "fista", "cg") else 1
-
-
 def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, lambda_: float | None = None,
                   truth: np.ndarray | None = None, score: Callable | None = None,
                   callback: Callable | None = None) -> tuple[np.ndarray, Any]:
-    """Solve one :class:`Problem` with ``solver``, every unset parameter chosen from the data."""
-    from . import layer_tv, priors, solvers
-
-    check_options(solver, iterations=iterations, lambda_=lambda_)
-    op, y = prob.operator, prob.data
-    common = dict(truth=truth, score=score, callback=callback)
-    limit = DEFAULT_ITERATIONS.get(solver) if iterations is None else iterations
-    if solver == "tv":  # its weight is relative to the noise already
-        return layer_tv.tv(op, y, noise_variance=prob.noise_variance, iterations=limit, weight=lambda_, **common)
-    if lambda_ is not None:
-        lambda_ = lambda_ * solvers.norm_squared(op)  # relative -> absolute
-    if solver == "prior":
-        return priors.prior(op, y, noise_variance=prob.noise_variance, iterations=limit, **common)
-    if solver == "layers":
-        return priors.layers(op, y, noise_variance=prob.noise_variance, lambda_=lambda_, **common)
-    if solver == "direct":
-        return solvers.direct(op, y, lambda_=lambda_, noise_variance=prob.noise_variance, **common)
-    if solver == "gd":
-        return solvers.gd(op, y, iterations=limit, **common)
-    if solver == "fista":
-        return solvers.fista(op, y, iterations=limit, stop_residual=prob.noise_norm, **common)
-    return solvers.cg(op, y, iterations=limit, lambda_=lambda_ or 0.0,  # cg: the last of SOLVERS
-                      stop_residual=prob.noise_norm if lambda_ is None else None, **common)
+    """Solve one :class:`~focalstack.recon.problem.Problem` with the registered ``solver``, every unset
+    parameter chosen from the data (``lambda_`` relative, as ``--lambda``)."""
+    record = get_solver(solver)
+    record.check(iterations=iterations, lambda_=lambda_)
+    return record.run(prob, iterations=iterations, lambda_=lambda_, truth=truth, score=score, callback=callback)
 
 
-def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DEFAULT_WEIGHTING,
+def reconstruct(stack: FocalStack, *, solver: str = DEFAULT_SOLVER, weighting: str = DEFAULT_WEIGHTING,
                 views: int | None = None, margin: int | None = None, iterations: int | None = None,
                 lambda_: float | None = None, truth: LightField | None = None,
                 progress: Callable[[int], None] | None = None, source: str | None = None) -> LightField:
@@ -189,8 +112,8 @@ def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DE
     ----------
     stack : FocalStack
         Physical- or matched-grid stack.
-    solver : str, default "prior"
-        One of :data:`SOLVERS`.
+    solver : str, default :data:`~focalstack.recon.DEFAULT_SOLVER`
+        A solver of :data:`focalstack.recon.registry.SOLVERS`.
     weighting : {"none", "paper", "noise"}, default :data:`DEFAULT_WEIGHTING`
     views : int or None
         Reconstruct on a ``views x views`` grid (default: the stack camera's).
@@ -198,7 +121,7 @@ def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DE
         Extra light-field pixels per side (default: the largest shear's reach).
     iterations, lambda_ : optional
         Override the data-chosen iteration limit / regularisation weight (relative to the
-        weighted operator's ``||A||^2``, at most :data:`MAX_LAMBDA`).
+        weighted operator's ``||A||^2``, at most :data:`~focalstack.recon.problem.MAX_LAMBDA`).
     truth : LightField or None
         Record the maximum refocusing error after every iteration (never used to choose anything).
     progress : callable or None
@@ -212,15 +135,12 @@ def reconstruct(stack: FocalStack, *, solver: str = "prior", weighting: str = DE
         float32, with ``extra["reconstruction"]``: solver, weighting record, margin,
         views and each channel's history.
     """
-    from .metrics import check_cameras, crop_to_margin, refocusing_score
-    from .history import SolverWarning, progress_callback
-
-    check_options(solver, iterations=iterations, lambda_=lambda_)
+    get_solver(solver).check(iterations=iterations, lambda_=lambda_)
     _, problems, weighting_record = problem(stack, weighting=weighting, views=views, margin=margin)
     op = problems[0].operator
     true_data = None
     if truth is not None:
-        check_cameras(op.camera, truth.camera)
+        check_same_camera(op.camera, truth.camera, aspects=("grid",), what="the light fields differ in")
         if truth.channels != stack.channels:
             raise FocalstackError(f"the true light field has {truth.channels} channel(s), the stack {stack.channels}")
         common = min(op.margin, truth.margin)

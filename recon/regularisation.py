@@ -12,8 +12,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import FocalstackError
-from .operators import FocalStackOperator
+from focalstack.errors import FocalstackError
+from focalstack.recon.operators import FocalStackOperator
 
 
 def frequency_multiplicity(operator: FocalStackOperator) -> np.ndarray:

@@ -25,7 +25,7 @@ gets the mean over its covered part (the row of the resampling matrix is
 renormalised, so a uniform plane stays uniform, but that pixel integrates over less
 than ``dx``). Once ``n (1 - M_i) / 2 >= 1`` whole border pixels receive no light at
 all; there is no value to give them, so the stack is refused with a
-:class:`~focalstack.recon.errors.FocalstackError` instead (render it on the ``matched`` grid, or
+:class:`~focalstack.errors.FocalstackError` instead (render it on the ``matched`` grid, or
 take the last plane as reference).
 """
 
@@ -33,8 +33,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from .errors import FocalstackError
-from .files import FocalStack
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack
 
 
 def _overlap(n: int, magnification: float) -> np.ndarray:

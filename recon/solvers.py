@@ -33,14 +33,13 @@ from typing import Any
 
 import numpy as np
 
-from .checks import choice, integer, number
-from .errors import FocalstackError
-from .history import Callback, History, Recorder, Score, SolverWarning
-from .linop import LinearOperator
-from .operators import FocalStackOperator
-
-#: Every solver :func:`solve` runs, best first (measured on the rendered disks and room).
-SOLVERS = ("tv", "prior", "direct", "layers", "fista", "gd", "cg")
+from focalstack.checks import integer, nonnegative_number, number
+from focalstack.errors import FocalstackError
+from focalstack.recon.history import Callback, History, Recorder, Score, SolverWarning
+from focalstack.recon.linop import LinearOperator
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.problem import Problem, Solver
+from focalstack.recon.regularisation import data_chosen_weight
 
 #: Safety factor on ``||A||^2`` in the step check of ``gd`` and ``fista``: exact (an upper bound) for a
 #: FocalStackOperator, but estimated from below by power iteration for other operators.
@@ -67,42 +66,6 @@ CLIP_RESIDUAL_FACTOR = 10.0
 CLIP_RESIDUAL_FLOOR = 0.05
 
 
-def _data(operator: LinearOperator, data: np.ndarray) -> np.ndarray:
-    return operator._checked(data, operator.shape_out, "data")
-
-
-def _nonnegative(name: str, value: Any) -> float:
-    return number(name, value, low=0, low_inclusive=True)
-
-
-def norm_squared(operator: LinearOperator, *, iterations: int = 30, rng: int = 0) -> float:
-    r""":math:`\|A\|^2`, the largest eigenvalue of :math:`A^T A`; cached on the operator.
-
-    For a :class:`~focalstack.recon.operators.FocalStackOperator` it is read off the spectrum
-    for free: every kernel is non-negative and sums to one, so :math:`|A(f)| \le A(0)`
-    entry by entry and :math:`\|A\|^2 \le \|A(0)\|^2 = \|w\|^2 / n_{open}` (the zero-boundary
-    operator is a restriction of the circulant one), with equality for a uniform light
-    field far from the edges. An upper bound is what a step size needs. Other operators
-    get ``iterations`` power steps (an estimate from below).
-    """
-    if isinstance(operator, FocalStackOperator):
-        return float(np.sum(operator.weights**2)) / operator.camera.n_open
-    cached = getattr(operator, "_norm_squared", None)
-    if cached is not None and cached[0] >= iterations:
-        return cached[1]
-    x = np.random.default_rng(rng).standard_normal(operator.shape_in)
-    x /= np.linalg.norm(x)
-    estimate = 0.0
-    for _ in range(iterations):
-        z = operator.normal(x)
-        estimate = float(np.linalg.norm(z))
-        if estimate == 0:
-            raise FocalstackError("the operator maps everything to zero")
-        x = z / estimate
-    operator._norm_squared = (iterations, estimate)
-    return estimate
-
-
 def scaled_backprojection(operator: LinearOperator, y: np.ndarray) -> np.ndarray:
     r"""The least-squares multiple of :math:`A^T y`: :math:`c\,A^T y` with
     :math:`c = \langle A A^T y, y\rangle / \|A A^T y\|^2` (minimises :math:`\|c A A^T y - y\|`)."""
@@ -117,7 +80,7 @@ def scaled_backprojection(operator: LinearOperator, y: np.ndarray) -> np.ndarray
 # ---------------------------------------------------------------------- gd, fista
 def _step(operator: LinearOperator, step: float | None) -> tuple[float, float]:
     """``(tau, L)``: the step (default ``1/L``) checked against the convergence limit ``2/L``."""
-    lipschitz = norm_squared(operator)
+    lipschitz = operator.norm_squared()
     tau = 1.0 / lipschitz if step is None else number("step", step, low=0)
     if tau >= 2.0 / (POWER_SAFETY * lipschitz):
         raise FocalstackError(f"step {tau:.3g} is at or past the convergence limit 2/||A||^2 = "
@@ -140,11 +103,12 @@ def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step
     iterations : int, default 25
         Number of steps (the original study's 25).
     step : float or None
-        Step ``tau``; default ``1 / ||A||^2`` (:func:`norm_squared`; convergent below ``2 / ||A||^2``).
+        Step ``tau``; default ``1 / ||A||^2`` (:meth:`~focalstack.recon.linop.LinearOperator.norm_squared`;
+        convergent below ``2 / ||A||^2``).
     nonnegative : bool, default True
         Project onto non-negative light fields at every step.
     """
-    y = _data(operator, data)
+    y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=1)
     tau, lipschitz = _step(operator, step)
     history = History("gd", {"iterations": iterations, "step": tau, "nonnegative": bool(nonnegative)})
@@ -186,7 +150,7 @@ def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, 
     step : float or None
         Default ``1 / ||A||^2``.
     """
-    y = _data(operator, data)
+    y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=1)
     tau, lipschitz = _step(operator, step)
     history = History("fista", {"iterations": iterations, "step": tau, "stop_residual": stop_residual})
@@ -228,10 +192,10 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
         Also stop once :math:`\|y - Ax\|` is at most this (the noise's norm: CGLS is
         itself a regularisation, and its iterates past the noise level fit noise).
     """
-    y = _data(operator, data)
+    y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=1)
-    lam = _nonnegative("lambda", lambda_)
-    tol = _nonnegative("tol", tol)
+    lam = nonnegative_number("lambda", lambda_)
+    tol = nonnegative_number("tol", tol)
     history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam, "stop_residual": stop_residual})
     record = Recorder(history, operator, truth, score, callback)
     x = np.zeros(operator.shape_in)
@@ -265,15 +229,6 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
 
 
 # ---------------------------------------------------------------------- direct
-def _gram_eigen(operator: FocalStackOperator) -> tuple[np.ndarray, np.ndarray]:
-    """Eigen-decomposition of every frequency's ``N x N`` Gram matrix, cached on the operator."""
-    cached = getattr(operator, "_gram_eigen", None)
-    if cached is None:
-        cached = np.linalg.eigh(operator.gram)
-        operator._gram_eigen = cached
-    return cached
-
-
 def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | None = 0.0,
            noise_variance: Any = None, rcond: float | None = None, nonnegative: bool = True, truth: np.ndarray | None = None, score: Score | None = None,
            callback: Callback | None = None) -> tuple[np.ndarray, History]:
@@ -337,13 +292,10 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     start = time.perf_counter()
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the direct solver needs a FocalStackOperator (its per-frequency matrices)")
-    from .priors import extended_spectrum
-    from .regularisation import data_chosen_weight
-
-    y = _data(operator, data)
-    rcond = RCOND[operator.boundary] if rcond is None else _nonnegative("rcond", rcond)
-    eigenvalues, vectors = _gram_eigen(operator)
-    spectrum = extended_spectrum(operator, y)                            # (N, P_y, P_xr)
+    y = operator.check_data(data)
+    rcond = RCOND[operator.boundary] if rcond is None else nonnegative_number("rcond", rcond)
+    eigenvalues, vectors = operator.gram_eigen
+    spectrum = operator.extended_spectrum(y)                             # (N, P_y, P_xr)
     coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), spectrum)         # U^H y
     if lambda_ is None:
         if noise_variance is None:
@@ -351,7 +303,7 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
         n = operator.plane_distances.size
         lam = data_chosen_weight(operator, eigenvalues.reshape(-1, n), coeff.reshape(-1, n), noise_variance)
     else:
-        lam = _nonnegative("lambda", lambda_)
+        lam = nonnegative_number("lambda", lambda_)
     history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative),
                                  "choice": "discrepancy" if lambda_ is None else "given"})
     record = Recorder(history, operator, truth, score, callback, start=start)
@@ -387,10 +339,36 @@ def _clip_failed(before: float, after: float) -> bool:
             or after > max(CLIP_RESIDUAL_FACTOR * before, CLIP_RESIDUAL_FLOOR))
 
 
-def solve(name: str, operator: FocalStackOperator, data: np.ndarray, **options: Any) -> tuple[np.ndarray, History]:
-    """Run the solver called ``name`` (one of :data:`SOLVERS`)."""
-    from . import layer_tv, priors
+# ---------------------------------------------------------------------- the records of the registry
+def _absolute(problem: Problem, lambda_: float | None) -> float | None:
+    """A weight relative to the weighted ``||A||^2`` (the CLI's ``--lambda``) in the units the solvers take."""
+    return None if lambda_ is None else lambda_ * problem.operator.norm_squared()
 
-    functions = {"prior": priors.prior, "direct": direct, "layers": priors.layers, "fista": fista, "gd": gd,
-                 "cg": cg, "tv": layer_tv.tv}
-    return functions[choice("solver", name, SOLVERS)](operator, data, **options)
+
+def _run_direct(problem: Problem, *, iterations=None, lambda_=None, **common):
+    return direct(problem.operator, problem.data, lambda_=_absolute(problem, lambda_),
+                  noise_variance=problem.noise_variance, **common)
+
+
+def _run_gd(problem: Problem, *, iterations=None, lambda_=None, **common):
+    return gd(problem.operator, problem.data, iterations=GD.iterations if iterations is None else iterations, **common)
+
+
+def _run_fista(problem: Problem, *, iterations=None, lambda_=None, **common):
+    return fista(problem.operator, problem.data, iterations=FISTA.iterations if iterations is None else iterations,
+                 stop_residual=problem.noise_norm, **common)
+
+
+def _run_cg(problem: Problem, *, iterations=None, lambda_=None, **common):
+    return cg(problem.operator, problem.data, iterations=CG.iterations if iterations is None else iterations,
+              lambda_=_absolute(problem, lambda_) or 0.0,
+              stop_residual=problem.noise_norm if lambda_ is None else None, **common)
+
+
+DIRECT = Solver("direct", _run_direct, "Tikhonov per frequency, weight by the discrepancy principle",
+                weight_help="the Tikhonov weight relative to ||A||^2 (default: the discrepancy principle)")
+FISTA = Solver("fista", _run_fista, "accelerated projected gradient (L >= 0), stopped at the noise", iterations=200)
+#: The original study's 25 steps.
+GD = Solver("gd", _run_gd, "the original study's 25-step gradient descent (L >= 0)", iterations=25)
+CG = Solver("cg", _run_cg, "CGLS, stopped at the noise", iterations=200,
+            weight_help="a Tikhonov weight relative to ||A||^2 (default 0, stopped at the noise)")

@@ -19,7 +19,7 @@ diagonal per-plane weighting ``D = diag(d_i)``. Three choices (``--weighting``):
 
 The noise of a plane (:func:`plane_noise`) adds, per plane, what is known about it:
 
-1. the detector noise of :mod:`focalstack.recon.noise` when the stack records one
+1. the detector noise of :mod:`focalstack.noise` when the stack records one
    (``extra["noise"]``): mean variance :math:`\bar S_i / P + (R/P)^2`;
 2. the Monte Carlo variance the renderer measured and stored per plane
    (``provenance["mc_variance"]``, from the spread of its independent passes);
@@ -44,17 +44,15 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .errors import FocalstackError
-from .files import FocalStack
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack
+from focalstack.noise import MC_VARIANCE_KEY, NOISE_KEY, NoiseModel
 
 WEIGHTINGS = ("none", "paper", "noise")
 
 #: Noise floor relative to a plane's rms: float32 arithmetic (eps 1.2e-7) accumulated over a render,
 #: a resampling and a write; it caps the per-frequency signal-to-noise ratio at 1e12 in power.
 NOISE_FLOOR = 1e-6
-
-#: Key of the per-plane Monte Carlo variance in a rendered stack's provenance.
-MC_VARIANCE_KEY = "mc_variance"
 
 
 @dataclass(frozen=True)
@@ -94,8 +92,6 @@ def plane_noise(stack: FocalStack) -> PlaneNoise:
 
     Colour stacks are reduced to the mean over channels.
     """
-    from .noise import NOISE_KEY, NoiseModel
-
     data = np.asarray(stack.data, dtype=np.float64)
     if data.ndim == 4:
         data = data.mean(axis=-1)

@@ -9,8 +9,8 @@ usable libLLVM (:func:`focalstack.render.llvm.configure`, a no-op when
 
 import importlib
 
-from ..recon.errors import FocalstackError
-from . import llvm
+from focalstack.errors import FocalstackError
+from focalstack.render import llvm
 
 #: Sensor plugin name -> (module, class); the one list of what set_variant registers.
 PLUGINS = {

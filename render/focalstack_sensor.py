@@ -18,16 +18,32 @@ from __future__ import annotations
 import drjit as dr
 import mitsuba as mi
 
-from ..recon import checks
-from ..recon.errors import FocalstackError
-
-from .optics import (check_box_filter, check_property_names, conjugate_distance, cos_theta, film_position, finish_ray,
-                     lens_ray, lookup, open_cell_centres, opaque_floats, opaque_scalars, parameter, per_plane,
-                     read_choice, read_list, read_number, read_pair, sample_ray_differential, unsupported)
+from focalstack import checks
+from focalstack.camera import APERTURES, GRIDS
+from focalstack.errors import FocalstackError
+from focalstack.render.optics import (
+    check_box_filter,
+    check_property_names,
+    conjugate_distance,
+    cos_theta,
+    film_position,
+    finish_ray,
+    lens_ray,
+    lookup,
+    opaque_floats,
+    opaque_scalars,
+    open_cell_centres,
+    parameter,
+    per_plane,
+    read_choice,
+    read_list,
+    read_number,
+    read_pair,
+    sample_ray_differential,
+    unsupported,
+)
 
 PLUGIN = "focalstack"
-GRIDS = ("physical", "matched")
-APERTURES = ("disc", "cells")
 LENSES = ("thin", "none")
 
 

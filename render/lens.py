@@ -2,7 +2,7 @@
 
 The focal-stack sensor's ideal thin lens is the model's lens; rendering through this
 glass instead (sensor ``lens="none"``) adds the aberrations of a real lens
-(:func:`focalstack.render.validate_cases.render_real_lens_stacks`). The design is
+(:func:`focalstack.validation.cases.render_real_lens_stacks`). The design is
 NumPy; :meth:`PlanoConvexLens.mesh` needs trimesh and :meth:`PlanoConvexLens.entries`
 the Mitsuba variant to be set.
 """
@@ -15,8 +15,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..recon import checks
-from ..recon.errors import FocalstackError
+from focalstack import checks
+from focalstack.errors import FocalstackError
+from focalstack.scenes.frame import mitsuba_mesh
 
 if TYPE_CHECKING:
     import trimesh
@@ -158,7 +159,6 @@ class PlanoConvexLens:
         Render it with the focal-stack sensor's ``lens="none"`` and a path integrator of
         ``max_depth >= 3`` (two refractions; 8 leaves room for internal reflections).
         """
-        from ..scenes.frame import mitsuba_mesh
 
         bsdf = {"type": "dielectric", "int_ior": self.ior, "ext_ior": 1.0}
         return {"real_lens": mitsuba_mesh("real_lens", self.mesh(), bsdf)}

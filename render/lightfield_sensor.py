@@ -16,25 +16,31 @@ The few tiles past the last open cell are returned as zeros. Registered by
 
 from __future__ import annotations
 
-import math
-
 import drjit as dr
 import mitsuba as mi
 
-from ..recon import checks
-from ..recon.errors import FocalstackError
-
-from .optics import (check_box_filter, check_property_names, conjugate_distance, film_position, finish_ray, lens_ray,
-                     open_cell_centres, opaque_floats, parameter, per_plane, read_count, read_number, read_pair,
-                     sample_ray_differential, unsupported)
+from focalstack import checks
+from focalstack.errors import FocalstackError
+from focalstack.render.film import tile_grid
+from focalstack.render.optics import (
+    check_box_filter,
+    check_property_names,
+    conjugate_distance,
+    film_position,
+    finish_ray,
+    lens_ray,
+    opaque_floats,
+    open_cell_centres,
+    parameter,
+    per_plane,
+    read_count,
+    read_number,
+    read_pair,
+    sample_ray_differential,
+    unsupported,
+)
 
 PLUGIN = "lightfield"
-
-
-def tile_grid(n_open: int) -> tuple[int, int]:
-    """``(rows, columns)`` of tiles for ``n_open`` views: near-square, fewer than ``columns`` spare tiles."""
-    columns = math.ceil(math.sqrt(n_open))
-    return math.ceil(n_open / columns), columns
 
 
 class LightFieldSensor(mi.Sensor):

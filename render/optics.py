@@ -26,9 +26,9 @@ import drjit as dr
 import mitsuba as mi
 import numpy as np
 
-from ..recon import checks
-from ..recon.camera import grid_centres, open_aperture_cells
-from ..recon.errors import FocalstackError
+from focalstack import checks
+from focalstack.camera import grid_centres, open_aperture_cells
+from focalstack.errors import FocalstackError
 
 #: Keys the Mitsuba ``Sensor`` base class reads itself.
 BASE_PROPERTIES = ("to_world", "shutter_open", "shutter_close", "srf", "id")
@@ -102,8 +102,8 @@ def read_pair(plugin: str, props: mi.Properties, name: str) -> tuple[int, int]:
 def open_cell_centres(views: tuple[int, int], du: float, aperture_diameter: float) -> list[tuple[float, float]]:
     """Stored centres ``(u_p, v_q)`` [m] of the open aperture cells, row-major in ``(q, p)``.
 
-    The cells and their centres are those of :class:`focalstack.recon.camera.Camera`
-    (:func:`focalstack.recon.camera.open_aperture_cells`).
+    The cells and their centres are those of :class:`focalstack.camera.Camera`
+    (:func:`focalstack.camera.open_aperture_cells`).
     """
     u, v = grid_centres(views[1], du), grid_centres(views[0], du)
     return [(float(u[p]), float(v[q])) for q, p in np.argwhere(open_aperture_cells(views, du, aperture_diameter))]
@@ -146,7 +146,7 @@ def check_box_filter(plugin: str, film: mi.Film) -> None:
 def conjugate_distance(focal_length, image_distance):
     r"""Thin-lens conjugate :math:`z = 1 / (1/f - 1/F) = f F / (F - f)` [m] of image distance ``F > f``.
 
-    :func:`focalstack.recon.placement.object_distance` for Dr.Jit arrays (and floats):
+    :func:`focalstack.placement.object_distance` for Dr.Jit arrays (and floats):
     plain arithmetic, so automatic differentiation flows through ``f`` and ``F``. The
     form ``f F / (F - f)`` rounds once less than ``1 / (1/f - 1/F)``.
     """

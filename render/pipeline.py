@@ -3,8 +3,8 @@
 :func:`render_scene` builds the Mitsuba scene of a :class:`focalstack.scenes.Scene` with the
 two sensor plugins, renders the focal stack (``S[i, y, x]``, all planes in each
 ``mi.render`` call) and the light field (``L[v, u, y, x]``, all open views in each
-call) and returns them as :class:`focalstack.recon.files.FocalStack` and
-:class:`focalstack.recon.files.LightField` with their camera and provenance.
+call) and returns them as :class:`focalstack.files.FocalStack` and
+:class:`focalstack.files.LightField` with their camera and provenance.
 
 Large renders are split into passes of at most :data:`MAX_SAMPLES_PER_PASS`
 samples (so memory stays bounded and progress is real). Pass ``k`` of render
@@ -26,19 +26,19 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass, field
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable
 
 import numpy as np
 
-from ..recon import checks
-from ..recon.camera import Camera
-from ..recon.errors import FocalstackError
-from ..recon.files import FocalStack, LightField
-from ..recon.provenance import new_render_id, provenance
-from ..recon.weighting import MC_VARIANCE_KEY
-
-if TYPE_CHECKING:
-    from ..scenes import Scene
+from focalstack import checks, scenes
+from focalstack.camera import Camera
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, LightField
+from focalstack.noise import MC_VARIANCE_KEY
+from focalstack.provenance import new_render_id, provenance
+from focalstack.render import set_variant
+from focalstack.render.film import tile_grid
+from focalstack.scenes.scene import Scene
 
 #: Most samples traced by one ``mi.render`` call (one pass); fixed so that results do not
 #: depend on the machine.
@@ -86,7 +86,6 @@ def stack_sensor(camera: Camera, variant: str, *, grid: str = "physical", apertu
 
 def lightfield_sensor(camera: Camera, variant: str, *, margin: int = 0) -> dict[str, Any]:
     """The ``lightfield`` sensor dictionary for ``camera`` on its reference plane."""
-    from .lightfield_sensor import tile_grid
 
     rows, columns = tile_grid(camera.n_open)
     n_y, n_x = camera.resolution
@@ -191,7 +190,6 @@ def film_to_stack(image: np.ndarray, camera: Camera) -> np.ndarray:
 
 def film_to_lightfield(image: np.ndarray, camera: Camera, margin: int) -> np.ndarray:
     """Tiled film of open views to ``L[v, u, y, x(, c)]`` with zeros in the closed cells."""
-    from .lightfield_sensor import tile_grid
 
     rows, columns = tile_grid(camera.n_open)
     th, tw = camera.resolution[0] + 2 * margin, camera.resolution[1] + 2 * margin
@@ -231,14 +229,13 @@ def pilot_noise(scene: "Scene", *, spp: int = 4) -> PilotNoise:
     .. math:: \sigma_i = \sqrt{\langle d_i^2 \rangle / 2} \,/\, \langle (S^a_i + S^b_i)/2 \rangle
 
     (means over the plane's pixels and channels). It falls as :math:`1/\sqrt{spp}`,
-    which is what :func:`focalstack.recon.adaptive.spp_for_noise` extrapolates.
+    which is what :func:`focalstack.design.sampling.spp_for_noise` extrapolates.
 
     Raises
     ------
     FocalstackError
         When a plane is black (no relative noise is defined).
     """
-    from . import set_variant
 
     settings, camera = scene.render, scene.camera
     set_variant(settings.variant)
@@ -256,7 +253,6 @@ def pilot_noise(scene: "Scene", *, spp: int = 4) -> PilotNoise:
 
 def _pilot_pair(scene: "Scene", sensor: dict[str, Any], spp: int, streams: tuple[int, int]):
     """Two films of ``sensor`` in ``scene`` at ``spp``, seed streams ``streams``, and their wall time [s]."""
-    from .. import scenes
 
     mi_scene = load(scenes.mitsuba_scene(scene, sensor))
     mi_sensor = mi_scene.sensors()[0]
@@ -273,7 +269,6 @@ def pilot_lightfields(scene: "Scene", *, spp: int = 1) -> tuple[LightField, Ligh
     ``spp`` (``focalstack render --lightfield-spp auto`` extrapolates it as
     :math:`1/\sqrt{spp}`). Returns both light fields and the wall time of the two renders [s].
     """
-    from . import set_variant
 
     settings, camera = scene.render, scene.camera
     set_variant(settings.variant)  # before the sensor's plugin module is imported
@@ -314,7 +309,7 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
         The render id to record (default a new one): a stack rendered on its own to pair
         with the light field of an earlier render of the same scene (a study's one truth
         and its many designs) takes that render's id, so that
-        :func:`focalstack.recon.provenance.warn_if_different_renders` judges them one render.
+        :func:`focalstack.provenance.warn_if_different_renders` judges them one render.
 
     Returns
     -------
@@ -329,9 +324,6 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     import mitsuba as mi
     from tqdm import tqdm
 
-    from .. import scenes
-
-    from . import set_variant
 
     settings, camera = scene.render, scene.camera
     set_variant(settings.variant)

@@ -29,11 +29,23 @@ import math
 import drjit as dr
 import mitsuba as mi
 
-from ..recon import checks
-from ..recon.errors import FocalstackError
-
-from .optics import (check_box_filter, check_property_names, conjugate_distance, cos_theta, film_position, finish_ray,
-                     lens_ray, lookup, parameter, per_plane, read_number, sample_ray_differential, unsupported)
+from focalstack import checks
+from focalstack.errors import FocalstackError
+from focalstack.render.optics import (
+    check_box_filter,
+    check_property_names,
+    conjugate_distance,
+    cos_theta,
+    film_position,
+    finish_ray,
+    lens_ray,
+    lookup,
+    parameter,
+    per_plane,
+    read_number,
+    sample_ray_differential,
+    unsupported,
+)
 
 PLUGIN = "ranging_pair"
 

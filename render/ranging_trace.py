@@ -5,7 +5,7 @@ pinhole's diameter facing the lens, is moved between renders by updating its
 ``to_world`` through ``mi.traverse`` (an opaque parameter, so every position reuses
 the compiled kernels). Each render returns both detectors' absorbed power, turned
 into photocurrent with the detector responsivity so that the result compares
-directly with :func:`focalstack.recon.ranging.detector_signals`.
+directly with :func:`focalstack.ranging.model.detector_signals`.
 """
 
 from __future__ import annotations
@@ -15,11 +15,11 @@ from typing import Sequence
 
 import numpy as np
 
-from ..recon import checks
-from ..recon.errors import FocalstackError
-from ..recon.ranging import RangingSetup
+from focalstack import checks
+from focalstack.errors import FocalstackError
+from focalstack.ranging.model import RangingSetup
+from focalstack.render import set_variant
 
-from . import set_variant
 
 def _source_transform(setup: RangingSetup, distance: float, lateral: tuple[float, float]):
     import mitsuba as mi

@@ -15,11 +15,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from ..recon import checks
-from ..recon.camera import Camera
-from ..recon.errors import FocalstackError
-from ..recon.operators import required_margin
-from .disks import disk_radiance
+from focalstack import checks
+from focalstack.camera import Camera, required_margin
+from focalstack.errors import FocalstackError
+from focalstack.scenes.disks import disk_radiance
 
 
 def lightfield_rays(camera: Camera, margin: int, supersample: int):

@@ -19,15 +19,13 @@ Mitsuba variant to be set already; ``validate`` and the NumPy and trimesh helper
 from __future__ import annotations
 
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any, Callable
+from typing import Any, Callable
 
-from ..recon.camera import Camera
-from .disks import disks, validate_disks
-from .room import room, validate_room
-from .uniform import uniform, validate_uniform
-
-if TYPE_CHECKING:
-    from . import Scene
+from focalstack.camera import Camera
+from focalstack.scenes.disks import disks, validate_disks
+from focalstack.scenes.room import room, validate_room
+from focalstack.scenes.scene import Scene
+from focalstack.scenes.uniform import uniform, validate_uniform
 
 
 @dataclass(frozen=True)

@@ -6,18 +6,16 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any, Mapping
+from typing import Any, Mapping
 
 import numpy as np
 
-from ..recon import checks
-from ..recon.camera import Camera, check_keys
-from .frame import check_bounds, to_world
-from .tables import table_list
-
-if TYPE_CHECKING:
-    from . import Scene
-
+from focalstack import checks
+from focalstack.camera import Camera
+from focalstack.checks import check_keys
+from focalstack.scenes.frame import check_bounds, to_world
+from focalstack.scenes.scene import Scene
+from focalstack.scenes.tables import table_list
 
 #: Polar texels of the disk pattern: the half-plane boundary ``x = -y`` lies at the
 #: angles 3/8 and 7/8 of a turn, on texel edges of 8 angular rows.

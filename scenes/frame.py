@@ -13,9 +13,9 @@ from typing import TYPE_CHECKING, Any
 
 import numpy as np
 
-from ..recon.camera import Camera
-from ..recon.errors import FocalstackError
-from ..recon.placement import image_distance
+from focalstack.camera import Camera
+from focalstack.errors import FocalstackError
+from focalstack.placement import image_distance
 
 if TYPE_CHECKING:
     import trimesh

@@ -3,10 +3,10 @@
 A scene file ``scenes/<name>.toml`` (SI metres) holds the tables
 
 ``[scene]``
-    ``builder`` (required: a kind of :data:`focalstack.scenes.builders.BUILDERS`), ``name``
+    ``builder`` (required: a kind of :data:`focalstack.scenes.BUILDERS`), ``name``
     (default: the file stem) and ``description``.
 ``[camera]``
-    exactly the keys of :meth:`focalstack.recon.camera.Camera.from_scene`.
+    exactly the keys of :meth:`focalstack.camera.Camera.from_scene`.
 ``[render]``
     the :class:`RenderSettings`; every key is optional (:data:`RENDER_DEFAULTS`).
 builder tables
@@ -23,96 +23,19 @@ camera frame of ``DESIGN.md`` section 2 (lens at the origin, optical axis ``+z``
 from __future__ import annotations
 
 import copy
-import re
 import tomllib
-from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ..recon import checks
-from ..recon.camera import Camera, check_keys
-from ..recon.errors import FocalstackError
-from ..recon.files import GRIDS
-from ..recon.operators import kernel_reach
+from focalstack import checks
+from focalstack.camera import APERTURES, GRIDS, Camera, kernel_reach
+from focalstack.checks import check_keys
+from focalstack.errors import FocalstackError
+from focalstack.scenes.builders import BUILDERS
+from focalstack.scenes.scene import RENDER_DEFAULTS, VARIANT_PATTERN, RenderSettings, Scene
 
 #: Folder of the shipped scene files.
 SCENE_DIR = Path(__file__).resolve().parent
-
-#: Aperture models of the focal-stack sensor: the continuous disc or the union of open light-field cells.
-APERTURES = ("disc", "cells")
-
-#: Values of the ``[render]`` keys a scene file leaves out.
-RENDER_DEFAULTS: dict[str, Any] = {
-    "spp": 64,
-    "seed": 0,
-    "variant": "llvm_ad_mono",
-    "grid": "physical",
-    "aperture": "disc",
-    "cos4": False,
-    "margin": "auto",
-    "integrator": {"type": "path", "max_depth": 8},
-}
-
-# Dr.Jit (JIT) variants: the sensors are vectorised and run on the LLVM or CUDA backend.
-_VARIANT = re.compile(r"(llvm|cuda)_(ad_)?(mono|rgb|spectral)(_polarized)?(_double)?")
-
-
-@dataclass(frozen=True)
-class RenderSettings:
-    """How a scene is rendered.
-
-    Parameters
-    ----------
-    spp : int
-        Samples per pixel (focal stack) or per pixel and view (light field).
-    seed : int
-        Seed of Mitsuba's sampler, in ``[0, 2^32)``.
-    variant : str
-        Mitsuba JIT variant (``llvm_*`` or ``cuda_*``), e.g. ``"llvm_ad_mono"``.
-    grid : {"physical", "matched"}
-        Identical pixels on every plane, or pitch ``dx F_i / F_ref`` so that every
-        plane covers the reference field of view.
-    aperture : {"disc", "cells"}
-        Continuous aperture disc, or the union of the open light-field cells.
-    cos4 : bool
-        Apply the off-axis ``cos^4`` fall-off in the focal-stack sensor.
-    margin : int
-        Extra light-field pixels on every side, resolved from ``"auto"`` as
-        ``ceil(max_i |b_i| (D/2) / dx) + 1``: the largest defocus blur radius of a
-        plane, in reference pixels, plus one.
-    integrator : dict
-        The Mitsuba integrator dictionary (``{"type": "path", "max_depth": 8}``).
-    """
-
-    spp: int
-    seed: int
-    variant: str
-    grid: str
-    aperture: str
-    cos4: bool
-    margin: int
-    integrator: dict[str, Any] = field(hash=False)
-
-
-@dataclass(frozen=True)
-class Scene:
-    """A validated scene file.
-
-    ``objects`` holds the builder's tables after validation and defaults (lengths
-    in metres, scene-file frame); ``source`` is the whole parsed TOML after the
-    ``-D`` overrides and the grid scaling, so that writing it back out and loading
-    it again gives the same scene (for provenance).
-    """
-
-    name: str
-    path: Path
-    description: str
-    builder: str
-    camera: Camera
-    render: RenderSettings
-    objects: dict[str, Any] = field(hash=False)
-    source: dict[str, Any] = field(hash=False, repr=False)
-
 
 def available(kind: str | None = None) -> list[str]:
     """Names of the shipped scenes of ``kind`` (``SCENE_DIR/*.toml``): camera scenes for ``None``, else the
@@ -183,8 +106,6 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
         One line naming the file and the key: unreadable or malformed TOML, a bad
         override, unknown or missing keys, out-of-range values.
     """
-    from . import builders
-
     path = scene_path(name_or_path)
     where = path.name if path.parent == SCENE_DIR else str(path)
     try:
@@ -208,10 +129,10 @@ def load_scene(name_or_path: str | Path, overrides: Sequence[str] = (), *, resol
             raise FocalstackError(f"{where}: render must be a table, got {table!r}")
         table.update(copy.deepcopy(dict(settings)))
     try:
-        return _validate(source, path, resolution, views, builders.BUILDERS)
+        return _validate(source, path, resolution, views, BUILDERS)
     except FocalstackError as exc:
-        if overrides and _valid(plain, path, builders.BUILDERS) and (
-                not settings or not _valid(defined, path, builders.BUILDERS)):
+        if overrides and _valid(plain, path, BUILDERS) and (
+                not settings or not _valid(defined, path, BUILDERS)):
             raise FocalstackError(f"{where} with -D {' '.join(overrides)}: {exc}") from None
         # the file itself is wrong, or a command option's value is: the message names the key
         raise FocalstackError(f"{where}: {exc}") from None
@@ -231,9 +152,7 @@ def mitsuba_scene(scene: Scene, sensor: Mapping[str, Any]) -> dict[str, Any]:
     The Mitsuba variant must be set already (``render.set_variant``); the builder
     turns the scene's objects into shapes, emitters, materials and textures.
     """
-    from . import builders
-
-    entries = builders.BUILDERS[scene.builder].build(scene)
+    entries = BUILDERS[scene.builder].build(scene)
     return {"type": "scene", "integrator": copy.deepcopy(scene.render.integrator), **entries,
             "sensor": dict(sensor)}
 
@@ -346,7 +265,7 @@ def _render_settings(table: Any, camera: Camera) -> RenderSettings:
     s = {**RENDER_DEFAULTS, **table}
     spp = checks.integer("render.spp", s["spp"], minimum=1)
     seed = checks.integer("render.seed", s["seed"], minimum=0, maximum=2**32 - 1)
-    if not isinstance(s["variant"], str) or not _VARIANT.fullmatch(s["variant"]):
+    if not isinstance(s["variant"], str) or not VARIANT_PATTERN.fullmatch(s["variant"]):
         raise FocalstackError(f"render.variant must name a Mitsuba JIT variant such as llvm_ad_mono, "
                               f"llvm_ad_rgb or cuda_ad_rgb, got {s['variant']!r}")
     for key, choices in (("grid", GRIDS), ("aperture", APERTURES)):

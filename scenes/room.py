@@ -11,17 +11,17 @@ from typing import TYPE_CHECKING, Any, Mapping
 
 import numpy as np
 
-from ..recon import checks
-from ..recon.camera import Camera, check_keys
-from ..recon.errors import FocalstackError
-from .frame import check_bounds, mitsuba_mesh, to_world
-from .tables import radiance, spectrum, table_list
-from .textures import texture_image, texture_spec
+from focalstack import checks
+from focalstack.camera import Camera
+from focalstack.checks import check_keys
+from focalstack.errors import FocalstackError
+from focalstack.scenes.frame import check_bounds, mitsuba_mesh, to_world
+from focalstack.scenes.scene import Scene
+from focalstack.scenes.tables import radiance, spectrum, table_list
+from focalstack.scenes.textures import texture_image, texture_spec
 
 if TYPE_CHECKING:
     import trimesh
-
-    from . import Scene
 
 
 MATERIALS = ("diffuse", "plastic", "roughplastic", "conductor", "roughconductor")

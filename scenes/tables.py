@@ -4,8 +4,8 @@ from __future__ import annotations
 
 from typing import Any, Mapping
 
-from ..recon import checks
-from ..recon.errors import FocalstackError
+from focalstack import checks
+from focalstack.errors import FocalstackError
 
 
 def radiance(where: str, value: Any) -> float | tuple[float, float, float]:

@@ -10,9 +10,9 @@ from typing import Any, Mapping
 
 import numpy as np
 
-from ..recon import checks
-from ..recon.camera import check_keys
-from ..recon.errors import FocalstackError
+from focalstack import checks
+from focalstack.checks import check_keys
+from focalstack.errors import FocalstackError
 
 PATTERNS = ("checker", "stripes", "wood", "marble")
 

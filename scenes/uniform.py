@@ -2,13 +2,12 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
-from ..recon.camera import Camera, check_keys
-from .tables import radiance, spectrum
-
-if TYPE_CHECKING:
-    from . import Scene
+from focalstack.camera import Camera
+from focalstack.checks import check_keys
+from focalstack.scenes.scene import Scene
+from focalstack.scenes.tables import radiance, spectrum
 
 
 def validate_uniform(tables: dict[str, Any], camera: Camera) -> dict[str, Any]:

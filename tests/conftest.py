@@ -1,18 +1,29 @@
-"""Shared set-up for the renderer tests: one Mitsuba variant per session, tiny hand-made scenes.
+"""Shared set-up: one Mitsuba variant per session, tiny hand-made scenes, and importable test modules.
 
 Mitsuba's JIT compilation dominates the run time, so every test renders a few
 thousand pixels at low sample counts and shares the variant set-up.
+
+The folders of ``tests/`` mirror the packages, and a test module may build on another's
+fixtures and data (``from test_products import planar_lightfield``): every folder is on
+``sys.path``, and test module names are unique across folders.
 """
 
 from __future__ import annotations
+
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
 
 from focalstack import render
-from focalstack.recon.camera import Camera, Plane
+from focalstack.camera import Camera, Plane
 
 VARIANT = "llvm_ad_mono"
+
+for _folder in sorted(Path(__file__).parent.iterdir()):
+    if _folder.is_dir() and not _folder.name.startswith((".", "_")) and str(_folder) not in sys.path:
+        sys.path.append(str(_folder))
 
 
 @pytest.fixture

@@ -78,4 +78,4 @@ def test_the_wheel_holds_one_top_level_package(tmp_path):
     assert "focalstack/scenes/disks.toml" in names and "focalstack/recon/cli.py" in names
     assert {"focalstack/recon/viewer-page/index.html", "focalstack/recon/viewer-page/viewer.js"} <= set(names)
     entry = next(n for n in names if n.endswith("entry_points.txt"))
-    assert "focalstack = focalstack.recon.cli:main" in zipfile.ZipFile(wheel).read(entry).decode()
+    assert "focalstack = focalstack.cli:main" in zipfile.ZipFile(wheel).read(entry).decode()

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import pytest
 
-from focalstack.recon.cli import COMMANDS, main
+from focalstack.cli import COMMANDS, main
 
 ROOT = Path(__file__).resolve().parents[1]
 README = (ROOT / "README.md").read_text()
@@ -31,19 +31,19 @@ NOT_RUN = {
     "make render": "the full-size room scene (minutes)",
     "make validate": "about 10-13 minutes of renders",
     "make ranging": "the 16384-spp ray-traced sweep (tests/render/test_ranging_raytrace.py runs it, marked slow)",
-    "make study": "all six studies (minutes; tests/recon/test_studies.py runs each in a tiny configuration)",
+    "make study": "all six studies (minutes; tests/studies/test_studies.py runs each in a tiny configuration)",
     "pip install": "installs packages from the network",
     "focalstack refocus": "needs a light field LF.exr (placeholder)",
     "focalstack views": "needs a light field LF.exr (placeholder)",
     "focalstack stereo": "needs a light field LF.exr (placeholder)",
     "focalstack depth": "needs a light field LF.exr (placeholder)",
     "focalstack synth": "needs a light field LF.exr (placeholder)",
-    "focalstack import-hci": "needs an HCI benchmark folder DIR (tests/recon/test_hci.py writes one)",
-    "focalstack validate": "renders for minutes (tests/render/test_validate.py runs the harness on tiny renders)",
+    "focalstack import-hci": "needs an HCI benchmark folder DIR (tests/core/test_hci.py writes one)",
+    "focalstack validate": "renders for minutes (tests/validation/test_validate.py runs the harness on tiny renders)",
     "focalstack range": "ray traces 81 positions by default (tests/render/test_ranging_raytrace.py)",
     "focalstack study": "NAME is a placeholder; each study runs for minutes",
-    "focalstack view": "LF.exr is a placeholder (tests/recon/test_viewer.py runs view and drives the page)",
-    "focalstack compare": "rec_a.exr rec_b.exr ... are placeholders (tests/recon/test_report.py runs compare)",
+    "focalstack view": "LF.exr is a placeholder (tests/lightfield/test_viewer.py runs view and drives the page)",
+    "focalstack compare": "rec_a.exr rec_b.exr ... are placeholders (tests/cli/test_compare.py runs compare)",
 }
 #: Run as written (options in brackets dropped, then added one at a time) in the fast tier.
 FAST = ("focalstack design",)
@@ -90,7 +90,7 @@ API = [b for b in code_blocks(README.split("\n## Python API\n", 1)[1].split("\n#
        if b[0].startswith(("import ", "from "))]
 #: The Scenes section's snippet, which assumes a sensor dictionary (:func:`test_python_block_runs`).
 SNIPPET = [b for b in PYTHON if b not in API]
-LISTINGS = [b for b in BLOCKS if b[0].startswith("recon/")]  # the Layout section
+LISTINGS = [b for b in BLOCKS if b[0].startswith("focalstack/  ")]  # the Layout section
 COMMAND_LINES = [line for b in BLOCKS if b not in PYTHON and b not in LISTINGS for line in shell_lines(b)]
 SUBCOMMANDS = sorted({line.split()[1] for line in COMMAND_LINES if line.startswith("focalstack ")})
 
@@ -186,12 +186,11 @@ def test_layout_lists_files_that_exist():
     checked, parent = 0, None
     for line in LISTINGS[0]:
         if not line.startswith(" "):
-            parent = line.split()[0]
+            parent, _, line = line.partition(" ")
             assert (ROOT / parent).is_dir(), parent
         for name in re.findall(r"\b\w+\.py\b|\b[a-z]+/(?=\s|$)", line):
-            if name != parent:
-                assert (ROOT / parent / name).exists(), f"{parent}{name} is not in the tree"
-                checked += 1
+            assert (ROOT / parent / name).exists(), f"{parent}{name} is not in the tree"
+            checked += 1
     assert checked > 20
 
 

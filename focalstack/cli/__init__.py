@@ -14,25 +14,25 @@ import sys
 
 import click
 
-from .errors import FocalstackError
+from focalstack.errors import FocalstackError
 
 #: Subcommand name -> "module:attribute" of its click command.
 COMMANDS = {
-    "design": "focalstack.recon.commands.design:design",
-    "range": "focalstack.recon.commands.range:range_",
-    "refocus": "focalstack.recon.commands.refocus:refocus",
-    "views": "focalstack.recon.commands.views:views",
-    "stereo": "focalstack.recon.commands.stereo:stereo",
-    "depth": "focalstack.recon.commands.depth:depth",
-    "synth": "focalstack.recon.commands.synth:synth",
-    "import-hci": "focalstack.recon.commands.import_hci:import_hci",
-    "render": "focalstack.render.commands:render",
-    "validate": "focalstack.render.validate_command:validate",
-    "study": "focalstack.recon.commands.study:study",
-    "recon": "focalstack.recon.commands.recon:recon",
-    "score": "focalstack.recon.commands.score:score",
-    "compare": "focalstack.recon.commands.compare:compare",
-    "view": "focalstack.recon.commands.view:view",
+    "design": "focalstack.cli.design:design",
+    "range": "focalstack.cli.range:range_",
+    "refocus": "focalstack.cli.refocus:refocus",
+    "views": "focalstack.cli.views:views",
+    "stereo": "focalstack.cli.stereo:stereo",
+    "depth": "focalstack.cli.depth:depth",
+    "synth": "focalstack.cli.synth:synth",
+    "import-hci": "focalstack.cli.import_hci:import_hci",
+    "render": "focalstack.cli.render:render",
+    "validate": "focalstack.cli.validate:validate",
+    "study": "focalstack.cli.study:study",
+    "recon": "focalstack.cli.recon:recon",
+    "score": "focalstack.cli.score:score",
+    "compare": "focalstack.cli.compare:compare",
+    "view": "focalstack.cli.view:view",
 }
 
 

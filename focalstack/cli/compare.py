@@ -5,10 +5,11 @@ from __future__ import annotations
 from pathlib import Path
 
 import click
-import numpy as np
 
-from ..camera import Camera
-from ..errors import FocalstackError
+from focalstack.camera import check_same_camera, refocus_distance
+from focalstack.files import read_lightfield, read_stack
+from focalstack.lightfield.comparison import compare as write_report
+from focalstack.provenance import warn_if_different_renders
 
 
 def _figure(ctx: click.Context, param: click.Parameter, values: tuple[str, ...]) -> list[tuple[str, str]]:
@@ -19,24 +20,6 @@ def _figure(ctx: click.Context, param: click.Parameter, values: tuple[str, ...])
             raise click.BadParameter(f"{text!r}: expected CAPTION=FILE.png with an existing file")
         pairs.append((caption, path))
     return pairs
-
-
-def check_stack_camera(stack: Camera, truth: Camera, stack_path: str, truth_path: str) -> None:
-    """Refuse, in one line naming the first difference, a stack taken by another camera than the truth's.
-
-    The view grid is not compared: it is how the light field is sampled, not the camera.
-    """
-    for what, x, y in (("resolution", stack.resolution, truth.resolution), ("planes", stack.n_planes, truth.n_planes)):
-        if x != y:
-            raise FocalstackError(f"{stack_path} is from another camera than {truth_path}: {what} {x} against {y}")
-    for what, x, y in (("focal length", stack.focal_length, truth.focal_length),
-                       ("aperture diameter", stack.aperture_diameter, truth.aperture_diameter),
-                       ("pixel pitch", stack.pixel_pitch, truth.pixel_pitch),
-                       ("reference distance", stack.reference_distance, truth.reference_distance),
-                       ("plane distances", stack.plane_distances, truth.plane_distances)):
-        if not np.allclose(x, y, rtol=1e-9, atol=0):
-            raise FocalstackError(f"{stack_path} is from another camera than {truth_path}: {what} {x} m against "
-                                  f"{y} m")
 
 
 @click.command()
@@ -65,10 +48,6 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
     """
     from tqdm import tqdm
 
-    from ..camera import refocus_distance
-    from ..files import read_lightfield, read_stack
-    from ..provenance import warn_if_different_renders
-    from ..report import compare as write_report
 
     true = read_lightfield(truth)
     for z in refocus_depths:  # refused before anything is written
@@ -76,7 +55,8 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
     measured = None
     if stack:
         measured = read_stack(stack)
-        check_stack_camera(measured.camera, true.camera, stack, truth)
+        check_same_camera(measured.camera, true.camera, aspects=("optics", "planes"),
+                          what=f"{stack} is from another camera than {truth} in")
         warn_if_different_renders(measured, true, stack, truth)
     recs = [(Path(p), read_lightfield(p)) for p in tqdm(lightfields, desc="reading", unit="file", leave=False)]
     for path, rec in recs:

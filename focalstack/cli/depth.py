@@ -7,15 +7,16 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .. import products
-from ..budget import Count, check_sweep
-from ..files import read_lightfield
-from ..output import output_folder
+from focalstack.cli.params import Count
+from focalstack.cli.sizes import check_sweep
+from focalstack.files import read_lightfield
+from focalstack.lightfield import products
+from focalstack.output import output_folder
+from focalstack.plotting import new_figure, save_figure
 
 
 def plot_depth(result: products.DepthMap, path: str | Path) -> Path:
     """Depth [m] and confidence side by side, with colour bars."""
-    from ..plotting import new_figure, save_figure
 
     ny, nx = result.depth.shape
     fig = new_figure(10.0, 4.0 * ny / nx + 1.0)

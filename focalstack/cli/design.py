@@ -6,7 +6,8 @@ import json
 
 import click
 
-from ..placement import RULES, place_planes
+from focalstack.placement import RULES, place_planes
+from focalstack.plotting import plot_placement
 
 
 @click.command()
@@ -23,7 +24,6 @@ def design(near: float, far: float, focal_length: float, n_planes: int, rule: st
     """Place detector planes for objects between NEAR and FAR (DESIGN.md section 4)."""
     placement = place_planes(focal_length, near, far, n_planes, rule=rule)
     if plot:
-        from ..plotting import plot_placement
 
         plot_placement(placement, plot)
     if as_json:

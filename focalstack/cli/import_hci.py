@@ -4,8 +4,8 @@ from __future__ import annotations
 
 import click
 
-from ..files import write_lightfield
-from ..hci import read_hci
+from focalstack.files import write_lightfield
+from focalstack.hci import read_hci
 
 
 @click.command("import-hci")

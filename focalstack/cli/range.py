@@ -10,20 +10,21 @@ from typing import Any
 import click
 import numpy as np
 
-from ..camera import check_keys
-from ..errors import FocalstackError
-from ..output import write_json
-from ..plotting import new_figure, save_figure
-from ..provenance import provenance
-from ..ranging import RangingSetup, detector_signals
-from ..ranging_inversion import Localisation, calibrate, find_peaks, full_width_half_maximum, localise
+from focalstack.checks import check_keys
+from focalstack.errors import FocalstackError
+from focalstack.output import write_json
+from focalstack.plotting import new_figure, save_figure
+from focalstack.provenance import provenance
+from focalstack.ranging.inversion import Localisation, calibrate, find_peaks, full_width_half_maximum, localise
+from focalstack.ranging.model import RangingSetup, detector_signals
+from focalstack.render.ranging_trace import monte_carlo_variance, raytrace_sweep
+from focalstack.scenes import SCENE_DIR, available, scene_path
 
 _TABLES = ("scene", "lens", "detectors", "source", "noise", "sweep", "inversion", "array", "render")
 
 
 def load_ranging_scene(name_or_path: str) -> tuple[dict[str, Any], str]:
     """Read a ranging scene (a shipped name such as ``ranging`` or a ``.toml`` path) and check its tables."""
-    from ...scenes import SCENE_DIR, available, scene_path
 
     path = scene_path(name_or_path, kind="ranging")
     try:
@@ -116,7 +117,6 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
     inside = calibration.inside(distances)
     raytraced, traced = None, None
     if not no_raytrace:
-        from ...render.ranging import monte_carlo_variance, raytrace_sweep
 
         pixels = raytrace_sweep(setup, distances, spp=spp, seed=seed, variant=variant, progress=not as_json)
         raytraced = pixels.sum(axis=(2, 3))

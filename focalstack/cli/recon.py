@@ -4,29 +4,26 @@ from __future__ import annotations
 
 import click
 
-from ..budget import Count, check_reconstruction
-from ..reconstruct import DEFAULT_ITERATIONS, DEFAULT_WEIGHTING, MAX_LAMBDA, SOLVERS
-from ..weighting import WEIGHTINGS
+from focalstack.cli.params import Count, RegistryHelp, SolverName, iterations_help, solver_help, weight_help
+from focalstack.cli.sizes import check_reconstruction
+from focalstack.files import read_lightfield, read_stack, write_lightfield
+from focalstack.output import check_output_folder
+from focalstack.provenance import warn_if_different_renders
+from focalstack.recon import registry
+from focalstack.recon.reconstruct import DEFAULT_WEIGHTING, reconstruct
+from focalstack.recon.weighting import WEIGHTINGS
 
 
 @click.command()
 @click.argument("stack_path", metavar="STACK.exr", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Light field to write (EXR).")
-@click.option("--solver", type=click.Choice(SOLVERS), default="prior", show_default=True,
-              help="prior: dimensionality-gap Wiener filter with learned layer weights; direct: Tikhonov per "
-                   "frequency; layers: Fourier disparity layers; fista / gd: (accelerated) projected gradient; "
-                   "cg: CGLS; tv: total variation on the prior's disparity layers, started from prior (sharper edges, "
-                   "about 4x prior's time).")
+@click.option("--solver", cls=RegistryHelp, help_from=solver_help, type=SolverName(), default=registry.DEFAULT_SOLVER,
+              show_default=True)
 @click.option("--weighting", type=click.Choice(WEIGHTINGS), default=DEFAULT_WEIGHTING, show_default=True,
               help="Per-plane data weighting: noise (1/sigma_i, from the detector model, the render's Monte Carlo "
                    "variance or the data), paper (1/w_i, the original study's) or none.")
-@click.option("--iterations", type=Count(),
-              help="Most iterations (default " + ", ".join(f"{k} {v}" for k, v in DEFAULT_ITERATIONS.items())
-                   + "; fista and cg stop at the noise level first; prior: EM steps).")
-@click.option("--lambda", "lambda_", type=float,
-              help="Regularisation weight relative to the weighted ||A||^2 (default: chosen from the data by the "
-                   f"discrepancy principle for direct, layers and tv; 0 for cg; at most {MAX_LAMBDA:g}; "
-                   "tv: relative to sqrt of its data term's Lipschitz constant, as it records).")
+@click.option("--iterations", cls=RegistryHelp, help_from=iterations_help, type=Count())
+@click.option("--lambda", "lambda_", cls=RegistryHelp, help_from=weight_help, type=float)
 @click.option("--views", type=Count(), help="Reconstruct on an N x N view grid (default: the stack camera's).")
 @click.option("--margin", type=Count(minimum=0), help="Extra light-field pixels per side (default: the largest shear).")
 @click.option("--truth", type=click.Path(dir_okay=False),
@@ -41,25 +38,22 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     residual is weighted by its noise, every parameter is chosen from the data, and
     LF.exr records the solver, the weighting, the parameters and the history.
     """
-    from tqdm import tqdm
-
     from pathlib import Path
 
-    from ..files import read_lightfield, read_stack, write_lightfield
-    from ..output import check_output_folder
-    from ..provenance import warn_if_different_renders
-    from ..reconstruct import check_options, reconstruct, recorded_iterations
+    from tqdm import tqdm
 
-    check_options(solver, iterations=iterations, lambda_=lambda_)
+
+    record = registry.get_solver(solver)
+    record.check(iterations=iterations, lambda_=lambda_)
     check_output_folder(Path(output).parent)  # an unusable -o fails now, not after the solve
     stack = read_stack(stack_path)
     check_reconstruction(stack.camera, views=views, margin=margin, channels=stack.channels,
-                         iterations=iterations or DEFAULT_ITERATIONS.get(solver, 1))
+                         iterations=iterations or record.iterations or 1)
     true_lf = None
     if truth is not None:
         true_lf = read_lightfield(truth)
         warn_if_different_renders(stack, true_lf, stack_path, truth)
-    steps = recorded_iterations(solver, iterations=iterations, lambda_=lambda_) * stack.channels
+    steps = record.recorded_iterations(iterations=iterations, lambda_=lambda_) * stack.channels
     bars = []  # opened at the first iteration, so that a refused input prints only its error line
 
     def progress(n: int) -> None:
@@ -75,8 +69,8 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
         for bar in bars:
             bar.close()
     write_lightfield(output, lf)
-    record = lf.extra["reconstruction"]
-    histories = record["history"] if isinstance(record["history"], list) else [record["history"]]
+    made = lf.extra["reconstruction"]
+    histories = made["history"] if isinstance(made["history"], list) else [made["history"]]
     last = histories[-1]
     summary = f"{solver} ({weighting} weighting): {len(last['residual'])} iteration(s)"
     for key in ("lambda", "stopped"):

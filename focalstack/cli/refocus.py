@@ -4,11 +4,11 @@ from __future__ import annotations
 
 import click
 
-from .. import products
-from ..camera import refocus_distance
-from ..errors import FocalstackError
-from ..files import read_lightfield
-from ..output import output_folder
+from focalstack.camera import refocus_distance
+from focalstack.errors import FocalstackError
+from focalstack.files import read_lightfield
+from focalstack.lightfield import products
+from focalstack.output import output_folder
 
 
 @click.command()

@@ -9,11 +9,18 @@ from pathlib import Path
 import click
 import numpy as np
 
-from ..recon.budget import Count
-from ..recon.camera import Camera
-from ..recon.errors import FocalstackError
-from ..recon.files import GRIDS
-from ..scenes import APERTURES
+from focalstack import limits as budget
+from focalstack import scenes
+from focalstack.camera import APERTURES, GRIDS, Camera
+from focalstack.cli.params import Count
+from focalstack.design.sampling import MAX_AUTO_SPP, MIN_VIEWS, choose_sampling, shear_per_view_px, spp_for_noise
+from focalstack.errors import FocalstackError
+from focalstack.files import MAX_CHANNELS, write_lightfield, write_png, write_stack
+from focalstack.output import file_set, output_folder
+from focalstack.plotting import contact_sheet
+from focalstack.recon.metrics import central_view, truth_noise_floor
+from focalstack.render import require_renderer
+from focalstack.render.pipeline import pilot_lightfields, pilot_noise, render_scene
 
 #: Most light-field pixels (open views x pixels per view, per channel) an automatic view count may
 #: ask for: 2^25, a 128 MiB float32 light field per channel (the shipped disks at 11 views hold 15 M).
@@ -42,9 +49,6 @@ BYTES_PER_FILM_VALUE = 24
 
 def write_previews(out: Path, stack, lightfield) -> list[Path]:
     """sRGB previews: each plane (own white level), a contact sheet of ``S_i / w_i``, the central view and all views."""
-    from ..recon.files import write_png
-    from ..recon.metrics import central_view
-    from ..recon.plotting import contact_sheet
 
     written = [write_png(out / "previews" / f"plane{i:02d}.png", plane) for i, plane in enumerate(stack.data)]
     weights = stack.camera.weights.reshape(-1, *[1] * (stack.data.ndim - 1))
@@ -87,7 +91,7 @@ def parse_lightfield_spp(ctx, param, value: str) -> str | int:
 
 def auto_views(camera: Camera, margin: int, *,
                max_pixels: int = MAX_AUTO_LIGHTFIELD_PIXELS) -> tuple[int, str, dict]:
-    r"""Views per side from :func:`focalstack.recon.adaptive.choose_sampling`, within a light-field budget.
+    r"""Views per side from :func:`focalstack.design.sampling.choose_sampling`, within a light-field budget.
 
     The count keeps the largest shift between neighbouring views,
     :math:`\max|b|\,du/dx` over the planes and the working range, at most one pixel.
@@ -96,7 +100,6 @@ def auto_views(camera: Camera, margin: int, *,
     by how much the bound is missed. Returns the count, a one-line reason and the record
     for the provenance.
     """
-    from ..recon.adaptive import MIN_VIEWS, choose_sampling, shear_per_view_px
 
     choice = choose_sampling(camera)
     pixels = (camera.resolution[0] + 2 * margin) * (camera.resolution[1] + 2 * margin)
@@ -120,15 +123,12 @@ def auto_spp(scene, *, noise_target: float, pilot_spp: int, lightfield: bool,
     r"""Samples per pixel for a relative noise target, from two pilot renders of the stack.
 
     :func:`focalstack.render.pipeline.pilot_noise` measures each plane's relative rms noise at
-    ``pilot_spp`` on the scene's grid; :func:`focalstack.recon.adaptive.spp_for_noise` scales the
+    ``pilot_spp`` on the scene's grid; :func:`focalstack.design.sampling.spp_for_noise` scales the
     worst plane's to ``noise_target`` (:math:`\sigma \propto 1/\sqrt{spp}`), capped at
-    :data:`focalstack.recon.adaptive.MAX_AUTO_SPP` and at ``max_samples`` traced samples (the stack's
+    :data:`focalstack.design.sampling.MAX_AUTO_SPP` and at ``max_samples`` traced samples (the stack's
     ``N n^2`` pixels and, with ``lightfield``, the ``n_open (n + 2 margin)^2`` of the light
     field, per spp). Returns the spp, a one-line reason and the record for the provenance.
     """
-    from ..recon.adaptive import MAX_AUTO_SPP, spp_for_noise
-
-    from .pipeline import pilot_noise
 
     camera, margin = scene.camera, scene.render.margin
     pixels = camera.n_planes * camera.resolution[0] * camera.resolution[1]
@@ -164,15 +164,11 @@ def auto_lightfield_spp(scene, *, re_target: float, psnr_target: float, pilot_sp
     .. math:: spp = \max\left(\lceil spp_p (RE_0 / RE_t)^2 \rceil,\;
               \lceil spp_p\, 10^{(PSNR_t - PSNR_0)/10} \rceil\right)
 
-    (:func:`focalstack.recon.adaptive.spp_for_noise` on each), capped at
-    :data:`focalstack.recon.adaptive.MAX_AUTO_SPP` and at what ``max_samples`` leaves after
+    (:func:`focalstack.design.sampling.spp_for_noise` on each), capped at
+    :data:`focalstack.design.sampling.MAX_AUTO_SPP` and at what ``max_samples`` leaves after
     the stack's ``stack_samples``. A constant truth (no data range) is judged on the RE
     alone. Returns the spp, a one-line reason and the record for the provenance.
     """
-    from ..recon.adaptive import MAX_AUTO_SPP, spp_for_noise
-    from ..recon.metrics import truth_noise_floor
-
-    from .pipeline import pilot_lightfields
 
     camera, margin = scene.camera, scene.render.margin
     pixels = camera.n_open * (camera.resolution[0] + 2 * margin) * (camera.resolution[1] + 2 * margin)
@@ -214,12 +210,10 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
     :data:`BYTES_PER_FILM_VALUE` per value. Time: the traced samples, ``spp`` per film
     pixel (for ``spp=None``, the automatic choice: its two pilot stack renders of
     ``pilot_spp``; the render itself is capped at :data:`MAX_AUTO_SAMPLES`), at
-    :data:`focalstack.recon.budget.RENDER_SAMPLES_PER_SECOND`. The light field traces
+    :data:`focalstack.limits.RENDER_SAMPLES_PER_SECOND`. The light field traces
     ``lightfield_spp`` per pixel: a count, ``"same"`` (the stack's) or ``"auto"`` (its
     two pilot renders of :data:`LIGHTFIELD_PILOT_SPP`; the render itself is capped too).
     """
-    from ..recon import budget
-    from ..recon.files import MAX_CHANNELS
 
     colours = 3 if "rgb" in settings.variant else 1
     n_y, n_x = camera.resolution
@@ -310,12 +304,6 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     with one render id: an interrupted or failed render leaves the old set as it was,
     and a new one replaces every file of the old (RENDER_SET).
     """
-    from .. import scenes
-    from ..recon.files import write_lightfield, write_stack
-    from ..recon.output import file_set, output_folder
-
-    from . import require_renderer
-    from .pipeline import render_scene
 
     require_renderer()
     if spp == "auto" and scenes.overrides_of(defines, "render.spp"):
@@ -349,7 +337,6 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     check_render_budget(camera, loaded.render, lightfield=not no_lightfield,
                         spp=None if spp == "auto" else loaded.render.spp, pilot_spp=pilot_spp,
                         lightfield_spp=lightfield_spp)
-    from ..recon.adaptive import shear_per_view_px
 
     click.echo(f"scene {loaded.name}: {loaded.description}")
     click.echo(reason)

@@ -7,6 +7,11 @@ import json
 import click
 import numpy as np
 
+from focalstack.files import read_lightfield
+from focalstack.plotting import new_figure, save_figure
+from focalstack.provenance import warn_if_different_renders
+from focalstack.recon.metrics import score_lightfield, truth_noise_floor
+
 
 @click.command()
 @click.argument("lightfield", metavar="LF.exr", type=click.Path(dir_okay=False))
@@ -32,9 +37,6 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
     in quadrature (RE^2 = RE_rec^2 + RE_floor^2), so an RE near the floor says the
     truth, not the reconstruction, limits the score ("truth_floor" in the JSON).
     """
-    from ..files import read_lightfield
-    from ..metrics import score_lightfield, truth_noise_floor
-    from ..provenance import warn_if_different_renders
 
     reconstruction, true = read_lightfield(lightfield), read_lightfield(truth)
     floor = truth_noise_floor(read_lightfield(other_truth), true) if other_truth else None
@@ -71,7 +73,6 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
 
 
 def _plot(sweep: dict, quality: dict, path: str) -> None:
-    from ..plotting import new_figure, save_figure
 
     fig = new_figure(10.0, 4.0)
     ax_re, ax_views = fig.subplots(1, 2, width_ratios=[1.4, 1])

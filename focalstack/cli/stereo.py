@@ -7,9 +7,9 @@ from pathlib import Path
 import click
 import numpy as np
 
-from .. import products
-from ..files import read_lightfield, write_png
-from ..output import output_folder
+from focalstack.files import read_lightfield, write_png
+from focalstack.lightfield import products
+from focalstack.output import output_folder
 
 
 @click.command()

@@ -4,6 +4,8 @@ from __future__ import annotations
 
 import click
 
+from focalstack.studies import run_study
+
 #: Kept here (not imported from recon.studies) so that --help loads nothing heavy.
 STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "scaling")
 
@@ -32,7 +34,6 @@ def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: boo
     adaptive        automatic angular resolution / spp / model choice against fixed settings
     scaling         time and memory of every step against pixels x views, fitted exponents
     """
-    from ..studies import run_study
 
     result = run_study(name, out, quick=quick, scheduler=scheduler, n_workers=n_workers,
                        progress=not no_progress, resolution=resolution)

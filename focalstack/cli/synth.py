@@ -4,10 +4,11 @@ from __future__ import annotations
 
 import click
 
-from .. import synthesis
-from ..errors import FocalstackError
-from ..files import read_lightfield, write_stack
-from ..placement import RULES
+from focalstack.errors import FocalstackError
+from focalstack.files import read_lightfield, write_stack
+from focalstack.lightfield import synthesis
+from focalstack.noise import NoiseModel, nonnegative_signal
+from focalstack.placement import RULES
 
 
 def _plane_spec(text: str, f_ref: float):
@@ -45,7 +46,6 @@ def synth(lightfield: str, output: str, planes: str, rule: str, layers: int | No
     Without --photons the stack is noise-free; with it each pixel gets Poisson shot
     noise and Gaussian read noise (DESIGN.md section 1), recorded in the header.
     """
-    from ..noise import NoiseModel, nonnegative_signal
 
     if photons is None and read_noise:
         raise FocalstackError("--read-noise needs --photons (read noise is in electrons)")

@@ -6,7 +6,12 @@ from pathlib import Path
 
 import click
 
-from .validate_sweeps import SWEEPS
+from focalstack.output import output_folder
+from focalstack.provenance import provenance
+from focalstack.render import require_renderer
+from focalstack.validation.cases import load_case_scene
+from focalstack.validation.report import write_report
+from focalstack.validation.sweeps import FULL, QUICK, SWEEPS, run_validation
 
 
 def _views(text: str | None) -> tuple[int, ...] | None:
@@ -47,13 +52,6 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
     """
     import dataclasses
 
-    from ..recon.output import output_folder
-    from ..recon.provenance import provenance
-
-    from . import require_renderer
-    from .validate_cases import load_case_scene
-    from .validate_report import write_report
-    from .validate_sweeps import FULL, QUICK, run_validation
 
     load_case_scene(scene, defines, resolution=None, views=None)  # a bad scene fails before any output
 

@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import click
 
-from ..files import read_lightfield, read_stack
-from ..output import check_output_folder
+from focalstack.files import read_lightfield, read_stack
+from focalstack.lightfield.viewer import check_inputs, page_data, write_viewer
+from focalstack.output import check_output_folder
 
 
 @click.command()
@@ -20,7 +21,6 @@ def view(lightfield: str, truth: str | None, stack: str | None, output: str) -> 
     """Write an interactive viewer of LF.exr: refocus (depth, click to focus, aperture), drag the
     viewpoint, compare with --truth; the state lives in the URL fragment (#depth=..&u=..&v=..&aperture=..).
     """
-    from ..viewer import check_inputs, page_data, write_viewer
 
     check_output_folder(output)  # before the depth estimate and the score
     lf = read_lightfield(lightfield)

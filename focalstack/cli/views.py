@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-
 import click
 import numpy as np
 
-from .. import products
-from ..errors import FocalstackError
-from ..files import read_lightfield, view_channel
-from ..output import output_folder
+from focalstack.errors import FocalstackError
+from focalstack.files import read_lightfield, view_channel, write_png
+from focalstack.lightfield import products
+from focalstack.output import output_folder
+from focalstack.plotting import contact_sheet
 
 
 def _aperture_point(text: str) -> tuple[float, float]:
@@ -24,7 +24,6 @@ def _aperture_point(text: str) -> tuple[float, float]:
 
 def _mosaic(lf, images: dict[tuple[int, int], np.ndarray]) -> np.ndarray:
     """Views tiled at their grid positions (closed cells black), one pixel gap."""
-    from ..plotting import contact_sheet
 
     n_v, n_u = lf.camera.views
     first = next(iter(images.values()))
@@ -66,7 +65,6 @@ def views(lightfield: str, output: str, points: tuple[str, ...], every: bool) ->
         if cell is not None:
             grid[cell] = image
     if grid:
-        from ..files import write_png
 
         write_png(folder / "mosaic.png", _mosaic(lf, grid), white=white)
     click.echo(f"wrote {len(jobs)} view{'s' if len(jobs) != 1 else ''}{' and mosaic.png' if grid else ''} to {folder}")

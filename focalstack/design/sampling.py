@@ -34,10 +34,11 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from .camera import Camera, shear_of_distance
-from .checks import integer, number
-from .errors import FocalstackError
-from .placement import image_distance
+from focalstack.camera import Camera, shear_of_distance
+from focalstack.checks import integer, number
+from focalstack.errors import FocalstackError
+from focalstack.placement import image_distance
+from focalstack.recon.operators import FocalStackOperator
 
 #: Largest shift between neighbouring views [pixels] the chooser aims for.
 MAX_SHEAR_PX = 1.0
@@ -129,7 +130,6 @@ def stack_noise_per_sample(camera: Camera, light_field: np.ndarray, *, margin: i
     :math:`\sqrt{\sum_i \sum_m [A_i(L^2) - (A_i L)^2]_m / \sum_i \sum_m (A_i L)_m^2}` with the
     unweighted plane operators (the weights ``w_i`` scale signal and noise alike).
     """
-    from .operators import FocalStackOperator
 
     op = FocalStackOperator(camera, margin=margin, plane_distances=camera.plane_distances,
                             weights=np.ones(camera.n_planes))

@@ -13,11 +13,12 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from .files import FocalStack, LightField
-from .metrics import UNDEFINED_QUALITY, central_view, score_lightfield
-from .output import write_json, write_text
-from .plotting import new_figure, save_figure
-from .reconstruct import trivial_lightfield
+from focalstack.files import FocalStack, LightField
+from focalstack.lightfield.products import refocus, write_product
+from focalstack.output import write_json, write_text
+from focalstack.plotting import new_figure, save_figure
+from focalstack.recon.metrics import UNDEFINED_QUALITY, central_view, score_lightfield
+from focalstack.recon.reconstruct import trivial_lightfield
 
 
 def _histories(record: dict[str, Any]) -> list[dict[str, Any]]:
@@ -135,10 +136,9 @@ def _refocus_images(named: Sequence[tuple[str, LightField]], depths: Sequence[fl
                     white: float) -> list[list[np.ndarray]]:
     """Every light field refocused at every object distance, written as ``folder/NAME_ZZZmm.exr`` / ``.png``.
 
-    The images are :func:`focalstack.recon.products.refocus` (what ``focalstack refocus
+    The images are :func:`focalstack.lightfield.products.refocus` (what ``focalstack refocus
     --depth`` writes); the PNGs share the linear white ``white``. Returns ``images[depth][k]``.
     """
-    from .products import refocus, write_product
 
     images = [[refocus(lf, object_distance=z) for _, lf in named] for z in depths]
     for z, row in zip(depths, images):

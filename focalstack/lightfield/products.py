@@ -1,6 +1,6 @@
 r"""Light-field products: sub-aperture views, refocusing, stereo pairs, depth maps.
 
-Everything works on a :class:`focalstack.recon.files.LightField` ``L[v, u, y, x]`` (``[..., c]``
+Everything works on a :class:`focalstack.files.LightField` ``L[v, u, y, x]`` (``[..., c]``
 for colour) on the reference plane ``F_ref`` and returns images of the camera's
 field of view (``n_y x n_x``, the margin removed), in the light field's radiance
 units, as float64.
@@ -27,13 +27,14 @@ from typing import Callable, Iterable, Sequence
 import numpy as np
 from scipy import ndimage
 
-from . import checks
-from .camera import Camera, refocus_distance, shear_of_distance
-from .errors import FocalstackError
-from .files import LightField, write_image_exr, write_png
-from .linop import apply_per_channel
-from .placement import image_distance, object_distance
-from .provenance import provenance
+from focalstack import checks
+from focalstack.camera import Camera, refocus_distance, shear_of_distance
+from focalstack.errors import FocalstackError
+from focalstack.files import LightField, write_image_exr, write_png
+from focalstack.placement import image_distance, object_distance
+from focalstack.provenance import provenance
+from focalstack.recon.linop import apply_per_channel
+from focalstack.recon.operators import refocus_operator
 
 #: Linear-RGB (Rec. 709) luminance weights.
 LUMINANCE = np.array([0.2126, 0.7152, 0.0722])
@@ -134,7 +135,6 @@ def refocus(lightfield: LightField, *, image_distance: float | None = None,
     within the plane's shear reach of the border of a margin-free light field see
     zeros outside the grid.
     """
-    from .operators import refocus_operator
 
     distance = refocus_distance(lightfield.camera, object_distance_m=object_distance, image_distance_m=image_distance)
     op = refocus_operator(lightfield.camera, distance, margin=lightfield.margin)

@@ -1,7 +1,7 @@
 r"""Synthetic focal stacks: the stack a camera would record of a light field, ``S = W A L``.
 
 The forward model of ``DESIGN.md`` section 3 applied to any light field
-(:class:`focalstack.recon.files.LightField`): the planes are chosen on the light field's own
+(:class:`focalstack.files.LightField`): the planes are chosen on the light field's own
 grid and reference plane (:func:`synthesis_planes`), the stack is
 :class:`focalstack.recon.operators.FocalStackOperator` applied to it, with detector noise
 optionally added afterwards (:func:`synthesize_stack`). ``focalstack synth`` is its command.
@@ -13,12 +13,15 @@ from typing import Sequence
 
 import numpy as np
 
-from . import checks
-from .camera import Camera, Plane
-from .errors import FocalstackError
-from .files import LightField
-from .provenance import provenance
-from .linop import apply_per_channel
+from focalstack import checks
+from focalstack.camera import Camera, Plane, required_margin
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, LightField
+from focalstack.noise import add_noise
+from focalstack.placement import RULES, near_for_reference, place_planes
+from focalstack.provenance import provenance
+from focalstack.recon.linop import apply_per_channel
+from focalstack.recon.operators import FocalStackOperator
 
 #: Relative distance within which a given plane is taken to be the light field's reference plane
 #: (and moved onto it): 50 nm at 50 mm, far below any shear the grid resolves.
@@ -56,7 +59,6 @@ def synthesis_planes(camera: Camera, planes: str | int | Sequence[float] = "auto
         rebuilds them at the same distances. The last plane is opaque with the
         quantum efficiency of the light field's reference plane.
     """
-    from .placement import RULES, near_for_reference, place_planes
 
     f_ref = camera.reference_distance
     spec = planes if isinstance(planes, str) else int(planes) if checks.is_integer(planes) else \
@@ -109,12 +111,9 @@ def synthesize_stack(lightfield: LightField, *, planes: str | int | Sequence[flo
     :class:`focalstack.recon.operators.FocalStackOperator` on the light field's own margin
     (pixels within ``required_margin - margin`` of the border see zeros outside
     the grid, recorded under ``synth.boundary``). ``noise`` (a
-    :class:`focalstack.recon.noise.NoiseModel`) is applied afterwards and recorded under
+    :class:`focalstack.noise.NoiseModel`) is applied afterwards and recorded under
     ``noise``.
     """
-    from .files import FocalStack
-    from .noise import add_noise
-    from .operators import FocalStackOperator, required_margin
 
     stack_camera, record = synthesis_planes(lightfield.camera, planes, rule=rule, layers=layers)
     op = FocalStackOperator(stack_camera, margin=lightfield.margin)

@@ -1,7 +1,7 @@
 """A self-contained static page to explore a light field in the browser (``focalstack view``).
 
 The page (``index.html`` and ``viewer.js`` of ``viewer-page/``) refocuses by the same
-shift-and-add as :func:`focalstack.recon.products.refocus` on WebGL2 and reads every
+shift-and-add as :func:`focalstack.lightfield.products.refocus` on WebGL2 and reads every
 number from ``data.js``, a script that sets ``window.FOCALSTACK``: a page opened from
 the file system cannot ``fetch()`` its neighbours, but it may load scripts. Nothing
 leaves the file system.
@@ -22,10 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from . import products
-from .errors import FocalstackError
-from .files import FocalStack, LightField
-from .output import _json_default, check_output_folder, file_set
+from focalstack.camera import check_same_camera
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, LightField
+from focalstack.lightfield import products
+from focalstack.output import check_output_folder, file_set, json_default
+from focalstack.recon.metrics import check_comparable, score_lightfield
 
 #: The page's own files, copied unchanged into the output folder.
 PAGE_FILES = ("index.html", "viewer.js")
@@ -77,17 +79,14 @@ def _lightfield_entry(lightfield: LightField) -> dict[str, Any]:
 def check_inputs(lightfield: LightField, truth: LightField | None, stack: FocalStack | None,
                  paths: dict[str, str]) -> None:
     """Refuse, in one line naming the file, a truth or a stack of another camera than the light field's."""
-    from .metrics import check_comparable
-
     if truth is not None:
         try:
             check_comparable(lightfield, truth)
         except FocalstackError as exc:
             raise FocalstackError(f"--truth {paths['truth']} does not match {paths['lightfield']}: {exc}") from None
     if stack is not None:
-        from .commands.compare import check_stack_camera
-
-        check_stack_camera(stack.camera, lightfield.camera, paths["stack"], paths["lightfield"])
+        check_same_camera(stack.camera, lightfield.camera, aspects=("optics", "planes"),
+                          what=f"{paths['stack']} is from another camera than {paths['lightfield']} in")
         if stack.channels != lightfield.channels:
             raise FocalstackError(f"{paths['stack']} has {stack.channels} channels against {lightfield.channels} "
                                   f"of {paths['lightfield']}")
@@ -117,7 +116,6 @@ def page_data(lightfield: LightField, *, truth: LightField | None = None, stack:
         "header": {"camera": cam.to_metadata(), "provenance": lightfield.provenance, "extra": lightfield.extra},
     }
     if truth is not None:
-        from .metrics import score_lightfield
 
         scored = score_lightfield(lightfield, truth)
         data["truth"] = {"source": str(truth_source), "margin": truth.margin, **_lightfield_entry(truth)}
@@ -135,7 +133,7 @@ def write_viewer(folder: str | Path, data: dict[str, Any]) -> Path:
     """Write ``index.html``, ``viewer.js`` and ``data.js`` into ``folder`` as one set; returns the page."""
     folder = check_output_folder(folder)
     page = resources.files(__package__).joinpath("viewer-page")
-    script = "window.FOCALSTACK = " + json.dumps(data, separators=(",", ":"), default=_json_default) + ";\n"
+    script = "window.FOCALSTACK = " + json.dumps(data, separators=(",", ":"), default=json_default) + ";\n"
     with file_set(folder) as stage:
         for name in PAGE_FILES:
             (stage / name).write_bytes(page.joinpath(name).read_bytes())

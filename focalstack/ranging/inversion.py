@@ -1,7 +1,7 @@
 r"""Depth ranging with two stacked transparent detectors: distances from their signals.
 
 The model of the signals, ``S_i(z)`` for a source at object distance ``z``, is
-:mod:`focalstack.recon.ranging`; this module reads distances back from signals:
+:mod:`focalstack.ranging.model`; this module reads distances back from signals:
 the peaks and widths of swept curves, a calibration table of the model, the range
 estimate of a reading and the 3D localisation of a source from detector-array images.
 
@@ -24,10 +24,10 @@ from typing import Any, Sequence
 import numpy as np
 from scipy.interpolate import PchipInterpolator
 
-from .checks import number
-from .errors import FocalstackError
-from .noise import NoiseModel
-from .ranging import RangingSetup, detector_signals
+from focalstack.checks import number
+from focalstack.errors import FocalstackError
+from focalstack.noise import NoiseModel
+from focalstack.ranging.model import RangingSetup, detector_signals
 
 
 # ---------------------------------------------------------------------- curve features

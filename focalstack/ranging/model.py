@@ -49,7 +49,7 @@ Object distances are also given normalised to the object-side Rayleigh range
 two conjugates.
 
 The inversion of the model (calibration, range estimates, localisation) is
-:mod:`focalstack.recon.ranging_inversion`.
+:mod:`focalstack.ranging.inversion`.
 """
 
 from __future__ import annotations
@@ -61,11 +61,11 @@ from typing import Any, Mapping, Sequence
 import numpy as np
 from scipy.special import i0e
 
-from .camera import Plane, check_keys
-from .checks import integer_pair, number
-from .errors import FocalstackError
-from .noise import NoiseModel
-from .placement import object_distance
+from focalstack.camera import Plane
+from focalstack.checks import check_keys, integer_pair, number
+from focalstack.errors import FocalstackError
+from focalstack.noise import NoiseModel
+from focalstack.placement import object_distance
 
 #: Physical constants (SI, exact since 2019).
 ELEMENTARY_CHARGE = 1.602176634e-19

@@ -1,8 +1,8 @@
 """The studies of issue 7: sweeps over solvers, planes, noise, failure modes and sampling.
 
-Each study is one module with a :class:`~focalstack.recon.studies.common.Study` named ``STUDY``:
+Each study is one module with a :class:`~focalstack.studies.study.Study` named ``STUDY``:
 its configurations (``quick`` for minutes on a laptop, the full one for ``make study``),
-the sweep points, the task run per point (through :mod:`focalstack.recon.sweep`) and the report
+the sweep points, the task run per point (through :mod:`focalstack.studies.sweep`) and the report
 written to ``<out>/<name>/`` (PNG plots, ``results.json``, ``summary.md``).
 """
 
@@ -12,16 +12,17 @@ import importlib
 from pathlib import Path
 from typing import Any
 
-from ..errors import FocalstackError
+from focalstack.errors import FocalstackError
+from focalstack.studies.sweep import run_sweep
 
 #: Study name -> module.
 STUDIES = {
-    "speed-accuracy": "focalstack.recon.studies.speed_accuracy",
-    "planes": "focalstack.recon.studies.planes",
-    "noise": "focalstack.recon.studies.noise",
-    "stability": "focalstack.recon.studies.stability",
-    "adaptive": "focalstack.recon.studies.adaptive",
-    "scaling": "focalstack.recon.studies.scaling",
+    "speed-accuracy": "focalstack.studies.speed_accuracy",
+    "planes": "focalstack.studies.planes",
+    "noise": "focalstack.studies.photon_noise",
+    "stability": "focalstack.studies.stability",
+    "adaptive": "focalstack.studies.adaptive_sampling",
+    "scaling": "focalstack.studies.scaling",
 }
 
 
@@ -37,7 +38,7 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
 
     ``options`` override configuration entries (``resolution``, ``views`` ...). A study
     with a ``prepare`` step renders its data into the cache ``out/renders/`` first
-    (:mod:`~focalstack.recon.studies.renders`: reused by every study and rerun); an entry
+    (:mod:`~focalstack.studies.renders`: reused by every study and rerun); an entry
     ``render_cache`` left ``None`` becomes ``out/<name>/renders`` (where the study keeps its own renders). Timing
     studies run on one local worker. Points that fail are reported after the report
     of the others has been written.
@@ -52,7 +53,6 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
     FocalstackError
         After writing the report, when some points failed (one line naming them).
     """
-    from ..sweep import run_sweep
 
     study = get_study(name)
     config = study.configure(quick, **options)

@@ -1,6 +1,6 @@
 r"""``adaptive``: model no more than the scene needs.
 
-:func:`focalstack.recon.adaptive.choose_sampling` picks the views per side from the scene's depth
+:func:`focalstack.design.sampling.choose_sampling` picks the views per side from the scene's depth
 range (largest shift between neighbouring views about one pixel), the samples per pixel
 for a Monte Carlo noise target from a pilot light field, and whether the planes may skip
 the resampling to the reference grid. The study checks the view choice against fixed
@@ -41,16 +41,18 @@ from typing import Any
 
 import numpy as np
 
-from .. import solvers
-from ..adaptive import choose_sampling
-from ..metrics import refocusing_images
-from ..plotting import new_figure, save_figure
-from ..metrics import sweep_depths
-from ..operators import FocalStackOperator
-from ..products import luminance
-from .common import Study
-from .problems import Problem, make_problem, problem_point, study_scene
-from .reports import config_lines, data_label, data_statement, markdown_table, write_report
+from focalstack import scenes
+from focalstack.design.sampling import choose_sampling
+from focalstack.lightfield.products import luminance
+from focalstack.plotting import new_figure, save_figure
+from focalstack.recon import solvers
+from focalstack.recon.metrics import refocusing_images, sweep_depths
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.resample import to_reference_grid
+from focalstack.render.pipeline import render_scene
+from focalstack.studies.problems import Problem, make_problem, problem_point
+from focalstack.studies.study import Study, study_scene
+from focalstack.studies.summary import config_lines, data_label, data_statement, markdown_table, write_report
 
 NAME = "adaptive"
 
@@ -106,7 +108,7 @@ def solve_and_score(problem, stack: np.ndarray, reference) -> tuple[float, float
     start = time.perf_counter()
     with warnings.catch_warnings():  # kept in the row instead of printed
         warnings.simplefilter("ignore", solvers.SolverWarning)
-        x, history = solvers.direct(op, stack, lambda_=1e-6 * solvers.norm_squared(op))
+        x, history = solvers.direct(op, stack, lambda_=1e-6 * op.norm_squared())
     seconds = time.perf_counter() - start
     rec = refocusing_images(x, problem.camera, depths=reference.depths, margin=op.margin)
     true = refocusing_images(reference.truth, reference.camera, depths=reference.depths,
@@ -138,12 +140,9 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
 def rendered_problem(scene: str, resolution: int, views: int, spp: int, seed: int, re_depths: int) -> Problem:
     """The scene rendered with ``seed`` at study size: its ray-traced stack (on the reference grid) and light field.
 
-    As the ``render`` source of :func:`focalstack.recon.studies.problems.make_problem`, with the seed
+    As the ``render`` source of :func:`focalstack.studies.problems.make_problem`, with the seed
     free; ``setup_seconds`` is the light-field render time.
     """
-    from ...render.pipeline import render_scene
-
-    from ..resample import to_reference_grid
 
     shown = study_scene(scene, resolution=resolution, views=views,
                         overrides=[f"render.spp={int(spp)}", f"render.seed={int(seed)}"])
@@ -192,7 +191,6 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                                      noise_target=config["noise_target"])
         else:
             choice = choose_sampling(scene.camera, max_shear_px=config["max_shear_px"])
-        from ... import scenes
 
         full = scenes.load_scene(name).camera
         at_native = choose_sampling(full, max_shear_px=config["max_shear_px"])

@@ -7,7 +7,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..errors import FocalstackError
+from focalstack.errors import FocalstackError
 
 
 def pareto_front(times: Sequence[float], errors: Sequence[float]) -> list[int]:

@@ -2,10 +2,10 @@ r"""``noise``: refocusing error against the photon budget, for 1 to 3 graphene l
 
 More layers make each transparent plane absorb more, :math:`a = 1 - (1 - 0.023)^k`:
 the front planes collect more signal and pass less on. For each photon budget ``P``
-(:mod:`focalstack.recon.noise`; the opaque plane collects about ``P`` electrons per unit radiance)
+(:mod:`focalstack.noise`; the opaque plane collects about ``P`` electrons per unit radiance)
 detector noise is added to the stack the camera delivers and recorded in it, and each
 solver reconstructs it through the library's pipeline
-(:func:`focalstack.recon.studies.problems.solve`) with its parameters chosen from the data: the
+(:func:`focalstack.studies.problems.solve`) with its parameters chosen from the data: the
 noise weighting reads the recorded detector model, ``direct`` and ``layers`` take the
 discrepancy-principle weight, ``fista`` and ``cg`` stop when the residual reaches the noise,
 ``gd`` runs its 25 steps and ``prior`` learns its layer weights. The trivial baseline
@@ -22,13 +22,13 @@ from typing import Any
 
 import numpy as np
 
-from .. import solvers
-from ..plotting import new_figure, save_figure
-from ..reconstruct import trivial_lightfield
-from ..resample import to_reference_grid
-from .common import Study
-from .problems import make_problem, noisy_focal_stack, problem_point, solve
-from .reports import config_lines, data_label, markdown_table, write_report
+from focalstack.plotting import new_figure, save_figure
+from focalstack.recon.reconstruct import trivial_lightfield
+from focalstack.recon.resample import to_reference_grid
+from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, solve
+from focalstack.studies.renders import predicted_noise_floor
+from focalstack.studies.study import Study, study_scene
+from focalstack.studies.summary import config_lines, data_label, markdown_table, write_report
 
 NAME = "noise"
 SOLVERS = ("trivial", "prior", "direct", "layers", "fista", "gd", "cg")
@@ -66,7 +66,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     history, prob = fit["history"], fit["problem"]
     lam = history.settings.get("lambda")
     return {**out, "max_re": fit["max_re"],
-            "weight": None if lam is None else lam / solvers.norm_squared(prob.operator),
+            "weight": None if lam is None else lam / prob.operator.norm_squared(),
             "stopped_at": history.iterations, "residual_over_delta": history.residual[-1] / prob.noise_norm,
             "seconds": fit["seconds"], "warnings": list(history.notes.get("warnings", []))}
 
@@ -91,15 +91,13 @@ def _data_and_floor(config: dict[str, Any], scene: str, source: str) -> tuple[st
     """What a group's data are (synthesised or ray traced, sizes, spp) and its truth's noise floor (max RE).
 
     A rendered truth's floor is predicted from two pilot renders
-    (:func:`focalstack.recon.studies.renders.predicted_noise_floor`) of the scene with one
+    (:func:`focalstack.studies.renders.predicted_noise_floor`) of the scene with one
     graphene layer: its light field does not depend on the planes' absorption.
     """
     size = f"{config['resolution']} x {config['resolution']} px, {config['views']} x {config['views']} views"
     if source == "analytic":
         return (f"Data: synthesised: the closed-form light field of `{scene}` ({size}, supersampled "
                 f"{config['supersample']}x) and its stack W A L; the truth is exact (no noise floor).", None)
-    from .problems import study_scene
-    from .renders import predicted_noise_floor
 
     floor = predicted_noise_floor(study_scene(scene, resolution=config["resolution"], views=config["views"]),
                                   config["spp"])

@@ -4,9 +4,9 @@ The original study's experiment on a ray-traced scene: the ``room`` (512 px of 4
 9 x 9 views, 160 mm aperture, working range 1.97-2.56 m in the full configuration) is
 ray traced once as the ground-truth light field, and the focal stack of every design
 (N = 2, 3, 4, 5, 10, 20 planes placed by the Fourier-slice rule and by uniform
-spacing) on its own (:mod:`focalstack.recon.studies.renders`: a disk cache shared with
+spacing) on its own (:mod:`focalstack.studies.renders`: a disk cache shared with
 the other studies and reruns). Each stack is reconstructed through the library's
-pipeline (:func:`focalstack.recon.studies.problems.solve`) by the original 25-step
+pipeline (:func:`focalstack.studies.problems.solve`) by the original 25-step
 ``gd`` with the ``paper`` weighting and by the best solvers that fit the time budget
 (each run of the configuration names the largest N it is run for), and scored by the
 maximum and mean refocusing error over 25 depths of the working range, beside the
@@ -14,14 +14,14 @@ truth's own noise floor.
 
 Two data per design: the ray-traced stack as rendered (its Monte Carlo noise only),
 and the same stack at a fixed photon budget ``P`` (expected electrons per pixel for
-radiance 1 at detection weight 1, :mod:`focalstack.recon.noise`): the total light
+radiance 1 at detection weight 1, :mod:`focalstack.noise`): the total light
 entering the lens is the same for every ``N``, each extra graphene plane takes its
 2.3 % from the planes behind it, and the detector noise is added to the stack as the
-camera delivers it (:func:`focalstack.recon.noise.add_noise`).
+camera delivers it (:func:`focalstack.noise.add_noise`).
 
 The fit is the original study's,
 :math:`\max RE(N) - \max RE(N_{max}) = a N^{-b}` over the counts below the largest
-(:func:`focalstack.recon.studies.analysis.power_law_fit`, with the 95 % interval of
+(:func:`focalstack.studies.analysis.power_law_fit`, with the 95 % interval of
 ``b``), per data, solver and rule.
 """
 
@@ -34,14 +34,14 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 
-from ..errors import FocalstackError
-from ..plotting import new_figure, save_figure
-from ..reconstruct import trivial_lightfield
-from .analysis import power_law_fit
-from .common import Study
-from .problems import make_problem, noisy_focal_stack, problem_point, render_spec, solve
-from .renders import prepare as prepare_renders
-from .reports import config_lines, markdown_table, render_data_sentence, write_report
+from focalstack.errors import FocalstackError
+from focalstack.plotting import new_figure, save_figure
+from focalstack.recon.reconstruct import trivial_lightfield
+from focalstack.studies.analysis import power_law_fit
+from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, render_spec, solve
+from focalstack.studies.renders import prepare as prepare_renders
+from focalstack.studies.study import Study
+from focalstack.studies.summary import config_lines, markdown_table, render_data_sentence, write_report
 
 NAME = "planes"
 RULES = ("fourier", "uniform")

@@ -22,7 +22,7 @@ Stacks
     ``S = W A L`` from the true light field with the very operator every solver
     inverts: model-consistent data, free of model error (the "inverse crime"). Every
     report labels such points with :data:`STACK_LABELS`
-    (:func:`focalstack.recon.studies.reports.data_label`).
+    (:func:`focalstack.studies.summary.data_label`).
 
 The regularisation of every solve is chosen from the data by the library itself
 (:func:`focalstack.recon.reconstruct.problem` and
@@ -32,7 +32,6 @@ have no choice rule of their own.
 
 from __future__ import annotations
 
-import json
 import math
 import time
 from dataclasses import dataclass, field, replace
@@ -41,13 +40,23 @@ from typing import Any, Mapping, Sequence
 
 import numpy as np
 
-from ...scenes.analytic import analytic_lightfield
-from ..camera import Camera, Plane
-from ..errors import FocalstackError
-from ..files import FocalStack
-from ..provenance import provenance
-from ..operators import FocalStackOperator
-from ..products import luminance
+from focalstack import checks
+from focalstack.camera import Camera, Plane
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, read_stack
+from focalstack.lightfield.products import luminance
+from focalstack.noise import NoiseModel, add_noise
+from focalstack.provenance import provenance
+from focalstack.recon.history import SolverWarning
+from focalstack.recon.metrics import refocusing_error_of_images, refocusing_images, sweep_depths
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.reconstruct import DEFAULT_WEIGHTING, solve_problem
+from focalstack.recon.reconstruct import problem as weighted_problem
+from focalstack.recon.resample import to_reference_grid
+from focalstack.render.pipeline import render_scene
+from focalstack.scenes.analytic import analytic_lightfield
+from focalstack.studies.renders import RenderSpec, design_truth, ensure_stack
+from focalstack.studies.study import study_scene
 
 SOURCES = ("analytic", "render")
 
@@ -66,25 +75,9 @@ PROBLEM_DEFAULTS: dict[str, Any] = {
 }
 
 
-# ---------------------------------------------------------------------- scenes
-def study_scene(scene: str, *, resolution: int, views: int, planes: int | None = None, rule: str | None = None,
-                layers: int | None = None, overrides: Sequence[str] = ()):
-    """A shipped scene at study size: ``resolution`` pixels and ``views`` views per side, same optics.
-
-    ``planes``, ``rule`` and ``layers`` replace the scene's placement table (its planes
-    must be a placement rule, as in the shipped scenes).
-    """
-    from ... import scenes
-
-    extra = [f"camera.planes.{k}={json.dumps(v)}"
-             for k, v in (("count", planes), ("rule", rule), ("layers", layers)) if v is not None]
-    return scenes.load_scene(scene, [*extra, *overrides], resolution=resolution, views=views)
-
-
 @lru_cache(maxsize=4)
 def _rendered(scene_name: str, resolution: int, views: int, planes: int, rule: str, layers: int, spp: int):
     """Render once per worker process and settings (tasks of one sweep share it), on the scene's own grid."""
-    from ...render.pipeline import render_scene
 
     scene = study_scene(scene_name, resolution=resolution, views=views, planes=planes, rule=rule, layers=layers,
                         overrides=[f"render.spp={spp}"])
@@ -92,11 +85,10 @@ def _rendered(scene_name: str, resolution: int, views: int, planes: int, rule: s
 
 
 def render_spec(point: Mapping[str, Any]):
-    """The :class:`~focalstack.recon.studies.renders.RenderSpec` of a cached-render point (or configuration).
+    """The :class:`~focalstack.studies.renders.RenderSpec` of a cached-render point (or configuration).
 
     ``lightfield_spp`` (the truth's) defaults to the stack's ``spp``; ``render_seed`` to 0.
     """
-    from .renders import RenderSpec
 
     return RenderSpec(point["scene"], int(point["resolution"]), int(point["views"]), int(point["spp"]),
                       int(point.get("lightfield_spp") or point["spp"]), int(point.get("render_seed", 0)))
@@ -104,10 +96,8 @@ def render_spec(point: Mapping[str, Any]):
 
 def cached_render(point: Mapping[str, Any]):
     """Scene, ray-traced stack (luminance, the camera's grid) and truth on its reference plane of a point
-    whose ``renders`` names a render cache (:mod:`focalstack.recon.studies.renders`, filled by the study's
+    whose ``renders`` names a render cache (:mod:`focalstack.studies.renders`, filled by the study's
     ``prepare``; a missing stack is rendered now)."""
-    from ..files import read_stack
-    from .renders import design_truth, ensure_stack
 
     spec = render_spec(point)
     rule, count = str(point["rule"]), int(point["planes"])
@@ -122,8 +112,6 @@ def cached_render(point: Mapping[str, Any]):
 def _truth_images(renders: str, spec, rule: str, count: int, re_depths: int) -> np.ndarray:
     """The refocused truth of a cached design, once per worker process (a sweep at full size costs
     as much as several solver iterations, and every solver of a design shares it)."""
-    from ..metrics import refocusing_images, sweep_depths
-    from .renders import design_truth
 
     scene, truth = design_truth(renders, spec, rule, count)
     images = refocusing_images(truth.data, scene.camera, depths=sweep_depths(scene.camera, count=re_depths),
@@ -174,14 +162,13 @@ class Problem:
 
     def refocusing_error(self, light_field: np.ndarray) -> dict[str, Any]:
         """:func:`focalstack.recon.metrics.refocusing_error` of ``light_field``, the truth refocused once."""
-        from ..metrics import _errors, refocusing_images
 
         def images(lf: np.ndarray) -> np.ndarray:
             return refocusing_images(lf, self.camera, depths=self.depths, margin=self.operator.margin)
 
         if self._truth_images is None:
             self._truth_images = images(self.truth)
-        return _errors(self.depths, images(light_field) - self._truth_images, self._truth_images)
+        return refocusing_error_of_images(self.depths, images(light_field) - self._truth_images, self._truth_images)
 
 
 def problem_point(**keys: Any) -> dict[str, Any]:
@@ -237,13 +224,11 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
         operator = FocalStackOperator(cam, margin=truth_lf.margin)
         truth = truth_lf.data
         if p["stack"] == "rendered":
-            from ..resample import to_reference_grid
 
             stack = to_reference_grid(focal_stack).data
         else:
             stack = operator.forward(truth)
             focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the rendered light field"))
-        from ..metrics import sweep_depths
 
         depths = sweep_depths(cam, count=int(p["re_depths"]))
         images = _truth_images(p["renders"], render_spec(p), str(p["rule"]), int(p["planes"]), int(p["re_depths"]))
@@ -258,7 +243,6 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
         operator = FocalStackOperator(cam, margin=lf.margin)
         truth = luminance(lf.data, lf.channels)
         if p["stack"] == "rendered":
-            from ..resample import to_reference_grid
 
             focal_stack = rendered.stack if rendered.stack.channels == 1 else \
                 replace(rendered.stack, data=luminance(rendered.stack.data, rendered.stack.channels))
@@ -266,7 +250,6 @@ def make_problem(point: Mapping[str, Any], *, camera: Camera | None = None) -> P
         else:
             stack = operator.forward(truth)
             focal_stack = FocalStack(stack, cam, "matched", provenance(synthesised="W A L of the rendered light field"))
-    from ..metrics import sweep_depths
 
     depths = sweep_depths(cam, count=int(p["re_depths"]))
     return Problem(cam, operator, truth, stack, depths, time.perf_counter() - start, p["stack"], focal_stack)
@@ -289,7 +272,6 @@ def noisy_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, se
     The variance is estimated from the data themselves, clipped at zero, as a user
     without the truth would: :math:`\\sigma^2 = \\max(\\tilde s, 0)/P + (R/P)^2`.
     """
-    from ..noise import NoiseModel
 
     model = NoiseModel(photons, read_noise, seed)
     data = model.apply(np.maximum(problem.stack, 0.0))
@@ -298,7 +280,6 @@ def noisy_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, se
 
 def noisy_focal_stack(problem: Problem, photons: float, *, read_noise: float = 0.0, seed: int = 0) -> FocalStack:
     """The problem's focal stack with detector noise (on its own grid, as the camera adds it), recorded in it."""
-    from ..noise import NoiseModel, add_noise
 
     stack = problem.focal_stack
     return add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(photons, read_noise, seed))
@@ -328,10 +309,6 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
     """
     import warnings
 
-    from ..reconstruct import DEFAULT_WEIGHTING, problem as weighted_problem, solve_problem
-    from ..solvers import SolverWarning
-
-    from .. import checks
 
     checks.choice("curve", curve, CURVES)
     stack = problem.focal_stack if stack is None else stack

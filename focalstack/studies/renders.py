@@ -16,7 +16,7 @@ Layout (one folder per render; its name is its key, its files record how they we
 Pairing. The light field is rendered on the reference plane of one design, the
 scene's own placement (:func:`truth_design`); every stack records the truth's
 ``render_id`` (:func:`focalstack.render.pipeline.render_scene`'s ``render_id``), so
-:func:`focalstack.recon.provenance.warn_if_different_renders` sees one scene (the
+:func:`focalstack.provenance.warn_if_different_renders` sees one scene (the
 stack's Monte Carlo noise is independent of the light field's, as within one render).
 A design whose reference plane (its last plane) lies elsewhere gets the truth on its
 own reference plane by the exact ray relation of ``DESIGN.md`` section 3,
@@ -52,11 +52,15 @@ from typing import Any, Sequence
 
 import numpy as np
 
-from ..errors import FocalstackError
-from ..files import LightField, read_lightfield, read_stack, write_lightfield, write_stack
-from ..output import write_json
-from ..products import luminance
-from .problems import study_scene
+from focalstack import checks
+from focalstack.camera import grid_centres
+from focalstack.errors import FocalstackError
+from focalstack.files import LightField, read_lightfield, read_stack, write_lightfield, write_stack
+from focalstack.lightfield.products import luminance
+from focalstack.output import write_json
+from focalstack.recon.metrics import truth_noise_floor
+from focalstack.render.pipeline import pilot_lightfields, render_scene
+from focalstack.studies.study import study_scene
 
 #: Renders traced by this process, by kind (``"truth"``, ``"pair"``, ``"stack"``): a rerun over a full cache adds none.
 TRACED: Counter = Counter()
@@ -160,9 +164,6 @@ def ensure_truth(root: str | Path, spec: RenderSpec, *, floor: str = "predicted"
     pair (:func:`focalstack.recon.metrics.truth_noise_floor`), ``"predicted"`` uses
     :func:`predicted_noise_floor`. Both are written when measured.
     """
-    from ...render.pipeline import render_scene
-    from .. import checks
-    from ..metrics import truth_noise_floor
 
     checks.choice("floor", floor, FLOOR_METHODS)
     folder = truth_dir(root, spec)
@@ -193,7 +194,6 @@ def ensure_truth(root: str | Path, spec: RenderSpec, *, floor: str = "predicted"
 
 def ensure_stack(root: str | Path, spec: RenderSpec, rule: str, count: int) -> Path:
     """Ray trace the stack of design ``(rule, count)`` once, paired with the truth, unless on disk; return its file."""
-    from ...render.pipeline import render_scene
 
     path = stack_dir(root, spec, rule, count) / "stack.exr"
     if path.exists():
@@ -270,7 +270,6 @@ def design_truth(root: str, spec: RenderSpec, rule: str, count: int) -> tuple[An
         k = truth.margin - margin
         out[:] = data[:, :, k:k + shape[0], k:k + shape[1]]
     else:
-        from ..camera import grid_centres
 
         pitch = cam.pixel_pitch
         ys, xs = (grid_centres(n, pitch) for n in shape)
@@ -301,8 +300,6 @@ def predicted_noise_floor(scene, spp: int, *, pilot_spp: int = PILOT_SPP) -> dic
     per sweep depth ``p`` (module docstring). Returns ``max_re``, ``mean_re``, ``re`` (per
     depth), ``pilot_spp``, ``pilot_seconds`` and ``method``.
     """
-    from ...render.pipeline import pilot_lightfields
-    from ..metrics import truth_noise_floor
 
     a, b, seconds = pilot_lightfields(scene, spp=pilot_spp)
     TRACED["pilot"] += 2

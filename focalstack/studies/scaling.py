@@ -13,7 +13,7 @@ margin left out). On it the study times
     one application of the weighted :class:`~focalstack.recon.operators.FocalStackOperator`
     and of its adjoint;
 ``<solver>:setup``, ``<solver>:iteration``
-    every solver of :data:`focalstack.recon.reconstruct.SOLVERS` through
+    every solver of :data:`focalstack.recon.registry.SOLVERS` through
     :func:`~focalstack.recon.reconstruct.solve_problem`, cold (a fresh operator, so that no
     cached Gram eigen-decomposition is reused), with at most ``iterations`` iterations: the
     set-up is the time before the solver's first recorded iteration (``direct``: the
@@ -28,16 +28,15 @@ smaller). Fast steps take the median of ``repeats`` runs, solvers one cold run.
 
 For each step the exponent :math:`p` of :math:`t \propto n^p` (and of the memory) is fitted by
 least squares in log-log space with its 95 % interval
-(:func:`~focalstack.recon.studies.analysis.power_law_fit`); a step whose time exponent is above
+(:func:`~focalstack.studies.analysis.power_law_fit`); a step whose time exponent is above
 :data:`LINEAR_LIMIT` is flagged (the goal is linear for all but ``direct``'s per-frequency set-up).
 Timings run on one worker process; Dr.Jit renders on one thread.
 """
 
 from __future__ import annotations
 
-import math
-
 import json
+import math
 import pickle
 import resource
 import statistics
@@ -50,10 +49,18 @@ import warnings
 from pathlib import Path
 from typing import Any, Callable
 
-from ..errors import FocalstackError
-from .analysis import power_law_fit
-from .common import Study
-from .reports import config_lines, markdown_table, write_report
+from focalstack import scenes
+from focalstack.errors import FocalstackError
+from focalstack.plotting import new_figure, save_figure
+from focalstack.recon import registry
+from focalstack.recon.reconstruct import problem, solve_problem
+from focalstack.recon.registry import SOLVERS
+from focalstack.recon.resample import to_reference_grid
+from focalstack.render.pipeline import render_scene
+from focalstack.studies.analysis import power_law_fit
+from focalstack.studies.study import Study
+from focalstack.studies.summary import config_lines, markdown_table, write_report
+from focalstack.studies.sweep import pin_drjit_threads
 
 NAME = "scaling"
 
@@ -64,7 +71,6 @@ EXPECTED_SUPERLINEAR = ("direct:setup",)
 
 
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
-    from ..reconstruct import SOLVERS
 
     config = {"scene": "disks",
               "grids": [[16, 3], [24, 5], [32, 7], [48, 7]] if quick else
@@ -89,9 +95,6 @@ def _maxrss_bytes() -> int:
 
 def _render_child() -> None:
     """Subprocess body: render the stack, then stack and light field; report times and ru_maxrss growth."""
-    from ...render.pipeline import render_scene
-    from ... import scenes
-    from ..sweep import pin_drjit_threads
 
     spec = json.loads(sys.argv[1])
     pin_drjit_threads(1)
@@ -122,7 +125,7 @@ def _render(point: dict[str, Any]):
     with tempfile.TemporaryDirectory() as tmp:
         spec = {k: point[k] for k in ("scene", "resolution", "views", "spp", "lightfield_spp", "repeats")}
         spec["stack_path"] = str(Path(tmp) / "stack.pkl")
-        code = "from focalstack.recon.studies.scaling import _render_child; _render_child()"
+        code = "from focalstack.studies.scaling import _render_child; _render_child()"
         done = subprocess.run([sys.executable, "-c", code, json.dumps(spec)], capture_output=True, text=True)
         if done.returncode != 0:
             raise FocalstackError(f"the render subprocess failed: {done.stderr.strip().splitlines()[-1:]}")
@@ -157,8 +160,6 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     """Time and measure every step on one grid; ``steps`` maps a step to its seconds and bytes."""
     import numpy as np
 
-    from ..reconstruct import DEFAULT_ITERATIONS, problem, solve_problem
-    from ..resample import to_reference_grid
 
     steps, repeats = {}, int(point["repeats"])
     rendered, stack = _render(point)
@@ -176,7 +177,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
         steps[name] = {"seconds": median_seconds(run, repeats), "bytes": _peak_bytes(run)}
     iterations = {}
     for solver in point["solvers"]:
-        limit = point["iterations"] if solver in DEFAULT_ITERATIONS else None
+        limit = point["iterations"] if registry.get_solver(solver).iterative else None
         with warnings.catch_warnings():  # a warning on this data is no cost
             warnings.simplefilter("ignore")
             fresh = problem(stack)[1][0]  # a new operator: nothing cached from an earlier solve
@@ -224,7 +225,6 @@ def exponents(rows: list[dict[str, Any]]) -> dict[str, dict[str, Any]]:
 
 def _ordered(rows: list[dict[str, Any]]) -> list[str]:
     """The steps of ``rows`` in pipeline order (renders, resampling, operator, then the solvers as listed)."""
-    from ..reconstruct import SOLVERS
 
     order = ["render_stack", "render_lightfield", "resample", "forward", "adjoint"]
     order += [f"{s}:{part}" for s in SOLVERS for part in ("setup", "iteration")]
@@ -244,7 +244,6 @@ def _colour(k: int):
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
-    from ..plotting import new_figure, save_figure
 
     rows = sorted(rows, key=lambda r: r["size"])
     fits = exponents(rows)

@@ -1,7 +1,7 @@
 """``speed-accuracy``: reconstruction time against maximum refocusing error, for every solver.
 
 Each point is one solver with one data weighting on one scene, solved through the
-library's pipeline (:func:`focalstack.recon.studies.problems.solve`: the weighted problem of
+library's pipeline (:func:`focalstack.studies.problems.solve`: the weighted problem of
 :func:`focalstack.recon.reconstruct.problem` and
 :func:`~focalstack.recon.reconstruct.solve_problem`) with every parameter chosen from the
 data, as ``focalstack recon`` does. Its maximum refocusing error is recorded after every
@@ -18,11 +18,11 @@ Analytic scenes are solved from model-consistent data (the stack synthesised by 
 operator the solvers invert: no model error); rendered scenes from their ray-traced
 stack (model error and Monte Carlo noise included), as each report says, with the
 truth ray traced once at its own spp into the render cache shared with the other
-studies (:mod:`focalstack.recon.studies.renders`) and its noise floor stated beside the
+studies (:mod:`focalstack.studies.renders`) and its noise floor stated beside the
 errors. The full configuration runs the shipped ``disks`` (301 px, 11 x 11 views) and
 ``room`` (512 px, 9 x 9 views) at their own sizes; there a sweep of 25 refocused
 depths costs several iterations, so the curves are scored after the sparse iterations
-of :func:`~focalstack.recon.studies.problems.sparse_iteration` (and the last).
+of :func:`~focalstack.studies.problems.sparse_iteration` (and the last).
 """
 
 from __future__ import annotations
@@ -31,13 +31,14 @@ import time
 from pathlib import Path
 from typing import Any
 
-from ..plotting import new_figure, save_figure
-from ..reconstruct import DEFAULT_WEIGHTING, trivial_lightfield
-from .analysis import pareto_front
-from .common import Study
-from .problems import make_problem, problem_point, render_spec, solve
-from .renders import prepare as prepare_renders, truth_design
-from .reports import config_lines, data_label, markdown_table, render_data_sentence, write_report
+from focalstack.plotting import new_figure, save_figure
+from focalstack.recon.reconstruct import DEFAULT_WEIGHTING, trivial_lightfield
+from focalstack.studies.analysis import pareto_front
+from focalstack.studies.problems import make_problem, problem_point, render_spec, solve
+from focalstack.studies.renders import prepare as prepare_renders
+from focalstack.studies.renders import truth_design
+from focalstack.studies.study import Study
+from focalstack.studies.summary import config_lines, data_label, markdown_table, render_data_sentence, write_report
 
 NAME = "speed-accuracy"
 COLOURS = {"prior": "tab:purple", "direct": "tab:blue", "layers": "tab:cyan", "fista": "tab:olive",

@@ -34,12 +34,12 @@ field rendered as the truth), with the cases of :data:`SCALE_CASES`: ``step``, `
     pixels are off; a common scale of all plane distances would change no shear);
 
 the last five solved as a user would, by the library's pipeline (``direct`` with the data-chosen
-weight, :func:`focalstack.recon.studies.problems.solve`). Every render is made once and kept
+weight, :func:`focalstack.studies.problems.solve`). Every render is made once and kept
 under ``<out>/stability/renders/`` (:func:`rendered_disks`).
 
-A row is *detected* when the toolkit raised a :class:`~focalstack.recon.errors.FocalstackError` or
-produced a message (:func:`focalstack.recon.adaptive.check_design`,
-:func:`focalstack.recon.adaptive.check_noise_amplification`, a
+A row is *detected* when the toolkit raised a :class:`~focalstack.errors.FocalstackError` or
+produced a message (:func:`focalstack.design.sampling.check_design`,
+:func:`focalstack.design.sampling.check_noise_amplification`, a
 :class:`~focalstack.recon.solvers.SolverWarning` of the solve). A row is *garbage* when its maximum
 refocusing error exceeds ``garbage_re``; the study checks that no garbage row is silent,
 and tabulates, per case, the first value at which a failure is reported.
@@ -56,13 +56,21 @@ import warnings
 from pathlib import Path
 from typing import Any
 
-from .. import solvers
-from ..adaptive import DesignWarning, check_design, check_noise_amplification
-from ..errors import FocalstackError
-from ..placement import image_distance
-from .common import Study
-from .problems import Problem, make_problem, noisy_stack, problem_point, solve, study_scene, with_planes
-from .reports import config_lines, data_label, markdown_table, write_report
+from focalstack.camera import kernel_reach
+from focalstack.design.sampling import DesignWarning, check_design, check_noise_amplification
+from focalstack.errors import FocalstackError
+from focalstack.lightfield.products import luminance
+from focalstack.output import atomic_path
+from focalstack.placement import image_distance
+from focalstack.plotting import new_figure, save_figure
+from focalstack.recon import solvers
+from focalstack.recon.metrics import sweep_depths
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.resample import to_reference_grid
+from focalstack.render.pipeline import render_scene
+from focalstack.studies.problems import Problem, make_problem, noisy_stack, problem_point, solve, with_planes
+from focalstack.studies.study import Study, study_scene
+from focalstack.studies.summary import config_lines, data_label, markdown_table, write_report
 
 NAME = "stability"
 
@@ -176,8 +184,6 @@ def rendered_disks(folder: str | Path, camera, *, spp: int, lightfield_spp: int)
     (FocalStack, LightField)
         On ``camera``'s physical grid / reference plane.
     """
-    from ..operators import kernel_reach
-    from ..output import atomic_path
 
     folder = Path(folder)
     margin = kernel_reach(camera.shears, camera.aperture_diameter / 2, camera.pixel_pitch)
@@ -188,7 +194,6 @@ def rendered_disks(folder: str | Path, camera, *, spp: int, lightfield_spp: int)
              "lightfield": folder / f"lightfield-{_cache_key({**view, 'margin': margin, 'spp': lightfield_spp})}.pkl"}
     missing = [name for name, path in paths.items() if not path.is_file()]
     if missing:
-        from ...render.pipeline import render_scene
 
         scene = study_scene("disks", resolution=camera.resolution[0], views=camera.views[0])
         scene = dataclasses.replace(scene, camera=camera,
@@ -206,10 +211,6 @@ def rendered_disks(folder: str | Path, camera, *, spp: int, lightfield_spp: int)
 
 def _rendered_problem(point: dict[str, Any], stated) -> Problem:
     """The problem of a point at scale: the ray-traced truth and stack of its true camera, read with ``stated``."""
-    from ..metrics import sweep_depths
-    from ..operators import FocalStackOperator
-    from ..products import luminance
-    from ..resample import to_reference_grid
 
     true = _camera({**point, "value": 0.0}) if point["case"] == "camera" else stated
     stack, lf = rendered_disks(point["render_cache"], true, spp=point["spp"], lightfield_spp=point["lightfield_spp"])
@@ -248,7 +249,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
                 messages += run["history"].notes["warnings"]
                 x = run["x"]
             elif point["case"] == "step":
-                x, _ = solvers.gd(op, problem.stack, step=point["value"] * 2 / solvers.norm_squared(op))
+                x, _ = solvers.gd(op, problem.stack, step=point["value"] * 2 / op.norm_squared())
             elif point["case"] == "noise":
                 data, variance = noisy_stack(problem, point["value"])
                 x, history = solvers.direct(op, data)
@@ -258,7 +259,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
                 messages += [message] if message else []
             else:
                 options = ({"rcond": point["value"]} if point["case"] == "rcond"
-                           else {"lambda_": 1e-6 * solvers.norm_squared(op)})
+                           else {"lambda_": 1e-6 * op.norm_squared()})
                 x, history = solvers.direct(op, problem.stack, **options)
                 messages += history.notes["warnings"]
             max_re = problem.max_re(x)
@@ -300,7 +301,6 @@ def boundaries(rows: list[dict[str, Any]], garbage_re: float,
 def _section(rows: list[dict[str, Any]], cases: dict[str, tuple[list[float], str]], garbage_re: float,
              directory: Path, figure: str, data: str) -> tuple[dict[str, Any], list[str]]:
     """Boundaries, figure and tables of one set of rows; returns the boundaries and the markdown lines."""
-    from ..plotting import new_figure, save_figure
 
     found = boundaries(rows, garbage_re, cases)
     names = list(found)

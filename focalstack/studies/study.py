@@ -1,16 +1,19 @@
 """What every study is: a :class:`Study` (its configurations, sweep task and report).
 
-The parts a study is made of live beside it: :mod:`~focalstack.recon.studies.problems` (scenes,
+The parts a study is made of live beside it: :mod:`~focalstack.studies.problems` (scenes,
 light fields, stacks, noise and the library pipeline's solve),
-:mod:`~focalstack.recon.studies.analysis` (Pareto fronts, power laws) and
-:mod:`~focalstack.recon.studies.reports` (tables, labels and the written report).
+:mod:`~focalstack.studies.analysis` (Pareto fronts, power laws) and
+:mod:`~focalstack.studies.summary` (tables, labels and the written report).
 """
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
+
+from focalstack import scenes
 
 
 @dataclass
@@ -33,7 +36,7 @@ class Study:
         The task measures time: run it on one worker so that points do not share cores.
     prepare : callable or None
         ``prepare(config, renders) -> dict``: ray trace what the points share into the
-        render cache folder ``renders`` (:mod:`~focalstack.recon.studies.renders`) before the
+        render cache folder ``renders`` (:mod:`~focalstack.studies.renders`) before the
         sweep, once; returns what the report states about the data (under
         ``config["render_data"]``). Its points find the folder as ``config["renders"]``.
     """
@@ -49,3 +52,15 @@ class Study:
     def renders(self, config: dict[str, Any]) -> bool:
         """Whether a configuration renders with Mitsuba (its ``scenes`` hold ``[name, source]`` pairs)."""
         return self.prepare is not None or any(source == "render" for _, source in config.get("scenes", []))
+
+
+def study_scene(scene: str, *, resolution: int, views: int, planes: int | None = None, rule: str | None = None,
+                layers: int | None = None, overrides: Sequence[str] = ()):
+    """A shipped scene at study size: ``resolution`` pixels and ``views`` views per side, same optics.
+
+    ``planes``, ``rule`` and ``layers`` replace the scene's placement table (its planes
+    must be a placement rule, as in the shipped scenes).
+    """
+    extra = [f"camera.planes.{k}={json.dumps(v)}"
+             for k, v in (("count", planes), ("rule", rule), ("layers", layers)) if v is not None]
+    return scenes.load_scene(scene, [*extra, *overrides], resolution=resolution, views=views)

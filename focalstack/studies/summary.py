@@ -6,9 +6,10 @@ import json
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
-from ..output import write_json, write_text
-from ..provenance import provenance
-from .problems import STACK_LABELS, problem_point
+from focalstack.output import write_json, write_text
+from focalstack.provenance import provenance
+from focalstack.studies.problems import STACK_LABELS, problem_point
+from focalstack.studies.renders import floor_value
 
 
 def data_label(rows: Sequence[Mapping[str, Any]]) -> str:
@@ -71,9 +72,8 @@ def config_lines(config: Mapping[str, Any]) -> str:
 
 
 def render_data_sentence(d: Mapping[str, Any]) -> tuple[str, float, str]:
-    """What cached renders are (:func:`focalstack.recon.studies.renders.describe`: ray traced, sizes, spp,
+    """What cached renders are (:func:`focalstack.studies.renders.describe`: ray traced, sizes, spp,
     the truth's noise floor) as a summary states them; and the floor's max RE and how it was obtained."""
-    from .renders import floor_value
 
     floor, method = floor_value(d)
     mean_floor, _ = floor_value(d, "mean_re")

@@ -45,10 +45,11 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Iterable, Mapping, Sequence
 
-from .checks import integer
-from .errors import FocalstackError
-from .output import _json_default, output_folder, write_json
-from .provenance import provenance
+from focalstack.checks import integer
+from focalstack.errors import FocalstackError
+from focalstack.output import json_default, output_folder, write_json
+from focalstack.provenance import provenance
+from focalstack.render.llvm import configure
 
 #: The scheduler names :func:`run_sweep` understands besides an address.
 SCHEDULERS = ("local", "sync")
@@ -72,7 +73,7 @@ def normalise_point(point: Mapping[str, Any]) -> dict[str, Any]:
     if not isinstance(point, Mapping) or not all(isinstance(k, str) for k in point):
         raise FocalstackError(f"a sweep point must be a dict with string keys, got {point!r}")
     try:
-        text = json.dumps(dict(point), sort_keys=True, default=_json_default, allow_nan=False)
+        text = json.dumps(dict(point), sort_keys=True, default=json_default, allow_nan=False)
     except (TypeError, ValueError) as exc:
         raise FocalstackError(f"sweep point {point!r} is not JSON-serialisable: {exc}") from None
     return json.loads(text)
@@ -266,7 +267,6 @@ def pin_drjit_threads(threads: int = 1) -> None:
     Rendering tasks call this so that ``n_workers`` renders share the cores
     instead of each spawning a pool the size of the machine.
     """
-    from ..render.llvm import configure
 
     configure()  # before Dr.Jit loads
     import drjit as dr

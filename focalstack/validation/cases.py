@@ -7,7 +7,7 @@ is applied to the rendered light field, and the prediction is compared plane by
 plane with the ray-traced stack (resampled to the reference grid with
 :func:`focalstack.recon.resample.to_reference_grid` unless stated). Every setting is
 rendered ``K >= 2`` times with independent seeds, so that each error comes with its
-Monte Carlo noise floor (:func:`focalstack.recon.plane_errors.plane_errors`).
+Monte Carlo noise floor (:func:`focalstack.validation.plane_errors.plane_errors`).
 
 Scope
 -----
@@ -34,13 +34,18 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ..recon.camera import Camera
-from ..recon.errors import FocalstackError
-from ..recon.files import FocalStack, LightField
-from ..recon.linop import apply_per_channel
-from ..recon.operators import FocalStackOperator, required_margin
-from ..recon.plane_errors import PlaneErrors, plane_errors
-from ..recon.resample import to_reference_grid
+from focalstack import scenes
+from focalstack.camera import Camera, required_margin
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, LightField
+from focalstack.provenance import provenance
+from focalstack.recon.linop import apply_per_channel
+from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.resample import to_reference_grid
+from focalstack.render import pipeline, set_variant
+from focalstack.render.lens import PlanoConvexLens
+from focalstack.render.pipeline import render_scene
+from focalstack.validation.plane_errors import PlaneErrors, plane_errors
 
 #: Stack variants: name -> render keys (``[render]`` table of the scene file).
 STACK_VARIANTS: dict[str, dict[str, Any]] = {
@@ -129,7 +134,6 @@ class Case:
 def load_case_scene(scene: str, overrides: Sequence[str], *, resolution: int | None, views: int | None,
                     **render_keys: Any):
     """:func:`focalstack.scenes.load_scene` with ``render.<key>`` overrides for ``render_keys`` (JSON -> TOML literals)."""
-    from .. import scenes
 
     extra = [f"render.{key}={json.dumps(value)}" for key, value in render_keys.items() if value is not None]
     return scenes.load_scene(scene, [*overrides, *extra], resolution=resolution, views=views)
@@ -163,7 +167,6 @@ def render_case(scene: str, overrides: Sequence[str] = (), *, resolution: int | 
     progress : callable, optional
         Called with a short label before each render.
     """
-    from .pipeline import render_scene
 
     if len(seeds) < 2:
         raise FocalstackError("a validation case needs at least two seeds (the noise floor)")
@@ -244,10 +247,6 @@ def render_real_lens_stacks(scene: str, overrides: Sequence[str] = (), *, resolu
     what remains is aberration, vignetting by the glass and the angle dependence of
     the Fresnel losses.
     """
-    from .. import scenes
-    from ..recon.provenance import provenance
-    from . import pipeline, set_variant
-    from .lens import PlanoConvexLens
 
     out = []
     for seed in seeds:

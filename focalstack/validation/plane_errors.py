@@ -1,7 +1,7 @@
 r"""Relative errors per plane of a predicted against a measured focal stack, with their Monte Carlo noise floor.
 
 Both stacks come from ``K >= 2`` independent renders (the analytic model applied to a
-rendered light field against a ray-traced stack, in :mod:`focalstack.render.validate_cases`,
+rendered light field against a ray-traced stack, in :mod:`focalstack.validation.cases`,
 or two renderers against each other). Pure NumPy: no Mitsuba.
 
 Monte Carlo noise floor
@@ -33,7 +33,7 @@ from typing import Sequence
 
 import numpy as np
 
-from .errors import FocalstackError
+from focalstack.errors import FocalstackError
 
 #: ``e_i < NOISE_FLOOR_RATIO * n_i``: plane ``i`` is at the noise floor (no model error is quoted).
 NOISE_FLOOR_RATIO = 1.5

@@ -1,8 +1,8 @@
 """The report of ``focalstack validate``: tables, figures and plain-language findings from the numbers.
 
-Everything here reads the results of :func:`focalstack.render.validate_sweeps.run_validation`
-(rows of :class:`focalstack.recon.plane_errors.PlaneErrors`) and renders nothing: a
-plane at the noise floor (:data:`focalstack.recon.plane_errors.NOISE_FLOOR_RATIO`) is
+Everything here reads the results of :func:`focalstack.validation.sweeps.run_validation`
+(rows of :class:`focalstack.validation.plane_errors.PlaneErrors`) and renders nothing: a
+plane at the noise floor (:data:`focalstack.validation.plane_errors.NOISE_FLOOR_RATIO`) is
 named as such and never quoted as a model error.
 """
 
@@ -15,9 +15,11 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
-from ..recon.camera import Camera
-from ..recon.plane_errors import NOISE_FLOOR_RATIO
-from .validate_sweeps import SWEEPS
+from focalstack.camera import Camera
+from focalstack.output import output_folder, write_atomic, write_json
+from focalstack.plotting import new_figure, save_figure
+from focalstack.validation.plane_errors import NOISE_FLOOR_RATIO
+from focalstack.validation.sweeps import SWEEPS
 
 #: In the breaking configuration, an error above this multiple of its reference counts as broken.
 BROKEN_RATIO = 3.0
@@ -133,7 +135,6 @@ def _table(rows: Sequence[Mapping[str, Any]]) -> list[str]:
 
 def _plot_sweep(rows: Sequence[Mapping[str, Any]], key: str, label: str, path: Path, title: str) -> float | None:
     """Log-log error against ``key`` per plane (total; debiased above the noise floor), slope of the maximum."""
-    from ..recon.plotting import new_figure, save_figure
 
     x = np.array([r[key] for r in rows])
     fig = new_figure(6.4, 4.6)
@@ -159,7 +160,6 @@ def _plot_sweep(rows: Sequence[Mapping[str, Any]], key: str, label: str, path: P
 
 
 def _plot_map(m: Mapping[str, Any], path: Path) -> Path:
-    from ..recon.plotting import new_figure, save_figure
 
     fig = new_figure(12.0, 3.4)
     lim = float(np.max(np.abs(m["residual"]))) or 1.0
@@ -181,9 +181,8 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     """Write ``report.md``, ``results.json`` and the figures of a validation run into ``out``.
 
     The conclusion is assembled from ``results`` only; ``made_by`` is the
-    :func:`focalstack.recon.provenance.provenance` record.
+    :func:`focalstack.provenance.provenance` record.
     """
-    from ..recon.output import output_folder, write_atomic, write_json
 
     out = output_folder(out)
     rows = results["rows"]

@@ -1,8 +1,8 @@
 """The sweeps of ``focalstack validate``: which cases a validation run renders, and the rows it scores.
 
-:func:`run_validation` renders the cases of :mod:`focalstack.render.validate_cases`
+:func:`run_validation` renders the cases of :mod:`focalstack.validation.cases`
 for each sweep (one thing changed at a time from a base setting) and returns every
-number of the report (:mod:`focalstack.render.validate_report`).
+number of the report (:mod:`focalstack.validation.report`).
 """
 
 from __future__ import annotations
@@ -13,10 +13,10 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from ..recon.errors import FocalstackError
-from ..recon.plane_errors import PlaneErrors
-from ..recon.resample import to_reference_grid
-from .validate_cases import Case, breaking_overrides, render_case, render_real_lens_stacks, shear_per_cell
+from focalstack.errors import FocalstackError
+from focalstack.recon.resample import to_reference_grid
+from focalstack.validation.cases import Case, breaking_overrides, render_case, render_real_lens_stacks, shear_per_cell
+from focalstack.validation.plane_errors import PlaneErrors
 
 #: The sweeps :func:`run_validation` knows, in report order.
 SWEEPS = ("views", "aperture", "grid", "cos4", "margin", "spp", "resolution", "break")

@@ -13,13 +13,13 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.cli import main
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import MAX_CHANNELS, LightField, read_lightfield, write_image_exr, write_lightfield, write_stack
+from focalstack.camera import Camera, Plane
+from focalstack.cli import main
+from focalstack.errors import FocalstackError
+from focalstack.files import MAX_CHANNELS, LightField, read_lightfield, write_image_exr, write_lightfield, write_stack
+from focalstack.lightfield.synthesis import synthesize_stack
+from focalstack.ranging.model import RangingSetup
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.synthesis import synthesize_stack
-from focalstack.recon.ranging import RangingSetup
 
 CAMERA = Camera.from_scene({"focal_length": 0.05, "aperture_diameter": 0.004, "pixel_pitch": 20e-6,
                             "resolution": [12, 14], "views": 3, "working_range": [0.5, 3.0],
@@ -125,7 +125,7 @@ def test_too_many_channels_for_one_exr(tmp_path):
 
 
 def test_operator_refuses_a_light_field_larger_than_memory():
-    with pytest.raises(FocalstackError, match="per float64 copy"):
+    with pytest.raises(FocalstackError, match="a light field of 3 x 3 views of .* px needs about .* of memory available"):
         FocalStackOperator(CAMERA, margin=10**6)
     with pytest.raises(FocalstackError, match="fewer views"):
         FocalStackOperator(CAMERA.with_grid(views=3000))

@@ -7,7 +7,7 @@ import sys
 import numpy as np
 import pytest
 
-from focalstack.recon.cli import COMMANDS, main
+from focalstack.cli import COMMANDS, main
 
 DESIGN = ["design", "--near", "0.3", "--far", "3", "--focal-length", "0.05", "--planes", "5"]
 
@@ -67,7 +67,7 @@ def test_console_script_and_module_agree():
 def test_numpy_commands_do_not_import_mitsuba(tmp_path):
     # Run outside the repository, so that only the installed package can be imported; 3 = Mitsuba was loaded
     # (an import failure exits 1 and fails the test too, with its message).
-    code = ("import sys; from focalstack.recon.cli import main; status = main(['design', '--near', '0.3', "
+    code = ("import sys; from focalstack.cli import main; status = main(['design', '--near', '0.3', "
             "'--far', '3', '--focal-length', '0.05', '--planes', '3', '--json']); "
             "sys.exit(3 if {'mitsuba', 'drjit'} & set(sys.modules) else status)")
     result = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120, cwd=tmp_path)

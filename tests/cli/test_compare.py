@@ -11,15 +11,15 @@ import re
 
 import numpy as np
 import pytest
+from test_comparison import table_row
 
-from focalstack.recon.cli import main
-from focalstack.recon.files import FocalStack, LightField, read_image_exr, write_lightfield, write_stack
+from focalstack.cli import main
+from focalstack.files import FocalStack, LightField, read_image_exr, write_lightfield, write_stack
+from focalstack.lightfield.products import PRODUCT_ATTRIBUTE
 from focalstack.recon.metrics import score_lightfield
-from focalstack.recon.products import PRODUCT_ATTRIBUTE
 from focalstack.recon.reconstruct import reconstruct, trivial_lightfield
-from focalstack.recon.studies.problems import make_problem, problem_point, study_scene
-
-from test_report import table_row
+from focalstack.studies.problems import make_problem, problem_point
+from focalstack.studies.study import study_scene
 
 POINT = dict(scene="disks", source="analytic", resolution=64, views=7, supersample=2)
 
@@ -71,7 +71,7 @@ def test_baseline_row_is_the_trivial_light_field_scored(report):
 
 def test_parameters_are_those_the_file_records(report):
     root, out, *_ = report
-    from focalstack.recon.files import read_lightfield
+    from focalstack.files import read_lightfield
 
     settings = read_lightfield(root / "direct.exr").extra["reconstruction"]["history"]["settings"]
     text = (out / "report.md").read_text()

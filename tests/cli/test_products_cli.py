@@ -2,12 +2,12 @@
 
 import numpy as np
 import pytest
-
-from focalstack.recon import synthesis
-from focalstack.recon.cli import main
-from focalstack.recon.files import read_image_exr, read_lightfield, read_stack, write_lightfield, write_stack
-from focalstack.recon.products import PRODUCT_ATTRIBUTE
 from test_products import CAMERA, planar_lightfield
+
+from focalstack.cli import main
+from focalstack.files import read_image_exr, read_lightfield, read_stack, write_lightfield, write_stack
+from focalstack.lightfield import synthesis
+from focalstack.lightfield.products import PRODUCT_ATTRIBUTE
 
 PNG = b"\x89PNG\r\n\x1a\n"
 COMMANDS = ("refocus", "views", "stereo", "depth", "synth", "import-hci")

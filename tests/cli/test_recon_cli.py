@@ -5,9 +5,9 @@ import json
 import numpy as np
 import pytest
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.cli import main
-from focalstack.recon.files import FocalStack, LightField, read_lightfield, write_lightfield, write_stack
+from focalstack.camera import Camera, Plane
+from focalstack.cli import main
+from focalstack.files import FocalStack, LightField, read_lightfield, write_lightfield, write_stack
 from focalstack.recon.layer_tv import TRIAL_ITERATIONS, WEIGHT_TRIALS
 from focalstack.recon.operators import FocalStackOperator, refocus_operator
 

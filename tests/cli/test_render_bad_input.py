@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import pytest
 
-from focalstack.recon.cli import main
+from focalstack.cli import main
 
 
 @pytest.mark.parametrize("define, needle", [

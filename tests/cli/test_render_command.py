@@ -5,9 +5,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from focalstack.recon.cli import main
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import read_lightfield, read_stack
+from focalstack.cli import main
+from focalstack.errors import FocalstackError
+from focalstack.files import read_lightfield, read_stack
 from focalstack.render import pipeline
 
 TINY = ["--resolution", "16", "--views", "3", "--quiet"]
@@ -61,7 +61,7 @@ def test_rgb_variant_writes_colour_files(tmp_path, capsys, mi):
 
 
 def test_auto_views_meet_the_shear_bound_and_are_recorded(tmp_path, capsys, mi):
-    from focalstack.recon.adaptive import MAX_SHEAR_PX
+    from focalstack.design.sampling import MAX_SHEAR_PX
 
     status, out, _ = run(capsys, "uniform", "--out", str(tmp_path), "--resolution", "16", "--spp", "1", "--quiet")
     assert status == 0, out
@@ -81,8 +81,9 @@ def test_auto_views_meet_the_shear_bound_and_are_recorded(tmp_path, capsys, mi):
 
 
 def test_auto_views_stay_within_the_light_field_budget():
-    from focalstack.render.commands import auto_views
     from conftest import make_camera
+
+    from focalstack.cli.render import auto_views
 
     cam = make_camera((0.0505, 0.0515), diameter=0.02, resolution=32)
     free, _, record = auto_views(cam, 4)
@@ -243,7 +244,7 @@ def test_explicit_spp_overrides_the_automatic_choice(tmp_path, capsys, mi, args,
 
 
 def test_spp_for_noise_scales_the_worst_plane_and_caps():
-    from focalstack.recon.adaptive import spp_for_noise
+    from focalstack.design.sampling import spp_for_noise
 
     assert spp_for_noise([0.05, 0.2, 0.1], 4, 0.1) == (16, 16)  # (0.2 / 0.1)^2 x 4
     assert spp_for_noise([0.2], 4, 0.01, max_spp=100) == (100, 1600)
@@ -280,7 +281,7 @@ def test_a_render_is_one_set_with_one_render_id(tmp_path, capsys, mi):
 
 
 def test_a_render_failing_while_writing_leaves_the_old_set(tmp_path, capsys, mi, monkeypatch):
-    from focalstack.render import commands
+    from focalstack.cli import render as commands
 
     args = ["uniform", "--out", str(tmp_path), "--spp", "1", *TINY]
     assert run(capsys, *args)[0] == 0

@@ -6,8 +6,8 @@ import tomllib
 import numpy as np
 import pytest
 
-from focalstack.recon.camera import GRAPHENE_ABSORPTION, Camera, Plane
-from focalstack.recon.errors import FocalstackError
+from focalstack.camera import GRAPHENE_ABSORPTION, Camera, Plane
+from focalstack.errors import FocalstackError
 
 
 def make_camera(**kw):

@@ -3,8 +3,8 @@
 import numpy as np
 import pytest
 
-from focalstack.recon import checks
-from focalstack.recon.errors import FocalstackError
+from focalstack import checks
+from focalstack.errors import FocalstackError
 
 
 @pytest.mark.parametrize("value", [3, np.int64(3), np.uint8(3)])

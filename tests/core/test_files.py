@@ -6,12 +6,19 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import (FocalStack, LightField, read_lightfield, read_stack, write_lightfield, write_png,
-                                    write_stack)
-from focalstack.recon.output import atomic_path
-from focalstack.recon.provenance import provenance
+from focalstack.camera import Camera, Plane
+from focalstack.errors import FocalstackError
+from focalstack.files import (
+    FocalStack,
+    LightField,
+    read_lightfield,
+    read_stack,
+    write_lightfield,
+    write_png,
+    write_stack,
+)
+from focalstack.output import atomic_path
+from focalstack.provenance import provenance
 
 
 @pytest.fixture

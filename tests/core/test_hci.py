@@ -12,12 +12,12 @@ import numpy as np
 import pytest
 from PIL import Image
 
-from focalstack.recon import products
-from focalstack.recon.cli import main
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import read_image_exr, read_lightfield
-from focalstack.recon.hci import read_hci, read_parameters
-from focalstack.recon.products import PRODUCT_ATTRIBUTE
+from focalstack.cli import main
+from focalstack.errors import FocalstackError
+from focalstack.files import read_image_exr, read_lightfield
+from focalstack.hci import read_hci, read_parameters
+from focalstack.lightfield import products
+from focalstack.lightfield.products import PRODUCT_ATTRIBUTE
 
 PARAMETERS = """\
 [intrinsics]
@@ -124,7 +124,7 @@ def test_cli_import_and_refusals(tmp_path, capsys):
     assert "du = 50.000 mm" in capsys.readouterr().out
     lf = read_lightfield(out)
     assert lf.camera.views == (3, 4) and lf.channels == 3
-    assert lf.provenance["importer"] == "focalstack.recon.hci"
+    assert lf.provenance["importer"] == "focalstack.hci"
 
 
 def _replace(text, old, new):

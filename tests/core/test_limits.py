@@ -12,18 +12,18 @@ import json
 import numpy as np
 import OpenEXR
 import pytest
-
-from focalstack.recon import budget
-from focalstack.recon.camera import Camera
-from focalstack.recon.cli import main
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import LightField, read_lightfield, read_stack, write_lightfield
-from focalstack.recon.noise import ROUND_OFF, NoiseModel, nonnegative_signal
-from focalstack.recon.placement import near_for_reference, object_distance, place_planes
-from focalstack.recon.synthesis import synthesize_stack
-
 from test_bad_input import assert_one_line_error, run
 from test_hci import write_benchmark
+
+from focalstack import limits
+from focalstack.cli.params import Count
+from focalstack.camera import Camera
+from focalstack.cli import main
+from focalstack.errors import FocalstackError
+from focalstack.files import LightField, read_lightfield, read_stack, write_lightfield
+from focalstack.lightfield.synthesis import synthesize_stack
+from focalstack.noise import ROUND_OFF, NoiseModel, nonnegative_signal
+from focalstack.placement import near_for_reference, object_distance, place_planes
 
 CAMERA = Camera.from_scene({"focal_length": 0.05, "aperture_diameter": 0.004, "pixel_pitch": 20e-6,
                             "resolution": [12, 14], "views": 3, "working_range": [0.5, 3.0],
@@ -98,7 +98,7 @@ def test_synth_with_photons_on_a_rendered_disks_light_field(tmp_path, capfd):
 
 # ---------------------------------------------------------------------- fault 2: sizes before work
 def test_count_option_reads_exponent_notation():
-    count = budget.Count()
+    count = Count()
     assert count.convert("1e9", None, None) == 10**9 and count.convert("12", None, None) == 12
     for bad in ("1.5", "abc", "0", "inf"):
         with pytest.raises(Exception, match="whole number|at least 1"):
@@ -106,18 +106,18 @@ def test_count_option_reads_exponent_notation():
 
 
 def test_memory_and_time_checks_state_the_estimate(monkeypatch):
-    monkeypatch.setattr(budget, "available_memory", lambda: 10**9)
-    budget.check_memory(0.4e9, "x", "y")
+    monkeypatch.setattr(limits, "available_memory", lambda: 10**9)
+    limits.check_memory(0.4e9, "x", "y")
     with pytest.raises(FocalstackError, match=r"the cube needs about 2 GB, more than 50% of the 1 GB of memory "
                                               r"available: shrink it"):
-        budget.check_memory(2e9, "the cube", "shrink it")
-    monkeypatch.setenv(budget.MAX_HOURS_ENV, "1")
-    budget.check_time(3599.0, "x", "y")
+        limits.check_memory(2e9, "the cube", "shrink it")
+    monkeypatch.setenv(limits.MAX_HOURS_ENV, "1")
+    limits.check_time(3599.0, "x", "y")
     with pytest.raises(FocalstackError, match=r"at least 2 hours, over the limit of 60 minutes: wait less \(or set"):
-        budget.check_time(7200.0, "the job", "wait less")
-    monkeypatch.setenv(budget.MAX_HOURS_ENV, "soon")
+        limits.check_time(7200.0, "the job", "wait less")
+    monkeypatch.setenv(limits.MAX_HOURS_ENV, "soon")
     with pytest.raises(FocalstackError, match="FOCALSTACK_MAX_HOURS='soon' must be a positive number"):
-        budget.time_limit()
+        limits.time_limit()
 
 
 @pytest.fixture(scope="module")
@@ -254,7 +254,7 @@ def test_explicit_planes_accept_ref_and_snap_to_it(hci_lightfield, tmp_path, cap
 
 # ---------------------------------------------------------------------- fault 6: internal errors
 def test_unexpected_exception_is_one_line_with_status_2(stack_file, tmp_path, capfd, monkeypatch):
-    from focalstack.recon import synthesis
+    from focalstack.lightfield import synthesis
 
     def broken(*args, **kwargs):
         raise RuntimeError("something broke")

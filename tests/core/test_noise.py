@@ -3,10 +3,10 @@
 import numpy as np
 import pytest
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import FocalStack, read_stack, write_stack
-from focalstack.recon.noise import NOISE_KEY, NoiseModel, add_noise
+from focalstack.camera import Camera, Plane
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, read_stack, write_stack
+from focalstack.noise import NOISE_KEY, NoiseModel, add_noise
 
 SAMPLES = 200_000
 

@@ -5,9 +5,14 @@ import math
 import numpy as np
 import pytest
 
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.placement import (fourier_slice_distances, image_distance, object_distance, place_planes,
-                             uniform_distances)
+from focalstack.errors import FocalstackError
+from focalstack.placement import (
+    fourier_slice_distances,
+    image_distance,
+    object_distance,
+    place_planes,
+    uniform_distances,
+)
 
 CASES = [(0.05, 0.3, 3.0, 5), (0.05, 0.3, 3.0, 1), (0.05, 1.97, 2.56, 5), (0.1, 0.5, np.inf, 7),
          (0.025, 0.1, 10.0, 10)]

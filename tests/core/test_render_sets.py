@@ -18,14 +18,14 @@ import numpy as np
 import OpenEXR
 import pytest
 
-from focalstack.recon import output
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.cli import main
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import FocalStack, LightField, read_lightfield, read_stack, write_lightfield, write_stack
+from focalstack import output
+from focalstack.camera import Camera, Plane
+from focalstack.cli import main
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, LightField, read_lightfield, read_stack, write_lightfield, write_stack
+from focalstack.output import file_set, write_text
+from focalstack.provenance import render_of
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.output import file_set, write_text
-from focalstack.recon.provenance import render_of
 
 CAMERA = Camera(0.05, 0.006, 10e-6, (10, 12), (Plane.graphene(0.0505), Plane.opaque(0.052)), views=(3, 3))
 
@@ -138,7 +138,7 @@ def test_stale_temporaries_are_removed_by_the_next_write(tmp_path):
 WRITER = """
 import sys, time
 from pathlib import Path
-from focalstack.recon.output import write_atomic
+from focalstack.output import write_atomic
 
 def hang(tmp):
     tmp.write_text("half written")

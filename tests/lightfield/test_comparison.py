@@ -5,13 +5,11 @@ import re
 
 import numpy as np
 import pytest
-
-from focalstack.recon.cli import main
-from focalstack.recon.files import LightField, write_lightfield
-from focalstack.recon.operators import FocalStackOperator
-
 from test_recon_cli import CAMERA, smooth_lightfield
 
+from focalstack.cli import main
+from focalstack.files import LightField, write_lightfield
+from focalstack.recon.operators import FocalStackOperator
 
 #: Relative errors of the two reconstructions: each is the truth scaled by 1 + e.
 ERRORS = {"small": 0.01, "large": 0.1}

@@ -9,11 +9,11 @@ import numpy as np
 import pytest
 from scipy import ndimage, optimize
 
-from focalstack.recon import products
-from focalstack.recon.camera import Camera
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import LightField
-from focalstack.recon.noise import NoiseModel
+from focalstack.camera import Camera
+from focalstack.errors import FocalstackError
+from focalstack.files import LightField
+from focalstack.lightfield import products
+from focalstack.noise import NoiseModel
 
 
 def make_camera(views=(5, 5), resolution=(40, 48), planes=3) -> Camera:

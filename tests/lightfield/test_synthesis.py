@@ -2,14 +2,14 @@
 
 import numpy as np
 import pytest
-
-from focalstack.recon import synthesis
-from focalstack.recon.camera import Camera
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import LightField
-from focalstack.recon.noise import NoiseModel
-from focalstack.recon.placement import place_planes
 from test_products import CAMERA, planar_lightfield
+
+from focalstack.camera import Camera
+from focalstack.errors import FocalstackError
+from focalstack.files import LightField
+from focalstack.lightfield import synthesis
+from focalstack.noise import NoiseModel
+from focalstack.placement import place_planes
 
 
 def test_synthesized_stack_of_a_uniform_scene_is_the_weights():

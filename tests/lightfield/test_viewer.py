@@ -16,11 +16,11 @@ from urllib.parse import parse_qs
 
 import numpy as np
 import pytest
-
-from focalstack.recon import products, synthesis, viewer
-from focalstack.recon.cli import main
-from focalstack.recon.files import LightField, read_lightfield, write_lightfield, write_stack
 from test_products import make_camera, texture
+
+from focalstack.cli import main
+from focalstack.files import LightField, read_lightfield, write_lightfield, write_stack
+from focalstack.lightfield import products, synthesis, viewer
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 CAMERA = make_camera(views=(7, 7), resolution=(48, 64))

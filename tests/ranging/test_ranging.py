@@ -8,10 +8,10 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from focalstack.recon import ranging as R
-from focalstack.recon import ranging_inversion as RI
-from focalstack.recon.cli import main
-from focalstack.recon.errors import FocalstackError
+from focalstack.cli import main
+from focalstack.errors import FocalstackError
+from focalstack.ranging import inversion as RI
+from focalstack.ranging import model as R
 from focalstack.scenes import scene_path
 
 

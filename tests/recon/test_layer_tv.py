@@ -2,15 +2,14 @@
 ray-traced stack are tested in tests/render/test_reconstruct_rendered.py)."""
 
 import numpy as np
+from test_reconstruct import CAMERA, PLANE_DISPARITY, plane_lightfield
 
-from focalstack.recon.files import FocalStack
+from focalstack.files import FocalStack
+from focalstack.noise import NoiseModel, add_noise
 from focalstack.recon.layer_tv import LayerGradient
 from focalstack.recon.linop import dot_test
-from focalstack.recon.noise import NoiseModel, add_noise
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.reconstruct import reconstruct
-
-from test_reconstruct import CAMERA, PLANE_DISPARITY, plane_lightfield
 
 
 def test_layer_gradient_is_periodic_differences_with_norm_eight():

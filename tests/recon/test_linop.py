@@ -11,14 +11,22 @@ import numpy as np
 import pytest
 from scipy.sparse.linalg import aslinearoperator, lsmr
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import FocalStack
-from focalstack.recon.linop import (AdjointOperator, Diagonal, Identity, LinearOperator, ProductOperator,
-                                    ScaledOperator, SumOperator, dot_test)
+from focalstack.camera import Camera, Plane
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack
+from focalstack.recon.linop import (
+    AdjointOperator,
+    Diagonal,
+    Identity,
+    LinearOperator,
+    ProductOperator,
+    ScaledOperator,
+    SumOperator,
+    dot_test,
+)
 from focalstack.recon.operators import FocalStackOperator, refocus_operator
 from focalstack.recon.reconstruct import problem
-from focalstack.recon.solvers import cg, gd, norm_squared
+from focalstack.recon.solvers import cg, gd
 
 
 class Dense(LinearOperator):
@@ -163,15 +171,15 @@ def test_data_weighting_is_diagonal_at_the_operator():
 def test_bare_operators_keep_their_spectral_norm_and_composites_get_power_iteration():
     """``norm_squared``: closed form on the bare operator (an upper bound), power iteration on a composite."""
     sigma = top_eigenvalue(matrix_of_f())
-    bound = norm_squared(F)
+    bound = F.norm_squared()
     assert bound == pytest.approx(float(np.sum(F.weights**2)) / CAM.n_open, rel=1e-15)
     assert sigma <= bound * (1 + 1e-12)
     weighted = D @ F
     d = np.broadcast_to(D.weights, F.shape_out).ravel()
     sigma_weighted = top_eigenvalue(d[:, None] * matrix_of_f())
-    assert norm_squared(weighted, iterations=300) == pytest.approx(sigma_weighted, rel=1e-6)
+    assert weighted.norm_squared(iterations=300) == pytest.approx(sigma_weighted, rel=1e-6)
     # Power iteration approaches from below; the top singular values of F lie close together (slow).
-    assert 0.999 * 4 * sigma <= norm_squared(2.0 * F, iterations=300) <= 4 * sigma * (1 + 1e-12)
+    assert 0.999 * 4 * sigma <= (2.0 * F).norm_squared(iterations=300) <= 4 * sigma * (1 + 1e-12)
     x, history = gd(weighted, weighted.forward(np.ones(F.shape_in)), iterations=3)   # a step from the estimate
     assert np.all(np.diff(history.residual) < 0)
 

@@ -5,9 +5,9 @@ import math
 import numpy as np
 import pytest
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.files import FocalStack, LightField
+from focalstack.camera import Camera, Plane
+from focalstack.errors import FocalstackError
+from focalstack.files import FocalStack, LightField
 from focalstack.recon.metrics import psnr, refocusing_error, ssim, sweep_depths, view_quality
 from focalstack.recon.operators import refocus_operator
 from focalstack.recon.resample import box_resampling_matrix, to_reference_grid, uncovered_pixels

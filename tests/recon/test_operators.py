@@ -4,10 +4,10 @@ import numpy as np
 import pytest
 from scipy.integrate import quad
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.errors import FocalstackError
+from focalstack.camera import Camera, Plane, required_margin
+from focalstack.errors import FocalstackError
 from focalstack.recon.linop import LinearOperator, apply_per_channel, dot_test
-from focalstack.recon.operators import FocalStackOperator, box_kernel, refocus_operator, required_margin
+from focalstack.recon.operators import FocalStackOperator, box_kernel, refocus_operator
 
 
 def camera(resolution=(9, 11), views=(5, 5), distances=(0.0505, 0.0515, 0.053), **kw):

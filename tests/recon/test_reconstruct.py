@@ -7,10 +7,10 @@ here with explicit Fourier shifts, not with the solvers' layer basis), the noise
 import numpy as np
 import pytest
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.files import FocalStack, LightField
+from focalstack.camera import Camera, Plane
+from focalstack.files import FocalStack, LightField
+from focalstack.noise import NoiseModel, add_noise
 from focalstack.recon.metrics import psnr, score_lightfield
-from focalstack.recon.noise import NoiseModel, add_noise
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.reconstruct import problem, reconstruct, trivial_lightfield
 from focalstack.recon.weighting import data_weights, haar_noise, plane_noise

@@ -5,12 +5,21 @@ import warnings
 import numpy as np
 import pytest
 
-from focalstack.recon.camera import Camera, Plane
-from focalstack.recon.errors import FocalstackError
+from focalstack.camera import Camera, Plane
+from focalstack.errors import FocalstackError
+from focalstack.recon import registry
 from focalstack.recon.linop import LinearOperator
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.solvers import (CLIP_RESIDUAL_FLOOR, CLIP_RESIDUAL_LIMIT, RCOND, SolverWarning,
-                           cg, direct, fista, gd, norm_squared, solve)
+from focalstack.recon.solvers import (
+    CLIP_RESIDUAL_FLOOR,
+    CLIP_RESIDUAL_LIMIT,
+    RCOND,
+    SolverWarning,
+    cg,
+    direct,
+    fista,
+    gd,
+)
 
 
 class Matrix(LinearOperator):
@@ -90,7 +99,7 @@ def test_norm_of_the_focal_stack_operator_bounds_its_dense_spectral_norm():
     """||A||^2 from the spectrum (free) against the largest singular value of the dense matrix."""
     op = FocalStackOperator(small_camera(resolution=(6, 7)), margin=2)
     exact = np.linalg.norm(dense(op), 2) ** 2
-    bound = norm_squared(op)
+    bound = op.norm_squared()
     assert exact <= bound * (1 + 1e-12) and bound <= 1.3 * exact
 
 
@@ -106,7 +115,7 @@ def test_direct_matches_dense_tikhonov():
     op = FocalStackOperator(small_camera(), boundary="periodic", margin=2)
     rng = np.random.default_rng(1)
     y = rng.random(op.shape_out)
-    lam = 1e-3 * norm_squared(op)
+    lam = 1e-3 * op.norm_squared()
     x, history = direct(op, y, lambda_=lam, nonnegative=False)
     a = dense(op)
     open_columns = np.repeat(op.camera.open_cells.ravel(), np.prod(op.grid))
@@ -162,7 +171,7 @@ def test_direct_beats_gd_on_the_physical_boundary():
 
 def test_direct_warns_when_the_clip_breaks_an_amplified_solution():
     """Disks at 32 px, noise-free, lambda 0: rcond 1e-10 amplifies the mirror seams; the clip then fails."""
-    from focalstack.recon.studies.problems import make_problem, problem_point
+    from focalstack.studies.problems import make_problem, problem_point
 
     problem = make_problem(problem_point(scene="disks", source="analytic", resolution=32, views=7, supersample=2))
     op, y = problem.operator, problem.stack
@@ -180,7 +189,7 @@ def test_direct_warns_when_the_clip_breaks_an_amplified_solution():
 
 
 def _disks_32():
-    from focalstack.recon.studies.problems import make_problem, problem_point
+    from focalstack.studies.problems import make_problem, problem_point
 
     return make_problem(problem_point(scene="disks", source="analytic", resolution=32, views=7, supersample=2))
 
@@ -189,7 +198,7 @@ def test_direct_default_weight_is_at_least_as_accurate_as_gd():
     """Noise-free disks, 32 px, 7x7 views: RE of direct at the CLI weight (1e-4 ||A||^2) against 25 gd steps."""
     problem = _disks_32()
     op, y = problem.operator, problem.stack
-    scale = norm_squared(op)
+    scale = op.norm_squared()
     with warnings.catch_warnings():
         warnings.simplefilter("error", SolverWarning)     # the CLI default solves cleanly
         x_direct, _ = direct(op, y, lambda_=1e-4 * scale)
@@ -213,15 +222,14 @@ def test_history_score_and_callback():
     truth = np.random.default_rng(5).random(op.shape_in)
     truth[~op.camera.open_cells] = 0
     seen = []
-    x, history = solve("cg", op, op.forward(truth), iterations=5, truth=truth,
-                       callback=lambda k, x, h: seen.append(k))
+    x, history = cg(op, op.forward(truth), iterations=5, truth=truth, callback=lambda k, x, h: seen.append(k))
     assert seen == [1, 2, 3, 4, 5] and len(history.score) == 5 and len(history.time) == 5
     assert history.score[-1] < history.score[0] and np.all(np.diff(history.time) >= 0)
     assert set(history.to_dict()) >= {"time", "residual", "objective", "max_re"}
 
 
 @pytest.mark.parametrize("call, message", [
-    (lambda op, y: solve("magic", op, y), "unknown solver"),
+    (lambda op, y: registry.get_solver("magic"), "unknown solver"),
     (lambda op, y: cg(op, y[:1]), "shape"),
     (lambda op, y: cg(op, y * np.nan), "NaN"),
     (lambda op, y: gd(op, y, iterations=0), "iterations"),

@@ -8,7 +8,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from focalstack.recon.errors import FocalstackError
+from focalstack.errors import FocalstackError
 from focalstack.render.lens import PlanoConvexLens
 
 

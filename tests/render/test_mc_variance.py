@@ -3,7 +3,8 @@
 import numpy as np
 import pytest
 
-from focalstack.recon.weighting import MC_VARIANCE_KEY, plane_noise
+from focalstack.noise import MC_VARIANCE_KEY
+from focalstack.recon.weighting import plane_noise
 from focalstack.render import pipeline
 
 

@@ -8,9 +8,9 @@ from dataclasses import replace
 import numpy as np
 import pytest
 
-from focalstack.recon import ranging as R
-from focalstack.recon import ranging_inversion as RI
-from focalstack.recon.errors import FocalstackError
+from focalstack.errors import FocalstackError
+from focalstack.ranging import inversion as RI
+from focalstack.ranging import model as R
 from focalstack.scenes import scene_path
 
 SPP = 4096
@@ -23,7 +23,7 @@ def setup():
 
 @pytest.fixture(scope="module")
 def raytrace():
-    from focalstack.render.ranging import raytrace_sweep  # Mitsuba is a dependency: a broken install fails
+    from focalstack.render.ranging_trace import raytrace_sweep  # Mitsuba is a dependency: a broken install fails
 
     return raytrace_sweep
 
@@ -32,7 +32,7 @@ def raytrace():
 def mi_ranging(raytrace):
     """Mitsuba with the ranging plugin registered, and the ranging scene description."""
     from focalstack import render
-    from focalstack.render.ranging import scene_dict
+    from focalstack.render.ranging_trace import scene_dict
 
     render.set_variant("llvm_ad_mono")
     import mitsuba
@@ -42,7 +42,7 @@ def mi_ranging(raytrace):
 
 def monte_carlo_sigma(setup, signal, spp=SPP):
     """Standard deviation of a ray-traced pixel: each sample hits the source or not (render.ranging)."""
-    from focalstack.render.ranging import monte_carlo_variance
+    from focalstack.render.ranging_trace import monte_carlo_variance
 
     return np.sqrt(monte_carlo_variance(setup, signal, spp))
 
@@ -130,7 +130,7 @@ def test_crop_window_renders_the_detector_it_covers(setup, mi_ranging):
 
 @pytest.mark.slow  # 81 positions at 16384 spp
 def test_cli_inverts_the_raytraced_sweep(capsys):
-    from focalstack.recon.cli import main
+    from focalstack.cli import main
 
     assert main(["range", "ranging", "--positions", "81", "--spp", "16384", "--json"]) == 0
     result = json.loads(capsys.readouterr().out)

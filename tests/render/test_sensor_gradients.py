@@ -13,9 +13,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import VARIANT, make_camera, scene_dict
-from focalstack.recon.errors import FocalstackError
+
+from focalstack.errors import FocalstackError
 from focalstack.render import pipeline
 
 SPP, SEED, STEP = 256, 7, 2e-5  # STEP [m]: 2 % of F - f, well above float32 rounding of the loss
@@ -88,8 +88,8 @@ def sensor_description(mi, sensor):
     if sensor == "ranging_pair":
         import tomllib
 
-        from focalstack.recon.ranging import RangingSetup
-        from focalstack.render.ranging import scene_dict as ranging_scene
+        from focalstack.ranging.model import RangingSetup
+        from focalstack.render.ranging_trace import scene_dict as ranging_scene
         from focalstack.scenes import scene_path
 
         setup = RangingSetup.from_scene(tomllib.loads(scene_path("ranging").read_text()))

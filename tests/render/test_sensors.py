@@ -4,9 +4,9 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import VARIANT, checker, facing_lens, make_camera, scene_dict
-from focalstack.recon.errors import FocalstackError
+
+from focalstack.errors import FocalstackError
 from focalstack.render import pipeline
 from focalstack.render.optics import open_cell_centres
 
@@ -43,7 +43,7 @@ def test_conjugate_distance_is_the_placement_conjugate(mi):
     """The Dr.Jit thin-lens conjugate of the sensors equals placement.object_distance and obeys 1/z + 1/F = 1/f."""
     import drjit as dr
 
-    from focalstack.recon.placement import object_distance
+    from focalstack.placement import object_distance
     from focalstack.render.optics import conjugate_distance
 
     f, image = 0.05, np.array([0.0501, 0.0505, 0.0515, 0.06, 0.2])
@@ -189,7 +189,7 @@ def test_uniform_scene_irradiance_follows_from_the_ray_geometry(mi):
     in units of the reference plane's paraxial irradiance ``A / F_ref^2``. In the paraxial limit
     (a pinhole aperture, on axis) the same integral gives the camera's ``w_i``.
     """
-    from focalstack.recon.camera import Camera, Plane
+    from focalstack.camera import Camera, Plane
 
     layers, distances, diameter, pitch = (1, 2), (0.0505, 0.0512, 0.052), 0.03, 3e-3
     camera = Camera(0.05, diameter, pitch, (9, 9), (Plane.graphene(distances[0], layers[0]),
@@ -372,7 +372,7 @@ def test_real_lens_agrees_with_the_thin_lens_only_in_the_paraxial_limit(mi):
 
     The uncoated lens's paraxial Fresnel transmission is divided out; a checker in focus of the last plane.
     """
-    from focalstack.recon.plane_errors import plane_errors
+    from focalstack.validation.plane_errors import plane_errors
 
     errors = {}
     for f_number in (16, 2):

@@ -13,8 +13,8 @@ import numpy as np
 import pytest
 
 from focalstack import scenes
-from focalstack.recon.cli import main
-from focalstack.recon.files import read_lightfield, read_stack
+from focalstack.cli import main
+from focalstack.files import read_lightfield, read_stack
 from focalstack.recon.metrics import refocusing_images, sweep_depths, truth_noise_floor
 from focalstack.render import pipeline
 

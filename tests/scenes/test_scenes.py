@@ -7,11 +7,10 @@ import math
 import numpy as np
 import pytest
 
-from focalstack import render
-from focalstack import scenes
-from focalstack.recon.camera import Camera
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.placement import place_planes
+from focalstack import render, scenes
+from focalstack.camera import Camera
+from focalstack.errors import FocalstackError
+from focalstack.placement import place_planes
 from focalstack.scenes import disks, frame, room, textures
 
 

@@ -6,14 +6,15 @@ import warnings
 import numpy as np
 import pytest
 
-from focalstack.recon.adaptive import DesignWarning, check_design, choose_sampling, views_for_shear
-from focalstack.recon.cli import main
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.studies import run_study
-from focalstack.recon.studies.analysis import pareto_front, power_law_fit
-from focalstack.recon.studies.problems import make_problem, problem_point, solve, study_scene
-from focalstack.recon.studies.stability import CASES
+from focalstack.cli import main
+from focalstack.design.sampling import DesignWarning, check_design, choose_sampling, views_for_shear
+from focalstack.errors import FocalstackError
 from focalstack.scenes.analytic import analytic_lightfield
+from focalstack.studies import run_study
+from focalstack.studies.analysis import pareto_front, power_law_fit
+from focalstack.studies.problems import make_problem, problem_point, solve
+from focalstack.studies.stability import CASES
+from focalstack.studies.study import study_scene
 
 TINY = dict(quick=True, scheduler="sync", progress=False)
 
@@ -167,7 +168,7 @@ def test_planes_fit_reproduces_its_points(tmp_path, drjit_threads):
 
 @pytest.mark.slow
 def test_noise_best_layers_is_the_minimum(tmp_path):
-    from focalstack.recon.reconstruct import DEFAULT_ITERATIONS
+    from focalstack.recon.registry import SOLVERS
 
     run_study("noise", tmp_path, resolution=12, photons=[1e2, 1e6], **TINY)
     out = results(tmp_path / "noise")
@@ -194,7 +195,7 @@ def test_noise_best_layers_is_the_minimum(tmp_path):
     for r in rows:
         if r["solver"] == "direct":
             assert r["residual_over_delta"] > 0.9
-        if r["solver"] in ("fista", "cg") and r["stopped_at"] < DEFAULT_ITERATIONS[r["solver"]]:
+        if r["solver"] in ("fista", "cg") and r["stopped_at"] < SOLVERS[r["solver"]].iterations:
             assert r["residual_over_delta"] <= 1.0 + 1e-9
 
 
@@ -283,8 +284,8 @@ def drjit_threads():
 
 def test_render_points_use_the_ray_traced_stack_of_their_render():
     from focalstack.recon.resample import to_reference_grid
-    from focalstack.recon.studies.problems import STACK_LABELS, _rendered
-    from focalstack.recon.studies.reports import data_label
+    from focalstack.studies.problems import STACK_LABELS, _rendered
+    from focalstack.studies.summary import data_label
 
     point = problem_point(**RENDER)
     assert point["stack"] == "rendered" and problem_point()["stack"] == "synth"
@@ -352,8 +353,8 @@ def test_bench_times_solvers_at_the_better_of_two_errors():
 
 
 def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, capsys):
-    from focalstack.recon.files import write_lightfield, write_stack
-    from focalstack.recon.studies.problems import _rendered
+    from focalstack.files import write_lightfield, write_stack
+    from focalstack.studies.problems import _rendered
 
     bench = load_bench()
     _, rendered = _rendered("disks", 16, 3, 5, "fourier", 1, 4)

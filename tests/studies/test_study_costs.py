@@ -4,10 +4,10 @@ import json
 
 import numpy as np
 import pytest
-
-from focalstack.recon.studies import run_study
-from focalstack.recon.studies.scaling import LINEAR_LIMIT, exponents
 from test_studies import drjit_threads  # noqa: F401 (the fixture: rendering sweeps pin Dr.Jit's threads)
+
+from focalstack.studies import run_study
+from focalstack.studies.scaling import LINEAR_LIMIT, exponents
 
 TINY = dict(quick=True, scheduler="sync", progress=False)
 

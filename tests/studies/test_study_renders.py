@@ -5,15 +5,15 @@ import json
 
 import numpy as np
 import pytest
-
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.metrics import refocusing_error, sweep_depths
-from focalstack.recon.products import luminance
-from focalstack.recon.provenance import warn_if_different_renders
-from focalstack.recon.studies import run_study
-from focalstack.recon.studies import renders as R
-from focalstack.recon.studies.analysis import power_law_fit
 from test_studies import drjit_threads  # noqa: F401 (the fixture: rendering sweeps pin Dr.Jit's threads)
+
+from focalstack.errors import FocalstackError
+from focalstack.lightfield.products import luminance
+from focalstack.provenance import warn_if_different_renders
+from focalstack.recon.metrics import refocusing_error, sweep_depths
+from focalstack.studies import renders as R
+from focalstack.studies import run_study
+from focalstack.studies.analysis import power_law_fit
 
 TINY = dict(quick=True, scheduler="sync", progress=False)
 DESIGNS = [("fourier", 2), ("fourier", 5), ("uniform", 3)]
@@ -35,7 +35,7 @@ def test_render_cache_traces_each_render_once_and_pairs_them(tmp_path, capsys):
     described = R.prepare(tmp_path, spec, DESIGNS)  # a rerun (another study, a resumed run) traces nothing
     assert R.TRACED - before == traced and files(tmp_path) == written
     assert described["lightfield_spp"] == 8 and described["stack_spp"] == 4 and described["data"].startswith("ray traced")
-    from focalstack.recon.files import read_lightfield, read_stack
+    from focalstack.files import read_lightfield, read_stack
 
     truth = read_lightfield(R.truth_dir(tmp_path, spec) / "lightfield.exr")
     assert truth.provenance["spp"] == 8
@@ -176,7 +176,7 @@ def test_speed_accuracy_states_the_floor_of_its_rendered_scenes(tmp_path, drjit_
 
 
 def test_sparse_curve_scores_the_iterations_it_names_and_the_last():
-    from focalstack.recon.studies.problems import make_problem, problem_point, solve
+    from focalstack.studies.problems import make_problem, problem_point, solve
 
     problem = make_problem(problem_point(resolution=12, views=3, supersample=1))
     every = solve(problem, "gd", curve="every")["max_re_curve"]

@@ -5,8 +5,8 @@ import math
 
 import pytest
 
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.sweep import load_records, point_key, point_path, points_dir, read_record, run_sweep
+from focalstack.errors import FocalstackError
+from focalstack.studies.sweep import load_records, point_key, point_path, points_dir, read_record, run_sweep
 
 POINTS = [{"solver": s, "iterations": k, "lam": lam}
           for s in ("gd", "cg") for k in (5, 25) for lam in (0.0, 1e-3)] + [{"solver": "direct", "iterations": 1,
@@ -121,7 +121,7 @@ def test_local_cluster_gives_the_same_table_as_sync(tmp_path):
 
 
 def test_records_made_by_other_code_are_recomputed(tmp_path, monkeypatch, capsys):
-    from focalstack.recon import sweep
+    from focalstack.studies import sweep
 
     first = run_sweep("demo", damped, POINTS[:3], tmp_path, scheduler="sync", progress=False)
     now = sweep.code_version()
@@ -149,7 +149,7 @@ def test_records_made_by_other_code_are_recomputed(tmp_path, monkeypatch, capsys
     assert (upgraded.ran, upgraded.stale) == (3, 3)
     assert all(r["code"] == {"focalstack": "9.9", "commit": None} for r in upgraded.records)
     # Records carry the driver's version, even from a worker that started after a commit.
-    from focalstack.recon.sweep import run_point
+    from focalstack.studies.sweep import run_point
     record = run_point(damped, POINTS[0], str(tmp_path / "w"), "demo", code={"focalstack": "9.9", "commit": "abc"})
     assert record["ok"] and record["record"]["code"] == {"focalstack": "9.9", "commit": "abc"}
 
@@ -159,7 +159,7 @@ def always_fails(point):
 
 
 def test_many_failures_are_summarised_in_one_short_line(tmp_path):
-    from focalstack.recon.sweep import FAILURES_SHOWN
+    from focalstack.studies.sweep import FAILURES_SHOWN
 
     result = run_sweep("broken", always_fails, POINTS, tmp_path, scheduler="sync", progress=False)
     summary = result.failure_summary()

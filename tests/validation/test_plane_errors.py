@@ -8,8 +8,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.plane_errors import plane_errors
+from focalstack.errors import FocalstackError
+from focalstack.validation.plane_errors import plane_errors
 
 
 def test_plane_errors_recovers_a_known_bias_through_the_noise():

@@ -11,13 +11,15 @@ import re
 
 import numpy as np
 import pytest
-
 from conftest import VARIANT
-from focalstack.recon.cli import main
-from focalstack.recon.errors import FocalstackError
-from focalstack.recon.operators import required_margin
-from focalstack.recon.plane_errors import PlaneErrors
-from focalstack.render import validate_cases, validate_report, validate_sweeps
+
+from focalstack.camera import required_margin
+from focalstack.cli import main
+from focalstack.errors import FocalstackError
+from focalstack.validation import cases as validate_cases
+from focalstack.validation import report as validate_report
+from focalstack.validation import sweeps as validate_sweeps
+from focalstack.validation.plane_errors import PlaneErrors
 
 VIEWS = (3, 5, 9)
 #: Largest accepted ratio of the error to its Monte Carlo noise floor at the finest angular setting.
@@ -251,8 +253,8 @@ def test_real_lens_finding_judges_each_aperture_against_its_thin_lens_row():
 
 def test_real_lens_cases_get_exactly_their_f_number():
     # room's synthetic 160 mm aperture is faster than any real-lens case: it must be set, not kept
-    from focalstack.render.validate_cases import breaking_overrides
     from focalstack.scenes import load_scene
+    from focalstack.validation.cases import breaking_overrides
 
     kept = load_scene("room", breaking_overrides("room", f_number=8.0)).camera
     exact = load_scene("room", breaking_overrides("room", f_number=8.0, exact_aperture=True)).camera

@@ -26,11 +26,11 @@
     for (let i = 0; i < bin.length; i++) out[i] = bin.charCodeAt(i);
     return out;
   }
-  async function inflate(text) {  // zlib-compressed bytes (focalstack.recon.viewer._pack)
+  async function inflate(text) {  // zlib-compressed bytes (focalstack.lightfield.viewer._pack)
     const stream = new Blob([bytesOf(text)]).stream().pipeThrough(new DecompressionStream("deflate"));
     return new Uint8Array(await new Response(stream).arrayBuffer());
   }
-  // x = lo + (b / 255)^2 (hi - lo), the square-root code of focalstack.recon.viewer.encode
+  // x = lo + (b / 255)^2 (hi - lo), the square-root code of focalstack.lightfield.viewer.encode
   async function decode(entry) {
     const lut = new Float32Array(256);
     for (let k = 0; k < 256; k++) lut[k] = entry.lo + (k / 255) ** 2 * (entry.hi - entry.lo);

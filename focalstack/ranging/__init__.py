@@ -1,0 +1,1 @@
+"""The depth-ranging instrument: two single-pixel transparent detectors behind a lens (model and inversion)."""

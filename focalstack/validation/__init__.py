@@ -1,0 +1,1 @@
+"""The analytic forward model against ray tracing: cases, sweeps, per-plane errors and the report."""
