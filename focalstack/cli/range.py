@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 import math
 import tomllib
+from dataclasses import dataclass
 from typing import Any
 
 import click
@@ -97,43 +98,105 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
     """
     source, path = load_ranging_scene(scene)
     setup = RangingSetup.from_scene(source)
-    sweep, inversion, render_table = source["sweep"], source["inversion"], source.get("render", {})
-    near, far = float(sweep["near"]), float(sweep["far"])
-    n = positions or int(sweep.get("positions", 81))
-    seed = int(inversion.get("seed", 0)) if seed is None else seed
-    spp = int(render_table.get("spp", 65536)) if spp is None else spp
-    variant = variant or render_table.get("variant", "llvm_ad_mono")
-    distances = np.linspace(far, near, n)  # from far to near, as the source moves
+    inversion = source["inversion"]
+    run = _sweep(source, positions=positions, seed=seed, spp=spp, variant=variant)
+    distances = run.distances
 
     analytic = detector_signals(setup, distances).sum(axis=(2, 3))
     geometric = detector_signals(setup, distances, diffraction=False).sum(axis=(2, 3))
-    calibration_options = {"samples": int(inversion.get("samples", 1201)),
-                           "max_standard_error": inversion["max_standard_error"],
-                           "consistency": inversion.get("consistency", 5.0)}
-    calibration = calibrate(setup, near, far, **calibration_options)
-    noisy = setup.noise(seed).apply(analytic)
+    calibration_options = _calibration_options(inversion)
+    calibration = calibrate(setup, run.near, run.far, **calibration_options)
+    noisy = setup.noise(run.seed).apply(analytic)
     found = calibration.estimate(noisy[0], noisy[1])
-    error = found.distance - distances
-    inside = calibration.inside(distances)
-    raytraced, traced = None, None
-    if not no_raytrace:
+    raytraced, traced = (None, None) if no_raytrace else _raytrace(setup, run, calibration_options,
+                                                                   progress=not as_json)
+    located = _localisation(setup, source["array"], inversion, run.seed, run.near, run.far) \
+        if "array" in source else None
+    result = _result(path, setup, distances, analytic=analytic, geometric=geometric, raytraced=raytraced,
+                     calibration=calibration, noisy=noisy, found=found, traced=traced, located=located,
+                     misranged_limit=calibration.consistency * inversion["max_standard_error"])
+    if out:
+        write_json(out, result | {"provenance": provenance(scene=path, spp=None if no_raytrace else run.spp,
+                                                            seed=run.seed,
+                                                            variant=None if no_raytrace else run.variant)})
+    if plot:
+        plot_ranging(setup, distances, analytic, geometric, raytraced, calibration, plot)
+    if as_json:
+        click.echo(json.dumps(result))
+        return
+    _report(setup, result, located, out, plot)
 
-        pixels = raytrace_sweep(setup, distances, spp=spp, seed=seed, variant=variant, progress=not as_json)
-        raytraced = pixels.sum(axis=(2, 3))
-        # The ray tracer has no diffraction: invert against the geometric model, with the same
-        # seeded detector noise, and let the consistency test know the Monte Carlo noise.
-        geometric_calibration = calibrate(setup, near, far, diffraction=False, **calibration_options)
-        traced_noisy = setup.noise(seed).apply(raytraced)
-        traced_found = geometric_calibration.estimate(
-            traced_noisy[0], traced_noisy[1],
-            extra_variance=monte_carlo_variance(setup, pixels, spp).sum(axis=(2, 3)))
-        traced = {"noisy": traced_noisy, "found": traced_found, "calibration": geometric_calibration}
+
+@dataclass(frozen=True)
+class _Sweep:
+    """The sweep of one ranging run: its ends [m], the source distances (far to near), seed, spp and variant."""
+
+    near: float
+    far: float
+    distances: np.ndarray
+    seed: int
+    spp: int
+    variant: str
+
+
+def _sweep(source: dict[str, Any], *, positions: int | None, seed: int | None, spp: int | None,
+           variant: str | None) -> _Sweep:
+    """The sweep the options ask for, the scene's tables filling in what they leave out."""
+    sweep, inversion, render_table = source["sweep"], source["inversion"], source.get("render", {})
+    near, far = float(sweep["near"]), float(sweep["far"])
+    n = positions or int(sweep.get("positions", 81))
+    return _Sweep(near=near, far=far,
+                  distances=np.linspace(far, near, n),  # from far to near, as the source moves
+                  seed=int(inversion.get("seed", 0)) if seed is None else seed,
+                  spp=int(render_table.get("spp", 65536)) if spp is None else spp,
+                  variant=variant or render_table.get("variant", "llvm_ad_mono"))
+
+
+def _calibration_options(inversion: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of :func:`calibrate` that the ``[inversion]`` table sets."""
+    return {"samples": int(inversion.get("samples", 1201)),
+            "max_standard_error": inversion["max_standard_error"],
+            "consistency": inversion.get("consistency", 5.0)}
+
+
+def _raytrace(setup: RangingSetup, run: _Sweep, calibration_options: dict[str, Any], *,
+              progress: bool) -> tuple[np.ndarray, dict[str, Any]]:
+    """Ray trace the sweep; its signals, and their noisy readings inverted against the geometric model."""
+    pixels = raytrace_sweep(setup, run.distances, spp=run.spp, seed=run.seed, variant=run.variant,
+                            progress=progress)
+    raytraced = pixels.sum(axis=(2, 3))
+    # The ray tracer has no diffraction: invert against the geometric model, with the same
+    # seeded detector noise, and let the consistency test know the Monte Carlo noise.
+    geometric_calibration = calibrate(setup, run.near, run.far, diffraction=False, **calibration_options)
+    traced_noisy = setup.noise(run.seed).apply(raytraced)
+    traced_found = geometric_calibration.estimate(
+        traced_noisy[0], traced_noisy[1],
+        extra_variance=monte_carlo_variance(setup, pixels, run.spp).sum(axis=(2, 3)))
+    return raytraced, {"noisy": traced_noisy, "found": traced_found, "calibration": geometric_calibration}
+
+
+def _result(path: str, setup: RangingSetup, distances: np.ndarray, *, analytic: np.ndarray, geometric: np.ndarray,
+            raytraced: np.ndarray | None, calibration, noisy: np.ndarray, found, traced: dict[str, Any] | None,
+            located: Localisation | None, misranged_limit: float) -> dict[str, Any]:
+    """The JSON object of a ranging run: signals and peaks, both inversions, the 3D localisation, the setup."""
+    return {
+        **_signal_entries(path, setup, distances, analytic=analytic, geometric=geometric, raytraced=raytraced),
+        **_inversion_entries(distances, calibration=calibration, noisy=noisy, found=found,
+                             misranged_limit=misranged_limit),
+        **_raytraced_inversion(traced, distances, found.distance, misranged_limit),
+        "localisation_3d": _localisation_entry(located),
+        "setup": setup.to_dict(),
+        "units": {"distances": "m", "signals": "A (photocurrent)", "estimate_error": "m"},
+    }
+
+
+def _signal_entries(path: str, setup: RangingSetup, distances: np.ndarray, *, analytic: np.ndarray,
+                    geometric: np.ndarray, raytraced: np.ndarray | None) -> dict[str, Any]:
+    """The JSON entries of the sweep's signals: the distances, each model's signals, peaks and FWHM."""
     z_r = float(setup.rayleigh_range())
     fwhm = [full_width_half_maximum(distances[::-1], s[::-1]) for s in analytic]
-    located = _localisation(setup, source["array"], inversion, seed, near, far) if "array" in source else None
     measured = raytraced if raytraced is not None else analytic
-
-    result = {
+    return {
         "scene": path,
         "distances": distances.tolist(),
         "normalised_distances": setup.normalise(distances).tolist(),
@@ -147,32 +210,32 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
         "rayleigh_range": z_r,
         "fwhm": fwhm,
         "fwhm_rayleigh": [w / z_r for w in fwhm],
+    }
+
+
+def _inversion_entries(distances: np.ndarray, *, calibration, noisy: np.ndarray, found,
+                       misranged_limit: float) -> dict[str, Any]:
+    """The JSON entries of the inversion of the noisy analytic sweep: usable range, errors and failures."""
+    error = found.distance - distances
+    inside = calibration.inside(distances)
+    return {
         "usable_range": list(calibration.usable_range),
         "noisy_signals": noisy.tolist(),
         "estimate_error": _nan_to_none(error),
         "estimate_status": [r or "ok" for r in found.reason],
         "accepted_outside": int(np.sum(found.valid & ~inside)),
-        "misranged": int(np.sum(np.abs(np.nan_to_num(error)) > calibration.consistency
-                                * inversion["max_standard_error"])),
+        "misranged": int(np.sum(np.abs(np.nan_to_num(error)) > misranged_limit)),
         "rms_error_inside": float(np.sqrt(np.nanmean(error[inside] ** 2))) if inside.any() else None,
-        **_raytraced_inversion(traced, distances, found.distance, calibration.consistency
-                               * inversion["max_standard_error"]),
-        "localisation_3d": None if located is None else {
-            "truth": located.truth.tolist(), "estimate": [_nan_to_none(e) for e in located.estimate],
-            "error": [_nan_to_none(e) for e in located.error], "status": [r or "ok" for r in located.reason],
-            **located.summary()},
-        "setup": setup.to_dict(),
-        "units": {"distances": "m", "signals": "A (photocurrent)", "estimate_error": "m"},
     }
-    if out:
-        write_json(out, result | {"provenance": provenance(scene=path, spp=None if no_raytrace else spp, seed=seed,
-                                                            variant=None if no_raytrace else variant)})
-    if plot:
-        plot_ranging(setup, distances, analytic, geometric, raytraced, calibration, plot)
-    if as_json:
-        click.echo(json.dumps(result))
-        return
-    _report(setup, result, located, out, plot)
+
+
+def _localisation_entry(located: Localisation | None) -> dict[str, Any] | None:
+    """The JSON entry of the 3D localisation (None without an ``[array]`` table)."""
+    if located is None:
+        return None
+    return {"truth": located.truth.tolist(), "estimate": [_nan_to_none(e) for e in located.estimate],
+            "error": [_nan_to_none(e) for e in located.error], "status": [r or "ok" for r in located.reason],
+            **located.summary()}
 
 
 def _micrometres(value: float | None) -> str:

@@ -306,9 +306,47 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     """
 
     require_renderer()
+    spp = _spp_rule(spp, defines)
+    options = _render_options(defines, spp=spp, seed=seed, grid=grid, aperture=aperture, variant=variant)
+    loaded, reason, sampling = _load_with_views(scene, defines, resolution=resolution, views=views, options=options)
+    camera = loaded.camera
+    check_render_budget(camera, loaded.render, lightfield=not no_lightfield,
+                        spp=None if spp == "auto" else loaded.render.spp, pilot_spp=pilot_spp,
+                        lightfield_spp=lightfield_spp)
+
+    click.echo(f"scene {loaded.name}: {loaded.description}")
+    click.echo(reason)
+    output_folder(out_dir)  # an unusable --out fails now, not after the pilot or the render
+    loaded, spp_reason, spp_record = _choose_spp(loaded, spp, noise_target=noise_target, pilot_spp=pilot_spp,
+                                                 lightfield=not no_lightfield and lightfield_spp == "same")
+    settings = loaded.render
+    sampling |= {"max_shear_px": shear_per_view_px(camera), **spp_record}
+    click.echo(spp_reason)
+    lf_spp = None
+    if not no_lightfield:
+        lf_spp, lf_reason, sampling["lightfield"] = _choose_lightfield_spp(
+            loaded, lightfield_spp, re_target=truth_re_target, psnr_target=truth_psnr_target)
+        click.echo(lf_reason)
+    click.echo(camera.describe())
+    click.echo(_settings_line(settings, lf_spp))
+
+    result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling,
+                          lightfield_spp=lf_spp)
+    previews = _write_render_set(out_dir, result)
+    _echo_written(out_dir, camera, settings, result, previews)
+
+
+def _spp_rule(spp: str | int, defines: tuple[str, ...]) -> str | int:
+    """The ``--spp`` rule to follow: ``scene`` (said so) where ``auto`` meets an explicit ``-D render.spp``."""
     if spp == "auto" and scenes.overrides_of(defines, "render.spp"):
         spp = "scene"  # an explicit -D render.spp is what the user asked for
         click.echo("-D render.spp sets the samples per pixel: --spp scene")
+    return spp
+
+
+def _render_options(defines: tuple[str, ...], *, spp: str | int, seed: int | None, grid: str | None,
+                    aperture: str | None, variant: str | None) -> dict[str, str | int]:
+    """The ``[render]`` keys the options set (a count for ``spp`` only), refusing any a ``-D`` sets too."""
     options = {"spp": spp if isinstance(spp, int) else None, "seed": seed, "grid": grid, "aperture": aperture,
                "variant": variant}
     options = {key: value for key, value in options.items() if value is not None}
@@ -316,6 +354,12 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
         contrary = " ".join(f"-D {text}" for text in scenes.overrides_of(defines, f"render.{key}"))
         if contrary:
             raise FocalstackError(f"--{key} {value} and {contrary} both set render.{key}: give one of them")
+    return options
+
+
+def _load_with_views(scene: str, defines: tuple[str, ...], *, resolution: int | None, views: str | int,
+                     options: dict[str, str | int]) -> tuple[scenes.Scene, str, dict]:
+    """The scene loaded with the view grid ``--views`` asks for, the one-line reason and the sampling record."""
     grid_overrides = " ".join(f"-D {text}" for text in scenes.view_grid_overrides(defines))
     if isinstance(views, int) and grid_overrides:
         raise FocalstackError(f"--views {views} and {grid_overrides} both set the view grid: give one of them "
@@ -333,48 +377,56 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
         rule = "scene file" if views == "scene" else "--views"
         reason = f"views {loaded.camera.views[0]} x {loaded.camera.views[1]} ({rule})"
         sampling = {"views": n, "rule": "scene" if views == "scene" else "fixed"}
-    camera = loaded.camera
-    check_render_budget(camera, loaded.render, lightfield=not no_lightfield,
-                        spp=None if spp == "auto" else loaded.render.spp, pilot_spp=pilot_spp,
-                        lightfield_spp=lightfield_spp)
+    return loaded, reason, sampling
 
-    click.echo(f"scene {loaded.name}: {loaded.description}")
-    click.echo(reason)
-    output_folder(out_dir)  # an unusable --out fails now, not after the pilot or the render
+
+def _choose_spp(loaded: scenes.Scene, spp: str | int, *, noise_target: float, pilot_spp: int,
+                lightfield: bool) -> tuple[scenes.Scene, str, dict]:
+    """The scene at the stack's spp (``auto``: :func:`auto_spp`), the one-line reason and the sampling record."""
     if spp == "auto":
         chosen, spp_reason, spp_record = auto_spp(loaded, noise_target=noise_target, pilot_spp=pilot_spp,
-                                                  lightfield=not no_lightfield and lightfield_spp == "same")
+                                                  lightfield=lightfield)
         loaded = replace(loaded, render=replace(loaded.render, spp=chosen))
     else:
         spp_reason = f"spp {loaded.render.spp} ({'--spp' if isinstance(spp, int) else 'scene file'})"
         spp_record = {"spp": loaded.render.spp, "spp_rule": "--spp" if isinstance(spp, int) else "scene file"}
-    settings = loaded.render
-    sampling |= {"max_shear_px": shear_per_view_px(camera), **spp_record}
-    click.echo(spp_reason)
-    lf_spp = None
-    if not no_lightfield:
-        if lightfield_spp == "auto":
-            lf_spp, lf_reason, sampling["lightfield"] = auto_lightfield_spp(
-                loaded, re_target=truth_re_target, psnr_target=truth_psnr_target,
-                stack_samples=settings.spp * camera.n_planes * camera.resolution[0] * camera.resolution[1])
-        else:
-            lf_spp = settings.spp if lightfield_spp == "same" else lightfield_spp
-            rule = "same as the stack" if lightfield_spp == "same" else "--lightfield-spp"
-            lf_reason, sampling["lightfield"] = f"light-field spp {lf_spp} ({rule})", {"spp": lf_spp, "spp_rule": rule}
-        click.echo(lf_reason)
-    click.echo(camera.describe())
-    click.echo(f"{settings.variant}, {settings.spp} spp" + ("" if lf_spp is None else f" (light field {lf_spp})")
-               + f", seed {settings.seed}, grid {settings.grid}, aperture {settings.aperture}, "
-               f"light-field margin {settings.margin} px")
+    return loaded, spp_reason, spp_record
 
-    result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling,
-                          lightfield_spp=lf_spp)
-    n_y, n_x = camera.resolution
+
+def _choose_lightfield_spp(loaded: scenes.Scene, lightfield_spp: str | int, *, re_target: float,
+                           psnr_target: float) -> tuple[int, str, dict]:
+    """The light field's spp (``auto``: :func:`auto_lightfield_spp`), the one-line reason and the sampling record."""
+    camera, settings = loaded.camera, loaded.render
+    if lightfield_spp == "auto":
+        return auto_lightfield_spp(
+            loaded, re_target=re_target, psnr_target=psnr_target,
+            stack_samples=settings.spp * camera.n_planes * camera.resolution[0] * camera.resolution[1])
+    lf_spp = settings.spp if lightfield_spp == "same" else lightfield_spp
+    rule = "same as the stack" if lightfield_spp == "same" else "--lightfield-spp"
+    return lf_spp, f"light-field spp {lf_spp} ({rule})", {"spp": lf_spp, "spp_rule": rule}
+
+
+def _settings_line(settings: scenes.RenderSettings, lf_spp: int | None) -> str:
+    """The one line of render settings printed before rendering."""
+    return (f"{settings.variant}, {settings.spp} spp" + ("" if lf_spp is None else f" (light field {lf_spp})")
+            + f", seed {settings.seed}, grid {settings.grid}, aperture {settings.aperture}, "
+            f"light-field margin {settings.margin} px")
+
+
+def _write_render_set(out_dir: Path, result) -> list[Path]:
+    """Write the stack, the light field and the previews into ``out_dir`` as one set; return the previews."""
     with file_set(out_dir, drop=RENDER_SET) as stage:
         write_stack(stage / "stack.exr", result.stack)
         if result.lightfield is not None:
             write_lightfield(stage / "lightfield.exr", result.lightfield)
         previews = write_previews(stage, result.stack, result.lightfield)
+    return previews
+
+
+def _echo_written(out_dir: Path, camera: Camera, settings: scenes.RenderSettings, result,
+                  previews: list[Path]) -> None:
+    """Print what the render wrote: its files, their sizes and render times."""
+    n_y, n_x = camera.resolution
     click.echo(f"stack: {camera.n_planes} planes of {n_x} x {n_y} px in {result.seconds['stack']:.2f} s "
                f"({len(result.stack.provenance['passes'])} passes) -> {out_dir / 'stack.exr'}")
     if result.lightfield is not None:

@@ -167,45 +167,86 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     camera = truth.camera
+    rows, stack = _rows(reconstructions, truth, stack)
+    scores = [score_lightfield(lf, truth) for _, lf, _ in rows]
+    _plot_re(scores, [label for label, _, _ in rows], camera, out / "refocus_error.png")
+    named = [("truth", truth)] + [(label, lf) for label, lf, _ in rows]
+    white = _write_views_figure(named, truth, out / "views.png")
+    depths, picks = _refocus_picks(scores, refocus_depths)
+    _write_refocus_figures(named, picks, out, white=white)
+    if stack is not None:
+        _write_stack_figure(stack, out / "stack.png")
+    records = _records(rows, scores)
+    baseline = records.pop(0) if stack is not None else None
+    write_json(out / "scores.json", {"truth": truth.provenance, "baseline": baseline, "reconstructions": records,
+                                     "refocus_depths": picks.tolist()})
+    lines = [f"# {title}", "", "## Camera", "", "```", camera.describe(), "```", ""]
+    lines += _truth_lines(truth)
+    lines += _score_lines(depths, baseline, records)
+    lines += _image_lines(baseline, picks, stack, figures, out)
+    text = "\n".join(lines)
+    return write_text(out / "report.md", text)
+
+
+def _rows(reconstructions: Sequence[tuple[Path, LightField]], truth: LightField,
+          stack: FocalStack | None) -> tuple[list[tuple[str, LightField, str | None]], FocalStack | None]:
+    """The ``(label, light field, file)`` rows to score (the trivial baseline first, given a stack) and the stack."""
+    camera = truth.camera
     labels = _labels(reconstructions)
     rows = list(zip(labels, [lf for _, lf in reconstructions], [str(path) for path, _ in reconstructions]))
     if stack is not None:
         if stack.camera.views != camera.views:  # the view grid samples the light field; the stack does not fix it
             stack = replace(stack, camera=stack.camera.with_grid(views=camera.views))
         rows.insert(0, (BASELINE, trivial_lightfield(stack, margin=truth.margin), None))
-    scores = [score_lightfield(lf, truth) for _, lf, _ in rows]
-    _plot_re(scores, [label for label, _, _ in rows], camera, out / "refocus_error.png")
+    return rows, stack
 
-    cq, cp = central_view(camera)
+
+def _write_views_figure(named: Sequence[tuple[str, LightField]], truth: LightField, path: Path) -> float:
+    """Write the central views and their errors against the truth; return the grey scale's white."""
+    cq, cp = central_view(truth.camera)
     true_view = truth.interior()[cq, cp]
     white = float(np.percentile(_grey(true_view), 99.5)) or 1.0
-    named = [("truth", truth)] + [(label, lf) for label, lf, _ in rows]
     views = [lf.interior()[cq, cp] for _, lf in named]
     _image_grid([("central view", views), ("|error|", [np.abs(v - true_view) for v in views])],
-                [name for name, _ in named], out / "views.png", white=white)
+                [name for name, _ in named], path, white=white)
+    return white
 
+
+def _refocus_picks(scores: Sequence[dict], refocus_depths: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
+    """The depths [m] of the RE sweep and those to refocus at (given, else the near end, middle and far end)."""
     depths = np.asarray(scores[0]["sweep"]["depths"]) if scores else np.array([])
     picks = np.asarray(refocus_depths, dtype=float) if len(refocus_depths) else (
         depths[[0, len(depths) // 2, -1]] if depths.size >= 3 else depths)
+    return depths, picks
+
+
+def _write_refocus_figures(named: Sequence[tuple[str, LightField]], picks: np.ndarray, out: Path, *,
+                           white: float) -> None:
+    """Write ``out/refocus/`` (every light field refocused at every pick) and their grid ``out/refocus.png``."""
     refocused = _refocus_images(named, picks, out / "refocus", white=white)
     _image_grid([(f"refocused at {z * 1e3:.1f} mm", images) for z, images in zip(picks, refocused)],
                 [name for name, _ in named], out / "refocus.png", white=white)
 
-    if stack is not None:
-        planes = [stack.data[i] / w for i, w in enumerate(stack.camera.weights)]
-        _image_grid([("S_i / w_i", planes)], [f"plane {i + 1}: {z * 1e3:.0f} mm" for i, z in
-                                               enumerate(stack.camera.focus_distances)], out / "stack.png",
-                    white=float(np.percentile(_grey(planes[-1]), 99.5)) or 1.0)
 
-    records = [{"file": path, "label": label, "seconds": _seconds(lf),
-                "parameters": _parameters(lf.extra["reconstruction"]) if "reconstruction" in lf.extra else None,
-                **{k: v for k, v in score.items() if k not in ("sweep", "quality")}}
-               for (label, lf, path), score in zip(rows, scores)]
-    baseline = records.pop(0) if stack is not None else None
-    write_json(out / "scores.json", {"truth": truth.provenance, "baseline": baseline, "reconstructions": records,
-                                     "refocus_depths": picks.tolist()})
+def _write_stack_figure(stack: FocalStack, path: Path) -> None:
+    """Write the measured focal stack, each plane divided by its detection weight."""
+    planes = [stack.data[i] / w for i, w in enumerate(stack.camera.weights)]
+    _image_grid([("S_i / w_i", planes)], [f"plane {i + 1}: {z * 1e3:.0f} mm" for i, z in
+                                           enumerate(stack.camera.focus_distances)], path,
+                white=float(np.percentile(_grey(planes[-1]), 99.5)) or 1.0)
 
-    lines = [f"# {title}", "", "## Camera", "", "```", camera.describe(), "```", ""]
+
+def _records(rows: Sequence[tuple[str, LightField, str | None]], scores: Sequence[dict]) -> list[dict[str, Any]]:
+    """The ``scores.json`` record of each row: file, label, solve time, parameters and scores."""
+    return [{"file": path, "label": label, "seconds": _seconds(lf),
+             "parameters": _parameters(lf.extra["reconstruction"]) if "reconstruction" in lf.extra else None,
+             **{k: v for k, v in score.items() if k not in ("sweep", "quality")}}
+            for (label, lf, path), score in zip(rows, scores)]
+
+
+def _truth_lines(truth: LightField) -> list[str]:
+    """Report lines on how the ground truth was rendered and its predicted noise floor (none without provenance)."""
+    lines: list[str] = []
     if truth.provenance:
         made = truth.provenance
         lines += [f"Ground truth: scene `{made.get('scene', '?')}`, {made.get('spp', '?')} spp, seed "
@@ -216,46 +257,68 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
             view = "" if predicted["psnr_min"] is None else f", worst-view PSNR {predicted['psnr_min']:.1f} dB"
             lines += [f"Its Monte Carlo noise floor, predicted by its pilot (`focalstack render --lightfield-spp "
                       f"auto`): max RE {predicted['max_re']:.4f}{view}.", ""]
-    lines += ["## Scores", "",
-              "Refocusing error (RE) over the sweep of "
-              f"{len(depths)} object depths from {depths[0] * 1e3:.0f} mm to {depths[-1] * 1e3:.0f} mm; "
-              "PSNR and SSIM of the central view and the mean over all open views; time: the solve, every "
-              "channel (resampling and file input/output excluded)."]
+    return lines
+
+
+def _score_lines(depths: np.ndarray, baseline: dict[str, Any] | None, records: list[dict[str, Any]]) -> list[str]:
+    """Report lines of the ``Scores`` section: what is scored, the table, the best row and the parameters."""
+    lines = ["## Scores", "",
+             "Refocusing error (RE) over the sweep of "
+             f"{len(depths)} object depths from {depths[0] * 1e3:.0f} mm to {depths[-1] * 1e3:.0f} mm; "
+             "PSNR and SSIM of the central view and the mean over all open views; time: the solve, every "
+             "channel (resampling and file input/output excluded)."]
     if baseline is not None:
         lines += ["", f"The first row, the **{BASELINE}**, is no reconstruction at all: every view is the reference "
                   "plane divided by its weight, S_ref / w_ref. It is the answer to beat; `/ baseline` is each "
                   "reconstruction's max RE as a fraction of the baseline's (below 1: better)."]
+    lines += _table_lines(baseline, records)
+    if any("undefined" in r for r in records + ([baseline] if baseline else [])):
+        lines += ["", f"n/a: {UNDEFINED_QUALITY}; the refocusing error is defined."]
+    if records:
+        best = min(records, key=lambda r: r["max_re"])
+        lines += ["", f"Lowest maximum refocusing error: **{best['label']}** ({best['max_re']:.4f})."]
+    lines += _parameter_lines(baseline, records)
+    return lines
+
+
+def _table_lines(baseline: dict[str, Any] | None, records: list[dict[str, Any]]) -> list[str]:
+    """The markdown table of scores, one row per record (the baseline first, with a ``/ baseline`` column)."""
     fraction = [] if baseline is None else ["/ baseline"]
-    lines += ["", "| " + " | ".join(["reconstruction", "time [s]", "max RE", *fraction, "mean RE", "PSNR [dB]", "SSIM",
-                                     "mean PSNR [dB]", "mean SSIM"]) + " |",
-              "|---|" + "---:|" * (7 + len(fraction))]
+    lines = ["", "| " + " | ".join(["reconstruction", "time [s]", "max RE", *fraction, "mean RE", "PSNR [dB]", "SSIM",
+                                    "mean PSNR [dB]", "mean SSIM"]) + " |",
+             "|---|" + "---:|" * (7 + len(fraction))]
     for r in ([baseline] if baseline else []) + records:
         cells = [r["label"], "" if r["seconds"] is None else f"{r['seconds']:.2f}", f"{r['max_re']:.4f}"]
         cells += [f"{r['max_re'] / baseline['max_re']:.3f}" for _ in fraction]
         cells += [f"{r['mean_re']:.4f}"] + [_number(r[k], digits) for k, digits in
                                              (("psnr", 2), ("ssim", 4), ("psnr_mean", 2), ("ssim_mean", 4))]
         lines.append("| " + " | ".join(cells) + " |")
-    if any("undefined" in r for r in records + ([baseline] if baseline else [])):
-        lines += ["", f"n/a: {UNDEFINED_QUALITY}; the refocusing error is defined."]
-    if records:
-        best = min(records, key=lambda r: r["max_re"])
-        lines += ["", f"Lowest maximum refocusing error: **{best['label']}** ({best['max_re']:.4f})."]
+    return lines
+
+
+def _parameter_lines(baseline: dict[str, Any] | None, records: list[dict[str, Any]]) -> list[str]:
+    """The markdown table of the parameters each record ran with (nothing when none records any)."""
     described = [r for r in ([baseline] if baseline else []) + records if r["parameters"]]
-    if described:
-        lines += ["", "Parameters, as each file records them (every one chosen from the data unless marked "
-                  "given; lambda on the weighted problem):", "", "| reconstruction | parameters |", "|---|---|"]
-        lines += [f"| {r['label']} | {r['parameters']} |" for r in described]
-    lines += ["", "![refocusing error against depth](refocus_error.png)", "",
-              "## Images", "", "Central view of the truth, " + ("the baseline, " if baseline else "") +
-              "and each reconstruction, with its absolute error (same grey scale as the truth):", "",
-              "![central views](views.png)", "",
-              "Refocused at " + ", ".join(f"{z * 1e3:.1f} mm" for z in picks) + " (`refocus/`: each image as EXR "
-              "and PNG); a wrong light field shows as blur or ghosts where the truth is sharp:", "",
-              "![refocused images](refocus.png)", ""]
+    if not described:
+        return []
+    return (["", "Parameters, as each file records them (every one chosen from the data unless marked "
+             "given; lambda on the weighted problem):", "", "| reconstruction | parameters |", "|---|---|"]
+            + [f"| {r['label']} | {r['parameters']} |" for r in described])
+
+
+def _image_lines(baseline: dict[str, Any] | None, picks: np.ndarray, stack: FocalStack | None,
+                 figures: Sequence[tuple[str, str]], out: Path) -> list[str]:
+    """Report lines that show the figures: RE against depth, the ``Images`` section and the extra ``figures``."""
+    lines = ["", "![refocusing error against depth](refocus_error.png)", "",
+             "## Images", "", "Central view of the truth, " + ("the baseline, " if baseline else "") +
+             "and each reconstruction, with its absolute error (same grey scale as the truth):", "",
+             "![central views](views.png)", "",
+             "Refocused at " + ", ".join(f"{z * 1e3:.1f} mm" for z in picks) + " (`refocus/`: each image as EXR "
+             "and PNG); a wrong light field shows as blur or ghosts where the truth is sharp:", "",
+             "![refocused images](refocus.png)", ""]
     if stack is not None:
         lines += ["The measured focal stack, each plane divided by its detection weight:", "",
                   "![focal stack](stack.png)", ""]
     for caption, figure in figures:
         lines += [f"{caption}:", "", f"![{caption}]({os.path.relpath(figure, out)})", ""]
-    text = "\n".join(lines)
-    return write_text(out / "report.md", text)
+    return lines

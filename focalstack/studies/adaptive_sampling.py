@@ -42,7 +42,7 @@ from typing import Any
 import numpy as np
 
 from focalstack import scenes
-from focalstack.design.sampling import choose_sampling
+from focalstack.design.sampling import Sampling, choose_sampling
 from focalstack.lightfield.products import luminance
 from focalstack.plotting import new_figure, save_figure
 from focalstack.recon import solvers
@@ -171,103 +171,155 @@ def render_task(point: dict[str, Any]) -> dict[str, Any]:
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
-    analytic = [r for r in rows if r["source"] == "analytic"]
-    data = "; ".join(
-        ([f"analytic scenes: {data_label(analytic)} of the {config['reference_views']}-view operator, which the "
-          "n-view models miss by their angular sampling only"] if analytic else []) +
-        (["rendered scenes: the ray-traced stack, predicted from each n-view rendered light field"]
-         if len(analytic) < len(rows) else []))
-    summary: dict[str, Any] = {"data": data, "choices": {}}
+    data = _data_description(config, rows)
+    summary: dict[str, Any] = {"data": data, "choices": _choices(config)}
     md = ["# Scene-adapted sampling\n", config_lines(config), "", f"Data: {data}.\n",
           f"Sizes and sampling: {data_statement(rows)}.\n"]
-    for name in config["report_scenes"]:
-        scene = study_scene(name, resolution=config["resolution"], views=1)
-        if scene.builder == "disks":
-            pilot_problem = make_problem(problem_point(scene=name, resolution=config["resolution"],
-                                                       views=auto_views(name, config),
-                                                       supersample=config["supersample"]))
-            choice = choose_sampling(pilot_problem.camera, max_shear_px=config["max_shear_px"],
-                                     pilot=pilot_problem.truth, pilot_margin=pilot_problem.operator.margin,
-                                     noise_target=config["noise_target"])
-        else:
-            choice = choose_sampling(scene.camera, max_shear_px=config["max_shear_px"])
-
-        full = scenes.load_scene(name).camera
-        at_native = choose_sampling(full, max_shear_px=config["max_shear_px"])
-        summary["choices"][name] = {"study_grid": choice.to_dict(), "shipped_grid": at_native.to_dict(),
-                                    "shipped_views": list(full.views)}
-    md += ["## Automatic choices\n", "| scene | grid | views | shift per view [px] | spp for noise target | "
-           "magnification-free | field-edge shift [px] |", "|---|---|---|---|---|---|---|"]
-    for name, c in summary["choices"].items():
-        for label, s in (("study", c["study_grid"]), ("shipped", c["shipped_grid"])):
-            md.append(f"| {name} | {label} | {s['views']} | {s['max_shear_px']:.3f} | {s['spp'] or '-'} | "
-                      f"{s['magnification_free']} | {s['edge_shift_px']:.2f} |")
-    md.append("")
+    md += _choice_lines(summary["choices"])
     for scene, source in config["scenes"]:
         sub = sorted((r for r in rows if r["scene"] == scene and r["source"] == source), key=lambda r: r["views"])
         if not sub:
             continue
         key = scene if source == "analytic" else f"{scene}-render"
-        auto, fine_n = auto_views(scene, config, source), fine_views(scene, source, config)
-        a = next(r for r in sub if r["views"] == auto)
-        fine = next(r for r in sub if r["views"] == fine_n)
-        target = config["accuracy_target"]
-        verdict = {"data": data_label(sub), "auto_views": auto, "auto_model_error": a["model_error"],
-                   "auto_max_re": a["max_re"], "fine_views": fine["views"], "fine_model_error": fine["model_error"],
-                   "fine_max_re": fine["max_re"], "meets_target": a["model_error"] <= target,
-                   "cost_ratio_fine_over_auto": fine["samples"] / a["samples"],
-                   "time_ratio_fine_over_auto": fine["seconds"] / a["seconds"]}
-        if source == "render":
-            # Below a noise floor above the target the subtraction cannot tell the settings apart.
-            verdict |= {"resolved": a["noise_floor"] <= target,
-                        "auto_noise_floor": a["noise_floor"], "fine_noise_floor": fine["noise_floor"],
-                        "render_time_ratio_fine_over_auto": fine["render_seconds"] / a["render_seconds"]}
-        summary[key] = verdict
-        fig = new_figure(10, 4)
-        ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
-        n = [r["views"] for r in sub]
-        ax1.plot(n, [r["model_error"] for r in sub], "o-", label="stack model error" +
-                 (" (above the noise floor)" if source == "render" else ""))
-        if source == "render":
-            ax1.plot(n, [r["noise_floor"] for r in sub], "^:", label="Monte Carlo noise floor")
-        ax1.plot(n, [r["max_re"] for r in sub], "s--", label="max RE of the reconstruction")
-        ax1.axhline(target, color="k", ls=":", lw=0.8, label=f"target {target:g}")
-        ax1.axvline(auto, color="tab:green", lw=1, label=f"automatic: {auto} views")
-        ax1.axvline(fine["views"], color="tab:red", lw=1, ls="--", label=f"fixed fine: {fine['views']} views")
-        ax1.set_yscale("log")
-        ax1.set_xlabel("views per side")
-        ax1.legend(fontsize=7, title=data_label(sub), title_fontsize=7)
-        ax2.plot([r["samples"] for r in sub], [max(r["model_error"], 1e-6) for r in sub], "o-")
-        for r in sub:
-            ax2.annotate(str(r["views"]), (r["samples"], max(r["model_error"], 1e-6)), fontsize=7)
-        ax2.set_xscale("log")
-        ax2.set_yscale("log")
-        ax2.set_xlabel("light-field samples (cost)")
-        ax2.set_ylabel("stack model error")
-        save_figure(fig, directory / f"adaptive_{key}.png")
-        if source == "render":
-            ref = (f"Reference: the ray-traced stack ({config['render_resolution']} px, {config['render_spp']} spp, "
-                   f"seeds {config['render_seeds']}); model error above the Monte Carlo noise floor (auto "
-                   f"{a['noise_floor']:.4f}, fine {fine['noise_floor']:.4f}); light-field render time "
-                   f"{verdict['render_time_ratio_fine_over_auto']:.1f}x for the fine setting."
-                   + ("" if verdict["resolved"] else f" The noise floor exceeds the target {target:g}: the verdict "
-                      "is not resolved at this spp (raise render_spp)."))
-        else:
-            ref = f"Reference: {config['reference_views']} views per side."
-        md += [f"## {key}\n", f"![adaptive](adaptive_{key}.png)\n", f"Data: {verdict['data']}.\n",
-               f"Automatic choice: {auto} views per side, model error {a['model_error']:.4f} "
-               f"({'meets' if verdict['meets_target'] else 'misses'} the target {target:g}), max RE "
-               f"{a['max_re']:.4f}; the fixed fine setting of {fine['views']} views reaches {fine['model_error']:.4f} "
-               f"(max RE {fine['max_re']:.4f}) at {verdict['cost_ratio_fine_over_auto']:.1f}x the light-field samples "
-               f"and {verdict['time_ratio_fine_over_auto']:.1f}x the reconstruction time. {ref}\n",
-               markdown_table(sub, ["views", "n_open", "shear_per_view_px", "model_error",
-                                    *(["raw_model_error", "noise_floor", "render_seconds"] if source == "render"
-                                      else []), "max_re", "samples", "seconds"],
-                              formats={"shear_per_view_px": ".3f", "model_error": ".4f", "max_re": ".4f",
-                                       "raw_model_error": ".4f", "noise_floor": ".4f", "render_seconds": ".2f",
-                                       "seconds": ".4f"}), ""]
+        summary[key], lines = _report_scene(config, key, scene, source, sub, directory)
+        md += lines
     write_report(directory, NAME, config, rows, summary, "\n".join(md))
     return summary
+
+
+def _data_description(config: dict[str, Any], rows: list[dict[str, Any]]) -> str:
+    """What the data of the analytic and of the rendered scenes are, as one phrase."""
+    analytic = [r for r in rows if r["source"] == "analytic"]
+    return "; ".join(
+        ([f"analytic scenes: {data_label(analytic)} of the {config['reference_views']}-view operator, which the "
+          "n-view models miss by their angular sampling only"] if analytic else []) +
+        (["rendered scenes: the ray-traced stack, predicted from each n-view rendered light field"]
+         if len(analytic) < len(rows) else []))
+
+
+def _choices(config: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """The automatic sampling choice of every report scene, at study size and at its shipped size."""
+    choices = {}
+    for name in config["report_scenes"]:
+        choice = _study_choice(name, config)
+        full = scenes.load_scene(name).camera
+        at_native = choose_sampling(full, max_shear_px=config["max_shear_px"])
+        choices[name] = {"study_grid": choice.to_dict(), "shipped_grid": at_native.to_dict(),
+                         "shipped_views": list(full.views)}
+    return choices
+
+
+def _study_choice(name: str, config: dict[str, Any]) -> Sampling:
+    """The sampling choice for scene ``name`` at study size (disks scenes: with a pilot for the spp too)."""
+    scene = study_scene(name, resolution=config["resolution"], views=1)
+    if scene.builder == "disks":
+        pilot_problem = make_problem(problem_point(scene=name, resolution=config["resolution"],
+                                                   views=auto_views(name, config),
+                                                   supersample=config["supersample"]))
+        return choose_sampling(pilot_problem.camera, max_shear_px=config["max_shear_px"],
+                               pilot=pilot_problem.truth, pilot_margin=pilot_problem.operator.margin,
+                               noise_target=config["noise_target"])
+    return choose_sampling(scene.camera, max_shear_px=config["max_shear_px"])
+
+
+def _choice_lines(choices: dict[str, dict[str, Any]]) -> list[str]:
+    """The report's table of the automatic choices, study and shipped grid of each scene."""
+    md = ["## Automatic choices\n", "| scene | grid | views | shift per view [px] | spp for noise target | "
+          "magnification-free | field-edge shift [px] |", "|---|---|---|---|---|---|---|"]
+    for name, c in choices.items():
+        for label, s in (("study", c["study_grid"]), ("shipped", c["shipped_grid"])):
+            md.append(f"| {name} | {label} | {s['views']} | {s['max_shear_px']:.3f} | {s['spp'] or '-'} | "
+                      f"{s['magnification_free']} | {s['edge_shift_px']:.2f} |")
+    md.append("")
+    return md
+
+
+def _report_scene(config: dict[str, Any], key: str, scene: str, source: str, sub: list[dict[str, Any]],
+                  directory: Path) -> tuple[dict[str, Any], list[str]]:
+    """Judge one scene's automatic views against its fixed fine setting, draw it; return the verdict and lines."""
+    auto, fine_n = auto_views(scene, config, source), fine_views(scene, source, config)
+    a = next(r for r in sub if r["views"] == auto)
+    fine = next(r for r in sub if r["views"] == fine_n)
+    verdict = _verdict(sub, a, fine, auto=auto, target=config["accuracy_target"], source=source)
+    _plot_scene(sub, fine, directory / f"adaptive_{key}.png", auto=auto, target=config["accuracy_target"],
+                source=source)
+    return verdict, _scene_lines(config, key, sub, a, fine, verdict, auto=auto, source=source)
+
+
+def _verdict(sub: list[dict[str, Any]], a: dict[str, Any], fine: dict[str, Any], *, auto: int, target: float,
+             source: str) -> dict[str, Any]:
+    """The summary of one scene: errors and costs of the automatic and the fine setting, target met or not."""
+    verdict = {"data": data_label(sub), "auto_views": auto, "auto_model_error": a["model_error"],
+               "auto_max_re": a["max_re"], "fine_views": fine["views"], "fine_model_error": fine["model_error"],
+               "fine_max_re": fine["max_re"], "meets_target": a["model_error"] <= target,
+               "cost_ratio_fine_over_auto": fine["samples"] / a["samples"],
+               "time_ratio_fine_over_auto": fine["seconds"] / a["seconds"]}
+    if source == "render":
+        # Below a noise floor above the target the subtraction cannot tell the settings apart.
+        verdict |= {"resolved": a["noise_floor"] <= target,
+                    "auto_noise_floor": a["noise_floor"], "fine_noise_floor": fine["noise_floor"],
+                    "render_time_ratio_fine_over_auto": fine["render_seconds"] / a["render_seconds"]}
+    return verdict
+
+
+def _plot_scene(sub: list[dict[str, Any]], fine: dict[str, Any], path: Path, *, auto: int, target: float,
+                source: str) -> None:
+    """Write one scene's chart: errors against views per side, and model error against cost."""
+    fig = new_figure(10, 4)
+    ax1, ax2 = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
+    n = [r["views"] for r in sub]
+    ax1.plot(n, [r["model_error"] for r in sub], "o-", label="stack model error" +
+             (" (above the noise floor)" if source == "render" else ""))
+    if source == "render":
+        ax1.plot(n, [r["noise_floor"] for r in sub], "^:", label="Monte Carlo noise floor")
+    ax1.plot(n, [r["max_re"] for r in sub], "s--", label="max RE of the reconstruction")
+    ax1.axhline(target, color="k", ls=":", lw=0.8, label=f"target {target:g}")
+    ax1.axvline(auto, color="tab:green", lw=1, label=f"automatic: {auto} views")
+    ax1.axvline(fine["views"], color="tab:red", lw=1, ls="--", label=f"fixed fine: {fine['views']} views")
+    ax1.set_yscale("log")
+    ax1.set_xlabel("views per side")
+    ax1.legend(fontsize=7, title=data_label(sub), title_fontsize=7)
+    ax2.plot([r["samples"] for r in sub], [max(r["model_error"], 1e-6) for r in sub], "o-")
+    for r in sub:
+        ax2.annotate(str(r["views"]), (r["samples"], max(r["model_error"], 1e-6)), fontsize=7)
+    ax2.set_xscale("log")
+    ax2.set_yscale("log")
+    ax2.set_xlabel("light-field samples (cost)")
+    ax2.set_ylabel("stack model error")
+    save_figure(fig, path)
+
+
+def _reference_sentence(config: dict[str, Any], a: dict[str, Any], fine: dict[str, Any],
+                        verdict: dict[str, Any], *, source: str) -> str:
+    """The sentence on what one scene's settings are compared against (rendered: with the noise floors)."""
+    if source != "render":
+        return f"Reference: {config['reference_views']} views per side."
+    target = config["accuracy_target"]
+    return (f"Reference: the ray-traced stack ({config['render_resolution']} px, {config['render_spp']} spp, "
+            f"seeds {config['render_seeds']}); model error above the Monte Carlo noise floor (auto "
+            f"{a['noise_floor']:.4f}, fine {fine['noise_floor']:.4f}); light-field render time "
+            f"{verdict['render_time_ratio_fine_over_auto']:.1f}x for the fine setting."
+            + ("" if verdict["resolved"] else f" The noise floor exceeds the target {target:g}: the verdict "
+               "is not resolved at this spp (raise render_spp)."))
+
+
+def _scene_lines(config: dict[str, Any], key: str, sub: list[dict[str, Any]], a: dict[str, Any],
+                 fine: dict[str, Any], verdict: dict[str, Any], *, auto: int, source: str) -> list[str]:
+    """One scene's section of the report: chart, data, the verdict in words and the table of settings."""
+    target = config["accuracy_target"]
+    ref = _reference_sentence(config, a, fine, verdict, source=source)
+    return [f"## {key}\n", f"![adaptive](adaptive_{key}.png)\n", f"Data: {verdict['data']}.\n",
+            f"Automatic choice: {auto} views per side, model error {a['model_error']:.4f} "
+            f"({'meets' if verdict['meets_target'] else 'misses'} the target {target:g}), max RE "
+            f"{a['max_re']:.4f}; the fixed fine setting of {fine['views']} views reaches {fine['model_error']:.4f} "
+            f"(max RE {fine['max_re']:.4f}) at {verdict['cost_ratio_fine_over_auto']:.1f}x the light-field samples "
+            f"and {verdict['time_ratio_fine_over_auto']:.1f}x the reconstruction time. {ref}\n",
+            markdown_table(sub, ["views", "n_open", "shear_per_view_px", "model_error",
+                                 *(["raw_model_error", "noise_floor", "render_seconds"] if source == "render"
+                                   else []), "max_re", "samples", "seconds"],
+                           formats={"shear_per_view_px": ".3f", "model_error": ".4f", "max_re": ".4f",
+                                    "raw_model_error": ".4f", "noise_floor": ".4f", "render_seconds": ".2f",
+                                    "seconds": ".4f"}), ""]
 
 
 STUDY = Study(NAME, configure, points, task, report)

@@ -153,103 +153,160 @@ def time_to_reach(front: list[dict[str, Any]], trivial: dict[str, Any] | None,
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     summary: dict[str, Any] = {}
-    md = ["# Speed against accuracy\n", config_lines({k: v for k, v in config.items()
-                                                    if k not in ("render_data", "renders")}), "",
-          "Every solver with its data-chosen parameters (as `focalstack recon`), the default weighting "
-          f"`{DEFAULT_WEIGHTING}`, and `gd` also with `paper` and `none`. Times: one worker, the solver's "
-          "precomputation included, scoring excluded; each curve is the max RE after "
-          + ("every iteration" if config["curve"] == "every" else
-             "iterations 1, 2, 3, 4, 6, 8, 12, 16, 24 ... and the last") + ".\n"]
+    md = _intro_lines(config)
     keys = list(dict.fromkeys((r["scene"], r["source"]) for r in rows))
     for scene, source in keys:
-        name = f"{scene}-{source}"
         sub = [r for r in rows if (r["scene"], r["source"]) == (scene, source)]
-        data = data_label(sub)
-        size = f"{sub[0]['resolution']} x {sub[0]['resolution']} px, {sub[0]['views']} x {sub[0]['views']} views"
-        floor = None
-        if source == "render" and scene in config.get("render_data", {}):
-            sentence, floor, _ = render_data_sentence(config["render_data"][scene])
-        else:
-            sentence = (f"Data: synthesised: the closed-form light field of `{scene}` ({size}, supersampled "
-                        f"{sub[0]['supersample']}x) and its stack W A L, model-consistent; the truth is exact "
-                        "(no noise floor)." if source == "analytic" else f"Data: ray traced in this process ({size}).")
-        trivial = next((r for r in sub if r["solver"] == "trivial"), None)
-        everything = curve_points(sub)
-        front = [everything[i] for i in pareto_front([p["seconds"] for p in everything],
-                                                     [p["max_re"] for p in everything])]
-        finals = {(p["run"], p["iteration"]) for p in front}
-        for r in sub:
-            r["pareto"] = (label(r), r["iterations"]) in finals
-            r["over_trivial"] = r["max_re"] / trivial["max_re"] if trivial else None
-        fig = new_figure(7, 5)
-        ax = fig.add_subplot(1, 1, 1)
-        for r in sub:
-            if r["solver"] == "trivial":
-                ax.axhline(r["max_re"], color="k", lw=0.8, ls="-.")
-                ax.scatter([r["seconds"]], [r["max_re"]], color="k", marker="s", s=30, label="trivial baseline")
-                continue
-            colour = COLOURS.get(r["solver"], "tab:gray")
-            scored = [(t, e) for t, e in zip(r["time"], r["max_re_curve"]) if e is not None]
-            ax.plot(*zip(*scored), LINES.get(r["weighting"], "-"), color=colour, lw=1)
-            ax.scatter([r["seconds"]], [r["max_re"]], color=colour, s=25, label=label(r))
-        ax.plot([p["seconds"] for p in front], [p["max_re"] for p in front], "k--", lw=0.8, alpha=0.6,
-                label="Pareto front")
-        if floor is not None:
-            ax.axhline(floor, color="0.5", ls=":", lw=0.8, label="truth noise floor")
-        ax.set_xscale("log")
-        ax.set_yscale("log")
-        ax.set_xlabel("reconstruction time [s]")
-        ax.set_ylabel("maximum refocusing error")
-        ax.set_title(f"{scene} ({source}): {size}", fontsize=9)
-        ax.legend(fontsize=7, title=data, title_fontsize=7, ncol=2)
-        save_figure(fig, directory / f"pareto_{name}.png")
-        solved = [r for r in sub if r["solver"] != "trivial"]
-        best = min(solved, key=lambda r: r["max_re"]) if solved else None
-        entry: dict[str, Any] = {"data": data, "data_sentence": sentence, "floor_max_re": floor, "pareto": front,
-                                 "time_to_reach": time_to_reach(front, trivial),
-                                 "runs": {label(r): {k: r[k] for k in ("seconds", "iterations", "max_re",
-                                                                       "over_trivial")} for r in sub}}
-        if trivial is not None:
-            entry["trivial"] = {"seconds": trivial["seconds"], "max_re": trivial["max_re"]}
-        if best is not None:
-            entry["best"] = {"run": label(best), "seconds": best["seconds"], "max_re": best["max_re"],
-                             "over_trivial": best["over_trivial"]}
-        gd25 = next((r for r in sub if r["solver"] == "gd" and r["weighting"] == DEFAULT_WEIGHTING), None)
-        if gd25 is not None:
-            entry["gd25"] = {"seconds": gd25["seconds"], "max_re": gd25["max_re"]}
-            fastest = min((p for p in everything if p["max_re"] <= gd25["max_re"]), key=lambda p: p["seconds"])
-            entry["fastest_at_gd25_accuracy"] = fastest
-            entry["speedup_over_gd25"] = gd25["seconds"] / fastest["seconds"]
-        summary[name] = entry
-        md += [f"## {scene} ({source})\n", f"{sentence} Stack: {data}.\n", f"![Pareto front](pareto_{name}.png)\n"]
-        if entry["time_to_reach"]:
-            md += ["Time to reach each max RE (the first point of the Pareto front at or below it):\n",
-                   markdown_table(entry["time_to_reach"], ["max_re_target", "run", "iteration", "seconds", "max_re"],
-                                  formats={"max_re_target": ".3f", "seconds": ".3g", "max_re": ".4f"}), ""]
-        if trivial is not None and best is not None:
-            md.append(f"Trivial baseline: max RE {trivial['max_re']:.4f}. Best: `{label(best)}` with max RE "
-                      f"{best['max_re']:.4f} ({best['over_trivial']:.2f}x the baseline's) in "
-                      f"{best['seconds']:.3g} s.\n")
-        if gd25 is not None:
-            f = entry["fastest_at_gd25_accuracy"]
-            md.append(f"`gd` (25 iterations, {DEFAULT_WEIGHTING} weighting) reaches max RE {gd25['max_re']:.4f} in "
-                      f"{gd25['seconds']:.3g} s; the first point of any curve at least as accurate is `{f['run']}` "
-                      f"after {f['iteration']} iteration(s), max RE {f['max_re']:.4f} in {f['seconds']:.3g} s, "
-                      f"{entry['speedup_over_gd25']:.3g}x faster.\n")
-        table = [{**r, "run": label(r)} for r in sub]
-        md.append(markdown_table(table, ["run", "iterations", "seconds", "max_re", "over_trivial", "mean_re",
-                                         "pareto"],
-                                 formats={"seconds": ".4f", "max_re": ".4f", "over_trivial": ".3f",
-                                          "mean_re": ".4f"}))
-        warned = [r for r in sub if r.get("warnings")]
-        if warned:
-            md.append(f"\n{len(warned)} run(s) finished with a solver warning, kept in `results.json`: "
-                      + ", ".join(f"`{label(r)}`" for r in warned) + ".")
-        md.append("")
+        summary[f"{scene}-{source}"], lines = _report_scene(config, scene, source, sub, directory)
+        md += lines
     md.append("`over_trivial`: max RE over the trivial baseline's (below 1: the reconstruction beats doing nothing). "
               "Points never share cores (one worker process).")
     write_report(directory, NAME, config, rows, summary, "\n".join(md))
     return summary
+
+
+def _intro_lines(config: dict[str, Any]) -> list[str]:
+    """The report's title, configuration and what every run and curve is."""
+    return ["# Speed against accuracy\n", config_lines({k: v for k, v in config.items()
+                                                       if k not in ("render_data", "renders")}), "",
+            "Every solver with its data-chosen parameters (as `focalstack recon`), the default weighting "
+            f"`{DEFAULT_WEIGHTING}`, and `gd` also with `paper` and `none`. Times: one worker, the solver's "
+            "precomputation included, scoring excluded; each curve is the max RE after "
+            + ("every iteration" if config["curve"] == "every" else
+               "iterations 1, 2, 3, 4, 6, 8, 12, 16, 24 ... and the last") + ".\n"]
+
+
+def _report_scene(config: dict[str, Any], scene: str, source: str, sub: list[dict[str, Any]],
+                  directory: Path) -> tuple[dict[str, Any], list[str]]:
+    """Mark the Pareto runs of one scene's rows, draw its chart; return its summary entry and report lines."""
+    name = f"{scene}-{source}"
+    data = data_label(sub)
+    size = f"{sub[0]['resolution']} x {sub[0]['resolution']} px, {sub[0]['views']} x {sub[0]['views']} views"
+    sentence, floor = _data_sentence(config, scene, source, sub, size)
+    trivial = next((r for r in sub if r["solver"] == "trivial"), None)
+    everything = curve_points(sub)
+    front = _mark_pareto(sub, everything, trivial)
+    _plot_curves(sub, front, floor, directory / f"pareto_{name}.png", title=f"{scene} ({source}): {size}",
+                 data=data)
+    entry = _scene_entry(sub, everything, front, trivial, data=data, sentence=sentence, floor=floor)
+    return entry, _scene_lines(scene, source, sub, entry, trivial, data=data, sentence=sentence)
+
+
+def _data_sentence(config: dict[str, Any], scene: str, source: str, sub: list[dict[str, Any]],
+                   size: str) -> tuple[str, float | None]:
+    """The sentence on where a scene's data come from, and its truth's noise floor (max RE; none if exact)."""
+    floor = None
+    if source == "render" and scene in config.get("render_data", {}):
+        sentence, floor, _ = render_data_sentence(config["render_data"][scene])
+    else:
+        sentence = (f"Data: synthesised: the closed-form light field of `{scene}` ({size}, supersampled "
+                    f"{sub[0]['supersample']}x) and its stack W A L, model-consistent; the truth is exact "
+                    "(no noise floor)." if source == "analytic" else f"Data: ray traced in this process ({size}).")
+    return sentence, floor
+
+
+def _mark_pareto(sub: list[dict[str, Any]], everything: list[dict[str, Any]],
+                 trivial: dict[str, Any] | None) -> list[dict[str, Any]]:
+    """The Pareto front of every curve point; marks each row ``pareto`` and sets its ``over_trivial``."""
+    front = [everything[i] for i in pareto_front([p["seconds"] for p in everything],
+                                                 [p["max_re"] for p in everything])]
+    finals = {(p["run"], p["iteration"]) for p in front}
+    for r in sub:
+        r["pareto"] = (label(r), r["iterations"]) in finals
+        r["over_trivial"] = r["max_re"] / trivial["max_re"] if trivial else None
+    return front
+
+
+def _plot_curves(sub: list[dict[str, Any]], front: list[dict[str, Any]], floor: float | None, path: Path, *,
+                 title: str, data: str) -> None:
+    """Write one scene's chart: each run's curve of time against max RE, the baseline, the front, the floor."""
+    fig = new_figure(7, 5)
+    ax = fig.add_subplot(1, 1, 1)
+    for r in sub:
+        if r["solver"] == "trivial":
+            ax.axhline(r["max_re"], color="k", lw=0.8, ls="-.")
+            ax.scatter([r["seconds"]], [r["max_re"]], color="k", marker="s", s=30, label="trivial baseline")
+            continue
+        colour = COLOURS.get(r["solver"], "tab:gray")
+        scored = [(t, e) for t, e in zip(r["time"], r["max_re_curve"]) if e is not None]
+        ax.plot(*zip(*scored), LINES.get(r["weighting"], "-"), color=colour, lw=1)
+        ax.scatter([r["seconds"]], [r["max_re"]], color=colour, s=25, label=label(r))
+    ax.plot([p["seconds"] for p in front], [p["max_re"] for p in front], "k--", lw=0.8, alpha=0.6,
+            label="Pareto front")
+    if floor is not None:
+        ax.axhline(floor, color="0.5", ls=":", lw=0.8, label="truth noise floor")
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("reconstruction time [s]")
+    ax.set_ylabel("maximum refocusing error")
+    ax.set_title(title, fontsize=9)
+    ax.legend(fontsize=7, title=data, title_fontsize=7, ncol=2)
+    save_figure(fig, path)
+
+
+def _best(sub: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The solved run (not the baseline) with the lowest max RE, if any."""
+    solved = [r for r in sub if r["solver"] != "trivial"]
+    return min(solved, key=lambda r: r["max_re"]) if solved else None
+
+
+def _gd25(sub: list[dict[str, Any]]) -> dict[str, Any] | None:
+    """The ``gd`` run with the default weighting (25 iterations), if any."""
+    return next((r for r in sub if r["solver"] == "gd" and r["weighting"] == DEFAULT_WEIGHTING), None)
+
+
+def _scene_entry(sub: list[dict[str, Any]], everything: list[dict[str, Any]], front: list[dict[str, Any]],
+                 trivial: dict[str, Any] | None, *, data: str, sentence: str, floor: float | None) -> dict[str, Any]:
+    """One scene's summary: data, front, time to reach each target, every run, the baseline, best and gd."""
+    best, gd25 = _best(sub), _gd25(sub)
+    entry: dict[str, Any] = {"data": data, "data_sentence": sentence, "floor_max_re": floor, "pareto": front,
+                             "time_to_reach": time_to_reach(front, trivial),
+                             "runs": {label(r): {k: r[k] for k in ("seconds", "iterations", "max_re",
+                                                                   "over_trivial")} for r in sub}}
+    if trivial is not None:
+        entry["trivial"] = {"seconds": trivial["seconds"], "max_re": trivial["max_re"]}
+    if best is not None:
+        entry["best"] = {"run": label(best), "seconds": best["seconds"], "max_re": best["max_re"],
+                         "over_trivial": best["over_trivial"]}
+    if gd25 is not None:
+        entry["gd25"] = {"seconds": gd25["seconds"], "max_re": gd25["max_re"]}
+        fastest = min((p for p in everything if p["max_re"] <= gd25["max_re"]), key=lambda p: p["seconds"])
+        entry["fastest_at_gd25_accuracy"] = fastest
+        entry["speedup_over_gd25"] = gd25["seconds"] / fastest["seconds"]
+    return entry
+
+
+def _scene_lines(scene: str, source: str, sub: list[dict[str, Any]], entry: dict[str, Any],
+                 trivial: dict[str, Any] | None, *, data: str, sentence: str) -> list[str]:
+    """One scene's section of the report: data, chart, time to reach, best and gd, the table, warnings."""
+    name = f"{scene}-{source}"
+    best, gd25 = _best(sub), _gd25(sub)
+    md = [f"## {scene} ({source})\n", f"{sentence} Stack: {data}.\n", f"![Pareto front](pareto_{name}.png)\n"]
+    if entry["time_to_reach"]:
+        md += ["Time to reach each max RE (the first point of the Pareto front at or below it):\n",
+               markdown_table(entry["time_to_reach"], ["max_re_target", "run", "iteration", "seconds", "max_re"],
+                              formats={"max_re_target": ".3f", "seconds": ".3g", "max_re": ".4f"}), ""]
+    if trivial is not None and best is not None:
+        md.append(f"Trivial baseline: max RE {trivial['max_re']:.4f}. Best: `{label(best)}` with max RE "
+                  f"{best['max_re']:.4f} ({best['over_trivial']:.2f}x the baseline's) in "
+                  f"{best['seconds']:.3g} s.\n")
+    if gd25 is not None:
+        f = entry["fastest_at_gd25_accuracy"]
+        md.append(f"`gd` (25 iterations, {DEFAULT_WEIGHTING} weighting) reaches max RE {gd25['max_re']:.4f} in "
+                  f"{gd25['seconds']:.3g} s; the first point of any curve at least as accurate is `{f['run']}` "
+                  f"after {f['iteration']} iteration(s), max RE {f['max_re']:.4f} in {f['seconds']:.3g} s, "
+                  f"{entry['speedup_over_gd25']:.3g}x faster.\n")
+    table = [{**r, "run": label(r)} for r in sub]
+    md.append(markdown_table(table, ["run", "iterations", "seconds", "max_re", "over_trivial", "mean_re",
+                                     "pareto"],
+                             formats={"seconds": ".4f", "max_re": ".4f", "over_trivial": ".3f",
+                                      "mean_re": ".4f"}))
+    warned = [r for r in sub if r.get("warnings")]
+    if warned:
+        md.append(f"\n{len(warned)} run(s) finished with a solver warning, kept in `results.json`: "
+                  + ", ".join(f"`{label(r)}`" for r in warned) + ".")
+    md.append("")
+    return md
 
 
 STUDY = Study(NAME, configure, points, task, report, timing=True, prepare=prepare)

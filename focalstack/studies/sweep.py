@@ -390,54 +390,87 @@ def run_sweep(name: str, task: Task, points: Sequence[Mapping[str, Any]], direct
     if not callable(task):
         raise FocalstackError(f"sweep {name!r}: the task must be callable, got {task!r}")
     normal = [normalise_point(p) for p in points]
+    keys = _unique_keys(name, normal)
+    _check_scheduler(scheduler, n_workers)
+    directory = Path(directory)
+    output_folder(points_dir(directory))
+    todo, stale = _todo(directory, normal, keys)
+    if stale and progress:
+        print(f"sweep {name!r}: {stale} saved point(s) were made by other code (now {code_version()}); "
+              f"computing them again", file=sys.stderr)
+    args = (str(directory), name, renders, threads, code_version())
+    outcomes: dict[str, dict[str, Any]] = {}
+    if todo and scheduler == "sync":
+        outcomes = _run_here(task, todo, args, name=name, progress=progress)
+    elif todo:
+        outcomes = _run_on_dask(task, todo, args, name=name, scheduler=scheduler, n_workers=n_workers,
+                                progress=progress)
+    failures = [PointFailure(k, p, outcomes[k]["error"], outcomes[k]["traceback"])
+                for p, k in zip(normal, keys) if k in outcomes and not outcomes[k]["ok"]]
+    return SweepResult(name, directory, load_records(directory, normal), failures,
+                       ran=len(todo), skipped=len(normal) - len(todo), stale=stale)
+
+
+def _unique_keys(name: str, normal: Sequence[dict[str, Any]]) -> list[str]:
+    """The key of every normalised point, refusing two equal points."""
     keys = [point_key(p) for p in normal]
     seen: dict[str, int] = {}
     for i, key in enumerate(keys):
         if key in seen:
             raise FocalstackError(f"sweep {name!r}: points {seen[key]} and {i} are the same ({describe_point(normal[i])})")
         seen[key] = i
+    return keys
+
+
+def _check_scheduler(scheduler: str, n_workers: int | None) -> None:
+    """Refuse an unknown scheduler, or a local worker count the machine cannot give, before any folder exists."""
     if scheduler not in SCHEDULERS and "://" not in str(scheduler):
         raise FocalstackError(f"unknown scheduler {scheduler!r}: use local, sync or an address like tcp://host:8786")
     if scheduler == "local":
         _local_workers(n_workers)  # refuse before creating any folder
-    directory = Path(directory)
-    output_folder(points_dir(directory))
+
+
+def _todo(directory: Path, normal: Sequence[dict[str, Any]], keys: Sequence[str]) -> tuple[list[dict[str, Any]], int]:
+    """The points without a current record, and how many of them have a record made by other code."""
     done = {k for k in keys if point_path(directory, k).is_file()}
     current = {record["key"] for record in load_records(directory, [p for p, k in zip(normal, keys) if k in done])}
     todo = [p for p, k in zip(normal, keys) if k not in current]
-    stale = len(done - current)
-    if stale and progress:
-        print(f"sweep {name!r}: {stale} saved point(s) were made by other code (now {code_version()}); "
-              f"computing them again", file=sys.stderr)
+    return todo, len(done - current)
+
+
+def _run_here(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, name: str,
+              progress: bool) -> dict[str, dict[str, Any]]:
+    """Run the points one after the other in this process; the outcome of each, by key."""
     outcomes: dict[str, dict[str, Any]] = {}
-    args = (str(directory), name, renders, threads, code_version())
-    if todo and scheduler == "sync":
+    with _progress(len(todo), name, progress) as bar:
+        for point in todo:
+            outcome = run_point(task, point, *args)
+            outcomes[outcome["key"]] = outcome
+            bar.update()
+    return outcomes
+
+
+def _run_on_dask(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, name: str, scheduler: str,
+                 n_workers: int | None, progress: bool) -> dict[str, dict[str, Any]]:
+    """Run the points as Dask tasks (a local cluster or a scheduler's); the outcome of each, by key."""
+    from distributed import as_completed
+
+    outcomes: dict[str, dict[str, Any]] = {}
+    client, cluster = _client(scheduler, n_workers)
+    try:
+        futures = {client.submit(run_point, task, point, *args, key=f"{name}-{key}", pure=False): key
+                   for point, key in ((p, point_key(p)) for p in todo)}
         with _progress(len(todo), name, progress) as bar:
-            for point in todo:
-                outcome = run_point(task, point, *args)
+            for future in as_completed(futures):
+                try:
+                    outcome = future.result()
+                except Exception as exc:  # noqa: BLE001 (a worker died: KilledWorker, lost connection ...)
+                    outcome = {"key": futures[future], "ok": False, "traceback": "",
+                               "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")}
                 outcomes[outcome["key"]] = outcome
                 bar.update()
-    elif todo:
-        from distributed import as_completed
-
-        client, cluster = _client(scheduler, n_workers)
-        try:
-            futures = {client.submit(run_point, task, point, *args, key=f"{name}-{key}", pure=False): key
-                       for point, key in ((p, point_key(p)) for p in todo)}
-            with _progress(len(todo), name, progress) as bar:
-                for future in as_completed(futures):
-                    try:
-                        outcome = future.result()
-                    except Exception as exc:  # noqa: BLE001 (a worker died: KilledWorker, lost connection ...)
-                        outcome = {"key": futures[future], "ok": False, "traceback": "",
-                                   "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")}
-                    outcomes[outcome["key"]] = outcome
-                    bar.update()
-        finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    failures = [PointFailure(k, p, outcomes[k]["error"], outcomes[k]["traceback"])
-                for p, k in zip(normal, keys) if k in outcomes and not outcomes[k]["ok"]]
-    return SweepResult(name, directory, load_records(directory, normal), failures,
-                       ran=len(todo), skipped=len(normal) - len(todo), stale=stale)
+    finally:
+        client.close()
+        if cluster is not None:
+            cluster.close()
+    return outcomes

@@ -185,69 +185,10 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     """
 
     out = output_folder(out)
-    rows = results["rows"]
-    sizes = results["sizes"]
     lines = [f"# Validation of the analytic model against ray tracing: `{results['scene']}`", ""]
-    camera = Camera.from_metadata(results["camera"]) if results.get("camera") else None
-    if camera is not None:
-        lines += ["Base camera (the field of view is the scene's; sweeps change one thing at a time):", "",
-                  "```", camera.describe(), "```", ""]
-    lines += ["Scope: the ray tracer's lens is an ideal thin lens, the same lens as the model's, in every sweep but "
-              "the breaking configuration. The sweeps measure the model's discretisation (views, pixels, aperture "
-              "cells), its magnification-free form, the missing cos^4 fall-off and the field boundary; the breaking "
-              "configuration adds a real plano-convex glass lens, whose aberrations (spherical, coma, field curvature, "
-              "distortion) test the paraxial thin-lens assumption itself.", "",
-              f"Sizes: {sizes['resolution']} px base, views {list(sizes['views'])} (base {sizes['base_views']}), "
-              f"{sizes['spp']} spp per view for the light field and {sizes['spp'] * sizes['stack_spp_factor']} spp for "
-              f"the stacks, {sizes['seeds']} independent renders per setting (seeds {results['seeds']}). "
-              f"Overrides: {' '.join(results['overrides']) or 'none'}.", "",
-              "Each cell gives `e (noise)`: `e` is the relative error of the model `W A L` (applied to the rendered "
-              "light field) against the ray-traced stack on the field the model explains, averaged over the renders; "
-              "`noise` is the Monte Carlo noise left in that average (from the spread of the renders). The model error "
-              f"is `sqrt(e^2 - noise^2)`. A plane with `e < {NOISE_FLOOR_RATIO:g} noise` is marked `floor`: it is at the "
-              "noise floor and no model error is quoted for it; the max model error is taken over the other planes, and "
-              "a setting with every plane at the floor is at the noise floor as a whole. Render times are wall "
-              "seconds per seed: all stack variants of the setting together, then the light field (the first render of "
-              "a session includes the kernel compilation).", ""]
-    names = {"views": "Angular resolution (views per side; disc and open-cell apertures)",
-             "aperture": "Aperture: stack rendered with the union of open cells against the disc stack",
-             "grid": "Grid: physical planes (resampled, or compared directly) against matched planes",
-             "cos4": "Off-axis cos^4 fall-off in the renderer (the model has none)",
-             "margin": "Light-field margin",
-             "spp": "Samples per pixel (the noise floor)",
-             "resolution": f"Spatial resolution at fixed field ({sizes['views'][-1]} views)",
-             "break": "Configuration built to break the model: fast lens, wide field"}
-    for sweep in SWEEPS:
-        chosen = [r for r in rows if r["sweep"] == sweep]
-        if not chosen:
-            continue
-        lines += [f"## {names[sweep]}", "", *_table(chosen), ""]
-        if sweep == "views":
-            disc = [r for r in chosen if r.get("aperture") == "disc"]
-            slope = _plot_sweep(disc, "du", "aperture cell pitch du [m]", out / "error_vs_du.png",
-                                "error against du (disc aperture)")
-            lines += ["![error against du](error_vs_du.png)", "",
-                      f"Fitted log-log slope of the max-plane model error against `du`: "
-                      f"{'n/a' if slope is None else f'{slope:.2f}'}.", ""]
-        if sweep == "resolution":
-            phys = [r for r in chosen if r.get("grid") == "physical"]
-            slope = _plot_sweep(phys, "pixel_pitch", "pixel pitch dx [m]", out / "error_vs_dx.png",
-                                f"error against dx ({sizes['views'][-1]} views, physical grid)")
-            matched = [r for r in chosen if r.get("grid") == "matched"]
-            ms = loglog_slope([r["pixel_pitch"] for r in matched], [_max_model(r) for r in matched])
-            lines += ["![error against dx](error_vs_dx.png)", "",
-                      f"Fitted log-log slope of the max-plane model error against `dx`: physical grid "
-                      f"{'n/a' if slope is None else f'{slope:.2f}'}, matched grid {'n/a' if ms is None else f'{ms:.2f}'}.",
-                      ""]
-        if sweep == "break" and "break" in results["maps"]:
-            _plot_map(results["maps"]["break"], out / "break_map.png")
-            r = chosen[0]
-            lines += [f"f/{r['f_number']:.2f}, half field of view {r['half_field_deg']:.1f} deg.", "",
-                      "![breaking configuration: worst plane](break_map.png)", ""]
-            for key in [k for k in results["maps"] if k.startswith("real f/")]:
-                name = f"real_lens_f{key.split('/')[1]}_map.png"
-                _plot_map(results["maps"][key], out / name)
-                lines += [f"![{key}: worst plane]({name})", ""]
+    lines += _camera_lines(results)
+    lines += _scope_lines(results)
+    lines += _sweep_sections(results, out)
     if "base" in results["maps"]:
         _plot_map(results["maps"]["base"], out / "error_map.png")
         lines += ["## Error map of the worst plane (base setting)", "", "![worst plane](error_map.png)", ""]
@@ -259,6 +200,104 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     return write_atomic(out / "report.md", lambda tmp: tmp.write_text(text))
 
 
+def _camera_lines(results: Mapping[str, Any]) -> list[str]:
+    """The report's description of the base camera (nothing when the results hold none)."""
+    camera = Camera.from_metadata(results["camera"]) if results.get("camera") else None
+    if camera is None:
+        return []
+    return ["Base camera (the field of view is the scene's; sweeps change one thing at a time):", "",
+            "```", camera.describe(), "```", ""]
+
+
+def _scope_lines(results: Mapping[str, Any]) -> list[str]:
+    """The report's scope, the sizes of the run and how to read a table cell."""
+    sizes = results["sizes"]
+    return ["Scope: the ray tracer's lens is an ideal thin lens, the same lens as the model's, in every sweep but "
+            "the breaking configuration. The sweeps measure the model's discretisation (views, pixels, aperture "
+            "cells), its magnification-free form, the missing cos^4 fall-off and the field boundary; the breaking "
+            "configuration adds a real plano-convex glass lens, whose aberrations (spherical, coma, field curvature, "
+            "distortion) test the paraxial thin-lens assumption itself.", "",
+            f"Sizes: {sizes['resolution']} px base, views {list(sizes['views'])} (base {sizes['base_views']}), "
+            f"{sizes['spp']} spp per view for the light field and {sizes['spp'] * sizes['stack_spp_factor']} spp for "
+            f"the stacks, {sizes['seeds']} independent renders per setting (seeds {results['seeds']}). "
+            f"Overrides: {' '.join(results['overrides']) or 'none'}.", "",
+            "Each cell gives `e (noise)`: `e` is the relative error of the model `W A L` (applied to the rendered "
+            "light field) against the ray-traced stack on the field the model explains, averaged over the renders; "
+            "`noise` is the Monte Carlo noise left in that average (from the spread of the renders). The model error "
+            f"is `sqrt(e^2 - noise^2)`. A plane with `e < {NOISE_FLOOR_RATIO:g} noise` is marked `floor`: it is at the "
+            "noise floor and no model error is quoted for it; the max model error is taken over the other planes, and "
+            "a setting with every plane at the floor is at the noise floor as a whole. Render times are wall "
+            "seconds per seed: all stack variants of the setting together, then the light field (the first render of "
+            "a session includes the kernel compilation).", ""]
+
+
+def _sweep_titles(sizes: Mapping[str, Any]) -> dict[str, str]:
+    """The section title of each sweep."""
+    return {"views": "Angular resolution (views per side; disc and open-cell apertures)",
+            "aperture": "Aperture: stack rendered with the union of open cells against the disc stack",
+            "grid": "Grid: physical planes (resampled, or compared directly) against matched planes",
+            "cos4": "Off-axis cos^4 fall-off in the renderer (the model has none)",
+            "margin": "Light-field margin",
+            "spp": "Samples per pixel (the noise floor)",
+            "resolution": f"Spatial resolution at fixed field ({sizes['views'][-1]} views)",
+            "break": "Configuration built to break the model: fast lens, wide field"}
+
+
+def _sweep_sections(results: Mapping[str, Any], out: Path) -> list[str]:
+    """Write the figures of every sweep that ran; return their report sections (table, figures, slopes)."""
+    sizes = results["sizes"]
+    titles = _sweep_titles(sizes)
+    lines: list[str] = []
+    for sweep in SWEEPS:
+        chosen = [r for r in results["rows"] if r["sweep"] == sweep]
+        if not chosen:
+            continue
+        lines += [f"## {titles[sweep]}", "", *_table(chosen), ""]
+        if sweep == "views":
+            lines += _views_figure(chosen, out)
+        if sweep == "resolution":
+            lines += _resolution_figure(chosen, out, finest=sizes["views"][-1])
+        if sweep == "break" and "break" in results["maps"]:
+            lines += _break_maps(results, chosen, out)
+    return lines
+
+
+def _views_figure(chosen: Sequence[Mapping[str, Any]], out: Path) -> list[str]:
+    """Write the error against ``du`` (disc aperture); return its lines with the fitted slope."""
+    disc = [r for r in chosen if r.get("aperture") == "disc"]
+    slope = _plot_sweep(disc, "du", "aperture cell pitch du [m]", out / "error_vs_du.png",
+                        "error against du (disc aperture)")
+    return ["![error against du](error_vs_du.png)", "",
+            f"Fitted log-log slope of the max-plane model error against `du`: "
+            f"{'n/a' if slope is None else f'{slope:.2f}'}.", ""]
+
+
+def _resolution_figure(chosen: Sequence[Mapping[str, Any]], out: Path, *, finest: int) -> list[str]:
+    """Write the error against ``dx`` (physical grid); return its lines with the physical and matched slopes."""
+    phys = [r for r in chosen if r.get("grid") == "physical"]
+    slope = _plot_sweep(phys, "pixel_pitch", "pixel pitch dx [m]", out / "error_vs_dx.png",
+                        f"error against dx ({finest} views, physical grid)")
+    matched = [r for r in chosen if r.get("grid") == "matched"]
+    ms = loglog_slope([r["pixel_pitch"] for r in matched], [_max_model(r) for r in matched])
+    return ["![error against dx](error_vs_dx.png)", "",
+            f"Fitted log-log slope of the max-plane model error against `dx`: physical grid "
+            f"{'n/a' if slope is None else f'{slope:.2f}'}, matched grid {'n/a' if ms is None else f'{ms:.2f}'}.",
+            ""]
+
+
+def _break_maps(results: Mapping[str, Any], chosen: Sequence[Mapping[str, Any]], out: Path) -> list[str]:
+    """Write the error maps of the breaking configuration and its real lenses; return their lines."""
+    _plot_map(results["maps"]["break"], out / "break_map.png")
+    r = chosen[0]
+    lines = [f"f/{r['f_number']:.2f}, half field of view {r['half_field_deg']:.1f} deg.", "",
+             "![breaking configuration: worst plane](break_map.png)", ""]
+    for key in [k for k in results["maps"] if k.startswith("real f/")]:
+        name = f"real_lens_f{key.split('/')[1]}_map.png"
+        _plot_map(results["maps"][key], out / name)
+        lines += [f"![{key}: worst plane]({name})", ""]
+    return lines
+
+
 def conclusion(results: Mapping[str, Any]) -> list[str]:
     """Plain-language findings; every number comes from ``results``.
 
@@ -266,88 +305,122 @@ def conclusion(results: Mapping[str, Any]) -> list[str]:
     no dominant term rests on them.
     """
     budget = error_budget(results)
-    sizes = results["sizes"]
-    lines = []
-    base = [r for r in _rows(results, "views", "disc") if r["views"] == sizes["base_views"]]
-    if base:
-        b = base[0]
-        m = _max_model(b)
-        lines.append(f"- At the base setting ({b['views']} views, {b['resolution']} px, {b['spp']} spp light field, "
-                     f"{b['stack_spp']} spp stacks, shear {b['shear_per_cell_px']:.2f} px per view cell) the largest "
-                     f"plane error is {_pct(max(b['error']))} against a noise floor of {_pct(max(b['noise']))}; "
-                     + (f"the noise-debiased model error (planes above the noise floor) is {_pct(m)}." if m is not None
-                        else f"every plane is at the noise floor (e < {NOISE_FLOOR_RATIO:g} x noise), so no model "
-                             f"error can be quoted at these sample counts."))
+    findings = [_base_finding(results), _budget_finding(budget), _angular_finding(results),
+                _magnification_finding(results, budget), _cos4_finding(results, budget),
+                _break_finding(results) if _rows(results, "break") else None,
+                _real_lens_finding(results) if _rows(results, "break", "real plano-convex lens") else None,
+                _margin_finding(results, budget), _spp_finding(results)]
+    return [line for line in findings if line is not None]
+
+
+def _base_finding(results: Mapping[str, Any]) -> str | None:
+    """The finding on the base setting: its largest plane error, noise floor and model error (None: not run)."""
+    base = [r for r in _rows(results, "views", "disc") if r["views"] == results["sizes"]["base_views"]]
+    if not base:
+        return None
+    b = base[0]
+    m = _max_model(b)
+    return (f"- At the base setting ({b['views']} views, {b['resolution']} px, {b['spp']} spp light field, "
+            f"{b['stack_spp']} spp stacks, shear {b['shear_per_cell_px']:.2f} px per view cell) the largest "
+            f"plane error is {_pct(max(b['error']))} against a noise floor of {_pct(max(b['noise']))}; "
+            + (f"the noise-debiased model error (planes above the noise floor) is {_pct(m)}." if m is not None
+               else f"every plane is at the noise floor (e < {NOISE_FLOOR_RATIO:g} x noise), so no model "
+                    f"error can be quoted at these sample counts."))
+
+
+def _budget_finding(budget: Mapping[str, float | None]) -> str | None:
+    """The finding on the error budget's modelled terms and the dominant one (None: none of them ran)."""
     modelled = {k: budget[k] for k in ("angular", "spatial", "aperture") if k in budget}
-    if modelled:
-        words = {"angular": "angular discretisation (removed by more views)",
-                 "spatial": "the spatial rect basis (one pixel of extra blur on sheared planes, seen on matched planes)",
-                 "aperture": "the disc against the union of open cells"}
-        resolved = sorted(((k, v) for k, v in modelled.items() if v is not None), key=lambda kv: -kv[1])
-        floor = [k for k, v in modelled.items() if v is None]
-        text = ("- Error budget at the base setting (max over the planes above the noise floor): "
-                + "; ".join([f"{words[k]} {_pct(v)}" for k, v in resolved]
-                            + [f"{words[k]} at the noise floor" for k in floor]) + ".")
-        if resolved:
-            text += (f" The dominant term{' of those above the noise floor' if floor else ''} is "
-                     f"{words[resolved[0][0]]}.")
-        else:
-            text += " No term rises above the noise floor, so none is dominant at these sample counts."
-        if budget.get("spatial") is not None and budget.get("resampling") is not None:
-            text += (f" On physical planes the box resampling blurs the rendered stack as well, which partly cancels "
-                     f"the model's extra blur: physical and matched planes differ by {_pct(budget['resampling'])} "
-                     f"in model error at the base setting.")
-        lines.append(text)
+    if not modelled:
+        return None
+    words = {"angular": "angular discretisation (removed by more views)",
+             "spatial": "the spatial rect basis (one pixel of extra blur on sheared planes, seen on matched planes)",
+             "aperture": "the disc against the union of open cells"}
+    resolved = sorted(((k, v) for k, v in modelled.items() if v is not None), key=lambda kv: -kv[1])
+    floor = [k for k, v in modelled.items() if v is None]
+    text = ("- Error budget at the base setting (max over the planes above the noise floor): "
+            + "; ".join([f"{words[k]} {_pct(v)}" for k, v in resolved]
+                        + [f"{words[k]} at the noise floor" for k in floor]) + ".")
+    if resolved:
+        text += (f" The dominant term{' of those above the noise floor' if floor else ''} is "
+                 f"{words[resolved[0][0]]}.")
+    else:
+        text += " No term rises above the noise floor, so none is dominant at these sample counts."
+    if budget.get("spatial") is not None and budget.get("resampling") is not None:
+        text += (f" On physical planes the box resampling blurs the rendered stack as well, which partly cancels "
+                 f"the model's extra blur: physical and matched planes differ by {_pct(budget['resampling'])} "
+                 f"in model error at the base setting.")
+    return text
+
+
+def _angular_finding(results: Mapping[str, Any]) -> str | None:
+    """The finding on the shear per view cell, and views per side, each error target needs (None: no views sweep)."""
     views = _rows(results, "views", "disc")
-    if views and results.get("camera"):
-        cam = Camera.from_metadata(results["camera"])
-        spread = float(np.max(np.abs(cam.shears)) * cam.aperture_diameter / cam.pixel_pitch)
-        values = [v for v in map(_max_model, views) if v is not None]
-        parts = []
-        for target in (0.01, 0.02, 0.05):
-            s = needed_shear(results, target)
-            if s is None:
-                parts.append(f"{_pct(target)}: not reached by the settings above the noise floor"
-                             + (f" (lowest {_pct(min(values))})" if values else ""))
-            else:
-                parts.append(f"{_pct(target)}: at most {s:.2f} px per view cell, i.e. at least "
-                             f"{math.ceil(spread / s)} views per side at {cam.resolution[1]} px")
-        text = "- Angular resolution needed (max-plane model error): " + "; ".join(parts) + "."
-        if len(values) < len(views):
-            text += f" {len(views) - len(values)} of the {len(views)} settings are at the noise floor and left out."
-        lines.append(text)
-    if "magnification" in budget:
-        grid = _rows(results, "grid")
-        mag = budget["magnification"]
-        lines.append(f"- Physical planes must be resampled: compared directly with the magnification-free model the "
-                     f"error is {_pct(max(grid[1]['error']))} instead of {_pct(max(grid[0]['error']))} (shift at the "
-                     f"field edge of the most magnified plane: {_edge_shift(results):.1f} px), so the magnification "
-                     f"term is {'at the noise floor' if mag is None else _pct(mag)}.")
-    if "cos4" in budget:
-        noise = max(_rows(results, "cos4")[0]["noise"])
-        added = budget["cos4"]
-        lines.append("- cos^4 fall-off at the base field "
-                     + (f"is not resolved: the comparison is at the noise floor ({_pct(noise)})." if added is None
-                        else f"adds {_pct(added)} to the model error, {'below' if added < noise else 'above'} "
-                             f"the noise floor ({_pct(noise)})."))
-    if _rows(results, "break"):
-        lines.append(_break_finding(results))
-    if _rows(results, "break", "real plano-convex lens"):
-        lines.append(_real_lens_finding(results))
-    if "margin" in budget:
-        explained = _rows(results, "margin", "explained")[0]
-        added = budget["margin"]
-        lines.append("- A light field without margin leaves the field edge unexplained: "
-                     + ("on the full field the difference is at the noise floor" if added is None
-                        else f"it adds {_pct(added)} on the full field")
-                     + f"; scored on the region the model explains, the model error is {_model_text(explained)}.")
+    if not (views and results.get("camera")):
+        return None
+    cam = Camera.from_metadata(results["camera"])
+    spread = float(np.max(np.abs(cam.shears)) * cam.aperture_diameter / cam.pixel_pitch)
+    values = [v for v in map(_max_model, views) if v is not None]
+    parts = []
+    for target in (0.01, 0.02, 0.05):
+        s = needed_shear(results, target)
+        if s is None:
+            parts.append(f"{_pct(target)}: not reached by the settings above the noise floor"
+                         + (f" (lowest {_pct(min(values))})" if values else ""))
+        else:
+            parts.append(f"{_pct(target)}: at most {s:.2f} px per view cell, i.e. at least "
+                         f"{math.ceil(spread / s)} views per side at {cam.resolution[1]} px")
+    text = "- Angular resolution needed (max-plane model error): " + "; ".join(parts) + "."
+    if len(values) < len(views):
+        text += f" {len(views) - len(values)} of the {len(views)} settings are at the noise floor and left out."
+    return text
+
+
+def _magnification_finding(results: Mapping[str, Any], budget: Mapping[str, float | None]) -> str | None:
+    """The finding on comparing physical planes without resampling (None: no grid sweep)."""
+    if "magnification" not in budget:
+        return None
+    grid = _rows(results, "grid")
+    mag = budget["magnification"]
+    return (f"- Physical planes must be resampled: compared directly with the magnification-free model the "
+            f"error is {_pct(max(grid[1]['error']))} instead of {_pct(max(grid[0]['error']))} (shift at the "
+            f"field edge of the most magnified plane: {_edge_shift(results):.1f} px), so the magnification "
+            f"term is {'at the noise floor' if mag is None else _pct(mag)}.")
+
+
+def _cos4_finding(results: Mapping[str, Any], budget: Mapping[str, float | None]) -> str | None:
+    """The finding on what the cos^4 fall-off adds against the noise floor (None: no cos4 sweep)."""
+    if "cos4" not in budget:
+        return None
+    noise = max(_rows(results, "cos4")[0]["noise"])
+    added = budget["cos4"]
+    return ("- cos^4 fall-off at the base field "
+            + (f"is not resolved: the comparison is at the noise floor ({_pct(noise)})." if added is None
+               else f"adds {_pct(added)} to the model error, {'below' if added < noise else 'above'} "
+                    f"the noise floor ({_pct(noise)})."))
+
+
+def _margin_finding(results: Mapping[str, Any], budget: Mapping[str, float | None]) -> str | None:
+    """The finding on a light field without margin, on the full field and the explained region (None: no sweep)."""
+    if "margin" not in budget:
+        return None
+    explained = _rows(results, "margin", "explained")[0]
+    added = budget["margin"]
+    return ("- A light field without margin leaves the field edge unexplained: "
+            + ("on the full field the difference is at the noise floor" if added is None
+               else f"it adds {_pct(added)} on the full field")
+            + f"; scored on the region the model explains, the model error is {_model_text(explained)}.")
+
+
+def _spp_finding(results: Mapping[str, Any]) -> str | None:
+    """The finding on how the noise floor and the model error change with spp (None: fewer than two settings)."""
     spp = _rows(results, "spp")
-    if len(spp) >= 2:
-        slope = loglog_slope([r["spp"] for r in spp], [max(r["noise"]) for r in spp])
-        lines.append(f"- The noise floor falls with spp with a log-log slope of "
-                     f"{'n/a' if slope is None else f'{slope:.2f}'} (Monte Carlo: -0.5); the model error is "
-                     + ", ".join(f"{_model_text(r)} ({r['spp']} spp)" for r in spp) + ".")
-    return lines
+    if len(spp) < 2:
+        return None
+    slope = loglog_slope([r["spp"] for r in spp], [max(r["noise"]) for r in spp])
+    return (f"- The noise floor falls with spp with a log-log slope of "
+            f"{'n/a' if slope is None else f'{slope:.2f}'} (Monte Carlo: -0.5); the model error is "
+            + ", ".join(f"{_model_text(r)} ({r['spp']} spp)" for r in spp) + ".")
 
 
 def _break_finding(results: Mapping[str, Any]) -> str:

@@ -8,7 +8,7 @@ number of the report (:mod:`focalstack.validation.report`).
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any, Callable, Sequence
 
 import numpy as np
@@ -91,108 +91,189 @@ def run_validation(scene: str, *, sizes: Sizes = FULL, overrides: Sequence[str] 
     bad = [s for s in sweeps if s not in SWEEPS]
     if bad:
         raise FocalstackError(f"unknown sweep {bad[0]!r} (choose from {', '.join(SWEEPS)})")
-    seeds = [seed + k for k in range(sizes.seeds)]
-    rows: list[dict[str, Any]] = []
-    maps: dict[str, dict[str, Any]] = {}
-    say = progress or (lambda text: None)
+    run = _Run(scene, sizes, overrides, [seed + k for k in range(sizes.seeds)], progress or (lambda text: None))
+    wanted = set(sweeps)
+    view_cases = _render_view_cases(run, wanted)
+    base = view_cases.get(sizes.base_views)
+    if "views" in wanted:
+        _score_views(run, view_cases)
+    if "aperture" in wanted:
+        _score_aperture(run, view_cases)
+    if base is not None:
+        worst = base.compare("disc")
+        run.maps["base"] = _error_map(base, "disc", worst, title=f"base setting ({sizes.base_views} views)")
+    if "grid" in wanted:
+        _score_grid(run, base)
+    if "cos4" in wanted:
+        _score_cos4(run, base)
+    if "margin" in wanted:
+        _score_margin(run, base)
+    if "spp" in wanted:
+        _score_spp(run, base)
+    if "resolution" in wanted:
+        _score_resolution(run, view_cases)
+    if "break" in wanted:
+        _score_break(run)
+        for f_number in REAL_LENS_F_NUMBERS:  # a real glass lens against the model of the ideal light field
+            _score_real_lens(run, f_number)
+    return _results(run, view_cases, base)
 
-    def case(label: str, *, views: int, resolution: int = sizes.resolution, spp: int = sizes.spp,
+
+@dataclass
+class _Run:
+    """What one validation run renders with, and the rows and error maps it has scored so far."""
+
+    scene: str
+    sizes: Sizes
+    overrides: Sequence[str]
+    seeds: list[int]
+    say: Callable[[str], None]
+    rows: list[dict[str, Any]] = field(default_factory=list)
+    maps: dict[str, dict[str, Any]] = field(default_factory=dict)
+
+    def case(self, label: str, *, views: int, resolution: int | None = None, spp: int | None = None,
              margin: int | str = "auto", variants: Sequence[str] = ("disc",), extra: Sequence[str] = ()) -> Case:
-        say(f"{label}: {resolution} px, {views} views, {spp} spp")
-        return render_case(scene, [*overrides, *extra], resolution=resolution, views=views, spp=spp,
-                           stack_spp=spp * sizes.stack_spp_factor, seeds=seeds, margin=margin, variants=variants,
-                           progress=lambda what: say(f"  {label}: {what}"))
+        """Render one case of the run (announced by ``label``), at the base resolution and spp unless given."""
+        resolution = self.sizes.resolution if resolution is None else resolution
+        spp = self.sizes.spp if spp is None else spp
+        self.say(f"{label}: {resolution} px, {views} views, {spp} spp")
+        return render_case(self.scene, [*self.overrides, *extra], resolution=resolution, views=views, spp=spp,
+                           stack_spp=spp * self.sizes.stack_spp_factor, seeds=self.seeds, margin=margin,
+                           variants=variants, progress=lambda what: self.say(f"  {label}: {what}"))
 
-    def row(sweep: str, setting: str, c: Case, errors: PlaneErrors, **notes: Any) -> dict[str, Any]:
+    def row(self, sweep: str, setting: str, c: Case, errors: PlaneErrors, **notes: Any) -> dict[str, Any]:
+        """Append (and return) the results row of one setting: its camera grid, render times and errors."""
         cam = c.camera
         entry = {"sweep": sweep, "setting": setting, "resolution": cam.resolution[1], "views": cam.views[1],
                  "n_open": cam.n_open, "pixel_pitch": cam.pixel_pitch, "du": cam.du, "spp": c.spp,
                  "stack_spp": c.stack_spp, "margin": c.margin, "shear_per_cell_px": shear_per_cell(cam),
-                 "seconds": {k: round(v / len(seeds), 3) for k, v in c.seconds.items()},
+                 "seconds": {k: round(v / len(self.seeds), 3) for k, v in c.seconds.items()},
                  **errors.to_dict(), **notes}
-        rows.append(entry)
+        self.rows.append(entry)
         return entry
 
-    wanted = set(sweeps)
-    base: Case | None = None
+
+def _view_variants(sizes: Sizes, views: int, wanted: set[str]) -> list[str]:
+    """The stack variants the case with ``views`` views renders for the ``wanted`` sweeps."""
+    variants = ["disc"] + (["cells"] if "aperture" in wanted else [])
+    if views == sizes.views[-1] and "resolution" in wanted:
+        variants.append("matched")
+    if views == sizes.base_views:
+        variants += (["matched"] if "grid" in wanted and "matched" not in variants else []) + \
+            (["cos4"] if "cos4" in wanted else [])
+    return variants
+
+
+def _render_view_cases(run: _Run, wanted: set[str]) -> dict[int, Case]:
+    """Render the cases of the angular sweep (or the base setting alone), keyed by views per side."""
+    sizes = run.sizes
     view_cases: dict[int, Case] = {}
     sweep_views = bool(wanted & {"views", "aperture"})
     if sweep_views or wanted & {"grid", "cos4", "margin", "spp"}:
         for v in sizes.views if sweep_views else (sizes.base_views,):
-            variants = ["disc"] + (["cells"] if "aperture" in wanted else [])
-            if v == sizes.views[-1] and "resolution" in wanted:
-                variants.append("matched")
-            if v == sizes.base_views:
-                variants += (["matched"] if "grid" in wanted and "matched" not in variants else []) + \
-                    (["cos4"] if "cos4" in wanted else [])
-            view_cases[v] = case(f"views {v}", views=v, variants=variants)
-        base = view_cases[sizes.base_views]
-    if "views" in wanted:
-        for v, c in view_cases.items():
-            row("views", f"{v} views, disc", c, c.compare("disc"), aperture="disc")
-            if "cells" in c.stacks:
-                row("views", f"{v} views, cells", c, c.compare("cells"), aperture="cells")
-    if "aperture" in wanted:
-        for v, c in view_cases.items():
-            row("aperture", f"{v} views: cells vs disc stack", c, c.compare_stacks("cells", "disc"))
-    if base is not None:
-        worst = base.compare("disc")
-        maps["base"] = _error_map(base, "disc", worst, title=f"base setting ({sizes.base_views} views)")
-    if "grid" in wanted:
-        row("grid", "physical, resampled (to_reference_grid)", base, base.compare("disc"), grid="physical")
-        row("grid", "physical, not resampled", base, base.compare("disc", resample=False), grid="physical")
-        row("grid", "matched", base, base.compare("matched"), grid="matched")
-    if "cos4" in wanted:
-        row("cos4", "cos^4 off", base, base.compare("disc"), cos4=False)
-        row("cos4", "cos^4 on", base, base.compare("cos4"), cos4=True)
-    if "margin" in wanted:
-        row("margin", f"{base.margin} px (auto), full field", base, base.compare("disc", region="full"))
-        zero = case("margin 0", views=sizes.base_views, margin=0)
-        row("margin", "0 px, full field", zero, zero.compare("disc", region="full"))
-        row("margin", "0 px, explained region", zero, zero.compare("disc"))
-    if "spp" in wanted:
-        for spp in sorted({max(1, round(sizes.spp * f)) for f in sizes.spp_factors} | {sizes.spp}):
-            c = base if spp == sizes.spp else case(f"spp {spp}", views=sizes.base_views, spp=spp)
-            row("spp", f"{spp} spp", c, c.compare("disc"))
-    if "resolution" in wanted:
-        finest = sizes.views[-1]
-        for factor in sizes.resolution_factors:
-            n = max(8, round(sizes.resolution * factor))
-            c = view_cases.get(finest) if n == sizes.resolution and finest in view_cases else \
-                case(f"resolution {n}", views=finest, resolution=n, variants=("disc", "matched"))
-            row("resolution", f"{n} px, physical", c, c.compare("disc"), grid="physical")
-            if "matched" in c.stacks:
-                row("resolution", f"{n} px, matched", c, c.compare("matched"), grid="matched")
-    if "break" in wanted:
-        extra = breaking_overrides(scene, overrides)
-        c = case("break", views=sizes.base_views, variants=("disc", "cos4"), extra=extra[len(overrides):])
-        notes = {"f_number": c.camera.focal_length / c.camera.aperture_diameter,
-                 "half_field_deg": math.degrees(math.atan(c.camera.field_of_view[1] / 2
-                                                          / c.camera.reference_distance))}
-        row("break", "cos^4 off, resampled", c, c.compare("disc"), **notes)
-        row("break", "cos^4 off, not resampled", c, c.compare("disc", resample=False), **notes)
-        cos4 = c.compare("cos4")
-        row("break", "cos^4 on, resampled", c, cos4, **notes)
-        maps["break"] = _error_map(c, "cos4", cos4, title="breaking configuration (cos^4 on)")
-        for f_number in REAL_LENS_F_NUMBERS:  # a real glass lens against the model of the ideal light field
-            extra = breaking_overrides(scene, overrides, f_number=f_number, exact_aperture=True)[len(overrides):]
-            c = case(f"real lens f/{f_number:g}", views=sizes.base_views, extra=extra)
-            c.stacks["real"] = render_real_lens_stacks(
-                scene, [*overrides, *extra], resolution=sizes.resolution, views=sizes.base_views,
-                spp=sizes.spp * sizes.stack_spp_factor, seeds=seeds, progress=lambda what: say(f"  {what}"))
-            notes = {"f_number": c.camera.focal_length / c.camera.aperture_diameter,
-                     "half_field_deg": math.degrees(math.atan(c.camera.field_of_view[1] / 2
-                                                              / c.camera.reference_distance))}
-            row("break", f"f/{f_number:g}: ideal thin lens", c, c.compare("disc"), lens="thin", **notes)
-            real = c.compare("real")
-            row("break", f"f/{f_number:g}: real plano-convex lens", c, real, lens="real", **notes)
-            maps[f"real f/{f_number:g}"] = _error_map(c, "real", real, title=f"real lens f/{f_number:g}")
+            view_cases[v] = run.case(f"views {v}", views=v, variants=_view_variants(sizes, v, wanted))
+    return view_cases
+
+
+def _score_views(run: _Run, view_cases: dict[int, Case]) -> None:
+    """Score the ``views`` sweep: each angular setting's disc (and open-cell) stack against the model."""
+    for v, c in view_cases.items():
+        run.row("views", f"{v} views, disc", c, c.compare("disc"), aperture="disc")
+        if "cells" in c.stacks:
+            run.row("views", f"{v} views, cells", c, c.compare("cells"), aperture="cells")
+
+
+def _score_aperture(run: _Run, view_cases: dict[int, Case]) -> None:
+    """Score the ``aperture`` sweep: the open-cell stack against the disc stack at each angular setting."""
+    for v, c in view_cases.items():
+        run.row("aperture", f"{v} views: cells vs disc stack", c, c.compare_stacks("cells", "disc"))
+
+
+def _score_grid(run: _Run, base: Case) -> None:
+    """Score the ``grid`` sweep: physical planes resampled and not, and the matched grid."""
+    run.row("grid", "physical, resampled (to_reference_grid)", base, base.compare("disc"), grid="physical")
+    run.row("grid", "physical, not resampled", base, base.compare("disc", resample=False), grid="physical")
+    run.row("grid", "matched", base, base.compare("matched"), grid="matched")
+
+
+def _score_cos4(run: _Run, base: Case) -> None:
+    """Score the ``cos4`` sweep: the base setting rendered without and with the cos^4 fall-off."""
+    run.row("cos4", "cos^4 off", base, base.compare("disc"), cos4=False)
+    run.row("cos4", "cos^4 on", base, base.compare("cos4"), cos4=True)
+
+
+def _score_margin(run: _Run, base: Case) -> None:
+    """Score the ``margin`` sweep: the automatic margin on the full field, and a zero margin (renders it)."""
+    run.row("margin", f"{base.margin} px (auto), full field", base, base.compare("disc", region="full"))
+    zero = run.case("margin 0", views=run.sizes.base_views, margin=0)
+    run.row("margin", "0 px, full field", zero, zero.compare("disc", region="full"))
+    run.row("margin", "0 px, explained region", zero, zero.compare("disc"))
+
+
+def _score_spp(run: _Run, base: Case) -> None:
+    """Score the ``spp`` sweep, rendering every sample count other than the base one."""
+    sizes = run.sizes
+    for spp in sorted({max(1, round(sizes.spp * f)) for f in sizes.spp_factors} | {sizes.spp}):
+        c = base if spp == sizes.spp else run.case(f"spp {spp}", views=sizes.base_views, spp=spp)
+        run.row("spp", f"{spp} spp", c, c.compare("disc"))
+
+
+def _score_resolution(run: _Run, view_cases: dict[int, Case]) -> None:
+    """Score the ``resolution`` sweep at the finest views, rendering every resolution not yet rendered."""
+    sizes = run.sizes
+    finest = sizes.views[-1]
+    for factor in sizes.resolution_factors:
+        n = max(8, round(sizes.resolution * factor))
+        c = view_cases.get(finest) if n == sizes.resolution and finest in view_cases else \
+            run.case(f"resolution {n}", views=finest, resolution=n, variants=("disc", "matched"))
+        run.row("resolution", f"{n} px, physical", c, c.compare("disc"), grid="physical")
+        if "matched" in c.stacks:
+            run.row("resolution", f"{n} px, matched", c, c.compare("matched"), grid="matched")
+
+
+def _break_notes(c: Case) -> dict[str, float]:
+    """The f-number and half field of view [deg] of a breaking-configuration case, the notes of its rows."""
+    return {"f_number": c.camera.focal_length / c.camera.aperture_diameter,
+            "half_field_deg": math.degrees(math.atan(c.camera.field_of_view[1] / 2
+                                                     / c.camera.reference_distance))}
+
+
+def _score_break(run: _Run) -> None:
+    """Render and score the breaking configuration through the ideal thin lens, with its error map."""
+    extra = breaking_overrides(run.scene, run.overrides)
+    c = run.case("break", views=run.sizes.base_views, variants=("disc", "cos4"), extra=extra[len(run.overrides):])
+    notes = _break_notes(c)
+    run.row("break", "cos^4 off, resampled", c, c.compare("disc"), **notes)
+    run.row("break", "cos^4 off, not resampled", c, c.compare("disc", resample=False), **notes)
+    cos4 = c.compare("cos4")
+    run.row("break", "cos^4 on, resampled", c, cos4, **notes)
+    run.maps["break"] = _error_map(c, "cos4", cos4, title="breaking configuration (cos^4 on)")
+
+
+def _score_real_lens(run: _Run, f_number: float) -> None:
+    """Render and score the breaking configuration at ``f_number`` through the thin and the real lens."""
+    sizes = run.sizes
+    extra = breaking_overrides(run.scene, run.overrides, f_number=f_number, exact_aperture=True)[len(run.overrides):]
+    c = run.case(f"real lens f/{f_number:g}", views=sizes.base_views, extra=extra)
+    c.stacks["real"] = render_real_lens_stacks(
+        run.scene, [*run.overrides, *extra], resolution=sizes.resolution, views=sizes.base_views,
+        spp=sizes.spp * sizes.stack_spp_factor, seeds=run.seeds, progress=lambda what: run.say(f"  {what}"))
+    notes = _break_notes(c)
+    run.row("break", f"f/{f_number:g}: ideal thin lens", c, c.compare("disc"), lens="thin", **notes)
+    real = c.compare("real")
+    run.row("break", f"f/{f_number:g}: real plano-convex lens", c, real, lens="real", **notes)
+    run.maps[f"real f/{f_number:g}"] = _error_map(c, "real", real, title=f"real lens f/{f_number:g}")
+
+
+def _results(run: _Run, view_cases: dict[int, Case], base: Case | None) -> dict[str, Any]:
+    """The result of the run: its settings, the render provenance of its first case, the rows and maps."""
     first = next(iter(view_cases.values()), None)
     rendered = {} if first is None else {k: first.stacks["disc"][0].provenance.get(k)
                                          for k in ("variant", "integrator", "mitsuba", "drjit")}
-    return {"scene": scene, "overrides": list(overrides), "seeds": seeds, "render": rendered,
+    sizes = run.sizes
+    return {"scene": run.scene, "overrides": list(run.overrides), "seeds": run.seeds, "render": rendered,
             "sizes": {k: getattr(sizes, k) for k in sizes.__dataclass_fields__},
-            "camera": base.camera.to_metadata() if base is not None else None, "rows": rows, "maps": maps}
+            "camera": base.camera.to_metadata() if base is not None else None, "rows": run.rows, "maps": run.maps}
 
 
 def _error_map(c: Case, variant: str, errors: PlaneErrors, *, title: str) -> dict[str, Any]:
