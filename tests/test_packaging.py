@@ -75,7 +75,8 @@ def test_the_wheel_holds_one_top_level_package(tmp_path):
     names = zipfile.ZipFile(wheel).namelist()
     tops = {n.split("/")[0] for n in names if not n.split("/")[0].endswith((".dist-info", ".data"))}
     assert tops == {"focalstack"}, tops
-    assert "focalstack/scenes/disks.toml" in names and "focalstack/recon/cli.py" in names
-    assert {"focalstack/recon/viewer-page/index.html", "focalstack/recon/viewer-page/viewer.js"} <= set(names)
+    assert "focalstack/scenes/disks.toml" in names and "focalstack/cli/__init__.py" in names
+    assert {"focalstack/recon/operators.py", "focalstack/render/pipeline.py", "focalstack/camera.py"} <= set(names)
+    assert {"focalstack/lightfield/viewer-page/index.html", "focalstack/lightfield/viewer-page/viewer.js"} <= set(names)
     entry = next(n for n in names if n.endswith("entry_points.txt"))
     assert "focalstack = focalstack.cli:main" in zipfile.ZipFile(wheel).read(entry).decode()
