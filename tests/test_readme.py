@@ -39,6 +39,7 @@ NOT_RUN = {
     "focalstack depth": "needs a light field LF.exr (placeholder)",
     "focalstack synth": "needs a light field LF.exr (placeholder)",
     "focalstack import-hci": "needs an HCI benchmark folder DIR (tests/core/test_hci.py writes one)",
+    "focalstack import-matlab": "needs a MAT file FILE.mat (tests/core/test_matlab.py writes one)",
     "focalstack validate": "renders for minutes (tests/validation/test_validate.py runs the harness on tiny renders)",
     "focalstack range": "ray traces 81 positions by default (tests/render/test_ranging_raytrace.py)",
     "focalstack study": "NAME is a placeholder; each study runs for minutes",

@@ -26,6 +26,7 @@ COMMANDS = {
     "depth": "focalstack.cli.depth:depth",
     "synth": "focalstack.cli.synth:synth",
     "import-hci": "focalstack.cli.import_hci:import_hci",
+    "import-matlab": "focalstack.cli.import_matlab:import_matlab",
     "render": "focalstack.cli.render:render",
     "validate": "focalstack.cli.validate:validate",
     "study": "focalstack.cli.study:study",
