@@ -1,4 +1,4 @@
-r"""Detector noise: photon shot noise and read noise as a separate, seeded step.
+r"""Detector noise as a separate, seeded step, and the noise record every focal stack can carry.
 
 ``DESIGN.md`` section 1 keeps noise out of the optics: a stack is rendered or
 synthesised noise-free and noise is applied afterwards, so a noise study never
@@ -39,6 +39,23 @@ Which pixels
     independently overstates that plane's information (its number of independent
     samples) by ``M_i^2``: 1.30 for plane 1 of the ``disks`` camera (``M_1 = 1.141``),
     falling to 1 at the reference plane.
+
+The noise record
+    What a stack's writer knows about its noise, under the header key ``noise``
+    (:data:`NOISE_KEY`; :func:`noise_record_variance` reads it), one of
+
+    ``{"model": "none"}``
+        noise-free: the signal as computed (``focalstack synth`` without ``--photons``),
+        rounded only by the file's float32;
+    ``{"model": "gaussian", "sigma": [s_1, ..., s_N]}``
+        white noise of standard deviation ``s_i`` per pixel of plane ``i``, in signal
+        units (:func:`declare_noise`: any writer that knows its noise);
+    ``{"model": "poisson+gaussian", "photons": P, "read_noise": R, "seed": ...}``
+        the detector noise above, added by :func:`add_noise` (``focalstack synth --photons``).
+
+    A rendered stack records its own Monte Carlo variance per plane instead, in its
+    provenance (:data:`MC_VARIANCE_KEY`). A stack with neither has its noise estimated
+    from the data (:func:`focalstack.recon.weighting.estimate_noise`).
 """
 
 from __future__ import annotations
@@ -56,6 +73,8 @@ from focalstack.files import FocalStack
 NOISE_KEY = "noise"
 #: Key of the per-plane Monte Carlo variance in a rendered stack's provenance.
 MC_VARIANCE_KEY = "mc_variance"
+#: The models a noise record states (module docstring), and what each says about the data.
+NOISE_MODELS = {"none": "noise-free", "gaussian": "declared", "poisson+gaussian": "detector"}
 
 
 #: Negative values down to this fraction of the signal's largest magnitude count as zero: the FFT
@@ -170,6 +189,9 @@ class NoiseModel:
         """Rebuild the model from the record written by :meth:`to_metadata`."""
         check_keys("metadata noise", record, ("model", "photons", "read_noise", "seed", "generator", "definition"),
                    ("photons", "read_noise", "seed"))
+        if record.get("model", "poisson+gaussian") != "poisson+gaussian":
+            raise FocalstackError(f"metadata noise: a detector noise record has model 'poisson+gaussian', got "
+                                  f"{record['model']!r}")
         return cls(record["photons"], record["read_noise"], record["seed"])
 
 
@@ -181,11 +203,72 @@ def add_noise(stack: FocalStack, model: NoiseModel) -> FocalStack:
     FocalstackError
         When the stack already carries noise (noise on noise would be recorded wrongly).
     """
-    if NOISE_KEY in stack.extra:
-        raise FocalstackError("noise: this focal stack already carries detector noise; start from a noise-free stack")
+    if stack.extra.get(NOISE_KEY, {"model": "none"}).get("model") != "none":
+        raise FocalstackError("noise: this focal stack already carries noise; start from a noise-free stack")
     # Keep the stack's float precision, so the noisy stack in memory is the one its file holds.
     noisy = model.apply(stack.data).astype(np.result_type(stack.data.dtype, np.float32))
     if not np.isfinite(noisy).all():
         raise FocalstackError(f"noise: the noisy stack overflows {noisy.dtype} (read noise {model.read_noise:g} e- "
                               f"over {model.photons:g} photons): use a smaller --read-noise or a larger --photons")
     return replace(stack, data=noisy, extra={**stack.extra, NOISE_KEY: model.to_metadata()})
+
+
+# ---------------------------------------------------------------------- the noise record
+def noise_free_record() -> dict[str, Any]:
+    """The record of a noise-free stack: ``{"model": "none"}`` with what it means."""
+    return {"model": "none", "definition": "noise-free: the signal as computed, rounded to the file's precision"}
+
+
+def declare_noise(stack: FocalStack, sigma: float | Any) -> FocalStack:
+    """A copy of ``stack`` that declares its noise: white, ``sigma`` per pixel of each plane [signal units].
+
+    ``sigma`` is one number for every plane or one per plane; all zero declares the stack
+    noise-free (:func:`noise_free_record`). This is how a stack from elsewhere (another
+    simulator, a calibrated detector) tells the solvers what its data are worth instead of
+    having its noise estimated from the data.
+
+    Raises
+    ------
+    FocalstackError
+        For a negative, non-finite or wrongly sized ``sigma``.
+    """
+    n = stack.camera.n_planes
+    values = np.broadcast_to(np.asarray(sigma, dtype=float), (n,)) if np.ndim(sigma) == 0 else \
+        np.asarray(sigma, dtype=float).ravel()
+    if values.shape != (n,) or not (np.isfinite(values).all() and (values >= 0).all()):
+        raise FocalstackError(f"noise: sigma must be one or {n} finite non-negative numbers (signal units), "
+                              f"got {np.asarray(sigma).tolist()!r}")
+    record = noise_free_record() if not values.any() else {
+        "model": "gaussian", "sigma": [float(v) for v in values],
+        "definition": "white noise of standard deviation sigma[i] per pixel of plane i, in signal units"}
+    return replace(stack, extra={**stack.extra, NOISE_KEY: record})
+
+
+def noise_record_variance(record: Mapping[str, Any], plane_means: np.ndarray) -> np.ndarray:
+    """Mean noise variance of each plane that a noise record states (signal units squared).
+
+    ``plane_means`` are the planes' mean signals (the detector model's variance grows with them).
+
+    Raises
+    ------
+    FocalstackError
+        For a record of an unknown model or with malformed entries (one line naming them).
+    """
+    means = np.asarray(plane_means, dtype=float)
+    if not isinstance(record, Mapping):
+        raise FocalstackError(f"metadata noise must be a table, got {type(record).__name__}")
+    model = record.get("model", "poisson+gaussian")
+    if model not in NOISE_MODELS:
+        raise FocalstackError(f"metadata noise: unknown model {model!r} (choose from {', '.join(NOISE_MODELS)})")
+    if model == "none":
+        check_keys("metadata noise", record, ("model", "definition"))
+        return np.zeros_like(means)
+    if model == "gaussian":
+        check_keys("metadata noise", record, ("model", "sigma", "definition"), ("sigma",))
+        sigma = record["sigma"]
+        if not (isinstance(sigma, list) and len(sigma) == means.size and all(
+                isinstance(v, (int, float)) and not isinstance(v, bool) and np.isfinite(v) and v >= 0 for v in sigma)):
+            raise FocalstackError(f"metadata noise: sigma must be {means.size} finite non-negative numbers, "
+                                  f"got {sigma!r}")
+        return np.asarray(sigma, dtype=float) ** 2
+    return NoiseModel.from_metadata(record).variance(np.maximum(means, 0.0))

@@ -17,7 +17,7 @@ from focalstack import checks
 from focalstack.camera import Camera, Plane, required_margin
 from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack, LightField
-from focalstack.noise import add_noise
+from focalstack.noise import NOISE_KEY, add_noise, noise_free_record
 from focalstack.placement import RULES, near_for_reference, place_planes
 from focalstack.provenance import provenance
 from focalstack.recon.linop import apply_per_channel
@@ -110,9 +110,9 @@ def synthesize_stack(lightfield: LightField, *, planes: str | int | Sequence[flo
     The planes come from :func:`synthesis_planes`; the operator is
     :class:`focalstack.recon.operators.FocalStackOperator` on the light field's own margin
     (pixels within ``required_margin - margin`` of the border see zeros outside
-    the grid, recorded under ``synth.boundary``). ``noise`` (a
-    :class:`focalstack.noise.NoiseModel`) is applied afterwards and recorded under
-    ``noise``.
+    the grid, recorded under ``synth.boundary``). The stack records its noise under ``noise``
+    (:mod:`focalstack.noise`): none, or the detector noise of ``noise`` (a
+    :class:`focalstack.noise.NoiseModel`), applied afterwards.
     """
 
     stack_camera, record = synthesis_planes(lightfield.camera, planes, rule=rule, layers=layers)
@@ -123,5 +123,6 @@ def synthesize_stack(lightfield: LightField, *, planes: str | int | Sequence[flo
                           "unexplained_border_px": max(0, needed - lightfield.margin)}
     made = provenance(source=source, model="FocalStackOperator (synthetic focal length, exact box kernels)",
                       source_provenance=lightfield.provenance)
-    stack = FocalStack(data, stack_camera, "matched", made, {"synth": record})
+    # The stack states its noise: none, or the detector noise added to it.
+    stack = FocalStack(data, stack_camera, "matched", made, {"synth": record, NOISE_KEY: noise_free_record()})
     return stack if noise is None else add_noise(stack, noise)

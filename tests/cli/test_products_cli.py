@@ -89,7 +89,7 @@ def test_synth_with_noise_records_everything(lf_path, tmp_path, capsys):
     np.testing.assert_array_equal(read_stack(again).data, stack.data)
     assert main(["synth", str(lf_path), "-o", str(tmp_path / "clean.exr")]) == 0
     clean = read_stack(tmp_path / "clean.exr")
-    assert clean.camera == CAMERA and "noise" not in clean.extra
+    assert clean.camera == CAMERA and clean.extra["noise"]["model"] == "none"  # synth records that it added none
 
 
 @pytest.mark.parametrize("args, message", [
