@@ -72,6 +72,21 @@ from focalstack.recon.linop import LinearOperator
 BOUNDARIES = ("zero", "periodic")
 
 
+def reference_views(reference: np.ndarray, open_cells: np.ndarray, margin: int) -> np.ndarray:
+    """The light field whose every open view is ``reference`` (one image, ``(H, W)`` or ``(H, W, C)``),
+    mirror-extended by ``margin`` pixels per side; closed cells are zero.
+
+    With ``reference = S_ref / w_ref`` this is the trivial answer every reconstruction must beat
+    (:func:`focalstack.recon.reconstruct.trivial_lightfield`) and the start of the iterative solvers
+    (:meth:`FocalStackOperator.reference_views`): exact for a scene with no depth, a constant one included.
+    """
+    pads = [(margin, margin), (margin, margin)] + [(0, 0)] * (reference.ndim - 2)
+    image = np.pad(reference, pads, mode="symmetric")
+    out = np.zeros((*open_cells.shape, *image.shape), dtype=image.dtype)
+    out[open_cells] = image
+    return out
+
+
 # ---------------------------------------------------------------------- exact box kernels
 def _triangle(t: np.ndarray) -> np.ndarray:
     return np.maximum(0.0, 1.0 - np.abs(t))
@@ -329,6 +344,14 @@ class FocalStackOperator(LinearOperator):
         if self._layer_basis is None or self._layer_basis[0] != key:
             self._layer_basis = (key, LayerBasis(self, d))
         return self._layer_basis[1]
+
+    def reference_views(self, data: np.ndarray) -> np.ndarray:
+        """:func:`reference_views` of the plane with the least shear divided by its weight: the light field
+        with no depth that explains that plane of ``data`` (shape ``shape_out``) exactly; shape ``shape_in``."""
+        y = self.check_data(data)
+        index = int(np.argmin(np.abs(self.shears)))
+        pad = (self.grid[0] - y.shape[1]) // 2
+        return reference_views(y[index] / self.weights[index], self.camera.open_cells, pad)
 
     def embed(self, stack: np.ndarray) -> np.ndarray:
         """Place a stack on the FFT grid: the interior at offset ``margin``, the rest zero."""

@@ -26,12 +26,17 @@ so only ``N x N`` systems are solved.
 
     .. math:: d_k \leftarrow \mathrm{mean}_f\,\frac{|\mu_k(f)|^2 + \Sigma_{kk}(f)}{P(f)}.
 
+    A noise scale is learned beside them (MacKay's update). It starts from the larger of the
+    stated noise and the data's own estimate and never falls below the stated noise, so a
+    noise-free stack (whose stated noise is the float floor) is fitted at the level of its
+    model error: the noise the data show.
+
 :func:`layers` -- Fourier disparity layers
     Le Pendu, Guillemot and Smolic (IEEE TIP 2019): the light field is the sum of the
     ``K`` layers, each shifted into every view; per frequency
     :math:`\min_z \|B z - y\|^2 + \lambda \|z\|^2`, i.e.
-    :math:`z = B^H (B B^H + \lambda)^{-1} y`, with ``lambda`` chosen by the discrepancy
-    principle (residual equal to the noise) when not given.
+    :math:`z = B^H (B B^H + \lambda)^{-1} y`, with ``lambda`` chosen as for ``direct``
+    (:func:`~focalstack.recon.regularisation.data_chosen_weight`) when not given.
 """
 
 from __future__ import annotations
@@ -50,6 +55,7 @@ from focalstack.recon.layers import LayerBasis, layers_to_lightfield
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.problem import Problem, Solver
 from focalstack.recon.regularisation import data_chosen_weight, frequency_multiplicity, noise_spectrum
+from focalstack.recon.weighting import estimate_noise
 
 
 def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarray, *, covariance: bool = False):
@@ -59,19 +65,29 @@ def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarra
     ``covariance``, also the posterior variances :math:`\Sigma_{kk}` ``(F, K)`` and
     :math:`\log\det` of the data covariance plus the quadratic form (the negative log
     evidence, up to constants).
+
+    Solved in the noise-whitened form :math:`\tilde B = V^{-1/2} B`, :math:`\tilde y = V^{-1/2} y`,
+    :math:`\mu = C \tilde B^H (\tilde B C \tilde B^H + I)^{-1} \tilde y`, whose eigenvalues are at
+    least 1, and no layer is given more than :data:`MAX_SNR` over the noise at any frequency: so
+    the system stays solvable however small the noise is (a noise-free stack), where
+    ``B C B^H + V`` becomes numerically singular.
     """
-    bc = b * prior[:, None, :]
-    cy = np.einsum("fik,fjk->fij", bc, b.conj())
-    cy[:, np.arange(noise.size), np.arange(noise.size)] += noise
+    scale = 1.0 / np.sqrt(noise)
+    bw = b * scale[None, :, None]
+    yw = y * scale[None, :]
+    prior = np.minimum(prior, MAX_SNR / np.maximum(np.einsum("fik,fik->fk", bw, bw.conj()).real, 1e-300))
+    bc = bw * prior[:, None, :]
+    cy = np.einsum("fik,fjk->fij", bc, bw.conj())
+    cy[:, np.arange(noise.size), np.arange(noise.size)] += 1.0
     if not covariance:
-        g = np.linalg.solve(cy, y[..., None])[..., 0]
+        g = np.linalg.solve(cy, yw[..., None])[..., 0]
         return np.einsum("fik,fi->fk", bc.conj(), g)
-    solved = np.linalg.solve(cy, np.concatenate([y[..., None], bc], axis=2))   # Cy^-1 [y, B C] in one solve
+    solved = np.linalg.solve(cy, np.concatenate([yw[..., None], bc], axis=2))   # Cy^-1 [y, B C] in one solve
     g, solved = solved[..., 0], solved[..., 1:]
     mu = np.einsum("fik,fi->fk", bc.conj(), g)
     var = prior - np.einsum("fik,fik->fk", bc.conj(), solved).real
-    logdet = np.linalg.slogdet(cy)[1]
-    nll = float((logdet + np.einsum("fi,fi->f", y.conj(), g).real).sum())
+    logdet = np.linalg.slogdet(cy)[1] + float(np.log(noise).sum())
+    nll = float((logdet + np.einsum("fi,fi->f", yw.conj(), g).real).sum())
     return mu, np.maximum(var, 0.0), nll
 
 
@@ -95,15 +111,26 @@ SELECTION_ITERATIONS = 6
 #: 1 to 1.3 on rendered disks and room (demo, full size, 128 px room), 8.3 on a scene whose parallax
 #: differs in x and y (no Lambertian layer explains it).
 MISFIT_NOISE_SCALE = 3.0
+#: ... and when the model error it adds is at least this share of the data's rms: a noise-free stack
+#: states only the float floor, so any scale is large there. Measured: noise-free stacks of the disks
+#: and the room, 0 to 0.6 % (64 and 128 px); the sheared-parallax scene with photon noise, 1.0 %.
+MISFIT_RELATIVE_ERROR = 0.008
 #: Smallest layer weight relative to the largest.
 WEIGHT_FLOOR = 1e-8
+#: Largest signal-to-noise ratio (in power) the posterior gives one layer at one frequency: float64
+#: keeps 1 + 1e12 exact to 1e-4, and no stored stack is that precise (float32: about 1e14 at best).
+MAX_SNR = 1e12
+#: Largest factor one EM step may change a layer weight by (before the over-relaxation's power): a
+#: noise scale that moves by orders of magnitude in one step must not throw the weights with it.
+MAX_WEIGHT_STEP = 10.0
 
 
-def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, weights=None, noise_scale=1.0):
+def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, weights=None, noise_scale=1.0,
+                              min_noise_scale=1.0):
     """EM steps for the layer weights and the noise scale; returns ``(weights, noise_scale, evidence)``.
 
     ``weights=None`` starts from uniform weights whose expected data power matches the
-    measured power above the noise.
+    measured power above the noise; the noise scale stays at least ``min_noise_scale``.
     """
     if weights is None:
         gain = np.einsum("fik,fik->f", b, b.conj()).real * power
@@ -117,15 +144,15 @@ def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, wei
         second = (np.abs(mu) ** 2 + var) / power[:, None]
         update = np.maximum((multiplicity[:, None] * second).sum(axis=0) / multiplicity.sum(), 1e-300)
         # Over-relaxed EM (a power of the EM ratio): plain EM moves the weights by a few per cent a step.
-        weights = weights * (update / weights) ** RELAXATION
+        weights = weights * np.clip(update / weights, 1 / MAX_WEIGHT_STEP, MAX_WEIGHT_STEP) ** RELAXATION
         weights = np.maximum(weights, WEIGHT_FLOOR * weights.max())  # a pruned layer keeps a finite prior
         # The noise the data show (model error included; MacKay's update): weighted residual over the
         # degrees of freedom the fit leaves, gamma = sum_k (1 - var_k / prior_k) per frequency.
         residual = np.abs(yf - np.einsum("fik,fk->fi", b, mu)) ** 2 / noise
         dof = yf.shape[1] - (1.0 - var / prior_var).sum(axis=1)
-        # Never below 1: the recorded noise is measured, and model error only adds to it.
-        noise_scale = max(1.0, float((multiplicity * residual.sum(axis=1)).sum()
-                                     / max((multiplicity * dof).sum(), 1e-300)))
+        # Never below the stated noise: it is measured, and model error only adds to it.
+        noise_scale = max(min_noise_scale, float((multiplicity * residual.sum(axis=1)).sum()
+                                                 / max((multiplicity * dof).sum(), 1e-300)))
     return weights, noise_scale, evidence
 
 
@@ -163,7 +190,12 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
               disparities: np.ndarray | None = None, spectral_exponent: float | None = None) -> PriorFit:
     """Learn the layer weights, noise scale and spectral exponent of :func:`prior` from the data ``y``."""
     basis = operator.layer_basis(disparities)
-    noise = noise_spectrum(operator, noise_variance)
+    # The noise the EM starts from: the stated noise, or the data's own estimate where that is larger
+    # (a noise-free stack states only the float floor); the learned scale never falls below the stated noise.
+    stated = np.broadcast_to(np.asarray(noise_variance, dtype=float), (y.shape[0],))
+    reference = np.maximum(stated, estimate_noise(y) ** 2)
+    min_scale = float(np.max(stated / reference))
+    noise = noise_spectrum(operator, reference)
     spectrum = operator.extended_spectrum(y, mode="edge")
     b = basis.projected
     yf = spectrum.reshape(spectrum.shape[0], -1).T
@@ -175,20 +207,25 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
     for exponent in exponents:
         power = spatial_spectrum(operator, exponent).reshape(-1)
         state = _expectation_maximisation(b, yf, power, noise, multiplicity,
-                                          min(iterations, SELECTION_ITERATIONS) if len(exponents) > 1 else iterations)
+                                          min(iterations, SELECTION_ITERATIONS) if len(exponents) > 1 else iterations,
+                                          min_noise_scale=min_scale)
         trials[exponent] = (power, *state)
     exponent = min(trials, key=lambda e: trials[e][3][-1] if trials[e][3] else 0.0)
     power, weights, noise_scale, evidence = trials[exponent]
     if len(exponents) > 1 and iterations > SELECTION_ITERATIONS:
         weights, noise_scale, more = _expectation_maximisation(b, yf, power, noise, multiplicity,
-                                                               iterations - SELECTION_ITERATIONS, weights, noise_scale)
+                                                               iterations - SELECTION_ITERATIONS, weights, noise_scale,
+                                                               min_scale)
         evidence = evidence + more
     mean = _posterior(b, power[:, None] * weights, noise_scale * noise, yf)
     notes = dict(disparities=basis.disparities.tolist(), layer_weights=(weights / weights.max()).tolist(),
                  negative_log_evidence=evidence, noise_scale=noise_scale, spectral_exponent=exponent,
                  exponent_evidence={str(e): (trial[3][-1] if trial[3] else None) for e, trial in trials.items()},
                  warnings=[])
-    if noise_scale > MISFIT_NOISE_SCALE:
+    # The model error the learned noise adds, relative to the data: what tells a misfit from a tiny stated noise.
+    model_error = float(np.sqrt(max(noise_scale - 1.0, 0.0) * reference.mean() / max(np.mean(y**2), 1e-300)))
+    notes["model_error"] = model_error
+    if noise_scale > MISFIT_NOISE_SCALE and model_error > MISFIT_RELATIVE_ERROR:
         message = (f"prior: the data need {noise_scale:.3g} times the noise the stack records to fit the layer model "
                    f"(rendered Lambertian scenes need 1 to 1.3): the scene is outside the model (not Lambertian, "
                    f"outside the working range, or another camera); compare with --solver direct")
@@ -237,17 +274,18 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     return x, history
 
 
-def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=None, lambda_: float | None = None,
+def layers(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | None = None, noise_variance=None,
            disparities: np.ndarray | None = None, truth: np.ndarray | None = None, score=None, callback=None):
     r"""Fourier disparity layers: :math:`z(f) = B^H (B B^H + \lambda)^{-1} y(f)`, views ``x = E z``.
 
     Parameters
     ----------
-    noise_variance : float or array of N floats or None
-        Noise variance of each plane; with ``lambda_=None`` the weight is chosen so that
-        the residual equals the noise (discrepancy principle).
     lambda_ : float or None
-        Absolute weight (units of ``||B||^2``); overrides the discrepancy choice.
+        Absolute weight (units of ``||B||^2``); ``None`` chooses it from the data
+        (:func:`~focalstack.recon.regularisation.data_chosen_weight`).
+    noise_variance : float or array of N floats or None
+        Noise variance of each plane for the discrepancy principle; ``None`` (noise unknown or
+        zero) leaves the weight to cross-validation.
     """
     start = time.perf_counter()
     if not isinstance(operator, FocalStackOperator):
@@ -259,14 +297,13 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, noise_variance=Non
     yf = spectrum.reshape(spectrum.shape[0], -1).T
     sigma, vectors = np.linalg.eigh(np.einsum("fik,fjk->fij", b, b.conj()))
     coeff = np.einsum("fik,fi->fk", vectors.conj(), yf)
+    choice: dict = {"rule": "given"}
     if lambda_ is None:
-        if noise_variance is None:
-            raise FocalstackError("the layers solver needs lambda_ or the noise variance (discrepancy principle)")
-        lam = data_chosen_weight(operator, sigma, coeff, noise_variance)
+        lam, choice = data_chosen_weight(operator, sigma, coeff, noise_variance)
     else:
         lam = nonnegative_number("lambda", lambda_)
-    history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size),
-                                 "choice": "discrepancy" if lambda_ is None else "given"})
+    history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size), "choice": choice["rule"]})
+    history.notes["weight_choice"] = choice
     record = Recorder(history, operator, truth, score, callback, start=start)
     dual = np.einsum("fik,fk->fi", vectors, coeff / (np.maximum(sigma, 0.0) + lam))
     z = np.einsum("fik,fi->fk", b.conj(), dual)
@@ -285,11 +322,11 @@ def _run_prior(problem: Problem, *, iterations=None, lambda_=None, **common):
 
 def _run_layers(problem: Problem, *, iterations=None, lambda_=None, **common):
     lam = None if lambda_ is None else lambda_ * problem.operator.norm_squared()
-    return layers(problem.operator, problem.data, noise_variance=problem.noise_variance, lambda_=lam, **common)
+    return layers(problem.operator, problem.data, lambda_=lam, noise_variance=problem.stated_noise, **common)
 
 
 #: The default solver: its iterations are EM steps, recorded as one solve.
 PRIOR = Solver("prior", _run_prior, "dimensionality-gap prior, layer weights learned from the data (empirical Bayes)",
                iterations=12, recorded=lambda iterations, lambda_: 1)
-LAYERS = Solver("layers", _run_layers, "Fourier disparity layers, weight by the discrepancy principle",
-                weight_help="the Tikhonov weight relative to ||A||^2 (default: the discrepancy principle)")
+LAYERS = Solver("layers", _run_layers, "Fourier disparity layers, weight by cross-validation and the noise",
+                weight_help="the Tikhonov weight relative to ||A||^2 (default: as for direct)")

@@ -36,11 +36,24 @@ class Problem:
         ``D S`` on the reference grid.
     noise_variance : ndarray, shape (N,)
         Per-plane noise variance of ``data``.
+    noise_at_floor : bool, default False
+        Every plane's noise is the float floor (a noise-free stack): a rule that aims at the
+        noise has none to aim at.
+    noise_white : bool, default False
+        The noise is white with the stated variance per pixel (a detector or a declared noise
+        record), as a risk estimate needs; Monte Carlo noise and estimated noise are not known to be.
     """
 
     operator: FocalStackOperator
     data: np.ndarray
     noise_variance: np.ndarray
+    noise_at_floor: bool = False
+    noise_white: bool = False
+
+    @property
+    def stated_noise(self) -> np.ndarray | None:
+        """The noise variance for the rules that aim at it, ``None`` when it is only the floor."""
+        return None if self.noise_at_floor else self.noise_variance
 
     @property
     def noise_norm(self) -> float:

@@ -1,11 +1,18 @@
-r"""Regularisation chosen from the data: the noise on the operator's FFT grid and Morozov's discrepancy principle.
+r"""Regularisation chosen from the data: the noise on the operator's FFT grid and the Tikhonov weight.
 
 The per-frequency solvers (:func:`~focalstack.recon.solvers.direct`,
 :func:`~focalstack.recon.priors.layers`, :func:`~focalstack.recon.priors.prior`) work on the
 ``rfft2`` grid of a :class:`~focalstack.recon.operators.FocalStackOperator`; there the noise
 of plane ``i`` (variance ``v_i`` per pixel) has variance ``v_i P_y P_x`` per frequency and
 every column but the DC (and Nyquist) one stands for two frequencies of the full spectrum.
-The discrepancy principle then picks the Tikhonov weight whose residual equals the noise.
+
+The Tikhonov weight of ``direct`` and ``layers`` (:func:`data_chosen_weight`) combines
+generalised cross-validation (Golub, Heath and Wahba, 1979), which needs no noise level and so
+holds where the noise is zero, with Morozov's discrepancy principle where the noise is known,
+and is capped so that the solution is at most :data:`MAX_AMPLIFICATION` times as large as the
+data warrant: on the noise-free and low-noise disks GCV alone picked ``layers`` weights that
+made errors 7 to 8 times the best of a sweep (their layers beyond the two disks are free in the
+data); the cap keeps them.
 """
 
 from __future__ import annotations
@@ -36,6 +43,10 @@ def noise_spectrum(operator: FocalStackOperator, noise_variance) -> np.ndarray:
     return v * float(np.prod(operator.fft_shape))
 
 
+#: The weights :func:`discrepancy_weight` searches, relative to the largest eigenvalue.
+DISCREPANCY_RANGE = (1e-16, 1e8)
+
+
 def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray,
                        target: float) -> float:
     r"""The ``lambda`` whose Tikhonov residual equals ``target`` (the discrepancy principle).
@@ -46,9 +57,9 @@ def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multip
     :math:`\log\lambda` finds the root. ``eigenvalues`` and ``coefficients`` are
     ``(F, N)``, ``multiplicity`` ``(F,)`` (rfft columns counted twice).
 
-    Returns the smallest weight tried (``1e-16`` of the largest eigenvalue) when even
-    that leaves more than ``target`` (model error above the noise), and the largest
-    (``1e8`` of it) when the data are all noise.
+    Returns the smallest weight tried (:data:`DISCREPANCY_RANGE` times the largest eigenvalue)
+    when even that leaves more than ``target`` (model error above the noise), and the largest
+    when the data are all noise.
     """
     sig = np.maximum(eigenvalues, 0.0)
     c2 = np.abs(coefficients) ** 2 * multiplicity[:, None]
@@ -57,7 +68,7 @@ def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multip
     def residual(lam: float) -> float:
         return float(((lam / (sig + lam)) ** 2 * c2).sum())
 
-    lo, hi = np.log(top * 1e-16), np.log(top * 1e8)
+    lo, hi = np.log(top * DISCREPANCY_RANGE[0]), np.log(top * DISCREPANCY_RANGE[1])
     if residual(np.exp(lo)) >= target:
         return float(np.exp(lo))
     if residual(np.exp(hi)) <= target:
@@ -68,24 +79,99 @@ def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multip
     return float(np.exp(0.5 * (lo + hi)))
 
 
-#: Smallest data-chosen Tikhonov weight of ``direct`` and ``layers``, relative to the largest eigenvalue
-#: (``||A||^2``). Noise-free, model-consistent stacks make the discrepancy principle pick ~1e-12, which
-#: amplifies the mirror seams' inconsistency: max RE 0.35 at 1e-5 and 0.064 at 1e-3 on the demo disks'
-#: model-consistent stack, 0.0036 and 0.0048 on the room's; rendered stacks' weights lie above it
-#: (0.05 on the demo disks), so it changes nothing there.
-MIN_DISCREPANCY_WEIGHT = 1e-3
+#: Most the solution's norm may exceed the data's (both through the operator's largest gain): the
+#: amplification :math:`\sqrt{\sigma_{max}}\,\|x\|/\|y\|`. Measured at the best weight of a sweep:
+#: 1.07 to 1.64 (disks and room, ``layers``); where GCV failed, 7.3 and 7.8.
+MAX_AMPLIFICATION = 2.0
+#: The weights :func:`gcv_weight` searches, relative to the largest eigenvalue (a log grid, then refined).
+GCV_RANGE = (1e-12, 1e2)
+
+
+def _filter_sums(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray):
+    """Non-negative eigenvalues and the squared coefficients counted with their frequencies' multiplicity."""
+    return np.maximum(eigenvalues, 0.0), np.abs(coefficients) ** 2 * multiplicity[:, None]
+
+
+def gcv_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray) -> float:
+    r"""The Tikhonov weight that minimises the generalised cross-validation function.
+
+    .. math:: \mathrm{GCV}(\lambda) = \frac{\sum_{f,k} m_f\, (\lambda/(\sigma_k + \lambda))^2\, |c_k|^2}
+                                          {\big(\sum_{f,k} m_f\, \lambda/(\sigma_k + \lambda)\big)^2}
+
+    over the frequencies ``f`` (multiplicity ``m_f``) and the eigenpairs ``(sigma_k, U_k)`` of
+    each frequency's Gram matrix, ``c = U^H y``: the residual over the degrees of freedom the
+    fit leaves, squared. ``eigenvalues`` and ``coefficients`` are ``(F, N)``. Searched on a
+    log grid over :data:`GCV_RANGE` times the largest eigenvalue, then refined by golden section.
+    """
+    sig, c2 = _filter_sums(eigenvalues, coefficients, multiplicity)
+    dof = np.broadcast_to(multiplicity[:, None], sig.shape)
+    top = float(sig.max())
+    if not top > 0:
+        raise FocalstackError("the operator sees nothing: every eigenvalue of its Gram matrices is zero")
+
+    def gcv(log_lam: float) -> float:
+        lam = np.exp(log_lam)
+        filt = lam / (sig + lam)
+        return float((filt**2 * c2).sum()) / max(float((filt * dof).sum()), 1e-300) ** 2
+
+    grid = np.log(top) + np.linspace(np.log(GCV_RANGE[0]), np.log(GCV_RANGE[1]), 57)
+    k = int(np.argmin([gcv(t) for t in grid]))
+    lo, hi = grid[max(k - 1, 0)], grid[min(k + 1, grid.size - 1)]
+    ratio = (np.sqrt(5.0) - 1.0) / 2.0
+    for _ in range(30):
+        a, b = hi - ratio * (hi - lo), lo + ratio * (hi - lo)
+        lo, hi = (lo, b) if gcv(a) < gcv(b) else (a, hi)
+    return float(np.exp(0.5 * (lo + hi)))
+
+
+def amplification(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray,
+                  weight: float) -> float:
+    r""":math:`\sqrt{\sigma_{max}}\,\|x_\lambda\| / \|y\|` of the Tikhonov solution of weight ``weight``:
+    :math:`\|x_\lambda\|^2 = \sum m_f\, \sigma_k |c_k|^2 / (\sigma_k + \lambda)^2` (about 1 for a light
+    field no larger than the data require; it only falls as the weight grows)."""
+    sig, c2 = _filter_sums(eigenvalues, coefficients, multiplicity)
+    norm_y = float(np.sqrt(c2.sum()))
+    if norm_y == 0:
+        return 0.0
+    return float(np.sqrt(sig.max() * (sig * c2 / (sig + weight) ** 2).sum())) / norm_y
 
 
 def data_chosen_weight(operator: FocalStackOperator, eigenvalues: np.ndarray, coefficients: np.ndarray,
-                       noise_variance) -> float:
-    """The Tikhonov weight of ``direct`` and ``layers`` chosen from the data.
+                       noise_variance=None) -> tuple[float, dict]:
+    r"""The Tikhonov weight of ``direct`` and ``layers`` chosen from the data, and how it was chosen.
 
-    :func:`discrepancy_weight` against the noise of ``noise_variance`` (per plane) on the
-    operator's extended FFT grid, and at least :data:`MIN_DISCREPANCY_WEIGHT` times the largest
-    eigenvalue. ``eigenvalues`` and ``coefficients`` are ``(F, N)`` over the flattened frequencies.
+    With the noise known (``noise_variance`` per plane), the geometric mean of the weights of
+    :func:`gcv_weight` and of the discrepancy principle (:func:`discrepancy_weight`, residual equal
+    to the noise), whose biases are opposite: the discrepancy principle ignores the degrees of
+    freedom the fit uses and over-smooths (measured: 1.36 times the best error on the room at low
+    photon noise), GCV reads the mirror-extended stack's correlations as signal and under-smooths
+    (1.75 times on a noisy textured plane); their geometric mean was within 1.2 of the best on both.
+    Without a noise (``None``: a noise-free stack, whose stated noise is the float floor) GCV alone.
+    Then raised where needed (bisection in log weight) until the :func:`amplification` is at most
+    :data:`MAX_AMPLIFICATION`. ``eigenvalues`` and ``coefficients`` are ``(F, N)`` over the
+    flattened frequencies of ``operator``'s grid. Returns the weight and a record (``rule``,
+    ``gcv``, ``discrepancy``, ``capped``, ``amplification``).
     """
-    target = float(noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
-    weight = discrepancy_weight(eigenvalues, coefficients, frequency_multiplicity(operator), target)
-    # A noise estimate under the model error (noise-free data, whose mirror seams are inconsistent)
-    # would otherwise pick a weight that amplifies it.
-    return max(weight, MIN_DISCREPANCY_WEIGHT * float(np.max(eigenvalues)))
+    multiplicity = frequency_multiplicity(operator)
+    gcv = gcv_weight(eigenvalues, coefficients, multiplicity)
+    record: dict = {"rule": "gcv", "gcv": gcv, "capped": False}
+    weight = gcv
+    if noise_variance is not None:
+        target = float(noise_spectrum(operator, noise_variance).sum()) * float(np.prod(operator.fft_shape))
+        discrepancy = discrepancy_weight(eigenvalues, coefficients, multiplicity, target)
+        record["discrepancy"] = discrepancy
+        # Below the data's own inconsistency (the mirror-extended stack's seams, float rounding) the
+        # discrepancy principle has no weight to give: it returns its smallest, and GCV decides alone.
+        if discrepancy > DISCREPANCY_RANGE[0] * float(np.max(eigenvalues)) * (1 + 1e-9):
+            weight = float(np.sqrt(gcv * discrepancy))
+            record["rule"] = "gcv+discrepancy"
+    if amplification(eigenvalues, coefficients, multiplicity, weight) > MAX_AMPLIFICATION:
+        lo, hi = np.log(weight), np.log(float(np.max(eigenvalues)) * GCV_RANGE[1])
+        for _ in range(60):
+            mid = 0.5 * (lo + hi)
+            lo, hi = (mid, hi) if amplification(eigenvalues, coefficients, multiplicity, np.exp(mid)) > \
+                MAX_AMPLIFICATION else (lo, mid)
+        weight = float(np.exp(hi))
+        record["capped"] = True
+    record["amplification"] = amplification(eigenvalues, coefficients, multiplicity, weight)
+    return weight, record

@@ -29,7 +29,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from typing import Any
+from typing import Any, Callable
 
 import numpy as np
 
@@ -44,6 +44,8 @@ from focalstack.recon.regularisation import data_chosen_weight
 #: Safety factor on ``||A||^2`` in the step check of ``gd`` and ``fista``: exact (an upper bound) for a
 #: FocalStackOperator, but estimated from below by power iteration for other operators.
 POWER_SAFETY = 1.01
+#: A start of an iteration as a (linear) function of its data: ``x_0 = start(y)``.
+Start = Callable[[np.ndarray], np.ndarray]
 
 #: ``direct``'s pseudo-inverse cut-off on the Gram eigenvalues, relative to the largest, per boundary.
 #: A component with eigenvalue ``sigma`` is amplified by ``1/sqrt(sigma)``: data errors at a relative
@@ -128,8 +130,101 @@ def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step
     return x, history
 
 
+class RiskEstimate:
+    r"""Monte-Carlo SURE of the predicted stack (Ramani, Blu and Unser, IEEE TIP 2008), for stopping an iteration.
+
+    For data ``y`` with white noise of variance ``v_i`` per pixel of plane ``i`` and an iterate
+    :math:`\hat\mu_k = A x_k(y)`, Stein's unbiased estimate of :math:`E\|\hat\mu_k - A x_{true}\|^2` is
+
+    .. math:: \mathrm{SURE}_k = \|\hat\mu_k - y\|^2 - \mathrm{tr}\,V + 2\,\mathrm{tr}(V J_k),
+              \qquad \mathrm{tr}(V J_k) \approx b^T\big(\hat\mu_k(y + \epsilon b) - \hat\mu_k(y)\big)/\epsilon,
+
+    ``b ~ N(0, V)``: the divergence by one shadow solve on the perturbed data ``y + eps b``
+    (``eps`` = :data:`SURE_STEP`), which doubles the cost of each iteration. The iteration stops
+    once the estimate has not fallen for :data:`SURE_PATIENCE` iterations and returns the iterate
+    where it was least. It needs the noise to be white with the stated variance (detector noise, a
+    declared noise): Monte Carlo noise is zero on a black background and large on bright surfaces.
+    """
+
+    def __init__(self, data: np.ndarray, variance: np.ndarray, *, seed: int = 0) -> None:
+        v = np.broadcast_to(np.asarray(variance, dtype=float), (data.shape[0],))
+        self.probe = np.random.default_rng(seed).standard_normal(data.shape) * np.sqrt(v)[:, None, None]
+        self.trace = float(v.sum()) * float(np.prod(data.shape[1:]))
+        self.data = data + SURE_STEP * self.probe
+
+    def __call__(self, residual: np.ndarray, prediction: np.ndarray, shadow_prediction: np.ndarray) -> float:
+        """SURE of an iterate from its residual ``A x - y`` and both predictions ``A x``."""
+        divergence = float(np.vdot(self.probe, shadow_prediction - prediction)) / SURE_STEP
+        return float(np.vdot(residual, residual)) - self.trace + 2.0 * divergence
+
+
+#: Perturbation of the shadow solve, in units of the noise, and the iterations the risk may rise before a stop.
+SURE_STEP = 0.05
+SURE_PATIENCE = 10
+
+
+class _Fista:
+    """One FISTA sequence on data ``y``: its iterate, momentum point and momentum count."""
+
+    def __init__(self, operator: LinearOperator, y: np.ndarray, tau: float, start: Start | None) -> None:
+        self.operator, self.y, self.tau = operator, y, tau
+        self.x = np.maximum(scaled_backprojection(operator, y) if start is None else start(y), 0.0)
+        self.z, self.t, self.previous = self.x.copy(), 1.0, np.inf
+
+    def step(self, restart: bool | None = None) -> tuple[np.ndarray, bool]:
+        """One step; returns ``A x`` of the new iterate and whether the momentum was restarted (``restart``
+        imposes the decision of another sequence: a shadow solve follows its main one)."""
+        op = self.operator
+        x_new = np.maximum(self.z - self.tau * op.adjoint(op.forward(self.z) - self.y), 0.0)
+        prediction = op.forward(x_new)
+        norm = float(np.linalg.norm(prediction - self.y))
+        restarted = norm > self.previous if restart is None else restart
+        # Adaptive restart: momentum that raises the residual is dropped.
+        t_new = 1.0 if restarted else 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * self.t * self.t))
+        self.z = x_new + ((self.t - 1.0) / t_new) * (x_new - self.x)
+        self.x, self.t, self.previous = x_new, t_new, norm
+        return prediction, restarted
+
+
+class _Stop:
+    """Where an iteration stops: the noise's norm (discrepancy principle) or the least risk estimate."""
+
+    def __init__(self, history: History, stop_residual: float | None, risk: RiskEstimate | None) -> None:
+        self.history, self.stop_residual, self.risk = history, stop_residual, risk
+        self.best, self.best_iterate, self.best_index = np.inf, None, 0
+        history.notes["stopped"] = "iterations"
+
+    def __call__(self, x: np.ndarray, norm: float, residual=None, prediction=None, shadow=None) -> bool:
+        """Whether to stop after this iteration (its iterate ``x``, residual norm and, with a risk, its predictions)."""
+        if self.stop_residual is not None and norm <= self.stop_residual:
+            self.history.notes["stopped"] = "noise level"
+            return True
+        if self.risk is None:
+            return False
+        value = self.risk(residual, prediction, shadow)
+        self.history.notes.setdefault("risk_estimate", []).append(value)
+        if value < self.best:
+            self.best, self.best_iterate, self.best_index = value, x.copy(), self.history.iterations
+        elif self.history.iterations - self.best_index >= SURE_PATIENCE:
+            self.history.notes["stopped"] = "risk estimate"
+            return True
+        return False
+
+    def result(self, x: np.ndarray) -> np.ndarray:
+        """The iterate to return: the least risk's (the history is cut there; its time keeps the look-ahead's cost)."""
+        if self.risk is None or self.best_iterate is None or self.best_index == self.history.iterations:
+            return x
+        h, k = self.history, self.best_index
+        h.notes["iterations_run"] = h.iterations
+        total = h.time[-1]
+        del h.time[k:], h.residual[k:], h.objective[k:], h.score[k:]
+        h.time[-1] = total
+        return self.best_iterate
+
+
 def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, stop_residual: float | None = None,
-          step: float | None = None, truth: np.ndarray | None = None, score: Score | None = None,
+          risk_variance: np.ndarray | None = None, step: float | None = None, start: Start | None = None,
+          truth: np.ndarray | None = None, score: Score | None = None,
           callback: Callback | None = None) -> tuple[np.ndarray, History]:
     r"""Accelerated projected gradient (FISTA) for :math:`\min_{x \ge 0} \tfrac12\|Ax - y\|^2`.
 
@@ -137,7 +232,8 @@ def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, 
               t_{k+1} = \tfrac{1 + \sqrt{1 + 4 t_k^2}}{2}, \quad
               z_{k+1} = x_k + \tfrac{t_k - 1}{t_{k+1}} (x_k - x_{k-1}),
 
-    from :math:`x_0 = z_1 = P_+(c A^T y)`, with a restart (``t = 1``) whenever the residual
+    from :math:`x_0 = z_1 = P_+(s(y))` (``start``; default the scaled back-projection :math:`c A^T y`),
+    with a restart (``t = 1``) whenever the residual
     grows (O'Donoghue and Candes, 2015).
 
     Parameters
@@ -146,38 +242,77 @@ def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, 
         Most iterations.
     stop_residual : float or None
         Stop once :math:`\|Ax - y\|` is at most this (the noise's norm: early stopping
-        by the discrepancy principle); ``None`` runs every iteration.
+        by the discrepancy principle).
+    risk_variance : float or array of N floats or None
+        Per-plane variance of white noise in ``data``: stop at the least risk estimate instead
+        (:class:`RiskEstimate`). With neither, every iteration runs.
     step : float or None
         Default ``1 / ||A||^2``.
+    start : callable or None
+        The start as a linear function of the data, ``s(y)`` (the risk estimate's shadow solve starts from
+        ``s`` of its perturbed data); the registry passes the reference views
+        (:meth:`~focalstack.recon.operators.FocalStackOperator.reference_views`: every view the reference plane
+        over its weight, exact for a scene with no depth).
     """
     y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=1)
     tau, lipschitz = _step(operator, step)
-    history = History("fista", {"iterations": iterations, "step": tau, "stop_residual": stop_residual})
+    history = History("fista", {"iterations": iterations, "step": tau, "stop_residual": stop_residual,
+                                "stop": "risk" if risk_variance is not None else "noise" if stop_residual else "none"})
     record = Recorder(history, operator, truth, score, callback)
-    x = np.maximum(scaled_backprojection(operator, y), 0.0)
-    z, t, previous = x.copy(), 1.0, np.inf
-    history.notes["stopped"] = "iterations"
+    risk = None if risk_variance is None else RiskEstimate(y, risk_variance)
+    main = _Fista(operator, y, tau, start)
+    shadow = None if risk is None else _Fista(operator, risk.data, tau, start)
+    stop = _Stop(history, stop_residual, risk)
     for _ in range(iterations):
-        x_new = np.maximum(z - tau * operator.adjoint(operator.forward(z) - y), 0.0)
-        norm = float(np.linalg.norm(operator.forward(x_new) - y))
-        t_new = 0.5 * (1.0 + np.sqrt(1.0 + 4.0 * t * t))
-        if norm > previous:  # adaptive restart: momentum that raises the residual is dropped
-            t_new = 1.0
-        z = x_new + ((t - 1.0) / t_new) * (x_new - x)
-        x, t, previous = x_new, t_new, norm
-        record(x, norm, 0.5 * norm**2)
-        if stop_residual is not None and norm <= stop_residual:
-            history.notes["stopped"] = "noise level"
+        prediction, restarted = main.step()
+        residual = prediction - y
+        norm = float(np.linalg.norm(residual))
+        record(main.x, norm, 0.5 * norm**2)
+        if stop(main.x, norm, residual, prediction, None if shadow is None else shadow.step(restarted)[0]):
             break
-    return x, history
+    return stop.result(main.x), history
 
 
 # ---------------------------------------------------------------------- cg
+class _Cgls:
+    r"""One CGLS sequence on data ``y`` for :math:`\min \|Ax - y\|^2 + \lambda\|x\|^2`, from ``start(y)`` or zero."""
+
+    def __init__(self, operator: LinearOperator, y: np.ndarray, lam: float, start: Start | None) -> None:
+        self.operator, self.lam = operator, lam
+        self.x = np.zeros(operator.shape_in) if start is None else start(y)
+        self.r = y - operator.forward(self.x)
+        self.s = operator.adjoint(self.r) - lam * self.x
+        self.p = self.s.copy()
+        self.gamma = float(np.vdot(self.s, self.s))
+        self.gamma_new = self.gamma
+
+    def step(self) -> np.ndarray:
+        """One step; returns the new residual ``y - A x``."""
+        q = self.operator.forward(self.p)
+        alpha = self.gamma / (float(np.vdot(q, q)) + self.lam * float(np.vdot(self.p, self.p)))
+        self.x += alpha * self.p
+        self.r -= alpha * q
+        self.s = self.operator.adjoint(self.r) - self.lam * self.x
+        self.gamma_new = float(np.vdot(self.s, self.s))
+        return self.r
+
+    def advance(self) -> None:
+        """The next search direction (after a step that did not stop)."""
+        if self.gamma > 0:
+            self.p = self.s + (self.gamma_new / self.gamma) * self.p
+        self.gamma = self.gamma_new
+
+
 def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol: float = 1e-6,
-       lambda_: float = 0.0, stop_residual: float | None = None, truth: np.ndarray | None = None, score: Score | None = None,
+       lambda_: float = 0.0, stop_residual: float | None = None, risk_variance: np.ndarray | None = None,
+       start: Start | None = None, truth: np.ndarray | None = None, score: Score | None = None,
        callback: Callback | None = None) -> tuple[np.ndarray, History]:
-    r"""CGLS for :math:`\min_x \|Ax - y\|^2 + \lambda \|x\|^2`, starting from zero.
+    r"""CGLS for :math:`\min_x \|Ax - y\|^2 + \lambda \|x\|^2`, starting from :math:`x_0 = s(y)` (``start``)
+    or zero. With :math:`\lambda = 0` it converges to :math:`x_0 + A^+(y - A x_0)`, the least-squares
+    solution nearest the start: from the reference views (the registry's start) a constant scene gives a
+    constant light field, where the minimum-norm solution (from zero) leaves the views the planes do not
+    determine darker; early stopping keeps it near the start.
 
     Parameters
     ----------
@@ -186,52 +321,54 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
     tol : float, default 1e-6
         Stop once :math:`\|A^T(y - Ax) - \lambda x\| \le` ``tol`` :math:`\|A^T y\|`.
     lambda_ : float, default 0
-        Tikhonov weight (absolute, in the units of :math:`\|A\|^2`); 0 gives the
-        minimum-norm least-squares solution.
+        Tikhonov weight (absolute, in the units of :math:`\|A\|^2`).
     stop_residual : float or None
         Also stop once :math:`\|y - Ax\|` is at most this (the noise's norm: CGLS is
         itself a regularisation, and its iterates past the noise level fit noise).
+    risk_variance : float or array of N floats or None
+        Per-plane variance of white noise in ``data``: stop at the least risk estimate instead
+        (:class:`RiskEstimate`, with a shadow CGLS on the perturbed data).
+    start : callable or None
+        The start as a linear function of the data (as :func:`fista`'s); default zero.
     """
     y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=1)
     lam = nonnegative_number("lambda", lambda_)
     tol = nonnegative_number("tol", tol)
-    history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam, "stop_residual": stop_residual})
+    history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam, "stop_residual": stop_residual,
+                             "stop": "risk" if risk_variance is not None else "noise" if stop_residual else "none"})
     record = Recorder(history, operator, truth, score, callback)
-    x = np.zeros(operator.shape_in)
-    r = y.copy()
-    s = operator.adjoint(r)
-    p = s.copy()
-    gamma = float(np.vdot(s, s))
-    stop = tol * np.sqrt(gamma)
-    history.notes["stopped"] = "iterations"
-    if gamma == 0:
-        history.notes["stopped"] = "A^T y = 0"
-        return x, history
+    main = _Cgls(operator, y, lam, start)
+    if main.gamma == 0:
+        history.notes["stopped"] = "the start fits the data"
+        return main.x, history
+    risk = None if risk_variance is None else RiskEstimate(y, risk_variance)
+    shadow = None if risk is None else _Cgls(operator, risk.data, lam, start)
+    converged = tol * float(np.linalg.norm(operator.adjoint(y)))
+    stop = _Stop(history, stop_residual, risk)
     for _ in range(iterations):
-        q = operator.forward(p)
-        alpha = gamma / (float(np.vdot(q, q)) + lam * float(np.vdot(p, p)))
-        x += alpha * p
-        r -= alpha * q
-        s = operator.adjoint(r) - lam * x
-        gamma_new = float(np.vdot(s, s))
-        norm = float(np.linalg.norm(r))
-        record(x, norm, 0.5 * norm**2 + 0.5 * lam * float(np.vdot(x, x)))
-        if np.sqrt(gamma_new) <= stop:
+        residual = main.step()
+        norm = float(np.linalg.norm(residual))
+        record(main.x, norm, 0.5 * norm**2 + 0.5 * lam * float(np.vdot(main.x, main.x)))
+        if np.sqrt(main.gamma_new) <= converged:
             history.notes["stopped"] = "tolerance"
             break
-        if stop_residual is not None and norm <= stop_residual:
-            history.notes["stopped"] = "noise level"
+        shadow_prediction = None
+        if shadow is not None:
+            shadow.step()
+            shadow_prediction = risk.data - shadow.r
+        if stop(main.x, norm, -residual, y - residual, shadow_prediction):
             break
-        p = s + (gamma_new / gamma) * p
-        gamma = gamma_new
-    return x, history
+        main.advance()
+        if shadow is not None:
+            shadow.advance()
+    return stop.result(main.x), history
 
 
 # ---------------------------------------------------------------------- direct
-def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | None = 0.0,
-           noise_variance: Any = None, rcond: float | None = None, nonnegative: bool = True, truth: np.ndarray | None = None, score: Score | None = None,
-           callback: Callback | None = None) -> tuple[np.ndarray, History]:
+def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | None = 0.0, noise_variance: Any = None,
+           rcond: float | None = None, nonnegative: bool = True, truth: np.ndarray | None = None,
+           score: Score | None = None, callback: Callback | None = None) -> tuple[np.ndarray, History]:
     r"""Tikhonov / minimum-norm least squares, solved per spatial frequency.
 
     On the operator's FFT grid the light-field-to-stack map is diagonal in frequency:
@@ -257,12 +394,13 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     Parameters
     ----------
     lambda_ : float or None, default 0
-        Tikhonov weight (absolute, like :func:`cg`); ``None`` chooses it by the
-        discrepancy principle (:func:`~focalstack.recon.regularisation.data_chosen_weight`: the
-        residual equals the noise of ``noise_variance``), in closed form per frequency, and
-        at least :data:`~focalstack.recon.regularisation.MIN_DISCREPANCY_WEIGHT` times the largest eigenvalue.
+        Tikhonov weight (absolute, like :func:`cg`); ``None`` chooses it from the data
+        (:func:`~focalstack.recon.regularisation.data_chosen_weight`: generalised cross-validation,
+        with the discrepancy principle where the noise is known, capped in amplification), in
+        closed form per frequency.
     noise_variance : float or array of N floats or None
-        Noise variance of each plane of ``data``; needed with ``lambda_=None``.
+        Noise variance of each plane of ``data`` for the discrepancy principle; ``None`` (noise
+        unknown or zero) leaves the weight to cross-validation.
     rcond : float or None, default None
         With ``lambda_ = 0``: eigenvalues below ``rcond`` times the largest over all
         frequencies count as zero (the minimum-norm pseudo-inverse; e.g. at ``f = 0``
@@ -297,15 +435,15 @@ def direct(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     eigenvalues, vectors = operator.gram_eigen
     spectrum = operator.extended_spectrum(y)                             # (N, P_y, P_xr)
     coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), spectrum)         # U^H y
+    choice: dict[str, Any] = {"rule": "given"}
     if lambda_ is None:
-        if noise_variance is None:
-            raise FocalstackError("direct needs lambda_ or the noise variance (discrepancy principle)")
         n = operator.plane_distances.size
-        lam = data_chosen_weight(operator, eigenvalues.reshape(-1, n), coeff.reshape(-1, n), noise_variance)
+        lam, choice = data_chosen_weight(operator, eigenvalues.reshape(-1, n), coeff.reshape(-1, n), noise_variance)
     else:
         lam = nonnegative_number("lambda", lambda_)
     history = History("direct", {"lambda": lam, "rcond": rcond, "nonnegative": bool(nonnegative),
-                                 "choice": "discrepancy" if lambda_ is None else "given"})
+                                 "choice": choice["rule"]})
+    history.notes["weight_choice"] = choice
     record = Recorder(history, operator, truth, score, callback, start=start)
     # Tikhonov is defined for every eigenvalue; only the pseudo-inverse (lambda = 0) needs a cut-off.
     keep = eigenvalues > (rcond * eigenvalues.max() if lam == 0 else -np.inf)
@@ -347,28 +485,40 @@ def _absolute(problem: Problem, lambda_: float | None) -> float | None:
 
 def _run_direct(problem: Problem, *, iterations=None, lambda_=None, **common):
     return direct(problem.operator, problem.data, lambda_=_absolute(problem, lambda_),
-                  noise_variance=problem.noise_variance, **common)
+                  noise_variance=problem.stated_noise, **common)
 
 
 def _run_gd(problem: Problem, *, iterations=None, lambda_=None, **common):
     return gd(problem.operator, problem.data, iterations=GD.iterations if iterations is None else iterations, **common)
 
 
+def _stops(problem: Problem, iterations: int | None) -> dict[str, Any]:
+    """The default's stop (an explicit count runs exactly that many steps): the least risk estimate for white noise
+    of known variance (a detector or declared noise), the noise's norm otherwise, none for a noise-free stack."""
+    if iterations is not None or problem.noise_at_floor:
+        return {}
+    if problem.noise_white:
+        return {"risk_variance": problem.noise_variance}
+    return {"stop_residual": problem.noise_norm}
+
+
 def _run_fista(problem: Problem, *, iterations=None, lambda_=None, **common):
     return fista(problem.operator, problem.data, iterations=FISTA.iterations if iterations is None else iterations,
-                 stop_residual=problem.noise_norm, **common)
+                 start=problem.operator.reference_views, **_stops(problem, iterations), **common)
 
 
 def _run_cg(problem: Problem, *, iterations=None, lambda_=None, **common):
     return cg(problem.operator, problem.data, iterations=CG.iterations if iterations is None else iterations,
-              lambda_=_absolute(problem, lambda_) or 0.0,
-              stop_residual=problem.noise_norm if lambda_ is None else None, **common)
+              lambda_=_absolute(problem, lambda_) or 0.0, start=problem.operator.reference_views,
+              **(_stops(problem, iterations) if lambda_ is None else {}), **common)
 
 
-DIRECT = Solver("direct", _run_direct, "Tikhonov per frequency, weight by the discrepancy principle",
-                weight_help="the Tikhonov weight relative to ||A||^2 (default: the discrepancy principle)")
-FISTA = Solver("fista", _run_fista, "accelerated projected gradient (L >= 0), stopped at the noise", iterations=200)
+DIRECT = Solver("direct", _run_direct, "Tikhonov per frequency, weight by cross-validation and the noise",
+                weight_help="the Tikhonov weight relative to ||A||^2 (default: generalised cross-validation with "
+                            "the discrepancy principle, capped in amplification)")
+FISTA = Solver("fista", _run_fista, "accelerated projected gradient (L >= 0), stopped at the noise or the least "
+                                     "risk estimate", iterations=200)
 #: The original study's 25 steps.
 GD = Solver("gd", _run_gd, "the original study's 25-step gradient descent (L >= 0)", iterations=25)
-CG = Solver("cg", _run_cg, "CGLS, stopped at the noise", iterations=200,
+CG = Solver("cg", _run_cg, "CGLS, stopped at the noise or the least risk estimate", iterations=200,
             weight_help="a Tikhonov weight relative to ||A||^2 (default 0, stopped at the noise)")

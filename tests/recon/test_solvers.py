@@ -241,3 +241,78 @@ def test_bad_solver_input(call, message):
     op = FocalStackOperator(small_camera(), margin=1)
     with pytest.raises(FocalstackError, match=message):
         call(op, np.ones(op.shape_out))
+
+
+# ---------------------------------------------------------------------- the data-chosen Tikhonov weight
+def dense_gcv(a, y, lam):
+    """GCV of Tikhonov on a dense matrix: ||(I - H) y||^2 / trace(I - H)^2, H = A (A^T A + lam)^-1 A^T."""
+    hat = a @ np.linalg.solve(a.T @ a + lam * np.eye(a.shape[1]), a.T)
+    residual = y - hat @ y
+    return float(residual @ residual) / float(np.trace(np.eye(a.shape[0]) - hat)) ** 2
+
+
+def test_gcv_weight_is_the_minimiser_of_the_dense_gcv_function():
+    """On a periodic operator (whose per-frequency form is exact), the closed-form GCV search finds the weight
+    that minimises GCV computed from the dense matrix (an independent computation: hat matrix and trace)."""
+    from focalstack.recon.regularisation import frequency_multiplicity, gcv_weight
+
+    op = FocalStackOperator(small_camera(), boundary="periodic", margin=2)
+    rng = np.random.default_rng(3)
+    truth = rng.random(op.shape_in)
+    truth[~op.camera.open_cells] = 0
+    y = op.forward(truth) + 0.02 * rng.standard_normal(op.shape_out)
+    eigenvalues, vectors = op.gram_eigen
+    n = op.plane_distances.size
+    coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), op.extended_spectrum(y))
+    chosen = gcv_weight(eigenvalues.reshape(-1, n), coeff.reshape(-1, n), frequency_multiplicity(op))
+    a = dense(op)[:, np.repeat(op.camera.open_cells.ravel(), np.prod(op.grid))]
+    grid = op.norm_squared() * np.logspace(-6, 1, 36)
+    values = [dense_gcv(a, y.ravel(), lam) for lam in grid]
+    best = grid[int(np.argmin(values))]
+    assert best / 1.6 < chosen < best * 1.6  # the dense grid's own spacing is a factor 1.58
+    assert dense_gcv(a, y.ravel(), chosen) <= min(values) * (1 + 1e-6)
+
+
+def test_the_amplification_cap_raises_only_a_weight_that_would_amplify():
+    from focalstack.recon.regularisation import MAX_AMPLIFICATION, amplification, data_chosen_weight
+
+    op = FocalStackOperator(small_camera(), margin=2)
+    rng = np.random.default_rng(4)
+    eigenvalues = np.abs(rng.standard_normal((50, 3))) * np.logspace(-8, 0, 50)[:, None]
+    coefficients = rng.standard_normal((50, 3)) + 1j * rng.standard_normal((50, 3))
+    multiplicity = np.ones(50)
+    assert amplification(eigenvalues, coefficients, multiplicity, 1e-12) > MAX_AMPLIFICATION
+    assert amplification(eigenvalues, coefficients, multiplicity, 1e6) < 1e-3  # it falls as the weight grows
+    # Through data_chosen_weight (on an operator grid of that size): never above the cap.
+    grid = np.prod(op.fft_shape[:1]) * (op.fft_shape[1] // 2 + 1)
+    ev = np.abs(rng.standard_normal((grid, 3))) * np.logspace(-9, 0, grid)[:, None]
+    co = rng.standard_normal((grid, 3)) * (1 + np.logspace(0, 4, grid))[:, None]
+    weight, record = data_chosen_weight(op, ev, co)
+    assert record["amplification"] <= MAX_AMPLIFICATION * (1 + 1e-6)
+    assert weight >= record["gcv"] and record["capped"] == (weight > record["gcv"])
+
+
+def test_the_noise_free_weights_of_direct_and_layers_hold_on_model_consistent_data():
+    """Noise-free data (the discrepancy principle has no noise to aim at): the data-chosen weights of direct and
+    layers come within 1.25 of the best of a sweep (the issue-18 bound) on the analytic disks."""
+    from focalstack.recon.metrics import score_lightfield
+    from focalstack.recon.reconstruct import reconstruct
+
+    stack, truth = _noise_free_disks()
+    for solver in ("direct", "layers"):
+        default = score_lightfield(reconstruct(stack, solver=solver), truth)["max_re"]
+        best = min(score_lightfield(reconstruct(stack, solver=solver, lambda_=w), truth)["max_re"]
+                   for w in np.logspace(-7, 1, 17))
+        assert default <= 1.25 * best, (solver, default, best)
+
+
+def _noise_free_disks():
+    from focalstack.camera import required_margin
+    from focalstack.files import LightField
+    from focalstack.lightfield.synthesis import synthesize_stack
+    from focalstack.scenes.analytic import analytic_lightfield
+    from focalstack.studies.study import study_scene
+
+    scene = study_scene("disks", resolution=32, views=5)
+    truth = LightField(analytic_lightfield(scene), scene.camera, required_margin(scene.camera))
+    return synthesize_stack(truth), truth
