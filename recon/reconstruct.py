@@ -10,17 +10,19 @@ Parameter choice without the truth. With the data weighted by ``d_i``, plane ``i
 noise has variance :math:`v_i = d_i^2 \sigma_i^2 \rho_i` on the reference grid
 (:math:`\sigma_i` from :func:`~focalstack.recon.weighting.plane_noise`, :math:`\rho_i`
 the variance the box resampling leaves). A fit whose residual falls below the noise
-fits noise, so
+fits noise, and one far above it leaves signal behind, so
 
-* ``direct`` and ``layers`` take the Tikhonov weight whose residual equals the noise
-  (Morozov's discrepancy principle, solved in closed form per frequency);
-* ``cg`` and ``fista`` stop when their residual reaches the noise (early stopping on
-  the residual), at most ``iterations`` steps;
+* ``direct`` and ``layers`` take the Tikhonov weight of generalised cross-validation and, where the
+  noise is known, the geometric mean of it and Morozov's discrepancy principle, capped in the light
+  field's amplification (:func:`~focalstack.recon.regularisation.data_chosen_weight`);
+* ``cg`` and ``fista`` start from the reference views and stop at the least risk estimate (SURE) for
+  white noise of known variance, when their residual reaches the noise otherwise, and run every
+  iteration on a noise-free stack (:class:`~focalstack.recon.problem.Problem` says which);
 * ``gd`` runs the original study's 25 steps;
-* ``prior`` needs no weight: its noise is :math:`v_i` and its layer weights are learned
-  from the data (empirical Bayes);
-* ``tv`` starts from the prior and takes the total-variation weight whose residual on the
-  measured pixels equals the noise (the discrepancy principle, by bisection).
+* ``prior`` needs no weight: its layer weights and noise scale are learned from the data
+  (empirical Bayes), the noise never below the stated one;
+* ``tv`` starts from the prior and takes the total-variation weight whose misfit equals the
+  prior's learned noise (the discrepancy principle, by bisection).
 
 Everything is scale-free: multiplying the stack by any factor multiplies the noise
 estimate by the same factor and leaves the weighted problem, and so every choice,
@@ -38,9 +40,10 @@ from focalstack.camera import check_same_camera
 from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack, LightField
 from focalstack.provenance import provenance
+from focalstack.recon.camera_check import check_camera
 from focalstack.recon.history import SolverWarning, progress_callback
 from focalstack.recon.metrics import crop_to_margin, refocusing_score
-from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.operators import FocalStackOperator, reference_views
 from focalstack.recon.problem import Problem
 from focalstack.recon.registry import DEFAULT_SOLVER, get_solver
 from focalstack.recon.resample import to_reference_grid
@@ -60,10 +63,7 @@ def trivial_lightfield(stack: FocalStack, *, margin: int = 0) -> LightField:
     matched = to_reference_grid(stack)
     cam = stack.camera
     reference = np.asarray(matched.data[cam.reference_index], dtype=np.float64) / cam.weights[cam.reference_index]
-    pads = [(margin, margin), (margin, margin)] + [(0, 0)] * (reference.ndim - 2)
-    image = np.pad(reference, pads, mode="symmetric")
-    data = np.zeros((*cam.views, *image.shape), dtype=np.float32)
-    data[cam.open_cells] = image
+    data = reference_views(reference, cam.open_cells, margin).astype(np.float32)
     record = {"solver": "trivial", "definition": "every view = S_ref / w_ref"}
     return LightField(data, cam, margin, provenance(solver="trivial"), {"reconstruction": record})
 
@@ -86,7 +86,9 @@ def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int
     data = np.asarray(matched.data, dtype=np.float64)
     channels = [data] if data.ndim == 3 else [data[..., c] for c in range(data.shape[-1])]
     variance = (d * sigma) ** 2
-    problems = [Problem(op, channel * d[:, None, None], variance) for channel in channels]
+    white = set(noise.sources) <= {"detector", "declared", "floor"} and not noise.floored.all()
+    problems = [Problem(op, channel * d[:, None, None], variance, bool(noise.floored.all()), white)
+                for channel in channels]
     record = {"weighting": weighting, "data_weights": d.tolist(), "noise_sigma": sigma.tolist(),
               "noise_sources": list(noise.sources)}
     return matched, problems, record
@@ -105,7 +107,8 @@ def solve_problem(solver: str, prob: Problem, *, iterations: int | None = None, 
 def reconstruct(stack: FocalStack, *, solver: str = DEFAULT_SOLVER, weighting: str = DEFAULT_WEIGHTING,
                 views: int | None = None, margin: int | None = None, iterations: int | None = None,
                 lambda_: float | None = None, truth: LightField | None = None,
-                progress: Callable[[int], None] | None = None, source: str | None = None) -> LightField:
+                progress: Callable[[int], None] | None = None, source: str | None = None,
+                camera_check: bool = True) -> LightField:
     """Reconstruct the light field of ``stack`` on the reference plane, per colour channel.
 
     Parameters
@@ -128,12 +131,16 @@ def reconstruct(stack: FocalStack, *, solver: str = DEFAULT_SOLVER, weighting: s
         Called with 1 after every iteration of every channel (a progress bar).
     source : str or None
         Path of the stack, for the provenance.
+    camera_check : bool, default True
+        Check that the stack fits its stated aperture (:func:`~focalstack.recon.camera_check.check_camera`;
+        a few per cent of the solve's time): its record goes under ``"camera_check"`` and its message,
+        if any, under ``"warnings"`` (which ``focalstack recon`` prints).
 
     Returns
     -------
     LightField
         float32, with ``extra["reconstruction"]``: solver, weighting record, margin,
-        views and each channel's history.
+        views, each channel's history, the camera check and its warnings.
     """
     get_solver(solver).check(iterations=iterations, lambda_=lambda_)
     _, problems, weighting_record = problem(stack, weighting=weighting, views=views, margin=margin)
@@ -163,6 +170,10 @@ def reconstruct(stack: FocalStack, *, solver: str = DEFAULT_SOLVER, weighting: s
     record = {"solver": solver, **weighting_record, "margin": op.margin, "views": list(op.camera.views),
               "resampled": stack.grid == "physical", "stack": source,
               "history": histories if len(problems) > 1 else histories[0]}
+    if camera_check:  # does the stack fit its stated aperture? (focalstack.recon.camera_check; never raises)
+        check = check_camera(stack)
+        record["camera_check"] = check.to_dict()
+        record["warnings"] = [check.message] if check.message else []
     data = result if stack.channels > 1 else result[..., 0]
     made = provenance(stack=source, stack_provenance=stack.provenance, solver=solver, weighting=weighting)
     return LightField(data, op.camera, op.margin, made, {"reconstruction": record})

@@ -40,9 +40,14 @@ under ``<out>/stability/renders/`` (:func:`rendered_disks`).
 A row is *detected* when the toolkit raised a :class:`~focalstack.errors.FocalstackError` or
 produced a message (:func:`focalstack.design.sampling.check_design`,
 :func:`focalstack.design.sampling.check_noise_amplification`, a
-:class:`~focalstack.recon.solvers.SolverWarning` of the solve). A row is *garbage* when its maximum
-refocusing error exceeds ``garbage_re``; the study checks that no garbage row is silent,
-and tabulates, per case, the first value at which a failure is reported.
+:class:`~focalstack.recon.solvers.SolverWarning` of the solve, or, on the rows solved by the pipeline,
+the aperture check :func:`focalstack.recon.camera_check.check_camera` that ``focalstack recon`` runs).
+Those rows record whether the check warned (``camera_warning``) and the aperture factor it fitted
+(``camera_factor``); the summary lists, per misstatement of the ``camera`` case, whether it was caught,
+and the check's warnings on the rows whose camera is stated right (false alarms).
+
+A row is *garbage* when its maximum refocusing error exceeds ``garbage_re``; the study checks that no
+garbage row is silent, and tabulates, per case, the first value at which a failure is reported.
 """
 
 from __future__ import annotations
@@ -64,6 +69,7 @@ from focalstack.output import atomic_path
 from focalstack.placement import image_distance
 from focalstack.plotting import new_figure, save_figure
 from focalstack.recon import solvers
+from focalstack.recon.camera_check import check_camera
 from focalstack.recon.metrics import sweep_depths
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.resample import to_reference_grid
@@ -236,6 +242,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     messages: list[str] = []
     max_re = None
     rendered = point["source"] == "render"
+    aperture_check: dict[str, Any] = {"camera_warning": None, "camera_factor": None}  # set where the check runs
     try:
         with warnings.catch_warnings():  # the messages are collected from the return values instead
             warnings.simplefilter("ignore", DesignWarning)
@@ -248,6 +255,10 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
                 run = solve(problem, "direct")
                 messages += run["history"].notes["warnings"]
                 x = run["x"]
+                # The aperture check `focalstack recon` runs on the stack it is given (never raises).
+                check = check_camera(problem.focal_stack)
+                aperture_check = {"camera_warning": check.warned, "camera_factor": check.factor}
+                messages += [check.message] if check.message else []
             elif point["case"] == "step":
                 x, _ = solvers.gd(op, problem.stack, step=point["value"] * 2 / op.norm_squared())
             elif point["case"] == "noise":
@@ -272,7 +283,23 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
             nominal = {_kind(m) for m in check_design(_camera({**point, "case": None}))}
         standing = [m for m in messages if _kind(m) in nominal]
         messages = [m for m in messages if _kind(m) not in nominal]
-    return {"max_re": max_re, "detected": bool(messages), "messages": messages, "standing": standing}
+    return {"max_re": max_re, "detected": bool(messages), "messages": messages, "standing": standing, **aperture_check}
+
+
+def camera_check_summary(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Whether the aperture check caught each misstatement of the ``camera`` case, and its false alarms.
+
+    ``caught`` maps each relative error of the stated aperture (``value``, 0 excluded) to whether the
+    check warned; ``factors`` to the aperture factor it fitted (the truth is ``1 / (1 + value)``);
+    ``false_alarms`` lists ``(case, value)`` of the checked rows with a right camera that warned.
+    """
+    checked = [r for r in rows if r.get("camera_warning") is not None]
+    misstated = sorted((r for r in checked if r["case"] == "camera" and r["value"] != 0), key=lambda r: r["value"])
+    return {"caught": {str(r["value"]): r["camera_warning"] for r in misstated},
+            "factors": {str(r["value"]): r["camera_factor"] for r in misstated},
+            "false_alarms": [[r["case"], r["value"]] for r in checked
+                             if r["camera_warning"] and not (r["case"] == "camera" and r["value"] != 0)],
+            "checked_rows": len(checked)}
 
 
 def boundaries(rows: list[dict[str, Any]], garbage_re: float,
@@ -366,6 +393,18 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                *lines]
         summary["at_scale"] = {"data": data, "boundaries": found, "standing_messages": standing,
                                "silent_garbage": sum(len(b["silent_garbage"]) for b in found.values())}
+        camera = camera_check_summary(scaled)
+        summary["at_scale"]["camera_check"] = camera
+        if camera["checked_rows"]:
+            md += ["### The aperture check (`focalstack recon`'s camera check)\n",
+                   "| stated aperture error | true / stated | caught | fitted factor |", "|---|---|---|---|"]
+            for value, caught in camera["caught"].items():
+                factor = camera["factors"][value]
+                md.append(f"| {float(value):g} | {1 / (1 + float(value)):.3f} | {'yes' if caught else '**no**'} | "
+                          f"{'-' if factor is None else f'{factor:.3f}'} |")
+            alarms = ", ".join(f"{c} = {v:g}" for c, v in camera["false_alarms"]) or "none"
+            md += ["", f"False alarms on the {camera['checked_rows'] - len(camera['caught'])} rows whose camera is "
+                   f"stated right: {alarms}.\n"]
     write_report(directory, NAME, config, rows, summary, "\n".join(md))
     return summary
 

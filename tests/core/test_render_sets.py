@@ -31,10 +31,11 @@ CAMERA = Camera(0.05, 0.006, 10e-6, (10, 12), (Plane.graphene(0.0505), Plane.opa
 
 
 def lightfield_and_stack(render_id):
-    """A light field of smooth random views and its exact stack, both stamped with ``render_id``."""
+    """A random texture on the reference plane (a Lambertian scene: every view alike) and its exact stack,
+    both stamped with ``render_id``."""
     op = FocalStackOperator(CAMERA)
     rng = np.random.default_rng(1)
-    truth = (1 + 0.3 * rng.standard_normal(op.shape_in)) * CAMERA.open_cells[..., None, None]
+    truth = (1 + 0.3 * rng.standard_normal(op.grid)) * CAMERA.open_cells[..., None, None]
     made = {} if render_id is None else {"render_id": render_id}
     return (LightField(truth.astype(np.float32), CAMERA, op.margin, dict(made)),
             FocalStack(op.forward(truth).astype(np.float32), CAMERA, "matched", dict(made)))

@@ -13,7 +13,7 @@ from focalstack.noise import NoiseModel, add_noise
 from focalstack.recon.metrics import psnr, score_lightfield
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.reconstruct import problem, reconstruct, trivial_lightfield
-from focalstack.recon.weighting import data_weights, haar_noise, plane_noise
+from focalstack.recon.weighting import data_weights, plane_noise
 
 CAMERA = Camera(0.05, 0.006, 20e-6, (48, 48),
                 (Plane.graphene(0.0516), Plane.graphene(0.0533), Plane.graphene(0.0551), Plane.opaque(0.0589)),
@@ -43,16 +43,6 @@ def plane_lightfield(camera, margin, disparity, rng):
                  for a in sub for b in sub]
         out[q, p] = np.mean(views, axis=0)
     return out
-
-
-def test_haar_noise_recovers_white_noise_on_a_smooth_image():
-    rng = np.random.default_rng(0)
-    smooth = np.stack([texture((128, 128), rng, smooth=3.0) for _ in range(3)])
-    sigma = np.array([0.01, 0.03, 0.1])
-    noisy = smooth + sigma[:, None, None] * rng.standard_normal(smooth.shape)
-    # The smooth texture's own finest detail adds to the smallest noise: a bias upward, a few per cent.
-    np.testing.assert_allclose(haar_noise(noisy), sigma, rtol=0.08)
-    assert (haar_noise(noisy) >= 0.97 * sigma).all()
 
 
 def test_plane_noise_of_a_noisy_stack_is_the_spread_of_its_draws():
@@ -109,7 +99,7 @@ def test_one_layer_fits_best_at_the_planes_disparity(noisy_plane):
 
     def mean_view_psnr(disparity):
         x, _ = prior(prob.operator, prob.data, noise_variance=prob.noise_variance, disparities=np.array([disparity]),
-                     iterations=5, spectral_exponent=1.0)
+                     iterations=5)
         crop = (slice(inner, -inner),) * 2
         return np.mean([psnr(truth.data[q, p][crop], x[q, p][crop], data_range=2.0)
                         for q, p in np.argwhere(CAMERA.open_cells)])
@@ -136,15 +126,17 @@ def test_defaults_are_scale_free(noisy_plane, solver):
     np.testing.assert_allclose(b.data, 1000.0 * a.data, rtol=1e-4, atol=1e-4 * 1000 * np.abs(a.data).max())
 
 
-def test_discrepancy_principle_fits_to_the_noise(noisy_plane):
-    """direct's data-chosen weight leaves a weighted residual of about one noise standard deviation per datum."""
-    stack, _ = noisy_plane
-    _, (prob,), _ = problem(stack)
-    from focalstack.recon.solvers import direct
-
-    x, history = direct(prob.operator, prob.data, lambda_=None, noise_variance=prob.noise_variance, nonnegative=False)
-    assert history.settings["choice"] == "discrepancy"
-    assert history.residual[-1] == pytest.approx(prob.noise_norm, rel=0.15)
+def test_the_data_chosen_tikhonov_weights_are_near_their_best_on_a_noisy_plane(noisy_plane):
+    """direct and layers choose their weight by generalised cross-validation: within 1.25 of the best max RE of
+    a sweep of the weight (the sweep uses the truth; the choice never does)."""
+    stack, truth = noisy_plane
+    for solver in ("direct", "layers"):
+        lf = reconstruct(stack, solver=solver)
+        assert lf.extra["reconstruction"]["history"]["settings"]["choice"] == "gcv+discrepancy"
+        default = score_lightfield(lf, truth)["max_re"]
+        best = min(score_lightfield(reconstruct(stack, solver=solver, lambda_=w), truth)["max_re"]
+                   for w in np.logspace(-7, 1, 17))
+        assert default <= 1.25 * best, (solver, default, best)
 
 
 def test_tv_weight_fits_the_measured_pixels_to_the_noise(noisy_plane):
@@ -162,12 +154,11 @@ def test_tv_weight_fits_the_measured_pixels_to_the_noise(noisy_plane):
     assert 0.9 < history["notes"]["misfit_over_noise"] < 1.8  # measured 1.57
 
 
-def test_prior_evidence_falls_and_the_chosen_exponent_is_recorded(noisy_plane):
+def test_prior_evidence_falls_as_the_em_learns(noisy_plane):
     stack, _ = noisy_plane
     history = reconstruct(stack, solver="prior").extra["reconstruction"]["history"]
     evidence = history["notes"]["negative_log_evidence"]
-    assert evidence[-1] < evidence[0]
-    assert str(history["notes"]["spectral_exponent"]) in history["notes"]["exponent_evidence"]
+    assert len(evidence) == 12 and evidence[-1] < evidence[0]
 
 
 def test_prior_warns_on_a_scene_outside_its_model(recwarn):
@@ -180,9 +171,17 @@ def test_prior_warns_on_a_scene_outside_its_model(recwarn):
     for q, p in np.argwhere(camera.open_cells):
         shift = 1.5 * (p - 1) + 0.5 * (q - 1)
         truth[q, p] = 1.0 + 0.4 * np.sin((xx + shift) / 2.5) * np.cos((yy - shift) / 3.0)
-    lf = reconstruct(FocalStack(op.forward(truth), camera, "matched"), solver="prior")
-    notes = lf.extra["reconstruction"]["history"]["notes"]
+    stack = add_noise(FocalStack(op.forward(truth), camera, "matched"), NoiseModel(1e6, 0.0, seed=1))
+    notes = reconstruct(stack, solver="prior").extra["reconstruction"]["history"]["notes"]
     assert notes["noise_scale"] > 3 and any("outside the model" in m for m in notes["warnings"])
+    # Noise-free and with no record, the estimate finds (almost) no noise, and the misfit is all model error
+    # (1.8 % of the signal): the same warning.
+    clean = FocalStack(op.forward(truth), camera, "matched")
+    record = reconstruct(clean, solver="prior").extra["reconstruction"]
+    assert record["noise_sources"] == ["estimated"]
+    assert max(record["noise_sigma"]) < 1e-3 * float(np.sqrt(np.mean(clean.data**2)))
+    assert record["history"]["notes"]["model_error"] > 0.01
+    assert any("outside the model" in m for m in record["history"]["notes"]["warnings"])
 
 
 def test_prior_does_not_warn_on_a_plane_inside_the_working_range(noisy_plane):
