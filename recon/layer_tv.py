@@ -8,34 +8,70 @@ edges, which a sparsity prior on the gradients of the layer images restores. Wit
 layer images :math:`z_k(\mathbf x)` at the disparities :math:`s_k` of
 :func:`~focalstack.recon.layers.layer_disparities`, the stack they make
 :math:`B z` (per frequency :math:`B(f) = A(f) E(f)`, :class:`~focalstack.recon.layers.LayerBasis`)
-and the plane noise variances :math:`v_i`, :func:`tv` minimises
+and the noise variances :math:`\hat v_i` the prior learns for the planes, :func:`tv` minimises
 
-.. math:: \tfrac12 \sum_i \frac{\|(B z)_i - y_i\|^2}{v_i}
+.. math:: \tfrac12 \sum_i \frac{\|(B z)_i - y_i\|^2}{\hat v_i}
           + \mu \sum_k \frac{\mathrm{TV}(z_k)}{\sqrt{d_k / \max_j d_j}},
           \qquad \mathrm{TV}(z_k) = \sum_{\mathbf x} \|\nabla z_k(\mathbf x)\|_2,
 
-and returns the light field :math:`x = E z`. The layer weights :math:`d_k` are those the
-prior learns from the data (empirical Bayes): a layer the scene does not occupy costs more
-to use, as a Laplace prior of scale :math:`\sqrt{d_k}` would make it.
+over the operator's extended FFT grid (the prior's data, :attr:`~focalstack.recon.priors.PriorFit.data_spectrum`),
+and returns the light field :math:`x = E z`. The layer weights :math:`d_k` are those the prior learns
+from the data (empirical Bayes): a layer the scene does not occupy costs more to use, as a Laplace
+prior of scale :math:`\sqrt{d_k}` would make it. :math:`\hat v_i` is the prior's learned noise
+(:attr:`~focalstack.recon.priors.PriorFit.noise`): the noise the data show, model error included,
+never below the recorded noise. On a noise-free stack the recorded noise is a float32 floor (about
+:math:`10^{-12}` of the signal power) that no layer model fits to; :math:`\hat v_i` is the misfit
+the layers leave.
 
-Solver: Condat-Vu primal-dual iterations (Condat, JOTA 2013), started from the prior's
-posterior mean, with :math:`L = \max_f \lambda_{max}(V^{-1/2} B B^H V^{-1/2})`,
-:math:`\sigma = L/8` and :math:`\tau = 0.99 / (L/2 + 8\sigma)`
-(:math:`\|\nabla\|^2 \le 8`), which satisfies :math:`1/\tau - \sigma\|\nabla\|^2 > L/2`.
+Scaled layers. With :math:`L = \max_f \lambda_{max}(\hat V^{-1/2} B B^H \hat V^{-1/2})`,
+:math:`\mu = \mu_{rel}\sqrt L` and :math:`\zeta_k = c_k z_k`,
+:math:`C = \mathrm{diag}(c_k)`, :math:`c_k = \sqrt{L \max_j d_j / d_k}`, the problem is
 
-The weight :math:`\mu` is chosen from the data by the discrepancy principle: the
-residual on the measured pixels equals the noise,
-:math:`\sum_i \|(Bz)_i - y_i\|^2_{\text{measured}} / v_i = n_{pixels} N`, found by
-bisection in :math:`\log\mu` over :data:`WEIGHT_RANGE`, each trial :data:`TRIAL_ITERATIONS`
-iterations from the prior. The trials stop early, so the final run, converged further at
-the chosen weight, ends above the noise (measured misfit over noise: 1.11 on the demo disks,
-1.17 on the full-size disks, 1.57 on a noisy textured plane): it errs on the side of
-regularising more. The weight is relative, :math:`\mu = \mu_{rel} \sqrt L`: the misfit is in
-units of the noise and the layers in units of the data over :math:`\|V^{-1/2}B\|`, so scaling the stack
-leaves :math:`\mu_{rel}`, and the choice, unchanged.
+.. math:: \tfrac12 \|\tilde B \zeta - \tilde y\|^2 + \mu_{rel} \sum_k \mathrm{TV}(\zeta_k),
+          \qquad \tilde B(f) = \hat V^{-1/2} B(f)\, C^{-1}, \quad \|\tilde B\| \le 1,
+          \quad \tilde y = \hat V^{-1/2} y:
+
+the data in units of their noise and one weight for every layer. Scaling the stack leaves
+:math:`\tilde B`, :math:`\tilde y` and :math:`\zeta`, and so :math:`\mu_{rel}` and its choice, unchanged.
+
+Solver: ADMM (Boyd et al., Found. Trends Mach. Learn. 3, 2011) on the split :math:`q = \nabla\zeta`,
+with the scaled dual :math:`u` and the penalty :math:`\rho = \kappa\,\mu_{rel}` (:data:`PENALTY`), started
+from the prior's posterior mean:
+
+.. math:: \zeta &\leftarrow \arg\min_\zeta \tfrac12\|\tilde B\zeta - \tilde y\|^2
+                  + \tfrac\rho2 \|\nabla\zeta - q + u\|^2, \\
+          q &\leftarrow \mathrm{shrink}(\nabla\zeta + u,\ \mu_{rel}/\rho), \qquad
+          \mathrm{shrink}(w, t) = w \max(0, 1 - t / \|w\|_2) \text{ per pixel and layer}, \\
+          u &\leftarrow u + \nabla\zeta - q .
+
+The periodic gradient is diagonal on the FFT grid too, :math:`|d(f)|^2 = 4\sin^2\pi f_x + 4\sin^2\pi f_y`
+(:func:`gradient_power`), so the :math:`\zeta` step is one ``K x K`` system per frequency,
+:math:`(\tilde B^H\tilde B + \rho|d|^2 I)\,\hat\zeta = \tilde B^H\hat{\tilde y} + \rho\,\hat g` with
+:math:`g = \nabla^T(q - u)`. ``N << K``: with the thin SVD :math:`\tilde B = U\Sigma W^H` (``W`` is
+``K x N``) the Woodbury identity makes it diagonal,
+
+.. math:: \hat\zeta = W\Big[\frac{\Sigma U^H\hat{\tilde y} + \rho a}{\Sigma^2 + \rho|d|^2} - \frac{a}{|d|^2}\Big]
+          + \frac{\hat g}{|d|^2}, \qquad a = W^H \hat g,
+
+exact and without a solve in the iterations (:class:`ScaledLayers`). At :math:`f = 0`, :math:`|d| = 0`:
+total variation does not see the layers' means, so :math:`\hat\zeta(0)` is set once to the
+least-squares fit nearest the prior's (the pseudo-inverse of :math:`\tilde B(0)`, whose rank is one:
+every layer's mean reaches plane ``i`` with the same weight). Measured on the 64 px disks at
+:math:`\mu_{rel} = 0.1`: the objective is within 0.5 % of its limit after 20 ADMM steps, where the
+Condat-Vu primal-dual iterations this module used before were 13 % above it after 600 (at about the
+same cost per step: two FFTs of the ``K`` layers and two products with ``W``).
+
+The weight :math:`\mu_{rel}` is chosen from the data by the discrepancy principle: the misfit on
+the measured pixels equals the learned noise, :math:`\sum_i \|(Bz)_i - y_i\|^2_{\text{measured}} / \hat v_i
+= n_{pixels} N`, found by bisection in :math:`\log\mu_{rel}` over :data:`WEIGHT_RANGE`,
+:data:`WEIGHT_TRIALS` trials of :data:`TRIAL_ITERATIONS` iterations. Each trial goes on from the last
+(continuation: with :math:`\rho \propto \mu_{rel}` the scaled dual carries over unchanged), and the
+chosen weight goes on from the last trial.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 import scipy.fft as sfft
@@ -48,16 +84,27 @@ from focalstack.recon.linop import LinearOperator
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.priors import PriorFit, fit_prior
 from focalstack.recon.problem import Problem, Solver
+from focalstack.recon.regularisation import frequency_multiplicity
 
-#: Primal-dual steps per recorded iteration (the light field is made only when it is recorded).
+#: ADMM steps per recorded iteration (the light field is made only when it is recorded).
 STEPS_PER_ITERATION = 10
 #: Bisection trials of the discrepancy principle, and recorded iterations per trial.
 WEIGHT_TRIALS = 6
-TRIAL_ITERATIONS = 4
-#: Bracket of the relative weight ``mu_rel`` that the bisection searches (the rendered disks choose ~0.1).
+TRIAL_ITERATIONS = 2
+#: Bracket of the relative weight ``mu_rel`` that the bisection searches.
 WEIGHT_RANGE = (1e-4, 1e0)
 #: Smallest relative layer weight ``d_k / max d`` in the TV weights: an unused layer costs at most 100x.
 LAYER_WEIGHT_FLOOR = 1e-4
+#: ADMM penalty over the weight where it starts, ``kappa = rho / mu_rel``: the shrinkage threshold is
+#: ``1 / kappa`` noise units per pixel. Measured on the 64 px disks, the objective above its limit after 20
+#: to 25 steps for kappa = 0.03 / 0.1 / 0.3: 0.5 / 0.9 / 4 % at mu_rel = 0.1, 0.7 / 0.9 / 12 % at mu_rel = 1.
+#: The residual balancing moves it where the data need another (0.0005 on the noise-free 64 px room,
+#: 0.12 on its rendered stack).
+PENALTY = 0.03
+#: Singular values of B~(0) below this fraction of the largest are its null space (exactly rank one).
+DC_RANK_TOLERANCE = 1e-9
+#: Ratio of the relative residuals beyond which the penalty is rebalanced (Boyd et al. use 10).
+BALANCE = 10.0
 
 
 class LayerGradient(LinearOperator):
@@ -88,76 +135,177 @@ class LayerGradient(LinearOperator):
         return out
 
 
-class _LayerProblem:
-    """The weighted data term of the layers on the operator's extended FFT grid, in single precision.
+def gradient_power(shape: tuple[int, int]) -> np.ndarray:
+    r""":math:`|d(f)|^2 = 4\sin^2(\pi f_x) + 4\sin^2(\pi f_y)` on the flattened ``rfft2`` grid of ``shape``.
 
-    ``B(f)`` is held plane by plane, ``(N, K, F)``, so that both products stream through
-    contiguous memory (measured on the full disks, K = 51 layers on a 400 x 400 grid: ten
-    times faster than one batched ``einsum`` over frequencies); float32 halves the traffic
-    and changes the chosen weight and the light field by less than 1e-4.
+    The eigenvalues of :math:`\nabla^T\nabla` (the periodic 5-point Laplacian) of
+    :class:`LayerGradient`: a forward difference multiplies frequency ``f`` by
+    :math:`e^{2\pi i f} - 1`, of modulus :math:`2|\sin\pi f|`.
+    """
+    fy, fx = sfft.fftfreq(shape[0]), sfft.rfftfreq(shape[1])
+    return (4 * np.sin(np.pi * fy[:, None]) ** 2 + 4 * np.sin(np.pi * fx[None, :]) ** 2).reshape(-1)
+
+
+class ScaledLayers:
+    r"""The data term of the scaled layers :math:`\zeta` per frequency, and its exact ADMM step.
+
+    Parameters
+    ----------
+    operator : FocalStackOperator
+    y : ndarray, shape (N, n_y, n_x)
+        The measured stack (the misfit of the discrepancy principle is taken on it).
+    fit : PriorFit
+        The prior fitted to ``y``: its extended data, learned noise, layer basis and weights.
+
+    Attributes
+    ----------
+    noise : ndarray, shape (N,)
+        Learned noise variance per pixel, :math:`\hat v_i`.
+    lipschitz : float
+        :math:`L`, the largest eigenvalue of the whitened data term over all frequencies.
+    scale : ndarray, shape (K,)
+        :math:`c_k`: ``zeta_k = c_k z_k``.
+    singular : ndarray, shape (N, F)
+        :math:`\Sigma` of :math:`\tilde B(f) = U\Sigma W^H`, per frequency of the flattened rfft grid.
+    target : float
+        The misfit the discrepancy principle aims at: one noise variance per measured datum.
     """
 
-    def __init__(self, operator: FocalStackOperator, y: np.ndarray, noise_variance: np.ndarray, fit: PriorFit) -> None:
-        self.operator, self.fit = operator, fit
-        b = fit.basis.projected
+    def __init__(self, operator: FocalStackOperator, y: np.ndarray, fit: PriorFit) -> None:
+        self.operator, self.fit, self.y = operator, fit, y
         self.shape = operator.fft_shape
         self.half = (self.shape[0], self.shape[1] // 2 + 1)
-        self.b = np.ascontiguousarray(b.transpose(1, 2, 0), dtype=np.complex64)  # (N, K, F)
-        self.b_conj = self.b.conj()
-        self.v = np.broadcast_to(np.asarray(noise_variance, dtype=float), (y.shape[0],)).copy()
-        # The data as the prior sees them (extended onto the FFT grid), back in pixels.
-        self.y = sfft.irfft2(fit.data_spectrum.T.reshape(y.shape[0], *self.half), s=self.shape,
-                             workers=-1).astype(np.float32)
-        m = operator.margin
-        self.measured = (slice(None), slice(m, m + y.shape[1]), slice(m, m + y.shape[2]))
-        bw = b / np.sqrt(self.v)[None, :, None]
-        self.lipschitz = float(np.linalg.eigvalsh(np.einsum("fik,fjk->fij", bw, bw.conj())).max())
-        self.target = float(y[0].size * y.shape[0])  # one unit of noise per measured datum
+        self.pixels = float(np.prod(self.shape))
+        self.noise = fit.noise / self.pixels  # fit.noise is the unnormalised spectrum's
+        whitened = fit.basis.projected / np.sqrt(self.noise)[None, :, None]
+        self.lipschitz = float(np.linalg.eigvalsh(np.einsum("fik,fjk->fij", whitened, whitened.conj())).max())
+        relative = np.maximum(fit.weights / fit.weights.max(), LAYER_WEIGHT_FLOOR)
+        self.scale = np.sqrt(self.lipschitz / relative)
+        u, singular, wh = np.linalg.svd(whitened / self.scale, full_matrices=False)
+        self.singular = np.ascontiguousarray(singular.T)
+        # W^H plane by plane, (N, K, F): both products stream through contiguous memory; complex64
+        # halves the traffic (the iterates are float32 already).
+        self.wh = np.ascontiguousarray(wh.transpose(1, 2, 0), dtype=np.complex64)
+        self.w = self.wh.conj()
+        self.data = np.einsum("fij,fi->jf", u.conj(), fit.data_spectrum / np.sqrt(self.noise))  # U^H y~, (N, F)
+        self.u = u
+        self.power = gradient_power(self.shape)
+        self.power[0] = 1.0  # f = 0 is the means' fit (mean_fit), set apart
+        self.inverse_power = (1.0 / self.power).astype(np.float32)
+        self.multiplicity = frequency_multiplicity(operator)
+        self.target = float(y[0].size * y.shape[0])
 
-    def stack(self, z: np.ndarray) -> np.ndarray:
-        """The planes ``B z`` of layer images ``z[k, y, x]``."""
-        spectrum = sfft.rfft2(z, workers=-1).reshape(z.shape[0], -1)
-        planes = np.stack([np.einsum("kf,kf->f", bi, spectrum) for bi in self.b])
-        return sfft.irfft2(planes.reshape(-1, *self.half), s=self.shape, workers=-1)
+    def spectrum(self, zeta: np.ndarray) -> np.ndarray:
+        """Flattened ``rfft2`` of layer images ``(K, P_y, P_x)``: ``(K, F)``."""
+        return sfft.rfft2(zeta, workers=-1).reshape(zeta.shape[0], -1)
 
-    def back(self, r: np.ndarray) -> np.ndarray:
-        """The adjoint ``B^H r`` of planes ``r[i, y, x]``: layer images."""
-        spectrum = sfft.rfft2(r, workers=-1).reshape(r.shape[0], -1)
-        layers = self.b_conj[0] * spectrum[0]
-        for bi, ri in zip(self.b_conj[1:], spectrum[1:]):
-            layers += bi * ri
-        return sfft.irfft2(layers.reshape(-1, *self.half), s=self.shape, workers=-1)
+    def images(self, spectrum: np.ndarray) -> np.ndarray:
+        """Layer images from their flattened spectra ``(K, F)``."""
+        return sfft.irfft2(spectrum.reshape(-1, *self.half), s=self.shape, workers=-1)
 
-    def misfit(self, z: np.ndarray) -> tuple[float, float]:
-        """``(sum over measured pixels of r^2 / v, ||r||_2 there in data units)``, accumulated in float64."""
-        r = (self.stack(z) - self.y)[self.measured].astype(np.float64)
-        return float((r**2 / self.v[:, None, None]).sum()), float(np.linalg.norm(r))
+    def mean_fit(self, zeta: np.ndarray) -> np.ndarray:
+        r""":math:`\hat\zeta(0)`: the least-squares fit of the data's means nearest ``zeta``'s (module docstring)."""
+        start = self.spectrum(zeta.astype(np.float64))[:, 0]
+        s, wh = self.singular[:, 0], self.wh[..., 0].astype(complex)
+        seen = s > DC_RANK_TOLERANCE * s.max()
+        fitted = np.divide(self.data[:, 0], s, out=np.zeros_like(self.data[:, 0]), where=seen)
+        return start + wh.conj().T @ np.where(seen, fitted - wh @ start, 0.0)
 
-    def lightfield(self, z: np.ndarray) -> np.ndarray:
-        return layers_to_lightfield(self.fit.basis, sfft.rfft2(z.astype(np.float64), workers=-1).reshape(z.shape[0], -1).T)
+    def solve(self, g: np.ndarray, rho: float, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        r"""The ADMM step :math:`(\tilde B^H\tilde B + \rho\nabla^T\nabla)^{-1}(\tilde B^H\tilde y + \rho g)`.
+
+        ``g`` is :math:`\nabla^T(q - u)`, ``(K, P_y, P_x)``; ``mean`` is :math:`\hat\zeta(0)`.
+        Returns the layer images ``zeta`` (float32) and :math:`W^H\hat\zeta` ``(N, F)``, what the
+        data see of them.
+        """
+        spectrum = self.spectrum(g)
+        a = np.einsum("nkf,kf->nf", self.wh, spectrum)
+        seen = (self.singular * self.data + rho * a) / (self.singular**2 + rho * self.power)
+        coefficients = (seen - a / self.power).astype(np.complex64)
+        spectrum *= self.inverse_power
+        for column, c in zip(self.w, coefficients):
+            spectrum += column * c
+        spectrum[:, 0] = mean
+        seen[:, 0] = self.wh[..., 0] @ mean
+        return self.images(spectrum), seen
+
+    def data_terms(self, seen: np.ndarray) -> tuple[float, float, float]:
+        r"""``(misfit on the measured pixels / target, its norm in data units, the full-grid data term)``.
+
+        ``seen`` is :math:`W^H\hat\zeta` from :meth:`solve`. The data term over the whole FFT grid
+        (what ADMM minimises) is :math:`\tfrac12\|\Sigma W^H\hat\zeta - U^H\hat{\tilde y}\|^2` by
+        Parseval (``U`` is unitary).
+        """
+        planes = np.einsum("fij,jf->if", self.u, self.singular * seen) * np.sqrt(self.noise)[:, None]
+        stack = sfft.irfft2(planes.reshape(-1, *self.half), s=self.shape, workers=-1)
+        m, (ny, nx) = self.operator.margin, self.y.shape[1:]
+        r = stack[:, m:m + ny, m:m + nx] - self.y
+        misfit = float((r**2 / self.noise[:, None, None]).sum())
+        full = float((self.multiplicity * (np.abs(self.singular * seen - self.data) ** 2).sum(axis=0)).sum())
+        return misfit / self.target, float(np.linalg.norm(r)), 0.5 * full / self.pixels
+
+    def lightfield(self, zeta: np.ndarray) -> np.ndarray:
+        """The light field ``x = E z`` of the scaled layer images."""
+        z = zeta.astype(np.float64) / self.scale[:, None, None]
+        return layers_to_lightfield(self.fit.basis, self.spectrum(z).T)
 
 
-def _primal_dual(problem: _LayerProblem, z: np.ndarray, p: np.ndarray, mu: np.ndarray, steps: int):
-    """``steps`` Condat-Vu iterations from ``(z, p)`` with per-layer TV weights ``mu[k]``."""
-    grad = LayerGradient(z.shape)
-    sigma = np.float32(problem.lipschitz / 8.0)
-    tau = np.float32(0.99 / (problem.lipschitz / 2.0 + 8.0 * sigma))
-    inv_v = (1.0 / problem.v[:, None, None]).astype(np.float32)
-    inv_mu = (1.0 / mu[:, None, None]).astype(np.float32)
-    for _ in range(steps):
-        step = problem.back((problem.stack(z) - problem.y) * inv_v)
-        step += grad._adjoint(p)
-        z_new = z - tau * step
-        p += sigma * grad._forward(2.0 * z_new - z)
-        norm = np.sqrt(p[0] ** 2 + p[1] ** 2)
-        norm *= inv_mu
-        np.maximum(norm, 1.0, out=norm)
-        p /= norm  # project onto |p| <= mu_k
-        z = z_new
-    return z, p
+@dataclass
+class ADMMState:
+    r"""The iterates of :func:`admm_steps`: scaled layers ``zeta``, split ``q`` (their gradient), scaled dual
+    ``u``, the penalty over the weight ``kappa = rho / mu_rel``, and :math:`W^H\hat\zeta` (``seen``)."""
+
+    zeta: np.ndarray
+    q: np.ndarray
+    u: np.ndarray
+    kappa: float = PENALTY
+    seen: np.ndarray | None = None
+
+    @classmethod
+    def start(cls, zeta: np.ndarray) -> ADMMState:
+        q = LayerGradient(zeta.shape).forward(zeta).astype(np.float32)
+        return cls(zeta, q, np.zeros_like(q))
 
 
-def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 50,
+def admm_steps(layers: ScaledLayers, state: ADMMState, mu_rel: float, steps: int, mean: np.ndarray, *,
+               balance: bool = True) -> float:
+    """``steps`` ADMM iterations at weight ``mu_rel`` (module docstring), in place; returns the TV term.
+
+    With ``balance``, the penalty then follows the residuals (Wohlberg's relative residual balancing):
+    doubled when the relative primal residual ``||grad zeta - q|| / max(||grad zeta||, ||q||)`` exceeds
+    :data:`BALANCE` times the relative dual residual ``||grad^T (q - q_prev)|| / ||grad^T u||``, halved in
+    the opposite case; the scaled dual ``u`` is rescaled with it.
+    """
+    grad = LayerGradient(state.zeta.shape)
+    rho = state.kappa * mu_rel
+    threshold = np.float32(1.0 / state.kappa)  # mu_rel / rho
+    for step in range(steps):
+        state.zeta, state.seen = layers.solve(grad._adjoint(state.q - state.u), rho, mean)
+        gradient = grad._forward(state.zeta)
+        state.u += gradient  # u + grad zeta: what the shrinkage acts on
+        # In place: the arrays are K layers of the FFT grid twice over, and fresh ones cost page faults.
+        shrink = np.hypot(state.u[0], state.u[1])  # becomes max(0, 1 - threshold / |u + grad zeta|)
+        np.maximum(shrink, threshold, out=shrink)
+        np.divide(threshold, shrink, out=shrink)
+        np.subtract(1.0, shrink, out=shrink)
+        if step == steps - 1:
+            previous = state.q.copy()  # for the dual residual
+        np.multiply(state.u, shrink, out=state.q)
+        state.u -= state.q
+    if balance:
+        tiny = np.finfo(np.float32).tiny
+        primal = np.linalg.norm(gradient - state.q) / max(np.linalg.norm(gradient), np.linalg.norm(state.q), tiny)
+        dual = np.linalg.norm(grad._adjoint(state.q - previous)) / max(np.linalg.norm(grad._adjoint(state.u)), tiny)
+        if primal > BALANCE * dual:
+            state.kappa *= 2.0
+            state.u /= 2.0
+        elif dual > BALANCE * primal:
+            state.kappa /= 2.0
+            state.u *= 2.0
+    return mu_rel * float(np.hypot(gradient[0], gradient[1]).sum(dtype=np.float64))
+
+
+def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 10,
        weight: float | None = None, prior_iterations: int = 12, truth: np.ndarray | None = None,
        score=None, callback=None):
     r"""Total variation on the disparity layers, started from the learned prior (module docstring).
@@ -166,23 +314,21 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     ----------
     noise_variance : float or array of N floats
         Noise variance of each plane of ``data`` (the weighted stack on the reference grid).
-    iterations : int, default 50
-        Recorded iterations at the chosen weight, each :data:`STEPS_PER_ITERATION`
-        primal-dual steps; the weight's bisection adds ``WEIGHT_TRIALS * TRIAL_ITERATIONS``.
-        A fixed count, not a convergence test: on the 128 px room (not a scene the
-        defaults are reported on) the objective still falls by 0.07 to 0.5 % per iteration
-        at 50, and every further iteration costs as much as the last.
+    iterations : int, default 10
+        Recorded iterations at the chosen weight, each :data:`STEPS_PER_ITERATION` ADMM
+        steps; the weight's bisection adds ``WEIGHT_TRIALS * TRIAL_ITERATIONS`` before them.
     weight : float or None
         Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it by the
         discrepancy principle.
     prior_iterations : int, default 12
-        EM steps of the prior that gives the start and the layer weights.
+        EM steps of the prior that gives the start, the layer weights and the learned noise.
 
     Returns
     -------
     x, History
-        ``history.notes``: the chosen weight, the bisection's trials ``(mu_rel, misfit /
-        target)`` and the prior's notes.
+        ``history.notes``: the bisection's trials ``(mu_rel, misfit / target)``, the final
+        ``misfit_over_noise`` (both in units of the learned noise), ``lipschitz``, ``penalty``
+        and the prior's notes; ``history.settings["weight"]`` is the weight used.
     """
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the tv solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -194,42 +340,35 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
                              "choice": "discrepancy" if weight is None else "given"})
     record = Recorder(history, operator, truth, score, callback)  # before the prior: its time is the solve's
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
-    problem = _LayerProblem(operator, y, noise_variance, fit)
-    relative = np.maximum(fit.weights / fit.weights.max(), LAYER_WEIGHT_FLOOR)
-    per_layer = np.sqrt(problem.lipschitz / relative)  # mu_k / mu_rel
-    start = layer_images(operator, fit.mean).astype(np.float32)
+    layers = ScaledLayers(operator, y, fit)
+    start = layer_images(operator, fit.mean) * layers.scale[:, None, None]
+    mean = layers.mean_fit(start)
+    state = ADMMState.start(start.astype(np.float32))
 
-    def run(mu_rel: float, count: int):
-        # Every run starts from the prior: the misfit is then a function of the weight alone (no
-        # memory of earlier trials), which the bisection needs.
-        nonlocal z
-        z, p = start, np.zeros((2, *start.shape), dtype=np.float32)
-        for _ in range(count):
-            z, p = _primal_dual(problem, z, p, mu_rel * per_layer, STEPS_PER_ITERATION)
-            misfit, norm = problem.misfit(z)
-            tv_value = float((np.sqrt((LayerGradient(z.shape)._forward(z) ** 2).sum(axis=0)).sum(axis=(1, 2))
-                              * per_layer).sum()) * mu_rel
-            # The objective as the user's data see it: the misfit on the measured pixels only.
-            record(lambda: problem.lightfield(z), norm, 0.5 * misfit + tv_value)
-        return misfit
+    def run(mu_rel: float, count: int, balanced: int) -> float:
+        # The penalty follows the residuals for the first `balanced` iterations only: ADMM converges
+        # whatever the penalty, as long as it changes finitely often.
+        for i in range(count):
+            tv_term = admm_steps(layers, state, mu_rel, STEPS_PER_ITERATION, mean, balance=i < balanced)
+            ratio, norm, data_term = layers.data_terms(state.seen)
+            record(lambda: layers.lightfield(state.zeta), norm, data_term + tv_term)
+        return ratio
 
-    z = start
     trials = []
     if weight is None:
         lo, hi = np.log(WEIGHT_RANGE[0]), np.log(WEIGHT_RANGE[1])
         for _ in range(WEIGHT_TRIALS):
             mid = 0.5 * (lo + hi)
-            ratio = run(float(np.exp(mid)), TRIAL_ITERATIONS) / problem.target
+            ratio = run(float(np.exp(mid)), TRIAL_ITERATIONS, TRIAL_ITERATIONS)
             trials.append([float(np.exp(mid)), ratio])
             lo, hi = (mid, hi) if ratio < 1.0 else (lo, mid)  # the misfit grows with the weight
         weight = float(np.exp(0.5 * (lo + hi)))
-    misfit = run(weight, iterations)
-    x = problem.lightfield(z)
+    ratio = run(weight, iterations, iterations // 2)
     history.settings["weight"] = weight
     history.notes.update(fit.notes)
-    history.notes.update(weight_trials=trials, misfit_over_noise=misfit / problem.target,
-                         lipschitz=problem.lipschitz)
-    return x, history
+    history.notes.update(weight_trials=trials, misfit_over_noise=ratio, learned_noise=layers.noise.tolist(),
+                         lipschitz=layers.lipschitz, penalty=state.kappa)
+    return layers.lightfield(state.zeta), history
 
 
 # ---------------------------------------------------------------------- the record of the registry
@@ -246,8 +385,8 @@ def _recorded(iterations: int | None, lambda_: float | None) -> int:
 
 
 TV = Solver("tv", _run_tv, "total variation on the prior's disparity layers, weight by the discrepancy principle",
-            iterations=50, recorded=_recorded,
-            weight_help="the TV weight relative to the square root of its data term's Lipschitz constant (default: "
-                        "the discrepancy principle)",
+            iterations=10, recorded=_recorded,
+            weight_help="the TV weight relative to the square root of its data term's Lipschitz constant in the "
+                        "noise the prior learns (default: the discrepancy principle)",
             weight_zero="without total variation the layers' null space is unbounded; use --solver layers for "
                         "unregularised layers")

@@ -1,15 +1,84 @@
-"""Total variation on the disparity layers: its gradient operator and its options (the edges it keeps on a
-ray-traced stack are tested in tests/render/test_reconstruct_rendered.py)."""
+"""Total variation on the disparity layers: its gradient, its exact ADMM step, its convergence and its weight rule
+(the edges it keeps on a ray-traced stack are tested in tests/render/test_reconstruct_rendered.py).
+
+Oracles: the periodic Laplacian's eigenvalues, a dense K x K solve per frequency, an L-BFGS minimisation of the
+Huber-smoothed objective written out here, the focal-stack operator's own forward map, and the stack times 1000.
+"""
 
 import numpy as np
-from test_reconstruct import CAMERA, PLANE_DISPARITY, plane_lightfield
-
+import pytest
+import scipy.fft as sfft
+from scipy.optimize import minimize
+from focalstack.camera import Camera, Plane
 from focalstack.files import FocalStack
 from focalstack.noise import NoiseModel, add_noise
-from focalstack.recon.layer_tv import LayerGradient
+from focalstack.recon.layer_tv import (
+    TRIAL_ITERATIONS,
+    WEIGHT_RANGE,
+    WEIGHT_TRIALS,
+    ADMMState,
+    LayerGradient,
+    ScaledLayers,
+    admm_steps,
+    gradient_power,
+    tv,
+)
+from focalstack.recon.layers import layer_images
 from focalstack.recon.linop import dot_test
+from focalstack.recon.metrics import refocusing_score
 from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.priors import fit_prior, prior
 from focalstack.recon.reconstruct import reconstruct
+
+CAMERA = Camera(0.05, 0.006, 20e-6, (48, 48),
+                (Plane.graphene(0.0516), Plane.graphene(0.0533), Plane.graphene(0.0551), Plane.opaque(0.0589)),
+                views=(5, 5), working_range=(0.3, 3.0))
+#: A camera small enough for dense and L-BFGS oracles: 3 planes, 3 x 3 views, 12 x 12 pixels.
+TINY = Camera(0.05, 0.006, 20e-6, (12, 12), (Plane.graphene(0.0520), Plane.graphene(0.0530), Plane.opaque(0.0540)),
+              views=(3, 3), working_range=(0.7, 1.3))
+#: Its plane's disparity, mid-way through its five layers (0.3 to 3.8 pixels per view step).
+TINY_DISPARITY = 2.0
+#: Disparity [pixels per view step] of the test plane: 0.8 of the shear of a plane focused at F = 54.5 mm.
+PLANE_DISPARITY = 0.8 * (CAMERA.reference_distance / 0.0545 - 1) * CAMERA.du / CAMERA.pixel_pitch
+
+
+def plane_lightfield(camera, margin, disparity, rng):
+    """A Lambertian plane at ``disparity`` pixels per view step: a smooth random texture with sharp steps, shifted
+    into view (q, p) by exact Fourier shifts and averaged over the cell (7 x 7 sub-shifts)."""
+    ny, nx = camera.resolution[0] + 2 * margin, camera.resolution[1] + 2 * margin
+    fy, fx = np.fft.fftfreq(ny)[:, None], np.fft.fftfreq(nx)[None, :]
+    noise = rng.standard_normal((ny, nx)) + 1j * rng.standard_normal((ny, nx))
+    texture = np.fft.ifft2(noise / (np.hypot(fy, fx) * 50 + 1) ** 2).real
+    texture = 1.0 + 0.5 * texture / np.abs(texture).max() + 0.3 * (np.indices((ny, nx))[1] % 16 < 8)
+    base = np.fft.fft2(texture)
+    nv, nu = camera.views
+    out = np.zeros((nv, nu, ny, nx))
+    sub = (np.arange(7) - 3) / 7
+    for q, p in np.argwhere(camera.open_cells):
+        shifts = [np.exp(-2j * np.pi * disparity * (fx * (p - (nu - 1) / 2 + a) + fy * (q - (nv - 1) / 2 + b)))
+                  for a in sub for b in sub]
+        out[q, p] = np.fft.ifft2(base * np.mean(shifts, axis=0)).real
+    return out
+
+
+def plane_problem(camera, disparity=PLANE_DISPARITY, noise_variance=None, seed=2):
+    """A textured Lambertian plane through the model: operator, stack and truth (noise-free unless given)."""
+    op = FocalStackOperator(camera)
+    truth = plane_lightfield(camera, op.margin, disparity, np.random.default_rng(seed))
+    stack = op.forward(truth)
+    if noise_variance is not None:
+        stack = stack + np.sqrt(noise_variance) * np.random.default_rng(seed + 1).standard_normal(stack.shape)
+    return op, stack, truth
+
+
+@pytest.fixture(scope="module")
+def tiny():
+    """The scaled layers of the tiny camera's noisy plane, and their prior start."""
+    op, stack, _ = plane_problem(TINY, TINY_DISPARITY, noise_variance=1e-4)
+    fit = fit_prior(op, stack, noise_variance=1e-4)
+    layers = ScaledLayers(op, stack, fit)
+    start = (layer_images(op, fit.mean) * layers.scale[:, None, None]).astype(np.float32)
+    return layers, start
 
 
 def test_layer_gradient_is_periodic_differences_with_norm_eight():
@@ -26,10 +95,189 @@ def test_layer_gradient_is_periodic_differences_with_norm_eight():
     np.testing.assert_array_equal(d[0][..., -1], -7.0)  # wraps like the FFT grid
 
 
+def test_gradient_power_is_the_periodic_laplacians_spectrum():
+    """D^T D of every Fourier mode of a 6 x 8 grid, applied in space, is the mode times |d(f)|^2."""
+    grad = LayerGradient((1, 6, 8))
+    power = gradient_power((6, 8)).reshape(6, 5)
+    y, x = np.indices((6, 8))
+    for j, fy in enumerate(np.fft.fftfreq(6)):
+        for i, fx in enumerate(np.fft.rfftfreq(8)):
+            mode = np.cos(2 * np.pi * (fx * x + fy * y))[None]
+            np.testing.assert_allclose(grad.adjoint(grad.forward(mode)), power[j, i] * mode, atol=1e-12)
+
+
+def test_the_admm_step_is_the_dense_solve_of_every_frequency(tiny):
+    r"""(B~^H B~ + rho |d|^2 I) zeta(f) = B~^H y~(f) + rho g(f), solved densely; at f = 0 the least-squares
+    fit of the means nearest the start (a pseudo-inverse)."""
+    layers, start = tiny
+    rng = np.random.default_rng(0)
+    g = rng.standard_normal(start.shape).astype(np.float32)
+    rho = 0.37
+    zeta, seen = layers.solve(g, rho, layers.mean_fit(start))
+    b = layers.fit.basis.projected / np.sqrt(layers.noise)[None, :, None] / layers.scale[None, None, :]
+    y = layers.fit.data_spectrum / np.sqrt(layers.noise)
+    gs = sfft.rfft2(g.astype(float)).reshape(g.shape[0], -1).T
+    power = gradient_power(layers.shape)
+    k = g.shape[0]
+    expected = np.empty_like(gs)
+    for f in range(1, gs.shape[0]):
+        bh = b[f].conj().T
+        expected[f] = np.linalg.solve(bh @ b[f] + rho * power[f] * np.eye(k), bh @ y[f] + rho * gs[f])
+    s0 = sfft.rfft2(start.astype(float)).reshape(k, -1)[:, 0]
+    expected[0] = s0 + np.linalg.pinv(b[0], rcond=1e-9) @ (y[0] - b[0] @ s0)
+    got = sfft.rfft2(zeta.astype(float)).reshape(k, -1).T
+    scale = np.abs(expected).max()
+    np.testing.assert_allclose(got, expected, atol=2e-5 * scale)
+    # What the data see of it, W^H zeta: the whitened stack it makes, U Sigma W^H zeta, is B~ zeta.
+    stack = np.einsum("fij,jf->fi", layers.u, layers.singular * seen)
+    np.testing.assert_allclose(stack, np.einsum("fik,fk->fi", b, expected), atol=2e-5 * np.abs(y).max())
+
+
+def objective(layers, zeta, mu_rel, smoothing=0.0):
+    """0.5 ||B~ zeta - y~||^2 over the FFT grid plus mu_rel * sum |grad zeta| (Huber-smoothed with smoothing > 0),
+    written out with dense per-frequency products, np.roll differences and Parseval."""
+    k = zeta.shape[0]
+    b = layers.fit.basis.projected / np.sqrt(layers.noise)[None, :, None] / layers.scale[None, None, :]
+    y = layers.fit.data_spectrum / np.sqrt(layers.noise)
+    spectrum = sfft.rfft2(zeta).reshape(k, -1).T
+    residual = sfft.irfft2((np.einsum("fik,fk->fi", b, spectrum) - y).T.reshape(-1, *layers.half), s=layers.shape)
+    dx, dy = np.roll(zeta, -1, axis=2) - zeta, np.roll(zeta, -1, axis=1) - zeta
+    return 0.5 * float((residual**2).sum()) + mu_rel * float(np.sqrt(dx**2 + dy**2 + smoothing**2).sum())
+
+
+def admm_objectives(layers, start, mu_rel, iterations, steps=10):
+    """The objective (written out here) after every ``steps`` ADMM steps from ``start``."""
+    state, mean = ADMMState.start(start.copy()), layers.mean_fit(start)
+    values = []
+    for _ in range(iterations):
+        admm_steps(layers, state, mu_rel, steps, mean)
+        values.append(objective(layers, state.zeta.astype(float), mu_rel))
+    return np.array(values)
+
+
+def test_admm_converges_to_one_minimum_from_the_prior_and_from_zero(tiny):
+    """The objective is convex: from the prior's layers and from zero layers ADMM reaches the same value; from the
+    prior it is within 1 % of it after 30 steps, and it settles (no rise beyond float round-off)."""
+    layers, start = tiny
+    mu_rel = 0.1
+    from_prior = admm_objectives(layers, start, mu_rel, 30)
+    from_zero = admm_objectives(layers, np.zeros_like(start), mu_rel, 30)
+    assert from_prior[-1] == pytest.approx(from_zero[-1], rel=2e-5)
+    assert objective(layers, start.astype(float), mu_rel) > from_prior[0] > from_prior[-1]
+    assert from_prior[2] < 1.01 * from_prior[-1]
+    assert np.all(np.diff(from_prior[10:]) < 1e-6 * from_prior[-1])
+
+
+@pytest.mark.slow
+def test_admm_reaches_the_minimum_that_lbfgs_finds_on_the_smoothed_objective(tiny):
+    """L-BFGS on the Huber smoothing (|t| -> sqrt(t^2 + e^2), within e a term) brackets the minimum: ADMM's
+    objective after 100 steps is below that of the L-BFGS point and above the smoothed minimum less e per term."""
+    layers, start = tiny
+    mu_rel, eps = 0.1, 0.1
+    k = start.shape[0]
+    b = layers.fit.basis.projected / np.sqrt(layers.noise)[None, :, None] / layers.scale[None, None, :]
+    y = layers.fit.data_spectrum / np.sqrt(layers.noise)
+    half, shape = layers.half, layers.shape
+
+    def value_and_gradient(flat):
+        zeta = flat.reshape(start.shape)
+        spectrum = sfft.rfft2(zeta).reshape(k, -1).T
+        r = sfft.irfft2((np.einsum("fik,fk->fi", b, spectrum) - y).T.reshape(-1, *half), s=shape)
+        back = sfft.irfft2(np.einsum("fik,fi->fk", b.conj(), sfft.rfft2(r).reshape(r.shape[0], -1).T).T
+                           .reshape(k, *half), s=shape)
+        dx, dy = np.roll(zeta, -1, axis=2) - zeta, np.roll(zeta, -1, axis=1) - zeta
+        norm = np.sqrt(dx**2 + dy**2 + eps**2)
+        px, py = dx / norm, dy / norm
+        div = (np.roll(px, 1, axis=2) - px) + (np.roll(py, 1, axis=1) - py)
+        value = 0.5 * float((r**2).sum()) + mu_rel * float(norm.sum())
+        return value, (back + mu_rel * div).ravel()
+
+    smooth = minimize(value_and_gradient, start.astype(float).ravel(), jac=True, method="L-BFGS-B",
+                      options=dict(maxiter=3000, ftol=1e-15, gtol=1e-10))
+    lower = smooth.fun - mu_rel * eps * start.size
+    upper = objective(layers, smooth.x.reshape(start.shape), mu_rel)
+    values = admm_objectives(layers, start, mu_rel, 10)
+    assert lower < values[-1] < upper, (lower, values, upper)
+
+
+def test_the_recorded_misfit_is_the_operators(tiny):
+    """The history's residual is ||A x - y|| of the returned light field through the FocalStackOperator,
+    and its misfit in the learned noise is what the notes say."""
+    layers, _ = tiny
+    op, y = layers.operator, layers.y
+    x, history = tv(op, y, noise_variance=1e-4, weight=0.05, iterations=3)
+    r = op.forward(x) - y
+    assert history.residual[-1] == pytest.approx(np.linalg.norm(r), rel=1e-4)
+    misfit = float((r**2 / layers.noise[:, None, None]).sum()) / r.size
+    assert history.notes["misfit_over_noise"] == pytest.approx(misfit, rel=1e-4)
+    assert history.settings["weight"] == 0.05 and history.notes["weight_trials"] == []
+
+
+@pytest.fixture(scope="module")
+def noisy_plane_tv():
+    op, stack, truth = plane_problem(TINY, TINY_DISPARITY, noise_variance=1e-4)
+    x, history = tv(op, stack, noise_variance=1e-4)
+    return op, stack, truth, x, history
+
+
+def test_the_discrepancy_rule_closes_on_the_learned_noise(noisy_plane_tv):
+    """The bisection's trials straddle the target and close in on the chosen weight, and the chosen weight,
+    converged further, ends on the noise; the misfit grows with the weight, as it must at the minimum."""
+    *_, history = noisy_plane_tv
+    trials = np.array(history.notes["weight_trials"])
+    assert len(trials) == WEIGHT_TRIALS and len(history.residual) == WEIGHT_TRIALS * TRIAL_ITERATIONS + 10
+    assert (trials[:, 1] < 1).any() and (trials[:, 1] > 1).any()
+    weight = history.settings["weight"]
+    assert WEIGHT_RANGE[0] < trials[:, 0].min() < weight < trials[:, 0].max() < WEIGHT_RANGE[1]
+    assert abs(history.notes["misfit_over_noise"] - 1.0) < 0.05
+    by_weight = trials[np.argsort(trials[:, 0]), 1]
+    assert np.all(np.diff(by_weight) > 0)
+
+
+def test_a_noise_free_stack_chooses_a_weight_inside_the_bracket_and_keeps_the_prior_quality():
+    """The noise at the float32 floor (1e-12 of the signal power): the rule targets the noise the prior learns
+    (model error included), not the floor, which no weight reaches."""
+    op, stack, truth = plane_problem(TINY, TINY_DISPARITY)
+    floor = 1e-12 * (stack**2).mean(axis=(1, 2))
+    x, history = tv(op, stack, noise_variance=floor)
+    x_prior, _ = prior(op, stack, noise_variance=floor)
+    assert np.isfinite(x).all()
+    assert WEIGHT_RANGE[0] * 1.1 < history.settings["weight"] < WEIGHT_RANGE[1] / 1.1
+    score = refocusing_score(truth, TINY, margin=op.margin)
+    assert score(x) <= score(x_prior) * 1.02, (score(x), score(x_prior))
+
+
+@pytest.mark.filterwarnings("error::RuntimeWarning:focalstack.recon.layer_tv")
+def test_a_constant_scene_reconstructs_to_the_constant():
+    """A uniform radiance: every gradient is zero (the shrinkage divides by nothing), B~(0) has rank one, and
+    the data leave no misfit to aim at; no floating-point warning here, no NaN, and the views come back uniform."""
+    op = FocalStackOperator(TINY)
+    truth = np.ones(op.shape_in)
+    stack = op.forward(truth)
+    x, history = tv(op, stack, noise_variance=1e-12 * (stack**2).mean(axis=(1, 2)))
+    assert np.isfinite(x).all() and np.isfinite(history.objective).all()
+    m = op.margin
+    views = x[TINY.open_cells][:, m:-m, m:-m]
+    np.testing.assert_allclose(views, 1.0, atol=1e-3)
+
+
+def test_the_weight_and_light_field_are_scale_free():
+    """The stack times 1000 (the noise estimated from the data in both): the same weight, the light field times 1000."""
+    op = FocalStackOperator(TINY)
+    truth = plane_lightfield(TINY, op.margin, TINY_DISPARITY, np.random.default_rng(3))
+    stack = add_noise(FocalStack(op.forward(truth), TINY, "matched"), NoiseModel(5e4, 2.0, seed=4))
+    small = FocalStack(stack.data, TINY, "matched")
+    big = FocalStack(stack.data * 1000.0, TINY, "matched")
+    a, b = reconstruct(small, solver="tv"), reconstruct(big, solver="tv")
+    ha, hb = a.extra["reconstruction"]["history"], b.extra["reconstruction"]["history"]
+    assert hb["settings"]["weight"] == pytest.approx(ha["settings"]["weight"], rel=1e-6)
+    np.testing.assert_allclose(b.data, 1000.0 * a.data, rtol=1e-4, atol=1e-4 * 1000 * np.abs(a.data).max())
+
+
 def test_a_given_weight_is_used_and_recorded():
-    op = FocalStackOperator(CAMERA)
-    truth = plane_lightfield(CAMERA, op.margin, PLANE_DISPARITY, np.random.default_rng(2))
-    stack = add_noise(FocalStack(op.forward(truth), CAMERA, "matched"), NoiseModel(5e4, 2.0, seed=4))
+    op = FocalStackOperator(TINY)
+    truth = plane_lightfield(TINY, op.margin, TINY_DISPARITY, np.random.default_rng(2))
+    stack = add_noise(FocalStack(op.forward(truth), TINY, "matched"), NoiseModel(5e4, 2.0, seed=4))
     rec = reconstruct(stack, solver="tv", lambda_=0.03, iterations=2)
     history = rec.extra["reconstruction"]["history"]
     assert history["settings"]["choice"] == "given" and history["settings"]["weight"] == 0.03
