@@ -108,7 +108,7 @@ def reconstruct(stack: FocalStack, *, solver: str = DEFAULT_SOLVER, weighting: s
                 views: int | None = None, margin: int | None = None, iterations: int | None = None,
                 lambda_: float | None = None, truth: LightField | None = None,
                 progress: Callable[[int], None] | None = None, source: str | None = None,
-                camera_check: bool = True) -> LightField:
+                camera_check: bool = False) -> LightField:
     """Reconstruct the light field of ``stack`` on the reference plane, per colour channel.
 
     Parameters
@@ -131,10 +131,11 @@ def reconstruct(stack: FocalStack, *, solver: str = DEFAULT_SOLVER, weighting: s
         Called with 1 after every iteration of every channel (a progress bar).
     source : str or None
         Path of the stack, for the provenance.
-    camera_check : bool, default True
-        Check that the stack fits its stated aperture (:func:`~focalstack.recon.camera_check.check_camera`;
-        a few per cent of the solve's time): its record goes under ``"camera_check"`` and its message,
-        if any, under ``"warnings"`` (which ``focalstack recon`` prints).
+    camera_check : bool, default False
+        Check that the stack fits its stated aperture (:func:`~focalstack.recon.camera_check.check_camera`,
+        which ``focalstack recon`` runs by default): its record goes under ``"camera_check"`` and its message,
+        if any, under ``"warnings"`` (which ``focalstack recon`` prints). It costs a few seconds whatever the
+        stack's size (binned to at most 64 px), more than a small solve: sweeps and studies leave it off.
 
     Returns
     -------

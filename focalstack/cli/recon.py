@@ -29,8 +29,11 @@ from focalstack.recon.weighting import WEIGHTINGS
 @click.option("--truth", type=click.Path(dir_okay=False),
               help="True light field: record the maximum refocusing error after every iteration (never used "
                    "to choose a parameter).")
+@click.option("--camera-check/--no-camera-check", default=True, show_default=True,
+              help="Check that the stack fits its stated aperture and warn in one line where it does not.")
 def recon(stack_path: str, output: str, solver: str, weighting: str, iterations: int | None,
-          lambda_: float | None, views: int | None, margin: int | None, truth: str | None) -> None:
+          lambda_: float | None, views: int | None, margin: int | None, truth: str | None,
+          camera_check: bool) -> None:
     """Reconstruct the light field on the reference plane from STACK.exr.
 
     A physical-grid stack is first resampled to the reference field of view (each
@@ -41,7 +44,6 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     from pathlib import Path
 
     from tqdm import tqdm
-
 
     record = registry.get_solver(solver)
     record.check(iterations=iterations, lambda_=lambda_)
@@ -64,7 +66,7 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     try:
         lf = reconstruct(stack, solver=solver, weighting=weighting, views=views, margin=margin,
                          iterations=iterations, lambda_=lambda_, truth=true_lf, progress=progress,
-                         source=stack_path)
+                         source=stack_path, camera_check=camera_check)
     finally:
         for bar in bars:
             bar.close()

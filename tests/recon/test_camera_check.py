@@ -8,7 +8,6 @@ scene's. A stated camera that is right must pass silently, noise-free and with p
 
 import dataclasses
 import json
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -125,11 +124,11 @@ def test_the_aperture_model_follows_the_render_record():
 
 # ---------------------------------------------------------------------- where it runs
 def test_reconstruct_records_the_check_and_its_warning(stacks):
-    lf = reconstruct(stacks[(0.8, None)], solver="direct")
+    lf = reconstruct(stacks[(0.8, None)], solver="direct", camera_check=True)
     record = lf.extra["reconstruction"]
     assert record["camera_check"]["warned"] and record["camera_check"]["factor"] == pytest.approx(0.8, abs=0.04)
     assert record["warnings"] == [record["camera_check"]["message"]]
-    skipped = reconstruct(stacks[(1.0, None)], solver="direct", camera_check=False).extra["reconstruction"]
+    skipped = reconstruct(stacks[(1.0, None)], solver="direct").extra["reconstruction"]  # off by default
     assert "camera_check" not in skipped and "warnings" not in skipped
 
 
@@ -144,14 +143,17 @@ def test_focalstack_recon_prints_the_warning_once(stacks, tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------- ray-traced stacks
-PANEL = Path("/work/data/panel/renders/stack-disks-64px-7v-fourier5-32spp-s0/stack.exr")
-
-
 @pytest.mark.slow
-@pytest.mark.skipif(not PANEL.is_file(), reason="the panel's rendered disks are not on this machine")
-def test_a_ray_traced_stack_passes_and_its_misstated_header_warns():
-    """The disks ray traced through the continuous disc at 64 px, 7 x 7 views, 32 spp (Monte Carlo noise)."""
-    stack = read_stack(PANEL)
+def test_a_ray_traced_stack_passes_and_its_misstated_header_warns(tmp_path_factory):
+    """The disks ray traced through the continuous disc at 64 px, 7 x 7 views, 32 spp (Monte Carlo noise):
+    the panel's render (``bench/panel.py``), into the session's render cache."""
+    from focalstack.studies.renders import RenderSpec, ensure_stack, prepare, truth_design
+
+    spec = RenderSpec("disks", 64, 7, 32, 64, 0)
+    cache = tmp_path_factory.getbasetemp() / "panel-renders"
+    rule, count = truth_design(spec)
+    prepare(cache, spec, [(rule, count)])
+    stack = read_stack(ensure_stack(cache, spec, rule, count))
     right = check_camera(stack)
     assert right.checked and not right.warned and right.settings["aperture_model"] == "disc"
     assert right.factor == pytest.approx(1.0, abs=0.03)        # measured 0.994
