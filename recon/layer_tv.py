@@ -61,12 +61,21 @@ every layer's mean reaches plane ``i`` with the same weight). Measured on the 64
 Condat-Vu primal-dual iterations this module used before were 13 % above it after 600 (at about the
 same cost per step: two FFTs of the ``K`` layers and two products with ``W``).
 
-The weight :math:`\mu_{rel}` is chosen from the data by the discrepancy principle: the misfit on
-the measured pixels equals the learned noise, :math:`\sum_i \|(Bz)_i - y_i\|^2_{\text{measured}} / \hat v_i
-= n_{pixels} N`, found by bisection in :math:`\log\mu_{rel}` over :data:`WEIGHT_RANGE`,
-:data:`WEIGHT_TRIALS` trials of :data:`TRIAL_ITERATIONS` iterations. Each trial goes on from the last
-(continuation: with :math:`\rho \propto \mu_{rel}` the scaled dual carries over unchanged), and the
-chosen weight goes on from the last trial.
+The weight :math:`\mu_{rel}` is chosen from the data by empirical Bayes, as the prior's own parameters are:
+the objective is the negative log posterior of a Laplace prior on the scaled layers' gradients,
+:math:`p(\nabla\zeta) \propto \exp(-\|\nabla\zeta\|_2 / b)` per pixel and layer, with the data in units of
+their noise, so :math:`\mu_{rel} = 1/b`; the maximum-likelihood scale of that two-dimensional Laplace law
+from gradients :math:`g` is :math:`\hat b = \overline{\|g\|}/2`. The gradients at hand are those of the
+prior's posterior mean, which its Wiener filter shrinks, so the scale is taken twice that (one free factor,
+chosen on the 64 px rendered disks of ``bench/panel.py``: max RE 0.0255 there against 0.0295 with the
+plain estimate):
+
+.. math:: \mu_{rel} = 1 / \overline{\|\nabla\zeta_0\|_2}
+
+over every pixel of every layer of the start :math:`\zeta_0` (:func:`laplace_weight`), clipped to
+:data:`WEIGHT_RANGE`. It needs no trial solve. The rule it replaced, the discrepancy principle on the
+learned noise, missed the best weight by up to 1.6 times on the panel: there the best weight's misfit lies
+anywhere from 0.2 to 1.3 times the learned noise.
 """
 
 from __future__ import annotations
@@ -88,11 +97,9 @@ from focalstack.recon.regularisation import frequency_multiplicity
 
 #: ADMM steps per recorded iteration (the light field is made only when it is recorded).
 STEPS_PER_ITERATION = 10
-#: Bisection trials of the discrepancy principle, and recorded iterations per trial.
-WEIGHT_TRIALS = 6
-TRIAL_ITERATIONS = 2
-#: Bracket of the relative weight ``mu_rel`` that the bisection searches.
-WEIGHT_RANGE = (1e-4, 1e0)
+#: Range of the data-chosen relative weight ``mu_rel`` (:func:`laplace_weight`; a constant scene has no
+#: gradient, and any weight gives its light field).
+WEIGHT_RANGE = (1e-5, 1e1)
 #: Smallest relative layer weight ``d_k / max d`` in the TV weights: an unused layer costs at most 100x.
 LAYER_WEIGHT_FLOOR = 1e-4
 #: ADMM penalty over the weight where it starts, ``kappa = rho / mu_rel``: the shrinkage threshold is
@@ -153,7 +160,7 @@ class ScaledLayers:
     ----------
     operator : FocalStackOperator
     y : ndarray, shape (N, n_y, n_x)
-        The measured stack (the misfit of the discrepancy principle is taken on it).
+        The measured stack (the misfit the history notes is taken on it).
     fit : PriorFit
         The prior fitted to ``y``: its extended data, learned noise, layer basis and weights.
 
@@ -168,7 +175,7 @@ class ScaledLayers:
     singular : ndarray, shape (N, F)
         :math:`\Sigma` of :math:`\tilde B(f) = U\Sigma W^H`, per frequency of the flattened rfft grid.
     target : float
-        The misfit the discrepancy principle aims at: one noise variance per measured datum.
+        One noise variance per measured datum: the misfit of a fit at the noise.
     """
 
     def __init__(self, operator: FocalStackOperator, y: np.ndarray, fit: PriorFit) -> None:
@@ -305,6 +312,15 @@ def admm_steps(layers: ScaledLayers, state: ADMMState, mu_rel: float, steps: int
     return mu_rel * float(np.hypot(gradient[0], gradient[1]).sum(dtype=np.float64))
 
 
+def laplace_weight(zeta: np.ndarray) -> float:
+    r"""The relative TV weight :math:`1 / \overline{\|\nabla\zeta\|_2}` of scaled layer images ``zeta``
+    (``(K, P_y, P_x)``, periodic differences as :class:`LayerGradient`), clipped to :data:`WEIGHT_RANGE`
+    (module docstring: the Laplace scale of their gradients)."""
+    g = LayerGradient(zeta.shape).forward(np.asarray(zeta, dtype=np.float64))
+    mean = float(np.hypot(g[0], g[1]).mean(dtype=np.float64))
+    return float(np.clip(1.0 / mean, *WEIGHT_RANGE)) if mean > 0 else WEIGHT_RANGE[1]
+
+
 def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 10,
        weight: float | None = None, prior_iterations: int = 12, truth: np.ndarray | None = None,
        score=None, callback=None):
@@ -315,20 +331,19 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     noise_variance : float or array of N floats
         Noise variance of each plane of ``data`` (the weighted stack on the reference grid).
     iterations : int, default 10
-        Recorded iterations at the chosen weight, each :data:`STEPS_PER_ITERATION` ADMM
-        steps; the weight's bisection adds ``WEIGHT_TRIALS * TRIAL_ITERATIONS`` before them.
+        Recorded iterations, each :data:`STEPS_PER_ITERATION` ADMM steps.
     weight : float or None
-        Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it by the
-        discrepancy principle.
+        Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it from the prior's
+        layers (:func:`laplace_weight`).
     prior_iterations : int, default 12
         EM steps of the prior that gives the start, the layer weights and the learned noise.
 
     Returns
     -------
     x, History
-        ``history.notes``: the bisection's trials ``(mu_rel, misfit / target)``, the final
-        ``misfit_over_noise`` (both in units of the learned noise), ``lipschitz``, ``penalty``
-        and the prior's notes; ``history.settings["weight"]`` is the weight used.
+        ``history.notes``: the final ``misfit_over_noise`` on the measured pixels (in units of the
+        learned noise), ``lipschitz``, ``penalty`` and the prior's notes; ``history.settings["weight"]``
+        is the weight used.
     """
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the tv solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -337,7 +352,7 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     if weight is not None:
         weight = number("tv weight", weight, low=0)  # zero would leave the layers' null space unbounded
     history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
-                             "choice": "discrepancy" if weight is None else "given"})
+                             "choice": "laplace" if weight is None else "given"})
     record = Recorder(history, operator, truth, score, callback)  # before the prior: its time is the solve's
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     layers = ScaledLayers(operator, y, fit)
@@ -354,19 +369,12 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
             record(lambda: layers.lightfield(state.zeta), norm, data_term + tv_term)
         return ratio
 
-    trials = []
     if weight is None:
-        lo, hi = np.log(WEIGHT_RANGE[0]), np.log(WEIGHT_RANGE[1])
-        for _ in range(WEIGHT_TRIALS):
-            mid = 0.5 * (lo + hi)
-            ratio = run(float(np.exp(mid)), TRIAL_ITERATIONS, TRIAL_ITERATIONS)
-            trials.append([float(np.exp(mid)), ratio])
-            lo, hi = (mid, hi) if ratio < 1.0 else (lo, mid)  # the misfit grows with the weight
-        weight = float(np.exp(0.5 * (lo + hi)))
+        weight = laplace_weight(start)
     ratio = run(weight, iterations, iterations // 2)
     history.settings["weight"] = weight
     history.notes.update(fit.notes)
-    history.notes.update(weight_trials=trials, misfit_over_noise=ratio, learned_noise=layers.noise.tolist(),
+    history.notes.update(misfit_over_noise=ratio, learned_noise=layers.noise.tolist(),
                          lipschitz=layers.lipschitz, penalty=state.kappa)
     return layers.lightfield(state.zeta), history
 
@@ -378,15 +386,10 @@ def _run_tv(problem: Problem, *, iterations=None, lambda_=None, **common):
               iterations=TV.iterations if iterations is None else iterations, weight=lambda_, **common)
 
 
-def _recorded(iterations: int | None, lambda_: float | None) -> int:
-    """The chosen weight's iterations, after the bisection's trials when the weight is chosen from the data."""
-    return (TV.iterations if iterations is None else iterations) + (WEIGHT_TRIALS * TRIAL_ITERATIONS
-                                                                    if lambda_ is None else 0)
-
-
-TV = Solver("tv", _run_tv, "total variation on the prior's disparity layers, weight by the discrepancy principle",
-            iterations=10, recorded=_recorded,
+TV = Solver("tv", _run_tv, "total variation on the prior's disparity layers, weight from their gradients "
+                         "(empirical Bayes)",
+            iterations=10,
             weight_help="the TV weight relative to the square root of its data term's Lipschitz constant in the "
-                        "noise the prior learns (default: the discrepancy principle)",
+                        "noise the prior learns (default: the Laplace scale of the prior's layer gradients)",
             weight_zero="without total variation the layers' null space is unbounded; use --solver layers for "
                         "unregularised layers")

@@ -8,7 +8,6 @@ import pytest
 from focalstack.camera import Camera, Plane
 from focalstack.cli import main
 from focalstack.files import FocalStack, LightField, read_lightfield, write_lightfield, write_stack
-from focalstack.recon.layer_tv import TRIAL_ITERATIONS, WEIGHT_TRIALS
 from focalstack.recon.operators import FocalStackOperator, refocus_operator
 
 CAMERA = Camera(0.05, 0.006, 10e-6, (20, 22),
@@ -69,10 +68,10 @@ def test_recon_iterative_solvers(files, solver, extra):
                  "--margin", "4", *extra]) == 0
     lf = read_lightfield(out)
     history = lf.extra["reconstruction"]["history"]
-    expected = {"gd": 25, "cg": 5, "tv": 5 + WEIGHT_TRIALS * TRIAL_ITERATIONS}  # tv: the weight's bisection first
+    expected = {"gd": 25, "cg": 5, "tv": 5}
     assert lf.margin == 4 and len(history["residual"]) == expected[solver]
-    if solver == "tv":  # starts from the prior's fit and regularises it: the residual grows to the noise
-        assert 0 < history["settings"]["weight"] and history["notes"]["weight_trials"]
+    if solver == "tv":  # starts from the prior's fit and regularises it: the residual grows
+        assert 0 < history["settings"]["weight"] and history["settings"]["choice"] == "laplace"
     else:
         assert history["residual"][-1] < history["residual"][0]
 

@@ -16,9 +16,9 @@ from test_bad_input import assert_one_line_error, run
 from test_hci import write_benchmark
 
 from focalstack import limits
-from focalstack.cli.params import Count
 from focalstack.camera import Camera
 from focalstack.cli import main
+from focalstack.cli.params import Count
 from focalstack.errors import FocalstackError
 from focalstack.files import LightField, read_lightfield, read_stack, write_lightfield
 from focalstack.lightfield.synthesis import synthesize_stack

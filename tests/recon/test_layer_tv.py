@@ -9,18 +9,18 @@ import numpy as np
 import pytest
 import scipy.fft as sfft
 from scipy.optimize import minimize
+
 from focalstack.camera import Camera, Plane
 from focalstack.files import FocalStack
 from focalstack.noise import NoiseModel, add_noise
 from focalstack.recon.layer_tv import (
-    TRIAL_ITERATIONS,
     WEIGHT_RANGE,
-    WEIGHT_TRIALS,
     ADMMState,
     LayerGradient,
     ScaledLayers,
     admm_steps,
     gradient_power,
+    laplace_weight,
     tv,
 )
 from focalstack.recon.layers import layer_images
@@ -210,7 +210,7 @@ def test_the_recorded_misfit_is_the_operators(tiny):
     assert history.residual[-1] == pytest.approx(np.linalg.norm(r), rel=1e-4)
     misfit = float((r**2 / layers.noise[:, None, None]).sum()) / r.size
     assert history.notes["misfit_over_noise"] == pytest.approx(misfit, rel=1e-4)
-    assert history.settings["weight"] == 0.05 and history.notes["weight_trials"] == []
+    assert history.settings["weight"] == 0.05 and history.settings["choice"] == "given"
 
 
 @pytest.fixture(scope="module")
@@ -220,18 +220,27 @@ def noisy_plane_tv():
     return op, stack, truth, x, history
 
 
-def test_the_discrepancy_rule_closes_on_the_learned_noise(noisy_plane_tv):
-    """The bisection's trials straddle the target and close in on the chosen weight, and the chosen weight,
-    converged further, ends on the noise; the misfit grows with the weight, as it must at the minimum."""
-    *_, history = noisy_plane_tv
-    trials = np.array(history.notes["weight_trials"])
-    assert len(trials) == WEIGHT_TRIALS and len(history.residual) == WEIGHT_TRIALS * TRIAL_ITERATIONS + 10
-    assert (trials[:, 1] < 1).any() and (trials[:, 1] > 1).any()
-    weight = history.settings["weight"]
-    assert WEIGHT_RANGE[0] < trials[:, 0].min() < weight < trials[:, 0].max() < WEIGHT_RANGE[1]
-    assert abs(history.notes["misfit_over_noise"] - 1.0) < 0.05
-    by_weight = trials[np.argsort(trials[:, 0]), 1]
-    assert np.all(np.diff(by_weight) > 0)
+def test_the_laplace_weight_is_the_reciprocal_mean_gradient_of_a_sinusoid():
+    """A sinusoid of amplitude a and period P along x: its forward differences have magnitude
+    2 a sin(pi/P) |cos|, whose mean over a period is (4 a / pi) sin(pi / P)."""
+    period, amplitude = 256, 30.0
+    x = np.arange(period)
+    zeta = np.broadcast_to(amplitude * np.sin(2 * np.pi * x / period), (2, 16, period)).copy()
+    expected = 1.0 / (4 * amplitude / np.pi * np.sin(np.pi / period))
+    assert laplace_weight(zeta) == pytest.approx(expected, rel=1e-3)
+    assert laplace_weight(np.ones((2, 8, 8))) == WEIGHT_RANGE[1]        # no gradient: the largest weight
+    assert laplace_weight(1e9 * zeta) == WEIGHT_RANGE[0]                 # clipped
+
+
+def test_the_chosen_weight_improves_on_the_prior_it_starts_from(noisy_plane_tv):
+    """On a noisy textured plane (measured: max RE 0.101 against the prior's 0.110). The weight against the best
+    of a sweep is the panel's measure (``bench/panel.py``, tests/recon/test_panel.py): this 12 px problem's sweep
+    has its best at weights that flatten the texture."""
+    op, stack, truth, x, history = noisy_plane_tv
+    assert history.settings["choice"] == "laplace"
+    score = refocusing_score(truth, TINY, margin=op.margin)
+    x_prior, _ = prior(op, stack, noise_variance=1e-4)
+    assert score(x) < score(x_prior), (score(x), score(x_prior))
 
 
 def test_a_noise_free_stack_chooses_a_weight_inside_the_bracket_and_keeps_the_prior_quality():
@@ -281,4 +290,4 @@ def test_a_given_weight_is_used_and_recorded():
     rec = reconstruct(stack, solver="tv", lambda_=0.03, iterations=2)
     history = rec.extra["reconstruction"]["history"]
     assert history["settings"]["choice"] == "given" and history["settings"]["weight"] == 0.03
-    assert history["notes"]["weight_trials"] == [] and len(history["residual"]) == 2
+    assert len(history["residual"]) == 2

@@ -139,21 +139,6 @@ def test_the_data_chosen_tikhonov_weights_are_near_their_best_on_a_noisy_plane(n
         assert default <= 1.25 * best, (solver, default, best)
 
 
-def test_tv_weight_fits_the_measured_pixels_to_the_noise(noisy_plane):
-    """tv's bisection brings the weighted misfit of its trials to one noise variance per measured datum;
-    the final run, converged further at the chosen weight, ends a little above it (never below 0.9)."""
-    stack, _ = noisy_plane
-    rec = reconstruct(stack, solver="tv")
-    history = rec.extra["reconstruction"]["history"]
-    assert history["settings"]["choice"] == "discrepancy"
-    trials = np.array(history["notes"]["weight_trials"])
-    # Bisection: the trial weights close in on the chosen one from both sides, their misfits on the noise.
-    assert (trials[:, 1] < 1).any() and (trials[:, 1] > 1).any()
-    assert trials[:, 0].min() < history["settings"]["weight"] < trials[:, 0].max()
-    assert abs(trials[-1, 1] - 1.0) < 0.1
-    assert 0.9 < history["notes"]["misfit_over_noise"] < 1.8  # measured 1.57
-
-
 def test_prior_evidence_falls_as_the_em_learns(noisy_plane):
     stack, _ = noisy_plane
     history = reconstruct(stack, solver="prior").extra["reconstruction"]["history"]
