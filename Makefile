@@ -65,9 +65,12 @@ test-all: $(STAMP)
 render: $(STAMP)
 	$(PY) -m focalstack render $(SCENE) --out $(OUT)/$(SCENE)
 
+# Ratios measured in one run: the renderer against Mitsuba's thinlens, the solvers at equal error, and the
+# data-chosen parameters against the best of a sweep on the issue-18 panel (out/bench/panel.md: its table).
 bench: $(STAMP)
 	$(PY) bench/render.py --out $(OUT)/bench/render.json
 	$(PY) bench/recon.py --out $(OUT)/bench/recon.json
+	$(PY) bench/panel.py --out $(OUT)/bench/panel.json --cache $(OUT)/bench/renders
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -13,8 +13,8 @@ focal stack and the ground-truth light field of the same render):
    instrumented pass through the same library calls times each stage: read, resample,
    weighting and operator, the Gram eigen-decomposition, the solve (parameter choice,
    then filtering) and the write.
-2. **Solvers at equal error**, per data case. Each solver (default: every one but
-   ``tv``; ``--solvers`` to choose) solves the weighted problem of
+2. **Solvers at equal error**, per data case. Each solver (default: every one;
+   ``--solvers`` to choose) solves the weighted problem of
    :func:`focalstack.recon.reconstruct.problem` with its data-chosen parameters
    (:func:`~focalstack.recon.reconstruct.solve_problem`), on a fresh operator, so that
    each pays its own precomputation. Its maximum refocusing error is recorded after every
@@ -73,8 +73,9 @@ from focalstack.studies.scaling import median_seconds
 #: Where ``make render`` writes the disks scene, and the files the benchmark takes from there by default.
 DEFAULT_DIR = Path("out/disks")
 
-#: Solvers benchmarked by default: all but tv (minutes on the full scene; ``--solvers tv`` adds it).
-DEFAULT_SOLVERS = tuple(s for s in SOLVERS if s != "tv")
+#: Solvers benchmarked by default: every one (``tv`` against ``prior``, the solve it starts from, is
+#: issue 18's cost measure: at most 3x its time at the same or better error).
+DEFAULT_SOLVERS = tuple(SOLVERS)
 
 #: Benchmark case -> the study's stack source it corresponds to (same labels as the studies').
 CASES = {"rendered": "rendered", "model-consistent": "synth"}
