@@ -25,7 +25,8 @@ issue's limit: :data:`RATIO_LIMIT`). Beside them: the trivial baseline (every vi
 default solver must match or beat, ``prior``, which ``tv`` must match or beat (and whose solve time
 ``tv``'s is given as a multiple of, in the same process), and the truth's own
 noise floor (predicted from pilot renders); an error within :data:`FLOOR_LIMITED` of the floor is
-marked as limited by the truth.
+marked as limited by the truth. The floor applies to the ray-traced stacks only: the synthesised ones
+are made from the truth, which is then their exact answer.
 
 Writes ``--out`` (JSON: every score, parameter and sweep) and the markdown table beside it
 (``.md``), and prints the table. Colour renders are reduced to luminance.
@@ -62,6 +63,8 @@ STACK_SPP, TRUTH_SPP = 32, 64
 #: The data of every scene (module docstring) and the photon budgets of the detector-noise cases.
 DATA = ("rendered", "norecord", "synth", "photons1e4", "photons1e6")
 PHOTONS = {"photons1e4": 1e4, "photons1e6": 1e6}
+#: The data whose truth is a render of its own (with a noise floor); the others are synthesised from it.
+RENDERED_DATA = ("rendered", "norecord")
 #: Solvers whose weight is swept, and those whose iteration count is.
 WEIGHT_SOLVERS = ("direct", "layers", "tv")
 ITERATION_SOLVERS = ("fista", "cg")
@@ -207,12 +210,15 @@ def table(results: list[dict[str, Any]]) -> str:
     for r in results:
         case = f"{r['scene']} {r['resolution']} px, {r['data']}"
         floor = r["truth_floor"]
-        limited = lambda value: " (truth-limited)" if value < FLOOR_LIMITED * floor else ""  # noqa: E731
+        # The synthesised stacks are made from the truth itself: its render noise is no floor for them.
+        rendered = r["data"] in RENDERED_DATA
+        limited = lambda value: " (truth-limited)" if rendered and value < FLOOR_LIMITED * floor else ""  # noqa: E731
         d = r["default_solver"]
         lines.append(f"| {case} | trivial / gd (paper) / {d['solver']} (default) / prior | "
                      f"{r['trivial']:.4f} / {r['gd_paper']:.4f} / {d['max_re']:.4f}{limited(d['max_re'])} / "
                      f"{r['prior']:.4f} | | | | "
-                     f"{'ok' if d['max_re'] <= r['gd_paper'] else 'worse than gd'} | truth floor {floor:.4f} |")
+                     f"{'ok' if d['max_re'] <= r['gd_paper'] else 'worse than gd'} | "
+                     f"{f'truth floor {floor:.4f}' if rendered else 'exact truth (synthesised)'} |")
         for solver, s in r["solvers"].items():
             verdict = "ok" if s["ratio"] <= RATIO_LIMIT else f"over {RATIO_LIMIT}"
             if solver == "tv":

@@ -146,7 +146,9 @@ def data_chosen_weight(operator: FocalStackOperator, eigenvalues: np.ndarray, co
     freedom the fit uses and over-smooths (measured: 1.36 times the best error on the room at low
     photon noise), GCV reads the mirror-extended stack's correlations as signal and under-smooths
     (1.75 times on a noisy textured plane); their geometric mean was within 1.2 of the best on both.
-    Without a noise (``None``: a noise-free stack, whose stated noise is the float floor) GCV alone.
+    Without a noise (``None``: a noise-free stack, whose stated noise is the float floor), or where the
+    discrepancy principle's weight is below GCV's (the stated noise is below the model's own error, so
+    the bias the mean corrects is not there), GCV alone.
     Then raised where needed (bisection in log weight) until the :func:`amplification` is at most
     :data:`MAX_AMPLIFICATION`. ``eigenvalues`` and ``coefficients`` are ``(F, N)`` over the
     flattened frequencies of ``operator``'s grid. Returns the weight and a record (``rule``,
@@ -162,7 +164,9 @@ def data_chosen_weight(operator: FocalStackOperator, eigenvalues: np.ndarray, co
         record["discrepancy"] = discrepancy
         # Below the data's own inconsistency (the mirror-extended stack's seams, float rounding) the
         # discrepancy principle has no weight to give: it returns its smallest, and GCV decides alone.
-        if discrepancy > DISCREPANCY_RANGE[0] * float(np.max(eigenvalues)) * (1 + 1e-9):
+        # Below GCV's weight it fits a noise smaller than the model's own error (the disks at 1e6 photons:
+        # 1e-4 times GCV's weight, 9 times the best error), the opposite of the bias the mean corrects.
+        if discrepancy > max(DISCREPANCY_RANGE[0] * float(np.max(eigenvalues)) * (1 + 1e-9), gcv):
             weight = float(np.sqrt(gcv * discrepancy))
             record["rule"] = "gcv+discrepancy"
     if amplification(eigenvalues, coefficients, multiplicity, weight) > MAX_AMPLIFICATION:
