@@ -1,7 +1,7 @@
 """Parameter choice against its optimum (issue 18): every data-chosen default beside the best a sweep finds.
 
 The panel is what a user brings: for each scene and size (by default the ``disks`` and the
-``room`` at 64 px x 7 x 7 and 128 px x 9 x 9 views, ray traced once into the render cache of
+``room`` at 48 px x 5 x 5 and 64 px x 7 x 7 views, ray traced once into the render cache of
 :mod:`focalstack.studies.renders`), five stacks of the same truth:
 
 ``rendered``
@@ -55,9 +55,10 @@ from focalstack.recon.reconstruct import reconstruct, trivial_lightfield
 from focalstack.recon.registry import DEFAULT_SOLVER
 from focalstack.studies.renders import RenderSpec, design_truth, ensure_stack, prepare, truth_design
 
-#: (scene, pixels, views per side) of the default panel, and of ``--quick`` (the slow test tier's).
-SCENES = (("disks", 64, 7), ("room", 64, 7), ("disks", 128, 9), ("room", 128, 9))
+#: (scene, pixels, views per side) of ``--quick`` (the slow test tier's) and of the default panel
+#: (``--scenes disks:128:9,room:128:9`` adds the next size: about 20 minutes a case on 2 cores).
 QUICK_SCENES = (("disks", 48, 5), ("room", 48, 5))
+SCENES = (*QUICK_SCENES, ("disks", 64, 7), ("room", 64, 7))
 #: Samples per pixel of the stacks and of the truth light field.
 STACK_SPP, TRUTH_SPP = 32, 64
 #: The data of every scene (module docstring) and the photon budgets of the detector-noise cases.

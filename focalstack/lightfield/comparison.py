@@ -46,7 +46,15 @@ def _seconds(lf: LightField) -> float | None:
 BASELINE = "trivial baseline"
 
 #: How each solver's parameters are chosen when none is given (``focalstack.recon.reconstruct``).
-CHOICES = {"discrepancy": "discrepancy principle", "given": "given"}
+CHOICES = {"gcv": "generalised cross-validation", "gcv+discrepancy": "cross-validation and discrepancy principle",
+           "laplace": "Laplace scale of the prior's layers", "discrepancy": "discrepancy principle", "given": "given"}
+
+
+def _choice(settings: dict[str, Any], notes: dict[str, Any]) -> str:
+    """How a weight was chosen, in words (a rule this module does not know is shown by its name)."""
+    rule = settings.get("choice", "given")
+    capped = ", raised to the amplification cap" if notes.get("weight_choice", {}).get("capped") else ""
+    return CHOICES.get(rule, rule) + capped
 
 
 def _parameters(record: dict[str, Any]) -> str:
@@ -58,7 +66,7 @@ def _parameters(record: dict[str, Any]) -> str:
         settings, notes, solver = h.get("settings", {}), h.get("notes", {}), record.get("solver")
         parts = []
         if solver in ("direct", "layers") or settings.get("lambda"):  # cg: only a given, non-zero weight
-            parts.append(f"lambda {settings['lambda']:.3g} ({CHOICES.get(settings.get('choice'), 'given')})")
+            parts.append(f"lambda {settings['lambda']:.3g} ({_choice(settings, notes)})")
         if solver in ("prior", "layers"):
             parts.append(f"{settings.get('layers')} disparity layers")
         if solver == "prior":
@@ -70,8 +78,7 @@ def _parameters(record: dict[str, Any]) -> str:
         if solver in ("gd", "fista") and settings.get("step") is not None:
             parts.append(f"step {settings['step']:.3g}")
         if solver == "tv":
-            chosen = CHOICES.get(settings.get("choice"), "given")
-            parts.append(f"TV weight {settings.get('weight', float('nan')):.3g} ({chosen}, misfit "
+            parts.append(f"TV weight {settings.get('weight', float('nan')):.3g} ({_choice(settings, notes)}, misfit "
                          f"{notes.get('misfit_over_noise', float('nan')):.2f} x noise) on "
                          f"{len(notes.get('disparities', []))} layers, {settings.get('iterations')} x "
                          f"{settings.get('steps_per_iteration')} steps from the prior")
