@@ -190,11 +190,12 @@ def test_noise_best_layers_is_the_minimum(tmp_path):
     assert out["summary"]["disks-analytic"]["floor_max_re"] is None and "Data: synthesised" in text
     floor = out["summary"]["disks-render"]["floor_max_re"]
     assert 0 < floor < 1 and f"truth noise floor max RE {floor:.4f}" in text and "12 x 12 px, 7 x 7 views" in text
-    # The data-chosen parameters never fit the noise: direct's discrepancy weight leaves at least the noise
-    # (the clip only adds to it), and an early stop happens when the residual reaches it.
+    # The data-chosen parameters never fit the noise: direct's weight (GCV, with the discrepancy principle
+    # above it) leaves the noise less the degrees of freedom its fit uses (measured: 0.90 of it at least; the
+    # clip only adds), and an early stop happens by the time the residual reaches the noise.
     for r in rows:
         if r["solver"] == "direct":
-            assert r["residual_over_delta"] > 0.9
+            assert r["residual_over_delta"] > 0.8
         if r["solver"] in ("fista", "cg") and r["stopped_at"] < SOLVERS[r["solver"]].iterations:
             assert r["residual_over_delta"] <= 1.0 + 1e-9
 
