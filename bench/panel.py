@@ -150,28 +150,29 @@ def sweep_iterations(stack: FocalStack, truth: LightField, solver: str) -> tuple
     return k + 1, float(curve[k]), [float(v) for v in curve]
 
 
+def timed_default(stack: FocalStack, solver: str) -> tuple[LightField, float]:
+    """``solver``'s reconstruction of ``stack`` at its defaults and its wall time [s]."""
+    started = time.perf_counter()
+    lf = reconstruct(stack, solver=solver)
+    return lf, time.perf_counter() - started
+
+
 def evaluate(stack: FocalStack, truth: LightField, *, solvers=(*WEIGHT_SOLVERS, *ITERATION_SOLVERS),
              progress=print) -> dict[str, Any]:
     """Every row of one panel case: the baselines, the default solver, and each solver's default against its best."""
     row: dict[str, Any] = {"trivial": max_re(trivial_lightfield(stack, margin=truth.margin), truth),
                            "gd_paper": max_re(reconstruct(stack, solver="gd", weighting="paper"), truth)}
-    started = time.perf_counter()
-    default = reconstruct(stack)
-    row["default_solver"] = {"solver": DEFAULT_SOLVER, "max_re": max_re(default, truth),
-                             "seconds": time.perf_counter() - started,
+    default, seconds = timed_default(stack, DEFAULT_SOLVER)
+    row["default_solver"] = {"solver": DEFAULT_SOLVER, "max_re": max_re(default, truth), "seconds": seconds,
                              "noise_sources": default.extra["reconstruction"]["noise_sources"]}
     if DEFAULT_SOLVER == "prior":
         row["prior"], row["prior_seconds"] = row["default_solver"]["max_re"], row["default_solver"]["seconds"]
     else:
-        started = time.perf_counter()
-        prior = reconstruct(stack, solver="prior")
-        row["prior_seconds"] = time.perf_counter() - started
+        prior, row["prior_seconds"] = timed_default(stack, "prior")
         row["prior"] = max_re(prior, truth)
     row["solvers"] = {}
     for solver in solvers:
-        started = time.perf_counter()
-        lf = reconstruct(stack, solver=solver)
-        seconds = time.perf_counter() - started
+        lf, seconds = timed_default(stack, solver)
         chosen = chosen_parameter(lf, solver)
         default_re = max_re(lf, truth)
         if solver in ITERATION_SOLVERS:
@@ -189,12 +190,9 @@ def evaluate(stack: FocalStack, truth: LightField, *, solvers=(*WEIGHT_SOLVERS, 
 def rescore_default(row: dict[str, Any], stack: FocalStack, truth: LightField, solver: str) -> None:
     """Replace ``solver``'s default in ``row`` by a new solve (its rule changed), keeping its sweep: valid while
     the solver with its parameter given is unchanged. ``prior`` is timed again beside it, in this process."""
-    started = time.perf_counter()
-    row["prior"] = max_re(reconstruct(stack, solver="prior"), truth)
-    row["prior_seconds"] = time.perf_counter() - started
-    started = time.perf_counter()
-    lf = reconstruct(stack, solver=solver)
-    seconds = time.perf_counter() - started
+    prior, row["prior_seconds"] = timed_default(stack, "prior")
+    row["prior"] = max_re(prior, truth)
+    lf, seconds = timed_default(stack, solver)
     entry = row["solvers"][solver]
     default_re = max_re(lf, truth)
     chosen = chosen_parameter(lf, solver)

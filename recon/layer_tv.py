@@ -360,18 +360,14 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     mean = layers.mean_fit(start)
     state = ADMMState.start(start.astype(np.float32))
 
-    def run(mu_rel: float, count: int, balanced: int) -> float:
-        # The penalty follows the residuals for the first `balanced` iterations only: ADMM converges
-        # whatever the penalty, as long as it changes finitely often.
-        for i in range(count):
-            tv_term = admm_steps(layers, state, mu_rel, STEPS_PER_ITERATION, mean, balance=i < balanced)
-            ratio, norm, data_term = layers.data_terms(state.seen)
-            record(lambda: layers.lightfield(state.zeta), norm, data_term + tv_term)
-        return ratio
-
     if weight is None:
         weight = laplace_weight(start)
-    ratio = run(weight, iterations, iterations // 2)
+    for i in range(iterations):
+        # The penalty follows the residuals for the first half of the iterations only: ADMM converges
+        # whatever the penalty, as long as it changes finitely often.
+        tv_term = admm_steps(layers, state, weight, STEPS_PER_ITERATION, mean, balance=i < iterations // 2)
+        ratio, norm, data_term = layers.data_terms(state.seen)
+        record(lambda: layers.lightfield(state.zeta), norm, data_term + tv_term)
     history.settings["weight"] = weight
     history.notes.update(fit.notes)
     history.notes.update(misfit_over_noise=ratio, learned_noise=layers.noise.tolist(),

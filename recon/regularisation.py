@@ -43,6 +43,11 @@ def noise_spectrum(operator: FocalStackOperator, noise_variance) -> np.ndarray:
     return v * float(np.prod(operator.fft_shape))
 
 
+def _filter_sums(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray):
+    """Non-negative eigenvalues and the squared coefficients counted with their frequencies' multiplicity."""
+    return np.maximum(eigenvalues, 0.0), np.abs(coefficients) ** 2 * multiplicity[:, None]
+
+
 #: The weights :func:`discrepancy_weight` searches, relative to the largest eigenvalue.
 DISCREPANCY_RANGE = (1e-16, 1e8)
 
@@ -61,8 +66,7 @@ def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multip
     when even that leaves more than ``target`` (model error above the noise), and the largest
     when the data are all noise.
     """
-    sig = np.maximum(eigenvalues, 0.0)
-    c2 = np.abs(coefficients) ** 2 * multiplicity[:, None]
+    sig, c2 = _filter_sums(eigenvalues, coefficients, multiplicity)
     top = float(sig.max())
 
     def residual(lam: float) -> float:
@@ -85,11 +89,6 @@ def discrepancy_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multip
 MAX_AMPLIFICATION = 2.0
 #: The weights :func:`gcv_weight` searches, relative to the largest eigenvalue (a log grid, then refined).
 GCV_RANGE = (1e-12, 1e2)
-
-
-def _filter_sums(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray):
-    """Non-negative eigenvalues and the squared coefficients counted with their frequencies' multiplicity."""
-    return np.maximum(eigenvalues, 0.0), np.abs(coefficients) ** 2 * multiplicity[:, None]
 
 
 def gcv_weight(eigenvalues: np.ndarray, coefficients: np.ndarray, multiplicity: np.ndarray) -> float:
@@ -169,13 +168,15 @@ def data_chosen_weight(operator: FocalStackOperator, eigenvalues: np.ndarray, co
         if discrepancy > max(DISCREPANCY_RANGE[0] * float(np.max(eigenvalues)) * (1 + 1e-9), gcv):
             weight = float(np.sqrt(gcv * discrepancy))
             record["rule"] = "gcv+discrepancy"
-    if amplification(eigenvalues, coefficients, multiplicity, weight) > MAX_AMPLIFICATION:
+    gain = amplification(eigenvalues, coefficients, multiplicity, weight)
+    if gain > MAX_AMPLIFICATION:
         lo, hi = np.log(weight), np.log(float(np.max(eigenvalues)) * GCV_RANGE[1])
         for _ in range(60):
             mid = 0.5 * (lo + hi)
             lo, hi = (mid, hi) if amplification(eigenvalues, coefficients, multiplicity, np.exp(mid)) > \
                 MAX_AMPLIFICATION else (lo, mid)
         weight = float(np.exp(hi))
+        gain = amplification(eigenvalues, coefficients, multiplicity, weight)
         record["capped"] = True
-    record["amplification"] = amplification(eigenvalues, coefficients, multiplicity, weight)
+    record["amplification"] = gain
     return weight, record

@@ -6,14 +6,16 @@ r"""Light field from a focal stack: solvers with one signature.
   from the least-squares multiple of :math:`A^T y`, fixed step :math:`1/\|A\|^2`, 25
   iterations, optionally projected onto :math:`x \ge 0` at every step.
 * :func:`fista` -- the same problem, accelerated (Beck and Teboulle, 2009) and projected
-  onto :math:`x \ge 0`, stopped when the residual reaches the noise.
+  onto :math:`x \ge 0`, stopped when the residual reaches the noise (``stop_residual``) or at
+  the least risk estimate (``risk_variance``, :class:`RiskEstimate`).
 * :func:`cg` -- CGLS (conjugate gradients on the normal equations) for
-  :math:`\min \|Ax-y\|^2 + \lambda\|x\|^2`, stopped at the noise (``stop_residual``) or
-  when :math:`\|A^T r - \lambda x\|` falls below ``tol`` times its start.
+  :math:`\min \|Ax-y\|^2 + \lambda\|x\|^2`, stopped as :func:`fista` or when
+  :math:`\|A^T r - \lambda x\|` falls below ``tol`` times :math:`\|A^T y\|`.
 * :func:`direct` -- the same Tikhonov / minimum-norm problem solved frequency by
   frequency on the circulant grid of a :class:`~focalstack.recon.operators.FocalStackOperator`
   through the ``N x N`` dual systems :math:`x(f) = A(f)^H (A(f)A(f)^H + \lambda)^{+} y(f)`,
-  with :math:`\lambda` from the discrepancy principle when the noise is given.
+  with :math:`\lambda` chosen from the data when not given
+  (:func:`~focalstack.recon.regularisation.data_chosen_weight`).
 * :func:`~focalstack.recon.priors.prior` and :func:`~focalstack.recon.priors.layers` --
   light-field priors (dimensionality gap, disparity layers), in :mod:`focalstack.recon.priors`;
   :func:`~focalstack.recon.layer_tv.tv` -- total variation on those layers.
@@ -192,6 +194,7 @@ class _Stop:
     def __init__(self, history: History, stop_residual: float | None, risk: RiskEstimate | None) -> None:
         self.history, self.stop_residual, self.risk = history, stop_residual, risk
         self.best, self.best_iterate, self.best_index = np.inf, None, 0
+        history.settings["stop"] = "risk" if risk is not None else "noise" if stop_residual else "none"
         history.notes["stopped"] = "iterations"
 
     def __call__(self, x: np.ndarray, norm: float, residual=None, prediction=None, shadow=None) -> bool:
@@ -257,8 +260,7 @@ def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, 
     y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=1)
     tau, lipschitz = _step(operator, step)
-    history = History("fista", {"iterations": iterations, "step": tau, "stop_residual": stop_residual,
-                                "stop": "risk" if risk_variance is not None else "noise" if stop_residual else "none"})
+    history = History("fista", {"iterations": iterations, "step": tau, "stop_residual": stop_residual})
     record = Recorder(history, operator, truth, score, callback)
     risk = None if risk_variance is None else RiskEstimate(y, risk_variance)
     main = _Fista(operator, y, tau, start)
@@ -335,17 +337,16 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
     iterations = integer("iterations", iterations, minimum=1)
     lam = nonnegative_number("lambda", lambda_)
     tol = nonnegative_number("tol", tol)
-    history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam, "stop_residual": stop_residual,
-                             "stop": "risk" if risk_variance is not None else "noise" if stop_residual else "none"})
+    history = History("cg", {"iterations": iterations, "tol": tol, "lambda": lam, "stop_residual": stop_residual})
     record = Recorder(history, operator, truth, score, callback)
+    risk = None if risk_variance is None else RiskEstimate(y, risk_variance)
+    stop = _Stop(history, stop_residual, risk)
     main = _Cgls(operator, y, lam, start)
     if main.gamma == 0:
         history.notes["stopped"] = "the start fits the data"
         return main.x, history
-    risk = None if risk_variance is None else RiskEstimate(y, risk_variance)
     shadow = None if risk is None else _Cgls(operator, risk.data, lam, start)
     converged = tol * float(np.linalg.norm(operator.adjoint(y)))
-    stop = _Stop(history, stop_residual, risk)
     for _ in range(iterations):
         residual = main.step()
         norm = float(np.linalg.norm(residual))

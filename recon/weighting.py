@@ -107,10 +107,10 @@ def estimate_noise(planes: np.ndarray) -> np.ndarray:
     out = np.empty(x.shape[:-2])
     for index in np.ndindex(*x.shape[:-2]):
         image = x[index]
-        residual = sum(NOISE_MASK[a, b] * image[a:image.shape[0] - 2 + a, b:image.shape[1] - 2 + b]
-                       for a in range(3) for b in range(3)).ravel()
-        local = sum(image[a:image.shape[0] - 2 + a, b:image.shape[1] - 2 + b]
-                    for a in range(3) for b in range(3)).ravel() / 9.0
+        ny, nx = image.shape[0] - 2, image.shape[1] - 2
+        windows = {(a, b): image[a:ny + a, b:nx + b] for a in range(3) for b in range(3)}  # the 3 x 3 neighbours
+        residual = sum(NOISE_MASK[ab] * w for ab, w in windows.items()).ravel()
+        local = sum(windows.values()).ravel() / 9.0
         order = np.argsort(local, kind="stable")
         bins = np.array_split(order, max(1, min(NOISE_BINS, residual.size // NOISE_BIN_SIZE)))
         variance = sum(b.size * (MAD_TO_SIGMA * np.median(np.abs(residual[b]))) ** 2 for b in bins)

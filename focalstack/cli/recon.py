@@ -82,8 +82,8 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     if last["max_re"]:
         summary += f", max refocusing error {last['max_re'][-1]:.4g}"
     click.echo(f"{summary}, {last['time'][-1]:.2f} s")
-    for message in dict.fromkeys(m for h in histories for m in h["notes"].get("warnings", [])):
-        click.echo(f"focalstack: warning: {message}", err=True)
-    for message in made.get("warnings", []):  # the camera check's (focalstack.recon.camera_check)
+    # The solves' warnings, once each, then the camera check's (focalstack.recon.camera_check).
+    for message in dict.fromkeys([*(m for h in histories for m in h["notes"].get("warnings", [])),
+                                  *made.get("warnings", [])]):
         click.echo(f"focalstack: warning: {message}", err=True)
     click.echo(f"wrote {output} ({lf.camera.views[0]} x {lf.camera.views[1]} views, margin {lf.margin})")
