@@ -416,11 +416,25 @@ def refocus_distance(camera: Camera, *, object_distance_m: float | None = None,
     if (object_distance_m is None) == (image_distance_m is None):
         raise FocalstackError("give exactly one of an object distance or an image distance")
     if image_distance_m is not None:
-        return number("image distance", image_distance_m, low=0)
-    z = number("object distance", object_distance_m, low=0)
-    if z <= camera.focal_length:
-        raise FocalstackError(f"object distance {z} m is inside the focal length {camera.focal_length} m")
-    return float(image_distance(camera.focal_length, z))
+        distance = number("image distance", image_distance_m, low=camera.focal_length)
+    else:
+        z = number("object distance", object_distance_m, low=0)
+        if z <= camera.focal_length:
+            raise FocalstackError(f"object distance {z} m is inside the focal length {camera.focal_length} m")
+        distance = float(image_distance(camera.focal_length, z))
+    # A virtual plane whose views shift further across the aperture than the image is wide sees only
+    # blur and the light field's border: no object of the scene can be in focus there.
+    shift = abs(camera.reference_distance / distance - 1.0) * aperture_reach(camera) / camera.pixel_pitch
+    if shift > max(camera.resolution):
+        raise FocalstackError(f"refocusing at image distance {distance:.6g} m shifts the views by {shift:.3g} px "
+                              f"across the aperture, more than the {max(camera.resolution)} px image: nothing "
+                              f"there can be in focus (object distances near the working range "
+                              f"{_range_text(camera)} refocus)")
+    return distance
+
+
+def _range_text(camera: Camera) -> str:
+    return "of the planes" if camera.working_range is None else "{:.4g} to {:.4g} m".format(*camera.working_range)
 
 
 # ---------------------------------------------------------------------- the light field's margin

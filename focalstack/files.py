@@ -24,7 +24,7 @@ from typing import Any, Iterator, Mapping
 import numpy as np
 
 from focalstack.camera import GRIDS, Camera
-from focalstack.checks import integer, is_number
+from focalstack.checks import integer, is_number, number
 from focalstack.errors import FocalstackError
 from focalstack.output import json_default, write_atomic
 
@@ -211,8 +211,13 @@ def _read_exr(path: str | os.PathLike, attribute: str, what: str) -> tuple[dict[
         meta = json.loads(header[attribute])
     except (TypeError, ValueError) as exc:
         raise FocalstackError(f"{path}: the '{attribute}' header is not valid JSON: {exc}") from None
+    except RecursionError:  # JSON nested thousands deep: no header of ours is
+        raise FocalstackError(f"{path}: the '{attribute}' header is nested too deeply to be one of ours") from None
     if not isinstance(meta, dict):
         raise FocalstackError(f"{path}: the '{attribute}' header must hold a JSON object")
+    for key in ("camera", "provenance"):  # what every reader looks into
+        if key in meta and not isinstance(meta[key], dict):
+            raise FocalstackError(f"{path}: metadata {key!r} must be a JSON object, got {type(meta[key]).__name__}")
     return meta, channels
 
 
@@ -337,9 +342,13 @@ def read_lightfield(path: str | os.PathLike) -> LightField:
         if key not in meta:
             raise FocalstackError(f"{path}: metadata is missing {key!r}")
     camera = _camera(path, meta)
-    if list(meta["views"]) != list(camera.views):
-        raise FocalstackError(f"{path}: metadata 'views' {meta['views']} differs from the camera's {list(camera.views)}")
-    if not np.isclose(float(meta["du"]), camera.du, rtol=1e-9):
+    if meta["views"] != list(camera.views):
+        raise FocalstackError(f"{path}: metadata 'views' {meta['views']!r} differs from the camera's "
+                              f"{list(camera.views)}")
+    du = number(f"{path}: metadata 'du'", meta["du"], low=0)
+    if not isinstance(meta["open_cells"], list) or not all(isinstance(c, list) for c in meta["open_cells"]):
+        raise FocalstackError(f"{path}: metadata 'open_cells' must be a list of [row, column] pairs")
+    if not np.isclose(du, camera.du, rtol=1e-9):
         raise FocalstackError(f"{path}: metadata 'du' {meta['du']} differs from the camera's {camera.du}")
     cells = np.argwhere(camera.open_cells).tolist()
     if sorted(map(list, meta["open_cells"])) != cells:

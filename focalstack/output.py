@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+import math
 import os
 import re
 import secrets
@@ -23,7 +24,7 @@ import tempfile
 import time
 import zlib
 from pathlib import Path
-from typing import Any, Callable, Iterator
+from typing import Any, Callable, Iterable, Iterator
 
 import numpy as np
 
@@ -61,6 +62,56 @@ def output_folder(folder: str | os.PathLike) -> Path:
     except OSError as exc:
         raise FocalstackError(f"cannot create the output folder {folder}: {exc.strerror or exc}") from None
     return folder
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    """Whether two paths name one file: the same resolved path, or one inode (a hard link)."""
+    if a.resolve() == b.resolve():
+        return True
+    try:
+        return os.path.samefile(a, b)
+    except OSError:  # one of them does not exist yet: only the resolved paths can tell
+        return False
+
+
+def refuse_overwrite(reads: Iterable[str | os.PathLike | None], writes: Iterable[str | os.PathLike] = (), *,
+                     folders: Iterable[tuple[str | os.PathLike, Iterable[str]]] = ()) -> None:
+    """Refuse, in one line and before any work, a command whose output would replace one of its inputs.
+
+    The one rule every command follows: no path it writes, implied siblings included (the
+    EXR beside a PNG), is a path it reads, after resolving links, ``..`` and hard links.
+
+    Parameters
+    ----------
+    reads : iterable of path or None
+        Every file the command reads (``None`` entries, unset options, are skipped).
+    writes : iterable of path
+        Every file it writes.
+    folders : iterable of (folder, patterns)
+        Output folders whose files the command chooses: an input inside ``folder`` whose path
+        relative to it matches one of the glob ``patterns`` would be replaced or removed.
+    """
+    inputs = [Path(r) for r in reads if r is not None]
+    targets = [Path(w) for w in writes]
+    for i, target in enumerate(targets):
+        if any(_same_file(target, other) for other in targets[:i]):
+            raise FocalstackError(f"refusing to write {target} twice: give each output its own path")
+    for target in targets:
+        for source in inputs:
+            if _same_file(target, source):
+                raise FocalstackError(f"refusing to write {target}: it is the input {source}; "
+                                      f"choose another output")
+    for folder, patterns in folders:
+        root = Path(folder).resolve()
+        patterns = tuple(patterns)
+        for source in inputs:
+            try:
+                inside = source.resolve().relative_to(root)
+            except ValueError:
+                continue
+            if any(inside.match(pattern) for pattern in patterns):
+                raise FocalstackError(f"refusing to write into {folder}: it would replace the input {source}; "
+                                      f"choose another output folder")
 
 
 #: Seconds after its last change that a temporary file or stage folder counts as abandoned
@@ -220,9 +271,29 @@ def write_text(path: str | os.PathLike, text: str) -> Path:
     return write_atomic(path, lambda tmp: tmp.write_text(text, encoding="utf-8"))
 
 
+def strict_json(obj: Any, **options: Any) -> str:
+    """``obj`` as strict JSON (RFC 8259): a NaN or infinite number becomes ``null``, as strict parsers need.
+
+    Where a value can be undefined, its record says why beside it (``score``'s ``"undefined"``).
+    """
+    return json.dumps(_finite(obj), default=json_default, allow_nan=False, **options)
+
+
+def _finite(obj: Any) -> Any:
+    if isinstance(obj, (float, np.floating)):
+        return float(obj) if math.isfinite(obj) else None
+    if isinstance(obj, np.ndarray):
+        return _finite(obj.tolist())
+    if isinstance(obj, dict):
+        return {key: _finite(value) for key, value in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_finite(value) for value in obj]
+    return obj
+
+
 def write_json(path: str | os.PathLike, obj: Any) -> Path:
-    """Write ``obj`` as indented JSON, atomically."""
-    return write_text(path, json.dumps(obj, indent=2, default=json_default) + "\n")
+    """Write ``obj`` as indented strict JSON (:func:`strict_json`), atomically."""
+    return write_text(path, strict_json(obj, indent=2) + "\n")
 
 
 def json_default(obj: Any) -> Any:

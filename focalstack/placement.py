@@ -130,6 +130,11 @@ def uniform_distances(focal_length: float, near: float, far: float, n_planes: in
     return f_far + (np.arange(1, n + 1) - 0.5) * (f_near - f_far) / n
 
 
+#: Smallest gap between neighbouring planes [m]: a nanometre, far below any real stack's spacers,
+#: where planes still differ in float64 at any focal length a lens has.
+MIN_PLANE_GAP = 1e-9
+
+
 def place_planes(focal_length: float, near: float, far: float, n_planes: int, *,
                  rule: str = "fourier") -> Placement:
     """Place ``n_planes`` detectors for objects between ``near`` and ``far`` [m].
@@ -148,6 +153,10 @@ def place_planes(focal_length: float, near: float, far: float, n_planes: int, *,
     """
     designer = fourier_slice_distances if choice("placement rule", rule, RULES) == "fourier" else uniform_distances
     distances = designer(focal_length, near, far, n_planes)
+    if n_planes > 1 and not float(np.diff(distances).min()) >= MIN_PLANE_GAP:
+        raise FocalstackError(f"the {n_planes} planes for objects from {near:g} m to {far:g} m would lie within "
+                              f"{float(np.ptp(distances)):.3g} m of each other behind the f = {focal_length:g} m lens, "
+                              f"closer than {MIN_PLANE_GAP:g} m: bring the working range nearer or use fewer planes")
     f = float(focal_length)
     f_ref = distances[-1]
     sector = (float(slice_angle(image_distance(f, far) / f_ref)), float(slice_angle(image_distance(f, near) / f_ref)))

@@ -120,6 +120,8 @@ WEIGHT_FLOOR = 1e-8
 #: Largest signal-to-noise ratio (in power) the posterior gives one layer at one frequency: float64
 #: keeps 1 + 1e12 exact to 1e-4, and no stored stack is that precise (float32: about 1e14 at best).
 MAX_SNR = 1e12
+#: Relative eigenvalue below which ``layers`` at ``lambda = 0`` treats a direction as unreached.
+RCOND = 1e-12
 #: Largest factor one EM step may change a layer weight by (before the over-relaxation's power): a
 #: noise scale that moves by orders of magnitude in one step must not throw the weights with it.
 MAX_WEIGHT_STEP = 10.0
@@ -305,7 +307,10 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     history = History("layers", {"lambda": lam, "layers": int(basis.disparities.size), "choice": choice["rule"]})
     history.notes["weight_choice"] = choice
     record = Recorder(history, operator, truth, score, callback, start=start)
-    dual = np.einsum("fik,fk->fi", vectors, coeff / (np.maximum(sigma, 0.0) + lam))
+    # At lambda = 0 the minimum-norm fit: directions the layers do not reach (sigma ~ 0) are left out.
+    denominator = np.maximum(sigma, 0.0) + lam
+    reached = denominator > RCOND * float(denominator.max())
+    dual = np.einsum("fik,fk->fi", vectors, np.where(reached, coeff / np.where(reached, denominator, 1.0), 0.0))
     z = np.einsum("fik,fi->fk", b.conj(), dual)
     x = layers_to_lightfield(basis, z)
     norm = float(np.linalg.norm(operator.forward(x) - y))

@@ -75,6 +75,9 @@ def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int
     Returns the resampled stack, one :class:`Problem` per channel (sharing one operator)
     and a record of the weighting: the data weights, the noise and where it came from.
     """
+    if not np.any(stack.data):  # whatever its noise record says, a stack of zeros holds no light field
+        raise FocalstackError("every plane of the stack is zero: is the stack black? There is no light field "
+                              "to reconstruct")
     noise = plane_noise(stack)
     matched = to_reference_grid(stack)
     factors = np.asarray(matched.extra.get("resampled", {}).get("noise_variance_factors",

@@ -342,8 +342,10 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
     risk = None if risk_variance is None else RiskEstimate(y, risk_variance)
     stop = _Stop(history, stop_residual, risk)
     main = _Cgls(operator, y, lam, start)
-    if main.gamma == 0:
+    if main.gamma == 0:  # recorded as one step, so that every history has its start's residual and time
         history.notes["stopped"] = "the start fits the data"
+        norm = float(np.linalg.norm(operator.forward(main.x) - y))
+        record(main.x, norm, 0.5 * norm**2 + 0.5 * lam * float(np.vdot(main.x, main.x)))
         return main.x, history
     shadow = None if risk is None else _Cgls(operator, risk.data, lam, start)
     converged = tol * float(np.linalg.norm(operator.adjoint(y)))

@@ -149,7 +149,10 @@ def plane_noise(stack: FocalStack) -> PlaneNoise:
         sources.append(NOISE_MODELS[record.get("model", "poisson+gaussian")])
     recorded = stack.provenance.get(MC_VARIANCE_KEY)
     if recorded is not None:
-        mc = np.asarray(recorded, dtype=np.float64)
+        try:
+            mc = np.asarray(recorded, dtype=np.float64)
+        except (TypeError, ValueError):  # text or nested lists: not numbers
+            mc = np.full(1, np.nan)
         if mc.shape != variance.shape or not (np.isfinite(mc).all() and (mc >= 0).all()):
             raise FocalstackError(f"provenance {MC_VARIANCE_KEY} must hold {variance.size} non-negative numbers, "
                                   f"got {recorded!r}")

@@ -7,8 +7,11 @@ from pathlib import Path
 import click
 
 from focalstack.camera import check_same_camera, refocus_distance
+from focalstack.cli.params import OBJECT_DISTANCE
 from focalstack.files import read_lightfield, read_stack
+from focalstack.lightfield.comparison import REPORT_FILES
 from focalstack.lightfield.comparison import compare as write_report
+from focalstack.output import check_output_folder, refuse_overwrite
 from focalstack.provenance import warn_if_different_renders
 
 
@@ -32,7 +35,7 @@ def _figure(ctx: click.Context, param: click.Parameter, values: tuple[str, ...])
 @click.option("--figure", "figures", multiple=True, callback=_figure, metavar="CAPTION=FILE.png",
               help="Add a figure to the report (repeatable).")
 @click.option("--title", default="Reconstruction report", show_default=True, help="Report title.")
-@click.option("--refocus-depth", "refocus_depths", type=float, multiple=True, metavar="METRES",
+@click.option("--refocus-depth", "refocus_depths", type=OBJECT_DISTANCE, multiple=True, metavar="METRES",
               help="Object distance [m] to refocus truth, baseline and every reconstruction at (repeatable; "
                    "default: the near end, middle and far end of the working range).")
 def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: str,
@@ -49,6 +52,8 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
     from tqdm import tqdm
 
 
+    refuse_overwrite([*lightfields, truth, stack, *(path for _, path in figures)], folders=[(out, REPORT_FILES)])
+    check_output_folder(out)
     true = read_lightfield(truth)
     for z in refocus_depths:  # refused before anything is written
         refocus_distance(true.camera, object_distance_m=z)

@@ -7,11 +7,11 @@ from pathlib import Path
 import click
 import numpy as np
 
-from focalstack.cli.params import Count
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count
 from focalstack.cli.sizes import check_sweep
 from focalstack.files import read_lightfield
 from focalstack.lightfield import products
-from focalstack.output import output_folder
+from focalstack.output import check_output_folder, file_set, refuse_overwrite
 from focalstack.plotting import new_figure, save_figure
 
 
@@ -42,9 +42,9 @@ def plot_depth(result: products.DepthMap, path: str | Path) -> Path:
                    "and PREFIX_all_in_focus (.png, .exr).")
 @click.option("--depths", type=Count(), default=32, show_default=True,
               help="Sweep steps, even in 1/depth across the range.")
-@click.option("--near", type=float, help="Near end of the sweep [m] (default: the camera's working range).")
-@click.option("--far", type=float, help="Far end of the sweep [m] (default: the camera's working range).")
-@click.option("--window", type=int, default=5, show_default=True, help="Odd side of the cost window [pixels].")
+@click.option("--near", type=DISTANCE, help="Near end of the sweep [m] (default: the camera's working range).")
+@click.option("--far", type=OBJECT_DISTANCE, help="Far end of the sweep [m] (default: the camera's working range).")
+@click.option("--window", type=Count(), default=5, show_default=True, help="Odd side of the cost window [pixels].")
 def depth(lightfield: str, prefix: str, depths: int, near: float | None, far: float | None, window: int) -> None:
     """Estimate the object distance of every pixel of LIGHTFIELD.
 
@@ -54,20 +54,25 @@ def depth(lightfield: str, prefix: str, depths: int, near: float | None, far: fl
     """
     from tqdm import tqdm
 
+    stem = Path(prefix)
+    names = [f"{stem.name}_depth.exr", f"{stem.name}_depth.png", f"{stem.name}_all_in_focus.exr",
+             f"{stem.name}_all_in_focus.png"]
+    refuse_overwrite([lightfield], [stem.parent / n for n in names])
+    check_output_folder(stem.parent)
     lf = read_lightfield(lightfield)
     check_sweep(lf, depths)
-    output_folder(Path(prefix).parent)
     bar = lambda steps: tqdm(steps, desc="plane sweep", unit="depth", leave=False)  # noqa: E731
     result = products.depth_map(lf, depths=depths, near=near, far=far, window=window, progress=bar)
     settings = {"source": lightfield, "depths": result.sweep_depths.tolist(), "window": window,
                 "method": "plane sweep, variance across views, cubic-spline view interpolation"}
-    written = products.write_product(f"{prefix}_depth", np.stack([result.depth, result.confidence], axis=-1),
-                                     product="depth", lightfield=lf, channels=("Z", "confidence"), png=False,
-                                     **settings)
-    written.append(plot_depth(result, f"{prefix}_depth.png"))
     fused = products.all_in_focus(lf, method="fusion", depth=result)
-    written += products.write_product(f"{prefix}_all_in_focus", fused, product="all in focus", lightfield=lf,
-                                      **settings)
+    with file_set(stem.parent) as stage:  # the four files appear together or not at all
+        products.write_product(stage / f"{stem.name}_depth", np.stack([result.depth, result.confidence], axis=-1),
+                               product="depth", lightfield=lf, channels=("Z", "confidence"), png=False, **settings)
+        plot_depth(result, stage / f"{stem.name}_depth.png")
+        products.write_product(stage / f"{stem.name}_all_in_focus", fused, product="all in focus", lightfield=lf,
+                               **settings)
+    written = [stem.parent / n for n in names]
     finite = result.depth[np.isfinite(result.depth)]
     if finite.size:
         q = np.percentile(finite, [5, 50, 95])

@@ -2,19 +2,19 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count
+from focalstack.output import strict_json
 from focalstack.placement import RULES, place_planes
 from focalstack.plotting import plot_placement
 
 
 @click.command()
-@click.option("--near", type=float, required=True, help="Nearest object distance of the working range [m].")
-@click.option("--far", type=float, required=True, help="Farthest object distance [m] ('inf' for infinity).")
-@click.option("--focal-length", type=float, required=True, help="Lens focal length [m].")
-@click.option("--planes", "n_planes", type=int, required=True, help="Number of detector planes.")
+@click.option("--near", type=DISTANCE, required=True, help="Nearest object distance of the working range [m].")
+@click.option("--far", type=OBJECT_DISTANCE, required=True, help="Farthest object distance [m] ('inf' for infinity).")
+@click.option("--focal-length", type=DISTANCE, required=True, help="Lens focal length [m].")
+@click.option("--planes", "n_planes", type=Count(), required=True, help="Number of detector planes.")
 @click.option("--rule", type=click.Choice(RULES), default="fourier", show_default=True,
               help="Equal Fourier-slice angles or equal image-distance steps.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (metres, radians).")
@@ -27,7 +27,7 @@ def design(near: float, far: float, focal_length: float, n_planes: int, rule: st
 
         plot_placement(placement, plot)
     if as_json:
-        click.echo(json.dumps(placement.to_dict()))
+        click.echo(strict_json(placement.to_dict()))
         return
     import numpy as np
 

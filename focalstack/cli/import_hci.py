@@ -2,10 +2,13 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from focalstack.files import write_lightfield
 from focalstack.hci import read_hci
+from focalstack.output import refuse_overwrite
 
 
 @click.command("import-hci")
@@ -20,6 +23,8 @@ def import_hci(folder: str, output: str) -> None:
     """
     from tqdm import tqdm
 
+    inputs = sorted(Path(folder).iterdir()) if Path(folder).is_dir() else []
+    refuse_overwrite(inputs, [output])
     lf = read_hci(folder, progress=lambda k: tqdm(k, desc="views", unit="view", leave=False))
     write_lightfield(output, lf)
     cam = lf.camera

@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import os
 from dataclasses import replace
 from pathlib import Path
 
 import click
 
+from focalstack.cli.params import DISTANCE, Count, Real
 from focalstack.errors import FocalstackError
 from focalstack.files import write_lightfield, write_stack
 from focalstack.matlab import (
@@ -23,7 +23,7 @@ from focalstack.matlab import (
     read_matlab,
 )
 from focalstack.noise import declare_noise
-from focalstack.output import check_output_folder, file_set
+from focalstack.output import check_output_folder, file_set, refuse_overwrite
 
 
 def _numbers(name: str, text: str | None) -> list[float] | None:
@@ -49,16 +49,7 @@ def _noise(text: str) -> str | float:
     return sigma
 
 
-def _same_file(a: Path, b: Path) -> bool:
-    if a.resolve() == b.resolve():
-        return True
-    try:
-        return a.exists() and b.exists() and os.path.samefile(a, b)
-    except OSError:
-        return False
-
-
-def _outputs(mat_file: str, output: str, stack_output: str | None, what: str) -> tuple[Path | None, Path | None]:
+def _outputs(mat_file: str, output: str, stack_output: str | None, what: str, camera_file: str | None) -> tuple[Path | None, Path | None]:
     """The light field's and the stack's paths, checked before any work."""
     if stack_output is not None and what != "both":
         raise FocalstackError("--stack-output is for --what both (with --what stack, -o names the stack)")
@@ -73,14 +64,11 @@ def _outputs(mat_file: str, output: str, stack_output: str | None, what: str) ->
         if stack.resolve().parent != out.resolve().parent:
             raise FocalstackError(f"--stack-output {stack} must lie in the folder of -o {out}: the two files are "
                                   f"written as one set")
-        if _same_file(stack, out):
-            raise FocalstackError(f"--stack-output {stack} is the light field's output -o {out}")
         paths = (out, stack)
+    refuse_overwrite([source, camera_file], [p for p in paths if p is not None])
     for path in paths:
         if path is None:
             continue
-        if _same_file(path, source):
-            raise FocalstackError(f"the output {path} is the input file {source}: choose another name")
         if path.is_dir():
             raise FocalstackError(f"cannot write {path}: it is a folder")
         check_output_folder(path.parent)
@@ -105,23 +93,23 @@ def _outputs(mat_file: str, output: str, stack_output: str | None, what: str) ->
 @click.option("--camera-variable", metavar="NAME",
               help="A cell array of their Camera(...) name-value pairs in MAT_FILE (calculate.m saves it as argCam).")
 @click.option("--unit", type=click.Choice(tuple(UNITS)), help="Unit of their lengths (their default: mm).")
-@click.option("--nx", type=int, help="nx: pixels along x.")
-@click.option("--ny", type=int, help="ny: pixels along y.")
-@click.option("--nu", type=int, help="nu: aperture cells along u.")
-@click.option("--nv", type=int, help="nv: aperture cells along v.")
-@click.option("--dx", type=float, help="dx: pixel pitch.")
-@click.option("--dy", type=float, help="dy: must equal dx.")
-@click.option("--du", type=float, help="du: aperture-cell pitch.")
-@click.option("--dv", type=float, help="dv: must equal du.")
-@click.option("--focal-length", type=float, help="focalLen: lens focal length.")
-@click.option("--aperture-size", type=float, help="apeSize: aperture diameter.")
+@click.option("--nx", type=Count(), help="nx: pixels along x.")
+@click.option("--ny", type=Count(), help="ny: pixels along y.")
+@click.option("--nu", type=Count(), help="nu: aperture cells along u.")
+@click.option("--nv", type=Count(), help="nv: aperture cells along v.")
+@click.option("--dx", type=DISTANCE, help="dx: pixel pitch.")
+@click.option("--dy", type=DISTANCE, help="dy: must equal dx.")
+@click.option("--du", type=DISTANCE, help="du: aperture-cell pitch.")
+@click.option("--dv", type=DISTANCE, help="dv: must equal du.")
+@click.option("--focal-length", type=DISTANCE, help="focalLen: lens focal length.")
+@click.option("--aperture-size", type=DISTANCE, help="apeSize: aperture diameter.")
 @click.option("--focal-stack-distances", metavar="F1,F2,...", help="focalStackDis: image distances of the planes.")
-@click.option("--reference-distance", type=float, help="refDis: the light field's plane (default: the last plane).")
+@click.option("--reference-distance", type=DISTANCE, help="refDis: the light field's plane (default: the last plane).")
 @click.option("--work-range", metavar="NEAR,FAR", help="workRange: object distances of the working range.")
-@click.option("--layers", type=int, help="Our planes: graphene layers of each transparent plane (default 1).")
-@click.option("--absorption", type=float, help="Our planes: absorption of each transparent plane (instead of --layers).")
-@click.option("--transmission", type=float, help="Our planes: transmission of each transparent plane (default 1 - a).")
-@click.option("--quantum-efficiency", type=float, help="Our planes: absorption of the opaque last plane (default 1).")
+@click.option("--layers", type=Count(), help="Our planes: graphene layers of each transparent plane (default 1).")
+@click.option("--absorption", type=Real(0, 1), help="Our planes: absorption of each transparent plane (instead of --layers).")
+@click.option("--transmission", type=Real(0, 1), help="Our planes: transmission of each transparent plane (default 1 - a).")
+@click.option("--quantum-efficiency", type=Real(0, 1), help="Our planes: absorption of the opaque last plane (default 1).")
 @click.option("--noise", "noise_text", default="estimate", show_default=True, metavar="none|estimate|SIGMA",
               help="What the stack's noise is: none (their trueFS = A * trueLF, noise-free), estimate (no record: "
                    "recon estimates it from the data) or SIGMA, the standard deviation of white noise they added "
@@ -142,7 +130,7 @@ def import_matlab(mat_file: str, output: str, stack_output: str | None, what: st
     summed stack units (divided by n_open dx dy du dv, times our planes' weights w_i),
     aperture cells and reference plane are converted; the provenance says how.
     """
-    paths = _outputs(mat_file, output, stack_output, what)
+    paths = _outputs(mat_file, output, stack_output, what, camera_file)
     noise = _noise(noise_text)
     if noise != "estimate" and what == "lightfield":
         raise FocalstackError("--noise describes the focal stack: use it with --what stack or both")

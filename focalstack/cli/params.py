@@ -11,18 +11,23 @@ from focalstack.errors import FocalstackError
 from focalstack.recon import registry
 from focalstack.recon.problem import MAX_LAMBDA
 
+#: Largest count any option takes: the largest integer a float64 holds exactly. Larger requests are
+#: refused here, so that the size checks downstream (which estimate in floats) never overflow.
+MAX_COUNT = 2**53
+
 
 class Count(click.ParamType):
-    """A positive integer option that also reads exact integers written as ``1e6``.
+    """A whole-number option in ``[minimum, maximum]`` that also reads exact integers written as ``1e6``.
 
     ``--iterations 1e12`` then reaches the size checks (and their estimate) as the
-    number the user meant, instead of failing as "not a valid integer".
+    number the user meant, instead of failing as "not a valid integer"; anything above
+    :data:`MAX_COUNT` is refused here, before any arithmetic.
     """
 
     name = "integer"
 
-    def __init__(self, minimum: int = 1) -> None:
-        self.minimum = minimum
+    def __init__(self, minimum: int = 1, maximum: int = MAX_COUNT) -> None:
+        self.minimum, self.maximum = minimum, maximum
 
     def convert(self, value, param, ctx):
         if is_integer(value):
@@ -41,10 +46,54 @@ class Count(click.ParamType):
                 number = int(real)
         if number < self.minimum:
             self.fail(f"{value!r} must be at least {self.minimum}", param, ctx)
+        if number > self.maximum:
+            self.fail(f"{value!r} is too large (at most {self.maximum:.4g})", param, ctx)
         return number
 
     def __repr__(self) -> str:
-        return f"Count(minimum={self.minimum})"
+        return f"Count(minimum={self.minimum}, maximum={self.maximum})"
+
+
+class Real(click.ParamType):
+    """A finite real option, optionally bounded: NaN, infinities and out-of-range values are refused here.
+
+    Parameters
+    ----------
+    low, high : float or None
+        Bounds; ``low`` is exclusive unless ``low_inclusive`` (``low=0``: a positive number),
+        ``high`` inclusive.
+    infinite : bool, default False
+        Also accept ``inf`` (a far end of a working range).
+    """
+
+    name = "float"
+
+    def __init__(self, low: float | None = None, high: float | None = None, *, low_inclusive: bool = False,
+                 infinite: bool = False) -> None:
+        self.low, self.high, self.low_inclusive, self.infinite = low, high, low_inclusive, infinite
+
+    def convert(self, value, param, ctx):
+        try:
+            number = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if math.isnan(number) or (math.isinf(number) and not (self.infinite and number > 0)):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        if self.low is not None and not (number >= self.low if self.low_inclusive else number > self.low):
+            self.fail(f"{value!r} must be {'at least' if self.low_inclusive else 'above'} {self.low:g}", param, ctx)
+        if self.high is not None and math.isfinite(number) and number > self.high:
+            self.fail(f"{value!r} must be at most {self.high:g}", param, ctx)
+        return number
+
+    def __repr__(self) -> str:
+        return f"Real(low={self.low}, high={self.high})"
+
+
+#: Bounds of a distance in metres on the command line: above a nanometre, below a light year
+#: (what no optical bench or scene exceeds, and what keeps 1/distance and its square finite).
+DISTANCE = Real(1e-9, 1e16)
+#: An object distance [m]: a DISTANCE, or infinity (the far end of a range).
+OBJECT_DISTANCE = Real(1e-9, 1e16, infinite=True)
 
 
 class SolverName(click.ParamType):

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import json
 import math
 import tomllib
 from dataclasses import dataclass
@@ -12,8 +11,9 @@ import click
 import numpy as np
 
 from focalstack.checks import check_keys
+from focalstack.cli.params import Count
 from focalstack.errors import FocalstackError
-from focalstack.output import write_json
+from focalstack.output import refuse_overwrite, strict_json, write_json
 from focalstack.plotting import new_figure, save_figure
 from focalstack.provenance import provenance
 from focalstack.ranging.inversion import Localisation, calibrate, find_peaks, full_width_half_maximum, localise
@@ -78,9 +78,9 @@ def _nan_to_none(values: np.ndarray) -> list:
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (metres, amperes).")
 @click.option("--out", type=click.Path(dir_okay=False), help="Also write the JSON object, with provenance, here.")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Draw both detectors' signals against distance (PNG).")
-@click.option("--positions", type=click.IntRange(min=5), help="Source positions of the sweep [default: the scene's].")
-@click.option("--spp", type=click.IntRange(min=1), help="Ray-tracing samples per pixel [default: the scene's].")
-@click.option("--seed", type=click.IntRange(min=0), help="Seed of the ray tracing and of the noise [default: the scene's].")
+@click.option("--positions", type=Count(minimum=5), help="Source positions of the sweep [default: the scene's].")
+@click.option("--spp", type=Count(minimum=1), help="Ray-tracing samples per pixel [default: the scene's].")
+@click.option("--seed", type=Count(minimum=0), help="Seed of the ray tracing and of the noise [default: the scene's].")
 @click.option("--no-raytrace", is_flag=True, help="Skip Mitsuba: analytic model only.")
 @click.option("--variant", help="Mitsuba JIT variant [default: the scene's, else llvm_ad_mono].")
 def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positions: int | None, spp: int | None,
@@ -97,6 +97,7 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
     and its bias against the analytic inversion are reported per distance.
     """
     source, path = load_ranging_scene(scene)
+    refuse_overwrite([path], [w for w in (out, plot) if w])
     setup = RangingSetup.from_scene(source)
     inversion = source["inversion"]
     run = _sweep(source, positions=positions, seed=seed, spp=spp, variant=variant)
@@ -122,7 +123,7 @@ def range_(scene: str, as_json: bool, out: str | None, plot: str | None, positio
     if plot:
         plot_ranging(setup, distances, analytic, geometric, raytraced, calibration, plot)
     if as_json:
-        click.echo(json.dumps(result))
+        click.echo(strict_json(result))
         return
     _report(setup, result, located, out, plot)
 

@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import click
 
-from focalstack.cli.params import Count, RegistryHelp, SolverName, iterations_help, solver_help, weight_help
+from focalstack.cli.params import Count, Real, RegistryHelp, SolverName, iterations_help, solver_help, weight_help
 from focalstack.cli.sizes import check_reconstruction
 from focalstack.files import read_lightfield, read_stack, write_lightfield
-from focalstack.output import check_output_folder
+from focalstack.output import check_output_folder, refuse_overwrite
 from focalstack.provenance import warn_if_different_renders
 from focalstack.recon import registry
+from focalstack.recon.problem import MAX_LAMBDA
 from focalstack.recon.reconstruct import DEFAULT_WEIGHTING, reconstruct
 from focalstack.recon.weighting import WEIGHTINGS
 
@@ -23,7 +24,7 @@ from focalstack.recon.weighting import WEIGHTINGS
               help="Per-plane data weighting: noise (1/sigma_i, from the detector model, the render's Monte Carlo "
                    "variance or the data), paper (1/w_i, the original study's) or none.")
 @click.option("--iterations", cls=RegistryHelp, help_from=iterations_help, type=Count())
-@click.option("--lambda", "lambda_", cls=RegistryHelp, help_from=weight_help, type=float)
+@click.option("--lambda", "lambda_", cls=RegistryHelp, help_from=weight_help, type=Real(0, MAX_LAMBDA, low_inclusive=True))
 @click.option("--views", type=Count(), help="Reconstruct on an N x N view grid (default: the stack camera's).")
 @click.option("--margin", type=Count(minimum=0), help="Extra light-field pixels per side (default: the largest shear).")
 @click.option("--truth", type=click.Path(dir_okay=False),
@@ -47,6 +48,7 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
 
     record = registry.get_solver(solver)
     record.check(iterations=iterations, lambda_=lambda_)
+    refuse_overwrite([stack_path, truth], [output])
     check_output_folder(Path(output).parent)  # an unusable -o fails now, not after the solve
     stack = read_stack(stack_path)
     check_reconstruction(stack.camera, views=views, margin=margin, channels=stack.channels,
@@ -70,7 +72,6 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     finally:
         for bar in bars:
             bar.close()
-    write_lightfield(output, lf)
     made = lf.extra["reconstruction"]
     histories = made["history"] if isinstance(made["history"], list) else [made["history"]]
     last = histories[-1]
@@ -81,7 +82,9 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
             summary += f", {key} {value:.4g}" if isinstance(value, float) else f", {key} {value}"
     if last["max_re"]:
         summary += f", max refocusing error {last['max_re'][-1]:.4g}"
-    click.echo(f"{summary}, {last['time'][-1]:.2f} s")
+    summary += f", {last['time'][-1]:.2f} s" if last["time"] else ""
+    write_lightfield(output, lf)  # after the summary: nothing after the write can fail
+    click.echo(summary)
     # The solves' warnings, once each, then the camera check's (focalstack.recon.camera_check).
     for message in dict.fromkeys([*(m for h in histories for m in h["notes"].get("warnings", [])),
                                   *made.get("warnings", [])]):

@@ -5,21 +5,23 @@ from __future__ import annotations
 import click
 
 from focalstack.camera import refocus_distance
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count
+from focalstack.cli.sizes import check_sweep
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield
 from focalstack.lightfield import products
-from focalstack.output import output_folder
+from focalstack.output import check_output_folder, file_set, refuse_overwrite
 
 
 @click.command()
 @click.argument("lightfield", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
               help="Output PNG; the linear EXR goes beside it with the same name.")
-@click.option("--depth", type=float, help="Object distance to focus on [m].")
-@click.option("--image-distance", type=float, help="Image distance of the virtual plane behind the lens [m].")
+@click.option("--depth", type=OBJECT_DISTANCE, help="Object distance to focus on [m].")
+@click.option("--image-distance", type=DISTANCE, help="Image distance of the virtual plane behind the lens [m].")
 @click.option("--all-in-focus", "fusion", type=click.Choice(products.FUSIONS),
               help="Instead of one depth: the central view, or every pixel refocused at its own depth.")
-@click.option("--depths", type=int, default=32, show_default=True,
+@click.option("--depths", type=Count(), default=32, show_default=True,
               help="Plane-sweep steps of the depth estimate behind --all-in-focus fusion.")
 def refocus(lightfield: str, output: str, depth: float | None, image_distance: float | None,
             fusion: str | None, depths: int) -> None:
@@ -29,9 +31,10 @@ def refocus(lightfield: str, output: str, depth: float | None, image_distance: f
     """
     if sum(x is not None for x in (depth, image_distance, fusion)) != 1:
         raise FocalstackError("give exactly one of --depth, --image-distance or --all-in-focus")
-    lf = read_lightfield(lightfield)
     stem = products.output_stem(output)
-    output_folder(stem.parent)
+    refuse_overwrite([lightfield], [stem.parent / f"{stem.name}.png", stem.parent / f"{stem.name}.exr"])
+    check_output_folder(stem.parent)
+    lf = read_lightfield(lightfield)
     if fusion is None:
         distance = refocus_distance(lf.camera, object_distance_m=depth, image_distance_m=image_distance)
         image = products.refocus(lf, image_distance=distance)
@@ -40,6 +43,7 @@ def refocus(lightfield: str, output: str, depth: float | None, image_distance: f
         click.echo(f"refocused to F = {distance * 1e3:.4f} mm (objects at {z * 1e3:.1f} mm)")
     else:
         if fusion == "fusion":
+            check_sweep(lf, depths)  # the plane sweep's cost volume, refused with its estimate
             from tqdm import tqdm
 
             bar = lambda steps: tqdm(steps, desc="plane sweep", unit="depth", leave=False)  # noqa: E731
@@ -47,5 +51,7 @@ def refocus(lightfield: str, output: str, depth: float | None, image_distance: f
         else:
             image = products.all_in_focus(lf, method="central")
         settings = {"all_in_focus": fusion, "depths": depths if fusion == "fusion" else None}
-    written = products.write_product(stem, image, product="refocus", lightfield=lf, source=lightfield, **settings)
-    click.echo("wrote " + ", ".join(map(str, written)))
+    with file_set(stem.parent) as stage:  # the EXR and its PNG appear together or not at all
+        written = products.write_product(stage / stem.name, image, product="refocus", lightfield=lf,
+                                         source=lightfield, **settings)
+    click.echo("wrote " + ", ".join(str(stem.parent / p.name) for p in written))

@@ -12,7 +12,7 @@ import numpy as np
 from focalstack import limits as budget
 from focalstack import scenes
 from focalstack.camera import APERTURES, GRIDS, Camera
-from focalstack.cli.params import Count
+from focalstack.cli.params import Count, Real
 from focalstack.design.sampling import MAX_AUTO_SPP, MIN_VIEWS, choose_sampling, shear_per_view_px, spp_for_noise
 from focalstack.errors import FocalstackError
 from focalstack.files import MAX_CHANNELS, write_lightfield, write_png, write_stack
@@ -253,7 +253,7 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
               help="Samples per pixel (per pixel and view for the light field). auto: for --noise-target on the "
                    "worst plane, from two pilot stack renders at --pilot-spp (recon.adaptive.spp_for_noise), at "
                    "most 1024 and 2^32 traced samples; scene: the scene file's render.spp (after -D; -D render.spp implies it); N: N.")
-@click.option("--noise-target", type=click.FloatRange(min=0, min_open=True), default=0.05, show_default=True,
+@click.option("--noise-target", type=Real(0), default=0.05, show_default=True,
               help="Relative Monte Carlo noise that --spp auto aims for: rms over the pixels of the worst plane "
                    "divided by its mean signal (0.05 = 5 %).")
 @click.option("--pilot-spp", type=Count(), default=4, show_default=True,
@@ -264,15 +264,15 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
                    "truth's own noise floor to --truth-re-target and --truth-psnr-target, from two pilot light-field "
                    "renders at 1 spp (their difference is pure noise; recon.metrics.truth_noise_floor), at most 1024; "
                    "same: the stack's spp; N: N.")
-@click.option("--truth-re-target", type=click.FloatRange(min=0, min_open=True), default=TRUTH_RE_TARGET,
+@click.option("--truth-re-target", type=Real(0), default=TRUTH_RE_TARGET,
               show_default=True,
               help="Noise floor of the truth that --lightfield-spp auto aims for: the refocusing error of its noise, "
                    "max over the sweep depths (10 % of a reconstruction's RE raises it by 0.5 %).")
-@click.option("--truth-psnr-target", type=click.FloatRange(min=0, min_open=True), default=TRUTH_PSNR_TARGET,
+@click.option("--truth-psnr-target", type=Real(0), default=TRUTH_PSNR_TARGET,
               show_default=True,
               help="Floor of the worst view's PSNR [dB] (the truth's noise against its data range) that "
                    "--lightfield-spp auto aims for.")
-@click.option("--seed", type=click.IntRange(0, 2**32 - 1), help="Sampler seed; the same seed gives the same files.")
+@click.option("--seed", type=Count(0, 2**32 - 1), help="Sampler seed; the same seed gives the same files.")
 @click.option("--resolution", type=Count(), help="Render N x N pixels with the same field of view.")
 @click.option("--views", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
               help="Views per side of the aperture. auto: the fewest (odd, >= 3) for which neighbouring views "

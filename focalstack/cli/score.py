@@ -2,12 +2,12 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 import numpy as np
 
+from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield
+from focalstack.output import refuse_overwrite, strict_json
 from focalstack.plotting import new_figure, save_figure
 from focalstack.provenance import warn_if_different_renders
 from focalstack.recon.metrics import score_lightfield, truth_noise_floor
@@ -38,8 +38,15 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
     truth, not the reconstruction, limits the score ("truth_floor" in the JSON).
     """
 
+    refuse_overwrite([lightfield, truth, other_truth], [plot] if plot else [])
     reconstruction, true = read_lightfield(lightfield), read_lightfield(truth)
-    floor = truth_noise_floor(read_lightfield(other_truth), true) if other_truth else None
+    floor = None
+    if other_truth:
+        other = read_lightfield(other_truth)
+        if other.data.shape == true.data.shape and np.array_equal(other.data, true.data):
+            raise FocalstackError(f"{other_truth} is identical to {truth}: the noise floor needs a second render "
+                                  f"of the scene with another seed")
+        floor = truth_noise_floor(other, true)
     warn_if_different_renders(reconstruction, true, lightfield, truth)  # a reconstruction's render is its stack's
     result = score_lightfield(reconstruction, true)
     sweep, quality = result.pop("sweep"), result.pop("quality")
@@ -50,7 +57,7 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
     if plot:
         _plot(sweep, quality, plot)
     if as_json:
-        click.echo(json.dumps(result))
+        click.echo(strict_json(result))
         return
     click.echo(f"refocusing error over {len(sweep['depths'])} depths "
                f"({sweep['depths'][0] * 1e3:.1f} to {sweep['depths'][-1] * 1e3:.1f} mm): "

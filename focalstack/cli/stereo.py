@@ -7,28 +7,34 @@ from pathlib import Path
 import click
 import numpy as np
 
+from focalstack.cli.params import Real
 from focalstack.files import read_lightfield, write_png
 from focalstack.lightfield import products
-from focalstack.output import output_folder
+from focalstack.output import check_output_folder, file_set, refuse_overwrite
 
 
 @click.command()
 @click.argument("lightfield", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", "prefix", required=True, type=click.Path(dir_okay=False),
               help="Prefix: writes PREFIX_left/right (.png, .exr), PREFIX_sbs.png, PREFIX_anaglyph.png.")
-@click.option("--baseline", type=float, required=True, help="Distance between the two viewpoints [m].")
+@click.option("--baseline", type=Real(0, low_inclusive=True), required=True, help="Distance between the two viewpoints [m].")
 def stereo(lightfield: str, prefix: str, baseline: float) -> None:
     """Views at U = -B/2 and U = +B/2 of LIGHTFIELD, for parallel (side by side) or red-cyan viewing."""
+    stem = Path(prefix)
+    names = [f"{stem.name}_{n}.{e}" for n in ("left", "right") for e in ("exr", "png")]
+    names += [f"{stem.name}_sbs.png", f"{stem.name}_anaglyph.png"]
+    refuse_overwrite([lightfield], [stem.parent / n for n in names])
+    check_output_folder(stem.parent)
     lf = read_lightfield(lightfield)
     left, right = products.stereo_pair(lf, baseline)
-    output_folder(Path(prefix).parent)
     white = float(np.percentile(np.concatenate([left.ravel(), right.ravel()]), 99.5)) or None
-    written = []
-    for name, image, u in (("left", left, -baseline / 2), ("right", right, baseline / 2)):
-        written += products.write_product(f"{prefix}_{name}", image, product=f"stereo {name}", lightfield=lf,
-                                          white=white, source=lightfield, baseline=baseline, u=u, v=0.0)
-    written.append(write_png(f"{prefix}_sbs.png", products.side_by_side(left, right), white=white))
-    written.append(write_png(f"{prefix}_anaglyph.png", products.anaglyph(left, right), white=white))
+    with file_set(stem.parent) as stage:  # the six files appear together or not at all
+        for name, image, u in (("left", left, -baseline / 2), ("right", right, baseline / 2)):
+            products.write_product(stage / f"{stem.name}_{name}", image, product=f"stereo {name}", lightfield=lf,
+                                   white=white, source=lightfield, baseline=baseline, u=u, v=0.0)
+        write_png(stage / f"{stem.name}_sbs.png", products.side_by_side(left, right), white=white)
+        write_png(stage / f"{stem.name}_anaglyph.png", products.anaglyph(left, right), white=white)
+    written = [stem.parent / n for n in names]
     cam = lf.camera
     click.echo(f"baseline {baseline * 1e3:.4f} mm (largest possible {products.max_stereo_baseline(cam) * 1e3:.4f} mm)")
     if cam.working_range is not None:

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import click
 
+from focalstack.cli.params import Count
 from focalstack.studies import run_study
 
 #: Kept here (not imported from recon.studies) so that --help loads nothing heavy.
@@ -17,10 +18,10 @@ STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "sc
 @click.option("--scheduler", default="local", show_default=True,
               help="'local' (a Dask LocalCluster of spawned workers), 'sync' (in this process) or the address "
                    "of a running Dask scheduler (tcp://host:8786).")
-@click.option("--workers", "n_workers", type=click.IntRange(min=1), help="Local worker processes (default: min(2, cores); "
+@click.option("--workers", "n_workers", type=Count(minimum=1), help="Local worker processes (default: min(2, cores); "
                                                         "timing studies use 1).")
 @click.option("--quick", is_flag=True, help="The small configuration (minutes on a laptop).")
-@click.option("--resolution", type=click.IntRange(min=1), help="Pixels per side of the study grid (overrides the configuration).")
+@click.option("--resolution", type=Count(minimum=1), help="Pixels per side of the study grid (overrides the configuration).")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
 def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: bool, resolution: int | None,
           no_progress: bool) -> None:

@@ -4,21 +4,28 @@ from __future__ import annotations
 
 import click
 
+from focalstack.cli.params import Count, Real
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield, write_stack
 from focalstack.lightfield import synthesis
 from focalstack.noise import NoiseModel, nonnegative_signal
+from focalstack.output import refuse_overwrite
 from focalstack.placement import RULES
+
+#: Most planes ``--planes`` places: far beyond any stack of graphene layers (each takes 2.3 % of the light).
+MAX_PLANES = 1000
 
 
 def _plane_spec(text: str, f_ref: float):
     """``auto``, a count, or distances with ``ref`` standing for the light field's ``F_ref``."""
     if text == "auto":
         return text
-    try:
-        return int(text)
-    except ValueError:
-        pass
+    if "," not in text and text.strip().lower() != "ref":
+        try:  # a count, written 5 or 5e0
+            return Count(minimum=1, maximum=MAX_PLANES).convert(text, None, None)
+        except click.BadParameter as exc:
+            if "whole number" not in exc.message:
+                raise FocalstackError(f"--planes: {exc.message}") from None
     try:
         return [f_ref if s.strip().lower() == "ref" else float(s) for s in text.split(",")]
     except ValueError:
@@ -34,11 +41,11 @@ def _plane_spec(text: str, f_ref: float):
                    "scaled so the last is the light field's reference plane) or image distances F1,F2,... [m], "
                    "one of them the reference plane: 'ref' or its distance to 1e-6.")
 @click.option("--rule", type=click.Choice(RULES), default="fourier", show_default=True, help="Placement rule for a count.")
-@click.option("--layers", type=int, help="Graphene layers per transparent plane (default 1).")
-@click.option("--photons", type=float,
+@click.option("--layers", type=Count(), help="Graphene layers per transparent plane (default 1).")
+@click.option("--photons", type=Real(0),
               help="Photon budget: expected electrons per pixel for radiance 1 at weight 1 (enables noise).")
-@click.option("--read-noise", type=float, default=0.0, show_default=True, help="Read noise [electrons rms].")
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the noise generator.")
+@click.option("--read-noise", type=Real(0, low_inclusive=True), default=0.0, show_default=True, help="Read noise [electrons rms].")
+@click.option("--seed", type=Count(0), default=0, show_default=True, help="Seed of the noise generator.")
 def synth(lightfield: str, output: str, planes: str, rule: str, layers: int | None, photons: float | None,
           read_noise: float, seed: int) -> None:
     """Simulate the stack the camera would record of LIGHTFIELD (S = W A L, DESIGN.md section 3).
@@ -50,6 +57,7 @@ def synth(lightfield: str, output: str, planes: str, rule: str, layers: int | No
     if photons is None and read_noise:
         raise FocalstackError("--read-noise needs --photons (read noise is in electrons)")
     noise = None if photons is None else NoiseModel(photons, read_noise, seed)
+    refuse_overwrite([lightfield], [output])
     lf = read_lightfield(lightfield)
     if noise is not None:
         nonnegative_signal(lf.data, lightfield)  # names the file, not the stack made from it

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import click
 
+from focalstack.cli.params import Count
 from focalstack.output import output_folder
 from focalstack.provenance import provenance
 from focalstack.render import require_renderer
@@ -28,15 +29,15 @@ def _views(text: str | None) -> tuple[int, ...] | None:
 @click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Output folder (default out/validate/SCENE).")
 @click.option("--quick", is_flag=True, help="Small sizes (32 px, views 3,5,9, 32 spp) for a check in seconds.")
-@click.option("--resolution", type=click.IntRange(min=8), help="Base pixels per side at the scene's field of view.")
+@click.option("--resolution", type=Count(minimum=8), help="Base pixels per side at the scene's field of view.")
 @click.option("--views", "views_text", metavar="N,N,...", help="Views per side of the angular sweep, e.g. 5,7,9,11,15,21.")
-@click.option("--base-views", type=click.IntRange(min=1), help="Views of the base setting (one of --views).")
-@click.option("--spp", type=click.IntRange(min=1), help="Base samples per pixel and view of the light field.")
-@click.option("--stack-spp-factor", type=click.IntRange(min=1),
+@click.option("--base-views", type=Count(minimum=1), help="Views of the base setting (one of --views).")
+@click.option("--spp", type=Count(minimum=1), help="Base samples per pixel and view of the light field.")
+@click.option("--stack-spp-factor", type=Count(minimum=1),
               help="Stack samples per pixel as a multiple of --spp (default 4: stacks are cheap to render).")
-@click.option("--seed", type=click.IntRange(0, 2**32 - 2), default=0, show_default=True,
+@click.option("--seed", type=Count(0, 2**32 - 2), default=0, show_default=True,
               help="First seed; each setting is rendered with --renders consecutive seeds.")
-@click.option("--renders", type=click.IntRange(min=2), help="Independent renders per setting (noise floor).")
+@click.option("--renders", type=Count(minimum=2), help="Independent renders per setting (noise floor).")
 @click.option("--sweep", "sweeps", multiple=True, type=click.Choice(SWEEPS),
               help="Run only these sweeps (repeatable; default all).")
 @click.option("-D", "defines", multiple=True, metavar="KEY=VALUE", help="Override a scene-file entry (repeatable).")

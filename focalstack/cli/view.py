@@ -5,8 +5,8 @@ from __future__ import annotations
 import click
 
 from focalstack.files import read_lightfield, read_stack
-from focalstack.lightfield.viewer import check_inputs, page_data, write_viewer
-from focalstack.output import check_output_folder
+from focalstack.lightfield.viewer import VIEWER_FILES, check_inputs, page_data, write_viewer
+from focalstack.output import check_output_folder, refuse_overwrite
 
 
 @click.command()
@@ -22,6 +22,7 @@ def view(lightfield: str, truth: str | None, stack: str | None, output: str) -> 
     viewpoint, compare with --truth; the state lives in the URL fragment (#depth=..&u=..&v=..&aperture=..).
     """
 
+    refuse_overwrite([lightfield, truth, stack], folders=[(output, VIEWER_FILES)])
     check_output_folder(output)  # before the depth estimate and the score
     lf = read_lightfield(lightfield)
     true = read_lightfield(truth) if truth else None

@@ -8,8 +8,11 @@ import numpy as np
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield, view_channel, write_png
 from focalstack.lightfield import products
-from focalstack.output import output_folder
+from focalstack.output import check_output_folder, file_set, refuse_overwrite
 from focalstack.plotting import contact_sheet
+
+#: The files ``views`` may write into its folder.
+VIEW_FILES = ("view_*.exr", "view_*.png", "v*u*.exr", "v*u*.png", "mosaic.png")
 
 
 def _aperture_point(text: str) -> tuple[float, float]:
@@ -43,6 +46,8 @@ def _mosaic(lf, images: dict[tuple[int, int], np.ndarray]) -> np.ndarray:
 @click.option("--all", "every", is_flag=True, help="Every open grid view (v00u00 ...) and a mosaic of them.")
 def views(lightfield: str, output: str, points: tuple[str, ...], every: bool) -> None:
     """Write sub-aperture views of LIGHTFIELD; by default the central one (U = V = 0)."""
+    refuse_overwrite([lightfield], folders=[(output, VIEW_FILES)])
+    check_output_folder(output)
     lf = read_lightfield(lightfield)
     wanted = [_aperture_point(t) for t in points]
     if not wanted and not every:
@@ -54,17 +59,17 @@ def views(lightfield: str, output: str, points: tuple[str, ...], every: bool) ->
     jobs = [(f"view_u{u * 1e3:+.4f}mm_v{v * 1e3:+.4f}mm", u, v, None) for u, v in wanted]
     if every:
         jobs += [(view_channel(q, p), u, v, (q, p)) for q, p, u, v in products.grid_views(lf.camera)]
-    for u, v in wanted:  # check every point and the folder before writing anything
+    for u, v in wanted:  # check every point before writing anything
         products.view_weights(lf.camera, u, v)
-    folder = output_folder(output)
     grid = {}
-    for name, u, v, cell in tqdm(jobs, desc="views", unit="view", leave=False):
-        image = products.view(lf, u, v)
-        products.write_product(folder / name, image, product="view", lightfield=lf, white=white,
-                               source=lightfield, u=u, v=v)
-        if cell is not None:
-            grid[cell] = image
-    if grid:
-
-        write_png(folder / "mosaic.png", _mosaic(lf, grid), white=white)
+    with file_set(output) as stage:  # every view and the mosaic appear together or not at all
+        for name, u, v, cell in tqdm(jobs, desc="views", unit="view", leave=False):
+            image = products.view(lf, u, v)
+            products.write_product(stage / name, image, product="view", lightfield=lf, white=white,
+                                   source=lightfield, u=u, v=v)
+            if cell is not None:
+                grid[cell] = image
+        if grid:
+            write_png(stage / "mosaic.png", _mosaic(lf, grid), white=white)
+    folder = output
     click.echo(f"wrote {len(jobs)} view{'s' if len(jobs) != 1 else ''}{' and mosaic.png' if grid else ''} to {folder}")

@@ -142,6 +142,10 @@ def stack_noise_per_sample(camera: Camera, light_field: np.ndarray, *, margin: i
     return math.sqrt(float(variance.sum()) / power)
 
 
+#: Largest spp :func:`spp_for_noise` reports as needed (float64's exact integers end here).
+MAX_NEEDED = 2**53
+
+
 def spp_for_noise(pilot_noise: Sequence[float] | np.ndarray, pilot_spp: int, noise_target: float, *,
                   max_spp: int = MAX_AUTO_SPP) -> tuple[int, int]:
     r"""Samples per pixel that bring every plane's relative Monte Carlo noise to ``noise_target``.
@@ -159,7 +163,11 @@ def spp_for_noise(pilot_noise: Sequence[float] | np.ndarray, pilot_spp: int, noi
     pilot_spp, max_spp = integer("pilot_spp", pilot_spp, minimum=1), integer("max_spp", max_spp, minimum=1)
     if noise.size == 0 or not np.isfinite(noise).all() or (noise < 0).any():
         raise FocalstackError("the pilot noise must be finite and non-negative for every plane")
-    needed = max(1, math.ceil(pilot_spp * (float(noise.max()) / noise_target) ** 2 - 1e-9))
+    ratio = float(noise.max()) / noise_target
+    # A target so small that its spp is beyond any count is needed "without bound": past MAX_NEEDED
+    # the float is not an integer anyone can render, and math.ceil of an overflow would raise.
+    needed = pilot_spp * ratio**2 if ratio < 1e100 else math.inf
+    needed = MAX_NEEDED if not needed < MAX_NEEDED else max(1, math.ceil(needed - 1e-9))
     return min(needed, max_spp), needed
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from focalstack.files import FocalStack, LightField
 from focalstack.lightfield.products import refocus, write_product
-from focalstack.output import write_json, write_text
+from focalstack.output import file_set, write_json, write_text
 from focalstack.plotting import new_figure, save_figure
 from focalstack.recon.metrics import UNDEFINED_QUALITY, central_view, score_lightfield
 from focalstack.recon.reconstruct import trivial_lightfield
@@ -155,6 +155,11 @@ def _refocus_images(named: Sequence[tuple[str, LightField]], depths: Sequence[fl
     return images
 
 
+#: The files a report consists of, relative to its folder: what ``compare`` writes and replaces.
+REPORT_FILES = ("report.md", "scores.json", "refocus_error.png", "views.png", "refocus.png", "stack.png",
+                "refocus/*.exr", "refocus/*.png")
+
+
 def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightField, out: str | os.PathLike, *,
             stack: FocalStack | None = None, figures: Sequence[tuple[str, str]] = (),
             title: str = "Reconstruction report", refocus_depths: Sequence[float] = ()) -> Path:
@@ -172,27 +177,29 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     ``figures`` adds ``(caption, path)`` images.
     """
     out = Path(out)
-    out.mkdir(parents=True, exist_ok=True)
     camera = truth.camera
     rows, stack = _rows(reconstructions, truth, stack)
     scores = [score_lightfield(lf, truth) for _, lf, _ in rows]
-    _plot_re(scores, [label for label, _, _ in rows], camera, out / "refocus_error.png")
     named = [("truth", truth)] + [(label, lf) for label, lf, _ in rows]
-    white = _write_views_figure(named, truth, out / "views.png")
     depths, picks = _refocus_picks(scores, refocus_depths)
-    _write_refocus_figures(named, picks, out, white=white)
-    if stack is not None:
-        _write_stack_figure(stack, out / "stack.png")
     records = _records(rows, scores)
     baseline = records.pop(0) if stack is not None else None
-    write_json(out / "scores.json", {"truth": truth.provenance, "baseline": baseline, "reconstructions": records,
-                                     "refocus_depths": picks.tolist()})
     lines = [f"# {title}", "", "## Camera", "", "```", camera.describe(), "```", ""]
     lines += _truth_lines(truth)
     lines += _score_lines(depths, baseline, records)
     lines += _image_lines(baseline, picks, stack, figures, out)
-    text = "\n".join(lines)
-    return write_text(out / "report.md", text)
+    # The report is one set: staged, then moved into place with every figure, replacing an older
+    # report's files (those of the older set that this one lacks are removed); a failure leaves the old one.
+    with file_set(out, drop=REPORT_FILES) as stage:
+        _plot_re(scores, [label for label, _, _ in rows], camera, stage / "refocus_error.png")
+        white = _write_views_figure(named, truth, stage / "views.png")
+        _write_refocus_figures(named, picks, stage, white=white)
+        if stack is not None:
+            _write_stack_figure(stack, stage / "stack.png")
+        write_json(stage / "scores.json", {"truth": truth.provenance, "baseline": baseline,
+                                           "reconstructions": records, "refocus_depths": picks.tolist()})
+        write_text(stage / "report.md", "\n".join(lines))
+    return out / "report.md"
 
 
 def _rows(reconstructions: Sequence[tuple[Path, LightField]], truth: LightField,
@@ -296,7 +303,8 @@ def _table_lines(baseline: dict[str, Any] | None, records: list[dict[str, Any]])
              "|---|" + "---:|" * (7 + len(fraction))]
     for r in ([baseline] if baseline else []) + records:
         cells = [r["label"], "" if r["seconds"] is None else f"{r['seconds']:.2f}", f"{r['max_re']:.4f}"]
-        cells += [f"{r['max_re'] / baseline['max_re']:.3f}" for _ in fraction]
+        # A baseline with no error (a constant scene the reference plane holds exactly) has no fraction.
+        cells += [f"{r['max_re'] / baseline['max_re']:.3f}" if baseline["max_re"] > 0 else "n/a" for _ in fraction]
         cells += [f"{r['mean_re']:.4f}"] + [_number(r[k], digits) for k, digits in
                                              (("psnr", 2), ("ssim", 4), ("psnr_mean", 2), ("ssim_mean", 4))]
         lines.append("| " + " | ".join(cells) + " |")

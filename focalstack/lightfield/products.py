@@ -75,13 +75,13 @@ def depth_of_shear(camera: Camera, shear: float | np.ndarray) -> np.ndarray:
 def _axis_weights(position: float, pitch: float, count: int, name: str) -> list[tuple[int, float]]:
     """Grid indices and linear weights of a coordinate [m] on ``count`` cells of ``pitch``."""
     index = position / pitch + (count - 1) / 2
+    if not -1e-9 <= index <= count - 1 + 1e-9:  # before rounding: an index of 1e308 has no integer
+        half = pitch * (count - 1) / 2
+        raise FocalstackError(f"{name} = {position * 1e3:.4g} mm lies outside the view grid "
+                              f"(-{half * 1e3:.4f} to {half * 1e3:.4f} mm)")
     nearest = round(index)
     if abs(index - nearest) < 1e-9:  # on a grid view: copy it exactly
         index = float(nearest)
-    if not -1e-9 <= index <= count - 1 + 1e-9:
-        half = pitch * (count - 1) / 2
-        raise FocalstackError(f"{name} = {position * 1e3:.4f} mm lies outside the view grid "
-                              f"(-{half * 1e3:.4f} to {half * 1e3:.4f} mm)")
     low = min(int(math.floor(index)), count - 1)
     t = index - low
     return [(low, 1.0 - t)] + ([(low + 1, t)] if t > 0 else [])

@@ -129,6 +129,10 @@ def page_data(lightfield: LightField, *, truth: LightField | None = None, stack:
     return data
 
 
+#: The files of a viewer, relative to its folder.
+VIEWER_FILES = (*PAGE_FILES, "data.js")
+
+
 def write_viewer(folder: str | Path, data: dict[str, Any]) -> Path:
     """Write ``index.html``, ``viewer.js`` and ``data.js`` into ``folder`` as one set; returns the page."""
     folder = check_output_folder(folder)

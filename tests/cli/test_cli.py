@@ -46,8 +46,8 @@ def test_design_table_in_millimetres_and_plot(capsys, tmp_path):
 @pytest.mark.parametrize("args, message", [
     (["design", "--near", "3", "--far", "0.3", "--focal-length", "0.05", "--planes", "5"], "smaller than far"),
     (["design", "--near", "0.04", "--far", "3", "--focal-length", "0.05", "--planes", "5"], "focal length"),
-    (["design", "--near", "0.3", "--far", "3", "--focal-length", "0.05", "--planes", "0"], "positive integer"),
-    (["design", "--near", "0.3", "--far", "3", "--focal-length", "0.05", "--planes", "x"], "not a valid integer"),
+    (["design", "--near", "0.3", "--far", "3", "--focal-length", "0.05", "--planes", "0"], "must be at least 1"),
+    (["design", "--near", "0.3", "--far", "3", "--focal-length", "0.05", "--planes", "x"], "not a whole number"),
     (["design", "--near", "0.3"], "Missing option"),
     (["frobnicate"], "No such command"),
 ])

@@ -106,7 +106,7 @@ def test_synth_with_noise_records_everything(lf_path, tmp_path, capsys):
     (["synth", "{lf}", "-o", "{out}/s.exr", "--read-noise", "2"], "needs --photons"),
     (["synth", "{lf}", "-o", "{out}/s.exr", "--planes", "0.05x"], "--planes wants"),
     (["synth", "{lf}", "-o", "{out}/s.exr", "--planes", "0.052,0.053"], "reference plane"),
-    (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "-5"], "photon budget"),
+    (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "-5"], "'--photons'"),
 ])
 def test_bad_input_is_one_line_and_writes_nothing(lf_path, tmp_path, capsys, args, message):
     stack_path = tmp_path / "stack.exr"

@@ -88,10 +88,10 @@ def test_score_json_and_plot(files, capsys):
     assert len(result["re"]) == 25 and result["re"][0]["depth"] == pytest.approx(0.6)
     assert 0 < result["max_re"] < 0.2 and result["mean_re"] <= result["max_re"]
     assert plot.read_bytes()[:4] == b"\x89PNG"
-    # A perfect reconstruction scores RE = 0 and infinite PSNR.
+    # A perfect reconstruction scores RE = 0 and infinite PSNR, which strict JSON writes as null.
     assert main(["score", str(root / "truth.exr"), "--truth", str(root / "truth.exr"), "--json"]) == 0
     perfect = json.loads(capsys.readouterr().out)
-    assert perfect["max_re"] == 0 and perfect["psnr"] == float("inf") and perfect["ssim"] == pytest.approx(1.0)
+    assert perfect["max_re"] == 0 and perfect["psnr"] is None and perfect["ssim"] == pytest.approx(1.0)
 
 
 def _nan_stack(root):

@@ -135,10 +135,10 @@ def stack_file(tmp_path_factory):
     (["recon", "{stack}", "-o", "{out}/l.exr", "--views", "1e5"], ["100000 x 100000 views"]),
     (["recon", "{stack}", "-o", "{out}/l.exr", "--solver", "cg", "--iterations", "1e12"],
      ["1000000000000 iteration(s)", "years", "fewer --iterations"]),
-    (["recon", "{stack}", "-o", "{out}/l.exr", "--solver", "direct", "--lambda", "1e300"], ["--lambda", "up to 1e+06", "1e+300"]),
+    (["recon", "{stack}", "-o", "{out}/l.exr", "--solver", "direct", "--lambda", "1e300"], ["--lambda", "at most 1e+06", "1e300"]),
     (["depth", "{lf}", "-o", "{out}/d", "--depths", "1e9"], ["1000000000 depths", "fewer --depths"]),
     (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "1e308"], ["1e+308 photons", "smaller --photons"]),
-    (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "inf"], ["photon budget must be a finite number, got inf"]),
+    (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "inf"], ["'inf' is not a finite number"]),
     (["synth", "{lf}", "-o", "{out}/s.exr", "--photons", "1000", "--read-noise", "1e300"], ["read noise", "1e+300"]),
 ])
 def test_absurd_sizes_are_refused_up_front(stack_file, tmp_path, capfd, args, needles):

@@ -477,7 +477,7 @@ def test_cli_options_describe_the_camera(tmp_path, inputs, capsys):
     ("nan", "NaN or infinite"),
     ("unknown camera key", "unknown key 'focal_length'"),
     ("non-increasing distances", "must increase strictly"),
-    ("output is the input", "is the input file"),
+    ("output is the input", "it is the input"),
     ("even pixels with a stack", "nx = 64 is even"),
     ("v7.3 file", "v7.3"),
     ("not a mat file", "not a readable MAT file"),
