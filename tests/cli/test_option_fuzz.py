@@ -5,7 +5,7 @@ added tomorrow is fuzzed the day it is added: each option whose type reads a num
 (:class:`~focalstack.cli.params.Count`, :class:`~focalstack.cli.params.Real`, click's
 numbers, or a count parsed by a callback) gets 0, -1, NaN, inf, 1e308, a huge integer and
 an exponent count (``5e0``), appended to a tiny valid invocation of its command (the last
-occurrence of an option wins). Each run must exit 0 or 2; exit 2 is one line
+occurrence of an option wins; a group's options go before its subcommand). Each run must exit 0 or 2; exit 2 is one line
 ``focalstack: error: ...`` (never "internal error") and leaves nothing in the output
 folder. The NumPy commands run in the fast tier; those that render with Mitsuba are slow.
 """
@@ -50,7 +50,7 @@ BASE = {
     "range": ["ranging", "--no-raytrace", "--json", "--out", "{out}/r.json"],
     "validate": ["disks", "--quick", "--out", "{out}", "--quiet", "--resolution", "8", "--views", "3", "--base-views", "3",
                  "--spp", "1", "--renders", "2"],
-    "study": ["--quick", "--out", "{out}", "--no-progress", "--resolution", "8"],
+    "study": ["--quick", "--out", "{out}", "--no-progress", "--resolution", "8", "{fuzz}", "noise"],
 }
 
 
@@ -97,7 +97,10 @@ def inputs(tmp_path_factory):
 @pytest.mark.parametrize("name, option, value", list(cases()))
 def test_a_numeric_option_is_refused_in_one_line_or_runs(inputs, tmp_path, capfd, name, option, value):
     out = tmp_path / "out"
-    args = [name, *(a.format(out=out, **inputs) for a in BASE[name]), option, value]
+    base = BASE[name] if "{fuzz}" in BASE[name] else [*BASE[name], "{fuzz}"]
+    args = [name]
+    for a in base:  # the fuzzed option goes where {fuzz} stands (before a group's subcommand), else last
+        args += [option, value] if a == "{fuzz}" else [a.format(out=out, **inputs)]
     status = main(args)
     _, err = capfd.readouterr()
     assert status in (0, 2), (status, err)
@@ -113,5 +116,5 @@ def test_a_numeric_option_is_refused_in_one_line_or_runs(inputs, tmp_path, capfd
                                   for n in sorted(BASE)])
 def test_the_base_invocation_runs(inputs, tmp_path, capfd, name):
     """Each fuzzed invocation starts from one that works: a refusal is the option's, not the base's."""
-    args = [name, *(a.format(out=tmp_path / "out", **inputs) for a in BASE[name])]
+    args = [name, *(a.format(out=tmp_path / "out", **inputs) for a in BASE[name] if a != "{fuzz}")]
     assert main(args) == 0, capfd.readouterr().err
