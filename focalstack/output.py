@@ -13,6 +13,7 @@ that an unwritable destination fails first, in one line.
 from __future__ import annotations
 
 import contextlib
+import fnmatch
 import json
 import math
 import os
@@ -109,7 +110,7 @@ def refuse_overwrite(reads: Iterable[str | os.PathLike | None], writes: Iterable
                 inside = source.resolve().relative_to(root)
             except ValueError:
                 continue
-            if any(inside.match(pattern) for pattern in patterns):
+            if any(fnmatch.fnmatchcase(inside.as_posix(), pattern) for pattern in patterns):
                 raise FocalstackError(f"refusing to write into {folder}: it would replace the input {source}; "
                                       f"choose another output folder")
 
