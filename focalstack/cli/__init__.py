@@ -8,9 +8,12 @@ exception is reported in one line too (``FOCALSTACK_DEBUG=1`` shows the tracebac
 
 from __future__ import annotations
 
+import contextlib
 import importlib
 import os
+import signal
 import sys
+import threading
 
 import click
 
@@ -68,17 +71,40 @@ def _fail(message: str, status: int = 2) -> int:
     return status
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the program is so that it unwinds as on Ctrl-C (stages and temporaries removed)."""
+
+
+def _terminate(signum: int, frame: object) -> None:
+    raise Terminated
+
+
+@contextlib.contextmanager
+def _sigterm_unwinds():
+    """While a command runs, SIGTERM (``kill``, a batch system's time limit) unwinds like Ctrl-C."""
+    if threading.current_thread() is not threading.main_thread():  # only the main thread may set handlers
+        yield
+        return
+    previous = signal.signal(signal.SIGTERM, _terminate)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def main(argv: list[str] | None = None) -> int:
     """Run the CLI and turn every failure into one line on stderr."""
     debug = os.environ.get("FOCALSTACK_DEBUG") == "1"
     try:
-        result = cli.main(args=argv, prog_name="focalstack", standalone_mode=False)
+        with _sigterm_unwinds():
+            result = cli.main(args=argv, prog_name="focalstack", standalone_mode=False)
     except click.exceptions.Exit as exc:
         return exc.exit_code
-    except click.exceptions.Abort:
-        return _fail("interrupted", 130)
-    except KeyboardInterrupt:
-        return _fail("interrupted; finished outputs are kept, partial ones were discarded", 130)
+    except (click.exceptions.Abort, KeyboardInterrupt) as exc:  # click turns Ctrl-C into Abort
+        kept = "finished outputs are kept, partial ones were discarded"
+        if isinstance(exc, Terminated) or isinstance(exc.__cause__, Terminated):
+            return _fail(f"terminated; {kept}", 128 + signal.SIGTERM)
+        return _fail(f"interrupted; {kept}", 130)
     except click.ClickException as exc:
         hint = ""
         ctx = getattr(exc, "ctx", None)

@@ -41,6 +41,10 @@ def refocus(lightfield: str, output: str, depth: float | None, image_distance: f
         z = float(products.depth_of_shear(lf.camera, lf.camera.reference_distance / distance - 1))
         settings = {"image_distance": distance, "object_distance": z}
         click.echo(f"refocused to F = {distance * 1e3:.4f} mm (objects at {z * 1e3:.1f} mm)")
+        near, far = lf.camera.working_range or (z, z)
+        if not near <= z <= far:  # computable, but outside the depths the camera was designed to focus
+            click.echo(f"focalstack: warning: objects at {z * 1e3:.1f} mm lie outside the camera's working range "
+                       f"{near:g}-{far:g} m (the depths its focal stack covers)", err=True)
     else:
         if fusion == "fusion":
             check_sweep(lf, depths)  # the plane sweep's cost volume, refused with its estimate

@@ -7,7 +7,7 @@ from pathlib import Path
 import click
 
 from focalstack.cli.params import Count
-from focalstack.output import output_folder
+from focalstack.output import check_output_folder
 from focalstack.provenance import provenance
 from focalstack.render import require_renderer
 from focalstack.validation.cases import load_case_scene
@@ -63,7 +63,7 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
                "base_views": base_views or (sizes.base_views if sizes.base_views in views else views[len(views) // 2])}
     sizes = dataclasses.replace(sizes, **{k: v for k, v in changes.items() if v is not None})
     require_renderer()
-    out_dir = output_folder(out_dir or Path("out") / "validate" / Path(scene).stem)  # before minutes of renders
+    out_dir = check_output_folder(out_dir or Path("out") / "validate" / Path(scene).stem)  # before minutes of renders
     import time
 
     from tqdm import tqdm

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from focalstack.errors import FocalstackError
+from focalstack.output import file_set
 from focalstack.studies.sweep import run_sweep
 
 #: Study name -> module.
@@ -24,6 +25,9 @@ STUDIES = {
     "adaptive": "focalstack.studies.adaptive_sampling",
     "scaling": "focalstack.studies.scaling",
 }
+
+#: The files of a study's report in ``out/<name>/`` (``points/`` and ``renders/`` are the sweep's own).
+REPORT_FILES = ("summary.md", "results.json", "*.png")
 
 
 def get_study(name: str):
@@ -41,7 +45,8 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
     (:mod:`~focalstack.studies.renders`: reused by every study and rerun); an entry
     ``render_cache`` left ``None`` becomes ``out/<name>/renders`` (where the study keeps its own renders). Timing
     studies run on one local worker. Points that fail are reported after the report
-    of the others has been written.
+    of the others has been written. The report's files are staged and moved into place
+    together: an interrupted or failed report leaves the previous one whole.
 
     Returns
     -------
@@ -66,7 +71,10 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
         n_workers = 1
     result = run_sweep(name, study.task, study.points(config), directory, scheduler=scheduler,
                        n_workers=n_workers, renders=study.renders(config), progress=progress)
-    summary = study.report(config, result.table(), directory) if result.records else {}
+    summary = {}
+    if result.records:
+        with file_set(directory, drop=REPORT_FILES) as stage:  # the report is replaced as one set, or not at all
+            summary = study.report(config, result.table(), stage)
     if result.failures:
         raise FocalstackError(result.failure_summary())
     return {"directory": str(directory), "summary": summary, "ran": result.ran, "skipped": result.skipped}

@@ -450,6 +450,13 @@ def _run_here(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, name: 
     return outcomes
 
 
+def _quiet_cancellation() -> None:
+    """In a worker: no warning for a task cancelled by the cluster's shutdown (an interrupted sweep)."""
+    import logging
+
+    logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
+
+
 def _run_on_dask(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, name: str, scheduler: str,
                  n_workers: int | None, progress: bool) -> dict[str, dict[str, Any]]:
     """Run the points as Dask tasks (a local cluster or a scheduler's); the outcome of each, by key."""
@@ -469,6 +476,10 @@ def _run_on_dask(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, nam
                                "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")}
                 outcomes[outcome["key"]] = outcome
                 bar.update()
+    except KeyboardInterrupt:
+        if cluster is not None:  # our own workers: the tasks we cancel now are not worth a warning each
+            client.run(_quiet_cancellation)
+        raise
     finally:
         client.close()
         if cluster is not None:

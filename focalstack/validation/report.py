@@ -16,7 +16,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 
 from focalstack.camera import Camera
-from focalstack.output import output_folder, write_atomic, write_json
+from focalstack.output import file_set, write_json, write_text
 from focalstack.plotting import new_figure, save_figure
 from focalstack.validation.plane_errors import NOISE_FLOOR_RATIO
 from focalstack.validation.sweeps import SWEEPS
@@ -177,14 +177,23 @@ def _plot_map(m: Mapping[str, Any], path: Path) -> Path:
     return save_figure(fig, path)
 
 
+#: The files a validation report consists of (an older report's files the new one lacks are removed).
+REPORT_FILES = ("report.md", "results.json", "*.png")
+
+
 def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mapping[str, Any]) -> Path:
-    """Write ``report.md``, ``results.json`` and the figures of a validation run into ``out``.
+    """Write ``report.md``, ``results.json`` and the figures of a validation run into ``out``, as one set.
 
     The conclusion is assembled from ``results`` only; ``made_by`` is the
-    :func:`focalstack.provenance.provenance` record.
+    :func:`focalstack.provenance.provenance` record. The files are staged and moved into
+    ``out`` together (:func:`focalstack.output.file_set`): a failure leaves the old report whole.
     """
+    with file_set(out, drop=REPORT_FILES) as stage:
+        _write_report(results, stage, made_by)
+    return Path(out) / "report.md"
 
-    out = output_folder(out)
+
+def _write_report(results: Mapping[str, Any], out: Path, made_by: Mapping[str, Any]) -> None:
     lines = [f"# Validation of the analytic model against ray tracing: `{results['scene']}`", ""]
     lines += _camera_lines(results)
     lines += _scope_lines(results)
@@ -197,7 +206,7 @@ def write_report(results: Mapping[str, Any], out: str | Path, *, made_by: Mappin
     text = "\n".join(lines)
     plain = {k: v for k, v in results.items() if k != "maps"}
     write_json(out / "results.json", {"provenance": dict(made_by), **plain})
-    return write_atomic(out / "report.md", lambda tmp: tmp.write_text(text))
+    write_text(out / "report.md", text)
 
 
 def _camera_lines(results: Mapping[str, Any]) -> list[str]:

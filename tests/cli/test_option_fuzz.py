@@ -7,7 +7,7 @@ numbers, or a count parsed by a callback) gets 0, -1, NaN, inf, 1e308, a huge in
 an exponent count (``5e0``), appended to a tiny valid invocation of its command (the last
 occurrence of an option wins; a group's options go before its subcommand). Each run must exit 0 or 2; exit 2 is one line
 ``focalstack: error: ...`` (never "internal error") and leaves nothing in the output
-folder. The NumPy commands run in the fast tier; those that render with Mitsuba are slow.
+folder (not even an empty one). The NumPy commands run in the fast tier; those that render with Mitsuba are slow.
 """
 
 from __future__ import annotations
@@ -108,8 +108,8 @@ def test_a_numeric_option_is_refused_in_one_line_or_runs(inputs, tmp_path, capfd
     if status == 2:
         lines = err.strip().splitlines()
         assert len(lines) == 1 and lines[0].startswith("focalstack: error: "), err
-        written = [p for p in out.rglob("*") if p.is_file()] if out.exists() else []
-        assert not written, written
+        left = sorted(str(p.relative_to(out)) for p in out.rglob("*")) if out.exists() else []
+        assert not out.exists(), f"a refused command left {out} ({left})"
 
 
 @pytest.mark.parametrize("name", [pytest.param(n, marks=[pytest.mark.slow] if n in RENDERING else [])

@@ -156,3 +156,62 @@ def test_json_is_strict(files, capfd):
     assert status == 0
     record = json.loads(out, parse_constant=lambda name: pytest.fail(f"non-strict JSON constant {name}"))
     assert record["psnr"] is None
+
+
+def test_sigterm_unwinds_like_ctrl_c_and_leaves_the_old_set(files, capfd, monkeypatch):
+    """``kill`` (SIGTERM) mid-write: exit 143, one line, the old views kept and no stage left behind."""
+    import os
+    import signal
+
+    from focalstack.lightfield import products
+
+    out = files / "views"
+    assert run(["views", files / "LF.exr", "-o", out, "--all"], capfd)[0] == 0
+    before = {p.relative_to(out): digest(p) for p in out.rglob("*") if p.is_file()}
+    written, write = [], products.write_product
+
+    def killed_after_the_first_view(path, *args, **kwargs):
+        if written:
+            os.kill(os.getpid(), signal.SIGTERM)
+        written.append(write(path, *args, **kwargs))
+
+    monkeypatch.setattr(products, "write_product", killed_after_the_first_view)
+    status, _, err = run(["views", files / "LF.exr", "-o", out, "--all"], capfd)
+    assert len(written) == 1 and status == 128 + signal.SIGTERM
+    assert err.strip().splitlines()[-1] == ("focalstack: error: terminated; finished outputs are kept, "
+                                            "partial ones were discarded")
+    assert {p.relative_to(out): digest(p) for p in out.rglob("*") if p.is_file()} == before
+    assert signal.getsignal(signal.SIGTERM) is signal.SIG_DFL  # the handler lives only while a command runs
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signame, status", [("SIGINT", 130), ("SIGTERM", 143)])
+def test_an_interrupted_study_says_one_line(tmp_path, signame, status):
+    """On a real Dask cluster: no worker warnings about the tasks the interruption cancels."""
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    out = tmp_path / "study"
+    child = subprocess.Popen([sys.executable, "-m", "focalstack", "study", "noise", "--quick", "--out", str(out),
+                              "--no-progress"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
+    deadline = time.monotonic() + 120
+    while not any((out / "noise" / "points").glob("*.json")) and time.monotonic() < deadline:
+        time.sleep(0.2)  # until the workers are running points
+    child.send_signal(getattr(signal, signame))
+    _, err = child.communicate(timeout=120)
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert child.returncode == status and len(lines) == 1 and lines[0].startswith("focalstack: error: "), err
+    assert not (out / "noise" / "summary.md").exists()
+
+
+def test_a_refocus_outside_the_working_range_runs_and_says_so(files, capfd):
+    """Objects at 10 m are a real focus, outside the camera's 0.5-3 m range: done, with a warning."""
+    status, out, err = run(["refocus", files / "LF.exr", "-o", files / "r.png", "--depth", "10"], capfd)
+    assert status == 0 and "objects at 10000.0 mm" in out
+    assert err.strip().splitlines() == [line for line in err.strip().splitlines() if "warning" in line]
+    assert "outside the camera's working range 0.5-3 m" in err
+    status, _, err = run(["refocus", files / "LF.exr", "-o", files / "r.png", "--depth", "1"], capfd)
+    assert status == 0 and "warning" not in err

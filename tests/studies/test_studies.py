@@ -399,3 +399,25 @@ def test_bench_compares_model_consistent_and_rendered_data_honestly(tmp_path, ca
     assert not (tmp_path / "c.json").exists()
     with pytest.raises(SystemExit):
         bench.main(["--stack", str(stack), "--solvers", "gd"])
+
+
+def test_a_study_report_is_replaced_as_one_set_or_not_at_all(tmp_path, monkeypatch):
+    """A report that fails after drawing its figures leaves the previous report byte-identical, points kept."""
+    import dataclasses
+
+    from focalstack.studies import speed_accuracy
+
+    options = dict(resolution=12, scenes=[["disks", "analytic"]], **TINY)
+    run_study("speed-accuracy", tmp_path, **options)
+    folder = tmp_path / "speed-accuracy"
+    before = {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()}
+    assert {"summary.md", "results.json", "pareto_disks-analytic.png"} <= {str(p) for p in before}
+
+    def failing_report(config, rows, directory):
+        speed_accuracy.report(config, rows, directory)  # every file written, then the disk fills up
+        raise FocalstackError("no space left on device")
+
+    monkeypatch.setattr(speed_accuracy, "STUDY", dataclasses.replace(speed_accuracy.STUDY, report=failing_report))
+    with pytest.raises(FocalstackError, match="no space"):
+        run_study("speed-accuracy", tmp_path, **options)
+    assert {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before

@@ -223,8 +223,10 @@ def test_stacks_get_more_samples_than_the_light_field(monkeypatch):
 
 
 def test_cli_refuses_an_unwritable_out_before_rendering(tmp_path, capsys, monkeypatch):
+    import focalstack.cli.validate as command
+
     calls = []
-    monkeypatch.setattr(validate_sweeps, "run_validation", lambda *a, **k: calls.append(1) or {})
+    monkeypatch.setattr(command, "run_validation", lambda *a, **k: calls.append(1) or {})
     blocker = tmp_path / "blocker"
     blocker.write_text("a file, not a folder")
     assert main(["validate", "disks", "--quick", "--quiet", "--out", str(blocker / "v")]) == 2
@@ -260,3 +262,30 @@ def test_real_lens_cases_get_exactly_their_f_number():
     exact = load_scene("room", breaking_overrides("room", f_number=8.0, exact_aperture=True)).camera
     assert kept.aperture_diameter == pytest.approx(0.16)
     assert exact.focal_length / exact.aperture_diameter == pytest.approx(8.0)
+
+
+def test_a_report_is_replaced_as_one_set_or_not_at_all(tmp_path, monkeypatch):
+    """A report that fails half-way (after its first figures) leaves the old report byte-identical."""
+    out = tmp_path / "r"
+    validate_report.write_report(synthetic_results(), out, made_by={"run": 1})
+    before = {p.name: p.read_bytes() for p in out.iterdir()}
+    assert {"report.md", "results.json"} < set(before) and any(n.endswith(".png") for n in before)
+
+    def broken(*args, **kwargs):
+        raise FocalstackError("the disk is full")
+
+    monkeypatch.setattr(validate_report, "conclusion", broken)  # after every figure is drawn
+    with pytest.raises(FocalstackError, match="full"):
+        validate_report.write_report(synthetic_results(), out, made_by={"run": 2})
+    assert {p.name: p.read_bytes() for p in out.iterdir()} == before
+
+
+def test_cli_leaves_no_folder_when_the_validation_fails(tmp_path, capsys, monkeypatch):
+    def failing(*args, **kwargs):
+        raise FocalstackError("the renderer ran out of memory")
+
+    import focalstack.cli.validate as command
+
+    monkeypatch.setattr(command, "run_validation", failing)
+    assert main(["validate", "disks", "--quick", "--quiet", "--out", str(tmp_path / "v" / "w")]) == 2
+    assert "out of memory" in capsys.readouterr().err and not (tmp_path / "v").exists()
