@@ -33,23 +33,24 @@ DEMO_DEPTHS   = $(shell $(PY) -c "from focalstack.scenes import load_scene; \
                   print(' '.join(str(d['distance']) for d in load_scene('disks').objects['disks']))")
 demo: $(STAMP)
 	$(PY) -m focalstack design --near 0.3 --far 3 --focal-length 0.05 --planes 5 --plot $(DEMO)/placement.png
-	$(PY) -m focalstack render disks --out $(DEMO)/render $(DEMO_RENDER)
+	$(PY) -m focalstack render disks -o $(DEMO)/render $(DEMO_RENDER)
 	for solver in $(DEMO_SOLVERS); do \
 	    $(PY) -m focalstack recon $(DEMO)/render/stack.exr -o $(DEMO)/recon_$$solver.exr --solver $$solver \
 	        --truth $(DEMO_TRUTH) || exit $$?; done
 	$(PY) -m focalstack score $(DEMO)/recon_tv.exr --truth $(DEMO_TRUTH) --plot $(DEMO)/score_tv.png
 	$(PY) -m focalstack compare $(foreach s,$(DEMO_SOLVERS),$(DEMO)/recon_$(s).exr) --truth $(DEMO_TRUTH) \
-	    --stack $(DEMO)/render/stack.exr --out $(DEMO) --title "focalstack demo: the disks scene" \
+	    --stack $(DEMO)/render/stack.exr -o $(DEMO) --title "focalstack demo: the disks scene" \
 	    $(foreach z,$(DEMO_DEPTHS),--refocus-depth $(z)) \
 	    --figure "Detector placement (Fourier-slice rule, 0.3 m to 3 m)=$(DEMO)/placement.png" \
-	    --figure "Rendered focal stack (previews)=$(DEMO)/render/stack_sheet.png"
+	    --figure "Rendered focal stack (previews)=$(DEMO)/render/stack_sheet.png" \
+	    --figure "Refocusing error of tv against depth, and its views' PSNR=$(DEMO)/score_tv.png"
 	$(PY) -m focalstack view $(DEMO)/recon_tv.exr --truth $(DEMO_TRUTH) --stack $(DEMO)/render/stack.exr -o $(DEMO)/viewer
 	printf '\n[Interactive viewer of the tv reconstruction](viewer/index.html) (open it in a browser).\n' >> $(DEMO)/report.md
 	@echo "demo report: $(DEMO)/report.md"
 	@echo "demo viewer: $(DEMO)/viewer/index.html"
 
 ranging: $(STAMP)
-	$(PY) -m focalstack range ranging --out $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png
+	$(PY) -m focalstack range ranging -o $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png
 
 # Two tiers: `test` the fast tests (about a minute on 2 cores), `test-slow` those marked slow
 # (studies and long ray traces, each over a few seconds); `test-all` runs both in one session.
@@ -63,7 +64,7 @@ test-all: $(STAMP)
 	$(PY) -m pytest -q
 
 render: $(STAMP)
-	$(PY) -m focalstack render $(SCENE) --out $(OUT)/$(SCENE)
+	$(PY) -m focalstack render $(SCENE) -o $(OUT)/$(SCENE)
 
 # Ratios measured in one run: the renderer against Mitsuba's thinlens, the solvers at equal error, and the
 # data-chosen parameters against the best of a sweep on the issue-18 panel (out/bench/panel.md: its table).
@@ -79,10 +80,10 @@ clean:
 # disks: 64 px, views 5-21, light field 64 spp, stacks 256 spp; room (path-traced RGB): 64 px, views 5-15,
 # light field 32 spp, stacks 128 spp. Three renders per setting (the noise floor).
 validate: $(STAMP)
-	$(PY) -m focalstack validate disks --out $(OUT)/validate/disks --renders 3
-	$(PY) -m focalstack validate room --out $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
+	$(PY) -m focalstack validate disks -o $(OUT)/validate/disks --renders 3
+	$(PY) -m focalstack validate room -o $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
 
 # The studies of issues 7 and 14 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
 STUDIES ?= speed-accuracy planes noise stability adaptive scaling
 study: $(STAMP)
-	@for name in $(STUDIES); do $(PY) -m focalstack study $$name --out $(OUT)/study $(STUDY_FLAGS) || exit $$?; done
+	@for name in $(STUDIES); do $(PY) -m focalstack study $$name -o $(OUT)/study $(STUDY_FLAGS) || exit $$?; done

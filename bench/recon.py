@@ -34,7 +34,7 @@ Colour files are reduced to luminance.
 
 Inputs: ``--stack`` and ``--lightfield``; by default ``out/disks/stack.exr`` and
 ``out/disks/lightfield.exr`` as ``make render`` writes them (the full disks scene), which
-are rendered first with ``focalstack render disks --out out/disks`` when missing (about
+are rendered first with ``focalstack render disks -o out/disks`` when missing (about
 4 minutes on 2 cores). On the full scene the whole benchmark takes about 40 minutes on
 2 cores, mostly scoring every iteration and ``prior``; ``--cases`` and ``--solvers``
 trim it. Prints a table and writes ``--out`` (JSON).
@@ -132,7 +132,7 @@ def default_inputs(stack: str | None, lightfield: str | None) -> tuple[str, str]
     stack, lightfield = str(DEFAULT_DIR / "stack.exr"), lightfield or str(DEFAULT_DIR / "lightfield.exr")
     if not (Path(stack).exists() and Path(lightfield).exists()):
         print(f"rendering the disks scene into {DEFAULT_DIR} (focalstack render disks, about 4 minutes)")
-        subprocess.run([sys.executable, "-m", "focalstack", "render", "disks", "--out", str(DEFAULT_DIR)], check=True)
+        subprocess.run([sys.executable, "-m", "focalstack", "render", "disks", "-o", str(DEFAULT_DIR)], check=True)
     return stack, lightfield
 
 

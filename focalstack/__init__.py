@@ -20,8 +20,18 @@ that every part uses (:mod:`~focalstack.camera`, :mod:`~focalstack.placement`,
     analytic model against ray tracing.
 :mod:`focalstack.cli`
     the ``focalstack`` command line, one module per subcommand (``python -m focalstack``).
+
+The main functions are also at the top level, imported on first use (``import focalstack``
+stays light and never loads Mitsuba)::
+
+    import focalstack as fs
+    scene = fs.load_scene("disks", resolution=64, views=7)
+    rendered = fs.render_scene(scene)                   # the truth at the spp its noise floor needs
+    lf = fs.reconstruct(rendered.stack)                 # the default solver, parameters from the data
+    print(fs.score_lightfield(lf, rendered.lightfield)["max_re"])
 """
 
+import importlib
 from importlib.metadata import PackageNotFoundError, version
 
 try:
@@ -29,4 +39,30 @@ try:
 except PackageNotFoundError:  # imported from a source tree that was never installed
     __version__ = "0+unknown"
 
-__all__ = ["__version__"]
+#: Top-level name -> the module that defines it.
+_API = {
+    "Camera": "focalstack.camera",
+    "FocalStack": "focalstack.files", "LightField": "focalstack.files",
+    "read_stack": "focalstack.files", "write_stack": "focalstack.files",
+    "read_lightfield": "focalstack.files", "write_lightfield": "focalstack.files",
+    "add_noise": "focalstack.noise", "declare_noise": "focalstack.noise", "NoiseModel": "focalstack.noise",
+    "load_scene": "focalstack.scenes",
+    "render_scene": "focalstack.simulation",
+    "synthesize_stack": "focalstack.lightfield.synthesis",
+    "refocus": "focalstack.lightfield.products",
+    "reconstruct": "focalstack.recon.reconstruct", "trivial_lightfield": "focalstack.recon.reconstruct",
+    "score_lightfield": "focalstack.recon.metrics", "refocusing_error": "focalstack.recon.metrics",
+    "truth_noise_floor": "focalstack.recon.metrics",
+}
+
+__all__ = ["__version__", *_API]
+
+
+def __getattr__(name: str):
+    if name in _API:
+        return getattr(importlib.import_module(_API[name]), name)
+    raise AttributeError(f"module 'focalstack' has no attribute {name!r}")
+
+
+def __dir__() -> list[str]:
+    return sorted(__all__)

@@ -63,6 +63,18 @@ class FocalStack:
     def channels(self) -> int:
         return 1 if self.data.ndim == 3 else self.data.shape[-1]
 
+    def __repr__(self) -> str:
+        ny, nx = self.camera.resolution
+        return (f"FocalStack({self.camera.n_planes} planes of {nx} x {ny} px, {_channels(self.channels)}, "
+                f"{self.grid} grid{_render(self.provenance)})")
+
+    def _repr_png_(self) -> bytes:
+        """The planes side by side, each at its own white level (a notebook shows this)."""
+        from focalstack.plotting import contact_sheet
+
+        planes = np.stack([_unit_white(p) for p in np.asarray(self.data, dtype=np.float64)])
+        return png_bytes(contact_sheet(planes, columns=self.camera.n_planes), white=1.0)
+
 
 @dataclass
 class LightField:
@@ -88,12 +100,39 @@ class LightField:
     def channels(self) -> int:
         return 1 if self.data.ndim == 4 else self.data.shape[-1]
 
+    def __repr__(self) -> str:
+        ny, nx = self.camera.resolution
+        nv, nu = self.camera.views
+        return (f"LightField({nu} x {nv} views of {nx} x {ny} px, margin {self.margin}, {_channels(self.channels)}"
+                f"{_render(self.provenance)})")
+
+    def _repr_png_(self) -> bytes:
+        """The central view (a notebook shows this)."""
+        nv, nu = self.camera.views
+        return png_bytes(self.interior()[nv // 2, nu // 2])
+
     def interior(self) -> np.ndarray:
         """The light field on the camera's field of view, without the margin."""
         m = self.margin
         if m == 0:
             return self.data
         return self.data[:, :, m:-m, m:-m]
+
+
+def _channels(count: int) -> str:
+    return f"{count} channel{'s' if count > 1 else ''}"
+
+
+def _render(record: Mapping[str, Any]) -> str:
+    """``, render <id>`` for a repr, where the file records one."""
+    own = record.get("render_id") if isinstance(record, Mapping) else None
+    return f", render {own}" if isinstance(own, str) else ""
+
+
+def _unit_white(image: np.ndarray) -> np.ndarray:
+    """``image`` over its 99.5th percentile (a transparent plane holds 2 % of the reference's light)."""
+    white = float(np.percentile(image, 99.5)) if image.size else 0.0
+    return image / white if white > 0 else image
 
 
 def _check_shape(what: str, data: np.ndarray, expected: tuple[int, ...]) -> None:
@@ -183,17 +222,17 @@ def _write_exr(path: Path, channels: Mapping[str, np.ndarray], attribute: str, m
     return write_atomic(path, writer)
 
 
-def _read_exr(path: str | os.PathLike, attribute: str, what: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+def _open_exr(path: Path, *, header_only: bool = False) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    """The header and (unless ``header_only``) the channels of an EXR file, or a one-line refusal."""
     import OpenEXR
 
-    path = Path(path)
     if not path.is_file():
         raise FocalstackError(f"{path}: no such file")
     with _native_output() as native:
         try:
-            with OpenEXR.File(str(path), separate_channels=True) as exr:
+            with OpenEXR.File(str(path), separate_channels=True, header_only=header_only) as exr:
                 header = dict(exr.header())  # the File owns its header dict and clears it on close
-                channels = {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
+                channels = {} if header_only else {name: np.array(ch.pixels) for name, ch in exr.channels().items()}
         except Exception as exc:  # OpenEXR reports truncation and foreign formats as RuntimeError
             failure = exc
         else:
@@ -203,6 +242,17 @@ def _read_exr(path: str | os.PathLike, attribute: str, what: str) -> tuple[dict[
         detail = native[0].removeprefix(f"{path}: ") if native else str(failure)
         raise FocalstackError(f"{path}: not a readable OpenEXR file (truncated or corrupt?): {detail}") from None
     _echo(native)
+    return header, channels
+
+
+def header_attributes(path: str | os.PathLike) -> list[str]:
+    """The names of an EXR file's header attributes (``focalstack``, ``lightfield`` ...), pixels unread."""
+    return sorted(_open_exr(Path(path), header_only=True)[0])
+
+
+def _read_exr(path: str | os.PathLike, attribute: str, what: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
+    path = Path(path)
+    header, channels = _open_exr(path)
     if attribute not in header:
         other = [a for a in ("focalstack", "lightfield") if a in header]
         hint = f"; it is a {'focal stack' if other[0] == 'focalstack' else 'light field'}" if other else ""
@@ -364,8 +414,8 @@ def read_lightfield(path: str | os.PathLike) -> LightField:
 
 
 # ---------------------------------------------------------------------- previews
-def write_png(path: str | os.PathLike, image: np.ndarray, *, white: float | None = None) -> Path:
-    """Write a linear image as an 8-bit sRGB PNG, atomically.
+def png_bytes(image: np.ndarray, *, white: float | None = None) -> bytes:
+    """A linear image as the bytes of an 8-bit sRGB PNG.
 
     ``white`` is the linear value shown as full white (default: the 99.5th
     percentile, so a few hot pixels do not darken the preview).
@@ -378,7 +428,15 @@ def write_png(path: str | os.PathLike, image: np.ndarray, *, white: float | None
         white = float(np.percentile(image, 99.5)) if image.size else 1.0
     scaled = np.clip(image / (white if white > 0 else 1.0), 0.0, 1.0)
     encoded = np.round(colour.cctf_encoding(scaled, function="sRGB") * 255).astype(np.uint8)
-    return write_atomic(path, lambda tmp: Image.fromarray(encoded).save(tmp, format="PNG"))
+    buffer = io.BytesIO()
+    Image.fromarray(encoded).save(buffer, format="PNG")
+    return buffer.getvalue()
+
+
+def write_png(path: str | os.PathLike, image: np.ndarray, *, white: float | None = None) -> Path:
+    """Write a linear image as an 8-bit sRGB PNG (:func:`png_bytes`), atomically."""
+    encoded = png_bytes(image, white=white)
+    return write_atomic(path, lambda tmp: Path(tmp).write_bytes(encoded))
 
 
 # ---------------------------------------------------------------------- single images

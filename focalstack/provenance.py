@@ -33,7 +33,7 @@ def provenance(**made_by: Any) -> dict[str, Any]:
     record = {
         "tool": "focalstack",
         "version": version("focalstack"),
-        "command": " ".join([Path(sys.argv[0]).name, *sys.argv[1:]]),
+        "command": " ".join([_program(), *sys.argv[1:]]),
         "created": _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="seconds"),
         "python": platform.python_version(),
         "numpy": np.__version__,
@@ -42,6 +42,12 @@ def provenance(**made_by: Any) -> dict[str, Any]:
     }
     record.update(made_by)
     return record
+
+
+def _program() -> str:
+    """The program's name as a user types it: ``python -m focalstack`` runs ``__main__.py``."""
+    name = Path(sys.argv[0]).name
+    return "focalstack" if name == "__main__.py" and Path(sys.argv[0]).parent.name == "focalstack" else name
 
 
 def new_render_id() -> str:

@@ -94,6 +94,7 @@ from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.priors import PriorFit, fit_prior
 from focalstack.recon.problem import Problem, Solver
 from focalstack.recon.regularisation import frequency_multiplicity
+from focalstack.threads import thread_count
 
 #: ADMM steps per recorded iteration (the light field is made only when it is recorded).
 STEPS_PER_ITERATION = 10
@@ -204,11 +205,11 @@ class ScaledLayers:
 
     def spectrum(self, zeta: np.ndarray) -> np.ndarray:
         """Flattened ``rfft2`` of layer images ``(K, P_y, P_x)``: ``(K, F)``."""
-        return sfft.rfft2(zeta, workers=-1).reshape(zeta.shape[0], -1)
+        return sfft.rfft2(zeta, workers=thread_count()).reshape(zeta.shape[0], -1)
 
     def images(self, spectrum: np.ndarray) -> np.ndarray:
         """Layer images from their flattened spectra ``(K, F)``."""
-        return sfft.irfft2(spectrum.reshape(-1, *self.half), s=self.shape, workers=-1)
+        return sfft.irfft2(spectrum.reshape(-1, *self.half), s=self.shape, workers=thread_count())
 
     def mean_fit(self, zeta: np.ndarray) -> np.ndarray:
         r""":math:`\hat\zeta(0)`: the least-squares fit of the data's means nearest ``zeta``'s (module docstring)."""
@@ -244,7 +245,7 @@ class ScaledLayers:
         Parseval (``U`` is unitary).
         """
         planes = np.einsum("fij,jf->if", self.u, self.singular * seen) * np.sqrt(self.noise)[:, None]
-        stack = sfft.irfft2(planes.reshape(-1, *self.half), s=self.shape, workers=-1)
+        stack = sfft.irfft2(planes.reshape(-1, *self.half), s=self.shape, workers=thread_count())
         m, (ny, nx) = self.operator.margin, self.y.shape[1:]
         r = stack[:, m:m + ny, m:m + nx] - self.y
         misfit = float((r**2 / self.noise[:, None, None]).sum())

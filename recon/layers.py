@@ -23,6 +23,7 @@ import numpy as np
 import scipy.fft as sfft
 
 from focalstack.errors import FocalstackError
+from focalstack.threads import thread_count
 
 
 def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
@@ -92,7 +93,7 @@ class LayerBasis:
 def layer_images(operator, coefficients: np.ndarray) -> np.ndarray:
     """Real layer images ``z[k, y, x]`` on the FFT grid from their flattened spectra ``(F, K)``."""
     return sfft.irfft2(coefficients.T.reshape(coefficients.shape[1], operator.fft_shape[0], -1),
-                       s=operator.fft_shape, workers=-1)
+                       s=operator.fft_shape, workers=thread_count())
 
 
 def layers_to_lightfield(basis: LayerBasis, coefficients: np.ndarray) -> np.ndarray:

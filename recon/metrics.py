@@ -12,6 +12,7 @@ float64; the functions are pure and take options by keyword.
 
 from __future__ import annotations
 
+import warnings
 from functools import lru_cache
 from typing import Any
 
@@ -258,25 +259,54 @@ def central_view(camera: Camera) -> tuple[int, int]:
     return int(q[k]), int(p[k])
 
 
-def score_lightfield(lf_rec: LightField, lf_true: LightField, *, depths: np.ndarray | None = None) -> dict[str, Any]:
+#: A max RE within this factor of the truth's own noise floor is limited by the truth: a warning says so.
+TRUTH_LIMITED_FACTOR = 2.0
+
+
+class TruthFloorWarning(UserWarning):
+    """A score within :data:`TRUTH_LIMITED_FACTOR` of the truth's own noise floor: the truth limits it."""
+
+
+def recorded_truth_floor(lf_true: LightField) -> float | None:
+    """The max-RE noise floor a rendered truth records (``sampling.lightfield.predicted_floor``), or ``None``.
+
+    ``focalstack render`` (and :func:`focalstack.render_scene`) measure it from two pilot renders
+    when they choose the truth's spp.
+    """
+    record = lf_true.provenance.get("sampling") if isinstance(lf_true.provenance, dict) else None
+    for key in ("lightfield", "predicted_floor", "max_re"):
+        record = record.get(key) if isinstance(record, dict) else None
+    return float(record) if isinstance(record, (int, float)) and np.isfinite(record) else None
+
+
+def score_lightfield(lf_rec: LightField, lf_true: LightField, *, depths: np.ndarray | None = None,
+                     truth_floor: float | None = None) -> dict[str, Any]:
     """Everything ``focalstack score`` reports: the RE sweep and the view quality.
 
     The refocus sweep works on the margin both light fields share; the views are
     scored on the reference field of view. Returns ``re`` (list of ``{"depth", "re"}``),
     ``max_re``, ``mean_re``, ``psnr`` / ``ssim`` (central view), their means over the
     views (``None`` for a constant truth, with the reason under ``undefined``), the
-    central view, the margin and, for plotting, the raw ``sweep`` and ``quality``
-    dictionaries.
+    central view, the margin, the truth's max-RE floor (``truth_floor_max_re``: the one given, else
+    :func:`recorded_truth_floor`, else ``None``) and, for plotting, the raw ``sweep`` and
+    ``quality`` dictionaries. A max RE below :data:`TRUTH_LIMITED_FACTOR` times that floor
+    warns (:class:`TruthFloorWarning`): the truth's own noise, not the reconstruction, sets it.
     """
     rec_data, true_data, margin = common_grid(lf_rec, lf_true)
     sweep = refocusing_error(rec_data, true_data, lf_true.camera, depths=depths, margin=margin)
     quality = view_quality(lf_rec, lf_true)
+    floor = recorded_truth_floor(lf_true) if truth_floor is None else float(truth_floor)
+    if floor is not None and sweep["max_re"] < TRUTH_LIMITED_FACTOR * floor:
+        warnings.warn(TruthFloorWarning(
+            f"max refocusing error {sweep['max_re']:.4g} is within {TRUTH_LIMITED_FACTOR:g}x of the truth's own noise "
+            f"floor {floor:.4g}: the truth limits this score (render the truth with more samples, e.g. "
+            f"focalstack render --lightfield-spp auto --truth-re-target {floor / 4:.2g})"), stacklevel=2)
     return {
         "re": [{"depth": float(z), "re": float(e)} for z, e in zip(sweep["depths"], sweep["re"])],
         "max_re": sweep["max_re"], "mean_re": sweep["mean_re"],
         "psnr": quality["psnr_central"], "ssim": quality["ssim_central"],
         "psnr_mean": quality["psnr_mean"], "ssim_mean": quality["ssim_mean"],
-        "central_view": quality["central_view"], "margin": margin,
+        "central_view": quality["central_view"], "margin": margin, "truth_floor_max_re": floor,
         **({"undefined": quality["undefined"]} if "undefined" in quality else {}),
         "sweep": sweep, "quality": quality,
     }

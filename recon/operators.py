@@ -68,6 +68,7 @@ from focalstack.errors import FocalstackError
 from focalstack.limits import check_lightfield_memory
 from focalstack.recon.layers import LayerBasis, layer_disparities
 from focalstack.recon.linop import LinearOperator
+from focalstack.threads import thread_count
 
 BOUNDARIES = ("zero", "periodic")
 
@@ -249,11 +250,11 @@ class FocalStackOperator(LinearOperator):
     def to_spectrum(self, light_field: np.ndarray) -> np.ndarray:
         """``rfft2`` of the open views on the FFT grid: ``(n_open, P_y, P_x//2 + 1)``."""
         views = light_field[self.cells[:, 0], self.cells[:, 1]]
-        return sfft.rfft2(views, s=self.fft_shape, workers=-1)
+        return sfft.rfft2(views, s=self.fft_shape, workers=thread_count())
 
     def from_spectrum(self, spectrum: np.ndarray) -> np.ndarray:
         """Inverse of :meth:`to_spectrum` onto the light-field grid (closed cells zero)."""
-        views = sfft.irfft2(spectrum, s=self.fft_shape, workers=-1)
+        views = sfft.irfft2(spectrum, s=self.fft_shape, workers=thread_count())
         out = np.zeros(self.shape_in)
         out[self.cells[:, 0], self.cells[:, 1]] = views[:, :self.grid[0], :self.grid[1]]
         return out
@@ -330,7 +331,7 @@ class FocalStackOperator(LinearOperator):
             if mode not in ("symmetric", "edge"):
                 raise FocalstackError(f"extension mode must be 'symmetric' or 'edge', got {mode!r}")
             data = np.pad(data, pads, mode=mode)
-        return sfft.rfft2(data, workers=-1)
+        return sfft.rfft2(data, workers=thread_count())
 
     def layer_basis(self, disparities: np.ndarray | None = None) -> LayerBasis:
         """The :class:`~focalstack.recon.layers.LayerBasis` of disparity layers on this operator's grid, cached.
@@ -364,7 +365,7 @@ class FocalStackOperator(LinearOperator):
 
     # ------------------------------------------------------------------ LinearOperator
     def _forward(self, x: np.ndarray) -> np.ndarray:
-        stack = sfft.irfft2(self.spectral_forward(self.to_spectrum(x)), s=self.fft_shape, workers=-1)
+        stack = sfft.irfft2(self.spectral_forward(self.to_spectrum(x)), s=self.fft_shape, workers=thread_count())
         if self.boundary == "periodic":
             return stack
         m = self.margin
@@ -372,7 +373,7 @@ class FocalStackOperator(LinearOperator):
         return stack[:, m:m + ny, m:m + nx]
 
     def _adjoint(self, y: np.ndarray) -> np.ndarray:
-        spectrum = sfft.rfft2(self.embed(y), s=self.fft_shape, workers=-1)
+        spectrum = sfft.rfft2(self.embed(y), s=self.fft_shape, workers=thread_count())
         return self.from_spectrum(self.spectral_adjoint(spectrum))
 
     def __repr__(self) -> str:

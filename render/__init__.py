@@ -8,9 +8,12 @@ usable libLLVM (:func:`focalstack.render.llvm.configure`, a no-op when
 """
 
 import importlib
+import os
+import sys
 
 from focalstack.errors import FocalstackError
 from focalstack.render import llvm
+from focalstack.threads import THREADS_ENV, thread_count
 
 #: Sensor plugin name -> (module, class); the one list of what set_variant registers.
 PLUGINS = {
@@ -43,6 +46,7 @@ def set_variant(name: str) -> None:
     ``mi.Sensor``, so they are (re)imported here for each new variant.
     """
     llvm.configure()  # before Dr.Jit loads: LLVM 15 crashes it (DESIGN.md section 8)
+    first_load = "drjit" not in sys.modules  # else its pool is sized already (a sweep task pins it to 1)
     import mitsuba as mi
 
     jit = [v for v in mi.variants() if v.startswith(("llvm_", "cuda_"))]
@@ -52,6 +56,10 @@ def set_variant(name: str) -> None:
         mi.set_variant(name)
     except Exception as exc:  # e.g. a cuda_* variant without a GPU or driver
         raise FocalstackError(f"cannot use Mitsuba variant {name!r}: {str(exc).splitlines()[0]}") from None
+    if first_load and THREADS_ENV in os.environ:  # --threads: Dr.Jit's pool, like Mitsuba's own -t
+        import drjit as dr
+
+        dr.set_thread_count(thread_count())
     if name in _registered:
         return
     for plugin, (module_name, class_name) in PLUGINS.items():

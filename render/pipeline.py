@@ -35,6 +35,7 @@ from focalstack.camera import Camera
 from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack, LightField
 from focalstack.noise import MC_VARIANCE_KEY
+from focalstack.progress import progress_bar
 from focalstack.provenance import new_render_id, provenance
 from focalstack.render import set_variant
 from focalstack.render.film import tile_grid
@@ -299,7 +300,7 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     lightfield : bool, default True
         Also render the ground-truth light field on the reference plane.
     progress : bool, default False
-        Show a tqdm bar over the samples of both renders.
+        Report progress over the samples of both renders (:func:`focalstack.progress.progress_bar`).
     sampling : dict, optional
         How the views and spp were chosen (``focalstack render``), recorded in the provenance.
     lightfield_spp : int, optional
@@ -322,7 +323,6 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     """
     import drjit as dr
     import mitsuba as mi
-    from tqdm import tqdm
 
 
     settings, camera = scene.render, scene.camera
@@ -346,7 +346,7 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
         common["sampling"] = sampling
     images, records, seconds = {}, {}, {}
     samples = sum(spp * int(np.prod(s.film().crop_size())) for _, s, _, spp in jobs)
-    with tqdm(total=samples, unit="sample", unit_scale=True, disable=not progress, desc="render") as bar:
+    with progress_bar(total=samples, unit="sample", unit_scale=True, enabled=progress, desc="render") as bar:
         for name, sensor, stream, spp in jobs:
             bar.set_description(name)
             pixels = int(np.prod(sensor.film().crop_size()))

@@ -17,6 +17,7 @@ import numpy as np
 
 from focalstack import checks
 from focalstack.errors import FocalstackError
+from focalstack.progress import progress_bar
 from focalstack.ranging.model import RangingSetup
 from focalstack.render import set_variant
 
@@ -96,10 +97,9 @@ def raytrace_sweep(setup: RangingSetup, distances: Sequence[float], *, spp: int,
     variant : str, keyword-only
         A JIT Mitsuba variant.
     progress : bool, keyword-only
-        Show a tqdm bar.
+        Report progress (:func:`focalstack.progress.progress_bar`).
     """
     import mitsuba as mi
-    from tqdm import tqdm
 
     spp = checks.integer("spp", spp, minimum=1)
     distances = [float(z) for z in distances]
@@ -111,7 +111,7 @@ def raytrace_sweep(setup: RangingSetup, distances: Sequence[float], *, spp: int,
     rows, cols = setup.pixels
     out = np.empty((2, len(distances), rows, cols))
     scale = setup.responsivities / setup.detection_weights  # A per absorbed W
-    for k, z in enumerate(tqdm(distances, desc="ray tracing", unit="position", disable=not progress)):
+    for k, z in enumerate(progress_bar(distances, desc="ray tracing", unit="position", enabled=progress)):
         params["source.to_world"] = mi.Transform4f(_source_transform(setup, z, lateral))
         params.update()
         image = np.array(mi.render(scene, spp=spp, seed=seed + k), dtype=np.float64)[..., 0]

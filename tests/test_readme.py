@@ -26,6 +26,8 @@ README = (ROOT / "README.md").read_text()
 
 #: README lines not run here, by their start, and why.
 NOT_RUN = {
+    ". .venv/bin/activate": "changes the user's shell, not a command to test",
+    "focalstack info": "reads the demo's stack (tests/cli/test_first_hour.py runs info on its own files)",
     "make demo": "installs the environment and renders for minutes; CI's clean clone runs make",
     "make test": "the test suite itself",
     "make render": "the full-size room scene (minutes)",
@@ -213,7 +215,8 @@ def test_pass_budget_is_the_one_stated():
 def test_render_recon_score_chain_runs_as_written(tmp_path, monkeypatch, capsys):
     """The README's render line, then its recon line with each solver and its score line, in one folder."""
     monkeypatch.chdir(tmp_path)
-    lines = {start: next(line for line in COMMAND_LINES if line.startswith(start)) for start in CHAIN}
+    # The reference section's chain (the last of each; the quick start's lines read the demo's outputs).
+    lines = {start: [line for line in COMMAND_LINES if line.startswith(start)][-1] for start in CHAIN}
     assert main(shlex.split(lines["focalstack render"])[1:] + ["--quiet"]) == 0, capsys.readouterr().err
     for args in variants(lines["focalstack recon"]):
         if any(re.fullmatch(r"[A-Z]", a) for a in args):  # --iterations K, --lambda X: placeholders

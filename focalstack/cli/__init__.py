@@ -37,6 +37,7 @@ COMMANDS = {
     "score": "focalstack.cli.score:score",
     "compare": "focalstack.cli.compare:compare",
     "view": "focalstack.cli.view:view",
+    "info": "focalstack.cli.info:info",
 }
 
 

@@ -7,11 +7,12 @@ from pathlib import Path
 import click
 
 from focalstack.camera import check_same_camera, refocus_distance
-from focalstack.cli.params import OBJECT_DISTANCE
+from focalstack.cli.params import OBJECT_DISTANCE, common_options, output_option
 from focalstack.files import read_lightfield, read_stack
 from focalstack.lightfield.comparison import REPORT_FILES
 from focalstack.lightfield.comparison import compare as write_report
 from focalstack.output import check_output_folder, refuse_overwrite
+from focalstack.progress import progress_bar
 from focalstack.provenance import warn_if_different_renders
 
 
@@ -25,13 +26,14 @@ def _figure(ctx: click.Context, param: click.Parameter, values: tuple[str, ...])
     return pairs
 
 
+@common_options
 @click.command()
 @click.argument("lightfields", metavar="LF.exr...", nargs=-1, required=True, type=click.Path(dir_okay=False))
 @click.option("--truth", required=True, type=click.Path(dir_okay=False), help="Ground-truth light field (EXR).")
 @click.option("--stack", type=click.Path(dir_okay=False),
               help="The measured focal stack: shown in the report, and its trivial baseline (every view = "
                    "S_ref / w_ref) scored as the first row.")
-@click.option("-o", "--out", required=True, type=click.Path(file_okay=False), help="Folder for report.md and figures.")
+@output_option("out", required=True, type=click.Path(file_okay=False), help="Folder for report.md and figures.")
 @click.option("--figure", "figures", multiple=True, callback=_figure, metavar="CAPTION=FILE.png",
               help="Add a figure to the report (repeatable).")
 @click.option("--title", default="Reconstruction report", show_default=True, help="Report title.")
@@ -49,7 +51,6 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
     images at every --refocus-depth (also written to OUT/refocus/); scores.json holds
     the numbers.
     """
-    from tqdm import tqdm
 
 
     refuse_overwrite([*lightfields, truth, stack, *(path for _, path in figures)], folders=[(out, REPORT_FILES)])
@@ -63,7 +64,7 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
         check_same_camera(measured.camera, true.camera, aspects=("optics", "planes"),
                           what=f"{stack} is from another camera than {truth} in")
         warn_if_different_renders(measured, true, stack, truth)
-    recs = [(Path(p), read_lightfield(p)) for p in tqdm(lightfields, desc="reading", unit="file", leave=False)]
+    recs = [(Path(p), read_lightfield(p)) for p in progress_bar(lightfields, desc="reading", unit="file")]
     for path, rec in recs:
         warn_if_different_renders(rec, true, path, truth)
     report = write_report(recs, true, out, stack=measured, figures=figures, title=title,

@@ -7,12 +7,13 @@ from pathlib import Path
 import click
 import numpy as np
 
-from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, common_options, output_option
 from focalstack.cli.sizes import check_sweep
 from focalstack.files import read_lightfield
 from focalstack.lightfield import products
 from focalstack.output import check_output_folder, file_set, refuse_overwrite
 from focalstack.plotting import new_figure, save_figure
+from focalstack.progress import progress_bar
 
 
 def plot_depth(result: products.DepthMap, path: str | Path) -> Path:
@@ -35,9 +36,10 @@ def plot_depth(result: products.DepthMap, path: str | Path) -> Path:
     return save_figure(fig, path)
 
 
+@common_options
 @click.command()
 @click.argument("lightfield", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", "prefix", required=True, type=click.Path(dir_okay=False),
+@output_option("prefix", required=True, type=click.Path(dir_okay=False),
               help="Prefix: writes PREFIX_depth.exr (Z [m], confidence), PREFIX_depth.png (figure) "
                    "and PREFIX_all_in_focus (.png, .exr).")
 @click.option("--depths", type=Count(), default=32, show_default=True,
@@ -52,7 +54,6 @@ def depth(lightfield: str, prefix: str, depths: int, near: float | None, far: fl
     is where the views agree best (least variance across views), refined between
     sweep steps and converted to metres with the thin lens 1/F = 1/f - 1/z.
     """
-    from tqdm import tqdm
 
     stem = Path(prefix)
     names = [f"{stem.name}_depth.exr", f"{stem.name}_depth.png", f"{stem.name}_all_in_focus.exr",
@@ -61,7 +62,7 @@ def depth(lightfield: str, prefix: str, depths: int, near: float | None, far: fl
     check_output_folder(stem.parent)
     lf = read_lightfield(lightfield)
     check_sweep(lf, depths)
-    bar = lambda steps: tqdm(steps, desc="plane sweep", unit="depth", leave=False)  # noqa: E731
+    bar = lambda steps: progress_bar(steps, desc="plane sweep", unit="depth")  # noqa: E731
     result = products.depth_map(lf, depths=depths, near=near, far=far, window=window, progress=bar)
     settings = {"source": lightfield, "depths": result.sweep_depths.tolist(), "window": window,
                 "method": "plane sweep, variance across views, cubic-spline view interpolation"}

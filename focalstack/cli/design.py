@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import click
 
-from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, common_options
 from focalstack.output import strict_json
 from focalstack.placement import RULES, place_planes
 from focalstack.plotting import plot_placement
 
 
+@common_options
 @click.command()
 @click.option("--near", type=DISTANCE, required=True, help="Nearest object distance of the working range [m].")
 @click.option("--far", type=OBJECT_DISTANCE, required=True, help="Farthest object distance [m] ('inf' for infinity).")

@@ -6,14 +6,17 @@ from pathlib import Path
 
 import click
 
+from focalstack.cli.params import common_options, output_option
 from focalstack.files import write_lightfield
 from focalstack.hci import read_hci
 from focalstack.output import refuse_overwrite
+from focalstack.progress import progress_bar
 
 
+@common_options
 @click.command("import-hci")
 @click.argument("folder", type=click.Path(file_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Light-field EXR to write.")
+@output_option(required=True, type=click.Path(dir_okay=False), help="Light-field EXR to write.")
 def import_hci(folder: str, output: str) -> None:
     """Read FOLDER (parameters.cfg, input_Cam000.png ...) as an RGB light field on our camera.
 
@@ -21,11 +24,10 @@ def import_hci(folder: str, output: str) -> None:
     sensor the reference plane (F_ref = focal length, pixel pitch = sensor size /
     pixels) focused at the benchmark focus distance; the provenance says so in full.
     """
-    from tqdm import tqdm
 
     inputs = sorted(Path(folder).iterdir()) if Path(folder).is_dir() else []
     refuse_overwrite(inputs, [output])
-    lf = read_hci(folder, progress=lambda k: tqdm(k, desc="views", unit="view", leave=False))
+    lf = read_hci(folder, progress=lambda k: progress_bar(k, desc="views", unit="view"))
     write_lightfield(output, lf)
     cam = lf.camera
     click.echo(f"{cam.views[0]} x {cam.views[1]} views of {cam.resolution[1]} x {cam.resolution[0]} pixels, "

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import click
 
-from focalstack.cli.params import DISTANCE, Count, Real
+from focalstack.cli.params import DISTANCE, Count, Real, common_options, output_option
 from focalstack.errors import FocalstackError
 from focalstack.files import write_lightfield, write_stack
 from focalstack.matlab import (
@@ -75,9 +75,10 @@ def _outputs(mat_file: str, output: str, stack_output: str | None, what: str, ca
     return paths
 
 
+@common_options
 @click.command("import-matlab")
 @click.argument("mat_file", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+@output_option(required=True, type=click.Path(dir_okay=False),
               help="EXR to write: the light field (--what lightfield or both) or the stack (--what stack).")
 @click.option("--stack-output", type=click.Path(dir_okay=False),
               help="With --what both: the stack's EXR, in the folder of -o (default: -o's name + '-stack').")

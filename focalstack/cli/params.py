@@ -3,9 +3,11 @@
 from __future__ import annotations
 
 import math
+import os
 
 import click
 
+from focalstack import progress, threads
 from focalstack.checks import is_integer
 from focalstack.errors import FocalstackError
 from focalstack.recon import registry
@@ -149,3 +151,46 @@ def weight_help() -> str:
     """``--lambda``'s help: what it sets for each solver that takes a weight."""
     each = "; ".join(f"{s.name}: {s.weight_help}" for s in registry.SOLVERS.values() if s.takes_weight)
     return f"Regularisation weight, at most {MAX_LAMBDA:g}. {each}."
+
+
+# ---------------------------------------------------------------------- options every command shares
+class OutputOption(click.Option):
+    """``-o/--output``, which also reads the older spelling ``--out`` (left out of ``--help``)."""
+
+    def get_help_record(self, ctx):
+        shown = self.opts
+        self.opts = [o for o in shown if o != "--out"]
+        try:
+            return super().get_help_record(ctx)
+        finally:
+            self.opts = shown
+
+
+def output_option(*names: str, **options):
+    """The option naming what a command writes (a file, a folder or a prefix): ``-o/--output``.
+
+    ``names`` may hold the parameter's name (``"out_dir"``); ``options`` are click's.
+    """
+    return click.option("-o", "--output", "--out", *names, cls=OutputOption, **options)
+
+
+def _quiet(ctx: click.Context, param: click.Parameter, value: bool) -> None:
+    progress.set_quiet(value)
+    ctx.call_on_close(lambda: progress.set_quiet(False))  # the next command of this process starts loud
+
+
+def _threads(ctx: click.Context, param: click.Parameter, value: int | None) -> None:
+    if value is None:
+        return
+    previous = os.environ.get(threads.THREADS_ENV)
+    threads.set_thread_count(value)
+    ctx.call_on_close(lambda: threads.set_thread_count(int(previous) if previous else None))
+
+
+def common_options(command: click.Command) -> click.Command:
+    """``-q/--quiet`` and ``--threads N`` on a command: every subcommand has both."""
+    command = click.option("--threads", type=Count(1, 4096), expose_value=False, callback=_threads,
+                           help=f"Threads for the FFTs, BLAS and Dr.Jit (default: every core, or "
+                                f"${threads.THREADS_ENV}).")(command)
+    return click.option("-q", "--quiet", is_flag=True, expose_value=False, callback=_quiet,
+                        help="No progress output (a bar on a terminal, one line per stage in a log).")(command)

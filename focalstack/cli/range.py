@@ -11,7 +11,7 @@ import click
 import numpy as np
 
 from focalstack.checks import check_keys
-from focalstack.cli.params import Count
+from focalstack.cli.params import Count, common_options, output_option
 from focalstack.errors import FocalstackError
 from focalstack.output import refuse_overwrite, strict_json, write_json
 from focalstack.plotting import new_figure, save_figure
@@ -73,10 +73,11 @@ def _nan_to_none(values: np.ndarray) -> list:
     return [None if not math.isfinite(v) else float(v) for v in np.ravel(values)]
 
 
+@common_options
 @click.command(name="range")
 @click.argument("scene")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (metres, amperes).")
-@click.option("--out", type=click.Path(dir_okay=False), help="Also write the JSON object, with provenance, here.")
+@output_option("out", type=click.Path(dir_okay=False), help="Also write the JSON object, with provenance, here.")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Draw both detectors' signals against distance (PNG).")
 @click.option("--positions", type=Count(minimum=5), help="Source positions of the sweep [default: the scene's].")
 @click.option("--spp", type=Count(minimum=1), help="Ray-tracing samples per pixel [default: the scene's].")

@@ -4,10 +4,21 @@ from __future__ import annotations
 
 import click
 
-from focalstack.cli.params import Count, Real, RegistryHelp, SolverName, iterations_help, solver_help, weight_help
+from focalstack.cli.params import (
+    Count,
+    Real,
+    RegistryHelp,
+    SolverName,
+    common_options,
+    iterations_help,
+    output_option,
+    solver_help,
+    weight_help,
+)
 from focalstack.cli.sizes import check_reconstruction
 from focalstack.files import read_lightfield, read_stack, write_lightfield
 from focalstack.output import check_output_folder, refuse_overwrite
+from focalstack.progress import progress_bar
 from focalstack.provenance import warn_if_different_renders
 from focalstack.recon import registry
 from focalstack.recon.problem import MAX_LAMBDA
@@ -15,9 +26,10 @@ from focalstack.recon.reconstruct import DEFAULT_WEIGHTING, reconstruct
 from focalstack.recon.weighting import WEIGHTINGS
 
 
+@common_options
 @click.command()
 @click.argument("stack_path", metavar="STACK.exr", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Light field to write (EXR).")
+@output_option(required=True, type=click.Path(dir_okay=False), help="Light field to write (EXR).")
 @click.option("--solver", cls=RegistryHelp, help_from=solver_help, type=SolverName(), default=registry.DEFAULT_SOLVER,
               show_default=True)
 @click.option("--weighting", type=click.Choice(WEIGHTINGS), default=DEFAULT_WEIGHTING, show_default=True,
@@ -42,9 +54,8 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     residual is weighted by its noise, every parameter is chosen from the data, and
     LF.exr records the solver, the weighting, the parameters and the history.
     """
+    import contextlib
     from pathlib import Path
-
-    from tqdm import tqdm
 
     record = registry.get_solver(solver)
     record.check(iterations=iterations, lambda_=lambda_)
@@ -58,28 +69,26 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
         true_lf = read_lightfield(truth)
         warn_if_different_renders(stack, true_lf, stack_path, truth)
     steps = record.recorded_iterations(iterations=iterations, lambda_=lambda_) * stack.channels
-    bars = []  # opened at the first iteration, so that a refused input prints only its error line
+    with contextlib.ExitStack() as opened:
+        bars = []  # opened at the first iteration, so that a refused input prints only its error line
 
-    def progress(n: int) -> None:
-        if not bars:
-            bars.append(tqdm(total=steps, desc=f"recon ({solver})", unit="it", leave=False))
-        bars[0].update(n)
+        def progress(n: int) -> None:
+            if not bars:
+                bars.append(opened.enter_context(progress_bar(total=steps, desc=f"recon ({solver})",
+                                                              unit="iteration")))
+            bars[0].update(n)
 
-    try:
         lf = reconstruct(stack, solver=solver, weighting=weighting, views=views, margin=margin,
                          iterations=iterations, lambda_=lambda_, truth=true_lf, progress=progress,
                          source=stack_path, camera_check=camera_check)
-    finally:
-        for bar in bars:
-            bar.close()
     made = lf.extra["reconstruction"]
     histories = made["history"] if isinstance(made["history"], list) else [made["history"]]
     last = histories[-1]
-    summary = f"{solver} ({weighting} weighting): {len(last['residual'])} iteration(s)"
+    summary = f"{solver} ({weighting} weighting): {_work_done(record, last)}"
     for key in ("lambda", "stopped"):
         value = last["settings"].get(key, last["notes"].get(key))
         if value is not None:
-            summary += f", {key} {value:.4g}" if isinstance(value, float) else f", {key} {value}"
+            summary += f", {key} {value:.4g}" if isinstance(value, float) else f", {key}: {value}"
     if last["max_re"]:
         summary += f", max refocusing error {last['max_re'][-1]:.4g}"
     summary += f", {last['time'][-1]:.2f} s" if last["time"] else ""
@@ -90,3 +99,22 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
                                   *made.get("warnings", [])]):
         click.echo(f"focalstack: warning: {message}", err=True)
     click.echo(f"wrote {output} ({lf.camera.views[0]} x {lf.camera.views[1]} views, margin {lf.margin})")
+
+
+def _work_done(record, history) -> str:
+    """What the solve did, counted in the units it works in: EM steps, iterations (of steps), a closed-form solve."""
+    settings, notes = history["settings"], history["notes"]
+    parts, em = [], len(notes.get("negative_log_evidence", []))
+    if em:  # the layer prior's empirical Bayes (prior, and tv's start)
+        parts.append(f"{em} EM step{'s' if em != 1 else ''} for the layer prior")
+    runs = len(history["residual"])
+    if record.iterative and not (runs == 1 and settings.get("iterations") == em):  # prior iterates EM only
+        text = f"{runs} iteration{'s' if runs != 1 else ''}"
+        if settings.get("steps_per_iteration"):
+            text += f" of {settings['steps_per_iteration']} steps"
+        if settings.get("iterations") and runs < settings["iterations"]:
+            text += f" (limit {settings['iterations']})"
+        parts.append(text)
+    else:
+        parts.append("a closed-form solve")
+    return ", then ".join(parts)

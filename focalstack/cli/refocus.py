@@ -5,17 +5,19 @@ from __future__ import annotations
 import click
 
 from focalstack.camera import refocus_distance
-from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, common_options, output_option
 from focalstack.cli.sizes import check_sweep
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield
 from focalstack.lightfield import products
 from focalstack.output import check_output_folder, file_set, refuse_overwrite
+from focalstack.progress import progress_bar
 
 
+@common_options
 @click.command()
 @click.argument("lightfield", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False),
+@output_option(required=True, type=click.Path(dir_okay=False),
               help="Output PNG; the linear EXR goes beside it with the same name.")
 @click.option("--depth", type=OBJECT_DISTANCE, help="Object distance to focus on [m].")
 @click.option("--image-distance", type=DISTANCE, help="Image distance of the virtual plane behind the lens [m].")
@@ -48,9 +50,8 @@ def refocus(lightfield: str, output: str, depth: float | None, image_distance: f
     else:
         if fusion == "fusion":
             check_sweep(lf, depths)  # the plane sweep's cost volume, refused with its estimate
-            from tqdm import tqdm
 
-            bar = lambda steps: tqdm(steps, desc="plane sweep", unit="depth", leave=False)  # noqa: E731
+            bar = lambda steps: progress_bar(steps, desc="plane sweep", unit="depth")  # noqa: E731
             image = products.all_in_focus(lf, method="fusion", depths=depths, progress=bar)
         else:
             image = products.all_in_focus(lf, method="central")

@@ -12,34 +12,29 @@ import numpy as np
 from focalstack import limits as budget
 from focalstack import scenes
 from focalstack.camera import APERTURES, GRIDS, Camera
-from focalstack.cli.params import Count, Real
+from focalstack.cli.params import Count, Real, common_options, output_option
 from focalstack.design.sampling import MAX_AUTO_SPP, MIN_VIEWS, choose_sampling, shear_per_view_px, spp_for_noise
 from focalstack.errors import FocalstackError
 from focalstack.files import MAX_CHANNELS, write_lightfield, write_png, write_stack
 from focalstack.output import file_set, output_folder
 from focalstack.plotting import contact_sheet
-from focalstack.recon.metrics import central_view, truth_noise_floor
+from focalstack.recon.metrics import central_view
 from focalstack.render import require_renderer
-from focalstack.render.pipeline import pilot_lightfields, pilot_noise, render_scene
+from focalstack.render.pipeline import pilot_noise, render_scene
+from focalstack.simulation import (
+    LIGHTFIELD_PILOT_SPP,
+    MAX_AUTO_SAMPLES,
+    TRUTH_PSNR_TARGET,
+    TRUTH_RE_TARGET,
+    choose_lightfield_spp,
+)
 
 #: Most light-field pixels (open views x pixels per view, per channel) an automatic view count may
 #: ask for: 2^25, a 128 MiB float32 light field per channel (the shipped disks at 11 views hold 15 M).
 MAX_AUTO_LIGHTFIELD_PIXELS = 1 << 25
-#: Most samples (stack and light field together) an automatic spp may trace: 2^32, about what the
-#: shipped room at 512 px and its automatic views cost at 90 spp (an hour on two cores).
-MAX_AUTO_SAMPLES = 1 << 32
 #: The files of one render in its output folder (glob patterns): a new render replaces them all.
 RENDER_SET = ("stack.exr", "lightfield.exr", "stack_sheet.png", "central_view.png", "lightfield_sheet.png",
               "previews/plane*.png")
-#: Samples per pixel and view of each of the two pilot light-field renders of ``--lightfield-spp auto``:
-#: two renders at 1 spp cost 2 spp of the light field and measure its noise on every pixel of every view.
-LIGHTFIELD_PILOT_SPP = 1
-#: Default truth noise floor ``--lightfield-spp auto`` aims for, as the max refocusing error over the sweep:
-#: 10 % of the 0.04 the demo's reconstructions reach, so it raises such an RE by 0.5 % (in quadrature).
-TRUTH_RE_TARGET = 0.004
-#: Default floor of the worst view's PSNR [dB] (rms noise 1 % of the data range): 15 dB above the
-#: demo's 24.8 dB, so it lowers such a PSNR by 0.14 dB.
-TRUTH_PSNR_TARGET = 40.0
 #: The light field's spp rules of ``--lightfield-spp`` besides a count.
 LIGHTFIELD_SPP_RULES = ("auto", "same")
 #: Bytes a render holds per film value: the float64 sum and pass image, Mitsuba's float32 film and
@@ -150,57 +145,6 @@ def auto_spp(scene, *, noise_target: float, pilot_spp: int, lightfield: bool,
     return spp, reason, record
 
 
-def auto_lightfield_spp(scene, *, re_target: float, psnr_target: float, pilot_spp: int = LIGHTFIELD_PILOT_SPP,
-                        stack_samples: int = 0, max_samples: int = MAX_AUTO_SAMPLES) -> tuple[int, str, dict]:
-    r"""Samples per pixel and view of the ground-truth light field for its own noise floor.
-
-    :func:`focalstack.render.pipeline.pilot_lightfields` renders the light field twice at
-    ``pilot_spp`` with independent seeds and :func:`focalstack.recon.metrics.truth_noise_floor`
-    measures the truth's floor at that spp: the refocusing error :math:`RE_0` of the
-    noise itself (max over the sweep depths; the refocused images average the open
-    views, and the pair measures that average's noise as it is) and the PSNR of the
-    worst view. Both follow :math:`1/\sqrt{spp}` in rms, so
-
-    .. math:: spp = \max\left(\lceil spp_p (RE_0 / RE_t)^2 \rceil,\;
-              \lceil spp_p\, 10^{(PSNR_t - PSNR_0)/10} \rceil\right)
-
-    (:func:`focalstack.design.sampling.spp_for_noise` on each), capped at
-    :data:`focalstack.design.sampling.MAX_AUTO_SPP` and at what ``max_samples`` leaves after
-    the stack's ``stack_samples``. A constant truth (no data range) is judged on the RE
-    alone. Returns the spp, a one-line reason and the record for the provenance.
-    """
-
-    camera, margin = scene.camera, scene.render.margin
-    pixels = camera.n_open * (camera.resolution[0] + 2 * margin) * (camera.resolution[1] + 2 * margin)
-    cap = max(1, min(MAX_AUTO_SPP, (max_samples - stack_samples) // pixels))
-    a, b, seconds = pilot_lightfields(scene, spp=pilot_spp)
-    floor = truth_noise_floor(a, b)
-    spp, needed = spp_for_noise([floor["max_re"]], pilot_spp, re_target, max_spp=cap)
-    binds = "the RE floor"
-    if floor["psnr_min"] is not None:  # PSNR as a relative rms, 10^(-PSNR/20) of the data range
-        by_view = spp_for_noise([10 ** (-floor["psnr_min"] / 20)], pilot_spp, 10 ** (-psnr_target / 20), max_spp=cap)
-        if by_view[1] > needed:
-            (spp, needed), binds = by_view, "the PSNR floor"
-    gain = pilot_spp / spp  # variance ratio of the render to the pilot
-    predicted = {"max_re": floor["max_re"] * math.sqrt(gain), "mean_re": floor["mean_re"] * math.sqrt(gain),
-                 "psnr_min": None if floor["psnr_min"] is None else floor["psnr_min"] - 10 * math.log10(gain),
-                 "psnr_central": None if floor["psnr_central"] is None
-                 else floor["psnr_central"] - 10 * math.log10(gain)}
-    view = "PSNR undefined (constant truth)" if predicted["psnr_min"] is None else \
-        f"worst view PSNR {floor['psnr_min']:.1f} -> {predicted['psnr_min']:.1f} dB"
-    reason = (f"light-field spp {spp}: pilot 2 x {pilot_spp} spp in {seconds:.2f} s, truth noise floor max RE "
-              f"{floor['max_re']:.3g} -> {predicted['max_re']:.3g} predicted, {view} (targets RE {re_target:g}, "
-              f"PSNR {psnr_target:g} dB; {binds} sets the spp)")
-    if needed > spp:
-        reason += (f" (the targets need {needed} spp, over the cap of {cap} = min({MAX_AUTO_SPP}, what "
-                   f"{max_samples / 1e9:.2g} G samples leave after the stack); --lightfield-spp {needed} renders it)")
-    record = {"spp": spp, "spp_rule": "auto", "re_target": re_target, "psnr_target_db": psnr_target,
-              "pilot_spp": pilot_spp, "pilot_floor": {key: floor[key] for key in predicted},
-              "predicted_floor": predicted, "binding": binds, "spp_needed": needed, "spp_cap": cap,
-              "pilot_seconds": round(seconds, 3)}
-    return spp, reason, record
-
-
 def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int | None, pilot_spp: int,
                         lightfield_spp: int | str = "same") -> None:
     r"""Refuse, before any rendering, a render that cannot fit in memory or an EXR file, or runs too long.
@@ -245,13 +189,14 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
     budget.check_time(samples / budget.RENDER_SAMPLES_PER_SECOND, what, advice)
 
 
+@common_options
 @click.command()
 @click.argument("scene")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
+@output_option("out_dir", type=click.Path(file_okay=False, path_type=Path), required=True,
               help="Output folder for stack.exr, lightfield.exr and the previews.")
 @click.option("--spp", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
               help="Samples per pixel (per pixel and view for the light field). auto: for --noise-target on the "
-                   "worst plane, from two pilot stack renders at --pilot-spp (recon.adaptive.spp_for_noise), at "
+                   "worst plane, from two pilot stack renders at --pilot-spp (noise falls as 1/sqrt(spp)), at "
                    "most 1024 and 2^32 traced samples; scene: the scene file's render.spp (after -D; -D render.spp implies it); N: N.")
 @click.option("--noise-target", type=Real(0), default=0.05, show_default=True,
               help="Relative Monte Carlo noise that --spp auto aims for: rms over the pixels of the worst plane "
@@ -262,7 +207,7 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
               metavar="auto|same|N",
               help="Samples per pixel and view of the ground-truth light field. auto: the fewest that bring the "
                    "truth's own noise floor to --truth-re-target and --truth-psnr-target, from two pilot light-field "
-                   "renders at 1 spp (their difference is pure noise; recon.metrics.truth_noise_floor), at most 1024; "
+                   "renders at 1 spp (their difference is pure noise), at most 1024; "
                    "same: the stack's spp; N: N.")
 @click.option("--truth-re-target", type=Real(0), default=TRUTH_RE_TARGET,
               show_default=True,
@@ -276,7 +221,7 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
 @click.option("--resolution", type=Count(), help="Render N x N pixels with the same field of view.")
 @click.option("--views", default="auto", show_default=True, callback=parse_views, metavar="auto|scene|N",
               help="Views per side of the aperture. auto: the fewest (odd, >= 3) for which neighbouring views "
-                   "shift by at most 1 px over the planes and the working range (recon.adaptive.choose_sampling), "
+                   "shift by at most 1 px over the planes and the working range, "
                    "within a budget of 2^25 light-field pixels; scene: the scene file's camera.views (after -D; "
                    "-D camera.views or camera.du implies it); N: N x N.")
 @click.option("--grid", type=click.Choice(GRIDS),
@@ -287,11 +232,10 @@ def check_render_budget(camera: Camera, settings, *, lightfield: bool, spp: int 
 @click.option("-D", "defines", multiple=True, metavar="KEY=VALUE",
               help="Override a scene-file entry, e.g. -D render.spp=16 -D camera.planes.count=3 (repeatable).")
 @click.option("--no-lightfield", is_flag=True, help="Render the focal stack only.")
-@click.option("--quiet", is_flag=True, help="No progress bar.")
 def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot_spp: int,
            lightfield_spp: str | int, truth_re_target: float, truth_psnr_target: float, seed: int | None,
            resolution: int | None, views: str | int, grid: str | None, aperture: str | None, variant: str | None,
-           defines: tuple[str, ...], no_lightfield: bool, quiet: bool) -> None:
+           defines: tuple[str, ...], no_lightfield: bool) -> None:
     """Render SCENE (a shipped name such as disks, room, uniform, or a .toml path) with Mitsuba.
 
     Writes OUT/stack.exr (one channel per plane, signal w_i J_i), OUT/lightfield.exr
@@ -302,7 +246,7 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     provenance, the light field's spp and its predicted noise floor under
     "sampling.lightfield". The files are written as one set
     with one render id: an interrupted or failed render leaves the old set as it was,
-    and a new one replaces every file of the old (RENDER_SET).
+    and a new one replaces every file of the old (its previews included).
     """
 
     require_renderer()
@@ -324,13 +268,13 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     click.echo(spp_reason)
     lf_spp = None
     if not no_lightfield:
-        lf_spp, lf_reason, sampling["lightfield"] = _choose_lightfield_spp(
+        lf_spp, lf_reason, sampling["lightfield"] = choose_lightfield_spp(
             loaded, lightfield_spp, re_target=truth_re_target, psnr_target=truth_psnr_target)
         click.echo(lf_reason)
     click.echo(camera.describe())
     click.echo(_settings_line(settings, lf_spp))
 
-    result = render_scene(loaded, lightfield=not no_lightfield, progress=not quiet, sampling=sampling,
+    result = render_scene(loaded, lightfield=not no_lightfield, progress=True, sampling=sampling,
                           lightfield_spp=lf_spp)
     previews = _write_render_set(out_dir, result)
     _echo_written(out_dir, camera, settings, result, previews)
@@ -391,19 +335,6 @@ def _choose_spp(loaded: scenes.Scene, spp: str | int, *, noise_target: float, pi
         spp_reason = f"spp {loaded.render.spp} ({'--spp' if isinstance(spp, int) else 'scene file'})"
         spp_record = {"spp": loaded.render.spp, "spp_rule": "--spp" if isinstance(spp, int) else "scene file"}
     return loaded, spp_reason, spp_record
-
-
-def _choose_lightfield_spp(loaded: scenes.Scene, lightfield_spp: str | int, *, re_target: float,
-                           psnr_target: float) -> tuple[int, str, dict]:
-    """The light field's spp (``auto``: :func:`auto_lightfield_spp`), the one-line reason and the sampling record."""
-    camera, settings = loaded.camera, loaded.render
-    if lightfield_spp == "auto":
-        return auto_lightfield_spp(
-            loaded, re_target=re_target, psnr_target=psnr_target,
-            stack_samples=settings.spp * camera.n_planes * camera.resolution[0] * camera.resolution[1])
-    lf_spp = settings.spp if lightfield_spp == "same" else lightfield_spp
-    rule = "same as the stack" if lightfield_spp == "same" else "--lightfield-spp"
-    return lf_spp, f"light-field spp {lf_spp} ({rule})", {"spp": lf_spp, "spp_rule": rule}
 
 
 def _settings_line(settings: scenes.RenderSettings, lf_spp: int | None) -> str:

@@ -2,17 +2,21 @@
 
 from __future__ import annotations
 
+import warnings
+
 import click
 import numpy as np
 
+from focalstack.cli.params import common_options
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield
 from focalstack.output import refuse_overwrite, strict_json
 from focalstack.plotting import new_figure, save_figure
 from focalstack.provenance import warn_if_different_renders
-from focalstack.recon.metrics import score_lightfield, truth_noise_floor
+from focalstack.recon.metrics import TruthFloorWarning, score_lightfield, truth_noise_floor
 
 
+@common_options
 @click.command()
 @click.argument("lightfield", metavar="LF.exr", type=click.Path(dir_okay=False))
 @click.option("--truth", required=True, type=click.Path(dir_okay=False), help="Ground-truth light field (EXR).")
@@ -22,7 +26,7 @@ from focalstack.recon.metrics import score_lightfield, truth_noise_floor
 @click.option("--plot", type=click.Path(dir_okay=False), help="Draw RE against depth and PSNR per view to this PNG.")
 @click.option("--truth-floor", "other_truth", type=click.Path(dir_okay=False), metavar="OTHER_TRUTH.exr",
               help="A second render of the truth with another seed: report the truth's own Monte Carlo noise floor "
-                   "(recon.metrics.truth_noise_floor) beside the scores.")
+                   "(the pair's error over sqrt 2) beside the scores.")
 def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_truth: str | None) -> None:
     """Score LF.exr against --truth on the reference field of view.
 
@@ -48,7 +52,9 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
                                   f"of the scene with another seed")
         floor = truth_noise_floor(other, true)
     warn_if_different_renders(reconstruction, true, lightfield, truth)  # a reconstruction's render is its stack's
-    result = score_lightfield(reconstruction, true)
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always", TruthFloorWarning)
+        result = score_lightfield(reconstruction, true, truth_floor=None if floor is None else floor["max_re"])
     sweep, quality = result.pop("sweep"), result.pop("quality")
     if floor is not None:
         result["truth_floor"] = {"max_re": floor["max_re"], "mean_re": floor["mean_re"],
@@ -58,6 +64,8 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
         _plot(sweep, quality, plot)
     if as_json:
         click.echo(strict_json(result))
+        for warning in caught:
+            click.echo(f"focalstack: warning: {warning.message}", err=True)
         return
     click.echo(f"refocusing error over {len(sweep['depths'])} depths "
                f"({sweep['depths'][0] * 1e3:.1f} to {sweep['depths'][-1] * 1e3:.1f} mm): "
@@ -77,6 +85,8 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
                    f"mean {floor['mean_re']:.4f}{view}")
     if plot:
         click.echo(f"plot: {plot}")
+    for warning in caught:
+        click.echo(f"focalstack: warning: {warning.message}", err=True)
 
 
 def _plot(sweep: dict, quality: dict, path: str) -> None:

@@ -7,15 +7,16 @@ from pathlib import Path
 import click
 import numpy as np
 
-from focalstack.cli.params import Real
+from focalstack.cli.params import Real, common_options, output_option
 from focalstack.files import read_lightfield, write_png
 from focalstack.lightfield import products
 from focalstack.output import check_output_folder, file_set, refuse_overwrite
 
 
+@common_options
 @click.command()
 @click.argument("lightfield", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", "prefix", required=True, type=click.Path(dir_okay=False),
+@output_option("prefix", required=True, type=click.Path(dir_okay=False),
               help="Prefix: writes PREFIX_left/right (.png, .exr), PREFIX_sbs.png, PREFIX_anaglyph.png.")
 @click.option("--baseline", type=Real(0, low_inclusive=True), required=True, help="Distance between the two viewpoints [m].")
 def stereo(lightfield: str, prefix: str, baseline: float) -> None:

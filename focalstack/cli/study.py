@@ -4,16 +4,17 @@ from __future__ import annotations
 
 import click
 
-from focalstack.cli.params import Count
+from focalstack.cli.params import Count, common_options, output_option
 from focalstack.studies import run_study
 
 #: Kept here (not imported from recon.studies) so that --help loads nothing heavy.
 STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "scaling")
 
 
+@common_options
 @click.command()
 @click.argument("name", type=click.Choice(STUDY_NAMES))
-@click.option("--out", type=click.Path(file_okay=False), default="out/study", show_default=True,
+@output_option("out", type=click.Path(file_okay=False), default="out/study", show_default=True,
               help="Parent folder; the study writes OUT/NAME/ (plots, results.json, summary.md, points/).")
 @click.option("--scheduler", default="local", show_default=True,
               help="'local' (a Dask LocalCluster of spawned workers), 'sync' (in this process) or the address "
@@ -22,7 +23,7 @@ STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "sc
                                                         "timing studies use 1).")
 @click.option("--quick", is_flag=True, help="The small configuration (minutes on a laptop).")
 @click.option("--resolution", type=Count(minimum=1), help="Pixels per side of the study grid (overrides the configuration).")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@click.option("--no-progress", is_flag=True, hidden=True, help="The older spelling of -q.")
 def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: bool, resolution: int | None,
           no_progress: bool) -> None:
     """Run study NAME through a Dask sweep; finished points are kept, so a rerun resumes.

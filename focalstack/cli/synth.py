@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from focalstack.cli.params import Count, Real
+from focalstack.cli.params import Count, Real, common_options, output_option
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield, write_stack
 from focalstack.lightfield import synthesis
@@ -33,9 +33,10 @@ def _plane_spec(text: str, f_ref: float):
                               f"field's reference plane), got {text!r}") from None
 
 
+@common_options
 @click.command()
 @click.argument("lightfield", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(dir_okay=False), help="Focal-stack EXR to write.")
+@output_option(required=True, type=click.Path(dir_okay=False), help="Focal-stack EXR to write.")
 @click.option("--planes", default="auto", show_default=True,
               help="auto (the light field's planes), a count N (placed by --rule over the working range, "
                    "scaled so the last is the light field's reference plane) or image distances F1,F2,... [m], "

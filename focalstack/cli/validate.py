@@ -6,8 +6,9 @@ from pathlib import Path
 
 import click
 
-from focalstack.cli.params import Count
+from focalstack.cli.params import Count, common_options, output_option
 from focalstack.output import check_output_folder
+from focalstack.progress import progress_bar
 from focalstack.provenance import provenance
 from focalstack.render import require_renderer
 from focalstack.validation.cases import load_case_scene
@@ -24,9 +25,10 @@ def _views(text: str | None) -> tuple[int, ...] | None:
         raise click.BadParameter(f"expected comma-separated integers, got {text!r}", param_hint="--views") from None
 
 
+@common_options
 @click.command()
 @click.argument("scene")
-@click.option("--out", "out_dir", type=click.Path(file_okay=False, path_type=Path),
+@output_option("out_dir", type=click.Path(file_okay=False, path_type=Path),
               help="Output folder (default out/validate/SCENE).")
 @click.option("--quick", is_flag=True, help="Small sizes (32 px, views 3,5,9, 32 spp) for a check in seconds.")
 @click.option("--resolution", type=Count(minimum=8), help="Base pixels per side at the scene's field of view.")
@@ -41,10 +43,9 @@ def _views(text: str | None) -> tuple[int, ...] | None:
 @click.option("--sweep", "sweeps", multiple=True, type=click.Choice(SWEEPS),
               help="Run only these sweeps (repeatable; default all).")
 @click.option("-D", "defines", multiple=True, metavar="KEY=VALUE", help="Override a scene-file entry (repeatable).")
-@click.option("--quiet", is_flag=True, help="No progress lines.")
 def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | None, views_text: str | None,
              base_views: int | None, spp: int | None, stack_spp_factor: int | None, seed: int, renders: int | None,
-             sweeps: tuple[str, ...], defines: tuple[str, ...], quiet: bool) -> None:
+             sweeps: tuple[str, ...], defines: tuple[str, ...]) -> None:
     """Render SCENE's light field and focal stacks, apply the analytic model, report the errors.
 
     Every setting is rendered with independent seeds so that the Monte Carlo noise
@@ -66,11 +67,9 @@ def validate(scene: str, out_dir: Path | None, quick: bool, resolution: int | No
     out_dir = check_output_folder(out_dir or Path("out") / "validate" / Path(scene).stem)  # before minutes of renders
     import time
 
-    from tqdm import tqdm
-
     start = time.perf_counter()
-    with tqdm(desc=f"validate {scene}", unit="case", disable=quiet,
-              bar_format="{desc}: {n} cases, {elapsed} {postfix}") as bar:
+    with progress_bar(desc=f"validate {scene}", unit="case",
+                      bar_format="{desc}: {n} cases, {elapsed} {postfix}") as bar:
         def progress(text: str) -> None:
             bar.set_postfix_str(text.strip())
             if not text.startswith(" "):  # a new case; indented lines are its renders

@@ -4,18 +4,20 @@ from __future__ import annotations
 
 import click
 
+from focalstack.cli.params import common_options, output_option
 from focalstack.files import read_lightfield, read_stack
 from focalstack.lightfield.viewer import VIEWER_FILES, check_inputs, page_data, write_viewer
 from focalstack.output import check_output_folder, refuse_overwrite
 
 
+@common_options
 @click.command()
 @click.argument("lightfield", metavar="LF.exr", type=click.Path(dir_okay=False))
 @click.option("--truth", type=click.Path(dir_okay=False),
               help="Ground-truth light field: shown beside LF.exr with the difference and the refocusing-error curve.")
 @click.option("--stack", type=click.Path(dir_okay=False),
               help="The measured focal stack: its planes divided by their weights.")
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
+@output_option(required=True, type=click.Path(file_okay=False),
               help="Folder for index.html and its data; open index.html in any current browser (no server).")
 def view(lightfield: str, truth: str | None, stack: str | None, output: str) -> None:
     """Write an interactive viewer of LF.exr: refocus (depth, click to focus, aperture), drag the

@@ -5,11 +5,13 @@ from __future__ import annotations
 import click
 import numpy as np
 
+from focalstack.cli.params import common_options, output_option
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield, view_channel, write_png
 from focalstack.lightfield import products
 from focalstack.output import check_output_folder, file_set, refuse_overwrite
 from focalstack.plotting import contact_sheet
+from focalstack.progress import progress_bar
 
 #: The files ``views`` may write into its folder.
 VIEW_FILES = ("view_*.exr", "view_*.png", "v*u*.exr", "v*u*.png", "mosaic.png")
@@ -36,9 +38,10 @@ def _mosaic(lf, images: dict[tuple[int, int], np.ndarray]) -> np.ndarray:
     return contact_sheet(cells, n_u, gap=1)
 
 
+@common_options
 @click.command()
 @click.argument("lightfield", type=click.Path(dir_okay=False))
-@click.option("-o", "--output", required=True, type=click.Path(file_okay=False),
+@output_option(required=True, type=click.Path(file_okay=False),
               help="Folder for the views (PNG and EXR each).")
 @click.option("--at", "points", multiple=True, metavar="U,V",
               help="Aperture point in metres (viewpoint right: +U, down: +V); repeatable. "
@@ -52,8 +55,6 @@ def views(lightfield: str, output: str, points: tuple[str, ...], every: bool) ->
     wanted = [_aperture_point(t) for t in points]
     if not wanted and not every:
         wanted = [(0.0, 0.0)]
-    from tqdm import tqdm
-
     # One white level for all views, so that their brightness compares.
     white = float(np.percentile(lf.interior()[lf.camera.open_cells], 99.5)) or None
     jobs = [(f"view_u{u * 1e3:+.4f}mm_v{v * 1e3:+.4f}mm", u, v, None) for u, v in wanted]
@@ -63,7 +64,7 @@ def views(lightfield: str, output: str, points: tuple[str, ...], every: bool) ->
         products.view_weights(lf.camera, u, v)
     grid = {}
     with file_set(output) as stage:  # every view and the mosaic appear together or not at all
-        for name, u, v, cell in tqdm(jobs, desc="views", unit="view", leave=False):
+        for name, u, v, cell in progress_bar(jobs, desc="views", unit="view"):
             image = products.view(lf, u, v)
             products.write_product(stage / name, image, product="view", lightfield=lf, white=white,
                                    source=lightfield, u=u, v=v)

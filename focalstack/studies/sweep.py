@@ -48,6 +48,7 @@ from typing import Any, Callable, Iterable, Mapping, Sequence
 from focalstack.checks import integer
 from focalstack.errors import FocalstackError
 from focalstack.output import json_default, output_folder, write_json
+from focalstack.progress import progress_bar
 from focalstack.provenance import provenance
 from focalstack.render.llvm import configure
 
@@ -317,9 +318,7 @@ def run_point(task: Task, point: dict[str, Any], directory: str, sweep: str, ren
 
 # ---------------------------------------------------------------------- the sweep
 def _progress(total: int, name: str, enabled: bool):
-    from tqdm import tqdm
-
-    return tqdm(total=total, desc=name, unit="point", disable=not enabled, leave=False)
+    return progress_bar(total=total, desc=name, unit="point", enabled=enabled)
 
 
 def _local_workers(n_workers: int | None) -> int:
@@ -373,7 +372,7 @@ def run_sweep(name: str, task: Task, points: Sequence[Mapping[str, Any]], direct
     threads : int, keyword-only
         Dr.Jit threads per rendering task.
     progress : bool, keyword-only
-        Show a tqdm bar that advances as points finish.
+        Report progress as points finish (:func:`focalstack.progress.progress_bar`).
 
     Returns
     -------

@@ -17,6 +17,7 @@ import importlib
 import click
 import numpy as np
 import pytest
+from test_hci import write_benchmark
 from test_matlab import sideboard, write_mat
 
 from focalstack.camera import Camera
@@ -29,10 +30,16 @@ VALUES = ("0", "-1", "nan", "inf", "1e308", "99999999999999999999", "5e0")
 #: Options that read a number but are typed as text (parsed by their command or a callback).
 TEXT_NUMBERS = {"render": ("--spp", "--views", "--lightfield-spp"), "synth": ("--planes",),
                 "validate": ("--views",), "import-matlab": ("--focal-stack-distances", "--work-range")}
+#: Options every command shares (focalstack.cli.params.common_options): one option, fuzzed on one command.
+COMMON, COMMON_FUZZED_ON = ("--threads",), "info"
 #: Commands that run Mitsuba: their cases are in the slow tier.
 RENDERING = ("render", "validate", "study", "range")
 #: A tiny valid invocation of each command ({lf}, {stack}, {mat} inputs; {out} the output folder).
 BASE = {
+    "info": ["{lf}"],
+    "score": ["{lf}", "--truth", "{lf}"],
+    "view": ["{lf}", "-o", "{out}"],
+    "import-hci": ["{hci}", "-o", "{out}/h.exr"],
     "design": ["--near", "0.5", "--far", "3", "--focal-length", "0.05", "--planes", "3", "--plot", "{out}/p.png"],
     "refocus": ["{lf}", "-o", "{out}/r.png", "--depth", "1"],
     "views": ["{lf}", "-o", "{out}"],
@@ -45,12 +52,12 @@ BASE = {
                       "--nv", "3", "--dx", "0.04", "--dy", "0.04", "--du", "80", "--dv", "80",
                       "--focal-length", "{focal}", "--aperture-size", "160", "--focal-stack-distances", "{planes}",
                       "--work-range", "{work_range}"],
-    "render": ["disks", "--out", "{out}", "--resolution", "8", "--spp", "1", "--views", "3", "--no-lightfield",
+    "render": ["disks", "-o", "{out}", "--resolution", "8", "--spp", "1", "--views", "3", "--no-lightfield",
                "--quiet"],
-    "range": ["ranging", "--no-raytrace", "--json", "--out", "{out}/r.json"],
-    "validate": ["disks", "--quick", "--out", "{out}", "--quiet", "--resolution", "8", "--views", "3", "--base-views", "3",
+    "range": ["ranging", "--no-raytrace", "--json", "-o", "{out}/r.json"],
+    "validate": ["disks", "--quick", "-o", "{out}", "--quiet", "--resolution", "8", "--views", "3", "--base-views", "3",
                  "--spp", "1", "--renders", "2"],
-    "study": ["--quick", "--out", "{out}", "--no-progress", "--resolution", "8", "{fuzz}", "noise"],
+    "study": ["--quick", "-o", "{out}", "-q", "--resolution", "8", "{fuzz}", "noise"],
 }
 
 
@@ -59,7 +66,8 @@ def numeric_options(name: str) -> list[str]:
     command = getattr(importlib.import_module(module), attribute)
     numeric = (Count, Real, click.types.IntParamType, click.types.FloatParamType)
     found = [p.opts[-1] for p in command.params
-             if isinstance(p, click.Option) and not p.is_flag and isinstance(p.type, numeric)]
+             if isinstance(p, click.Option) and not p.is_flag and isinstance(p.type, numeric)
+             and (p.opts[-1] not in COMMON or name == COMMON_FUZZED_ON)]
     return found + [o for o in TEXT_NUMBERS.get(name, ()) if o not in found]
 
 
@@ -89,7 +97,8 @@ def inputs(tmp_path_factory):
     write_stack(d / "stack.exr", synthesize_stack(lf))
     table = sideboard(12)
     write_mat(d / "lf.mat", lf=rng.uniform(0.5, 1.5, (12, 12, 3, 3)))
-    return {"lf": d / "lf.exr", "stack": d / "stack.exr", "mat": d / "lf.mat",
+    write_benchmark(d / "hci")
+    return {"lf": d / "lf.exr", "stack": d / "stack.exr", "mat": d / "lf.mat", "hci": d / "hci",
             "planes": ",".join(f"{z:.6f}" for z in table["focalStackDis"]),
             "work_range": ",".join(str(z) for z in table["workRange"]), "focal": str(table["focalLen"])}
 

@@ -136,3 +136,29 @@ def test_same_lightfield_spp_is_the_stacks(tmp_path, capsys, mi):
     made = read_lightfield(tmp_path / "lightfield.exr").provenance
     assert made["spp"] == 4 and made["sampling"]["lightfield"] == {"spp": 4, "spp_rule": "same as the stack"}
     assert "light-field spp 4 (same as the stack)" in out
+
+
+def test_the_python_api_renders_the_truth_as_the_command_line_does(mi, capsys, tmp_path):
+    """focalstack.render_scene chooses the truth's spp for its floor (as render --lightfield-spp auto), unlike
+    the low-level pipeline, which renders the truth at the stack's spp; a score near that floor warns."""
+    import warnings
+
+    import focalstack
+    from focalstack.recon.metrics import TruthFloorWarning, score_lightfield
+
+    scene = scenes.load_scene("disks", ["render.spp=4"], resolution=24, views=3)
+    rendered = focalstack.render_scene(scene, truth_re_target=0.02)
+    chosen = rendered.lightfield.provenance["sampling"]["lightfield"]
+    assert chosen["spp_rule"] == "auto" and rendered.lightfield.provenance["spp"] == chosen["spp"] > 4
+    assert rendered.stack.provenance["spp"] == 4
+    # The same choice as the command line's at the same seed (the pilots are seeded).
+    assert run(capsys, "render", "disks", "-o", str(tmp_path), *SMALL, "--spp", "4", "--truth-re-target", "0.02")[0] == 0
+    assert read_lightfield(tmp_path / "lightfield.exr").provenance["spp"] == chosen["spp"]
+    # The truth scored against itself sits at zero error, far inside its floor: the score says the truth limits it.
+    with pytest.warns(TruthFloorWarning, match="within 2x of the truth's own noise floor"):
+        result = score_lightfield(rendered.lightfield, rendered.lightfield)
+    assert result["truth_floor_max_re"] == pytest.approx(chosen["predicted_floor"]["max_re"])
+    trivial = focalstack.trivial_lightfield(rendered.stack)
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", TruthFloorWarning)  # an error far above the floor: no warning
+        assert score_lightfield(trivial, rendered.lightfield)["max_re"] > 2 * result["truth_floor_max_re"]
