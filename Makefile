@@ -24,6 +24,7 @@ $(STAMP): pyproject.toml constraints.txt tools/ensure-llvm.sh tools/ensure-chrom
 # reconstruct it with five solvers at their data-chosen defaults (--truth only records the error per
 # iteration), score them and write $(DEMO)/report.md with its figures: the trivial baseline
 # (every view = S_ref / w_ref) as the first row, refocused images at the two disks' depths.
+# Then the depth of the tv reconstruction and of the truth, scored against the ray-traced depth.
 DEMO         := $(OUT)/demo
 DEMO_RENDER  := --resolution 151 --views 11 --spp 32 --seed 0
 DEMO_TRUTH   := $(DEMO)/render/lightfield.exr
@@ -43,9 +44,17 @@ demo: $(STAMP)
 	    $(foreach z,$(DEMO_DEPTHS),--refocus-depth $(z)) \
 	    --figure "Detector placement (Fourier-slice rule, 0.3 m to 3 m)=$(DEMO)/placement.png" \
 	    --figure "Rendered focal stack (previews)=$(DEMO)/render/stack_sheet.png" \
+	    --figure "Rendered ground-truth light field (every view)=$(DEMO)/render/lightfield_sheet.png" \
 	    --figure "Refocusing error of tv against depth, and its views' PSNR=$(DEMO)/score_tv.png"
-	$(PY) -m focalstack view $(DEMO)/recon_tv.exr --truth $(DEMO_TRUTH) --stack $(DEMO)/render/stack.exr -o $(DEMO)/viewer
-	printf '\n[Interactive viewer of the tv reconstruction](viewer/index.html) (open it in a browser).\n' >> $(DEMO)/report.md
+	$(PY) -m focalstack view $(foreach s,$(DEMO_SOLVERS),$(DEMO)/recon_$(s).exr) --truth $(DEMO_TRUTH) \
+	    --stack $(DEMO)/render/stack.exr -o $(DEMO)/viewer
+	printf '\n[Interactive viewer of the five reconstructions](viewer/index.html) (open it in a browser; the switch picks one).\n' >> $(DEMO)/report.md
+	$(PY) -m focalstack depth $(DEMO)/recon_tv.exr -o $(DEMO)/depth_tv --truth $(DEMO)/render/depth.exr
+	$(PY) -m focalstack depth $(DEMO_TRUTH) -o $(DEMO)/depth_truth --truth $(DEMO)/render/depth.exr
+	$(PY) -c "from focalstack.cli.depth import scores_markdown; print(scores_markdown([ \
+	    ('tv reconstruction', '$(DEMO)/depth_tv_depth_scores.json'), \
+	    ('ground-truth light field', '$(DEMO)/depth_truth_depth_scores.json')], figure='depth_tv_depth.png'), end='')" \
+	    >> $(DEMO)/report.md
 	@echo "demo report: $(DEMO)/report.md"
 	@echo "demo viewer: $(DEMO)/viewer/index.html"
 
@@ -68,10 +77,13 @@ render: $(STAMP)
 
 # Ratios measured in one run: the renderer against Mitsuba's thinlens, the solvers at equal error, and the
 # data-chosen parameters against the best of a sweep on the issue-18 panel (out/bench/panel.md: its table).
+# sampling.py: Mitsuba's samplers, the truth's noise floor per second and whether the passes' spread predicts the error.
 bench: $(STAMP)
 	$(PY) bench/render.py --out $(OUT)/bench/render.json
 	$(PY) bench/recon.py --out $(OUT)/bench/recon.json
 	$(PY) bench/panel.py --out $(OUT)/bench/panel.json --cache $(OUT)/bench/renders
+	$(PY) bench/viewer.py --out $(OUT)/bench/viewer.json
+	$(PY) bench/sampling.py --out $(OUT)/bench/sampling.json
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -23,10 +23,11 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from focalstack.camera import GRIDS, Camera
+from focalstack.camera import GRIDS, Camera, shear_of_distance
 from focalstack.checks import integer, is_number, number
 from focalstack.errors import FocalstackError
 from focalstack.output import json_default, write_atomic
+from focalstack.placement import image_distance, object_distance
 
 FORMAT_VERSION = 1
 #: Format versions the readers understand; a file without a version is version 1.
@@ -250,12 +251,17 @@ def header_attributes(path: str | os.PathLike) -> list[str]:
     return sorted(_open_exr(Path(path), header_only=True)[0])
 
 
+#: Header attribute -> what a file with it holds (the hint of a reader handed another kind of file).
+_KINDS = {"focalstack": "focal stack", "lightfield": "light field", "depth": "ground-truth depth map",
+          "product": "product image (refocus, views, depth estimate ...)"}
+
+
 def _read_exr(path: str | os.PathLike, attribute: str, what: str) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     path = Path(path)
     header, channels = _open_exr(path)
     if attribute not in header:
-        other = [a for a in ("focalstack", "lightfield") if a in header]
-        hint = f"; it is a {'focal stack' if other[0] == 'focalstack' else 'light field'}" if other else ""
+        other = [kind for a, kind in _KINDS.items() if a in header and a != attribute]
+        hint = f"; it is a {other[0]}" if other else ""
         raise FocalstackError(f"{path}: not a focalstack {what}: the header has no '{attribute}' attribute{hint}")
     try:
         meta = json.loads(header[attribute])
@@ -411,6 +417,177 @@ def read_lightfield(path: str | os.PathLike) -> LightField:
     data[camera.open_cells] = views
     extra = {k: v for k, v in meta.items() if k not in _LF_KEYS}
     return LightField(data, camera, margin, meta.get("provenance", {}), extra)
+
+
+# ---------------------------------------------------------------------- ground-truth depth
+#: Header attribute of a ground-truth depth file, and its two channels.
+DEPTH_ATTRIBUTE = "depth"
+DEPTH_CHANNELS = ("Z", "disparity")
+#: Relative tolerance of a depth file's disparity against that of its ``Z`` (both stored as float32),
+#: relative to the disparity scale ``1 + F_ref du / (dx z)`` of each pixel.
+DISPARITY_RTOL = 1e-5
+_DEPTH_KEYS = ("format", "version", "camera", "planes", "reference_distance", "channels_meaning", "provenance")
+_DEPTH_MEANING = {
+    "Z": "object distance [m] along the optical axis (camera frame) of the first surface met by the ray from the "
+         "aperture centre (u = v = 0) through the pixel centre; +inf where the ray meets nothing",
+    "disparity": "HCI disparity [px per view step]: d = -(F_ref/F(Z) - 1) du/dx, positive for objects nearer than "
+                 "the reference plane's focus; where Z = +inf, the disparity of infinity (or below it)",
+}
+
+
+def disparity_scale(camera: Camera) -> float:
+    r"""``K = F_ref du / dx`` [m px]: the disparity is :math:`d = K (1/z - 1/z_{ref})` pixels per view step."""
+    return camera.reference_distance * camera.du / camera.pixel_pitch
+
+
+def disparity_of_depth(camera: Camera, depth: float | np.ndarray) -> np.ndarray:
+    r"""Disparity in the HCI sense [px per view step] of objects at ``depth`` [m] (``inf`` allowed).
+
+    An object imaged at ``F`` moves by ``(F_ref/F - 1) du/dx`` pixels per view step
+    (``DESIGN.md`` section 2); the HCI benchmark counts the opposite direction, so
+
+    .. math:: d = -(F_{ref}/F - 1)\,\frac{du}{dx} = K\Big(\frac1z - \frac1{z_{ref}}\Big), \qquad K = \frac{F_{ref}\,du}{dx},
+
+    with ``1/F = 1/f - 1/z``: positive for objects nearer than the reference plane's focus
+    ``z_ref``, zero there, ``-K/z_ref`` at infinity. Depths at or inside the focal length are refused.
+    """
+    depth = np.asarray(depth, dtype=float)
+    if np.any(~(depth > camera.focal_length)):
+        raise FocalstackError(f"object distances must lie beyond the focal length {camera.focal_length} m, "
+                              f"got {np.atleast_1d(depth).min():.6g} m")
+    shear = shear_of_distance(camera.reference_distance, image_distance(camera.focal_length, depth))
+    return -shear * camera.du / camera.pixel_pitch
+
+
+def depth_of_disparity(camera: Camera, disparity: float | np.ndarray) -> np.ndarray:
+    """Object distance [m] of an HCI disparity (inverse of :func:`disparity_of_depth`); ``inf`` at or below infinity's."""
+    shear = -np.asarray(disparity, dtype=float) * camera.pixel_pitch / camera.du
+    with np.errstate(divide="ignore", invalid="ignore"):
+        distance = camera.reference_distance / (1.0 + shear)
+        z = object_distance(camera.focal_length, distance)
+    return np.where((distance > camera.focal_length) & np.isfinite(z) & (z > 0), z, np.inf)
+
+
+@dataclass
+class DepthTruth:
+    """Ground-truth depth of the central view on a camera's field of view (``n_y x n_x``, float64).
+
+    The central view is the pinhole at the aperture centre ``u = v = 0``, the point the
+    plane sweep of :func:`focalstack.lightfield.products.depth_map` shears about.
+
+    Attributes
+    ----------
+    depth : ndarray
+        ``Z`` [m], the distance along the optical axis of the first surface on each
+        pixel's central ray; ``+inf`` where that ray meets nothing (an invalid pixel).
+    disparity : ndarray
+        HCI disparity [px per view step] (:func:`disparity_of_depth`); where ``Z`` is
+        ``+inf`` the disparity of infinity (a benchmark file may hold less).
+    camera : Camera
+        The camera whose central view this is.
+    provenance, extra : dict
+        How it was made; further header entries.
+    """
+
+    depth: np.ndarray
+    disparity: np.ndarray
+    camera: Camera
+    provenance: dict[str, Any] = field(default_factory=dict)
+    extra: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        for name in ("depth", "disparity"):
+            value = np.asarray(getattr(self, name), dtype=np.float64)
+            if value.shape != self.camera.resolution:
+                raise FocalstackError(f"the depth truth's {name} has shape {value.shape}, but its camera needs "
+                                      f"{self.camera.resolution}")
+            setattr(self, name, value)
+        problem = _depth_problem(self.depth, self.disparity, self.camera)
+        if problem is not None:
+            raise FocalstackError(f"depth truth: {problem}")
+
+    @classmethod
+    def from_depth(cls, depth: np.ndarray, camera: Camera, provenance: dict[str, Any] | None = None,
+                   extra: dict[str, Any] | None = None) -> "DepthTruth":
+        """The truth of a depth map ``Z`` [m] (``+inf`` where nothing is hit), its disparity derived."""
+        depth = np.asarray(depth, dtype=np.float64)
+        return cls(depth, disparity_of_depth(camera, depth), camera, dict(provenance or {}), dict(extra or {}))
+
+    @classmethod
+    def from_disparity(cls, disparity: np.ndarray, camera: Camera, provenance: dict[str, Any] | None = None,
+                       extra: dict[str, Any] | None = None) -> "DepthTruth":
+        """The truth of an HCI disparity map, its depth derived (:func:`depth_of_disparity`)."""
+        disparity = np.asarray(disparity, dtype=np.float64)
+        return cls(depth_of_disparity(camera, disparity), disparity, camera, dict(provenance or {}), dict(extra or {}))
+
+    @property
+    def valid(self) -> np.ndarray:
+        """Pixels with a finite depth (their central ray met a surface)."""
+        return np.isfinite(self.depth)
+
+    def __repr__(self) -> str:
+        ny, nx = self.camera.resolution
+        return f"DepthTruth({nx} x {ny} px, {int(self.valid.sum())} valid{_render(self.provenance)})"
+
+
+def _depth_problem(depth: np.ndarray, disparity: np.ndarray, camera: Camera) -> str | None:
+    """Why a pair of ``Z`` and disparity maps is not a depth truth of ``camera`` (``None`` when it is)."""
+    if np.isnan(depth).any() or np.isnan(disparity).any():
+        which = "Z" if np.isnan(depth).any() else "disparity"
+        return f"channel {which} contains NaN values"
+    if not np.isfinite(disparity).all():
+        return "channel disparity contains infinite values"
+    finite = np.isfinite(depth)
+    if (depth == -np.inf).any() or (depth[finite] <= camera.focal_length).any():
+        low = float(np.min(depth))
+        return (f"channel Z holds {low:.6g} m, not an object distance beyond the focal length "
+                f"{camera.focal_length} m (or +inf)")
+    scale = disparity_scale(camera)
+    z_ref = float(object_distance(camera.focal_length, camera.reference_distance))
+    expected = disparity_of_depth(camera, depth)
+    tolerance = DISPARITY_RTOL * (1.0 + scale / np.where(finite, depth, np.inf) + scale / z_ref)
+    bad = np.where(finite, np.abs(disparity - expected) > tolerance, disparity > expected + tolerance)
+    if bad.any():
+        k = np.unravel_index(int(np.argmax(bad)), bad.shape)
+        return (f"the disparity {disparity[k]:.6g} px at row {k[0]}, column {k[1]} is not that of its Z "
+                f"{depth[k]:.6g} m ({expected[k]:.6g} px with this camera): metadata and pixels disagree")
+    return None
+
+
+def write_depth_truth(path: str | os.PathLike, truth: DepthTruth) -> Path:
+    """Write a ground-truth depth map atomically: channels ``Z`` [m] and ``disparity`` [px], float32.
+
+    ``Z`` is ``+inf`` (an IEEE infinity in the file) where the central ray meets nothing.
+    The header ``depth`` holds the camera, the meaning of each channel and the provenance.
+    """
+    meta = {"format": "depth", "version": FORMAT_VERSION, **truth.camera.to_metadata(),
+            "channels_meaning": _DEPTH_MEANING, "provenance": truth.provenance, **truth.extra}
+    return _write_exr(Path(path), {"Z": truth.depth, "disparity": truth.disparity}, DEPTH_ATTRIBUTE, meta)
+
+
+def read_depth_truth(path: str | os.PathLike) -> DepthTruth:
+    """Read and check a depth map written by :func:`write_depth_truth`; any other file is refused in one line."""
+    path = Path(path)
+    meta, channels = _read_exr(path, DEPTH_ATTRIBUTE, "ground-truth depth map")
+    _check_version(path, meta)
+    if meta.get("format") != "depth":
+        raise FocalstackError(f"{path}: metadata 'format' must be 'depth', got {meta.get('format')!r}")
+    camera = _camera(path, meta)
+    names = sorted(channels)
+    if names != sorted(DEPTH_CHANNELS):
+        raise FocalstackError(f"{path}: a depth map has the channels {', '.join(DEPTH_CHANNELS)}, this file "
+                              f"{', '.join(names) or 'none'}")
+    ny, nx = camera.resolution
+    for name in DEPTH_CHANNELS:
+        if channels[name].shape != camera.resolution:
+            raise FocalstackError(f"{path}: channel {name} is {channels[name].shape[1]} x {channels[name].shape[0]} "
+                                  f"pixels, the metadata says {nx} x {ny}")
+    depth, disparity = (channels[name].astype(np.float64) for name in DEPTH_CHANNELS)
+    problem = _depth_problem(depth, disparity, camera)
+    if problem is not None:
+        raise FocalstackError(f"{path}: {problem}")
+    extra = {k: v for k, v in meta.items() if k not in _DEPTH_KEYS}
+    return DepthTruth(depth, disparity, camera, meta.get("provenance", {}), extra)
 
 
 # ---------------------------------------------------------------------- previews

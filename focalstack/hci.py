@@ -42,6 +42,13 @@ The views are decoded from sRGB to linear RGB. They are pinhole samples of the
 aperture (the benchmark renders at ``fstop`` 100), not means over an aperture
 cell. A focus distance of 0 (the benchmark's "focused at infinity") has no
 thin-lens equivalent with a real reference plane and is refused.
+
+Where the folder holds the benchmark's ground truth ``gt_disp_lowres.pfm`` (the centre
+camera's disparity ``d`` at the views' resolution), :func:`read_hci_truth` reads it as a
+:class:`focalstack.files.DepthTruth`: the benchmark's ``d`` is the HCI disparity of our
+depth files as it is (same sign and unit), and the depth is ``Z`` of the relation above
+(:func:`focalstack.files.depth_of_disparity` on the mapped camera, equal to
+:meth:`HCIParameters.depth`).
 """
 
 from __future__ import annotations
@@ -59,7 +66,7 @@ import numpy as np
 from focalstack.camera import Camera, Plane
 from focalstack.checks import number
 from focalstack.errors import FocalstackError
-from focalstack.files import LightField
+from focalstack.files import DepthTruth, LightField
 from focalstack.provenance import provenance
 
 #: Keys of parameters.cfg the import needs: section -> keys.
@@ -68,6 +75,10 @@ REQUIRED = {
     "extrinsics": ("num_cams_x", "num_cams_y", "baseline_mm", "focus_distance_m"),
 }
 _VIEW = re.compile(r"input_Cam(\d{3})\.png$")
+#: The benchmark's ground-truth disparity of the centre camera, at the views' resolution.
+HCI_DISPARITY = "gt_disp_lowres.pfm"
+#: Largest PFM header line read (a PFM header is three short lines).
+_PFM_LINE = 256
 
 
 @dataclass(frozen=True)
@@ -281,3 +292,65 @@ def read_hci(folder: str | os.PathLike, *, progress=None) -> LightField:
     record = provenance(source=str(folder.resolve()), importer="focalstack.hci", hci_parameters=params.raw,
                         hci_mapping=params.mapping())
     return LightField(data, camera, 0, record)
+
+
+def read_pfm(path: str | os.PathLike) -> np.ndarray:
+    """A one-channel PFM image (``Pf``) as float64 ``[row, column]``, top row first.
+
+    PFM stores rows bottom to top, little-endian for a negative scale, big-endian
+    for a positive one. A colour PFM (``PF``), a malformed header or too few or too
+    many bytes are refused in one line naming the file.
+    """
+    path = Path(path)
+    try:
+        with open(path, "rb") as fh:
+            lines = [fh.readline(_PFM_LINE) for _ in range(3)]
+            body = fh.read()
+    except OSError as exc:
+        raise FocalstackError(f"{path}: cannot read: {exc.strerror or exc}") from None
+    magic = lines[0].strip()
+    if magic == b"PF":
+        raise FocalstackError(f"{path}: a colour PFM (PF); a disparity map has one channel (Pf)")
+    try:
+        if magic != b"Pf":
+            raise ValueError
+        width, height = (int(v) for v in lines[1].split())
+        scale = float(lines[2])
+        if width < 1 or height < 1 or not math.isfinite(scale) or scale == 0:
+            raise ValueError
+    except ValueError:
+        raise FocalstackError(f"{path}: not a PFM image (its header must be 'Pf', 'width height' and a "
+                              f"non-zero scale)") from None
+    expected = 4 * width * height
+    if len(body) != expected:
+        raise FocalstackError(f"{path}: {width} x {height} PFM pixels need {expected} bytes of data, the file has "
+                              f"{len(body)} (truncated or not a PFM?)")
+    data = np.frombuffer(body, dtype="<f4" if scale < 0 else ">f4").reshape(height, width)
+    return np.flipud(data).astype(np.float64)
+
+
+def read_hci_truth(folder: str | os.PathLike, camera: Camera | None = None) -> DepthTruth | None:
+    """The ground-truth depth of a benchmark folder from its :data:`HCI_DISPARITY`, or ``None`` without one.
+
+    ``camera`` is the light field's (default: that of the folder's ``parameters.cfg``).
+    The disparity must have the views' size and be finite.
+    """
+    folder = Path(folder)
+    path = folder / HCI_DISPARITY
+    if not path.is_file():
+        return None
+    if camera is None:
+        camera = read_parameters(folder).camera()
+    disparity = read_pfm(path)
+    if disparity.shape != camera.resolution:
+        raise FocalstackError(f"{path}: {disparity.shape[1]} x {disparity.shape[0]} pixels, but the views are "
+                              f"{camera.resolution[1]} x {camera.resolution[0]}")
+    if not np.isfinite(disparity).all():
+        raise FocalstackError(f"{path}: the disparity holds NaN or infinite values")
+    record = provenance(source=str(path.resolve()), importer="focalstack.hci",
+                        method=f"{HCI_DISPARITY}: the benchmark's disparity of the centre camera, taken as it is; "
+                               "Z from it through the camera mapping (1/Z = 1/focus_distance + d p / (baseline f))")
+    try:
+        return DepthTruth.from_disparity(disparity, camera, record)
+    except FocalstackError as exc:
+        raise FocalstackError(f"{path}: {exc}") from None

@@ -13,6 +13,7 @@ that an unwritable destination fails first, in one line.
 from __future__ import annotations
 
 import contextlib
+import errno
 import fnmatch
 import json
 import math
@@ -20,8 +21,10 @@ import os
 import re
 import secrets
 import shutil
+import signal
 import socket
 import tempfile
+import threading
 import time
 import zlib
 from pathlib import Path
@@ -46,8 +49,9 @@ def check_output_folder(folder: str | os.PathLike) -> Path:
         try:  # a probe, not os.access: root may "access" folders (/proc, read-only mounts) it cannot write
             with tempfile.TemporaryFile(dir=existing):
                 pass
-        except OSError as exc:
-            raise FocalstackError(f"cannot create the output folder {folder}: {existing} is not writable "
+        except OSError as exc:  # an existing folder is written into, a missing one created
+            verb = "write into" if existing == folder else "create"
+            raise FocalstackError(f"cannot {verb} the output folder {folder}: {existing} is not writable "
                                   f"({exc.strerror or exc})") from None
     return folder
 
@@ -226,6 +230,13 @@ def file_set(folder: str | os.PathLike, *, drop: tuple[str, ...] = ()) -> Iterat
     that the new set does not have are removed (so no member of an older set stays
     beside the new one). When the block fails or is interrupted, the stage is removed
     and ``folder`` keeps its old set. Errors name the paths in ``folder``, not the stage.
+
+    The move has two steps. First every staged file goes to a hidden temporary beside
+    its destination (copied where that folder lies on another file system), which can
+    fail (a full disk, a read-only mount) without touching the old set. Then each is
+    renamed onto its destination within its own folder, with SIGINT and SIGTERM held
+    until the whole set is in place and the folder locked against another set moving
+    into it at the same time (two renders into one folder leave one whole set, the later one).
     """
     folder = output_folder(folder)
     clean_stale_temporaries(folder)
@@ -234,6 +245,7 @@ def file_set(folder: str | os.PathLike, *, drop: tuple[str, ...] = ()) -> Iterat
         stage.mkdir()
     except OSError as exc:
         raise FocalstackError(f"cannot write into {folder}: {exc.strerror or exc}") from None
+    placed: list[tuple[Path, Path]] = []  # (hidden temporary beside the destination, destination)
     try:
         try:
             yield stage
@@ -244,17 +256,86 @@ def file_set(folder: str | os.PathLike, *, drop: tuple[str, ...] = ()) -> Iterat
             output_folder((folder / rel).parent)
             if (folder / rel).is_dir():
                 raise FocalstackError(f"cannot write {folder / rel}: it is a folder")
-        for rel in staged:
+        cleaned = {folder}
+        for rel in staged:  # step 1: beside each destination, on its file system; the old set untouched
+            target = folder / rel
+            if target.parent not in cleaned:  # a killed mover's temporaries in a sub-folder
+                clean_stale_temporaries(target.parent)
+                cleaned.add(target.parent)
+            beside = target.parent / temporary_name(target.name, target.suffix)
+            placed.append((beside, target))
             try:
-                os.replace(stage / rel, folder / rel)
+                try:
+                    os.replace(stage / rel, beside)
+                except OSError as exc:
+                    if exc.errno != errno.EXDEV:
+                        raise
+                    shutil.copyfile(stage / rel, beside)  # another file system mounted inside the folder
             except OSError as exc:
-                raise FocalstackError(f"cannot write {folder / rel}: {exc.strerror or exc}") from None
-        for pattern in drop:
-            for old in folder.glob(pattern):
-                if old.is_file() and old.relative_to(folder) not in staged:
-                    old.unlink()
+                raise FocalstackError(f"cannot write {target}: {exc.strerror or exc}") from None
+        with _locked(folder), _signals_held():  # step 2: renames within each folder, as one set
+            for beside, target in placed:
+                try:
+                    os.replace(beside, target)
+                except OSError as exc:
+                    raise FocalstackError(f"cannot write {target}: {exc.strerror or exc}") from None
+            for pattern in drop:
+                for old in folder.glob(pattern):
+                    if old.is_file() and old.relative_to(folder) not in staged:
+                        old.unlink()
     finally:
+        for beside, _ in placed:
+            with contextlib.suppress(OSError):
+                beside.unlink(missing_ok=True)
         shutil.rmtree(stage, ignore_errors=True)
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM while the block runs and deliver them after it (main thread only).
+
+    Python runs signal handlers in the main thread between bytecodes, so a Ctrl-C in the
+    middle of a set's renames would otherwise leave part of the new set beside the old.
+    """
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+    caught: list[int] = []
+    previous = {}
+    for signum in (signal.SIGINT, signal.SIGTERM):
+        handler = signal.getsignal(signum)
+        if handler is not None:  # None: set outside Python, cannot be restored
+            previous[signum] = signal.signal(signum, lambda number, frame: caught.append(number))
+    try:
+        yield
+    finally:
+        for signum, handler in previous.items():
+            signal.signal(signum, handler)
+        for signum in dict.fromkeys(caught):
+            signal.raise_signal(signum)
+
+
+@contextlib.contextmanager
+def _locked(folder: Path) -> Iterator[None]:
+    """An exclusive advisory lock on ``folder`` (``flock`` on the folder itself: no lock file is left)."""
+    try:
+        import fcntl
+    except ImportError:  # not POSIX: no advisory locks to take
+        yield
+        return
+    try:
+        fd = os.open(folder, os.O_RDONLY)
+    except OSError:
+        yield
+        return
+    try:
+        try:
+            fcntl.flock(fd, fcntl.LOCK_EX)
+        except OSError:  # a file system without flock: move unlocked, as before
+            pass
+        yield
+    finally:
+        os.close(fd)  # closing releases the lock
 
 
 def write_atomic(path: str | os.PathLike, writer: Callable[[Path], None]) -> Path:

@@ -259,8 +259,9 @@ def central_view(camera: Camera) -> tuple[int, int]:
     return int(q[k]), int(p[k])
 
 
-#: A max RE within this factor of the truth's own noise floor is limited by the truth: a warning says so.
-TRUTH_LIMITED_FACTOR = 2.0
+#: A max RE within this factor of the truth's own noise floor is limited by the truth (the project's rule): it is
+#: marked so in tables and figures, and scoring it warns.
+TRUTH_LIMITED_FACTOR = 4.0
 
 
 class TruthFloorWarning(UserWarning):

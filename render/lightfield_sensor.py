@@ -18,6 +18,7 @@ from __future__ import annotations
 
 import drjit as dr
 import mitsuba as mi
+import numpy as np
 
 from focalstack import checks
 from focalstack.errors import FocalstackError
@@ -151,6 +152,24 @@ class LightFieldSensor(mi.Sensor):
         v = dr.gather(mi.Float, self._cell_v, cell) + (sample3.y - 0.5) * self.du
         origin, direction = lens_ray(-x * self._object_pitch, -y * self._object_pitch, self._object_distance, u, v)
         return finish_ray(self, time, sample1, origin, direction, mi.Float(1.0), active)
+
+    def pinhole_rays(self, u: float = 0.0, v: float = 0.0) -> mi.Ray3f:
+        """One ray per pixel of the field of view (the margin left out), row-major, from the stored
+        aperture point ``(u, v)`` [m] (default the aperture centre) through each pixel's centre.
+
+        The same geometry as :meth:`sample_ray` with the position sample at the pixel centre
+        and the aperture sample at ``(u, v)``: the central view's pinhole ray of every
+        pixel (``focalstack.render.pipeline.central_depth`` casts them for the depth truth).
+        """
+        tile_x, tile_y = self.tile_size
+        n_x, n_y = tile_x - 2 * self.margin, tile_y - 2 * self.margin
+        # Stored pixel centres relative to the view centre, in pixels: m - (n - 1)/2.
+        y, x = np.meshgrid(np.arange(n_y) - (n_y - 1) / 2, np.arange(n_x) - (n_x - 1) / 2, indexing="ij")
+        x, y = mi.Float(x.ravel().astype(np.float32)), mi.Float(y.ravel().astype(np.float32))
+        origin, direction = lens_ray(-x * self._object_pitch, -y * self._object_pitch, self._object_distance,
+                                     mi.Float(float(u)), mi.Float(float(v)))
+        to_world = self.world_transform()
+        return mi.Ray3f(to_world @ origin, dr.normalize(to_world @ direction))
 
     sample_ray_differential = sample_ray_differential  # optics: the ray of sample_ray, no differentials
     sample_direction = unsupported(PLUGIN, "sample_direction")

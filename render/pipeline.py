@@ -20,6 +20,10 @@ which keeps each pixel inside one block (:func:`pass_plan`). CUDA variants reduc
 in hardware order and are not bit for bit reproducible.
 Both sensor dictionaries are available on their own (:func:`stack_sensor`,
 :func:`lightfield_sensor`) for hand-made scenes.
+
+The ground-truth depth of the central view (:func:`central_depth`) is ray cast, not
+sampled: one ray per pixel from the aperture centre through the pixel centre, so it is
+deterministic and costs one intersection per pixel.
 """
 
 from __future__ import annotations
@@ -33,7 +37,7 @@ import numpy as np
 from focalstack import checks, scenes
 from focalstack.camera import Camera
 from focalstack.errors import FocalstackError
-from focalstack.files import FocalStack, LightField
+from focalstack.files import DepthTruth, FocalStack, LightField
 from focalstack.noise import MC_VARIANCE_KEY
 from focalstack.progress import progress_bar
 from focalstack.provenance import new_render_id, provenance
@@ -48,6 +52,20 @@ MAX_SAMPLES_PER_PASS = 1 << 23
 #: a pass of a power of two up to this many samples per pixel keeps every pixel's samples in one block.
 LLVM_BLOCK_SIZE = 1 << 14
 
+#: Mitsuba sampler of the stack and the light field. ``bench/sampling.py`` (issue 21; 48 px, 5 x 5 views,
+#: 4 and 16 spp per pass) measured the others. ``stratified`` and ``ldsampler`` passes under-predict their
+#: error against a high-spp reference (``stratified`` by 15-22 % on the disks' light field, ``ldsampler`` by
+#: 67-72 % at 4 spp per pass, two seeds), which would falsify the variance the weighting divides by. ``multijitter`` keeps
+#: it on the disks (within 5 %) and reaches the same floor in 1.2-1.3 x less time on the disks' light field,
+#: 1.6-2.5 x on their stack and 1.9-4.7 x on the room's, but it stays ``independent``: full-size light fields
+#: get 1-2 spp per pass (:func:`pass_plan`), where no sampler stratifies anything; the pass plan's powers of
+#: two are not all counts ``multijitter`` takes (32, 128, 512 become 35, 132, 528; ``ldsampler`` and
+#: ``orthogonal`` also round 1 up to 4); the pass-spread variance assumes a per-sample variance that does not
+#: depend on the pass size, which stratified passes of unequal size break; and on the path-traced room the
+#: check scatters too much to confirm it (``independent`` 0.84-1.10, ``multijitter`` 0.70-1.58).
+#: ``tests/render/test_sampler_variance.py`` checks that this sampler's passes predict the error.
+SAMPLER = "independent"
+
 #: Seed streams of the two renders.
 STACK_STREAM, LIGHTFIELD_STREAM = 0, 1
 #: Seed streams of the two pilot stack renders of :func:`pilot_noise` (independent of the final renders).
@@ -56,6 +74,12 @@ PILOT_STREAMS = (2, 3)
 LIGHTFIELD_PILOT_STREAMS = (4, 5)
 #: Key of the per-view Monte Carlo variance in a rendered light field's provenance.
 VIEW_VARIANCE_KEY = "mc_variance_per_view"
+#: Name (Mitsuba id) of the one-view light-field sensor whose pinhole rays give the depth truth.
+DEPTH_SENSOR = "central_pinhole"
+#: How the depth truth is made, for its provenance.
+DEPTH_METHOD = ("ray cast (Mitsuba ray_intersect), one ray per pixel at the pixel centre from the aperture centre "
+                "u = v = 0 (the central view's pinhole) towards the reference plane's conjugate of the pixel; Z is "
+                "the camera-frame z of the first surface hit, +inf where the ray meets nothing")
 
 
 def _csv(values) -> str:
@@ -79,7 +103,7 @@ def stack_sensor(camera: Camera, variant: str, *, grid: str = "physical", apertu
               "weights": _csv(camera.weights), "pixel_pitch": camera.pixel_pitch,
               "reference_distance": camera.reference_distance, "grid": grid, "aperture": aperture,
               "cos4": bool(cos4), "film": film(camera.n_planes * n_x, n_y, variant),
-              "sampler": {"type": "independent"}}
+              "sampler": {"type": SAMPLER}}
     if aperture == "cells":
         sensor |= {"views": f"{camera.views[0]}, {camera.views[1]}", "du": camera.du}
     return sensor
@@ -95,7 +119,40 @@ def lightfield_sensor(camera: Camera, variant: str, *, margin: int = 0) -> dict[
             "pixel_pitch": camera.pixel_pitch, "views": f"{camera.views[0]}, {camera.views[1]}",
             "du": camera.du, "margin": int(margin),
             "film": film(columns * (n_x + 2 * margin), rows * (n_y + 2 * margin), variant),
-            "sampler": {"type": "independent"}}
+            "sampler": {"type": SAMPLER}}
+
+
+def depth_sensor(camera: Camera, variant: str) -> dict[str, Any]:
+    """A one-view ``lightfield`` sensor (its only cell at the aperture centre) on the camera's field of view.
+
+    Its :meth:`~focalstack.render.lightfield_sensor.LightFieldSensor.pinhole_rays` are the
+    central view's rays of the camera's light field (same lens, plane and pitch); it is
+    never rendered, so its film is never filled.
+    """
+    sensor = lightfield_sensor(camera, variant)
+    n_y, n_x = camera.resolution
+    return sensor | {"views": "1, 1", "du": camera.du, "film": film(n_x, n_y, variant)}
+
+
+def central_depth(mi_scene, sensor) -> np.ndarray:
+    """Camera-frame ``Z`` [m] of the first surface on each pixel's central pinhole ray, ``(n_y, n_x)`` float64.
+
+    ``sensor`` is a ``lightfield`` sensor of the scene (:func:`depth_sensor`); its
+    :meth:`pinhole_rays` from ``u = v = 0`` are intersected with the scene's shapes
+    (every shape counts, emitters included: what the camera's first bounce sees).
+    A ray that meets nothing gives ``+inf``. One ray per pixel, at the pixel centre:
+    a point sample of the depth (a pixel that straddles an edge takes the depth of
+    the surface under its centre), deterministic, no noise.
+    """
+    import drjit as dr
+
+    rays = sensor.pinhole_rays(0.0, 0.0)
+    si = mi_scene.ray_intersect(rays)
+    local = sensor.world_transform().inverse() @ si.p
+    z = dr.select(si.is_valid(), local.z, dr.inf)
+    tile_x, tile_y = sensor.tile_size
+    shape = (tile_y - 2 * sensor.margin, tile_x - 2 * sensor.margin)
+    return np.array(z, dtype=np.float64).reshape(shape)
 
 
 def load(scene_dict: dict[str, Any]):
@@ -281,16 +338,20 @@ def pilot_lightfields(scene: "Scene", *, spp: int = 1) -> tuple[LightField, Ligh
 
 @dataclass
 class Rendered:
-    """The products of :func:`render_scene`; ``seconds`` maps ``"stack"``/``"lightfield"`` to wall time [s]."""
+    """The products of :func:`render_scene`; ``seconds`` maps ``"stack"``/``"lightfield"``/``"depth"`` to wall time [s].
+
+    ``depth`` is the ground-truth depth of the central view (:func:`central_depth`), when asked for.
+    """
 
     stack: FocalStack
     lightfield: LightField | None
     seconds: dict[str, float] = field(default_factory=dict)
+    depth: DepthTruth | None = None
 
 
 def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = False,
                  sampling: dict[str, Any] | None = None, lightfield_spp: int | None = None,
-                 render_id: str | None = None) -> Rendered:
+                 render_id: str | None = None, depth: bool = True) -> Rendered:
     """Render the focal stack (and the light field) of ``scene`` with its render settings.
 
     Parameters
@@ -311,6 +372,9 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
         with the light field of an earlier render of the same scene (a study's one truth
         and its many designs) takes that render's id, so that
         :func:`focalstack.provenance.warn_if_different_renders` judges them one render.
+    depth : bool, default True
+        Also ray cast the ground-truth depth of the central view (:func:`central_depth`,
+        one ray per pixel; :class:`focalstack.files.DepthTruth` with the same render id).
 
     Returns
     -------
@@ -331,8 +395,10 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
                                                           aperture=settings.aperture, cos4=settings.cos4))
     if lightfield:
         scene_dict["lightfield_sensor"] = lightfield_sensor(camera, settings.variant, margin=settings.margin)
+    if depth:
+        scene_dict[DEPTH_SENSOR] = depth_sensor(camera, settings.variant)
     mi_scene = load(scene_dict)
-    sensors = {type(s).__name__: s for s in mi_scene.sensors()}
+    sensors = {type(s).__name__: s for s in mi_scene.sensors() if s.id() != DEPTH_SENSOR}
 
     jobs = [("stack", sensors["FocalStackSensor"], STACK_STREAM, settings.spp)]
     if lightfield:
@@ -377,4 +443,12 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     if lightfield:
         field_ = LightField(film_to_lightfield(images["lightfield"], camera, settings.margin), camera,
                             settings.margin, records["lightfield"])
-    return Rendered(stack, field_, seconds)
+    truth = None
+    if depth:
+        start = time.perf_counter()
+        z = central_depth(mi_scene, next(s for s in mi_scene.sensors() if s.id() == DEPTH_SENSOR))
+        seconds["depth"] = time.perf_counter() - start
+        truth = DepthTruth.from_depth(z, camera, provenance(**common, sensor="central pinhole", rays_per_pixel=1,
+                                                            method=DEPTH_METHOD,
+                                                            render_seconds=round(seconds["depth"], 3)))
+    return Rendered(stack, field_, seconds, truth)

@@ -1,4 +1,4 @@
-"""``focalstack render``: render a scene into ``stack.exr``, ``lightfield.exr`` and PNG previews."""
+"""``focalstack render``: render a scene into ``stack.exr``, ``lightfield.exr``, ``depth.exr`` and PNG previews."""
 
 from __future__ import annotations
 
@@ -15,9 +15,9 @@ from focalstack.camera import APERTURES, GRIDS, Camera
 from focalstack.cli.params import Count, Real, common_options, output_option
 from focalstack.design.sampling import MAX_AUTO_SPP, MIN_VIEWS, choose_sampling, shear_per_view_px, spp_for_noise
 from focalstack.errors import FocalstackError
-from focalstack.files import MAX_CHANNELS, write_lightfield, write_png, write_stack
+from focalstack.files import MAX_CHANNELS, write_depth_truth, write_lightfield, write_png, write_stack
 from focalstack.output import file_set, output_folder
-from focalstack.plotting import contact_sheet
+from focalstack.plotting import labelled_sheet, plane_labels, save_figure, view_sheet
 from focalstack.recon.metrics import central_view
 from focalstack.render import require_renderer
 from focalstack.render.pipeline import pilot_noise, render_scene
@@ -33,7 +33,7 @@ from focalstack.simulation import (
 #: ask for: 2^25, a 128 MiB float32 light field per channel (the shipped disks at 11 views hold 15 M).
 MAX_AUTO_LIGHTFIELD_PIXELS = 1 << 25
 #: The files of one render in its output folder (glob patterns): a new render replaces them all.
-RENDER_SET = ("stack.exr", "lightfield.exr", "stack_sheet.png", "central_view.png", "lightfield_sheet.png",
+RENDER_SET = ("stack.exr", "lightfield.exr", "depth.exr", "stack_sheet.png", "central_view.png", "lightfield_sheet.png",
               "previews/plane*.png")
 #: The light field's spp rules of ``--lightfield-spp`` besides a count.
 LIGHTFIELD_SPP_RULES = ("auto", "same")
@@ -43,20 +43,33 @@ BYTES_PER_FILM_VALUE = 24
 
 
 def write_previews(out: Path, stack, lightfield) -> list[Path]:
-    """sRGB previews: each plane (own white level), a contact sheet of ``S_i / w_i``, the central view and all views."""
+    """sRGB previews: each plane (own white level), a labelled sheet of ``S_i / w_i``, the central view and all views.
+
+    ``stack_sheet.png`` titles each plane with its number (from 1), image distance and
+    weight (:func:`focalstack.plotting.plane_labels`); ``lightfield_sheet.png`` puts every
+    view on its aperture cell with the view columns and rows on its axes.
+    """
 
     written = [write_png(out / "previews" / f"plane{i:02d}.png", plane) for i, plane in enumerate(stack.data)]
     weights = stack.camera.weights.reshape(-1, *[1] * (stack.data.ndim - 1))
     # Dividing by w_i shows every plane at the scale of the mean radiance J_i, with one white level.
-    written.append(write_png(out / "stack_sheet.png", contact_sheet(stack.data / weights, stack.camera.n_planes)))
+    written.append(save_figure(stack_sheet_figure(stack.data / weights, stack.camera), out / "stack_sheet.png"))
     if lightfield is not None:
         cam = lightfield.camera
         q, p = central_view(cam)
         white = float(np.percentile(lightfield.data[cam.open_cells], 99.5))
         written.append(write_png(out / "central_view.png", lightfield.data[q, p], white=white))
-        views = lightfield.data.reshape(-1, *lightfield.data.shape[2:])
-        written.append(write_png(out / "lightfield_sheet.png", contact_sheet(views, cam.views[1]), white=white))
+        written.append(save_figure(view_sheet(lightfield.data, white=white,
+                                              title=f"all {cam.views[0]} x {cam.views[1]} views ({cam.n_open} open), "
+                                                    f"margin {lightfield.margin} px"),
+                                   out / "lightfield_sheet.png"))
     return written
+
+
+def stack_sheet_figure(planes: np.ndarray, camera: Camera):
+    """The planes ``S_i / w_i`` side by side at one white level, each labelled ``plane k: F = ... mm, w = ...``."""
+    return labelled_sheet(planes, plane_labels(camera),
+                          title="S_i / w_i: each plane divided by its detection weight (one white level)")
 
 
 def parse_views(ctx, param, value: str) -> str | int:
@@ -239,7 +252,9 @@ def render(scene: str, out_dir: Path, spp: str | int, noise_target: float, pilot
     """Render SCENE (a shipped name such as disks, room, uniform, or a .toml path) with Mitsuba.
 
     Writes OUT/stack.exr (one channel per plane, signal w_i J_i), OUT/lightfield.exr
-    (one channel per open view, radiance on the reference plane) and sRGB previews.
+    (one channel per open view, radiance on the reference plane), OUT/depth.exr (the
+    central view's true depth Z [m], +inf where nothing is hit, and its HCI disparity
+    [px per view step], ray cast once per pixel centre) and sRGB previews.
     The options override the scene's [render] table (refused with a -D of the same
     key); -D overrides any key. The chosen views and spp and why (with the pilot's
     noise measurement) are printed and recorded under "sampling" in both files'
@@ -350,6 +365,8 @@ def _write_render_set(out_dir: Path, result) -> list[Path]:
         write_stack(stage / "stack.exr", result.stack)
         if result.lightfield is not None:
             write_lightfield(stage / "lightfield.exr", result.lightfield)
+        if result.depth is not None:
+            write_depth_truth(stage / "depth.exr", result.depth)
         previews = write_previews(stage, result.stack, result.lightfield)
     return previews
 
@@ -365,4 +382,10 @@ def _echo_written(out_dir: Path, camera: Camera, settings: scenes.RenderSettings
         click.echo(f"light field: {camera.n_open} views of {n_x + 2 * m} x {n_y + 2 * m} px in "
                    f"{result.seconds['lightfield']:.2f} s ({len(result.lightfield.provenance['passes'])} passes) "
                    f"-> {out_dir / 'lightfield.exr'}")
+    if result.depth is not None:
+        valid = result.depth.valid
+        span = (f", {result.depth.depth[valid].min() * 1e3:.1f} to {result.depth.depth[valid].max() * 1e3:.1f} mm"
+                if valid.any() else "")
+        click.echo(f"depth truth: central view, one ray per pixel, {int(valid.sum())} of {valid.size} px on a surface"
+                   f"{span} in {result.seconds['depth']:.2f} s -> {out_dir / 'depth.exr'}")
     click.echo(f"previews: {len(previews)} PNG files in {out_dir} (render {result.stack.provenance['render_id']})")

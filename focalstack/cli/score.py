@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import warnings
+from typing import Sequence
 
 import click
 import numpy as np
@@ -11,9 +12,9 @@ from focalstack.cli.params import common_options
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield
 from focalstack.output import refuse_overwrite, strict_json
-from focalstack.plotting import new_figure, save_figure
+from focalstack.plotting import mark_objects, mark_truth_floor, new_figure, object_depths, save_figure
 from focalstack.provenance import warn_if_different_renders
-from focalstack.recon.metrics import TruthFloorWarning, score_lightfield, truth_noise_floor
+from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR, TruthFloorWarning, score_lightfield, truth_noise_floor
 
 
 @common_options
@@ -61,7 +62,9 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
                                  "psnr": floor["psnr_central"], "psnr_min": floor["psnr_min"], "pair": floor["pair"],
                                  "re": [float(e) for e in floor["re"]]}
     if plot:
-        _plot(sweep, quality, plot)
+        save_figure(score_figure(sweep, quality, floor=result["truth_floor_max_re"],
+                                 floor_per_depth=None if floor is None else floor["re"],
+                                 objects=object_depths(true.provenance)), plot)
     if as_json:
         click.echo(strict_json(result))
         for warning in caught:
@@ -89,11 +92,24 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
         click.echo(f"focalstack: warning: {warning.message}", err=True)
 
 
-def _plot(sweep: dict, quality: dict, path: str) -> None:
+def score_figure(sweep: dict, quality: dict, *, floor: float | None = None,
+                 floor_per_depth: np.ndarray | None = None, objects: Sequence[tuple[str, float]] = ()):
+    """RE against depth (with the truth's noise floor and the objects' depths) and PSNR per view; the figure.
 
+    ``floor`` is the truth's max-RE floor, ``floor_per_depth`` the floor at each sweep depth
+    where ``--truth-floor`` measured it (else the floor is the render's prediction, a
+    horizontal line); ``objects`` (``(name, metres)``) are marked where they lie in the sweep.
+    """
     fig = new_figure(10.0, 4.0)
     ax_re, ax_views = fig.subplots(1, 2, width_ratios=[1.4, 1])
-    ax_re.plot(np.asarray(sweep["depths"]) * 1e3, sweep["re"], "o-", ms=3)
+    ax_re.plot(np.asarray(sweep["depths"]) * 1e3, sweep["re"], "o-", ms=3, label="refocusing error")
+    mark_truth_floor(ax_re, floor, depths=None if floor_per_depth is None else sweep["depths"],
+                     per_depth=floor_per_depth, limited_factor=TRUTH_LIMITED_FACTOR,
+                     source="predicted" if floor_per_depth is None else "measured")
+    mark_objects(ax_re, objects, span=(float(np.min(sweep["depths"])), float(np.max(sweep["depths"]))))
+    ax_re.set_ylim(bottom=0)
+    if len(ax_re.get_legend_handles_labels()[1]) > 1:
+        ax_re.legend(fontsize=7)
     ax_re.set_xlabel("object distance [mm]")
     ax_re.set_ylabel("refocusing error")
     ax_re.set_title(f"max {sweep['max_re']:.3f}, mean {sweep['mean_re']:.3f}")
@@ -106,5 +122,5 @@ def _plot(sweep: dict, quality: dict, path: str) -> None:
         finite = np.where(np.isfinite(quality["psnr"]), quality["psnr"], np.nan)
         image = ax_views.imshow(finite, cmap="viridis")
         ax_views.set_title("PSNR per view [dB]")
-        fig.colorbar(image, ax=ax_views)
-    save_figure(fig, path)
+        fig.colorbar(image, ax=ax_views).set_label("PSNR [dB]")
+    return fig

@@ -22,19 +22,20 @@ from focalstack.output import check_output_folder, file_set, refuse_overwrite
 def stereo(lightfield: str, prefix: str, baseline: float) -> None:
     """Views at U = -B/2 and U = +B/2 of LIGHTFIELD, for parallel (side by side) or red-cyan viewing."""
     stem = Path(prefix)
-    names = [f"{stem.name}_{n}.{e}" for n in ("left", "right") for e in ("exr", "png")]
-    names += [f"{stem.name}_sbs.png", f"{stem.name}_anaglyph.png"]
+    views = {side: f"{stem.name}_{side}" for side in ("left", "right")}  # each written as .exr and .png
+    pictures = {kind: f"{stem.name}_{kind}.png" for kind in ("sbs", "anaglyph")}
+    names = [f"{base}.{ext}" for base in views.values() for ext in ("exr", "png")] + list(pictures.values())
     refuse_overwrite([lightfield], [stem.parent / n for n in names])
     check_output_folder(stem.parent)
     lf = read_lightfield(lightfield)
     left, right = products.stereo_pair(lf, baseline)
     white = float(np.percentile(np.concatenate([left.ravel(), right.ravel()]), 99.5)) or None
     with file_set(stem.parent) as stage:  # the six files appear together or not at all
-        for name, image, u in (("left", left, -baseline / 2), ("right", right, baseline / 2)):
-            products.write_product(stage / f"{stem.name}_{name}", image, product=f"stereo {name}", lightfield=lf,
+        for side, image, u in (("left", left, -baseline / 2), ("right", right, baseline / 2)):
+            products.write_product(stage / views[side], image, product=f"stereo {side}", lightfield=lf,
                                    white=white, source=lightfield, baseline=baseline, u=u, v=0.0)
-        write_png(stage / f"{stem.name}_sbs.png", products.side_by_side(left, right), white=white)
-        write_png(stage / f"{stem.name}_anaglyph.png", products.anaglyph(left, right), white=white)
+        write_png(stage / pictures["sbs"], products.side_by_side(left, right), white=white)
+        write_png(stage / pictures["anaglyph"], products.anaglyph(left, right), white=white)
     written = [stem.parent / n for n in names]
     cam = lf.camera
     click.echo(f"baseline {baseline * 1e3:.4f} mm (largest possible {products.max_stereo_baseline(cam) * 1e3:.4f} mm)")

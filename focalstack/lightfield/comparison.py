@@ -6,8 +6,9 @@ written into the text by hand. Used by ``focalstack compare`` and ``make demo``.
 
 from __future__ import annotations
 
+import math
 import os
-from dataclasses import replace
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any, Sequence
 
@@ -16,8 +17,14 @@ import numpy as np
 from focalstack.files import FocalStack, LightField
 from focalstack.lightfield.products import refocus, write_product
 from focalstack.output import file_set, write_json, write_text
-from focalstack.plotting import new_figure, save_figure
-from focalstack.recon.metrics import UNDEFINED_QUALITY, central_view, score_lightfield
+from focalstack.plotting import mark_objects, mark_truth_floor, new_figure, object_depths, save_figure
+from focalstack.recon.metrics import (
+    TRUTH_LIMITED_FACTOR,
+    UNDEFINED_QUALITY,
+    central_view,
+    recorded_truth_floor,
+    score_lightfield,
+)
 from focalstack.recon.reconstruct import trivial_lightfield
 
 
@@ -99,38 +106,104 @@ def _grey(image: np.ndarray) -> np.ndarray:
     return image if image.ndim == 2 else image @ np.array([0.2126, 0.7152, 0.0722])
 
 
-def _plot_re(scores: Sequence[dict], labels: Sequence[str], camera, path: Path) -> None:
-    fig = new_figure(7.0, 4.2)
+def re_figure(scores: Sequence[dict], labels: Sequence[str], camera, *, floor: float | None = None,
+              objects: Sequence[tuple[str, float]] = ()):
+    """Refocusing error against depth for every row, with the truth's floor and the objects; returns the figure.
+
+    ``floor`` is the truth's recorded max-RE noise floor
+    (:func:`focalstack.recon.metrics.recorded_truth_floor`): a dashed line, with the band
+    below :data:`~focalstack.recon.metrics.TRUTH_LIMITED_FACTOR` times it shaded (a score
+    there is limited by the truth); ``objects`` (``(name, metres)``,
+    :func:`focalstack.plotting.object_depths`) a named rug at the bottom. Either is left
+    out when unknown.
+    """
+    fig = new_figure(9.5, 4.6)
     ax = fig.add_subplot()
     for score, label in zip(scores, labels):
         depths = [p["depth"] * 1e3 for p in score["re"]]
         ax.plot(depths, [p["re"] for p in score["re"]], "o-", ms=3, label=f"{label}: max {score['max_re']:.3f}")
     for i, z in enumerate(camera.focus_distances):
         ax.axvline(z * 1e3, color="grey", lw=0.8, ls=":", label="plane focus distances" if i == 0 else None)
+    errors = [p["re"] for score in scores for p in score["re"]] + ([] if floor is None else [floor])
+    # Logarithmic where every value is positive: the baseline, the solvers and the floor span decades.
+    logarithmic = bool(errors) and min(errors) > 0
+    if logarithmic:
+        ax.set_yscale("log")
+        ax.set_ylim(min(errors) / 1.6, max(errors) * 1.6)
+    mark_truth_floor(ax, floor, limited_factor=TRUTH_LIMITED_FACTOR)
+    sweep = [p["depth"] for score in scores for p in score["re"]]
+    if sweep:
+        mark_objects(ax, objects, span=(min(sweep), max(sweep)))
     ax.set_xlabel("refocus object distance [mm]")
     ax.set_ylabel(r"refocusing error $\|F_p L - F_p L_{true}\| / \|F_p L_{true}\|$")
-    ax.set_ylim(bottom=0)
-    ax.grid(alpha=0.3)
-    ax.legend(fontsize=8)
-    save_figure(fig, path)
+    if not logarithmic:
+        ax.set_ylim(bottom=0)
+    ax.grid(alpha=0.3, which="both" if logarithmic else "major")
+    ax.legend(fontsize=8, loc="upper left", bbox_to_anchor=(1.01, 1.0))
+    return fig
 
 
-def _image_grid(rows: Sequence[tuple[str, Sequence[np.ndarray]]], columns: Sequence[str], path: Path, *,
-                white: float) -> None:
-    """Rows of images with shared linear grey scale ``[0, white]``; the last column may be an error map."""
-    fig = new_figure(2.3 * len(columns), 2.4 * len(rows))
+@dataclass(frozen=True)
+class GridRow:
+    """One row of :func:`image_grid`: its name, its images (``None``: an empty panel), grey scale and colour bar.
+
+    The images are shown linearly on ``[0, white]``; ``bar`` labels the row's colour bar
+    (none when ``None``); ``titles`` replace the column names above this row's panels.
+    """
+
+    name: str
+    images: Sequence[np.ndarray | None]
+    white: float
+    bar: str | None = None
+    titles: Sequence[str] | None = None
+
+
+def image_grid(rows: Sequence[GridRow], columns: Sequence[str]):
+    """Rows of grey images, each row on its own linear scale with its colour bar; returns the figure.
+
+    The first row is titled with ``columns`` (a row with ``titles`` gets its own); an image
+    given as ``None`` leaves its panel empty and unframed.
+    """
+    fig = new_figure(2.3 * len(columns) + 0.9, 2.4 * len(rows))
     axes = np.atleast_2d(fig.subplots(len(rows), len(columns), squeeze=False))
-    for r, (name, images) in enumerate(rows):
-        for c, image in enumerate(images):
+    for r, row in enumerate(rows):
+        shown = None
+        for c, image in enumerate(row.images):
             ax = axes[r, c]
-            ax.imshow(_grey(image), cmap="gray", vmin=0, vmax=white, interpolation="nearest")
+            if image is None:
+                ax.set_axis_off()
+                continue
+            shown = ax.imshow(_grey(image), cmap="gray", vmin=0, vmax=row.white, interpolation="nearest")
             ax.set_xticks([])
             ax.set_yticks([])
-            if r == 0:
+            if row.titles is not None:
+                ax.set_title(row.titles[c], fontsize=8)
+            elif r == 0:
                 ax.set_title(columns[c], fontsize=9)
-            if c == 0:
-                ax.set_ylabel(name, fontsize=9)
-    save_figure(fig, path)
+            if all(i is None for i in row.images[:c]):  # the row's first image
+                ax.set_ylabel(row.name, fontsize=9)
+        if row.bar and shown is not None:
+            fig.colorbar(shown, ax=list(axes[r]), shrink=0.9, pad=0.02).set_label(row.bar, fontsize=8)
+    return fig
+
+
+#: Gains an error row may be shown at: 1, 2 and 5 times a power of ten.
+_GAIN_STEPS = (1.0, 2.0, 5.0)
+
+
+def error_gain(white: float, errors: Sequence[np.ndarray]) -> float:
+    """The gain (1, 2 or 5 times a power of ten, at least 1) that brings ``errors`` near the views' ``white``.
+
+    The largest such gain at which the 99.5th percentile of the errors stays at or below
+    ``white``; 1 when there is no error (or no white).
+    """
+    values = np.concatenate([np.ravel(_grey(e)) for e in errors]) if len(errors) else np.zeros(0)
+    level = float(np.percentile(values, 99.5)) if values.size else 0.0
+    if not (level > 0 and white > 0 and np.isfinite(level)) or level >= white:
+        return 1.0
+    ratio = white / level
+    decade = 10.0 ** math.floor(math.log10(ratio))
+    return max(step * decade for step in _GAIN_STEPS if step * decade <= ratio * (1 + 1e-12))
 
 
 def _file_names(names: Sequence[str]) -> list[str]:
@@ -184,15 +257,20 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     depths, picks = _refocus_picks(scores, refocus_depths)
     records = _records(rows, scores)
     baseline = records.pop(0) if stack is not None else None
+    floor = recorded_truth_floor(truth)
+    objects = [(name, z) for name, z in object_depths(truth.provenance)
+               if depths.size and depths.min() <= z <= depths.max()]
+    white, gain = view_scales(named, truth)
     lines = [f"# {title}", "", "## Camera", "", "```", camera.describe(), "```", ""]
     lines += _truth_lines(truth)
     lines += _score_lines(depths, baseline, records)
-    lines += _image_lines(baseline, picks, stack, figures, out)
+    lines += _image_lines(baseline, picks, stack, figures, out, floor=floor, objects=objects, gain=gain)
     # The report is one set: staged, then moved into place with every figure, replacing an older
     # report's files (those of the older set that this one lacks are removed); a failure leaves the old one.
     with file_set(out, drop=REPORT_FILES) as stage:
-        _plot_re(scores, [label for label, _, _ in rows], camera, stage / "refocus_error.png")
-        white = _write_views_figure(named, truth, stage / "views.png")
+        save_figure(re_figure(scores, [label for label, _, _ in rows], camera, floor=floor, objects=objects),
+                    stage / "refocus_error.png")
+        save_figure(views_figure(named, truth, white=white, gain=gain), stage / "views.png")
         _write_refocus_figures(named, picks, stage, white=white)
         if stack is not None:
             _write_stack_figure(stack, stage / "stack.png")
@@ -215,15 +293,42 @@ def _rows(reconstructions: Sequence[tuple[Path, LightField]], truth: LightField,
     return rows, stack
 
 
-def _write_views_figure(named: Sequence[tuple[str, LightField]], truth: LightField, path: Path) -> float:
-    """Write the central views and their errors against the truth; return the grey scale's white."""
+#: Colour-bar label of an image row: what the light field holds.
+RADIANCE_UNITS = "radiance (the scene's units)"
+
+
+def _central_views(named: Sequence[tuple[str, LightField]], truth: LightField) -> tuple[list[np.ndarray], np.ndarray]:
+    """The central view of every light field in ``named`` and the truth's, on the reference field of view."""
     cq, cp = central_view(truth.camera)
-    true_view = truth.interior()[cq, cp]
+    return [lf.interior()[cq, cp] for _, lf in named], truth.interior()[cq, cp]
+
+
+def view_scales(named: Sequence[tuple[str, LightField]], truth: LightField) -> tuple[float, float]:
+    """The grey scale's white (the truth's central view, 99.5th percentile) and the error rows' gain.
+
+    ``named`` starts with the truth; the gain (:func:`error_gain`) is that of the reconstructions'
+    errors (the trivial baseline's, much larger, may saturate; the others' when there is nothing else).
+    """
+    views, true_view = _central_views(named, truth)
     white = float(np.percentile(_grey(true_view), 99.5)) or 1.0
-    views = [lf.interior()[cq, cp] for _, lf in named]
-    _image_grid([("central view", views), ("|error|", [np.abs(v - true_view) for v in views])],
-                [name for name, _ in named], path, white=white)
-    return white
+    errors = {name: np.abs(v - true_view) for (name, _), v in zip(named[1:], views[1:])}
+    chosen = [e for name, e in errors.items() if name != BASELINE] or list(errors.values())
+    return white, error_gain(white, chosen)
+
+
+def views_figure(named: Sequence[tuple[str, LightField]], truth: LightField, *, white: float, gain: float):
+    """The central views (grey scale ``[0, white]``) over their absolute errors at ``gain``; returns the figure.
+
+    ``named`` starts with the truth, whose error panel (against itself) is left empty. The
+    error row shows ``[0, white / gain]``: its colour bar is in the light field's units and
+    every panel's title states the gain.
+    """
+    views, true_view = _central_views(named, truth)
+    names = [name for name, _ in named]
+    errors = [None] + [np.abs(v - true_view) for v in views[1:]]
+    return image_grid([GridRow("central view", views, white, RADIANCE_UNITS),
+                       GridRow(f"|error| x {gain:g}", errors, white / gain, f"|error| [{RADIANCE_UNITS}]",
+                               titles=[""] + [f"|{n} - truth| x {gain:g}" for n in names[1:]])], names)
 
 
 def _refocus_picks(scores: Sequence[dict], refocus_depths: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
@@ -238,16 +343,18 @@ def _write_refocus_figures(named: Sequence[tuple[str, LightField]], picks: np.nd
                            white: float) -> None:
     """Write ``out/refocus/`` (every light field refocused at every pick) and their grid ``out/refocus.png``."""
     refocused = _refocus_images(named, picks, out / "refocus", white=white)
-    _image_grid([(f"refocused at {z * 1e3:.1f} mm", images) for z, images in zip(picks, refocused)],
-                [name for name, _ in named], out / "refocus.png", white=white)
+    save_figure(image_grid([GridRow(f"refocused at {z * 1e3:.1f} mm", images, white, RADIANCE_UNITS)
+                            for z, images in zip(picks, refocused)], [name for name, _ in named]),
+                out / "refocus.png")
 
 
 def _write_stack_figure(stack: FocalStack, path: Path) -> None:
     """Write the measured focal stack, each plane divided by its detection weight."""
     planes = [stack.data[i] / w for i, w in enumerate(stack.camera.weights)]
-    _image_grid([("S_i / w_i", planes)], [f"plane {i + 1}: {z * 1e3:.0f} mm" for i, z in
-                                           enumerate(stack.camera.focus_distances)], path,
-                white=float(np.percentile(_grey(planes[-1]), 99.5)) or 1.0)
+    white = float(np.percentile(_grey(planes[-1]), 99.5)) or 1.0
+    save_figure(image_grid([GridRow("S_i / w_i", planes, white, RADIANCE_UNITS)],
+                           [f"plane {i + 1}: {z * 1e3:.0f} mm" for i, z in enumerate(stack.camera.focus_distances)]),
+                path)
 
 
 def _records(rows: Sequence[tuple[str, LightField, str | None]], scores: Sequence[dict]) -> list[dict[str, Any]]:
@@ -321,12 +428,30 @@ def _parameter_lines(baseline: dict[str, Any] | None, records: list[dict[str, An
             + [f"| {r['label']} | {r['parameters']} |" for r in described])
 
 
+def _re_caption(floor: float | None, objects: Sequence[tuple[str, float]]) -> str:
+    """What the refocusing-error figure draws besides the scores, in words (only what it draws)."""
+    parts = ["Refocusing error against depth; dotted: the planes' focus distances"]
+    if floor is not None:
+        parts.append(f"dashed: the truth's own noise floor as its render predicted it (max RE {floor:.4f}), the "
+                     f"band below {TRUTH_LIMITED_FACTOR:g} x the floor shaded: a score there is limited by the truth")
+    else:
+        parts.append("the truth records no noise floor (a render with `--lightfield-spp auto` does; "
+                     "`focalstack score --truth-floor` measures one)")
+    if objects:
+        parts.append("green ticks, named along the top: the scene's objects at the depths its render records ("
+                     + ", ".join(f"{name} {z * 1e3:.1f} mm" for name, z in objects) + ")")
+    return "; ".join(parts) + ":"
+
+
 def _image_lines(baseline: dict[str, Any] | None, picks: np.ndarray, stack: FocalStack | None,
-                 figures: Sequence[tuple[str, str]], out: Path) -> list[str]:
+                 figures: Sequence[tuple[str, str]], out: Path, *, floor: float | None = None,
+                 objects: Sequence[tuple[str, float]] = (), gain: float = 1.0) -> list[str]:
     """Report lines that show the figures: RE against depth, the ``Images`` section and the extra ``figures``."""
-    lines = ["", "![refocusing error against depth](refocus_error.png)", "",
+    lines = ["", _re_caption(floor, objects), "", "![refocusing error against depth](refocus_error.png)", "",
              "## Images", "", "Central view of the truth, " + ("the baseline, " if baseline else "") +
-             "and each reconstruction, with its absolute error (same grey scale as the truth):", "",
+             "and each reconstruction, on the truth's grey scale, and below each reconstruction its absolute "
+             f"error against the truth, shown at gain x {gain:g} (chosen for the reconstructions; the colour bars give "
+             "the values, larger errors saturate):", "",
              "![central views](views.png)", "",
              "Refocused at " + ", ".join(f"{z * 1e3:.1f} mm" for z in picks) + " (`refocus/`: each image as EXR "
              "and PNG); a wrong light field shows as blur or ghosts where the truth is sharp:", "",

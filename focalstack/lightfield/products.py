@@ -13,7 +13,10 @@ appears in view ``u`` at ``x_0 + b u`` with the shear ``b = F_ref/F_obj - 1``, s
 - the disparity between views ``u_1 < u_2`` is ``b (u_2 - u_1) / dx`` pixels, negative
   (leftwards) for objects nearer than the reference focus;
 - a depth ``z`` and a shear are related through the thin lens,
-  ``1/F = 1/f - 1/z`` (:func:`shear_of_depth`, :func:`depth_of_shear`).
+  ``1/F = 1/f - 1/z`` (:func:`shear_of_depth`, :func:`depth_of_shear`);
+- the disparity in the sense of the HCI benchmark is ``d = -b du/dx`` pixels per view step,
+  positive for objects nearer than the reference focus (:func:`disparity_of_shear`,
+  :func:`focalstack.files.disparity_of_depth`).
 """
 
 from __future__ import annotations
@@ -69,6 +72,11 @@ def depth_of_shear(camera: Camera, shear: float | np.ndarray) -> np.ndarray:
         distance = camera.reference_distance / (1.0 + shear)
         z = object_distance(camera.focal_length, distance)
     return np.where((distance > camera.focal_length) & np.isfinite(z), z, np.inf)
+
+
+def disparity_of_shear(camera: Camera, shear: float | np.ndarray) -> np.ndarray:
+    """HCI disparity ``d = -b du / dx`` [px per view step] of a shear ``b`` (:func:`focalstack.files.disparity_of_depth`)."""
+    return -np.asarray(shear, dtype=float) * camera.du / camera.pixel_pitch
 
 
 # ---------------------------------------------------------------------- views
@@ -229,8 +237,8 @@ class DepthMap:
     depth : ndarray
         Object distance [m] (``inf`` for the far end at infinity).
     confidence : ndarray
-        In [0, 1]: ``1 - C_min / C_mean`` of the consistency cost over the sweep;
-        0 where the cost does not discriminate (flat regions).
+        In [0, 1): how far the cost curve's dip stands above the noise,
+        :func:`depth_confidence`; near 0 where the scene has no texture.
     shear : ndarray
         ``b = F_ref/F - 1`` of the estimate (dimensionless).
     image_distance : ndarray
@@ -241,6 +249,10 @@ class DepthMap:
         Their object distances [m].
     window : int
         Side of the cost aggregation window [pixels].
+    disparity : ndarray
+        HCI disparity of the estimate, ``-b du/dx`` [px per view step] (:func:`disparity_of_shear`).
+    noise : float
+        The cost's noise level that :func:`depth_confidence` measured (radiance units squared).
     """
 
     depth: np.ndarray
@@ -250,6 +262,8 @@ class DepthMap:
     sweep_shears: np.ndarray
     sweep_depths: np.ndarray
     window: int
+    disparity: np.ndarray | None = None
+    noise: float = 0.0
 
 
 def sweep_shears(camera: Camera, depths: int | Sequence[float] = 32, *, near: float | None = None,
@@ -314,6 +328,43 @@ def _vertex(x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.where(den < 0, np.clip(vertex, x0, x2), x1)
 
 
+#: The confidence is 1/2 where the cost curve's contrast is this many times the noise level.
+CONFIDENCE_KAPPA = 4.0
+#: Texture fainter than this fraction of the white level (rms) counts as none, whatever the noise:
+#: a reconstruction's faint ringing on a black background is not a surface to find a depth on.
+TEXTURE_FLOOR = 1e-3
+
+
+def depth_confidence(cost: np.ndarray, *, white: float, kappa: float = CONFIDENCE_KAPPA,
+                     texture_floor: float = TEXTURE_FLOOR) -> tuple[np.ndarray, float]:
+    r"""Confidence of a plane sweep's minimum, from the cost curve's contrast against the noise.
+
+    With the cost curve :math:`C_k(x)` of every pixel (``cost[k, y, x]``), its contrast is
+    :math:`\Delta(x) = \bar C(x) - \min_k C_k(x)`: how much the views disagree away from
+    the best depth beyond the disagreement at it. Texture makes it large (misaligned
+    views differ by the texture); a flat or black region leaves only the noise's
+    fluctuation over the sweep, a fraction of the noise variance. The noise level is
+    read from the data, robustly: :math:`\sigma^2 = \operatorname{median}_x \min_k C_k(x)`,
+    the variance across views that remains at the best depth (Lambertian scenes
+    leave only the noise there), plus a floor of ``texture_floor`` times the ``white``
+    level (squared) so that a noise-free black region counts as untextured. Then
+
+    .. math:: c(x) = \frac{\Delta(x)}{\Delta(x) + \kappa\,(\sigma^2 + (\rho\,w)^2)},
+
+    which is 1/2 where the contrast is ``kappa`` times the noise level, tends to 1 on
+    strong texture and to 0 without texture. Returns the confidence and
+    :math:`\sigma^2`. A black light field (``white`` 0) gets confidence 0.
+    """
+    cost = np.asarray(cost, dtype=np.float64)
+    c_min = cost.min(axis=0)
+    contrast = np.maximum(cost.mean(axis=0) - c_min, 0.0)
+    noise = float(np.median(c_min)) if c_min.size else 0.0
+    level = kappa * (max(noise, 0.0) + (texture_floor * float(white)) ** 2)
+    if not level > 0:
+        return np.zeros_like(contrast), noise
+    return contrast / (contrast + level), noise
+
+
 def depth_map(lightfield: LightField, *, depths: int | Sequence[float] = 32, near: float | None = None,
               far: float | None = None, window: int = 5, progress: Progress | None = None) -> DepthMap:
     r"""Metric depth per pixel by a plane sweep with a photo-consistency cost.
@@ -327,7 +378,9 @@ def depth_map(lightfield: LightField, *, depths: int | Sequence[float] = 32, nea
     At the object's own shear all views agree and ``C`` is smallest. The
     minimum over ``k`` is refined by a parabola through it and its neighbours, then
     converted to metres with the thin lens (:func:`depth_of_shear`). Colour
-    light fields are swept on their luminance.
+    light fields are swept on their luminance. The confidence is the cost curve's
+    contrast against the noise (:func:`depth_confidence`, the white level being the
+    99.5th percentile of the views' luminance): low where the scene has no texture.
 
     Parameters
     ----------
@@ -371,15 +424,13 @@ def depth_map(lightfield: LightField, *, depths: int | Sequence[float] = 32, nea
     y = np.take_along_axis(cost, idx, axis=0)
     # At the ends of the sweep the parabola runs through the last three steps, its vertex kept inside them.
     shear = _vertex(x, y)
-    c_min = cost.min(axis=0)
-    c_mean = cost.mean(axis=0)
-    # Relative floor: a cost this small compared with the signal is numerical noise, not texture.
-    floor = 1e-12 * max(float(np.max(np.abs(grey))) ** 2, np.finfo(float).tiny)
-    confidence = np.where(c_mean > floor, 1.0 - c_min / np.maximum(c_mean, floor), 0.0)
+    seen = np.abs(grey[camera.open_cells])
+    white = float(np.percentile(seen, 99.5)) or float(seen.max())
+    confidence, noise = depth_confidence(cost, white=white)
     with np.errstate(divide="ignore"):
         distance = camera.reference_distance / (1.0 + shear)
     return DepthMap(depth_of_shear(camera, shear), np.clip(confidence, 0.0, 1.0), shear, distance, shears,
-                    depth_of_shear(camera, shears), int(window))
+                    depth_of_shear(camera, shears), int(window), disparity_of_shear(camera, shear), noise)
 
 
 # ---------------------------------------------------------------------- all in focus

@@ -122,12 +122,17 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         data = data_label(group)
         for j, s in enumerate(solvers_run):
             ax = fig.add_subplot(len(groups), len(solvers_run), g * len(solvers_run) + j + 1)
+            plotted = []
             for k in config["layers"]:
                 sub = sorted((r for r in group if r["solver"] == s and r["layers"] == k), key=lambda r: r["photons"])
                 ax.plot([r["photons"] for r in sub], [r["max_re"] for r in sub], styles.get(k, "x-"),
                         label=f"{k} layer{'s' if k > 1 else ''}")
-            ax.set_xscale("log")
-            ax.set_yscale("log")
+                plotted += [r["max_re"] for r in sub]
+            if any(value > 0 for value in plotted):  # a log axis needs a positive value
+                ax.set_xscale("log")
+                ax.set_yscale("log")
+            else:
+                ax.text(0.5, 0.5, "no points", transform=ax.transAxes, ha="center", va="center", fontsize=8)
             ax.set_title(f"{s}: {scene} ({source})", fontsize=8)
             ax.set_xlabel("photon budget P", fontsize=7)
             if j == 0:

@@ -23,6 +23,33 @@ The fit is the original study's,
 :math:`\max RE(N) - \max RE(N_{max}) = a N^{-b}` over the counts below the largest
 (:func:`focalstack.studies.analysis.power_law_fit`, with the 95 % interval of
 ``b``), per data, solver and rule.
+
+Why ``gd`` (paper weighting) scores near the trivial baseline here (issue 21, item 2),
+measured on ``room`` at 128 px (the same field in 160 um pixels, 5 Fourier planes), truth at
+128 spp, two renders (``focalstack render room --resolution 128 --views 9 --spp 148
+--lightfield-spp 128 --seed 0`` and ``--views 11 --spp 32 --seed 1``), each stack
+reconstructed on both truths' view grids (``focalstack recon --solver gd --weighting paper
+--views V --iterations K``), max RE after K = 1, 5, 25 steps against the trivial baseline:
+
+=========  =====  =======  =====  =====  =====
+stack spp  views  trivial  K=1    K=5    K=25
+=========  =====  =======  =====  =====  =====
+148        9      0.119    0.092  0.077  0.082
+148        11     0.118    0.089  0.074  0.080
+32         9      0.190    0.112  0.142  0.170
+32         11     0.189    0.109  0.139  0.168
+synth      9      0.120    0.096  0.054  0.015
+=========  =====  =======  =====  =====  =====
+
+The view grid changes nothing (0.003); the stack's samples decide. The room's path-traced
+stack carries Monte Carlo noise of 31 % rms of the signal per pixel at 32 spp (14 % at 148,
+from the recorded ``mc_variance``); ``gd`` is the original study's fixed 25 steps with no
+regulariser and no stopping rule, so after its first steps it fits that noise
+(semi-convergence: best at one step at 32 spp, at 5-10 at 148), while on noise-free
+model-consistent data (``synth``, the original study's setting) every step helps. The
+baseline rises with the noise too (its reference plane is noisy). Not a defect of ``gd``:
+the study's stacks at 32 spp are too noisy for 25 unregularised steps. Each design records its
+stack's noise (``stack_noise``) and the summary states it.
 """
 
 from __future__ import annotations
@@ -35,6 +62,7 @@ import numpy as np
 from matplotlib import colormaps
 
 from focalstack.errors import FocalstackError
+from focalstack.noise import MC_VARIANCE_KEY
 from focalstack.plotting import new_figure, save_figure
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.studies.analysis import power_law_fit
@@ -89,6 +117,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     out: dict[str, Any] = {"depths": problem.depths.tolist(), "total_weight": float(problem.camera.weights.sum()),
                            "plane_distances": problem.camera.plane_distances.tolist()}
     stacks = {"": problem.focal_stack}
+    out["stack_noise"] = stack_noise(problem.focal_stack)
     if point["photon_budget"]:
         stacks["_photons"] = noisy_focal_stack(problem, point["photons"], seed=point["seed"])
     for suffix, stack in stacks.items():
@@ -104,6 +133,35 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
         out |= {f"{key}{suffix}": run[key] for key in ("max_re", "mean_re", "seconds", "iterations", "warnings")}
         out[f"re{suffix}"] = np.asarray(run["re"]).tolist()
     return out
+
+
+def stack_noise(stack) -> list[float] | None:
+    """Relative rms Monte Carlo noise per pixel of each plane, ``sqrt(mc_variance_i) / mean(S_i)``; ``None`` unrecorded."""
+    variance = stack.provenance.get(MC_VARIANCE_KEY)
+    if variance is None:
+        return None
+    data = np.asarray(stack.data, dtype=np.float64)
+    mean = data.reshape(data.shape[0], -1).mean(axis=1)
+    return [float(np.sqrt(v) / m) if m > 0 else None for v, m in zip(variance, mean)]
+
+
+def gd_sentence(config: dict[str, Any], rows: list[dict[str, Any]]) -> str:
+    """What the data say about ``gd`` (paper weighting) against the trivial baseline, with the stacks' noise."""
+    noise = [n for r in rows if r["solver"] == "trivial" for n in (r.get("stack_noise") or []) if n is not None]
+    gd = [r for r in rows if r["solver"] == "gd" and "max_re_trivial" in r]
+    if not gd:
+        return ""
+    ahead = [r["max_re_trivial"] / r["max_re"] for r in gd if r["max_re"] > 0]
+    text = (f"`gd` (paper weighting, the original study's fixed 25 steps: no regulariser, no stopping rule) on the "
+            f"ray-traced stacks: {min(ahead):.2f}-{max(ahead):.2f} x better than the trivial baseline in max RE.")
+    if noise:
+        text += (f" Those stacks at {config['spp']} spp carry Monte Carlo noise of {np.median(noise):.0%} rms of the "
+                 "signal per pixel (median over the planes, from their recorded variance), which 25 unregularised "
+                 "steps fit: on the room at 128 px its max RE after 1 / 5 / 25 steps is 0.11 / 0.14 / 0.17 at 32 spp "
+                 "(baseline 0.19), 0.09 / 0.08 / 0.08 at 148 spp (baseline 0.12) and 0.10 / 0.05 / 0.015 on "
+                 "noise-free synthesised data, whatever the view grid (9 or 11 views: within 0.003; "
+                 "`focalstack.studies.planes` has the table).")
+    return text + "\n"
 
 
 def fits(rows: list[dict[str, Any]], suffix: str) -> dict[str, dict[str, Any]]:
@@ -147,6 +205,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         + f"; at the fixed photon budget P = {config['photons']:g} (every design): "
         + ", ".join(f"`{s}`" for s in config["photon_solvers"]) + ". `tv` is not run here: at 512 px and five "
         "planes one solve took 338 s against 57 s for `gd` (shared 2-core machine).\n",
+        gd_sentence(config, rows),
         "![max RE against N](planes.png)\n"]
     for suffix, label in DATA.items():
         summary["fits" + suffix] = fits(rows, suffix)

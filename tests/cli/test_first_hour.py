@@ -147,6 +147,22 @@ def test_info_on_a_light_field_and_a_product(files, capfd):
     assert status == 0 and out.startswith(f"{files / 'r.exr'}: refocus image") and '"object_distance": 1.0' in out
 
 
+def test_info_on_a_ground_truth_depth(files, capfd):
+    from focalstack.files import DepthTruth, disparity_of_depth, write_depth_truth
+
+    depth = np.full(CAMERA.resolution, np.inf)
+    depth[3:9, 2:10] = 0.8  # a plate at 0.8 m, nothing behind it
+    write_depth_truth(files / "D.exr", DepthTruth(depth, disparity_of_depth(CAMERA, depth), CAMERA))
+    status, out, err = run(["info", files / "D.exr"], capfd)
+    assert status == 0, err
+    assert out.splitlines()[0] == f"{files / 'D.exr'}: ground-truth depth of the central view, 14 x 12 px, 48 pixels " \
+                                  f"on a surface (29%)"
+    assert "depth 0.8 - 0.8 m" in out
+    facts = json.loads(run(["info", files / "D.exr", "--json"], capfd)[1])
+    assert facts["valid_pixels"] == 48 and facts["disparity_range_px"][0] == pytest.approx(
+        float(disparity_of_depth(CAMERA, 0.8)), rel=1e-6)
+
+
 @pytest.mark.parametrize("content, message", [(b"not an exr", "not a readable OpenEXR file"),
                                               (None, "not one of focalstack's")])
 def test_info_refuses_what_is_not_ours_in_one_line(files, capfd, content, message):

@@ -1,11 +1,25 @@
 """The product commands: refocus, views, stereo, depth, synth (import-hci is in test_hci.py)."""
 
+import json
+
 import numpy as np
 import pytest
 from test_products import CAMERA, planar_lightfield
 
+from focalstack.camera import Camera
 from focalstack.cli import main
-from focalstack.files import read_image_exr, read_lightfield, read_stack, write_lightfield, write_stack
+from focalstack.files import (
+    DEPTH_ATTRIBUTE,
+    DepthTruth,
+    disparity_of_depth,
+    read_image_exr,
+    read_lightfield,
+    read_stack,
+    write_depth_truth,
+    write_image_exr,
+    write_lightfield,
+    write_stack,
+)
 from focalstack.lightfield import synthesis
 from focalstack.lightfield.products import PRODUCT_ATTRIBUTE
 
@@ -90,6 +104,96 @@ def test_synth_with_noise_records_everything(lf_path, tmp_path, capsys):
     assert main(["synth", str(lf_path), "-o", str(tmp_path / "clean.exr")]) == 0
     clean = read_stack(tmp_path / "clean.exr")
     assert clean.camera == CAMERA and clean.extra["noise"]["model"] == "none"  # synth records that it added none
+
+
+@pytest.fixture(scope="module")
+def truth_path(lf_path):
+    """The plane's true depth, 1 m, with a corner where the central ray meets nothing."""
+    depth = np.full(CAMERA.resolution, 1.0)
+    depth[:4, :5] = np.inf
+    return write_depth_truth(lf_path.parent / "plane-depth.exr", DepthTruth.from_depth(depth, CAMERA, {"made": "test"}))
+
+
+def test_depth_scores_against_the_truth(lf_path, truth_path, tmp_path, capsys):
+    prefix = tmp_path / "scene"
+    assert main(["depth", str(lf_path), "-o", str(prefix), "--depths", "17", "--truth", str(truth_path)]) == 0
+    out = capsys.readouterr().out
+    valid = CAMERA.resolution[0] * CAMERA.resolution[1] - 20
+    assert f"disparity against {truth_path} ({valid} of {valid + 20} px): MSE x 100" in out
+    text = (tmp_path / "scene_depth_scores.json").read_text()
+    assert "Infinity" not in text and "NaN" not in text
+    saved = json.loads(text)
+    scores = saved["scores"]
+    assert scores["valid_pixels"] == valid and set(scores["badpix"]) == {"0.01", "0.03", "0.07"}
+    # A noise-free textured plane inside the sweep: every pixel within 0.01 px of its true disparity
+    # (measured: MSE x 100 = 1e-4, no bad pixel).
+    assert scores["badpix"]["0.01"] < 0.01 and scores["mse_x100"] < 0.01, scores
+    assert saved["truth"] == str(truth_path) and saved["confident"]["valid_pixels"] <= valid
+    # The estimate's disparity is the figure of its depth: the JSON's scores follow from the EXR's Z.
+    z = read_image_exr(tmp_path / "scene_depth.exr", PRODUCT_ATTRIBUTE)[0]["Z"]
+    error = np.abs(disparity_of_depth(CAMERA, z) - disparity_of_depth(CAMERA, 1.0))[np.isfinite(
+        read_image_exr(truth_path, DEPTH_ATTRIBUTE)[0]["Z"])]
+    assert np.mean(error > 0.07) == pytest.approx(scores["badpix"]["0.07"], abs=2 / valid)
+    assert main(["depth", str(lf_path), "-o", str(tmp_path / "again"), "--depths", "17", "--truth", str(truth_path),
+                 "--json", "-q"]) == 0
+    printed = json.loads(capsys.readouterr().out)
+    assert printed["scores"] == scores and (tmp_path / "again_depth_scores.json").is_file()
+    # A later run without --truth replaces the set: no score of the earlier run stays beside it.
+    assert main(["depth", str(lf_path), "-o", str(prefix), "--depths", "17", "-q"]) == 0
+    assert not (tmp_path / "scene_depth_scores.json").exists() and (tmp_path / "scene_depth.exr").is_file()
+
+
+def test_scores_markdown_for_the_demo_report(lf_path, truth_path, tmp_path):
+    from focalstack.cli.depth import scores_markdown
+
+    assert main(["depth", str(lf_path), "-o", str(tmp_path / "a"), "--depths", "9", "--truth", str(truth_path),
+                 "-q"]) == 0
+    scores = json.loads((tmp_path / "a_depth_scores.json").read_text())["scores"]
+    text = scores_markdown([("plane", tmp_path / "a_depth_scores.json")], figure="a_depth.png")
+    assert "## Depth from the light field" in text and "![" in text and "(a_depth.png)" in text
+    row = next(line for line in text.splitlines() if line.startswith("| plane |"))
+    assert row.split(" | ")[1:4] == [str(scores["valid_pixels"]), f"{scores['mse_x100']:.4f}",
+                                     f"{scores['badpix']['0.01']:.4f}"]
+
+
+def _truth_variants(folder):
+    """Depth truths a score must refuse: other camera, NaN pixels, a stack and a light field."""
+    other = Camera.from_scene({"focal_length": 0.05, "aperture_diameter": 0.005, "pixel_pitch": 20e-6,
+                               "resolution": [20, 24], "views": [5, 5], "working_range": [0.5, 3.0],
+                               "planes": {"rule": "fourier", "count": 3}})
+    write_depth_truth(folder / "small.exr", DepthTruth.from_depth(np.ones(other.resolution), other))
+    z = np.ones(CAMERA.resolution)
+    z[3, 3] = np.nan
+    header = {"format": "depth", **CAMERA.to_metadata(), "provenance": {}}
+    write_image_exr(folder / "nan.exr", np.stack([z, disparity_of_depth(CAMERA, np.ones_like(z))], -1),
+                    DEPTH_ATTRIBUTE, header, channels=("Z", "disparity"))
+    write_stack(folder / "stack.exr", synthesis.synthesize_stack(planar_lightfield(CAMERA, 1.0)))
+
+
+@pytest.mark.parametrize("truth, message", [
+    ("{inputs}/small.exr", "is the depth of another camera than {lf}, in resolution: (20, 24) against (40, 48)"),
+    ("{inputs}/nan.exr", "{inputs}/nan.exr: channel Z contains NaN values"),
+    ("{inputs}/stack.exr", "{inputs}/stack.exr: not a focalstack ground-truth depth map: the header has no 'depth' "
+                           "attribute; it is a focal stack"),
+    ("{lf}", "it is a light field"),
+    ("{inputs}/missing.exr", "no such file"),
+    ("{out}/d_depth.exr", "refusing to write {out}/d_depth.exr: it is the input"),
+    ("{out}/d_depth_scores.json", "refusing to write {out}/d_depth_scores.json: it is the input"),
+])
+def test_a_bad_depth_truth_is_one_line_and_writes_nothing(lf_path, tmp_path, capsys, truth, message):
+    inputs, out = tmp_path / "inputs", tmp_path / "out"
+    inputs.mkdir()
+    out.mkdir()
+    _truth_variants(inputs)
+    names = dict(inputs=inputs, out=out, lf=lf_path)
+    truth_file = truth.format(**names)
+    if truth_file.startswith(str(out)):  # an input where the output goes: a valid truth under that name
+        write_depth_truth(truth_file, DepthTruth.from_depth(np.ones(CAMERA.resolution), CAMERA))
+    before = sorted(out.iterdir())
+    assert main(["depth", str(lf_path), "-o", str(out / "d"), "--depths", "5", "--truth", truth_file]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message.format(**names) in err, err
+    assert sorted(out.iterdir()) == before
 
 
 @pytest.mark.parametrize("args, message", [

@@ -7,7 +7,10 @@ import pytest
 
 from focalstack.camera import Camera, Plane
 from focalstack.cli import main
+from focalstack.cli.score import score_figure
 from focalstack.files import FocalStack, LightField, read_lightfield, write_lightfield, write_stack
+from focalstack.plotting import FLOOR_LABEL, object_depths
+from focalstack.recon.metrics import score_lightfield
 from focalstack.recon.operators import FocalStackOperator, refocus_operator
 
 CAMERA = Camera(0.05, 0.006, 10e-6, (20, 22),
@@ -136,3 +139,25 @@ def test_bad_input_is_one_line_and_writes_nothing(files, capsys, make_args, mess
     err = capsys.readouterr().err.strip()
     assert message in err and "\n" not in err and err.startswith("focalstack: error:")
     assert not (root / "bad.exr").exists()
+
+
+def test_score_plot_marks_the_truth_floor_and_the_objects(files):
+    """``score --plot``: the floor line at the recorded (or measured, per depth) floor, the objects named."""
+    _, truth, _ = files
+    margin = FocalStackOperator(CAMERA).margin
+    true = LightField(truth, CAMERA, margin, {"scene_source": {"disks": [{"name": "near", "distance": 0.7}]},
+                                             "sampling": {"lightfield": {"predicted_floor": {"max_re": 0.002}}}})
+    result = score_lightfield(LightField(truth * 1.05, CAMERA, margin), true)
+    objects = object_depths(true.provenance)
+    fig = score_figure(result["sweep"], result["quality"], floor=result["truth_floor_max_re"], objects=objects)
+    ax = fig.axes[0]
+    (floor,) = [line for line in ax.get_lines() if line.get_label().startswith(FLOOR_LABEL)]
+    assert np.allclose(floor.get_ydata(), 0.002) and "predicted" in floor.get_label()
+    assert [t.get_text() for t in ax.child_axes[0].get_xticklabels()] == ["near"]
+    assert any(a.get_label() == "<colorbar>" and a.get_ylabel() == "PSNR [dB]" for a in fig.axes)
+    measured = np.linspace(0.001, 0.003, len(result["sweep"]["depths"]))
+    ax = score_figure(result["sweep"], result["quality"], floor=0.003, floor_per_depth=measured).axes[0]
+    (floor,) = [line for line in ax.get_lines() if line.get_label().startswith(FLOOR_LABEL)]
+    assert np.allclose(floor.get_ydata(), measured) and np.allclose(floor.get_xdata(),
+                                                                    np.asarray(result["sweep"]["depths"]) * 1e3)
+    assert "measured" in floor.get_label() and not ax.child_axes

@@ -4,10 +4,12 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from conftest import make_camera
 
 from focalstack.cli import main
+from focalstack.cli.render import stack_sheet_figure, write_previews
 from focalstack.errors import FocalstackError
-from focalstack.files import read_lightfield, read_stack
+from focalstack.files import FocalStack, LightField, read_lightfield, read_stack
 from focalstack.render import pipeline
 
 TINY = ["--resolution", "16", "--views", "3", "--quiet"]
@@ -296,3 +298,39 @@ def test_a_render_failing_while_writing_leaves_the_old_set(tmp_path, capsys, mi,
     assert status == 2 and err.count("\n") == 1
     assert f"cannot write {tmp_path / 'stack_sheet.png'}" in err and ".tmp" not in err  # the user's path
     assert folder_state(tmp_path) == before  # the old set, whole, and nothing hidden beside it
+
+
+def test_previews_label_every_plane_and_place_every_view(tmp_path):
+    """The contact sheets of a render (built here from a hand-made stack and light field: no render)."""
+    camera = make_camera((0.0505, 0.0515, 0.053), resolution=10, views=3)
+    rng = np.random.default_rng(2)
+    stack = FocalStack(rng.uniform(0, 1, (3, 10, 10)) * camera.weights[:, None, None], camera)
+    views = rng.uniform(0.5, 1, (3, 3, 14, 14)) * camera.open_cells[:, :, None, None]
+    written = write_previews(tmp_path, stack, LightField(views, camera, 2))
+    for name in ("stack_sheet.png", "lightfield_sheet.png", "central_view.png", "previews/plane02.png"):
+        assert (tmp_path / name) in written and (tmp_path / name).read_bytes()[:4] == b"\x89PNG"
+    fig = stack_sheet_figure(stack.data / camera.weights[:, None, None], camera)
+    titles = [ax.get_title() for ax in fig.axes if ax.get_images()]
+    assert titles == [f"plane {k + 1}\nF = {d * 1e3:.3f} mm, w = {w:.3g}"
+                      for k, (d, w) in enumerate(zip(camera.plane_distances, camera.weights))]
+    assert "S_i / w_i" in fig.get_suptitle()
+
+
+def test_render_writes_the_depth_truth_in_its_set_and_depth_scores_against_it(tmp_path, capsys, mi):
+    """depth.exr: one render id with the stack, the disks' distances, +inf on the black background."""
+    import json
+
+    from focalstack.files import read_depth_truth
+
+    status, out, _ = run(capsys, "disks", "--out", str(tmp_path), "--spp", "4", "--lightfield-spp", "4",
+                         "--resolution", "24", "--views", "3", "--quiet")
+    assert status == 0, out
+    truth = read_depth_truth(tmp_path / "depth.exr")
+    assert truth.provenance["render_id"] == read_stack(tmp_path / "stack.exr").provenance["render_id"]
+    finite = np.unique(np.round(truth.depth[truth.valid], 5))
+    assert finite.tolist() == [0.467, 0.6481] and 0.2 < truth.valid.mean() < 0.8
+    assert "depth truth: central view, one ray per pixel" in out
+    assert main(["depth", str(tmp_path / "lightfield.exr"), "-o", str(tmp_path / "est"), "--truth",
+                 str(tmp_path / "depth.exr"), "--json"]) == 0
+    scores = json.loads(capsys.readouterr().out)["scores"]
+    assert scores["valid_pixels"] == int(truth.valid.sum()) and 0 <= scores["badpix"]["0.07"] <= 1

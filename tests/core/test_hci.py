@@ -8,14 +8,16 @@ checked by ``simulate_camera_array``, which projects a plane at a known depth th
 the benchmark's own camera-array geometry, independently of the importer.
 """
 
+import json
+
 import numpy as np
 import pytest
 from PIL import Image
 
 from focalstack.cli import main
 from focalstack.errors import FocalstackError
-from focalstack.files import read_image_exr, read_lightfield
-from focalstack.hci import read_hci, read_parameters
+from focalstack.files import read_depth_truth, read_image_exr, read_lightfield
+from focalstack.hci import read_hci, read_hci_truth, read_parameters, read_pfm
 from focalstack.lightfield import products
 from focalstack.lightfield.products import PRODUCT_ATTRIBUTE
 
@@ -58,11 +60,23 @@ def texture(x, y, seed):
     return 0.45 + 0.3 * np.mean([np.cos(2 * np.pi * (a * x + b * y) + p) for a, b, p in zip(kx, ky, phase)], axis=0)
 
 
-def write_benchmark(folder, *, disparity=1.0, cams=(3, 4), size=(28, 36), parameters=None):
-    """A benchmark-layout folder; returns the linear RGB views ``[row, column, y, x, c]``."""
+def write_pfm(path, image, *, little_endian=True):
+    """A one-channel PFM as the benchmark writes it: rows bottom to top, scale -1 for little-endian."""
+    image = np.asarray(image, dtype="<f4" if little_endian else ">f4")
+    header = f"Pf\n{image.shape[1]} {image.shape[0]}\n{-1.0 if little_endian else 1.0}\n".encode()
+    path.write_bytes(header + np.flipud(image).tobytes())
+
+
+def write_benchmark(folder, *, disparity=1.0, cams=(3, 4), size=(28, 36), parameters=None, truth=None):
+    """A benchmark-layout folder; returns the linear RGB views ``[row, column, y, x, c]``.
+
+    ``truth``: ``True`` writes the views' own disparity as ``gt_disp_lowres.pfm``, an array writes that.
+    """
     folder.mkdir(parents=True, exist_ok=True)
     ny, nx = cams
     height, width = size
+    if truth is not None:
+        write_pfm(folder / "gt_disp_lowres.pfm", np.full(size, disparity) if truth is True else truth)
     (folder / "parameters.cfg").write_text(parameters if parameters is not None else
                                            PARAMETERS.format(width=width, height=height, nx=nx, ny=ny))
     y, x = np.meshgrid(np.arange(height), np.arange(width), indexing="ij")
@@ -233,3 +247,56 @@ def test_a_plane_at_a_known_depth_imports_at_that_depth(tmp_path, depth):
     channels, _ = read_image_exr(tmp_path / "plane_depth.exr", PRODUCT_ATTRIBUTE)
     found = np.median(channels["Z"][6:-6, 6:-6])
     assert found == pytest.approx(depth, rel=0.02)
+
+
+# ---------------------------------------------------------------------- the benchmark's ground truth
+def test_import_writes_the_true_depth_and_depth_scores_against_it(tmp_path, capsys):
+    """The views move by d = 1.2 px per camera step; gt_disp_lowres.pfm says so; the sweep is scored on it."""
+    write_benchmark(tmp_path / "scene", disparity=1.2, truth=True)
+    lf_path = tmp_path / "lf.exr"
+    assert main(["import-hci", str(tmp_path / "scene"), "-o", str(lf_path)]) == 0
+    out = capsys.readouterr().out
+    assert "ground truth gt_disp_lowres.pfm: disparity 1.200 to 1.200 px" in out and "lf-depth.exr" in out
+    truth = read_depth_truth(tmp_path / "lf-depth.exr")
+    params = read_parameters(tmp_path / "scene")
+    np.testing.assert_allclose(truth.disparity, 1.2, rtol=1e-6)
+    np.testing.assert_allclose(truth.depth, float(params.depth(1.2)), rtol=1e-6)  # the benchmark's own relation
+    assert truth.camera == read_lightfield(lf_path).camera
+    assert truth.provenance["importer"] == "focalstack.hci" and "gt_disp_lowres.pfm" in truth.provenance["source"]
+    prefix = tmp_path / "est"
+    assert main(["depth", str(lf_path), "-o", str(prefix), "--depths", "33", "--truth",
+                 str(tmp_path / "lf-depth.exr"), "--json"]) == 0
+    scores = json.loads(capsys.readouterr().out)["scores"]
+    assert scores["valid_pixels"] == 28 * 36
+    # 8-bit views of a smooth texture, 3 x 4 cameras: most pixels within 0.07 px, edges included.
+    assert scores["badpix"]["0.07"] < 0.25 and scores["mse_x100"] < 1.0, scores
+
+
+def test_the_ground_truth_is_read_upright_in_either_byte_order(tmp_path):
+    ramp = np.linspace(-1.5, 1.5, 28)[:, None] * np.ones((1, 36))  # the top row holds -1.5
+    for little in (True, False):
+        write_benchmark(tmp_path, truth=ramp)
+        write_pfm(tmp_path / "gt_disp_lowres.pfm", ramp, little_endian=little)
+        np.testing.assert_allclose(read_pfm(tmp_path / "gt_disp_lowres.pfm"), ramp, rtol=1e-6)
+        truth = read_hci_truth(tmp_path)
+        np.testing.assert_allclose(truth.disparity[0], -1.5, rtol=1e-6)
+        np.testing.assert_allclose(truth.depth[0], float(read_parameters(tmp_path).depth(-1.5)), rtol=1e-6)
+    (tmp_path / "gt_disp_lowres.pfm").unlink()
+    assert read_hci_truth(tmp_path) is None
+
+
+@pytest.mark.parametrize("damage, message", [
+    (lambda p: p.write_bytes(p.read_bytes()[:-10]), "need 4032 bytes of data, the file has 4022"),
+    (lambda p: p.write_bytes(b"PF\n36 28\n-1.0\n" + bytes(3 * 4032)), "a colour PFM"),
+    (lambda p: p.write_bytes(b"P6\n36 28\n255\n" + bytes(3024)), "not a PFM image"),
+    (lambda p: write_pfm(p, np.zeros((20, 36))), "36 x 20 pixels, but the views are 36 x 28"),
+    (lambda p: write_pfm(p, np.where(np.eye(28, 36) > 0, np.nan, 0.0)), "NaN or infinite"),
+])
+def test_a_bad_ground_truth_is_refused_in_one_line_and_nothing_written(tmp_path, capsys, damage, message):
+    write_benchmark(tmp_path / "scene", truth=True)
+    damage(tmp_path / "scene" / "gt_disp_lowres.pfm")
+    out = tmp_path / "out"
+    assert main(["import-hci", str(tmp_path / "scene"), "-o", str(out / "lf.exr")]) == 2
+    err = capsys.readouterr().err
+    assert err.count("\n") == 1 and message in err and "gt_disp_lowres.pfm" in err, err
+    assert not out.exists()

@@ -157,7 +157,49 @@ def test_depth_map_of_a_colour_light_field_and_a_flat_scene():
     result = products.depth_map(lf, depths=12)
     assert np.median(np.abs(result.depth / 1.2 - 1)) < 5e-3
     flat = LightField(np.ones((*CAMERA.views, *CAMERA.resolution)) * CAMERA.open_cells[..., None, None], CAMERA)
-    assert np.all(products.depth_map(flat, depths=8).confidence == 0)
+    assert np.all(products.depth_map(flat, depths=8).confidence < 1e-6)
+
+
+@pytest.mark.parametrize("flat_value, sigma", [(0.0, 0.0), (0.7, 0.0), (0.0, 0.01), (0.7, 0.01)])
+def test_confidence_is_low_without_texture_and_high_on_it(flat_value, sigma):
+    """Left half: a textured plane at 1 m; right half: constant (black or grey), both with the same noise.
+
+    The flat half's cost curve holds only the noise's fluctuation over the sweep, which the noise level
+    (the median residual at the best depth, floored at 1e-3 of the white level) dwarfs; the texture's
+    dip stands far above it. Columns from 44 on lie beyond the sweep's reach of the texture (at most
+    3.6 px per view step over two steps, plus the 5 px window).
+    """
+    camera = make_camera(views=(5, 5), resolution=(40, 64))
+    lf = planar_lightfield(camera, 1.0, margin=4)
+    data = lf.data.copy()
+    data[..., data.shape[-1] // 2:] = flat_value
+    data = (data + np.random.default_rng(0).normal(0, sigma, data.shape)) * camera.open_cells[..., None, None]
+    result = products.depth_map(LightField(data, camera, 4), depths=16)
+    textured, flat = result.confidence[:, 4:26], result.confidence[:, 44:]
+    assert flat.max() < 0.2 and flat.mean() < 0.05, (flat.max(), flat.mean())
+    assert textured.mean() > 0.9 and np.percentile(textured, 5) > 0.6, (textured.mean(), textured.min())
+    # Where the confidence is high, the depth is right.
+    assert np.median(np.abs(result.depth[:, 4:26] / 1.0 - 1)) < 0.01
+
+
+def test_confidence_from_a_cost_curve_by_hand():
+    """Two pixels, three sweep steps: contrast mean - min = 2 and 0; noise = median of the minima = 0.5."""
+    cost = np.array([[[1.0, 0.5]], [[4.0, 0.5]], [[4.0, 0.5]]])  # [k, y, x]
+    confidence, noise = products.depth_confidence(cost, white=0.0, kappa=4.0)
+    assert noise == pytest.approx(0.75)  # median of the minima 1.0 and 0.5
+    np.testing.assert_allclose(confidence, [[2.0 / (2.0 + 4.0 * 0.75), 0.0]])
+    confidence, _ = products.depth_confidence(cost, white=100.0, kappa=1.0, texture_floor=0.01)
+    np.testing.assert_allclose(confidence, [[2.0 / (2.0 + 0.75 + 1.0), 0.0]])  # floor (0.01 * 100)^2 = 1
+    assert np.all(products.depth_confidence(np.zeros((3, 2, 2)), white=0.0)[0] == 0)  # black: no confidence
+
+
+def test_depth_map_reports_the_hci_disparity():
+    lf = planar_lightfield(CAMERA, 0.52, margin=4)
+    result = products.depth_map(lf, depths=16)
+    np.testing.assert_allclose(result.disparity, -result.shear * CAMERA.du / CAMERA.pixel_pitch)
+    expected = -(CAMERA.reference_distance / (1 / (1 / CAMERA.focal_length - 1 / 0.52)) - 1) * CAMERA.du / 20e-6
+    assert expected > 0  # 0.52 m is nearer than the reference focus (580.5 mm)
+    assert np.median(result.disparity[6:-6, 6:-6]) == pytest.approx(expected, abs=0.01)
 
 
 def test_depth_map_bad_inputs():

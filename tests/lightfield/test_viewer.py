@@ -16,11 +16,14 @@ from urllib.parse import parse_qs
 
 import numpy as np
 import pytest
-from test_products import make_camera, texture
+from scipy import ndimage
+from test_products import make_camera, planar_lightfield, texture
 
 from focalstack.cli import main
+from focalstack.describe import describe_lines, summary
 from focalstack.files import LightField, read_lightfield, write_lightfield, write_stack
 from focalstack.lightfield import products, synthesis, viewer
+from focalstack.recon.metrics import score_lightfield
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 CAMERA = make_camera(views=(7, 7), resolution=(48, 64))
@@ -46,12 +49,15 @@ def files(tmp_path_factory):
     truth = two_planes(CAMERA, margin=12)
     noisy = LightField(truth.data + np.random.default_rng(0).normal(0, 0.02, truth.data.shape) * CAMERA.open_cells[..., None, None],
                        CAMERA, truth.margin, {"made": "test_viewer"})
-    paths = {"lf": folder / "rec.exr", "truth": folder / "truth.exr", "stack": folder / "stack.exr"}
+    blurred = LightField(ndimage.uniform_filter(truth.data, size=(1, 1, 5, 5)), CAMERA, truth.margin, {"made": "blurred"})
+    paths = {"lf": folder / "rec.exr", "lf2": folder / "blurred.exr", "truth": folder / "truth.exr",
+             "stack": folder / "stack.exr"}
     write_lightfield(paths["lf"], noisy)
+    write_lightfield(paths["lf2"], blurred)
     write_lightfield(paths["truth"], truth)
     write_stack(paths["stack"], synthesis.synthesize_stack(truth))
-    assert main(["view", str(paths["lf"]), "--truth", str(paths["truth"]), "--stack", str(paths["stack"]),
-                 "-o", str(folder / "page")]) == 0
+    assert main(["view", str(paths["lf"]), str(paths["lf2"]), "--truth", str(paths["truth"]), "--stack",
+                 str(paths["stack"]), "-o", str(folder / "page")]) == 0
     return {**paths, "page": folder / "page"}
 
 
@@ -68,14 +74,16 @@ def test_view_writes_a_self_contained_page(files):
     data = json.loads(script[script.index("=") + 1:].rstrip().rstrip(";"))
     lf = read_lightfield(files["lf"])
     assert data["white"] == pytest.approx(viewer.white_level(lf))
-    assert data["header"]["provenance"] == {"made": "test_viewer"}
+    entry = data["lightfields"][0]
+    assert entry["header"]["provenance"] == {"made": "test_viewer"}
     # The 8-bit square-root code keeps every sample within half a code step of its value.
     views = lf.data[CAMERA.open_cells]
-    decoded = viewer.decode(data["lightfield"], views.shape)
-    lo, span = data["lightfield"]["lo"], data["lightfield"]["hi"] - data["lightfield"]["lo"]
+    decoded = viewer.decode(entry, views.shape)
+    lo, span = entry["lo"], entry["hi"] - entry["lo"]
     t = np.sqrt((views - lo) / span)  # x = lo + t^2 span, t rounded to 1/255: |dx| <= (2 t / 510 + 1 / 510^2) span
     assert np.all(np.abs(decoded - views) <= (t / 255 + 1 / 510**2) * span * (1 + 1e-6) + 1e-7)
-    assert len(data["score"]["re"]) > 3 and len(data["stack"]["weights"]) == CAMERA.n_planes
+    assert len(entry["score"]["re"]) > 3 and len(data["stack"]["weights"]) == CAMERA.n_planes
+    assert [len(data["lightfields"]), data["truth"]["source"]] == [2, str(files["truth"])]
 
 
 def _refusal(args, capsys):
@@ -147,7 +155,7 @@ def _settle(driver):
 
 def _state(driver) -> dict[str, float | str]:
     query = parse_qs(driver.execute_script("return location.hash").lstrip("#"))
-    return {k: (v[0] if k == "panel" else float(v[0])) for k, v in query.items()}
+    return {k: (v[0] if k in ("panel", "renderer", "epi") else float(v[0])) for k, v in query.items()}
 
 
 def _pixels(driver, element_id: str = "main") -> np.ndarray:
@@ -201,13 +209,18 @@ STATES = {  # fragment -> the depth whose picture it must not resemble
 }
 
 
+@pytest.mark.parametrize("renderer", ["webgl", "2d"])
 @pytest.mark.parametrize("name", STATES)
-def test_canvas_matches_refocus_and_views(browser, files, name):
+def test_canvas_matches_refocus_and_views(browser, files, name, renderer):
+    """WebGL2 and the CPU fallback (``renderer=2d``) both draw what the Python products compute."""
     fragment, wrong = STATES[name]
-    _open(browser, files["page"], fragment)
+    _open(browser, files["page"], fragment + ("&renderer=2d" if renderer == "2d" else ""))
+    assert browser.execute_script("return window.focalstackViewer.renderer()") == \
+        ("2D canvas (CPU)" if renderer == "2d" else "WebGL2")
     state = _state(browser)
     for key, value in parse_qs(fragment).items():
         assert state[key] == pytest.approx(float(value[0]))
+    state.pop("renderer", None)
     canvas = _pixels(browser)
     white = viewer.white_level(read_lightfield(files["lf"])) / 2 ** state.get("exposure", 0)
     for k, path in enumerate((files["lf"], files["truth"])):
@@ -318,11 +331,40 @@ def test_panels_stack_and_header(browser, files):
     white = viewer.white_level(read_lightfield(files["lf"]))
     plane = browser.execute_script("const c = document.querySelector('#stack canvas'); c.id = 'plane0'; return c.id")
     assert _corr(_pixels(browser, plane), _srgb(stack.data[0] / stack.camera.weights[0], white)) >= 0.99
+    captions = [c.text for c in browser.find_elements(By.CSS_SELECTOR, "#stack figcaption")]
+    assert [c.split(":")[0] for c in captions] == [f"plane {i}" for i in range(1, CAMERA.n_planes + 1)]
     browser.find_element(By.XPATH, "//button[@data-panel='camera']").click()
     _settle(browser)
     assert _state(browser)["panel"] == "camera"
-    header = browser.find_element(By.ID, "header").text
+    header = browser.find_element(By.ID, "header").get_attribute("textContent")
     assert '"made": "test_viewer"' in header and str(CAMERA.focal_length) in header
+    # The readable facts are those of `focalstack info` for each file, under its role.
+    titles = [h.text for h in browser.find_elements(By.CSS_SELECTOR, "#facts h3")]
+    assert titles == [f"light field 1 of 2: {files['lf']}", f"truth: {files['truth']}", f"focal stack: {files['stack']}"]
+    items = [li.text for li in browser.find_elements(By.CSS_SELECTOR, "#facts ul")[0].find_elements(By.TAG_NAME, "li")]
+    lf = read_lightfield(files["lf"])
+    assert items == describe_lines(summary(str(files["lf"]), lf), lf) and not any("{" in line for line in items)
+
+
+@pytest.mark.slow
+def test_refocus_frame_rate_at_the_demo_size(browser, tmp_path):
+    """Frames per second at full aperture with three panes on the demo's camera (151 px, 11 x 11 views).
+
+    Printed, not asserted beyond a sanity bound: speed is `make bench`'s (bench/viewer.py) to report.
+    """
+    from focalstack.scenes import load_scene
+
+    camera = load_scene("disks", resolution=151, views=11).camera
+    truth = planar_lightfield(camera, 0.6, margin=10)
+    noisy = LightField(truth.data * (1 + 0.02 * np.random.default_rng(1).standard_normal(truth.data.shape)), camera, 10)
+    write_lightfield(tmp_path / "truth.exr", truth)
+    write_lightfield(tmp_path / "rec.exr", noisy)
+    assert main(["view", str(tmp_path / "rec.exr"), "--truth", str(tmp_path / "truth.exr"), "-o", str(tmp_path / "page")]) == 0
+    _open(browser, tmp_path / "page", "aperture=1")
+    result = browser.execute_async_script("window.focalstackViewer.benchmark(30).then(arguments[arguments.length - 1])")
+    print(f"demo size, full aperture, 3 panes: {result['fps']:.1f} frames/s ({result['renderer']}, "
+          f"{result['draw_ms']:.1f} ms per draw)")
+    assert result["frames"] == 30 and result["fps"] > 0.5
 
 
 def test_refocus_frame_rate(browser, files):
@@ -332,3 +374,225 @@ def test_refocus_frame_rate(browser, files):
           f"({CAMERA.resolution[1]} px, {CAMERA.views[0]} x {CAMERA.views[1]} views, 3 panels)")
     assert result["frames"] == 20 and result["fps"] > 1
     assert _state(browser)["depth"] == pytest.approx(viewer.depth_range(read_lightfield(files["lf"]))[1], rel=1e-4)
+
+
+# ---------------------------------------------------------------------- where the page opens, readouts
+def test_best_focus_depth_is_where_the_scene_is():
+    for depth in (0.7, 1.6):
+        estimate = products.depth_map(planar_lightfield(CAMERA, depth, margin=8), depths=viewer.SWEEP_DEPTHS)
+        found = viewer.best_focus_depth(estimate, low_confidence=viewer.LOW_CONFIDENCE)
+        assert _disparity(found, depth) < 0.25
+    flat = LightField(np.full((*CAMERA.views, 48, 64), 0.5), CAMERA, 0)  # nothing to focus on: the middle of the sweep
+    estimate = products.depth_map(flat, depths=viewer.SWEEP_DEPTHS)
+    middle = estimate.sweep_depths[viewer.SWEEP_DEPTHS // 2]
+    assert viewer.best_focus_depth(estimate, low_confidence=viewer.LOW_CONFIDENCE) == middle
+
+
+def _disparity(z_a: float, z_b: float) -> float:
+    """|difference| of the disparities [px per view step] of two object distances."""
+    shear = products.shear_of_depth(CAMERA, [z_a, z_b])
+    return float(abs(shear[0] - shear[1]) * CAMERA.du / CAMERA.pixel_pitch)
+
+
+def test_opens_where_the_scene_is_in_focus(browser, files, tmp_path, capsys):
+    _open(browser, files["page"])  # no fragment: the data's opening depth
+    found = _state(browser)["depth"]
+    assert min(_disparity(found, NEAR_Z), _disparity(found, FAR_Z)) < 0.25
+    assert main(["view", str(files["lf"]), "--depth", "0.9", "-o", str(tmp_path / "page")]) == 0
+    _open(browser, tmp_path / "page")
+    assert _state(browser)["depth"] == pytest.approx(0.9)
+    capsys.readouterr()
+    near, far = viewer.depth_range(read_lightfield(files["lf"]))
+    err = _refusal(["view", str(files["lf"]), "--depth", "50", "-o", str(tmp_path / "other")], capsys)
+    assert "--depth 50 m is outside" in err and f"{far:.4g}" in err and not (tmp_path / "other").exists()
+
+
+def test_refocusing_error_readout_and_curve(browser, files):
+    from selenium.webdriver.common.by import By
+
+    _open(browser, files["page"], "depth=1.3&panel=curve")
+    scored = score_lightfield(read_lightfield(files["lf"]), read_lightfield(files["truth"]))
+    depths = np.array([r["depth"] for r in scored["re"]])
+    order = np.argsort(1 / depths)
+    expected = np.interp(1 / 1.3, 1 / depths[order], np.array([r["re"] for r in scored["re"]])[order])
+    text = browser.find_element(By.ID, "re-value").text
+    assert text.startswith("refocusing error at 1300.0 mm: ")
+    assert float(text.split(": ")[1].split()[0]) == pytest.approx(expected, abs=1e-4)
+    assert f"max {scored['max_re']:.4f}" in text
+    assert browser.find_element(By.ID, "curve-x").text.startswith("focus depth [mm]")
+    assert browser.find_element(By.ID, "curve-y").text.startswith("refocusing error")
+    curve = _pixels(browser, "curve")
+    assert curve.std() > 5  # drawn
+
+
+# ---------------------------------------------------------------------- robustness: a lost GPU context
+def test_a_lost_webgl_context_falls_back_to_the_cpu(browser, files):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import WebDriverWait
+
+    _open(browser, files["page"], "depth=0.6&u=0&v=0&aperture=1")
+    browser.execute_script("document.getElementById('main').getContext('webgl2')"
+                           ".getExtension('WEBGL_lose_context').loseContext()")
+    WebDriverWait(browser, 30).until(
+        lambda d: d.execute_script("return window.focalstackViewer.renderer()") == "2D canvas (CPU)")
+    _settle(browser)
+    assert "The WebGL context was lost" in browser.find_element(By.ID, "notice").text
+    rec = read_lightfield(files["lf"])
+    expected = _srgb(products.refocus(rec, object_distance=0.6), viewer.white_level(rec))
+    assert _corr(_pane(_pixels(browser), 0), expected) >= 0.99
+
+
+# ---------------------------------------------------------------------- several reconstructions
+def test_switch_between_reconstructions(browser, files):
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.support.ui import Select
+
+    _open(browser, files["page"], "depth=0.6&u=0&v=0&aperture=1")
+    white = viewer.white_level(read_lightfield(files["lf"]))
+    blurred, truth = read_lightfield(files["lf2"]), read_lightfield(files["truth"])
+    Select(browser.find_element(By.ID, "lightfield")).select_by_index(1)
+    _settle(browser)
+    assert _state(browser)["lf"] == 1
+    canvas = _pixels(browser)
+    assert _corr(_pane(canvas, 0), _srgb(products.refocus(blurred, object_distance=0.6), white)) >= 0.99
+    assert _corr(_pane(canvas, 1), _srgb(products.refocus(truth, object_distance=0.6), white)) >= 0.99
+    max_re = score_lightfield(blurred, truth)["max_re"]
+    assert f"max {max_re:.4f}" in browser.find_element(By.ID, "re-value").text
+    _open(browser, files["page"], "depth=0.6&lf=1")  # the choice lives in the fragment
+    assert Select(browser.find_element(By.ID, "lightfield")).first_selected_option.text == f"2: {files['lf2']}"
+
+
+def test_view_refuses_light_fields_of_different_cameras(files, tmp_path, capsys):
+    other = tmp_path / "other.exr"
+    write_lightfield(other, two_planes(make_camera(views=(5, 5), resolution=(48, 64)), margin=4))
+    err = _refusal(["view", str(files["lf"]), str(other), "-o", str(tmp_path / "page")], capsys)
+    assert f"{other} does not match {files['lf']}" in err and not (tmp_path / "page").exists()
+
+
+# ---------------------------------------------------------------------- depth overlay and its confidence
+@pytest.fixture(scope="module")
+def flat_page(tmp_path_factory):
+    """The two planes with a constant band across the top half (rows 0-23 of the field of view): no texture there."""
+    folder = tmp_path_factory.mktemp("flat")
+    lf = two_planes(CAMERA, margin=12)
+    data = lf.data.copy()
+    data[:, :, : 12 + 24] = 0.8 * CAMERA.open_cells[..., None, None]
+    write_lightfield(folder / "flat.exr", LightField(data, CAMERA, 12))
+    assert main(["view", str(folder / "flat.exr"), "-o", str(folder / "page")]) == 0
+    return folder / "page"
+
+
+def _rgba(driver, element_id: str) -> np.ndarray:
+    from PIL import Image
+
+    url = driver.execute_script(f"return document.getElementById('{element_id}').toDataURL('image/png')")
+    return np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("RGBA"), dtype=float)
+
+
+def test_depth_overlay_colours_depth_and_hatches_low_confidence(browser, flat_page):
+    import matplotlib
+    from selenium.webdriver.common.by import By
+
+    _open(browser, flat_page, "depth=1")
+    assert not browser.find_element(By.ID, "legend").is_displayed()
+    assert np.all(_rgba(browser, "overlay-canvas")[..., 3] == 0)  # off: nothing over the image
+    browser.find_element(By.ID, "overlay").click()
+    _settle(browser)
+    assert _state(browser)["overlay"] == 1 and browser.find_element(By.ID, "legend").is_displayed()
+    overlay = _rgba(browser, "overlay-canvas")
+    near, far = viewer.depth_range(read_lightfield(flat_page.parent / "flat.exr"))
+
+    def colour(z):  # matplotlib's viridis, near objects bright (1/z mapped onto [0, 1])
+        return np.array(matplotlib.colormaps["viridis"]((1 / z - 1 / far) / (1 / near - 1 / far))[:3]) * 255
+
+    for columns, z in ((slice(4, 24), NEAR_Z), (slice(40, 60), FAR_Z)):
+        block = overlay[30:44, columns]
+        assert np.all(block[..., 3] > 150)  # opaque enough to read
+        assert np.abs(np.median(block[..., :3], axis=(0, 1)) - colour(z)).max() < 24
+    band = overlay[2:10, 4:60]
+    y, x = np.mgrid[2:10, 4:60]
+    hatched = (x + y) % 4 < 2
+    assert np.all(band[hatched][:, 3] > 150) and np.all(band[~hatched][:, 3] == 0)
+    assert np.ptp(band[hatched][:, :3]) < 2  # grey
+
+
+def test_click_on_a_textureless_region_keeps_the_focus_and_says_why(browser, flat_page):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    _open(browser, flat_page, "depth=1&aperture=1")
+    canvas = browser.find_element(By.ID, "main")
+    scale = _scale(browser)
+    ActionChains(browser).move_to_element_with_offset(canvas, int(30.5 * scale - canvas.size["width"] / 2),
+                                                      int(5.5 * scale - canvas.size["height"] / 2)).click().perform()
+    _settle(browser)
+    assert _state(browser)["depth"] == pytest.approx(1.0)
+    assert "no texture to match at (30, 5)" in browser.find_element(By.ID, "focus-note").text
+
+
+# ---------------------------------------------------------------------- EPI, zoom and pan, export
+def test_epi_along_a_line_matches_the_views(browser, files):
+    from scipy.ndimage import map_coordinates
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+    from selenium.webdriver.common.keys import Keys
+
+    _open(browser, files["page"], "depth=1&panel=epi&epi=2,20,60,26")
+    rec = read_lightfield(files["lf"])
+    q = int(np.argmin(np.abs(CAMERA.v_coords)))
+    columns = [p for p in np.argsort(CAMERA.u_coords) if CAMERA.open_cells[q, p]]
+    n = round(np.hypot(58, 6)) + 1
+    xs, ys = np.linspace(2, 60, n) + rec.margin, np.linspace(20, 26, n) + rec.margin
+    expected = np.array([map_coordinates(rec.data[q, p], [ys, xs], order=1, mode="constant") for p in columns])
+    epi = _pixels(browser, "epi")
+    assert epi.shape == expected.shape
+    assert _corr(epi, _srgb(expected, viewer.white_level(rec))) >= 0.99
+    assert "one row per view of the central row" in browser.find_element(By.ID, "epi-caption").text
+
+    canvas = browser.find_element(By.ID, "main")
+    scale = _scale(browser)
+    at = lambda x, y: (int((x + 0.5) * scale - canvas.size["width"] / 2), int((y + 0.5) * scale - canvas.size["height"] / 2))
+    ActionChains(browser).key_down(Keys.SHIFT).move_to_element_with_offset(canvas, *at(10, 10)).click_and_hold() \
+        .move_to_element_with_offset(canvas, *at(40, 30)).release().key_up(Keys.SHIFT).perform()
+    _settle(browser)
+    line = [float(x) for x in _state(browser)["epi"].split(",")]
+    assert np.allclose(line, [10.5, 10.5, 40.5, 30.5], atol=1.0)
+    assert _state(browser)["panel"] == "epi" and _state(browser)["u"] == 0  # drawing a line does not move the view
+
+
+def test_zoom_and_pan_keep_click_to_focus(browser, files):
+    from selenium.webdriver.common.action_chains import ActionChains
+    from selenium.webdriver.common.by import By
+
+    _open(browser, files["page"], "depth=1&aperture=1&zoom=6")
+    canvas, port = browser.find_element(By.ID, "main"), browser.find_element(By.ID, "viewport")
+    width = browser.execute_script("return document.getElementById('main').width")
+    assert canvas.size["width"] == pytest.approx(width * 2 * 6, abs=1)  # 2 screen pixels per image pixel at zoom 1
+    browser.execute_script("const s = document.getElementById('stage'), r = s.getBoundingClientRect();"
+                           "s.dispatchEvent(new WheelEvent('wheel', {deltaY: -100, clientX: r.left + 10, clientY: r.top + 10,"
+                           " bubbles: true, cancelable: true}));")
+    _settle(browser)
+    assert _state(browser)["zoom"] == pytest.approx(7.5)
+    browser.execute_script("document.getElementById('viewport').scrollLeft = 300")
+    rect = browser.execute_script("return document.getElementById('main').getBoundingClientRect().toJSON()")
+    view = browser.execute_script("return document.getElementById('viewport').getBoundingClientRect().toJSON()")
+    scale = rect["width"] / width
+    x, y = rect["left"] + 52.5 * scale, rect["top"] + 24.5 * scale  # the far plane, pane 0
+    ActionChains(browser).move_to_element_with_offset(port, int(x - view["left"] - view["width"] / 2),
+                                                      int(y - view["top"] - view["height"] / 2)).click().perform()
+    _settle(browser)
+    assert _disparity(_state(browser)["depth"], FAR_Z) < 0.25
+
+
+def test_png_export_is_the_view_as_shown(browser, files):
+    from PIL import Image
+    from selenium.webdriver.common.by import By
+
+    _open(browser, files["page"], "depth=0.6&aperture=1")
+    browser.execute_script("window.saved = null; HTMLAnchorElement.prototype.click = function () {"
+                           " window.saved = {href: this.href, download: this.download}; };")
+    browser.find_element(By.ID, "save").click()
+    saved = browser.execute_script("return window.saved")
+    assert saved["download"] == "rec_600.0mm_aperture100.png"
+    image = np.asarray(Image.open(io.BytesIO(base64.b64decode(saved["href"].split(",", 1)[1]))).convert("L"), dtype=float)
+    assert np.array_equal(image, _pixels(browser))

@@ -155,7 +155,7 @@ def test_the_python_api_renders_the_truth_as_the_command_line_does(mi, capsys, t
     assert run(capsys, "render", "disks", "-o", str(tmp_path), *SMALL, "--spp", "4", "--truth-re-target", "0.02")[0] == 0
     assert read_lightfield(tmp_path / "lightfield.exr").provenance["spp"] == chosen["spp"]
     # The truth scored against itself sits at zero error, far inside its floor: the score says the truth limits it.
-    with pytest.warns(TruthFloorWarning, match="within 2x of the truth's own noise floor"):
+    with pytest.warns(TruthFloorWarning, match="within 4x of the truth's own noise floor"):
         result = score_lightfield(rendered.lightfield, rendered.lightfield)
     assert result["truth_floor_max_re"] == pytest.approx(chosen["predicted_floor"]["max_re"])
     trivial = focalstack.trivial_lightfield(rendered.stack)

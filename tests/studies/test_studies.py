@@ -421,3 +421,18 @@ def test_a_study_report_is_replaced_as_one_set_or_not_at_all(tmp_path, monkeypat
     with pytest.raises(FocalstackError, match="no space"):
         run_study("speed-accuracy", tmp_path, **options)
     assert {p.relative_to(folder): p.read_bytes() for p in folder.rglob("*") if p.is_file()} == before
+
+
+def test_noise_report_draws_a_panel_without_points(tmp_path):
+    """A group whose rows lack a solver (its points failed or were removed) gets a 'no points' panel, not a crash."""
+    from focalstack.studies import photon_noise
+
+    config = photon_noise.configure(True, scenes=[["disks", "analytic"], ["room", "analytic"]], layers=[1],
+                                    photons=[1e2, 1e4], solvers=["trivial", "gd"])
+    rows = [{"scene": scene, "source": "analytic", "solver": solver, "layers": 1, "photons": p,
+             "max_re": 0.1 / (1 + np.log10(p)), "weight": None, "stopped_at": None, "residual_over_delta": None,
+             "stack_snr": 10.0, "seconds": 0.01, "warnings": [], "data": "synthesised"}
+            for scene, solvers in (("disks", ("trivial", "gd")), ("room", ("trivial",)))
+            for solver in solvers for p in (1e2, 1e4)]
+    summary = photon_noise.report(config, rows, tmp_path)
+    assert (tmp_path / "noise.png").is_file() and summary["room-analytic"]["beats_trivial"]["gd"] == 0
