@@ -22,13 +22,21 @@ from typing import Any
 
 import numpy as np
 
-from focalstack.plotting import new_figure, save_figure
+from focalstack.plotting import mark_truth_floor, new_figure, save_figure
+from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.recon.resample import to_reference_grid
 from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, solve
 from focalstack.studies.renders import predicted_noise_floor
 from focalstack.studies.study import Study, study_scene
-from focalstack.studies.summary import config_lines, data_label, markdown_table, write_report
+from focalstack.studies.summary import (
+    config_lines,
+    data_label,
+    markdown_table,
+    truth_limited,
+    truth_limited_sentence,
+    write_report,
+)
 
 NAME = "noise"
 SOLVERS = ("trivial", "prior", "direct", "layers", "fista", "gd", "cg")
@@ -120,6 +128,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         name = f"{scene}-{source}"
         group = [r for r in rows if (r["scene"], r["source"]) == (scene, source)]
         data = data_label(group)
+        described, floor = _data_and_floor(config, scene, source)
         for j, s in enumerate(solvers_run):
             ax = fig.add_subplot(len(groups), len(solvers_run), g * len(solvers_run) + j + 1)
             plotted = []
@@ -131,6 +140,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
             if any(value > 0 for value in plotted):  # a log axis needs a positive value
                 ax.set_xscale("log")
                 ax.set_yscale("log")
+                mark_truth_floor(ax, floor, limited_factor=TRUTH_LIMITED_FACTOR)
             else:
                 ax.text(0.5, 0.5, "no points", transform=ax.transAxes, ha="center", va="center", fontsize=8)
             ax.set_title(f"{s}: {scene} ({source})", fontsize=8)
@@ -144,7 +154,6 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                          if r["solver"] == s)
                   for s in solvers_run if s != "trivial"}
         settings = len({(r["layers"], r["photons"]) for r in group})
-        described, floor = _data_and_floor(config, scene, source)
         summary[name] = {"data": data, "data_statement": described, "floor_max_re": floor, "best_layers": best,
                          "beats_trivial": beaten, "settings": settings}
         md += [f"## {scene} ({source})\n", f"{described} Stack: {data}.\n",
@@ -155,8 +164,9 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
             per = ", ".join(f"P={p}: {k}" for p, k in best["per_budget"][s].items())
             md.append(f"| {s} | {b['layers']} | {means} | {per} | "
                       f"{'-' if s == 'trivial' else f'{beaten[s]} of {settings}'} |")
-        md += ["", markdown_table(group, ["solver", "layers", "photons", "max_re", "weight", "stopped_at",
-                                          "residual_over_delta", "stack_snr", "seconds"],
+        md += ["", truth_limited_sentence(floor), "",
+               markdown_table(truth_limited(group, floor), ["solver", "layers", "photons", "max_re", "weight", "stopped_at",
+                                          "residual_over_delta", "stack_snr", "truth_limited", "seconds"],
                                   formats={"max_re": ".4f", "weight": ".3g", "residual_over_delta": ".3f",
                                            "stack_snr": ".3g", "seconds": ".3f", "photons": "g"}), ""]
     save_figure(fig, directory / "noise.png")

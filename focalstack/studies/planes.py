@@ -63,13 +63,21 @@ from matplotlib import colormaps
 
 from focalstack.errors import FocalstackError
 from focalstack.noise import MC_VARIANCE_KEY
-from focalstack.plotting import new_figure, save_figure
+from focalstack.plotting import mark_truth_floor, new_figure, save_figure
+from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.studies.analysis import power_law_fit
 from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, render_spec, solve
 from focalstack.studies.renders import prepare as prepare_renders
 from focalstack.studies.study import Study
-from focalstack.studies.summary import config_lines, markdown_table, render_data_sentence, write_report
+from focalstack.studies.summary import (
+    config_lines,
+    markdown_table,
+    render_data_sentence,
+    truth_limited,
+    truth_limited_sentence,
+    write_report,
+)
 
 NAME = "planes"
 RULES = ("fourier", "uniform")
@@ -231,9 +239,10 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            "trivial baseline (every view S_ref / w_ref of the same stack; its rows are `trivial`). Runs at the "
            f"photon budget: {', '.join(config['photon_solvers'])} (and the baseline). Seconds: one solve on one "
            "worker (of two sharing the machine).\n",
-           markdown_table([{**r, "floor": floor} for r in rows],
+           truth_limited_sentence(floor) + "\n",
+           markdown_table(truth_limited([{**r, "floor": floor} for r in rows], floor, ("max_re", "max_re_photons")),
                           ["rule", "planes", "solver", "weighting", "max_re", "mean_re", "floor", "max_re_trivial",
-                           "max_re_photons", "mean_re_photons", "max_re_trivial_photons", "seconds",
+                           "max_re_photons", "mean_re_photons", "max_re_trivial_photons", "truth_limited", "seconds",
                            "seconds_photons"],
                           formats={k: ".4f" for k in ("max_re", "mean_re", "floor", "max_re_trivial", "max_re_photons",
                                                       "mean_re_photons", "max_re_trivial_photons")}
@@ -256,6 +265,7 @@ def _plot_counts(rows: list[dict[str, Any]], summary: dict[str, Any], path: Path
                 grid = np.linspace(min(fit["counts"]), max(fit["counts"]), 60)
                 ax.plot(grid, fit["max_re"][-1] + fit["a"] * grid ** -fit["b"], "-", color=colours[solver], lw=0.6)
         ax.set_xscale("log")
+        mark_truth_floor(ax, summary.get("floor_max_re"), limited_factor=TRUTH_LIMITED_FACTOR)
         ax.set_xlabel("number of planes N")
         ax.set_ylabel("maximum refocusing error")
         counts = sorted({r["planes"] for r in rows})
@@ -278,7 +288,7 @@ def _plot_depths(rows: list[dict[str, Any]], suffix: str, label: str, floor: flo
         for r in sorted((r for r in rows if (r["rule"], r["solver"]) == (rule, solver)), key=lambda r: r["planes"]):
             ax.plot(r["depths"], r[f"re{suffix}"], color=cmap(counts.index(r["planes"]) / max(len(counts) - 1, 1)),
                     lw=1, label=f"N = {r['planes']}")
-        ax.axhline(floor, color="k", ls=":", lw=0.8, label="truth noise floor")
+        mark_truth_floor(ax, floor, limited_factor=TRUTH_LIMITED_FACTOR)
         ax.set_title(f"{solver}, {rule} planes", fontsize=9)
         ax.set_xlabel("object distance [m]")
         ax.set_ylabel("refocusing error")

@@ -31,14 +31,23 @@ import time
 from pathlib import Path
 from typing import Any
 
-from focalstack.plotting import new_figure, save_figure
+from focalstack.plotting import mark_truth_floor, new_figure, save_figure
+from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
 from focalstack.recon.reconstruct import DEFAULT_WEIGHTING, trivial_lightfield
 from focalstack.studies.analysis import pareto_front
 from focalstack.studies.problems import make_problem, problem_point, render_spec, solve
 from focalstack.studies.renders import prepare as prepare_renders
 from focalstack.studies.renders import truth_design
 from focalstack.studies.study import Study
-from focalstack.studies.summary import config_lines, data_label, markdown_table, render_data_sentence, write_report
+from focalstack.studies.summary import (
+    config_lines,
+    data_label,
+    markdown_table,
+    render_data_sentence,
+    truth_limited,
+    truth_limited_sentence,
+    write_report,
+)
 
 NAME = "speed-accuracy"
 COLOURS = {"prior": "tab:purple", "direct": "tab:blue", "layers": "tab:cyan", "fista": "tab:olive",
@@ -233,10 +242,9 @@ def _plot_curves(sub: list[dict[str, Any]], front: list[dict[str, Any]], floor: 
         ax.scatter([r["seconds"]], [r["max_re"]], color=colour, s=25, label=label(r))
     ax.plot([p["seconds"] for p in front], [p["max_re"] for p in front], "k--", lw=0.8, alpha=0.6,
             label="Pareto front")
-    if floor is not None:
-        ax.axhline(floor, color="0.5", ls=":", lw=0.8, label="truth noise floor")
     ax.set_xscale("log")
     ax.set_yscale("log")
+    mark_truth_floor(ax, floor, limited_factor=TRUTH_LIMITED_FACTOR)
     ax.set_xlabel("reconstruction time [s]")
     ax.set_ylabel("maximum refocusing error")
     ax.set_title(title, fontsize=9)
@@ -296,9 +304,11 @@ def _scene_lines(scene: str, source: str, sub: list[dict[str, Any]], entry: dict
                   f"{gd25['seconds']:.3g} s; the first point of any curve at least as accurate is `{f['run']}` "
                   f"after {f['iteration']} iteration(s), max RE {f['max_re']:.4f} in {f['seconds']:.3g} s, "
                   f"{entry['speedup_over_gd25']:.3g}x faster.\n")
-    table = [{**r, "run": label(r)} for r in sub]
+    table = truth_limited([{**r, "run": label(r)} for r in sub], entry["floor_max_re"])
+    if entry["floor_max_re"] is not None:
+        md.append(truth_limited_sentence(entry["floor_max_re"]) + "\n")
     md.append(markdown_table(table, ["run", "iterations", "seconds", "max_re", "over_trivial", "mean_re",
-                                     "pareto"],
+                                     "pareto", "truth_limited"],
                              formats={"seconds": ".4f", "max_re": ".4f", "over_trivial": ".3f",
                                       "mean_re": ".4f"}))
     warned = [r for r in sub if r.get("warnings")]

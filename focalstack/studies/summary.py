@@ -8,6 +8,7 @@ from typing import Any, Mapping, Sequence
 
 from focalstack.output import write_json, write_text
 from focalstack.provenance import provenance
+from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
 from focalstack.studies.problems import STACK_LABELS, problem_point
 from focalstack.studies.renders import floor_value
 
@@ -54,6 +55,32 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[str], *,
     lines = ["| " + " | ".join(columns) + " |", "|" + "---|" * len(columns)]
     lines += ["| " + " | ".join(cell(r, c) for c in columns) + " |" for r in rows]
     return "\n".join(lines)
+
+
+def truth_limited(rows: Sequence[Mapping[str, Any]], floor: float | None,
+                  keys: Sequence[str] = ("max_re",)) -> list[dict[str, Any]]:
+    """``rows``, each with a ``truth_limited`` entry: those of ``keys`` within the truth-limited band.
+
+    An error below :data:`~focalstack.recon.metrics.TRUTH_LIMITED_FACTOR` times the
+    truth's own noise floor (max RE) measures the truth's Monte Carlo noise as much as
+    the reconstruction: the project's rule marks it. ``"-"`` where none is, or where the
+    truth is exact (``floor`` is ``None``).
+    """
+    def marked(row: Mapping[str, Any]) -> str:
+        hits = [k for k in keys if floor is not None and isinstance(row.get(k), (int, float))
+                and not isinstance(row.get(k), bool) and row[k] < TRUTH_LIMITED_FACTOR * floor]
+        return ", ".join(hits) or "-"
+
+    return [{**row, "truth_limited": marked(row)} for row in rows]
+
+
+def truth_limited_sentence(floor: float | None) -> str:
+    """What the ``truth_limited`` column means, with the floor's value (empty for an exact truth)."""
+    if floor is None:
+        return ""
+    return (f"`truth_limited`: the errors below {TRUTH_LIMITED_FACTOR:g} x the truth's own noise floor (max RE "
+            f"{floor:.4f}, so below {TRUTH_LIMITED_FACTOR * floor:.4f}): they are limited by the truth, not by the "
+            "reconstruction; the figures shade that band.")
 
 
 def write_report(directory: Path, study: str, config: Mapping[str, Any], rows: Sequence[Mapping[str, Any]],

@@ -436,3 +436,13 @@ def test_noise_report_draws_a_panel_without_points(tmp_path):
             for solver in solvers for p in (1e2, 1e4)]
     summary = photon_noise.report(config, rows, tmp_path)
     assert (tmp_path / "noise.png").is_file() and summary["room-analytic"]["beats_trivial"]["gd"] == 0
+
+
+def test_errors_within_four_times_the_truth_floor_are_marked():
+    from focalstack.studies.summary import truth_limited, truth_limited_sentence
+
+    rows = [{"max_re": 0.0399, "max_re_photons": 0.05}, {"max_re": 0.04, "max_re_photons": 0.01}, {"max_re": None}]
+    marked = truth_limited(rows, 0.01, ("max_re", "max_re_photons"))
+    assert [r["truth_limited"] for r in marked] == ["max_re", "max_re_photons", "-"]
+    assert [r["truth_limited"] for r in truth_limited(rows, None)] == ["-", "-", "-"]  # an exact truth
+    assert "below 0.0400" in truth_limited_sentence(0.01) and truth_limited_sentence(None) == ""

@@ -158,6 +158,11 @@ def test_planes_report_states_its_data_fit_and_floor(tmp_path, drjit_threads):
                    "light field once at 8 spp", f"max RE {floor:.4f}", "second render"):
         assert phrase in text
     assert f"| {floor:.4f} |" in text  # every point's RE beside the floor
+    # An RE within 4x of the floor is marked in the table (the figures shade the band).
+    assert f"below 4 x the truth's own noise floor (max RE {floor:.4f}" in text and "| truth_limited |" in text
+    limited = sum(r["max_re"] < 4 * floor for r in rows) + sum(r["max_re_photons"] < 4 * floor for r in rows)
+    marks = text.count("| max_re |") + text.count("| max_re_photons |") - 2  # less the table header's names
+    assert marks + 2 * text.count("| max_re, max_re_photons |") == limited
     for name in ("planes.png", "re_depth.png", "re_depth_photons.png"):
         assert (tmp_path / "planes" / name).stat().st_size > 0
 
@@ -170,6 +175,7 @@ def test_speed_accuracy_states_the_floor_of_its_rendered_scenes(tmp_path, drjit_
     text = (tmp_path / "speed-accuracy" / "summary.md").read_text()
     assert entry["floor_max_re"] > 0 and f"max RE {entry['floor_max_re']:.4f}" in text
     assert "ray traced (Mitsuba 3): `disks`, 16 x 16 px, 3 x 3 views" in text and "Trivial baseline" in text
+    assert "| truth_limited |" in text and f"below 4 x the truth's own noise floor (max RE {entry['floor_max_re']:.4f}" in text
     for target in entry["time_to_reach"]:  # the fastest point of any curve at or below each target
         reached = [p for p in entry["pareto"] if p["max_re"] <= target["max_re_target"]]
         assert target["seconds"] == min(p["seconds"] for p in reached)
