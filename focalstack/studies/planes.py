@@ -12,12 +12,16 @@ pipeline (:func:`focalstack.studies.problems.solve`) by the original 25-step
 maximum and mean refocusing error over 25 depths of the working range, beside the
 truth's own noise floor.
 
-Two data per design: the ray-traced stack as rendered (its Monte Carlo noise only),
-and the same stack at a fixed photon budget ``P`` (expected electrons per pixel for
+Three data per design: the ray-traced stack as rendered (its Monte Carlo noise only);
+the same stack at a fixed photon budget ``P`` (expected electrons per pixel for
 radiance 1 at detection weight 1, :mod:`focalstack.noise`): the total light
 entering the lens is the same for every ``N``, each extra graphene plane takes its
 2.3 % from the planes behind it, and the detector noise is added to the stack as the
-camera delivers it (:func:`focalstack.noise.add_noise`).
+camera delivers it (:func:`focalstack.noise.add_noise`); and the original study's own
+setting, ``trueFS = A * trueLF``: the analytic model applied to the same ray-traced truth
+(model-consistent, noise-free, declared so; :func:`original_setting_stack`), for ``gd``
+and the solvers of ``synth_solvers``. :func:`agreement` compares the fitted exponents of
+the three data.
 
 The fit is the original study's,
 :math:`\max RE(N) - \max RE(N_{max}) = a N^{-b}` over the counts below the largest
@@ -62,8 +66,10 @@ import numpy as np
 from matplotlib import colormaps
 
 from focalstack.errors import FocalstackError
-from focalstack.noise import MC_VARIANCE_KEY
+from focalstack.files import FocalStack
+from focalstack.noise import MC_VARIANCE_KEY, NOISE_KEY, noise_free_record
 from focalstack.plotting import mark_truth_floor, new_figure, save_figure
+from focalstack.provenance import provenance
 from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.studies.analysis import power_law_fit
@@ -81,8 +87,10 @@ from focalstack.studies.summary import (
 
 NAME = "planes"
 RULES = ("fourier", "uniform")
-#: The two data of every design: the ray-traced stack, and the same stack at the fixed photon budget.
-DATA = {"": "ray-traced stack (Monte Carlo noise only)", "_photons": "fixed photon budget (detector noise added)"}
+#: The three data of every design: the ray-traced stack, the same stack at the fixed photon budget, and the
+#: original study's setting (the stack the model makes of the truth, ``A L``: model-consistent, noise-free).
+DATA = {"": "ray-traced stack (Monte Carlo noise only)", "_photons": "fixed photon budget (detector noise added)",
+        "_synth": "original setting: A L of the truth (model-consistent, noise-free)"}
 
 
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
@@ -95,6 +103,8 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
               "runs": [["gd", "paper", 20], ["direct", "noise", 20], ["prior", "noise", 20 if quick else 5]],
               # The solvers also run at the fixed photon budget (the trivial baseline always does).
               "photon_solvers": ["gd", "direct", "prior"] if quick else ["gd", "direct"],
+              # And in the original study's setting (A L of the truth, no noise).
+              "synth_solvers": ["gd", "direct", "prior"] if quick else ["gd", "prior"],
               "photons": 1e5, "seeds": [0]}
     config.update({k: v for k, v in options.items() if v is not None and k in config})
     return config
@@ -115,7 +125,8 @@ def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     runs = [["trivial", "-", max(config["counts"])], *config["runs"]]
     return [problem_point(scene=config["scene"], source="render", planes=n, rule=rule, photons=config["photons"],
                           seed=seed, solver=solver, weighting=weighting,
-                          photon_budget=solver == "trivial" or solver in config["photon_solvers"], **common)
+                          photon_budget=solver == "trivial" or solver in config["photon_solvers"],
+                          original_setting=solver == "trivial" or solver in config.get("synth_solvers", ()), **common)
             for rule, n in sorted(designs(config), key=lambda d: d[1]) for solver, weighting, largest in runs
             if n <= largest for seed in config["seeds"]]
 
@@ -128,6 +139,8 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     out["stack_noise"] = stack_noise(problem.focal_stack)
     if point["photon_budget"]:
         stacks["_photons"] = noisy_focal_stack(problem, point["photons"], seed=point["seed"])
+    if point.get("original_setting"):
+        stacks["_synth"] = original_setting_stack(problem)
     for suffix, stack in stacks.items():
         if point["solver"] == "trivial":
             start = time.perf_counter()
@@ -141,6 +154,17 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
         out |= {f"{key}{suffix}": run[key] for key in ("max_re", "mean_re", "seconds", "iterations", "warnings")}
         out[f"re{suffix}"] = np.asarray(run["re"]).tolist()
     return out
+
+
+def original_setting_stack(problem) -> FocalStack:
+    """The original study's stack of a design, ``trueFS = A * trueLF``: the model applied to the ray-traced truth.
+
+    Model-consistent and noise-free, and declared so (a noise record of none), so that
+    every data-chosen parameter knows there is no noise to stop at.
+    """
+    data = problem.operator.forward(problem.truth)
+    return FocalStack(data, problem.camera, "matched", provenance(synthesised="A L of the ray-traced truth"),
+                      {NOISE_KEY: noise_free_record()})
 
 
 def stack_noise(stack) -> list[float] | None:
@@ -211,7 +235,9 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         f"scored over {len(rows[0]['depths'])} depths of the working range. Runs: "
         + ", ".join(f"`{s}` ({w} weighting) for N <= {n}" for s, w, n in config["runs"])
         + f"; at the fixed photon budget P = {config['photons']:g} (every design): "
-        + ", ".join(f"`{s}`" for s in config["photon_solvers"]) + ". `tv` is not run here: at 512 px and five "
+        + ", ".join(f"`{s}`" for s in config["photon_solvers"]) + "; in the original study's setting (the stack "
+        "`A L` of the truth, model-consistent and noise-free, declared so): "
+        + ", ".join(f"`{s}`" for s in config.get("synth_solvers", ())) + ". `tv` is not run here: at 512 px and five "
         "planes one solve took 338 s against 57 s for `gd` (shared 2-core machine).\n",
         gd_sentence(config, rows),
         "![max RE against N](planes.png)\n"]
@@ -226,6 +252,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
             md.append(f"| {label} | {solver} | {rule} | {fit['offset_count']} | {fit['max_re'][-1]:.4f} | "
                       + ("- | no fit | - |" if "no_fit" in fit else
                          f"{fit['a']:.3g} | {_ci(fit)} | {fit['r2']:.3f} |"))
+    summary["agreement"] = agreement(summary)
+    md += ["", agreement_sentence(summary["agreement"])]
     _plot_counts(rows, summary, directory / "planes.png")
     for suffix, label in DATA.items():
         name = f"re_depth{suffix}.png"
@@ -242,21 +270,57 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            truth_limited_sentence(floor) + "\n",
            markdown_table(truth_limited([{**r, "floor": floor} for r in rows], floor, ("max_re", "max_re_photons")),
                           ["rule", "planes", "solver", "weighting", "max_re", "mean_re", "floor", "max_re_trivial",
-                           "max_re_photons", "mean_re_photons", "max_re_trivial_photons", "truth_limited", "seconds",
-                           "seconds_photons"],
+                           "max_re_photons", "mean_re_photons", "max_re_trivial_photons", "max_re_synth",
+                           "max_re_trivial_synth", "truth_limited", "seconds", "seconds_photons"],
                           formats={k: ".4f" for k in ("max_re", "mean_re", "floor", "max_re_trivial", "max_re_photons",
-                                                      "mean_re_photons", "max_re_trivial_photons")}
+                                                      "mean_re_photons", "max_re_trivial_photons", "max_re_synth",
+                                                      "max_re_trivial_synth")}
                           | {"seconds": ".1f", "seconds_photons": ".1f"})]
     write_report(directory, NAME, config, rows, summary, "\n".join(md))
     return summary
 
 
+def agreement(summary: dict[str, Any]) -> dict[str, dict[str, Any]]:
+    """Per solver and rule fitted on several data: the exponents ``b`` with their intervals, and whether they agree.
+
+    Two data agree when their 95 % intervals of ``b`` overlap; a datum without a fit or
+    an interval is left out of the verdict (and listed as such).
+    """
+    out: dict[str, dict[str, Any]] = {}
+    keys = dict.fromkeys(k for suffix in DATA for k in summary["fits" + suffix])
+    for key in keys:
+        fitted = {suffix: summary["fits" + suffix].get(key) for suffix in DATA}
+        intervals = {suffix: f["b_ci"] for suffix, f in fitted.items() if f and "no_fit" not in f and f.get("b_ci")}
+        if len(intervals) < 2:
+            continue
+        low, high = max(ci[0] for ci in intervals.values()), min(ci[1] for ci in intervals.values())
+        out[key] = {"b": {suffix: fitted[suffix]["b"] for suffix in intervals}, "b_ci": intervals,
+                    "agree": bool(low <= high), "without_interval": [s for s in DATA if s not in intervals]}
+    return out
+
+
+def agreement_sentence(entries: dict[str, dict[str, Any]]) -> str:
+    """Where the data agree on the law's exponent and where they part, and the likely reason."""
+    if not entries:
+        return "No solver and rule has intervals of b on two data: nothing to compare.\n"
+    names = {"": "ray traced", "_photons": "photon budget", "_synth": "original setting"}
+    parts = []
+    for key, e in entries.items():
+        values = ", ".join(f"{names[s]} {b:.2f} [{e['b_ci'][s][0]:.2f}, {e['b_ci'][s][1]:.2f}]" for s, b in e["b"].items())
+        parts.append(f"`{key}`: b = {values}: {'the intervals overlap' if e['agree'] else 'they part'}")
+    parted = [k for k, e in entries.items() if not e["agree"]]
+    why = (" Where they part, the noise decides: the original setting has none, so more planes keep helping, while "
+           "the ray-traced and photon-budget stacks reach their noise (Monte Carlo, detector) after a few planes and "
+           "the law flattens (`gd` has no regulariser to stop at it)." if parted else "")
+    return "Exponents on the three data: " + "; ".join(parts) + "." + why + "\n"
+
+
 def _plot_counts(rows: list[dict[str, Any]], summary: dict[str, Any], path: Path) -> None:
-    fig = new_figure(12, 5)
+    fig = new_figure(6 * len(DATA), 5)
     colours = dict(zip(dict.fromkeys(r["solver"] for r in rows), ("tab:green", "tab:blue", "tab:purple", "tab:red",
                                                                   "tab:olive", "tab:cyan", "tab:orange")))
     for j, (suffix, label) in enumerate(DATA.items()):
-        ax = fig.add_subplot(1, 2, j + 1)
+        ax = fig.add_subplot(1, len(DATA), j + 1)
         for key, fit in summary["fits" + suffix].items():
             solver, rule = key.split("/")
             style = "o-" if rule == "fourier" else "s--"
@@ -265,7 +329,8 @@ def _plot_counts(rows: list[dict[str, Any]], summary: dict[str, Any], path: Path
                 grid = np.linspace(min(fit["counts"]), max(fit["counts"]), 60)
                 ax.plot(grid, fit["max_re"][-1] + fit["a"] * grid ** -fit["b"], "-", color=colours[solver], lw=0.6)
         ax.set_xscale("log")
-        mark_truth_floor(ax, summary.get("floor_max_re"), limited_factor=TRUTH_LIMITED_FACTOR)
+        if suffix != "_synth":  # A L of the truth is scored against that truth: its noise is no floor there
+            mark_truth_floor(ax, summary.get("floor_max_re"), limited_factor=TRUTH_LIMITED_FACTOR)
         ax.set_xlabel("number of planes N")
         ax.set_ylabel("maximum refocusing error")
         counts = sorted({r["planes"] for r in rows})
@@ -288,7 +353,8 @@ def _plot_depths(rows: list[dict[str, Any]], suffix: str, label: str, floor: flo
         for r in sorted((r for r in rows if (r["rule"], r["solver"]) == (rule, solver)), key=lambda r: r["planes"]):
             ax.plot(r["depths"], r[f"re{suffix}"], color=cmap(counts.index(r["planes"]) / max(len(counts) - 1, 1)),
                     lw=1, label=f"N = {r['planes']}")
-        mark_truth_floor(ax, floor, limited_factor=TRUTH_LIMITED_FACTOR)
+        if suffix != "_synth":
+            mark_truth_floor(ax, floor, limited_factor=TRUTH_LIMITED_FACTOR)
         ax.set_title(f"{solver}, {rule} planes", fontsize=9)
         ax.set_xlabel("object distance [m]")
         ax.set_ylabel("refocusing error")

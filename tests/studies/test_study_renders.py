@@ -129,7 +129,7 @@ def test_offset_power_law_interval_has_its_coverage():
 
 # ---------------------------------------------------------------------- the reports
 PLANES = dict(scene="disks", resolution=16, views=3, spp=4, lightfield_spp=8, counts=[2, 3, 4, 6], rules=["uniform"],
-              runs=[["gd", "paper", 6], ["direct", "noise", 3]], **TINY)
+              runs=[["gd", "paper", 6], ["direct", "noise", 3]], synth_solvers=["gd"], **TINY)
 
 
 def test_planes_report_states_its_data_fit_and_floor(tmp_path, drjit_threads):
@@ -163,8 +163,14 @@ def test_planes_report_states_its_data_fit_and_floor(tmp_path, drjit_threads):
     limited = sum(r["max_re"] < 4 * floor for r in rows) + sum(r["max_re_photons"] < 4 * floor for r in rows)
     marks = text.count("| max_re |") + text.count("| max_re_photons |") - 2  # less the table header's names
     assert marks + 2 * text.count("| max_re, max_re_photons |") == limited
-    for name in ("planes.png", "re_depth.png", "re_depth_photons.png"):
+    for name in ("planes.png", "re_depth.png", "re_depth_photons.png", "re_depth_synth.png"):
         assert (tmp_path / "planes" / name).stat().st_size > 0
+    # The original study's setting (A L of the truth, no noise): gd's every step helps there, so it beats the
+    # ray-traced stack's gd at every N, and the three data's exponents are compared.
+    for r in rows:
+        if r["solver"] == "gd":
+            assert r["max_re_synth"] < r["max_re"] and r["max_re_synth"] < r["max_re_trivial_synth"]
+    assert "Exponents on the three data" in text or "nothing to compare" in text
 
 
 def test_speed_accuracy_states_the_floor_of_its_rendered_scenes(tmp_path, drjit_threads):
