@@ -1,31 +1,206 @@
-"""``focalstack design``: detector placement for a working range."""
+"""``focalstack design``: detector placement for a working range, its predicted error, and optimised designs."""
 
 from __future__ import annotations
 
 import click
 
-from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, common_options
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, Real, common_options
+from focalstack.errors import FocalstackError
 from focalstack.output import strict_json
 from focalstack.placement import RULES, place_planes
 from focalstack.plotting import plot_placement
 
 
+def _camera(scene, from_stack, near, far, focal_length, aperture, pixel_pitch, resolution, views):
+    """The lens, aperture, pixel grid, views and working range the model needs (planes are replaced)."""
+    from focalstack.camera import Camera, Plane
+
+    base = None
+    if from_stack:
+        from focalstack.files import read_stack
+
+        base = read_stack(from_stack).camera
+    elif scene:
+        from focalstack.scenes import load_scene
+
+        base = load_scene(scene).camera
+    if base is None:
+        missing = [name for name, v in (("--near", near), ("--far", far), ("--focal-length", focal_length),
+                                        ("--aperture", aperture), ("--pixel-pitch", pixel_pitch)) if v is None]
+        if missing:
+            raise click.UsageError(f"Missing option {', '.join(repr(m) for m in missing)} (the predicted error needs "
+                                   "a camera: or --scene NAME, or --from-stack STACK.exr)")
+        planes = (Plane.opaque(float(1 / (1 / focal_length - 1 / near))),)
+        return Camera(focal_length, aperture, pixel_pitch, (resolution or 64,) * 2, planes, views=(views or 5,) * 2,
+                      working_range=(near, far))
+    from dataclasses import replace
+
+    wr = base.working_range
+    near = wr[0] if near is None and wr else near
+    far = wr[1] if far is None and wr else far
+    if near is None or far is None:
+        raise FocalstackError("the camera has no working range: give --near and --far")
+    changes = dict(working_range=(near, far))
+    if focal_length is not None:
+        changes["focal_length"] = focal_length
+    if aperture is not None:
+        changes["aperture_diameter"] = aperture
+    if pixel_pitch is not None:
+        changes["pixel_pitch"] = pixel_pitch
+    cam = replace(base, **changes)
+    if resolution or views:
+        cam = cam.with_grid(resolution=(resolution,) * 2 if resolution else None, views=(views,) * 2 if views else None)
+    return cam
+
+
+def _scene_prior(depths, from_stack, contrast, exponent):
+    from focalstack.design.expected_error import DepthPrior, ScenePrior
+
+    if depths and from_stack:
+        raise FocalstackError("give --depths or --from-stack, not both")
+    if from_stack:
+        from focalstack.files import read_stack
+
+        return ScenePrior.from_stack(read_stack(from_stack))
+    depth = DepthPrior.from_file(depths) if depths else None
+    return ScenePrior(depth, contrast=contrast, spectral_exponent=exponent)
+
+
+def _table(label, distances, result, focal_length):
+    import numpy as np
+
+    from focalstack.placement import object_distance
+
+    click.echo(f"{label}: predicted max RE {result.max_re:.4f} (mean {result.mean_re:.4f})")
+    click.echo(f"{'plane':>5}  {'image distance [mm]':>19}  {'focus distance [mm]':>19}")
+    for i, (d, z) in enumerate(zip(distances, object_distance(focal_length, np.asarray(distances)))):
+        click.echo(f"{i + 1:>5}  {d * 1e3:>19.5f}  {z * 1e3:>19.2f}")
+
+
 @common_options
 @click.command()
-@click.option("--near", type=DISTANCE, required=True, help="Nearest object distance of the working range [m].")
-@click.option("--far", type=OBJECT_DISTANCE, required=True, help="Farthest object distance [m] ('inf' for infinity).")
-@click.option("--focal-length", type=DISTANCE, required=True, help="Lens focal length [m].")
-@click.option("--planes", "n_planes", type=Count(), required=True, help="Number of detector planes.")
+@click.option("--near", type=DISTANCE, help="Nearest object distance of the working range [m].")
+@click.option("--far", type=OBJECT_DISTANCE, help="Farthest object distance [m] ('inf' for infinity).")
+@click.option("--focal-length", type=DISTANCE, help="Lens focal length [m].")
+@click.option("--planes", "n_planes", type=Count(), help="Number of detector planes.")
 @click.option("--rule", type=click.Choice(RULES), default="fourier", show_default=True,
               help="Equal Fourier-slice angles or equal image-distance steps.")
+@click.option("--optimise", is_flag=True,
+              help="Plane distances minimising the predicted max refocusing error (derivative-free search).")
+@click.option("--target-re", type=Real(0), help="The fewest planes whose predicted max RE is at most this.")
+@click.option("--max-planes", type=Count(1, 32), default=8, show_default=True, help="Most planes --target-re tries.")
+@click.option("--photons", type=Real(0, 1e15), default=1000.0, show_default=True,
+              help="Photon budget: electrons per pixel for radiance 1 at weight 1 (predicted error).")
+@click.option("--read-noise", type=Real(0, 1e15, low_inclusive=True), default=0.0, show_default=True,
+              help="Read noise [electrons rms].")
+@click.option("--min-gap", type=Real(0, 1.0, low_inclusive=True), default=0.0, show_default=True,
+              help="Smallest distance between neighbouring planes [m] (--optimise, --target-re).")
+@click.option("--layers", type=Count(1, 1000), default=1, show_default=True,
+              help="Graphene layers per transparent plane.")
+@click.option("--depths", type=click.Path(dir_okay=False),
+              help="Prior over the scene's depths: a depth map (.exr) or a text file of depths [m] "
+                   "(one column) or depths and weights (two). Default: flat in 1/z over the working range.")
+@click.option("--from-stack", type=click.Path(dir_okay=False),
+              help="Learn the prior (layer weights, spectrum) from this pilot focal stack; also its camera.")
+@click.option("--scene", help="Take the lens, aperture, pixel grid, views and working range from this scene.")
+@click.option("--aperture", type=DISTANCE, help="Aperture diameter [m] (without --scene/--from-stack).")
+@click.option("--pixel-pitch", type=DISTANCE, help="Pixel pitch [m] (without --scene/--from-stack).")
+@click.option("--resolution", type=Count(8, 4096), help="Pixels per side of the model (default: the camera's, or 64).")
+@click.option("--views", type=Count(1, 64), help="Views per side (default: the camera's, or 5).")
+@click.option("--contrast", type=Real(0), default=0.5, show_default=True,
+              help="Scene rms contrast of the flat or --depths prior.")
+@click.option("--exponent", type=Real(0, 4, low_inclusive=True), default=1.5, show_default=True,
+              help="Spectral exponent of the flat or --depths prior.")
+@click.option("--predict", is_flag=True, help="Also print the predicted refocusing error of the placement.")
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (metres, radians).")
-@click.option("--plot", type=click.Path(dir_okay=False), help="Draw the sector and the slices to this PNG.")
-def design(near: float, far: float, focal_length: float, n_planes: int, rule: str, as_json: bool,
-           plot: str | None) -> None:
-    """Place detector planes for objects between NEAR and FAR (DESIGN.md section 4)."""
+@click.option("--plot", type=click.Path(dir_okay=False), help="Draw the sector and the slices (and RE) to this PNG.")
+def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_planes, photons, read_noise, min_gap,
+           layers, depths, from_stack, scene, aperture, pixel_pitch, resolution, views, contrast, exponent, predict,
+           as_json, plot) -> None:
+    """Place detector planes for objects between NEAR and FAR (DESIGN.md section 4).
+
+    With --optimise, --target-re or --predict, the expected refocusing error of the default
+    reconstruction is predicted in closed form (focalstack.design.expected_error) for a camera
+    (--scene, --from-stack, or --aperture/--pixel-pitch), a photon budget and a prior over the
+    scene's depths.
+    """
+    if optimise and target_re is not None:
+        raise FocalstackError("give --optimise or --target-re, not both")
+    if target_re is None and n_planes is None:
+        raise click.UsageError("Missing option '--planes' (or --target-re X)")
+    modelled = optimise or target_re is not None or predict or depths or from_stack
+    if not modelled:
+        missing = [n for n, v in (("--near", near), ("--far", far), ("--focal-length", focal_length)) if v is None]
+        if missing and not scene:
+            raise click.UsageError(f"Missing option {', '.join(repr(m) for m in missing)}")
+        if scene:
+            cam = _camera(scene, None, near, far, focal_length, aperture, pixel_pitch, resolution, views)
+            near, far, focal_length = *cam.working_range, cam.focal_length
+        _placement(near, far, focal_length, n_planes, rule, as_json, plot)
+        return
+    cam = _camera(scene, from_stack, near, far, focal_length, aperture, pixel_pitch, resolution, views)
+    prior = _scene_prior(depths, from_stack, contrast, exponent)
+    if target_re is not None:
+        _target(cam, prior, target_re, photons, read_noise, max_planes, min_gap, layers, as_json, plot)
+        return
+    from focalstack.design.figures import plot_design
+    from focalstack.design.optimise import optimise_planes
+    from focalstack.design.optimise import predict as predict_design
+
+    near, far = cam.working_range
+    if optimise:
+        result = optimise_planes(cam, n_planes, prior, photons=photons, read_noise=read_noise, min_gap=min_gap,
+                                 layers=layers)
+        designs = {"optimised": result.optimised, "Fourier rule": result.rule}
+        out = {"rule": "optimised", "focal_length": cam.focal_length, "near": near, "far": far,
+               "photons": photons, "read_noise": read_noise, "layers": layers, "prior": prior.to_dict(),
+               **result.to_dict()}
+    else:
+        placement = place_planes(cam.focal_length, near, far, n_planes, rule=rule)
+        predicted = predict_design(cam, placement.distances, prior, photons=photons, read_noise=read_noise,
+                                   layers=layers)
+        designs = {f"{rule} rule": predicted}
+        out = {**placement.to_dict(), "photons": photons, "read_noise": read_noise, "layers": layers,
+               "prior": prior.to_dict(), "predicted": predicted.to_dict()}
+    if plot:
+        plot_design(cam.focal_length, (near, far), designs, plot)
+    if as_json:
+        click.echo(strict_json(out))
+        return
+    click.echo(f"f = {cam.focal_length * 1e3:.2f} mm, D = {cam.aperture_diameter * 1e3:.3g} mm, objects "
+               f"{near * 1e3:.1f} mm to {far * 1e3:.1f} mm, {photons:g} photons, read noise {read_noise:g} e-, "
+               f"prior {prior.to_dict()['depth'] or 'flat in 1/z'}")
+    for label, result_ in designs.items():
+        _table(label, result_.distances, result_, cam.focal_length)
+    if optimise:
+        click.echo(f"({result.evaluations} model evaluations, Nelder-Mead)")
+    if plot:
+        click.echo(f"plot: {plot}")
+
+
+def _target(cam, prior, target_re, photons, read_noise, max_planes, min_gap, layers, as_json, plot):
+    from focalstack.design.figures import plot_target
+    from focalstack.design.optimise import planes_for_target
+
+    answer = planes_for_target(cam, target_re, prior, photons=photons, read_noise=read_noise, max_planes=max_planes,
+                               min_gap=min_gap, layers=layers)
+    if plot:
+        plot_target(answer, plot)
+    if as_json:
+        click.echo(strict_json({"photons": photons, "read_noise": read_noise, **answer.to_dict()}))
+        return
+    click.echo(f"{answer.n_planes} planes reach a predicted max RE of {target_re:g} at {photons:g} photons:")
+    click.echo("  " + ", ".join(f"{d * 1e3:.4f}" for d in answer.distances) + " mm")
+    click.echo(f"{'N':>3}  {'rule max RE':>11}  {'optimised':>9}")
+    for n, r, o in zip(answer.counts, answer.rule_max_re, answer.optimised_max_re):
+        click.echo(f"{n:>3}  {'-' if r is None else f'{r:.4f}':>11}  {o:>9.4f}")
+    if plot:
+        click.echo(f"plot: {plot}")
+
+
+def _placement(near, far, focal_length, n_planes, rule, as_json, plot):
     placement = place_planes(focal_length, near, far, n_planes, rule=rule)
     if plot:
-
         plot_placement(placement, plot)
     if as_json:
         click.echo(strict_json(placement.to_dict()))

@@ -1,0 +1,574 @@
+r"""The expected refocusing error of a camera design, in closed form (no Monte Carlo).
+
+The scene model is the Gaussian light-field prior of :func:`focalstack.recon.priors.prior`: the
+light field is a sum of Lambertian layers at disparities :math:`s_k` spanning the working range,
+and at every spatial frequency ``f`` of a periodic ``n_y x n_x`` grid the layer coefficients are
+independent, :math:`z_k(f) \sim \mathcal{CN}(0, c_k(f))`. A design (lens, aperture, plane
+distances, graphene layers, photon budget, read noise) records, per frequency,
+
+.. math:: y(f) = B(f)\,z(f) + n(f), \qquad B = W A(f) E(f), \qquad n \sim \mathcal{CN}(0, V),
+
+with :math:`A(f)` the exact box kernels of :mod:`focalstack.recon.operators`, :math:`E(f)` the layers
+of :mod:`focalstack.recon.layers` and :math:`V = \mathrm{diag}(v_i)\,n_y n_x` (white noise of variance
+``v_i`` per reference pixel, unnormalised FFT). The default reconstruction is the posterior mean
+with the estimator's prior :math:`C_e = \mathrm{diag}(c^e_k(f))`,
+:math:`\hat z = G y`, :math:`G = C_e B^H (B C_e B^H + V)^{-1}`. Its error
+:math:`z - \hat z = (I - GB) z - G n` has, for a truth of covariance :math:`C_t`, the covariance
+
+.. math:: \Sigma(f) = (I - GB)\,C_t\,(I - GB)^H + G V G^H
+
+(:math:`= C - C B^H (B C B^H + V)^{-1} B C`, the posterior covariance, when :math:`C_e = C_t = C`).
+Refocusing to object depth ``z_p`` is the row :math:`h_p(f) = A_p(f) E(f)` (one virtual plane of
+weight 1), so the expected refocusing error of ``DESIGN.md`` section 5 is
+
+.. math:: RE(z_p)^2 \approx \frac{\sum_f h_p \Sigma h_p^H}{\sum_f h_p C_t h_p^H},
+
+the ratio of the expected squared norms (sums over the full spectrum; the norms of many
+pixels concentrate, so the expectation of the ratio is this ratio to :math:`O(1/\sqrt{n_y n_x})`).
+Only ``N x N`` systems are solved, per frequency: seconds at the seed's sizes.
+
+The prior (:class:`ScenePrior`): layer weights :math:`d_k` from a distribution of the scene's
+content over :math:`1/z` (:class:`DepthPrior`; flat over the working range by default, a depth
+histogram, or the weights learned from a pilot stack by the prior's empirical Bayes), the
+spectrum :math:`P(f) = (|f|^2 + f_0^2)^{-\gamma}` (``f_0 = 1/max(n_y, n_x)``, as in
+:func:`~focalstack.recon.priors.spatial_spectrum`), scaled so that the layers' pixel variance is
+:math:`(c\,\mu)^2` (``contrast`` ``c``, ``mean_radiance`` ``mu``); the DC term of the truth is the
+mean, :math:`|z(0)|^2 = (\mu\,n_y n_x)^2`. The estimator uses :math:`c^e_k = a\,d_k P(f)` at every
+frequency, DC included (what ``prior`` does once its empirical Bayes has found the weights), with
+the per-layer cap :data:`~focalstack.recon.priors.MAX_SNR` of its solver.
+
+Noise: the detector model of :mod:`focalstack.noise`, :math:`v_i = w_i\mu/P + (R/P)^2` (photon budget
+``P``, read noise ``R`` electrons), or given variances (a rendered stack's Monte Carlo noise).
+
+What it leaves out, and so what a measurement adds to it:
+
+* model error: a scene that is not a sum of Lambertian layers at the grid's disparities
+  (occlusion edges, non-Lambertian surfaces), the field edges (the model is periodic; the
+  reconstruction extends the stack by its edges and the score sees zeros beyond the light field's
+  margin), the resampling of a physical-grid stack (its noise is taken white, times the variance
+  factor the resampling leaves where given), and the prior's learned noise scale (its model error);
+* the truth's own noise: a rendered ground truth carries Monte Carlo noise, which adds about its
+  noise floor in quadrature (``truth_floor_max_re`` of ``focalstack score``; 0.003 at the sizes of
+  the checks in ``tests/design``);
+* the non-Gaussian scene: the error is the expectation over the Gaussian prior; a given scene is
+  one draw, whose RE varies about it (the Monte Carlo test measures that spread);
+* that ``prior`` re-learns its layer weights on every stack: the estimator here is the pilot's.
+
+Measured (disks, 48 px, 5 x 5 views, prior learned from the rule's 5-plane stack, 9 designs: the rule
+at 2 to 7 planes, uniform at 3 and 5, perturbed, clustered): rendered at 2 spp (noise-dominated),
+predicted against measured max RE ranks with Spearman 0.98, within 13 % (median ratio 0.97); at
+16 spp 0.73 and 24 % (median 0.91), where the reconstruction's model error dominates (the same
+stack at 16, 256 and 1024 spp measures 0.048, 0.049, 0.051); analytic stacks of the rendered light
+field with photon noise (300 and 3000 photons): 0.92 each, within 21 % and 28 %. The prediction
+depends on the pilot's learned layer weights: a pilot whose EM spreads the weights over the range
+(a 1000-photon synthetic stack) predicted half the measured error.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field, replace
+from typing import Sequence
+
+import numpy as np
+import scipy.fft as sfft
+
+from focalstack.camera import Camera, Plane, aperture_reach, kernel_reach, shear_of_distance
+from focalstack.checks import integer, number
+from focalstack.errors import FocalstackError
+from focalstack.placement import image_distance
+from focalstack.recon.layers import layer_disparities
+from focalstack.recon.operators import box_kernel
+from focalstack.recon.priors import MAX_SNR
+
+#: Depths of the refocusing sweep (as :data:`focalstack.recon.metrics.SWEEP_DEPTHS`).
+SWEEP_DEPTHS = 25
+#: Default spectral exponent (the evidence picks 1.5 on the disks, 2 on the room).
+DEFAULT_EXPONENT = 1.5
+#: Default rms contrast of the scene's radiance relative to its mean.
+DEFAULT_CONTRAST = 0.5
+#: Frequencies per block of the evaluation (memory: blocks of ``depths x layers`` complex numbers).
+BLOCK = 4096
+#: Points of a flat depth prior (linearly binned onto each design's layers).
+FLAT_POINTS = 512
+#: Tolerance [relative to the range in 1/z] for depths at the ends of the working range.
+RANGE_TOLERANCE = 1e-6
+
+
+# ---------------------------------------------------------------------- the scene's depths
+@dataclass(frozen=True)
+class DepthPrior:
+    r"""How the scene's content is distributed over inverse depth :math:`1/z` [1/m].
+
+    Point masses ``masses`` (summing to 1) at ``inverse_depths``; :meth:`layer_weights` bins
+    them linearly onto a design's disparity layers (mass-conserving, so a spike stays a spike).
+    """
+
+    inverse_depths: np.ndarray
+    masses: np.ndarray
+    source: str = "flat"
+
+    def __post_init__(self) -> None:
+        t = np.atleast_1d(np.asarray(self.inverse_depths, dtype=float))
+        m = np.atleast_1d(np.asarray(self.masses, dtype=float))
+        if t.shape != m.shape or t.size == 0:
+            raise FocalstackError("depth prior: give one mass per depth, at least one")
+        if not (np.isfinite(t).all() and np.isfinite(m).all() and (m >= 0).all() and m.sum() > 0):
+            raise FocalstackError("depth prior: depths must be finite and masses non-negative, not all zero")
+        object.__setattr__(self, "inverse_depths", t)
+        object.__setattr__(self, "masses", m / m.sum())
+
+    @classmethod
+    def flat(cls, near: float, far: float, points: int = FLAT_POINTS) -> "DepthPrior":
+        """Uniform in :math:`1/z` over ``[near, far]`` (the prior without information)."""
+        t = np.linspace(1.0 / far, 1.0 / near, integer("points", points, minimum=2))
+        return cls(t, np.ones_like(t), "flat")
+
+    @classmethod
+    def from_depths(cls, depths: np.ndarray, *, bins: int = 256, source: str = "depths") -> "DepthPrior":
+        """From object distances [m] (a depth map or a list; non-finite entries, the background, dropped)."""
+        z = np.asarray(depths, dtype=float).ravel()
+        z = z[np.isfinite(z) & (z > 0)]
+        if z.size == 0:
+            raise FocalstackError("depth prior: no finite positive depth given")
+        t = 1.0 / z
+        if np.ptp(t) == 0:
+            return cls(t[:1], np.ones(1), source)
+        counts, edges = np.histogram(t, bins=integer("bins", bins, minimum=1))
+        return cls((edges[:-1] + edges[1:]) / 2, counts.astype(float), source)
+
+    @classmethod
+    def from_histogram(cls, depths: np.ndarray, weights: np.ndarray, *, source: str = "histogram") -> "DepthPrior":
+        """From a histogram: object distances [m] and their (relative) weights."""
+        z = np.asarray(depths, dtype=float)
+        if not (np.isfinite(z).all() and (z > 0).all()):
+            raise FocalstackError("depth prior: histogram depths must be finite and positive [m]")
+        return cls(1.0 / z, np.asarray(weights, dtype=float), source)
+
+    @classmethod
+    def from_file(cls, path) -> "DepthPrior":
+        """From a depth map (``depth.exr`` of ``focalstack render``) or a text file of object distances [m]:
+        one column (a list of depths), or two (depth, weight: a histogram); ``,`` or blanks between."""
+        from pathlib import Path
+
+        path = Path(path)
+        if not path.is_file():
+            raise FocalstackError(f"{path}: no such depth file")
+        if path.suffix.lower() == ".exr":
+            from focalstack.files import read_depth_truth
+
+            return cls.from_depths(read_depth_truth(path).depth, source=str(path))
+        try:
+            table = np.loadtxt(path, delimiter="," if path.suffix.lower() == ".csv" else None, ndmin=2,
+                               comments="#")
+        except ValueError as exc:
+            raise FocalstackError(f"{path}: not a table of depths [m] (one column) or depths and weights "
+                                  f"(two): {exc}") from None
+        if table.size == 0 or table.shape[1] not in (1, 2):
+            raise FocalstackError(f"{path}: give one column of depths [m] or two (depth, weight), "
+                                  f"got {table.shape[1] if table.size else 0}")
+        if table.shape[1] == 1:
+            return cls.from_depths(table[:, 0], source=str(path))
+        return cls.from_histogram(table[:, 0], table[:, 1], source=str(path))
+
+    def check_within(self, near: float, far: float) -> None:
+        """Refuse a prior with mass outside the working range ``[near, far]``."""
+        lo, hi = 1.0 / far, 1.0 / near
+        tol = RANGE_TOLERANCE * (hi - lo)
+        outside = (self.masses > 0) & ((self.inverse_depths < lo - tol) | (self.inverse_depths > hi + tol))
+        if outside.any():
+            z = 1.0 / self.inverse_depths[outside]
+            raise FocalstackError(f"the depth prior puts {self.masses[outside].sum():.3g} of its mass at "
+                                  f"{z.min():.4g} to {z.max():.4g} m, outside the working range "
+                                  f"[{near:.4g}, {far:.4g}] m: widen the range or trim the depths")
+
+    def layer_weights(self, camera: Camera, disparities: np.ndarray) -> np.ndarray:
+        """Masses binned linearly onto the layers at ``disparities`` of ``camera`` (sum 1)."""
+        t_layers = inverse_depth_of_disparity(camera, disparities)
+        order = np.argsort(t_layers)
+        grid = t_layers[order]
+        weights = np.zeros(grid.size)
+        t = np.clip(self.inverse_depths, grid[0], grid[-1])
+        j = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, max(grid.size - 2, 0))
+        if grid.size == 1:
+            weights[0] = 1.0
+        else:
+            frac = (t - grid[j]) / (grid[j + 1] - grid[j])
+            np.add.at(weights, j, self.masses * (1 - frac))
+            np.add.at(weights, j + 1, self.masses * frac)
+        out = np.empty_like(weights)
+        out[order] = weights
+        return out / out.sum()
+
+    def to_dict(self) -> dict:
+        return {"source": self.source, "inverse_depths": self.inverse_depths.tolist(), "masses": self.masses.tolist()}
+
+
+def disparity_of_depth(camera: Camera, depth: float | np.ndarray) -> np.ndarray:
+    r"""Disparity [px per view step] of object distance ``depth``: :math:`(F_{ref}/F(z) - 1)\,du/dx`."""
+    shear = shear_of_distance(camera.reference_distance, image_distance(camera.focal_length, depth))
+    return shear * camera.du / camera.pixel_pitch
+
+
+def inverse_depth_of_disparity(camera: Camera, disparity: np.ndarray) -> np.ndarray:
+    r""":math:`1/z` [1/m] of a layer at ``disparity``: :math:`1/f - (1 + s\,dx/du)/F_{ref}` (linear in ``s``)."""
+    s = np.asarray(disparity, dtype=float)
+    return 1.0 / camera.focal_length - (1.0 + s * camera.pixel_pitch / camera.du) / camera.reference_distance
+
+
+@dataclass(frozen=True)
+class ScenePrior:
+    """The Gaussian scene model the expected error averages over (module docstring).
+
+    Attributes
+    ----------
+    depth : DepthPrior or None
+        The content's distribution over 1/z; ``None`` is flat over the camera's working range.
+    mean_radiance : float
+        ``mu``: the scene's mean radiance (sets the photon noise and the DC term).
+    contrast : float
+        ``c``: rms of the layers' radiance fluctuation over ``mu``.
+    spectral_exponent : float
+        ``gamma`` of :math:`P(f) = (|f|^2 + f_0^2)^{-\\gamma}`.
+    radial_spectrum : (ndarray, ndarray) or None
+        A measured spectrum instead of the power law, for the truth: ``(|f|, psd)``, the layers'
+        power per pixel (the periodogram over the pixel count) against radial frequency
+        [cycles per pixel], interpolated in log-log (constant beyond its ends); the DC stays the mean. ``contrast`` then
+        follows from it.
+    """
+
+    depth: DepthPrior | None = None
+    mean_radiance: float = 1.0
+    contrast: float = DEFAULT_CONTRAST
+    spectral_exponent: float = DEFAULT_EXPONENT
+    notes: dict = field(default_factory=dict, compare=False)
+    radial_spectrum: tuple[np.ndarray, np.ndarray] | None = field(default=None, compare=False)
+
+    def __post_init__(self) -> None:
+        number("mean radiance", self.mean_radiance, low=0)
+        number("contrast", self.contrast, low=0)
+        number("spectral exponent", self.spectral_exponent, low=0, low_inclusive=True)
+
+    @classmethod
+    def from_stack(cls, stack) -> "ScenePrior":
+        """Learn the prior from a pilot focal stack: the layer weights, spectral exponent and scale of
+        :func:`~focalstack.recon.priors.fit_prior` (empirical Bayes), the mean radiance from the reference plane.
+
+        The learned weights become a :class:`DepthPrior` over 1/z, so other designs (another
+        reference plane, other layers) can use them; ``notes`` keep the learned noise scale.
+        """
+        from focalstack.recon.priors import fit_prior
+        from focalstack.recon.reconstruct import problem
+        from focalstack.recon.regularisation import frequency_multiplicity
+
+        matched, problems, _ = problem(stack)
+        prob = problems[0]
+        op = prob.operator
+        fit = fit_prior(op, prob.data, noise_variance=prob.noise_variance)
+        cam = stack.camera
+        data = np.asarray(matched.data, dtype=np.float64)
+        reference = data[cam.reference_index] if data.ndim == 3 else data[cam.reference_index].mean(axis=-1)
+        mean = float(reference.mean()) / float(cam.weights[cam.reference_index])
+        if not mean > 0:
+            raise FocalstackError("the pilot stack is black: no prior can be learned from it")
+        npix = float(np.prod(op.fft_shape))
+        mult = frequency_multiplicity(op)
+        variance = float((mult * fit.power).sum() - fit.power[0]) * float(fit.weights.sum()) / npix**2
+        depth = DepthPrior(inverse_depth_of_disparity(cam, fit.basis.disparities), fit.weights, "pilot stack")
+        notes = {"noise_scale": float(fit.notes["noise_scale"]), "model_error": float(fit.notes["model_error"])}
+        # The truth's spectrum: the power law the evidence fits overstates the lowest frequencies of a
+        # scene on black by 10x (measured on the disks); the posterior mean's own spectrum does not.
+        from focalstack.recon.layers import layers_to_lightfield
+
+        views = layers_to_lightfield(fit.basis, fit.mean)[cam.open_cells]
+        m = op.margin
+        views = views[:, m:m + cam.resolution[0], m:m + cam.resolution[1]]
+        return cls(depth, mean, math.sqrt(variance) / mean, float(fit.notes["spectral_exponent"]), notes,
+                   radial_power(views))
+
+    def depth_prior(self, camera: Camera) -> DepthPrior:
+        if camera.working_range is None:
+            raise FocalstackError("the expected error needs the camera's working range")
+        near, far = camera.working_range
+        if not math.isfinite(far):
+            raise FocalstackError("the expected error needs a finite far end of the working range")
+        prior = DepthPrior.flat(near, far) if self.depth is None else self.depth
+        prior.check_within(near, far)
+        return prior
+
+    def to_dict(self) -> dict:
+        return {"depth": None if self.depth is None else self.depth.source, "mean_radiance": self.mean_radiance,
+                "contrast": self.contrast, "spectral_exponent": self.spectral_exponent, **self.notes}
+
+
+#: Radial bins of :func:`radial_power`, up to the corner of the spectrum.
+RADIAL_BINS = 32
+
+
+def radial_power(images: np.ndarray, bins: int = RADIAL_BINS) -> tuple[np.ndarray, np.ndarray]:
+    """Mean Hann-windowed periodogram per pixel (``|FFT|^2 / n_pixels``, each image's mean removed) of ``images[..., y, x]``
+    in radial bins of frequency [cycles per pixel]: ``(bin centres, power)``, empty bins filled by their
+    neighbours; what :attr:`ScenePrior.radial_spectrum` takes."""
+    x = np.asarray(images, dtype=float)
+    x = x.reshape(-1, *x.shape[-2:])
+    ny, nx = x.shape[-2:]
+    # A Hann window: the image is not periodic, and its edges would leak power into the lowest frequencies.
+    window = np.outer(np.hanning(ny + 2)[1:-1], np.hanning(nx + 2)[1:-1])
+    centred = (x - x.mean(axis=(1, 2), keepdims=True)) * window
+    power = (np.abs(sfft.fft2(centred)) ** 2).mean(axis=0) / (ny * nx) / float((window**2).mean())
+    radius = np.hypot(*np.meshgrid(sfft.fftfreq(ny), sfft.fftfreq(nx), indexing="ij"))
+    edges = np.linspace(0.0, math.sqrt(0.5) + 1e-9, bins + 1)
+    index = np.clip(np.digitize(radius.ravel(), edges) - 1, 0, bins - 1)
+    counts = np.bincount(index, minlength=bins)
+    sums = np.bincount(index, weights=power.ravel(), minlength=bins)
+    radii = np.bincount(index, weights=radius.ravel(), minlength=bins)
+    sums[0] -= power[0, 0]                      # the DC (the removed mean) is not part of the spectrum
+    counts[0] -= 1
+    filled = counts > 0
+    # each bin's power stands at the mean radius of its frequencies (the spectrum is steep at low f)
+    return radii[filled] / counts[filled], sums[filled] / counts[filled]
+
+
+# ---------------------------------------------------------------------- the per-frequency matrices
+def _layer_factors(views: int, centres: np.ndarray, disparities: np.ndarray, freqs: np.ndarray) -> np.ndarray:
+    """``E`` along one axis: ``(views, K, F)``: phase of the layer's shift in each view times the cell's sinc."""
+    s = disparities
+    return np.exp(-2j * np.pi * centres[:, None, None] * s[None, :, None] * freqs) * np.sinc(s[:, None] * freqs)
+
+
+def _kernel_spectra(camera: Camera, distances: np.ndarray, coords: np.ndarray, freqs: np.ndarray) -> np.ndarray:
+    """DTFT of the box kernels of :func:`~focalstack.recon.operators.box_kernel`: ``(P, cells, F)``."""
+    shears = shear_of_distance(camera.reference_distance, distances)
+    reach = kernel_reach(shears, aperture_reach(camera), camera.pixel_pitch)
+    taps = box_kernel(shears[:, None], coords[None, :], cell_pitch=camera.du, pixel_pitch=camera.pixel_pitch,
+                      reach=reach)                                             # (P, cells, 2r+1)
+    n = np.arange(-reach, reach + 1)
+    return np.einsum("pcn,nf->pcf", taps, np.exp(-2j * np.pi * n[:, None] * freqs[None, :]), optimize=True)
+
+
+class LayerMatrices:
+    """``M(f) = sum_(q,p) open  w_i/n_open Ky[i,q] Kx[i,p] Ey[q,k] Ex[p,k]`` for planes ``i``, row by row of ``f_y``."""
+
+    def __init__(self, camera: Camera, distances: np.ndarray, weights: np.ndarray, disparities: np.ndarray,
+                 fy: np.ndarray, fx: np.ndarray) -> None:
+        nv, nu = camera.views
+        pc, qc = np.arange(nu) - (nu - 1) / 2, np.arange(nv) - (nv - 1) / 2
+        ky = _kernel_spectra(camera, distances, camera.v_coords, fy) * (weights / camera.n_open)[:, None, None]
+        kx = _kernel_spectra(camera, distances, camera.u_coords, fx)
+        ey, ex = _layer_factors(nv, qc, disparities, fy), _layer_factors(nu, pc, disparities, fx)
+        self.rows = []
+        for q in range(nv):
+            ps = np.flatnonzero(camera.open_cells[q])
+            if ps.size == 0:
+                continue
+            along_x = np.einsum("ipx,pkx->ikx", kx[:, ps], ex[ps], optimize=True)   # (P, K, Fx)
+            self.rows.append((ky[:, q, None, :] * ey[q][None], along_x))             # (P, K, Fy), (P, K, Fx)
+
+    def block(self, y: slice) -> np.ndarray:
+        """``(Fy_block, Fx, P, K)``."""
+        out = 0
+        for along_y, along_x in self.rows:
+            out = out + along_y[:, :, y, None] * along_x[:, :, None, :]
+        return np.moveaxis(out, (0, 1), (-2, -1))
+
+
+# ---------------------------------------------------------------------- the result
+@dataclass(frozen=True)
+class ExpectedError:
+    """The expected refocusing error of one design over a depth sweep.
+
+    Attributes
+    ----------
+    depths : ndarray
+        Object distances [m] of the sweep.
+    re : ndarray
+        Expected refocusing error at each depth.
+    max_re, mean_re : float
+    distances : ndarray
+        The design's plane distances [m].
+    noise_variance : ndarray
+        Noise variance per plane and reference pixel, in signal units.
+    disparities, layer_weights : ndarray
+        The layers of the design's prior (weights sum to 1).
+    error_power, signal_power : ndarray
+        Expected squared norms of the refocused error and of the refocused truth at each depth
+        (in the unnormalised FFT's units: :math:`n_y n_x` times the sum of squares over the image).
+    """
+
+    depths: np.ndarray
+    re: np.ndarray
+    max_re: float
+    mean_re: float
+    distances: np.ndarray
+    noise_variance: np.ndarray
+    disparities: np.ndarray
+    layer_weights: np.ndarray
+    error_power: np.ndarray
+    signal_power: np.ndarray
+
+    def to_dict(self) -> dict:
+        return {"depths": self.depths.tolist(), "re": self.re.tolist(), "max_re": self.max_re,
+                "mean_re": self.mean_re, "distances": self.distances.tolist(),
+                "noise_variance": self.noise_variance.tolist()}
+
+
+# ---------------------------------------------------------------------- designs and noise
+def design_camera(camera: Camera, distances: Sequence[float], *, layers: int | Sequence[int] = 1,
+                  quantum_efficiency: float | None = None) -> Camera:
+    """``camera`` with planes at ``distances`` [m] (ascending): graphene planes of ``layers`` sheets, the last
+    opaque (the reference plane), keeping the lens, grid and working range."""
+    d = np.asarray(distances, dtype=float)
+    counts = np.broadcast_to(np.asarray(layers), (d.size,))
+    qe = camera.planes[-1].absorption if quantum_efficiency is None else quantum_efficiency
+    planes = [Plane.graphene(float(x), int(k)) for x, k in zip(d[:-1], counts[:-1])] + [Plane.opaque(float(d[-1]), qe)]
+    return replace(camera, planes=tuple(planes), reference_distance=None)
+
+
+def detector_variance(camera: Camera, photons: float, read_noise: float = 0.0, mean_radiance: float = 1.0) -> np.ndarray:
+    r"""Noise variance per pixel of each plane, :math:`w_i\mu/P + (R/P)^2` (:mod:`focalstack.noise`)."""
+    p = number("photons", photons, low=0)
+    r = number("read noise", read_noise, low=0, low_inclusive=True)
+    return camera.weights * mean_radiance / p + (r / p) ** 2
+
+
+#: Aliases summed in the spectrum of resampled noise.
+ALIASES = 4
+
+
+def resampled_noise_shape(magnification: float, freqs: np.ndarray) -> np.ndarray:
+    r"""Spectrum of unit white noise of a physical-grid plane after box resampling to the reference grid, per axis.
+
+    A physical pixel spans ``M`` reference pixels, so the noise is piecewise constant on cells of
+    ``M`` pixels (at a phase that drifts over the field) and then averaged over each reference pixel:
+
+    .. math:: \Phi_M(f) = M \sum_k \mathrm{sinc}^2(M (f + k))\,\mathrm{sinc}^2(f + k),
+
+    ``M`` times white at low frequencies (fewer, larger noise samples) and below it near Nyquist; its mean
+    over ``f`` is close to the variance factor the resampling records. ``M = 1`` (the reference plane,
+    not resampled) is white.
+    """
+    f = np.asarray(freqs, dtype=float)
+    if abs(magnification - 1.0) < 1e-12:
+        return np.ones_like(f)
+    k = np.arange(-ALIASES, ALIASES + 1)[:, None]
+    return magnification * (np.sinc(magnification * (f + k)) ** 2 * np.sinc(f + k) ** 2).sum(axis=0)
+
+
+def _grid(camera: Camera, grid: Sequence[int] | None) -> tuple[int, int]:
+    if grid is None:
+        return tuple(int(n) for n in camera.resolution)
+    g = tuple(int(n) for n in grid)
+    if len(g) != 2 or min(g) < 2:
+        raise FocalstackError(f"the frequency grid must be two sizes of at least 2, got {list(grid)}")
+    return g
+
+
+def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *,
+                              noise_variance: Sequence[float] | np.ndarray | None = None,
+                              photons: float | None = None, read_noise: float = 0.0,
+                              depths: Sequence[float] | None = None, grid: Sequence[int] | None = None,
+                              estimator: ScenePrior | None = None, pixel_grid: str = "physical") -> ExpectedError:
+    """Expected refocusing error of the posterior-mean reconstruction of ``camera``'s stack (module docstring).
+
+    Parameters
+    ----------
+    camera : Camera
+        The design: lens, aperture, planes (the last the reference plane), view grid, working range.
+    scene : ScenePrior or None
+        The truth's statistics; default flat over the working range.
+    noise_variance : array of N floats or None, keyword-only
+        Noise variance per plane and reference pixel [signal units]; or give ``photons``.
+    photons, read_noise : float, keyword-only
+        Photon budget and read noise [electrons] of :func:`detector_variance`.
+    depths : sequence of float or None, keyword-only
+        Object distances [m] of the sweep; default :data:`SWEEP_DEPTHS` evenly over the working range.
+    grid : (int, int) or None, keyword-only
+        Periodic frequency grid; default the camera's resolution.
+    estimator : ScenePrior or None, keyword-only
+        The prior the reconstruction uses; default the truth's (what empirical Bayes learns), with the
+        power-law spectrum where the truth's is measured (``prior`` fits only a power law).
+    pixel_grid : {"physical", "matched"}, keyword-only
+        ``"physical"`` (the instrument, and a rendered stack): every plane has the reference plane's
+        pixel pitch, the noise variances are per physical pixel and the planes are resampled to the
+        reference grid before the solve, which colours their noise (:func:`resampled_noise_shape`);
+        ``"matched"``: white noise per reference pixel.
+    """
+    scene = ScenePrior() if scene is None else scene
+    estimator = replace(scene, radial_spectrum=None) if estimator is None else estimator
+    depth_prior = scene.depth_prior(camera)
+    near, far = camera.working_range
+    if depths is None:
+        depths = np.linspace(near, far, SWEEP_DEPTHS)
+    depths = np.atleast_1d(np.asarray(depths, dtype=float))
+    if not (np.isfinite(depths).all() and (depths > camera.focal_length).all()):
+        raise FocalstackError("sweep depths must be finite object distances beyond the focal length [m]")
+    n = camera.n_planes
+    if noise_variance is None:
+        if photons is None:
+            raise FocalstackError("the expected error needs the noise: a photon budget or the noise variances")
+        noise_variance = detector_variance(camera, photons, read_noise, scene.mean_radiance)
+    v = np.broadcast_to(np.asarray(noise_variance, dtype=float), (n,)).copy()
+    if not (np.isfinite(v).all() and (v > 0).all()):
+        raise FocalstackError(f"noise variances must be {n} positive numbers (zero noise: use a tiny one), got "
+                              f"{v.tolist()}")
+    disparities = layer_disparities(camera)
+    d_true = depth_prior.layer_weights(camera, disparities)
+    d_est = estimator.depth_prior(camera).layer_weights(camera, disparities)
+    ny, nx = _grid(camera, grid)
+    npix = float(ny * nx)
+    fy, fx = sfft.fftfreq(ny), sfft.rfftfreq(nx)
+    mult = np.full(fx.size, 2.0)
+    mult[0] = 1.0
+    if nx % 2 == 0:
+        mult[-1] = 1.0
+    f0 = 1.0 / max(ny, nx)
+
+    def spectrum(prior: ScenePrior) -> tuple[np.ndarray, float]:
+        if prior.radial_spectrum is not None:
+            radius, psd = (np.asarray(a, dtype=float) for a in prior.radial_spectrum)
+            log_psd = np.log(np.maximum(psd, 1e-300))   # log-log: a power law stays a power law
+            r = np.hypot(fy[:, None], fx[None, :])
+            return np.exp(np.interp(np.log(np.maximum(r, 1e-300)), np.log(radius), log_psd)) * npix, 1.0
+        shape = (fy[:, None] ** 2 + fx[None, :] ** 2 + f0**2) ** -prior.spectral_exponent
+        nonzero = float((mult * shape).sum() - shape[0, 0])
+        scale = (prior.contrast * prior.mean_radiance) ** 2 * npix**2 / nonzero
+        return shape, scale
+
+    shape_t, scale_t = spectrum(scene)
+    shape_e, scale_e = spectrum(estimator)
+    stack = LayerMatrices(camera, camera.plane_distances, camera.weights, disparities, fy, fx)
+    refocus = LayerMatrices(camera, image_distance(camera.focal_length, depths), np.ones(depths.size), disparities, fy, fx)
+    if pixel_grid not in ("physical", "matched"):
+        raise FocalstackError(f"pixel grid must be 'physical' or 'matched', got {pixel_grid!r}")
+    if pixel_grid == "physical":
+        shape_y = np.array([resampled_noise_shape(m, fy) for m in camera.magnifications])   # (N, Fy)
+        shape_x = np.array([resampled_noise_shape(m, fx) for m in camera.magnifications])   # (N, Fx)
+    else:
+        shape_y, shape_x = np.ones((n, fy.size)), np.ones((n, fx.size))
+    err = np.zeros(depths.size)
+    power = np.zeros(depths.size)
+    rows = max(1, BLOCK // fx.size)
+    for start in range(0, ny, rows):
+        y = slice(start, min(ny, start + rows))
+        noise = v * npix * (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T   # (F, N)
+        b = stack.block(y).reshape(-1, n, disparities.size) / np.sqrt(noise)[..., None]  # whitened B: (F, N, K)
+        h = refocus.block(y).reshape(-1, depths.size, disparities.size)          # (F, D, K)
+        ct = (shape_t[y].reshape(-1, 1) * scale_t) * d_true                       # (F, K)
+        if start == 0:
+            ct[0] = (scene.mean_radiance * npix) ** 2 * d_true                    # the DC: the mean
+        ce = (shape_e[y].reshape(-1, 1) * scale_e) * d_est
+        ce = np.minimum(ce, MAX_SNR / np.maximum(np.einsum("fik,fik->fk", b, b.conj()).real, 1e-300))
+        m = np.broadcast_to(mult, shape_t[y].shape).reshape(-1)
+        bc = b * ce[:, None, :]
+        cy = np.einsum("fik,fjk->fij", bc, b.conj())
+        cy[:, np.arange(n), np.arange(n)] += 1.0
+        q = np.einsum("fdk,fik->fdi", h * ce[:, None, :], b.conj())              # h C_e B^H: (F, D, N)
+        hg = np.linalg.solve(cy.conj().transpose(0, 2, 1), q.conj().transpose(0, 2, 1)).conj().transpose(0, 2, 1)
+        residual = h - np.einsum("fdi,fik->fdk", hg, b)                           # h (I - G B)
+        e = np.einsum("fdk,fk->fd", np.abs(residual) ** 2, ct) + (np.abs(hg) ** 2).sum(axis=2)
+        t = np.einsum("fdk,fk->fd", np.abs(h) ** 2, ct)
+        err += m @ e
+        power += m @ t
+    re = np.sqrt(np.maximum(err, 0.0) / power)
+    return ExpectedError(depths, re, float(re.max()), float(re.mean()), camera.plane_distances, v,
+                         disparities, d_true, err, power)

@@ -1,0 +1,205 @@
+"""The closed-form expected refocusing error against independent oracles."""
+
+import numpy as np
+import pytest
+import scipy.fft as sfft
+
+from focalstack.camera import Camera, Plane
+from focalstack.design.expected_error import (
+    DepthPrior,
+    ScenePrior,
+    design_camera,
+    disparity_of_depth,
+    expected_refocusing_error,
+    inverse_depth_of_disparity,
+    radial_power,
+    resampled_noise_shape,
+)
+from focalstack.errors import FocalstackError
+from focalstack.placement import image_distance, place_planes
+from focalstack.recon.layers import layers_to_lightfield
+from focalstack.recon.operators import FocalStackOperator, refocus_operator
+
+
+def small_camera(n_planes=3, resolution=16, views=3, rule="fourier", working_range=(0.3, 3.0)):
+    distances = place_planes(0.05, *working_range, n_planes, rule=rule).distances
+    planes = [Plane.graphene(float(d)) for d in distances[:-1]] + [Plane.opaque(float(distances[-1]))]
+    return Camera(0.05, 0.006, 60e-6, (resolution, resolution), tuple(planes), views=(views, views),
+                  working_range=working_range)
+
+
+def test_matrices_match_the_layer_basis():
+    """The per-frequency stack matrices are those of the reconstruction's own layer basis."""
+    from focalstack.design.expected_error import LayerMatrices
+
+    cam = small_camera(resolution=12, views=5)
+    op = FocalStackOperator(cam, boundary="periodic", margin=6)
+    basis = op.layer_basis()
+    py, px = op.fft_shape
+    ours = LayerMatrices(cam, cam.plane_distances, cam.weights, basis.disparities, sfft.fftfreq(py), sfft.rfftfreq(px))
+    b = ours.block(slice(0, py)).reshape(-1, cam.n_planes, basis.disparities.size)
+    np.testing.assert_allclose(b, basis.projected, atol=1e-14)
+
+
+DRAWS = 40
+
+
+def test_monte_carlo_agrees():
+    """Sample light fields from the prior, simulate noisy stacks with the pixel-domain operator, reconstruct
+    with the posterior mean and measure RE: the closed form is inside the Monte Carlo error."""
+    cam = small_camera(resolution=14, views=3)
+    op = FocalStackOperator(cam, boundary="periodic", margin=5)
+    grid = op.fft_shape
+    basis = op.layer_basis()
+    b = basis.projected
+    scene = ScenePrior(DepthPrior.from_histogram(np.array([0.5, 0.9, 2.0]), np.array([1.0, 2.0, 1.0])),
+                       mean_radiance=1.0, contrast=0.6, spectral_exponent=1.0)
+    variance = np.array([2e-4, 3e-4, 4e-3])
+    depths = np.array([0.35, 0.6, 1.5])
+    model = expected_refocusing_error(cam, scene, noise_variance=variance, depths=depths, grid=grid,
+                                      pixel_grid="matched")
+    # the prior's covariance on the grid, written out here from the docstring's definition
+    npix = float(np.prod(grid))
+    fy, fx = sfft.fftfreq(grid[0]), sfft.rfftfreq(grid[1])
+    shape = (fy[:, None] ** 2 + fx[None, :] ** 2 + (1 / max(grid)) ** 2) ** -1.0
+    mult = np.where(np.arange(fx.size) == 0, 1.0, 2.0)
+    if grid[1] % 2 == 0:
+        mult[-1] = 1.0
+    scale = 0.6**2 * npix**2 / ((mult * shape).sum() - shape[0, 0])
+    d = model.layer_weights
+    ce = (shape.reshape(-1, 1) * scale) * d
+    ct = ce.copy()
+    ct[0] = npix**2 * d
+    noise = variance * npix
+    refocus = [refocus_operator(cam, float(image_distance(0.05, z)), margin=5, boundary="periodic") for z in depths]
+    rng = np.random.default_rng(1)
+    ratios = []
+    for _ in range(DRAWS):
+        white = sfft.rfft2(rng.standard_normal((d.size, *grid)))
+        z = (np.sqrt(ct / npix).T.reshape(d.size, grid[0], -1) * white).reshape(d.size, -1).T
+        x = layers_to_lightfield(basis, z)
+        y = op.forward(x) + rng.standard_normal(op.shape_out) * np.sqrt(variance)[:, None, None]
+        yf = sfft.rfft2(y).reshape(cam.n_planes, -1).T
+        bc = b * ce[:, None, :]
+        cy = np.einsum("fik,fjk->fij", bc, b.conj()) + np.diag(noise)
+        mu = np.einsum("fik,fi->fk", bc.conj(), np.linalg.solve(cy, yf[..., None])[..., 0])
+        xr = layers_to_lightfield(basis, mu)
+        ratios.append([(np.sum((r.forward(xr) - r.forward(x)) ** 2), np.sum(r.forward(x) ** 2)) for r in refocus])
+    ratios = np.array(ratios) * npix                           # (draws, depths, 2), in the FFT's units
+    for measured, expected in ((ratios[..., 0], model.error_power), (ratios[..., 1], model.signal_power)):
+        error = measured.std(0) / np.sqrt(len(measured))
+        assert np.all(np.abs(measured.mean(0) - expected) < 4 * error), (measured.mean(0), expected, error)
+    # the error itself is tight: a few per cent after 40 draws
+    assert np.all(ratios[..., 0].std(0) / np.sqrt(len(ratios)) / model.error_power < 0.05)
+
+
+def test_single_plane_limit():
+    """One plane, all the scene on its own focus: a scalar Wiener filter per frequency, written out here."""
+    near = 0.5
+    f_ref = float(image_distance(0.05, near))
+    cam = Camera(0.05, 0.006, 60e-6, (16, 16), (Plane.opaque(f_ref, 0.8),), views=(3, 3), working_range=(near, 2.0))
+    scene = ScenePrior(DepthPrior.from_histogram(np.array([near]), np.array([1.0])), mean_radiance=2.0,
+                       contrast=0.3, spectral_exponent=2.0)
+    result = expected_refocusing_error(cam, scene, photons=50.0, read_noise=2.0, depths=[near])
+    w = cam.weights[0]
+    assert w == pytest.approx(0.8)
+    v = (w * 2.0 / 50 + (2.0 / 50) ** 2) * 256
+    fy, fx = sfft.fftfreq(16), sfft.rfftfreq(16)
+    shape = (fy[:, None] ** 2 + fx[None, :] ** 2 + (1 / 16) ** 2) ** -2.0
+    mult = np.where((np.arange(9) == 0) | (np.arange(9) == 8), 1.0, 2.0)
+    scale = (0.3 * 2.0) ** 2 * 256**2 / ((mult * shape).sum() - shape[0, 0])
+    ce = shape * scale
+    ct = ce.copy()
+    ct[0, 0] = (2.0 * 256) ** 2
+    g = ce * w / (w**2 * ce + v)
+    err = (1 - g * w) ** 2 * ct + g**2 * v
+    expected = np.sqrt((mult * err).sum() / (mult * ct).sum())
+    assert result.re[0] == pytest.approx(expected, rel=1e-9)
+
+
+def test_more_photons_lower_error():
+    cam = small_camera()
+    res = [expected_refocusing_error(cam, photons=p).max_re for p in (10, 100, 1000, 1e4)]
+    assert all(a > b for a, b in zip(res, res[1:]))
+
+
+def test_an_added_plane_never_raises_the_error():
+    """A plane added in front, the others' weights and noise unchanged: more data, no higher error; and
+    as its noise grows the error returns to that of the stack without it."""
+    base = small_camera(n_planes=3)
+    a0, extra = 0.023, 0.0505
+    qe = 0.9
+    t = [1 - p.absorption / (1 - a0) for p in base.planes[:-1]]
+    planes = [Plane(p.distance, p.absorption, ti) for p, ti in zip(base.planes[:-1], t)]
+    without = base.with_planes(planes + [Plane.opaque(base.planes[-1].distance, qe)])
+    compensated = [Plane(p.distance, p.absorption / (1 - a0), ti) for p, ti in zip(base.planes[:-1], t)]
+    planes_with = [Plane(extra, a0, 1 - a0)] + compensated + [Plane.opaque(base.planes[-1].distance, qe / (1 - a0))]
+    with_ = base.with_planes(planes_with)
+    np.testing.assert_allclose(with_.weights[1:], without.weights)
+    v = 1e-3 * without.weights
+    e0 = expected_refocusing_error(without, noise_variance=v)
+    for noise in (1e-4, 1e-2, 1.0, 1e6):
+        e1 = expected_refocusing_error(with_, noise_variance=np.concatenate([[noise], v]))
+        assert np.all(e1.re <= e0.re * (1 + 1e-9))
+    np.testing.assert_allclose(e1.re, e0.re, rtol=1e-5)
+
+
+def test_more_planes_by_the_rule_not_worse():
+    """The Fourier rule at a fixed photon budget: 5 planes are no worse than 2."""
+    few, many = small_camera(n_planes=2), small_camera(n_planes=5)
+    assert expected_refocusing_error(many, photons=300).max_re <= expected_refocusing_error(few, photons=300).max_re
+
+
+def test_depth_prior_binning_and_range():
+    cam = small_camera()
+    s = np.array([0.0, 0.5, 1.0])
+    t = inverse_depth_of_disparity(cam, s)
+    np.testing.assert_allclose(disparity_of_depth(cam, 1 / t), s, atol=1e-12)
+    prior = DepthPrior(np.array([t[0] * 0.75 + t[1] * 0.25]), np.array([2.0]))
+    np.testing.assert_allclose(prior.layer_weights(cam, s), [0.75, 0.25, 0.0])
+    with pytest.raises(FocalstackError, match="outside the working range"):
+        expected_refocusing_error(cam, ScenePrior(DepthPrior.from_depths(np.array([0.1, 0.5]))), photons=100)
+    with pytest.raises(FocalstackError, match="noise"):
+        expected_refocusing_error(cam)
+
+
+def test_design_camera_keeps_lens_and_grid():
+    cam = small_camera()
+    new = design_camera(cam, [0.051, 0.052, 0.053, 0.058], layers=2)
+    assert new.n_planes == 4 and new.reference_distance == 0.058 and new.resolution == cam.resolution
+    assert new.planes[0].layers == 2 and new.planes[-1].transmission == 0.0
+
+
+@pytest.mark.slow
+def test_seconds_at_the_seed_size():
+    """The seed's disks camera (301 px, 11 x 11 views) in well under a minute even on loaded cores."""
+    import time
+
+    from focalstack.scenes import load_scene
+
+    cam = load_scene("disks").camera
+    start = time.perf_counter()
+    result = expected_refocusing_error(cam, photons=1000, depths=np.linspace(0.3, 3.0, 5))
+    assert time.perf_counter() - start < 30
+    assert 0 < result.max_re < 1
+
+
+def test_resampled_noise_matches_the_resampling():
+    """The coloured noise of a resampled plane has the variance factor the resampling itself records."""
+    from focalstack.files import FocalStack
+    from focalstack.recon.resample import to_reference_grid
+
+    cam = small_camera(n_planes=4, resolution=32)
+    stack = FocalStack(np.ones((4, 32, 32), dtype=np.float32), cam, "physical", {}, {})
+    factors = to_reference_grid(stack).extra["resampled"]["noise_variance_factors"]
+    f = np.fft.fftfreq(512)
+    model = [resampled_noise_shape(m, f).mean() ** 2 for m in cam.magnifications]
+    np.testing.assert_allclose(model, factors, rtol=0.2)
+    assert model[-1] == 1.0
+
+
+def test_radial_power_of_white_noise_is_flat():
+    centres, power = radial_power(np.random.default_rng(0).standard_normal((8, 64, 64)) * 0.3)
+    assert np.all(np.diff(centres) > 0)
+    np.testing.assert_allclose(power, 0.09, rtol=0.3)
+    assert abs(power.mean() / 0.09 - 1) < 0.05
