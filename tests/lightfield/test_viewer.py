@@ -27,6 +27,7 @@ from focalstack.recon.metrics import score_lightfield
 
 CHROMIUM, CHROMEDRIVER = "/usr/bin/chromium", "/usr/bin/chromedriver"
 CAMERA = make_camera(views=(7, 7), resolution=(48, 64))
+DIFF_GAIN = 4  # the page's |difference| pane gain (viewer.js)
 NEAR_Z, FAR_Z = 0.6, 2.2  # the left and the right half of the scene [m]
 
 
@@ -319,6 +320,27 @@ def test_colour_light_field(browser, tmp_path):
     expected = _srgb(products.refocus(lf, object_distance=0.6), viewer.white_level(lf))
     for c in range(3):
         assert _corr(canvas[..., c], expected[..., c]) >= 0.99
+
+
+@pytest.mark.parametrize("renderer", ["webgl", "2d"])
+def test_colour_light_field_beside_its_truth(browser, tmp_path, renderer):
+    """Colour light fields take one texture array each (grey ones share one): all three panes still match."""
+    grey = two_planes(CAMERA, margin=4)
+    truth = LightField(np.stack([grey.data, 0.5 * grey.data, grey.data[:, :, :, ::-1]], axis=-1), CAMERA, 4)
+    rec = LightField(ndimage.uniform_filter(truth.data, size=(1, 1, 3, 3, 1)), CAMERA, 4)
+    write_lightfield(tmp_path / "rgb.exr", rec)
+    write_lightfield(tmp_path / "truth.exr", truth)
+    assert main(["view", str(tmp_path / "rgb.exr"), "--truth", str(tmp_path / "truth.exr"), "-o", str(tmp_path / "page")]) == 0
+    _open(browser, tmp_path / "page", "depth=0.6" + ("&renderer=2d" if renderer == "2d" else ""))
+    from PIL import Image
+
+    url = browser.execute_script("return document.getElementById('main').toDataURL('image/png')")
+    canvas = np.asarray(Image.open(io.BytesIO(base64.b64decode(url.split(",", 1)[1]))).convert("RGB"), dtype=float)
+    white = viewer.white_level(rec)
+    a, b = (products.refocus(lf, object_distance=0.6) for lf in (rec, truth))
+    for k, expected in enumerate((a, b, DIFF_GAIN * np.abs(a - b))):
+        for c in range(3):
+            assert _corr(_pane(canvas[..., c], k), _srgb(expected[..., c], white)) >= 0.97
 
 
 def test_panels_stack_and_header(browser, files):

@@ -350,15 +350,16 @@
     const rowBuffers = [0, 1].map(() => new Float32Array(NX * SUM_H * OUT));
     const boxBuffers = [0, 1].map(() => new Float32Array(NX * NY * OUT));
     // Bilinear read with zeros outside the stored grid, as the padded texture with CLAMP_TO_EDGE.
-    function shiftAndAdd(field, list, out) {
+    // Only the pixels the box kernel reads: `inside` pixels in from each edge of the border.
+    function shiftAndAdd(field, list, out, inside) {
       out.fill(0);
       const gy = NY + 2 * field.margin, gx = NX + 2 * field.margin, values = field.values, plane = gy * gx;
       const read = (base, yy, xx, c) => (yy < 0 || yy >= gy || xx < 0 || xx >= gx ? 0 : values[(base + yy * gx + xx) * C + c]);
       for (const [layer, sx, sy, w] of list) {
         const base = layer * plane;
-        for (let j = 0; j < SUM_H; j++) {
+        for (let j = inside; j < SUM_H - inside; j++) {
           const y = j - BORDER + field.margin + sy, y0 = Math.floor(y), fy = y - y0;
-          for (let i = 0; i < SUM_W; i++) {
+          for (let i = inside; i < SUM_W - inside; i++) {
             const x = i - BORDER + field.margin + sx, x0 = Math.floor(x), fx = x - x0;
             for (let c = 0; c < OUT; c++) {
               out[(j * SUM_W + i) * OUT + c] += w * ((1 - fy) * ((1 - fx) * read(base, y0, x0, c) + fx * read(base, y0, x0 + 1, c))
@@ -368,8 +369,8 @@
         }
       }
     }
-    function convolve(input, width, output, outWidth, outHeight, step, offset, frame) {
-      for (let j = 0; j < outHeight; j++) for (let i = 0; i < outWidth; i++) for (let c = 0; c < OUT; c++) {
+    function convolve(input, width, output, outWidth, outHeight, step, offset, frame, rows = [0, outHeight]) {
+      for (let j = rows[0]; j < rows[1]; j++) for (let i = 0; i < outWidth; i++) for (let c = 0; c < OUT; c++) {
         let acc = 0;
         for (let a = -frame.reach; a <= frame.reach; a++) {
           const x = i + offset[0] + a * step[0], y = j + offset[1] + a * step[1];
@@ -381,8 +382,9 @@
     function draw(frame) {
       const shown = truth ? [current(), truth] : [current()];
       shown.forEach((field, k) => {
-        shiftAndAdd(field, frame.list, sumBuffers[k]);
-        convolve(sumBuffers[k], SUM_W, rowBuffers[k], NX, SUM_H, [1, 0], [BORDER, 0], frame);
+        const inside = BORDER - frame.reach;
+        shiftAndAdd(field, frame.list, sumBuffers[k], inside);
+        convolve(sumBuffers[k], SUM_W, rowBuffers[k], NX, SUM_H, [1, 0], [BORDER, 0], frame, [inside, SUM_H - inside]);
         convolve(rowBuffers[k], NX, boxBuffers[k], NX, NY, [0, 1], [0, BORDER], frame);
       });
       g.fillStyle = "rgb(31, 31, 31)";
