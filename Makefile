@@ -96,6 +96,6 @@ validate: $(STAMP)
 	$(PY) -m focalstack validate room -o $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
 
 # The studies of issues 7 and 14 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
-STUDIES ?= speed-accuracy planes noise stability adaptive scaling
+STUDIES ?= speed-accuracy planes noise stability adaptive scaling design
 study: $(STAMP)
 	@for name in $(STUDIES); do $(PY) -m focalstack study $$name -o $(OUT)/study $(STUDY_FLAGS) || exit $$?; done

@@ -33,7 +33,7 @@ NOT_RUN = {
     "make render": "the full-size room scene (minutes)",
     "make validate": "about 10-13 minutes of renders",
     "make ranging": "the 16384-spp ray-traced sweep (tests/render/test_ranging_raytrace.py runs it, marked slow)",
-    "make study": "all six studies (minutes; tests/studies/test_studies.py runs each in a tiny configuration)",
+    "make study": "all seven studies (minutes; tests/studies/test_studies.py runs each in a tiny configuration)",
     "pip install": "installs packages from the network",
     "focalstack refocus": "needs a light field LF.exr (placeholder)",
     "focalstack views": "needs a light field LF.exr (placeholder)",

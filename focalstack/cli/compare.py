@@ -26,6 +26,15 @@ def _figure(ctx: click.Context, param: click.Parameter, values: tuple[str, ...])
     return pairs
 
 
+def _crop(ctx: click.Context, param: click.Parameter, text: str | None) -> tuple[int, int, int] | None:
+    if text is None:
+        return None
+    parts = text.split(",")
+    if len(parts) != 3 or not all(p.strip().isdigit() for p in parts) or int(parts[2]) < 7:
+        raise click.BadParameter(f"{text!r}: expected X,Y,SIZE in pixels (whole numbers, SIZE at least 7)")
+    return tuple(int(p) for p in parts)
+
+
 @common_options
 @click.command()
 @click.argument("lightfields", metavar="LF.exr...", nargs=-1, required=True, type=click.Path(dir_okay=False))
@@ -40,8 +49,15 @@ def _figure(ctx: click.Context, param: click.Parameter, values: tuple[str, ...])
 @click.option("--refocus-depth", "refocus_depths", type=OBJECT_DISTANCE, multiple=True, metavar="METRES",
               help="Object distance [m] to refocus truth, baseline and every reconstruction at (repeatable; "
                    "default: the near end, middle and far end of the working range).")
+@click.option("--photoreal", is_flag=True,
+              help="Add the original study's Fig. 4b-e for the reconstruction of lowest max RE (needs --stack): "
+                   "photoreal.png and photoreal.json.")
+@click.option("--photoreal-crop", callback=_crop, metavar="X,Y,SIZE",
+              help="The occlusion crop of --photoreal [px of the field of view] (default: the window with the "
+                   "largest depth discontinuity in the truth's depth map).")
 def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: str,
-            figures: list[tuple[str, str]], title: str, refocus_depths: tuple[float, ...]) -> None:
+            figures: list[tuple[str, str]], title: str, refocus_depths: tuple[float, ...], photoreal: bool,
+            photoreal_crop: tuple[int, int, int] | None) -> None:
     """Score every LF.exr against --truth and write OUT/report.md with its figures.
 
     The report tabulates time, maximum and mean refocusing error, PSNR and SSIM of
@@ -49,10 +65,14 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
     as a fraction of the baseline's) and the parameters each file records, draws RE
     against depth, the central views side by side with their errors and the refocused
     images at every --refocus-depth (also written to OUT/refocus/); scores.json holds
-    the numbers.
+    the numbers. --photoreal adds the original study's photoreal figure (stack planes 1 and 5,
+    all-in-focus images, occlusion crops with PSNR and SSIM, left/central/right views with the
+    occluder's disparity, the stereo pair at the largest baseline) as photoreal.png.
     """
-
-
+    if (photoreal or photoreal_crop) and not stack:
+        raise click.UsageError("--photoreal needs --stack (the figure shows the measured planes)")
+    if photoreal_crop and not photoreal:
+        raise click.UsageError("--photoreal-crop needs --photoreal")
     refuse_overwrite([*lightfields, truth, stack, *(path for _, path in figures)], folders=[(out, REPORT_FILES)])
     check_output_folder(out)
     true = read_lightfield(truth)
@@ -68,5 +88,5 @@ def compare(lightfields: tuple[str, ...], truth: str, stack: str | None, out: st
     for path, rec in recs:
         warn_if_different_renders(rec, true, path, truth)
     report = write_report(recs, true, out, stack=measured, figures=figures, title=title,
-                          refocus_depths=refocus_depths)
+                          refocus_depths=refocus_depths, photoreal=photoreal, photoreal_crop=photoreal_crop)
     click.echo(f"report: {report}")

@@ -8,7 +8,7 @@ from focalstack.cli.params import Count, common_options, output_option
 from focalstack.studies import run_study
 
 #: Kept here (not imported from recon.studies) so that --help loads nothing heavy.
-STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "scaling")
+STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "scaling", "design")
 
 
 @common_options
@@ -35,6 +35,7 @@ def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: boo
     stability       failure boundaries and the toolkit's messages there
     adaptive        automatic angular resolution / spp / model choice against fixed settings
     scaling         time and memory of every step against pixels x views, fitted exponents
+    design          the optimised plane placement against the rule's, ray traced (predicted vs measured)
     """
 
     result = run_study(name, out, quick=quick, scheduler=scheduler, n_workers=n_workers,

@@ -14,7 +14,9 @@ from typing import Any, Sequence
 
 import numpy as np
 
+from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack, LightField
+from focalstack.lightfield.photoreal import photoreal_figure
 from focalstack.lightfield.products import refocus, write_product
 from focalstack.output import file_set, write_json, write_text
 from focalstack.plotting import mark_objects, mark_truth_floor, new_figure, object_depths, save_figure
@@ -230,12 +232,13 @@ def _refocus_images(named: Sequence[tuple[str, LightField]], depths: Sequence[fl
 
 #: The files a report consists of, relative to its folder: what ``compare`` writes and replaces.
 REPORT_FILES = ("report.md", "scores.json", "refocus_error.png", "views.png", "refocus.png", "stack.png",
-                "refocus/*.exr", "refocus/*.png")
+                "refocus/*.exr", "refocus/*.png", "photoreal.png", "photoreal.json")
 
 
 def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightField, out: str | os.PathLike, *,
             stack: FocalStack | None = None, figures: Sequence[tuple[str, str]] = (),
-            title: str = "Reconstruction report", refocus_depths: Sequence[float] = ()) -> Path:
+            title: str = "Reconstruction report", refocus_depths: Sequence[float] = (), photoreal: bool = False,
+            photoreal_crop: tuple[int, int, int] | None = None) -> Path:
     """Score each reconstruction against ``truth`` and write ``out/report.md`` with its figures.
 
     Given the measured ``stack``, the trivial baseline
@@ -247,7 +250,11 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     ``refocus/NAME_ZZZmm.exr``/``.png`` (truth, baseline and every reconstruction refocused
     at each of ``refocus_depths`` [m], default the near end, middle and far end of the
     sweep) and, given the stack, ``stack.png`` (each plane divided by its weight).
-    ``figures`` adds ``(caption, path)`` images.
+    ``figures`` adds ``(caption, path)`` images. ``photoreal`` (it needs the stack) adds the
+    original study's Fig. 4b-e for the reconstruction of lowest max RE
+    (:func:`focalstack.lightfield.photoreal.photoreal_figure`, its crop ``photoreal_crop`` =
+    ``(x0, y0, size)`` or chosen from the truth's depth map): ``photoreal.png``, its numbers in
+    ``photoreal.json`` and under ``photoreal`` in ``scores.json``, and a section of the report.
     """
     out = Path(out)
     camera = truth.camera
@@ -265,6 +272,14 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
     lines += _truth_lines(truth)
     lines += _score_lines(depths, baseline, records)
     lines += _image_lines(baseline, picks, stack, figures, out, floor=floor, objects=objects, gain=gain)
+    real = None
+    if photoreal:
+        if stack is None or not records:
+            raise FocalstackError("the photoreal figure needs the measured stack and a reconstruction")
+        best = min(range(len(records)), key=lambda k: records[k]["max_re"])
+        label, lf, _ = rows[best + (1 if baseline is not None else 0)]
+        real = photoreal_figure(stack, lf, truth, crop=photoreal_crop, label=label)
+        lines += _photoreal_lines(real[1])
     # The report is one set: staged, then moved into place with every figure, replacing an older
     # report's files (those of the older set that this one lacks are removed); a failure leaves the old one.
     with file_set(out, drop=REPORT_FILES) as stage:
@@ -274,8 +289,12 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
         _write_refocus_figures(named, picks, stage, white=white)
         if stack is not None:
             _write_stack_figure(stack, stage / "stack.png")
+        if real is not None:
+            save_figure(real[0], stage / "photoreal.png")
+            write_json(stage / "photoreal.json", real[1])
         write_json(stage / "scores.json", {"truth": truth.provenance, "baseline": baseline,
-                                           "reconstructions": records, "refocus_depths": picks.tolist()})
+                                           "reconstructions": records, "refocus_depths": picks.tolist(),
+                                           **({} if real is None else {"photoreal": real[1]})})
         write_text(stage / "report.md", "\n".join(lines))
     return out / "report.md"
 
@@ -462,3 +481,27 @@ def _image_lines(baseline: dict[str, Any] | None, picks: np.ndarray, stack: Foca
     for caption, figure in figures:
         lines += [f"{caption}:", "", f"![{caption}]({os.path.relpath(figure, out)})", ""]
     return lines
+
+
+def _photoreal_lines(numbers: dict[str, Any]) -> list[str]:
+    """The report's section on the photoreal figure (the original study's Fig. 4b-e) and its numbers."""
+    crop, quality, whole, stereo = (numbers["crop"], numbers["crop_quality"], numbers["all_in_focus_quality"],
+                                    numbers["stereo"])
+    planes = " and ".join(f"{p['plane']} ({p['focus_distance_m'] * 1e3:.0f} mm)" for p in numbers["planes"])
+    lines = ["## Photoreal figure", "",
+             f"As the original study's Fig. 4b-e, for **{numbers['label']}** (the lowest max RE): planes {planes} of "
+             "the stack divided by their weights; the all-in-focus image (fusion on each light field's own depth "
+             f"map) of the reconstruction and of the truth; their {crop['size']} px crops at x {crop['x']}, "
+             f"y {crop['y']} ({crop['chosen']}); the depth maps; the left, central and right views; the stereo pair.",
+             "", "| | PSNR [dB] | SSIM |", "|---|---:|---:|",
+             f"| occlusion crop | {_number(quality['psnr_db'], 2)} | {quality['ssim']:.4f} |",
+             f"| whole all-in-focus image | {_number(whole['psnr_db'], 2)} | {whole['ssim']:.4f} |", "",
+             f"({numbers['data_range_note']}: {numbers['data_range']:.4g}.)", ""]
+    if "reconstruction_px" in stereo:
+        lines += [f"Stereo baseline {stereo['baseline_cm']:.3g} cm (the largest the aperture allows). Shift of the "
+                  f"occluder ({stereo['occluder_depth_m'] * 1e3:.0f} mm) from the left to the right view: "
+                  f"{stereo['reconstruction_px']:+.2f} px in the reconstruction, {stereo['truth_px']:+.2f} px in the "
+                  f"truth (difference {stereo['difference_px']:+.2f} px; {stereo['definition']}).", ""]
+    else:
+        lines += [f"No stereo pair: {stereo['undefined']}.", ""]
+    return lines + ["![photoreal figure](photoreal.png)", ""]

@@ -24,6 +24,7 @@ STUDIES = {
     "stability": "focalstack.studies.stability",
     "adaptive": "focalstack.studies.adaptive_sampling",
     "scaling": "focalstack.studies.scaling",
+    "design": "focalstack.studies.design",
 }
 
 #: The files of a study's report in ``out/<name>/`` (``points/`` and ``renders/`` are the sweep's own).

@@ -87,11 +87,13 @@ def _rendered(scene_name: str, resolution: int, views: int, planes: int, rule: s
 def render_spec(point: Mapping[str, Any]):
     """The :class:`~focalstack.studies.renders.RenderSpec` of a cached-render point (or configuration).
 
-    ``lightfield_spp`` (the truth's) defaults to the stack's ``spp``; ``render_seed`` to 0.
+    ``lightfield_spp`` (the truth's) defaults to the stack's ``spp``; ``render_seed`` to 0; ``truth_extra_margin``
+    (:attr:`~focalstack.studies.renders.RenderSpec.extra_margin`) to 0.
     """
 
     return RenderSpec(point["scene"], int(point["resolution"]), int(point["views"]), int(point["spp"]),
-                      int(point.get("lightfield_spp") or point["spp"]), int(point.get("render_seed", 0)))
+                      int(point.get("lightfield_spp") or point["spp"]), int(point.get("render_seed", 0)),
+                      int(point.get("truth_extra_margin", 0)))
 
 
 def cached_render(point: Mapping[str, Any]):

@@ -42,6 +42,7 @@ too, where refocusing reads little, and predicted the floor 35 % low on the disk
 
 from __future__ import annotations
 
+import hashlib
 import json
 import math
 from collections import Counter
@@ -74,6 +75,27 @@ PILOT_SPP = 2
 MARGIN_DESIGNS = tuple((rule, count) for rule in ("fourier", "uniform") for count in range(2, 21))
 #: Extra margin [px] the cubic spline of :func:`design_truth` reads beyond a sample.
 SPLINE_REACH = 2
+#: Prefix of the ``rule`` of a design given by its plane distances (:func:`explicit_design`).
+EXPLICIT = "at:"
+
+
+def explicit_design(distances: Sequence[float]) -> tuple[str, int]:
+    """The ``(rule, count)`` of a design given by its plane distances [m] (ascending, the last the reference
+    plane): the cache serves it as it serves a rule's (``rule`` is :data:`EXPLICIT` and the distances)."""
+    d = [float(x) for x in distances]
+    return EXPLICIT + ",".join(repr(x) for x in d), len(d)
+
+
+def explicit_distances(rule: str) -> list[float] | None:
+    """The plane distances of an :func:`explicit_design`'s ``rule``; ``None`` for a placement rule."""
+    return [float(x) for x in rule[len(EXPLICIT):].split(",")] if rule.startswith(EXPLICIT) else None
+
+
+def design_key(rule: str, count: int) -> str:
+    """The design's part of a cache folder name: ``<rule><N>``, or ``at<N>-<hash>`` for an explicit design."""
+    if explicit_distances(rule) is None:
+        return f"{rule}{count}"
+    return f"at{count}-{hashlib.sha1(rule.encode()).hexdigest()[:10]}"
 
 
 @dataclass(frozen=True)
@@ -92,6 +114,9 @@ class RenderSpec:
         Samples per pixel and view of the ground-truth light field (chosen for its own noise).
     seed : int
         Seed of every render (the stacks' and the truth's seed streams differ).
+    extra_margin : int
+        Pixels of truth margin beyond :func:`truth_margin`'s, for explicit designs (:func:`explicit_design`)
+        whose reference plane lies beyond those of :data:`MARGIN_DESIGNS`.
     """
 
     scene: str
@@ -100,15 +125,24 @@ class RenderSpec:
     spp: int
     lightfield_spp: int
     seed: int = 0
+    extra_margin: int = 0
 
     def scene_for(self, rule: str, count: int, *overrides: str):
-        """The scene at this size with the ``(rule, count)`` placement and the stack's spp and seed."""
+        """The scene at this size with the ``(rule, count)`` placement (or an :func:`explicit_design`'s
+        planes, graphene then opaque) and the stack's spp and seed."""
+        render = [f"render.spp={self.spp}", f"render.seed={self.seed}", *overrides]
+        distances = explicit_distances(rule)
+        if distances is not None:
+            planes = "[" + ", ".join(f"{{distance = {d!r}, layers = 1}}" for d in distances) + "]"
+            return study_scene(self.scene, resolution=self.resolution, views=self.views,
+                               overrides=[f"camera.planes={planes}", *render])
         return study_scene(self.scene, resolution=self.resolution, views=self.views, planes=count, rule=rule,
-                           overrides=[f"render.spp={self.spp}", f"render.seed={self.seed}", *overrides])
+                           overrides=render)
 
     def to_dict(self) -> dict[str, Any]:
-        return {"scene": self.scene, "resolution": self.resolution, "views": self.views, "spp": self.spp,
-                "lightfield_spp": self.lightfield_spp, "seed": self.seed}
+        out = {"scene": self.scene, "resolution": self.resolution, "views": self.views, "spp": self.spp,
+               "lightfield_spp": self.lightfield_spp, "seed": self.seed}
+        return out | ({"extra_margin": self.extra_margin} if self.extra_margin else {})
 
 
 def truth_design(spec: RenderSpec) -> tuple[str, int]:
@@ -138,7 +172,7 @@ def truth_margin(spec: RenderSpec) -> int:
         u_max = float(max(np.abs(cam.u_coords).max(), np.abs(cam.v_coords).max()))
         reach = s * half + abs(1 - s) * u_max / cam.pixel_pitch
         margin = max(margin, math.ceil(reach - max(cam.resolution) / 2) + (SPLINE_REACH if s != 1 else 0))
-    return int(margin)
+    return int(margin) + int(spec.extra_margin)
 
 
 def truth_dir(root: str | Path, spec: RenderSpec) -> Path:
@@ -148,7 +182,8 @@ def truth_dir(root: str | Path, spec: RenderSpec) -> Path:
 
 
 def stack_dir(root: str | Path, spec: RenderSpec, rule: str, count: int) -> Path:
-    return Path(root) / f"stack-{spec.scene}-{spec.resolution}px-{spec.views}v-{rule}{count}-{spec.spp}spp-s{spec.seed}"
+    return Path(root) / (f"stack-{spec.scene}-{spec.resolution}px-{spec.views}v-{design_key(rule, count)}-{spec.spp}spp-"
+                         f"s{spec.seed}")
 
 
 def _truth_scene(spec: RenderSpec, seed: int):
@@ -223,7 +258,7 @@ def describe(root: str | Path, spec: RenderSpec, designs: Sequence[Sequence[Any]
     folder = truth_dir(root, spec)
     truth = load_truth(str(folder / "lightfield.exr"))
     floor = json.loads((folder / "floor.json").read_text())
-    stacks = {f"{rule}{count}": read_stack(stack_dir(root, spec, rule, count) / "stack.exr").provenance
+    stacks = {design_key(rule, count): read_stack(stack_dir(root, spec, rule, count) / "stack.exr").provenance
               for rule, count in designs}
     return {"data": "ray traced (Mitsuba 3)", "scene": spec.scene, "resolution": spec.resolution, "views": spec.views,
             "open_views": truth.camera.n_open, "stack_spp": spec.spp, "lightfield_spp": spec.lightfield_spp,

@@ -270,19 +270,6 @@ def test_cli_study_resumes_and_reports_bad_names(tmp_path, capsys, drjit_threads
 RENDER = dict(scene="disks", source="render", resolution=16, views=3, spp=4)
 
 
-@pytest.fixture
-def drjit_threads():
-    """Sweeps of rendering tasks pin Dr.Jit's thread pool; give the other tests theirs back."""
-    from focalstack.render.llvm import configure
-
-    configure()  # before Dr.Jit loads
-    import drjit as dr
-
-    before = dr.thread_count()
-    yield
-    dr.set_thread_count(before)
-
-
 def test_render_points_use_the_ray_traced_stack_of_their_render():
     from focalstack.recon.resample import to_reference_grid
     from focalstack.studies.problems import STACK_LABELS, _rendered

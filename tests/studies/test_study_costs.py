@@ -4,7 +4,6 @@ import json
 
 import numpy as np
 import pytest
-from test_studies import drjit_threads  # noqa: F401 (the fixture: rendering sweeps pin Dr.Jit's threads)
 
 from focalstack.studies import run_study
 from focalstack.studies.scaling import LINEAR_LIMIT, exponents

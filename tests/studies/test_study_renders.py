@@ -5,7 +5,6 @@ import json
 
 import numpy as np
 import pytest
-from test_studies import drjit_threads  # noqa: F401 (the fixture: rendering sweeps pin Dr.Jit's threads)
 
 from focalstack.errors import FocalstackError
 from focalstack.lightfield.products import luminance

@@ -1,0 +1,256 @@
+r"""``design``: the optimised plane placement of ``focalstack design --optimise`` checked by ray tracing.
+
+Issue 20, item 4. On scenes the expected-error model (:mod:`focalstack.design.expected_error`) was not
+developed on (it was developed on ``disks``): the ``room`` and ``disks-far`` (the disks scene's two disks
+moved to 1.2 m and 2.6 m, the far half of the working range, where the disks were at 0.47 m and 0.65 m),
+each at study size, with ``N`` planes and a photon budget ``P``:
+
+1. the truth light field is ray traced once and the stack of the Fourier rule's ``N`` planes
+   (:mod:`focalstack.studies.renders`); that stack with the detector noise of ``P`` (seed
+   ``pilot_seed``) is the **pilot** stack, from which :meth:`ScenePrior.from_stack` learns the prior
+   (the ``--from-stack`` path of ``focalstack design``);
+2. :func:`~focalstack.design.optimise.optimise_planes` places the ``N`` planes for the **flat** prior
+   (none: flat over the working range in 1/z) and for the **pilot** prior, at the same ``N`` and ``P``;
+   each optimised design is ray traced into the cache (an :func:`~focalstack.studies.renders.explicit_design`);
+3. every design's stack gets the detector noise of ``P`` (seed ``seed``, another draw than the pilot's)
+   and is reconstructed by the pipeline's default solver (:func:`focalstack.studies.problems.solve`),
+   scored by its max RE over the working range against the truth (**measured**).
+
+Two predictions per design and prior: ``predicted``, the number the optimiser minimised (detector noise
+of ``P`` only, the model's grid), and ``predicted_stack``, the model given what the reconstruction sees
+(the stack's per-plane noise, Monte Carlo included, as :func:`focalstack.recon.weighting.plane_noise`
+estimates it, on the stack's pixel grid), combined with the truth's own noise floor in quadrature as in
+``tests/design/test_agreement.py``. The rule's stack is one render, scored once; its prediction is made
+under each prior. The tolerance of a fabricated stack is predicted only (measuring it would cost a render
+per draw): ``draws`` random perturbations of the optimised distances by ``N(0, sigma^2)`` per plane for
+each ``sigma`` of ``tolerances`` (re-ordered; a plane may leave the image range, as a misplaced one would), their predicted max RE against
+the unperturbed design's.
+
+The optimiser runs with a minimum gap ``min_gap`` (10 um, the scale of the smaller placement
+tolerance): without one (``--min-gap 0``, a gap of :data:`~focalstack.placement.MIN_PLANE_GAP`) it put
+two of the room's three planes a few nanometres apart, a stack no one can build.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from functools import lru_cache
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from focalstack.design.expected_error import ScenePrior, expected_refocusing_error
+from focalstack.design.optimise import optimise_planes, predict
+from focalstack.files import read_stack
+from focalstack.lightfield.products import luminance
+from focalstack.noise import NoiseModel, add_noise
+from focalstack.recon.registry import DEFAULT_SOLVER
+from focalstack.recon.weighting import plane_noise
+from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, solve
+from focalstack.studies.renders import (
+    RenderSpec,
+    describe,
+    ensure_stack,
+    ensure_truth,
+    explicit_design,
+    floor_value,
+)
+from focalstack.studies.study import Study, study_scene
+from focalstack.studies.summary import config_lines, markdown_table, render_data_sentence, write_report
+
+NAME = "design"
+PRIORS = ("flat", "pilot")
+#: The designs of every scene: the rule's, and the optimum under each prior.
+DESIGNS = ("rule", *PRIORS)
+
+
+def configure(quick: bool, **options: Any) -> dict[str, Any]:
+    """Full: 64 px, 5 x 5 views, 5 planes; quick: 24 px, 3 x 3 views, 3 planes, 4 spp (minutes)."""
+    config = {"scenes": ["room", "disks-far"], "resolution": 24 if quick else 64, "views": 3 if quick else 5,
+              "spp": 4 if quick else 16, "lightfield_spp": 16 if quick else 64, "render_seed": 0,
+              "truth_extra_margin": 4 if quick else 8, "planes": 3 if quick else 5, "photons": 1000.0, "min_gap": 10e-6,
+              "read_noise": 0.0, "seed": 0, "pilot_seed": 1, "tolerances": [10e-6, 50e-6],
+              "draws": 8 if quick else 32}
+    config.update({k: v for k, v in options.items() if v is not None and k in config})
+    return config
+
+
+def spec_of(config: dict[str, Any], scene: str) -> RenderSpec:
+    return RenderSpec(scene, int(config["resolution"]), int(config["views"]), int(config["spp"]),
+                      int(config["lightfield_spp"]), int(config["render_seed"]), int(config["truth_extra_margin"]))
+
+
+@lru_cache(maxsize=4)
+def pilot_prior(renders: str, spec: RenderSpec, planes: int, photons: float, read_noise: float,
+                seed: int) -> ScenePrior:
+    """The prior learned from the pilot stack: the rule's rendered stack with the detector noise of ``photons``."""
+    stack = read_stack(ensure_stack(renders, spec, "fourier", planes))
+    if stack.channels > 1:
+        stack = replace(stack, data=luminance(stack.data, stack.channels))
+    noisy = add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(photons, read_noise, seed))
+    return ScenePrior.from_stack(noisy)
+
+
+def prior_of(config: dict[str, Any], scene: str, name: str) -> ScenePrior:
+    if name == "flat":
+        return ScenePrior()
+    return pilot_prior(config["renders"], spec_of(config, scene), int(config["planes"]), float(config["photons"]),
+                       float(config["read_noise"]), int(config["pilot_seed"]))
+
+
+def base_camera(config: dict[str, Any], scene: str):
+    """The scene's camera at study size (its planes are replaced by each design)."""
+    return study_scene(scene, resolution=int(config["resolution"]), views=int(config["views"])).camera
+
+
+def sensitivity(camera, distances, prior: ScenePrior, config: dict[str, Any], base_max_re: float) -> list[dict]:
+    """Predicted max RE of random perturbations of ``distances`` (module docstring), per tolerance."""
+    rng = np.random.default_rng(int(config["seed"]))
+    out = []
+    for sigma in config["tolerances"]:
+        values = []
+        for _ in range(int(config["draws"])):
+            d = np.sort(np.asarray(distances) + rng.normal(0.0, sigma, len(distances)))
+            values.append(predict(camera, d, prior, photons=config["photons"], read_noise=config["read_noise"]).max_re)
+        v = np.array(values)
+        out.append({"sigma_m": float(sigma), "mean_max_re": float(v.mean()), "worst_max_re": float(v.max()),
+                    "mean_ratio": float(v.mean() / base_max_re), "worst_ratio": float(v.max() / base_max_re)})
+    return out
+
+
+def prepare(config: dict[str, Any], renders: Path) -> dict[str, Any]:
+    """Per scene: the truth, the rule's stack (the pilot), the optimised designs of each prior and their stacks."""
+    out: dict[str, Any] = {}
+    config = {**config, "renders": str(renders)}
+    n = int(config["planes"])
+    for scene in config["scenes"]:
+        spec = spec_of(config, scene)
+        ensure_truth(renders, spec, floor="predicted")
+        ensure_stack(renders, spec, "fourier", n)
+        cam = base_camera(config, scene)
+        designs: dict[str, Any] = {}
+        for name in PRIORS:
+            prior = prior_of(config, scene, name)
+            result = optimise_planes(cam, n, prior, photons=config["photons"], read_noise=config["read_noise"],
+                                     min_gap=config["min_gap"])
+            rule_key, count = explicit_design(result.distances)
+            ensure_stack(renders, spec, rule_key, count)
+            designs[name] = {"distances": result.distances.tolist(), "rule_distances": result.rule_distances.tolist(),
+                             "predicted": result.optimised.max_re, "rule_predicted": result.rule.max_re,
+                             "evaluations": result.evaluations, "rule": rule_key,
+                             "prior": prior.depth.source if prior.depth is not None else "flat",
+                             "sensitivity": sensitivity(cam, result.distances, prior, config, result.optimised.max_re)}
+        data = describe(renders, spec, [["fourier", n], *[[d["rule"], n] for d in designs.values()]])
+        out[scene] = {"designs": designs, "data": data}
+    return out
+
+
+def points(config: dict[str, Any]) -> list[dict[str, Any]]:
+    common = {k: config[k] for k in ("resolution", "views", "spp", "lightfield_spp", "render_seed",
+                                     "truth_extra_margin", "renders", "photons", "read_noise", "seed", "planes",
+                                     "pilot_seed")}
+    out = []
+    for scene in config["scenes"]:
+        designs = config["render_data"][scene]["designs"]
+        for design in DESIGNS:
+            rule = "fourier" if design == "rule" else designs[design]["rule"]
+            out.append(problem_point(scene=scene, source="render", rule=rule, design=design, **common))
+    return out
+
+
+def task(point: dict[str, Any]) -> dict[str, Any]:
+    problem = make_problem(point)
+    stack = noisy_focal_stack(problem, point["photons"], read_noise=point["read_noise"], seed=point["seed"])
+    run = solve(problem, DEFAULT_SOLVER, stack=stack, curve="none")
+    spec = spec_of(point, point["scene"])
+    floor, _ = floor_value(describe(point["renders"], spec, [[point["rule"], point["planes"]]]))
+    noise = plane_noise(stack).sigma ** 2
+    predicted = {}
+    for name in PRIORS:
+        result = expected_refocusing_error(problem.camera, prior_of(point, point["scene"], name), noise_variance=noise,
+                                           depths=problem.depths, pixel_grid=stack.grid)
+        predicted[name] = float(np.hypot(result.max_re, floor))
+    return {"solver": DEFAULT_SOLVER, "max_re": run["max_re"], "mean_re": run["mean_re"], "re": run["re"],
+            "depths": problem.depths.tolist(), "plane_distances": problem.camera.plane_distances.tolist(),
+            "floor_max_re": floor, "predicted_stack": predicted, "seconds": run["seconds"]}
+
+
+def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Per scene and prior: the rule's and the optimum's predicted and measured max RE, and their ratios."""
+    by = {(r["scene"], r["design"]): r for r in rows}
+    out: dict[str, Any] = {}
+    for scene in config["scenes"]:
+        designs = config["render_data"][scene]["designs"]
+        out[scene] = {}
+        for prior in PRIORS:
+            rule, opt = by.get((scene, "rule")), by.get((scene, prior))
+            if rule is None or opt is None:
+                continue
+            d = designs[prior]
+            entry = {"rule": {"distances": d["rule_distances"], "predicted": d["rule_predicted"],
+                              "predicted_stack": rule["predicted_stack"][prior], "measured": rule["max_re"]},
+                     "optimised": {"distances": d["distances"], "predicted": d["predicted"],
+                                   "predicted_stack": opt["predicted_stack"][prior], "measured": opt["max_re"]},
+                     "sensitivity": d["sensitivity"]}
+            entry["ratio_predicted"] = d["predicted"] / d["rule_predicted"]
+            entry["ratio_predicted_stack"] = entry["optimised"]["predicted_stack"] / entry["rule"]["predicted_stack"]
+            entry["ratio_measured"] = opt["max_re"] / rule["max_re"]
+            out[scene][prior] = entry
+    return out
+
+
+def verdicts(summary: dict[str, Any]) -> dict[str, Any]:
+    """Item 4's targets on the measured ratios: pilot prior at most 0.85x on two scenes and never 5 % worse;
+    flat prior at most 1x (matches or beats the rule)."""
+    pilot = [s["pilot"]["ratio_measured"] for s in summary.values() if "pilot" in s]
+    flat = [s["flat"]["ratio_measured"] for s in summary.values() if "flat" in s]
+    return {"pilot_at_most_0.85": sum(r <= 0.85 for r in pilot), "pilot_scenes": len(pilot),
+            "pilot_never_5pc_worse": bool(all(r <= 1.05 for r in pilot)),
+            "flat_matches_or_beats": bool(all(r <= 1.0 for r in flat)), "flat_ratios": flat, "pilot_ratios": pilot}
+
+
+def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
+    compared = comparison(config, rows)
+    summary: dict[str, Any] = {"scenes": compared, "verdicts": verdicts(compared), "solver": DEFAULT_SOLVER}
+    shown = {k: v for k, v in config.items() if k not in ("render_data", "renders")}
+    md = ["# The optimised design against the rule, by ray tracing\n", config_lines(shown), ""]
+    for scene in config["scenes"]:
+        md.append(render_data_sentence(config["render_data"][scene]["data"])[0] + "\n")
+    md += [f"Each stack with the detector noise of P = {config['photons']:g} photons (read noise "
+           f"{config['read_noise']:g}) reconstructed by the default solver `{DEFAULT_SOLVER}` and scored over "
+           f"{len(rows[0]['depths'])} depths. `predicted`: what the optimiser minimised (detector noise only); "
+           "`predicted (stack)`: the model given the stack's own noise (Monte Carlo included) and the truth's "
+           "noise floor in quadrature; `measured`: the reconstruction against the truth.\n",
+           "| scene | prior | design | distances [mm] | predicted | predicted (stack) | measured |",
+           "|---|---|---|---|---|---|---|"]
+    table = []
+    for scene, priors in compared.items():
+        for prior, e in priors.items():
+            for design in ("rule", "optimised"):
+                x = e[design]
+                md.append(f"| {scene} | {prior} | {design} | {', '.join(f'{d * 1e3:.4f}' for d in x['distances'])} | "
+                          f"{x['predicted']:.4f} | {x['predicted_stack']:.4f} | {x['measured']:.4f} |")
+            md.append(f"| {scene} | {prior} | optimised / rule | | {e['ratio_predicted']:.3f} | "
+                      f"{e['ratio_predicted_stack']:.3f} | {e['ratio_measured']:.3f} |")
+            for s in e["sensitivity"]:
+                table.append({"scene": scene, "prior": prior, "sigma_um": s["sigma_m"] * 1e6,
+                              "optimised_predicted": e["optimised"]["predicted"], **s})
+    v = summary["verdicts"]
+    md += ["", f"Targets (issue 20, item 4), measured: with the pilot prior the optimum is at most 0.85x the rule on "
+           f"{v['pilot_at_most_0.85']} of {v['pilot_scenes']} scene(s) (target: two of three), never more than 5 % "
+           f"worse: {'yes' if v['pilot_never_5pc_worse'] else 'no'}; with the flat prior it matches or beats the "
+           f"rule on every scene: {'yes' if v['flat_matches_or_beats'] else 'no'} (ratios "
+           f"{', '.join(f'{r:.3f}' for r in v['flat_ratios'])}).\n",
+           f"## Plane placement tolerance (predicted, {config['draws']} draws per sigma)\n",
+           markdown_table(table, ["scene", "prior", "sigma_um", "optimised_predicted", "mean_max_re", "worst_max_re",
+                                  "mean_ratio", "worst_ratio"],
+                          formats={"sigma_um": ".0f", "optimised_predicted": ".4f", "mean_max_re": ".4f",
+                                   "worst_max_re": ".4f", "mean_ratio": ".3f", "worst_ratio": ".3f"})]
+    summary["sensitivity"] = table
+    write_report(directory, NAME, config, rows, json.loads(json.dumps(summary)), "\n".join(md))
+    return summary
+
+
+STUDY = Study(NAME, configure, points, task, report, prepare=prepare)

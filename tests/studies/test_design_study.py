@@ -1,0 +1,55 @@
+"""The design study (issue 20, item 4): the optimised placement against the rule's, by ray tracing."""
+
+import json
+
+import numpy as np
+import pytest
+
+from focalstack.scenes import load_scene
+from focalstack.studies import run_study
+from focalstack.studies.problems import render_spec
+from focalstack.studies.renders import explicit_design, explicit_distances, stack_dir
+
+
+def test_disks_far_loads_with_its_disks_beyond_the_disks_scene():
+    far, near = load_scene("disks-far"), load_scene("disks")
+    assert far.camera.working_range == near.camera.working_range
+    assert min(d["distance"] for d in far.objects["disks"]) > 1.5 * max(d["distance"] for d in near.objects["disks"])
+
+
+def test_explicit_design_round_trips_and_names_its_own_folder(tmp_path):
+    rule, count = explicit_design([0.051, 0.0512, 0.05125])
+    assert count == 3 and explicit_distances(rule) == [0.051, 0.0512, 0.05125]
+    assert explicit_distances("fourier") is None
+    spec = render_spec({"scene": "disks", "resolution": 16, "views": 3, "spp": 2})
+    assert stack_dir(tmp_path, spec, "fourier", 3).name == "stack-disks-16px-3v-fourier3-2spp-s0"
+    assert stack_dir(tmp_path, spec, rule, count).name.startswith("stack-disks-16px-3v-at3-")
+    scene = spec.scene_for(rule, count)
+    np.testing.assert_allclose(scene.camera.plane_distances, [0.051, 0.0512, 0.05125])
+
+
+@pytest.mark.slow
+def test_quick_design_study(tmp_path, drjit_threads):
+    """The quick study: predicted and measured max RE of both designs on both scenes and priors."""
+    run_study("design", tmp_path, quick=True, scheduler="sync", progress=False)
+    out = json.loads((tmp_path / "design" / "results.json").read_text())
+    scenes = out["summary"]["scenes"]
+    assert set(scenes) == {"room", "disks-far"}
+    for scene, priors in scenes.items():
+        assert set(priors) == {"flat", "pilot"}
+        for prior, entry in priors.items():
+            for design in ("rule", "optimised"):
+                x = entry[design]
+                assert all(0 < x[k] < 10 for k in ("predicted", "predicted_stack", "measured")), (scene, prior, x)
+                d = np.array(x["distances"])
+                assert d.size == 3 and np.all(np.diff(d) > 0)
+            assert np.diff(entry["optimised"]["distances"]).min() >= out["config"]["min_gap"] * (1 - 1e-9)
+            # the optimiser never does worse than the rule in its own objective
+            assert entry["optimised"]["predicted"] <= entry["rule"]["predicted"] * (1 + 1e-9)
+            assert entry["ratio_measured"] == pytest.approx(entry["optimised"]["measured"] / entry["rule"]["measured"])
+            assert [s["sigma_m"] for s in entry["sensitivity"]] == [10e-6, 50e-6]
+    # one measured rule per scene: the same stack scored once, whatever the prior
+    for priors in scenes.values():
+        assert priors["flat"]["rule"]["measured"] == priors["pilot"]["rule"]["measured"]
+    text = (tmp_path / "design" / "summary.md").read_text()
+    assert "| scene | prior | design |" in text and "optimised / rule" in text
