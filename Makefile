@@ -61,7 +61,7 @@ demo: $(STAMP)
 ranging: $(STAMP)
 	$(PY) -m focalstack range ranging -o $(OUT)/ranging/ranging.json --plot $(OUT)/ranging/ranging.png
 
-# Two tiers: `test` the fast tests (about a minute on 2 cores), `test-slow` those marked slow
+# Two tiers: `test` the fast tests (about 3-5 minutes on 2 cores), `test-slow` those marked slow
 # (studies and long ray traces, each over a few seconds); `test-all` runs both in one session.
 test: $(STAMP)
 	$(PY) -m pytest -m "not slow" -q
@@ -96,6 +96,8 @@ validate: $(STAMP)
 	$(PY) -m focalstack validate room -o $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
 
 # The studies of issues 7 and 14 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
+# Then the planes study on the wide-range disks (0.3-3 m, 301 px), where the two placement rules differ by millimetres.
 STUDIES ?= speed-accuracy planes noise stability adaptive scaling design
 study: $(STAMP)
 	@for name in $(STUDIES); do $(PY) -m focalstack study $$name -o $(OUT)/study $(STUDY_FLAGS) || exit $$?; done
+	$(PY) -m focalstack study planes --scene disks -o $(OUT)/study-wide $(STUDY_FLAGS)

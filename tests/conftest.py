@@ -5,7 +5,9 @@ thousand pixels at low sample counts and shares the variant set-up.
 
 The folders of ``tests/`` mirror the packages, and a test module may build on another's
 fixtures and data (``from test_products import planar_lightfield``): every folder is on
-``sys.path``, and test module names are unique across folders.
+``sys.path``, and test module names are unique across folders. This is the only
+``conftest.py``: test modules import it by name (``from conftest import VARIANT``), and a
+second one in a sub-folder would shadow it for the whole session.
 """
 
 from __future__ import annotations
@@ -36,6 +38,19 @@ def mi():
     import mitsuba
 
     return mitsuba
+
+
+@pytest.fixture
+def drjit_threads():
+    """Sweeps of rendering tasks pin Dr.Jit's thread pool; give the other tests theirs back."""
+    from focalstack.render.llvm import configure
+
+    configure()  # before Dr.Jit loads
+    import drjit as dr
+
+    before = dr.thread_count()
+    yield
+    dr.set_thread_count(before)
 
 
 def make_camera(distances=(0.0515,), *, diameter=0.01, pitch=20e-6, resolution=32, views=5) -> Camera:

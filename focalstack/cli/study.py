@@ -23,9 +23,11 @@ STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "sc
                                                         "timing studies use 1).")
 @click.option("--quick", is_flag=True, help="The small configuration (minutes on a laptop).")
 @click.option("--resolution", type=Count(minimum=1), help="Pixels per side of the study grid (overrides the configuration).")
+@click.option("--scene", help="The scene of a one-scene study (planes, scaling), e.g. 'disks' for a wide working range; "
+                             "give it its own -o, since a study folder holds one configuration's points.")
 @click.option("--no-progress", is_flag=True, hidden=True, help="The older spelling of -q.")
 def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: bool, resolution: int | None,
-          no_progress: bool) -> None:
+          scene: str | None, no_progress: bool) -> None:
     """Run study NAME through a Dask sweep; finished points are kept, so a rerun resumes.
 
     \b
@@ -39,6 +41,6 @@ def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: boo
     """
 
     result = run_study(name, out, quick=quick, scheduler=scheduler, n_workers=n_workers,
-                       progress=not no_progress, resolution=resolution)
+                       progress=not no_progress, resolution=resolution, scene=scene)
     click.echo(f"{name}: {result['ran']} points run, {result['skipped']} reused; report in "
                f"{result['directory']}/summary.md")

@@ -16,7 +16,7 @@ import numpy as np
 
 from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack, LightField
-from focalstack.lightfield.photoreal import photoreal_figure
+from focalstack.lightfield.photoreal import photoreal_figure, photoreal_lines
 from focalstack.lightfield.products import refocus, write_product
 from focalstack.output import file_set, write_json, write_text
 from focalstack.plotting import mark_objects, mark_truth_floor, new_figure, object_depths, save_figure
@@ -279,7 +279,7 @@ def compare(reconstructions: Sequence[tuple[Path, LightField]], truth: LightFiel
         best = min(range(len(records)), key=lambda k: records[k]["max_re"])
         label, lf, _ = rows[best + (1 if baseline is not None else 0)]
         real = photoreal_figure(stack, lf, truth, crop=photoreal_crop, label=label)
-        lines += _photoreal_lines(real[1])
+        lines += photoreal_lines(real[1])
     # The report is one set: staged, then moved into place with every figure, replacing an older
     # report's files (those of the older set that this one lacks are removed); a failure leaves the old one.
     with file_set(out, drop=REPORT_FILES) as stage:
@@ -481,27 +481,3 @@ def _image_lines(baseline: dict[str, Any] | None, picks: np.ndarray, stack: Foca
     for caption, figure in figures:
         lines += [f"{caption}:", "", f"![{caption}]({os.path.relpath(figure, out)})", ""]
     return lines
-
-
-def _photoreal_lines(numbers: dict[str, Any]) -> list[str]:
-    """The report's section on the photoreal figure (the original study's Fig. 4b-e) and its numbers."""
-    crop, quality, whole, stereo = (numbers["crop"], numbers["crop_quality"], numbers["all_in_focus_quality"],
-                                    numbers["stereo"])
-    planes = " and ".join(f"{p['plane']} ({p['focus_distance_m'] * 1e3:.0f} mm)" for p in numbers["planes"])
-    lines = ["## Photoreal figure", "",
-             f"As the original study's Fig. 4b-e, for **{numbers['label']}** (the lowest max RE): planes {planes} of "
-             "the stack divided by their weights; the all-in-focus image (fusion on each light field's own depth "
-             f"map) of the reconstruction and of the truth; their {crop['size']} px crops at x {crop['x']}, "
-             f"y {crop['y']} ({crop['chosen']}); the depth maps; the left, central and right views; the stereo pair.",
-             "", "| | PSNR [dB] | SSIM |", "|---|---:|---:|",
-             f"| occlusion crop | {_number(quality['psnr_db'], 2)} | {quality['ssim']:.4f} |",
-             f"| whole all-in-focus image | {_number(whole['psnr_db'], 2)} | {whole['ssim']:.4f} |", "",
-             f"({numbers['data_range_note']}: {numbers['data_range']:.4g}.)", ""]
-    if "reconstruction_px" in stereo:
-        lines += [f"Stereo baseline {stereo['baseline_cm']:.3g} cm (the largest the aperture allows). Shift of the "
-                  f"occluder ({stereo['occluder_depth_m'] * 1e3:.0f} mm) from the left to the right view: "
-                  f"{stereo['reconstruction_px']:+.2f} px in the reconstruction, {stereo['truth_px']:+.2f} px in the "
-                  f"truth (difference {stereo['difference_px']:+.2f} px; {stereo['definition']}).", ""]
-    else:
-        lines += [f"No stereo pair: {stereo['undefined']}.", ""]
-    return lines + ["![photoreal figure](photoreal.png)", ""]

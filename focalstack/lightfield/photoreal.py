@@ -203,8 +203,8 @@ def photoreal_figure(stack: FocalStack, reconstruction: LightField, truth: Light
         ax.set_yticks([])
         ax.set_title(f"depth map of {label if name == 'rec' else 'truth'}\ndisparity [px per view step]", fontsize=8)
         _box(ax, crop, "white")
-        if c == 3:
-            fig.colorbar(shown, ax=ax, shrink=0.8)
+        if c == 3:  # beside its panel (a layout-managed bar would sit at the figure's edge)
+            fig.colorbar(shown, cax=ax.inset_axes((1.03, 0.1, 0.05, 0.8)))
     if views:
         b_cm = stereo["baseline_cm"]
         for c, (u, title) in enumerate(zip(stereo["u_m"], ("left", "central", "right"))):
@@ -227,3 +227,32 @@ def photoreal_figure(stack: FocalStack, reconstruction: LightField, truth: Light
         _show(ax, products.side_by_side(views["rec"][0], views["rec"][2]), white,
               f"stereo pair of {label} (left | right, parallel viewing), baseline {b_cm:.3g} cm")
     return fig, numbers
+
+
+def photoreal_lines(numbers: dict[str, Any], *, image: str = "photoreal.png", heading: str = "## Photoreal figure",
+                    chosen: str = "the lowest max RE") -> list[str]:
+    """A report's markdown section on the photoreal figure (the original study's Fig. 4b-e) and its numbers.
+
+    ``numbers`` as :func:`photoreal_figure` returns them; ``image`` the figure's path relative to the
+    report, ``chosen`` why this reconstruction is shown.
+    """
+    crop, quality, whole, stereo = (numbers["crop"], numbers["crop_quality"], numbers["all_in_focus_quality"],
+                                    numbers["stereo"])
+    planes = " and ".join(f"{p['plane']} ({p['focus_distance_m'] * 1e3:.0f} mm)" for p in numbers["planes"])
+    lines = [heading, "",
+             f"As the original study's Fig. 4b-e, for **{numbers['label']}** ({chosen}): planes {planes} of "
+             "the stack divided by their weights; the all-in-focus image (fusion on each light field's own depth "
+             f"map) of the reconstruction and of the truth; their {crop['size']} px crops at x {crop['x']}, "
+             f"y {crop['y']} ({crop['chosen']}); the depth maps; the left, central and right views; the stereo pair.",
+             "", "| | PSNR [dB] | SSIM |", "|---|---:|---:|",
+             f"| occlusion crop | {_number(quality['psnr_db'], '.2f')} | {quality['ssim']:.4f} |",
+             f"| whole all-in-focus image | {_number(whole['psnr_db'], '.2f')} | {whole['ssim']:.4f} |", "",
+             f"({numbers['data_range_note']}: {numbers['data_range']:.4g}.)", ""]
+    if "reconstruction_px" in stereo:
+        lines += [f"Stereo baseline {stereo['baseline_cm']:.3g} cm (the largest the aperture allows). Shift of the "
+                  f"occluder ({stereo['occluder_depth_m'] * 1e3:.0f} mm) from the left to the right view: "
+                  f"{stereo['reconstruction_px']:+.2f} px in the reconstruction, {stereo['truth_px']:+.2f} px in the "
+                  f"truth (difference {stereo['difference_px']:+.2f} px; {stereo['definition']}).", ""]
+    else:
+        lines += [f"No stereo pair: {stereo['undefined']}.", ""]
+    return lines + [f"![photoreal figure]({image})", ""]

@@ -62,6 +62,10 @@ def run_study(name: str, out: str | Path = "out/study", *, quick: bool = False, 
 
     study = get_study(name)
     config = study.configure(quick, **options)
+    unknown = sorted(k for k, v in options.items() if v is not None and k not in config)
+    if unknown:  # a setting the study does not have would otherwise be dropped without a word
+        raise FocalstackError(f"study {name!r} has no setting {', '.join(unknown)} "
+                              f"(its settings: {', '.join(sorted(config))})")
     directory = Path(out) / name
     if "render_cache" in config and config["render_cache"] is None:  # the study keeps its renders in its folder
         config["render_cache"] = str(directory / "renders")

@@ -23,6 +23,11 @@ setting, ``trueFS = A * trueLF``: the analytic model applied to the same ray-tra
 and the solvers of ``synth_solvers``. :func:`agreement` compares the fitted exponents of
 the three data.
 
+Over the room's narrow working range the two rules put the planes within a fraction of
+a micrometre of each other, so they cannot be told apart there; the same study on a wide
+range, ``focalstack study planes --scene disks -o out/study-wide`` (301 px)
+(0.3-3 m: the rules differ by millimetres), can (:func:`rules_sentence` states both).
+
 The fit is the original study's,
 :math:`\max RE(N) - \max RE(N_{max}) = a N^{-b}` over the counts below the largest
 (:func:`focalstack.studies.analysis.power_law_fit`, with the 95 % interval of
@@ -65,15 +70,18 @@ from typing import Any
 import numpy as np
 from matplotlib import colormaps
 
+from focalstack import scenes
 from focalstack.errors import FocalstackError
-from focalstack.files import FocalStack
+from focalstack.files import FocalStack, read_lightfield, read_stack, write_lightfield
+from focalstack.lightfield.photoreal import photoreal_figure, photoreal_lines
 from focalstack.noise import MC_VARIANCE_KEY, NOISE_KEY, noise_free_record
 from focalstack.plotting import mark_truth_floor, new_figure, save_figure
 from focalstack.provenance import provenance
 from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
-from focalstack.recon.reconstruct import trivial_lightfield
+from focalstack.recon.reconstruct import reconstruct, trivial_lightfield
 from focalstack.studies.analysis import power_law_fit
 from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, render_spec, solve
+from focalstack.studies.renders import ensure_stack, load_truth, stack_dir, truth_design, truth_dir
 from focalstack.studies.renders import prepare as prepare_renders
 from focalstack.studies.study import Study
 from focalstack.studies.summary import (
@@ -94,8 +102,11 @@ DATA = {"": "ray-traced stack (Monte Carlo noise only)", "_photons": "fixed phot
 
 
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
-    """Full: the original scale; quick: the same study at 24 px and 5 x 5 views (minutes)."""
-    config = {"scene": "room", "resolution": 24 if quick else 512, "views": 5 if quick else 9,
+    """Full: the original scale (9 x 9 views, the scene's own resolution: the room's 512 px, the disks' 301 px);
+    quick: the same study at 24 px and 5 x 5 views (minutes)."""
+    scene = options.get("scene") or "room"
+    config = {"scene": scene, "resolution": 24 if quick else scenes.load_scene(scene).camera.resolution[0],
+              "views": 5 if quick else 9,
               "spp": 4 if quick else 32, "lightfield_spp": 16 if quick else 32, "render_seed": 0,
               "floor": "measured" if quick else "predicted",
               "counts": [2, 3, 4, 5, 10, 20], "rules": list(RULES),
@@ -105,7 +116,9 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
               "photon_solvers": ["gd", "direct", "prior"] if quick else ["gd", "direct"],
               # And in the original study's setting (A L of the truth, no noise).
               "synth_solvers": ["gd", "direct", "prior"] if quick else ["gd", "prior"],
-              "photons": 1e5, "seeds": [0]}
+              "photons": 1e5, "seeds": [0],
+              # The original study's photoreal figure: the scene's own design solved in colour (None: none).
+              "photoreal_solver": "prior"}
     config.update({k: v for k, v in options.items() if v is not None and k in config})
     return config
 
@@ -196,6 +209,72 @@ def gd_sentence(config: dict[str, Any], rows: list[dict[str, Any]]) -> str:
     return text + "\n"
 
 
+def rules_sentence(rows: list[dict[str, Any]]) -> str:
+    """How far apart the two rules put the planes, and what that changes in max RE, per datum and solver.
+
+    The rules can only be told apart where they differ: over a narrow working range they
+    put the planes within a fraction of a micrometre of each other.
+    """
+    by_design = {(r["rule"], r["planes"]): r for r in rows if "plane_distances" in r}
+    counts = sorted(n for rule, n in by_design if rule == "fourier" and ("uniform", n) in by_design)
+    if not counts:
+        return ""
+    gaps = [float(np.max(np.abs(np.subtract(by_design["fourier", n]["plane_distances"],
+                                            by_design["uniform", n]["plane_distances"])))) for n in counts]
+    text = (f"Per design, the two rules' planes lie at most {min(gaps) * 1e6:.3g}-{max(gaps) * 1e6:.3g} um apart "
+            f"(N = {counts[0]}-{counts[-1]}).")
+    solvers = list(dict.fromkeys(r["solver"] for r in rows))
+    table = []
+    for suffix, label in DATA.items():
+        cells = []
+        for solver in solvers:
+            pairs: dict[int, dict[str, float]] = {}
+            for r in rows:
+                if r["solver"] == solver and f"max_re{suffix}" in r:
+                    pairs.setdefault(r["planes"], {})[r["rule"]] = r[f"max_re{suffix}"]
+            ratios = [p["uniform"] / p["fourier"] for n, p in sorted(pairs.items())
+                      if {"uniform", "fourier"} <= p.keys() and p["fourier"] > 0]
+            cells.append(f"{np.exp(np.mean(np.log(ratios))):.3f} ({min(ratios):.3f}-{max(ratios):.3f})"
+                         if ratios else "-")
+        if any(c != "-" for c in cells):
+            table.append(f"| {label} | " + " | ".join(cells) + " |")
+    if table:
+        text += (" Uniform over Fourier-slice max RE, geometric mean (range) over N; above 1, the Fourier-slice rule is "
+                 "better:\n\n"
+                 "| data | " + " | ".join(f"`{s}`" for s in solvers) + " |\n|---|" + "---|" * len(solvers) + "\n"
+                 + "\n".join(table))
+    return text + "\n"
+
+
+def photoreal(config: dict[str, Any]) -> tuple[Any, dict[str, Any]] | None:
+    """The original study's photoreal figure (its Fig. 4b-e) on this study's data: ``(figure, numbers)``.
+
+    The scene's own design (the truth's reference plane: the room's five Fourier-slice
+    planes, as in the original figure), its ray-traced stack reconstructed in colour by
+    ``config["photoreal_solver"]`` (``None``: no figure) and shown against the colour truth
+    (:func:`focalstack.lightfield.photoreal.photoreal_figure`). The reconstruction is kept
+    beside the stack in the render cache, so a rerun of the report solves nothing.
+    """
+    solver = config.get("photoreal_solver")
+    if not solver:
+        return None
+    spec, renders = render_spec(config), Path(config["renders"])
+    rule, count = truth_design(spec)
+    stack = read_stack(ensure_stack(renders, spec, rule, count))
+    truth = load_truth(str(truth_dir(renders, spec) / "lightfield.exr"))
+    path = stack_dir(renders, spec, rule, count) / f"reconstruction-{solver}.exr"
+    if path.exists():
+        rec = read_lightfield(path)
+    else:
+        rec = reconstruct(stack, solver=solver)
+        write_lightfield(path, rec)
+    histories = rec.extra["reconstruction"]["history"]
+    histories = histories if isinstance(histories, list) else [histories]
+    figure, numbers = photoreal_figure(stack, rec, truth, label=f"{solver}, {rule} N = {count}")
+    numbers["solve_seconds"] = float(sum(h["time"][-1] for h in histories if h["time"]))
+    return figure, numbers
+
+
 def fits(rows: list[dict[str, Any]], suffix: str) -> dict[str, dict[str, Any]]:
     """The fit of max RE(N) - max RE(N_max) = a N^-b for each solver and rule (counts below the largest)."""
     out: dict[str, dict[str, Any]] = {}
@@ -239,7 +318,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         "`A L` of the truth, model-consistent and noise-free, declared so): "
         + ", ".join(f"`{s}`" for s in config.get("synth_solvers", ())) + ". `tv` is not run here: at 512 px and five "
         "planes one solve took 338 s against 57 s for `gd` (shared 2-core machine).\n",
-        gd_sentence(config, rows),
+        gd_sentence(config, rows), rules_sentence(rows),
         "![max RE against N](planes.png)\n"]
     for suffix, label in DATA.items():
         summary["fits" + suffix] = fits(rows, suffix)
@@ -254,6 +333,12 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                          f"{fit['a']:.3g} | {_ci(fit)} | {fit['r2']:.3f} |"))
     summary["agreement"] = agreement(summary)
     md += ["", agreement_sentence(summary["agreement"])]
+    real = photoreal(config)
+    if real is not None:
+        save_figure(real[0], directory / "photoreal.png")
+        summary["photoreal"] = real[1]
+        md += ["", *photoreal_lines(real[1], heading="## The original study's photoreal figure (Fig. 4b-e)",
+                                    chosen=f"the scene's own design, solved in {real[1]['solve_seconds']:.3g} s")]
     _plot_counts(rows, summary, directory / "planes.png")
     for suffix, label in DATA.items():
         name = f"re_depth{suffix}.png"

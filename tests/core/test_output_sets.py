@@ -18,7 +18,7 @@ from test_bad_input import CAMERA, assert_one_line_error, run
 
 from focalstack import output
 from focalstack.errors import FocalstackError
-from focalstack.files import FocalStack, LightField, write_lightfield, write_stack
+from focalstack.files import LightField, write_lightfield, write_stack
 from focalstack.lightfield.synthesis import synthesize_stack
 from focalstack.output import file_set, write_text
 

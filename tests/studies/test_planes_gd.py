@@ -29,3 +29,38 @@ def test_gd_sentence_states_the_noise_and_the_margin_over_the_baseline():
     old = planes.gd_sentence({"spp": 32}, [{"solver": "trivial"}, *rows[1:]])
     assert "better than the trivial baseline" in old and "Monte Carlo noise" not in old
     assert planes.gd_sentence({"spp": 32}, rows[:1]) == ""
+
+
+def _design_rows(scene, counts, ratio):
+    """Rows of the planes study for ``scene``: each design's real plane distances, uniform's max RE ``ratio`` x."""
+    rows = []
+    for rule in ("fourier", "uniform"):
+        for n in counts:
+            distances = study_scene(scene, resolution=16, views=3, planes=n, rule=rule).camera.plane_distances
+            rows.append({"solver": "gd", "rule": rule, "planes": n, "plane_distances": list(distances),
+                         "max_re": 0.1 * (ratio if rule == "uniform" else 1.0)})
+    return rows
+
+
+def test_rules_sentence_tells_a_wide_range_from_a_narrow_one():
+    # Over 0.3-3 m (disks) the rules differ by millimetres; over 1.97-2.56 m (room) by under a micrometre.
+    wide = planes.rules_sentence(_design_rows("disks", (3, 5), 1.25))
+    narrow = planes.rules_sentence(_design_rows("room", (3, 5), 1.0))
+    gap = lambda text: float(text.split("at most ")[1].split("-")[1].split(" um")[0])  # noqa: E731
+    assert gap(wide) > 100 and gap(narrow) < 1
+    assert f"| {planes.DATA['']} | 1.250 (1.250-1.250) |" in wide
+    assert f"| {planes.DATA['']} | 1.000 (1.000-1.000) |" in narrow
+    assert planes.rules_sentence([{"solver": "gd", "rule": "fourier", "planes": 3, "max_re": 0.1}]) == ""
+
+
+def test_a_setting_the_study_lacks_is_refused_in_one_line(tmp_path, capsys):
+    from focalstack.cli import main
+    from focalstack.errors import FocalstackError
+    from focalstack.studies import run_study
+
+    with pytest.raises(FocalstackError, match="study 'noise' has no setting scene"):
+        run_study("noise", tmp_path, quick=True, scheduler="sync", progress=False, scene="disks")
+    assert main(["study", "noise", "--quick", "--scene", "disks", "-o", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip()
+    assert len(err.splitlines()) == 1 and "has no setting scene" in err
+    assert not any(tmp_path.iterdir()), "nothing is written"

@@ -163,7 +163,16 @@ def test_planes_fit_reproduces_its_points(tmp_path, drjit_threads):
         assert fit["b_ci"][0] < fit["b"] < fit["b_ci"][1]
     # The light budget is fixed: the photon budget is the same for every design.
     assert {r["photons"] for r in out["rows"]} == {1e5}
-    assert "score no better than the trivial baseline" in (tmp_path / "planes" / "summary.md").read_text()
+    text = (tmp_path / "planes" / "summary.md").read_text()
+    assert "score no better than the trivial baseline" in text
+    assert "the two rules' planes lie at most" in text  # 0.3-3 m: the rules can be told apart
+    # The photoreal figure of the scene's own design (5 Fourier planes), its stereo baseline the aperture's.
+    real = out["summary"]["photoreal"]
+    assert (tmp_path / "planes" / "photoreal.png").stat().st_size > 0 and "photoreal.png" in text
+    assert [p["plane"] for p in real["planes"]] == [1, 5] and real["stereo"]["baseline_cm"] > 0
+    assert 0 < real["all_in_focus_quality"]["ssim"] <= 1 and real["crop"]["size"] == 16
+    kept = list((tmp_path / "renders").glob("stack-*fourier5*/reconstruction-prior.exr"))
+    assert len(kept) == 1, "the reconstruction is cached beside its stack: a rerun of the report solves nothing"
 
 
 @pytest.mark.slow
