@@ -75,7 +75,8 @@ def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarra
     scale = 1.0 / np.sqrt(noise)
     bw = b * scale[None, :, None]
     yw = y * scale[None, :]
-    prior = np.minimum(prior, MAX_SNR / np.maximum(np.einsum("fik,fik->fk", bw, bw.conj()).real, 1e-300))
+    gain = np.einsum("fik,fik->fk", bw, bw.conj()).real
+    prior = np.minimum(prior, MAX_SNR / np.maximum(gain, MAX_SNR / np.finfo(np.float64).max))  # finite if unreached
     bc = bw * prior[:, None, :]
     cy = np.einsum("fik,fjk->fij", bc, bw.conj())
     cy[:, np.arange(noise.size), np.arange(noise.size)] += 1.0
@@ -120,6 +121,11 @@ WEIGHT_FLOOR = 1e-8
 #: Largest signal-to-noise ratio (in power) the posterior gives one layer at one frequency: float64
 #: keeps 1 + 1e12 exact to 1e-4, and no stored stack is that precise (float32: about 1e14 at best).
 MAX_SNR = 1e12
+#: Degrees of freedom per frequency (on average) a fit must leave for the noise update of the EM: below
+#: it the fit is exact to rounding (a noise-free stack with more layers than planes) and the residual
+#: says nothing about the noise (measured: a noise-free 2-plane stack of the 301 px disks drove the
+#: scale to 1e307 and the noise to infinity without it).
+MIN_NOISE_DOF = 1e-3
 #: Relative eigenvalue below which ``layers`` at ``lambda = 0`` treats a direction as unreached.
 RCOND = 1e-12
 #: Largest factor one EM step may change a layer weight by (before the over-relaxation's power): a
@@ -127,12 +133,38 @@ RCOND = 1e-12
 MAX_WEIGHT_STEP = 10.0
 
 
-def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, weights=None, noise_scale=1.0,
-                              min_noise_scale=1.0):
-    """EM steps for the layer weights and the noise scale; returns ``(weights, noise_scale, evidence)``.
+def expectation_maximisation(b, yf, power, noise, multiplicity, iterations, weights=None, noise_scale=1.0,
+                             min_noise_scale=1.0):
+    r"""EM steps for the layer weights and the noise scale (empirical Bayes of :func:`prior`).
 
-    ``weights=None`` starts from uniform weights whose expected data power matches the
-    measured power above the noise; the noise scale stays at least ``min_noise_scale``.
+    Parameters
+    ----------
+    b : ndarray, shape (F, N, K)
+        Per frequency, the stack's response to each of ``K`` layers (``LayerBasis.projected``).
+    yf : ndarray, shape (F, N)
+        The stack's spectrum.
+    power : ndarray, shape (F,)
+        Spatial power spectrum :math:`P(f)`; layer ``k``'s prior variance is :math:`P(f) d_k`.
+    noise : ndarray, shape (N,)
+        Noise variance of each plane's spectrum, before the scale.
+    multiplicity : ndarray, shape (F,)
+        How often each frequency counts (the rfft's mirrored halves).
+    iterations : int
+    weights : ndarray of K floats or None
+        Start; ``None``: uniform weights whose expected data power matches the measured power above
+        the noise.
+    noise_scale, min_noise_scale : float
+        Start of the noise scale and its floor. Each step sets it by MacKay's rule, the weighted
+        residual over the degrees of freedom the fit leaves, :math:`\sum_f (N - \gamma_f)`,
+        :math:`\gamma_f = \sum_k (1 - \Sigma_{kk} / C_{kk})`, and keeps it where the fit leaves
+        fewer than :data:`MIN_NOISE_DOF` per frequency (an exact fit measures no noise).
+
+    Returns
+    -------
+    weights : ndarray of K floats
+    noise_scale : float
+    evidence : list of float
+        The negative log evidence before each step.
     """
     if weights is None:
         gain = np.einsum("fik,fik->f", b, b.conj()).real * power
@@ -151,10 +183,13 @@ def _expectation_maximisation(b, yf, power, noise, multiplicity, iterations, wei
         # The noise the data show (model error included; MacKay's update): weighted residual over the
         # degrees of freedom the fit leaves, gamma = sum_k (1 - var_k / prior_k) per frequency.
         residual = np.abs(yf - np.einsum("fik,fk->fi", b, mu)) ** 2 / noise
-        dof = yf.shape[1] - (1.0 - var / prior_var).sum(axis=1)
-        # Never below the stated noise: it is measured, and model error only adds to it.
-        noise_scale = max(min_noise_scale, float((multiplicity * residual.sum(axis=1)).sum()
-                                                 / max((multiplicity * dof).sum(), 1e-300)))
+        dof = np.maximum(yf.shape[1] - (1.0 - var / prior_var).sum(axis=1), 0.0)
+        total_dof = float((multiplicity * dof).sum())
+        # A fit that leaves (to rounding) no degrees of freedom, more layers than planes on a noise-free
+        # stack, measures no noise: its residual over ~0 would throw the scale to infinity. Keep the scale.
+        if total_dof > MIN_NOISE_DOF * float(multiplicity.sum()):
+            # Never below the stated noise: it is measured, and model error only adds to it.
+            noise_scale = max(min_noise_scale, float((multiplicity * residual.sum(axis=1)).sum()) / total_dof)
     return weights, noise_scale, evidence
 
 
@@ -208,14 +243,14 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
     trials = {}
     for exponent in exponents:
         power = spatial_spectrum(operator, exponent).reshape(-1)
-        state = _expectation_maximisation(b, yf, power, noise, multiplicity,
+        state = expectation_maximisation(b, yf, power, noise, multiplicity,
                                           min(iterations, SELECTION_ITERATIONS) if len(exponents) > 1 else iterations,
                                           min_noise_scale=min_scale)
         trials[exponent] = (power, *state)
     exponent = min(trials, key=lambda e: trials[e][3][-1] if trials[e][3] else 0.0)
     power, weights, noise_scale, evidence = trials[exponent]
     if len(exponents) > 1 and iterations > SELECTION_ITERATIONS:
-        weights, noise_scale, more = _expectation_maximisation(b, yf, power, noise, multiplicity,
+        weights, noise_scale, more = expectation_maximisation(b, yf, power, noise, multiplicity,
                                                                iterations - SELECTION_ITERATIONS, weights, noise_scale,
                                                                min_scale)
         evidence = evidence + more

@@ -50,3 +50,31 @@ def test_a_black_stack_is_refused_in_one_line(tmp_path, capsys):
     assert main(["recon", str(tmp_path / "black.exr"), "-o", str(tmp_path / "lf.exr")]) == 2
     err = capsys.readouterr().err
     assert err.count("\n") == 1 and "black" in err and not (tmp_path / "lf.exr").exists()
+
+
+def test_an_exact_fit_leaves_the_noise_scale_where_it_was():
+    """More layers than planes on noise-free data: the layers explain the stack exactly, no degree of freedom
+    is left to measure the noise on, so MacKay's update has nothing to say (it once divided by ~0 and threw
+    the noise to infinity on the 301 px disks with two planes). Oracle: data made exactly from the layers."""
+    import warnings
+
+    from focalstack.recon.priors import expectation_maximisation
+
+    rng = np.random.default_rng(0)
+    frequencies, planes, layers = 200, 2, 12
+    b = rng.normal(size=(frequencies, planes, layers)) + 1j * rng.normal(size=(frequencies, planes, layers))
+    yf = np.einsum("fik,fk->fi", b, rng.normal(size=(frequencies, layers)) + 1j * rng.normal(size=(frequencies, layers)))
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # no overflow, no division by zero
+        weights, scale, evidence = expectation_maximisation(b, yf, np.ones(frequencies), np.full(planes, 1e-20),
+                                                            np.ones(frequencies), 12, min_noise_scale=1e-6)
+    assert scale == 1.0 and np.isfinite(weights).all() and np.isfinite(evidence).all()
+    # Fewer layers than planes, with noise: the fit leaves N - K degrees of freedom per frequency, and the
+    # scale goes to the noise the data hold, complex of variance 2 x 10^2 against the stated 1.
+    planes, layers = 8, 3
+    b = rng.normal(size=(frequencies, planes, layers)) + 1j * rng.normal(size=(frequencies, planes, layers))
+    yf = np.einsum("fik,fk->fi", b, rng.normal(size=(frequencies, layers)) + 1j * rng.normal(size=(frequencies, layers)))
+    noisy = yf + 10.0 * (rng.normal(size=yf.shape) + 1j * rng.normal(size=yf.shape))
+    _, scale, _ = expectation_maximisation(b, noisy, np.ones(frequencies), np.full(planes, 1.0),
+                                           np.ones(frequencies), 12, min_noise_scale=1e-6)
+    assert scale == pytest.approx(200.0, rel=0.1)
