@@ -49,15 +49,18 @@ def occlusion_window(depth: products.DepthMap, size: int) -> tuple[int, int]:
 
     The discontinuity is the gradient magnitude of the depth map's disparity (pixels per
     view step, 3 x 3 median-filtered against single-pixel outliers), weighted by the sweep's
-    confidence (no depth edge is trusted where there is no texture), summed over the window;
-    the first window of the largest sum wins.
+    least confidence within 2 px (no depth edge is trusted where either side has no texture:
+    an object against a black background is no occlusion), summed over the window; the first
+    window of the largest sum wins.
     """
     disparity = np.asarray(depth.disparity if depth.disparity is not None else depth.shear, dtype=np.float64)
     ny, nx = disparity.shape
     size = int(min(size, ny, nx))
     smooth = ndimage.median_filter(disparity, size=3, mode="nearest")
     gy, gx = np.gradient(smooth)
-    edge = np.hypot(gy, gx) * depth.confidence
+    # The confidence that counts is the least over the pixels the filtered gradient reads (5 x 5): an edge
+    # between an object and a textureless background, whose depth means nothing, is no occlusion.
+    edge = np.hypot(gy, gx) * ndimage.minimum_filter(depth.confidence, size=5, mode="nearest")
     total = ndimage.uniform_filter(edge, size=size, mode="constant") * size * size
     # uniform_filter centres the box at (size - 1) // 2 ... size // 2: keep centres whose box lies inside.
     lo, hi = size // 2, size - 1 - size // 2

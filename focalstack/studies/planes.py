@@ -28,6 +28,13 @@ a micrometre of each other, so they cannot be told apart there; the same study o
 range, ``focalstack study planes --scene disks -o out/study-wide`` (301 px)
 (0.3-3 m: the rules differ by millimetres), can (:func:`rules_sentence` states both).
 
+``direct``'s max RE there is not monotone in N (full run, Fourier planes: 0.071 at N = 5,
+0.185 at 10, 0.082 at 20): its data-chosen weight (GCV with the discrepancy principle)
+under-regularises ray-traced stacks, whose residual against the true light field is 1.1-2.2
+times the recorded Monte Carlo sigma (the model's error adds to the noise the discrepancy
+principle aims at). The best of a sweep of ``lambda_`` gives 0.048, 0.041, 0.041 (1.5x, 4.5x,
+2.0x better; issue 18).
+
 The fit is the original study's,
 :math:`\max RE(N) - \max RE(N_{max}) = a N^{-b}` over the counts below the largest
 (:func:`focalstack.studies.analysis.power_law_fit`, with the 95 % interval of
@@ -209,6 +216,18 @@ def gd_sentence(config: dict[str, Any], rows: list[dict[str, Any]]) -> str:
     return text + "\n"
 
 
+def times_sentence(rows: list[dict[str, Any]]) -> str:
+    """Each solver's median solve time on the ray-traced stacks at the smallest and the largest N it ran for."""
+    parts = []
+    for solver in dict.fromkeys(r["solver"] for r in rows if r["solver"] != "trivial"):
+        timed = [r for r in rows if r["solver"] == solver and "seconds" in r]
+        counts = sorted({r["planes"] for r in timed})
+        if counts:
+            at = [float(np.median([r["seconds"] for r in timed if r["planes"] == n])) for n in (counts[0], counts[-1])]
+            parts.append(f"`{solver}` {at[0]:.3g} s at N = {counts[0]}, {at[1]:.3g} s at N = {counts[-1]}")
+    return ("Median solve time, one worker of two: " + "; ".join(parts) + ".") if parts else ""
+
+
 def rules_sentence(rows: list[dict[str, Any]]) -> str:
     """How far apart the two rules put the planes, and what that changes in max RE, per datum and solver.
 
@@ -317,7 +336,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
         + ", ".join(f"`{s}`" for s in config["photon_solvers"]) + "; in the original study's setting (the stack "
         "`A L` of the truth, model-consistent and noise-free, declared so): "
         + ", ".join(f"`{s}`" for s in config.get("synth_solvers", ())) + ". `tv` is not run here: at 512 px and five "
-        "planes one solve took 338 s against 57 s for `gd` (shared 2-core machine).\n",
+        "planes one solve took 338 s against 57 s for `gd` (shared 2-core machine). " + times_sentence(rows) + "\n",
         gd_sentence(config, rows), rules_sentence(rows),
         "![max RE against N](planes.png)\n"]
     for suffix, label in DATA.items():
@@ -420,6 +439,7 @@ def _plot_counts(rows: list[dict[str, Any]], summary: dict[str, Any], path: Path
         ax.set_ylabel("maximum refocusing error")
         counts = sorted({r["planes"] for r in rows})
         ax.set_xticks(counts, [str(n) for n in counts])
+        ax.set_xticks([], minor=True)  # the log axis' own minor labels ("6 x 10^0") would sit among the counts
         ax.set_title(label, fontsize=9)
         ax.legend(fontsize=6, title="thin: max RE(N_max) + a N^-b", title_fontsize=7)
     save_figure(fig, path)

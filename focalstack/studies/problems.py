@@ -34,6 +34,7 @@ from __future__ import annotations
 
 import math
 import time
+import warnings
 from dataclasses import dataclass, field, replace
 from functools import lru_cache
 from typing import Any, Mapping, Sequence
@@ -309,9 +310,6 @@ def solve(problem: Problem, solver: str, *, weighting: str | None = None, stack:
         the history's times), ``max_re_curve``, and ``max_re``, ``mean_re`` and ``re`` (per
         depth) of the returned light field.
     """
-    import warnings
-
-
     checks.choice("curve", curve, CURVES)
     stack = problem.focal_stack if stack is None else stack
     _, (prob, *_), _ = weighted_problem(stack, weighting=weighting or DEFAULT_WEIGHTING,

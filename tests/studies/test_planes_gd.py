@@ -64,3 +64,12 @@ def test_a_setting_the_study_lacks_is_refused_in_one_line(tmp_path, capsys):
     err = capsys.readouterr().err.strip()
     assert len(err.splitlines()) == 1 and "has no setting scene" in err
     assert not any(tmp_path.iterdir()), "nothing is written"
+
+
+def test_times_sentence_gives_each_solvers_median_at_its_smallest_and_largest_count():
+    rows = [{"solver": "trivial", "planes": 2, "seconds": 0.1},
+            *({"solver": "prior", "planes": n, "seconds": s} for n, s in ((2, 10.0), (2, 30.0), (5, 50.0))),
+            {"solver": "gd", "planes": 20, "seconds": 7.0}]
+    text = planes.times_sentence(rows)
+    assert "`prior` 20 s at N = 2, 50 s at N = 5" in text and "`gd` 7 s at N = 20, 7 s at N = 20" in text
+    assert "trivial" not in text and planes.times_sentence([]) == ""
