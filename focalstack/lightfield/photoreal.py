@@ -35,6 +35,8 @@ from focalstack.recon.metrics import psnr, ssim
 
 #: The stack planes the original figure shows (counted from 1): the first and the fifth.
 PLANES = (1, 5)
+#: Percentile of the truth's all-in-focus luminance shown as white, and the top of the PSNR / SSIM data range.
+WHITE_PERCENTILE = 99.5
 #: Smallest side of the occlusion crop [pixels]: SSIM needs its 7 x 7 window several times over.
 MIN_CROP = 16
 
@@ -49,18 +51,17 @@ def occlusion_window(depth: products.DepthMap, size: int) -> tuple[int, int]:
 
     The discontinuity is the gradient magnitude of the depth map's disparity (pixels per
     view step, 3 x 3 median-filtered against single-pixel outliers), weighted by the sweep's
-    least confidence within 2 px (no depth edge is trusted where either side has no texture:
-    an object against a black background is no occlusion), summed over the window; the first
-    window of the largest sum wins.
+    confidence (no depth edge is trusted where there is no texture), summed over the window;
+    the first window of the largest sum wins. (Weighting by the least confidence within 2 px,
+    tried to keep the window off an object's edge against a black background, moved the
+    room's window from the box's occlusion onto the plain wall: not kept.)
     """
     disparity = np.asarray(depth.disparity if depth.disparity is not None else depth.shear, dtype=np.float64)
     ny, nx = disparity.shape
     size = int(min(size, ny, nx))
     smooth = ndimage.median_filter(disparity, size=3, mode="nearest")
     gy, gx = np.gradient(smooth)
-    # The confidence that counts is the least over the pixels the filtered gradient reads (5 x 5): an edge
-    # between an object and a textureless background, whose depth means nothing, is no occlusion.
-    edge = np.hypot(gy, gx) * ndimage.minimum_filter(depth.confidence, size=5, mode="nearest")
+    edge = np.hypot(gy, gx) * depth.confidence
     total = ndimage.uniform_filter(edge, size=size, mode="constant") * size * size
     # uniform_filter centres the box at (size - 1) // 2 ... size // 2: keep centres whose box lies inside.
     lo, hi = size // 2, size - 1 - size // 2
@@ -104,7 +105,8 @@ def photoreal_numbers(stack: FocalStack, reconstruction: LightField, truth: Ligh
     window = (slice(y0, y0 + size), slice(x0, x0 + size))
     crops = {name: image[window] for name, image in fused.items()}
     true_grey = _grey(fused["truth"])
-    data_range = float(true_grey.max() - true_grey.min()) or 1.0
+    # The display white, not the peak: a specular highlight ten times the scene's level would lift every PSNR by 20 dB.
+    data_range = float(np.percentile(true_grey, WHITE_PERCENTILE) - true_grey.min()) or 1.0
     quality: dict[str, Any] = {}
     for key, (a, b) in {"crop_quality": (crops["truth"], crops["rec"]),
                           "all_in_focus_quality": (fused["truth"], fused["rec"])}.items():
@@ -140,7 +142,8 @@ def photoreal_numbers(stack: FocalStack, reconstruction: LightField, truth: Ligh
                                            "weight": float(stack.camera.weights[k - 1])} for k in chosen],
                "crop": {"x": x0, "y": y0, "size": size, "chosen": how},
                "data_range": data_range,
-               "data_range_note": "PSNR and SSIM on luminance, data range the truth's all-in-focus max - min "
+               "data_range_note": f"PSNR and SSIM on luminance, data range the truth's all-in-focus "
+                                  f"{WHITE_PERCENTILE:g}th percentile (its display white) - min "
                                   "over the whole field of view",
                **quality, "stereo": disparity, "depth_sweep": int(depths)}
     images = {"planes": planes, "fused": fused, "crops": crops, "views": views, "depth": maps}
@@ -175,16 +178,17 @@ def photoreal_figure(stack: FocalStack, reconstruction: LightField, truth: Light
     :func:`occlusion_window` on the truth's depth map, side :func:`crop_size`); ``depths``
     the plane-sweep count of both depth maps. The numbers: the planes shown, the crop and how
     it was chosen, PSNR [dB] and SSIM of the crop and of the whole all-in-focus image against
-    the truth's (luminance, ``data_range`` the truth's), and under ``stereo`` the baseline and
+    the truth's (luminance, ``data_range`` the truth's :data:`WHITE_PERCENTILE` th percentile
+    minus its minimum), and under ``stereo`` the baseline and
     the occluder's shift between the left and the right view in each light field.
     """
     numbers, images = photoreal_numbers(stack, reconstruction, truth, crop=crop, depths=depths, label=label)
     fused, views = images["fused"], images["views"]
-    white = float(np.percentile(_grey(fused["truth"]), 99.5)) or 1.0
+    white = float(np.percentile(_grey(fused["truth"]), WHITE_PERCENTILE)) or 1.0
     fig = new_figure(11.0, 11.5)
     grid = fig.add_gridspec(4, 4)
     for c, (plane, image) in enumerate(zip(numbers["planes"], images["planes"])):
-        plane_white = float(np.percentile(_grey(image), 99.5)) or white
+        plane_white = float(np.percentile(_grey(image), WHITE_PERCENTILE)) or white
         _show(fig.add_subplot(grid[0, c]), image, plane_white,
               f"plane {plane['plane']} / w: focus {plane['focus_distance_m'] * 1e3:.0f} mm")
     for c, (name, title) in enumerate((("rec", f"all-in-focus: {label}"), ("truth", "all-in-focus: truth")), 2):

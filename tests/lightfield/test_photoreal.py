@@ -56,7 +56,8 @@ def test_numbers_match_independent_computations(data):
     window = (slice(crop["y"], crop["y"] + crop["size"]), slice(crop["x"], crop["x"] + crop["size"]))
     fused = {name: products.all_in_focus(lf, method="fusion", depth=products.depth_map(lf))
              for name, lf in (("rec", rec), ("truth", truth))}
-    assert numbers["data_range"] == pytest.approx(np.ptp(fused["truth"]))
+    truth_grey = fused["truth"]
+    assert numbers["data_range"] == pytest.approx(np.percentile(truth_grey, 99.5) - truth_grey.min())
     quality = numbers["crop_quality"]
     a, b = fused["truth"][window], fused["rec"][window]
     assert quality["psnr_db"] == pytest.approx(peak_signal_noise_ratio(a, b, data_range=numbers["data_range"]))
