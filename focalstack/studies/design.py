@@ -46,6 +46,7 @@ from focalstack.design.optimise import optimise_planes, predict
 from focalstack.files import read_stack
 from focalstack.lightfield.products import luminance
 from focalstack.noise import NoiseModel, add_noise
+from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
 from focalstack.recon.registry import DEFAULT_SOLVER
 from focalstack.recon.weighting import plane_noise
 from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, solve
@@ -223,17 +224,22 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            f"{len(rows[0]['depths'])} depths. `predicted`: what the optimiser minimised (detector noise only); "
            "`predicted (stack)`: the model given the stack's own noise (Monte Carlo included) and the truth's "
            "noise floor in quadrature; `measured`: the reconstruction against the truth.\n",
-           "| scene | prior | design | distances [mm] | predicted | predicted (stack) | measured |",
-           "|---|---|---|---|---|---|---|"]
+           f"A measured error below {TRUTH_LIMITED_FACTOR:g} x its scene's truth floor is marked truth-limited.\n",
+           "| scene | prior | design | distances [mm] | predicted | predicted (stack) | measured | truth floor |",
+           "|---|---|---|---|---|---|---|---|"]
+    floors = {r["scene"]: r["floor_max_re"] for r in rows}
     table = []
     for scene, priors in compared.items():
+        floor = floors.get(scene)
         for prior, e in priors.items():
             for design in ("rule", "optimised"):
                 x = e[design]
+                limited = " (truth-limited)" if floor is not None and x["measured"] < TRUTH_LIMITED_FACTOR * floor else ""
                 md.append(f"| {scene} | {prior} | {design} | {', '.join(f'{d * 1e3:.4f}' for d in x['distances'])} | "
-                          f"{x['predicted']:.4f} | {x['predicted_stack']:.4f} | {x['measured']:.4f} |")
+                          f"{x['predicted']:.4f} | {x['predicted_stack']:.4f} | {x['measured']:.4f}{limited} | "
+                          f"{'-' if floor is None else f'{floor:.4f}'} |")
             md.append(f"| {scene} | {prior} | optimised / rule | | {e['ratio_predicted']:.3f} | "
-                      f"{e['ratio_predicted_stack']:.3f} | {e['ratio_measured']:.3f} |")
+                      f"{e['ratio_predicted_stack']:.3f} | {e['ratio_measured']:.3f} | |")
             for s in e["sensitivity"]:
                 table.append({"scene": scene, "prior": prior, "sigma_um": s["sigma_m"] * 1e6,
                               "optimised_predicted": e["optimised"]["predicted"], **s})

@@ -53,3 +53,9 @@ def test_quick_design_study(tmp_path, drjit_threads):
         assert priors["flat"]["rule"]["measured"] == priors["pilot"]["rule"]["measured"]
     text = (tmp_path / "design" / "summary.md").read_text()
     assert "| scene | prior | design |" in text and "optimised / rule" in text
+    # Each measured error stands beside its scene's truth floor, marked where it is within 4x of it.
+    floors = {r["scene"]: r["floor_max_re"] for r in out["rows"]}
+    assert "| truth floor |" in text and all(f"| {f:.4f} |" in text for f in floors.values())
+    limited = [x["measured"] for s, p in scenes.items() for e in p.values() for x in (e["rule"], e["optimised"])
+               if x["measured"] < 4 * floors[s]]
+    assert text.count("(truth-limited)") == len(limited)
