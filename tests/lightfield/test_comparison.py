@@ -2,6 +2,7 @@
 
 import json
 import re
+import warnings
 
 import numpy as np
 import pytest
@@ -11,7 +12,7 @@ from focalstack.cli import main
 from focalstack.files import LightField, read_lightfield, write_lightfield
 from focalstack.lightfield.comparison import error_gain, re_figure, view_scales, views_figure
 from focalstack.plotting import FLOOR_LABEL, OBJECTS_LABEL, object_depths
-from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR, recorded_truth_floor, score_lightfield
+from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR, TruthFloorWarning, recorded_truth_floor, score_lightfield
 from focalstack.recon.operators import FocalStackOperator
 
 #: Relative errors of the two reconstructions: each is the truth scaled by 1 + e.
@@ -89,7 +90,9 @@ def rendered(lightfields):
     """The truth of :func:`lightfields` with a render's record, and every light field's score against it."""
     _, truth, scaled, _ = lightfields
     truth = LightField(truth.data, CAMERA, truth.margin, RENDERED)
-    return truth, scaled, [score_lightfield(lf, truth) for lf in scaled]
+    with pytest.warns(TruthFloorWarning, match="within 4x of the truth's own noise floor 0.003"):  # the 0.01 error
+        scores = [score_lightfield(lf, truth) for lf in scaled]
+    return truth, scaled, scores
 
 
 def test_re_figure_draws_the_truth_floor_and_the_objects(rendered):
@@ -154,8 +157,12 @@ def test_report_captions_say_what_the_figures_draw(lightfields, rendered):
     reports = {}
     for name in ("truth.exr", "rendered_truth.exr"):
         out = root / f"captions_{name}"
-        assert main(["compare", str(root / "small.exr"), str(root / "large.exr"), "--truth", str(root / name),
-                     "-o", str(out), "--figure", f"An extra figure={out.parent / 'truth.exr'}"]) == 0
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", TruthFloorWarning)
+            assert main(["compare", str(root / "small.exr"), str(root / "large.exr"), "--truth", str(root / name),
+                         "-o", str(out), "--figure", f"An extra figure={out.parent / 'truth.exr'}"]) == 0
+        # Only the truth that records its floor can say a score is limited by it.
+        assert any(issubclass(w.category, TruthFloorWarning) for w in caught) == (name == "rendered_truth.exr")
         reports[name] = (out / "report.md").read_text()
     plain, recorded = reports["truth.exr"], reports["rendered_truth.exr"]
     assert "max RE 0.0030" in recorded and "front 800.0 mm, back 1200.0 mm" in recorded and "beyond" not in recorded
