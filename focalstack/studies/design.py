@@ -1,9 +1,9 @@
 r"""``design``: the optimised plane placement of ``focalstack design --optimise`` checked by ray tracing.
 
 Issue 20, item 4. On scenes the expected-error model (:mod:`focalstack.design.expected_error`) was not
-developed on (it was developed on ``disks``): the ``room`` and ``disks-far`` (the disks scene's two disks
-moved to 1.2 m and 2.6 m, the far half of the working range, where the disks were at 0.47 m and 0.65 m),
-each at study size, with ``N`` planes and a photon budget ``P``:
+developed on (it was developed on ``disks``): the ``room``, ``disks-far`` (the disks scene's two disks
+moved to 1.2 m and 2.6 m, the far half of the working range, where the disks were at 0.47 m and 0.65 m)
+and ``disks-spread`` (three disks at 0.35 m, 0.9 m and 2.4 m: both ends and the middle), each at study size, with ``N`` planes and a photon budget ``P``:
 
 1. the truth light field is ray traced once and the stack of the Fourier rule's ``N`` planes
    (:mod:`focalstack.studies.renders`); that stack with the detector noise of ``P`` (seed
@@ -69,7 +69,7 @@ DESIGNS = ("rule", *PRIORS)
 
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
     """Full: 64 px, 5 x 5 views, 5 planes; quick: 24 px, 3 x 3 views, 3 planes, 4 spp (minutes)."""
-    config = {"scenes": ["room", "disks-far"], "resolution": 24 if quick else 64, "views": 3 if quick else 5,
+    config = {"scenes": ["room", "disks-far", "disks-spread"], "resolution": 24 if quick else 64, "views": 3 if quick else 5,
               "spp": 4 if quick else 16, "lightfield_spp": 16 if quick else 64, "render_seed": 0,
               "truth_extra_margin": 4 if quick else 8, "planes": 3 if quick else 5, "photons": 1000.0, "min_gap": 10e-6,
               "read_noise": 0.0, "seed": 0, "pilot_seed": 1, "tolerances": [10e-6, 50e-6],

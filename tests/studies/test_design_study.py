@@ -11,10 +11,16 @@ from focalstack.studies.problems import render_spec
 from focalstack.studies.renders import explicit_design, explicit_distances, stack_dir
 
 
-def test_disks_far_loads_with_its_disks_beyond_the_disks_scene():
-    far, near = load_scene("disks-far"), load_scene("disks")
-    assert far.camera.working_range == near.camera.working_range
+def test_the_design_scenes_put_their_disks_at_depths_unlike_the_disks_scene():
+    near = load_scene("disks")
+    far, spread = load_scene("disks-far"), load_scene("disks-spread")
+    assert far.camera.working_range == spread.camera.working_range == near.camera.working_range
     assert min(d["distance"] for d in far.objects["disks"]) > 1.5 * max(d["distance"] for d in near.objects["disks"])
+    # disks-spread: both ends and the middle of the 0.3-3 m range, each disk scaled with its distance
+    depths = sorted(d["distance"] for d in spread.objects["disks"])
+    assert depths[0] < 0.4 and 0.7 < depths[1] < 1.2 and depths[2] > 2.0
+    radii = [d["radius"] / d["distance"] for d in spread.objects["disks"]]
+    assert max(radii) < 1.5 * min(radii)
 
 
 def test_explicit_design_round_trips_and_names_its_own_folder(tmp_path):
@@ -34,7 +40,7 @@ def test_quick_design_study(tmp_path, drjit_threads):
     run_study("design", tmp_path, quick=True, scheduler="sync", progress=False)
     out = json.loads((tmp_path / "design" / "results.json").read_text())
     scenes = out["summary"]["scenes"]
-    assert set(scenes) == {"room", "disks-far"}
+    assert set(scenes) == {"room", "disks-far", "disks-spread"}
     for scene, priors in scenes.items():
         assert set(priors) == {"flat", "pilot"}
         for prior, entry in priors.items():
