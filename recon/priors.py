@@ -263,9 +263,11 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
     model_error = float(np.sqrt(max(noise_scale - 1.0, 0.0) * reference.mean() / max(np.mean(y**2), 1e-300)))
     notes["model_error"] = model_error
     if noise_scale > MISFIT_NOISE_SCALE and model_error > MISFIT_RELATIVE_ERROR:
+        fit_layers = basis.disparities.size
         message = (f"prior: the data need {noise_scale:.3g} times the noise the stack records to fit the layer model "
                    f"(rendered Lambertian scenes need 1 to 1.3): the scene is outside the model (not Lambertian, "
-                   f"outside the working range, or another camera); compare with --solver direct")
+                   f"outside the working range, another camera, or between the depths of its {fit_layers} layers, "
+                   f"too coarse for it); compare with --solver direct")
         notes["warnings"].append(message)
         warnings.warn(message, SolverWarning, stacklevel=3)
     return PriorFit(basis, yf, noise_scale * noise, power, weights, mean, notes)
