@@ -7,7 +7,7 @@ import click
 from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, Real, common_options
 from focalstack.errors import FocalstackError
 from focalstack.output import strict_json
-from focalstack.placement import RULES, place_planes
+from focalstack.placement import RULES, image_distance, place_planes
 from focalstack.plotting import plot_placement
 
 
@@ -30,7 +30,7 @@ def _camera(scene, from_stack, near, far, focal_length, aperture, pixel_pitch, r
         if missing:
             raise click.UsageError(f"Missing option {', '.join(repr(m) for m in missing)} (the predicted error needs "
                                    "a camera: or --scene NAME, or --from-stack STACK.exr)")
-        planes = (Plane.opaque(float(1 / (1 / focal_length - 1 / near))),)
+        planes = (Plane.opaque(float(image_distance(focal_length, near))),)
         return Camera(focal_length, aperture, pixel_pitch, (resolution or 64,) * 2, planes, views=(views or 5,) * 2,
                       working_range=(near, far))
     from dataclasses import replace

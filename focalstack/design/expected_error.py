@@ -78,11 +78,10 @@ from focalstack.checks import integer, number
 from focalstack.errors import FocalstackError
 from focalstack.placement import image_distance
 from focalstack.recon.layers import layer_disparities
+from focalstack.recon.metrics import sweep_depths
 from focalstack.recon.operators import box_kernel
 from focalstack.recon.priors import MAX_SNR
 
-#: Depths of the refocusing sweep (as :data:`focalstack.recon.metrics.SWEEP_DEPTHS`).
-SWEEP_DEPTHS = 25
 #: Default spectral exponent (the evidence picks 1.5 on the disks, 2 on the room).
 DEFAULT_EXPONENT = 1.5
 #: Default rms contrast of the scene's radiance relative to its mean.
@@ -481,7 +480,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     photons, read_noise : float, keyword-only
         Photon budget and read noise [electrons] of :func:`detector_variance`.
     depths : sequence of float or None, keyword-only
-        Object distances [m] of the sweep; default :data:`SWEEP_DEPTHS` evenly over the working range.
+        Object distances [m] of the sweep; default :func:`focalstack.recon.metrics.sweep_depths` (evenly over the working range).
     grid : (int, int) or None, keyword-only
         Periodic frequency grid; default the camera's resolution.
     estimator : ScenePrior or None, keyword-only
@@ -496,9 +495,8 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     scene = ScenePrior() if scene is None else scene
     estimator = replace(scene, radial_spectrum=None) if estimator is None else estimator
     depth_prior = scene.depth_prior(camera)
-    near, far = camera.working_range
     if depths is None:
-        depths = np.linspace(near, far, SWEEP_DEPTHS)
+        depths = sweep_depths(camera)
     depths = np.atleast_1d(np.asarray(depths, dtype=float))
     if not (np.isfinite(depths).all() and (depths > camera.focal_length).all()):
         raise FocalstackError("sweep depths must be finite object distances beyond the focal length [m]")

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-from focalstack.placement import slice_angle
+from focalstack.placement import image_distance, slice_angle
 from focalstack.plotting import new_figure, save_figure
 
 
@@ -21,7 +21,7 @@ def design_figure(focal_length: float, working_range, designs: dict):
     sector, curve = fig.add_subplot(1, 2, 1), fig.add_subplot(1, 2, 2)
     near, far = working_range
     colours = ["tab:red", "tab:green", "tab:purple", "tab:orange"]
-    f_far, f_near = 1 / (1 / focal_length - 1 / far), 1 / (1 / focal_length - 1 / near)
+    f_far, f_near = float(image_distance(focal_length, far)), float(image_distance(focal_length, near))
     for (label, result), colour in zip(designs.items(), colours):
         f_ref = float(result.distances[-1])
         t_far, t_near = float(slice_angle(f_far / f_ref)), float(slice_angle(f_near / f_ref))

@@ -28,7 +28,6 @@ from scipy.optimize import minimize
 from focalstack.camera import Camera
 from focalstack.checks import integer, number
 from focalstack.design.expected_error import (
-    SWEEP_DEPTHS,
     ExpectedError,
     ScenePrior,
     design_camera,
@@ -37,6 +36,7 @@ from focalstack.design.expected_error import (
 )
 from focalstack.errors import FocalstackError
 from focalstack.placement import MIN_PLANE_GAP, image_distance, place_planes
+from focalstack.recon.metrics import sweep_depths
 
 #: Exponent of the smooth maximum.
 SMOOTH_MAX = 16.0
@@ -154,7 +154,7 @@ def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = No
     free = _check_feasible(n, low, high, min_gap)
     near, far = camera.working_range
     scene.depth_prior(camera)  # refuse a prior outside the working range before any work
-    sweep = np.linspace(near, far, SWEEP_DEPTHS)  # the scored sweep: a coarser one misses the peak near z_near
+    sweep = sweep_depths(camera)  # the scored sweep: a coarser one misses the peak near z_near
     rule = place_planes(camera.focal_length, near, far, n, rule="fourier").distances
     kwargs = dict(photons=photons, read_noise=read_noise, layers=layers, grid=grid)
     coarse = dict(kwargs, grid=tuple(min(OPTIMISE_GRID, g) for g in (grid or camera.resolution)))
@@ -221,7 +221,6 @@ def planes_for_target(camera: Camera, target_re: float, scene: ScenePrior | None
     target = number("target RE", target_re, low=0)
     max_planes = integer("max planes", max_planes, minimum=1)
     scene = ScenePrior() if scene is None else scene
-    near, far = camera.working_range if camera.working_range is not None else (None, None)
     low, high = image_range(camera)
     counts, rule_re, opt_re = [], [], []
     found, distances = None, None
