@@ -70,6 +70,10 @@ def noise_summary(item: FocalStack | LightField) -> dict[str, Any]:
     return {"source": "none recorded (recon estimates it from the data)"}
 
 
+#: What ``info`` says of a stack's :attr:`~focalstack.files.FocalStack.aperture`.
+APERTURE_MEANING = {"disc": "through the aperture disc", "cells": "summed over the light field's cells"}
+
+
 def summary(path: str, item: FocalStack | LightField) -> dict[str, Any]:
     """The facts ``info`` prints, as JSON types."""
     cam, made = item.camera, item.provenance
@@ -77,6 +81,7 @@ def summary(path: str, item: FocalStack | LightField) -> dict[str, Any]:
                            "channels": item.channels, "shape": list(item.data.shape)}
     if isinstance(item, FocalStack):
         out["grid"] = item.grid
+        out["aperture"] = item.aperture
         out["planes"] = [{"plane": i + 1, "image_distance_m": float(cam.plane_distances[i]),
                           "focus_distance_m": float(cam.focus_distances[i]),
                           "transmission": float(cam.transmissions[i]), "detection_weight": float(cam.weights[i])} for i in range(cam.n_planes)]
@@ -104,7 +109,8 @@ def describe_lines(facts: dict[str, Any], item: FocalStack | LightField) -> list
     cam = item.camera
     ny, nx = cam.resolution
     if isinstance(item, FocalStack):
-        head = f"focal stack: {cam.n_planes} planes of {nx} x {ny} px, {item.grid} grid"
+        head = (f"focal stack: {cam.n_planes} planes of {nx} x {ny} px, {item.grid} grid, "
+                f"{APERTURE_MEANING[facts['aperture']]}")
     else:
         head = (f"light field: {cam.views[1]} x {cam.views[0]} views ({facts['open_views']} open) of "
                 f"{nx} x {ny} px, margin {item.margin} px")

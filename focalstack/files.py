@@ -23,7 +23,7 @@ from typing import Any, Iterator, Mapping
 
 import numpy as np
 
-from focalstack.camera import GRIDS, Camera, shear_of_distance
+from focalstack.camera import APERTURES, GRIDS, Camera, shear_of_distance
 from focalstack.checks import integer, is_number, number
 from focalstack.errors import FocalstackError
 from focalstack.output import json_default, write_atomic
@@ -45,7 +45,8 @@ class FocalStack:
 
     ``grid`` is ``"physical"`` (identical pixels on every plane) or ``"matched"``
     (every plane resampled or rendered onto the reference field of view).
-    ``extra`` carries further header entries (noise model, solver settings ...).
+    ``extra`` carries further header entries (noise model, solver settings ...); among them
+    ``"aperture"``, how the planes integrated the lens aperture (:attr:`aperture`).
     """
 
     data: np.ndarray
@@ -63,6 +64,30 @@ class FocalStack:
     @property
     def channels(self) -> int:
         return 1 if self.data.ndim == 3 else self.data.shape[-1]
+
+    @property
+    def aperture(self) -> str:
+        """How the planes integrated the aperture: ``"disc"`` or ``"cells"`` (:data:`~focalstack.camera.APERTURES`).
+
+        ``"disc"``: every pixel integrates the continuous aperture disc of diameter ``D``, as a camera
+        does and ``focalstack render`` does by default; ``"cells"``: the sum over the light field's open
+        aperture cells, ``W A L`` (``focalstack synth``, the original study's code, ``render --aperture
+        cells``). A header states it as ``extra["aperture"]`` (any writer may), a render as
+        ``extra["render"]["aperture"]``; a stack that states neither is taken as ``"cells"``, the model
+        every synthesised stack follows.
+
+        Raises
+        ------
+        FocalstackError
+            For a stated aperture that is neither.
+        """
+        render = self.extra.get("render")
+        stated = self.extra.get("aperture", render.get("aperture") if isinstance(render, dict) else None)
+        if stated is None:
+            return "cells"
+        if stated not in APERTURES:
+            raise FocalstackError(f"the stack's header states aperture {stated!r}: choose from {', '.join(APERTURES)}")
+        return stated
 
     def __repr__(self) -> str:
         ny, nx = self.camera.resolution

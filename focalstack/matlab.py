@@ -692,7 +692,8 @@ def stack_from_matlab(fs: np.ndarray, camera: MatlabCamera, *, orientation: str 
     if record is None:
         record = provenance(importer="focalstack.matlab", matlab_camera=camera.to_dict(),
                             matlab_conversion=conversion_record(camera, orientation))
-    return FocalStack(data, our_camera, "matched", dict(record))
+    # Their stack is the sum over the light field's cells (no continuous aperture): say so for the layer solvers.
+    return FocalStack(data, our_camera, "matched", dict(record), {"aperture": "cells"})
 
 
 def check_their_kernel(camera: MatlabCamera) -> None:

@@ -73,16 +73,15 @@ from typing import Any
 
 import numpy as np
 import scipy.fft as sfft
-from scipy.special import j1
 
 from focalstack.camera import Camera, required_margin
 from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack
-from focalstack.recon.layers import LayerBasis, layer_disparities
+from focalstack.recon.layers import LayerBasis, disc_transfer, layer_disparities
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.priors import spatial_spectrum
 from focalstack.recon.regularisation import frequency_multiplicity
-from focalstack.recon.resample import box_resampling_matrix, to_reference_grid
+from focalstack.recon.resample import resampling_transfer, to_reference_grid
 from focalstack.recon.weighting import data_weights, plane_noise
 
 #: Ratio between neighbouring rungs of the ladder of aperture factors (the best factor is then
@@ -130,8 +129,6 @@ MIN_EVIDENCE = 100.0
 #: ... and the largest defocus blur of the working range changes by at least this many pixels of the
 #: stack (below, pixel-scale model errors imitate an aperture change).
 MIN_BLUR_CHANGE = 1.5
-
-APERTURE_MODELS = ("cells", "disc")
 
 
 @dataclass
@@ -182,41 +179,6 @@ class CameraCheck:
 
 
 # ---------------------------------------------------------------------- the data the check sees
-def aperture_model(stack: FocalStack) -> str:
-    """How the stack's planes saw the aperture: ``"disc"`` when its render says so, else ``"cells"``.
-
-    A rendered stack records ``extra["render"]["aperture"]`` (``"disc"`` or ``"cells"``); a
-    synthesised or imported one is the operator's own union of open cells. The cells' blur is
-    up to 4.5 % wider (rms) than the disc's for 5 and 9 views and 15 % for 3, which a check on
-    the wrong model reads as an aperture that much smaller.
-    """
-    render = stack.extra.get("render")
-    model = render.get("aperture") if isinstance(render, dict) else None
-    return model if model in APERTURE_MODELS else "cells"
-
-
-def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, keep: slice) -> np.ndarray:
-    r"""Mean transfer function of :func:`~focalstack.recon.resample.box_resampling_matrix` over pixels ``keep``.
-
-    A physical pixel of a plane with magnification ``M`` averages the image over ``M`` reference
-    pixels and the resampling averages those again, so a reference pixel ``k`` answers
-    :math:`e^{2\pi i f x}` with :math:`\mathrm{sinc}(Mf) \sum_j R_{kj} e^{2\pi i f c_j}` against the
-    model's :math:`\mathrm{sinc}(f)\,e^{2\pi i f x_k}` (``c_j`` the physical pixel's centre). The ratio,
-    averaged over the kept pixels (real part: the grids are symmetric about the axis), is 1 for
-    ``M = 1`` and about :math:`\mathrm{sinc}(Mf)` once the grids' phase drifts across the kept pixels.
-    ``frequencies`` in cycles per reference pixel.
-    """
-    r = box_resampling_matrix(n, magnification)[keep]
-    x = np.arange(n) - (n - 1) / 2
-    centres = magnification * x
-    # sum_j R_kj exp(2 pi i f (c_j - x_k)), averaged over k: one matrix product per axis.
-    response = (np.exp(-2j * np.pi * np.outer(x[keep], frequencies))
-                * (r @ np.exp(2j * np.pi * np.outer(centres, frequencies)))).mean(axis=0).real
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.sinc(magnification * frequencies) * response / np.sinc(frequencies)
-    return np.where(np.abs(np.sinc(frequencies)) > 1e-6, ratio, 0.0)
-
-
 @dataclass(frozen=True)
 class Frame:
     """The noise-weighted, binned, cropped luminance stack the check fits.
@@ -232,7 +194,7 @@ class Frame:
     weights : ndarray, shape (N,)
         ``d_i w_i``.
     aperture : {"cells", "disc"}
-        :func:`aperture_model`.
+        :attr:`FocalStack.aperture <focalstack.files.FocalStack.aperture>`.
     binning : int
         Reference pixels per frame pixel and axis.
     magnifications : ndarray or None
@@ -303,7 +265,7 @@ def working_frame(stack: FocalStack) -> Frame | str:
     camera = cam.with_grid(resolution=(n, n), pixel_pitch=cam.pixel_pitch * r)
     mags = cam.magnifications if stack.grid == "physical" else None
     window = ((cam.resolution[0], oy + cy * r, n * r), (cam.resolution[1], ox + cx * r, n * r))
-    return Frame(binned, variance / r**2, camera, d * cam.weights, aperture_model(stack), r, mags, blur, window)
+    return Frame(binned, variance / r**2, camera, d * cam.weights, stack.aperture, r, mags, blur, window)
 
 
 def plane_transfer(frame: Frame, shape: tuple[int, int]) -> np.ndarray | None:
@@ -350,10 +312,7 @@ class ApertureFit:
             pixel = (np.sinc(fy[:, None]) * np.sinc(fx[None, :])).reshape(-1)
             planes = factor * cam.shears * cam.du / cam.pixel_pitch
             rho = np.abs(disparities[None, :] - planes[:, None]) * (cam.aperture_diameter / cam.du)
-            arg = np.pi * rho[None] * radius[:, None, None]
-            safe = np.where(arg > 1e-8, arg, 1.0)
-            jinc = np.where(arg > 1e-8, 2.0 * j1(safe) / safe, 1.0)
-            b = frame.weights[None, :, None] * pixel[:, None, None] * jinc
+            b = frame.weights[None, :, None] * pixel[:, None, None] * disc_transfer(rho[None], radius[:, None, None])
         if transfer is not None:
             b = b * transfer[:, :, None]
         self.b = np.ascontiguousarray(b)

@@ -10,19 +10,54 @@ layer ``k`` seen by cell ``(q, p)`` is
 .. math:: E_{(q,p),k}(f) = e^{-2\pi i s_k (f_x \bar p + f_y \bar q)}\,
           \mathrm{sinc}(s_k f_x)\,\mathrm{sinc}(s_k f_y), \qquad \bar p = p - \tfrac{n_u - 1}{2}.
 
-The stack the layers make is :math:`B(f) = A(f) E(f)` (``N x K`` per frequency) and the light
-field :math:`x(f) = E(f) z(f)`: what the priors (:mod:`focalstack.recon.priors`) and the layer
-total variation (:mod:`focalstack.recon.layer_tv`) solve for. A
-:class:`~focalstack.recon.operators.FocalStackOperator` builds and caches its
-:class:`LayerBasis` (:meth:`~focalstack.recon.operators.FocalStackOperator.layer_basis`).
+The light field the layers make is :math:`x(f) = E(f) z(f)`. The stack they make, :math:`B(f)`
+(``N x K`` per frequency), depends on how the planes integrated the aperture
+(:attr:`FocalStackOperator.aperture <focalstack.recon.operators.FocalStackOperator>`, from
+:attr:`focalstack.files.FocalStack.aperture`):
+
+``"cells"``
+    :math:`B(f) = A(f) E(f)`: the sum over the open cells of the light field, each cell's
+    light taken at its centre's shear (the operator of :mod:`~focalstack.recon.operators`), as a
+    stack synthesised from a light field is.
+``"disc"``
+    The continuous aperture disc of diameter ``D``, as a camera and the ray tracer integrate it.
+    Seen from plane ``i`` (its own disparity :math:`\sigma_i = b_i\,du/dx`), the layer moves by
+    :math:`(s_k - \sigma_i)\,u/du` pixels as the aperture point ``u`` crosses the disc, so the
+    plane sees the layer blurred by a uniform disc of diameter
+    :math:`\rho_{ik} = |s_k - \sigma_i|\,D/du` pixels:
+
+    .. math:: B_{ik}(f) = w_i\,\frac{2 J_1(\pi \rho_{ik} |f|)}{\pi \rho_{ik} |f|}
+              \qquad (:func:`disc_transfer`),
+
+    exact for a Lambertian layer (the layer image is the pixel-averaged texture, shifted without
+    loss). The cell model instead moves each cell's light as a whole, which misses the layer's motion
+    *within* a cell, :math:`|s_k - \sigma_i|` pixels, and replaces the disc by the union of the open
+    cells. Measured on ray-traced stacks (5 x 5 views, 64 px, the design study's rule stacks at 1000
+    photons): ``prior``'s max RE 0.132 -> 0.035 on ``disks-far`` (disparities up to 4 px per view
+    step), 0.083 -> 0.049 on ``disks-spread``, 0.160 -> 0.154 on the Monte-Carlo-limited ``room``.
+    The cells' basis converges to this one as the cells shrink (``tests/recon/test_layers.py``).
+
+A stack recorded on the ``"physical"`` pixel grid (``stack_grid`` of the operator) was resampled to the
+reference grid: each plane's physical pixels, ``M_i = F_ref/F_i`` reference pixels wide, averaged again
+over the reference pixels, blur it beyond the model's pixel; both bases multiply plane ``i``'s row by
+that blur's mean transfer (:func:`~focalstack.recon.resample.plane_transfers`; 1 on the reference plane).
+Measured with the disc's basis on ray-traced physical-grid disks (32 spp): ``prior`` 0.0335 -> 0.0265
+(64 px, 7 x 7 views) and 0.043 -> 0.031 (48 px, 5 x 5), ``tv`` 0.036 -> 0.025 and 0.054 -> 0.038.
+
+What the priors (:mod:`focalstack.recon.priors`) and the layer total variation
+(:mod:`focalstack.recon.layer_tv`) solve for. A :class:`~focalstack.recon.operators.FocalStackOperator`
+builds and caches its :class:`LayerBasis` (:meth:`~focalstack.recon.operators.FocalStackOperator.layer_basis`).
 """
 
 from __future__ import annotations
 
 import numpy as np
 import scipy.fft as sfft
+from scipy.special import j1
 
+from focalstack.camera import shear_of_distance
 from focalstack.errors import FocalstackError
+from focalstack.recon.resample import plane_transfers
 from focalstack.threads import thread_count
 
 
@@ -51,8 +86,25 @@ def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
     return np.linspace(lo, hi, count)
 
 
+def disc_transfer(diameter: np.ndarray, frequency: np.ndarray) -> np.ndarray:
+    r"""Transfer function :math:`2 J_1(\pi\rho f)/(\pi\rho f)` of a uniform disc blur of diameter ``rho`` [pixels].
+
+    ``diameter`` and ``frequency`` (radial, cycles per pixel) broadcast against each other; 1 at
+    :math:`\rho f = 0` (the blur keeps the mean).
+    """
+    arg = np.pi * np.asarray(diameter, dtype=float) * np.asarray(frequency, dtype=float)
+    safe = np.where(arg > 1e-8, arg, 1.0)
+    return np.where(arg > 1e-8, 2.0 * j1(safe) / safe, 1.0)
+
+
+def plane_disparities(camera, plane_distances: np.ndarray) -> np.ndarray:
+    r"""Each plane's own disparity :math:`\sigma_i = b_i\,du/dx` [pixels per view step]: a layer at it is sharp there."""
+    return shear_of_distance(camera.reference_distance, np.asarray(plane_distances, dtype=float)) * camera.du \
+        / camera.pixel_pitch
+
+
 class LayerBasis:
-    """Disparity layers on the FFT grid of ``operator``: ``E(f)`` and ``B(f) = A(f) E(f)``.
+    """Disparity layers on the FFT grid of ``operator``: ``E(f)`` and the stack they make, ``B(f)`` (module docstring).
 
     Attributes
     ----------
@@ -60,7 +112,7 @@ class LayerBasis:
     ex, ey : ndarray
         Separable factors of ``E``: ``ex[p, k, f_x]`` and ``ey[q, k, f_y]``.
     projected : ndarray, shape (Py * Pxr, N, K)
-        ``B(f)`` per frequency of the flattened rfft grid.
+        ``B(f)`` per frequency of the flattened rfft grid, for the operator's ``aperture``.
     """
 
     def __init__(self, operator, disparities: np.ndarray) -> None:
@@ -75,11 +127,20 @@ class LayerBasis:
         self.ex = np.exp(-2j * np.pi * pc[:, None, None] * s[None, :, None] * fx) * np.sinc(s[:, None] * fx)
         self.ey = np.exp(-2j * np.pi * qc[:, None, None] * s[None, :, None] * fy) * np.sinc(s[:, None] * fy)
         n = operator.plane_distances.size
-        b = np.zeros((n, s.size, py, fx.size), dtype=complex)
-        for q, _, ps in operator.view_rows:
-            along_x = np.einsum("ipx,pkx->ikx", operator.kernel_spectra_x[:, ps], self.ex[ps], optimize=True)
-            b += (operator.kernel_spectra_y[:, q, None, :] * self.ey[q][None])[..., None] * along_x[:, :, None, :]
-        self.projected = np.ascontiguousarray(b.transpose(2, 3, 0, 1)).reshape(-1, n, s.size)
+        if operator.aperture == "disc":
+            radius = np.hypot(fy[:, None], fx[None, :]).reshape(-1)
+            blur = np.abs(s[None, :] - plane_disparities(cam, operator.plane_distances)[:, None]) \
+                * (cam.aperture_diameter / cam.du)                                           # (N, K) pixels
+            b = (operator.weights[None, :, None] * disc_transfer(blur[None], radius[:, None, None])).astype(complex)
+        else:
+            b = np.zeros((n, s.size, py, fx.size), dtype=complex)
+            for q, _, ps in operator.view_rows:
+                along_x = np.einsum("ipx,pkx->ikx", operator.kernel_spectra_x[:, ps], self.ex[ps], optimize=True)
+                b += (operator.kernel_spectra_y[:, q, None, :] * self.ey[q][None])[..., None] * along_x[:, :, None, :]
+            b = b.transpose(2, 3, 0, 1).reshape(-1, n, s.size)
+        if operator.stack_grid == "physical":
+            b *= plane_transfers(cam, operator.plane_distances, fy, fx).reshape(n, -1).T[:, :, None]
+        self.projected = np.ascontiguousarray(b)
 
     def synthesise(self, coefficients: np.ndarray) -> np.ndarray:
         """Light-field spectrum ``x(f) = E(f) z(f)`` of the open views from ``z[k, f_y, f_x]``."""

@@ -56,6 +56,8 @@ import numpy as np
 import scipy.fft as sfft
 
 from focalstack.camera import (
+    APERTURES,
+    GRIDS,
     Camera,
     aperture_reach,
     kernel_reach,
@@ -183,13 +185,26 @@ class FocalStackOperator(LinearOperator):
     kernel_spectra_y, kernel_spectra_x : ndarray
         Their spectra on the FFT grid, ``(N, n_v, P_y)`` (with ``w_i / n_open`` folded in)
         and ``(N, n_u, P_x // 2 + 1)``: ``A(f)[i, (q, p)] = Ky[i, q](f_y) Kx[i, p](f_x)``.
+    aperture : {"cells", "disc"}
+        How the stack these data are integrated the aperture (:attr:`focalstack.files.FocalStack.aperture`,
+        default ``"cells"``). The operator itself is the cells' model, ``W A L`` of the light field's
+        cells, either way; the aperture sets the stack the disparity layers make
+        (:meth:`layer_basis`, :mod:`focalstack.recon.layers`).
+    stack_grid : {"matched", "physical"}
+        The pixel grid the stack was recorded on (:attr:`focalstack.files.FocalStack.grid`, default
+        ``"matched"``): a ``"physical"`` one was resampled to the reference grid, which blurs each plane
+        but the reference one (:func:`~focalstack.recon.resample.plane_transfers`); the layer basis
+        carries that blur, the light-field operator does not.
     """
 
     def __init__(self, camera: Camera, *, margin: int | None = None,
                  plane_distances: Sequence[float] | np.ndarray | None = None,
-                 weights: Sequence[float] | np.ndarray | None = None, boundary: str = "zero") -> None:
+                 weights: Sequence[float] | np.ndarray | None = None, boundary: str = "zero",
+                 aperture: str = "cells", stack_grid: str = "matched") -> None:
         self.camera = camera
         self.boundary = choice("boundary", boundary, BOUNDARIES)
+        self.aperture = choice("aperture", aperture, APERTURES)
+        self.stack_grid = choice("stack grid", stack_grid, GRIDS)
         self.plane_distances = plane_distances_or_default(camera, plane_distances)
         n_planes = self.plane_distances.size
         if weights is None:
@@ -378,7 +393,8 @@ class FocalStackOperator(LinearOperator):
 
     def __repr__(self) -> str:
         return (f"FocalStackOperator({self.plane_distances.size} planes, views {self.camera.views}, "
-                f"margin {self.margin}, boundary {self.boundary!r}, shape_in={self.shape_in}, "
+                f"margin {self.margin}, boundary {self.boundary!r}, aperture {self.aperture!r}, stack grid {self.stack_grid!r}, "
+                f"shape_in={self.shape_in}, "
                 f"shape_out={self.shape_out})")
 
 

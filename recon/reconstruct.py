@@ -72,8 +72,9 @@ def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int
             margin: int | None = None) -> tuple[FocalStack, list[Problem], dict[str, Any]]:
     """The weighted problem of every channel of ``stack`` (resampled to the reference grid).
 
-    Returns the resampled stack, one :class:`Problem` per channel (sharing one operator)
-    and a record of the weighting: the data weights, the noise and where it came from.
+    Returns the resampled stack, one :class:`Problem` per channel (sharing one operator, whose layer
+    basis follows the stack's :attr:`~focalstack.files.FocalStack.aperture`) and a record of the
+    weighting: the data weights, the noise and where it came from, the aperture model.
     """
     if not np.any(stack.data):  # whatever its noise record says, a stack of zeros holds no light field
         raise FocalstackError("every plane of the stack is zero: is the stack black? There is no light field "
@@ -85,7 +86,8 @@ def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int
     sigma = noise.sigma * np.sqrt(factors)
     camera = stack.camera if views is None else stack.camera.with_grid(views=(views, views))
     d = data_weights(weighting, camera.weights, sigma)
-    op = FocalStackOperator(camera, margin=margin, plane_distances=camera.plane_distances, weights=d * camera.weights)
+    op = FocalStackOperator(camera, margin=margin, plane_distances=camera.plane_distances, weights=d * camera.weights,
+                            aperture=stack.aperture, stack_grid=stack.grid)
     data = np.asarray(matched.data, dtype=np.float64)
     channels = [data] if data.ndim == 3 else [data[..., c] for c in range(data.shape[-1])]
     variance = (d * sigma) ** 2
@@ -93,7 +95,7 @@ def problem(stack: FocalStack, *, weighting: str = DEFAULT_WEIGHTING, views: int
     problems = [Problem(op, channel * d[:, None, None], variance, bool(noise.floored.all()), white)
                 for channel in channels]
     record = {"weighting": weighting, "data_weights": d.tolist(), "noise_sigma": sigma.tolist(),
-              "noise_sources": list(noise.sources)}
+              "noise_sources": list(noise.sources), "aperture": op.aperture, "stack_grid": op.stack_grid}
     return matched, problems, record
 
 

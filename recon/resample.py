@@ -116,3 +116,39 @@ def to_reference_grid(stack: FocalStack) -> FocalStack:
     note = {"from": "physical", "method": "box (pixel-area exact), scaled by F_ref/F_i about the axis",
             "magnifications": cam.magnifications.tolist(), "noise_variance_factors": variance_factors}
     return FocalStack(out, cam, "matched", stack.provenance, {**stack.extra, "resampled": note})
+
+
+def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, keep: slice = slice(None)) -> np.ndarray:
+    r"""Mean transfer function of :func:`box_resampling_matrix` over pixels ``keep`` (default all ``n``).
+
+    A physical pixel of a plane with magnification ``M`` averages the image over ``M`` reference
+    pixels and the resampling averages those again, so a reference pixel ``k`` answers
+    :math:`e^{2\pi i f x}` with :math:`\mathrm{sinc}(Mf) \sum_j R_{kj} e^{2\pi i f c_j}` against the
+    model's :math:`\mathrm{sinc}(f)\,e^{2\pi i f x_k}` (``c_j`` the physical pixel's centre). The ratio,
+    averaged over the kept pixels (real part: the grids are symmetric about the axis), is 1 for
+    ``M = 1`` and about :math:`\mathrm{sinc}(Mf)` once the grids' phase drifts across the kept pixels.
+    ``frequencies`` in cycles per reference pixel.
+    """
+    r = box_resampling_matrix(n, magnification)[keep]
+    x = np.arange(n) - (n - 1) / 2
+    centres = magnification * x
+    # sum_j R_kj exp(2 pi i f (c_j - x_k)), averaged over k: one matrix product per axis.
+    response = (np.exp(-2j * np.pi * np.outer(x[keep], frequencies))
+                * (r @ np.exp(2j * np.pi * np.outer(centres, frequencies)))).mean(axis=0).real
+    with np.errstate(invalid="ignore", divide="ignore"):
+        ratio = np.sinc(magnification * frequencies) * response / np.sinc(frequencies)
+    return np.where(np.abs(np.sinc(frequencies)) > 1e-6, ratio, 0.0)
+
+
+def plane_transfers(camera, plane_distances: np.ndarray, fy: np.ndarray, fx: np.ndarray) -> np.ndarray:
+    """:func:`resampling_transfer` of every plane of a physical-grid stack on a frequency grid: ``(N, F_y, F_x)``.
+
+    Plane ``i`` at ``plane_distances[i]`` has the magnification ``F_ref / F_i``; the reference plane
+    (magnification 1) is not resampled and gets 1. ``fy``, ``fx`` in cycles per reference pixel.
+    """
+    ny, nx = camera.resolution
+    out = np.ones((len(plane_distances), fy.size, fx.size))
+    for i, m in enumerate(camera.reference_distance / np.asarray(plane_distances, dtype=float)):
+        if abs(m - 1.0) > 1e-12:
+            out[i] = resampling_transfer(ny, m, fy)[:, None] * resampling_transfer(nx, m, fx)[None, :]
+    return out

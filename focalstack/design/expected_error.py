@@ -8,8 +8,11 @@ distances, graphene layers, photon budget, read noise) records, per frequency,
 
 .. math:: y(f) = B(f)\,z(f) + n(f), \qquad B = W A(f) E(f), \qquad n \sim \mathcal{CN}(0, V),
 
-with :math:`A(f)` the exact box kernels of :mod:`focalstack.recon.operators`, :math:`E(f)` the layers
-of :mod:`focalstack.recon.layers` and :math:`V = \mathrm{diag}(v_i)\,n_y n_x` (white noise of variance
+with :math:`E(f)` the layers of :mod:`focalstack.recon.layers` and :math:`A(f)E(f)` the stack they
+make through the continuous aperture disc (``aperture="disc"``, a camera's stack and a render's:
+each layer blurred by the disc, :func:`~focalstack.recon.layers.disc_transfer`), or through the
+light field's open cells (``"cells"``, the exact box kernels of :mod:`focalstack.recon.operators`: a
+synthesised stack), and :math:`V = \mathrm{diag}(v_i)\,n_y n_x` (white noise of variance
 ``v_i`` per reference pixel, unnormalised FFT). The default reconstruction is the posterior mean
 with the estimator's prior :math:`C_e = \mathrm{diag}(c^e_k(f))`,
 :math:`\hat z = G y`, :math:`G = C_e B^H (B C_e B^H + V)^{-1}`. Its error
@@ -54,7 +57,11 @@ What it leaves out, and so what a measurement adds to it:
   one draw, whose RE varies about it (the Monte Carlo test measures that spread);
 * that ``prior`` re-learns its layer weights on every stack: the estimator here is the pilot's.
 
-Measured (disks, 48 px, 5 x 5 views, prior learned from the rule's 5-plane stack, 9 designs: the rule
+Measured by ``focalstack study design`` (64 px, 5 x 5 views, 5 planes, 2048-spp stacks at 1000 photons,
+pilot prior): the rule's stacks within 1.4x (0.106 / 0.078 room, 0.027 / 0.033 disks-far, 0.051 / 0.040
+disks-spread), the optimised designs of the disks 0.57 to 0.80x of their measured max RE (too optimistic).
+Earlier, with the cells' layer model in both the prediction and the reconstruction
+(disks, 48 px, 5 x 5 views, prior learned from the rule's 5-plane stack, 9 designs: the rule
 at 2 to 7 planes, uniform at 3 and 5, perturbed, clustered): rendered at 2 spp (noise-dominated),
 predicted against measured max RE ranks with Spearman 0.98, within 13 % (median ratio 0.97); at
 16 spp 0.73 and 24 % (median 0.91), where the reconstruction's model error dominates (the same
@@ -73,14 +80,15 @@ from typing import Sequence
 import numpy as np
 import scipy.fft as sfft
 
-from focalstack.camera import Camera, Plane, aperture_reach, kernel_reach, shear_of_distance
-from focalstack.checks import integer, number
+from focalstack.camera import APERTURES, Camera, Plane, aperture_reach, kernel_reach, shear_of_distance
+from focalstack.checks import choice, integer, number
 from focalstack.errors import FocalstackError
 from focalstack.placement import image_distance
-from focalstack.recon.layers import layer_disparities
+from focalstack.recon.layers import disc_transfer, layer_disparities, plane_disparities
 from focalstack.recon.metrics import sweep_depths
 from focalstack.recon.operators import box_kernel
 from focalstack.recon.priors import MAX_SNR
+from focalstack.recon.resample import plane_transfers
 
 #: Default spectral exponent (the evidence picks 1.5 on the disks, 2 on the room).
 DEFAULT_EXPONENT = 1.5
@@ -371,6 +379,27 @@ class LayerMatrices:
         return np.moveaxis(out, (0, 1), (-2, -1))
 
 
+class DiscMatrices:
+    """``M(f)[i, k] = w_i 2 J_1(pi rho_ik |f|) / (pi rho_ik |f|)``: the layers through the aperture disc, row by row of ``f_y``.
+
+    ``rho_ik = |s_k - sigma_i| D / du`` pixels (:mod:`focalstack.recon.layers`, the ``"disc"`` basis).
+    """
+
+    def __init__(self, camera: Camera, distances: np.ndarray, weights: np.ndarray, disparities: np.ndarray,
+                 fy: np.ndarray, fx: np.ndarray) -> None:
+        self.blur = np.abs(disparities[None, :] - plane_disparities(camera, distances)[:, None]) \
+            * (camera.aperture_diameter / camera.du)                                  # (P, K) pixels
+        self.weights, self.fy, self.fx = np.asarray(weights, dtype=float), fy, fx
+
+    def block(self, y: slice) -> np.ndarray:
+        """``(Fy_block, Fx, P, K)``."""
+        radius = np.hypot(self.fy[y, None], self.fx[None, :])[..., None, None]
+        return (self.weights[:, None] * disc_transfer(self.blur, radius)).astype(complex)
+
+
+STACK_MATRICES = {"disc": DiscMatrices, "cells": LayerMatrices}
+
+
 # ---------------------------------------------------------------------- the result
 @dataclass(frozen=True)
 class ExpectedError:
@@ -466,7 +495,8 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
                               noise_variance: Sequence[float] | np.ndarray | None = None,
                               photons: float | None = None, read_noise: float = 0.0,
                               depths: Sequence[float] | None = None, grid: Sequence[int] | None = None,
-                              estimator: ScenePrior | None = None, pixel_grid: str = "physical") -> ExpectedError:
+                              estimator: ScenePrior | None = None, pixel_grid: str = "physical",
+                              aperture: str = "disc") -> ExpectedError:
     """Expected refocusing error of the posterior-mean reconstruction of ``camera``'s stack (module docstring).
 
     Parameters
@@ -489,8 +519,13 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     pixel_grid : {"physical", "matched"}, keyword-only
         ``"physical"`` (the instrument, and a rendered stack): every plane has the reference plane's
         pixel pitch, the noise variances are per physical pixel and the planes are resampled to the
-        reference grid before the solve, which colours their noise (:func:`resampled_noise_shape`);
+        reference grid before the solve, which blurs them (:func:`~focalstack.recon.resample.plane_transfers`,
+        as the reconstruction's layer basis does) and colours their noise (:func:`resampled_noise_shape`);
         ``"matched"``: white noise per reference pixel.
+    aperture : {"disc", "cells"}, keyword-only
+        How the stack integrates the aperture (:attr:`focalstack.files.FocalStack.aperture`): ``"disc"``
+        (a camera, and ``focalstack render``) or ``"cells"`` (a stack synthesised from a light field).
+        The refocused images are the light field's cells' either way (the refocusing error's definition).
     """
     scene = ScenePrior() if scene is None else scene
     estimator = replace(scene, radial_spectrum=None) if estimator is None else estimator
@@ -534,11 +569,13 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
 
     shape_t, scale_t = spectrum(scene)
     shape_e, scale_e = spectrum(estimator)
-    stack = LayerMatrices(camera, camera.plane_distances, camera.weights, disparities, fy, fx)
+    stack = STACK_MATRICES[choice("aperture", aperture, APERTURES)](camera, camera.plane_distances, camera.weights,
+                                                                     disparities, fy, fx)
     refocus = LayerMatrices(camera, image_distance(camera.focal_length, depths), np.ones(depths.size), disparities, fy, fx)
     if pixel_grid not in ("physical", "matched"):
         raise FocalstackError(f"pixel grid must be 'physical' or 'matched', got {pixel_grid!r}")
     if pixel_grid == "physical":
+        transfers = plane_transfers(camera, camera.plane_distances, fy, fx)                 # (N, Fy, Fx)
         shape_y = np.array([resampled_noise_shape(m, fy) for m in camera.magnifications])   # (N, Fy)
         shape_x = np.array([resampled_noise_shape(m, fx) for m in camera.magnifications])   # (N, Fx)
     else:
@@ -549,7 +586,10 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     for start in range(0, ny, rows):
         y = slice(start, min(ny, start + rows))
         noise = v * npix * (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T   # (F, N)
-        b = stack.block(y).reshape(-1, n, disparities.size) / np.sqrt(noise)[..., None]  # whitened B: (F, N, K)
+        b = stack.block(y)
+        if pixel_grid == "physical":
+            b = b * np.moveaxis(transfers[:, y], 0, -1)[..., None]             # the resampling's blur per plane
+        b = b.reshape(-1, n, disparities.size) / np.sqrt(noise)[..., None]    # whitened B: (F, N, K)
         h = refocus.block(y).reshape(-1, depths.size, disparities.size)          # (F, D, K)
         ct = (shape_t[y].reshape(-1, 1) * scale_t) * d_true                       # (F, K)
         if start == 0:

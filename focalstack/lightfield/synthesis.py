@@ -124,5 +124,6 @@ def synthesize_stack(lightfield: LightField, *, planes: str | int | Sequence[flo
     made = provenance(source=source, model="FocalStackOperator (synthetic focal length, exact box kernels)",
                       source_provenance=lightfield.provenance)
     # The stack states its noise: none, or the detector noise added to it.
-    stack = FocalStack(data, stack_camera, "matched", made, {"synth": record, NOISE_KEY: noise_free_record()})
+    stack = FocalStack(data, stack_camera, "matched", made, {"synth": record, NOISE_KEY: noise_free_record(),
+                                                          "aperture": "cells"})
     return stack if noise is None else add_noise(stack, noise)

@@ -68,9 +68,16 @@ DESIGNS = ("rule", *PRIORS)
 
 
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
-    """Full: 64 px, 5 x 5 views, 5 planes; quick: 24 px, 3 x 3 views, 3 planes, 4 spp (minutes)."""
+    """Full: 64 px, 5 x 5 views, 5 planes, stacks at 2048 spp; quick: 24 px, 3 x 3 views, 3 planes, 4 spp (minutes).
+
+    The full stacks' Monte Carlo noise must stay below the detector noise of ``photons`` that the optimiser
+    designs for: at 16 spp the room's reference plane carried 5.5 times the detector's sigma of 1000 photons,
+    and the model given the stacks' real noise predicted the optimised designs at 1.0 to 1.3 times the rule's,
+    as they measured (the study then compared the Monte Carlo noise, the same for every design). At 2048 spp
+    it is about half the detector's sigma on every scene's reference plane and under a tenth on the others.
+    """
     config = {"scenes": ["room", "disks-far", "disks-spread"], "resolution": 24 if quick else 64, "views": 3 if quick else 5,
-              "spp": 4 if quick else 16, "lightfield_spp": 16 if quick else 64, "render_seed": 0,
+              "spp": 4 if quick else 2048, "lightfield_spp": 16 if quick else 256, "render_seed": 0,
               "truth_extra_margin": 4 if quick else 8, "planes": 3 if quick else 5, "photons": 1000.0, "min_gap": 10e-6,
               "read_noise": 0.0, "seed": 0, "pilot_seed": 1, "tolerances": [10e-6, 50e-6],
               "draws": 8 if quick else 32}
@@ -171,7 +178,8 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     predicted = {}
     for name in PRIORS:
         result = expected_refocusing_error(problem.camera, prior_of(point, point["scene"], name), noise_variance=noise,
-                                           depths=problem.depths, pixel_grid=stack.grid)
+                                           depths=problem.depths, pixel_grid=stack.grid,
+                                           aperture=stack.aperture)
         predicted[name] = float(np.hypot(result.max_re, floor))
     return {"solver": DEFAULT_SOLVER, "max_re": run["max_re"], "mean_re": run["mean_re"], "re": run["re"],
             "depths": problem.depths.tolist(), "plane_distances": problem.camera.plane_distances.tolist(),

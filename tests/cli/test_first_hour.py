@@ -129,7 +129,8 @@ def test_info_says_what_a_stack_holds(files, capfd):
     status, out, err = run(["info", files / "S.exr"], capfd)
     assert status == 0, err
     lines = out.splitlines()
-    assert lines[0] == f"{files / 'S.exr'}: focal stack: {CAMERA.n_planes} planes of 14 x 12 px, matched grid, 1 channel"
+    assert lines[0] == (f"{files / 'S.exr'}: focal stack: {CAMERA.n_planes} planes of 14 x 12 px, matched grid, "
+                        "summed over the light field's cells, 1 channel")
     assert "noise: declared: sigma 0.001" in lines
     status, out, _ = run(["info", files / "S.exr", "--json"], capfd)
     facts = json.loads(out)

@@ -79,6 +79,19 @@ def test_lightfield_round_trip(tmp_path, camera, colours):
     assert "provenance" in meta
 
 
+def test_the_aperture_a_stack_states(tmp_path, camera):
+    stack = random_stack(camera)
+    assert stack.aperture == "cells"                                   # nothing stated: the synthesised model
+    rendered = FocalStack(stack.data, camera, "physical", {}, {"render": {"aperture": "disc", "cos4": False}})
+    assert rendered.aperture == "disc"
+    declared = FocalStack(stack.data, camera, "physical", {}, {"aperture": "disc", "render": {"aperture": "cells"}})
+    assert declared.aperture == "disc"                                 # a declaration outranks the render record
+    write_stack(tmp_path / "s.exr", declared)
+    assert read_stack(tmp_path / "s.exr").aperture == "disc"          # and survives the file
+    with pytest.raises(FocalstackError, match="states aperture 'square'"):
+        FocalStack(stack.data, camera, "physical", {}, {"aperture": "square"}).aperture
+
+
 def test_truncated_file_refused(tmp_path, camera):
     path = write_stack(tmp_path / "stack.exr", random_stack(camera))
     raw = path.read_bytes()

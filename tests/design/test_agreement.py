@@ -44,7 +44,8 @@ def test_predicted_max_re_tracks_the_rendered(tmp_path, capsys):
     for name, stack in stacks.items():
         cam = stack.camera
         result = expected_refocusing_error(cam, prior, noise_variance=plane_noise(stack).sigma ** 2,
-                                           depths=sweep_depths(cam), pixel_grid=stack.grid)
+                                           depths=sweep_depths(cam), pixel_grid=stack.grid,
+                                           aperture=stack.aperture)
         predicted[name] = float(np.hypot(result.max_re, measured[name]["truth_floor_max_re"]))
     p = np.array([predicted[n] for n in DESIGNS])
     m = np.array([measured[n]["max_re"] for n in DESIGNS])

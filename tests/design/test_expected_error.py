@@ -28,15 +28,17 @@ def small_camera(n_planes=3, resolution=16, views=3, rule="fourier", working_ran
                   working_range=working_range)
 
 
-def test_matrices_match_the_layer_basis():
-    """The per-frequency stack matrices are those of the reconstruction's own layer basis."""
-    from focalstack.design.expected_error import LayerMatrices
+@pytest.mark.parametrize("aperture", ["cells", "disc"])
+def test_matrices_match_the_layer_basis(aperture):
+    """The per-frequency stack matrices are those of the reconstruction's own layer basis, for either aperture."""
+    from focalstack.design.expected_error import STACK_MATRICES
 
     cam = small_camera(resolution=12, views=5)
-    op = FocalStackOperator(cam, boundary="periodic", margin=6)
+    op = FocalStackOperator(cam, boundary="periodic", margin=6, aperture=aperture)
     basis = op.layer_basis()
     py, px = op.fft_shape
-    ours = LayerMatrices(cam, cam.plane_distances, cam.weights, basis.disparities, sfft.fftfreq(py), sfft.rfftfreq(px))
+    ours = STACK_MATRICES[aperture](cam, cam.plane_distances, cam.weights, basis.disparities, sfft.fftfreq(py),
+                                    sfft.rfftfreq(px))
     b = ours.block(slice(0, py)).reshape(-1, cam.n_planes, basis.disparities.size)
     np.testing.assert_allclose(b, basis.projected, atol=1e-14)
 
@@ -57,7 +59,7 @@ def test_monte_carlo_agrees():
     variance = np.array([2e-4, 3e-4, 4e-3])
     depths = np.array([0.35, 0.6, 1.5])
     model = expected_refocusing_error(cam, scene, noise_variance=variance, depths=depths, grid=grid,
-                                      pixel_grid="matched")
+                                      pixel_grid="matched", aperture="cells")
     # the prior's covariance on the grid, written out here from the docstring's definition
     npix = float(np.prod(grid))
     fy, fx = sfft.fftfreq(grid[0]), sfft.rfftfreq(grid[1])

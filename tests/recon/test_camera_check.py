@@ -21,13 +21,11 @@ from focalstack.recon.camera_check import (
     MIN_BLUR_CHANGE,
     MIN_EVIDENCE,
     MIN_FACTOR_CHANGE,
-    aperture_model,
     check_camera,
     largest_blur,
-    resampling_transfer,
 )
 from focalstack.recon.reconstruct import reconstruct
-from focalstack.recon.resample import box_resampling_matrix
+from focalstack.recon.resample import box_resampling_matrix, resampling_transfer
 from focalstack.scenes.analytic import analytic_lightfield
 from focalstack.studies.study import study_scene
 
@@ -110,12 +108,8 @@ def test_the_resampling_transfer_matches_a_resampled_sinusoid():
     assert np.all(np.asarray(measured) < 1.0)                # it blurs
 
 
-def test_the_aperture_model_follows_the_render_record():
+def test_the_largest_blur_is_the_front_plane_at_the_far_end():
     camera = study_scene("disks", resolution=16, views=3).camera
-    data = np.ones((camera.n_planes, 16, 16), np.float32)
-    assert aperture_model(FocalStack(data, camera, "physical", {}, {"render": {"aperture": "disc"}})) == "disc"
-    assert aperture_model(FocalStack(data, camera, "physical", {}, {"render": {"aperture": "cells"}})) == "cells"
-    assert aperture_model(FocalStack(data, camera, "matched")) == "cells"
     # The largest blur: the front plane of the working range's far end, D |b| / dx.
     assert largest_blur(camera) == pytest.approx(
         float(np.max(np.abs(camera.shears[:, None] - np.array([-0.0175, 0.159])[None]))) * 0.006 / camera.pixel_pitch,
