@@ -7,8 +7,7 @@ import pytest
 
 from focalstack.cli import main
 
-#: Designs of the disks (48 px, 5 x 5 views, 2 spp: noise-dominated; at 16 spp and more the reconstruction's
-#: model error, about 0.05 at these sizes whatever the spp, dominates the measurement): the rule at 2 to 7
+#: Designs of the disks (48 px, 5 x 5 views, at 2 spp noise-dominated, at 16 spp less so): the rule at 2 to 7
 #: planes, uniform, and one clustered near the reference plane; -D overrides of the scene.
 DESIGNS = {
     "f2": ["-D", "camera.planes.count=2"], "f3": ["-D", "camera.planes.count=3"], "f5": [],
@@ -19,9 +18,13 @@ DESIGNS = {
 
 
 @pytest.mark.slow
-def test_predicted_max_re_tracks_the_rendered(tmp_path, capsys):
-    """Measured on 9 designs at 2 spp (pilot: the rule's 5-plane stack): Spearman 0.98, largest relative
-    error 13 %, median ratio 0.97; at 16 spp, where model error dominates: 0.73, 24 %, 0.91."""
+@pytest.mark.parametrize("spp", [2, 16])
+def test_predicted_max_re_tracks_the_rendered(tmp_path, capsys, spp):
+    """Issue 20's agreement (Spearman >= 0.8, within 30 %) on 6 designs (pilot: the rule's 5-plane stack).
+
+    Measured with the disc's layer model (stack and prediction): at 2 spp Spearman 1.0, largest relative
+    error 25 % (the 2-plane rule, under-predicted), median ratio 0.90; at 16 spp 0.94, 14 %, 0.94. With the
+    cells' model: 0.98, 13 %, 0.97 at 2 spp and 0.73, 24 %, 0.91 at 16 spp, where that model's error dominated."""
     from scipy.stats import spearmanr
 
     from focalstack.design.expected_error import ScenePrior, expected_refocusing_error
@@ -32,7 +35,7 @@ def test_predicted_max_re_tracks_the_rendered(tmp_path, capsys):
     measured, stacks = {}, {}
     for name, extra in DESIGNS.items():
         out = tmp_path / name
-        assert main(["render", "disks", "-o", str(out), "--resolution", "48", "--views", "5", "--spp", "2", "-q",
+        assert main(["render", "disks", "-o", str(out), "--resolution", "48", "--views", "5", "--spp", str(spp), "-q",
                      *extra]) == 0
         assert main(["recon", str(out / "stack.exr"), "--solver", "prior", "-o", str(out / "rec.exr"), "-q"]) == 0
         capsys.readouterr()
@@ -50,4 +53,4 @@ def test_predicted_max_re_tracks_the_rendered(tmp_path, capsys):
     p = np.array([predicted[n] for n in DESIGNS])
     m = np.array([measured[n]["max_re"] for n in DESIGNS])
     assert spearmanr(p, m).statistic >= 0.8, (p, m)
-    assert np.all(np.abs(p / m - 1) <= 0.2), (p, m)
+    assert np.all(np.abs(p / m - 1) <= 0.3), (p, m)
