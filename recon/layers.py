@@ -60,22 +60,22 @@ from focalstack.errors import FocalstackError
 from focalstack.recon.resample import plane_transfers
 from focalstack.threads import thread_count
 
-#: Fewest layers over the working range. Where its disparities span less than two spacings (the room at
-#: 48 px and 5 x 5 views: 2 layers, at 64 px: 3) the layers at the ends alone blur everything between them;
-#: ``prior`` with at least 4 (measured, ray-traced and synthesised room stacks of the panel): 48 px at 1e4
-#: photons 0.117 -> 0.044, at 1e6 0.024 -> 0.010, rendered 0.112 -> 0.102; 64 px at 1e6 0.0145 -> 0.0091;
-#: 8 layers measured the same as 4.
+#: Fewest layers over the working range by default. Where its disparities span less than two spacings (the
+#: room at 48 px and 5 x 5 views: 2 layers, at 64 px: 3) the layers at the ends alone blur everything between
+#: them; ``prior``, which learns a weight per layer, with at least 4 (measured, ray-traced and synthesised
+#: room stacks of the panel): 48 px at 1e4 photons 0.117 -> 0.044, at 1e6 0.024 -> 0.010, rendered 0.112 ->
+#: 0.102; 64 px at 1e6 0.0145 -> 0.0091; 8 layers measured the same as 4.
 MIN_LAYERS = 4
 
 
-def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
+def layer_disparities(camera, *, spacing: float | None = None, min_count: int = MIN_LAYERS) -> np.ndarray:
     r"""Disparities ``s_k`` [pixels per view step] spanning the working range.
 
     The range is the camera's ``working_range`` (object distances), else the planes'
     focus distances; ``spacing`` defaults to two over the number of view steps across
     the open aperture, so neighbouring layers differ by at most one pixel at its edge
     (half that spacing measured no better on the disks and room scenes, at twice the cost),
-    and there are at least :data:`MIN_LAYERS`.
+    and there are at least ``min_count`` (:data:`MIN_LAYERS`).
     """
     f, f_ref = camera.focal_length, camera.reference_distance
     if camera.working_range is not None:
@@ -90,7 +90,7 @@ def layer_disparities(camera, *, spacing: float | None = None) -> np.ndarray:
     spacing = 2.0 / steps if spacing is None else float(spacing)
     if not spacing > 0:
         raise FocalstackError(f"layer spacing must be positive, got {spacing!r}")
-    count = max(int(np.ceil((hi - lo) / spacing - 1e-9)) + 1, MIN_LAYERS)
+    count = max(int(np.ceil((hi - lo) / spacing - 1e-9)) + 1, int(min_count), 2)
     return np.linspace(lo, hi, count)
 
 

@@ -51,7 +51,7 @@ import scipy.fft as sfft
 from focalstack.checks import integer, nonnegative_number
 from focalstack.errors import FocalstackError
 from focalstack.recon.history import History, Recorder, SolverWarning
-from focalstack.recon.layers import LayerBasis, layers_to_lightfield
+from focalstack.recon.layers import LayerBasis, layer_disparities, layers_to_lightfield
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.problem import Problem, Solver
 from focalstack.recon.regularisation import data_chosen_weight, frequency_multiplicity, noise_spectrum
@@ -330,6 +330,10 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the layers solver needs a FocalStackOperator (its per-frequency matrices)")
     y = operator.check_data(data)
+    if disparities is None:
+        # One Tikhonov weight for every layer: a layer the scene does not need costs the fit (the room at
+        # 48 px, noise-free: 0.0044 with its 2 layers, 0.0052 with 4), where prior learns it a weight near zero.
+        disparities = layer_disparities(operator.camera, min_count=2)
     basis = operator.layer_basis(disparities)
     spectrum = operator.extended_spectrum(y)
     b = basis.projected

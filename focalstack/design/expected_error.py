@@ -58,7 +58,7 @@ What it leaves out, and so what a measurement adds to it:
 * that ``prior`` re-learns its layer weights on every stack: the estimator here is the pilot's.
 
 Measured by ``focalstack study design`` (64 px, 5 x 5 views, 5 planes, 2048-spp stacks at 1000 photons,
-pilot prior): the rule's stacks within 1.4x (0.106 / 0.078 room, 0.027 / 0.033 disks-far, 0.051 / 0.040
+pilot prior): the rule's stacks within 1.3x (0.092 / 0.074 room, 0.027 / 0.033 disks-far, 0.051 / 0.040
 disks-spread), the optimised designs of the disks 0.57 to 0.80x of their measured max RE (too optimistic).
 Earlier, with the cells' layer model in both the prediction and the reconstruction
 (disks, 48 px, 5 x 5 views, prior learned from the rule's 5-plane stack, 9 designs: the rule

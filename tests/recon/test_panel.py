@@ -41,10 +41,9 @@ def test_the_weight_and_iteration_defaults_stay_within_their_bound(panel_rows):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 18 open: tv's weight rule misses its best weight by up to 1.5 times "
-                                       "here (the ray-traced disks over-regularised 4x since the disc's layer "
-                                       "model), and prior loses to gd (paper) on the synthesised noise-free disks "
-                                       "and room at photon noise, to the trivial light field on the room at 1e4 "
-                                       "photons")
+                                       "here (the ray-traced disks, over-regularised 4x since the disc's layer "
+                                       "model; the room at photon noise) and tv ends worse than prior; prior "
+                                       "loses to gd (paper) on the synthesised noise-free disks")
 def test_tv_and_the_default_solver_meet_their_references(panel_rows):
     panel, rows = panel_rows
     failures = []
