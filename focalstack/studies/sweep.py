@@ -450,10 +450,15 @@ def _run_here(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, name: 
 
 
 def _quiet_cancellation() -> None:
-    """In a worker: no warning for a task cancelled by the cluster's shutdown (an interrupted sweep)."""
+    """In a worker: nothing logged about the cluster's shutdown after an interruption.
+
+    Not the tasks it cancels (``distributed.worker.state_machine`` warns of each) and not a heartbeat that
+    meets the closed scheduler (``distributed.worker`` logs an error with its traceback: about one
+    interrupted run in five, measured by ``test_an_interrupted_study_says_one_line``).
+    """
     import logging
 
-    logging.getLogger("distributed.worker.state_machine").setLevel(logging.ERROR)
+    logging.getLogger("distributed").setLevel(logging.CRITICAL)
 
 
 def _run_on_dask(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, name: str, scheduler: str,
