@@ -77,7 +77,7 @@ import scipy.fft as sfft
 from focalstack.camera import Camera, required_margin
 from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack
-from focalstack.recon.layers import LayerBasis, disc_transfer, layer_disparities
+from focalstack.recon.layers import LayerBasis, disc_transfer, layer_disparities, plane_disparities
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.priors import spatial_spectrum
 from focalstack.recon.regularisation import frequency_multiplicity
@@ -310,7 +310,7 @@ class ApertureFit:
         else:
             radius = np.hypot(fy[:, None], fx[None, :]).reshape(-1)
             pixel = (np.sinc(fy[:, None]) * np.sinc(fx[None, :])).reshape(-1)
-            planes = factor * cam.shears * cam.du / cam.pixel_pitch
+            planes = factor * plane_disparities(cam, cam.plane_distances)
             rho = np.abs(disparities[None, :] - planes[:, None]) * (cam.aperture_diameter / cam.du)
             b = frame.weights[None, :, None] * pixel[:, None, None] * disc_transfer(rho[None], radius[:, None, None])
         if transfer is not None:
@@ -434,7 +434,7 @@ def layer_set(camera: Camera, low: float, high: float) -> np.ndarray:
     pixels of blur on the aperture edge, at most 16 intervals.
     """
     s = layer_disparities(camera)
-    planes = camera.shears * camera.du / camera.pixel_pitch
+    planes = plane_disparities(camera, camera.plane_distances)
     lo, hi = min(s.min(), planes.min()), max(s.max(), planes.max())
     lo, hi = min(low * lo, high * lo), max(high * hi, low * hi)
     q, p = np.nonzero(camera.open_cells)

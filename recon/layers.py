@@ -32,9 +32,10 @@ The light field the layers make is :math:`x(f) = E(f) z(f)`. The stack they make
     exact for a Lambertian layer (the layer image is the pixel-averaged texture, shifted without
     loss). The cell model instead moves each cell's light as a whole, which misses the layer's motion
     *within* a cell, :math:`|s_k - \sigma_i|` pixels, and replaces the disc by the union of the open
-    cells. Measured on ray-traced stacks (5 x 5 views, 64 px, the design study's rule stacks at 1000
-    photons): ``prior``'s max RE 0.132 -> 0.035 on ``disks-far`` (disparities up to 4 px per view
-    step), 0.083 -> 0.049 on ``disks-spread``, 0.160 -> 0.154 on the Monte-Carlo-limited ``room``.
+    cells. Measured on ray-traced stacks (5 x 5 views, 64 px, the design study's rule stacks at 16 spp
+    and 1000 photons, with the resampling blur below): ``prior``'s max RE 0.132 -> 0.040 on ``disks-far``
+    (disparities up to 4 px per view step), 0.083 -> 0.049 on ``disks-spread``, 0.160 -> 0.155 on the
+    Monte-Carlo-limited ``room``; on the 301 px wide disks (9 x 9 views) 0.067 -> 0.017 with 10 planes.
     The cells' basis converges to this one as the cells shrink (``tests/recon/test_layers.py``).
 
 A stack recorded on the ``"physical"`` pixel grid (``stack_grid`` of the operator) was resampled to the
@@ -44,9 +45,9 @@ that blur's mean transfer (:func:`~focalstack.recon.resample.plane_transfers`; 1
 Measured with the disc's basis on ray-traced physical-grid disks (32 spp): ``prior`` 0.0335 -> 0.0265
 (64 px, 7 x 7 views) and 0.043 -> 0.031 (48 px, 5 x 5), ``tv`` 0.036 -> 0.025 and 0.054 -> 0.038.
 
-What the priors (:mod:`focalstack.recon.priors`) and the layer total variation
-(:mod:`focalstack.recon.layer_tv`) solve for. A :class:`~focalstack.recon.operators.FocalStackOperator`
-builds and caches its :class:`LayerBasis` (:meth:`~focalstack.recon.operators.FocalStackOperator.layer_basis`).
+The priors (:mod:`focalstack.recon.priors`) and the layer total variation (:mod:`focalstack.recon.layer_tv`)
+solve for the layers ``z``. A :class:`~focalstack.recon.operators.FocalStackOperator` builds and caches its
+:class:`LayerBasis` (:meth:`~focalstack.recon.operators.FocalStackOperator.layer_basis`).
 """
 
 from __future__ import annotations
