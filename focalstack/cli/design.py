@@ -11,15 +11,14 @@ from focalstack.placement import RULES, image_distance, place_planes
 from focalstack.plotting import plot_placement
 
 
-def _camera(scene, from_stack, near, far, focal_length, aperture, pixel_pitch, resolution, views):
-    """The lens, aperture, pixel grid, views and working range the model needs (planes are replaced)."""
+def _camera(scene, pilot, near, far, focal_length, aperture, pixel_pitch, resolution, views):
+    """The lens, aperture, pixel grid, views and working range the model needs (planes are replaced);
+    ``pilot`` is the ``--from-stack`` stack or ``None``."""
     from focalstack.camera import Camera, Plane
 
     base = None
-    if from_stack:
-        from focalstack.files import read_stack
-
-        base = read_stack(from_stack).camera
+    if pilot is not None:
+        base = pilot.camera
     elif scene:
         from focalstack.scenes import load_scene
 
@@ -53,15 +52,13 @@ def _camera(scene, from_stack, near, far, focal_length, aperture, pixel_pitch, r
     return cam
 
 
-def _scene_prior(depths, from_stack, contrast, exponent):
+def _scene_prior(depths, pilot, contrast, exponent):
     from focalstack.design.expected_error import DepthPrior, ScenePrior
 
-    if depths and from_stack:
+    if depths and pilot is not None:
         raise FocalstackError("give --depths or --from-stack, not both")
-    if from_stack:
-        from focalstack.files import read_stack
-
-        return ScenePrior.from_stack(read_stack(from_stack))
+    if pilot is not None:
+        return ScenePrior.from_stack(pilot)
     depth = DepthPrior.from_file(depths) if depths else None
     return ScenePrior(depth, contrast=contrast, spectral_exponent=exponent)
 
@@ -138,8 +135,13 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
             near, far, focal_length = *cam.working_range, cam.focal_length
         _placement(near, far, focal_length, n_planes, rule, as_json, plot)
         return
-    cam = _camera(scene, from_stack, near, far, focal_length, aperture, pixel_pitch, resolution, views)
-    prior = _scene_prior(depths, from_stack, contrast, exponent)
+    pilot = None
+    if from_stack:
+        from focalstack.files import read_stack
+
+        pilot = read_stack(from_stack)  # once: its camera and its prior
+    cam = _camera(scene, pilot, near, far, focal_length, aperture, pixel_pitch, resolution, views)
+    prior = _scene_prior(depths, pilot, contrast, exponent)
     if target_re is not None:
         _target(cam, prior, target_re, photons, read_noise, max_planes, min_gap, layers, as_json, plot)
         return

@@ -67,9 +67,14 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
                                  objects=object_depths(true.provenance)), plot)
     if as_json:
         click.echo(strict_json(result))
-        for warning in caught:
-            click.echo(f"focalstack: warning: {warning.message}", err=True)
-        return
+    else:
+        _print_scores(sweep, quality, floor, other_truth, plot)
+    for warning in caught:
+        click.echo(f"focalstack: warning: {warning.message}", err=True)
+
+
+def _print_scores(sweep: dict, quality: dict, floor: dict | None, other_truth, plot) -> None:
+    """The text form of ``score``: the error per depth, the views' quality, the truth's floor."""
     click.echo(f"refocusing error over {len(sweep['depths'])} depths "
                f"({sweep['depths'][0] * 1e3:.1f} to {sweep['depths'][-1] * 1e3:.1f} mm): "
                f"max {sweep['max_re']:.4f}, mean {sweep['mean_re']:.4f}")
@@ -88,8 +93,6 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
                    f"mean {floor['mean_re']:.4f}{view}")
     if plot:
         click.echo(f"plot: {plot}")
-    for warning in caught:
-        click.echo(f"focalstack: warning: {warning.message}", err=True)
 
 
 def score_figure(sweep: dict, quality: dict, *, floor: float | None = None,
