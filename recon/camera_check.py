@@ -316,8 +316,8 @@ class ApertureFit:
         if transfer is not None:
             b = b * transfer[:, :, None]
         self.b = np.ascontiguousarray(b)
-        self.power = spatial_spectrum(op, SPECTRAL_EXPONENT).reshape(-1)
-        self.mult = frequency_multiplicity(op)
+        self.power = spatial_spectrum(op.fft_shape, SPECTRAL_EXPONENT).reshape(-1)
+        self.mult = frequency_multiplicity(op.fft_shape)
         n = frame.data.shape[1]
         self.ring = np.ones(self.shape, dtype=bool)
         self.ring[margin:margin + n, margin:margin + n] = False

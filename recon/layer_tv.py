@@ -200,7 +200,7 @@ class ScaledLayers:
         self.power = gradient_power(self.shape)
         self.power[0] = 1.0  # f = 0 is the means' fit (mean_fit), set apart
         self.inverse_power = (1.0 / self.power).astype(np.float32)
-        self.multiplicity = frequency_multiplicity(operator)
+        self.multiplicity = frequency_multiplicity(operator.fft_shape)
         self.target = float(y[0].size * y.shape[0])
 
     def spectrum(self, zeta: np.ndarray) -> np.ndarray:

@@ -92,9 +92,10 @@ def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarra
     return mu, np.maximum(var, 0.0), nll
 
 
-def spatial_spectrum(operator: FocalStackOperator, exponent: float = 1.0) -> np.ndarray:
-    r""":math:`P(f) = (|f|^2 + f_0^2)^{-\gamma}` on the rfft grid, ``f_0`` the lowest non-zero frequency."""
-    py, px = operator.fft_shape
+def spatial_spectrum(fft_shape: tuple[int, int], exponent: float = 1.0) -> np.ndarray:
+    r""":math:`P(f) = (|f|^2 + f_0^2)^{-\gamma}` on the rfft grid of ``fft_shape``, ``f_0`` the lowest non-zero
+    frequency: ``(P_y, P_x // 2 + 1)``."""
+    py, px = fft_shape
     fy, fx = sfft.fftfreq(py), sfft.rfftfreq(px)
     f0 = 1.0 / max(py, px)
     return (fy[:, None] ** 2 + fx[None, :] ** 2 + f0**2) ** -exponent
@@ -236,13 +237,13 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
     spectrum = operator.extended_spectrum(y, mode="edge")
     b = basis.projected
     yf = spectrum.reshape(spectrum.shape[0], -1).T
-    multiplicity = frequency_multiplicity(operator)
+    multiplicity = frequency_multiplicity(operator.fft_shape)
     exponents = SPECTRAL_EXPONENTS if spectral_exponent is None else (float(spectral_exponent),)
     # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data
     # find likeliest (lowest negative log evidence) goes on (measured: the disks pick 1.5, the room 2).
     trials = {}
     for exponent in exponents:
-        power = spatial_spectrum(operator, exponent).reshape(-1)
+        power = spatial_spectrum(operator.fft_shape, exponent).reshape(-1)
         state = expectation_maximisation(b, yf, power, noise, multiplicity,
                                           min(iterations, SELECTION_ITERATIONS) if len(exponents) > 1 else iterations,
                                           min_noise_scale=min_scale)

@@ -23,10 +23,10 @@ from focalstack.errors import FocalstackError
 from focalstack.recon.operators import FocalStackOperator
 
 
-def frequency_multiplicity(operator: FocalStackOperator) -> np.ndarray:
-    """How often each frequency of the operator's ``rfft2`` grid stands in the full spectrum, flattened:
+def frequency_multiplicity(fft_shape: tuple[int, int]) -> np.ndarray:
+    """How often each frequency of the ``rfft2`` grid of ``fft_shape`` stands in the full spectrum, flattened:
     1 for the DC and Nyquist columns, else 2 (their conjugates are left out)."""
-    py, px = operator.fft_shape
+    py, px = fft_shape
     count = np.full(px // 2 + 1, 2.0)
     count[0] = 1.0
     if px % 2 == 0:
@@ -153,7 +153,7 @@ def data_chosen_weight(operator: FocalStackOperator, eigenvalues: np.ndarray, co
     flattened frequencies of ``operator``'s grid. Returns the weight and a record (``rule``,
     ``gcv``, ``discrepancy``, ``capped``, ``amplification``).
     """
-    multiplicity = frequency_multiplicity(operator)
+    multiplicity = frequency_multiplicity(operator.fft_shape)
     gcv = gcv_weight(eigenvalues, coefficients, multiplicity)
     record: dict = {"rule": "gcv", "gcv": gcv, "capped": False}
     weight = gcv

@@ -87,7 +87,8 @@ from focalstack.placement import image_distance
 from focalstack.recon.layers import disc_transfer, layer_disparities, plane_disparities
 from focalstack.recon.metrics import sweep_depths
 from focalstack.recon.operators import box_kernel
-from focalstack.recon.priors import MAX_SNR
+from focalstack.recon.priors import MAX_SNR, spatial_spectrum
+from focalstack.recon.regularisation import frequency_multiplicity
 from focalstack.recon.resample import plane_transfers
 
 #: Default spectral exponent (the evidence picks 1.5 on the disks, 2 on the room).
@@ -266,7 +267,6 @@ class ScenePrior:
         """
         from focalstack.recon.priors import fit_prior
         from focalstack.recon.reconstruct import problem
-        from focalstack.recon.regularisation import frequency_multiplicity
 
         matched, problems, _ = problem(stack)
         prob = problems[0]
@@ -279,7 +279,7 @@ class ScenePrior:
         if not mean > 0:
             raise FocalstackError("the pilot stack is black: no prior can be learned from it")
         npix = float(np.prod(op.fft_shape))
-        mult = frequency_multiplicity(op)
+        mult = frequency_multiplicity(op.fft_shape)
         variance = float((mult * fit.power).sum() - fit.power[0]) * float(fit.weights.sum()) / npix**2
         depth = DepthPrior(inverse_depth_of_disparity(cam, fit.basis.disparities), fit.weights, "pilot stack")
         notes = {"noise_scale": float(fit.notes["noise_scale"]), "model_error": float(fit.notes["model_error"])}
@@ -550,11 +550,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     ny, nx = _grid(camera, grid)
     npix = float(ny * nx)
     fy, fx = sfft.fftfreq(ny), sfft.rfftfreq(nx)
-    mult = np.full(fx.size, 2.0)
-    mult[0] = 1.0
-    if nx % 2 == 0:
-        mult[-1] = 1.0
-    f0 = 1.0 / max(ny, nx)
+    mult = frequency_multiplicity((ny, nx)).reshape(ny, fx.size)
 
     def spectrum(prior: ScenePrior) -> tuple[np.ndarray, float]:
         if prior.radial_spectrum is not None:
@@ -562,7 +558,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
             log_psd = np.log(np.maximum(psd, 1e-300))   # log-log: a power law stays a power law
             r = np.hypot(fy[:, None], fx[None, :])
             return np.exp(np.interp(np.log(np.maximum(r, 1e-300)), np.log(radius), log_psd)) * npix, 1.0
-        shape = (fy[:, None] ** 2 + fx[None, :] ** 2 + f0**2) ** -prior.spectral_exponent
+        shape = spatial_spectrum((ny, nx), prior.spectral_exponent)
         nonzero = float((mult * shape).sum() - shape[0, 0])
         scale = (prior.contrast * prior.mean_radiance) ** 2 * npix**2 / nonzero
         return shape, scale
@@ -596,7 +592,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
             ct[0] = (scene.mean_radiance * npix) ** 2 * d_true                    # the DC: the mean
         ce = (shape_e[y].reshape(-1, 1) * scale_e) * d_est
         ce = np.minimum(ce, MAX_SNR / np.maximum(np.einsum("fik,fik->fk", b, b.conj()).real, 1e-300))
-        m = np.broadcast_to(mult, shape_t[y].shape).reshape(-1)
+        m = mult[y].reshape(-1)
         bc = b * ce[:, None, :]
         cy = np.einsum("fik,fjk->fij", bc, b.conj())
         cy[:, np.arange(n), np.arange(n)] += 1.0

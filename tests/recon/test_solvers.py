@@ -264,7 +264,7 @@ def test_gcv_weight_is_the_minimiser_of_the_dense_gcv_function():
     eigenvalues, vectors = op.gram_eigen
     n = op.plane_distances.size
     coeff = np.einsum("yxik,iyx->yxk", vectors.conj(), op.extended_spectrum(y))
-    chosen = gcv_weight(eigenvalues.reshape(-1, n), coeff.reshape(-1, n), frequency_multiplicity(op))
+    chosen = gcv_weight(eigenvalues.reshape(-1, n), coeff.reshape(-1, n), frequency_multiplicity(op.fft_shape))
     a = dense(op)[:, np.repeat(op.camera.open_cells.ravel(), np.prod(op.grid))]
     grid = op.norm_squared() * np.logspace(-6, 1, 36)
     values = [dense_gcv(a, y.ravel(), lam) for lam in grid]
