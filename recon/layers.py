@@ -40,8 +40,10 @@ The light field the layers make is :math:`x(f) = E(f) z(f)`. The stack they make
 
 A stack recorded on the ``"physical"`` pixel grid (``stack_grid`` of the operator) was resampled to the
 reference grid: each plane's physical pixels, ``M_i = F_ref/F_i`` reference pixels wide, averaged again
-over the reference pixels, blur it beyond the model's pixel; both bases multiply plane ``i``'s row by
-that blur's mean transfer (:func:`~focalstack.recon.resample.plane_transfers`; 1 on the reference plane).
+over the reference pixels, blur it beyond the model's pixel; the disc's basis multiplies plane ``i``'s row
+by that blur's mean transfer (:func:`~focalstack.recon.resample.plane_transfers`; 1 on the reference
+plane). The cells' basis does not: its linear interpolation of every sub-pixel shift blurs about as much
+already (with the transfer too, ``prior`` on the 48 px rendered disks measured 0.085 against 0.047).
 Measured with the disc's basis on ray-traced physical-grid disks (32 spp): ``prior`` 0.0335 -> 0.0265
 (64 px, 7 x 7 views) and 0.043 -> 0.031 (48 px, 5 x 5), ``tv`` 0.036 -> 0.025 and 0.054 -> 0.038.
 
@@ -141,14 +143,14 @@ class LayerBasis:
             blur = np.abs(s[None, :] - plane_disparities(cam, operator.plane_distances)[:, None]) \
                 * (cam.aperture_diameter / cam.du)                                           # (N, K) pixels
             b = (operator.weights[None, :, None] * disc_transfer(blur[None], radius[:, None, None])).astype(complex)
+            if operator.stack_grid == "physical":
+                b *= plane_transfers(cam, operator.plane_distances, fy, fx).reshape(n, -1).T[:, :, None]
         else:
             b = np.zeros((n, s.size, py, fx.size), dtype=complex)
             for q, _, ps in operator.view_rows:
                 along_x = np.einsum("ipx,pkx->ikx", operator.kernel_spectra_x[:, ps], self.ex[ps], optimize=True)
                 b += (operator.kernel_spectra_y[:, q, None, :] * self.ey[q][None])[..., None] * along_x[:, :, None, :]
             b = b.transpose(2, 3, 0, 1).reshape(-1, n, s.size)
-        if operator.stack_grid == "physical":
-            b *= plane_transfers(cam, operator.plane_distances, fy, fx).reshape(n, -1).T[:, :, None]
         self.projected = np.ascontiguousarray(b)
 
     def synthesise(self, coefficients: np.ndarray) -> np.ndarray:

@@ -520,7 +520,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         ``"physical"`` (the instrument, and a rendered stack): every plane has the reference plane's
         pixel pitch, the noise variances are per physical pixel and the planes are resampled to the
         reference grid before the solve, which blurs them (:func:`~focalstack.recon.resample.plane_transfers`,
-        as the reconstruction's layer basis does) and colours their noise (:func:`resampled_noise_shape`);
+        in the disc's basis, as the reconstruction's) and colours their noise (:func:`resampled_noise_shape`);
         ``"matched"``: white noise per reference pixel.
     aperture : {"disc", "cells"}, keyword-only
         How the stack integrates the aperture (:attr:`focalstack.files.FocalStack.aperture`): ``"disc"``
@@ -583,7 +583,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         y = slice(start, min(ny, start + rows))
         noise = v * npix * (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T   # (F, N)
         b = stack.block(y)
-        if pixel_grid == "physical":
+        if pixel_grid == "physical" and aperture == "disc":  # as the reconstruction's basis (recon/layers.py)
             b = b * np.moveaxis(transfers[:, y], 0, -1)[..., None]             # the resampling's blur per plane
         b = b.reshape(-1, n, disparities.size) / np.sqrt(noise)[..., None]    # whitened B: (F, N, K)
         h = refocus.block(y).reshape(-1, depths.size, disparities.size)          # (F, D, K)

@@ -65,15 +65,17 @@ def test_an_unknown_aperture_is_refused():
 
 
 def test_a_physical_grid_stack_carries_the_resampling_blur():
-    """Each plane's row is the matched grid's times its resampling's transfer; the reference plane's is untouched."""
+    """Through the disc, each plane's row is the matched grid's times its resampling's transfer (the reference
+    plane's untouched); the cells' rows are the same on either grid."""
     from focalstack.recon.resample import plane_transfers
 
     cam = camera(5)
-    for aperture in ("cells", "disc"):
-        matched = FocalStackOperator(cam, margin=8, aperture=aperture).layer_basis().projected
-        physical = FocalStackOperator(cam, margin=8, aperture=aperture, stack_grid="physical").layer_basis().projected
-        py, px = FocalStackOperator(cam, margin=8).fft_shape
-        t = plane_transfers(cam, cam.plane_distances, sfft.fftfreq(py), sfft.rfftfreq(px)).reshape(cam.n_planes, -1)
-        np.testing.assert_allclose(physical, matched * t.T[:, :, None], atol=1e-14)
-        np.testing.assert_array_equal(physical[:, -1], matched[:, -1])
-        assert np.all(t[:-1, 1:] < 1.0 + 1e-12) and t[:-1].min() < 0.9     # it blurs the resampled planes
+    matched = FocalStackOperator(cam, margin=8, aperture="disc").layer_basis().projected
+    physical = FocalStackOperator(cam, margin=8, aperture="disc", stack_grid="physical").layer_basis().projected
+    py, px = FocalStackOperator(cam, margin=8).fft_shape
+    t = plane_transfers(cam, cam.plane_distances, sfft.fftfreq(py), sfft.rfftfreq(px)).reshape(cam.n_planes, -1)
+    np.testing.assert_allclose(physical, matched * t.T[:, :, None], atol=1e-14)
+    np.testing.assert_array_equal(physical[:, -1], matched[:, -1])
+    assert np.all(t[:-1, 1:] < 1.0 + 1e-12) and t[:-1].min() < 0.9     # it blurs the resampled planes
+    cells = [FocalStackOperator(cam, margin=8, stack_grid=g).layer_basis().projected for g in ("matched", "physical")]
+    np.testing.assert_array_equal(*cells)                             # the cells' interpolation blurs already
