@@ -220,9 +220,32 @@ def verdicts(summary: dict[str, Any]) -> dict[str, Any]:
             "flat_matches_or_beats": bool(all(r <= 1.0 for r in flat)), "flat_ratios": flat, "pilot_ratios": pilot}
 
 
+#: Item 1's agreement of the predicted with the measured max RE: rank correlation and largest relative error.
+AGREEMENT_SPEARMAN, AGREEMENT_ERROR = 0.8, 0.3
+
+
+def agreement(summary: dict[str, Any]) -> dict[str, Any]:
+    """Per prior, over every scene's rule and optimised design: the Spearman correlation of ``predicted_stack``
+    with ``measured``, the largest ``|predicted / measured - 1|``, and whether both meet item 1's bounds."""
+    from scipy.stats import spearmanr
+
+    out = {}
+    for prior in PRIORS:
+        pairs = [(s[prior][d]["predicted_stack"], s[prior][d]["measured"]) for s in summary.values() if prior in s
+                 for d in ("rule", "optimised")]
+        if len(pairs) < 3:
+            continue
+        p, m = np.array(pairs).T
+        rho, error = float(spearmanr(p, m).statistic), float(np.max(np.abs(p / m - 1)))
+        out[prior] = {"designs": len(pairs), "spearman": rho, "largest_error": error,
+                      "met": bool(rho >= AGREEMENT_SPEARMAN and error <= AGREEMENT_ERROR)}
+    return out
+
+
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     compared = comparison(config, rows)
-    summary: dict[str, Any] = {"scenes": compared, "verdicts": verdicts(compared), "solver": DEFAULT_SOLVER}
+    summary: dict[str, Any] = {"scenes": compared, "verdicts": verdicts(compared), "agreement": agreement(compared),
+                               "solver": DEFAULT_SOLVER}
     shown = {k: v for k, v in config.items() if k not in ("render_data", "renders")}
     md = ["# The optimised design against the rule, by ray tracing\n", config_lines(shown), ""]
     for scene in config["scenes"]:
@@ -257,6 +280,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            f"worse: {'yes' if v['pilot_never_5pc_worse'] else 'no'}; with the flat prior it matches or beats the "
            f"rule on every scene: {'yes' if v['flat_matches_or_beats'] else 'no'} (ratios "
            f"{', '.join(f'{r:.3f}' for r in v['flat_ratios'])}).\n",
+           "Agreement (issue 20, item 1: Spearman >= 0.8, within 30 %) of `predicted (stack)` with `measured` over "
+           "the designs of every scene: " + "; ".join(
+               f"{prior} prior, {a['designs']} designs: Spearman {a['spearman']:.2f}, largest error "
+               f"{100 * a['largest_error']:.0f} % ({'met' if a['met'] else 'not met'})"
+               for prior, a in summary["agreement"].items()) + ".\n",
            f"## Plane placement tolerance (predicted, {config['draws']} draws per sigma)\n",
            markdown_table(table, ["scene", "prior", "sigma_um", "optimised_predicted", "mean_max_re", "worst_max_re",
                                   "mean_ratio", "worst_ratio"],

@@ -65,3 +65,13 @@ def test_quick_design_study(tmp_path, drjit_threads):
     limited = [x["measured"] for s, p in scenes.items() for e in p.values() for x in (e["rule"], e["optimised"])
                if x["measured"] < 4 * floors[s]]
     assert text.count("(truth-limited)") == len(limited)
+    # Item 1's agreement over the designs, recomputed here from the table's own numbers.
+    from scipy.stats import rankdata
+
+    for prior, a in out["summary"]["agreement"].items():
+        pairs = np.array([(e[prior][d]["predicted_stack"], e[prior][d]["measured"]) for e in scenes.values()
+                          for d in ("rule", "optimised")])
+        ranks = [rankdata(c) for c in pairs.T]
+        assert a["designs"] == 6 and a["spearman"] == pytest.approx(np.corrcoef(*ranks)[0, 1])
+        assert a["largest_error"] == pytest.approx(np.abs(pairs[:, 0] / pairs[:, 1] - 1).max())
+        assert f"{prior} prior, 6 designs: Spearman {a['spearman']:.2f}" in text
