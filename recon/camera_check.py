@@ -77,11 +77,11 @@ import scipy.fft as sfft
 from focalstack.camera import Camera, required_margin
 from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack
-from focalstack.recon.layers import LayerBasis, disc_transfer, layer_disparities, plane_disparities
+from focalstack.recon.layers import LayerBasis, disc_stack, layer_disparities, plane_disparities
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.priors import spatial_spectrum
 from focalstack.recon.regularisation import frequency_multiplicity
-from focalstack.recon.resample import resampling_transfer, to_reference_grid
+from focalstack.recon.resample import plane_transfers, to_reference_grid
 from focalstack.recon.weighting import data_weights, plane_noise
 
 #: Ratio between neighbouring rungs of the ladder of aperture factors (the best factor is then
@@ -275,9 +275,9 @@ def plane_transfer(frame: Frame, shape: tuple[int, int]) -> np.ndarray | None:
         return None
     fy, fx = sfft.fftfreq(shape[0]) / frame.binning, sfft.rfftfreq(shape[1]) / frame.binning
     (ny, y0, ly), (nx, x0, lx) = frame.window
-    planes = [resampling_transfer(ny, m, fy, slice(y0, y0 + ly))[:, None]
-              * resampling_transfer(nx, m, fx, slice(x0, x0 + lx))[None, :] for m in frame.magnifications]
-    return np.stack(planes).reshape(len(planes), -1).T
+    planes = plane_transfers(frame.magnifications, (ny, nx), fy, fx,
+                             keep=(slice(y0, y0 + ly), slice(x0, x0 + lx)))
+    return planes.reshape(len(planes), -1).T
 
 
 # ---------------------------------------------------------------------- the model at one aperture factor
@@ -310,9 +310,8 @@ class ApertureFit:
         else:
             radius = np.hypot(fy[:, None], fx[None, :]).reshape(-1)
             pixel = (np.sinc(fy[:, None]) * np.sinc(fx[None, :])).reshape(-1)
-            planes = factor * plane_disparities(cam, cam.plane_distances)
-            rho = np.abs(disparities[None, :] - planes[:, None]) * (cam.aperture_diameter / cam.du)
-            b = frame.weights[None, :, None] * pixel[:, None, None] * disc_transfer(rho[None], radius[:, None, None])
+            # the scaled camera: plane disparities factor * sigma_i, D / du unchanged
+            b = pixel[:, None, None] * disc_stack(scaled, cam.plane_distances, frame.weights, disparities, radius)
         if transfer is not None:
             b = b * transfer[:, :, None]
         self.b = np.ascontiguousarray(b)

@@ -114,6 +114,20 @@ def plane_disparities(camera, plane_distances: np.ndarray) -> np.ndarray:
         / camera.pixel_pitch
 
 
+def disc_stack(camera, plane_distances: np.ndarray, weights: np.ndarray, disparities: np.ndarray,
+               radius: np.ndarray) -> np.ndarray:
+    r"""The stack of unit layers through the aperture disc, :math:`w_i\,2 J_1(\pi\rho_{ik} f)/(\pi\rho_{ik} f)`.
+
+    :math:`\rho_{ik} = |s_k - \sigma_i|\,D/du` pixels (module docstring) for the planes at ``plane_distances``
+    of detection weights ``weights`` and the layers at ``disparities``; ``radius`` the radial frequencies
+    [cycles per pixel], of any shape. Returns ``radius.shape + (N, K)``.
+    """
+    blur = np.abs(np.asarray(disparities, dtype=float)[None, :] - plane_disparities(camera, plane_distances)[:, None]) \
+        * (camera.aperture_diameter / camera.du)                                                    # (N, K) pixels
+    radius = np.asarray(radius, dtype=float)[..., None, None]
+    return np.asarray(weights, dtype=float)[:, None] * disc_transfer(blur, radius)
+
+
 class LayerBasis:
     """Disparity layers on the FFT grid of ``operator``: ``E(f)`` and the stack they make, ``B(f)`` (module docstring).
 
@@ -140,11 +154,10 @@ class LayerBasis:
         n = operator.plane_distances.size
         if operator.aperture == "disc":
             radius = np.hypot(fy[:, None], fx[None, :]).reshape(-1)
-            blur = np.abs(s[None, :] - plane_disparities(cam, operator.plane_distances)[:, None]) \
-                * (cam.aperture_diameter / cam.du)                                           # (N, K) pixels
-            b = (operator.weights[None, :, None] * disc_transfer(blur[None], radius[:, None, None])).astype(complex)
+            b = disc_stack(cam, operator.plane_distances, operator.weights, s, radius).astype(complex)
             if operator.stack_grid == "physical":
-                b *= plane_transfers(cam, operator.plane_distances, fy, fx).reshape(n, -1).T[:, :, None]
+                magnifications = cam.reference_distance / operator.plane_distances
+                b *= plane_transfers(magnifications, cam.resolution, fy, fx).reshape(n, -1).T[:, :, None]
         else:
             b = np.zeros((n, s.size, py, fx.size), dtype=complex)
             for q, _, ps in operator.view_rows:

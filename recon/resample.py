@@ -140,15 +140,17 @@ def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, k
     return np.where(np.abs(np.sinc(frequencies)) > 1e-6, ratio, 0.0)
 
 
-def plane_transfers(camera, plane_distances: np.ndarray, fy: np.ndarray, fx: np.ndarray) -> np.ndarray:
+def plane_transfers(magnifications: np.ndarray, resolution: tuple[int, int], fy: np.ndarray, fx: np.ndarray, *,
+                    keep: tuple[slice, slice] = (slice(None), slice(None))) -> np.ndarray:
     """:func:`resampling_transfer` of every plane of a physical-grid stack on a frequency grid: ``(N, F_y, F_x)``.
 
-    Plane ``i`` at ``plane_distances[i]`` has the magnification ``F_ref / F_i``; the reference plane
-    (magnification 1) is not resampled and gets 1. ``fy``, ``fx`` in cycles per reference pixel.
+    ``magnifications`` are the planes' ``F_ref / F_i`` on a ``resolution`` = ``(n_y, n_x)`` grid, averaged
+    over the pixels ``keep`` per axis; a plane of magnification 1 (the reference plane) is not resampled
+    and gets 1. ``fy``, ``fx`` in cycles per reference pixel.
     """
-    ny, nx = camera.resolution
-    out = np.ones((len(plane_distances), fy.size, fx.size))
-    for i, m in enumerate(camera.reference_distance / np.asarray(plane_distances, dtype=float)):
+    (ny, nx), (keep_y, keep_x) = resolution, keep
+    out = np.ones((len(magnifications), fy.size, fx.size))
+    for i, m in enumerate(np.asarray(magnifications, dtype=float)):
         if abs(m - 1.0) > 1e-12:
-            out[i] = resampling_transfer(ny, m, fy)[:, None] * resampling_transfer(nx, m, fx)[None, :]
+            out[i] = resampling_transfer(ny, m, fy, keep_y)[:, None] * resampling_transfer(nx, m, fx, keep_x)[None, :]
     return out

@@ -84,7 +84,7 @@ from focalstack.camera import APERTURES, Camera, Plane, aperture_reach, kernel_r
 from focalstack.checks import choice, integer, number
 from focalstack.errors import FocalstackError
 from focalstack.placement import image_distance
-from focalstack.recon.layers import disc_transfer, layer_disparities, plane_disparities
+from focalstack.recon.layers import disc_stack, layer_disparities
 from focalstack.recon.metrics import sweep_depths
 from focalstack.recon.operators import box_kernel
 from focalstack.recon.priors import MAX_SNR, spatial_spectrum
@@ -380,24 +380,21 @@ class LayerMatrices:
 
 
 class DiscMatrices:
-    """``M(f)[i, k] = w_i 2 J_1(pi rho_ik |f|) / (pi rho_ik |f|)``: the layers through the aperture disc, row by row of ``f_y``.
-
-    ``rho_ik = |s_k - sigma_i| D / du`` pixels (:mod:`focalstack.recon.layers`, the ``"disc"`` basis).
-    """
+    """The layers through the aperture disc (:func:`~focalstack.recon.layers.disc_stack`, the ``"disc"`` basis of
+    :mod:`focalstack.recon.layers`), row by row of ``f_y``; with ``physical``, each plane's resampling blur too."""
 
     def __init__(self, camera: Camera, distances: np.ndarray, weights: np.ndarray, disparities: np.ndarray,
-                 fy: np.ndarray, fx: np.ndarray) -> None:
-        self.blur = np.abs(disparities[None, :] - plane_disparities(camera, distances)[:, None]) \
-            * (camera.aperture_diameter / camera.du)                                  # (P, K) pixels
-        self.weights, self.fy, self.fx = np.asarray(weights, dtype=float), fy, fx
+                 fy: np.ndarray, fx: np.ndarray, *, physical: bool = False) -> None:
+        self.camera, self.distances, self.weights, self.disparities = camera, distances, weights, disparities
+        self.radius = np.hypot(fy[:, None], fx[None, :])
+        magnifications = camera.reference_distance / np.asarray(distances, dtype=float)
+        self.transfers = np.moveaxis(plane_transfers(magnifications, camera.resolution, fy, fx), 0, -1) \
+            if physical else None                                                              # (Fy, Fx, N)
 
     def block(self, y: slice) -> np.ndarray:
         """``(Fy_block, Fx, P, K)``."""
-        radius = np.hypot(self.fy[y, None], self.fx[None, :])[..., None, None]
-        return (self.weights[:, None] * disc_transfer(self.blur, radius)).astype(complex)
-
-
-STACK_MATRICES = {"disc": DiscMatrices, "cells": LayerMatrices}
+        b = disc_stack(self.camera, self.distances, self.weights, self.disparities, self.radius[y]).astype(complex)
+        return b if self.transfers is None else b * self.transfers[y][..., None]
 
 
 # ---------------------------------------------------------------------- the result
@@ -565,13 +562,15 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
 
     shape_t, scale_t = spectrum(scene)
     shape_e, scale_e = spectrum(estimator)
-    stack = STACK_MATRICES[choice("aperture", aperture, APERTURES)](camera, camera.plane_distances, camera.weights,
-                                                                     disparities, fy, fx)
-    refocus = LayerMatrices(camera, image_distance(camera.focal_length, depths), np.ones(depths.size), disparities, fy, fx)
     if pixel_grid not in ("physical", "matched"):
         raise FocalstackError(f"pixel grid must be 'physical' or 'matched', got {pixel_grid!r}")
+    if choice("aperture", aperture, APERTURES) == "disc":  # as the reconstruction's basis (recon/layers.py)
+        stack = DiscMatrices(camera, camera.plane_distances, camera.weights, disparities, fy, fx,
+                             physical=pixel_grid == "physical")
+    else:
+        stack = LayerMatrices(camera, camera.plane_distances, camera.weights, disparities, fy, fx)
+    refocus = LayerMatrices(camera, image_distance(camera.focal_length, depths), np.ones(depths.size), disparities, fy, fx)
     if pixel_grid == "physical":
-        transfers = plane_transfers(camera, camera.plane_distances, fy, fx)                 # (N, Fy, Fx)
         shape_y = np.array([resampled_noise_shape(m, fy) for m in camera.magnifications])   # (N, Fy)
         shape_x = np.array([resampled_noise_shape(m, fx) for m in camera.magnifications])   # (N, Fx)
     else:
@@ -582,10 +581,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     for start in range(0, ny, rows):
         y = slice(start, min(ny, start + rows))
         noise = v * npix * (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T   # (F, N)
-        b = stack.block(y)
-        if pixel_grid == "physical" and aperture == "disc":  # as the reconstruction's basis (recon/layers.py)
-            b = b * np.moveaxis(transfers[:, y], 0, -1)[..., None]             # the resampling's blur per plane
-        b = b.reshape(-1, n, disparities.size) / np.sqrt(noise)[..., None]    # whitened B: (F, N, K)
+        b = stack.block(y).reshape(-1, n, disparities.size) / np.sqrt(noise)[..., None]  # whitened B: (F, N, K)
         h = refocus.block(y).reshape(-1, depths.size, disparities.size)          # (F, D, K)
         ct = (shape_t[y].reshape(-1, 1) * scale_t) * d_true                       # (F, K)
         if start == 0:

@@ -31,14 +31,14 @@ def small_camera(n_planes=3, resolution=16, views=3, rule="fourier", working_ran
 @pytest.mark.parametrize("aperture", ["cells", "disc"])
 def test_matrices_match_the_layer_basis(aperture):
     """The per-frequency stack matrices are those of the reconstruction's own layer basis, for either aperture."""
-    from focalstack.design.expected_error import STACK_MATRICES
+    from focalstack.design.expected_error import DiscMatrices, LayerMatrices
 
     cam = small_camera(resolution=12, views=5)
     op = FocalStackOperator(cam, boundary="periodic", margin=6, aperture=aperture)
     basis = op.layer_basis()
     py, px = op.fft_shape
-    ours = STACK_MATRICES[aperture](cam, cam.plane_distances, cam.weights, basis.disparities, sfft.fftfreq(py),
-                                    sfft.rfftfreq(px))
+    matrices = {"cells": LayerMatrices, "disc": DiscMatrices}[aperture]
+    ours = matrices(cam, cam.plane_distances, cam.weights, basis.disparities, sfft.fftfreq(py), sfft.rfftfreq(px))
     b = ours.block(slice(0, py)).reshape(-1, cam.n_planes, basis.disparities.size)
     np.testing.assert_allclose(b, basis.projected, atol=1e-14)
 

@@ -73,7 +73,8 @@ def test_a_physical_grid_stack_carries_the_resampling_blur():
     matched = FocalStackOperator(cam, margin=8, aperture="disc").layer_basis().projected
     physical = FocalStackOperator(cam, margin=8, aperture="disc", stack_grid="physical").layer_basis().projected
     py, px = FocalStackOperator(cam, margin=8).fft_shape
-    t = plane_transfers(cam, cam.plane_distances, sfft.fftfreq(py), sfft.rfftfreq(px)).reshape(cam.n_planes, -1)
+    t = plane_transfers(cam.magnifications, cam.resolution, sfft.fftfreq(py), sfft.rfftfreq(px))
+    t = t.reshape(cam.n_planes, -1)
     np.testing.assert_allclose(physical, matched * t.T[:, :, None], atol=1e-14)
     np.testing.assert_array_equal(physical[:, -1], matched[:, -1])
     assert np.all(t[:-1, 1:] < 1.0 + 1e-12) and t[:-1].min() < 0.9     # it blurs the resampled planes
