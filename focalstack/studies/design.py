@@ -47,6 +47,7 @@ from focalstack.files import read_stack
 from focalstack.lightfield.products import luminance
 from focalstack.noise import NoiseModel, add_noise
 from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
+from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.recon.registry import DEFAULT_SOLVER
 from focalstack.recon.weighting import plane_noise
 from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, solve
@@ -181,7 +182,9 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
                                            depths=problem.depths, pixel_grid=stack.grid,
                                            aperture=stack.aperture)
         predicted[name] = float(np.hypot(result.max_re, floor))
-    return {"solver": DEFAULT_SOLVER, "max_re": run["max_re"], "mean_re": run["mean_re"], "re": run["re"],
+    trivial = problem.max_re(trivial_lightfield(stack, margin=problem.operator.margin).data)
+    return {"solver": DEFAULT_SOLVER, "max_re": run["max_re"], "trivial_max_re": trivial, "mean_re": run["mean_re"],
+            "re": run["re"],
             "depths": problem.depths.tolist(), "plane_distances": problem.camera.plane_distances.tolist(),
             "floor_max_re": floor, "predicted_stack": predicted, "seconds": run["seconds"]}
 
@@ -199,9 +202,11 @@ def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, 
                 continue
             d = designs[prior]
             entry = {"rule": {"distances": d["rule_distances"], "predicted": d["rule_predicted"],
-                              "predicted_stack": rule["predicted_stack"][prior], "measured": rule["max_re"]},
+                              "predicted_stack": rule["predicted_stack"][prior], "measured": rule["max_re"],
+                              "trivial": rule["trivial_max_re"]},
                      "optimised": {"distances": d["distances"], "predicted": d["predicted"],
-                                   "predicted_stack": opt["predicted_stack"][prior], "measured": opt["max_re"]},
+                                   "predicted_stack": opt["predicted_stack"][prior], "measured": opt["max_re"],
+                                   "trivial": opt["trivial_max_re"]},
                      "sensitivity": d["sensitivity"]}
             entry["ratio_predicted"] = d["predicted"] / d["rule_predicted"]
             entry["ratio_predicted_stack"] = entry["optimised"]["predicted_stack"] / entry["rule"]["predicted_stack"]
@@ -254,10 +259,12 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            f"{config['read_noise']:g}) reconstructed by the default solver `{DEFAULT_SOLVER}` and scored over "
            f"{len(rows[0]['depths'])} depths. `predicted`: what the optimiser minimised (detector noise only); "
            "`predicted (stack)`: the model given the stack's own noise (Monte Carlo included) and the truth's "
-           "noise floor in quadrature; `measured`: the reconstruction against the truth.\n",
+           "noise floor in quadrature; `measured`: the reconstruction against the truth; `trivial`: the light "
+           "field whose every view is the stack's S_ref / w_ref, which every reconstruction must beat.\n",
            f"A measured error below {TRUTH_LIMITED_FACTOR:g} x its scene's truth floor is marked truth-limited.\n",
-           "| scene | prior | design | distances [mm] | predicted | predicted (stack) | measured | truth floor |",
-           "|---|---|---|---|---|---|---|---|"]
+           "| scene | prior | design | distances [mm] | predicted | predicted (stack) | measured | trivial | "
+           "truth floor |",
+           "|---|---|---|---|---|---|---|---|---|"]
     floors = {r["scene"]: r["floor_max_re"] for r in rows}
     table = []
     for scene, priors in compared.items():
@@ -268,9 +275,9 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                 limited = " (truth-limited)" if floor is not None and x["measured"] < TRUTH_LIMITED_FACTOR * floor else ""
                 md.append(f"| {scene} | {prior} | {design} | {', '.join(f'{d * 1e3:.4f}' for d in x['distances'])} | "
                           f"{x['predicted']:.4f} | {x['predicted_stack']:.4f} | {x['measured']:.4f}{limited} | "
-                          f"{'-' if floor is None else f'{floor:.4f}'} |")
+                          f"{x['trivial']:.4f} | {'-' if floor is None else f'{floor:.4f}'} |")
             md.append(f"| {scene} | {prior} | optimised / rule | | {e['ratio_predicted']:.3f} | "
-                      f"{e['ratio_predicted_stack']:.3f} | {e['ratio_measured']:.3f} | |")
+                      f"{e['ratio_predicted_stack']:.3f} | {e['ratio_measured']:.3f} | | |")
             for s in e["sensitivity"]:
                 table.append({"scene": scene, "prior": prior, "sigma_um": s["sigma_m"] * 1e6,
                               "optimised_predicted": e["optimised"]["predicted"], **s})

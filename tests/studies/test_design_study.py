@@ -46,7 +46,7 @@ def test_quick_design_study(tmp_path, drjit_threads):
         for prior, entry in priors.items():
             for design in ("rule", "optimised"):
                 x = entry[design]
-                assert all(0 < x[k] < 10 for k in ("predicted", "predicted_stack", "measured")), (scene, prior, x)
+                assert all(0 < x[k] < 10 for k in ("predicted", "predicted_stack", "measured", "trivial")), (scene, prior, x)
                 d = np.array(x["distances"])
                 assert d.size == 3 and np.all(np.diff(d) > 0)
             assert np.diff(entry["optimised"]["distances"]).min() >= out["config"]["min_gap"] * (1 - 1e-9)
@@ -58,7 +58,10 @@ def test_quick_design_study(tmp_path, drjit_threads):
     for priors in scenes.values():
         assert priors["flat"]["rule"]["measured"] == priors["pilot"]["rule"]["measured"]
     text = (tmp_path / "design" / "summary.md").read_text()
-    assert "| scene | prior | design |" in text and "optimised / rule" in text
+    assert "| scene | prior | design |" in text and "optimised / rule" in text and "| trivial |" in text
+    # the trivial light field is scored on each design's own stack: the rule's once, whatever the prior
+    for priors in scenes.values():
+        assert priors["flat"]["rule"]["trivial"] == priors["pilot"]["rule"]["trivial"]
     # Each measured error stands beside its scene's truth floor, marked where it is within 4x of it.
     floors = {r["scene"]: r["floor_max_re"] for r in out["rows"]}
     assert "| truth floor |" in text and all(f"| {f:.4f} |" in text for f in floors.values())
