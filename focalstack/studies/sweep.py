@@ -449,16 +449,25 @@ def _run_here(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, name: 
     return outcomes
 
 
-def _quiet_cancellation() -> None:
-    """In a worker: nothing logged about the cluster's shutdown after an interruption.
+def _quiet_shutdown() -> None:
+    """In a worker: nothing logged about the cluster's shutdown.
 
-    Not the tasks it cancels (``distributed.worker.state_machine`` warns of each) and not a heartbeat that
-    meets the closed scheduler (``distributed.worker`` logs an error with its traceback: about one
-    interrupted run in five, measured by ``test_an_interrupted_study_says_one_line``).
+    Not the tasks an interruption cancels (``distributed.worker.state_machine`` warns of each) and not a
+    heartbeat that meets the closed scheduler (``distributed.worker`` logs an error with its traceback: about
+    one interrupted run in five, measured by ``test_an_interrupted_study_says_one_line``, and now and then
+    after a run that finished: CI's fuzz of ``study --resolution``). Every outcome was collected before.
     """
     import logging
 
     logging.getLogger("distributed").setLevel(logging.CRITICAL)
+
+
+def _quiet(client) -> None:
+    """Run :func:`_quiet_shutdown` on every worker still reachable (one that died has nothing to say)."""
+    try:
+        client.run(_quiet_shutdown)
+    except Exception:  # noqa: BLE001 (a worker lost or a scheduler closing: nothing left to silence)
+        pass
 
 
 def _run_on_dask(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, name: str, scheduler: str,
@@ -480,11 +489,9 @@ def _run_on_dask(task: Task, todo: Sequence[dict[str, Any]], args: tuple, *, nam
                                "error": f"{type(exc).__name__}: {exc}".replace("\n", " ")}
                 outcomes[outcome["key"]] = outcome
                 bar.update()
-    except KeyboardInterrupt:
-        if cluster is not None:  # our own workers: the tasks we cancel now are not worth a warning each
-            client.run(_quiet_cancellation)
-        raise
     finally:
+        if cluster is not None:  # our own workers: their shutdown is not worth a log line
+            _quiet(client)
         client.close()
         if cluster is not None:
             cluster.close()
