@@ -212,14 +212,9 @@ class DepthPrior:
         return {"source": self.source, "inverse_depths": self.inverse_depths.tolist(), "masses": self.masses.tolist()}
 
 
-def disparity_of_depth(camera: Camera, depth: float | np.ndarray) -> np.ndarray:
-    r"""Disparity [px per view step] of object distance ``depth``: :math:`(F_{ref}/F(z) - 1)\,du/dx`."""
-    shear = shear_of_distance(camera.reference_distance, image_distance(camera.focal_length, depth))
-    return shear * camera.du / camera.pixel_pitch
-
-
 def inverse_depth_of_disparity(camera: Camera, disparity: np.ndarray) -> np.ndarray:
-    r""":math:`1/z` [1/m] of a layer at ``disparity``: :math:`1/f - (1 + s\,dx/du)/F_{ref}` (linear in ``s``)."""
+    r""":math:`1/z` [1/m] of a layer at ``disparity`` (the layers' sign, the opposite of the HCI disparity of
+    :func:`focalstack.files.disparity_of_depth`): :math:`1/f - (1 + s\,dx/du)/F_{ref}` (linear in ``s``)."""
     s = np.asarray(disparity, dtype=float)
     return 1.0 / camera.focal_length - (1.0 + s * camera.pixel_pitch / camera.du) / camera.reference_distance
 

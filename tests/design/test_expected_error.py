@@ -9,13 +9,13 @@ from focalstack.design.expected_error import (
     DepthPrior,
     ScenePrior,
     design_camera,
-    disparity_of_depth,
     expected_refocusing_error,
     inverse_depth_of_disparity,
     radial_power,
     resampled_noise_shape,
 )
 from focalstack.errors import FocalstackError
+from focalstack.files import disparity_of_depth
 from focalstack.placement import image_distance, place_planes
 from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.operators import FocalStackOperator, refocus_operator
@@ -156,7 +156,7 @@ def test_depth_prior_binning_and_range():
     cam = small_camera()
     s = np.array([0.0, 0.5, 1.0])
     t = inverse_depth_of_disparity(cam, s)
-    np.testing.assert_allclose(disparity_of_depth(cam, 1 / t), s, atol=1e-12)
+    np.testing.assert_allclose(-disparity_of_depth(cam, 1 / t), s, atol=1e-12)  # HCI's sign is the layers' opposite
     prior = DepthPrior(np.array([t[0] * 0.75 + t[1] * 0.25]), np.array([2.0]))
     np.testing.assert_allclose(prior.layer_weights(cam, s), [0.75, 0.25, 0.0])
     with pytest.raises(FocalstackError, match="outside the working range"):
