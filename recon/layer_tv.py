@@ -76,6 +76,12 @@ over every pixel of every layer of the start :math:`\zeta_0` (:func:`laplace_wei
 :data:`WEIGHT_RANGE`. It needs no trial solve. The rule it replaced, the discrepancy principle on the
 learned noise, missed the best weight by up to 1.6 times on the panel: there the best weight's misfit lies
 anywhere from 0.2 to 1.3 times the learned noise.
+
+Known limit (issue 18): the mean gradient per pixel falls as the resolution rises, so the rule's weight grows
+with it while the best weight does not. Measured on the rendered disks, rule against best of a sweep: 0.125
+against 0.056 at 64 px, 0.357 against 0.03 on the demo's 151 px (max RE 0.048 against 0.019), 1.17 against
+0.1 at 301 px (0.069 against 0.022); the rendered room's best stays near 0.3 at 48 to 512 px. Give ``weight``
+(``--lambda``) where that matters.
 """
 
 from __future__ import annotations
