@@ -28,6 +28,7 @@ from focalstack.checks import integer, is_number, number
 from focalstack.errors import FocalstackError
 from focalstack.output import json_default, write_atomic
 from focalstack.placement import image_distance, object_distance
+from focalstack.plotting import contact_sheet, srgb8
 
 FORMAT_VERSION = 1
 #: Format versions the readers understand; a file without a version is version 1.
@@ -96,7 +97,6 @@ class FocalStack:
 
     def _repr_png_(self) -> bytes:
         """The planes side by side, each at its own white level (a notebook shows this)."""
-        from focalstack.plotting import contact_sheet
 
         planes = np.stack([_unit_white(p) for p in np.asarray(self.data, dtype=np.float64)])
         return png_bytes(contact_sheet(planes, columns=self.camera.n_planes), white=1.0)
@@ -617,21 +617,15 @@ def read_depth_truth(path: str | os.PathLike) -> DepthTruth:
 
 # ---------------------------------------------------------------------- previews
 def png_bytes(image: np.ndarray, *, white: float | None = None) -> bytes:
-    """A linear image as the bytes of an 8-bit sRGB PNG.
+    """A linear image as the bytes of an 8-bit sRGB PNG (:func:`~focalstack.plotting.srgb8`).
 
     ``white`` is the linear value shown as full white (default: the 99.5th
     percentile, so a few hot pixels do not darken the preview).
     """
-    import colour
     from PIL import Image
 
-    image = np.asarray(image, dtype=np.float64)
-    if white is None:
-        white = float(np.percentile(image, 99.5)) if image.size else 1.0
-    scaled = np.clip(image / (white if white > 0 else 1.0), 0.0, 1.0)
-    encoded = np.round(colour.cctf_encoding(scaled, function="sRGB") * 255).astype(np.uint8)
     buffer = io.BytesIO()
-    Image.fromarray(encoded).save(buffer, format="PNG")
+    Image.fromarray(srgb8(image, white)).save(buffer, format="PNG")
     return buffer.getvalue()
 
 

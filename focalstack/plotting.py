@@ -47,9 +47,10 @@ def save_figure(fig, path: str | os.PathLike) -> Path:
 
 # ---------------------------------------------------------------------- contact sheets
 def srgb8(image: np.ndarray, white: float | None = None) -> np.ndarray:
-    """A linear image as 8-bit sRGB, as :func:`focalstack.files.png_bytes` encodes it.
+    """A linear image as 8-bit sRGB: the encoding of every preview and figure (:func:`focalstack.files.png_bytes`).
 
-    ``white`` is the linear value shown as full white (default: the 99.5th percentile).
+    ``white`` is the linear value shown as full white (default: the 99.5th percentile, so a few hot
+    pixels do not darken the image).
     """
     import colour
 

@@ -61,7 +61,21 @@ every layer's mean reaches plane ``i`` with the same weight). Measured on the 64
 Condat-Vu primal-dual iterations this module used before were 13 % above it after 600 (at about the
 same cost per step: two FFTs of the ``K`` layers and two products with ``W``).
 
-The weight :math:`\mu_{rel}` is chosen from the data by empirical Bayes, as the prior's own parameters are:
+Two rules choose the weight :math:`\mu_{rel}` from the data; the registry takes the risk estimate where its
+noise model holds (white noise of known variance: a detector's record or a declared noise; or a noise-free
+stack, whose learned noise is the layers' misfit) and the Laplace rule elsewhere (a Monte Carlo record, per
+plane and heavy-tailed; noise estimated from the data).
+
+Risk. With the prior's fit held fixed, :func:`risk_weight` estimates the risk of the predicted stack
+(Stein's unbiased risk estimate, one Monte Carlo probe for the divergence) for each of :data:`RISK_WEIGHTS`,
+warm-started from weight to weight, and keeps the least (refined in :math:`\log\mu`). Measured on the 20
+stacks of ``bench/panel.py`` against the best of a sweep with the truth: within 1.2x on each of its 12
+white-noise and noise-free stacks, where the Laplace rule was up to 1.98x; on the rendered stacks it picks
+too small a weight for the room (1.31x at 48 px: the stack does not see the light-field error a larger
+weight removes), which is why the Monte Carlo records keep the Laplace rule. It costs
+``2 x 8 x`` :data:`RISK_STEPS` ADMM steps, 1.6 times the solve's own 100.
+
+Laplace. The weight is chosen by empirical Bayes, as the prior's own parameters are:
 the objective is the negative log posterior of a Laplace prior on the scaled layers' gradients,
 :math:`p(\nabla\zeta) \propto \exp(-\|\nabla\zeta\|_2 / b)` per pixel and layer, with the data in units of
 their noise, so :math:`\mu_{rel} = 1/b`; the maximum-likelihood scale of that two-dimensional Laplace law
@@ -77,15 +91,16 @@ over every pixel of every layer of the start :math:`\zeta_0` (:func:`laplace_wei
 learned noise, missed the best weight by up to 1.6 times on the panel: there the best weight's misfit lies
 anywhere from 0.2 to 1.3 times the learned noise.
 
-Known limit (issue 18): the mean gradient per pixel falls as the resolution rises, so the rule's weight grows
-with it while the best weight does not. Measured on the rendered disks, rule against best of a sweep: 0.125
-against 0.056 at 64 px, 0.357 against 0.03 on the demo's 151 px (max RE 0.048 against 0.019), 1.17 against
-0.1 at 301 px (0.069 against 0.022); the rendered room's best stays near 0.3 at 48 to 512 px. Give ``weight``
-(``--lambda``) where that matters.
+Known limit of the Laplace rule (issue 18): the mean gradient per pixel falls as the resolution rises, so its
+weight grows with it while the best weight does not. Measured on the rendered disks, rule against best of a
+sweep: 0.125 against 0.056 at 64 px, 0.357 against 0.03 on the demo's 151 px (max RE 0.048 against 0.019),
+1.17 against 0.1 at 301 px (0.069 against 0.022); the rendered room's best stays near 0.3 at 48 to 512 px.
+Give ``weight`` (``--lambda``) where that matters.
 """
 
 from __future__ import annotations
 
+import copy
 from dataclasses import dataclass
 
 import numpy as np
@@ -119,6 +134,20 @@ PENALTY = 0.03
 DC_RANK_TOLERANCE = 1e-9
 #: Ratio of the relative residuals beyond which the penalty is rebalanced (Boyd et al. use 10).
 BALANCE = 10.0
+#: Weights the risk estimate compares (:func:`risk_weight`): half decades from 1 down, each candidate's ADMM
+#: started from the last (smoother) one's iterates. The panel's best weights lie in 3e-4 .. 0.3.
+RISK_WEIGHTS = tuple(10.0 ** (-k / 2) for k in range(8))
+#: ADMM steps per candidate weight of the risk search. Measured on the 20 stacks of ``bench/panel.py``:
+#: 10 and 20 steps pick the same weight on 19, and the twentieth within 1.05x of its best max RE either way.
+RISK_STEPS = 10
+#: Size of the risk estimate's probe in units of the noise: the iterates are float32 (relative precision
+#: 6e-8 of stacks up to 1e4 noise units), so smaller probes lose the divergence to rounding. 1e-3 and 1e-2
+#: pick the same weights on the panel's white-noise and noise-free stacks.
+RISK_PROBE = 1e-2
+#: Seed of the risk estimate's probe: the same stack gives the same weight.
+RISK_SEED = 0
+#: The rules that choose an unset weight (:func:`tv`'s ``rule``).
+WEIGHT_RULES = ("laplace", "risk")
 
 
 class LayerGradient(LinearOperator):
@@ -201,13 +230,24 @@ class ScaledLayers:
         # halves the traffic (the iterates are float32 already).
         self.wh = np.ascontiguousarray(wh.transpose(1, 2, 0), dtype=np.complex64)
         self.w = self.wh.conj()
-        self.data = np.einsum("fij,fi->jf", u.conj(), fit.data_spectrum / np.sqrt(self.noise))  # U^H y~, (N, F)
         self.u = u
+        self.data = self.whitened_data(fit.data_spectrum)
         self.power = gradient_power(self.shape)
         self.power[0] = 1.0  # f = 0 is the means' fit (mean_fit), set apart
         self.inverse_power = (1.0 / self.power).astype(np.float32)
         self.multiplicity = frequency_multiplicity(operator.fft_shape)
         self.target = float(y[0].size * y.shape[0])
+
+    def whitened_data(self, data_spectrum: np.ndarray) -> np.ndarray:
+        r""":math:`U^H \hat{\tilde y}`, ``(N, F)``, of an extended stack spectrum ``(F, N)``."""
+        return np.einsum("fij,fi->jf", self.u.conj(), data_spectrum / np.sqrt(self.noise))
+
+    def for_data(self, y: np.ndarray, fit: PriorFit) -> ScaledLayers:
+        """The same scaled problem (operator, factorisation, noise) for other data ``y`` and their ``fit``
+        (:meth:`~focalstack.recon.priors.PriorFit.for_data`): the risk estimate's probe, without a new SVD."""
+        other = copy.copy(self)
+        other.y, other.fit, other.data = y, fit, self.whitened_data(fit.data_spectrum)
+        return other
 
     def spectrum(self, zeta: np.ndarray) -> np.ndarray:
         """Flattened ``rfft2`` of layer images ``(K, P_y, P_x)``: ``(K, F)``."""
@@ -243,6 +283,13 @@ class ScaledLayers:
         seen[:, 0] = self.wh[..., 0] @ mean
         return self.images(spectrum), seen
 
+    def prediction(self, seen: np.ndarray) -> np.ndarray:
+        r"""The stack :math:`B z` on the measured pixels, in data units, from :math:`W^H\hat\zeta` (``seen``)."""
+        planes = np.einsum("fij,jf->if", self.u, self.singular * seen) * np.sqrt(self.noise)[:, None]
+        stack = sfft.irfft2(planes.reshape(-1, *self.half), s=self.shape, workers=thread_count())
+        m, (ny, nx) = self.operator.margin, self.y.shape[1:]
+        return stack[:, m:m + ny, m:m + nx]
+
     def data_terms(self, seen: np.ndarray) -> tuple[float, float, float]:
         r"""``(misfit on the measured pixels / target, its norm in data units, the full-grid data term)``.
 
@@ -250,10 +297,7 @@ class ScaledLayers:
         (what ADMM minimises) is :math:`\tfrac12\|\Sigma W^H\hat\zeta - U^H\hat{\tilde y}\|^2` by
         Parseval (``U`` is unitary).
         """
-        planes = np.einsum("fij,jf->if", self.u, self.singular * seen) * np.sqrt(self.noise)[:, None]
-        stack = sfft.irfft2(planes.reshape(-1, *self.half), s=self.shape, workers=thread_count())
-        m, (ny, nx) = self.operator.margin, self.y.shape[1:]
-        r = stack[:, m:m + ny, m:m + nx] - self.y
+        r = self.prediction(seen) - self.y
         misfit = float((r**2 / self.noise[:, None, None]).sum())
         full = float((self.multiplicity * (np.abs(self.singular * seen - self.data) ** 2).sum(axis=0)).sum())
         return misfit / self.target, float(np.linalg.norm(r)), 0.5 * full / self.pixels
@@ -328,9 +372,66 @@ def laplace_weight(zeta: np.ndarray) -> float:
     return float(np.clip(1.0 / mean, *WEIGHT_RANGE)) if mean > 0 else WEIGHT_RANGE[1]
 
 
+def risk_weight(layers: ScaledLayers, start: np.ndarray) -> tuple[float, dict[float, float]]:
+    r"""The weight of least estimated prediction risk among :data:`RISK_WEIGHTS` (module docstring).
+
+    ``start`` is the prior's scaled layers for ``layers``' data. With the prior's fit held fixed, the stack
+    the layers predict, :math:`\hat y(y)`, is a map of the data alone; for white Gaussian noise of variance
+    :math:`v_i` Stein's unbiased risk estimate of :math:`E\|\hat y - B z_{true}\|^2_{V^{-1}}` per datum is
+
+    .. math:: \mathrm{SURE} = \frac1n\Big(\|\hat y(y) - y\|^2_{V^{-1}} - n
+              + \frac2\epsilon\, b^T V^{-1/2}\big(\hat y(y + \epsilon V^{1/2} b) - \hat y(y)\big)\Big),
+
+    with the divergence from one Gaussian probe :math:`b` (Ramani, Blu and Unser, IEEE Trans. Image Process.
+    17, 2008), :math:`\epsilon` = :data:`RISK_PROBE`. Each candidate runs :data:`RISK_STEPS` ADMM steps on
+    the data and on the probed data, from the last candidate's iterates. The minimum is refined by a
+    parabola through it and its neighbours in :math:`\log\mu`, kept within half a grid step.
+
+    Returns
+    -------
+    weight, risks
+        The chosen relative weight and the estimated risk of every candidate (per datum, noise units).
+    """
+    y, s = layers.y, np.sqrt(layers.noise)[:, None, None]
+    probe = np.random.default_rng(RISK_SEED).standard_normal(y.shape)
+    probed_y = y + RISK_PROBE * s * probe
+    probed_fit = layers.fit.for_data(probed_y)
+    probed = layers.for_data(probed_y, probed_fit)
+    probed_start = layer_images(layers.operator, probed_fit.mean) * layers.scale[:, None, None]
+    chains = [(problem, ADMMState.start(z.astype(np.float32)), problem.mean_fit(z))
+              for problem, z in ((layers, start), (probed, probed_start))]
+    risks = {}
+    for weight in RISK_WEIGHTS:
+        predictions = []
+        for problem, state, mean in chains:
+            admm_steps(problem, state, weight, RISK_STEPS, mean)
+            predictions.append(problem.prediction(state.seen))
+        divergence = float((probe * (predictions[1] - predictions[0]) / s).sum(dtype=np.float64)) / RISK_PROBE
+        misfit = float((((predictions[0] - y) / s) ** 2).sum(dtype=np.float64))
+        risks[weight] = (misfit - y.size + 2.0 * divergence) / y.size
+    return log_parabola_minimum(risks), risks
+
+
+def log_parabola_minimum(values: dict[float, float]) -> float:
+    """The key of the least value, moved to the vertex of the parabola through it and its neighbours in
+    ``log10`` of the keys (an even grid), by at most half a grid step."""
+    keys = sorted(values)
+    j = min(range(len(keys)), key=lambda i: values[keys[i]])
+    if j in (0, len(keys) - 1):
+        return keys[j]
+    t = np.log10(keys[j - 1:j + 2])
+    r = [values[k] for k in keys[j - 1:j + 2]]
+    curvature = r[0] - 2.0 * r[1] + r[2]
+    if not curvature > 0:
+        return keys[j]
+    step = (t[2] - t[0]) / 2.0
+    shift = float(np.clip(step / 2.0 * (r[0] - r[2]) / curvature, -step / 2.0, step / 2.0))
+    return float(10.0 ** (t[1] + shift))
+
+
 def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 10,
-       weight: float | None = None, prior_iterations: int = 12, truth: np.ndarray | None = None,
-       score=None, callback=None):
+       weight: float | None = None, rule: str = "laplace", prior_iterations: int = 12,
+       truth: np.ndarray | None = None, score=None, callback=None):
     r"""Total variation on the disparity layers, started from the learned prior (module docstring).
 
     Parameters
@@ -340,8 +441,12 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     iterations : int, default 10
         Recorded iterations, each :data:`STEPS_PER_ITERATION` ADMM steps.
     weight : float or None
-        Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it from the prior's
-        layers (:func:`laplace_weight`).
+        Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it by ``rule``.
+    rule : {"laplace", "risk"}, default "laplace"
+        The choice of an unset ``weight``: the Laplace scale of the prior's layer gradients
+        (:func:`laplace_weight`, no trial solve), or the least estimated risk (:func:`risk_weight`,
+        :data:`RISK_STEPS` ADMM steps on the data and on a probe per candidate), valid for white noise of
+        known variance and for noise-free stacks (module docstring: which the registry gives which).
     prior_iterations : int, default 12
         EM steps of the prior that gives the start, the layer weights and the learned noise.
 
@@ -358,8 +463,10 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     iterations = integer("iterations", iterations, minimum=1)
     if weight is not None:
         weight = number("tv weight", weight, low=0)  # zero would leave the layers' null space unbounded
+    if rule not in WEIGHT_RULES:
+        raise FocalstackError(f"tv weight rule must be one of {', '.join(WEIGHT_RULES)}, got {rule!r}")
     history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
-                             "choice": "laplace" if weight is None else "given"})
+                             "choice": rule if weight is None else "given"})
     record = Recorder(history, operator, truth, score, callback)  # before the prior: its time is the solve's
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     layers = ScaledLayers(operator, y, fit)
@@ -367,7 +474,10 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     mean = layers.mean_fit(start)
     state = ADMMState.start(start.astype(np.float32))
 
-    if weight is None:
+    if weight is None and rule == "risk":
+        weight, risks = risk_weight(layers, start)
+        history.notes["risk_estimates"] = {f"{w:.3g}": r for w, r in risks.items()}
+    elif weight is None:
         weight = laplace_weight(start)
     for i in range(iterations):
         # The penalty follows the residuals for the first half of the iterations only: ADMM converges
@@ -384,15 +494,18 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
 
 # ---------------------------------------------------------------------- the record of the registry
 def _run_tv(problem: Problem, *, iterations=None, lambda_=None, **common):
-    # The weight is relative to the noise already (module docstring): no conversion.
+    # The weight is relative to the noise already (module docstring): no conversion. The risk estimate
+    # holds where its noise model does: white noise of known variance, or none.
+    rule = "risk" if problem.noise_white or problem.noise_at_floor else "laplace"
     return tv(problem.operator, problem.data, noise_variance=problem.noise_variance,
-              iterations=TV.iterations if iterations is None else iterations, weight=lambda_, **common)
+              iterations=TV.iterations if iterations is None else iterations, weight=lambda_, rule=rule, **common)
 
 
-TV = Solver("tv", _run_tv, "total variation on the prior's disparity layers, weight from their gradients "
-                         "(empirical Bayes)",
+TV = Solver("tv", _run_tv, "total variation on the prior's disparity layers, weight by the least risk estimate "
+                         "(white or no noise) or their gradients' Laplace scale",
             iterations=10,
             weight_help="the TV weight relative to the square root of its data term's Lipschitz constant in the "
-                        "noise the prior learns (default: the Laplace scale of the prior's layer gradients)",
+                        "noise the prior learns (default: the least risk estimate for white or no noise, the Laplace "
+                        "scale of the prior's layer gradients otherwise)",
             weight_zero="without total variation the layers' null space is unbounded; use --solver layers for "
                         "unregularised layers")

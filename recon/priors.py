@@ -43,7 +43,7 @@ from __future__ import annotations
 
 import time
 import warnings
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 import scipy.fft as sfft
@@ -222,6 +222,14 @@ class PriorFit:
     weights: np.ndarray
     mean: np.ndarray
     notes: dict
+
+    def for_data(self, y: np.ndarray) -> PriorFit:
+        """The same prior (layer weights, spectrum, noise) with the posterior mean of other data ``y`` on the
+        same grid: the fit as a linear map of the data, as a risk estimate probes it."""
+        spectrum = self.basis.operator.extended_spectrum(y, mode="edge")
+        yf = spectrum.reshape(spectrum.shape[0], -1).T
+        return replace(self, data_spectrum=yf,
+                       mean=_posterior(self.basis.projected, self.power[:, None] * self.weights, self.noise, yf))
 
 
 def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, iterations: int = 12,

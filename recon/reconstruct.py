@@ -21,8 +21,10 @@ fits noise, and one far above it leaves signal behind, so
 * ``gd`` runs the original study's 25 steps;
 * ``prior`` needs no weight: its layer weights and noise scale are learned from the data
   (empirical Bayes), the noise never below the stated one;
-* ``tv`` starts from the prior and takes the total-variation weight of a Laplace prior on the
-  gradients of the prior's layers, its scale estimated from them (empirical Bayes).
+* ``tv`` starts from the prior and takes the total-variation weight of least risk estimate (SURE of the
+  predicted stack, the prior's fit held) for white noise of known variance and for a noise-free stack,
+  and otherwise that of a Laplace prior on the gradients of the prior's layers, its scale estimated from
+  them (empirical Bayes).
 
 Everything is scale-free: multiplying the stack by any factor multiplies the noise
 estimate by the same factor and leaves the weighted problem, and so every choice,

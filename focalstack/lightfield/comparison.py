@@ -56,7 +56,8 @@ BASELINE = "trivial baseline"
 
 #: How each solver's parameters are chosen when none is given (``focalstack.recon.reconstruct``).
 CHOICES = {"gcv": "generalised cross-validation", "gcv+discrepancy": "cross-validation and discrepancy principle",
-           "laplace": "Laplace scale of the prior's layers", "discrepancy": "discrepancy principle", "given": "given"}
+           "laplace": "Laplace scale of the prior's layers", "risk": "least risk estimate (SURE)",
+           "discrepancy": "discrepancy principle", "given": "given"}
 
 
 def _choice(settings: dict[str, Any], notes: dict[str, Any]) -> str:

@@ -2,18 +2,22 @@
 (the edges it keeps on a ray-traced stack are tested in tests/render/test_reconstruct_rendered.py).
 
 Oracles: the periodic Laplacian's eigenvalues, a dense K x K solve per frequency, an L-BFGS minimisation of the
-Huber-smoothed objective written out here, the focal-stack operator's own forward map, and the stack times 1000.
+Huber-smoothed objective written out here, the focal-stack operator's own forward map, the stack times 1000, and
+the noise-free stack (the risk the risk estimate estimates).
 """
 
 import numpy as np
 import pytest
 import scipy.fft as sfft
 from scipy.optimize import minimize
+from scipy.stats import spearmanr
 
 from focalstack.camera import Camera, Plane
 from focalstack.files import FocalStack
-from focalstack.noise import NoiseModel, add_noise
+from focalstack.noise import NoiseModel, add_noise, declare_noise
 from focalstack.recon.layer_tv import (
+    RISK_STEPS,
+    RISK_WEIGHTS,
     WEIGHT_RANGE,
     ADMMState,
     LayerGradient,
@@ -21,6 +25,8 @@ from focalstack.recon.layer_tv import (
     admm_steps,
     gradient_power,
     laplace_weight,
+    log_parabola_minimum,
+    risk_weight,
     tv,
 )
 from focalstack.recon.layers import layer_images
@@ -291,3 +297,55 @@ def test_a_given_weight_is_used_and_recorded():
     history = rec.extra["reconstruction"]["history"]
     assert history["settings"]["choice"] == "given" and history["settings"]["weight"] == 0.03
     assert len(history["residual"]) == 2
+
+
+def test_the_risk_estimate_follows_the_true_risk_of_the_predicted_stack():
+    """Stein's estimate from one probe against the risk it estimates, measured with the noise-free stack: the
+    same chain of candidate weights (RISK_STEPS ADMM steps each, warm), the misfit of its predicted stack to
+    the noise-free one in the learned noise. 48 px, 4 planes (9216 data): measured within 0.025 per datum at
+    every candidate, the same order (Spearman 1.0)."""
+    op, clean, _ = plane_problem(CAMERA)
+    _, y, _ = plane_problem(CAMERA, noise_variance=1e-4)
+    fit = fit_prior(op, y, noise_variance=1e-4)
+    layers = ScaledLayers(op, y, fit)
+    start = layer_images(op, fit.mean) * layers.scale[:, None, None]
+    weight, estimated = risk_weight(layers, start)
+    state, mean = ADMMState.start(start.astype(np.float32)), layers.mean_fit(start)
+    true = {}
+    for w in RISK_WEIGHTS:
+        admm_steps(layers, state, w, RISK_STEPS, mean)
+        true[w] = float((((layers.prediction(state.seen) - clean) ** 2) / layers.noise[:, None, None]).mean())
+    difference = max(abs(estimated[w] - true[w]) for w in RISK_WEIGHTS)
+    assert difference < 0.05, (estimated, true)
+    assert spearmanr([estimated[w] for w in RISK_WEIGHTS], [true[w] for w in RISK_WEIGHTS])[0] > 0.9
+    best = min(true, key=true.get)
+    assert best / 10**0.5 <= weight <= best * 10**0.5, (weight, true)
+
+
+def test_the_parabola_through_the_least_value_and_its_neighbours_gives_its_vertex():
+    """Values of an exact parabola in log10 of the keys: its vertex; at the grid's end, the end; a vertex
+    beyond half a step, half a step."""
+    keys = [10.0 ** (-k / 2) for k in range(6)]
+    assert log_parabola_minimum({k: (np.log10(k) + 1.3) ** 2 for k in keys}) == pytest.approx(10**-1.3)
+    assert log_parabola_minimum({k: np.log10(k) ** 2 for k in keys}) == 1.0
+    flat = {k: 1.0 for k in keys} | {keys[2]: 0.0}
+    assert log_parabola_minimum(flat) == pytest.approx(keys[2])
+    skewed = {k: 5.0 for k in keys} | {keys[2]: 0.0, keys[3]: 0.0}
+    assert log_parabola_minimum(skewed) in (pytest.approx(keys[2] / 10**0.25), pytest.approx(keys[3] * 10**0.25))
+
+
+def test_the_registry_estimates_the_risk_for_white_noise_and_keeps_the_laplace_rule_otherwise():
+    """A detector's noise record (white, of known variance) takes the risk estimate, deterministically; the same
+    data declared noise-free too (the learned misfit is its noise); without the record (noise estimated from the
+    data), the Laplace rule."""
+    op = FocalStackOperator(TINY)
+    truth = plane_lightfield(TINY, op.margin, TINY_DISPARITY, np.random.default_rng(2))
+    recorded = add_noise(FocalStack(op.forward(truth), TINY, "matched"), NoiseModel(5e4, 2.0, seed=4))
+    runs = [reconstruct(recorded, solver="tv").extra["reconstruction"]["history"] for _ in range(2)]
+    assert runs[0]["settings"]["choice"] == "risk"
+    assert runs[0]["settings"]["weight"] == runs[1]["settings"]["weight"]
+    assert len(runs[0]["notes"]["risk_estimates"]) == len(RISK_WEIGHTS)
+    noise_free = declare_noise(FocalStack(op.forward(truth), TINY, "matched"), 0.0)
+    assert reconstruct(noise_free, solver="tv").extra["reconstruction"]["history"]["settings"]["choice"] == "risk"
+    bare = FocalStack(recorded.data, TINY, "matched")
+    assert reconstruct(bare, solver="tv").extra["reconstruction"]["history"]["settings"]["choice"] == "laplace"
