@@ -115,6 +115,7 @@ from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.priors import PriorFit, fit_prior
 from focalstack.recon.problem import Problem, Solver
 from focalstack.recon.regularisation import frequency_multiplicity
+from focalstack.recon.risk import RiskEstimate
 from focalstack.threads import thread_count
 
 #: ADMM steps per recorded iteration (the light field is made only when it is recorded).
@@ -140,12 +141,6 @@ RISK_WEIGHTS = tuple(10.0 ** (-k / 2) for k in range(8))
 #: ADMM steps per candidate weight of the risk search. Measured on the 20 stacks of ``bench/panel.py``:
 #: 10 and 20 steps pick the same weight on 19, and the twentieth within 1.05x of its best max RE either way.
 RISK_STEPS = 10
-#: Size of the risk estimate's probe in units of the noise: the iterates are float32 (relative precision
-#: 6e-8 of stacks up to 1e4 noise units), so smaller probes lose the divergence to rounding. 1e-3 and 1e-2
-#: pick the same weights on the panel's white-noise and noise-free stacks.
-RISK_PROBE = 1e-2
-#: Seed of the risk estimate's probe: the same stack gives the same weight.
-RISK_SEED = 0
 #: The rules that choose an unset weight (:func:`tv`'s ``rule``).
 WEIGHT_RULES = ("laplace", "risk")
 
@@ -286,9 +281,7 @@ class ScaledLayers:
     def prediction(self, seen: np.ndarray) -> np.ndarray:
         r"""The stack :math:`B z` on the measured pixels, in data units, from :math:`W^H\hat\zeta` (``seen``)."""
         planes = np.einsum("fij,jf->if", self.u, self.singular * seen) * np.sqrt(self.noise)[:, None]
-        stack = sfft.irfft2(planes.reshape(-1, *self.half), s=self.shape, workers=thread_count())
-        m, (ny, nx) = self.operator.margin, self.y.shape[1:]
-        return stack[:, m:m + ny, m:m + nx]
+        return self.operator.stack_of_spectrum(planes.reshape(-1, *self.half))
 
     def data_terms(self, seen: np.ndarray) -> tuple[float, float, float]:
         r"""``(misfit on the measured pixels / target, its norm in data units, the full-grid data term)``.
@@ -382,21 +375,20 @@ def risk_weight(layers: ScaledLayers, start: np.ndarray) -> tuple[float, dict[fl
     .. math:: \mathrm{SURE} = \frac1n\Big(\|\hat y(y) - y\|^2_{V^{-1}} - n
               + \frac2\epsilon\, b^T V^{-1/2}\big(\hat y(y + \epsilon V^{1/2} b) - \hat y(y)\big)\Big),
 
-    with the divergence from one Gaussian probe :math:`b` (Ramani, Blu and Unser, IEEE Trans. Image Process.
-    17, 2008), :math:`\epsilon` = :data:`RISK_PROBE`. Each candidate runs :data:`RISK_STEPS` ADMM steps on
-    the data and on the probed data, from the last candidate's iterates. The minimum is refined by a
-    parabola through it and its neighbours in :math:`\log\mu`, kept within half a grid step.
+    with the divergence from one Gaussian probe (:class:`~focalstack.recon.risk.RiskEstimate`, weighted by the
+    noise, :math:`\epsilon` its ``SURE_STEP``). Each candidate runs :data:`RISK_STEPS` ADMM steps on the data
+    and on the probed data, from the last candidate's iterates. The minimum is refined by a parabola through
+    it and its neighbours in :math:`\log\mu`, kept within half a grid step.
 
     Returns
     -------
     weight, risks
         The chosen relative weight and the estimated risk of every candidate (per datum, noise units).
     """
-    y, s = layers.y, np.sqrt(layers.noise)[:, None, None]
-    probe = np.random.default_rng(RISK_SEED).standard_normal(y.shape)
-    probed_y = y + RISK_PROBE * s * probe
-    probed_fit = layers.fit.for_data(probed_y)
-    probed = layers.for_data(probed_y, probed_fit)
+    y = layers.y
+    risk = RiskEstimate(y, layers.noise, whitened=True)
+    probed_fit = layers.fit.for_data(risk.data)
+    probed = layers.for_data(risk.data, probed_fit)
     probed_start = layer_images(layers.operator, probed_fit.mean) * layers.scale[:, None, None]
     chains = [(problem, ADMMState.start(z.astype(np.float32)), problem.mean_fit(z))
               for problem, z in ((layers, start), (probed, probed_start))]
@@ -406,9 +398,7 @@ def risk_weight(layers: ScaledLayers, start: np.ndarray) -> tuple[float, dict[fl
         for problem, state, mean in chains:
             admm_steps(problem, state, weight, RISK_STEPS, mean)
             predictions.append(problem.prediction(state.seen))
-        divergence = float((probe * (predictions[1] - predictions[0]) / s).sum(dtype=np.float64)) / RISK_PROBE
-        misfit = float((((predictions[0] - y) / s) ** 2).sum(dtype=np.float64))
-        risks[weight] = (misfit - y.size + 2.0 * divergence) / y.size
+        risks[weight] = risk.per_datum(predictions[0] - y, *predictions)
     return log_parabola_minimum(risks), risks
 
 
@@ -430,7 +420,7 @@ def log_parabola_minimum(values: dict[float, float]) -> float:
 
 
 def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 10,
-       weight: float | None = None, rule: str = "laplace", prior_iterations: int = 12,
+       weight: float | None = None, weight_rule: str = "laplace", prior_iterations: int = 12,
        truth: np.ndarray | None = None, score=None, callback=None):
     r"""Total variation on the disparity layers, started from the learned prior (module docstring).
 
@@ -442,7 +432,7 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
         Recorded iterations, each :data:`STEPS_PER_ITERATION` ADMM steps.
     weight : float or None
         Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it by ``rule``.
-    rule : {"laplace", "risk"}, default "laplace"
+    weight_rule : {"laplace", "risk"}, default "laplace"
         The choice of an unset ``weight``: the Laplace scale of the prior's layer gradients
         (:func:`laplace_weight`, no trial solve), or the least estimated risk (:func:`risk_weight`,
         :data:`RISK_STEPS` ADMM steps on the data and on a probe per candidate), valid for white noise of
@@ -463,18 +453,21 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     iterations = integer("iterations", iterations, minimum=1)
     if weight is not None:
         weight = number("tv weight", weight, low=0)  # zero would leave the layers' null space unbounded
-    if rule not in WEIGHT_RULES:
-        raise FocalstackError(f"tv weight rule must be one of {', '.join(WEIGHT_RULES)}, got {rule!r}")
+    if weight_rule not in WEIGHT_RULES:
+        raise FocalstackError(f"tv weight rule must be one of {', '.join(WEIGHT_RULES)}, got {weight_rule!r}")
     history = History("tv", {"iterations": iterations, "steps_per_iteration": STEPS_PER_ITERATION,
-                             "choice": rule if weight is None else "given"})
+                             "choice": weight_rule if weight is None else "given"})
     record = Recorder(history, operator, truth, score, callback)  # before the prior: its time is the solve's
+    # The prior's spectrum by its evidence, also where the prior solver takes the risk's (white noise): with
+    # the risk's, tv measured worse on the panel's disks at 1e6 photons (max RE 0.0110 and 0.0078 against
+    # 0.0097 and 0.0066), better at 1e4 on the 64 px disks only (0.026 against 0.029).
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     layers = ScaledLayers(operator, y, fit)
     start = layer_images(operator, fit.mean) * layers.scale[:, None, None]
     mean = layers.mean_fit(start)
     state = ADMMState.start(start.astype(np.float32))
 
-    if weight is None and rule == "risk":
+    if weight is None and weight_rule == "risk":
         weight, risks = risk_weight(layers, start)
         history.notes["risk_estimates"] = {f"{w:.3g}": r for w, r in risks.items()}
     elif weight is None:
@@ -498,7 +491,8 @@ def _run_tv(problem: Problem, *, iterations=None, lambda_=None, **common):
     # holds where its noise model does: white noise of known variance, or none.
     rule = "risk" if problem.noise_white or problem.noise_at_floor else "laplace"
     return tv(problem.operator, problem.data, noise_variance=problem.noise_variance,
-              iterations=TV.iterations if iterations is None else iterations, weight=lambda_, rule=rule, **common)
+              iterations=TV.iterations if iterations is None else iterations, weight=lambda_, weight_rule=rule,
+              **common)
 
 
 TV = Solver("tv", _run_tv, "total variation on the prior's disparity layers, weight by the least risk estimate "

@@ -378,14 +378,19 @@ class FocalStackOperator(LinearOperator):
         out[:, m:m + stack.shape[1], m:m + stack.shape[2]] = stack
         return out
 
-    # ------------------------------------------------------------------ LinearOperator
-    def _forward(self, x: np.ndarray) -> np.ndarray:
-        stack = sfft.irfft2(self.spectral_forward(self.to_spectrum(x)), s=self.fft_shape, workers=thread_count())
+    def stack_of_spectrum(self, spectrum: np.ndarray) -> np.ndarray:
+        """The stack on the measured pixels from its spectrum on the FFT grid, ``(N, P_y, P_xr)``: the inverse
+        of :meth:`extended_spectrum` on the interior."""
+        stack = sfft.irfft2(spectrum, s=self.fft_shape, workers=thread_count())
         if self.boundary == "periodic":
             return stack
         m = self.margin
         ny, nx = self.camera.resolution
         return stack[:, m:m + ny, m:m + nx]
+
+    # ------------------------------------------------------------------ LinearOperator
+    def _forward(self, x: np.ndarray) -> np.ndarray:
+        return self.stack_of_spectrum(self.spectral_forward(self.to_spectrum(x)))
 
     def _adjoint(self, y: np.ndarray) -> np.ndarray:
         spectrum = sfft.rfft2(self.embed(y), s=self.fft_shape, workers=thread_count())

@@ -14,7 +14,7 @@ so only ``N x N`` systems are solved.
     Levin and Durand (CVPR 2010): the spectrum of a Lambertian scene inside the working
     range lies on a 3D subset of the 4D light-field spectrum. As a Gaussian prior
     :math:`z_k(f) \sim \mathcal{CN}(0, P(f)\,d_k)` with the spatial spectrum
-    :math:`P(f) = 1/(|f|^2 + f_0^2)` and layer weights ``d_k``, and plane noise of
+    :math:`P(f) = (|f|^2 + f_0^2)^{-\gamma}` and layer weights ``d_k``, and plane noise of
     variance :math:`v_i`, the posterior mean is
 
     .. math:: x(f) = E\,P D B^H \big(B\,P D\,B^H + V\big)^{-1} y(f),
@@ -29,7 +29,11 @@ so only ``N x N`` systems are solved.
     A noise scale is learned beside them (MacKay's update). It starts from the larger of the
     stated noise and the data's own estimate and never falls below the stated noise, so a
     noise-free stack (whose stated noise is the float floor) is fitted at the level of its
-    model error: the noise the data show.
+    model error: the noise the data show. The exponent :math:`\gamma` is chosen among
+    :data:`SPECTRAL_EXPONENTS` after a short EM for each: by the evidence, or, where the noise
+    is white and known, by the risk estimate of the stack it predicts
+    (:class:`~focalstack.recon.risk.RiskEstimate`), since the evidence rates the Gaussian model
+    and not the light field it returns.
 
 :func:`layers` -- Fourier disparity layers
     Le Pendu, Guillemot and Smolic (IEEE TIP 2019): the light field is the sum of the
@@ -55,6 +59,7 @@ from focalstack.recon.layers import LayerBasis, layer_disparities, layers_to_lig
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.problem import Problem, Solver
 from focalstack.recon.regularisation import data_chosen_weight, frequency_multiplicity, noise_spectrum
+from focalstack.recon.risk import RiskEstimate
 from focalstack.recon.weighting import estimate_noise
 
 
@@ -109,6 +114,8 @@ RELAXATION = 3.0
 SPECTRAL_EXPONENTS = (1.0, 1.5, 2.0)
 #: EM steps per exponent before the choice.
 SELECTION_ITERATIONS = 6
+#: The rules that choose the exponent (:func:`fit_prior`'s ``exponent_rule``).
+EXPONENT_RULES = ("evidence", "risk")
 #: Learned noise scale above which the prior warns that the data do not follow its model. Measured:
 #: 1 to 1.3 on rendered disks and room (demo, full size, 128 px room), 8.3 on a scene whose parallax
 #: differs in x and y (no Lambertian layer explains it).
@@ -232,9 +239,27 @@ class PriorFit:
                        mean=_posterior(self.basis.projected, self.power[:, None] * self.weights, self.noise, yf))
 
 
+def _stack_risk(operator: FocalStackOperator, b: np.ndarray, y: np.ndarray, spectra: tuple[np.ndarray, np.ndarray],
+                prior_variance: np.ndarray, noise: np.ndarray, risk: RiskEstimate) -> float:
+    """The risk estimate of the posterior mean's stack, from the data's and the probed data's spectra ``(F, N)``."""
+    shape = (y.shape[0], operator.fft_shape[0], -1)
+    stacks = [operator.stack_of_spectrum(np.einsum("fik,fk->if", b, _posterior(b, prior_variance, noise, yf))
+                                         .reshape(shape)) for yf in spectra]
+    return risk.per_datum(stacks[0] - y, *stacks)
+
+
 def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, iterations: int = 12,
-              disparities: np.ndarray | None = None, spectral_exponent: float | None = None) -> PriorFit:
-    """Learn the layer weights, noise scale and spectral exponent of :func:`prior` from the data ``y``."""
+              disparities: np.ndarray | None = None, spectral_exponent: float | None = None,
+              exponent_rule: str = "evidence") -> PriorFit:
+    """Learn the layer weights, noise scale and spectral exponent of :func:`prior` from the data ``y``.
+
+    ``exponent_rule`` chooses the exponent among :data:`SPECTRAL_EXPONENTS` after the short EM of each:
+    ``"evidence"`` (least negative log evidence) or ``"risk"`` (least risk estimate of the posterior mean's
+    stack, :class:`~focalstack.recon.risk.RiskEstimate` in ``noise_variance``: for white noise of known
+    variance only, where it holds; module docstring).
+    """
+    if exponent_rule not in EXPONENT_RULES:
+        raise FocalstackError(f"exponent rule must be one of {', '.join(EXPONENT_RULES)}, got {exponent_rule!r}")
     basis = operator.layer_basis(disparities)
     # The noise the EM starts from: the stated noise, or the data's own estimate where that is larger
     # (a noise-free stack states only the float floor); the learned scale never falls below the stated noise.
@@ -247,8 +272,11 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
     yf = spectrum.reshape(spectrum.shape[0], -1).T
     multiplicity = frequency_multiplicity(operator.fft_shape)
     exponents = SPECTRAL_EXPONENTS if spectral_exponent is None else (float(spectral_exponent),)
-    # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data
-    # find likeliest (lowest negative log evidence) goes on (measured: the disks pick 1.5, the room 2).
+    # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data find likeliest
+    # (lowest negative log evidence) goes on, or where the noise is known and white the one of least risk: the
+    # evidence rates the Gaussian model, not the light field it returns (measured on bench/panel.py's stacks: the
+    # evidence picks 2 on the disks, 1 to 1.5 on the room; on the 64 px disks at 1e4 photons its 2 gives max RE
+    # 0.048, the risk's 1 0.037).
     trials = {}
     for exponent in exponents:
         power = spatial_spectrum(operator.fft_shape, exponent).reshape(-1)
@@ -257,6 +285,14 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
                                           min_noise_scale=min_scale)
         trials[exponent] = (power, *state)
     exponent = min(trials, key=lambda e: trials[e][3][-1] if trials[e][3] else 0.0)
+    risks = {}
+    if exponent_rule == "risk" and len(trials) > 1:
+        risk = RiskEstimate(y, stated, whitened=True)
+        probed = operator.extended_spectrum(risk.data, mode="edge")
+        spectra = (yf, probed.reshape(probed.shape[0], -1).T)
+        risks = {e: _stack_risk(operator, b, y, spectra, power[:, None] * weights, scale * noise, risk)
+                 for e, (power, weights, scale, _) in trials.items()}
+        exponent = min(risks, key=risks.get)
     power, weights, noise_scale, evidence = trials[exponent]
     if len(exponents) > 1 and iterations > SELECTION_ITERATIONS:
         weights, noise_scale, more = expectation_maximisation(b, yf, power, noise, multiplicity,
@@ -267,6 +303,7 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
     notes = dict(disparities=basis.disparities.tolist(), layer_weights=(weights / weights.max()).tolist(),
                  negative_log_evidence=evidence, noise_scale=noise_scale, spectral_exponent=exponent,
                  exponent_evidence={str(e): (trial[3][-1] if trial[3] else None) for e, trial in trials.items()},
+                 exponent_rule=exponent_rule, exponent_risk={str(e): r for e, r in risks.items()},
                  warnings=[])
     # The model error the learned noise adds, relative to the data: what tells a misfit from a tiny stated noise.
     model_error = float(np.sqrt(max(noise_scale - 1.0, 0.0) * reference.mean() / max(np.mean(y**2), 1e-300)))
@@ -284,7 +321,7 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
 
 def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 12,
           disparities: np.ndarray | None = None, spectral_exponent: float | None = None,
-          truth: np.ndarray | None = None, score=None, callback=None):
+          exponent_rule: str = "evidence", truth: np.ndarray | None = None, score=None, callback=None):
     r"""Dimensionality-gap Wiener filter with layer weights learned from the data (empirical Bayes).
 
     Parameters
@@ -298,7 +335,9 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         Layer disparities [pixels per view step]; default :func:`layer_disparities`.
     spectral_exponent : float or None
         :math:`\gamma` of :func:`spatial_spectrum`; ``None`` picks it among
-        :data:`SPECTRAL_EXPONENTS` by the evidence after :data:`SELECTION_ITERATIONS` EM steps.
+        :data:`SPECTRAL_EXPONENTS` after :data:`SELECTION_ITERATIONS` EM steps by ``exponent_rule``.
+    exponent_rule : {"evidence", "risk"}, default "evidence"
+        :func:`fit_prior`'s: the evidence, or the risk estimate (white noise of known variance only).
 
     Returns
     -------
@@ -313,7 +352,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     history = History("prior", {"iterations": iterations})
     record = Recorder(history, operator, truth, score, callback)  # before the fit: its time is the solve's
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=iterations, disparities=disparities,
-                    spectral_exponent=spectral_exponent)
+                    spectral_exponent=spectral_exponent, exponent_rule=exponent_rule)
     history.settings["layers"] = int(fit.basis.disparities.size)
     x = layers_to_lightfield(fit.basis, fit.mean)
     norm = float(np.linalg.norm(operator.forward(x) - y))
@@ -370,9 +409,15 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
 
 
 # ---------------------------------------------------------------------- the records of the registry
+def exponent_rule_for(problem: Problem) -> str:
+    """The spectrum's choice for a problem: the risk estimate where the noise is white and known, else the evidence."""
+    return "risk" if problem.noise_white else "evidence"
+
+
 def _run_prior(problem: Problem, *, iterations=None, lambda_=None, **common):
     return prior(problem.operator, problem.data, noise_variance=problem.noise_variance,
-                 iterations=PRIOR.iterations if iterations is None else iterations, **common)
+                 iterations=PRIOR.iterations if iterations is None else iterations,
+                 exponent_rule=exponent_rule_for(problem), **common)
 
 
 def _run_layers(problem: Problem, *, iterations=None, lambda_=None, **common):

@@ -7,7 +7,7 @@ r"""Light field from a focal stack: solvers with one signature.
   iterations, optionally projected onto :math:`x \ge 0` at every step.
 * :func:`fista` -- the same problem, accelerated (Beck and Teboulle, 2009) and projected
   onto :math:`x \ge 0`, stopped when the residual reaches the noise (``stop_residual``) or at
-  the least risk estimate (``risk_variance``, :class:`RiskEstimate`).
+  the least risk estimate (``risk_variance``, :class:`~focalstack.recon.risk.RiskEstimate`).
 * :func:`cg` -- CGLS (conjugate gradients on the normal equations) for
   :math:`\min \|Ax-y\|^2 + \lambda\|x\|^2`, stopped as :func:`fista` or when
   :math:`\|A^T r - \lambda x\|` falls below ``tol`` times :math:`\|A^T y\|`.
@@ -42,6 +42,7 @@ from focalstack.recon.linop import LinearOperator
 from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.problem import Problem, Solver
 from focalstack.recon.regularisation import data_chosen_weight
+from focalstack.recon.risk import RiskEstimate
 
 #: Safety factor on ``||A||^2`` in the step check of ``gd`` and ``fista``: exact (an upper bound) for a
 #: FocalStackOperator, but estimated from below by power iteration for other operators.
@@ -132,36 +133,7 @@ def gd(operator: LinearOperator, data: np.ndarray, *, iterations: int = 25, step
     return x, history
 
 
-class RiskEstimate:
-    r"""Monte-Carlo SURE of the predicted stack (Ramani, Blu and Unser, IEEE TIP 2008), for stopping an iteration.
-
-    For data ``y`` with white noise of variance ``v_i`` per pixel of plane ``i`` and an iterate
-    :math:`\hat\mu_k = A x_k(y)`, Stein's unbiased estimate of :math:`E\|\hat\mu_k - A x_{true}\|^2` is
-
-    .. math:: \mathrm{SURE}_k = \|\hat\mu_k - y\|^2 - \mathrm{tr}\,V + 2\,\mathrm{tr}(V J_k),
-              \qquad \mathrm{tr}(V J_k) \approx b^T\big(\hat\mu_k(y + \epsilon b) - \hat\mu_k(y)\big)/\epsilon,
-
-    ``b ~ N(0, V)``: the divergence by one shadow solve on the perturbed data ``y + eps b``
-    (``eps`` = :data:`SURE_STEP`), which doubles the cost of each iteration. The iteration stops
-    once the estimate has not fallen for :data:`SURE_PATIENCE` iterations and returns the iterate
-    where it was least. It needs the noise to be white with the stated variance (detector noise, a
-    declared noise): Monte Carlo noise is zero on a black background and large on bright surfaces.
-    """
-
-    def __init__(self, data: np.ndarray, variance: np.ndarray, *, seed: int = 0) -> None:
-        v = np.broadcast_to(np.asarray(variance, dtype=float), (data.shape[0],))
-        self.probe = np.random.default_rng(seed).standard_normal(data.shape) * np.sqrt(v)[:, None, None]
-        self.trace = float(v.sum()) * float(np.prod(data.shape[1:]))
-        self.data = data + SURE_STEP * self.probe
-
-    def __call__(self, residual: np.ndarray, prediction: np.ndarray, shadow_prediction: np.ndarray) -> float:
-        """SURE of an iterate from its residual ``A x - y`` and both predictions ``A x``."""
-        divergence = float(np.vdot(self.probe, shadow_prediction - prediction)) / SURE_STEP
-        return float(np.vdot(residual, residual)) - self.trace + 2.0 * divergence
-
-
-#: Perturbation of the shadow solve, in units of the noise, and the iterations the risk may rise before a stop.
-SURE_STEP = 0.05
+#: The iterations the risk may rise before a stop.
 SURE_PATIENCE = 10
 
 
@@ -248,7 +220,7 @@ def fista(operator: LinearOperator, data: np.ndarray, *, iterations: int = 200, 
         by the discrepancy principle).
     risk_variance : float or array of N floats or None
         Per-plane variance of white noise in ``data``: stop at the least risk estimate instead
-        (:class:`RiskEstimate`). With neither, every iteration runs.
+        (:class:`~focalstack.recon.risk.RiskEstimate`). With neither, every iteration runs.
     step : float or None
         Default ``1 / ||A||^2``.
     start : callable or None
@@ -329,7 +301,7 @@ def cg(operator: LinearOperator, data: np.ndarray, *, iterations: int = 100, tol
         itself a regularisation, and its iterates past the noise level fit noise).
     risk_variance : float or array of N floats or None
         Per-plane variance of white noise in ``data``: stop at the least risk estimate instead
-        (:class:`RiskEstimate`, with a shadow CGLS on the perturbed data).
+        (:class:`~focalstack.recon.risk.RiskEstimate`, with a shadow CGLS on the perturbed data).
     start : callable or None
         The start as a linear function of the data (as :func:`fista`'s); default zero.
     """

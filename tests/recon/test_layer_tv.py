@@ -13,6 +13,7 @@ from scipy.optimize import minimize
 from scipy.stats import spearmanr
 
 from focalstack.camera import Camera, Plane
+from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack
 from focalstack.noise import NoiseModel, add_noise, declare_noise
 from focalstack.recon.layer_tv import (
@@ -33,8 +34,8 @@ from focalstack.recon.layers import layer_images
 from focalstack.recon.linop import dot_test
 from focalstack.recon.metrics import refocusing_score
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.priors import fit_prior, prior
-from focalstack.recon.reconstruct import reconstruct
+from focalstack.recon.priors import SPECTRAL_EXPONENTS, fit_prior, prior
+from focalstack.recon.reconstruct import problem, reconstruct
 
 CAMERA = Camera(0.05, 0.006, 20e-6, (48, 48),
                 (Plane.graphene(0.0516), Plane.graphene(0.0533), Plane.graphene(0.0551), Plane.opaque(0.0589)),
@@ -349,3 +350,23 @@ def test_the_registry_estimates_the_risk_for_white_noise_and_keeps_the_laplace_r
     assert reconstruct(noise_free, solver="tv").extra["reconstruction"]["history"]["settings"]["choice"] == "risk"
     bare = FocalStack(recorded.data, TINY, "matched")
     assert reconstruct(bare, solver="tv").extra["reconstruction"]["history"]["settings"]["choice"] == "laplace"
+
+
+def test_the_prior_chooses_its_spectrum_by_the_risk_for_white_noise_and_by_the_evidence_otherwise():
+    """A stack with a detector's record (white noise) takes the exponent of least risk estimate, the same stack
+    without it the least negative log evidence; each records why. An unknown rule is refused in one line."""
+    op = FocalStackOperator(TINY)
+    truth = plane_lightfield(TINY, op.margin, TINY_DISPARITY, np.random.default_rng(2))
+    recorded = add_noise(FocalStack(op.forward(truth), TINY, "matched"), NoiseModel(5e4, 2.0, seed=4))
+    notes = reconstruct(recorded, solver="prior").extra["reconstruction"]["history"]["notes"]
+    risks = {float(e): r for e, r in notes["exponent_risk"].items()}
+    assert notes["exponent_rule"] == "risk" and sorted(risks) == sorted(SPECTRAL_EXPONENTS)
+    assert notes["spectral_exponent"] == min(risks, key=risks.get)
+    bare = reconstruct(FocalStack(recorded.data, TINY, "matched"), solver="prior")
+    bare_notes = bare.extra["reconstruction"]["history"]["notes"]
+    evidence = {float(e): v for e, v in bare_notes["exponent_evidence"].items()}
+    assert bare_notes["exponent_rule"] == "evidence" and not bare_notes["exponent_risk"]
+    assert bare_notes["spectral_exponent"] == min(evidence, key=evidence.get)
+    prob = problem(recorded)[1][0]
+    with pytest.raises(FocalstackError, match="exponent rule must be one of evidence, risk"):
+        fit_prior(prob.operator, prob.data, noise_variance=prob.noise_variance, exponent_rule="bayes")
