@@ -69,33 +69,33 @@ plane and heavy-tailed; noise estimated from the data).
 Risk. With the prior's fit held fixed, :func:`risk_weight` estimates the risk of the predicted stack
 (Stein's unbiased risk estimate, one Monte Carlo probe for the divergence) for each of :data:`RISK_WEIGHTS`,
 warm-started from weight to weight, and keeps the least (refined in :math:`\log\mu`). Measured on the 20
-stacks of ``bench/panel.py`` against the best of a sweep with the truth: within 1.2x on each of its 12
-white-noise and noise-free stacks, where the Laplace rule was up to 1.98x; on the rendered stacks it picks
-too small a weight for the room (1.31x at 48 px: the stack does not see the light-field error a larger
-weight removes), which is why the Monte Carlo records keep the Laplace rule. It costs
+stacks of ``bench/panel.py`` against the best of a sweep with the truth: within 1.26x on each of its 12
+white-noise and noise-free stacks, where the Laplace rule was up to 1.6x (the per-layer rule before it:
+1.98x); on the rendered stacks it picks too small a weight for the room (1.31x at 48 px: the stack does not
+see the light-field error a larger weight removes), which is why the Monte Carlo records keep the Laplace
+rule. It costs
 ``2 x 8 x`` :data:`RISK_STEPS` ADMM steps, 1.6 times the solve's own 100.
 
-Laplace. The weight is chosen by empirical Bayes, as the prior's own parameters are:
-the objective is the negative log posterior of a Laplace prior on the scaled layers' gradients,
-:math:`p(\nabla\zeta) \propto \exp(-\|\nabla\zeta\|_2 / b)` per pixel and layer, with the data in units of
-their noise, so :math:`\mu_{rel} = 1/b`; the maximum-likelihood scale of that two-dimensional Laplace law
-from gradients :math:`g` is :math:`\hat b = \overline{\|g\|}/2`. The gradients at hand are those of the
-prior's posterior mean, which its Wiener filter shrinks, so the scale is taken twice that (one free factor,
-chosen on the 64 px rendered disks of ``bench/panel.py``: max RE 0.0255 there against 0.0295 with the
-plain estimate):
+Laplace. The objective is the negative log posterior of a Laplace prior on the scene's gradients in its
+layers, :math:`p \propto \exp(-\sum_k \|\nabla\zeta_k\|_2 / b)` per pixel, with the data in units of their
+noise, so :math:`\mu_{rel} = 1/b`. The scale is estimated from the prior's posterior mean as the gradient
+per pixel summed over the layers (:func:`laplace_weight`):
 
-.. math:: \mu_{rel} = 1 / \overline{\|\nabla\zeta_0\|_2}
+.. math:: \mu_{rel} = \kappa \,/\, \overline{\textstyle\sum_k \|\nabla\zeta_{0,k}(\mathbf x)\|_2}
 
-over every pixel of every layer of the start :math:`\zeta_0` (:func:`laplace_weight`), clipped to
-:data:`WEIGHT_RANGE`. It needs no trial solve. The rule it replaced, the discrepancy principle on the
-learned noise, missed the best weight by up to 1.6 times on the panel: there the best weight's misfit lies
-anywhere from 0.2 to 1.3 times the learned noise.
-
-Known limit of the Laplace rule (issue 18): the mean gradient per pixel falls as the resolution rises, so its
-weight grows with it while the best weight does not. Measured on the rendered disks, rule against best of a
-sweep: 0.125 against 0.056 at 64 px, 0.357 against 0.03 on the demo's 151 px (max RE 0.048 against 0.019),
-1.17 against 0.1 at 301 px (0.069 against 0.022); the rendered room's best stays near 0.3 at 48 to 512 px.
-Give ``weight`` (``--lambda``) where that matters.
+over every pixel of the start :math:`\zeta_0`, clipped to :data:`WEIGHT_RANGE`, with one factor
+:math:`\kappa` (:data:`LAPLACE_FACTOR`, chosen on the 64 px rendered disks of ``bench/panel.py``, where the
+best weight is 0.056). It needs no trial solve. The sum makes the weight independent of how many layers the
+working range is cut into: empty layers add nothing, where the maximum-likelihood scale of a per-layer law,
+:math:`\hat b = \overline{\|\nabla\zeta_k\|}/2` over layers and pixels (the rule this one replaced, with
+the scale taken twice that), falls with every layer added, and :math:`K` grows with the views and the
+resolution (8 layers at 48 px x 5 x 5 views, 26 on the demo's 151 px x 11 x 11, 50 at 301 px x 11 x 11).
+Measured, weight and max RE against the best of a sweep: the demo's stack 0.068 and 0.0205 (the per-layer
+rule: 0.357 and 0.048; best 0.03 and 0.019); the full-size disks (301 px, 11 x 11 views) 0.117 and 0.022
+(per-layer: 1.17 and 0.069; best 0.1 and 0.022); on the panel's eight ray-traced stacks within 1.23 times
+the best everywhere (the per-layer rule: 1.28 and 1.39 on the 48 px disks). Before either, the discrepancy
+principle on the learned noise missed the best weight by up to 1.6 times on the panel: there the best
+weight's misfit lies anywhere from 0.2 to 1.3 times the learned noise.
 """
 
 from __future__ import annotations
@@ -123,6 +123,8 @@ STEPS_PER_ITERATION = 10
 #: Range of the data-chosen relative weight ``mu_rel`` (:func:`laplace_weight`; a constant scene has no
 #: gradient, and any weight gives its light field).
 WEIGHT_RANGE = (1e-5, 1e1)
+#: The Laplace rule's factor (:func:`laplace_weight`), chosen on the 64 px rendered disks of ``bench/panel.py``.
+LAPLACE_FACTOR = 5.0
 #: Smallest relative layer weight ``d_k / max d`` in the TV weights: an unused layer costs at most 100x.
 LAYER_WEIGHT_FLOOR = 1e-4
 #: ADMM penalty over the weight where it starts, ``kappa = rho / mu_rel``: the shrinkage threshold is
@@ -357,12 +359,13 @@ def admm_steps(layers: ScaledLayers, state: ADMMState, mu_rel: float, steps: int
 
 
 def laplace_weight(zeta: np.ndarray) -> float:
-    r"""The relative TV weight :math:`1 / \overline{\|\nabla\zeta\|_2}` of scaled layer images ``zeta``
-    (``(K, P_y, P_x)``, periodic differences as :class:`LayerGradient`), clipped to :data:`WEIGHT_RANGE`
-    (module docstring: the Laplace scale of their gradients)."""
+    r"""The relative TV weight :math:`\kappa / \overline{\sum_k \|\nabla\zeta_k\|_2}` of scaled layer images
+    ``zeta`` (``(K, P_y, P_x)``, periodic differences as :class:`LayerGradient`, the mean over pixels of the
+    gradient summed over the layers, :math:`\kappa` = :data:`LAPLACE_FACTOR`), clipped to :data:`WEIGHT_RANGE`
+    (module docstring: the Laplace scale of the scene's gradients)."""
     g = LayerGradient(zeta.shape).forward(np.asarray(zeta, dtype=np.float64))
-    mean = float(np.hypot(g[0], g[1]).mean(dtype=np.float64))
-    return float(np.clip(1.0 / mean, *WEIGHT_RANGE)) if mean > 0 else WEIGHT_RANGE[1]
+    mean = float(np.hypot(g[0], g[1]).sum(axis=0).mean(dtype=np.float64))
+    return float(np.clip(LAPLACE_FACTOR / mean, *WEIGHT_RANGE)) if mean > 0 else WEIGHT_RANGE[1]
 
 
 def risk_weight(layers: ScaledLayers, start: np.ndarray) -> tuple[float, dict[float, float]]:

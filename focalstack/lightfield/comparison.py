@@ -56,7 +56,7 @@ BASELINE = "trivial baseline"
 
 #: How each solver's parameters are chosen when none is given (``focalstack.recon.reconstruct``).
 CHOICES = {"gcv": "generalised cross-validation", "gcv+discrepancy": "cross-validation and discrepancy principle",
-           "laplace": "Laplace scale of the prior's layers", "risk": "least risk estimate (SURE)",
+           "laplace": "Laplace scale of the prior's summed layer gradients", "risk": "least risk estimate (SURE)",
            "discrepancy": "discrepancy principle", "given": "given"}
 
 

@@ -17,6 +17,7 @@ from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack
 from focalstack.noise import NoiseModel, add_noise, declare_noise
 from focalstack.recon.layer_tv import (
+    LAPLACE_FACTOR,
     RISK_STEPS,
     RISK_WEIGHTS,
     WEIGHT_RANGE,
@@ -227,14 +228,17 @@ def noisy_plane_tv():
     return op, stack, truth, x, history
 
 
-def test_the_laplace_weight_is_the_reciprocal_mean_gradient_of_a_sinusoid():
-    """A sinusoid of amplitude a and period P along x: its forward differences have magnitude
-    2 a sin(pi/P) |cos|, whose mean over a period is (4 a / pi) sin(pi / P)."""
+def test_the_laplace_weight_is_its_factor_over_the_mean_summed_gradient_of_a_sinusoid():
+    """A sinusoid of amplitude a and period P along x in two layers: each layer's forward differences have
+    magnitude 2 a sin(pi/P) |cos|, whose mean over a period is (4 a / pi) sin(pi / P); summed over the layers,
+    twice that. Empty layers add no gradient, so they leave the weight as it is."""
     period, amplitude = 256, 30.0
     x = np.arange(period)
     zeta = np.broadcast_to(amplitude * np.sin(2 * np.pi * x / period), (2, 16, period)).copy()
-    expected = 1.0 / (4 * amplitude / np.pi * np.sin(np.pi / period))
+    expected = LAPLACE_FACTOR / (2 * 4 * amplitude / np.pi * np.sin(np.pi / period))
     assert laplace_weight(zeta) == pytest.approx(expected, rel=1e-3)
+    padded = np.concatenate([zeta, np.zeros((5, 16, period))])
+    assert laplace_weight(padded) == pytest.approx(laplace_weight(zeta), rel=1e-12)
     assert laplace_weight(np.ones((2, 8, 8))) == WEIGHT_RANGE[1]        # no gradient: the largest weight
     assert laplace_weight(1e9 * zeta) == WEIGHT_RANGE[0]                 # clipped
 

@@ -35,35 +35,19 @@ def test_the_weight_and_iteration_defaults_stay_within_their_bound(panel_rows):
     panel, rows = panel_rows
     failures = [f"{name} {solver}: default {s['default']:.4f} against best {s['best']:.4f}"
                 for name, row in rows.items() for solver, s in row["solvers"].items()
-                if solver != "tv" and s["ratio"] > panel.RATIO_LIMIT]
+                if s["ratio"] > panel.RATIO_LIMIT]
     assert not failures, failures
 
 
 @pytest.mark.slow
-def test_tv_weight_by_risk_is_within_its_bound_where_the_noise_is_white_or_none(panel_rows):
-    """The stacks whose noise is white and known or absent (``synth``, ``synth --photons``), where tv's weight is
-    the least risk estimate (``focalstack.recon.layer_tv.risk_weight``)."""
-    panel, rows = panel_rows
-    white = [name for name in rows if name == "synth" or name.startswith("photons")]
-    assert len(white) == 3
-    failures = [f"{name} tv: default {rows[name]['solvers']['tv']['default']:.4f} against best "
-                f"{rows[name]['solvers']['tv']['best']:.4f}" for name in white
-                if rows[name]["solvers"]["tv"]["ratio"] > panel.RATIO_LIMIT]
-    assert not failures, failures
-
-
-@pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 18 open: on the ray-traced 48 px disks tv's Laplace rule misses its "
-                                       "best weight by 1.28-1.39 times (over-regularised 4x since the disc's "
-                                       "layer model); tv ends worse than prior on the disks and on the room at "
-                                       "1e4 photons; prior loses to gd (paper) on the synthesised noise-free disks")
+@pytest.mark.xfail(strict=True, reason="issue 18 open: tv ends worse than prior on the disks (rendered, without "
+                                       "their record, noise-free) and on the room at 1e4 photons; prior loses to "
+                                       "gd (paper) on the synthesised noise-free disks")
 def test_tv_and_the_default_solver_meet_their_references(panel_rows):
     panel, rows = panel_rows
     failures = []
     for name, row in rows.items():
         tv = row["solvers"]["tv"]
-        if tv["ratio"] > panel.RATIO_LIMIT:
-            failures.append(f"{name} tv: default {tv['default']:.4f} against best {tv['best']:.4f}")
         if tv["default"] > row["prior"]:
             failures.append(f"{name}: tv {tv['default']:.4f} against prior {row['prior']:.4f}")
         if row["default_solver"]["max_re"] >= row["trivial"]:
