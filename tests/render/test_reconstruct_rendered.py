@@ -53,8 +53,8 @@ def test_the_prior_finds_the_rendered_scene_inside_its_model(rendered):
 
 def test_tv_keeps_the_edges_the_prior_blurs(rendered):
     """The disks' sharp ring edges: the prior (a Wiener filter) loses the frequencies every plane sees
-    defocused; total variation on its layers restores them (measured: 26.8 dB against 26.1 dB, both through
-    the aperture disc the stack was rendered with; 26.3 against 25.0 with the cells' layer model)."""
+    defocused; total variation on its layers restores them (measured: 28.5 dB against 26.8 dB, max RE 0.023
+    against 0.027, both through the aperture disc the stack was rendered with)."""
     stack, truth, _ = rendered
     tv = score_lightfield(reconstruct(stack, solver="tv"), truth)
     prior = score_lightfield(reconstruct(stack, solver="prior"), truth)
