@@ -73,8 +73,7 @@ stacks of ``bench/panel.py`` against the best of a sweep with the truth: within 
 white-noise and noise-free stacks, where the Laplace rule was up to 1.6x (the per-layer rule before it:
 1.98x); on the rendered stacks it picks too small a weight for the room (1.31x at 48 px: the stack does not
 see the light-field error a larger weight removes), which is why the Monte Carlo records keep the Laplace
-rule. It costs
-``2 x 8 x`` :data:`RISK_STEPS` ADMM steps, 1.6 times the solve's own 100.
+rule. It costs ``2 x 8 x`` :data:`RISK_STEPS` ADMM steps, 1.6 times the solve's own 100.
 
 Laplace. The objective is the negative log posterior of a Laplace prior on the scene's gradients in its
 layers, :math:`p \propto \exp(-\sum_k \|\nabla\zeta_k\|_2 / b)` per pixel, with the data in units of their
