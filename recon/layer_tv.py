@@ -142,7 +142,7 @@ RISK_WEIGHTS = tuple(10.0 ** (-k / 2) for k in range(8))
 #: ADMM steps per candidate weight of the risk search. Measured on the 20 stacks of ``bench/panel.py``:
 #: 10 and 20 steps pick the same weight on 19, and the twentieth within 1.05x of its best max RE either way.
 RISK_STEPS = 10
-#: The rules that choose an unset weight (:func:`tv`'s ``rule``).
+#: The rules that choose an unset weight (:func:`tv`'s ``weight_rule``).
 WEIGHT_RULES = ("laplace", "risk")
 
 
@@ -238,11 +238,13 @@ class ScaledLayers:
         r""":math:`U^H \hat{\tilde y}`, ``(N, F)``, of an extended stack spectrum ``(F, N)``."""
         return np.einsum("fij,fi->jf", self.u.conj(), data_spectrum / np.sqrt(self.noise))
 
-    def for_data(self, y: np.ndarray, fit: PriorFit) -> ScaledLayers:
-        """The same scaled problem (operator, factorisation, noise) for other data ``y`` and their ``fit``
-        (:meth:`~focalstack.recon.priors.PriorFit.for_data`): the risk estimate's probe, without a new SVD."""
+    def for_data(self, y: np.ndarray) -> ScaledLayers:
+        """The same scaled problem (operator, factorisation, noise, the prior's fit held:
+        :meth:`~focalstack.recon.priors.PriorFit.for_data`) for other data ``y``: the risk estimate's probe,
+        without a new SVD."""
         other = copy.copy(self)
-        other.y, other.fit, other.data = y, fit, self.whitened_data(fit.data_spectrum)
+        other.y, other.fit = y, self.fit.for_data(y)
+        other.data = self.whitened_data(other.fit.data_spectrum)
         return other
 
     def spectrum(self, zeta: np.ndarray) -> np.ndarray:
@@ -295,6 +297,10 @@ class ScaledLayers:
         misfit = float((r**2 / self.noise[:, None, None]).sum())
         full = float((self.multiplicity * (np.abs(self.singular * seen - self.data) ** 2).sum(axis=0)).sum())
         return misfit / self.target, float(np.linalg.norm(r)), 0.5 * full / self.pixels
+
+    def prior_start(self) -> np.ndarray:
+        """The prior's posterior mean (of :attr:`fit`) as scaled layer images ``zeta``: where ADMM starts."""
+        return layer_images(self.operator, self.fit.mean) * self.scale[:, None, None]
 
     def lightfield(self, zeta: np.ndarray) -> np.ndarray:
         """The light field ``x = E z`` of the scaled layer images."""
@@ -370,7 +376,7 @@ def laplace_weight(zeta: np.ndarray) -> float:
 def risk_weight(layers: ScaledLayers, start: np.ndarray) -> tuple[float, dict[float, float]]:
     r"""The weight of least estimated prediction risk among :data:`RISK_WEIGHTS` (module docstring).
 
-    ``start`` is the prior's scaled layers for ``layers``' data. With the prior's fit held fixed, the stack
+    ``start`` is :meth:`ScaledLayers.prior_start` of ``layers``. With the prior's fit held fixed, the stack
     the layers predict, :math:`\hat y(y)`, is a map of the data alone; for white Gaussian noise of variance
     :math:`v_i` Stein's unbiased risk estimate of :math:`E\|\hat y - B z_{true}\|^2_{V^{-1}}` per datum is
 
@@ -389,11 +395,9 @@ def risk_weight(layers: ScaledLayers, start: np.ndarray) -> tuple[float, dict[fl
     """
     y = layers.y
     risk = RiskEstimate(y, layers.noise, whitened=True)
-    probed_fit = layers.fit.for_data(risk.data)
-    probed = layers.for_data(risk.data, probed_fit)
-    probed_start = layer_images(layers.operator, probed_fit.mean) * layers.scale[:, None, None]
+    probed = layers.for_data(risk.data)
     chains = [(problem, ADMMState.start(z.astype(np.float32)), problem.mean_fit(z))
-              for problem, z in ((layers, start), (probed, probed_start))]
+              for problem, z in ((layers, start), (probed, probed.prior_start()))]
     risks = {}
     for weight in RISK_WEIGHTS:
         predictions = []
@@ -433,7 +437,7 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     iterations : int, default 10
         Recorded iterations, each :data:`STEPS_PER_ITERATION` ADMM steps.
     weight : float or None
-        Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it by ``rule``.
+        Relative TV weight ``mu_rel`` (module docstring); ``None`` chooses it by ``weight_rule``.
     weight_rule : {"laplace", "risk"}, default "laplace"
         The choice of an unset ``weight``: the Laplace scale of the prior's layer gradients
         (:func:`laplace_weight`, no trial solve), or the least estimated risk (:func:`risk_weight`,
@@ -465,7 +469,7 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     # 0.0097 and 0.0066), better at 1e4 on the 64 px disks only (0.026 against 0.029).
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     layers = ScaledLayers(operator, y, fit)
-    start = layer_images(operator, fit.mean) * layers.scale[:, None, None]
+    start = layers.prior_start()
     mean = layers.mean_fit(start)
     state = ADMMState.start(start.astype(np.float32))
 

@@ -233,10 +233,16 @@ class PriorFit:
     def for_data(self, y: np.ndarray) -> PriorFit:
         """The same prior (layer weights, spectrum, noise) with the posterior mean of other data ``y`` on the
         same grid: the fit as a linear map of the data, as a risk estimate probes it."""
-        spectrum = self.basis.operator.extended_spectrum(y, mode="edge")
-        yf = spectrum.reshape(spectrum.shape[0], -1).T
+        yf = _flat_spectrum(self.basis.operator, y, "edge")
         return replace(self, data_spectrum=yf,
                        mean=_posterior(self.basis.projected, self.power[:, None] * self.weights, self.noise, yf))
+
+
+def _flat_spectrum(operator: FocalStackOperator, y: np.ndarray, mode: str) -> np.ndarray:
+    """The stack's extended spectrum (:meth:`~focalstack.recon.operators.FocalStackOperator.extended_spectrum`)
+    over the flattened rfft grid, ``(F, N)``: what the per-frequency solves take."""
+    spectrum = operator.extended_spectrum(y, mode=mode)
+    return spectrum.reshape(spectrum.shape[0], -1).T
 
 
 def _stack_risk(operator: FocalStackOperator, b: np.ndarray, y: np.ndarray, spectra: tuple[np.ndarray, np.ndarray],
@@ -267,9 +273,8 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
     reference = np.maximum(stated, estimate_noise(y) ** 2)
     min_scale = float(np.max(stated / reference))
     noise = noise_spectrum(operator, reference)
-    spectrum = operator.extended_spectrum(y, mode="edge")
     b = basis.projected
-    yf = spectrum.reshape(spectrum.shape[0], -1).T
+    yf = _flat_spectrum(operator, y, "edge")
     multiplicity = frequency_multiplicity(operator.fft_shape)
     exponents = SPECTRAL_EXPONENTS if spectral_exponent is None else (float(spectral_exponent),)
     # Empirical Bayes over the spectrum's exponent too: a short EM for each, then the one the data find likeliest
@@ -288,8 +293,7 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
     risks = {}
     if exponent_rule == "risk" and len(trials) > 1:
         risk = RiskEstimate(y, stated, whitened=True)
-        probed = operator.extended_spectrum(risk.data, mode="edge")
-        spectra = (yf, probed.reshape(probed.shape[0], -1).T)
+        spectra = (yf, _flat_spectrum(operator, risk.data, "edge"))
         risks = {e: _stack_risk(operator, b, y, spectra, power[:, None] * weights, scale * noise, risk)
                  for e, (power, weights, scale, _) in trials.items()}
         exponent = min(risks, key=risks.get)
@@ -383,9 +387,8 @@ def layers(operator: FocalStackOperator, data: np.ndarray, *, lambda_: float | N
         # 48 px, noise-free: 0.0044 with its 2 layers, 0.0052 with 4), where prior learns it a weight near zero.
         disparities = layer_disparities(operator.camera, min_count=2)
     basis = operator.layer_basis(disparities)
-    spectrum = operator.extended_spectrum(y)
     b = basis.projected
-    yf = spectrum.reshape(spectrum.shape[0], -1).T
+    yf = _flat_spectrum(operator, y, "symmetric")
     sigma, vectors = np.linalg.eigh(np.einsum("fik,fjk->fij", b, b.conj()))
     coeff = np.einsum("fik,fi->fk", vectors.conj(), yf)
     choice: dict = {"rule": "given"}
