@@ -68,7 +68,10 @@ def _table(label, distances, result, focal_length):
 
     from focalstack.placement import object_distance
 
-    click.echo(f"{label}: predicted max RE {result.max_re:.4f} (mean {result.mean_re:.4f})")
+    worst = int(np.argmax(result.re))
+    click.echo(f"{label}: predicted max RE {result.max_re:.4f} (mean {result.mean_re:.4f}); at its depth "
+               f"{result.depths[worst]:.3g} m, {result.signal_re[worst]:.4f} from the scene lost on noise-free data "
+               f"and {result.noise_re[worst]:.4f} from the noise")
     click.echo(f"{'plane':>5}  {'image distance [mm]':>19}  {'focus distance [mm]':>19}")
     for i, (d, z) in enumerate(zip(distances, object_distance(focal_length, np.asarray(distances)))):
         click.echo(f"{i + 1:>5}  {d * 1e3:>19.5f}  {z * 1e3:>19.2f}")

@@ -46,7 +46,10 @@ from focalstack.design.optimise import optimise_planes, predict
 from focalstack.files import read_stack
 from focalstack.lightfield.products import luminance
 from focalstack.noise import NoiseModel, add_noise
+from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
+from focalstack.recon.priors import exponent_rule_for, fit_prior
+from focalstack.recon.reconstruct import problem as weighted_problem
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.recon.registry import DEFAULT_SOLVER
 from focalstack.recon.weighting import plane_noise
@@ -169,24 +172,49 @@ def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def error_parts(problem, stack) -> dict[str, float]:
+    """The max RE of ``prior``'s reconstruction split as the model splits its prediction
+    (:attr:`~focalstack.design.expected_error.ExpectedError.signal_re` and ``noise_re``): with the fit to
+    ``stack`` held (the posterior mean is then a linear map of the data), applied to the stack without its
+    detector noise (``signal``: what the reconstruction loses of the truth; the render's Monte Carlo noise and
+    the model error included) and to that noise alone (``noise``)."""
+    margin = problem.operator.margin
+    _, (noisy, *_), _ = weighted_problem(stack, margin=margin)
+    # the same noise record, so the same data weights, on the data the noise was added to
+    clean = replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0), extra=stack.extra,
+                    provenance=stack.provenance)
+    _, (clean, *_), _ = weighted_problem(clean, margin=margin)
+    fit = fit_prior(noisy.operator, noisy.data, noise_variance=noisy.noise_variance,
+                    exponent_rule=exponent_rule_for(noisy))
+
+    def reconstruction(data: np.ndarray) -> np.ndarray:
+        return layers_to_lightfield(fit.basis, fit.for_data(data).mean)
+
+    return {"signal": problem.max_re(reconstruction(clean.data)),
+            "noise": problem.max_re(problem.truth + reconstruction(noisy.data - clean.data))}
+
+
 def task(point: dict[str, Any]) -> dict[str, Any]:
     problem = make_problem(point)
     stack = noisy_focal_stack(problem, point["photons"], read_noise=point["read_noise"], seed=point["seed"])
     run = solve(problem, DEFAULT_SOLVER, stack=stack, curve="none")
+    parts = error_parts(problem, stack) if DEFAULT_SOLVER == "prior" else None
     spec = spec_of(point, point["scene"])
     floor, _ = floor_value(describe(point["renders"], spec, [[point["rule"], point["planes"]]]))
     noise = plane_noise(stack).sigma ** 2
-    predicted = {}
+    predicted, predicted_parts = {}, {}
     for name in PRIORS:
         result = expected_refocusing_error(problem.camera, prior_of(point, point["scene"], name), noise_variance=noise,
                                            depths=problem.depths, pixel_grid=stack.grid,
                                            aperture=stack.aperture)
         predicted[name] = float(np.hypot(result.max_re, floor))
+        predicted_parts[name] = {"signal": float(result.signal_re.max()), "noise": float(result.noise_re.max())}
     trivial = problem.max_re(trivial_lightfield(stack, margin=problem.operator.margin).data)
     return {"solver": DEFAULT_SOLVER, "max_re": run["max_re"], "trivial_max_re": trivial, "mean_re": run["mean_re"],
             "re": run["re"],
             "depths": problem.depths.tolist(), "plane_distances": problem.camera.plane_distances.tolist(),
-            "floor_max_re": floor, "predicted_stack": predicted, "seconds": run["seconds"]}
+            "floor_max_re": floor, "predicted_stack": predicted, "predicted_parts": predicted_parts,
+            "measured_parts": parts, "seconds": run["seconds"]}
 
 
 def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -201,13 +229,14 @@ def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, 
             if rule is None or opt is None:
                 continue
             d = designs[prior]
-            entry = {"rule": {"distances": d["rule_distances"], "predicted": d["rule_predicted"],
-                              "predicted_stack": rule["predicted_stack"][prior], "measured": rule["max_re"],
-                              "trivial": rule["trivial_max_re"]},
-                     "optimised": {"distances": d["distances"], "predicted": d["predicted"],
-                                   "predicted_stack": opt["predicted_stack"][prior], "measured": opt["max_re"],
-                                   "trivial": opt["trivial_max_re"]},
-                     "sensitivity": d["sensitivity"]}
+            entry = {design: {"distances": distances, "predicted": predicted,
+                              "predicted_stack": row["predicted_stack"][prior], "measured": row["max_re"],
+                              "trivial": row["trivial_max_re"], "predicted_parts": row["predicted_parts"][prior],
+                              "measured_parts": row["measured_parts"]}
+                     for design, row, distances, predicted in (
+                         ("rule", rule, d["rule_distances"], d["rule_predicted"]),
+                         ("optimised", opt, d["distances"], d["predicted"]))}
+            entry["sensitivity"] = d["sensitivity"]
             entry["ratio_predicted"] = d["predicted"] / d["rule_predicted"]
             entry["ratio_predicted_stack"] = entry["optimised"]["predicted_stack"] / entry["rule"]["predicted_stack"]
             entry["ratio_measured"] = opt["max_re"] / rule["max_re"]
@@ -245,6 +274,15 @@ def agreement(summary: dict[str, Any]) -> dict[str, Any]:
         out[prior] = {"designs": len(pairs), "spearman": rho, "largest_error": error,
                       "met": bool(rho >= AGREEMENT_SPEARMAN and error <= AGREEMENT_ERROR)}
     return out
+
+
+def parts_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per scene, prior and design: the predicted and measured signal and noise parts of the max RE."""
+    return [{"scene": scene, "prior": prior, "design": design,
+             **{f"{kind}_{part}": e[design][f"{kind}_parts"][part] for kind in ("predicted", "measured")
+                for part in ("signal", "noise")}}
+            for scene, priors in compared.items() for prior, e in priors.items() for design in ("rule", "optimised")
+            if e[design]["measured_parts"] is not None]
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
@@ -292,6 +330,16 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                f"{prior} prior, {a['designs']} designs: Spearman {a['spearman']:.2f}, largest error "
                f"{100 * a['largest_error']:.0f} % ({'met' if a['met'] else 'not met'})"
                for prior, a in summary["agreement"].items()) + ".\n",
+           "## Where the error comes from\n",
+           "The max RE over depths of each part, predicted (the model's signal and noise terms, detector noise and "
+           "Monte Carlo as the stack records them, no truth floor) and measured (`prior`'s fit to the noisy stack held, "
+           "applied to the stack before its detector noise, and to that noise alone; the signal part measured also "
+           "holds the render's Monte Carlo noise, the layer model's error and the truth's floor).\n",
+           markdown_table(parts_rows(compared), ["scene", "prior", "design", "predicted_signal", "measured_signal",
+                                                 "predicted_noise", "measured_noise"],
+                          formats={k: ".4f" for k in ("predicted_signal", "measured_signal", "predicted_noise",
+                                                      "measured_noise")}),
+           "",
            f"## Plane placement tolerance (predicted, {config['draws']} draws per sigma)\n",
            markdown_table(table, ["scene", "prior", "sigma_um", "optimised_predicted", "mean_max_re", "worst_max_re",
                                   "mean_ratio", "worst_ratio"],

@@ -48,7 +48,8 @@ DRAWS = 40
 
 def test_monte_carlo_agrees():
     """Sample light fields from the prior, simulate noisy stacks with the pixel-domain operator, reconstruct
-    with the posterior mean and measure RE: the closed form is inside the Monte Carlo error."""
+    with the posterior mean and measure RE: the closed form is inside the Monte Carlo error, and so is its
+    noise part (the posterior mean of the noise alone)."""
     cam = small_camera(resolution=14, views=3)
     op = FocalStackOperator(cam, boundary="periodic", margin=5)
     grid = op.fft_shape
@@ -80,15 +81,20 @@ def test_monte_carlo_agrees():
         white = sfft.rfft2(rng.standard_normal((d.size, *grid)))
         z = (np.sqrt(ct / npix).T.reshape(d.size, grid[0], -1) * white).reshape(d.size, -1).T
         x = layers_to_lightfield(basis, z)
-        y = op.forward(x) + rng.standard_normal(op.shape_out) * np.sqrt(variance)[:, None, None]
-        yf = sfft.rfft2(y).reshape(cam.n_planes, -1).T
+        n = rng.standard_normal(op.shape_out) * np.sqrt(variance)[:, None, None]
         bc = b * ce[:, None, :]
         cy = np.einsum("fik,fjk->fij", bc, b.conj()) + np.diag(noise)
-        mu = np.einsum("fik,fi->fk", bc.conj(), np.linalg.solve(cy, yf[..., None])[..., 0])
-        xr = layers_to_lightfield(basis, mu)
-        ratios.append([(np.sum((r.forward(xr) - r.forward(x)) ** 2), np.sum(r.forward(x) ** 2)) for r in refocus])
-    ratios = np.array(ratios) * npix                           # (draws, depths, 2), in the FFT's units
-    for measured, expected in ((ratios[..., 0], model.error_power), (ratios[..., 1], model.signal_power)):
+
+        def posterior_mean(stack):
+            yf = sfft.rfft2(stack).reshape(cam.n_planes, -1).T
+            return layers_to_lightfield(basis, np.einsum("fik,fi->fk", bc.conj(), np.linalg.solve(cy, yf[..., None])[..., 0]))
+
+        xr, xn = posterior_mean(op.forward(x) + n), posterior_mean(n)
+        ratios.append([(np.sum((r.forward(xr) - r.forward(x)) ** 2), np.sum(r.forward(x) ** 2),
+                        np.sum(r.forward(xn) ** 2)) for r in refocus])
+    ratios = np.array(ratios) * npix                           # (draws, depths, 3), in the FFT's units
+    for measured, expected in ((ratios[..., 0], model.error_power), (ratios[..., 1], model.signal_power),
+                               (ratios[..., 2], model.noise_error_power)):
         error = measured.std(0) / np.sqrt(len(measured))
         assert np.all(np.abs(measured.mean(0) - expected) < 4 * error), (measured.mean(0), expected, error)
     # the error itself is tight: a few per cent after 40 draws
@@ -117,6 +123,10 @@ def test_single_plane_limit():
     err = (1 - g * w) ** 2 * ct + g**2 * v
     expected = np.sqrt((mult * err).sum() / (mult * ct).sum())
     assert result.re[0] == pytest.approx(expected, rel=1e-9)
+    # its two parts: the filter on the noise alone, and on the noise-free data
+    assert result.noise_re[0] == pytest.approx(np.sqrt((mult * g**2 * v).sum() / (mult * ct).sum()), rel=1e-9)
+    assert result.signal_re[0] == pytest.approx(np.sqrt((mult * (1 - g * w) ** 2 * ct).sum() / (mult * ct).sum()),
+                                                rel=1e-9)
 
 
 def test_more_photons_lower_error():

@@ -54,11 +54,20 @@ def test_quick_design_study(tmp_path, drjit_threads):
             assert entry["optimised"]["predicted"] <= entry["rule"]["predicted"] * (1 + 1e-9)
             assert entry["ratio_measured"] == pytest.approx(entry["optimised"]["measured"] / entry["rule"]["measured"])
             assert [s["sigma_m"] for s in entry["sensitivity"]] == [10e-6, 50e-6]
+            # The measured parts are the held fit's reconstruction of the noise-free stack and of the noise: by
+            # linearity they sum to the default solve's error at every depth, so its max is at most theirs.
+            for design in ("rule", "optimised"):
+                x = entry[design]
+                parts = x["measured_parts"]
+                assert 0 < parts["signal"] < 10 and 0 < parts["noise"] < 10, parts
+                assert x["measured"] <= parts["signal"] + parts["noise"] + 1e-9, (x["measured"], parts)
+                assert all(0 < v < 10 for v in x["predicted_parts"].values())
     # one measured rule per scene: the same stack scored once, whatever the prior
     for priors in scenes.values():
         assert priors["flat"]["rule"]["measured"] == priors["pilot"]["rule"]["measured"]
     text = (tmp_path / "design" / "summary.md").read_text()
     assert "| scene | prior | design |" in text and "optimised / rule" in text and "| trivial |" in text
+    assert "## Where the error comes from" in text and "| measured_signal |" in text
     # the trivial light field is scored on each design's own stack: the rule's once, whatever the prior
     for priors in scenes.values():
         assert priors["flat"]["rule"]["trivial"] == priors["pilot"]["rule"]["trivial"]
