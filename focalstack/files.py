@@ -608,11 +608,11 @@ def read_depth_truth(path: str | os.PathLike) -> DepthTruth:
             raise FocalstackError(f"{path}: channel {name} is {channels[name].shape[1]} x {channels[name].shape[0]} "
                                   f"pixels, the metadata says {nx} x {ny}")
     depth, disparity = (channels[name].astype(np.float64) for name in DEPTH_CHANNELS)
+    problem = _depth_problem(depth, disparity, camera)  # what DepthTruth would refuse, named by the file
+    if problem:
+        raise FocalstackError(f"{path}: {problem}")
     extra = {k: v for k, v in meta.items() if k not in _DEPTH_KEYS}
-    try:  # DepthTruth checks its values (_depth_problem); the message gets the file's name
-        return DepthTruth(depth, disparity, camera, meta.get("provenance", {}), extra)
-    except FocalstackError as exc:
-        raise FocalstackError(f"{path}: {str(exc).removeprefix('depth truth: ')}") from None
+    return DepthTruth(depth, disparity, camera, meta.get("provenance", {}), extra)
 
 
 # ---------------------------------------------------------------------- previews

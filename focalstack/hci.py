@@ -254,13 +254,15 @@ def _read_view(path: Path, resolution: tuple[int, int]) -> np.ndarray:
     return colour.cctf_decoding(pixels, function="sRGB")
 
 
-def read_hci(folder: str | os.PathLike, *, progress=None) -> LightField:
+def read_hci(folder: str | os.PathLike, *, parameters: HCIParameters | None = None, progress=None) -> LightField:
     """Read a benchmark scene folder as an RGB light field on our camera (margin 0).
 
     Parameters
     ----------
     folder : path
         Folder with ``parameters.cfg`` and ``input_Cam000.png ...``.
+    parameters : HCIParameters, optional
+        The folder's :func:`read_parameters`, where the caller has read them already.
     progress : callable, optional
         Wraps the iterable of view indices (e.g. ``tqdm``) to report progress.
 
@@ -273,7 +275,7 @@ def read_hci(folder: str | os.PathLike, *, progress=None) -> LightField:
     folder = Path(folder)
     if not folder.is_dir():
         raise FocalstackError(f"{folder}: not a folder")
-    params = read_parameters(folder)
+    params = read_parameters(folder) if parameters is None else parameters
     camera = params.camera()
     n_v, n_u = params.cameras
     found = sorted(int(m.group(1)) for p in folder.iterdir() if (m := _VIEW.match(p.name)))

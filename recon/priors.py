@@ -48,6 +48,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass, replace
+from functools import cached_property
 
 import numpy as np
 import scipy.fft as sfft
@@ -216,8 +217,6 @@ class PriorFit:
         :math:`P(f)` of the chosen spectral exponent.
     weights : ndarray, shape (K,)
         Learned layer weights :math:`d_k` (absolute).
-    mean : ndarray, shape (F, K)
-        Posterior mean of the layer coefficients :math:`z(f)`.
     notes : dict
         Disparities, normalised weights, evidence per EM step, noise scale, exponent.
     """
@@ -227,15 +226,17 @@ class PriorFit:
     noise: np.ndarray
     power: np.ndarray
     weights: np.ndarray
-    mean: np.ndarray
     notes: dict
 
+    @cached_property
+    def mean(self) -> np.ndarray:
+        """Posterior mean of the layer coefficients :math:`z(f)` given :attr:`data_spectrum`, ``(F, K)``."""
+        return _posterior(self.basis.projected, self.power[:, None] * self.weights, self.noise, self.data_spectrum)
+
     def for_data(self, y: np.ndarray) -> PriorFit:
-        """The same prior (layer weights, spectrum, noise) with the posterior mean of other data ``y`` on the
-        same grid: the fit as a linear map of the data, as a risk estimate probes it."""
-        yf = _flat_spectrum(self.basis.operator, y, "edge")
-        return replace(self, data_spectrum=yf,
-                       mean=_posterior(self.basis.projected, self.power[:, None] * self.weights, self.noise, yf))
+        """The same prior (layer weights, spectrum, noise) for other data ``y`` on the same grid (its
+        :attr:`mean` theirs): the fit as a linear map of the data, as a risk estimate probes it."""
+        return replace(self, data_spectrum=_flat_spectrum(self.basis.operator, y, "edge"))
 
 
 def _flat_spectrum(operator: FocalStackOperator, y: np.ndarray, mode: str) -> np.ndarray:
@@ -303,7 +304,6 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
                                                                iterations - SELECTION_ITERATIONS, weights, noise_scale,
                                                                min_scale)
         evidence = evidence + more
-    mean = _posterior(b, power[:, None] * weights, noise_scale * noise, yf)
     notes = dict(disparities=basis.disparities.tolist(), layer_weights=(weights / weights.max()).tolist(),
                  negative_log_evidence=evidence, noise_scale=noise_scale, spectral_exponent=exponent,
                  exponent_evidence={str(e): (trial[3][-1] if trial[3] else None) for e, trial in trials.items()},
@@ -320,7 +320,7 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
                    f"too coarse for it); compare with --solver direct")
         notes["warnings"].append(message)
         warnings.warn(message, SolverWarning, stacklevel=3)
-    return PriorFit(basis, yf, noise_scale * noise, power, weights, mean, notes)
+    return PriorFit(basis, yf, noise_scale * noise, power, weights, notes)
 
 
 def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 12,

@@ -13,7 +13,7 @@ import sys
 
 from focalstack.errors import FocalstackError
 from focalstack.render import llvm
-from focalstack.threads import THREADS_ENV, thread_count
+from focalstack.threads import THREADS_ENV, apply_thread_count
 
 #: Sensor plugin name -> (module, class); the one list of what set_variant registers.
 PLUGINS = {
@@ -56,10 +56,8 @@ def set_variant(name: str) -> None:
         mi.set_variant(name)
     except Exception as exc:  # e.g. a cuda_* variant without a GPU or driver
         raise FocalstackError(f"cannot use Mitsuba variant {name!r}: {str(exc).splitlines()[0]}") from None
-    if first_load and THREADS_ENV in os.environ:  # --threads: Dr.Jit's pool, like Mitsuba's own -t
-        import drjit as dr
-
-        dr.set_thread_count(thread_count())
+    if first_load and THREADS_ENV in os.environ:  # --threads: Dr.Jit's pool (now loaded), like Mitsuba's own -t
+        apply_thread_count()
     if name in _registered:
         return
     for plugin, (module_name, class_name) in PLUGINS.items():

@@ -74,7 +74,9 @@ PILOT_STREAMS = (2, 3)
 LIGHTFIELD_PILOT_STREAMS = (4, 5)
 #: Key of the per-view Monte Carlo variance in a rendered light field's provenance.
 VIEW_VARIANCE_KEY = "mc_variance_per_view"
-#: Name (Mitsuba id) of the one-view light-field sensor whose pinhole rays give the depth truth.
+#: Names (Mitsuba ids) of the light-field sensor beside the stack's (:data:`focalstack.scenes.SENSOR_ID`), and of
+#: the one-view light-field sensor whose pinhole rays give the depth truth.
+LIGHTFIELD_SENSOR = "lightfield_sensor"
 DEPTH_SENSOR = "central_pinhole"
 #: How the depth truth is made, for its provenance.
 DEPTH_METHOD = ("ray cast (Mitsuba ray_intersect), one ray per pixel at the pixel centre from the aperture centre "
@@ -388,21 +390,20 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     import drjit as dr
     import mitsuba as mi
 
-
     settings, camera = scene.render, scene.camera
     set_variant(settings.variant)
     scene_dict = scenes.mitsuba_scene(scene, stack_sensor(camera, settings.variant, grid=settings.grid,
                                                           aperture=settings.aperture, cos4=settings.cos4))
     if lightfield:
-        scene_dict["lightfield_sensor"] = lightfield_sensor(camera, settings.variant, margin=settings.margin)
+        scene_dict[LIGHTFIELD_SENSOR] = lightfield_sensor(camera, settings.variant, margin=settings.margin)
     if depth:
         scene_dict[DEPTH_SENSOR] = depth_sensor(camera, settings.variant)
     mi_scene = load(scene_dict)
-    sensors = {type(s).__name__: s for s in mi_scene.sensors() if s.id() != DEPTH_SENSOR}
+    sensors = {s.id(): s for s in mi_scene.sensors()}  # by their keys in the scene dictionary
 
-    jobs = [("stack", sensors["FocalStackSensor"], STACK_STREAM, settings.spp)]
+    jobs = [("stack", sensors[scenes.SENSOR_ID], STACK_STREAM, settings.spp)]
     if lightfield:
-        jobs.append(("lightfield", sensors["LightFieldSensor"], LIGHTFIELD_STREAM, settings.spp if lightfield_spp is None
+        jobs.append(("lightfield", sensors[LIGHTFIELD_SENSOR], LIGHTFIELD_STREAM, settings.spp if lightfield_spp is None
                      else checks.integer("lightfield_spp", lightfield_spp, minimum=1)))
     common = dict(render_id=render_id or new_render_id(), scene=scene.name, scene_file=str(scene.path),
                   scene_source=scene.source,
@@ -446,7 +447,7 @@ def render_scene(scene: "Scene", *, lightfield: bool = True, progress: bool = Fa
     truth = None
     if depth:
         start = time.perf_counter()
-        z = central_depth(mi_scene, next(s for s in mi_scene.sensors() if s.id() == DEPTH_SENSOR))
+        z = central_depth(mi_scene, sensors[DEPTH_SENSOR])
         seconds["depth"] = time.perf_counter() - start
         truth = DepthTruth.from_depth(z, camera, provenance(**common, sensor="central pinhole", rays_per_pixel=1,
                                                             method=DEPTH_METHOD,

@@ -7,6 +7,7 @@ set. The builders of each scene kind live in their own modules (:mod:`~focalstac
 
 from focalstack.scenes.loader import (
                                       SCENE_DIR,
+                                      SENSOR_ID,
                                       available,
                                       load_scene,
                                       mitsuba_scene,
@@ -17,5 +18,5 @@ from focalstack.scenes.loader import (
 )
 from focalstack.scenes.scene import RENDER_DEFAULTS, RenderSettings, Scene
 
-__all__ = ["RENDER_DEFAULTS", "SCENE_DIR", "RenderSettings", "Scene", "available", "load_scene", "mitsuba_scene",
-           "overrides_of", "parse_override", "scene_path", "view_grid_overrides"]
+__all__ = ["RENDER_DEFAULTS", "SCENE_DIR", "SENSOR_ID", "RenderSettings", "Scene", "available", "load_scene",
+           "mitsuba_scene", "overrides_of", "parse_override", "scene_path", "view_grid_overrides"]

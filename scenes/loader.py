@@ -146,15 +146,19 @@ def _valid(source: dict[str, Any], path: Path, kinds: Mapping[str, Any]) -> bool
     return True
 
 
+#: The key (and so the Mitsuba id) of the sensor in :func:`mitsuba_scene`'s dictionary.
+SENSOR_ID = "sensor"
+
+
 def mitsuba_scene(scene: Scene, sensor: Mapping[str, Any]) -> dict[str, Any]:
-    """The ``mi.load_dict`` dictionary of the whole scene with ``sensor`` under ``"sensor"``.
+    """The ``mi.load_dict`` dictionary of the whole scene with ``sensor`` under :data:`SENSOR_ID`.
 
     The Mitsuba variant must be set already (``render.set_variant``); the builder
     turns the scene's objects into shapes, emitters, materials and textures.
     """
     entries = BUILDERS[scene.builder].build(scene)
     return {"type": "scene", "integrator": copy.deepcopy(scene.render.integrator), **entries,
-            "sensor": dict(sensor)}
+            SENSOR_ID: dict(sensor)}
 
 
 # ---------------------------------------------------------------------- overrides

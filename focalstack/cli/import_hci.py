@@ -8,7 +8,7 @@ import click
 
 from focalstack.cli.params import common_options, output_option
 from focalstack.files import write_depth_truth, write_lightfield
-from focalstack.hci import HCI_DISPARITY, read_hci, read_hci_truth
+from focalstack.hci import HCI_DISPARITY, read_hci, read_hci_truth, read_parameters
 from focalstack.output import check_output_folder, file_set, refuse_overwrite
 from focalstack.progress import progress_bar
 
@@ -40,8 +40,9 @@ def import_hci(folder: str, output: str) -> None:
     depth_path = depth_output(output)
     refuse_overwrite(inputs, [output, *([depth_path] if has_truth else [])])
     check_output_folder(Path(output).parent)
-    truth = read_hci_truth(folder) if has_truth else None  # checked before the views are read
-    lf = read_hci(folder, progress=lambda k: progress_bar(k, desc="views", unit="view"))
+    parameters = read_parameters(folder)  # once, for the truth's camera and the views'
+    truth = read_hci_truth(folder, parameters.camera()) if has_truth else None  # checked before the views are read
+    lf = read_hci(folder, parameters=parameters, progress=lambda k: progress_bar(k, desc="views", unit="view"))
     with file_set(Path(output).parent) as stage:  # the light field and its depth appear together or not at all
         write_lightfield(stage / Path(output).name, lf)
         if truth is not None:

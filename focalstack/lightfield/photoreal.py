@@ -118,10 +118,9 @@ def photoreal_numbers(stack: FocalStack, reconstruction: LightField, truth: Ligh
 
     baseline = products.max_stereo_baseline(camera)
     disparity: dict[str, Any] = {"baseline_m": baseline, "baseline_cm": baseline * 100}
-    views: dict[str, list[np.ndarray]] = {}
+    views: list[np.ndarray] = []  # the reconstruction's, shown; the truth's shift comes from its depth map
     if baseline > 0:
-        for name, lf in (("rec", reconstruction), ("truth", truth)):
-            views[name] = [products.view(lf, u, 0.0) for u in (-baseline / 2, 0.0, baseline / 2)]
+        views = [products.view(reconstruction, u, 0.0) for u in (-baseline / 2, 0.0, baseline / 2)]
         # The occluder: the crop's pixels nearer than the middle of its disparity span, by the truth's depth.
         true_d = maps["truth"].disparity[window]
         low, high = np.percentile(true_d, [10, 90])
@@ -216,7 +215,7 @@ def photoreal_figure(stack: FocalStack, reconstruction: LightField, truth: Light
         b_cm = stereo["baseline_cm"]
         for c, (u, title) in enumerate(zip(stereo["u_m"], ("left", "central", "right"))):
             ax = fig.add_subplot(grid[2, c])
-            _show(ax, views["rec"][c], white, f"{title} view of {label}\nu = {u * 1e3:+.2f} mm")
+            _show(ax, views[c], white, f"{title} view of {label}\nu = {u * 1e3:+.2f} mm")
             _box(ax, crop)
         ax = fig.add_subplot(grid[2, 3])
         ax.set_axis_off()
@@ -231,7 +230,7 @@ def photoreal_figure(stack: FocalStack, reconstruction: LightField, truth: Light
             f"SSIM {numbers['all_in_focus_quality']['ssim']:.3f}"]), fontsize=8, va="top", family="monospace",
             transform=ax.transAxes)
         ax = fig.add_subplot(grid[3, :])
-        _show(ax, products.side_by_side(views["rec"][0], views["rec"][2]), white,
+        _show(ax, products.side_by_side(views[0], views[2]), white,
               f"stereo pair of {label} (left | right, parallel viewing), baseline {b_cm:.3g} cm")
     return fig, numbers
 
