@@ -78,12 +78,14 @@ render: $(STAMP)
 # Ratios measured in one run: the renderer against Mitsuba's thinlens, the solvers at equal error, and the
 # data-chosen parameters against the best of a sweep on the issue-18 panel (out/bench/panel.md: its table).
 # sampling.py: Mitsuba's samplers, the truth's noise floor per second and whether the passes' spread predicts the error.
+# design_gap.py: where the expected-error model misses the design study's optimum (issue 20).
 bench: $(STAMP)
 	$(PY) bench/render.py --out $(OUT)/bench/render.json
 	$(PY) bench/recon.py --out $(OUT)/bench/recon.json
 	$(PY) bench/panel.py --out $(OUT)/bench/panel.json --cache $(OUT)/bench/renders
 	$(PY) bench/viewer.py --out $(OUT)/bench/viewer.json
 	$(PY) bench/sampling.py --out $(OUT)/bench/sampling.json
+	$(PY) bench/design_gap.py --out $(OUT)/bench/design_gap.json
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -202,7 +202,7 @@ def expectation_maximisation(b, yf, power, noise, multiplicity, iterations, weig
     return weights, noise_scale, evidence
 
 
-@dataclass
+@dataclass(frozen=True)
 class PriorFit:
     """The dimensionality-gap prior fitted to one stack (what :func:`prior` and the layer TV share).
 
@@ -417,10 +417,20 @@ def exponent_rule_for(problem: Problem) -> str:
     return "risk" if problem.noise_white else "evidence"
 
 
+def _settings(problem: Problem, iterations: int | None) -> dict:
+    """What the registry's ``prior`` gives :func:`fit_prior` for a problem (:func:`problem_fit`, :func:`_run_prior`)."""
+    return {"noise_variance": problem.noise_variance, "iterations": PRIOR.iterations if iterations is None else iterations,
+            "exponent_rule": exponent_rule_for(problem)}
+
+
+def problem_fit(problem: Problem, *, iterations: int | None = None) -> PriorFit:
+    """The fit the registry's ``prior`` solver makes of ``problem`` (its defaults): the linear map of the data its
+    solve then applies (:meth:`PriorFit.for_data`)."""
+    return fit_prior(problem.operator, problem.data, **_settings(problem, iterations))
+
+
 def _run_prior(problem: Problem, *, iterations=None, lambda_=None, **common):
-    return prior(problem.operator, problem.data, noise_variance=problem.noise_variance,
-                 iterations=PRIOR.iterations if iterations is None else iterations,
-                 exponent_rule=exponent_rule_for(problem), **common)
+    return prior(problem.operator, problem.data, **_settings(problem, iterations), **common)
 
 
 def _run_layers(problem: Problem, *, iterations=None, lambda_=None, **common):

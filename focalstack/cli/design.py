@@ -70,7 +70,7 @@ def _table(label, distances, result, focal_length):
 
     worst = int(np.argmax(result.re))
     click.echo(f"{label}: predicted max RE {result.max_re:.4f} (mean {result.mean_re:.4f}); at its depth "
-               f"{result.depths[worst]:.3g} m, {result.signal_re[worst]:.4f} from the scene lost on noise-free data "
+               f"{result.depths[worst] * 1e3:.1f} mm, {result.signal_re[worst]:.4f} from the scene lost on noise-free data "
                f"and {result.noise_re[worst]:.4f} from the noise")
     click.echo(f"{'plane':>5}  {'image distance [mm]':>19}  {'focus distance [mm]':>19}")
     for i, (d, z) in enumerate(zip(distances, object_distance(focal_length, np.asarray(distances)))):

@@ -60,10 +60,9 @@ What it leaves out, and so what a measurement adds to it:
 Measured by ``focalstack study design`` (64 px, 5 x 5 views, 5 planes, 2048-spp stacks at 1000 photons,
 pilot prior): the rule's stacks within 1.3x (0.092 / 0.074 room, 0.027 / 0.033 disks-far, 0.051 / 0.040
 disks-spread), the optimised designs of the disks 0.57 to 0.80x of their measured max RE (too optimistic).
-Split as :attr:`ExpectedError.signal_re` and :attr:`ExpectedError.noise_re` split it (the study measures both
-with ``prior``'s fit held), the noise part is predicted within 25 % on every one of those designs; the signal
-part of the disks' optimised designs is half their measured one (0.018 against 0.037 on disks-far, 0.022
-against 0.034 on disks-spread): the scene's structure beyond the Gaussian layers is what the optimum loses.
+The study also measures the split of :attr:`ExpectedError.signal_re` and :attr:`ExpectedError.noise_re`
+(``prior``'s fit held; the numbers in the README): the detector noise's part is predicted well on those
+designs, the signal's part of the disks' optimised designs is not.
 Earlier, with the cells' layer model in both the prediction and the reconstruction
 (disks, 48 px, 5 x 5 views, prior learned from the rule's 5-plane stack, 9 designs: the rule
 at 2 to 7 planes, uniform at 3 and 5, perturbed, clustered): rendered at 2 spp (noise-dominated),
@@ -417,10 +416,12 @@ class ExpectedError:
     error_power, signal_power : ndarray
         Expected squared norms of the refocused error and of the refocused truth at each depth
         (in the unnormalised FFT's units: :math:`n_y n_x` times the sum of squares over the image).
-    noise_error_power : ndarray
-        The part of ``error_power`` the noise makes, :math:`\\sum_f |h G|^2` (the reconstruction applied to the
-        noise alone); the rest, :math:`\\sum_f |h (I - G B)|^2 c^t`, is the signal's: what the estimator loses of
-        the truth (blur, the layers the data do not separate) on noise-free data.
+    signal_error_power : ndarray
+        The part of ``error_power`` the signal makes, :math:`\\sum_f |h (I - G B)|^2 c^t`: what the estimator
+        loses of the truth (blur, the layers the data do not separate) on noise-free data.
+    noise_error_power : ndarray, shape (depths, N)
+        The part each plane's noise makes, :math:`\\sum_f |h G_i|^2` (the reconstruction applied to that plane's
+        noise alone); ``error_power`` is ``signal_error_power`` plus their sum over the planes.
     """
 
     depths: np.ndarray
@@ -433,18 +434,25 @@ class ExpectedError:
     layer_weights: np.ndarray
     error_power: np.ndarray
     signal_power: np.ndarray
+    signal_error_power: np.ndarray
     noise_error_power: np.ndarray
+
+    @property
+    def signal_re(self) -> np.ndarray:
+        """The refocusing error of the reconstruction of noise-free data, at each depth."""
+        return np.sqrt(self.signal_error_power / self.signal_power)
 
     @property
     def noise_re(self) -> np.ndarray:
         """The refocusing error the noise alone makes, at each depth (``re`` is it and :attr:`signal_re` in
         quadrature)."""
-        return np.sqrt(self.noise_error_power / self.signal_power)
+        return self.noise_re_of(np.ones(self.noise_error_power.shape[1]))
 
-    @property
-    def signal_re(self) -> np.ndarray:
-        """The refocusing error of the reconstruction of noise-free data, at each depth."""
-        return np.sqrt(np.maximum(self.error_power - self.noise_error_power, 0.0) / self.signal_power)
+    def noise_re_of(self, share: np.ndarray) -> np.ndarray:
+        """The refocusing error, at each depth, of the part ``share[i]`` (0 to 1) of each plane's noise variance:
+        the reconstruction is linear, so each plane's part scales with its variance (a stack's detector noise
+        apart from its Monte Carlo noise, for example)."""
+        return np.sqrt(self.noise_error_power @ np.asarray(share, dtype=float) / self.signal_power)
 
     def to_dict(self) -> dict:
         return {"depths": self.depths.tolist(), "re": self.re.tolist(), "max_re": self.max_re,
@@ -590,8 +598,8 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         shape_x = np.array([resampled_noise_shape(m, fx) for m in camera.magnifications])   # (N, Fx)
     else:
         shape_y, shape_x = np.ones((n, fy.size)), np.ones((n, fx.size))
-    err = np.zeros(depths.size)
-    noise_err = np.zeros(depths.size)
+    signal_err = np.zeros(depths.size)
+    noise_err = np.zeros((depths.size, n))
     power = np.zeros(depths.size)
     rows = max(1, BLOCK // fx.size)
     for start in range(0, ny, rows):
@@ -611,12 +619,10 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         q = np.einsum("fdk,fik->fdi", h * ce[:, None, :], b.conj())              # h C_e B^H: (F, D, N)
         hg = np.linalg.solve(cy.conj().transpose(0, 2, 1), q.conj().transpose(0, 2, 1)).conj().transpose(0, 2, 1)
         residual = h - np.einsum("fdi,fik->fdk", hg, b)                           # h (I - G B)
-        noise_part = (np.abs(hg) ** 2).sum(axis=2)
-        e = np.einsum("fdk,fk->fd", np.abs(residual) ** 2, ct) + noise_part
-        t = np.einsum("fdk,fk->fd", np.abs(h) ** 2, ct)
-        err += m @ e
-        noise_err += m @ noise_part
-        power += m @ t
-    re = np.sqrt(np.maximum(err, 0.0) / power)
+        signal_err += m @ np.einsum("fdk,fk->fd", np.abs(residual) ** 2, ct)
+        noise_err += np.einsum("f,fdi->di", m, np.abs(hg) ** 2)   # whitened: each plane's noise is unit per frequency
+        power += m @ np.einsum("fdk,fk->fd", np.abs(h) ** 2, ct)
+    err = signal_err + noise_err.sum(axis=1)
+    re = np.sqrt(err / power)
     return ExpectedError(depths, re, float(re.max()), float(re.mean()), camera.plane_distances, v,
-                         disparities, d_true, err, power, noise_err)
+                         disparities, d_true, err, power, signal_err, noise_err)

@@ -34,6 +34,7 @@ two of the room's three planes a few nanometres apart, a stack no one can build.
 from __future__ import annotations
 
 import json
+import warnings
 from dataclasses import replace
 from functools import lru_cache
 from pathlib import Path
@@ -45,13 +46,15 @@ from focalstack.design.expected_error import ScenePrior, expected_refocusing_err
 from focalstack.design.optimise import optimise_planes, predict
 from focalstack.files import read_stack
 from focalstack.lightfield.products import luminance
-from focalstack.noise import NoiseModel, add_noise
+from focalstack.noise import MC_VARIANCE_KEY, NoiseModel, add_noise
+from focalstack.recon.history import SolverWarning
 from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
-from focalstack.recon.priors import exponent_rule_for, fit_prior
+from focalstack.recon.priors import problem_fit
 from focalstack.recon.reconstruct import problem as weighted_problem
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.recon.registry import DEFAULT_SOLVER
+from focalstack.recon.resample import to_reference_grid
 from focalstack.recon.weighting import plane_noise
 from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, solve
 from focalstack.studies.renders import (
@@ -172,43 +175,51 @@ def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def error_parts(problem, stack) -> dict[str, float]:
+def error_parts(problem, stack, solved: np.ndarray) -> dict[str, float]:
     """The max RE of ``prior``'s reconstruction split as the model splits its prediction
-    (:attr:`~focalstack.design.expected_error.ExpectedError.signal_re` and ``noise_re``): with the fit to
-    ``stack`` held (the posterior mean is then a linear map of the data), applied to the stack without its
-    detector noise (``signal``: what the reconstruction loses of the truth; the render's Monte Carlo noise and
-    the model error included) and to that noise alone (``noise``)."""
+    (:attr:`~focalstack.design.expected_error.ExpectedError.signal_re`, ``noise_re_of``): with its fit to
+    ``stack`` held (the posterior mean is then a linear map of the data), applied to the stack before its
+    detector noise (``signal``: what the reconstruction loses of the truth, with the render's Monte Carlo noise,
+    the model error and the truth's own noise) and to that noise alone (``noise``), both weighted as the noisy
+    stack is. ``consistency``: how far the held fit's reconstruction of ``stack`` lies from ``solved``, the
+    default solve's light field (max abs difference over its max abs: zero where the split is of that solve).
+    """
     margin = problem.operator.margin
-    _, (noisy, *_), _ = weighted_problem(stack, margin=margin)
-    # the same noise record, so the same data weights, on the data the noise was added to
-    clean = replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0), extra=stack.extra,
-                    provenance=stack.provenance)
-    _, (clean, *_), _ = weighted_problem(clean, margin=margin)
-    fit = fit_prior(noisy.operator, noisy.data, noise_variance=noisy.noise_variance,
-                    exponent_rule=exponent_rule_for(noisy))
+    _, (noisy, *_), record = weighted_problem(stack, margin=margin)
+    before = to_reference_grid(replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0)))
+    clean = np.asarray(before.data, dtype=np.float64) * np.asarray(record["data_weights"])[:, None, None]
+    with warnings.catch_warnings():  # as the default solve does: its warnings are not the split's
+        warnings.simplefilter("ignore", SolverWarning)
+        fit = problem_fit(noisy)
 
     def reconstruction(data: np.ndarray) -> np.ndarray:
         return layers_to_lightfield(fit.basis, fit.for_data(data).mean)
 
-    return {"signal": problem.max_re(reconstruction(clean.data)),
-            "noise": problem.max_re(problem.truth + reconstruction(noisy.data - clean.data))}
+    whole = reconstruction(noisy.data)
+    return {"signal": problem.max_re(reconstruction(clean)),
+            "noise": problem.max_re(problem.truth + reconstruction(noisy.data - clean)),
+            "consistency": float(np.abs(whole - solved).max() / max(np.abs(solved).max(), np.finfo(float).tiny))}
 
 
 def task(point: dict[str, Any]) -> dict[str, Any]:
     problem = make_problem(point)
     stack = noisy_focal_stack(problem, point["photons"], read_noise=point["read_noise"], seed=point["seed"])
     run = solve(problem, DEFAULT_SOLVER, stack=stack, curve="none")
-    parts = error_parts(problem, stack) if DEFAULT_SOLVER == "prior" else None
+    parts = error_parts(problem, stack, run["x"])
     spec = spec_of(point, point["scene"])
     floor, _ = floor_value(describe(point["renders"], spec, [[point["rule"], point["planes"]]]))
     noise = plane_noise(stack).sigma ** 2
+    # each plane's share of Monte Carlo noise in the variance the model is given: it stays in the measured signal part
+    monte_carlo = np.clip(np.asarray(stack.provenance.get(MC_VARIANCE_KEY, np.zeros(noise.size))) / noise, 0.0, 1.0)
     predicted, predicted_parts = {}, {}
     for name in PRIORS:
         result = expected_refocusing_error(problem.camera, prior_of(point, point["scene"], name), noise_variance=noise,
                                            depths=problem.depths, pixel_grid=stack.grid,
                                            aperture=stack.aperture)
         predicted[name] = float(np.hypot(result.max_re, floor))
-        predicted_parts[name] = {"signal": float(result.signal_re.max()), "noise": float(result.noise_re.max())}
+        signal = np.hypot(result.signal_re, result.noise_re_of(monte_carlo)).max()
+        predicted_parts[name] = {"signal": float(np.hypot(signal, floor)),
+                                 "noise": float(result.noise_re_of(1.0 - monte_carlo).max())}
     trivial = problem.max_re(trivial_lightfield(stack, margin=problem.operator.margin).data)
     return {"solver": DEFAULT_SOLVER, "max_re": run["max_re"], "trivial_max_re": trivial, "mean_re": run["mean_re"],
             "re": run["re"],
@@ -282,7 +293,7 @@ def parts_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
              **{f"{kind}_{part}": e[design][f"{kind}_parts"][part] for kind in ("predicted", "measured")
                 for part in ("signal", "noise")}}
             for scene, priors in compared.items() for prior, e in priors.items() for design in ("rule", "optimised")
-            if e[design]["measured_parts"] is not None]
+]
 
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
@@ -331,10 +342,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                f"{100 * a['largest_error']:.0f} % ({'met' if a['met'] else 'not met'})"
                for prior, a in summary["agreement"].items()) + ".\n",
            "## Where the error comes from\n",
-           "The max RE over depths of each part, predicted (the model's signal and noise terms, detector noise and "
-           "Monte Carlo as the stack records them, no truth floor) and measured (`prior`'s fit to the noisy stack held, "
-           "applied to the stack before its detector noise, and to that noise alone; the signal part measured also "
-           "holds the render's Monte Carlo noise, the layer model's error and the truth's floor).\n",
+           "The max RE over depths of each part of `prior`'s error, measured with its fit to the noisy stack held "
+           "(a linear map of the data) on the stack before its detector noise (`signal`: the scene lost, with the "
+           "render's Monte Carlo noise, the model error and the truth's floor) and on that noise alone (`noise`), and "
+           "predicted alike (`signal`: the model's signal term with the Monte Carlo share of the stack's noise and the "
+           "truth's floor in quadrature; `noise`: the detector's share).\n",
            markdown_table(parts_rows(compared), ["scene", "prior", "design", "predicted_signal", "measured_signal",
                                                  "predicted_noise", "measured_noise"],
                           formats={k: ".4f" for k in ("predicted_signal", "measured_signal", "predicted_noise",

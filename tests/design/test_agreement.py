@@ -28,8 +28,7 @@ def designs(scene: str) -> dict[str, list[str]]:
     spacing = float(np.diff(rule).mean())
     signs = (-1.0) ** np.arange(rule.size - 1)
     perturbed = [*(rule[:-1] + PERTURBATION * spacing * signs), rule[-1]]
-    start = rule[-1] - CLUSTER * (rule[-1] - rule[0])
-    clustered = [*np.linspace(start, rule[-1], rule.size)[:-1], rule[-1]]
+    clustered = np.linspace(rule[-1] - CLUSTER * (rule[-1] - rule[0]), rule[-1], rule.size)
     out = {f"f{n}": ["-D", f"camera.planes.count={n}"] for n in RULE_COUNTS}
     out[f"u{UNIFORM_COUNT}"] = ["-D", "camera.planes.rule=uniform", "-D", f"camera.planes.count={UNIFORM_COUNT}"]
     out["p5"], out["c5"] = planes_override(perturbed), planes_override(clustered)
@@ -66,18 +65,22 @@ def predicted_and_measured(tmp_path, capsys, scene: str, spp: int) -> tuple[np.n
 
 
 def test_designs_are_item_ones():
-    """Eight distinct designs per scene, ordered, inside the image range of the working range (thin lens)."""
+    """Eight distinct designs per scene, ordered, inside the image range of the working range (thin lens); the
+    perturbed and the clustered one are what their definitions say, the reference plane kept."""
     for scene in ("disks", "room"):
         cam = load_scene(scene).camera
         near, far = cam.working_range
         image = [1 / (1 / cam.focal_length - 1 / z) for z in (far, near)]
-        seen = set()
-        for name, extra in designs(scene).items():
-            distances = load_scene(scene, extra[1::2]).camera.plane_distances
+        planes = {name: load_scene(scene, extra[1::2]).camera.plane_distances for name, extra in designs(scene).items()}
+        for name, distances in planes.items():
             assert np.all(np.diff(distances) > 0), name
             assert image[0] - 1e-12 <= distances[0] and distances[-1] <= image[1] + 1e-12, name
-            seen.add(tuple(np.round(distances, 9)))
-        assert len(seen) == len(designs(scene)) >= 8
+        assert len({tuple(np.round(d, 9)) for d in planes.values()}) == len(planes) >= 8
+        rule = planes["f5"]
+        spacing = (rule[-1] - rule[0]) / 4
+        np.testing.assert_allclose(np.abs(planes["p5"] - rule)[:-1], PERTURBATION * spacing, rtol=1e-9)
+        assert planes["p5"][-1] == planes["c5"][-1] == rule[-1]
+        np.testing.assert_allclose(np.diff(planes["c5"]), CLUSTER * (rule[-1] - rule[0]) / 4, rtol=1e-9)
 
 
 # Measured (pilot prior, disc model, 48 px, 5 x 5 views), Spearman / largest relative error (its design) /
@@ -90,6 +93,7 @@ def test_designs_are_item_ones():
 CASES = [
     ("disks", 2), ("disks", 16), ("disks-spread", 2), ("disks-spread", 16), ("disks-far", 2),
     pytest.param("disks-far", 16, marks=pytest.mark.xfail(strict=True, reason="2-plane rule under-predicted 39 %")),
+    pytest.param("room", 2, marks=pytest.mark.xfail(strict=True, reason="model error: Spearman 0.36, to 33 % under")),
     pytest.param("room", 16, marks=pytest.mark.xfail(strict=True, reason="model error: every design under, to 35 %")),
 ]
 

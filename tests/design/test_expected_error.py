@@ -89,12 +89,15 @@ def test_monte_carlo_agrees():
             yf = sfft.rfft2(stack).reshape(cam.n_planes, -1).T
             return layers_to_lightfield(basis, np.einsum("fik,fi->fk", bc.conj(), np.linalg.solve(cy, yf[..., None])[..., 0]))
 
-        xr, xn = posterior_mean(op.forward(x) + n), posterior_mean(n)
+        last = np.zeros_like(n)
+        last[-1] = n[-1]   # the reference plane's noise alone
+        xr, xn, xl = posterior_mean(op.forward(x) + n), posterior_mean(n), posterior_mean(last)
         ratios.append([(np.sum((r.forward(xr) - r.forward(x)) ** 2), np.sum(r.forward(x) ** 2),
-                        np.sum(r.forward(xn) ** 2)) for r in refocus])
-    ratios = np.array(ratios) * npix                           # (draws, depths, 3), in the FFT's units
+                        np.sum(r.forward(xn) ** 2), np.sum(r.forward(xl) ** 2)) for r in refocus])
+    ratios = np.array(ratios) * npix                           # (draws, depths, 4), in the FFT's units
     for measured, expected in ((ratios[..., 0], model.error_power), (ratios[..., 1], model.signal_power),
-                               (ratios[..., 2], model.noise_error_power)):
+                               (ratios[..., 2], model.noise_error_power.sum(axis=1)),
+                               (ratios[..., 3], model.noise_error_power[:, -1])):
         error = measured.std(0) / np.sqrt(len(measured))
         assert np.all(np.abs(measured.mean(0) - expected) < 4 * error), (measured.mean(0), expected, error)
     # the error itself is tight: a few per cent after 40 draws
@@ -127,6 +130,8 @@ def test_single_plane_limit():
     assert result.noise_re[0] == pytest.approx(np.sqrt((mult * g**2 * v).sum() / (mult * ct).sum()), rel=1e-9)
     assert result.signal_re[0] == pytest.approx(np.sqrt((mult * (1 - g * w) ** 2 * ct).sum() / (mult * ct).sum()),
                                                 rel=1e-9)
+    # a share of the noise: its part scales with the variance, the filter held
+    assert result.noise_re_of([0.25])[0] == pytest.approx(result.noise_re[0] / 2, rel=1e-12)
 
 
 def test_more_photons_lower_error():

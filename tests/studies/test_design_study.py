@@ -54,14 +54,16 @@ def test_quick_design_study(tmp_path, drjit_threads):
             assert entry["optimised"]["predicted"] <= entry["rule"]["predicted"] * (1 + 1e-9)
             assert entry["ratio_measured"] == pytest.approx(entry["optimised"]["measured"] / entry["rule"]["measured"])
             assert [s["sigma_m"] for s in entry["sensitivity"]] == [10e-6, 50e-6]
-            # The measured parts are the held fit's reconstruction of the noise-free stack and of the noise: by
-            # linearity they sum to the default solve's error at every depth, so its max is at most theirs.
+            # The measured parts are the held fit's reconstruction of the stack before its detector noise and of
+            # that noise: the held fit reproduces the default solve, so by linearity the two errors sum to its error
+            # at every depth, and the triangle inequality bounds its max by theirs from both sides.
             for design in ("rule", "optimised"):
                 x = entry[design]
                 parts = x["measured_parts"]
-                assert 0 < parts["signal"] < 10 and 0 < parts["noise"] < 10, parts
-                assert x["measured"] <= parts["signal"] + parts["noise"] + 1e-9, (x["measured"], parts)
-                assert all(0 < v < 10 for v in x["predicted_parts"].values())
+                assert parts["consistency"] < 1e-9, parts
+                low, high = abs(parts["signal"] - parts["noise"]), parts["signal"] + parts["noise"]
+                assert low - 1e-9 <= x["measured"] <= high + 1e-9, (x["measured"], parts)
+                assert x["predicted_parts"]["noise"] > 0 and x["predicted_parts"]["signal"] > 0
     # one measured rule per scene: the same stack scored once, whatever the prior
     for priors in scenes.values():
         assert priors["flat"]["rule"]["measured"] == priors["pilot"]["rule"]["measured"]

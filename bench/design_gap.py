@@ -1,0 +1,122 @@
+"""Where the expected-error model misses the optimised designs of ``focalstack study design`` (issue 20).
+
+The study's 64 px optimum of the flat prior on ``disks-far`` measures 1.57x the rule's max RE where the model
+predicted 0.84x. This script renders, at 48 px and 5 x 5 views (stacks at ``--spp``, detector noise of
+``--photons`` added, seed 0), the rule's 5 planes, that optimum and two variants of it (without its duplicated
+plane; with its reference plane moved back to the rule's), reconstructs each with ``prior`` and reports:
+
+``measured``
+    the default solve's max RE against the rendered truth;
+``signal`` / ``noise``
+    the max RE of the solve's fit held (a linear map of the data) applied to the stack before its detector noise
+    and to that noise alone, the noise-free part weighted as the noisy stack is;
+``pilot weights``
+    the same solve with the layer weights of the pilot (the rule's noisy stack) in place of those ``prior``
+    re-learns on the design's stack: what the model assumes of the estimator;
+``predicted``
+    the model with the pilot prior (as ``study design`` predicts), then with the truth's own radial spectrum
+    (``ScenePrior.radial_spectrum`` of the truth's views) and with the truth's own depth map as its depths.
+
+Writes ``--out`` (JSON) and prints a table. About a minute on 2 cores.
+"""
+
+from __future__ import annotations
+
+import argparse
+import contextlib
+import io
+import sys
+import tempfile
+from dataclasses import replace
+from pathlib import Path
+
+import numpy as np
+
+from focalstack.cli import main as cli
+from focalstack.design.expected_error import DepthPrior, ScenePrior, expected_refocusing_error, radial_power
+from focalstack.files import LightField, read_lightfield, read_stack
+from focalstack.noise import NoiseModel, add_noise
+from focalstack.output import write_json
+from focalstack.provenance import provenance
+from focalstack.recon.layers import layers_to_lightfield
+from focalstack.recon.metrics import score_lightfield, sweep_depths
+from focalstack.recon.priors import problem_fit
+from focalstack.recon.reconstruct import problem
+from focalstack.recon.resample import to_reference_grid
+from focalstack.recon.weighting import plane_noise
+
+#: Plane distances [mm] of the designs; ``rule`` is the scene's own (the Fourier rule's 5 planes).
+DESIGNS = {"rule": None,
+           "optimised (flat prior, 64 px study)": (53.1915, 55.9812, 56.9433, 56.9533, 60.0000),
+           "without its duplicated plane": (53.1915, 55.9812, 56.9433, 60.0000),
+           "its reference plane at the rule's": (53.1915, 55.9812, 56.9433, 56.9533, 58.9468)}
+
+
+def render(scene: str, folder: Path, distances, spp: int) -> tuple:
+    extra = [] if distances is None else [
+        "-D", "camera.planes=[" + ", ".join(f"{{distance = {d * 1e-3!r}, layers = 1}}" for d in distances) + "]"]
+    with contextlib.redirect_stdout(io.StringIO()):
+        assert cli(["render", scene, "-o", str(folder), "--resolution", "48", "--views", "5", "--spp", str(spp), "-q",
+                    *extra]) == 0
+    return read_stack(folder / "stack.exr"), read_lightfield(folder / "lightfield.exr"), folder / "depth.exr"
+
+
+def max_re(x: np.ndarray, operator, truth: LightField) -> float:
+    return float(score_lightfield(LightField(x.astype(np.float32), operator.camera, operator.margin, {}, {}),
+                                  truth)["max_re"])
+
+
+def measure(stack, noisy, truth: LightField, pilot: ScenePrior) -> dict[str, float]:
+    """The solve's max RE, its parts with the fit held, and the solve with the pilot's layer weights."""
+    _, (prob, *_), record = problem(noisy)
+    clean = np.asarray(to_reference_grid(stack).data, dtype=np.float64) * np.asarray(record["data_weights"])[:, None, None]
+    fit = problem_fit(prob)
+    cam = prob.operator.camera
+    weights = pilot.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
+    pilot_fit = replace(fit, weights=weights / weights.sum() * fit.weights.sum())
+
+    def solved(f, data):
+        return layers_to_lightfield(f.basis, f.for_data(data).mean)
+
+    return {"measured": max_re(solved(fit, prob.data), prob.operator, truth),
+            "signal": max_re(solved(fit, clean), prob.operator, truth),
+            "noise": max_re(np.asarray(truth.data) + solved(fit, prob.data - clean), prob.operator, truth),
+            "pilot weights": max_re(solved(pilot_fit, prob.data), prob.operator, truth)}
+
+
+def predict(noisy, truth: LightField, depth_file: Path, pilot: ScenePrior) -> dict[str, float]:
+    cam = noisy.camera
+    options = dict(noise_variance=plane_noise(noisy).sigma ** 2, depths=sweep_depths(cam), pixel_grid=noisy.grid,
+                   aperture=noisy.aperture)
+    m = truth.margin
+    views = np.asarray(truth.data)[cam.open_cells][:, m:m + cam.resolution[0], m:m + cam.resolution[1]]
+    estimator = replace(pilot, radial_spectrum=None)
+    scenes = {"predicted": pilot, "predicted, truth's spectrum": replace(pilot, radial_spectrum=radial_power(views)),
+              "predicted, truth's depths": replace(pilot, depth=DepthPrior.from_file(depth_file))}
+    return {name: float(expected_refocusing_error(cam, scene, estimator=estimator, **options).max_re)
+            for name, scene in scenes.items()}
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--scene", default="disks-far")
+    parser.add_argument("--spp", type=int, default=256)
+    parser.add_argument("--photons", type=float, default=1000.0)
+    parser.add_argument("--out", type=Path, default=Path("out/bench/design_gap.json"))
+    args = parser.parse_args(argv)
+    rows, pilot = {}, None
+    with tempfile.TemporaryDirectory() as tmp:
+        for k, (name, distances) in enumerate(DESIGNS.items()):
+            stack, truth, depth_file = render(args.scene, Path(tmp) / str(k), distances, args.spp)
+            noisy = add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(args.photons, 0.0, 0))
+            before = replace(stack, data=np.maximum(stack.data, 0.0))
+            pilot = ScenePrior.from_stack(noisy) if pilot is None else pilot  # the rule's stack comes first
+            rows[name] = {**measure(before, noisy, truth, pilot), **predict(noisy, truth, depth_file, pilot)}
+            print(f"{name:38s} " + "  ".join(f"{key} {value:.4f}" for key, value in rows[name].items()), flush=True)
+    write_json(args.out, {"scene": args.scene, "spp": args.spp, "photons": args.photons, "rows": rows,
+                          "provenance": provenance(script="bench/design_gap.py")})
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
