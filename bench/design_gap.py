@@ -33,17 +33,14 @@ from pathlib import Path
 import numpy as np
 
 from focalstack.cli import main as cli
-from focalstack.design.expected_error import DepthPrior, ScenePrior, expected_refocusing_error, radial_power
+from focalstack.design.expected_error import DepthPrior, ScenePrior, expected_error_of_stack, radial_power
 from focalstack.files import LightField, read_lightfield, read_stack
 from focalstack.noise import NoiseModel, add_noise
 from focalstack.output import write_json
 from focalstack.provenance import provenance
-from focalstack.recon.layers import layers_to_lightfield
-from focalstack.recon.metrics import score_lightfield, sweep_depths
-from focalstack.recon.priors import problem_fit
-from focalstack.recon.reconstruct import problem
-from focalstack.recon.resample import to_reference_grid
-from focalstack.recon.weighting import plane_noise
+from focalstack.recon.metrics import score_lightfield
+from focalstack.scenes import planes_override
+from focalstack.studies.design import held_prior_fit
 
 #: Plane distances [mm] of the designs; ``rule`` is the scene's own (the Fourier rule's 5 planes).
 DESIGNS = {"rule": None,
@@ -53,8 +50,7 @@ DESIGNS = {"rule": None,
 
 
 def render(scene: str, folder: Path, distances, spp: int) -> tuple:
-    extra = [] if distances is None else [
-        "-D", "camera.planes=[" + ", ".join(f"{{distance = {d * 1e-3!r}, layers = 1}}" for d in distances) + "]"]
+    extra = [] if distances is None else ["-D", planes_override([d * 1e-3 for d in distances])]
     with contextlib.redirect_stdout(io.StringIO()):
         assert cli(["render", scene, "-o", str(folder), "--resolution", "48", "--views", "5", "--spp", str(spp), "-q",
                     *extra]) == 0
@@ -68,32 +64,25 @@ def max_re(x: np.ndarray, operator, truth: LightField) -> float:
 
 def measure(stack, noisy, truth: LightField, pilot: ScenePrior) -> dict[str, float]:
     """The solve's max RE, its parts with the fit held, and the solve with the pilot's layer weights."""
-    _, (prob, *_), record = problem(noisy)
-    clean = np.asarray(to_reference_grid(stack).data, dtype=np.float64) * np.asarray(record["data_weights"])[:, None, None]
-    fit = problem_fit(prob)
-    cam = prob.operator.camera
+    fit, data, clean = held_prior_fit(noisy, stack)
+    operator = fit.basis.operator
+    cam = operator.camera
     weights = pilot.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
     pilot_fit = replace(fit, weights=weights / weights.sum() * fit.weights.sum())
-
-    def solved(f, data):
-        return layers_to_lightfield(f.basis, f.for_data(data).mean)
-
-    return {"measured": max_re(solved(fit, prob.data), prob.operator, truth),
-            "signal": max_re(solved(fit, clean), prob.operator, truth),
-            "noise": max_re(np.asarray(truth.data) + solved(fit, prob.data - clean), prob.operator, truth),
-            "pilot weights": max_re(solved(pilot_fit, prob.data), prob.operator, truth)}
+    return {"measured": max_re(fit.for_data(data).lightfield, operator, truth),
+            "signal": max_re(fit.for_data(clean).lightfield, operator, truth),
+            "noise": max_re(np.asarray(truth.data) + fit.for_data(data - clean).lightfield, operator, truth),
+            "pilot weights": max_re(pilot_fit.for_data(data).lightfield, operator, truth)}
 
 
 def predict(noisy, truth: LightField, depth_file: Path, pilot: ScenePrior) -> dict[str, float]:
     cam = noisy.camera
-    options = dict(noise_variance=plane_noise(noisy).sigma ** 2, depths=sweep_depths(cam), pixel_grid=noisy.grid,
-                   aperture=noisy.aperture)
     m = truth.margin
     views = np.asarray(truth.data)[cam.open_cells][:, m:m + cam.resolution[0], m:m + cam.resolution[1]]
     estimator = replace(pilot, radial_spectrum=None)
     scenes = {"predicted": pilot, "predicted, truth's spectrum": replace(pilot, radial_spectrum=radial_power(views)),
               "predicted, truth's depths": replace(pilot, depth=DepthPrior.from_file(depth_file))}
-    return {name: float(expected_refocusing_error(cam, scene, estimator=estimator, **options).max_re)
+    return {name: float(expected_error_of_stack(noisy, scene, estimator=estimator).max_re)
             for name, scene in scenes.items()}
 
 

@@ -233,6 +233,11 @@ class PriorFit:
         """Posterior mean of the layer coefficients :math:`z(f)` given :attr:`data_spectrum`, ``(F, K)``."""
         return _posterior(self.basis.projected, self.power[:, None] * self.weights, self.noise, self.data_spectrum)
 
+    @property
+    def lightfield(self) -> np.ndarray:
+        """The light field of :attr:`mean` (``x = E z``)."""
+        return layers_to_lightfield(self.basis, self.mean)
+
     def for_data(self, y: np.ndarray) -> PriorFit:
         """The same prior (layer weights, spectrum, noise) for other data ``y`` on the same grid (its
         :attr:`mean` theirs): the fit as a linear map of the data, as a risk estimate probes it."""
@@ -358,7 +363,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=iterations, disparities=disparities,
                     spectral_exponent=spectral_exponent, exponent_rule=exponent_rule)
     history.settings["layers"] = int(fit.basis.disparities.size)
-    x = layers_to_lightfield(fit.basis, fit.mean)
+    x = fit.lightfield
     norm = float(np.linalg.norm(operator.forward(x) - y))
     history.notes.update(fit.notes)
     record(x, norm, 0.5 * norm**2)

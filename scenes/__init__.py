@@ -13,10 +13,11 @@ from focalstack.scenes.loader import (
                                       mitsuba_scene,
                                       overrides_of,
                                       parse_override,
+                                      planes_override,
                                       scene_path,
                                       view_grid_overrides,
 )
 from focalstack.scenes.scene import RENDER_DEFAULTS, RenderSettings, Scene
 
 __all__ = ["RENDER_DEFAULTS", "SCENE_DIR", "SENSOR_ID", "RenderSettings", "Scene", "available", "load_scene",
-           "mitsuba_scene", "overrides_of", "parse_override", "scene_path", "view_grid_overrides"]
+           "mitsuba_scene", "overrides_of", "parse_override", "planes_override", "scene_path", "view_grid_overrides"]

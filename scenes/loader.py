@@ -162,6 +162,12 @@ def mitsuba_scene(scene: Scene, sensor: Mapping[str, Any]) -> dict[str, Any]:
 
 
 # ---------------------------------------------------------------------- overrides
+def planes_override(distances: Sequence[float], layers: int = 1) -> str:
+    """The ``-D`` override that puts planes at ``distances`` [m] (the last the opaque reference plane), each
+    transparent one of ``layers`` graphene layers."""
+    return "camera.planes=[" + ", ".join(f"{{distance = {float(d)!r}, layers = {int(layers)}}}" for d in distances) + "]"
+
+
 def parse_override(text: str) -> tuple[list[str], Any]:
     """Split ``"a.b.c=value"`` into the key path and the value (a TOML literal, else a string)."""
     key, sep, value = str(text).partition("=")

@@ -283,9 +283,7 @@ class ScenePrior:
         notes = {"noise_scale": float(fit.notes["noise_scale"]), "model_error": float(fit.notes["model_error"])}
         # The truth's spectrum: the power law the evidence fits overstates the lowest frequencies of a
         # scene on black by 10x (measured on the disks); the posterior mean's own spectrum does not.
-        from focalstack.recon.layers import layers_to_lightfield
-
-        views = layers_to_lightfield(fit.basis, fit.mean)[cam.open_cells]
+        views = fit.lightfield[cam.open_cells]
         m = op.margin
         views = views[:, m:m + cam.resolution[0], m:m + cam.resolution[1]]
         return cls(depth, mean, math.sqrt(variance) / mean, float(fit.notes["spectral_exponent"]), notes,
@@ -509,6 +507,16 @@ def _grid(camera: Camera, grid: Sequence[int] | None) -> tuple[int, int]:
     if len(g) != 2 or min(g) < 2:
         raise FocalstackError(f"the frequency grid must be two sizes of at least 2, got {list(grid)}")
     return g
+
+
+def expected_error_of_stack(stack, scene: ScenePrior | None = None, *, depths: Sequence[float] | None = None,
+                            estimator: ScenePrior | None = None) -> ExpectedError:
+    """:func:`expected_refocusing_error` of ``stack``'s reconstruction as the stack is: its camera, the noise it
+    records or shows (:func:`~focalstack.recon.weighting.plane_noise`), its pixel grid and its aperture model."""
+    from focalstack.recon.weighting import plane_noise
+
+    return expected_refocusing_error(stack.camera, scene, noise_variance=plane_noise(stack).sigma ** 2, depths=depths,
+                                     estimator=estimator, pixel_grid=stack.grid, aperture=stack.aperture)
 
 
 def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *,

@@ -42,13 +42,12 @@ from typing import Any
 
 import numpy as np
 
-from focalstack.design.expected_error import ScenePrior, expected_refocusing_error
+from focalstack.design.expected_error import ScenePrior, expected_error_of_stack
 from focalstack.design.optimise import optimise_planes, predict
-from focalstack.files import read_stack
+from focalstack.files import FocalStack, read_stack
 from focalstack.lightfield.products import luminance
 from focalstack.noise import MC_VARIANCE_KEY, NoiseModel, add_noise
 from focalstack.recon.history import SolverWarning
-from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
 from focalstack.recon.priors import problem_fit
 from focalstack.recon.reconstruct import problem as weighted_problem
@@ -175,6 +174,17 @@ def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
+def held_prior_fit(noisy: FocalStack, before: FocalStack, *, margin: int | None = None):
+    """``prior``'s fit of ``noisy`` (:func:`~focalstack.recon.priors.problem_fit`, the registry's settings) and the
+    data of ``noisy`` and of ``before`` (the same stack before its detector noise), both weighted as ``noisy`` is,
+    on the reference grid: ``(fit, data, clean)``. Held, the fit is a linear map of the data
+    (:meth:`~focalstack.recon.priors.PriorFit.for_data`)."""
+    _, (prob, *_), record = weighted_problem(noisy, margin=margin)
+    weights = np.asarray(record["data_weights"])[:, None, None]
+    clean = np.asarray(to_reference_grid(before).data, dtype=np.float64) * weights
+    return problem_fit(prob), prob.data, clean
+
+
 def error_parts(problem, stack, solved: np.ndarray) -> dict[str, float]:
     """The max RE of ``prior``'s reconstruction split as the model splits its prediction
     (:attr:`~focalstack.design.expected_error.ExpectedError.signal_re`, ``noise_re_of``): with its fit to
@@ -184,20 +194,13 @@ def error_parts(problem, stack, solved: np.ndarray) -> dict[str, float]:
     stack is. ``consistency``: how far the held fit's reconstruction of ``stack`` lies from ``solved``, the
     default solve's light field (max abs difference over its max abs: zero where the split is of that solve).
     """
-    margin = problem.operator.margin
-    _, (noisy, *_), record = weighted_problem(stack, margin=margin)
-    before = to_reference_grid(replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0)))
-    clean = np.asarray(before.data, dtype=np.float64) * np.asarray(record["data_weights"])[:, None, None]
+    before = replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0))
     with warnings.catch_warnings():  # as the default solve does: its warnings are not the split's
         warnings.simplefilter("ignore", SolverWarning)
-        fit = problem_fit(noisy)
-
-    def reconstruction(data: np.ndarray) -> np.ndarray:
-        return layers_to_lightfield(fit.basis, fit.for_data(data).mean)
-
-    whole = reconstruction(noisy.data)
-    return {"signal": problem.max_re(reconstruction(clean)),
-            "noise": problem.max_re(problem.truth + reconstruction(noisy.data - clean)),
+        fit, data, clean = held_prior_fit(stack, before, margin=problem.operator.margin)
+    whole = fit.for_data(data).lightfield
+    return {"signal": problem.max_re(fit.for_data(clean).lightfield),
+            "noise": problem.max_re(problem.truth + fit.for_data(data - clean).lightfield),
             "consistency": float(np.abs(whole - solved).max() / max(np.abs(solved).max(), np.finfo(float).tiny))}
 
 
@@ -213,9 +216,7 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
     monte_carlo = np.clip(np.asarray(stack.provenance.get(MC_VARIANCE_KEY, np.zeros(noise.size))) / noise, 0.0, 1.0)
     predicted, predicted_parts = {}, {}
     for name in PRIORS:
-        result = expected_refocusing_error(problem.camera, prior_of(point, point["scene"], name), noise_variance=noise,
-                                           depths=problem.depths, pixel_grid=stack.grid,
-                                           aperture=stack.aperture)
+        result = expected_error_of_stack(stack, prior_of(point, point["scene"], name), depths=problem.depths)
         predicted[name] = float(np.hypot(result.max_re, floor))
         signal = np.hypot(result.signal_re, result.noise_re_of(monte_carlo)).max()
         predicted_parts[name] = {"signal": float(np.hypot(signal, floor)),

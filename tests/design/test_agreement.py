@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 
 from focalstack.cli import main
-from focalstack.scenes import load_scene
+from focalstack.scenes import load_scene, planes_override
 
 #: Issue 20, item 1: over at least 8 designs the predicted max RE ranks them as measured and lies within 30 %.
 SPEARMAN, RELATIVE_ERROR = 0.8, 0.3
@@ -18,10 +18,6 @@ RULE_COUNTS, UNIFORM_COUNT = (2, 3, 4, 5, 7), 3
 PERTURBATION, CLUSTER = 0.15, 0.5
 
 
-def planes_override(distances) -> list[str]:
-    return ["-D", "camera.planes=[" + ", ".join(f"{{distance = {float(d)!r}, layers = 1}}" for d in distances) + "]"]
-
-
 def designs(scene: str) -> dict[str, list[str]]:
     """Item 1's designs of ``scene``'s camera (rule, uniform, perturbed, fewer and more planes): -D overrides."""
     rule = load_scene(scene, ["camera.planes.count=5"]).camera.plane_distances
@@ -31,17 +27,15 @@ def designs(scene: str) -> dict[str, list[str]]:
     clustered = np.linspace(rule[-1] - CLUSTER * (rule[-1] - rule[0]), rule[-1], rule.size)
     out = {f"f{n}": ["-D", f"camera.planes.count={n}"] for n in RULE_COUNTS}
     out[f"u{UNIFORM_COUNT}"] = ["-D", "camera.planes.rule=uniform", "-D", f"camera.planes.count={UNIFORM_COUNT}"]
-    out["p5"], out["c5"] = planes_override(perturbed), planes_override(clustered)
+    out["p5"], out["c5"] = ["-D", planes_override(perturbed)], ["-D", planes_override(clustered)]
     return out
 
 
 def predicted_and_measured(tmp_path, capsys, scene: str, spp: int) -> tuple[np.ndarray, np.ndarray]:
     """Each design rendered (48 px, 5 x 5 views), reconstructed by ``prior`` and scored; predicted with the prior
     learned from the rule's 5-plane stack (the pilot), the stack's own noise and the truth's floor in quadrature."""
-    from focalstack.design.expected_error import ScenePrior, expected_refocusing_error
+    from focalstack.design.expected_error import ScenePrior, expected_error_of_stack
     from focalstack.files import read_stack
-    from focalstack.recon.metrics import sweep_depths
-    from focalstack.recon.weighting import plane_noise
 
     measured, stacks = {}, {}
     for name, extra in designs(scene).items():
@@ -56,9 +50,7 @@ def predicted_and_measured(tmp_path, capsys, scene: str, spp: int) -> tuple[np.n
     prior = ScenePrior.from_stack(stacks["f5"])
     predicted = {}
     for name, stack in stacks.items():
-        cam = stack.camera
-        result = expected_refocusing_error(cam, prior, noise_variance=plane_noise(stack).sigma ** 2,
-                                           depths=sweep_depths(cam), pixel_grid=stack.grid, aperture=stack.aperture)
+        result = expected_error_of_stack(stack, prior)
         predicted[name] = float(np.hypot(result.max_re, measured[name]["truth_floor_max_re"]))
     names = list(stacks)
     return np.array([predicted[n] for n in names]), np.array([measured[n]["max_re"] for n in names])
