@@ -54,7 +54,12 @@ What it leaves out, and so what a measurement adds to it:
   noise floor in quadrature (``truth_floor_max_re`` of ``focalstack score``; 0.003 at the sizes of
   the checks in ``tests/design``);
 * the non-Gaussian scene: the error is the expectation over the Gaussian prior; a given scene is
-  one draw, whose RE varies about it (the Monte Carlo test measures that spread);
+  one draw, whose RE varies about it (the Monte Carlo test measures that spread). ``truth_layers`` gives the
+  model one known scene instead (:func:`layer_spectra`), which takes the prior's statistics out of a comparison:
+  on ``disks-far`` at 48 px (``bench/design_gap.py``) the signal part is then still predicted at about half
+  the measured one (0.011 / 0.020 on the rule's design, 0.017 / 0.041 on the flat prior's optimum); the field's
+  edges are a third of the measured part, and the rest, 1.3-1.5x, is the layer picture of the scene itself
+  (what the central view's occluders hide, the ray-traced stack against the disc model);
 * that ``prior`` re-learns its layer weights on every stack: the estimator here is the pilot's.
 
 Measured by ``focalstack study design`` (64 px, 5 x 5 views, 5 planes, 2048-spp stacks at 1000 photons,
@@ -93,6 +98,7 @@ from focalstack.recon.operators import box_kernel
 from focalstack.recon.priors import MAX_SNR, spatial_spectrum
 from focalstack.recon.regularisation import frequency_multiplicity
 from focalstack.recon.resample import plane_transfers
+from focalstack.threads import thread_count
 
 #: Default spectral exponent (the evidence picks 1.5 on the disks, 2 on the room).
 DEFAULT_EXPONENT = 1.5
@@ -195,24 +201,32 @@ class DepthPrior:
 
     def layer_weights(self, camera: Camera, disparities: np.ndarray) -> np.ndarray:
         """Masses binned linearly onto the layers at ``disparities`` of ``camera`` (sum 1)."""
-        t_layers = inverse_depth_of_disparity(camera, disparities)
-        order = np.argsort(t_layers)
-        grid = t_layers[order]
-        weights = np.zeros(grid.size)
-        t = np.clip(self.inverse_depths, grid[0], grid[-1])
-        j = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, max(grid.size - 2, 0))
-        if grid.size == 1:
-            weights[0] = 1.0
-        else:
-            frac = (t - grid[j]) / (grid[j + 1] - grid[j])
-            np.add.at(weights, j, self.masses * (1 - frac))
-            np.add.at(weights, j + 1, self.masses * frac)
-        out = np.empty_like(weights)
-        out[order] = weights
-        return out / out.sum()
+        weights = layer_shares(camera, disparities, self.inverse_depths) @ self.masses
+        return weights / weights.sum()
 
     def to_dict(self) -> dict:
         return {"source": self.source, "inverse_depths": self.inverse_depths.tolist(), "masses": self.masses.tolist()}
+
+
+def layer_shares(camera: Camera, disparities: np.ndarray, inverse_depths: np.ndarray) -> np.ndarray:
+    """How content at ``inverse_depths`` :math:`1/z` [1/m] (any shape ``S``) splits over the layers at
+    ``disparities`` of ``camera``: linearly between the two layers about it (clipped to the end layers), shares
+    ``(K, *S)`` summing to 1 over the layers, as the layers interpolate a depth between them."""
+    t_layers = inverse_depth_of_disparity(camera, disparities)
+    t = np.asarray(inverse_depths, dtype=float)
+    shares = np.zeros((t_layers.size, *t.shape))
+    if t_layers.size == 1:
+        shares[0] = 1.0
+        return shares
+    order = np.argsort(t_layers)
+    grid = t_layers[order]
+    t = np.clip(t, grid[0], grid[-1])
+    j = np.clip(np.searchsorted(grid, t, side="right") - 1, 0, grid.size - 2)
+    frac = (t - grid[j]) / (grid[j + 1] - grid[j])
+    for k in range(grid.size - 1):   # into the sorted grid's slots, then back to the layers' own order
+        shares[order[k]] += np.where(j == k, 1.0 - frac, 0.0)
+        shares[order[k + 1]] += np.where(j == k, frac, 0.0)
+    return shares
 
 
 def inverse_depth_of_disparity(camera: Camera, disparity: np.ndarray) -> np.ndarray:
@@ -330,6 +344,23 @@ def radial_power(images: np.ndarray, bins: int = RADIAL_BINS) -> tuple[np.ndarra
     filled = counts > 0
     # each bin's power stands at the mean radius of its frequencies (the spectrum is steep at low f)
     return radii[filled] / counts[filled], sums[filled] / counts[filled]
+
+
+def layer_spectra(camera: Camera, image: np.ndarray, depth: np.ndarray) -> np.ndarray:
+    r"""One known scene as disparity layers, :math:`z_k(f)`, what :func:`expected_refocusing_error` takes as
+    ``truth_layers``: ``image`` (the central view's radiance, ``n_y x n_x``) split over the layers of ``camera`` by
+    its ``depth`` map [m] (:func:`layer_shares`; a pixel with no finite depth, the background, goes to the
+    farthest layer), unnormalised ``rfft2`` per layer, ``(K, n_y, n_x // 2 + 1)``. The layers are the central
+    view's: what an occluder hides in that view is missing from them, and the scene they make is periodic, two
+    parts of what the layer model leaves out of a ray-traced scene."""
+    image = np.asarray(image, dtype=float)
+    depth = np.asarray(depth, dtype=float)
+    if image.shape != tuple(camera.resolution) or depth.shape != image.shape:
+        raise FocalstackError(f"layer spectra: the image {image.shape} and depth map {depth.shape} must be the "
+                              f"camera's {tuple(camera.resolution)} pixels")
+    inverse = np.where(np.isfinite(depth) & (depth > 0), 1.0 / np.where(depth > 0, depth, 1.0), 0.0)
+    shares = layer_shares(camera, layer_disparities(camera), inverse)
+    return sfft.rfft2(shares * image, workers=thread_count())
 
 
 # ---------------------------------------------------------------------- the per-frequency matrices
@@ -510,13 +541,15 @@ def _grid(camera: Camera, grid: Sequence[int] | None) -> tuple[int, int]:
 
 
 def expected_error_of_stack(stack, scene: ScenePrior | None = None, *, depths: Sequence[float] | None = None,
-                            estimator: ScenePrior | None = None) -> ExpectedError:
+                            estimator: ScenePrior | None = None,
+                            truth_layers: np.ndarray | None = None) -> ExpectedError:
     """:func:`expected_refocusing_error` of ``stack``'s reconstruction as the stack is: its camera, the noise it
     records or shows (:func:`~focalstack.recon.weighting.plane_noise`), its pixel grid and its aperture model."""
     from focalstack.recon.weighting import plane_noise
 
     return expected_refocusing_error(stack.camera, scene, noise_variance=plane_noise(stack).sigma ** 2, depths=depths,
-                                     estimator=estimator, pixel_grid=stack.grid, aperture=stack.aperture)
+                                     estimator=estimator, pixel_grid=stack.grid, aperture=stack.aperture,
+                                     truth_layers=truth_layers)
 
 
 def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *,
@@ -524,7 +557,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
                               photons: float | None = None, read_noise: float = 0.0,
                               depths: Sequence[float] | None = None, grid: Sequence[int] | None = None,
                               estimator: ScenePrior | None = None, pixel_grid: str = "physical",
-                              aperture: str = "disc") -> ExpectedError:
+                              aperture: str = "disc", truth_layers: np.ndarray | None = None) -> ExpectedError:
     """Expected refocusing error of the posterior-mean reconstruction of ``camera``'s stack (module docstring).
 
     Parameters
@@ -554,6 +587,12 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         How the stack integrates the aperture (:attr:`focalstack.files.FocalStack.aperture`): ``"disc"``
         (a camera, and ``focalstack render``) or ``"cells"`` (a stack synthesised from a light field).
         The refocused images are the light field's cells' either way (the refocusing error's definition).
+    truth_layers : ndarray or None, keyword-only
+        One known scene's layers :math:`z_k(f)`, complex ``(K, n_y, n_x // 2 + 1)`` on the camera's grid
+        (:func:`layer_spectra`), in place of draws of the prior: the signal term is then that scene's own loss,
+        :math:`\\sum_f |h (I - G B) z|^2` (exact for a scene the layers describe; ``scene`` then sets only the
+        estimator's default and the noise's mean radiance). What is left between it and a measurement is not the
+        prior's statistics.
     """
     scene = ScenePrior() if scene is None else scene
     estimator = replace(scene, radial_spectrum=None) if estimator is None else estimator
@@ -579,6 +618,13 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     npix = float(ny * nx)
     fy, fx = sfft.fftfreq(ny), sfft.rfftfreq(nx)
     mult = frequency_multiplicity((ny, nx)).reshape(ny, fx.size)
+    if truth_layers is not None:
+        truth_layers = np.asarray(truth_layers, dtype=complex)
+        if truth_layers.shape != (disparities.size, ny, fx.size) or not np.isfinite(truth_layers).all():
+            raise FocalstackError(f"the truth's layers must be {disparities.size} layers x {ny} x {fx.size} finite "
+                                  f"spectra (layer_spectra on the camera's grid), got shape {truth_layers.shape}")
+        d_true = np.einsum("kyx,yx->k", np.abs(truth_layers) ** 2, mult)
+        d_true = d_true / max(d_true.sum(), np.finfo(float).tiny)
 
     def spectrum(prior: ScenePrior) -> tuple[np.ndarray, float]:
         if prior.radial_spectrum is not None:
@@ -615,9 +661,10 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         noise = v * npix * (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T   # (F, N)
         b = stack.block(y).reshape(-1, n, disparities.size) / np.sqrt(noise)[..., None]  # whitened B: (F, N, K)
         h = refocus.block(y).reshape(-1, depths.size, disparities.size)          # (F, D, K)
-        ct = (shape_t[y].reshape(-1, 1) * scale_t) * d_true                       # (F, K)
-        if start == 0:
-            ct[0] = (scene.mean_radiance * npix) ** 2 * d_true                    # the DC: the mean
+        if truth_layers is None:
+            ct = (shape_t[y].reshape(-1, 1) * scale_t) * d_true                   # (F, K)
+            if start == 0:
+                ct[0] = (scene.mean_radiance * npix) ** 2 * d_true                # the DC: the mean
         ce = (shape_e[y].reshape(-1, 1) * scale_e) * d_est
         ce = np.minimum(ce, MAX_SNR / np.maximum(np.einsum("fik,fik->fk", b, b.conj()).real, 1e-300))
         m = mult[y].reshape(-1)
@@ -627,9 +674,14 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         q = np.einsum("fdk,fik->fdi", h * ce[:, None, :], b.conj())              # h C_e B^H: (F, D, N)
         hg = np.linalg.solve(cy.conj().transpose(0, 2, 1), q.conj().transpose(0, 2, 1)).conj().transpose(0, 2, 1)
         residual = h - np.einsum("fdi,fik->fdk", hg, b)                           # h (I - G B)
-        signal_err += m @ np.einsum("fdk,fk->fd", np.abs(residual) ** 2, ct)
+        if truth_layers is None:   # independent layers: the expectation over the prior
+            signal_err += m @ np.einsum("fdk,fk->fd", np.abs(residual) ** 2, ct)
+            power += m @ np.einsum("fdk,fk->fd", np.abs(h) ** 2, ct)
+        else:                      # one scene: its layers' cross terms too
+            zt = truth_layers[:, y].reshape(disparities.size, -1).T                # (F, K)
+            signal_err += m @ np.abs(np.einsum("fdk,fk->fd", residual, zt)) ** 2
+            power += m @ np.abs(np.einsum("fdk,fk->fd", h, zt)) ** 2
         noise_err += np.einsum("f,fdi->di", m, np.abs(hg) ** 2)   # whitened: each plane's noise is unit per frequency
-        power += m @ np.einsum("fdk,fk->fd", np.abs(h) ** 2, ct)
     err = signal_err + noise_err.sum(axis=1)
     re = np.sqrt(err / power)
     return ExpectedError(depths, re, float(re.max()), float(re.mean()), camera.plane_distances, v,

@@ -288,6 +288,16 @@ def agreement(summary: dict[str, Any]) -> dict[str, Any]:
     return out
 
 
+def flat_optimum_seen_by_pilot(rows: list[dict[str, Any]]) -> dict[str, dict[str, float]]:
+    """Per scene, the flat prior's optimum over the rule as the pilot prior predicts it (each with its stack's own
+    noise) and as measured: whether the model, told the scene, foresees what the flat optimum does on it."""
+    by = {(r["scene"], r["design"]): r for r in rows}
+    return {scene: {"predicted": by[scene, "flat"]["predicted_stack"]["pilot"]
+                    / by[scene, "rule"]["predicted_stack"]["pilot"],
+                    "measured": by[scene, "flat"]["max_re"] / by[scene, "rule"]["max_re"]}
+            for scene, design in by if design == "rule" and (scene, "flat") in by}
+
+
 def parts_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per scene, prior and design: the predicted and measured signal and noise parts of the max RE."""
     return [{"scene": scene, "prior": prior, "design": design,
@@ -300,7 +310,7 @@ def parts_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     compared = comparison(config, rows)
     summary: dict[str, Any] = {"scenes": compared, "verdicts": verdicts(compared), "agreement": agreement(compared),
-                               "solver": DEFAULT_SOLVER}
+                               "flat_optimum_seen_by_pilot": flat_optimum_seen_by_pilot(rows), "solver": DEFAULT_SOLVER}
     shown = {k: v for k, v in config.items() if k not in ("render_data", "renders")}
     md = ["# The optimised design against the rule, by ray tracing\n", config_lines(shown), ""]
     for scene in config["scenes"]:
@@ -337,6 +347,10 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            f"worse: {'yes' if v['pilot_never_5pc_worse'] else 'no'}; with the flat prior it matches or beats the "
            f"rule on every scene: {'yes' if v['flat_matches_or_beats'] else 'no'} (ratios "
            f"{', '.join(f'{r:.3f}' for r in v['flat_ratios'])}).\n",
+           "The flat prior's optimum is the design for a scene spread evenly over 1/z. Told the scene (the pilot "
+           "prior), the model predicts it over the rule as: " + "; ".join(
+               f"{scene} {r['predicted']:.3f} (measured {r['measured']:.3f})"
+               for scene, r in summary["flat_optimum_seen_by_pilot"].items()) + ".\n",
            "Agreement (issue 20, item 1: Spearman >= 0.8, within 30 %) of `predicted (stack)` with `measured` over "
            "the designs of every scene: " + "; ".join(
                f"{prior} prior, {a['designs']} designs: Spearman {a['spearman']:.2f}, largest error "

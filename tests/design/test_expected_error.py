@@ -11,13 +11,14 @@ from focalstack.design.expected_error import (
     design_camera,
     expected_refocusing_error,
     inverse_depth_of_disparity,
+    layer_spectra,
     radial_power,
     resampled_noise_shape,
 )
 from focalstack.errors import FocalstackError
 from focalstack.files import disparity_of_depth
 from focalstack.placement import image_distance, place_planes
-from focalstack.recon.layers import layers_to_lightfield
+from focalstack.recon.layers import layer_disparities, layers_to_lightfield
 from focalstack.recon.operators import FocalStackOperator, refocus_operator
 
 
@@ -46,6 +47,34 @@ def test_matrices_match_the_layer_basis(aperture):
 DRAWS = 40
 
 
+def written_out_prior(grid, contrast, exponent, weights):
+    """The estimator's prior :math:`c^e_k(f)` on ``grid`` (flattened rfft grid, ``(F, K)``), written out here from
+    the module docstring's definition (mean radiance 1)."""
+    npix = float(np.prod(grid))
+    fy, fx = sfft.fftfreq(grid[0]), sfft.rfftfreq(grid[1])
+    shape = (fy[:, None] ** 2 + fx[None, :] ** 2 + (1 / max(grid)) ** 2) ** -exponent
+    mult = np.where(np.arange(fx.size) == 0, 1.0, 2.0)
+    if grid[1] % 2 == 0:
+        mult[-1] = 1.0
+    scale = contrast**2 * npix**2 / ((mult * shape).sum() - shape[0, 0])
+    return (shape.reshape(-1, 1) * scale) * weights
+
+
+def written_out_posterior_mean(basis, ce, variance):
+    """The posterior mean light field of a periodic stack, solved frequency by frequency in the pixel domain's
+    FFT (``C B^H (B C B^H + V)^{-1} y``): the reconstruction the model describes, without the model's code."""
+    b = basis.projected
+    npix = float(np.prod(basis.operator.fft_shape))
+    bc = b * ce[:, None, :]
+    cy = np.einsum("fik,fjk->fij", bc, b.conj()) + np.diag(np.asarray(variance) * npix)
+
+    def posterior_mean(stack):
+        yf = sfft.rfft2(stack).reshape(b.shape[1], -1).T
+        return layers_to_lightfield(basis, np.einsum("fik,fi->fk", bc.conj(), np.linalg.solve(cy, yf[..., None])[..., 0]))
+
+    return posterior_mean
+
+
 def test_monte_carlo_agrees():
     """Sample light fields from the prior, simulate noisy stacks with the pixel-domain operator, reconstruct
     with the posterior mean and measure RE: the closed form is inside the Monte Carlo error, and so is its
@@ -54,27 +83,19 @@ def test_monte_carlo_agrees():
     op = FocalStackOperator(cam, boundary="periodic", margin=5)
     grid = op.fft_shape
     basis = op.layer_basis()
-    b = basis.projected
     scene = ScenePrior(DepthPrior.from_histogram(np.array([0.5, 0.9, 2.0]), np.array([1.0, 2.0, 1.0])),
                        mean_radiance=1.0, contrast=0.6, spectral_exponent=1.0)
     variance = np.array([2e-4, 3e-4, 4e-3])
     depths = np.array([0.35, 0.6, 1.5])
     model = expected_refocusing_error(cam, scene, noise_variance=variance, depths=depths, grid=grid,
                                       pixel_grid="matched", aperture="cells")
-    # the prior's covariance on the grid, written out here from the docstring's definition
     npix = float(np.prod(grid))
-    fy, fx = sfft.fftfreq(grid[0]), sfft.rfftfreq(grid[1])
-    shape = (fy[:, None] ** 2 + fx[None, :] ** 2 + (1 / max(grid)) ** 2) ** -1.0
-    mult = np.where(np.arange(fx.size) == 0, 1.0, 2.0)
-    if grid[1] % 2 == 0:
-        mult[-1] = 1.0
-    scale = 0.6**2 * npix**2 / ((mult * shape).sum() - shape[0, 0])
     d = model.layer_weights
-    ce = (shape.reshape(-1, 1) * scale) * d
+    ce = written_out_prior(grid, 0.6, 1.0, d)
     ct = ce.copy()
     ct[0] = npix**2 * d
-    noise = variance * npix
     refocus = [refocus_operator(cam, float(image_distance(0.05, z)), margin=5, boundary="periodic") for z in depths]
+    posterior_mean = written_out_posterior_mean(basis, ce, variance)
     rng = np.random.default_rng(1)
     ratios = []
     for _ in range(DRAWS):
@@ -82,13 +103,6 @@ def test_monte_carlo_agrees():
         z = (np.sqrt(ct / npix).T.reshape(d.size, grid[0], -1) * white).reshape(d.size, -1).T
         x = layers_to_lightfield(basis, z)
         n = rng.standard_normal(op.shape_out) * np.sqrt(variance)[:, None, None]
-        bc = b * ce[:, None, :]
-        cy = np.einsum("fik,fjk->fij", bc, b.conj()) + np.diag(noise)
-
-        def posterior_mean(stack):
-            yf = sfft.rfft2(stack).reshape(cam.n_planes, -1).T
-            return layers_to_lightfield(basis, np.einsum("fik,fi->fk", bc.conj(), np.linalg.solve(cy, yf[..., None])[..., 0]))
-
         last = np.zeros_like(n)
         last[-1] = n[-1]   # the reference plane's noise alone
         xr, xn, xl = posterior_mean(op.forward(x) + n), posterior_mean(n), posterior_mean(last)
@@ -220,3 +234,52 @@ def test_radial_power_of_white_noise_is_flat():
     assert np.all(np.diff(centres) > 0)
     np.testing.assert_allclose(power, 0.09, rtol=0.3)
     assert abs(power.mean() / 0.09 - 1) < 0.05
+
+
+def test_a_known_scene_gives_its_own_loss():
+    """Given one scene's layers (``truth_layers``), the signal term is that scene's exact loss: the posterior
+    mean (written out, pixel domain) applied to the scene's own noise-free stack, refocused and compared with its
+    refocused light field, depth by depth. The scene is no draw of the prior: a bright square on one layer, a
+    ramp on another."""
+    cam = small_camera(resolution=14, views=3)
+    op = FocalStackOperator(cam, boundary="periodic", margin=5)
+    grid = op.fft_shape
+    basis = op.layer_basis()
+    k = basis.disparities.size
+    images = np.zeros((k, *grid))
+    images[0, 4:12, 6:15] = 2.0
+    images[-1] = np.linspace(0.0, 1.0, grid[1])[None, :] + 0.3
+    z = sfft.rfft2(images).reshape(k, -1).T
+    x = layers_to_lightfield(basis, z)
+    estimator = ScenePrior(contrast=0.6, spectral_exponent=1.0)
+    variance = np.array([2e-4, 3e-4, 4e-3])
+    depths = np.array([0.35, 0.6, 1.5])
+    model = expected_refocusing_error(cam, estimator, noise_variance=variance, depths=depths, grid=grid,
+                                      pixel_grid="matched", aperture="cells", truth_layers=sfft.rfft2(images))
+    ce = written_out_prior(grid, 0.6, 1.0, estimator.depth_prior(cam).layer_weights(cam, basis.disparities))
+    xr = written_out_posterior_mean(basis, ce, variance)(op.forward(x))
+    npix = float(np.prod(grid))
+    refocus = [refocus_operator(cam, float(image_distance(0.05, d)), margin=5, boundary="periodic") for d in depths]
+    lost = np.array([np.sum((r.forward(xr) - r.forward(x)) ** 2) for r in refocus]) * npix
+    kept = np.array([np.sum(r.forward(x) ** 2) for r in refocus]) * npix
+    np.testing.assert_allclose(model.signal_power, kept, rtol=1e-9)
+    np.testing.assert_allclose(model.signal_error_power, lost, rtol=1e-6)
+    with pytest.raises(FocalstackError, match="truth's layers"):
+        expected_refocusing_error(cam, estimator, noise_variance=variance, grid=grid, truth_layers=z.T[:-1])
+
+
+def test_layer_spectra_split_the_view_by_its_depths():
+    """A constant view at one layer's depth is all in that layer, its DC the mean times the pixel count; halfway
+    between two layers it splits in two; no depth (the background) is the farthest layer's."""
+    cam = small_camera(resolution=8)
+    s = layer_disparities(cam)
+    t = inverse_depth_of_disparity(cam, s)
+    image = np.full((8, 8), 2.0)
+    on = layer_spectra(cam, image, np.full((8, 8), 1 / t[1]))
+    assert on[1, 0, 0] == pytest.approx(2.0 * 64) and np.abs(np.delete(on, 1, axis=0)).max() < 1e-9
+    between = layer_spectra(cam, image, np.full((8, 8), 2 / (t[1] + t[2])))
+    np.testing.assert_allclose(between[[1, 2], 0, 0], 64.0)
+    far = layer_spectra(cam, image, np.full((8, 8), np.inf))
+    assert far[np.argmin(t), 0, 0] == pytest.approx(2.0 * 64)
+    with pytest.raises(FocalstackError, match="layer spectra"):
+        layer_spectra(cam, image[:4], np.full((4, 8), 1.0))

@@ -89,3 +89,10 @@ def test_quick_design_study(tmp_path, drjit_threads):
         assert a["designs"] == 6 and a["spearman"] == pytest.approx(np.corrcoef(*ranks)[0, 1])
         assert a["largest_error"] == pytest.approx(np.abs(pairs[:, 0] / pairs[:, 1] - 1).max())
         assert f"{prior} prior, 6 designs: Spearman {a['spearman']:.2f}" in text
+    # The flat optimum as the pilot prior sees it: the measured side is the flat entry's own ratio, the predicted
+    # side the pilot's prediction of the two stacks, each named in the report.
+    seen = out["summary"]["flat_optimum_seen_by_pilot"]
+    assert set(seen) == set(scenes)
+    for scene, r in seen.items():
+        assert r["measured"] == pytest.approx(scenes[scene]["flat"]["ratio_measured"])
+        assert r["predicted"] > 0 and f"{scene} {r['predicted']:.3f} (measured {r['measured']:.3f})" in text
