@@ -1,10 +1,11 @@
 """Where the expected-error model misses the optimised designs of ``focalstack study design`` (issue 20).
 
-The study's 64 px optimum of the flat prior on ``disks-far`` measures 1.57x the rule's max RE where the model
-predicted 0.84x. This script renders, at 48 px and 5 x 5 views (stacks at ``--spp``, detector noise of
-``--photons`` added, seed 0), the rule's 5 planes, that optimum and two variants of it (without its duplicated
-plane; with its reference plane moved back to the rule's) and the study's optimum of the pilot prior,
-reconstructs each with ``prior`` and reports:
+The study's 64 px optimum of the flat prior on ``disks-far``, with a minimum gap of 10 um (before the default
+distinct-image gap), measured 1.57x the rule's max RE where the model predicted 0.84x. This script renders,
+at 48 px and 5 x 5 views (stacks at ``--spp``, detector noise of ``--photons`` added, seed 0), the rule's 5
+planes, that optimum and two variants of it (without its duplicated plane; with its reference plane moved back
+to the rule's) and the study's optimum of the pilot prior at that gap, reconstructs each with ``prior`` and
+reports:
 
 ``measured``
     the default solve's max RE against the rendered truth;
@@ -21,6 +22,10 @@ reconstructs each with ``prior`` and reports:
     the model with the pilot prior (as ``study design`` predicts), then with the truth's own radial spectrum
     (``ScenePrior.radial_spectrum`` of the truth's views) and with the truth's own depth map as its depths;
     its signal part (``signal_re``), to set beside the measured one;
+``in-model signal`` / ``in-model signal inside``
+    the held fit's loss on a stack the layer model describes exactly (the truth's layers below, on black beyond
+    the field, through the fit's own disc basis) against those layers' light field: what the reconstruction of
+    a finite field loses that the periodic model does not see, with no ray tracing, occlusion or prior left;
 ``truth's layers``
     the model given the truth itself as layers in place of the prior (``truth_layers``: its central view split
     by its depth map, :func:`~focalstack.design.expected_error.layer_spectra`), and that prediction's signal
@@ -40,6 +45,7 @@ from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+import scipy.fft as sfft
 
 from focalstack.cli import main as cli
 from focalstack.design.expected_error import (
@@ -53,9 +59,14 @@ from focalstack.files import LightField, read_depth_truth, read_lightfield, read
 from focalstack.noise import NoiseModel, add_noise
 from focalstack.output import write_json
 from focalstack.provenance import provenance
+from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.metrics import refocusing_error_of_images, refocusing_images, score_lightfield, sweep_depths
+from focalstack.recon.operators import FocalStackOperator
 from focalstack.scenes import planes_override
 from focalstack.studies.design import held_prior_fit
+
+#: Black border [pixels] about the field of the in-model scene: wider than the largest blur of its stacks.
+IN_MODEL_BORDER = 32
 
 #: Plane distances [mm] of the designs; ``rule`` is the scene's own (the Fourier rule's 5 planes).
 DESIGNS = {"rule": None,
@@ -89,22 +100,52 @@ def max_re_inside(x: np.ndarray, operator, truth: LightField) -> float:
     return float(refocusing_error_of_images(depths, diff, true)["max_re"])
 
 
-def measure(stack, noisy, truth: LightField, pilot: ScenePrior) -> dict[str, float]:
-    """The solve's max RE, its parts with the fit held, and the solve with the pilot's layer weights."""
+def in_model(fit, layers: np.ndarray) -> tuple[np.ndarray, LightField]:
+    """The truth's own layers as a scene on black beyond the field (a border of :data:`IN_MODEL_BORDER`), through
+    the layer model's stack (the fit's disc basis and data weights) and its light field, both cut to the field
+    the solve sees: data the model describes exactly but for the field's edges, which the periodic model omits."""
+    operator = fit.basis.operator
+    cam, b, m = operator.camera, IN_MODEL_BORDER, operator.margin
+    ny, nx = cam.resolution
+    wide = FocalStackOperator(cam, boundary="periodic", margin=b, plane_distances=operator.plane_distances,
+                              weights=operator.weights, aperture=operator.aperture, stack_grid=operator.stack_grid)
+    basis = wide.layer_basis(fit.basis.disparities)
+    images = sfft.irfft2(layers, s=cam.resolution)
+    z = sfft.rfft2(np.pad(images, ((0, 0), (b, b), (b, b)))).reshape(layers.shape[0], -1).T
+    spectrum = np.einsum("fik,fk->if", basis.projected, z).reshape(wide.weights.size, wide.fft_shape[0], -1)
+    stack = wide.stack_of_spectrum(spectrum)[:, b:b + ny, b:b + nx]
+    lightfield = layers_to_lightfield(basis, z)[:, :, b - m:b + ny + m, b - m:b + nx + m]
+    return stack, LightField(lightfield.astype(np.float32), cam, m, {}, {})
+
+
+def truth_layers(noisy, truth: LightField, depth_file: Path) -> np.ndarray:
+    """The truth's central view split over the layers by its depth map (``layer_spectra``)."""
+    cam, m = noisy.camera, truth.margin
+    centre = np.asarray(truth.data, dtype=float)[(cam.views[0] - 1) // 2, (cam.views[1] - 1) // 2]
+    return layer_spectra(cam, centre[m:m + cam.resolution[0], m:m + cam.resolution[1]],
+                         read_depth_truth(depth_file).depth)
+
+
+def measure(stack, noisy, truth: LightField, pilot: ScenePrior, layers: np.ndarray) -> dict[str, float]:
+    """The solve's max RE, its parts with the fit held, the solve with the pilot's layer weights, and the held
+    fit's loss on the in-model stack of the truth's layers."""
     fit, data, clean = held_prior_fit(noisy, stack)
     operator = fit.basis.operator
     cam = operator.camera
     weights = pilot.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
     pilot_fit = replace(fit, weights=weights / weights.sum() * fit.weights.sum())
+    model_stack, model_truth = in_model(fit, layers)
     return {"measured": max_re(fit.for_data(data).lightfield, operator, truth),
             "signal": max_re(fit.for_data(clean).lightfield, operator, truth),
             "measured inside": max_re_inside(fit.for_data(data).lightfield, operator, truth),
             "signal inside": max_re_inside(fit.for_data(clean).lightfield, operator, truth),
             "noise": max_re(np.asarray(truth.data) + fit.for_data(data - clean).lightfield, operator, truth),
-            "pilot weights": max_re(pilot_fit.for_data(data).lightfield, operator, truth)}
+            "pilot weights": max_re(pilot_fit.for_data(data).lightfield, operator, truth),
+            "in-model signal": max_re(fit.for_data(model_stack).lightfield, operator, model_truth),
+            "in-model signal inside": max_re_inside(fit.for_data(model_stack).lightfield, operator, model_truth)}
 
 
-def predict(noisy, truth: LightField, depth_file: Path, pilot: ScenePrior) -> dict[str, float]:
+def predict(noisy, truth: LightField, depth_file: Path, pilot: ScenePrior, layers: np.ndarray) -> dict[str, float]:
     cam = noisy.camera
     m = truth.margin
     inside = (slice(m, m + cam.resolution[0]), slice(m, m + cam.resolution[1]))
@@ -113,8 +154,6 @@ def predict(noisy, truth: LightField, depth_file: Path, pilot: ScenePrior) -> di
     scenes = {"predicted": pilot, "predicted, truth's spectrum": replace(pilot, radial_spectrum=radial_power(views)),
               "predicted, truth's depths": replace(pilot, depth=DepthPrior.from_file(depth_file))}
     out = {name: expected_error_of_stack(noisy, scene, estimator=estimator) for name, scene in scenes.items()}
-    centre = np.asarray(truth.data, dtype=float)[(cam.views[0] - 1) // 2, (cam.views[1] - 1) // 2][inside]
-    layers = layer_spectra(cam, centre, read_depth_truth(depth_file).depth)
     out["truth's layers"] = expected_error_of_stack(noisy, pilot, estimator=estimator, truth_layers=layers)
     return {**{name: float(e.max_re) for name, e in out.items()},
             "predicted signal": float(out["predicted"].signal_re.max()),
@@ -135,7 +174,8 @@ def main(argv: list[str] | None = None) -> int:
             noisy = add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(args.photons, 0.0, 0))
             before = replace(stack, data=np.maximum(stack.data, 0.0))
             pilot = ScenePrior.from_stack(noisy) if pilot is None else pilot  # the rule's stack comes first
-            rows[name] = {**measure(before, noisy, truth, pilot), **predict(noisy, truth, depth_file, pilot)}
+            layers = truth_layers(noisy, truth, depth_file)
+            rows[name] = {**measure(before, noisy, truth, pilot, layers), **predict(noisy, truth, depth_file, pilot, layers)}
             print(f"{name:38s} " + "  ".join(f"{key} {value:.4f}" for key, value in rows[name].items()), flush=True)
     write_json(args.out, {"scene": args.scene, "spp": args.spp, "photons": args.photons, "rows": rows,
                           "provenance": provenance(script="bench/design_gap.py")})

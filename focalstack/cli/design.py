@@ -93,8 +93,9 @@ def _table(label, distances, result, focal_length):
               help="Photon budget: electrons per pixel for radiance 1 at weight 1 (predicted error).")
 @click.option("--read-noise", type=Real(0, 1e15, low_inclusive=True), default=0.0, show_default=True,
               help="Read noise [electrons rms].")
-@click.option("--min-gap", type=Real(0, 1.0, low_inclusive=True), default=0.0, show_default=True,
-              help="Smallest distance between neighbouring planes [m] (--optimise, --target-re).")
+@click.option("--min-gap", type=Real(0, 1.0, low_inclusive=True),
+              help="Smallest distance between neighbouring planes [m] (--optimise, --target-re). Default: the gap "
+                   "at which any two planes' defocus blurs differ by 0.5 px, so that no two record the same image.")
 @click.option("--layers", type=Count(1, 1000), default=1, show_default=True,
               help="Graphene layers per transparent plane.")
 @click.option("--depths", type=click.Path(dir_okay=False),

@@ -46,9 +46,9 @@ Noise: the detector model of :mod:`focalstack.noise`, :math:`v_i = w_i\mu/P + (R
 What it leaves out, and so what a measurement adds to it:
 
 * model error: a scene that is not a sum of Lambertian layers at the grid's disparities
-  (occlusion edges, non-Lambertian surfaces), the field edges (the model is periodic; the
-  reconstruction extends the stack by its edges and the score sees zeros beyond the light field's
-  margin), the resampling of a physical-grid stack (its noise is taken white, times the variance
+  (occlusion edges, non-Lambertian surfaces), the field edges (the model is periodic: it predicts the
+  loss of an unbounded field, while the reconstruction extends the stack by its edges and its
+  deconvolution carries that guess inwards; measured below, the largest part of the signal term's gap), the resampling of a physical-grid stack (its noise is taken white, times the variance
   factor the resampling leaves where given), and the prior's learned noise scale (its model error);
 * the truth's own noise: a rendered ground truth carries Monte Carlo noise, which adds about its
   noise floor in quadrature (``truth_floor_max_re`` of ``focalstack score``; 0.003 at the sizes of
@@ -57,14 +57,14 @@ What it leaves out, and so what a measurement adds to it:
   one draw, whose RE varies about it (the Monte Carlo test measures that spread). ``truth_layers`` gives the
   model one known scene instead (:func:`layer_spectra`), which takes the prior's statistics out of a comparison:
   on ``disks-far`` at 48 px (``bench/design_gap.py``) the signal part is then still predicted at about half
-  the measured one (0.011 / 0.020 on the rule's design, 0.017 / 0.041 on the flat prior's optimum); the field's
-  edges are a third of the measured part, and the rest, 1.3-1.5x, is the layer picture of the scene itself
-  (what the central view's occluders hide, the ray-traced stack against the disc model);
+  the measured one (0.011 / 0.020 on the rule's design, 0.017 / 0.041 on a 10 um-gap optimum), and the same
+  reconstruction of a stack the layers describe exactly but for the field's edges (those layers on black beyond
+  the field) loses 0.020 / 0.036: the finite field, not the scene's statistics, is the gap;
 * that ``prior`` re-learns its layer weights on every stack: the estimator here is the pilot's.
 
 Measured by ``focalstack study design`` (64 px, 5 x 5 views, 5 planes, 2048-spp stacks at 1000 photons,
 pilot prior): the rule's stacks within 1.3x (0.092 / 0.074 room, 0.027 / 0.033 disks-far, 0.051 / 0.040
-disks-spread), the optimised designs of the disks 0.57 to 0.80x of their measured max RE (too optimistic).
+disks-spread), the optimised designs of the disks at 0.60x and 0.88x of their measured max RE (too optimistic).
 The study also measures the split of :attr:`ExpectedError.signal_re` and :attr:`ExpectedError.noise_re`
 (``prior``'s fit held; the numbers in the README): the detector noise's part is predicted well on those
 designs, the signal's part of the disks' optimised designs is not.

@@ -2,7 +2,8 @@ r"""Plane distances that minimise the predicted refocusing error, and the fewest
 
 :func:`optimise_planes` minimises the largest expected refocusing error over the working range
 (:func:`~focalstack.design.expected_error.expected_refocusing_error`) over the plane distances,
-under the constraints of a real stack: the planes ordered, neighbours at least ``min_gap`` apart,
+under the constraints of a real stack: the planes ordered, neighbours at least ``min_gap`` apart (by default
+:func:`distinct_image_gap`: no two planes record the same image),
 all within the image range of the working range ``[F_far, F_near]``, the last one the opaque
 reference plane. The constraints are built into the parameters: with ``L = F_near - F_far -
 (N-1) min_gap`` the free length, the ``N + 1`` slacks (before the first plane, the ``N - 1`` gaps
@@ -34,6 +35,7 @@ from focalstack.design.expected_error import (
     detector_variance,
     expected_refocusing_error,
 )
+from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX
 from focalstack.errors import FocalstackError
 from focalstack.placement import MIN_PLANE_GAP, image_distance, place_planes
 from focalstack.recon.metrics import sweep_depths
@@ -86,6 +88,20 @@ def image_range(camera: Camera) -> tuple[float, float]:
     return float(image_distance(camera.focal_length, far)), float(image_distance(camera.focal_length, near))
 
 
+def distinct_image_gap(camera: Camera) -> float:
+    r"""The smallest plane gap [m] at which any two neighbouring planes in the image range record different
+    images: their defocus blurs differ by :data:`~focalstack.design.sampling.MIN_BLUR_SEPARATION_PX`, the bound
+    below which :func:`~focalstack.design.sampling.check_design` reports "they record the same image".
+
+    Plane ``i``'s blur on the reference grid is :math:`(F_{ref}/F_i - 1)\,D/dx` pixels, so neighbours differ by
+    :math:`F_{ref} D\,\Delta F / (dx\,F_i F_{i+1}) \ge D\,\Delta F / (dx\,F_{near})` (the reference plane is
+    the last, :math:`F_{ref} \ge F_{i+1}`, and :math:`F_i \le F_{near}`, the image range's end): a gap of
+    :math:`s\,dx\,F_{near} / D` keeps every pair at least :math:`s` pixels apart. More light at one focus is
+    what more graphene layers on a plane give (``layers``), not a second plane beside it.
+    """
+    return MIN_BLUR_SEPARATION_PX * camera.pixel_pitch * image_range(camera)[1] / camera.aperture_diameter
+
+
 def _check_feasible(n: int, low: float, high: float, min_gap: float) -> float:
     free = high - low - (n - 1) * min_gap
     if not free > 0:
@@ -111,6 +127,14 @@ def parameters_of(distances: np.ndarray, low: float, high: float, min_gap: float
     return np.log(np.maximum(slack, SLACK_FLOOR * free))
 
 
+def resolved_min_gap(camera: Camera, min_gap: float | None) -> float:
+    """``min_gap`` [m] as given (at least :data:`~focalstack.placement.MIN_PLANE_GAP`), or
+    :func:`distinct_image_gap` for ``None``."""
+    if min_gap is None:
+        return distinct_image_gap(camera)
+    return max(number("min gap [m]", min_gap, low=0, low_inclusive=True), MIN_PLANE_GAP)
+
+
 def _noise(cam: Camera, scene: ScenePrior, photons: float, read_noise: float) -> np.ndarray:
     return detector_variance(cam, photons, read_noise, scene.mean_radiance)
 
@@ -124,7 +148,7 @@ def predict(camera: Camera, distances, scene: ScenePrior, *, photons: float, rea
 
 
 def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = None, *, photons: float,
-                    read_noise: float = 0.0, min_gap: float = 0.0, layers: int = 1, grid=None,
+                    read_noise: float = 0.0, min_gap: float | None = None, layers: int = 1, grid=None,
                     max_evaluations: int = MAX_EVALUATIONS) -> OptimisedDesign:
     """Plane distances minimising the predicted max RE (module docstring).
 
@@ -138,8 +162,9 @@ def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = No
         The prior; default flat over the working range.
     photons, read_noise : float, keyword-only
         Photon budget and read noise [electrons] (:mod:`focalstack.noise`).
-    min_gap : float, keyword-only
-        Smallest distance between neighbouring planes [m].
+    min_gap : float or None, keyword-only
+        Smallest distance between neighbouring planes [m]; ``None``: :func:`distinct_image_gap`, so that no two
+        planes record the same image.
     layers : int, keyword-only
         Graphene layers per transparent plane.
     grid : (int, int) or None, keyword-only
@@ -148,7 +173,7 @@ def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = No
     """
     scene = ScenePrior() if scene is None else scene
     n = integer("the number of planes", n_planes, minimum=1)
-    min_gap = max(number("min gap [m]", min_gap, low=0, low_inclusive=True), MIN_PLANE_GAP)
+    min_gap = resolved_min_gap(camera, min_gap)
     number("photons", photons, low=0)
     low, high = image_range(camera)
     free = _check_feasible(n, low, high, min_gap)
@@ -210,17 +235,19 @@ class TargetAnswer:
 
 
 def planes_for_target(camera: Camera, target_re: float, scene: ScenePrior | None = None, *, photons: float,
-                      read_noise: float = 0.0, max_planes: int = 8, min_gap: float = 0.0, layers: int = 1,
+                      read_noise: float = 0.0, max_planes: int = 8, min_gap: float | None = None, layers: int = 1,
                       grid=None, max_evaluations: int = MAX_EVALUATIONS // 2) -> TargetAnswer:
     """The smallest ``N <= max_planes`` whose optimised design's predicted max RE is at most ``target_re``.
 
-    The curve goes on to ``max_planes`` for both placements (the rule's needs the Fourier rule's
-    distances to respect ``min_gap``; where they do not, its entry is ``None``). Raises a
+    The curve goes on to ``max_planes`` for both placements, or to the most planes ``min_gap`` (default
+    :func:`distinct_image_gap`) lets into the image range (the rule's needs the Fourier rule's distances to
+    respect ``min_gap``; where they do not, its entry is ``None``). Raises a
     :class:`~focalstack.errors.FocalstackError` when no ``N`` reaches the target.
     """
     target = number("target RE", target_re, low=0)
     max_planes = integer("max planes", max_planes, minimum=1)
     scene = ScenePrior() if scene is None else scene
+    min_gap = resolved_min_gap(camera, min_gap)
     low, high = image_range(camera)
     counts, rule_re, opt_re = [], [], []
     found, distances = None, None
@@ -229,7 +256,7 @@ def planes_for_target(camera: Camera, target_re: float, scene: ScenePrior | None
             break
         result = optimise_planes(camera, n, scene, photons=photons, read_noise=read_noise, min_gap=min_gap,
                                  layers=layers, grid=grid, max_evaluations=max_evaluations)
-        rule_ok = n == 1 or np.diff(result.rule_distances).min() >= max(min_gap, MIN_PLANE_GAP)
+        rule_ok = n == 1 or np.diff(result.rule_distances).min() >= min_gap
         counts.append(n)
         rule_re.append(result.rule.max_re if rule_ok else None)
         opt_re.append(result.optimised.max_re)

@@ -26,9 +26,13 @@ per draw): ``draws`` random perturbations of the optimised distances by ``N(0, s
 each ``sigma`` of ``tolerances`` (re-ordered; a plane may leave the image range, as a misplaced one would), their predicted max RE against
 the unperturbed design's.
 
-The optimiser runs with a minimum gap ``min_gap`` (10 um, the scale of the smaller placement
-tolerance): without one (``--min-gap 0``, a gap of :data:`~focalstack.placement.MIN_PLANE_GAP`) it put
-two of the room's three planes a few nanometres apart, a stack no one can build.
+The optimiser runs with its default minimum gap (``min_gap`` ``None``:
+:func:`~focalstack.design.optimise.distinct_image_gap`, at which no two planes record the same image; 51 um
+on the room's camera at 64 px, 235 um on the disks scenes'). With a gap of 10 um instead, the disks' optima
+put two or three planes at that gap, planes :func:`~focalstack.design.sampling.check_design` reports as
+recording the same image, and measured 1.25x to 1.57x the rule's max RE (the model's gains there were in
+the finite field it does not model, ``bench/design_gap.py``); with none (a gap of
+:data:`~focalstack.placement.MIN_PLANE_GAP`) two of the room's three planes were a few nanometres apart.
 """
 
 from __future__ import annotations
@@ -44,6 +48,7 @@ import numpy as np
 
 from focalstack.design.expected_error import ScenePrior, expected_error_of_stack
 from focalstack.design.optimise import optimise_planes, predict
+from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX
 from focalstack.files import FocalStack, read_stack
 from focalstack.lightfield.products import luminance
 from focalstack.noise import MC_VARIANCE_KEY, NoiseModel, add_noise
@@ -84,7 +89,7 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
     """
     config = {"scenes": ["room", "disks-far", "disks-spread"], "resolution": 24 if quick else 64, "views": 3 if quick else 5,
               "spp": 4 if quick else 2048, "lightfield_spp": 16 if quick else 256, "render_seed": 0,
-              "truth_extra_margin": 4 if quick else 8, "planes": 3 if quick else 5, "photons": 1000.0, "min_gap": 10e-6,
+              "truth_extra_margin": 4 if quick else 8, "planes": 3 if quick else 5, "photons": 1000.0, "min_gap": None,
               "read_noise": 0.0, "seed": 0, "pilot_seed": 1, "tolerances": [10e-6, 50e-6],
               "draws": 8 if quick else 32}
     config.update({k: v for k, v in options.items() if v is not None and k in config})
@@ -152,6 +157,7 @@ def prepare(config: dict[str, Any], renders: Path) -> dict[str, Any]:
             rule_key, count = explicit_design(result.distances)
             ensure_stack(renders, spec, rule_key, count)
             designs[name] = {"distances": result.distances.tolist(), "rule_distances": result.rule_distances.tolist(),
+                             "min_gap": result.constraints["min_gap"],
                              "predicted": result.optimised.max_re, "rule_predicted": result.rule.max_re,
                              "evaluations": result.evaluations, "rule": rule_key,
                              "prior": prior.depth.source if prior.depth is not None else "flat",
@@ -249,6 +255,7 @@ def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, 
                          ("rule", rule, d["rule_distances"], d["rule_predicted"]),
                          ("optimised", opt, d["distances"], d["predicted"]))}
             entry["sensitivity"] = d["sensitivity"]
+            entry["min_gap"] = d["min_gap"]
             entry["ratio_predicted"] = d["predicted"] / d["rule_predicted"]
             entry["ratio_predicted_stack"] = entry["optimised"]["predicted_stack"] / entry["rule"]["predicted_stack"]
             entry["ratio_measured"] = opt["max_re"] / rule["max_re"]
@@ -321,6 +328,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            "`predicted (stack)`: the model given the stack's own noise (Monte Carlo included) and the truth's "
            "noise floor in quadrature; `measured`: the reconstruction against the truth; `trivial`: the light "
            "field whose every view is the stack's S_ref / w_ref, which every reconstruction must beat.\n",
+           "The optimiser's minimum gap between planes: " + ", ".join(
+               f"{scene} {1e6 * next(iter(priors.values()))['min_gap']:.1f} um" for scene, priors in compared.items())
+           + (f" (the distinct-image gap: no two planes' defocus blurs within {MIN_BLUR_SEPARATION_PX:g} px)"
+              if config["min_gap"] is None
+              else " (given)") + ".\n",
            f"A measured error below {TRUTH_LIMITED_FACTOR:g} x its scene's truth floor is marked truth-limited.\n",
            "| scene | prior | design | distances [mm] | predicted | predicted (stack) | measured | trivial | "
            "truth floor |",

@@ -7,14 +7,16 @@ import pytest
 from test_expected_error import small_camera
 
 from focalstack.cli import main
-from focalstack.design.expected_error import DepthPrior, ScenePrior
+from focalstack.design.expected_error import DepthPrior, ScenePrior, design_camera
 from focalstack.design.optimise import (
     distances_of,
+    distinct_image_gap,
     image_range,
     optimise_planes,
     parameters_of,
     planes_for_target,
 )
+from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX, check_design
 from focalstack.errors import FocalstackError
 
 SMALL = ["--near", "0.3", "--far", "3", "--focal-length", "0.05", "--aperture", "0.006", "--pixel-pitch", "60e-6",
@@ -38,6 +40,34 @@ def test_optimum_no_worse_than_the_rule_and_feasible():
     assert result.optimised.max_re <= result.rule.max_re * (1 + 1e-12)
     d = result.distances
     assert low <= d[0] and d[-1] <= high and np.all(np.diff(d) >= 2e-4 * (1 - 1e-9))
+
+
+def test_the_distinct_image_gap_keeps_every_pair_apart():
+    """Any design whose neighbours are at least the gap apart, anywhere in the image range, has no two planes
+    the design check calls the same image; at the near end of the range a pair at the gap is just past the
+    bound, by the pair's ratio of distances (the blur gap is D gap / (dx F_first) there)."""
+    cam = small_camera()
+    gap = distinct_image_gap(cam)
+    low, high = image_range(cam)
+    free = high - low - 3 * gap
+    for t in np.random.default_rng(1).normal(size=(200, 5)) * 4:
+        d = distances_of(t, low, free, gap)
+        assert not [m for m in check_design(design_camera(cam, d), warn=False) if "same image" in m]
+    pair = design_camera(cam, [high - gap, high])
+    blur = pair.shears * pair.aperture_diameter / pair.pixel_pitch
+    assert abs(blur[1] - blur[0]) == pytest.approx(MIN_BLUR_SEPARATION_PX * high / (high - gap), rel=1e-9)
+
+
+def test_the_default_gap_is_the_distinct_image_gap():
+    """Without ``min_gap`` the optimum keeps its planes the distinct-image gap apart and records that gap; a
+    lower gap given is the user's (a duplicated focus is theirs to ask for)."""
+    cam = small_camera()
+    prior = ScenePrior(DepthPrior.from_histogram(np.array([0.5]), np.array([1.0])))
+    result = optimise_planes(cam, 3, prior, photons=300, max_evaluations=60)
+    assert result.constraints["min_gap"] == pytest.approx(distinct_image_gap(cam))
+    assert np.diff(result.distances).min() >= distinct_image_gap(cam) * (1 - 1e-9)
+    given = optimise_planes(cam, 3, prior, photons=300, min_gap=1e-6, max_evaluations=10)
+    assert given.constraints["min_gap"] == pytest.approx(1e-6)
 
 
 def test_a_spiked_prior_pulls_the_planes_to_its_depth():

@@ -5,8 +5,11 @@ import json
 import numpy as np
 import pytest
 
+from focalstack.design.expected_error import design_camera
+from focalstack.design.sampling import check_design
 from focalstack.scenes import load_scene
 from focalstack.studies import run_study
+from focalstack.studies.design import base_camera
 from focalstack.studies.problems import render_spec
 from focalstack.studies.renders import explicit_design, explicit_distances, stack_dir
 
@@ -49,7 +52,11 @@ def test_quick_design_study(tmp_path, drjit_threads):
                 assert all(0 < x[k] < 10 for k in ("predicted", "predicted_stack", "measured", "trivial")), (scene, prior, x)
                 d = np.array(x["distances"])
                 assert d.size == 3 and np.all(np.diff(d) > 0)
-            assert np.diff(entry["optimised"]["distances"]).min() >= out["config"]["min_gap"] * (1 - 1e-9)
+            # the default gap: no two planes of the optimum record the same image, by the toolkit's own check
+            assert out["config"]["min_gap"] is None
+            assert np.diff(entry["optimised"]["distances"]).min() >= entry["min_gap"] * (1 - 1e-9)
+            camera = design_camera(base_camera(out["config"], scene), entry["optimised"]["distances"])
+            assert not [m for m in check_design(camera, warn=False) if "record the same image" in m]
             # the optimiser never does worse than the rule in its own objective
             assert entry["optimised"]["predicted"] <= entry["rule"]["predicted"] * (1 + 1e-9)
             assert entry["ratio_measured"] == pytest.approx(entry["optimised"]["measured"] / entry["rule"]["measured"])
