@@ -26,12 +26,16 @@ reports:
     the held fit's loss on a stack the layer model describes exactly (the truth's layers below, on black beyond
     the field, through the fit's own disc basis) against those layers' light field: what the reconstruction of
     a finite field loses that the periodic model does not see, with no ray tracing, occlusion or prior left;
+``finite field`` / ``finite field signal`` / ``finite field in-model signal``
+    the same fit's prior with the data only on the stack's pixels (:func:`~focalstack.recon.finite_field.finite_field_mean`)
+    on the noisy stack, on the stack before its detector noise and on the in-model stack: what a reconstruction
+    of the finite field would give, and whether it meets the periodic model;
 ``truth's layers``
     the model given the truth itself as layers in place of the prior (``truth_layers``: its central view split
     by its depth map, :func:`~focalstack.design.expected_error.layer_spectra`), and that prediction's signal
     part: the loss the model computes for this very scene, with no prior statistics left to blame.
 
-Writes ``--out`` (JSON) and prints a table. About 20 s on 2 cores.
+Writes ``--out`` (JSON) and prints a table. About a minute on 2 cores.
 """
 
 from __future__ import annotations
@@ -59,6 +63,7 @@ from focalstack.files import LightField, read_depth_truth, read_lightfield, read
 from focalstack.noise import NoiseModel, add_noise
 from focalstack.output import write_json
 from focalstack.provenance import provenance
+from focalstack.recon.finite_field import finite_field_mean
 from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.metrics import refocusing_error_of_images, refocusing_images, score_lightfield, sweep_depths
 from focalstack.recon.operators import FocalStackOperator
@@ -135,6 +140,8 @@ def measure(stack, noisy, truth: LightField, pilot: ScenePrior, layers: np.ndarr
     weights = pilot.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
     pilot_fit = replace(fit, weights=weights / weights.sum() * fit.weights.sum())
     model_stack, model_truth = in_model(fit, layers)
+    finite = {name: layers_to_lightfield(fit.basis, finite_field_mean(fit, y)[0])
+              for name, y in (("data", data), ("clean", clean), ("in-model", model_stack))}
     return {"measured": max_re(fit.for_data(data).lightfield, operator, truth),
             "signal": max_re(fit.for_data(clean).lightfield, operator, truth),
             "measured inside": max_re_inside(fit.for_data(data).lightfield, operator, truth),
@@ -142,7 +149,10 @@ def measure(stack, noisy, truth: LightField, pilot: ScenePrior, layers: np.ndarr
             "noise": max_re(np.asarray(truth.data) + fit.for_data(data - clean).lightfield, operator, truth),
             "pilot weights": max_re(pilot_fit.for_data(data).lightfield, operator, truth),
             "in-model signal": max_re(fit.for_data(model_stack).lightfield, operator, model_truth),
-            "in-model signal inside": max_re_inside(fit.for_data(model_stack).lightfield, operator, model_truth)}
+            "in-model signal inside": max_re_inside(fit.for_data(model_stack).lightfield, operator, model_truth),
+            "finite field": max_re(finite["data"], operator, truth),
+            "finite field signal": max_re(finite["clean"], operator, truth),
+            "finite field in-model signal": max_re(finite["in-model"], operator, model_truth)}
 
 
 def predict(noisy, truth: LightField, depth_file: Path, pilot: ScenePrior, layers: np.ndarray) -> dict[str, float]:

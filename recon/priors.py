@@ -64,6 +64,14 @@ from focalstack.recon.risk import RiskEstimate
 from focalstack.recon.weighting import estimate_noise
 
 
+def capped_prior(whitened: np.ndarray, prior: np.ndarray) -> np.ndarray:
+    """The layer variances ``prior`` ``(F, K)`` with none above :data:`MAX_SNR` over the noise: each layer's gain
+    :math:`\\sum_i |\\tilde B_{ik}|^2` through the noise-whitened basis ``whitened`` ``(F, N, K)`` times its variance
+    at most ``MAX_SNR`` (finite where a layer reaches no plane)."""
+    gain = np.einsum("fik,fik->fk", whitened, whitened.conj()).real
+    return np.minimum(prior, MAX_SNR / np.maximum(gain, MAX_SNR / np.finfo(np.float64).max))
+
+
 def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarray, *, covariance: bool = False):
     r"""Per frequency :math:`\mu = C B^H (B C B^H + V)^{-1} y`, ``C = diag(prior)``.
 
@@ -81,8 +89,7 @@ def _posterior(b: np.ndarray, prior: np.ndarray, noise: np.ndarray, y: np.ndarra
     scale = 1.0 / np.sqrt(noise)
     bw = b * scale[None, :, None]
     yw = y * scale[None, :]
-    gain = np.einsum("fik,fik->fk", bw, bw.conj()).real
-    prior = np.minimum(prior, MAX_SNR / np.maximum(gain, MAX_SNR / np.finfo(np.float64).max))  # finite if unreached
+    prior = capped_prior(bw, prior)
     bc = bw * prior[:, None, :]
     cy = np.einsum("fik,fjk->fij", bc, bw.conj())
     cy[:, np.arange(noise.size), np.arange(noise.size)] += 1.0

@@ -1,0 +1,175 @@
+r"""The posterior mean of the disparity layers with the data only where the stack has pixels.
+
+:func:`~focalstack.recon.priors.prior` solves on the circulant FFT grid, the stack extended beyond
+its edges (:meth:`~focalstack.recon.operators.FocalStackOperator.extended_spectrum`): the extension is
+a guess, read as data, and the deconvolution carries it inwards. Here the same Gaussian prior (the
+layer variances :math:`c_k(f)` and the noise :math:`v_i` of a :class:`~focalstack.recon.priors.PriorFit`)
+meets the data only on the measured pixels: with the layer images :math:`u_k` on the FFT grid
+(``P_y x P_x``, :math:`n_F` pixels), :math:`T_i u = M\,\mathcal F^{-1}(\sum_k B_{ik} \hat u_k)` the
+stack they make cut to the measured field ``M``, the posterior mean minimises
+
+.. math:: J(u) = \sum_i \frac{n_F}{\tilde v_i} \|T_i u - y_i\|^2 + \sum_f m_f \sum_k \frac{|\hat u_k(f)|^2}{c_k(f)}
+
+(:math:`\tilde v_i = n_F v_i`, the noise of the unnormalised spectrum as the fit holds it; :math:`m_f`
+the rfft grid's multiplicities, so the last term is :math:`u^T C^{-1} u`). Its normal equations
+:math:`(T^T W T + C^{-1}) u = T^T W y` are solved by conjugate gradients, preconditioned by the same
+system without the cut (the closed form of ``prior``, an ``K x K`` solve per frequency): where the
+field were the whole grid the first step would be the answer.
+
+Measured (``bench/design_gap.py``, ``disks-far`` at 48 px, 5 x 5 views, 256 spp, 1000 photons; the
+held fit's hyperparameters): max RE 0.0372 -> 0.0339 on the rule's 5 planes, 0.0541 -> 0.0425 and
+0.0383 -> 0.0312 on two optimised designs; on a stack the layer model describes exactly but for the
+field's edges, the loss of the noise-free scene falls from 0.020 / 0.036 / 0.028 to 0.011 / 0.018 /
+0.013, what :mod:`focalstack.design.expected_error` predicts for an unbounded field (0.011 / 0.017 / 0.010).
+About 100 to 200 iterations at those sizes, 1 to 2 s. ``prior`` itself still returns the closed form:
+its learning of the hyperparameters (the EM) is periodic, and the solve it returns is what every
+number of the README measures; this module is the measured next step.
+"""
+
+from __future__ import annotations
+
+import warnings
+
+import numpy as np
+import scipy.fft as sfft
+
+from focalstack.checks import integer, number
+from focalstack.errors import FocalstackError
+from focalstack.recon.history import SolverWarning
+from focalstack.recon.priors import PriorFit, capped_prior
+from focalstack.threads import thread_count
+
+#: Relative residual of the normal equations at which the solve stops.
+TOLERANCE = 1e-6
+#: Most conjugate-gradient iterations.
+MAX_ITERATIONS = 500
+
+
+class FiniteFieldSystem:
+    """The normal equations of :math:`J` (module docstring) for one fit, on real layer images ``(K, P_y, P_x)``.
+
+    Attributes
+    ----------
+    shape : (K, P_y, P_x)
+        The unknowns: one real image per layer on the FFT grid.
+    field : tuple of slices
+        Where the measured stack ``(N, n_y, n_x)`` lies on the grid (the operator's margin).
+    """
+
+    def __init__(self, fit: PriorFit) -> None:
+        operator = fit.basis.operator
+        if operator.boundary != "zero":
+            raise FocalstackError("the finite-field solve needs the operator's zero boundary (a field with edges)")
+        self.grid = operator.fft_shape
+        self.pixels = float(np.prod(self.grid))
+        self.b = fit.basis.projected                                        # (F, N, K)
+        n_planes, n_layers = self.b.shape[1:]
+        self.shape = (n_layers, *self.grid)
+        self.noise = np.asarray(fit.noise, dtype=float)
+        whitened = self.b / np.sqrt(self.noise)[None, :, None]
+        self.variance = capped_prior(whitened, fit.power[:, None] * fit.weights)   # c_k(f), as the closed form's
+        m = operator.margin
+        ny, nx = operator.camera.resolution
+        self.field = (slice(None), slice(m, m + ny), slice(m, m + nx))
+        self.stack_shape = (n_planes, *self.grid)
+        normal = np.einsum("fik,fil->fkl", whitened.conj(), whitened)
+        normal[:, np.arange(n_layers), np.arange(n_layers)] += 1.0 / self.variance
+        self.periodic_inverse = np.linalg.inv(normal)                        # (F, K, K)
+
+    def spectrum(self, images: np.ndarray) -> np.ndarray:
+        """Flattened ``rfft2`` of images on the grid, ``(F, count)``."""
+        return sfft.rfft2(images, workers=thread_count()).reshape(images.shape[0], -1).T
+
+    def images(self, spectrum: np.ndarray) -> np.ndarray:
+        """The images of a flattened spectrum ``(F, count)``: the inverse of :meth:`spectrum`."""
+        return sfft.irfft2(spectrum.T.reshape(spectrum.shape[1], self.grid[0], -1), s=self.grid,
+                           workers=thread_count())
+
+    def stack(self, layers: np.ndarray) -> np.ndarray:
+        """:math:`T u`: the measured field of the stack the layer images make, ``(N, n_y, n_x)``."""
+        return self.images(np.einsum("fik,fk->fi", self.b, self.spectrum(layers)))[self.field]
+
+    def stack_adjoint(self, stack: np.ndarray) -> np.ndarray:
+        """:math:`T^T r`: a measured-field stack back onto the layer images (zero beyond the field)."""
+        placed = np.zeros(self.stack_shape)
+        placed[self.field] = stack
+        return self.images(np.einsum("fik,fi->fk", self.b.conj(), self.spectrum(placed)))
+
+    def weighted(self, stack: np.ndarray) -> np.ndarray:
+        """:math:`W r`: each plane over its pixel noise variance."""
+        return stack * (self.pixels / self.noise)[:, None, None]
+
+    def normal(self, layers: np.ndarray) -> np.ndarray:
+        """:math:`(T^T W T + C^{-1}) u`."""
+        prior = self.pixels * self.images(self.spectrum(layers) / self.variance)
+        return self.stack_adjoint(self.weighted(self.stack(layers))) + prior
+
+    def precondition(self, residual: np.ndarray) -> np.ndarray:
+        """The periodic system's inverse: per frequency :math:`(B^H V^{-1} B + C^{-1})^{-1}`."""
+        return self.images(np.einsum("fkl,fl->fk", self.periodic_inverse, self.spectrum(residual))) / self.pixels
+
+
+def conjugate_gradients(system, rhs: np.ndarray, *, tolerance: float = TOLERANCE,
+                        max_iterations: int = MAX_ITERATIONS) -> tuple[np.ndarray, list[float]]:
+    """Preconditioned conjugate gradients on ``system.normal`` (symmetric positive definite) with the
+    preconditioner ``system.precondition``, from zero: the solution of ``normal(x) = rhs`` and the relative
+    residual after each iteration. A solve that stops at ``max_iterations`` warns
+    (:class:`~focalstack.recon.history.SolverWarning`)."""
+    tolerance = number("tolerance", tolerance, low=0)
+    max_iterations = integer("max iterations", max_iterations, minimum=1)
+    x = np.zeros_like(rhs)
+    scale = float(np.linalg.norm(rhs))
+    residuals: list[float] = []
+    if scale == 0:
+        return x, residuals
+    residual = rhs.copy()
+    step = system.precondition(residual)
+    direction = step.copy()
+    product = float(np.vdot(residual, step))
+    for _ in range(max_iterations):
+        image = system.normal(direction)
+        length = product / float(np.vdot(direction, image))
+        x += length * direction
+        residual -= length * image
+        residuals.append(float(np.linalg.norm(residual)) / scale)
+        if residuals[-1] <= tolerance:
+            break
+        step = system.precondition(residual)
+        previous, product = product, float(np.vdot(residual, step))
+        direction = step + (product / previous) * direction
+    else:
+        warnings.warn(f"conjugate gradients: relative residual {residuals[-1]:.2g} after {max_iterations} "
+                      f"iterations (tolerance {tolerance:g})", SolverWarning, stacklevel=2)
+    return x, residuals
+
+
+def finite_field_mean(fit: PriorFit, data: np.ndarray, *, tolerance: float = TOLERANCE,
+                      max_iterations: int = MAX_ITERATIONS) -> tuple[np.ndarray, dict]:
+    """The posterior mean of the layers of ``fit``'s prior given ``data`` (the weighted stack, ``(N, n_y, n_x)``)
+    on its measured pixels only (module docstring), by :func:`conjugate_gradients`.
+
+    Parameters
+    ----------
+    fit : PriorFit
+        The prior (layer variances, noise) and its basis; the operator must have the zero boundary.
+    data : ndarray
+        The stack the fit's operator measures.
+    tolerance, max_iterations : keyword-only
+        Of :func:`conjugate_gradients`.
+
+    Returns
+    -------
+    coefficients, notes
+        The layer spectra ``(F, K)`` on the fit's flattened rfft grid (what
+        :func:`~focalstack.recon.layers.layers_to_lightfield` takes), and ``iterations`` with the relative
+        ``residual`` after each.
+    """
+    system = FiniteFieldSystem(fit)
+    y = np.asarray(data, dtype=np.float64)
+    expected = (system.stack_shape[0], *fit.basis.operator.camera.resolution)
+    if y.shape != expected or not np.isfinite(y).all():
+        raise FocalstackError(f"the finite-field solve needs the finite stack the fit's operator measures, "
+                              f"{expected}, got {y.shape}")
+    layers, residuals = conjugate_gradients(system, system.stack_adjoint(system.weighted(y)), tolerance=tolerance,
+                                            max_iterations=max_iterations)
+    return system.spectrum(layers), {"iterations": len(residuals), "residual": residuals}
