@@ -13,7 +13,7 @@ reports:
     the max RE of the solve's fit held (a linear map of the data) applied to the stack before its detector noise
     and to that noise alone, the noise-free part weighted as the noisy stack is;
 ``measured inside`` / ``signal inside``
-    the same with the refocused images' outer band (as wide as the light field's margin, 8 px here) left out:
+    the same with the refocused images' outer band (:data:`INSIDE_BAND_PX`) left out:
     what the field's edges add, which the periodic model does not see;
 ``pilot weights``
     the same solve with the layer weights of the pilot (the rule's noisy stack) in place of those ``prior``
@@ -70,6 +70,9 @@ from focalstack.recon.operators import FocalStackOperator
 from focalstack.scenes import planes_override
 from focalstack.studies.design import held_prior_fit
 
+#: Band [pixels] at the refocused images' edges the ``inside`` rows leave out: the rule's light-field margin at
+#: this size (the designs' own are 7 to 10), the same for every design so that the rows compare.
+INSIDE_BAND_PX = 8
 #: Black border [pixels] about the field of the in-model scene: wider than the largest blur of its stacks.
 IN_MODEL_BORDER = 32
 
@@ -95,9 +98,9 @@ def max_re(x: np.ndarray, operator, truth: LightField) -> float:
 
 
 def max_re_inside(x: np.ndarray, operator, truth: LightField) -> float:
-    """The max RE with the refocused images' outer band, as wide as the light field's margin, left out: the
-    model is periodic, the reconstruction guesses what lies beyond the stack's field from its edges."""
-    cam, m, band = truth.camera, truth.margin, operator.margin
+    """The max RE with the refocused images' outer :data:`INSIDE_BAND_PX` left out: the model is periodic, the
+    reconstruction guesses what lies beyond the stack's field from its edges."""
+    cam, m, band = truth.camera, truth.margin, INSIDE_BAND_PX
     t = np.asarray(truth.data, dtype=float)
     inside = (slice(None), slice(band, cam.resolution[0] - band), slice(band, cam.resolution[1] - band))
     depths = sweep_depths(cam)

@@ -5,6 +5,7 @@ from __future__ import annotations
 import click
 
 from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, Real, common_options
+from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX
 from focalstack.errors import FocalstackError
 from focalstack.output import strict_json
 from focalstack.placement import RULES, image_distance, place_planes
@@ -95,7 +96,8 @@ def _table(label, distances, result, focal_length):
               help="Read noise [electrons rms].")
 @click.option("--min-gap", type=Real(0, 1.0, low_inclusive=True),
               help="Smallest distance between neighbouring planes [m] (--optimise, --target-re). Default: the gap "
-                   "at which any two planes' defocus blurs differ by 0.5 px, so that no two record the same image.")
+                   f"at which any two planes' defocus blurs differ by {MIN_BLUR_SEPARATION_PX:g} px, so that no two "
+                   "record the same image (it limits how many planes fit).")
 @click.option("--layers", type=Count(1, 1000), default=1, show_default=True,
               help="Graphene layers per transparent plane.")
 @click.option("--depths", type=click.Path(dir_okay=False),
@@ -179,7 +181,8 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
     for label, result_ in designs.items():
         _table(label, result_.distances, result_, cam.focal_length)
     if optimise:
-        click.echo(f"({result.evaluations} model evaluations, Nelder-Mead)")
+        click.echo(f"({result.evaluations} model evaluations, Nelder-Mead; planes at least "
+                   f"{result.constraints['min_gap'] * 1e6:.1f} um apart)")
     if plot:
         click.echo(f"plot: {plot}")
 

@@ -57,9 +57,11 @@ What it leaves out, and so what a measurement adds to it:
   one draw, whose RE varies about it (the Monte Carlo test measures that spread). ``truth_layers`` gives the
   model one known scene instead (:func:`layer_spectra`), which takes the prior's statistics out of a comparison:
   on ``disks-far`` at 48 px (``bench/design_gap.py``) the signal part is then still predicted at about half
-  the measured one (0.011 / 0.020 on the rule's design, 0.017 / 0.041 on a 10 um-gap optimum), and the same
-  reconstruction of a stack the layers describe exactly but for the field's edges (those layers on black beyond
-  the field) loses 0.020 / 0.036: the finite field, not the scene's statistics, is the gap;
+  the measured one (0.011 / 0.020 on the rule's design, 0.017 / 0.041 on a 10 um-gap optimum). On a stack the
+  layers describe exactly but for the field's edges (those layers on black beyond the field) the default
+  solve's fit loses 0.020 / 0.036, and the same fit with the data only on the field
+  (:mod:`focalstack.recon.finite_field`) 0.011 / 0.018: the finite field, not the scene's statistics, is the
+  largest part of the gap;
 * that ``prior`` re-learns its layer weights on every stack: the estimator here is the pilot's.
 
 Measured by ``focalstack study design`` (64 px, 5 x 5 views, 5 planes, 2048-spp stacks at 1000 photons,
@@ -350,9 +352,12 @@ def layer_spectra(camera: Camera, image: np.ndarray, depth: np.ndarray) -> np.nd
     r"""One known scene as disparity layers, :math:`z_k(f)`, what :func:`expected_refocusing_error` takes as
     ``truth_layers``: ``image`` (the central view's radiance, ``n_y x n_x``) split over the layers of ``camera`` by
     its ``depth`` map [m] (:func:`layer_shares`; a pixel with no finite depth, the background, goes to the
-    farthest layer), unnormalised ``rfft2`` per layer, ``(K, n_y, n_x // 2 + 1)``. The layers are the central
-    view's: what an occluder hides in that view is missing from them, and the scene they make is periodic, two
-    parts of what the layer model leaves out of a ray-traced scene."""
+    farthest layer; a depth that is not finite and positive, an invalid pixel, too), unnormalised ``rfft2`` per
+    layer, ``(K, n_y, n_x // 2 + 1)``. The layers are the central view's: what an occluder hides in that view is
+    missing from them, the scene they make is periodic, and a rendered view, already averaged over its aperture
+    cell, is averaged again by the layers' light field (the cell's :math:`\\mathrm{sinc}(s_k f)` of
+    :mod:`~focalstack.recon.layers`): a scene a little smoother than the truth at large disparities (5-6 % of
+    the image of a disk at 2.5-3 px per view step). A comparison made with them compares that scene."""
     image = np.asarray(image, dtype=float)
     depth = np.asarray(depth, dtype=float)
     if image.shape != tuple(camera.resolution) or depth.shape != image.shape:
@@ -441,13 +446,15 @@ class ExpectedError:
     noise_variance : ndarray
         Noise variance per plane and reference pixel, in signal units.
     disparities, layer_weights : ndarray
-        The layers of the design's prior (weights sum to 1).
+        The layers of the design's prior (weights sum to 1); with ``truth_layers``, each layer's share of that
+        scene's power (its DC included).
     error_power, signal_power : ndarray
         Expected squared norms of the refocused error and of the refocused truth at each depth
         (in the unnormalised FFT's units: :math:`n_y n_x` times the sum of squares over the image).
     signal_error_power : ndarray
         The part of ``error_power`` the signal makes, :math:`\\sum_f |h (I - G B)|^2 c^t`: what the estimator
-        loses of the truth (blur, the layers the data do not separate) on noise-free data.
+        loses of the truth (blur, the layers the data do not separate) on noise-free data; with ``truth_layers``,
+        that scene's own loss :math:`\\sum_f |h (I - G B) z|^2`.
     noise_error_power : ndarray, shape (depths, N)
         The part each plane's noise makes, :math:`\\sum_f |h G_i|^2` (the reconstruction applied to that plane's
         noise alone); ``error_power`` is ``signal_error_power`` plus their sum over the planes.
@@ -624,6 +631,8 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
             raise FocalstackError(f"the truth's layers must be {disparities.size} layers x {ny} x {fx.size} finite "
                                   f"spectra (layer_spectra on the camera's grid), got shape {truth_layers.shape}")
         d_true = np.einsum("kyx,yx->k", np.abs(truth_layers) ** 2, mult)
+        if not d_true.sum() > 0:
+            raise FocalstackError("the truth's layers are black: the refocusing error is undefined")
         d_true = d_true / max(d_true.sum(), np.finfo(float).tiny)
 
     def spectrum(prior: ScenePrior) -> tuple[np.ndarray, float]:

@@ -89,9 +89,11 @@ def image_range(camera: Camera) -> tuple[float, float]:
 
 
 def distinct_image_gap(camera: Camera) -> float:
-    r"""The smallest plane gap [m] at which any two neighbouring planes in the image range record different
-    images: their defocus blurs differ by :data:`~focalstack.design.sampling.MIN_BLUR_SEPARATION_PX`, the bound
-    below which :func:`~focalstack.design.sampling.check_design` reports "they record the same image".
+    r"""A plane gap [m] at which any two neighbouring planes in the image range record different images: their
+    defocus blurs differ by at least :data:`~focalstack.design.sampling.MIN_BLUR_SEPARATION_PX`, the bound
+    below which :func:`~focalstack.design.sampling.check_design` reports "they record the same image" (the
+    gap that just meets it at the range's near end, :math:`s\,dx\,F_{near}/(D + s\,dx)`, is 0.4 % smaller on
+    the disks' camera at 64 px).
 
     Plane ``i``'s blur on the reference grid is :math:`(F_{ref}/F_i - 1)\,D/dx` pixels, so neighbours differ by
     :math:`F_{ref} D\,\Delta F / (dx\,F_i F_{i+1}) \ge D\,\Delta F / (dx\,F_{near})` (the reference plane is
@@ -226,9 +228,10 @@ class TargetAnswer:
     counts: list
     rule_max_re: list
     optimised_max_re: list
+    min_gap: float
 
     def to_dict(self) -> dict:
-        return {"target_re": self.target, "n_planes": self.n_planes,
+        return {"target_re": self.target, "n_planes": self.n_planes, "min_gap": self.min_gap,
                 "distances": None if self.distances is None else self.distances.tolist(),
                 "curve": [{"n_planes": n, "rule_max_re": r, "optimised_max_re": o}
                           for n, r, o in zip(self.counts, self.rule_max_re, self.optimised_max_re)]}
@@ -267,4 +270,4 @@ def planes_for_target(camera: Camera, target_re: float, scene: ScenePrior | None
         raise FocalstackError(f"no design of 1 to {counts[-1] if counts else 0} planes reaches a predicted max RE of "
                               f"{target:g} at {photons:g} photons (best {best:.3g}): raise the photon budget, allow "
                               f"more planes (--max-planes) or relax the target")
-    return TargetAnswer(target, found, distances, counts, rule_re, opt_re)
+    return TargetAnswer(target, found, distances, counts, rule_re, opt_re, min_gap)

@@ -329,7 +329,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            "noise floor in quadrature; `measured`: the reconstruction against the truth; `trivial`: the light "
            "field whose every view is the stack's S_ref / w_ref, which every reconstruction must beat.\n",
            "The optimiser's minimum gap between planes: " + ", ".join(
-               f"{scene} {1e6 * next(iter(priors.values()))['min_gap']:.1f} um" for scene, priors in compared.items())
+               f"{scene} {1e6 * config['render_data'][scene]['designs'][PRIORS[0]]['min_gap']:.1f} um"
+               for scene in config["scenes"])
            + (f" (the distinct-image gap: no two planes' defocus blurs within {MIN_BLUR_SEPARATION_PX:g} px)"
               if config["min_gap"] is None
               else " (given)") + ".\n",

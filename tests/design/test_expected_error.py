@@ -283,3 +283,16 @@ def test_layer_spectra_split_the_view_by_its_depths():
     assert far[np.argmin(t), 0, 0] == pytest.approx(2.0 * 64)
     with pytest.raises(FocalstackError, match="layer spectra"):
         layer_spectra(cam, image[:4], np.full((4, 8), 1.0))
+    # two regions at two layers' depths: each layer's image is the view where its depth is, zero elsewhere
+    rng = np.random.default_rng(2)
+    textured = rng.uniform(0.5, 1.5, (8, 8))
+    left = np.zeros((8, 8), dtype=bool)
+    left[:, :3] = True
+    left[5:, 3:5] = True
+    depth = np.where(left, 1 / t[0], 1 / t[2])
+    images = sfft.irfft2(layer_spectra(cam, textured, depth), s=(8, 8))
+    np.testing.assert_allclose(images[0], np.where(left, textured, 0.0), atol=1e-12)
+    np.testing.assert_allclose(images[2], np.where(left, 0.0, textured), atol=1e-12)
+    np.testing.assert_allclose(np.delete(images, [0, 2], axis=0), 0.0, atol=1e-12)
+    with pytest.raises(FocalstackError, match="black"):
+        expected_refocusing_error(cam, noise_variance=1e-3, truth_layers=np.zeros_like(on))

@@ -100,6 +100,9 @@ def test_quick_design_study(tmp_path, drjit_threads):
     # side the pilot's prediction of the two stacks, each named in the report.
     seen = out["summary"]["flat_optimum_seen_by_pilot"]
     assert set(seen) == set(scenes)
+    rows = {(r["scene"], r["design"]): r for r in out["rows"]}
     for scene, r in seen.items():
         assert r["measured"] == pytest.approx(scenes[scene]["flat"]["ratio_measured"])
-        assert r["predicted"] > 0 and f"{scene} {r['predicted']:.3f} (measured {r['measured']:.3f})" in text
+        pilot_of = [rows[scene, design]["predicted_stack"]["pilot"] for design in ("flat", "rule")]
+        assert r["predicted"] == pytest.approx(pilot_of[0] / pilot_of[1])
+        assert f"{scene} {r['predicted']:.3f} (measured {r['measured']:.3f})" in text
