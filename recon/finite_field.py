@@ -21,9 +21,11 @@ held fit's hyperparameters): max RE 0.0372 -> 0.0339 on the rule's 5 planes, 0.0
 0.0383 -> 0.0312 on two optimised designs; on a stack the layer model describes exactly but for the
 field's edges, the loss of the noise-free scene falls from 0.020 / 0.036 / 0.028 to 0.011 / 0.018 /
 0.013, what :mod:`focalstack.design.expected_error` predicts for an unbounded field (0.011 / 0.017 / 0.010).
-About 100 to 200 iterations at those sizes, 1 to 2 s. ``prior`` itself still returns the closed form:
-its learning of the hyperparameters (the EM) is periodic, and the solve it returns is what every
-number of the README measures; this module is the measured next step.
+About 100 to 200 iterations at those sizes, 1 to 2 s. Where the scene lies on black well inside the field,
+the extension guesses right and nothing changes: on the demo's disks (``make demo``, 151 px, 11 x 11 views)
+max RE 0.0407 either way, in 23.5 s (161 iterations) against the closed form's 0.2 s. ``prior`` itself still
+returns the closed form: its learning of the hyperparameters (the EM) is periodic, and the solve it returns
+is what every number of the README measures; this module is the measured next step.
 """
 
 from __future__ import annotations
