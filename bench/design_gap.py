@@ -126,12 +126,11 @@ def in_model(fit, layers: np.ndarray) -> tuple[np.ndarray, LightField]:
     return stack, LightField(lightfield.astype(np.float32), cam, m, {}, {})
 
 
-def truth_layers(noisy, truth: LightField, depth_file: Path) -> np.ndarray:
-    """The truth's central view split over the layers by its depth map (``layer_spectra``)."""
+def truth_layers(noisy, truth: LightField, depth: np.ndarray) -> np.ndarray:
+    """The truth's central view split over the layers by its depth map [m] (``layer_spectra``)."""
     cam, m = noisy.camera, truth.margin
     centre = np.asarray(truth.data, dtype=float)[(cam.views[0] - 1) // 2, (cam.views[1] - 1) // 2]
-    return layer_spectra(cam, centre[m:m + cam.resolution[0], m:m + cam.resolution[1]],
-                         read_depth_truth(depth_file).depth)
+    return layer_spectra(cam, centre[m:m + cam.resolution[0], m:m + cam.resolution[1]], depth)
 
 
 def measure(stack, noisy, truth: LightField, pilot: ScenePrior, layers: np.ndarray) -> dict[str, float]:
@@ -143,29 +142,30 @@ def measure(stack, noisy, truth: LightField, pilot: ScenePrior, layers: np.ndarr
     weights = pilot.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
     pilot_fit = replace(fit, weights=weights / weights.sum() * fit.weights.sum())
     model_stack, model_truth = in_model(fit, layers)
-    finite = {name: layers_to_lightfield(fit.basis, finite_field_mean(fit, y)[0])
-              for name, y in (("data", data), ("clean", clean), ("in-model", model_stack))}
-    return {"measured": max_re(fit.for_data(data).lightfield, operator, truth),
-            "signal": max_re(fit.for_data(clean).lightfield, operator, truth),
-            "measured inside": max_re_inside(fit.for_data(data).lightfield, operator, truth),
-            "signal inside": max_re_inside(fit.for_data(clean).lightfield, operator, truth),
+    stacks = {"data": data, "clean": clean, "in-model": model_stack}
+    held = {name: fit.for_data(y).lightfield for name, y in stacks.items()}
+    finite = {name: layers_to_lightfield(fit.basis, finite_field_mean(fit, y)[0]) for name, y in stacks.items()}
+    return {"measured": max_re(held["data"], operator, truth),
+            "signal": max_re(held["clean"], operator, truth),
+            "measured inside": max_re_inside(held["data"], operator, truth),
+            "signal inside": max_re_inside(held["clean"], operator, truth),
             "noise": max_re(np.asarray(truth.data) + fit.for_data(data - clean).lightfield, operator, truth),
             "pilot weights": max_re(pilot_fit.for_data(data).lightfield, operator, truth),
-            "in-model signal": max_re(fit.for_data(model_stack).lightfield, operator, model_truth),
-            "in-model signal inside": max_re_inside(fit.for_data(model_stack).lightfield, operator, model_truth),
+            "in-model signal": max_re(held["in-model"], operator, model_truth),
+            "in-model signal inside": max_re_inside(held["in-model"], operator, model_truth),
             "finite field": max_re(finite["data"], operator, truth),
             "finite field signal": max_re(finite["clean"], operator, truth),
             "finite field in-model signal": max_re(finite["in-model"], operator, model_truth)}
 
 
-def predict(noisy, truth: LightField, depth_file: Path, pilot: ScenePrior, layers: np.ndarray) -> dict[str, float]:
+def predict(noisy, truth: LightField, depth: DepthPrior, pilot: ScenePrior, layers: np.ndarray) -> dict[str, float]:
     cam = noisy.camera
     m = truth.margin
     inside = (slice(m, m + cam.resolution[0]), slice(m, m + cam.resolution[1]))
     views = np.asarray(truth.data)[cam.open_cells][(slice(None), *inside)]
     estimator = replace(pilot, radial_spectrum=None)
     scenes = {"predicted": pilot, "predicted, truth's spectrum": replace(pilot, radial_spectrum=radial_power(views)),
-              "predicted, truth's depths": replace(pilot, depth=DepthPrior.from_file(depth_file))}
+              "predicted, truth's depths": replace(pilot, depth=depth)}
     out = {name: expected_error_of_stack(noisy, scene, estimator=estimator) for name, scene in scenes.items()}
     out["truth's layers"] = expected_error_of_stack(noisy, pilot, estimator=estimator, truth_layers=layers)
     return {**{name: float(e.max_re) for name, e in out.items()},
@@ -184,11 +184,13 @@ def main(argv: list[str] | None = None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for k, (name, distances) in enumerate(DESIGNS.items()):
             stack, truth, depth_file = render(args.scene, Path(tmp) / str(k), distances, args.spp)
-            noisy = add_noise(replace(stack, data=np.maximum(stack.data, 0.0)), NoiseModel(args.photons, 0.0, 0))
             before = replace(stack, data=np.maximum(stack.data, 0.0))
+            noisy = add_noise(before, NoiseModel(args.photons, 0.0, 0))
             pilot = ScenePrior.from_stack(noisy) if pilot is None else pilot  # the rule's stack comes first
-            layers = truth_layers(noisy, truth, depth_file)
-            rows[name] = {**measure(before, noisy, truth, pilot, layers), **predict(noisy, truth, depth_file, pilot, layers)}
+            depth = read_depth_truth(depth_file).depth
+            layers = truth_layers(noisy, truth, depth)
+            depths = DepthPrior.from_depths(depth, source=str(depth_file))
+            rows[name] = {**measure(before, noisy, truth, pilot, layers), **predict(noisy, truth, depths, pilot, layers)}
             print(f"{name:38s} " + "  ".join(f"{key} {value:.4f}" for key, value in rows[name].items()), flush=True)
     write_json(args.out, {"scene": args.scene, "spp": args.spp, "photons": args.photons, "rows": rows,
                           "provenance": provenance(script="bench/design_gap.py")})

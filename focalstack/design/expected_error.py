@@ -97,7 +97,7 @@ from focalstack.placement import image_distance
 from focalstack.recon.layers import disc_stack, layer_disparities
 from focalstack.recon.metrics import sweep_depths
 from focalstack.recon.operators import box_kernel
-from focalstack.recon.priors import MAX_SNR, spatial_spectrum
+from focalstack.recon.priors import capped_prior, spatial_spectrum
 from focalstack.recon.regularisation import frequency_multiplicity
 from focalstack.recon.resample import plane_transfers
 from focalstack.threads import thread_count
@@ -633,7 +633,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         d_true = np.einsum("kyx,yx->k", np.abs(truth_layers) ** 2, mult)
         if not d_true.sum() > 0:
             raise FocalstackError("the truth's layers are black: the refocusing error is undefined")
-        d_true = d_true / max(d_true.sum(), np.finfo(float).tiny)
+        d_true = d_true / d_true.sum()
 
     def spectrum(prior: ScenePrior) -> tuple[np.ndarray, float]:
         if prior.radial_spectrum is not None:
@@ -675,7 +675,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
             if start == 0:
                 ct[0] = (scene.mean_radiance * npix) ** 2 * d_true                # the DC: the mean
         ce = (shape_e[y].reshape(-1, 1) * scale_e) * d_est
-        ce = np.minimum(ce, MAX_SNR / np.maximum(np.einsum("fik,fik->fk", b, b.conj()).real, 1e-300))
+        ce = capped_prior(b, ce)                                                 # as the solver caps it
         m = mult[y].reshape(-1)
         bc = b * ce[:, None, :]
         cy = np.einsum("fik,fjk->fij", bc, b.conj())
