@@ -7,6 +7,9 @@ planes, that optimum and two variants of it (without its duplicated plane; with 
 to the rule's) and the study's optimum of the pilot prior at that gap, reconstructs each with ``prior`` and
 reports:
 
+``trivial`` / ``truth floor``
+    the light field every reconstruction must beat (every view the stack's S_ref / w_ref) and the rendered
+    truth's own noise floor as its render recorded it (a score within 4x of it is the truth's, not the solve's);
 ``measured``
     the default solve's max RE against the rendered truth;
 ``signal`` / ``noise``
@@ -65,8 +68,15 @@ from focalstack.output import write_json
 from focalstack.provenance import provenance
 from focalstack.recon.finite_field import finite_field_mean
 from focalstack.recon.layers import layers_to_lightfield
-from focalstack.recon.metrics import refocusing_error_of_images, refocusing_images, score_lightfield, sweep_depths
+from focalstack.recon.metrics import (
+    recorded_truth_floor,
+    refocusing_error_of_images,
+    refocusing_images,
+    score_lightfield,
+    sweep_depths,
+)
 from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.scenes import planes_override
 from focalstack.studies.design import held_prior_fit
 
@@ -145,7 +155,10 @@ def measure(stack, noisy, truth: LightField, pilot: ScenePrior, layers: np.ndarr
     stacks = {"data": data, "clean": clean, "in-model": model_stack}
     held = {name: fit.for_data(y).lightfield for name, y in stacks.items()}
     finite = {name: layers_to_lightfield(fit.basis, finite_field_mean(fit, y)[0]) for name, y in stacks.items()}
-    return {"measured": max_re(held["data"], operator, truth),
+    floor = recorded_truth_floor(truth)
+    return {"trivial": max_re(trivial_lightfield(noisy, margin=operator.margin).data, operator, truth),
+            "truth floor": float("nan") if floor is None else floor,
+            "measured": max_re(held["data"], operator, truth),
             "signal": max_re(held["clean"], operator, truth),
             "measured inside": max_re_inside(held["data"], operator, truth),
             "signal inside": max_re_inside(held["clean"], operator, truth),
