@@ -11,9 +11,10 @@ reports:
     the light field every reconstruction must beat (every view the stack's S_ref / w_ref) and the rendered
     truth's own noise floor as its render recorded it (a score within 4x of it is the truth's, not the solve's);
 ``measured``
-    the default solve's max RE against the rendered truth;
+    the max RE against the rendered truth of ``prior``'s fit with its closed form of the stack extended by its
+    edges (``field="extended"``, the default solve before the finite field below);
 ``signal`` / ``noise``
-    the max RE of the solve's fit held (a linear map of the data) applied to the stack before its detector noise
+    the max RE of that solve's fit held (a linear map of the data) applied to the stack before its detector noise
     and to that noise alone, the noise-free part weighted as the noisy stack is;
 ``measured inside`` / ``signal inside``
     the same with the refocused images' outer band (:data:`INSIDE_BAND_PX`) left out:
@@ -30,9 +31,9 @@ reports:
     the field, through the fit's own disc basis) against those layers' light field: what the reconstruction of
     a finite field loses that the periodic model does not see, with no ray tracing, occlusion or prior left;
 ``finite field`` / ``finite field signal`` / ``finite field in-model signal``
-    the same fit's prior with the data only on the stack's pixels (:func:`~focalstack.recon.finite_field.finite_field_mean`)
-    on the noisy stack, on the stack before its detector noise and on the in-model stack: what a reconstruction
-    of the finite field would give, and whether it meets the periodic model;
+    the same fit's prior with the data only on the stack's pixels (:func:`~focalstack.recon.priors.finite_field_mean`,
+    ``prior``'s default solve) on the noisy stack, on the stack before its detector noise and on the in-model
+    stack: what the reconstruction of the finite field gives, and whether it meets the periodic model;
 ``truth's layers``
     the model given the truth itself as layers in place of the prior (``truth_layers``: its central view split
     by its depth map, :func:`~focalstack.design.expected_error.layer_spectra`), and that prediction's signal
@@ -66,7 +67,6 @@ from focalstack.files import LightField, read_depth_truth, read_lightfield, read
 from focalstack.noise import NoiseModel, add_noise
 from focalstack.output import write_json
 from focalstack.provenance import provenance
-from focalstack.recon.finite_field import finite_field_mean
 from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.metrics import (
     recorded_truth_floor,
@@ -76,6 +76,7 @@ from focalstack.recon.metrics import (
     sweep_depths,
 )
 from focalstack.recon.operators import FocalStackOperator
+from focalstack.recon.priors import finite_field_mean
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.scenes import planes_override
 from focalstack.studies.design import held_prior_fit

@@ -16,16 +16,18 @@ the rfft grid's multiplicities, so the last term is :math:`u^T C^{-1} u`). Its n
 system without the cut (the closed form of ``prior``, an ``K x K`` solve per frequency): where the
 field were the whole grid the first step would be the answer.
 
+This module holds the system and the solver; :func:`~focalstack.recon.priors.finite_field_mean` poses it for a
+fitted prior (with the stack's mean level as the prior's mean, and the closed form as the start) and
+:func:`~focalstack.recon.priors.prior` returns its answer by default (``field="finite"``). The hyperparameters
+are still learned on the extended stack (the EM is periodic), and ``tv`` still starts from the closed form.
+
 Measured (``bench/design_gap.py``, ``disks-far`` at 48 px, 5 x 5 views, 256 spp, 1000 photons; the
 held fit's hyperparameters): max RE 0.0372 -> 0.0339 on the rule's 5 planes, 0.0541 -> 0.0425 and
 0.0383 -> 0.0312 on two optimised designs; on a stack the layer model describes exactly but for the
 field's edges, the loss of the noise-free scene falls from 0.020 / 0.036 / 0.028 to 0.011 / 0.018 /
 0.013, what :mod:`focalstack.design.expected_error` predicts for an unbounded field (0.011 / 0.017 / 0.010).
-About 100 to 200 iterations at those sizes, 1 to 2 s. Where the scene lies on black well inside the field,
-the extension guesses right and nothing changes: on the demo's disks (``make demo``, 151 px, 11 x 11 views)
-max RE 0.0407 either way, in 23.5 s (161 iterations) against the closed form's 0.2 s. ``prior`` itself still
-returns the closed form: its learning of the hyperparameters (the EM) is periodic, and the solve it returns
-is what every number of the README measures; this module is the measured next step.
+Where the scene lies on black well inside the field, the extension guesses right and nothing changes: on the
+demo's disks (``make demo``, 151 px, 11 x 11 views) max RE 0.0407 either way.
 """
 
 from __future__ import annotations
@@ -38,17 +40,27 @@ import scipy.fft as sfft
 from focalstack.checks import integer, number
 from focalstack.errors import FocalstackError
 from focalstack.recon.history import SolverWarning
-from focalstack.recon.priors import PriorFit, capped_prior
+from focalstack.recon.layers import LayerBasis
 from focalstack.threads import thread_count
 
 #: Relative residual of the normal equations at which the solve stops.
-TOLERANCE = 1e-6
+TOLERANCE = 3e-5
 #: Most conjugate-gradient iterations.
 MAX_ITERATIONS = 500
 
 
 class FiniteFieldSystem:
-    """The normal equations of :math:`J` (module docstring) for one fit, on real layer images ``(K, P_y, P_x)``.
+    """The normal equations of :math:`J` (module docstring), on real layer images ``(K, P_y, P_x)``.
+
+    Parameters
+    ----------
+    basis : LayerBasis
+        The layers and their per-frequency matrices :math:`B(f)` ``(F, N, K)``; its operator must have the zero
+        boundary (a field with edges).
+    noise : array of N floats
+        :math:`\tilde v_i`, each plane's noise variance of the unnormalised spectrum.
+    variance : ndarray, shape (F, K)
+        :math:`c_k(f)`, the layer variances (as the closed form uses them: capped).
 
     Attributes
     ----------
@@ -58,22 +70,25 @@ class FiniteFieldSystem:
         Where the measured stack ``(N, n_y, n_x)`` lies on the grid (the operator's margin).
     """
 
-    def __init__(self, fit: PriorFit) -> None:
-        operator = fit.basis.operator
+    def __init__(self, basis: LayerBasis, noise, variance: np.ndarray) -> None:
+        operator = basis.operator
         if operator.boundary != "zero":
             raise FocalstackError("the finite-field solve needs the operator's zero boundary (a field with edges)")
         self.grid = operator.fft_shape
         self.pixels = float(np.prod(self.grid))
-        self.b = fit.basis.projected                                        # (F, N, K)
+        self.b = basis.projected                                            # (F, N, K)
         n_planes, n_layers = self.b.shape[1:]
         self.shape = (n_layers, *self.grid)
-        self.noise = np.asarray(fit.noise, dtype=float)
-        whitened = self.b / np.sqrt(self.noise)[None, :, None]
-        self.variance = capped_prior(whitened, fit.power[:, None] * fit.weights)   # c_k(f), as the closed form's
+        self.noise = np.broadcast_to(np.asarray(noise, dtype=float), (n_planes,))
+        self.variance = np.asarray(variance, dtype=float)
+        if self.variance.shape != (self.b.shape[0], n_layers) or not (self.variance > 0).all():
+            raise FocalstackError(f"the layer variances must be positive, one per frequency and layer "
+                                  f"{(self.b.shape[0], n_layers)}, got {self.variance.shape}")
         m = operator.margin
         ny, nx = operator.camera.resolution
         self.field = (slice(None), slice(m, m + ny), slice(m, m + nx))
         self.stack_shape = (n_planes, *self.grid)
+        whitened = self.b / np.sqrt(self.noise)[None, :, None]
         normal = np.einsum("fik,fil->fkl", whitened.conj(), whitened)
         normal[:, np.arange(n_layers), np.arange(n_layers)] += 1.0 / self.variance
         self.periodic_inverse = np.linalg.inv(normal)                        # (F, K, K)
@@ -111,67 +126,40 @@ class FiniteFieldSystem:
         return self.images(np.einsum("fkl,fl->fk", self.periodic_inverse, self.spectrum(residual))) / self.pixels
 
 
-def conjugate_gradients(system, rhs: np.ndarray, *, tolerance: float = TOLERANCE,
+def conjugate_gradients(system, rhs: np.ndarray, *, start: np.ndarray | None = None,
+                        reference: np.ndarray | None = None, tolerance: float = TOLERANCE,
                         max_iterations: int = MAX_ITERATIONS) -> tuple[np.ndarray, list[float]]:
-    """Preconditioned conjugate gradients on ``system.normal`` (symmetric positive definite) with the
-    preconditioner ``system.precondition``, from zero: the solution of ``normal(x) = rhs`` and the relative
-    residual after each iteration. A solve that stops at ``max_iterations`` warns
+    r"""Preconditioned conjugate gradients on ``system.normal`` (symmetric positive definite) with the
+    preconditioner ``system.precondition`` (:math:`M`), from ``start`` (default zero): the solution of
+    ``normal(x) = rhs`` and the residual after each iteration relative to ``reference`` (default ``rhs``), both
+    in the preconditioner's norm (:math:`\sqrt{r^T M r / b^T M b}`, the same scale whatever the start; a
+    problem posed for a deviation from a known part gives the whole problem's right-hand side as the
+    reference, so that the tolerance keeps its meaning). A solve that stops at ``max_iterations`` warns
     (:class:`~focalstack.recon.history.SolverWarning`)."""
     tolerance = number("tolerance", tolerance, low=0)
     max_iterations = integer("max iterations", max_iterations, minimum=1)
-    x = np.zeros_like(rhs)
-    scale = float(np.linalg.norm(rhs))
+    x = np.zeros_like(rhs) if start is None else np.array(start, dtype=float)
     residuals: list[float] = []
-    if scale == 0:
-        return x, residuals
-    residual = rhs.copy()
+    reference = rhs if reference is None else reference
+    scale = float(np.vdot(reference, system.precondition(reference)))
+    residual = rhs - system.normal(x) if start is not None else rhs.copy()
     step = system.precondition(residual)
-    direction = step.copy()
     product = float(np.vdot(residual, step))
+    if scale <= 0 or product <= tolerance**2 * scale:
+        return x, residuals
+    direction = step.copy()
     for _ in range(max_iterations):
         image = system.normal(direction)
         length = product / float(np.vdot(direction, image))
         x += length * direction
         residual -= length * image
-        residuals.append(float(np.linalg.norm(residual)) / scale)
-        if residuals[-1] <= tolerance:
-            break
         step = system.precondition(residual)
         previous, product = product, float(np.vdot(residual, step))
+        residuals.append(float(np.sqrt(max(product, 0.0) / scale)))
+        if residuals[-1] <= tolerance:
+            break
         direction = step + (product / previous) * direction
     else:
         warnings.warn(f"conjugate gradients: relative residual {residuals[-1]:.2g} after {max_iterations} "
                       f"iterations (tolerance {tolerance:g})", SolverWarning, stacklevel=2)
     return x, residuals
-
-
-def finite_field_mean(fit: PriorFit, data: np.ndarray, *, tolerance: float = TOLERANCE,
-                      max_iterations: int = MAX_ITERATIONS) -> tuple[np.ndarray, dict]:
-    """The posterior mean of the layers of ``fit``'s prior given ``data`` (the weighted stack, ``(N, n_y, n_x)``)
-    on its measured pixels only (module docstring), by :func:`conjugate_gradients`.
-
-    Parameters
-    ----------
-    fit : PriorFit
-        The prior (layer variances, noise) and its basis; the operator must have the zero boundary.
-    data : ndarray
-        The stack the fit's operator measures.
-    tolerance, max_iterations : keyword-only
-        Of :func:`conjugate_gradients`.
-
-    Returns
-    -------
-    coefficients, notes
-        The layer spectra ``(F, K)`` on the fit's flattened rfft grid (what
-        :func:`~focalstack.recon.layers.layers_to_lightfield` takes), and ``iterations`` with the relative
-        ``residual`` after each.
-    """
-    system = FiniteFieldSystem(fit)
-    y = np.asarray(data, dtype=np.float64)
-    expected = (system.stack_shape[0], *fit.basis.operator.camera.resolution)
-    if y.shape != expected or not np.isfinite(y).all():
-        raise FocalstackError(f"the finite-field solve needs the finite stack the fit's operator measures, "
-                              f"{expected}, got {y.shape}")
-    layers, residuals = conjugate_gradients(system, system.stack_adjoint(system.weighted(y)), tolerance=tolerance,
-                                            max_iterations=max_iterations)
-    return system.spectrum(layers), {"iterations": len(residuals), "residual": residuals}

@@ -467,6 +467,10 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     # The prior's spectrum by its evidence, also where the prior solver takes the risk's (white noise): with
     # the risk's, tv measured worse on the panel's disks at 1e6 photons (max RE 0.0110 and 0.0078 against
     # 0.0097 and 0.0066), better at 1e4 on the 64 px disks only (0.026 against 0.029).
+    # The start and the data are the prior's closed form of the stack extended by its edges (prior's
+    # field="extended"), not its finite-field mean: tv given the extension that mean imputes beyond the field (its
+    # stack there, a fixed point of the closed form) measured worse on a textured 12 px plane (max RE 0.21
+    # against 0.10): repeated edges suit piecewise-constant layers.
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     layers = ScaledLayers(operator, y, fit)
     start = layers.prior_start()

@@ -35,6 +35,11 @@ so only ``N x N`` systems are solved.
     (:class:`~focalstack.recon.risk.RiskEstimate`), since the evidence rates the Gaussian model
     and not the light field it returns.
 
+    The learning runs on the extended stack; the returned light field, by default, does not: it is the
+    posterior mean of the learned prior with the data only on the stack's pixels
+    (:func:`finite_field_mean`, :mod:`focalstack.recon.finite_field`), conjugate gradients started from the
+    closed form above, so that the extension beyond the field is not read as data.
+
 :func:`layers` -- Fourier disparity layers
     Le Pendu, Guillemot and Smolic (IEEE TIP 2019): the light field is the sum of the
     ``K`` layers, each shifted into every view; per frequency
@@ -53,8 +58,9 @@ from functools import cached_property
 import numpy as np
 import scipy.fft as sfft
 
-from focalstack.checks import integer, nonnegative_number
+from focalstack.checks import choice, integer, nonnegative_number
 from focalstack.errors import FocalstackError
+from focalstack.recon.finite_field import MAX_ITERATIONS, TOLERANCE, FiniteFieldSystem, conjugate_gradients
 from focalstack.recon.history import History, Recorder, SolverWarning
 from focalstack.recon.layers import LayerBasis, layer_disparities, layers_to_lightfield
 from focalstack.recon.operators import FocalStackOperator
@@ -124,6 +130,9 @@ SPECTRAL_EXPONENTS = (1.0, 1.5, 2.0)
 SELECTION_ITERATIONS = 6
 #: The rules that choose the exponent (:func:`fit_prior`'s ``exponent_rule``).
 EXPONENT_RULES = ("evidence", "risk")
+#: What :func:`prior` returns: the posterior mean with the data on the stack's pixels only (``"finite"``,
+#: :func:`finite_field_mean`), or the closed form of the stack extended by its edges (``"extended"``).
+FIELDS = ("finite", "extended")
 #: Learned noise scale above which the prior warns that the data do not follow its model. Measured:
 #: 1 to 1.3 on rendered disks and room (demo, full size, 128 px room), 8.3 on a scene whose parallax
 #: differs in x and y (no Lambertian layer explains it).
@@ -245,10 +254,67 @@ class PriorFit:
         """The light field of :attr:`mean` (``x = E z``)."""
         return layers_to_lightfield(self.basis, self.mean)
 
+    def finite_field_system(self) -> FiniteFieldSystem:
+        """The normal equations of this prior with the data only on the stack's pixels
+        (:class:`~focalstack.recon.finite_field.FiniteFieldSystem`), its layer variances capped as :attr:`mean`'s."""
+        whitened = self.basis.projected / np.sqrt(self.noise)[None, :, None]
+        return FiniteFieldSystem(self.basis, self.noise, capped_prior(whitened, self.power[:, None] * self.weights))
+
     def for_data(self, y: np.ndarray) -> PriorFit:
         """The same prior (layer weights, spectrum, noise) for other data ``y`` on the same grid (its
         :attr:`mean` theirs): the fit as a linear map of the data, as a risk estimate probes it."""
         return replace(self, data_spectrum=_flat_spectrum(self.basis.operator, y, "edge"))
+
+
+def finite_field_mean(fit: PriorFit, data: np.ndarray, *, tolerance: float = TOLERANCE,
+                      max_iterations: int = MAX_ITERATIONS) -> tuple[np.ndarray, dict]:
+    r"""The posterior mean of the layers of ``fit``'s prior given ``data`` (the weighted stack, ``(N, n_y, n_x)``)
+    on its measured pixels only (:mod:`focalstack.recon.finite_field`), by conjugate gradients from the closed
+    form of the stack extended by its edges (:attr:`PriorFit.mean` of ``fit.for_data(data)``): where that
+    extension guesses right (a scene on black inside the field, a constant stack) the solve starts at its answer
+    and ends within a few steps. The prior's mean is the stack's level :math:`\bar L` (the constant light field
+    that fits the data best, weighted as the data term weights them; :math:`u = \bar L + \delta` with the
+    Gaussian prior on :math:`\delta`), so that beyond the field, where no datum reaches, the layers tend to
+    that level and not to black: a constant stack is reconstructed exactly (with a zero mean its views sagged
+    by about 1 % towards the field's edges).
+
+    Parameters
+    ----------
+    fit : PriorFit
+        The prior (layer variances, capped as the closed form caps them, and noise) and its basis; the operator
+        must have the zero boundary.
+    data : ndarray
+        The stack the fit's operator measures.
+    tolerance, max_iterations : keyword-only
+        Of :func:`~focalstack.recon.finite_field.conjugate_gradients`.
+
+    Returns
+    -------
+    coefficients, notes
+        The layer spectra ``(F, K)`` on the fit's flattened rfft grid (what
+        :func:`~focalstack.recon.layers.layers_to_lightfield` takes), and ``iterations`` with the relative
+        ``residual`` after each and the ``level``.
+    """
+    system = fit.finite_field_system()
+    y = np.asarray(data, dtype=np.float64)
+    expected = (system.stack_shape[0], *fit.basis.operator.camera.resolution)
+    if y.shape != expected or not np.isfinite(y).all():
+        raise FocalstackError(f"the finite-field solve needs the finite stack the fit's operator measures, "
+                              f"{expected}, got {y.shape}")
+    # The prior's mean is the stack's level, not black: the constant light field that fits the data best
+    # (weighted least squares; a constant image in any one layer is one). Beyond the field, where no datum
+    # reaches, the layers then tend to that level instead of sagging to zero at the field's edges.
+    unit = np.zeros(system.shape)
+    unit[0] = 1.0
+    constant = system.stack(unit)
+    level = float(np.vdot(constant, system.weighted(y)) / np.vdot(constant, system.weighted(constant)))
+    start = system.images(fit.for_data(y).mean) - level * unit
+    deviation = system.stack_adjoint(system.weighted(y - level * constant))
+    layers, residuals = conjugate_gradients(system, deviation, start=start,
+                                            reference=system.stack_adjoint(system.weighted(y)), tolerance=tolerance,
+                                            max_iterations=max_iterations)
+    return system.spectrum(layers + level * unit), {"iterations": len(residuals), "residual": residuals,
+                                                    "level": level}
 
 
 def _flat_spectrum(operator: FocalStackOperator, y: np.ndarray, mode: str) -> np.ndarray:
@@ -337,7 +403,8 @@ def fit_prior(operator: FocalStackOperator, y: np.ndarray, *, noise_variance, it
 
 def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 12,
           disparities: np.ndarray | None = None, spectral_exponent: float | None = None,
-          exponent_rule: str = "evidence", truth: np.ndarray | None = None, score=None, callback=None):
+          exponent_rule: str = "evidence", field: str = "finite", truth: np.ndarray | None = None, score=None,
+          callback=None):
     r"""Dimensionality-gap Wiener filter with layer weights learned from the data (empirical Bayes).
 
     Parameters
@@ -354,6 +421,15 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         :data:`SPECTRAL_EXPONENTS` after :data:`SELECTION_ITERATIONS` EM steps by ``exponent_rule``.
     exponent_rule : {"evidence", "risk"}, default "evidence"
         :func:`fit_prior`'s: the evidence, or the risk estimate (white noise of known variance only).
+    field : {"finite", "extended"}, default "finite"
+        The posterior mean of the learned prior with the data only on the stack's pixels
+        (:func:`finite_field_mean`), or the closed form of the stack extended by its edges, which reads the
+        extension as data (:attr:`PriorFit.mean`, the start of the finite-field solve; the same where the
+        operator's boundary is periodic). Measured on ``bench/panel.py``'s 20 stacks: the same max RE to
+        within 0.0001 on 15 and better on the disks' noise-free and photon-noise stacks, whose scene reaches
+        the field's edges (48 px: 0.0146 -> 0.0090, 0.0330 -> 0.0326, 0.0118 -> 0.0109; 64 px: 0.0086 ->
+        0.0049, 0.0365 -> 0.0362, 0.0085 -> 0.0077); ``prior``'s time 1.5 to 2.5 times the closed form's on the
+        disks' rendered stacks there (0.35 -> 0.87 s at 48 px), 2.2 times on the demo's (14 s against 6.5 s).
 
     Returns
     -------
@@ -365,12 +441,19 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         raise FocalstackError("the prior solver needs a FocalStackOperator (its per-frequency matrices)")
     y = operator.check_data(data)
     iterations = integer("iterations", iterations, minimum=0)
-    history = History("prior", {"iterations": iterations})
+    field = choice("field", field, FIELDS)
+    history = History("prior", {"iterations": iterations, "field": field})
     record = Recorder(history, operator, truth, score, callback)  # before the fit: its time is the solve's
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=iterations, disparities=disparities,
                     spectral_exponent=spectral_exponent, exponent_rule=exponent_rule)
     history.settings["layers"] = int(fit.basis.disparities.size)
-    x = fit.lightfield
+    if field == "finite" and operator.boundary == "zero":
+        coefficients, solve = finite_field_mean(fit, y)
+        fit.notes["finite_field"] = {"iterations": solve["iterations"], "level": solve["level"],
+                                     "residual": solve["residual"][-1] if solve["residual"] else 0.0}
+        x = layers_to_lightfield(fit.basis, coefficients)
+    else:
+        x = fit.lightfield
     norm = float(np.linalg.norm(operator.forward(x) - y))
     history.notes.update(fit.notes)
     record(x, norm, 0.5 * norm**2)

@@ -58,15 +58,16 @@ What it leaves out, and so what a measurement adds to it:
   model one known scene instead (:func:`layer_spectra`), which takes the prior's statistics out of a comparison:
   on ``disks-far`` at 48 px (``bench/design_gap.py``) the signal part is then still predicted at about half
   the measured one (0.011 / 0.020 on the rule's design, 0.017 / 0.041 on a 10 um-gap optimum). On a stack the
-  layers describe exactly but for the field's edges (those layers on black beyond the field) the default
-  solve's fit loses 0.020 / 0.036, and the same fit with the data only on the field
-  (:mod:`focalstack.recon.finite_field`) 0.011 / 0.018: the finite field, not the scene's statistics, is the
-  largest part of the gap;
+  layers describe exactly but for the field's edges (those layers on black beyond the field) the fit's
+  closed form of the stack extended by its edges loses 0.020 / 0.036, and the same fit with the data only on
+  the field (:mod:`focalstack.recon.finite_field`, ``prior``'s default solve since) 0.011 / 0.018: the finite
+  field, not the scene's statistics, was the largest part of the gap;
 * that ``prior`` re-learns its layer weights on every stack: the estimator here is the pilot's.
 
 Measured by ``focalstack study design`` (64 px, 5 x 5 views, 5 planes, 2048-spp stacks at 1000 photons,
-pilot prior): the rule's stacks within 1.3x (0.092 / 0.074 room, 0.027 / 0.033 disks-far, 0.051 / 0.040
-disks-spread), the optimised designs of the disks at 0.60x and 0.88x of their measured max RE (too optimistic).
+pilot prior; ``prior``'s finite-field solve): the rule's stacks within 1.33x (0.092 / 0.074 room, 0.027 / 0.025
+disks-far, 0.051 / 0.038 disks-spread), the optimised designs of the disks at 0.70x (disks-far, too optimistic)
+and 1.04x (disks-spread) of their measured max RE; over the six designs Spearman 0.94, largest error 38 %.
 The study also measures the split of :attr:`ExpectedError.signal_re` and :attr:`ExpectedError.noise_re`
 (``prior``'s fit held; the numbers in the README): the detector noise's part is predicted well on those
 designs, the signal's part of the disks' optimised designs is not.

@@ -52,11 +52,10 @@ from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX
 from focalstack.files import FocalStack, read_stack
 from focalstack.lightfield.products import luminance
 from focalstack.noise import MC_VARIANCE_KEY, NoiseModel, add_noise
-from focalstack.recon.finite_field import finite_field_mean
 from focalstack.recon.history import SolverWarning
 from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
-from focalstack.recon.priors import problem_fit
+from focalstack.recon.priors import finite_field_mean, problem_fit
 from focalstack.recon.reconstruct import problem as weighted_problem
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.recon.registry import DEFAULT_SOLVER
@@ -196,25 +195,23 @@ def held_prior_fit(noisy: FocalStack, before: FocalStack, *, margin: int | None 
 def error_parts(problem, stack, solved: np.ndarray) -> dict[str, float]:
     """The max RE of ``prior``'s reconstruction split as the model splits its prediction
     (:attr:`~focalstack.design.expected_error.ExpectedError.signal_re`, ``noise_re_of``): with its fit to
-    ``stack`` held (the posterior mean is then a linear map of the data), applied to the stack before its
-    detector noise (``signal``: what the reconstruction loses of the truth, with the render's Monte Carlo noise,
-    the model error and the truth's own noise) and to that noise alone (``noise``), both weighted as the noisy
-    stack is. ``consistency``: how far the held fit's reconstruction of ``stack`` lies from ``solved``, the
-    default solve's light field (max abs difference over its max abs: zero where the split is of that solve).
-    ``finite_field``: the max RE of the same fit with the data only on the stack's pixels
-    (:func:`~focalstack.recon.finite_field.finite_field_mean`), what a reconstruction of the finite field gives.
+    ``stack`` held (the posterior mean is then a linear map of the data, to the tolerance of its solve), applied
+    to the stack before its detector noise (``signal``: what the reconstruction loses of the truth, with the
+    render's Monte Carlo noise, the model error and the truth's own noise) and to that noise alone (``noise``),
+    both weighted as the noisy stack is. ``consistency``: how far the held fit's reconstruction of ``stack`` lies
+    from ``solved``, the default solve's light field (max abs difference over its max abs: zero where the split
+    is of that solve). ``extended``: the max RE of the same fit's closed form of the stack extended by its edges
+    (``prior``'s ``field="extended"``, which reads the extension as data).
     """
     before = replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0))
     with warnings.catch_warnings():  # as the default solve does: its warnings are not the split's
         warnings.simplefilter("ignore", SolverWarning)
         fit, data, clean = held_prior_fit(stack, before, margin=problem.operator.margin)
-    whole = fit.for_data(data).lightfield
-    finite, notes = finite_field_mean(fit, data)
-    return {"signal": problem.max_re(fit.for_data(clean).lightfield),
-            "noise": problem.max_re(problem.truth + fit.for_data(data - clean).lightfield),
+        whole, signal, noise = (layers_to_lightfield(fit.basis, finite_field_mean(fit, y)[0])
+                                for y in (data, clean, data - clean))
+    return {"signal": problem.max_re(signal), "noise": problem.max_re(problem.truth + noise),
             "consistency": float(np.abs(whole - solved).max() / max(np.abs(solved).max(), np.finfo(float).tiny)),
-            "finite_field": problem.max_re(layers_to_lightfield(fit.basis, finite)),
-            "finite_field_iterations": notes["iterations"]}
+            "extended": problem.max_re(fit.for_data(data).lightfield)}
 
 
 def task(point: dict[str, Any]) -> dict[str, Any]:
@@ -312,17 +309,17 @@ def flat_optimum_seen_by_pilot(rows: list[dict[str, Any]]) -> dict[str, dict[str
             for scene, design in by if design == "rule" and (scene, "flat") in by}
 
 
-def finite_field_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
+def extended_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per scene and prior: the rule's and the optimum's max RE with the default solve and with the
-    finite-field solve of the same fit, and the optimum over the rule for each."""
+    same fit's closed form of the stack extended by its edges, and the optimum over the rule for each."""
     rows = []
     for scene, priors in compared.items():
         for prior, e in priors.items():
             default = [e[d]["measured"] for d in ("rule", "optimised")]
-            finite = [e[d]["measured_parts"]["finite_field"] for d in ("rule", "optimised")]
+            extended = [e[d]["measured_parts"]["extended"] for d in ("rule", "optimised")]
             rows.append({"scene": scene, "prior": prior, "rule": default[0], "optimised": default[1],
-                         "ratio": default[1] / default[0], "rule_finite_field": finite[0],
-                         "optimised_finite_field": finite[1], "ratio_finite_field": finite[1] / finite[0]})
+                         "ratio": default[1] / default[0], "rule_extended": extended[0],
+                         "optimised_extended": extended[1], "ratio_extended": extended[1] / extended[0]})
     return rows
 
 
@@ -339,7 +336,7 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     compared = comparison(config, rows)
     summary: dict[str, Any] = {"scenes": compared, "verdicts": verdicts(compared), "agreement": agreement(compared),
                                "flat_optimum_seen_by_pilot": flat_optimum_seen_by_pilot(rows),
-                               "finite_field": finite_field_rows(compared), "solver": DEFAULT_SOLVER}
+                               "extended": extended_rows(compared), "solver": DEFAULT_SOLVER}
     shown = {k: v for k, v in config.items() if k not in ("render_data", "renders")}
     md = ["# The optimised design against the rule, by ray tracing\n", config_lines(shown), ""]
     for scene in config["scenes"]:
@@ -402,13 +399,13 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                           formats={k: ".4f" for k in ("predicted_signal", "measured_signal", "predicted_noise",
                                                       "measured_noise")}),
            "",
-           "With the same fit and the data only on the stack's pixels (`focalstack.recon.finite_field`, not yet "
-           "the default solve), where the default solve reads the stack extended by its edges as data:\n",
-           markdown_table(summary["finite_field"], ["scene", "prior", "rule", "optimised", "ratio", "rule_finite_field",
-                                                    "optimised_finite_field", "ratio_finite_field"],
-                          formats={k: ".4f" for k in ("rule", "optimised", "rule_finite_field",
-                                                      "optimised_finite_field")} | {"ratio": ".3f",
-                                                                                    "ratio_finite_field": ".3f"}),
+           "The default solve (the data only on the stack's pixels, `focalstack.recon.finite_field`) beside the "
+           "same fit's closed form of the stack extended by its edges (`prior`'s `field=\"extended\"`, which reads "
+           "the extension as data):\n",
+           markdown_table(summary["extended"], ["scene", "prior", "rule", "optimised", "ratio", "rule_extended",
+                                                "optimised_extended", "ratio_extended"],
+                          formats={k: ".4f" for k in ("rule", "optimised", "rule_extended", "optimised_extended")}
+                          | {"ratio": ".3f", "ratio_extended": ".3f"}),
            "",
            f"## Plane placement tolerance (predicted, {config['draws']} draws per sigma)\n",
            markdown_table(table, ["scene", "prior", "sigma_um", "optimised_predicted", "mean_max_re", "worst_max_re",

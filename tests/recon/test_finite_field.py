@@ -8,10 +8,10 @@ import scipy.fft as sfft
 
 from focalstack.camera import Camera, Plane
 from focalstack.errors import FocalstackError
-from focalstack.recon.finite_field import FiniteFieldSystem, conjugate_gradients, finite_field_mean
+from focalstack.recon.finite_field import TOLERANCE, conjugate_gradients
 from focalstack.recon.layers import layers_to_lightfield
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.priors import fit_prior
+from focalstack.recon.priors import finite_field_mean, fit_prior, prior
 
 
 def camera(resolution=16):
@@ -47,7 +47,7 @@ def fitted(resolution=16, seed=0, noise=1e-4):
 def test_stack_adjoint_and_symmetric_normal_equations():
     """<T u, r> = <u, T^T r>, and the normal operator is symmetric and positive."""
     op, fit, *_ = fitted()
-    system = FiniteFieldSystem(fit)
+    system = fit.finite_field_system()
     rng = np.random.default_rng(3)
     u, v = rng.standard_normal(system.shape), rng.standard_normal(system.shape)
     r = rng.standard_normal((3, *op.camera.resolution))
@@ -60,7 +60,7 @@ def test_the_uncut_field_is_the_closed_form():
     """With the field the whole grid, the solve is the closed form of ``prior`` (the per-frequency N x N
     solve of recon/priors.py) on the whole grid's data, and the preconditioner makes it one step."""
     op, fit, _, _, full = fitted()
-    system = FiniteFieldSystem(fit)
+    system = fit.finite_field_system()
     system.field = (slice(None),) * 3
     layers, residuals = conjugate_gradients(system, system.stack_adjoint(system.weighted(full)), tolerance=1e-10)
     closed = replace(fit, data_spectrum=sfft.rfft2(full).reshape(full.shape[0], -1).T)
@@ -71,7 +71,7 @@ def test_the_uncut_field_is_the_closed_form():
 def test_conjugate_gradients_solve_the_cut_system():
     """On the cut field the solve meets a dense solve of the same normal equations (assembled column by column)."""
     op, fit, y, *_ = fitted(resolution=8)
-    system = FiniteFieldSystem(fit)
+    system = fit.finite_field_system()
     size = int(np.prod(system.shape))
     dense = np.column_stack([system.normal(e.reshape(system.shape)).ravel() for e in np.eye(size)])
     rhs = system.stack_adjoint(system.weighted(y))
@@ -90,7 +90,38 @@ def test_the_cut_field_recovers_what_the_extension_guesses():
     error_finite = np.linalg.norm(layers_to_lightfield(fit.basis, coefficients) - truth)
     error_periodic = np.linalg.norm(fit.lightfield - truth)
     assert error_finite < 0.9 * error_periodic, (error_finite, error_periodic)   # 0.79 here (seeds 0-3: 0.68-0.79)
-    assert notes["iterations"] == len(notes["residual"]) and notes["residual"][-1] <= 1e-6
+    assert notes["iterations"] == len(notes["residual"]) and notes["residual"][-1] <= TOLERANCE
+    # prior's default solve is this one; its closed form of the stack extended by its edges is the start.
+    x, history = prior(op, y, noise_variance=1e-4, iterations=4)
+    extended, _ = prior(op, y, noise_variance=1e-4, iterations=4, field="extended")
+    np.testing.assert_allclose(extended, fit.lightfield, rtol=0, atol=1e-12 * np.abs(extended).max())
+    assert np.linalg.norm(x - truth) < 0.9 * np.linalg.norm(extended - truth)
+    assert history.notes["finite_field"]["iterations"] >= 1
+
+
+def test_a_start_at_the_solution_takes_no_step():
+    """Started at the answer of its system (a dense solve), the solve stops before its first step."""
+    op, fit, y, *_ = fitted(resolution=8)
+    system = fit.finite_field_system()
+    size = int(np.prod(system.shape))
+    dense = np.column_stack([system.normal(e.reshape(system.shape)).ravel() for e in np.eye(size)])
+    rhs = system.stack_adjoint(system.weighted(y))
+    expected = np.linalg.solve(dense, rhs.ravel()).reshape(system.shape)
+    layers, residuals = conjugate_gradients(system, rhs, start=expected, tolerance=1e-8)
+    assert residuals == [] and np.array_equal(layers, expected)
+
+
+@pytest.mark.parametrize("noise", [1e-4, 0.0])
+@pytest.mark.filterwarnings("ignore::focalstack.recon.history.SolverWarning")  # a constant stack's misfit
+def test_a_constant_stack_is_a_constant_light_field(noise):
+    """A constant scene (the stack ``w_i c`` on every pixel, noisy or noise-free): every open view is the
+    constant; the layers beyond the field, which no datum sees, do not pull the field's edges towards black."""
+    op = FocalStackOperator(camera(24), aperture="disc")
+    level = 0.37
+    y = np.asarray(op.weights, dtype=float)[:, None, None] * level * np.ones(op.shape_out)
+    x, history = prior(op, y, noise_variance=max(noise, 1e-12), iterations=4)
+    views = x[op.camera.open_cells]
+    np.testing.assert_allclose(views, level, rtol=1e-4)
 
 
 @pytest.mark.filterwarnings("ignore::focalstack.recon.history.SolverWarning")  # a constant stack's misfit
@@ -102,4 +133,7 @@ def test_bad_input_is_refused():
         finite_field_mean(fit, np.where(y > 0.5, np.nan, y))
     periodic = FocalStackOperator(camera(), aperture="disc", boundary="periodic", margin=8)
     with pytest.raises(FocalstackError, match="zero boundary"):
-        FiniteFieldSystem(fit_prior(periodic, np.ones(periodic.shape_out), noise_variance=1e-4, iterations=1))
+        fit_prior(periodic, np.ones(periodic.shape_out), noise_variance=1e-4, iterations=1).finite_field_system()
+    system = fit.finite_field_system()
+    with pytest.raises(FocalstackError, match="layer variances must be positive"):
+        type(system)(fit.basis, fit.noise, np.zeros_like(system.variance))

@@ -250,7 +250,7 @@ def test_the_chosen_weight_improves_on_the_prior_it_starts_from(noisy_plane_tv):
     op, stack, truth, x, history = noisy_plane_tv
     assert history.settings["choice"] == "laplace"
     score = refocusing_score(truth, TINY, margin=op.margin)
-    x_prior, _ = prior(op, stack, noise_variance=1e-4)
+    x_prior, _ = prior(op, stack, noise_variance=1e-4, field="extended")   # the start: its closed form
     assert score(x) < score(x_prior), (score(x), score(x_prior))
 
 
@@ -260,7 +260,7 @@ def test_a_noise_free_stack_chooses_a_weight_inside_the_bracket_and_keeps_the_pr
     op, stack, truth = plane_problem(TINY, TINY_DISPARITY)
     floor = 1e-12 * (stack**2).mean(axis=(1, 2))
     x, history = tv(op, stack, noise_variance=floor)
-    x_prior, _ = prior(op, stack, noise_variance=floor)
+    x_prior, _ = prior(op, stack, noise_variance=floor, field="extended")   # the start: its closed form
     assert np.isfinite(x).all()
     assert WEIGHT_RANGE[0] * 1.1 < history.settings["weight"] < WEIGHT_RANGE[1] / 1.1
     score = refocusing_score(truth, TINY, margin=op.margin)

@@ -41,8 +41,7 @@ def test_the_weight_and_iteration_defaults_stay_within_their_bound(panel_rows):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 18 open: tv ends worse than prior on the disks (rendered, without "
-                                       "their record, noise-free) and on the room at 1e4 photons; prior loses to "
-                                       "gd (paper) on the synthesised noise-free disks")
+                                       "their record, noise-free) and on the room at 1e4 photons")
 def test_tv_and_the_default_solver_meet_their_references(panel_rows):
     panel, rows = panel_rows
     failures = []

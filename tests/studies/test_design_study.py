@@ -106,11 +106,10 @@ def test_quick_design_study(tmp_path, drjit_threads):
         pilot_of = [rows[scene, design]["predicted_stack"]["pilot"] for design in ("flat", "rule")]
         assert r["predicted"] == pytest.approx(pilot_of[0] / pilot_of[1])
         assert f"{scene} {r['predicted']:.3f} (measured {r['measured']:.3f})" in text
-    # The finite-field solve of the same fit beside the default solve, its ratios from its own numbers.
-    for row in out["summary"]["finite_field"]:
+    # The same fit's closed form of the extended stack beside the default solve, its ratios from its own numbers.
+    for row in out["summary"]["extended"]:
         e = scenes[row["scene"]][row["prior"]]
         assert row["ratio"] == pytest.approx(e["ratio_measured"])
-        finite = [e[d]["measured_parts"]["finite_field"] for d in ("rule", "optimised")]
-        assert all(0 < f < 10 for f in finite) and row["ratio_finite_field"] == pytest.approx(finite[1] / finite[0])
-        assert e["rule"]["measured_parts"]["finite_field_iterations"] >= 1
-    assert "| ratio_finite_field |" in text
+        extended = [e[d]["measured_parts"]["extended"] for d in ("rule", "optimised")]
+        assert all(0 < f < 10 for f in extended) and row["ratio_extended"] == pytest.approx(extended[1] / extended[0])
+    assert "| ratio_extended |" in text
