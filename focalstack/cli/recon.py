@@ -102,7 +102,8 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
 
 
 def _work_done(record, history) -> str:
-    """What the solve did, counted in the units it works in: EM steps, iterations (of steps), a closed-form solve."""
+    """What the solve did, counted in the units it works in: EM steps, iterations (of steps), a closed-form solve,
+    the conjugate-gradient steps of the finite-field solve."""
     settings, notes = history["settings"], history["notes"]
     parts, em = [], len(notes.get("negative_log_evidence", []))
     if em:  # the layer prior's empirical Bayes (prior, and tv's start)
@@ -117,4 +118,8 @@ def _work_done(record, history) -> str:
         parts.append(text)
     else:
         parts.append("a closed-form solve")
+    finite = notes.get("finite_field")
+    if finite is not None:  # prior's light field with the data only on the stack's pixels, from the closed form
+        steps = finite["iterations"]
+        parts.append(f"{steps} conjugate-gradient step{'s' if steps != 1 else ''} on the finite field")
     return ", then ".join(parts)

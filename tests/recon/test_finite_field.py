@@ -68,14 +68,21 @@ def test_the_uncut_field_is_the_closed_form():
     assert len(residuals) <= 2
 
 
-def test_conjugate_gradients_solve_the_cut_system():
-    """On the cut field the solve meets a dense solve of the same normal equations (assembled column by column)."""
+@pytest.fixture(scope="module")
+def dense_cut_solve():
+    """A cut system at 8 px, its right-hand side and the answer of a dense solve of its normal equations
+    (assembled column by column)."""
     op, fit, y, *_ = fitted(resolution=8)
     system = fit.finite_field_system()
     size = int(np.prod(system.shape))
     dense = np.column_stack([system.normal(e.reshape(system.shape)).ravel() for e in np.eye(size)])
     rhs = system.stack_adjoint(system.weighted(y))
-    expected = np.linalg.solve(dense, rhs.ravel()).reshape(system.shape)
+    return system, rhs, np.linalg.solve(dense, rhs.ravel()).reshape(system.shape)
+
+
+def test_conjugate_gradients_solve_the_cut_system(dense_cut_solve):
+    """On the cut field the solve meets a dense solve of the same normal equations."""
+    system, rhs, expected = dense_cut_solve
     layers, residuals = conjugate_gradients(system, rhs, tolerance=1e-11, max_iterations=2000)
     np.testing.assert_allclose(layers, expected, atol=1e-8 * np.abs(expected).max())
     assert residuals[-1] <= 1e-11
@@ -99,14 +106,9 @@ def test_the_cut_field_recovers_what_the_extension_guesses():
     assert history.notes["finite_field"]["iterations"] >= 1
 
 
-def test_a_start_at_the_solution_takes_no_step():
-    """Started at the answer of its system (a dense solve), the solve stops before its first step."""
-    op, fit, y, *_ = fitted(resolution=8)
-    system = fit.finite_field_system()
-    size = int(np.prod(system.shape))
-    dense = np.column_stack([system.normal(e.reshape(system.shape)).ravel() for e in np.eye(size)])
-    rhs = system.stack_adjoint(system.weighted(y))
-    expected = np.linalg.solve(dense, rhs.ravel()).reshape(system.shape)
+def test_a_start_at_the_solution_takes_no_step(dense_cut_solve):
+    """Started at the answer of its system (the dense solve), the solve stops before its first step."""
+    system, rhs, expected = dense_cut_solve
     layers, residuals = conjugate_gradients(system, rhs, start=expected, tolerance=1e-8)
     assert residuals == [] and np.array_equal(layers, expected)
 
