@@ -91,6 +91,10 @@ class FiniteFieldSystem:
         whitened = self.b / np.sqrt(self.noise)[None, :, None]
         normal = np.einsum("fik,fil->fkl", whitened.conj(), whitened)
         normal[:, np.arange(n_layers), np.arange(n_layers)] += 1.0 / self.variance
+        # The K x K inverse, not Woodbury's N x N form C - C B~^H (I + B~ C B~^H)^-1 B~ C: that form's
+        # subtraction cancels where a layer's gain times its variance nears MAX_SNR (a noise-free stack), and the
+        # preconditioned residual then read ~0 (the noise-free 48 px panel disks stopped after one step, max RE
+        # 0.0146 against 0.0090); its set-up was 0.15 s against 1.3-1.9 s on the demo's stack.
         self.periodic_inverse = np.linalg.inv(normal)                        # (F, K, K)
 
     def spectrum(self, images: np.ndarray) -> np.ndarray:
