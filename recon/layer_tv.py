@@ -469,8 +469,9 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     # 0.0097 and 0.0066), better at 1e4 on the 64 px disks only (0.026 against 0.029).
     # The start and the data are the prior's closed form of the stack extended by its edges (prior's
     # field="extended"), not its finite-field mean: tv given the extension that mean imputes beyond the field (its
-    # stack there, a fixed point of the closed form) measured worse on a textured 12 px plane (max RE 0.21
-    # against 0.10): repeated edges suit piecewise-constant layers.
+    # stack there, a fixed point of the closed form) measured far better on the panel's noise-free disks (64 px:
+    # max RE 0.0106 -> 0.0052) but worse on the rendered disks (48 px: 0.0332 -> 0.0349), the demo's (0.0205 ->
+    # 0.0213) and a textured 12 px plane (0.10 -> 0.21): mixed (README, "tried for tv").
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     layers = ScaledLayers(operator, y, fit)
     start = layers.prior_start()

@@ -254,9 +254,13 @@ class PriorFit:
         """The light field of :attr:`mean` (``x = E z``)."""
         return layers_to_lightfield(self.basis, self.mean)
 
+    @cached_property
     def finite_field_system(self) -> FiniteFieldSystem:
         """The normal equations of this prior with the data only on the stack's pixels
-        (:class:`~focalstack.recon.finite_field.FiniteFieldSystem`), its layer variances capped as :attr:`mean`'s."""
+        (:class:`~focalstack.recon.finite_field.FiniteFieldSystem`), its layer variances capped as :attr:`mean`'s.
+        Held once per fit: it does not depend on the data, and its preconditioner's set-up (a ``K x K`` inverse
+        per frequency) is the costly part of a solve (1.3-1.9 s of the demo's 4.7 s), which a held fit's
+        several solves (``focalstack.studies.design.error_parts``) would otherwise repeat."""
         whitened = self.basis.projected / np.sqrt(self.noise)[None, :, None]
         return FiniteFieldSystem(self.basis, self.noise, capped_prior(whitened, self.power[:, None] * self.weights))
 
@@ -295,7 +299,7 @@ def finite_field_mean(fit: PriorFit, data: np.ndarray, *, tolerance: float = TOL
         :func:`~focalstack.recon.layers.layers_to_lightfield` takes), and ``iterations`` with the relative
         ``residual`` after each and the ``level``.
     """
-    system = fit.finite_field_system()
+    system = fit.finite_field_system
     y = np.asarray(data, dtype=np.float64)
     expected = (system.stack_shape[0], *fit.basis.operator.camera.resolution)
     if y.shape != expected or not np.isfinite(y).all():
@@ -429,7 +433,8 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
         within 0.0001 on 15 and better on the disks' noise-free and photon-noise stacks, whose scene reaches
         the field's edges (48 px: 0.0146 -> 0.0090, 0.0330 -> 0.0326, 0.0118 -> 0.0109; 64 px: 0.0086 ->
         0.0049, 0.0365 -> 0.0362, 0.0085 -> 0.0077); ``prior``'s time 1.5 to 2.5 times the closed form's on the
-        disks' rendered stacks there (0.35 -> 0.87 s at 48 px), 2.2 times on the demo's (14 s against 6.5 s).
+        disks' rendered stacks there (0.35 -> 0.87 s at 48 px), 1.8 times on the demo's (``make demo``: 10.6 s
+        against 6.0 s).
 
     Returns
     -------

@@ -1,5 +1,6 @@
 """The posterior mean with the data only on the measured field (recon/finite_field.py) against independent oracles."""
 
+import copy
 from dataclasses import replace
 
 import numpy as np
@@ -47,7 +48,7 @@ def fitted(resolution=16, seed=0, noise=1e-4):
 def test_stack_adjoint_and_symmetric_normal_equations():
     """<T u, r> = <u, T^T r>, and the normal operator is symmetric and positive."""
     op, fit, *_ = fitted()
-    system = fit.finite_field_system()
+    system = fit.finite_field_system
     rng = np.random.default_rng(3)
     u, v = rng.standard_normal(system.shape), rng.standard_normal(system.shape)
     r = rng.standard_normal((3, *op.camera.resolution))
@@ -60,7 +61,7 @@ def test_the_uncut_field_is_the_closed_form():
     """With the field the whole grid, the solve is the closed form of ``prior`` (the per-frequency N x N
     solve of recon/priors.py) on the whole grid's data, and the preconditioner makes it one step."""
     op, fit, _, _, full = fitted()
-    system = fit.finite_field_system()
+    system = copy.copy(fit.finite_field_system)   # the fit's own is held: cut this one only
     system.field = (slice(None),) * 3
     layers, residuals = conjugate_gradients(system, system.stack_adjoint(system.weighted(full)), tolerance=1e-10)
     closed = replace(fit, data_spectrum=sfft.rfft2(full).reshape(full.shape[0], -1).T)
@@ -73,7 +74,7 @@ def dense_cut_solve():
     """A cut system at 8 px, its right-hand side and the answer of a dense solve of its normal equations
     (assembled column by column)."""
     op, fit, y, *_ = fitted(resolution=8)
-    system = fit.finite_field_system()
+    system = fit.finite_field_system
     size = int(np.prod(system.shape))
     dense = np.column_stack([system.normal(e.reshape(system.shape)).ravel() for e in np.eye(size)])
     rhs = system.stack_adjoint(system.weighted(y))
@@ -135,7 +136,7 @@ def test_bad_input_is_refused():
         finite_field_mean(fit, np.where(y > 0.5, np.nan, y))
     periodic = FocalStackOperator(camera(), aperture="disc", boundary="periodic", margin=8)
     with pytest.raises(FocalstackError, match="zero boundary"):
-        fit_prior(periodic, np.ones(periodic.shape_out), noise_variance=1e-4, iterations=1).finite_field_system()
-    system = fit.finite_field_system()
+        fit_prior(periodic, np.ones(periodic.shape_out), noise_variance=1e-4, iterations=1).finite_field_system
+    system = fit.finite_field_system
     with pytest.raises(FocalstackError, match="layer variances must be positive"):
         type(system)(fit.basis, fit.noise, np.zeros_like(system.variance))
