@@ -19,7 +19,8 @@ field were the whole grid the first step would be the answer.
 This module holds the system and the solver; :func:`~focalstack.recon.priors.finite_field_mean` poses it for a
 fitted prior (with the stack's mean level as the prior's mean, and the closed form as the start) and
 :func:`~focalstack.recon.priors.prior` returns its answer by default (``field="finite"``). The hyperparameters
-are still learned on the extended stack (the EM is periodic), and ``tv`` still starts from the closed form.
+are still learned on the extended stack (the EM is periodic); ``tv`` starts from this mean and reads the data on the
+same pixels (:mod:`focalstack.recon.layer_tv`).
 
 Measured (``bench/design_gap.py``, ``disks-far`` at 48 px, 5 x 5 views, 256 spp, 1000 photons; the
 held fit's hyperparameters): max RE 0.0372 -> 0.0339 on the rule's 5 planes, 0.0541 -> 0.0425 and

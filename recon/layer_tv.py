@@ -10,12 +10,14 @@ layer images :math:`z_k(\mathbf x)` at the disparities :math:`s_k` of
 :math:`B z` (per frequency :math:`B(f) = A(f) E(f)`, :class:`~focalstack.recon.layers.LayerBasis`)
 and the noise variances :math:`\hat v_i` the prior learns for the planes, :func:`tv` minimises
 
-.. math:: \tfrac12 \sum_i \frac{\|(B z)_i - y_i\|^2}{\hat v_i}
+.. math:: \tfrac12 \sum_i \frac{\|M (B z)_i - y_i\|^2}{\hat v_i}
           + \mu \sum_k \frac{\mathrm{TV}(z_k)}{\sqrt{d_k / \max_j d_j}},
           \qquad \mathrm{TV}(z_k) = \sum_{\mathbf x} \|\nabla z_k(\mathbf x)\|_2,
 
-over the operator's extended FFT grid (the prior's data, :attr:`~focalstack.recon.priors.PriorFit.data_spectrum`),
-and returns the light field :math:`x = E z`. The layer weights :math:`d_k` are those the prior learns
+over layer images on the operator's FFT grid, where ``M`` cuts the stack they make to the measured pixels
+(the finite field, as :func:`~focalstack.recon.priors.prior`'s default solve has it: beyond the field no datum
+is read, and the layers there follow the data inside through the blur and the total variation alone), and
+returns the light field :math:`x = E z`. The layer weights :math:`d_k` are those the prior learns
 from the data (empirical Bayes): a layer the scene does not occupy costs more to use, as a Laplace
 prior of scale :math:`\sqrt{d_k}` would make it. :math:`\hat v_i` is the prior's learned noise
 (:attr:`~focalstack.recon.priors.PriorFit.noise`): the noise the data show, model error included,
@@ -27,39 +29,48 @@ Scaled layers. With :math:`L = \max_f \lambda_{max}(\hat V^{-1/2} B B^H \hat V^{
 :math:`\mu = \mu_{rel}\sqrt L` and :math:`\zeta_k = c_k z_k`,
 :math:`C = \mathrm{diag}(c_k)`, :math:`c_k = \sqrt{L \max_j d_j / d_k}`, the problem is
 
-.. math:: \tfrac12 \|\tilde B \zeta - \tilde y\|^2 + \mu_{rel} \sum_k \mathrm{TV}(\zeta_k),
+.. math:: \tfrac12 \|M \tilde B \zeta - \tilde y\|^2 + \mu_{rel} \sum_k \mathrm{TV}(\zeta_k),
           \qquad \tilde B(f) = \hat V^{-1/2} B(f)\, C^{-1}, \quad \|\tilde B\| \le 1,
           \quad \tilde y = \hat V^{-1/2} y:
 
 the data in units of their noise and one weight for every layer. Scaling the stack leaves
 :math:`\tilde B`, :math:`\tilde y` and :math:`\zeta`, and so :math:`\mu_{rel}` and its choice, unchanged.
 
-Solver: ADMM (Boyd et al., Found. Trends Mach. Learn. 3, 2011) on the split :math:`q = \nabla\zeta`,
-with the scaled dual :math:`u` and the penalty :math:`\rho = \kappa\,\mu_{rel}` (:data:`PENALTY`), started
-from the prior's posterior mean:
+Solver: ADMM (Boyd et al., Found. Trends Mach. Learn. 3, 2011) on two splits, :math:`q = \nabla\zeta` and the
+stack on the whole grid :math:`s = \tilde B\zeta`, as Almeida and Figueiredo (IEEE TIP 22, 2013) deconvolve
+images with unknown boundaries: the cut ``M`` then acts on :math:`s` alone, pixel by pixel, and the
+:math:`\zeta` step stays diagonal on the FFT grid. With the scaled duals :math:`u` and :math:`v`, the penalty
+:math:`\rho = \kappa\,\mu_{rel}` (:data:`PENALTY`) of the gradient split and :math:`\eta` (:data:`DATA_PENALTY`,
+in units of the data's weight) of the stack split, started from the prior's finite-field posterior mean
+(:func:`~focalstack.recon.priors.finite_field_mean`):
 
-.. math:: \zeta &\leftarrow \arg\min_\zeta \tfrac12\|\tilde B\zeta - \tilde y\|^2
+.. math:: \zeta &\leftarrow \arg\min_\zeta \tfrac\eta2\|\tilde B\zeta - s + v\|^2
                   + \tfrac\rho2 \|\nabla\zeta - q + u\|^2, \\
+          s &\leftarrow t + M^T\frac{\tilde y - M t}{1 + \eta}, \quad t = \tilde B\zeta + v, \qquad
+          v \leftarrow t - s \qquad \text{(the data where the stack has pixels, } t \text{ beyond them)}, \\
           q &\leftarrow \mathrm{shrink}(\nabla\zeta + u,\ \mu_{rel}/\rho), \qquad
           \mathrm{shrink}(w, t) = w \max(0, 1 - t / \|w\|_2) \text{ per pixel and layer}, \\
           u &\leftarrow u + \nabla\zeta - q .
 
 The periodic gradient is diagonal on the FFT grid too, :math:`|d(f)|^2 = 4\sin^2\pi f_x + 4\sin^2\pi f_y`
 (:func:`gradient_power`), so the :math:`\zeta` step is one ``K x K`` system per frequency,
-:math:`(\tilde B^H\tilde B + \rho|d|^2 I)\,\hat\zeta = \tilde B^H\hat{\tilde y} + \rho\,\hat g` with
-:math:`g = \nabla^T(q - u)`. ``N << K``: with the thin SVD :math:`\tilde B = U\Sigma W^H` (``W`` is
-``K x N``) the Woodbury identity makes it diagonal,
+:math:`(\tilde B^H\tilde B + \rho'|d|^2 I)\,\hat\zeta = \tilde B^H\hat r + \rho'\,\hat g` with
+:math:`\rho' = \rho/\eta`, :math:`r = s - v` and :math:`g = \nabla^T(q - u)`. ``N << K``: with the thin SVD
+:math:`\tilde B = U\Sigma W^H` (``W`` is ``K x N``) the Woodbury identity makes it diagonal,
 
-.. math:: \hat\zeta = W\Big[\frac{\Sigma U^H\hat{\tilde y} + \rho a}{\Sigma^2 + \rho|d|^2} - \frac{a}{|d|^2}\Big]
+.. math:: \hat\zeta = W\Big[\frac{\Sigma U^H\hat r + \rho' a}{\Sigma^2 + \rho'|d|^2} - \frac{a}{|d|^2}\Big]
           + \frac{\hat g}{|d|^2}, \qquad a = W^H \hat g,
 
 exact and without a solve in the iterations (:class:`ScaledLayers`). At :math:`f = 0`, :math:`|d| = 0`:
-total variation does not see the layers' means, so :math:`\hat\zeta(0)` is set once to the
-least-squares fit nearest the prior's (the pseudo-inverse of :math:`\tilde B(0)`, whose rank is one:
-every layer's mean reaches plane ``i`` with the same weight). Measured on the 64 px disks at
-:math:`\mu_{rel} = 0.1`: the objective is within 0.5 % of its limit after 20 ADMM steps, where the
-Condat-Vu primal-dual iterations this module used before were 13 % above it after 600 (at about the
-same cost per step: two FFTs of the ``K`` layers and two products with ``W``).
+total variation does not see the layers' means, so :math:`\hat\zeta(0)` is set at every step to the
+least-squares fit of :math:`\hat r(0)` nearest the start's means (the pseudo-inverse of :math:`\tilde B(0)`,
+whose rank is one: every layer's mean reaches plane ``i`` with the same weight). Measured on the 12 px plane
+of tests/recon/test_layer_tv.py at :math:`\mu_{rel} = 0.1`: the objective within 0.2 % of its limit after 100
+ADMM steps. The stack split adds two FFTs of the ``N`` planes a step to the two of the ``K`` layers. Read on
+the whole grid instead, the stack extended by its edges (what this solver did before), the data term needs no
+split and ADMM was within 0.5 % after 20 steps, but of another problem: the edges read as data held the
+noise-free disks of ``bench/panel.py`` at 0.0193 (48 px) and 0.0084 (64 px) at best over a weight sweep, where
+the finite field reaches 0.0061 and 0.0040.
 
 Two rules choose the weight :math:`\mu_{rel}` from the data; the registry takes the risk estimate where its
 noise model holds (white noise of known variance: a detector's record or a declared noise; or a noise-free
@@ -69,11 +80,12 @@ plane and heavy-tailed; noise estimated from the data).
 Risk. With the prior's fit held fixed, :func:`risk_weight` estimates the risk of the predicted stack
 (Stein's unbiased risk estimate, one Monte Carlo probe for the divergence) for each of :data:`RISK_WEIGHTS`,
 warm-started from weight to weight, and keeps the least (refined in :math:`\log\mu`). Measured on the 20
-stacks of ``bench/panel.py`` against the best of a sweep with the truth: within 1.26x on each of its 12
-white-noise and noise-free stacks, where the Laplace rule was up to 1.6x (the per-layer rule before it:
-1.98x); on the rendered stacks it picks too small a weight for the room (1.31x at 48 px: the stack does not
-see the light-field error a larger weight removes), which is why the Monte Carlo records keep the Laplace
-rule. It costs ``2 x 8 x`` :data:`RISK_STEPS` ADMM steps, 1.6 times the solve's own 100.
+stacks of ``bench/panel.py`` against the best of a sweep with the truth: within 1.21x on 11 of its 12
+white-noise and noise-free stacks, 1.29x on the noise-free 48 px disks (0.00114 against the best 0.00056); on
+the rendered stacks it picked too small a weight for the room (1.31x at 48 px, with the data on the stack
+extended by its edges: the stack does not see the light-field error a larger weight removes), which is why the
+Monte Carlo records keep the Laplace rule. It costs ``2 x 8 x`` :data:`RISK_STEPS` ADMM steps, 3.2 times the
+solve's own 100, and the probed data's finite-field start.
 
 Laplace. The objective is the negative log posterior of a Laplace prior on the scene's gradients in its
 layers, :math:`p \propto \exp(-\sum_k \|\nabla\zeta_k\|_2 / b)` per pixel, with the data in units of their
@@ -89,10 +101,10 @@ working range is cut into: empty layers add nothing, where the maximum-likelihoo
 :math:`\hat b = \overline{\|\nabla\zeta_k\|}/2` over layers and pixels (the rule this one replaced, with
 the scale taken twice that), falls with every layer added, and :math:`K` grows with the views and the
 resolution (8 layers at 48 px x 5 x 5 views, 26 on the demo's 151 px x 11 x 11, 50 at 301 px x 11 x 11).
-Measured, weight and max RE against the best of a sweep: the demo's stack 0.068 and 0.0205 (the per-layer
-rule: 0.357 and 0.048; best 0.03 and 0.019); the full-size disks (301 px, 11 x 11 views) 0.117 and 0.022
-(per-layer: 1.17 and 0.069; best 0.1 and 0.022); on the panel's eight ray-traced stacks within 1.23 times
-the best everywhere (the per-layer rule: 1.28 and 1.39 on the 48 px disks). Before either, the discrepancy
+Measured, weight and max RE against the best of a sweep: the demo's stack 0.057 and 0.0199 (with the edges
+extended and the factor 5: 0.068 and 0.0205, the per-layer rule 0.357 and 0.048, best 0.03 and 0.019); the
+full-size disks (301 px, 11 x 11 views, edges extended, factor 5) 0.117 and 0.022 (per-layer: 1.17 and 0.069;
+best 0.1 and 0.022); on the panel's eight ray-traced stacks within 1.17 times the best everywhere. Before either, the discrepancy
 principle on the learned noise missed the best weight by up to 1.6 times on the panel: there the best
 weight's misfit lies anywhere from 0.2 to 1.3 times the learned noise.
 """
@@ -111,9 +123,8 @@ from focalstack.recon.history import History, Recorder
 from focalstack.recon.layers import layer_images, layers_to_lightfield
 from focalstack.recon.linop import LinearOperator
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.priors import PriorFit, fit_prior
+from focalstack.recon.priors import PriorFit, finite_field_mean, fit_prior
 from focalstack.recon.problem import Problem, Solver
-from focalstack.recon.regularisation import frequency_multiplicity
 from focalstack.recon.risk import RiskEstimate
 from focalstack.threads import thread_count
 
@@ -122,8 +133,9 @@ STEPS_PER_ITERATION = 10
 #: Range of the data-chosen relative weight ``mu_rel`` (:func:`laplace_weight`; a constant scene has no
 #: gradient, and any weight gives its light field).
 WEIGHT_RANGE = (1e-5, 1e1)
-#: The Laplace rule's factor (:func:`laplace_weight`), chosen on the 64 px rendered disks of ``bench/panel.py``.
-LAPLACE_FACTOR = 5.0
+#: The Laplace rule's factor (:func:`laplace_weight`), chosen on the 64 px rendered disks of ``bench/panel.py`` (its
+#: best weight there 0.056, where the factor 5 of the edge-extended data picked 0.077).
+LAPLACE_FACTOR = 3.6
 #: Smallest relative layer weight ``d_k / max d`` in the TV weights: an unused layer costs at most 100x.
 LAYER_WEIGHT_FLOOR = 1e-4
 #: ADMM penalty over the weight where it starts, ``kappa = rho / mu_rel``: the shrinkage threshold is
@@ -132,6 +144,12 @@ LAYER_WEIGHT_FLOOR = 1e-4
 #: The residual balancing moves it where the data need another (0.0005 on the noise-free 64 px room,
 #: 0.12 on its rendered stack).
 PENALTY = 0.03
+#: ADMM penalty of the stack split over the data's weight, ``eta`` (noise units: the data term's Hessian is 1). Measured
+#: on the 12 px plane of tests/recon/test_layer_tv.py, the objective above its limit after 100 steps for eta = 0.01 /
+#: 0.03 / 0.1 / 1: 1.4 / 0.8 / 5.4 / 22 % at mu_rel = 0.01, 0.6 / 0.2 / 0.4 / 10 % at 0.1, 1.1 / 0.4 / 0.3 / 0.7 % at 1.
+#: At 1 the split is the data imputed beyond the field from the last step's stack (majorise-minimise), which holds
+#: the extension nearly where it was.
+DATA_PENALTY = 0.03
 #: Singular values of B~(0) below this fraction of the largest are its null space (exactly rank one).
 DC_RANK_TOLERANCE = 1e-9
 #: Ratio of the relative residuals beyond which the penalty is rebalanced (Boyd et al. use 10).
@@ -139,9 +157,10 @@ BALANCE = 10.0
 #: Weights the risk estimate compares (:func:`risk_weight`): half decades from 1 down, each candidate's ADMM
 #: started from the last (smoother) one's iterates. The panel's best weights lie in 3e-4 .. 0.3.
 RISK_WEIGHTS = tuple(10.0 ** (-k / 2) for k in range(8))
-#: ADMM steps per candidate weight of the risk search. Measured on the 20 stacks of ``bench/panel.py``:
-#: 10 and 20 steps pick the same weight on 19, and the twentieth within 1.05x of its best max RE either way.
-RISK_STEPS = 10
+#: ADMM steps per candidate weight of the risk search. Measured on the 12 white-noise and noise-free stacks of
+#: ``bench/panel.py``: 10 steps picked badly on two (the 48 px disks at 1e6 photons 0.0116, the 64 px at 1e4 0.0345),
+#: where 20 reach 0.0064 and 0.0286 (the stack split converges more slowly than the edge-extended data did).
+RISK_STEPS = 20
 #: The rules that choose an unset weight (:func:`tv`'s ``weight_rule``).
 WEIGHT_RULES = ("laplace", "risk")
 
@@ -192,12 +211,18 @@ class ScaledLayers:
     ----------
     operator : FocalStackOperator
     y : ndarray, shape (N, n_y, n_x)
-        The measured stack (the misfit the history notes is taken on it).
+        The measured stack (the data term and the misfit the history notes are taken on it).
     fit : PriorFit
-        The prior fitted to ``y``: its extended data, learned noise, layer basis and weights.
+        The prior fitted to ``y``: its learned noise, layer basis and weights, and the start.
 
     Attributes
     ----------
+    field : tuple of slices
+        Where the measured stack lies on the FFT grid (``M``; the whole grid for a periodic operator).
+    measured : ndarray, shape (N, n_y, n_x)
+        :math:`\tilde y`, the stack in units of its learned noise.
+    start : ndarray, shape (F, K)
+        The prior's posterior mean of ``y`` (:meth:`prior_mean`), where ADMM starts; ``start_notes`` its solve's record.
     noise : ndarray, shape (N,)
         Learned noise variance per pixel, :math:`\hat v_i`.
     lipschitz : float
@@ -227,25 +252,51 @@ class ScaledLayers:
         self.wh = np.ascontiguousarray(wh.transpose(1, 2, 0), dtype=np.complex64)
         self.w = self.wh.conj()
         self.u = u
-        self.data = self.whitened_data(fit.data_spectrum)
+        if operator.boundary == "zero":
+            m, (ny, nx) = operator.margin, operator.camera.resolution
+            self.field = (slice(None), slice(m, m + ny), slice(m, m + nx))
+        else:  # the data cover the grid
+            self.field = (slice(None),) * 3
+        self.measured = y / np.sqrt(self.noise)[:, None, None]  # y~: the stack in units of its noise
+        self.start_notes: dict = {}
+        self.start = self.prior_mean(y)
         self.power = gradient_power(self.shape)
         self.power[0] = 1.0  # f = 0 is the means' fit (mean_fit), set apart
         self.inverse_power = (1.0 / self.power).astype(np.float32)
-        self.multiplicity = frequency_multiplicity(operator.fft_shape)
         self.target = float(y[0].size * y.shape[0])
 
-    def whitened_data(self, data_spectrum: np.ndarray) -> np.ndarray:
-        r""":math:`U^H \hat{\tilde y}`, ``(N, F)``, of an extended stack spectrum ``(F, N)``."""
-        return np.einsum("fij,fi->jf", self.u.conj(), data_spectrum / np.sqrt(self.noise))
+    def prior_mean(self, y: np.ndarray) -> np.ndarray:
+        """The held prior's posterior mean of ``y`` (layer spectra ``(F, K)``): with the data on the stack's pixels
+        only (:func:`~focalstack.recon.priors.finite_field_mean`, whose record it keeps in :attr:`start_notes`), or
+        its closed form where they cover the grid."""
+        fit = self.fit.for_data(y)
+        if self.operator.boundary != "zero":
+            return fit.mean
+        coefficients, solve = finite_field_mean(fit, y)
+        self.start_notes = {"iterations": solve["iterations"], "level": solve["level"],
+                            "residual": solve["residual"][-1] if solve["residual"] else 0.0}
+        return coefficients
 
     def for_data(self, y: np.ndarray) -> ScaledLayers:
         """The same scaled problem (operator, factorisation, noise, the prior's fit held:
-        :meth:`~focalstack.recon.priors.PriorFit.for_data`) for other data ``y``: the risk estimate's probe,
-        without a new SVD."""
+        :meth:`~focalstack.recon.priors.PriorFit.for_data`) for other data ``y``, started from the held prior's
+        posterior mean of ``y``: the risk estimate's probe, without a new SVD."""
         other = copy.copy(self)
         other.y, other.fit = y, self.fit.for_data(y)
-        other.data = self.whitened_data(other.fit.data_spectrum)
+        other.measured = y / np.sqrt(self.noise)[:, None, None]
+        other.start = other.prior_mean(y)
         return other
+
+    def whitened_stack(self, seen: np.ndarray) -> np.ndarray:
+        r""":math:`\tilde B\zeta` on the whole FFT grid (``(N, P_y, P_x)``, noise units) from :math:`W^H\hat\zeta`
+        (``seen``)."""
+        return sfft.irfft2(np.einsum("fij,jf->if", self.u, self.singular * seen).reshape(-1, *self.half),
+                           s=self.shape, workers=thread_count())
+
+    def projected(self, stack: np.ndarray) -> np.ndarray:
+        r""":math:`U^H\hat s` (``(N, F)``) of a whitened stack ``s`` on the FFT grid: what :meth:`solve` takes as data."""
+        spectrum = sfft.rfft2(stack, workers=thread_count()).reshape(stack.shape[0], -1)
+        return np.einsum("fij,if->jf", self.u.conj(), spectrum)
 
     def spectrum(self, zeta: np.ndarray) -> np.ndarray:
         """Flattened ``rfft2`` of layer images ``(K, P_y, P_x)``: ``(K, F)``."""
@@ -255,24 +306,25 @@ class ScaledLayers:
         """Layer images from their flattened spectra ``(K, F)``."""
         return sfft.irfft2(spectrum.reshape(-1, *self.half), s=self.shape, workers=thread_count())
 
-    def mean_fit(self, zeta: np.ndarray) -> np.ndarray:
-        r""":math:`\hat\zeta(0)`: the least-squares fit of the data's means nearest ``zeta``'s (module docstring)."""
-        start = self.spectrum(zeta.astype(np.float64))[:, 0]
+    def mean_fit(self, origin: np.ndarray, data: np.ndarray) -> np.ndarray:
+        r""":math:`\hat\zeta(0)`: the least-squares fit of the means of ``data`` (:math:`U^H\hat{\tilde y}`,
+        ``(N, F)``) nearest the layer means ``origin`` (``(K,)``, those of the start; module docstring)."""
         s, wh = self.singular[:, 0], self.wh[..., 0].astype(complex)
         seen = s > DC_RANK_TOLERANCE * s.max()
-        fitted = np.divide(self.data[:, 0], s, out=np.zeros_like(self.data[:, 0]), where=seen)
-        return start + wh.conj().T @ np.where(seen, fitted - wh @ start, 0.0)
+        fitted = np.divide(data[:, 0], s, out=np.zeros_like(data[:, 0]), where=seen)
+        return origin + wh.conj().T @ np.where(seen, fitted - wh @ origin, 0.0)
 
-    def solve(self, g: np.ndarray, rho: float, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def solve(self, g: np.ndarray, rho: float, data: np.ndarray, mean: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         r"""The ADMM step :math:`(\tilde B^H\tilde B + \rho\nabla^T\nabla)^{-1}(\tilde B^H\tilde y + \rho g)`.
 
-        ``g`` is :math:`\nabla^T(q - u)`, ``(K, P_y, P_x)``; ``mean`` is :math:`\hat\zeta(0)`.
+        ``g`` is :math:`\nabla^T(q - u)`, ``(K, P_y, P_x)``; ``data`` is :math:`U^H\hat{\tilde y}` (``(N, F)``:
+        :meth:`projected` of the stack split less its dual); ``mean`` is :math:`\hat\zeta(0)`.
         Returns the layer images ``zeta`` (float32) and :math:`W^H\hat\zeta` ``(N, F)``, what the
         data see of them.
         """
         spectrum = self.spectrum(g)
         a = np.einsum("nkf,kf->nf", self.wh, spectrum)
-        seen = (self.singular * self.data + rho * a) / (self.singular**2 + rho * self.power)
+        seen = (self.singular * data + rho * a) / (self.singular**2 + rho * self.power)
         coefficients = (seen - a / self.power).astype(np.complex64)
         spectrum *= self.inverse_power
         for column, c in zip(self.w, coefficients):
@@ -287,20 +339,16 @@ class ScaledLayers:
         return self.operator.stack_of_spectrum(planes.reshape(-1, *self.half))
 
     def data_terms(self, seen: np.ndarray) -> tuple[float, float, float]:
-        r"""``(misfit on the measured pixels / target, its norm in data units, the full-grid data term)``.
-
-        ``seen`` is :math:`W^H\hat\zeta` from :meth:`solve`. The data term over the whole FFT grid
-        (what ADMM minimises) is :math:`\tfrac12\|\Sigma W^H\hat\zeta - U^H\hat{\tilde y}\|^2` by
-        Parseval (``U`` is unitary).
-        """
+        r"""``(misfit on the measured pixels / target, its norm in data units, the data term)`` of the layers the
+        data see as ``seen`` (:math:`W^H\hat\zeta`): the data term is half the misfit in noise units."""
         r = self.prediction(seen) - self.y
         misfit = float((r**2 / self.noise[:, None, None]).sum())
-        full = float((self.multiplicity * (np.abs(self.singular * seen - self.data) ** 2).sum(axis=0)).sum())
-        return misfit / self.target, float(np.linalg.norm(r)), 0.5 * full / self.pixels
+        return misfit / self.target, float(np.linalg.norm(r)), 0.5 * misfit
 
     def prior_start(self) -> np.ndarray:
-        """The prior's posterior mean (of :attr:`fit`) as scaled layer images ``zeta``: where ADMM starts."""
-        return layer_images(self.operator, self.fit.mean) * self.scale[:, None, None]
+        """The prior's posterior mean (:attr:`start`: its finite-field mean, or its closed form where the data cover
+        the grid) as scaled layer images ``zeta``: where ADMM starts."""
+        return layer_images(self.operator, self.start) * self.scale[:, None, None]
 
     def lightfield(self, zeta: np.ndarray) -> np.ndarray:
         """The light field ``x = E z`` of the scaled layer images."""
@@ -310,23 +358,32 @@ class ScaledLayers:
 
 @dataclass
 class ADMMState:
-    r"""The iterates of :func:`admm_steps`: scaled layers ``zeta``, split ``q`` (their gradient), scaled dual
-    ``u``, the penalty over the weight ``kappa = rho / mu_rel``, and :math:`W^H\hat\zeta` (``seen``)."""
+    r"""The iterates of :func:`admm_steps`: scaled layers ``zeta``, split ``q`` (their gradient) and its scaled dual
+    ``u``, split ``stack`` (their whitened stack :math:`\tilde B\zeta` on the FFT grid) and its scaled dual
+    ``stack_dual``, the layer means ``origin`` the means' fit keeps nearest (:meth:`ScaledLayers.mean_fit`), the
+    penalty over the weight ``kappa = rho / mu_rel``, and :math:`W^H\hat\zeta` (``seen``)."""
 
     zeta: np.ndarray
     q: np.ndarray
     u: np.ndarray
+    stack: np.ndarray
+    stack_dual: np.ndarray
+    origin: np.ndarray
     kappa: float = PENALTY
     seen: np.ndarray | None = None
 
     @classmethod
-    def start(cls, zeta: np.ndarray) -> ADMMState:
-        q = LayerGradient(zeta.shape).forward(zeta).astype(np.float32)
-        return cls(zeta, q, np.zeros_like(q))
+    def start(cls, layers: ScaledLayers, zeta: np.ndarray) -> ADMMState:
+        """ADMM from the scaled layer images ``zeta`` (``(K, P_y, P_x)``) of ``layers``: both splits at their values
+        there, the duals zero."""
+        zeta = np.asarray(zeta, dtype=np.float32)
+        q = LayerGradient(zeta.shape).forward(zeta)
+        spectrum = layers.spectrum(zeta.astype(np.float64))
+        stack = layers.whitened_stack(np.einsum("nkf,kf->nf", layers.wh, spectrum))
+        return cls(zeta, q, np.zeros_like(q), stack, np.zeros_like(stack), spectrum[:, 0])
 
 
-def admm_steps(layers: ScaledLayers, state: ADMMState, mu_rel: float, steps: int, mean: np.ndarray, *,
-               balance: bool = True) -> float:
+def admm_steps(layers: ScaledLayers, state: ADMMState, mu_rel: float, steps: int, *, balance: bool = True) -> float:
     """``steps`` ADMM iterations at weight ``mu_rel`` (module docstring), in place; returns the TV term.
 
     With ``balance``, the penalty then follows the residuals (Wohlberg's relative residual balancing):
@@ -337,8 +394,16 @@ def admm_steps(layers: ScaledLayers, state: ADMMState, mu_rel: float, steps: int
     grad = LayerGradient(state.zeta.shape)
     rho = state.kappa * mu_rel
     threshold = np.float32(1.0 / state.kappa)  # mu_rel / rho
+    field, eta = layers.field, DATA_PENALTY
     for step in range(steps):
-        state.zeta, state.seen = layers.solve(grad._adjoint(state.q - state.u), rho, mean)
+        data = layers.projected(state.stack - state.stack_dual)
+        mean = layers.mean_fit(state.origin, data)
+        state.zeta, state.seen = layers.solve(grad._adjoint(state.q - state.u), rho / eta, data, mean)
+        # The stack split: the data where the stack has pixels, free beyond them (module docstring).
+        target = layers.whitened_stack(state.seen) + state.stack_dual
+        state.stack = target.copy()
+        state.stack[field] = (layers.measured + eta * target[field]) / (1.0 + eta)
+        state.stack_dual = target - state.stack
         gradient = grad._forward(state.zeta)
         state.u += gradient  # u + grad zeta: what the shrinkage acts on
         # In place: the arrays are K layers of the FFT grid twice over, and fresh ones cost page faults.
@@ -396,13 +461,12 @@ def risk_weight(layers: ScaledLayers, start: np.ndarray) -> tuple[float, dict[fl
     y = layers.y
     risk = RiskEstimate(y, layers.noise, whitened=True)
     probed = layers.for_data(risk.data)
-    chains = [(problem, ADMMState.start(z.astype(np.float32)), problem.mean_fit(z))
-              for problem, z in ((layers, start), (probed, probed.prior_start()))]
+    chains = [(problem, ADMMState.start(problem, z)) for problem, z in ((layers, start), (probed, probed.prior_start()))]
     risks = {}
     for weight in RISK_WEIGHTS:
         predictions = []
-        for problem, state, mean in chains:
-            admm_steps(problem, state, weight, RISK_STEPS, mean)
+        for problem, state in chains:
+            admm_steps(problem, state, weight, RISK_STEPS)
             predictions.append(problem.prediction(state.seen))
         risks[weight] = risk.per_datum(predictions[0] - y, *predictions)
     return log_parabola_minimum(risks), risks
@@ -428,7 +492,8 @@ def log_parabola_minimum(values: dict[float, float]) -> float:
 def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterations: int = 10,
        weight: float | None = None, weight_rule: str = "laplace", prior_iterations: int = 12,
        truth: np.ndarray | None = None, score=None, callback=None):
-    r"""Total variation on the disparity layers, started from the learned prior (module docstring).
+    r"""Total variation on the disparity layers, data on the stack's pixels only, started from the learned prior's
+    finite-field mean (module docstring).
 
     Parameters
     ----------
@@ -467,16 +532,10 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     # The prior's spectrum by its evidence, also where the prior solver takes the risk's (white noise): with
     # the risk's, tv measured worse on the panel's disks at 1e6 photons (max RE 0.0110 and 0.0078 against
     # 0.0097 and 0.0066), better at 1e4 on the 64 px disks only (0.026 against 0.029).
-    # The start and the data are the prior's closed form of the stack extended by its edges (prior's
-    # field="extended"), not its finite-field mean: tv given the extension that mean imputes beyond the field (its
-    # stack there, a fixed point of the closed form) measured far better on the panel's noise-free disks (64 px:
-    # max RE 0.0106 -> 0.0052) but worse on the rendered disks (48 px: 0.0332 -> 0.0349), the demo's (0.0205 ->
-    # 0.0213) and a textured 12 px plane (0.10 -> 0.21): mixed (README, "tried for tv").
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     layers = ScaledLayers(operator, y, fit)
     start = layers.prior_start()
-    mean = layers.mean_fit(start)
-    state = ADMMState.start(start.astype(np.float32))
+    state = ADMMState.start(layers, start)
 
     if weight is None and weight_rule == "risk":
         weight, risks = risk_weight(layers, start)
@@ -486,11 +545,13 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     for i in range(iterations):
         # The penalty follows the residuals for the first half of the iterations only: ADMM converges
         # whatever the penalty, as long as it changes finitely often.
-        tv_term = admm_steps(layers, state, weight, STEPS_PER_ITERATION, mean, balance=i < iterations // 2)
+        tv_term = admm_steps(layers, state, weight, STEPS_PER_ITERATION, balance=i < iterations // 2)
         ratio, norm, data_term = layers.data_terms(state.seen)
         record(lambda: layers.lightfield(state.zeta), norm, data_term + tv_term)
     history.settings["weight"] = weight
     history.notes.update(fit.notes)
+    if layers.start_notes:
+        history.notes["finite_field"] = layers.start_notes
     history.notes.update(misfit_over_noise=ratio, learned_noise=layers.noise.tolist(),
                          lipschitz=layers.lipschitz, penalty=state.kappa)
     return layers.lightfield(state.zeta), history

@@ -102,12 +102,17 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
 
 
 def _work_done(record, history) -> str:
-    """What the solve did, counted in the units it works in: EM steps, iterations (of steps), a closed-form solve,
-    the conjugate-gradient steps of the finite-field solve."""
+    """What the solve did, counted in the units it works in: EM steps, the conjugate-gradient steps of the
+    finite-field solve (``prior``'s answer after its closed form, ``tv``'s start), iterations (of steps), a
+    closed-form solve."""
     settings, notes = history["settings"], history["notes"]
     parts, em = [], len(notes.get("negative_log_evidence", []))
     if em:  # the layer prior's empirical Bayes (prior, and tv's start)
         parts.append(f"{em} EM step{'s' if em != 1 else ''} for the layer prior")
+    finite = notes.get("finite_field")
+    if finite is not None:  # the layer prior's posterior mean with the data only on the stack's pixels
+        steps = finite["iterations"]
+        finite = f"{steps} conjugate-gradient step{'s' if steps != 1 else ''} on the finite field"
     runs = len(history["residual"])
     if record.iterative and not (runs == 1 and settings.get("iterations") == em):  # prior iterates EM only
         text = f"{runs} iteration{'s' if runs != 1 else ''}"
@@ -115,11 +120,7 @@ def _work_done(record, history) -> str:
             text += f" of {settings['steps_per_iteration']} steps"
         if settings.get("iterations") and runs < settings["iterations"]:
             text += f" (limit {settings['iterations']})"
-        parts.append(text)
+        parts += [finite, text] if finite else [text]
     else:
-        parts.append("a closed-form solve")
-    finite = notes.get("finite_field")
-    if finite is not None:  # prior's light field with the data only on the stack's pixels, from the closed form
-        steps = finite["iterations"]
-        parts.append(f"{steps} conjugate-gradient step{'s' if steps != 1 else ''} on the finite field")
+        parts += ["a closed-form solve", finite] if finite else ["a closed-form solve"]
     return ", then ".join(parts)

@@ -180,12 +180,16 @@ def test_info_refuses_what_is_not_ours_in_one_line(files, capfd, content, messag
 
 
 def test_recon_counts_what_each_solver_does(files, capfd):
-    """prior: EM steps, one closed-form solve, then the finite field's conjugate-gradient steps; fista: its
-    iterations against its limit."""
+    """prior: EM steps, one closed-form solve, then the finite field's conjugate-gradient steps; tv: EM steps, the
+    conjugate-gradient steps of its start, then its iterations; fista: its iterations against its limit."""
     status, out, _ = run(["recon", files / "S.exr", "-o", files / "p.exr", "--no-camera-check"], capfd)
     assert status == 0 and "prior (noise weighting):" in out
     assert re.search(r" EM steps for the layer prior, then a closed-form solve, then \d+ conjugate-gradient steps? "
                      r"on the finite field", out) and "iteration" not in out
+    status, out, _ = run(["recon", files / "S.exr", "-o", files / "t.exr", "--solver", "tv", "--iterations", "2",
+                          "--no-camera-check"], capfd)
+    assert status == 0 and re.search(r" EM steps for the layer prior, then \d+ conjugate-gradient steps? on the finite "
+                                     r"field, then 2 iterations of 10 steps", out)
     status, out, _ = run(["recon", files / "S.exr", "-o", files / "f.exr", "--solver", "fista", "--iterations", "3",
                           "--no-camera-check"], capfd)
     assert status == 0 and "fista (noise weighting): 3 iterations," in out

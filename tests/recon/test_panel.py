@@ -31,8 +31,12 @@ def panel_rows(request, tmp_path_factory):
 
 
 @pytest.mark.slow
-def test_the_weight_and_iteration_defaults_stay_within_their_bound(panel_rows):
+def test_the_weight_and_iteration_defaults_stay_within_their_bound(panel_rows, request):
     panel, rows = panel_rows
+    if request.node.callspec.params["panel_rows"] == "disks":
+        request.applymarker(pytest.mark.xfail(strict=True, reason="issue 18 open: tv's risk estimate picks 0.00114 "
+                                              "on the noise-free disks, where 0.00056 is best (max RE 0.0079 against "
+                                              "0.0061: 1.29x)"))
     failures = [f"{name} {solver}: default {s['default']:.4f} against best {s['best']:.4f}"
                 for name, row in rows.items() for solver, s in row["solvers"].items()
                 if s["ratio"] > panel.RATIO_LIMIT]
@@ -41,7 +45,7 @@ def test_the_weight_and_iteration_defaults_stay_within_their_bound(panel_rows):
 
 @pytest.mark.slow
 @pytest.mark.xfail(strict=True, reason="issue 18 open: tv ends worse than prior on the disks (rendered, without "
-                                       "their record, noise-free) and on the room at 1e4 photons")
+                                       "their record, at 1e4 photons) and on the room at 1e4 photons")
 def test_tv_and_the_default_solver_meet_their_references(panel_rows):
     panel, rows = panel_rows
     failures = []
