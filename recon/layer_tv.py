@@ -515,8 +515,9 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
     -------
     x, History
         ``history.notes``: the final ``misfit_over_noise`` on the measured pixels (in units of the
-        learned noise), ``lipschitz``, ``penalty`` and the prior's notes; ``history.settings["weight"]``
-        is the weight used.
+        learned noise), ``lipschitz``, ``penalty``, the prior's notes and ``finite_field`` (the start's
+        conjugate-gradient solve: ``iterations``, ``level``, ``residual``); ``history.settings["weight"]`` is the
+        weight used.
     """
     if not isinstance(operator, FocalStackOperator):
         raise FocalstackError("the tv solver needs a FocalStackOperator (its per-frequency matrices)")
@@ -530,8 +531,9 @@ def tv(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, iterat
                              "choice": weight_rule if weight is None else "given"})
     record = Recorder(history, operator, truth, score, callback)  # before the prior: its time is the solve's
     # The prior's spectrum by its evidence, also where the prior solver takes the risk's (white noise): with
-    # the risk's, tv measured worse on the panel's disks at 1e6 photons (max RE 0.0110 and 0.0078 against
-    # 0.0097 and 0.0066), better at 1e4 on the 64 px disks only (0.026 against 0.029).
+    # the risk's, tv measured worse on the panel's disks at 1e6 photons (max RE 0.0085 and 0.0058 against
+    # 0.0064 and 0.0053 at 48 and 64 px), better at 1e4 (0.0329 and 0.0254 against 0.0334 and 0.0286), the
+    # room the same.
     fit = fit_prior(operator, y, noise_variance=noise_variance, iterations=prior_iterations)
     layers = ScaledLayers(operator, y, fit)
     start = layers.prior_start()
