@@ -337,8 +337,8 @@ def test_a_given_weight_is_used_and_recorded():
 def test_the_risk_estimate_follows_the_true_risk_of_the_predicted_stack():
     """Stein's estimate from one probe against the risk it estimates, measured with the noise-free stack: the
     same chain of candidate weights (RISK_STEPS ADMM steps each, warm), the misfit of its predicted stack to
-    the noise-free one in the learned noise. 48 px, 4 planes (9216 data): measured within 0.025 per datum at
-    every candidate, the same order (Spearman 1.0)."""
+    the noise-free one in the learned noise. 48 px, 4 planes (9216 data): measured within 0.021 per datum at
+    every candidate (0.041 with 10 steps a candidate), nearly the same order (Spearman 0.98)."""
     op, clean, _ = plane_problem(CAMERA)
     _, y, _ = plane_problem(CAMERA, noise_variance=1e-4)
     fit = fit_prior(op, y, noise_variance=1e-4)
