@@ -123,7 +123,7 @@ from focalstack.recon.history import History, Recorder
 from focalstack.recon.layers import layer_images, layers_to_lightfield
 from focalstack.recon.linop import LinearOperator
 from focalstack.recon.operators import FocalStackOperator
-from focalstack.recon.priors import PriorFit, finite_field_mean, fit_prior
+from focalstack.recon.priors import PriorFit, finite_field_mean, finite_field_record, fit_prior
 from focalstack.recon.problem import Problem, Solver
 from focalstack.recon.risk import RiskEstimate
 from focalstack.threads import thread_count
@@ -222,7 +222,7 @@ class ScaledLayers:
     measured : ndarray, shape (N, n_y, n_x)
         :math:`\tilde y`, the stack in units of its learned noise.
     start : ndarray, shape (F, K)
-        The prior's posterior mean of ``y`` (:meth:`prior_mean`), where ADMM starts; ``start_notes`` its solve's record.
+        The prior's posterior mean of ``y``, where ADMM starts; ``start_notes`` its solve's record.
     noise : ndarray, shape (N,)
         Learned noise variance per pixel, :math:`\hat v_i`.
     lipschitz : float
@@ -257,34 +257,31 @@ class ScaledLayers:
             self.field = (slice(None), slice(m, m + ny), slice(m, m + nx))
         else:  # the data cover the grid
             self.field = (slice(None),) * 3
-        self.measured = y / np.sqrt(self.noise)[:, None, None]  # y~: the stack in units of its noise
-        self.start_notes: dict = {}
-        self.start = self.prior_mean(y)
+        self._pose(y, fit)
         self.power = gradient_power(self.shape)
         self.power[0] = 1.0  # f = 0 is the means' fit (mean_fit), set apart
         self.inverse_power = (1.0 / self.power).astype(np.float32)
         self.target = float(y[0].size * y.shape[0])
 
-    def prior_mean(self, y: np.ndarray) -> np.ndarray:
-        """The held prior's posterior mean of ``y`` (layer spectra ``(F, K)``): with the data on the stack's pixels
-        only (:func:`~focalstack.recon.priors.finite_field_mean`, whose record it keeps in :attr:`start_notes`), or
-        its closed form where they cover the grid."""
-        fit = self.fit.for_data(y)
+    def _pose(self, y: np.ndarray, fit: PriorFit) -> None:
+        """Set the data ``y``, the prior fitted to them (or held for them), the whitened stack :attr:`measured` and
+        the start: the prior's posterior mean of ``y`` with the data on the stack's pixels only
+        (:func:`~focalstack.recon.priors.finite_field_mean`, its record in :attr:`start_notes`), or its closed form
+        where they cover the grid."""
+        self.y, self.fit = y, fit
+        self.measured = y / np.sqrt(self.noise)[:, None, None]  # y~: the stack in units of its noise
         if self.operator.boundary != "zero":
-            return fit.mean
-        coefficients, solve = finite_field_mean(fit, y)
-        self.start_notes = {"iterations": solve["iterations"], "level": solve["level"],
-                            "residual": solve["residual"][-1] if solve["residual"] else 0.0}
-        return coefficients
+            self.start, self.start_notes = fit.mean, {}
+            return
+        self.start, solve = finite_field_mean(fit, y)
+        self.start_notes = finite_field_record(solve)
 
     def for_data(self, y: np.ndarray) -> ScaledLayers:
         """The same scaled problem (operator, factorisation, noise, the prior's fit held:
         :meth:`~focalstack.recon.priors.PriorFit.for_data`) for other data ``y``, started from the held prior's
         posterior mean of ``y``: the risk estimate's probe, without a new SVD."""
         other = copy.copy(self)
-        other.y, other.fit = y, self.fit.for_data(y)
-        other.measured = y / np.sqrt(self.noise)[:, None, None]
-        other.start = other.prior_mean(y)
+        other._pose(y, self.fit.for_data(y))
         return other
 
     def whitened_stack(self, seen: np.ndarray) -> np.ndarray:

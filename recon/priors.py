@@ -321,6 +321,13 @@ def finite_field_mean(fit: PriorFit, data: np.ndarray, *, tolerance: float = TOL
                                                     "level": level}
 
 
+def finite_field_record(notes: dict) -> dict:
+    """What a history keeps of a :func:`finite_field_mean` solve's ``notes``: its ``iterations``, the ``level`` and
+    the last relative ``residual`` (0 where the start was the answer)."""
+    return {"iterations": notes["iterations"], "level": notes["level"],
+            "residual": notes["residual"][-1] if notes["residual"] else 0.0}
+
+
 def _flat_spectrum(operator: FocalStackOperator, y: np.ndarray, mode: str) -> np.ndarray:
     """The stack's extended spectrum (:meth:`~focalstack.recon.operators.FocalStackOperator.extended_spectrum`)
     over the flattened rfft grid, ``(F, N)``: what the per-frequency solves take."""
@@ -454,8 +461,7 @@ def prior(operator: FocalStackOperator, data: np.ndarray, *, noise_variance, ite
     history.settings["layers"] = int(fit.basis.disparities.size)
     if field == "finite" and operator.boundary == "zero":
         coefficients, solve = finite_field_mean(fit, y)
-        fit.notes["finite_field"] = {"iterations": solve["iterations"], "level": solve["level"],
-                                     "residual": solve["residual"][-1] if solve["residual"] else 0.0}
+        fit.notes["finite_field"] = finite_field_record(solve)
         x = layers_to_lightfield(fit.basis, coefficients)
     else:
         x = fit.lightfield

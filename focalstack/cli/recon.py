@@ -109,9 +109,8 @@ def _work_done(record, history) -> str:
     parts, em = [], len(notes.get("negative_log_evidence", []))
     if em:  # the layer prior's empirical Bayes (prior, and tv's start)
         parts.append(f"{em} EM step{'s' if em != 1 else ''} for the layer prior")
-    finite = notes.get("finite_field")
-    if finite is not None:  # the layer prior's posterior mean with the data only on the stack's pixels
-        steps = finite["iterations"]
+    finite, steps = None, notes.get("finite_field", {}).get("iterations")
+    if steps is not None:  # the layer prior's posterior mean with the data only on the stack's pixels
         finite = f"{steps} conjugate-gradient step{'s' if steps != 1 else ''} on the finite field"
     runs = len(history["residual"])
     if record.iterative and not (runs == 1 and settings.get("iterations") == em):  # prior iterates EM only
