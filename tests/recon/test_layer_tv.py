@@ -334,6 +334,7 @@ def test_a_given_weight_is_used_and_recorded():
     assert len(history["residual"]) == 2
 
 
+@pytest.mark.slow  # 13 s: two chains of 20 steps at every candidate, and the true risk over 4 noise draws
 def test_the_risk_estimate_follows_the_true_risk_of_the_predicted_stack():
     """Stein's estimate from one probe against the risk it estimates, measured with the noise-free stack: the
     same chain of candidate weights (RISK_STEPS ADMM steps each, warm), the misfit of its predicted stack to

@@ -78,7 +78,10 @@ def noisy_plane():
     return stack, LightField(truth.astype(np.float32), CAMERA, op.margin)
 
 
-@pytest.mark.parametrize("solver, factor", [("tv", 0.4), ("prior", 0.4), ("direct", 0.4), ("layers", 0.4)])
+# tv (12 s: its risk search on white noise) in the slow tier: the fast one has it on the rendered disks
+# (test_reconstruct_rendered.py).
+@pytest.mark.parametrize("solver, factor", [pytest.param("tv", 0.4, marks=pytest.mark.slow), ("prior", 0.4),
+                                            ("direct", 0.4), ("layers", 0.4)])
 def test_the_spectral_solvers_beat_the_trivial_light_field_of_a_plane(noisy_plane, solver, factor):
     """Model-consistent data with photon noise; the rendered disks are in tests/render/test_reconstruct_rendered.py."""
     stack, truth = noisy_plane
@@ -111,11 +114,13 @@ def test_one_layer_fits_best_at_the_planes_disparity(noisy_plane):
     assert quality[-1] < max(quality) - 5  # the mirrored parallax (-s): far off
 
 
-@pytest.mark.parametrize("solver", ["tv", "prior", "direct", "layers", "fista", "gd", pytest.param("cg", marks=pytest.mark.xfail(
+# tv (8 s) in the slow tier: the fast one checks its weight's scale on a smaller stack (test_layer_tv.py).
+@pytest.mark.parametrize("solver", [pytest.param("tv", marks=pytest.mark.slow), "prior", "direct", "layers", "fista",
+                                    "gd", pytest.param("cg", marks=[pytest.mark.slow, pytest.mark.xfail(
     reason="machine-dependent: with no record, this photon-noise stack's noise is estimated as the least "
            "sigma_i / w_i (the reference plane's), 5x below the transparent planes' true noise; cg never reaches "
            "that noise's norm and runs all 200 iterations, where rounding differs between the scales "
-           "(issue 18, noted)"))])
+           "(issue 18, noted)")])])
 def test_defaults_are_scale_free(noisy_plane, solver):
     """The same stack times 1000: every data-chosen parameter is the same and the light field scales."""
     stack, _ = noisy_plane
