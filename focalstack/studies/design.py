@@ -11,7 +11,10 @@ and ``disks-spread`` (three disks at 0.35 m, 0.9 m and 2.4 m: both ends and the 
    (the ``--from-stack`` path of ``focalstack design``);
 2. :func:`~focalstack.design.optimise.optimise_planes` places the ``N`` planes for the **flat** prior
    (none: flat over the working range in 1/z) and for the **pilot** prior, at the same ``N`` and ``P``;
-   each optimised design is ray traced into the cache (an :func:`~focalstack.studies.renders.explicit_design`);
+   each optimised design is ray traced into the cache (an :func:`~focalstack.studies.renders.explicit_design`),
+   its stack and its truth, the light field on its own reference plane (``own_truths``). The truth resampled
+   there instead lay 0.0108 max RE from that light field on the disks-far optima, of which the two renders'
+   floors (0.0038 and 0.0058) explain 0.0069: the resampling's own 0.008 counted against the optima alone;
 3. every design's stack gets the detector noise of ``P`` (seed ``seed``, another draw than the pilot's)
    and is reconstructed by the pipeline's default solver (:func:`focalstack.studies.problems.solve`),
    scored by its max RE over the working range against the truth (**measured**).
@@ -90,7 +93,8 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
     """
     config = {"scenes": ["room", "disks-far", "disks-spread"], "resolution": 24 if quick else 64, "views": 3 if quick else 5,
               "spp": 4 if quick else 2048, "lightfield_spp": 16 if quick else 256, "render_seed": 0,
-              "truth_extra_margin": 4 if quick else 8, "planes": 3 if quick else 5, "photons": 1000.0, "min_gap": None,
+              "truth_extra_margin": 4 if quick else 8, "own_truths": True, "planes": 3 if quick else 5,
+              "photons": 1000.0, "min_gap": None,
               "read_noise": 0.0, "seed": 0, "pilot_seed": 1, "tolerances": [10e-6, 50e-6],
               "draws": 8 if quick else 32}
     config.update({k: v for k, v in options.items() if v is not None and k in config})
@@ -99,7 +103,8 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
 
 def spec_of(config: dict[str, Any], scene: str) -> RenderSpec:
     return RenderSpec(scene, int(config["resolution"]), int(config["views"]), int(config["spp"]),
-                      int(config["lightfield_spp"]), int(config["render_seed"]), int(config["truth_extra_margin"]))
+                      int(config["lightfield_spp"]), int(config["render_seed"]), int(config["truth_extra_margin"]),
+                      bool(config["own_truths"]))
 
 
 @lru_cache(maxsize=4)
@@ -170,7 +175,8 @@ def prepare(config: dict[str, Any], renders: Path) -> dict[str, Any]:
 
 def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     common = {k: config[k] for k in ("resolution", "views", "spp", "lightfield_spp", "render_seed",
-                                     "truth_extra_margin", "renders", "photons", "read_noise", "seed", "planes",
+                                     "truth_extra_margin", "own_truths", "renders", "photons", "read_noise", "seed",
+                                     "planes",
                                      "pilot_seed")}
     out = []
     for scene in config["scenes"]:
@@ -192,7 +198,7 @@ def held_prior_fit(noisy: FocalStack, before: FocalStack, *, margin: int | None 
     return problem_fit(prob), prob.data, clean
 
 
-def error_parts(problem, stack, solved: np.ndarray) -> dict[str, float]:
+def error_parts(problem, stack, solved: np.ndarray, *, layer_prior: ScenePrior | None = None) -> dict[str, float]:
     """The max RE of ``prior``'s reconstruction split as the model splits its prediction
     (:attr:`~focalstack.design.expected_error.ExpectedError.signal_re`, ``noise_re_of``): with its fit to
     ``stack`` held (the posterior mean is then a linear map of the data, to the tolerance of its solve), applied
@@ -201,7 +207,10 @@ def error_parts(problem, stack, solved: np.ndarray) -> dict[str, float]:
     both weighted as the noisy stack is. ``consistency``: how far the held fit's reconstruction of ``stack`` lies
     from ``solved``, the default solve's light field (max abs difference over its max abs: zero where the split
     is of that solve). ``extended``: the max RE of the same fit's closed form of the stack extended by its edges
-    (``prior``'s ``field="extended"``, which reads the extension as data).
+    (``prior``'s ``field="extended"``, which reads the extension as data). With ``layer_prior``,
+    ``pilot_weights``: the max RE of the default solve with that prior's layer weights in place of those the fit
+    learned from ``stack`` (the spectrum and noise it learned held): the reconstruction the design was optimised
+    for, whose prior is the pilot's.
     """
     before = replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0))
     with warnings.catch_warnings():  # as the default solve does: its warnings are not the split's
@@ -209,18 +218,25 @@ def error_parts(problem, stack, solved: np.ndarray) -> dict[str, float]:
         fit, data, clean = held_prior_fit(stack, before, margin=problem.operator.margin)
         whole, signal, noise = (layers_to_lightfield(fit.basis, finite_field_mean(fit, y)[0])
                                 for y in (data, clean, data - clean))
-    return {"signal": problem.max_re(signal), "noise": problem.max_re(problem.truth + noise),
-            "consistency": float(np.abs(whole - solved).max() / max(np.abs(solved).max(), np.finfo(float).tiny)),
-            "extended": problem.max_re(fit.for_data(data).lightfield)}
+        parts = {"signal": problem.max_re(signal), "noise": problem.max_re(problem.truth + noise),
+                 "consistency": float(np.abs(whole - solved).max() / max(np.abs(solved).max(), np.finfo(float).tiny)),
+                 "extended": problem.max_re(fit.for_data(data).lightfield)}
+        if layer_prior is not None:
+            cam = fit.basis.operator.camera
+            weights = layer_prior.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
+            held = replace(fit, weights=weights / weights.sum() * fit.weights.sum())
+            parts["pilot_weights"] = problem.max_re(layers_to_lightfield(held.basis, finite_field_mean(held, data)[0]))
+    return parts
 
 
 def task(point: dict[str, Any]) -> dict[str, Any]:
     problem = make_problem(point)
     stack = noisy_focal_stack(problem, point["photons"], read_noise=point["read_noise"], seed=point["seed"])
     run = solve(problem, DEFAULT_SOLVER, stack=stack, curve="none")
-    parts = error_parts(problem, stack, run["x"])
+    parts = error_parts(problem, stack, run["x"], layer_prior=prior_of(point, point["scene"], "pilot"))
     spec = spec_of(point, point["scene"])
-    floor, _ = floor_value(describe(point["renders"], spec, [[point["rule"], point["planes"]]]))
+    design = [point["rule"], point["planes"]]
+    floor, _ = floor_value(describe(point["renders"], spec, [design]), design=design)
     noise = plane_noise(stack).sigma ** 2
     # each plane's share of Monte Carlo noise in the variance the model is given: it stays in the measured signal part
     monte_carlo = np.clip(np.asarray(stack.provenance.get(MC_VARIANCE_KEY, np.zeros(noise.size))) / noise, 0.0, 1.0)
@@ -254,7 +270,7 @@ def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, 
             entry = {design: {"distances": distances, "predicted": predicted,
                               "predicted_stack": row["predicted_stack"][prior], "measured": row["max_re"],
                               "trivial": row["trivial_max_re"], "predicted_parts": row["predicted_parts"][prior],
-                              "measured_parts": row["measured_parts"]}
+                              "measured_parts": row["measured_parts"], "floor": row["floor_max_re"]}
                      for design, row, distances, predicted in (
                          ("rule", rule, d["rule_distances"], d["rule_predicted"]),
                          ("optimised", opt, d["distances"], d["predicted"]))}
@@ -316,10 +332,13 @@ def extended_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
     for scene, priors in compared.items():
         for prior, e in priors.items():
             default = [e[d]["measured"] for d in ("rule", "optimised")]
-            extended = [e[d]["measured_parts"]["extended"] for d in ("rule", "optimised")]
+            extended, held = ([e[d]["measured_parts"][key] for d in ("rule", "optimised")]
+                              for key in ("extended", "pilot_weights"))
             rows.append({"scene": scene, "prior": prior, "rule": default[0], "optimised": default[1],
                          "ratio": default[1] / default[0], "rule_extended": extended[0],
-                         "optimised_extended": extended[1], "ratio_extended": extended[1] / extended[0]})
+                         "optimised_extended": extended[1], "ratio_extended": extended[1] / extended[0],
+                         "rule_pilot_weights": held[0], "optimised_pilot_weights": held[1],
+                         "ratio_pilot_weights": held[1] / held[0]})
     return rows
 
 
@@ -353,17 +372,17 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            + (f" (the distinct-image gap: no two planes' defocus blurs within {MIN_BLUR_SEPARATION_PX:g} px)"
               if config["min_gap"] is None
               else " (given)") + ".\n",
-           f"A measured error below {TRUTH_LIMITED_FACTOR:g} x its scene's truth floor is marked truth-limited.\n",
+           f"A measured error below {TRUTH_LIMITED_FACTOR:g} x the floor of the truth it is scored against is marked "
+           "truth-limited.\n",
            "| scene | prior | design | distances [mm] | predicted | predicted (stack) | measured | trivial | "
            "truth floor |",
            "|---|---|---|---|---|---|---|---|---|"]
-    floors = {r["scene"]: r["floor_max_re"] for r in rows}
     table = []
     for scene, priors in compared.items():
-        floor = floors.get(scene)
         for prior, e in priors.items():
             for design in ("rule", "optimised"):
                 x = e[design]
+                floor = x["floor"]
                 limited = " (truth-limited)" if floor is not None and x["measured"] < TRUTH_LIMITED_FACTOR * floor else ""
                 md.append(f"| {scene} | {prior} | {design} | {', '.join(f'{d * 1e3:.4f}' for d in x['distances'])} | "
                           f"{x['predicted']:.4f} | {x['predicted_stack']:.4f} | {x['measured']:.4f}{limited} | "
@@ -401,11 +420,15 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            "",
            "The default solve (the data only on the stack's pixels, `focalstack.recon.finite_field`) beside the "
            "same fit's closed form of the stack extended by its edges (`prior`'s `field=\"extended\"`, which reads "
-           "the extension as data):\n",
+           "the extension as data), and beside the default solve with the pilot prior's layer weights in place of "
+           "those the fit learns from the design's own stack (`pilot_weights`: the reconstruction the optimiser "
+           "assumed; the rest of the fit held):\n",
            markdown_table(summary["extended"], ["scene", "prior", "rule", "optimised", "ratio", "rule_extended",
-                                                "optimised_extended", "ratio_extended"],
-                          formats={k: ".4f" for k in ("rule", "optimised", "rule_extended", "optimised_extended")}
-                          | {"ratio": ".3f", "ratio_extended": ".3f"}),
+                                                "optimised_extended", "ratio_extended", "rule_pilot_weights",
+                                                "optimised_pilot_weights", "ratio_pilot_weights"],
+                          formats={k: ".4f" for k in ("rule", "optimised", "rule_extended", "optimised_extended",
+                                                      "rule_pilot_weights", "optimised_pilot_weights")}
+                          | {"ratio": ".3f", "ratio_extended": ".3f", "ratio_pilot_weights": ".3f"}),
            "",
            f"## Plane placement tolerance (predicted, {config['draws']} draws per sigma)\n",
            markdown_table(table, ["scene", "prior", "sigma_um", "optimised_predicted", "mean_max_re", "worst_max_re",

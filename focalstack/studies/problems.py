@@ -89,12 +89,13 @@ def render_spec(point: Mapping[str, Any]):
     """The :class:`~focalstack.studies.renders.RenderSpec` of a cached-render point (or configuration).
 
     ``lightfield_spp`` (the truth's) defaults to the stack's ``spp``; ``render_seed`` to 0; ``truth_extra_margin``
-    (:attr:`~focalstack.studies.renders.RenderSpec.extra_margin`) to 0.
+    (:attr:`~focalstack.studies.renders.RenderSpec.extra_margin`) to 0; ``own_truths``
+    (:attr:`~focalstack.studies.renders.RenderSpec.own_truths`) to false.
     """
 
     return RenderSpec(point["scene"], int(point["resolution"]), int(point["views"]), int(point["spp"]),
                       int(point.get("lightfield_spp") or point["spp"]), int(point.get("render_seed", 0)),
-                      int(point.get("truth_extra_margin", 0)))
+                      int(point.get("truth_extra_margin", 0)), bool(point.get("own_truths", False)))
 
 
 def cached_render(point: Mapping[str, Any]):

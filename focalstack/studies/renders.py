@@ -12,6 +12,8 @@ Layout (one folder per render; its name is its key, its files record how they we
     renders/truth-<scene>-<n>px-<v>v-<rule><N>-m<margin>-<spp>spp-s<seed>/lightfield.exr
     renders/truth-.../floor.json          the truth's noise floor (measured or predicted)
     renders/stack-<scene>-<n>px-<v>v-<rule><N>-<spp>spp-s<seed>/stack.exr
+    renders/truth-<scene>-<n>px-<v>v-<rule><N>-own-<spp>spp-s<seed>/   a design's own truth (own_truths),
+    renders/stack-<scene>-<n>px-<v>v-<rule><N>-own-<spp>spp-s<seed>/   and its stack, paired with it
 
 Pairing. The light field is rendered on the reference plane of one design, the
 scene's own placement (:func:`truth_design`); every stack records the truth's
@@ -26,7 +28,12 @@ own reference plane by the exact ray relation of ``DESIGN.md`` section 3,
 sampled with cubic splines (:func:`design_truth`; the truth is rendered with the extra
 margin this needs, :func:`truth_margin`). Radiance is constant along a ray, so only the
 interpolation is approximate: ``tests/test_study_renders.py`` scores it against a
-light field ray traced directly on the other plane.
+light field ray traced directly on the other plane (twice a pair of renders' difference on
+the disks' rings). Where designs of other reference planes are compared with each other, as
+the design study's are, that error would count against every design but the truth's own:
+:attr:`RenderSpec.own_truths` ray traces each such design's truth on its own plane instead
+(:func:`ensure_own_truth`), its noise floor predicted as the shared truth's is, and pairs its
+stack with it.
 
 Noise floor. The issue's definition is two truth renders with different seeds scored
 against each other (:func:`focalstack.recon.metrics.truth_noise_floor`), which costs a
@@ -117,6 +124,10 @@ class RenderSpec:
     extra_margin : int
         Pixels of truth margin beyond :func:`truth_margin`'s, for explicit designs (:func:`explicit_design`)
         whose reference plane lies beyond those of :data:`MARGIN_DESIGNS`.
+    own_truths : bool
+        Every design whose reference plane is not the truth's is scored against a light field ray traced on its
+        own plane (:func:`ensure_own_truth`), not against the truth resampled along the rays: the resampling's
+        error (module docstring) is then in no design's score. One more light field per such design.
     """
 
     scene: str
@@ -126,6 +137,7 @@ class RenderSpec:
     lightfield_spp: int
     seed: int = 0
     extra_margin: int = 0
+    own_truths: bool = False
 
     def scene_for(self, rule: str, count: int, *overrides: str):
         """The scene at this size with the ``(rule, count)`` placement (or an :func:`explicit_design`'s
@@ -142,7 +154,8 @@ class RenderSpec:
     def to_dict(self) -> dict[str, Any]:
         out = {"scene": self.scene, "resolution": self.resolution, "views": self.views, "spp": self.spp,
                "lightfield_spp": self.lightfield_spp, "seed": self.seed}
-        return out | ({"extra_margin": self.extra_margin} if self.extra_margin else {})
+        return (out | ({"extra_margin": self.extra_margin} if self.extra_margin else {})
+                | ({"own_truths": True} if self.own_truths else {}))
 
 
 def truth_design(spec: RenderSpec) -> tuple[str, int]:
@@ -181,9 +194,26 @@ def truth_dir(root: str | Path, spec: RenderSpec) -> Path:
                          f"{spec.lightfield_spp}spp-s{spec.seed}")
 
 
+def own_truth_dir(root: str | Path, spec: RenderSpec, rule: str, count: int) -> Path:
+    """The folder of design ``(rule, count)``'s own truth (:func:`ensure_own_truth`)."""
+    return Path(root) / (f"truth-{spec.scene}-{spec.resolution}px-{spec.views}v-{design_key(rule, count)}-own-"
+                         f"{spec.lightfield_spp}spp-s{spec.seed}")
+
+
+@lru_cache(maxsize=64)
+def has_own_truth(spec: RenderSpec, rule: str, count: int) -> bool:
+    """Whether design ``(rule, count)`` is scored against a truth of its own: ``spec.own_truths`` and a reference
+    plane that is not the shared truth's."""
+    if not spec.own_truths:
+        return False
+    reference = spec.scene_for(*truth_design(spec)).camera
+    return _scale(reference, spec.scene_for(rule, count).camera) != 1.0
+
+
 def stack_dir(root: str | Path, spec: RenderSpec, rule: str, count: int) -> Path:
-    return Path(root) / (f"stack-{spec.scene}-{spec.resolution}px-{spec.views}v-{design_key(rule, count)}-{spec.spp}spp-"
-                         f"s{spec.seed}")
+    own = "-own" if has_own_truth(spec, rule, count) else ""  # paired with its own truth: its record names that one
+    return Path(root) / (f"stack-{spec.scene}-{spec.resolution}px-{spec.views}v-{design_key(rule, count)}{own}-"
+                         f"{spec.spp}spp-s{spec.seed}")
 
 
 def _truth_scene(spec: RenderSpec, seed: int):
@@ -227,13 +257,38 @@ def ensure_truth(root: str | Path, spec: RenderSpec, *, floor: str = "predicted"
     return folder
 
 
+def ensure_own_truth(root: str | Path, spec: RenderSpec, rule: str, count: int) -> Path:
+    """Ray trace the light field of design ``(rule, count)`` on its own reference plane once (the design scene's own
+    margin, the truth's spp and seed), with its predicted noise floor, unless on disk; return its folder."""
+    folder = own_truth_dir(root, spec, rule, count)
+    path = folder / "lightfield.exr"
+    scene = spec.scene_for(rule, count, f"render.seed={spec.seed}")
+    if not path.exists():
+        write_lightfield(path, render_scene(scene, lightfield=True, lightfield_spp=spec.lightfield_spp).lightfield)
+        TRACED["truth"] += 1
+    floor_path = folder / "floor.json"
+    if not floor_path.exists():
+        write_json(floor_path, {"predicted": predicted_noise_floor(scene, spec.lightfield_spp),
+                                "spec": spec.to_dict(), "design": [rule, count]})
+    return folder
+
+
+def scored_truth_dir(root: str | Path, spec: RenderSpec, rule: str, count: int) -> Path:
+    """The folder of the truth design ``(rule, count)`` is scored against (made if missing): its own
+    (:func:`has_own_truth`) or the shared one."""
+    if has_own_truth(spec, rule, count):
+        return ensure_own_truth(root, spec, rule, count)
+    return ensure_truth(root, spec)
+
+
 def ensure_stack(root: str | Path, spec: RenderSpec, rule: str, count: int) -> Path:
-    """Ray trace the stack of design ``(rule, count)`` once, paired with the truth, unless on disk; return its file."""
+    """Ray trace the stack of design ``(rule, count)`` once, paired with the truth it is scored against, unless on
+    disk; return its file."""
 
     path = stack_dir(root, spec, rule, count) / "stack.exr"
     if path.exists():
         return path
-    truth_path = ensure_truth(root, spec) / "lightfield.exr"
+    truth_path = scored_truth_dir(root, spec, rule, count) / "lightfield.exr"
     render_id = load_truth(str(truth_path)).provenance.get("render_id")
     result = render_scene(spec.scene_for(rule, count), lightfield=False, render_id=render_id)
     TRACED["stack"] += 1
@@ -260,18 +315,35 @@ def describe(root: str | Path, spec: RenderSpec, designs: Sequence[Sequence[Any]
     floor = json.loads((folder / "floor.json").read_text())
     stacks = {design_key(rule, count): read_stack(stack_dir(root, spec, rule, count) / "stack.exr").provenance
               for rule, count in designs}
+    own = {}
+    for rule, count in designs:
+        if has_own_truth(spec, rule, count):
+            folder = ensure_own_truth(root, spec, rule, count)
+            record = json.loads((folder / "floor.json").read_text())
+            own[design_key(rule, count)] = {
+                "lightfield_seconds": read_lightfield(folder / "lightfield.exr").provenance.get("render_seconds"),
+                "floor": _floors(record)}
     return {"data": "ray traced (Mitsuba 3)", "scene": spec.scene, "resolution": spec.resolution, "views": spec.views,
             "open_views": truth.camera.n_open, "stack_spp": spec.spp, "lightfield_spp": spec.lightfield_spp,
             "seed": spec.seed, "truth_margin": truth.margin, "truth_design": list(truth_design(spec)),
             "designs": [[str(rule), int(count)] for rule, count in designs],
             "lightfield_seconds": truth.provenance.get("render_seconds"),
             "stack_seconds": {k: p.get("render_seconds") for k, p in stacks.items()},
-            "floor": {k: {n: v for n, v in rec.items() if n != "re"} for k, rec in floor.items() if k != "spec"}}
+            "floor": _floors(floor), **({"own_truths": own} if own else {})}
 
 
-def floor_value(description: dict[str, Any], key: str = "max_re") -> tuple[float, str]:
-    """The truth's noise floor ``key`` of :func:`describe`'s record: measured where it was, else predicted."""
-    floors = description["floor"]
+def _floors(record: dict[str, Any]) -> dict[str, Any]:
+    """A ``floor.json`` record without its per-depth curves and its spec."""
+    return {k: {n: v for n, v in rec.items() if n != "re"} for k, rec in record.items() if k not in ("spec", "design")}
+
+
+def floor_value(description: dict[str, Any], key: str = "max_re", *, design: Sequence[Any] | None = None
+                ) -> tuple[float, str]:
+    """The truth's noise floor ``key`` of :func:`describe`'s record: measured where it was, else predicted; with
+    ``design`` (``(rule, count)``), that of the truth the design is scored against (its own, where it has one)."""
+    own = description.get("own_truths", {})
+    name = None if design is None else design_key(*design)
+    floors = own[name]["floor"] if name in own else description["floor"]
     method = "measured" if "measured" in floors else "predicted"
     return float(floors[method][key]), method
 
@@ -290,13 +362,19 @@ def design_truth(root: str, spec: RenderSpec, rule: str, count: int) -> tuple[An
 
     Each open view is sampled at :math:`s x - (1 - s) u` (module docstring) by a cubic
     spline; at :math:`s = 1` (the truth's own design, or one whose last plane is the
-    truth's) the truth is cropped, exactly.
+    truth's) the truth is cropped, exactly. A design with a truth of its own
+    (:func:`has_own_truth`) gets that light field, ray traced on its plane.
     """
     from scipy.ndimage import map_coordinates
 
     scene = spec.scene_for(rule, count)
-    truth = load_truth(str(truth_dir(root, spec) / "lightfield.exr"))
     cam, margin = scene.camera, scene.render.margin
+    if has_own_truth(spec, rule, count):
+        own = load_truth(str(ensure_own_truth(root, spec, rule, count) / "lightfield.exr"))
+        lf = LightField(luminance(own.data, own.channels), cam, margin, {**own.provenance, "own_plane": True})
+        lf.data.setflags(write=False)
+        return scene, lf
+    truth = load_truth(str(truth_dir(root, spec) / "lightfield.exr"))
     data = luminance(truth.data, truth.channels)
     s = _scale(truth.camera, cam)
     shape = (cam.resolution[0] + 2 * margin, cam.resolution[1] + 2 * margin)

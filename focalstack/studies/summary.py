@@ -98,6 +98,21 @@ def config_lines(config: Mapping[str, Any]) -> str:
     return "Settings: " + ", ".join(f"`{k}={json.dumps(v)}`" for k, v in config.items())
 
 
+def _other_planes(d: Mapping[str, Any]) -> str:
+    """How the other designs of :func:`render_data_sentence`'s record get their truth: their own light fields
+    (``own_truths``) or the truth resampled along the rays."""
+    own = d.get("own_truths", {})
+    if own:
+        floors = [floor_value(d, design=design)[0] for design in d["designs"] if design != d["truth_design"]]
+        seconds = sum(float(o["lightfield_seconds"] or 0.0) for o in own.values())
+        return (f", {len(own)} other design(s) scored against a light field ray traced on its own reference plane "
+                f"at the same spp ({seconds:.1f} s in all; their floors max RE {min(floors):.4f}-{max(floors):.4f}, "
+                "each beside its own design). ")
+    if any(design != d["truth_design"] for design in d["designs"]):
+        return ", other designs' reference planes by resampling along the rays. "
+    return ". "
+
+
 def render_data_sentence(d: Mapping[str, Any]) -> tuple[str, float, str]:
     """What cached renders are (:func:`focalstack.studies.renders.describe`: ray traced, sizes, spp,
     the truth's noise floor) as a summary states them; and the floor's max RE and how it was obtained."""
@@ -110,8 +125,7 @@ def render_data_sentence(d: Mapping[str, Any]) -> tuple[str, float, str]:
             f"light field once at {d['lightfield_spp']} spp (rendered on the reference plane of "
             f"{d['truth_design'][0]} {d['truth_design'][1]}, {d['truth_margin']} px margin, "
             f"{d['lightfield_seconds']} s)"
-            + (", other designs' reference planes by resampling along the rays. " if any(
-                design != d["truth_design"] for design in d["designs"]) else ". ")
+            + _other_planes(d)
             + f"Truth noise floor: max RE {floor:.4f}, mean RE {mean_floor:.4f} ({method}: {how}).")
     if method == "predicted":
         text += " No second truth render was made at this size (it would cost as much as the truth)."

@@ -80,12 +80,18 @@ def test_quick_design_study(tmp_path, drjit_threads):
     # the trivial light field is scored on each design's own stack: the rule's once, whatever the prior
     for priors in scenes.values():
         assert priors["flat"]["rule"]["trivial"] == priors["pilot"]["rule"]["trivial"]
-    # Each measured error stands beside its scene's truth floor, marked where it is within 4x of it.
-    floors = {r["scene"]: r["floor_max_re"] for r in out["rows"]}
+    # Each measured error stands beside the floor of the truth it is scored against (its design's own, with
+    # own_truths), marked where it is within 4x of it.
+    assert out["config"]["own_truths"]
+    floors = {(r["scene"], r["design"]): r["floor_max_re"] for r in out["rows"]}
     assert "| truth floor |" in text and all(f"| {f:.4f} |" in text for f in floors.values())
-    limited = [x["measured"] for s, p in scenes.items() for e in p.values() for x in (e["rule"], e["optimised"])
-               if x["measured"] < 4 * floors[s]]
+    limited = [x["measured"] for s, p in scenes.items() for prior, e in p.items() for design, x in
+               (("rule", e["rule"]), (prior, e["optimised"])) if x["measured"] < 4 * floors[s, design]]
     assert text.count("(truth-limited)") == len(limited)
+    for priors in scenes.values():
+        for e in priors.values():
+            parts = e["optimised"]["measured_parts"]
+            assert 0 < parts["pilot_weights"] < 10  # the default solve with the pilot's layer weights held
     # Item 1's agreement over the designs, recomputed here from the table's own numbers.
     from scipy.stats import rankdata
 

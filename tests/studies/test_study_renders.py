@@ -7,6 +7,7 @@ import numpy as np
 import pytest
 
 from focalstack.errors import FocalstackError
+from focalstack.files import read_stack
 from focalstack.lightfield.products import luminance
 from focalstack.provenance import warn_if_different_renders
 from focalstack.recon.metrics import refocusing_error, sweep_depths
@@ -86,6 +87,33 @@ def test_design_truth_at_the_truths_own_plane_is_a_crop(tmp_path):
     k = truth.margin - same.margin
     assert k > 0 and same.provenance["resampled"]["scale"] == 1.0
     np.testing.assert_array_equal(same.data, truth.data[:, :, k:-k, k:-k])
+
+
+def test_own_truths_score_a_design_against_its_own_plane(tmp_path):
+    """With ``own_truths`` a design on another reference plane is scored against that plane's light field: the
+    same numbers a direct render of its scene gives (renders are deterministic), with its own floor, and its
+    stack is paired with it; the truth's own design keeps the shared truth."""
+    from focalstack.render.pipeline import render_scene
+
+    spec = R.RenderSpec("disks", 16, 3, 4, 8, own_truths=True)
+    R.prepare(tmp_path, spec, [("fourier", 2), ("fourier", 5)])
+    assert R.has_own_truth(spec, "fourier", 2) and not R.has_own_truth(spec, "fourier", 5)
+    scene, own = R.design_truth(str(tmp_path), spec, "fourier", 2)
+    direct = render_scene(spec.scene_for("fourier", 2, f"render.seed={spec.seed}"), lightfield=True,
+                          lightfield_spp=spec.lightfield_spp).lightfield
+    assert own.provenance["own_plane"] and own.margin == direct.margin and own.camera == scene.camera
+    np.testing.assert_array_equal(own.data, luminance(direct.data, direct.channels))
+    stack = read_stack(R.ensure_stack(tmp_path, spec, "fourier", 2))
+    own_path = R.own_truth_dir(tmp_path, spec, "fourier", 2) / "lightfield.exr"
+    assert stack.provenance["truth"] == str(own_path)
+    assert stack.provenance["render_id"] == R.load_truth(str(own_path)).provenance["render_id"]
+    description = R.describe(tmp_path, spec, [("fourier", 2), ("fourier", 5)])
+    own_floor = json.loads((R.own_truth_dir(tmp_path, spec, "fourier", 2) / "floor.json").read_text())
+    assert R.floor_value(description, design=("fourier", 2))[0] == own_floor["predicted"]["max_re"]
+    assert R.floor_value(description, design=("fourier", 5)) == R.floor_value(description)
+    # Without the option the same design is resampled from the shared truth.
+    _, moved = R.design_truth(str(tmp_path), R.RenderSpec("disks", 16, 3, 4, 8), "fourier", 2)
+    assert "resampled" in moved.provenance and not np.array_equal(moved.data, own.data)
 
 
 def test_predicted_noise_floor_matches_a_second_render(tmp_path):
