@@ -75,6 +75,7 @@ def test_truth_against_itself_is_strict_json(data):
     assert "Infinity" not in strict_json(numbers) and "NaN" not in strict_json(numbers)
 
 
+@pytest.mark.slow  # 8 s, three reports; the figure's numbers are checked in the fast tier above
 def test_compare_writes_the_figure_into_the_set(data, tmp_path, capsys):
     stack, rec, truth = data
     paths = {name: tmp_path / f"{name}.exr" for name in ("rec", "truth", "stack")}

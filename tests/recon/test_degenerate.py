@@ -30,9 +30,9 @@ def constant_stack(record: str) -> FocalStack:
     return declare_noise(stack, 0.0) if record == "noise-free" else stack
 
 
-# tv on the noise-free record (6 s) in the slow tier; tv's own constant scene is in test_layer_tv.py.
+# tv (5-6 s each: its weight search) in the slow tier; the fast one has tv's constant scene in test_layer_tv.py.
 @pytest.mark.parametrize("solver, record", [
-    pytest.param(solver, record, marks=[pytest.mark.slow] if (solver, record) == ("tv", "noise-free") else [])
+    pytest.param(solver, record, marks=[pytest.mark.slow] if solver == "tv" else [])
     for solver in SOLVERS if solver != "gd" for record in ("noise-free", "no record")])
 def test_a_constant_stack_gives_a_constant_light_field(solver, record):
     """Every open view, inside the field, within 2 % of the radiance (median within 0.5 %)."""
