@@ -262,7 +262,7 @@ def ensure_own_truth(root: str | Path, spec: RenderSpec, rule: str, count: int) 
     margin, the truth's spp and seed), with its predicted noise floor, unless on disk; return its folder."""
     folder = own_truth_dir(root, spec, rule, count)
     path = folder / "lightfield.exr"
-    scene = spec.scene_for(rule, count, f"render.seed={spec.seed}")
+    scene = spec.scene_for(rule, count)
     if not path.exists():
         write_lightfield(path, render_scene(scene, lightfield=True, lightfield_spp=spec.lightfield_spp).lightfield)
         TRACED["truth"] += 1
@@ -318,11 +318,10 @@ def describe(root: str | Path, spec: RenderSpec, designs: Sequence[Sequence[Any]
     own = {}
     for rule, count in designs:
         if has_own_truth(spec, rule, count):
-            folder = ensure_own_truth(root, spec, rule, count)
-            record = json.loads((folder / "floor.json").read_text())
+            own_folder = ensure_own_truth(root, spec, rule, count)
             own[design_key(rule, count)] = {
-                "lightfield_seconds": read_lightfield(folder / "lightfield.exr").provenance.get("render_seconds"),
-                "floor": _floors(record)}
+                "lightfield_seconds": load_truth(str(own_folder / "lightfield.exr")).provenance.get("render_seconds"),
+                "floor": _floors(json.loads((own_folder / "floor.json").read_text()))}
     return {"data": "ray traced (Mitsuba 3)", "scene": spec.scene, "resolution": spec.resolution, "views": spec.views,
             "open_views": truth.camera.n_open, "stack_spp": spec.spp, "lightfield_spp": spec.lightfield_spp,
             "seed": spec.seed, "truth_margin": truth.margin, "truth_design": list(truth_design(spec)),
@@ -371,7 +370,7 @@ def design_truth(root: str, spec: RenderSpec, rule: str, count: int) -> tuple[An
     cam, margin = scene.camera, scene.render.margin
     if has_own_truth(spec, rule, count):
         own = load_truth(str(ensure_own_truth(root, spec, rule, count) / "lightfield.exr"))
-        lf = LightField(luminance(own.data, own.channels), cam, margin, {**own.provenance, "own_plane": True})
+        lf = LightField(luminance(own.data, own.channels), cam, own.margin, {**own.provenance, "own_plane": True})
         lf.data.setflags(write=False)
         return scene, lf
     truth = load_truth(str(truth_dir(root, spec) / "lightfield.exr"))
