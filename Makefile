@@ -98,8 +98,9 @@ validate: $(STAMP)
 	$(PY) -m focalstack validate room -o $(OUT)/validate/room --views 5,7,9,11,15 --spp 32 --renders 3
 
 # The studies of issues 7 and 14 into $(OUT)/study/<name>/; finished points are reused (delete a folder to redo it).
-# Then the planes study on the wide-range disks (0.3-3 m, 301 px), where the two placement rules differ by millimetres.
+# Then the planes study on the wide-range disks (0.3-3 m, 301 px), where the two placement rules differ by millimetres,
+# each design scored against its own ray-traced truth (the resampled one is 0.0186 max RE off at N = 2 there).
 STUDIES ?= speed-accuracy planes noise stability adaptive scaling design
 study: $(STAMP)
 	@for name in $(STUDIES); do $(PY) -m focalstack study $$name -o $(OUT)/study $(STUDY_FLAGS) || exit $$?; done
-	$(PY) -m focalstack study planes --scene disks -o $(OUT)/study-wide $(STUDY_FLAGS)
+	$(PY) -m focalstack study planes --scene disks --own-truths -o $(OUT)/study-wide $(STUDY_FLAGS)

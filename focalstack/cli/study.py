@@ -25,9 +25,12 @@ STUDY_NAMES = ("speed-accuracy", "planes", "noise", "stability", "adaptive", "sc
 @click.option("--resolution", type=Count(minimum=1), help="Pixels per side of the study grid (overrides the configuration).")
 @click.option("--scene", help="The scene of a one-scene study (planes, scaling), e.g. 'disks' for a wide working range; "
                              "give it its own -o, since a study folder holds one configuration's points.")
+@click.option("--own-truths", is_flag=True,
+              help="Score every design against a light field ray traced on its own reference plane, not the truth "
+                   "resampled along the rays (planes; the design study always does): one more light field a design.")
 @click.option("--no-progress", is_flag=True, hidden=True, help="The older spelling of -q.")
 def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: bool, resolution: int | None,
-          scene: str | None, no_progress: bool) -> None:
+          scene: str | None, own_truths: bool, no_progress: bool) -> None:
     """Run study NAME through a Dask sweep; finished points are kept, so a rerun resumes.
 
     \b
@@ -41,6 +44,6 @@ def study(name: str, out: str, scheduler: str, n_workers: int | None, quick: boo
     """
 
     result = run_study(name, out, quick=quick, scheduler=scheduler, n_workers=n_workers,
-                       progress=not no_progress, resolution=resolution, scene=scene)
+                       progress=not no_progress, resolution=resolution, scene=scene, own_truths=own_truths or None)
     click.echo(f"{name}: {result['ran']} points run, {result['skipped']} reused; report in "
                f"{result['directory']}/summary.md")

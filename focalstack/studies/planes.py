@@ -88,7 +88,7 @@ from focalstack.recon.metrics import TRUTH_LIMITED_FACTOR
 from focalstack.recon.reconstruct import reconstruct, trivial_lightfield
 from focalstack.studies.analysis import power_law_fit
 from focalstack.studies.problems import make_problem, noisy_focal_stack, problem_point, render_spec, solve
-from focalstack.studies.renders import ensure_stack, load_truth, stack_dir, truth_design, truth_dir
+from focalstack.studies.renders import ensure_stack, floor_value, load_truth, stack_dir, truth_design, truth_dir
 from focalstack.studies.renders import prepare as prepare_renders
 from focalstack.studies.study import Study
 from focalstack.studies.summary import (
@@ -115,6 +115,8 @@ def configure(quick: bool, **options: Any) -> dict[str, Any]:
     config = {"scene": scene, "resolution": 24 if quick else scenes.load_scene(scene).camera.resolution[0],
               "views": 5 if quick else 9,
               "spp": 4 if quick else 32, "lightfield_spp": 16 if quick else 32, "render_seed": 0,
+              # Each design scored against its own ray-traced truth (RenderSpec.own_truths), not the resampled one.
+              "own_truths": False,
               "floor": "measured" if quick else "predicted",
               "counts": [2, 3, 4, 5, 10, 20], "rules": list(RULES),
               # [solver, weighting, largest N]: the cost of a solve grows with N (measured in the summary).
@@ -141,7 +143,8 @@ def prepare(config: dict[str, Any], renders: Path) -> dict[str, Any]:
 
 def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     """Per design: the trivial baseline, then each run up to its largest N (cheap designs first)."""
-    common = {k: config[k] for k in ("resolution", "views", "spp", "lightfield_spp", "render_seed", "renders")}
+    common = {k: config[k] for k in ("resolution", "views", "spp", "lightfield_spp", "render_seed", "renders",
+                                     "own_truths")}
     runs = [["trivial", "-", max(config["counts"])], *config["runs"]]
     return [problem_point(scene=config["scene"], source="render", planes=n, rule=rule, photons=config["photons"],
                           seed=seed, solver=solver, weighting=weighting,
@@ -366,13 +369,15 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
     photons = [r for r in solved if "max_re_photons" in r and "max_re_trivial_photons" in r]
     worse = [r for r in photons if r["max_re_photons"] >= r["max_re_trivial_photons"]]
     md += ["", "## Every point\n",
-           f"`floor`: the truth's own noise floor (max RE {floor:.4f}): a perfect reconstruction scores about "
+           f"`floor`: the noise floor of the truth each design is scored against (the shared truth's max RE "
+           f"{floor:.4f}, or its own with `own_truths`): a perfect reconstruction scores about "
            f"sqrt(RE^2 + floor^2). {len(worse)} of {len(photons)} photon-budget point(s) score no better than the "
            "trivial baseline (every view S_ref / w_ref of the same stack; its rows are `trivial`). Runs at the "
            f"photon budget: {', '.join(config['photon_solvers'])} (and the baseline). Seconds: one solve on one "
            "worker (of two sharing the machine).\n",
            truth_limited_sentence(floor) + "\n",
-           markdown_table(truth_limited([{**r, "floor": floor} for r in rows], floor, ("max_re", "max_re_photons")),
+           markdown_table([truth_limited([{**r, "floor": f}], f, ("max_re", "max_re_photons"))[0] for r in rows
+                           for f in [floor_value(config["render_data"], design=(r["rule"], r["planes"]))[0]]],
                           ["rule", "planes", "solver", "weighting", "max_re", "mean_re", "floor", "max_re_trivial",
                            "max_re_photons", "mean_re_photons", "max_re_trivial_photons", "max_re_synth",
                            "max_re_trivial_synth", "truth_limited", "seconds", "seconds_photons"],

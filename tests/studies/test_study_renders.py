@@ -159,6 +159,27 @@ PLANES = dict(scene="disks", resolution=16, views=3, spp=4, lightfield_spp=8, co
               runs=[["gd", "paper", 6], ["direct", "noise", 3]], synth_solvers=["gd"], **TINY)
 
 
+@pytest.mark.slow  # a second planes run (5 s)
+def test_planes_with_own_truths_scores_each_design_beside_its_own_floor(tmp_path, drjit_threads, capsys):
+    """``focalstack study planes --own-truths``: every design of another reference plane than the truth's gets its
+    own ray-traced truth, and the table's floor column is that truth's floor, design by design."""
+    from focalstack.cli import main
+
+    options = {k: v for k, v in PLANES.items() if k not in TINY}
+    run_study("planes", tmp_path, own_truths=True, **options, **TINY)
+    out = json.loads((tmp_path / "planes" / "results.json").read_text())
+    data = out["summary"]["data"]
+    own = data["own_truths"]
+    assert out["config"]["own_truths"] and set(own) == {f"uniform{n}" for n in PLANES["counts"]}  # none on its plane
+    assert len(list((tmp_path / "renders").glob("truth-disks-16px-3v-uniform*-own-*"))) == len(PLANES["counts"])
+    text = (tmp_path / "planes" / "summary.md").read_text()
+    for n in PLANES["counts"]:
+        floor = R.floor_value(data, design=("uniform", n))[0]
+        assert floor == own[f"uniform{n}"]["floor"]["predicted"]["max_re"] and f"| {floor:.4f} |" in text
+    assert main(["study", "noise", "--quick", "--own-truths", "-o", str(tmp_path / "n")]) == 2
+    assert "no setting own_truths" in capsys.readouterr().err
+
+
 def test_planes_report_states_its_data_fit_and_floor(tmp_path, drjit_threads):
     run_study("planes", tmp_path, **PLANES)
     out = json.loads((tmp_path / "planes" / "results.json").read_text())
