@@ -79,7 +79,7 @@ from focalstack.recon.operators import FocalStackOperator
 from focalstack.recon.priors import finite_field_mean
 from focalstack.recon.reconstruct import trivial_lightfield
 from focalstack.scenes import planes_override
-from focalstack.studies.design import held_prior_fit
+from focalstack.studies.design import held_prior_fit, with_layer_weights
 
 #: Band [pixels] at the refocused images' edges the ``inside`` rows leave out: the rule's light-field margin at
 #: this size (the designs' own are 7 to 10), the same for every design so that the rows compare.
@@ -149,9 +149,7 @@ def measure(stack, noisy, truth: LightField, pilot: ScenePrior, layers: np.ndarr
     fit's loss on the in-model stack of the truth's layers."""
     fit, data, clean = held_prior_fit(noisy, stack)
     operator = fit.basis.operator
-    cam = operator.camera
-    weights = pilot.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
-    pilot_fit = replace(fit, weights=weights / weights.sum() * fit.weights.sum())
+    pilot_fit = with_layer_weights(fit, pilot)
     model_stack, model_truth = in_model(fit, layers)
     stacks = {"data": data, "clean": clean, "in-model": model_stack}
     held = {name: fit.for_data(y).lightfield for name, y in stacks.items()}

@@ -85,9 +85,7 @@ class FiniteFieldSystem:
         if self.variance.shape != (self.b.shape[0], n_layers) or not (self.variance > 0).all():
             raise FocalstackError(f"the layer variances must be positive, one per frequency and layer "
                                   f"{(self.b.shape[0], n_layers)}, got {self.variance.shape}")
-        m = operator.margin
-        ny, nx = operator.camera.resolution
-        self.field = (slice(None), slice(m, m + ny), slice(m, m + nx))
+        self.field = operator.interior
         self.stack_shape = (n_planes, *self.grid)
         whitened = self.b / np.sqrt(self.noise)[None, :, None]
         normal = np.einsum("fik,fil->fkl", whitened.conj(), whitened)

@@ -252,11 +252,8 @@ class ScaledLayers:
         self.wh = np.ascontiguousarray(wh.transpose(1, 2, 0), dtype=np.complex64)
         self.w = self.wh.conj()
         self.u = u
-        if operator.boundary == "zero":
-            m, (ny, nx) = operator.margin, operator.camera.resolution
-            self.field = (slice(None), slice(m, m + ny), slice(m, m + nx))
-        else:  # the data cover the grid
-            self.field = (slice(None),) * 3
+        # The measured pixels on the FFT grid; periodic data cover the grid.
+        self.field = operator.interior if operator.boundary == "zero" else (slice(None),) * 3
         self._pose(y, fit)
         self.power = gradient_power(self.shape)
         self.power[0] = 1.0  # f = 0 is the means' fit (mean_fit), set apart

@@ -174,6 +174,8 @@ class FocalStackOperator(LinearOperator):
         on the adjoint.
     shape_out : (N, n_y, n_x)
         Stack ``S[i, y, x]`` (``boundary="zero"``).
+    interior : tuple of slice
+        Where the ``n_y x n_x`` measured pixels lie on the FFT grid, ``(N, P_y, P_x)``: at offset ``margin``.
     shears, weights, plane_distances : ndarray
         Per plane.
     cells : ndarray, shape (n_open, 2)
@@ -221,6 +223,7 @@ class FocalStackOperator(LinearOperator):
         ny, nx = camera.resolution
         nv, nu = camera.views
         self.grid = (ny + 2 * m, nx + 2 * m)
+        self.interior = (slice(None), slice(m, m + ny), slice(m, m + nx))
         self.shape_in = (nv, nu, *self.grid)
         self.shape_out = (n_planes, ny, nx) if boundary == "zero" else (n_planes, *self.grid)
         check_lightfield_memory(self.shape_in)
@@ -373,20 +376,15 @@ class FocalStackOperator(LinearOperator):
         """Place a stack on the FFT grid: the interior at offset ``margin``, the rest zero."""
         if self.boundary == "periodic":
             return stack
-        m = self.margin
         out = np.zeros((stack.shape[0], *self.fft_shape))
-        out[:, m:m + stack.shape[1], m:m + stack.shape[2]] = stack
+        out[self.interior] = stack
         return out
 
     def stack_of_spectrum(self, spectrum: np.ndarray) -> np.ndarray:
         """The stack on the measured pixels from its spectrum on the FFT grid, ``(N, P_y, P_xr)``: the inverse
         of :meth:`extended_spectrum` on the interior."""
         stack = sfft.irfft2(spectrum, s=self.fft_shape, workers=thread_count())
-        if self.boundary == "periodic":
-            return stack
-        m = self.margin
-        ny, nx = self.camera.resolution
-        return stack[:, m:m + ny, m:m + nx]
+        return stack if self.boundary == "periodic" else stack[self.interior]
 
     # ------------------------------------------------------------------ LinearOperator
     def _forward(self, x: np.ndarray) -> np.ndarray:

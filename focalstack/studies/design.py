@@ -198,6 +198,15 @@ def held_prior_fit(noisy: FocalStack, before: FocalStack, *, margin: int | None 
     return problem_fit(prob), prob.data, clean
 
 
+def with_layer_weights(fit, scene: ScenePrior):
+    """``prior``'s fit with the layer weights of ``scene`` (its depth prior on the fit's layers, scaled to the
+    fit's total) in place of those it learned, the rest held: the reconstruction a design made for ``scene``
+    assumes."""
+    cam = fit.basis.operator.camera
+    weights = scene.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
+    return replace(fit, weights=weights / weights.sum() * fit.weights.sum())
+
+
 def error_parts(problem, stack, solved: np.ndarray, *, layer_prior: ScenePrior | None = None) -> dict[str, float]:
     """The max RE of ``prior``'s reconstruction split as the model splits its prediction
     (:attr:`~focalstack.design.expected_error.ExpectedError.signal_re`, ``noise_re_of``): with its fit to
@@ -222,9 +231,7 @@ def error_parts(problem, stack, solved: np.ndarray, *, layer_prior: ScenePrior |
                  "consistency": float(np.abs(whole - solved).max() / max(np.abs(solved).max(), np.finfo(float).tiny)),
                  "extended": problem.max_re(fit.for_data(data).lightfield)}
         if layer_prior is not None:
-            cam = fit.basis.operator.camera
-            weights = layer_prior.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
-            held = replace(fit, weights=weights / weights.sum() * fit.weights.sum())
+            held = with_layer_weights(fit, layer_prior)
             parts["pilot_weights"] = problem.max_re(layers_to_lightfield(held.basis, finite_field_mean(held, data)[0]))
     return parts
 
