@@ -17,7 +17,14 @@ and ``disks-spread`` (three disks at 0.35 m, 0.9 m and 2.4 m: both ends and the 
    floors (0.0038 and 0.0058) explain 0.0069: the resampling's own 0.008 counted against the optima alone;
 3. every design's stack gets the detector noise of ``P`` (seed ``seed``, another draw than the pilot's)
    and is reconstructed by the pipeline's default solver (:func:`focalstack.studies.problems.solve`),
-   scored by its max RE over the working range against the truth (**measured**).
+   scored by its max RE over the working range against the truth (**measured**);
+4. where a target is missed, the report says why, measured (:func:`misses`): the same stack with the
+   estimator changed (the pilot's layer weights held, its EM run to convergence: :func:`error_parts`), the
+   error split as the model splits its prediction, and the design on the model's own data
+   (:func:`model_data`: ``W A L`` of its truth with the same noise, no model error). On the full configuration
+   the optimised designs meet the pilot prior's targets on the model's own data (0.77x, 0.95x, 0.80x the rule)
+   and miss them on the ray-traced stacks (0.79x, 1.31x, 0.98x): the forward model's error against ray tracing
+   on the optimised designs, not the optimiser's search, is what the misses measure.
 
 Two predictions per design and prior: ``predicted``, the number the optimiser minimised (detector noise
 of ``P`` only, the model's grid), and ``predicted_stack``, the model given what the reconstruction sees
@@ -187,15 +194,16 @@ def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def held_prior_fit(noisy: FocalStack, before: FocalStack, *, margin: int | None = None):
-    """``prior``'s fit of ``noisy`` (:func:`~focalstack.recon.priors.problem_fit`, the registry's settings) and the
-    data of ``noisy`` and of ``before`` (the same stack before its detector noise), both weighted as ``noisy`` is,
-    on the reference grid: ``(fit, data, clean)``. Held, the fit is a linear map of the data
-    (:meth:`~focalstack.recon.priors.PriorFit.for_data`)."""
+def held_prior_fit(noisy: FocalStack, before: FocalStack, *, margin: int | None = None,
+                   iterations: int | None = None):
+    """``prior``'s fit of ``noisy`` (:func:`~focalstack.recon.priors.problem_fit`, the registry's settings, or
+    ``iterations`` EM steps) and the data of ``noisy`` and of ``before`` (the same stack before its detector noise),
+    both weighted as ``noisy`` is, on the reference grid: ``(fit, data, clean)``. Held, the fit is a linear map of
+    the data (:meth:`~focalstack.recon.priors.PriorFit.for_data`)."""
     _, (prob, *_), record = weighted_problem(noisy, margin=margin)
     weights = np.asarray(record["data_weights"])[:, None, None]
     clean = np.asarray(to_reference_grid(before).data, dtype=np.float64) * weights
-    return problem_fit(prob), prob.data, clean
+    return problem_fit(prob, iterations=iterations), prob.data, clean
 
 
 def with_layer_weights(fit, scene: ScenePrior):
@@ -205,6 +213,13 @@ def with_layer_weights(fit, scene: ScenePrior):
     cam = fit.basis.operator.camera
     weights = scene.depth_prior(cam).layer_weights(cam, fit.basis.disparities)
     return replace(fit, weights=weights / weights.sum() * fit.weights.sum())
+
+
+#: EM steps of :func:`error_parts`' ``converged_em``. Measured on the full study's stacks (64 px, 2048 spp): the
+#: max RE at 150, 300 and 600 steps agree within 0.0002 on the rule's and the optima's of disks-far and
+#: disks-spread, where the default's 12 steps leave up to 0.007 (the disks-far pilot optimum: 0.0322 at 12 steps,
+#: 0.0265 at 40, 0.0251 at 300); the negative log evidence still falls by about 10 a hundred steps there.
+CONVERGED_EM_STEPS = 300
 
 
 def error_parts(problem, stack, solved: np.ndarray, *, layer_prior: ScenePrior | None = None) -> dict[str, float]:
@@ -219,7 +234,9 @@ def error_parts(problem, stack, solved: np.ndarray, *, layer_prior: ScenePrior |
     (``prior``'s ``field="extended"``, which reads the extension as data). With ``layer_prior``,
     ``pilot_weights``: the max RE of the default solve with that prior's layer weights in place of those the fit
     learned from ``stack`` (the spectrum and noise it learned held): the reconstruction the design was optimised
-    for, whose prior is the pilot's.
+    for, whose prior is the pilot's. ``converged_em``: the max RE of the default solve whose empirical Bayes runs
+    :data:`CONVERGED_EM_STEPS` EM steps instead of the default's 12 (:data:`~focalstack.recon.priors.PRIOR`):
+    what the estimator learns when its EM is not cut short.
     """
     before = replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0))
     with warnings.catch_warnings():  # as the default solve does: its warnings are not the split's
@@ -233,6 +250,9 @@ def error_parts(problem, stack, solved: np.ndarray, *, layer_prior: ScenePrior |
         if layer_prior is not None:
             held = with_layer_weights(fit, layer_prior)
             parts["pilot_weights"] = problem.max_re(layers_to_lightfield(held.basis, finite_field_mean(held, data)[0]))
+        converged, *_ = held_prior_fit(stack, before, margin=problem.operator.margin, iterations=CONVERGED_EM_STEPS)
+        parts["converged_em"] = problem.max_re(layers_to_lightfield(converged.basis,
+                                                                    finite_field_mean(converged, data)[0]))
     return parts
 
 
@@ -259,7 +279,21 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
             "re": run["re"],
             "depths": problem.depths.tolist(), "plane_distances": problem.camera.plane_distances.tolist(),
             "floor_max_re": floor, "predicted_stack": predicted, "predicted_parts": predicted_parts,
-            "measured_parts": parts, "seconds": run["seconds"]}
+            "measured_parts": parts, "model_data": model_data(point), "seconds": run["seconds"]}
+
+
+def model_data(point: dict[str, Any]) -> dict[str, Any]:
+    """The design on the model's own data: the stack ``W A L`` of its ray-traced truth (the analytic forward model,
+    its open cells: no model error) with the same detector noise, reconstructed by the default solver and scored
+    against that truth, which is its exact answer (no floor), beside the model's prediction for that stack per
+    prior. Where the ray-traced stacks miss the prediction and these do not, the forward model's error against ray
+    tracing on that design is the difference."""
+    problem = make_problem({**point, "stack": "synth"})
+    stack = noisy_focal_stack(problem, point["photons"], read_noise=point["read_noise"], seed=point["seed"])
+    run = solve(problem, DEFAULT_SOLVER, stack=stack, curve="none")
+    return {"max_re": run["max_re"],
+            "predicted": {name: expected_error_of_stack(stack, prior_of(point, point["scene"], name),
+                                                        depths=problem.depths).max_re for name in PRIORS}}
 
 
 def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -277,7 +311,9 @@ def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, 
             entry = {design: {"distances": distances, "predicted": predicted,
                               "predicted_stack": row["predicted_stack"][prior], "measured": row["max_re"],
                               "trivial": row["trivial_max_re"], "predicted_parts": row["predicted_parts"][prior],
-                              "measured_parts": row["measured_parts"], "floor": row["floor_max_re"]}
+                              "measured_parts": row["measured_parts"], "floor": row["floor_max_re"],
+                              "model_measured": row["model_data"]["max_re"],
+                              "model_predicted": row["model_data"]["predicted"][prior]}
                      for design, row, distances, predicted in (
                          ("rule", rule, d["rule_distances"], d["rule_predicted"]),
                          ("optimised", opt, d["distances"], d["predicted"]))}
@@ -286,18 +322,34 @@ def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, 
             entry["ratio_predicted"] = d["predicted"] / d["rule_predicted"]
             entry["ratio_predicted_stack"] = entry["optimised"]["predicted_stack"] / entry["rule"]["predicted_stack"]
             entry["ratio_measured"] = opt["max_re"] / rule["max_re"]
+            for key in ("model_measured", "model_predicted"):
+                entry[f"ratio_{key}"] = entry["optimised"][key] / entry["rule"][key]
             out[scene][prior] = entry
     return out
 
 
-def verdicts(summary: dict[str, Any]) -> dict[str, Any]:
-    """Item 4's targets on the measured ratios: pilot prior at most 0.85x on two scenes and never 5 % worse;
+def verdicts(summary: dict[str, Any], key: str = "ratio_measured") -> dict[str, Any]:
+    """Item 4's targets on the ratios ``key`` (the ray-traced stacks' measured ones by default;
+    ``ratio_model_measured``: the model's own data's): pilot prior at most 0.85x on two scenes and never 5 % worse;
     flat prior at most 1x (matches or beats the rule)."""
-    pilot = [s["pilot"]["ratio_measured"] for s in summary.values() if "pilot" in s]
-    flat = [s["flat"]["ratio_measured"] for s in summary.values() if "flat" in s]
-    return {"pilot_at_most_0.85": sum(r <= 0.85 for r in pilot), "pilot_scenes": len(pilot),
+    pilot = [s["pilot"][key] for s in summary.values() if "pilot" in s]
+    flat = [s["flat"][key] for s in summary.values() if "flat" in s]
+    return {"pilot_at_most_0.85": sum(r <= TARGETS["pilot"] for r in pilot), "pilot_scenes": len(pilot),
             "pilot_never_5pc_worse": bool(all(r <= 1.05 for r in pilot)),
-            "flat_matches_or_beats": bool(all(r <= 1.0 for r in flat)), "flat_ratios": flat, "pilot_ratios": pilot}
+            "flat_matches_or_beats": bool(all(r <= TARGETS["flat"] for r in flat)), "flat_ratios": flat,
+            "pilot_ratios": pilot}
+
+
+def verdict_sentence(v: dict[str, Any]) -> str:
+    """Item 4's targets as the report states them, for one :func:`verdicts`."""
+    def ratios(values: list[float]) -> str:
+        return ", ".join(f"{r:.3f}" for r in values)
+
+    return (f"with the pilot prior the optimum is at most 0.85x the rule on {v['pilot_at_most_0.85']} of "
+            f"{v['pilot_scenes']} scene(s) (target: two of three), never more than 5 % worse: "
+            f"{'yes' if v['pilot_never_5pc_worse'] else 'no'} (ratios {ratios(v['pilot_ratios'])}); with the flat "
+            f"prior it matches or beats the rule on every scene: {'yes' if v['flat_matches_or_beats'] else 'no'} "
+            f"(ratios {ratios(v['flat_ratios'])})")
 
 
 #: Item 1's agreement of the predicted with the measured max RE: rank correlation and largest relative error.
@@ -339,14 +391,86 @@ def extended_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
     for scene, priors in compared.items():
         for prior, e in priors.items():
             default = [e[d]["measured"] for d in ("rule", "optimised")]
-            extended, held = ([e[d]["measured_parts"][key] for d in ("rule", "optimised")]
-                              for key in ("extended", "pilot_weights"))
-            rows.append({"scene": scene, "prior": prior, "rule": default[0], "optimised": default[1],
-                         "ratio": default[1] / default[0], "rule_extended": extended[0],
-                         "optimised_extended": extended[1], "ratio_extended": extended[1] / extended[0],
-                         "rule_pilot_weights": held[0], "optimised_pilot_weights": held[1],
-                         "ratio_pilot_weights": held[1] / held[0]})
+            row = {"scene": scene, "prior": prior, "rule": default[0], "optimised": default[1],
+                   "ratio": default[1] / default[0]}
+            for key in SOLVE_VARIANTS:
+                rule, optimised = (e[d]["measured_parts"][key] for d in ("rule", "optimised"))
+                row |= {f"rule_{key}": rule, f"optimised_{key}": optimised, f"ratio_{key}": optimised / rule}
+            rows.append(row)
     return rows
+
+
+def model_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
+    """One row per scene and prior: the rule's and the optimum's max RE on the model's own data
+    (:func:`model_data`), measured and predicted, and the optimum over the rule of each, beside the ray-traced
+    stacks' ratios."""
+    return [{"scene": scene, "prior": prior,
+             **{f"{design}_{key}": e[design][f"model_{key}"] for design in ("rule", "optimised")
+                for key in ("measured", "predicted")},
+             "ratio_measured": e["ratio_model_measured"], "ratio_predicted": e["ratio_model_predicted"],
+             "ray_traced_measured": e["ratio_measured"], "ray_traced_predicted": e["ratio_predicted_stack"]}
+            for scene, priors in compared.items() for prior, e in priors.items()]
+
+
+#: The variants of the default solve :func:`error_parts` measures beside it, in the report's table.
+SOLVE_VARIANTS = ("extended", "pilot_weights", "converged_em")
+#: Item 4's targets on the optimum over the rule, per prior (the pilot's also holds on two scenes of three only).
+TARGETS = {"pilot": 0.85, "flat": 1.0}
+
+
+def misses(compared: dict[str, Any]) -> list[dict[str, Any]]:
+    """Why each scene and prior that misses its target (:data:`TARGETS`) does, measured.
+
+    Each entry: the optimum over the rule as the optimiser predicted it (``optimised_for``), as the model predicts
+    it given the stacks (``predicted``; ``foreseen`` where that misses the target too: the stacks' Monte Carlo
+    noise and the truths' floors are what the optimiser does not see) and measured; with the estimator changed
+    (``pilot_weights``, ``converged_em``; ``estimator`` where one of them meets the target); per part of the error
+    (``signal``, ``noise``) the measured over the predicted on each design, and ``shift``, the optimum's over the
+    rule's of that: the factor by which the part moved the measured ratio from the predicted one (1: the part is
+    predicted alike on both designs), the larger in ``|log|`` being ``cause``; and the ratio on the model's own
+    data (:func:`model_data`: ``model_measured``, ``model_predicted``), ``model_met`` where it meets the target: the
+    miss is then the forward model's error against ray tracing."""
+    out = []
+    for scene, priors in compared.items():
+        for prior, e in priors.items():
+            if e["ratio_measured"] <= TARGETS[prior]:
+                continue
+            variants = {key: e["optimised"]["measured_parts"][key] / e["rule"]["measured_parts"][key]
+                        for key in ("pilot_weights", "converged_em")}
+            parts = {part: {design: e[design]["measured_parts"][part] / e[design]["predicted_parts"][part]
+                            for design in ("rule", "optimised")} for part in ("signal", "noise")}
+            for q in parts.values():
+                q["shift"] = q["optimised"] / q["rule"]
+            out.append({"scene": scene, "prior": prior, "target": TARGETS[prior], "measured": e["ratio_measured"],
+                        "optimised_for": e["ratio_predicted"], "predicted": e["ratio_predicted_stack"],
+                        "foreseen": bool(e["ratio_predicted_stack"] > TARGETS[prior]), **variants, "parts": parts,
+                        "model_measured": e["ratio_model_measured"], "model_predicted": e["ratio_model_predicted"],
+                        "model_met": bool(e["ratio_model_measured"] <= TARGETS[prior]),
+                        "estimator": bool(min(variants.values()) <= TARGETS[prior]),
+                        "cause": max(parts, key=lambda part: abs(np.log(parts[part]["shift"])))})
+    return out
+
+
+def miss_sentence(miss: dict[str, Any]) -> str:
+    """One line of the report for one :func:`misses` entry."""
+    signal, noise = miss["parts"]["signal"], miss["parts"]["noise"]
+    return (f"- {miss['scene']}, {miss['prior']} prior: measured {miss['measured']:.3f}x the rule (target "
+            f"{miss['target']:g}x), optimised for {miss['optimised_for']:.3f}x and predicted {miss['predicted']:.3f}x "
+            "given the stacks"
+            + (": the model given the stacks' own noise and the truths' floors foresees the miss." if miss["foreseen"]
+               else ".")
+            + " The estimator: with the pilot's "
+            f"layer weights held {miss['pilot_weights']:.3f}x, with its EM run to convergence "
+            f"({CONVERGED_EM_STEPS} steps) {miss['converged_em']:.3f}x: "
+            + ("the target is met with one of them." if miss["estimator"] else "the target is missed with both.")
+            + f" The model: measured over predicted, signal part {signal['rule']:.2f} on the rule and "
+              f"{signal['optimised']:.2f} on the optimum, noise part {noise['rule']:.2f} and {noise['optimised']:.2f}; "
+              f"the {miss['cause']} part moved the ratio most (by {miss['parts'][miss['cause']]['shift']:.2f}x). "
+              f"On the model's own data (each design's `W A L` of its truth, the same noise): measured "
+              f"{miss['model_measured']:.3f}x, predicted {miss['model_predicted']:.3f}x"
+            + (": the target is met there, so the miss is the forward model's error against ray tracing on these "
+               "designs (the disc's layer model, the physical grid's resampling, the render's Monte Carlo noise)."
+               if miss["model_met"] else ": the target is missed there too."))
 
 
 def parts_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
@@ -360,9 +484,12 @@ def parts_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     compared = comparison(config, rows)
-    summary: dict[str, Any] = {"scenes": compared, "verdicts": verdicts(compared), "agreement": agreement(compared),
+    summary: dict[str, Any] = {"scenes": compared, "verdicts": verdicts(compared),
+                               "model_data_verdicts": verdicts(compared, "ratio_model_measured"),
+                               "agreement": agreement(compared),
                                "flat_optimum_seen_by_pilot": flat_optimum_seen_by_pilot(rows),
-                               "extended": extended_rows(compared), "solver": DEFAULT_SOLVER}
+                               "extended": extended_rows(compared), "misses": misses(compared),
+                               "solver": DEFAULT_SOLVER}
     shown = {k: v for k, v in config.items() if k not in ("render_data", "renders")}
     md = ["# The optimised design against the rule, by ray tracing\n", config_lines(shown), ""]
     for scene in config["scenes"]:
@@ -400,11 +527,8 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
                 table.append({"scene": scene, "prior": prior, "sigma_um": s["sigma_m"] * 1e6,
                               "optimised_predicted": e["optimised"]["predicted"], **s})
     v = summary["verdicts"]
-    md += ["", f"Targets (issue 20, item 4), measured: with the pilot prior the optimum is at most 0.85x the rule on "
-           f"{v['pilot_at_most_0.85']} of {v['pilot_scenes']} scene(s) (target: two of three), never more than 5 % "
-           f"worse: {'yes' if v['pilot_never_5pc_worse'] else 'no'}; with the flat prior it matches or beats the "
-           f"rule on every scene: {'yes' if v['flat_matches_or_beats'] else 'no'} (ratios "
-           f"{', '.join(f'{r:.3f}' for r in v['flat_ratios'])}).\n",
+    md += ["", f"Targets (issue 20, item 4), measured on the ray-traced stacks: {verdict_sentence(v)}. On the model's "
+           f"own data (below: no model error): {verdict_sentence(summary['model_data_verdicts'])}.\n",
            "The flat prior's optimum is the design for a scene spread evenly over 1/z. Told the scene (the pilot "
            "prior), the model predicts it over the rule as: " + "; ".join(
                f"{scene} {r['predicted']:.3f} (measured {r['measured']:.3f})"
@@ -427,15 +551,31 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            "",
            "The default solve (the data only on the stack's pixels, `focalstack.recon.finite_field`) beside the "
            "same fit's closed form of the stack extended by its edges (`prior`'s `field=\"extended\"`, which reads "
-           "the extension as data), and beside the default solve with the pilot prior's layer weights in place of "
+           "the extension as data), beside the default solve with the pilot prior's layer weights in place of "
            "those the fit learns from the design's own stack (`pilot_weights`: the reconstruction the optimiser "
-           "assumed; the rest of the fit held):\n",
-           markdown_table(summary["extended"], ["scene", "prior", "rule", "optimised", "ratio", "rule_extended",
-                                                "optimised_extended", "ratio_extended", "rule_pilot_weights",
-                                                "optimised_pilot_weights", "ratio_pilot_weights"],
-                          formats={k: ".4f" for k in ("rule", "optimised", "rule_extended", "optimised_extended",
-                                                      "rule_pilot_weights", "optimised_pilot_weights")}
-                          | {"ratio": ".3f", "ratio_extended": ".3f", "ratio_pilot_weights": ".3f"}),
+           "assumed; the rest of the fit held), and beside the default solve whose EM runs "
+           f"{CONVERGED_EM_STEPS} steps instead of 12 (`converged_em`):\n",
+           markdown_table(summary["extended"],
+                          ["scene", "prior", "rule", "optimised", "ratio",
+                           *(f"{d}_{k}" for k in SOLVE_VARIANTS for d in ("rule", "optimised", "ratio"))],
+                          formats={k: ".4f" for k in ("rule", "optimised")}
+                          | {f"{d}_{k}": ".4f" for k in SOLVE_VARIANTS for d in ("rule", "optimised")}
+                          | {"ratio": ".3f"} | {f"ratio_{k}": ".3f" for k in SOLVE_VARIANTS}),
+           "",
+           "The same designs on the model's own data: each design's stack `W A L` of its ray-traced truth (the "
+           "analytic forward model through its open cells, no model error) with the same detector noise, "
+           "reconstructed by the default solver and scored against that truth (its exact answer), beside the "
+           "model's prediction for that stack; the ray-traced stacks' ratios beside them:\n",
+           markdown_table(model_rows(compared),
+                          ["scene", "prior", "rule_measured", "rule_predicted", "optimised_measured",
+                           "optimised_predicted", "ratio_measured", "ratio_predicted", "ray_traced_measured",
+                           "ray_traced_predicted"],
+                          formats={f"{d}_{k}": ".4f" for d in ("rule", "optimised") for k in ("measured", "predicted")}
+                          | {k: ".3f" for k in ("ratio_measured", "ratio_predicted", "ray_traced_measured",
+                                                "ray_traced_predicted")}),
+           "",
+           "## Why a target is missed\n",
+           *([miss_sentence(m) for m in summary["misses"]] or ["Every target is met."]),
            "",
            f"## Plane placement tolerance (predicted, {config['draws']} draws per sigma)\n",
            markdown_table(table, ["scene", "prior", "sigma_um", "optimised_predicted", "mean_max_re", "worst_max_re",

@@ -9,7 +9,7 @@ from focalstack.design.expected_error import design_camera
 from focalstack.design.sampling import check_design
 from focalstack.scenes import load_scene
 from focalstack.studies import run_study
-from focalstack.studies.design import base_camera
+from focalstack.studies.design import TARGETS, base_camera, misses, verdicts
 from focalstack.studies.problems import render_spec
 from focalstack.studies.renders import explicit_design, explicit_distances, stack_dir
 
@@ -35,6 +35,41 @@ def test_explicit_design_round_trips_and_names_its_own_folder(tmp_path):
     assert stack_dir(tmp_path, spec, rule, count).name.startswith("stack-disks-16px-3v-at3-")
     scene = spec.scene_for(rule, count)
     np.testing.assert_allclose(scene.camera.plane_distances, [0.051, 0.0512, 0.05125])
+
+
+def _entry(ratio, model_ratio, parts, variants):
+    """A :func:`comparison` entry of one scene and prior: the rule's max RE 1 and the optimum's ``ratio``; ``parts``:
+    per part (measured over predicted on the rule, on the optimum); ``variants``: the optimum over the rule with the
+    estimator changed; ``model_ratio``: the optimum over the rule on the model's own data."""
+    entry = {}
+    for i, design in enumerate(("rule", "optimised")):
+        entry[design] = {"measured_parts": {"pilot_weights": 1.0 if i == 0 else variants[0],
+                                            "converged_em": 1.0 if i == 0 else variants[1],
+                                            **{part: q[i] * 0.01 for part, q in parts.items()}},
+                         "predicted_parts": {part: 0.01 for part in parts}}
+    return entry | {"ratio_measured": ratio, "ratio_predicted": 0.8, "ratio_predicted_stack": 0.82,
+                    "ratio_model_measured": model_ratio, "ratio_model_predicted": 0.84}
+
+
+def test_misses_name_each_target_missed_and_the_part_that_moved_it():
+    """Known answers: a scene that meets its target is not listed; for one that misses, the shift of each part is its
+    measured-over-predicted on the optimum over that on the rule, the larger (in log) is the cause, and the estimator
+    or the model's own data is named where the target is met with it."""
+    compared = {"a": {"pilot": _entry(0.80, 0.9, {"signal": (1, 1), "noise": (1, 1)}, (0.8, 0.8)),
+                      "flat": _entry(1.30, 0.95, {"signal": (0.5, 1.0), "noise": (1.0, 1.2)}, (1.2, 0.99))},
+                "b": {"pilot": _entry(1.10, 0.9, {"signal": (1.0, 1.1), "noise": (1.0, 0.5)}, (1.1, 1.2)),
+                      "flat": _entry(1.00, 1.0, {"signal": (1, 1), "noise": (1, 1)}, (1, 1))}}
+    found = {(m["scene"], m["prior"]): m for m in misses(compared)}
+    assert set(found) == {("a", "flat"), ("b", "pilot")}   # a/pilot at 0.80 <= 0.85, b/flat at 1.00 match the rule
+    a, b = found["a", "flat"], found["b", "pilot"]
+    assert a["parts"]["signal"]["shift"] == pytest.approx(2.0) and a["parts"]["noise"]["shift"] == pytest.approx(1.2)
+    assert a["cause"] == "signal" and a["estimator"] and a["model_met"]   # converged EM 0.99, model's data 0.95 <= 1
+    assert b["cause"] == "noise" and b["parts"]["noise"]["shift"] == pytest.approx(0.5)
+    assert not b["estimator"] and not b["model_met"]                   # 1.1, 1.2 and 0.9 all above 0.85
+    assert a["target"] == TARGETS["flat"] == 1.0 and b["target"] == TARGETS["pilot"] == 0.85
+    v = verdicts(compared, "ratio_model_measured")
+    assert v["pilot_ratios"] == [0.9, 0.9] and v["pilot_at_most_0.85"] == 0 and v["pilot_never_5pc_worse"]
+    assert v["flat_ratios"] == [0.95, 1.0] and v["flat_matches_or_beats"]
 
 
 @pytest.mark.slow
@@ -92,6 +127,17 @@ def test_quick_design_study(tmp_path, drjit_threads):
         for e in priors.values():
             parts = e["optimised"]["measured_parts"]
             assert 0 < parts["pilot_weights"] < 10  # the default solve with the pilot's layer weights held
+            assert 0 < parts["converged_em"] < 10   # ... and with its EM run to convergence
+            # the model's own data: each design's W A L of its truth, with its own ratio and prediction
+            model = [e[d]["model_measured"] for d in ("rule", "optimised")]
+            assert all(0 < m < 10 for m in model)
+            assert all(0 < e[d]["model_predicted"] < 10 for d in ("rule", "optimised"))
+            assert e["ratio_model_measured"] == pytest.approx(model[1] / model[0])
+    # Every target missed is explained in the report, one line each, and only those.
+    missed = [(s, prior) for s, p in scenes.items() for prior, e in p.items() if e["ratio_measured"] > TARGETS[prior]]
+    assert [(m["scene"], m["prior"]) for m in out["summary"]["misses"]] == missed
+    assert "## Why a target is missed" in text and all(f"- {s}, {prior} prior: measured" in text for s, prior in missed)
+    assert "On the model's own data (below: no model error)" in text
     # Item 1's agreement over the designs, recomputed here from the table's own numbers.
     from scipy.stats import rankdata
 
