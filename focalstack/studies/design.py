@@ -533,8 +533,9 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            "prior), the model predicts it over the rule as: " + "; ".join(
                f"{scene} {r['predicted']:.3f} (measured {r['measured']:.3f})"
                for scene, r in summary["flat_optimum_seen_by_pilot"].items()) + ".\n",
-           "Agreement (issue 20, item 1: Spearman >= 0.8, within 30 %) of `predicted (stack)` with `measured` over "
-           "the designs of every scene: " + "; ".join(
+           "Agreement of `predicted (stack)` with `measured` over this study's designs of every scene, against "
+           "item 1's bounds (Spearman >= 0.8, within 30 %; item 1's own check is `tests/design/test_agreement.py`'s "
+           "eight designs per scene: the rule at 2 to 7 planes, uniform, perturbed and clustered): " + "; ".join(
                f"{prior} prior, {a['designs']} designs: Spearman {a['spearman']:.2f}, largest error "
                f"{100 * a['largest_error']:.0f} % ({'met' if a['met'] else 'not met'})"
                for prior, a in summary["agreement"].items()) + ".\n",
