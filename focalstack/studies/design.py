@@ -340,6 +340,14 @@ def verdicts(summary: dict[str, Any], key: str = "ratio_measured") -> dict[str, 
             "pilot_ratios": pilot}
 
 
+def spacing_verdict(ray_traced: float, model_data: float) -> str:
+    """Whether the flat prior's optimum beats the rule (ratios below 1), and by how much, on the ray-traced stacks
+    and on the model's own data."""
+    beaten = [f"by {100 * (1 - r):.0f} % {where}" for r, where in ((ray_traced, "ray traced"),
+                                                                   (model_data, "on the model's data")) if r < 1]
+    return "the rule is beaten " + " and ".join(beaten) if beaten else "the rule is not beaten"
+
+
 def verdict_sentence(v: dict[str, Any]) -> str:
     """Item 4's targets as the report states them, for one :func:`verdicts`."""
     def ratios(values: list[float]) -> str:
@@ -533,6 +541,11 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            "prior), the model predicts it over the rule as: " + "; ".join(
                f"{scene} {r['predicted']:.3f} (measured {r['measured']:.3f})"
                for scene, r in summary["flat_optimum_seen_by_pilot"].items()) + ".\n",
+           "Is equal angular spacing optimal without prior information (the original study's claim)? The flat "
+           "prior's optimum over the rule, on the ray-traced stacks and on the model's own data: " + "; ".join(
+               f"{scene} {e['flat']['ratio_measured']:.3f} and {e['flat']['ratio_model_measured']:.3f} "
+               f"({spacing_verdict(e['flat']['ratio_measured'], e['flat']['ratio_model_measured'])})"
+               for scene, e in compared.items() if "flat" in e) + ".\n",
            "Agreement of `predicted (stack)` with `measured` over this study's designs of every scene, against "
            "item 1's bounds (Spearman >= 0.8, within 30 %; item 1's own check is `tests/design/test_agreement.py`'s "
            "eight designs per scene: the rule at 2 to 7 planes, uniform, perturbed and clustered): " + "; ".join(

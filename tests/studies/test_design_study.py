@@ -9,7 +9,7 @@ from focalstack.design.expected_error import design_camera
 from focalstack.design.sampling import check_design
 from focalstack.scenes import load_scene
 from focalstack.studies import run_study
-from focalstack.studies.design import TARGETS, base_camera, misses, verdicts
+from focalstack.studies.design import TARGETS, base_camera, misses, spacing_verdict, verdicts
 from focalstack.studies.problems import render_spec
 from focalstack.studies.renders import explicit_design, explicit_distances, stack_dir
 
@@ -70,6 +70,10 @@ def test_misses_name_each_target_missed_and_the_part_that_moved_it():
     v = verdicts(compared, "ratio_model_measured")
     assert v["pilot_ratios"] == [0.9, 0.9] and v["pilot_at_most_0.85"] == 0 and v["pilot_never_5pc_worse"]
     assert v["flat_ratios"] == [0.95, 1.0] and v["flat_matches_or_beats"]
+    # the original study's claim, answered per scene from the flat optimum's two ratios
+    assert spacing_verdict(0.79, 0.77) == "the rule is beaten by 21 % ray traced and by 23 % on the model's data"
+    assert spacing_verdict(1.05, 0.80) == "the rule is beaten by 20 % on the model's data"
+    assert spacing_verdict(1.39, 1.0) == "the rule is not beaten"
 
 
 @pytest.mark.slow
@@ -138,6 +142,7 @@ def test_quick_design_study(tmp_path, drjit_threads):
     assert [(m["scene"], m["prior"]) for m in out["summary"]["misses"]] == missed
     assert "## Why a target is missed" in text and all(f"- {s}, {prior} prior: measured" in text for s, prior in missed)
     assert "On the model's own data (below: no model error)" in text
+    assert "Is equal angular spacing optimal without prior information" in text
     # Item 1's agreement over the designs, recomputed here from the table's own numbers.
     from scipy.stats import rankdata
 
