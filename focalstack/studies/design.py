@@ -426,7 +426,7 @@ SOLVE_VARIANTS = ("extended", "pilot_weights", "converged_em")
 TARGETS = {"pilot": 0.85, "flat": 1.0}
 
 
-def misses(compared: dict[str, Any]) -> list[dict[str, Any]]:
+def misses(compared: dict[str, Any], seen_by_pilot: dict[str, dict[str, float]] | None = None) -> list[dict[str, Any]]:
     """Why each scene and prior that misses its target (:data:`TARGETS`) does, measured.
 
     Each entry: the optimum over the rule as the optimiser predicted it (``optimised_for``), as the model predicts
@@ -437,7 +437,10 @@ def misses(compared: dict[str, Any]) -> list[dict[str, Any]]:
     rule's of that: the factor by which the part moved the measured ratio from the predicted one (1: the part is
     predicted alike on both designs), the larger in ``|log|`` being ``cause``; and the ratio on the model's own
     data (:func:`model_data`: ``model_measured``, ``model_predicted``), ``model_met`` where it meets the target: the
-    miss is then the forward model's error against ray tracing."""
+    miss is then the forward model's error against ray tracing. For the flat prior, with ``seen_by_pilot``
+    (:func:`flat_optimum_seen_by_pilot`), ``scene_predicted``: its optimum over the rule as the model predicts it
+    told the scene (the pilot prior), ``scene_foreseen`` where that misses the target too: the scene is not spread
+    evenly over 1/z, as the flat prior assumes."""
     out = []
     for scene, priors in compared.items():
         for prior, e in priors.items():
@@ -454,6 +457,9 @@ def misses(compared: dict[str, Any]) -> list[dict[str, Any]]:
                         "foreseen": bool(e["ratio_predicted_stack"] > TARGETS[prior]), **variants, "parts": parts,
                         "model_measured": e["ratio_model_measured"], "model_predicted": e["ratio_model_predicted"],
                         "model_met": bool(e["ratio_model_measured"] <= TARGETS[prior]),
+                        **({"scene_predicted": seen_by_pilot[scene]["predicted"],
+                            "scene_foreseen": bool(seen_by_pilot[scene]["predicted"] > TARGETS[prior])}
+                           if prior == "flat" and seen_by_pilot and scene in seen_by_pilot else {}),
                         "estimator": bool(min(variants.values()) <= TARGETS[prior]),
                         "cause": max(parts, key=lambda part: abs(np.log(parts[part]["shift"])))})
     return out
@@ -467,6 +473,9 @@ def miss_sentence(miss: dict[str, Any]) -> str:
             "given the stacks"
             + (": the model given the stacks' own noise and the truths' floors foresees the miss." if miss["foreseen"]
                else ".")
+            + (f" Told the scene (the pilot prior) the model predicts this design at {miss['scene_predicted']:.3f}x"
+               + (": it foresees the miss, the scene not being spread evenly over 1/z as the flat prior assumes."
+                  if miss["scene_foreseen"] else ".") if "scene_predicted" in miss else "")
             + " The estimator: with the pilot's "
             f"layer weights held {miss['pilot_weights']:.3f}x, with its EM run to convergence "
             f"({CONVERGED_EM_STEPS} steps) {miss['converged_em']:.3f}x: "
@@ -492,11 +501,12 @@ def parts_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
 
 def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) -> dict[str, Any]:
     compared = comparison(config, rows)
+    seen = flat_optimum_seen_by_pilot(rows)
     summary: dict[str, Any] = {"scenes": compared, "verdicts": verdicts(compared),
                                "model_data_verdicts": verdicts(compared, "ratio_model_measured"),
                                "agreement": agreement(compared),
-                               "flat_optimum_seen_by_pilot": flat_optimum_seen_by_pilot(rows),
-                               "extended": extended_rows(compared), "misses": misses(compared),
+                               "flat_optimum_seen_by_pilot": seen,
+                               "extended": extended_rows(compared), "misses": misses(compared, seen),
                                "solver": DEFAULT_SOLVER}
     shown = {k: v for k, v in config.items() if k not in ("render_data", "renders")}
     md = ["# The optimised design against the rule, by ray tracing\n", config_lines(shown), ""]

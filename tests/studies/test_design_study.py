@@ -59,11 +59,13 @@ def test_misses_name_each_target_missed_and_the_part_that_moved_it():
                       "flat": _entry(1.30, 0.95, {"signal": (0.5, 1.0), "noise": (1.0, 1.2)}, (1.2, 0.99))},
                 "b": {"pilot": _entry(1.10, 0.9, {"signal": (1.0, 1.1), "noise": (1.0, 0.5)}, (1.1, 1.2)),
                       "flat": _entry(1.00, 1.0, {"signal": (1, 1), "noise": (1, 1)}, (1, 1))}}
-    found = {(m["scene"], m["prior"]): m for m in misses(compared)}
+    found = {(m["scene"], m["prior"]): m for m in misses(compared, {"a": {"predicted": 1.2}, "b": {"predicted": 0.9}})}
     assert set(found) == {("a", "flat"), ("b", "pilot")}   # a/pilot at 0.80 <= 0.85, b/flat at 1.00 match the rule
     a, b = found["a", "flat"], found["b", "pilot"]
     assert a["parts"]["signal"]["shift"] == pytest.approx(2.0) and a["parts"]["noise"]["shift"] == pytest.approx(1.2)
     assert a["cause"] == "signal" and a["estimator"] and a["model_met"]   # converged EM 0.99, model's data 0.95 <= 1
+    assert a["scene_predicted"] == 1.2 and a["scene_foreseen"]   # told the scene, the model foresees a's flat miss
+    assert "scene_predicted" not in b                               # ... a question for the flat prior only
     assert b["cause"] == "noise" and b["parts"]["noise"]["shift"] == pytest.approx(0.5)
     assert not b["estimator"] and not b["model_met"]                   # 1.1, 1.2 and 0.9 all above 0.85
     assert a["target"] == TARGETS["flat"] == 1.0 and b["target"] == TARGETS["pilot"] == 0.85
