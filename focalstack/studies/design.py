@@ -87,6 +87,12 @@ NAME = "design"
 PRIORS = ("flat", "pilot")
 #: The designs of every scene: the rule's, and the optimum under each prior.
 DESIGNS = ("rule", *PRIORS)
+#: Item 4's targets on the optimum's max RE over the rule's, per prior (the pilot's on two scenes of three), and
+#: the most the pilot prior's optimum may lose on any scene.
+TARGETS = {"pilot": 0.85, "flat": 1.0}
+PILOT_WORST = 1.05
+#: The variants of the default solve :func:`error_parts` measures beside it, in the report's table.
+SOLVE_VARIANTS = ("extended", "pilot_weights", "converged_em")
 
 
 def configure(quick: bool, **options: Any) -> dict[str, Any]:
@@ -335,7 +341,7 @@ def verdicts(summary: dict[str, Any], key: str = "ratio_measured") -> dict[str, 
     pilot = [s["pilot"][key] for s in summary.values() if "pilot" in s]
     flat = [s["flat"][key] for s in summary.values() if "flat" in s]
     return {"pilot_at_most_0.85": sum(r <= TARGETS["pilot"] for r in pilot), "pilot_scenes": len(pilot),
-            "pilot_never_5pc_worse": bool(all(r <= 1.05 for r in pilot)),
+            "pilot_never_5pc_worse": bool(all(r <= PILOT_WORST for r in pilot)),
             "flat_matches_or_beats": bool(all(r <= TARGETS["flat"] for r in flat)), "flat_ratios": flat,
             "pilot_ratios": pilot}
 
@@ -420,13 +426,9 @@ def model_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
             for scene, priors in compared.items() for prior, e in priors.items()]
 
 
-#: The variants of the default solve :func:`error_parts` measures beside it, in the report's table.
-SOLVE_VARIANTS = ("extended", "pilot_weights", "converged_em")
-#: Item 4's targets on the optimum over the rule, per prior (the pilot's also holds on two scenes of three only).
-TARGETS = {"pilot": 0.85, "flat": 1.0}
 
-
-def misses(compared: dict[str, Any], seen_by_pilot: dict[str, dict[str, float]] | None = None) -> list[dict[str, Any]]:
+def misses(compared: dict[str, Any],
+           seen_by_pilot: dict[str, dict[str, float]] | None = None) -> list[dict[str, Any]]:
     """Why each scene and prior that misses its target (:data:`TARGETS`) does, measured.
 
     Each entry: the optimum over the rule as the optimiser predicted it (``optimised_for``), as the model predicts
