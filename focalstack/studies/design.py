@@ -291,13 +291,14 @@ def task(point: dict[str, Any]) -> dict[str, Any]:
 def model_data(point: dict[str, Any]) -> dict[str, Any]:
     """The design on the model's own data: the stack ``W A L`` of its ray-traced truth (the analytic forward model,
     its open cells: no model error) with the same detector noise, reconstructed by the default solver and scored
-    against that truth, which is its exact answer (no floor), beside the model's prediction for that stack per
-    prior. Where the ray-traced stacks miss the prediction and these do not, the forward model's error against ray
-    tracing on that design is the difference."""
+    against that truth, which is its exact answer (no floor), beside the trivial light field of that stack (every view
+    its S_ref / w_ref) and the model's prediction for that stack per prior. Where the ray-traced stacks miss the
+    prediction and these do not, the forward model's error against ray tracing on that design is the difference."""
     problem = make_problem({**point, "stack": "synth"})
     stack = noisy_focal_stack(problem, point["photons"], read_noise=point["read_noise"], seed=point["seed"])
     run = solve(problem, DEFAULT_SOLVER, stack=stack, curve="none")
     return {"max_re": run["max_re"],
+            "trivial_max_re": problem.max_re(trivial_lightfield(stack, margin=problem.operator.margin).data),
             "predicted": {name: expected_error_of_stack(stack, prior_of(point, point["scene"], name),
                                                         depths=problem.depths).max_re for name in PRIORS}}
 
@@ -319,6 +320,7 @@ def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, 
                               "trivial": row["trivial_max_re"], "predicted_parts": row["predicted_parts"][prior],
                               "measured_parts": row["measured_parts"], "floor": row["floor_max_re"],
                               "model_measured": row["model_data"]["max_re"],
+                              "model_trivial": row["model_data"]["trivial_max_re"],
                               "model_predicted": row["model_data"]["predicted"][prior]}
                      for design, row, distances, predicted in (
                          ("rule", rule, d["rule_distances"], d["rule_predicted"]),
@@ -414,13 +416,24 @@ def extended_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
     return rows
 
 
+def trivial_sentence(compared: dict[str, Any]) -> str:
+    """How many of the model's-data solves (one per scene and design) score no better than their trivial light
+    field, and which."""
+    solves = {(scene, design if design == "rule" else prior): e[design] for scene, priors in compared.items()
+              for prior, e in priors.items() for design in ("rule", "optimised")}
+    lost = [f"{scene} {design} ({x['model_measured']:.4f} against {x['model_trivial']:.4f})"
+            for (scene, design), x in solves.items() if x["model_measured"] >= x["model_trivial"]]
+    return (f"{len(lost)} of {len(solves)} solves on the model's data score no better than their trivial light field"
+            + (f": {', '.join(lost)}." if lost else "."))
+
+
 def model_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
     """One row per scene and prior: the rule's and the optimum's max RE on the model's own data
     (:func:`model_data`), measured and predicted, and the optimum over the rule of each, beside the ray-traced
     stacks' ratios."""
     return [{"scene": scene, "prior": prior,
              **{f"{design}_{key}": e[design][f"model_{key}"] for design in ("rule", "optimised")
-                for key in ("measured", "predicted")},
+                for key in ("measured", "predicted", "trivial")},
              "ratio_measured": e["ratio_model_measured"], "ratio_predicted": e["ratio_model_predicted"],
              "ray_traced_measured": e["ratio_measured"], "ray_traced_predicted": e["ratio_predicted_stack"]}
             for scene, priors in compared.items() for prior, e in priors.items()]
@@ -591,12 +604,14 @@ def report(config: dict[str, Any], rows: list[dict[str, Any]], directory: Path) 
            "The same designs on the model's own data: each design's stack `W A L` of its ray-traced truth (the "
            "analytic forward model through its open cells, no model error) with the same detector noise, "
            "reconstructed by the default solver and scored against that truth (its exact answer), beside the "
-           "model's prediction for that stack; the ray-traced stacks' ratios beside them:\n",
+           "model's prediction for that stack and that stack's trivial light field; the ray-traced stacks' ratios "
+           f"beside them. {trivial_sentence(compared)}\n",
            markdown_table(model_rows(compared),
-                          ["scene", "prior", "rule_measured", "rule_predicted", "optimised_measured",
-                           "optimised_predicted", "ratio_measured", "ratio_predicted", "ray_traced_measured",
-                           "ray_traced_predicted"],
-                          formats={f"{d}_{k}": ".4f" for d in ("rule", "optimised") for k in ("measured", "predicted")}
+                          ["scene", "prior", "rule_measured", "rule_predicted", "rule_trivial", "optimised_measured",
+                           "optimised_predicted", "optimised_trivial", "ratio_measured", "ratio_predicted",
+                           "ray_traced_measured", "ray_traced_predicted"],
+                          formats={f"{d}_{k}": ".4f" for d in ("rule", "optimised")
+                                   for k in ("measured", "predicted", "trivial")}
                           | {k: ".3f" for k in ("ratio_measured", "ratio_predicted", "ray_traced_measured",
                                                 "ray_traced_predicted")}),
            "",

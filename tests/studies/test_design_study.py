@@ -139,12 +139,17 @@ def test_quick_design_study(tmp_path, drjit_threads):
             assert all(0 < m < 10 for m in model)
             assert all(0 < e[d]["model_predicted"] < 10 for d in ("rule", "optimised"))
             assert e["ratio_model_measured"] == pytest.approx(model[1] / model[0])
+            assert all(0 < e[d]["model_trivial"] < 10 for d in ("rule", "optimised"))
     # Every target missed is explained in the report, one line each, and only those.
     missed = [(s, prior) for s, p in scenes.items() for prior, e in p.items() if e["ratio_measured"] > TARGETS[prior]]
     assert [(m["scene"], m["prior"]) for m in out["summary"]["misses"]] == missed
     assert "## Why a target is missed" in text and all(f"- {s}, {prior} prior: measured" in text for s, prior in missed)
     assert "On the model's own data (below: no model error)" in text
     assert "Is equal angular spacing optimal without prior information" in text
+    # every solve on the model's data beside its trivial light field: those that do not beat it are counted and named
+    solves = {(r["scene"], r["design"]): r["model_data"] for r in out["rows"]}
+    lost = sum(m["max_re"] >= m["trivial_max_re"] for m in solves.values())
+    assert f"{lost} of {len(solves)} solves on the model's data score no better than their trivial light field" in text
     # Item 1's agreement over the designs, recomputed here from the table's own numbers.
     from scipy.stats import rankdata
 
