@@ -200,16 +200,21 @@ def points(config: dict[str, Any]) -> list[dict[str, Any]]:
     return out
 
 
-def held_prior_fit(noisy: FocalStack, before: FocalStack, *, margin: int | None = None,
-                   iterations: int | None = None):
-    """``prior``'s fit of ``noisy`` (:func:`~focalstack.recon.priors.problem_fit`, the registry's settings, or
-    ``iterations`` EM steps) and the data of ``noisy`` and of ``before`` (the same stack before its detector noise),
-    both weighted as ``noisy`` is, on the reference grid: ``(fit, data, clean)``. Held, the fit is a linear map of
-    the data (:meth:`~focalstack.recon.priors.PriorFit.for_data`)."""
+def weighted_prior_problem(noisy: FocalStack, before: FocalStack, *, margin: int | None = None):
+    """The problem ``prior`` solves for ``noisy`` (:func:`~focalstack.recon.reconstruct.problem`) and the data of
+    ``before`` (the same stack before its detector noise) weighted as ``noisy``'s are, on the reference grid:
+    ``(problem, clean)``."""
     _, (prob, *_), record = weighted_problem(noisy, margin=margin)
     weights = np.asarray(record["data_weights"])[:, None, None]
-    clean = np.asarray(to_reference_grid(before).data, dtype=np.float64) * weights
-    return problem_fit(prob, iterations=iterations), prob.data, clean
+    return prob, np.asarray(to_reference_grid(before).data, dtype=np.float64) * weights
+
+
+def held_prior_fit(noisy: FocalStack, before: FocalStack, *, margin: int | None = None):
+    """``prior``'s fit of ``noisy`` (:func:`~focalstack.recon.priors.problem_fit`, the registry's settings) and the
+    data of ``noisy`` and of ``before`` (:func:`weighted_prior_problem`): ``(fit, data, clean)``. Held, the fit is a
+    linear map of the data (:meth:`~focalstack.recon.priors.PriorFit.for_data`)."""
+    prob, clean = weighted_prior_problem(noisy, before, margin=margin)
+    return problem_fit(prob), prob.data, clean
 
 
 def with_layer_weights(fit, scene: ScenePrior):
@@ -247,18 +252,19 @@ def error_parts(problem, stack, solved: np.ndarray, *, layer_prior: ScenePrior |
     before = replace(problem.focal_stack, data=np.maximum(problem.focal_stack.data, 0.0))
     with warnings.catch_warnings():  # as the default solve does: its warnings are not the split's
         warnings.simplefilter("ignore", SolverWarning)
-        fit, data, clean = held_prior_fit(stack, before, margin=problem.operator.margin)
-        whole, signal, noise = (layers_to_lightfield(fit.basis, finite_field_mean(fit, y)[0])
-                                for y in (data, clean, data - clean))
+        prob, clean = weighted_prior_problem(stack, before, margin=problem.operator.margin)
+        fit, data = problem_fit(prob), prob.data
+
+        def light_field(f, y: np.ndarray) -> np.ndarray:   # the finite-field posterior mean of fit f on data y
+            return layers_to_lightfield(f.basis, finite_field_mean(f, y)[0])
+
+        whole, signal, noise = (light_field(fit, y) for y in (data, clean, data - clean))
         parts = {"signal": problem.max_re(signal), "noise": problem.max_re(problem.truth + noise),
                  "consistency": float(np.abs(whole - solved).max() / max(np.abs(solved).max(), np.finfo(float).tiny)),
                  "extended": problem.max_re(fit.for_data(data).lightfield)}
         if layer_prior is not None:
-            held = with_layer_weights(fit, layer_prior)
-            parts["pilot_weights"] = problem.max_re(layers_to_lightfield(held.basis, finite_field_mean(held, data)[0]))
-        converged, *_ = held_prior_fit(stack, before, margin=problem.operator.margin, iterations=CONVERGED_EM_STEPS)
-        parts["converged_em"] = problem.max_re(layers_to_lightfield(converged.basis,
-                                                                    finite_field_mean(converged, data)[0]))
+            parts["pilot_weights"] = problem.max_re(light_field(with_layer_weights(fit, layer_prior), data))
+        parts["converged_em"] = problem.max_re(light_field(problem_fit(prob, iterations=CONVERGED_EM_STEPS), data))
     return parts
 
 
@@ -332,6 +338,9 @@ def comparison(config: dict[str, Any], rows: list[dict[str, Any]]) -> dict[str, 
             entry["ratio_measured"] = opt["max_re"] / rule["max_re"]
             for key in ("model_measured", "model_predicted"):
                 entry[f"ratio_{key}"] = entry["optimised"][key] / entry["rule"][key]
+            for key in SOLVE_VARIANTS:
+                entry[f"ratio_{key}"] = (entry["optimised"]["measured_parts"][key]
+                                         / entry["rule"]["measured_parts"][key])
             out[scene][prior] = entry
     return out
 
@@ -410,8 +419,8 @@ def extended_rows(compared: dict[str, Any]) -> list[dict[str, Any]]:
             row = {"scene": scene, "prior": prior, "rule": default[0], "optimised": default[1],
                    "ratio": default[1] / default[0]}
             for key in SOLVE_VARIANTS:
-                rule, optimised = (e[d]["measured_parts"][key] for d in ("rule", "optimised"))
-                row |= {f"rule_{key}": rule, f"optimised_{key}": optimised, f"ratio_{key}": optimised / rule}
+                row |= {f"{d}_{key}": e[d]["measured_parts"][key] for d in ("rule", "optimised")}
+                row[f"ratio_{key}"] = e[f"ratio_{key}"]
             rows.append(row)
     return rows
 
@@ -461,8 +470,7 @@ def misses(compared: dict[str, Any],
         for prior, e in priors.items():
             if e["ratio_measured"] <= TARGETS[prior]:
                 continue
-            variants = {key: e["optimised"]["measured_parts"][key] / e["rule"]["measured_parts"][key]
-                        for key in ("pilot_weights", "converged_em")}
+            variants = {key: e[f"ratio_{key}"] for key in ("pilot_weights", "converged_em")}
             parts = {part: {design: e[design]["measured_parts"][part] / e[design]["predicted_parts"][part]
                             for design in ("rule", "optimised")} for part in ("signal", "noise")}
             for q in parts.values():

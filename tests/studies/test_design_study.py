@@ -43,12 +43,11 @@ def _entry(ratio, model_ratio, parts, variants):
     estimator changed; ``model_ratio``: the optimum over the rule on the model's own data."""
     entry = {}
     for i, design in enumerate(("rule", "optimised")):
-        entry[design] = {"measured_parts": {"pilot_weights": 1.0 if i == 0 else variants[0],
-                                            "converged_em": 1.0 if i == 0 else variants[1],
-                                            **{part: q[i] * 0.01 for part, q in parts.items()}},
+        entry[design] = {"measured_parts": {part: q[i] * 0.01 for part, q in parts.items()},
                          "predicted_parts": {part: 0.01 for part in parts}}
     return entry | {"ratio_measured": ratio, "ratio_predicted": 0.8, "ratio_predicted_stack": 0.82,
-                    "ratio_model_measured": model_ratio, "ratio_model_predicted": 0.84}
+                    "ratio_model_measured": model_ratio, "ratio_model_predicted": 0.84,
+                    "ratio_pilot_weights": variants[0], "ratio_converged_em": variants[1]}
 
 
 def test_misses_name_each_target_missed_and_the_part_that_moved_it():
