@@ -56,11 +56,11 @@ from __future__ import annotations
 
 import numpy as np
 import scipy.fft as sfft
-from scipy.special import j1
+from scipy.special import j0, j1
 
 from focalstack.camera import shear_of_distance
 from focalstack.errors import FocalstackError
-from focalstack.recon.resample import plane_transfers
+from focalstack.recon.resample import plane_transfers, sinc_derivative
 from focalstack.threads import thread_count
 
 #: Fewest layers over the working range by default. Where its disparities span less than two spacings (the
@@ -97,6 +97,23 @@ def layer_disparities(camera, *, spacing: float | None = None, min_count: int = 
     return np.linspace(lo, hi, count)
 
 
+def layer_factors(centres: np.ndarray, disparities: np.ndarray, frequencies: np.ndarray) -> np.ndarray:
+    r""":math:`E` along one axis, ``(views, K, F)``: the phase of layer ``k``'s shift in the view at ``centres``
+    (view steps from the centre) times its cell's :math:`\mathrm{sinc}(s_k f)` (module docstring)."""
+    c = np.asarray(centres, dtype=float)[:, None, None]
+    s = np.asarray(disparities, dtype=float)[None, :, None]
+    return np.exp(-2j * np.pi * c * s * frequencies) * np.sinc(s * frequencies)
+
+
+def layer_factor_rates(centres: np.ndarray, disparities: np.ndarray, frequencies: np.ndarray) -> np.ndarray:
+    r""":math:`\partial E / \partial s_k` of :func:`layer_factors`, ``(views, K, F)`` [per pixel per view step]."""
+    c = np.asarray(centres, dtype=float)[:, None, None]
+    s = np.asarray(disparities, dtype=float)[None, :, None]
+    f = np.asarray(frequencies, dtype=float)
+    phase = np.exp(-2j * np.pi * c * s * f)
+    return phase * (-2j * np.pi * c * f * np.sinc(s * f) + f * sinc_derivative(s * f))
+
+
 def disc_transfer(diameter: np.ndarray, frequency: np.ndarray) -> np.ndarray:
     r"""Transfer function :math:`2 J_1(\pi\rho f)/(\pi\rho f)` of a uniform disc blur of diameter ``rho`` [pixels].
 
@@ -108,22 +125,39 @@ def disc_transfer(diameter: np.ndarray, frequency: np.ndarray) -> np.ndarray:
     return np.where(arg > 1e-8, 2.0 * j1(safe) / safe, 1.0)
 
 
+def disc_transfer_rate(diameter: np.ndarray, frequency: np.ndarray) -> np.ndarray:
+    r""":math:`\partial/\partial\rho` of :func:`disc_transfer` [per pixel]: with :math:`x = \pi\rho f`,
+    :math:`\frac{d}{dx} \frac{2 J_1(x)}{x} = -\frac{2 J_2(x)}{x}`, so :math:`-2\pi f\,J_2(x)/x`
+    (0 at :math:`x = 0`, where the transfer is flat in ``rho``)."""
+    f = np.asarray(frequency, dtype=float)
+    arg = np.pi * np.asarray(diameter, dtype=float) * f
+    safe = np.where(arg > 1e-3, arg, 1.0)
+    j2 = 2.0 * j1(safe) / safe - j0(safe)   # the recurrence: scipy's j0, j1 are ten times faster than jv(2, .)
+    return np.where(arg > 1e-3, -2.0 * np.pi * f * j2 / safe, -np.pi * f * arg / 4)   # J_2(x) = x^2/8 + O(x^4)
+
+
 def plane_disparities(camera, plane_distances: np.ndarray) -> np.ndarray:
     r"""Each plane's own disparity :math:`\sigma_i = b_i\,du/dx` [pixels per view step]: a layer at it is sharp there."""
     return shear_of_distance(camera.reference_distance, np.asarray(plane_distances, dtype=float)) * camera.du \
         / camera.pixel_pitch
 
 
+def disc_offsets(camera, plane_distances: np.ndarray, disparities: np.ndarray) -> np.ndarray:
+    r""":math:`(s_k - \sigma_i)\,D/du` [pixels], ``(N, K)``: the signed diameter of the disc blur of layer ``k`` on
+    plane ``i`` (:func:`disc_stack` takes its size)."""
+    return (np.asarray(disparities, dtype=float)[None, :] - plane_disparities(camera, plane_distances)[:, None]) \
+        * (camera.aperture_diameter / camera.du)
+
+
 def disc_stack(camera, plane_distances: np.ndarray, weights: np.ndarray, disparities: np.ndarray,
                radius: np.ndarray) -> np.ndarray:
     r"""The stack of unit layers through the aperture disc, :math:`w_i\,2 J_1(\pi\rho_{ik} f)/(\pi\rho_{ik} f)`.
 
-    :math:`\rho_{ik} = |s_k - \sigma_i|\,D/du` pixels (module docstring) for the planes at ``plane_distances``
-    of detection weights ``weights`` and the layers at ``disparities``; ``radius`` the radial frequencies
-    [cycles per pixel], of any shape. Returns ``radius.shape + (N, K)``.
+    :math:`\rho_{ik} = |s_k - \sigma_i|\,D/du` pixels (module docstring, :func:`disc_offsets`) for the planes at
+    ``plane_distances`` of detection weights ``weights`` and the layers at ``disparities``; ``radius`` the radial
+    frequencies [cycles per pixel], of any shape. Returns ``radius.shape + (N, K)``.
     """
-    blur = np.abs(np.asarray(disparities, dtype=float)[None, :] - plane_disparities(camera, plane_distances)[:, None]) \
-        * (camera.aperture_diameter / camera.du)                                                    # (N, K) pixels
+    blur = np.abs(disc_offsets(camera, plane_distances, disparities))                           # (N, K) pixels
     radius = np.asarray(radius, dtype=float)[..., None, None]
     return np.asarray(weights, dtype=float)[:, None] * disc_transfer(blur, radius)
 
@@ -149,8 +183,7 @@ class LayerBasis:
         nv, nu = cam.views
         pc = np.arange(nu) - (nu - 1) / 2
         qc = np.arange(nv) - (nv - 1) / 2
-        self.ex = np.exp(-2j * np.pi * pc[:, None, None] * s[None, :, None] * fx) * np.sinc(s[:, None] * fx)
-        self.ey = np.exp(-2j * np.pi * qc[:, None, None] * s[None, :, None] * fy) * np.sinc(s[:, None] * fy)
+        self.ex, self.ey = layer_factors(pc, s, fx), layer_factors(qc, s, fy)
         n = operator.plane_distances.size
         if operator.aperture == "disc":
             radius = np.hypot(fy[:, None], fx[None, :]).reshape(-1)

@@ -147,6 +147,27 @@ def box_kernel(shear: float | np.ndarray, cell_centre: float | np.ndarray, *, ce
     return _triangle_mean(n + centre - half, n + centre + half)
 
 
+def box_kernel_rate(shear: float | np.ndarray, cell_centre: float | np.ndarray, *, cell_pitch: float,
+                    pixel_pitch: float, reach: int) -> np.ndarray:
+    r""":math:`\partial g[n] / \partial b` of :func:`box_kernel` (same arguments and shape).
+
+    :math:`g` is the mean of :math:`\Lambda` over ``[lo, hi]`` (``lo, hi = n + b u_p/dx \mp |b|\,du/(2 dx)``), so
+    :math:`dg = [(\Lambda(hi) - g)\,d\,hi - (\Lambda(lo) - g)\,d\,lo] / (hi - lo)`. At ``b = 0`` the kernel
+    has a kink (it grows as :math:`|b|`); its two one-sided derivatives differ and 0 is returned.
+    """
+    b = np.asarray(shear, dtype=float)[..., None]
+    u = np.asarray(cell_centre, dtype=float)[..., None] / pixel_pitch
+    half = np.abs(b) * cell_pitch / (2 * pixel_pitch)
+    n = np.arange(-reach, reach + 1, dtype=float)
+    lo, hi = n + b * u - half, n + b * u + half
+    mean = _triangle_mean(lo, hi)
+    spread = np.sign(b) * cell_pitch / (2 * pixel_pitch)      # d half / d b
+    width = hi - lo
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rate = ((_triangle(hi) - mean) * (u + spread) - (_triangle(lo) - mean) * (u - spread)) / width
+    return np.where(width > 0, rate, 0.0)
+
+
 # ---------------------------------------------------------------------- the operator
 class FocalStackOperator(LinearOperator):
     r"""``S = W A L``: light field on the reference grid to focal stack (synthetic form).

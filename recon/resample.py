@@ -118,26 +118,72 @@ def to_reference_grid(stack: FocalStack) -> FocalStack:
     return FocalStack(out, cam, "matched", stack.provenance, {**stack.extra, "resampled": note})
 
 
-def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, keep: slice = slice(None)) -> np.ndarray:
+def sinc_derivative(t: np.ndarray) -> np.ndarray:
+    r""":math:`\frac{d}{dt}\mathrm{sinc}(t) = (\cos\pi t - \mathrm{sinc}\,t)/t` of NumPy's normalised sinc
+    (0 at ``t = 0``)."""
+    t = np.asarray(t, dtype=float)
+    safe = np.where(t != 0, t, 1.0)
+    return np.where(t != 0, (np.cos(np.pi * safe) - np.sinc(safe)) / safe, 0.0)
+
+
+def _overlap_rate(n: int, magnification: float) -> np.ndarray:
+    """``dO[k, j]/dM`` of :func:`_overlap`: each physical edge ``M e`` that bounds the shared length moves at ``e``."""
+    edges = np.arange(n + 1) - n / 2
+    ref_lo, ref_hi = edges[:-1, None], edges[1:, None]
+    phys_lo, phys_hi = magnification * edges[None, :-1], magnification * edges[None, 1:]
+    rate = np.where(phys_hi < ref_hi, edges[None, 1:], 0.0) - np.where(phys_lo > ref_lo, edges[None, :-1], 0.0)
+    return np.where(_overlap(n, magnification) > 0, rate, 0.0)
+
+
+def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, keep: slice = slice(None), *,
+                        derivative: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     r"""Mean transfer function of :func:`box_resampling_matrix` over pixels ``keep`` (default all ``n``).
 
     A physical pixel of a plane with magnification ``M`` averages the image over ``M`` reference
     pixels and the resampling averages those again, so a reference pixel ``k`` answers
     :math:`e^{2\pi i f x}` with :math:`\mathrm{sinc}(Mf) \sum_j R_{kj} e^{2\pi i f c_j}` against the
-    model's :math:`\mathrm{sinc}(f)\,e^{2\pi i f x_k}` (``c_j`` the physical pixel's centre). The ratio,
+    model's :math:`\mathrm{sinc}(f)\,e^{2\pi i f x_k}` (``c_j = M x_j`` the physical pixel's centre). The ratio,
     averaged over the kept pixels (real part: the grids are symmetric about the axis), is 1 for
     ``M = 1`` and about :math:`\mathrm{sinc}(Mf)` once the grids' phase drifts across the kept pixels.
-    ``frequencies`` in cycles per reference pixel.
+    ``frequencies`` in cycles per reference pixel. With ``derivative``, also its derivative in ``M``
+    (the overlaps' edges, the centres and the physical pixel's sinc all move with ``M``; exact between the
+    magnifications at which two pixel edges meet, where the overlap has a kink).
     """
-    r = box_resampling_matrix(n, magnification)[keep]
+    overlap, rate = _overlap(n, magnification), _overlap_rate(n, magnification)
+    covered = overlap.sum(axis=1, keepdims=True)
+    r = (overlap / covered)[keep]
     x = np.arange(n) - (n - 1) / 2
-    centres = magnification * x
+    f = np.asarray(frequencies, dtype=float)
+    inward = np.exp(-2j * np.pi * np.outer(x[keep], f))
+    outward = np.exp(2j * np.pi * np.outer(magnification * x, f))
     # sum_j R_kj exp(2 pi i f (c_j - x_k)), averaged over k: one matrix product per axis.
-    response = (np.exp(-2j * np.pi * np.outer(x[keep], frequencies))
-                * (r @ np.exp(2j * np.pi * np.outer(centres, frequencies)))).mean(axis=0).real
-    with np.errstate(invalid="ignore", divide="ignore"):
-        ratio = np.sinc(magnification * frequencies) * response / np.sinc(frequencies)
-    return np.where(np.abs(np.sinc(frequencies)) > 1e-6, ratio, 0.0)
+    response = (inward * (r @ outward)).mean(axis=0).real
+    valid = np.abs(np.sinc(f)) > 1e-6
+    model = np.where(valid, np.sinc(f), 1.0)
+    ratio = np.where(valid, np.sinc(magnification * f) * response / model, 0.0)
+    if not derivative:
+        return ratio
+    r_rate = (rate / covered - overlap * rate.sum(axis=1, keepdims=True) / covered**2)[keep]
+    response_rate = (inward * (r_rate @ outward + r @ (outward * 2j * np.pi * np.outer(x, f)))).mean(axis=0).real
+    ratio_rate = (f * sinc_derivative(magnification * f) * response
+                  + np.sinc(magnification * f) * response_rate) / model
+    return ratio, np.where(valid, ratio_rate, 0.0)
+
+
+def axis_transfers(magnifications: np.ndarray, n: int, frequencies: np.ndarray, keep: slice = slice(None), *,
+                   derivative: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """:func:`resampling_transfer` along one axis of ``n`` pixels for every plane, ``(N, F)``; a plane of
+    magnification 1 (the reference plane, not resampled) gets 1 (and a derivative of 0: its magnification
+    ``F_ref/F_ref`` does not change). With ``derivative``, also the derivatives in ``M``."""
+    m = np.asarray(magnifications, dtype=float)
+    f = np.asarray(frequencies, dtype=float)
+    values, rates = np.ones((m.size, f.size)), np.zeros((m.size, f.size))
+    for i in np.flatnonzero(np.abs(m - 1.0) > 1e-12):
+        if derivative:
+            values[i], rates[i] = resampling_transfer(n, float(m[i]), f, keep, derivative=True)
+        else:
+            values[i] = resampling_transfer(n, float(m[i]), f, keep)
+    return (values, rates) if derivative else values
 
 
 def plane_transfers(magnifications: np.ndarray, resolution: tuple[int, int], fy: np.ndarray, fx: np.ndarray, *,
@@ -145,12 +191,9 @@ def plane_transfers(magnifications: np.ndarray, resolution: tuple[int, int], fy:
     """:func:`resampling_transfer` of every plane of a physical-grid stack on a frequency grid: ``(N, F_y, F_x)``.
 
     ``magnifications`` are the planes' ``F_ref / F_i`` on a ``resolution`` = ``(n_y, n_x)`` grid, averaged
-    over the pixels ``keep`` per axis; a plane of magnification 1 (the reference plane) is not resampled
-    and gets 1. ``fy``, ``fx`` in cycles per reference pixel.
+    over the pixels ``keep`` per axis (:func:`axis_transfers`); a plane of magnification 1 (the reference
+    plane) is not resampled and gets 1. ``fy``, ``fx`` in cycles per reference pixel.
     """
     (ny, nx), (keep_y, keep_x) = resolution, keep
-    out = np.ones((len(magnifications), fy.size, fx.size))
-    for i, m in enumerate(np.asarray(magnifications, dtype=float)):
-        if abs(m - 1.0) > 1e-12:
-            out[i] = resampling_transfer(ny, m, fy, keep_y)[:, None] * resampling_transfer(nx, m, fx, keep_x)[None, :]
-    return out
+    return axis_transfers(magnifications, ny, fy, keep_y)[:, :, None] \
+        * axis_transfers(magnifications, nx, fx, keep_x)[:, None, :]

@@ -64,6 +64,10 @@ def _scene_prior(depths, pilot, contrast, exponent):
     return ScenePrior(depth, contrast=contrast, spectral_exponent=exponent)
 
 
+#: Plane displacement [m] of the table's sensitivity column.
+SENSITIVITY_STEP = 10e-6
+
+
 def _table(label, distances, result, focal_length):
     import numpy as np
 
@@ -73,9 +77,13 @@ def _table(label, distances, result, focal_length):
     click.echo(f"{label}: predicted max RE {result.max_re:.4f} (mean {result.mean_re:.4f}); at its depth "
                f"{result.depths[worst] * 1e3:.1f} mm, {result.signal_re[worst]:.4f} from the scene lost on noise-free data "
                f"and {result.noise_re[worst]:.4f} from the noise")
-    click.echo(f"{'plane':>5}  {'image distance [mm]':>19}  {'focus distance [mm]':>19}")
+    # The model's derivative at the worst depth: how far the max RE moves if one plane is placed 10 um deeper.
+    slope = None if result.re_jacobian is None else result.re_jacobian[worst] * SENSITIVITY_STEP
+    header = f"{'plane':>5}  {'image distance [mm]':>19}  {'focus distance [mm]':>19}"
+    click.echo(header + ("" if slope is None else f"  {'max RE per +10 um':>17}"))
     for i, (d, z) in enumerate(zip(distances, object_distance(focal_length, np.asarray(distances)))):
-        click.echo(f"{i + 1:>5}  {d * 1e3:>19.5f}  {z * 1e3:>19.2f}")
+        row = f"{i + 1:>5}  {d * 1e3:>19.5f}  {z * 1e3:>19.2f}"
+        click.echo(row + ("" if slope is None else f"  {slope[i]:>+17.2e}"))
 
 
 @common_options
@@ -87,7 +95,8 @@ def _table(label, distances, result, focal_length):
 @click.option("--rule", type=click.Choice(RULES), default="fourier", show_default=True,
               help="Equal Fourier-slice angles or equal image-distance steps.")
 @click.option("--optimise", is_flag=True,
-              help="Plane distances minimising the predicted max refocusing error (derivative-free search).")
+              help="Plane distances minimising the predicted max refocusing error (L-BFGS on the model's analytic "
+                   "gradient).")
 @click.option("--target-re", type=Real(0), help="The fewest planes whose predicted max RE is at most this.")
 @click.option("--max-planes", type=Count(1, 32), default=8, show_default=True, help="Most planes --target-re tries.")
 @click.option("--photons", type=Real(0, 1e15), default=1000.0, show_default=True,
@@ -100,6 +109,12 @@ def _table(label, distances, result, focal_length):
                    "record the same image (it limits how many planes fit).")
 @click.option("--layers", type=Count(1, 1000), default=1, show_default=True,
               help="Graphene layers per transparent plane.")
+@click.option("--max-layers", type=Count(1, 1000),
+              help="With --optimise: also choose the graphene layers per transparent plane, 1 to this many (the "
+                   "same on every plane).")
+@click.option("--aperture-range", type=(DISTANCE, DISTANCE), metavar="MIN MAX",
+              help="With --optimise: also choose the aperture diameter [m] in this range, the photon budget scaled "
+                   "by (D / D_camera)^2 (the same scene and exposure).")
 @click.option("--depths", type=click.Path(dir_okay=False),
               help="Prior over the scene's depths: a depth map (.exr) or a text file of depths [m] "
                    "(one column) or depths and weights (two). Default: flat in 1/z over the working range.")
@@ -118,7 +133,7 @@ def _table(label, distances, result, focal_length):
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (metres, radians).")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Draw the sector and the slices (and RE) to this PNG.")
 def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_planes, photons, read_noise, min_gap,
-           layers, depths, from_stack, scene, aperture, pixel_pitch, resolution, views, contrast, exponent, predict,
+           layers, max_layers, aperture_range, depths, from_stack, scene, aperture, pixel_pitch, resolution, views, contrast, exponent, predict,
            as_json, plot) -> None:
     """Place detector planes for objects between NEAR and FAR (DESIGN.md section 4).
 
@@ -129,6 +144,11 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
     """
     if optimise and target_re is not None:
         raise FocalstackError("give --optimise or --target-re, not both")
+    searched = max_layers is not None or aperture_range is not None
+    if searched and not optimise:
+        raise FocalstackError("--max-layers and --aperture-range choose them with --optimise: add it")
+    if max_layers is not None and layers != 1:
+        raise FocalstackError("give --layers (a given count) or --max-layers (the count chosen), not both")
     if target_re is None and n_planes is None:
         raise click.UsageError("Missing option '--planes' (or --target-re X)")
     modelled = optimise or target_re is not None or predict or depths or from_stack
@@ -152,21 +172,27 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
         _target(cam, prior, target_re, photons, read_noise, max_planes, min_gap, layers, as_json, plot)
         return
     from focalstack.design.figures import plot_design
-    from focalstack.design.optimise import optimise_planes
+    from focalstack.design.optimise import optimise_design, optimise_planes
     from focalstack.design.optimise import predict as predict_design
 
     near, far = cam.working_range
+    search = None
     if optimise:
-        result = optimise_planes(cam, n_planes, prior, photons=photons, read_noise=read_noise, min_gap=min_gap,
-                                 layers=layers)
+        if searched:
+            search = optimise_design(cam, n_planes, prior, photons=photons, read_noise=read_noise, min_gap=min_gap,
+                                     max_layers=max_layers or 1, aperture_range=aperture_range)
+            result = search.best
+        else:
+            result = optimise_planes(cam, n_planes, prior, photons=photons, read_noise=read_noise, min_gap=min_gap,
+                                     layers=layers)
         designs = {"optimised": result.optimised, "Fourier rule": result.rule}
         out = {"rule": "optimised", "focal_length": cam.focal_length, "near": near, "far": far,
                "photons": photons, "read_noise": read_noise, "layers": layers, "prior": prior.to_dict(),
-               **result.to_dict()}
+               **(result.to_dict() if search is None else search.to_dict())}
     else:
         placement = place_planes(cam.focal_length, near, far, n_planes, rule=rule)
         predicted = predict_design(cam, placement.distances, prior, photons=photons, read_noise=read_noise,
-                                   layers=layers)
+                                   layers=layers, jacobian=True)
         designs = {f"{rule} rule": predicted}
         out = {**placement.to_dict(), "photons": photons, "read_noise": read_noise, "layers": layers,
                "prior": prior.to_dict(), "predicted": predicted.to_dict()}
@@ -178,10 +204,17 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
     click.echo(f"f = {cam.focal_length * 1e3:.2f} mm, D = {cam.aperture_diameter * 1e3:.3g} mm, objects "
                f"{near * 1e3:.1f} mm to {far * 1e3:.1f} mm, {photons:g} photons, read noise {read_noise:g} e-, "
                f"prior {prior.to_dict()['depth'] or 'flat in 1/z'}")
+    if search is not None:
+        click.echo(f"{'layers':>6}  {'aperture [mm]':>13}  {'photons':>9}  {'optimised max RE':>16}  {'rule max RE':>11}")
+        for t in search.trials:
+            click.echo(f"{t['layers']:>6}  {t['aperture_diameter'] * 1e3:>13.3f}  {t['photons']:>9.4g}  "
+                       f"{t['max_re']:>16.4f}  {t['rule_max_re']:>11.4f}")
+        click.echo(f"chosen: {search.layers} graphene layer(s) per transparent plane, D = "
+                   f"{search.aperture_diameter * 1e3:.3f} mm, {search.photons:.4g} photons")
     for label, result_ in designs.items():
         _table(label, result_.distances, result_, cam.focal_length)
     if optimise:
-        click.echo(f"({result.evaluations} model evaluations, Nelder-Mead; planes at least "
+        click.echo(f"({result.evaluations} model evaluations with their gradients, L-BFGS; planes at least "
                    f"{result.constraints['min_gap'] * 1e6:.1f} um apart)")
     if plot:
         click.echo(f"plot: {plot}")

@@ -95,12 +95,20 @@ from focalstack.camera import APERTURES, Camera, Plane, aperture_reach, kernel_r
 from focalstack.checks import choice, integer, number
 from focalstack.errors import FocalstackError
 from focalstack.placement import image_distance
-from focalstack.recon.layers import disc_stack, layer_disparities
+from focalstack.recon.layers import (
+    disc_offsets,
+    disc_stack,
+    disc_transfer,
+    disc_transfer_rate,
+    layer_disparities,
+    layer_factor_rates,
+    layer_factors,
+)
 from focalstack.recon.metrics import sweep_depths
-from focalstack.recon.operators import box_kernel
-from focalstack.recon.priors import capped_prior, spatial_spectrum
+from focalstack.recon.operators import box_kernel, box_kernel_rate
+from focalstack.recon.priors import MAX_SNR, capped_prior, spatial_spectrum
 from focalstack.recon.regularisation import frequency_multiplicity
-from focalstack.recon.resample import plane_transfers
+from focalstack.recon.resample import axis_transfers, sinc_derivative
 from focalstack.threads import thread_count
 
 #: Default spectral exponent (the evidence picks 1.5 on the disks, 2 on the room).
@@ -370,39 +378,47 @@ def layer_spectra(camera: Camera, image: np.ndarray, depth: np.ndarray) -> np.nd
 
 
 # ---------------------------------------------------------------------- the per-frequency matrices
-def _layer_factors(views: int, centres: np.ndarray, disparities: np.ndarray, freqs: np.ndarray) -> np.ndarray:
-    """``E`` along one axis: ``(views, K, F)``: phase of the layer's shift in each view times the cell's sinc."""
-    s = disparities
-    return np.exp(-2j * np.pi * centres[:, None, None] * s[None, :, None] * freqs) * np.sinc(s[:, None] * freqs)
-
-
-def _kernel_spectra(camera: Camera, distances: np.ndarray, coords: np.ndarray, freqs: np.ndarray) -> np.ndarray:
-    """DTFT of the box kernels of :func:`~focalstack.recon.operators.box_kernel`: ``(P, cells, F)``."""
-    shears = shear_of_distance(camera.reference_distance, distances)
-    reach = kernel_reach(shears, aperture_reach(camera), camera.pixel_pitch)
-    taps = box_kernel(shears[:, None], coords[None, :], cell_pitch=camera.du, pixel_pitch=camera.pixel_pitch,
-                      reach=reach)                                             # (P, cells, 2r+1)
+def _kernel_spectra(camera: Camera, shears: np.ndarray, reach: int, coords: np.ndarray, freqs: np.ndarray, *,
+                    rate: bool = False) -> np.ndarray:
+    """DTFT of the box kernels of :func:`~focalstack.recon.operators.box_kernel` (with ``rate``, of their derivatives
+    in the shear, :func:`~focalstack.recon.operators.box_kernel_rate`): ``(P, cells, F)``."""
+    kernel = box_kernel_rate if rate else box_kernel
+    taps = kernel(shears[:, None], coords[None, :], cell_pitch=camera.du, pixel_pitch=camera.pixel_pitch,
+                  reach=reach)                                                 # (P, cells, 2r+1)
     n = np.arange(-reach, reach + 1)
     return np.einsum("pcn,nf->pcf", taps, np.exp(-2j * np.pi * n[:, None] * freqs[None, :]), optimize=True)
 
 
 class LayerMatrices:
-    """``M(f) = sum_(q,p) open  w_i/n_open Ky[i,q] Kx[i,p] Ey[q,k] Ex[p,k]`` for planes ``i``, row by row of ``f_y``."""
+    """``M(f) = sum_(q,p) open  w_i/n_open Ky[i,q] Kx[i,p] Ey[q,k] Ex[p,k]`` for rows ``i`` (planes, or refocused
+    images) at image ``distances``, row by row of ``f_y``; with ``rates``, also its derivatives in the rows' shears
+    and the layers' disparities (:meth:`tangent`)."""
 
     def __init__(self, camera: Camera, distances: np.ndarray, weights: np.ndarray, disparities: np.ndarray,
-                 fy: np.ndarray, fx: np.ndarray) -> None:
+                 fy: np.ndarray, fx: np.ndarray, *, rates: bool = False) -> None:
         nv, nu = camera.views
         pc, qc = np.arange(nu) - (nu - 1) / 2, np.arange(nv) - (nv - 1) / 2
-        ky = _kernel_spectra(camera, distances, camera.v_coords, fy) * (weights / camera.n_open)[:, None, None]
-        kx = _kernel_spectra(camera, distances, camera.u_coords, fx)
-        ey, ex = _layer_factors(nv, qc, disparities, fy), _layer_factors(nu, pc, disparities, fx)
-        self.rows = []
+        shears = shear_of_distance(camera.reference_distance, distances)
+        reach = kernel_reach(shears, aperture_reach(camera), camera.pixel_pitch)
+        scale = (np.asarray(weights, dtype=float) / camera.n_open)[:, None, None]
+        ky = _kernel_spectra(camera, shears, reach, camera.v_coords, fy) * scale
+        kx = _kernel_spectra(camera, shears, reach, camera.u_coords, fx)
+        ey, ex = layer_factors(qc, disparities, fy), layer_factors(pc, disparities, fx)
+        if rates:
+            dky = _kernel_spectra(camera, shears, reach, camera.v_coords, fy, rate=True) * scale
+            dkx = _kernel_spectra(camera, shears, reach, camera.u_coords, fx, rate=True)
+            dey, dex = layer_factor_rates(qc, disparities, fy), layer_factor_rates(pc, disparities, fx)
+        self.rows, self.rates = [], []
         for q in range(nv):
             ps = np.flatnonzero(camera.open_cells[q])
             if ps.size == 0:
                 continue
             along_x = np.einsum("ipx,pkx->ikx", kx[:, ps], ex[ps], optimize=True)   # (P, K, Fx)
             self.rows.append((ky[:, q, None, :] * ey[q][None], along_x))             # (P, K, Fy), (P, K, Fx)
+            if rates:   # per unit rate of each row's shear, and of each layer's disparity
+                self.rates.append((dky[:, q, None, :] * ey[q][None], ky[:, q, None, :] * dey[q][None],
+                                   np.einsum("ipx,pkx->ikx", dkx[:, ps], ex[ps], optimize=True),
+                                   np.einsum("ipx,pkx->ikx", kx[:, ps], dex[ps], optimize=True)))
 
     def block(self, y: slice) -> np.ndarray:
         """``(Fy_block, Fx, P, K)``."""
@@ -411,23 +427,66 @@ class LayerMatrices:
             out = out + along_y[:, :, y, None] * along_x[:, :, None, :]
         return np.moveaxis(out, (0, 1), (-2, -1))
 
+    def tangent(self, y: slice, shear_rate: np.ndarray, disparity_rate: np.ndarray) -> np.ndarray:
+        """The derivative of :meth:`block` when the rows' shears move at ``shear_rate`` ``(P,)`` and the layers'
+        disparities at ``disparity_rate`` ``(K,)``: ``(Fy_block, Fx, P, K)`` (the product rule over the four
+        factors)."""
+        b = np.asarray(shear_rate, dtype=float)[:, None, None]
+        s = np.asarray(disparity_rate, dtype=float)[None, :, None]
+        out = 0
+        for (along_y, along_x), (y_shear, y_layer, x_shear, x_layer) in zip(self.rows, self.rates):
+            d_y = (b * y_shear[:, :, y] + s * y_layer[:, :, y])[..., None] * along_x[:, :, None, :]
+            d_x = along_y[:, :, y, None] * (b * x_shear + s * x_layer)[:, :, None, :]
+            out = out + d_y + d_x
+        return np.moveaxis(out, (0, 1), (-2, -1))
+
 
 class DiscMatrices:
     """The layers through the aperture disc (:func:`~focalstack.recon.layers.disc_stack`, the ``"disc"`` basis of
-    :mod:`focalstack.recon.layers`), row by row of ``f_y``; with ``physical``, each plane's resampling blur too."""
+    :mod:`focalstack.recon.layers`), row by row of ``f_y``; with ``physical``, each plane's resampling blur too;
+    with ``rates``, its derivatives (:meth:`tangent`)."""
 
     def __init__(self, camera: Camera, distances: np.ndarray, weights: np.ndarray, disparities: np.ndarray,
-                 fy: np.ndarray, fx: np.ndarray, *, physical: bool = False) -> None:
+                 fy: np.ndarray, fx: np.ndarray, *, physical: bool = False, rates: bool = False) -> None:
         self.camera, self.distances, self.weights, self.disparities = camera, distances, weights, disparities
         self.radius = np.hypot(fy[:, None], fx[None, :])
-        magnifications = camera.reference_distance / np.asarray(distances, dtype=float)
-        self.transfers = np.moveaxis(plane_transfers(magnifications, camera.resolution, fy, fx), 0, -1) \
-            if physical else None                                                              # (Fy, Fx, N)
+        self.offsets = disc_offsets(camera, distances, disparities)                              # (N, K) pixels
+        self.transfers = self.axes = None
+        self.cached = (None, None, None)
+        if physical:    # per axis, (N, F) each, with their derivatives in the magnification for ``rates``
+            magnifications = camera.reference_distance / np.asarray(distances, dtype=float)
+            ny, nx = camera.resolution
+            axes = [axis_transfers(magnifications, n, f, derivative=True) if rates
+                    else (axis_transfers(magnifications, n, f), None) for n, f in ((ny, fy), (nx, fx))]
+            (ty, _), (tx, _) = axes
+            self.transfers = np.moveaxis(ty[:, :, None] * tx[:, None, :], 0, -1)                  # (Fy, Fx, N)
+            self.axes = axes if rates else None
 
     def block(self, y: slice) -> np.ndarray:
         """``(Fy_block, Fx, P, K)``."""
         b = disc_stack(self.camera, self.distances, self.weights, self.disparities, self.radius[y]).astype(complex)
         return b if self.transfers is None else b * self.transfers[y][..., None]
+
+    def tangent(self, y: slice, shear_rate: np.ndarray, disparity_rate: np.ndarray) -> np.ndarray:
+        r"""The derivative of :meth:`block` when the planes' shears :math:`b_i` move at ``shear_rate`` ``(N,)`` and the
+        layers' disparities at ``disparity_rate`` ``(K,)``: the blur :math:`\rho_{ik} = |s_k - b_i du/dx| D/du`
+        moves the disc's transfer, and the magnification :math:`M_i = 1 + b_i` the resampling's."""
+        cam = self.camera
+        b = np.asarray(shear_rate, dtype=float)
+        rho_rate = np.sign(self.offsets) * (np.asarray(disparity_rate, dtype=float)[None, :]
+                                            - b[:, None] * cam.du / cam.pixel_pitch) * (cam.aperture_diameter / cam.du)
+        if self.cached[0] != (y.start, y.stop):     # the transfers and their slopes: one block, every tangent
+            radius, w = self.radius[y][..., None, None], np.asarray(self.weights, dtype=float)[:, None]
+            self.cached = ((y.start, y.stop), w * disc_transfer(np.abs(self.offsets), radius),
+                           w * disc_transfer_rate(np.abs(self.offsets), radius))
+        _, value, slope = self.cached
+        rate = slope * rho_rate                                                                   # (Fy_b, Fx, N, K)
+        if self.transfers is None:
+            return rate.astype(complex)
+        (ty, dty), (tx, dtx) = self.axes
+        product_rate = dty[:, y, None] * tx[:, None, :] + ty[:, y, None] * dtx[:, None, :]
+        transfer_rate = b[None, None, :] * np.moveaxis(product_rate, 0, -1)                       # (Fy_b, Fx, N)
+        return (rate * self.transfers[y][..., None] + value * transfer_rate[..., None]).astype(complex)
 
 
 # ---------------------------------------------------------------------- the result
@@ -459,6 +518,9 @@ class ExpectedError:
     noise_error_power : ndarray, shape (depths, N)
         The part each plane's noise makes, :math:`\\sum_f |h G_i|^2` (the reconstruction applied to that plane's
         noise alone); ``error_power`` is ``signal_error_power`` plus their sum over the planes.
+    re_jacobian : ndarray, shape (depths, N), or None
+        :math:`\\partial RE(z_p) / \\partial F_i` [1/m]: how each depth's expected error moves with each plane's
+        distance (``jacobian=True`` of :func:`expected_refocusing_error`), else ``None``.
     """
 
     depths: np.ndarray
@@ -473,6 +535,7 @@ class ExpectedError:
     signal_power: np.ndarray
     signal_error_power: np.ndarray
     noise_error_power: np.ndarray
+    re_jacobian: np.ndarray | None = None
 
     @property
     def signal_re(self) -> np.ndarray:
@@ -494,7 +557,8 @@ class ExpectedError:
     def to_dict(self) -> dict:
         return {"depths": self.depths.tolist(), "re": self.re.tolist(), "max_re": self.max_re,
                 "mean_re": self.mean_re, "signal_re": self.signal_re.tolist(), "noise_re": self.noise_re.tolist(),
-                "distances": self.distances.tolist(), "noise_variance": self.noise_variance.tolist()}
+                "distances": self.distances.tolist(), "noise_variance": self.noise_variance.tolist(),
+                **({} if self.re_jacobian is None else {"re_jacobian_per_m": self.re_jacobian.tolist()})}
 
 
 # ---------------------------------------------------------------------- designs and noise
@@ -539,6 +603,18 @@ def resampled_noise_shape(magnification: float, freqs: np.ndarray) -> np.ndarray
     return magnification * (np.sinc(magnification * (f + k)) ** 2 * np.sinc(f + k) ** 2).sum(axis=0)
 
 
+def resampled_noise_shape_rate(magnification: float, freqs: np.ndarray) -> np.ndarray:
+    r""":math:`\partial \Phi_M / \partial M` of :func:`resampled_noise_shape`:
+    :math:`\sum_k [\mathrm{sinc}^2(M g) + 2 M g\,\mathrm{sinc}(M g)\,\mathrm{sinc}'(M g)]\,\mathrm{sinc}^2(g)`,
+    ``g = f + k``; 0 at ``M = 1`` (the reference plane, whose magnification does not change)."""
+    f = np.asarray(freqs, dtype=float)
+    if abs(magnification - 1.0) < 1e-12:
+        return np.zeros_like(f)
+    g = f + np.arange(-ALIASES, ALIASES + 1)[:, None]
+    mg = magnification * g
+    return ((np.sinc(mg) ** 2 + 2 * mg * np.sinc(mg) * sinc_derivative(mg)) * np.sinc(g) ** 2).sum(axis=0)
+
+
 def _grid(camera: Camera, grid: Sequence[int] | None) -> tuple[int, int]:
     if grid is None:
         return tuple(int(n) for n in camera.resolution)
@@ -565,7 +641,8 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
                               photons: float | None = None, read_noise: float = 0.0,
                               depths: Sequence[float] | None = None, grid: Sequence[int] | None = None,
                               estimator: ScenePrior | None = None, pixel_grid: str = "physical",
-                              aperture: str = "disc", truth_layers: np.ndarray | None = None) -> ExpectedError:
+                              aperture: str = "disc", truth_layers: np.ndarray | None = None,
+                              jacobian: bool = False) -> ExpectedError:
     """Expected refocusing error of the posterior-mean reconstruction of ``camera``'s stack (module docstring).
 
     Parameters
@@ -601,6 +678,12 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         :math:`\\sum_f |h (I - G B) z|^2` (exact for a scene the layers describe; ``scene`` then sets only the
         estimator's default and the noise's mean radiance). What is left between it and a measurement is not the
         prior's statistics.
+    jacobian : bool, keyword-only
+        Also :attr:`ExpectedError.re_jacobian`, the derivative of every depth's error in every plane's distance, in
+        closed form (forward mode, one tangent per plane; :func:`error_tangents`): it moves the plane's row of
+        ``B`` and its noise's colour and, for the reference plane, the whole grid (every plane's blur and
+        magnification, the layers' disparities, the refocused rows). Exact while the design keeps its number of
+        layers (which steps with ``F_ref``) and no swept depth is focused on the reference plane (a kink).
     """
     scene = ScenePrior() if scene is None else scene
     estimator = replace(scene, radial_spectrum=None) if estimator is None else estimator
@@ -611,10 +694,12 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     if not (np.isfinite(depths).all() and (depths > camera.focal_length).all()):
         raise FocalstackError("sweep depths must be finite object distances beyond the focal length [m]")
     n = camera.n_planes
+    shot_variance = np.zeros(n)   # the part of the noise that moves with the planes' weights
     if noise_variance is None:
         if photons is None:
             raise FocalstackError("the expected error needs the noise: a photon budget or the noise variances")
         noise_variance = detector_variance(camera, photons, read_noise, scene.mean_radiance)
+        shot_variance = camera.weights * scene.mean_radiance / photons
     v = np.broadcast_to(np.asarray(noise_variance, dtype=float), (n,)).copy()
     if not (np.isfinite(v).all() and (v > 0).all()):
         raise FocalstackError(f"noise variances must be {n} positive numbers (zero noise: use a tiny one), got "
@@ -653,15 +738,21 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         raise FocalstackError(f"pixel grid must be 'physical' or 'matched', got {pixel_grid!r}")
     if choice("aperture", aperture, APERTURES) == "disc":  # as the reconstruction's basis (recon/layers.py)
         stack = DiscMatrices(camera, camera.plane_distances, camera.weights, disparities, fy, fx,
-                             physical=pixel_grid == "physical")
+                             physical=pixel_grid == "physical", rates=jacobian)
     else:
-        stack = LayerMatrices(camera, camera.plane_distances, camera.weights, disparities, fy, fx)
-    refocus = LayerMatrices(camera, image_distance(camera.focal_length, depths), np.ones(depths.size), disparities, fy, fx)
+        stack = LayerMatrices(camera, camera.plane_distances, camera.weights, disparities, fy, fx, rates=jacobian)
+    depth_images = image_distance(camera.focal_length, depths)
+    refocus = LayerMatrices(camera, depth_images, np.ones(depths.size), disparities, fy, fx, rates=jacobian)
     if pixel_grid == "physical":
         shape_y = np.array([resampled_noise_shape(m, fy) for m in camera.magnifications])   # (N, Fy)
         shape_x = np.array([resampled_noise_shape(m, fx) for m in camera.magnifications])   # (N, Fx)
+        rate_y = np.array([resampled_noise_shape_rate(m, fy) for m in camera.magnifications])
+        rate_x = np.array([resampled_noise_shape_rate(m, fx) for m in camera.magnifications])
     else:
         shape_y, shape_x = np.ones((n, fy.size)), np.ones((n, fx.size))
+        rate_y, rate_x = np.zeros_like(shape_y), np.zeros_like(shape_x)
+    rates = parameter_rates(camera, disparities, depth_images) if jacobian else []
+    error_rate, power_rate = np.zeros((depths.size, n)), np.zeros((depths.size, n))
     signal_err = np.zeros(depths.size)
     noise_err = np.zeros((depths.size, n))
     power = np.zeros(depths.size)
@@ -675,8 +766,8 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
             ct = (shape_t[y].reshape(-1, 1) * scale_t) * d_true                   # (F, K)
             if start == 0:
                 ct[0] = (scene.mean_radiance * npix) ** 2 * d_true                # the DC: the mean
-        ce = (shape_e[y].reshape(-1, 1) * scale_e) * d_est
-        ce = capped_prior(b, ce)                                                 # as the solver caps it
+        ce_uncapped = (shape_e[y].reshape(-1, 1) * scale_e) * d_est
+        ce = capped_prior(b, ce_uncapped)                                        # as the solver caps it
         m = mult[y].reshape(-1)
         bc = b * ce[:, None, :]
         cy = np.einsum("fik,fjk->fij", bc, b.conj())
@@ -692,7 +783,108 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
             signal_err += m @ np.abs(np.einsum("fdk,fk->fd", residual, zt)) ** 2
             power += m @ np.abs(np.einsum("fdk,fk->fd", h, zt)) ** 2
         noise_err += np.einsum("f,fdi->di", m, np.abs(hg) ** 2)   # whitened: each plane's noise is unit per frequency
+        if rates:
+            tangents = PosteriorTangents(b, h, ce, ce_uncapped, hg, residual, cy,
+                                         ct if truth_layers is None else None, zt if truth_layers is not None else None)
+        for j, rate in enumerate(rates):
+            shape_rate = rate.plane_shears[:, None, None] * (rate_y[:, y, None] * shape_x[:, None, :]
+                                                       + shape_y[:, y, None] * rate_x[:, None, :])
+            shape = (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T
+            noise_rate = npix * (shot_variance * rate.weights * shape + v * shape_rate.reshape(n, -1).T)  # (F, N)
+            db = stack.tangent(y, rate.plane_shears, rate.disparities).reshape(b.shape) / np.sqrt(noise)[..., None] \
+                + b * (rate.weights - noise_rate / (2 * noise))[..., None]
+            dh = refocus.tangent(y, rate.depth_shears, rate.disparities).reshape(h.shape) if rate.moves_grid else None
+            error_part, power_part = tangents.along(db, dh)
+            error_rate[:, j] += m @ error_part
+            power_rate[:, j] += m @ power_part
     err = signal_err + noise_err.sum(axis=1)
     re = np.sqrt(err / power)
+    jac = re[:, None] / 2 * (error_rate / err[:, None] - power_rate / power[:, None]) if jacobian else None
     return ExpectedError(depths, re, float(re.max()), float(re.mean()), camera.plane_distances, v,
-                         disparities, d_true, err, power, signal_err, noise_err)
+                         disparities, d_true, err, power, signal_err, noise_err, jac)
+
+
+@dataclass(frozen=True)
+class ParameterRate:
+    """How the model's geometry moves with one plane's distance ``F_j`` (per metre): the planes' shears
+    :math:`b_i = F_{ref}/F_i - 1` (also their magnifications' rates, :math:`M_i = 1 + b_i`), their detection
+    weights' relative rates (:math:`w_i \\propto M_i^2`, :attr:`~focalstack.camera.Camera.weights`), the layers'
+    disparities, the refocused depths' shears; ``moves_grid`` when ``F_j`` is the reference plane's."""
+
+    plane_shears: np.ndarray
+    weights: np.ndarray
+    disparities: np.ndarray
+    depth_shears: np.ndarray
+    moves_grid: bool
+
+
+def parameter_rates(camera: Camera, disparities: np.ndarray, depth_images: np.ndarray) -> list[ParameterRate]:
+    r"""One :class:`ParameterRate` per plane. Moving plane ``j`` changes its own shear,
+    :math:`\partial b_j/\partial F_j = -F_{ref}/F_j^2`; moving the reference plane also changes every shear by
+    :math:`1/F_i` (its own stays 0) and every layer's disparity: the layers stay at their inverse depths (they span
+    the working range), so :math:`s_k = (F_{ref}/F_k - 1)\,du/dx` moves at :math:`(s_k + du/dx)/F_{ref}`."""
+    distances = camera.plane_distances
+    f_ref, per_step = camera.reference_distance, camera.du / camera.pixel_pitch
+    out = []
+    for j in range(distances.size):
+        moves_grid = j == camera.reference_index
+        plane = (1.0 / distances if moves_grid else np.zeros_like(distances))
+        plane[j] -= f_ref / distances[j] ** 2
+        out.append(ParameterRate(plane, 2 * plane / camera.magnifications,
+                                 (disparities + per_step) / f_ref * moves_grid, (1.0 / depth_images) * moves_grid,
+                                 moves_grid))
+    return out
+
+
+class PosteriorTangents:
+    r"""Per frequency, the derivatives of the refocused error power and of the refocused truth's power at each depth
+    along a tangent of the whitened stack ``b`` ``(F, N, K)`` and of the refocusing rows ``h`` ``(F, D, K)``
+    (:meth:`along`); built once per block of frequencies from the evaluation's own products.
+
+    With :math:`C_y = B C_e B^H + I`, :math:`hG = h C_e B^H C_y^{-1}` and :math:`r = h - hG\,B`:
+
+    .. math:: \dot C_y = \dot B C_e B^H + B \dot C_e B^H + B C_e \dot B^H, \quad
+              \dot{(hG)} = (\dot h C_e B^H + h \dot C_e B^H + h C_e \dot B^H - hG\,\dot C_y)\,C_y^{-1}, \quad
+              \dot r = \dot h - \dot{(hG)}\,B - hG\,\dot B;
+
+    the error :math:`\sum_k |r_k|^2 c^t_k + \sum_i |hG_i|^2` moves at
+    :math:`2\,\mathrm{Re}(\sum_k \bar r_k \dot r_k c^t_k + \sum_i \overline{hG_i}\,\dot{(hG)}_i)` (one scene ``zt``:
+    :math:`2\,\mathrm{Re}(\overline{r z}\,\dot r z)`), the truth's power at
+    :math:`2\,\mathrm{Re}\sum_k \bar h_k \dot h_k c^t_k`.
+    :math:`\dot C_e` is the cap's (:func:`~focalstack.recon.priors.capped_prior`): a capped layer's variance is
+    ``MAX_SNR`` over its gain :math:`\sum_i |B_{ik}|^2`, which moves with ``B``.
+    """
+
+    def __init__(self, b, h, ce, ce_uncapped, hg, residual, cy, ct=None, zt=None) -> None:
+        self.b, self.h, self.ce, self.hg, self.residual, self.ct, self.zt = b, h, ce, hg, residual, ct, zt
+        self.b_h = b.conj().transpose(0, 2, 1)                                    # (F, K, N)
+        self.gain = np.einsum("fik,fik->fk", b, b.conj()).real
+        self.capped = ce < ce_uncapped
+        self.cy_inverse = np.linalg.inv(cy)
+        self.h_ce = h * ce[:, None, :]
+        if zt is not None:
+            self.rz, self.hz = np.einsum("fdk,fk->fd", residual, zt), np.einsum("fdk,fk->fd", h, zt)
+
+    def along(self, db: np.ndarray, dh: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
+        """``(error rate, power rate)``, ``(F, D)`` each, along ``db`` (and ``dh``; ``None``: the rows do not move)."""
+        b, h, ce, hg = self.b, self.h, self.ce, self.hg
+        gain_rate = 2 * np.einsum("fik,fik->fk", b.conj(), db).real
+        dce = np.where(self.capped, -MAX_SNR * gain_rate / np.maximum(self.gain, 1e-300) ** 2, 0.0)
+        db_h = db.conj().transpose(0, 2, 1)
+        dcy = (db * ce[:, None, :] + b * dce[:, None, :]) @ self.b_h + (b * ce[:, None, :]) @ db_h
+        dq = self.h_ce @ db_h + (h * dce[:, None, :]) @ self.b_h
+        if dh is not None:
+            dq += (dh * ce[:, None, :]) @ self.b_h
+        dhg = (dq - hg @ dcy) @ self.cy_inverse
+        dr = -(dhg @ b) - hg @ db
+        if dh is not None:
+            dr += dh
+        noise_rate = 2 * (hg.conj() * dhg).real.sum(axis=-1)
+        if self.zt is None:
+            error = 2 * (self.residual.conj() * dr).real @ self.ct[..., None]
+            power = np.zeros_like(error) if dh is None else 2 * (h.conj() * dh).real @ self.ct[..., None]
+            return error[..., 0] + noise_rate, power[..., 0]
+        zt = self.zt[..., None]
+        error = 2 * (self.rz.conj() * (dr @ zt)[..., 0]).real + noise_rate
+        power = np.zeros_like(error) if dh is None else 2 * (self.hz.conj() * (dh @ zt)[..., 0]).real
+        return error, power

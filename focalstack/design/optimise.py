@@ -8,11 +8,12 @@ all within the image range of the working range ``[F_far, F_near]``, the last on
 reference plane. The constraints are built into the parameters: with ``L = F_near - F_far -
 (N-1) min_gap`` the free length, the ``N + 1`` slacks (before the first plane, the ``N - 1`` gaps
 beyond ``min_gap``, after the last) are ``L softmax(t)`` of ``N + 1`` free numbers ``t``, so every
-``t`` is a feasible design. The optimiser is derivative-free (SciPy's Nelder-Mead, started from the
-Fourier rule and from uniform spacing) on a smooth maximum, the :math:`\ell_{16}` mean of the errors
-over the sweep; the design returned is the one with the smallest true maximum met on the way. No
-analytic gradient is used: the maximum over depths is not smooth, and each evaluation is a fraction
-of a second at design sizes.
+``t`` is a feasible design. The objective is a smooth maximum, the :math:`\ell_{16}` mean of the errors over
+the sweep, :math:`\Phi = \frac1p \log \frac1D \sum_p RE_p^{16}`; its gradient is analytic: the model's own
+derivative of every depth's error in every plane's distance (``jacobian=True``, forward mode through the
+per-frequency posterior), times :math:`\partial\Phi/\partial RE_p = RE_p^{15} / \sum_q RE_q^{16}`, times the
+softmax's Jacobian :func:`distances_jacobian`. SciPy's L-BFGS runs from the Fourier rule and from uniform
+spacing; the design returned is the one with the smallest true maximum met on the way.
 
 :func:`planes_for_target` answers "how many planes for a refocusing error of X": the predicted
 maximum RE for ``N = 1 .. max_planes`` by the Fourier rule and by optimised placement, and the
@@ -21,7 +22,7 @@ smallest ``N`` whose optimised design reaches the target.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.optimize import minimize
@@ -32,7 +33,6 @@ from focalstack.design.expected_error import (
     ExpectedError,
     ScenePrior,
     design_camera,
-    detector_variance,
     expected_refocusing_error,
 )
 from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX
@@ -42,8 +42,8 @@ from focalstack.recon.metrics import sweep_depths
 
 #: Exponent of the smooth maximum.
 SMOOTH_MAX = 16.0
-#: Objective evaluations per start.
-MAX_EVALUATIONS = 250
+#: Objective evaluations (each with its gradient) per start.
+MAX_EVALUATIONS = 60
 #: Largest frequency grid per axis while optimising (the result is re-evaluated on the full grid).
 OPTIMISE_GRID = 32
 #: Softmax floor of a slack that is zero in a starting design.
@@ -77,7 +77,7 @@ class OptimisedDesign:
         return {"distances": self.distances.tolist(), "predicted": self.optimised.to_dict(),
                 "rule_distances": self.rule_distances.tolist(), "rule_predicted": self.rule.to_dict(),
                 "evaluations": self.evaluations, "constraints": self.constraints,
-                "method": "Nelder-Mead (derivative-free) on the l16 mean of the predicted RE"}
+                "method": "L-BFGS with the model's analytic gradient, on the l16 mean of the predicted RE"}
 
 
 def image_range(camera: Camera) -> tuple[float, float]:
@@ -121,6 +121,17 @@ def distances_of(t: np.ndarray, low: float, free: float, min_gap: float) -> np.n
     return low + np.cumsum(gaps)
 
 
+def distances_jacobian(t: np.ndarray, free: float) -> np.ndarray:
+    r""":math:`\partial F_i / \partial t_b` of :func:`distances_of`, ``(N, N + 1)``: with the slacks
+    :math:`\ell_a = L\,\sigma_a(t)`, :math:`\partial \ell_a/\partial t_b = \ell_a(\delta_{ab} - \sigma_b)` and
+    :math:`F_i = F_{low} + \sum_{a \le i} \ell_a + i\,g`."""
+    e = np.exp(t - t.max())
+    share = e / e.sum()
+    slack = free * share
+    d_slack = slack[:, None] * (np.eye(t.size) - share[None, :])         # (N + 1, N + 1)
+    return np.cumsum(d_slack, axis=0)[:-1]
+
+
 def parameters_of(distances: np.ndarray, low: float, high: float, min_gap: float) -> np.ndarray:
     """The inverse of :func:`distances_of` (slacks floored at :data:`SLACK_FLOOR` of the free length)."""
     d = np.asarray(distances, dtype=float)
@@ -137,16 +148,14 @@ def resolved_min_gap(camera: Camera, min_gap: float | None) -> float:
     return max(number("min gap [m]", min_gap, low=0, low_inclusive=True), MIN_PLANE_GAP)
 
 
-def _noise(cam: Camera, scene: ScenePrior, photons: float, read_noise: float) -> np.ndarray:
-    return detector_variance(cam, photons, read_noise, scene.mean_radiance)
-
-
 def predict(camera: Camera, distances, scene: ScenePrior, *, photons: float, read_noise: float = 0.0,
-            layers: int = 1, depths=None, grid=None) -> ExpectedError:
-    """Expected error of ``camera`` with its planes at ``distances`` under the detector noise of ``photons``."""
+            layers: int = 1, depths=None, grid=None, jacobian: bool = False) -> ExpectedError:
+    """Expected error of ``camera`` with its planes at ``distances`` under the detector noise of ``photons`` (with
+    ``jacobian``, its derivative in the distances too:
+    :attr:`~focalstack.design.expected_error.ExpectedError.re_jacobian`)."""
     cam = design_camera(camera, distances, layers=layers)
-    return expected_refocusing_error(cam, scene, noise_variance=_noise(cam, scene, photons, read_noise),
-                                     depths=depths, grid=grid)
+    return expected_refocusing_error(cam, scene, photons=photons, read_noise=read_noise, depths=depths, grid=grid,
+                                     jacobian=jacobian)
 
 
 def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = None, *, photons: float,
@@ -185,37 +194,126 @@ def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = No
     rule = place_planes(camera.focal_length, near, far, n, rule="fourier").distances
     kwargs = dict(photons=photons, read_noise=read_noise, layers=layers, grid=grid)
     coarse = dict(kwargs, grid=tuple(min(OPTIMISE_GRID, g) for g in (grid or camera.resolution)))
-    best = {"max": np.inf, "distances": rule, "count": 0}
+    best = {"max": np.inf, "distances": rule}
+    count, candidates = 0, []
 
-    def objective(t: np.ndarray) -> float:
+    def objective(t: np.ndarray) -> tuple[float, np.ndarray]:
         d = distances_of(t, low, free, min_gap)
-        result = predict(camera, d, scene, depths=sweep, **coarse)
-        best["count"] += 1
+        nonlocal count
+        result = predict(camera, d, scene, depths=sweep, jacobian=True, **coarse)
+        count += 1
         if result.max_re < best["max"]:
             best.update(max=result.max_re, distances=d)
-        return float(np.log(np.mean(result.re**SMOOTH_MAX)) / SMOOTH_MAX)
+        power = result.re**SMOOTH_MAX
+        gradient = (power / result.re) / power.sum() @ result.re_jacobian @ distances_jacobian(t, free)
+        return float(np.log(np.mean(power)) / SMOOTH_MAX), gradient
 
     if n == 1:
         # one plane: only its position; a scan of the range is cheaper and sure
         for d in np.linspace(low, high, 33):
             result = predict(camera, [d], scene, depths=sweep, **coarse)
-            best["count"] += 1
+            count += 1
             if result.max_re < best["max"]:
                 best.update(max=result.max_re, distances=np.array([d]))
+        candidates.append(best["distances"])
     else:
         starts = [rule, place_planes(camera.focal_length, near, far, n, rule="uniform").distances]
         for start in starts:
             if np.diff(start).min() < min_gap:
                 start = low + (np.arange(n) + 0.5) * (high - low) / n  # evenly spaced: the widest gaps
-            minimize(objective, parameters_of(start, low, high, min_gap), method="Nelder-Mead",
-                     options={"maxfev": int(max_evaluations), "xatol": 1e-3, "fatol": 1e-5})
-    distances = np.asarray(best["distances"], dtype=float)
-    optimised = predict(camera, distances, scene, **kwargs)
-    rule_result = predict(camera, rule, scene, **kwargs)
-    if rule_result.max_re < optimised.max_re and (n == 1 or np.diff(rule).min() >= min_gap):
-        distances, optimised = rule, rule_result  # the full sweep can reorder two near-equal designs
-    return OptimisedDesign(distances, optimised, rule_result, rule, best["count"],
+            best["max"] = np.inf
+            minimize(objective, parameters_of(start, low, high, min_gap), jac=True, method="L-BFGS-B",
+                     options={"maxfun": int(max_evaluations), "ftol": 1e-7, "gtol": 1e-7})
+            candidates.append(best["distances"])
+    rule_result = predict(camera, rule, scene, jacobian=True, **kwargs)
+    # Each start's best on the search grid, judged on the full one (the grids can order near-equal designs
+    # differently), and the rule where it is feasible; with their derivatives, the placement's sensitivity.
+    judged = [(predict(camera, d, scene, jacobian=True, **kwargs), np.asarray(d, dtype=float)) for d in candidates]
+    if n == 1 or np.diff(rule).min() >= min_gap:
+        judged.append((rule_result, rule))
+    optimised, distances = min(judged, key=lambda pair: pair[0].max_re)
+    return OptimisedDesign(distances, optimised, rule_result, rule, count,
                            {"image_range": [low, high], "min_gap": min_gap})
+
+
+@dataclass(frozen=True)
+class DesignSearch:
+    """The best design over the graphene layers per plane and the aperture, with every trial.
+
+    Attributes
+    ----------
+    best : OptimisedDesign
+        The optimised plane distances of the best trial (its ``rule`` at that trial's layers and aperture).
+    layers : int
+        Graphene layers per transparent plane of the best trial.
+    aperture_diameter, photons : float
+        Its aperture [m] and the photon budget there.
+    trials : list of dict
+        ``layers``, ``aperture_diameter`` [m], ``photons``, ``max_re`` (optimised) and ``rule_max_re`` per trial.
+    """
+
+    best: OptimisedDesign
+    layers: int
+    aperture_diameter: float
+    photons: float
+    trials: list
+
+    def to_dict(self) -> dict:
+        return {**self.best.to_dict(), "layers": self.layers, "aperture_diameter": self.aperture_diameter,
+                "photons": self.photons, "search": self.trials}
+
+
+#: Relative tolerance of the aperture search (of the range's width).
+APERTURE_TOLERANCE = 0.01
+
+
+def optimise_design(camera: Camera, n_planes: int, scene: ScenePrior | None = None, *, photons: float,
+                    read_noise: float = 0.0, min_gap: float | None = None, max_layers: int = 1,
+                    aperture_range: tuple[float, float] | None = None, grid=None,
+                    max_evaluations: int = MAX_EVALUATIONS) -> DesignSearch:
+    r""":func:`optimise_planes` also over the graphene layers per transparent plane and the aperture diameter.
+
+    Every count ``1 .. max_layers`` of layers per transparent plane (the same on every plane: each sheet takes
+    2.3 % more of the light from the planes behind it and gives its own plane that much more) is optimised, and
+    with ``aperture_range`` ``(D_min, D_max)`` [m] the aperture too, by a bounded scalar search of the optimised
+    max RE (SciPy's ``minimize_scalar``, to :data:`APERTURE_TOLERANCE` of the range; both ends tried as well).
+    The photon budget is that of the same scene and exposure through each aperture, :math:`P\,(D/D_0)^2` with
+    ``D_0`` the camera's: a wider aperture gathers more light and sees more parallax. Each aperture's error is
+    against its own refocused images (what its light field refocuses to), and ``min_gap`` ``None`` is each
+    aperture's own :func:`distinct_image_gap`.
+    """
+    from scipy.optimize import minimize_scalar
+
+    max_layers = integer("max layers", max_layers, minimum=1)
+    number("photons", photons, low=0)
+    d0 = camera.aperture_diameter
+    if aperture_range is not None:
+        lo, hi = (number("aperture diameter [m]", d, low=0) for d in aperture_range)
+        if not lo < hi:
+            raise FocalstackError(f"the aperture range must be two increasing diameters, got {lo:g} and {hi:g} m")
+    trials, designs = [], {}
+
+    def trial(diameter: float, layers: int) -> float:
+        cam = replace(camera, aperture_diameter=float(diameter), du=None)
+        budget = photons * (diameter / d0) ** 2
+        result = optimise_planes(cam, n_planes, scene, photons=budget, read_noise=read_noise, min_gap=min_gap,
+                                 layers=layers, grid=grid, max_evaluations=max_evaluations)
+        trials.append({"layers": layers, "aperture_diameter": float(diameter), "photons": budget,
+                       "max_re": result.optimised.max_re, "rule_max_re": result.rule.max_re})
+        designs[len(trials) - 1] = result
+        return result.optimised.max_re
+
+    for layers in range(1, max_layers + 1):
+        if aperture_range is None:
+            trial(d0, layers)
+            continue
+        trial(lo, layers)
+        trial(hi, layers)
+        minimize_scalar(lambda d: trial(d, layers), bounds=(lo, hi), method="bounded",
+                        options={"xatol": APERTURE_TOLERANCE * (hi - lo)})
+    index = int(np.argmin([t["max_re"] for t in trials]))
+    best = trials[index]
+    return DesignSearch(designs[index], best["layers"], best["aperture_diameter"], best["photons"], trials)
 
 
 @dataclass(frozen=True)

@@ -296,3 +296,58 @@ def test_layer_spectra_split_the_view_by_its_depths():
     np.testing.assert_allclose(np.delete(images, [0, 2], axis=0), 0.0, atol=1e-12)
     with pytest.raises(FocalstackError, match="black"):
         expected_refocusing_error(cam, noise_variance=1e-3, truth_layers=np.zeros_like(on))
+
+
+def finite_jacobian(evaluate, distances, step=1e-8):
+    """Central differences of ``evaluate(distances).re`` in each distance: the oracle of ``re_jacobian``."""
+    columns = []
+    for j in range(distances.size):
+        e = np.zeros_like(distances)
+        e[j] = step
+        columns.append((evaluate(distances + e).re - evaluate(distances - e).re) / (2 * step))
+    return np.stack(columns, axis=1)
+
+
+@pytest.mark.parametrize("pixel_grid, aperture, photons", [("physical", "disc", 300.0), ("matched", "disc", 300.0),
+                                                           ("physical", "cells", 300.0), ("matched", "cells", 30.0),
+                                                           ("physical", "disc", 1e8)])
+def test_the_jacobian_is_the_derivative_in_every_plane_distance(pixel_grid, aperture, photons):
+    """``re_jacobian`` against central differences of the model, for each aperture model and pixel grid, with the
+    prior's cap binding on some layers (1e8 photons) and not: the reference plane's column moves the whole grid
+    (its layers' disparities, every blur and magnification, the refocused rows), the others one row each. The
+    design is off the rule so that no swept depth is focused on the reference plane (a kink of the refocusing)."""
+    cam = small_camera()
+    distances = place_planes(0.05, 0.3, 3.0, 4, rule="fourier").distances - np.array([1e-4, 3e-5, 2e-5, 4e-5])
+    scene = ScenePrior(DepthPrior.from_histogram(np.array([0.5, 1.2]), np.array([1.0, 2.0])))
+
+    def evaluate(d, jacobian=False):
+        return expected_refocusing_error(design_camera(cam, d), scene, photons=photons, pixel_grid=pixel_grid,
+                                         aperture=aperture, jacobian=jacobian)
+
+    result = evaluate(distances, jacobian=True)
+    assert evaluate(distances).re_jacobian is None
+    np.testing.assert_array_equal(result.re, evaluate(distances).re)   # the tangents leave the value alone
+    oracle = finite_jacobian(evaluate, distances)
+    assert result.re_jacobian.shape == (result.depths.size, 4)
+    scale = np.abs(oracle).max(axis=0)
+    assert (scale > 0).all()
+    np.testing.assert_allclose(result.re_jacobian, oracle, atol=1e-5 * scale.max())
+    np.testing.assert_allclose(np.abs(result.re_jacobian - oracle).max(axis=0) / scale, 0, atol=1e-4)
+
+
+def test_the_jacobian_of_one_known_scene_and_of_given_noise():
+    """With one scene's layers (``truth_layers``) the signal term's derivative has the layers' cross terms; with
+    the noise variances given (a stack's), they stay as given while the planes move."""
+    cam = small_camera(resolution=12)
+    distances = place_planes(0.05, 0.3, 3.0, 3, rule="uniform").distances - np.array([2e-4, 1e-4, 3e-5])
+    probe = design_camera(cam, distances)
+    k = layer_disparities(probe).size
+    rng = np.random.default_rng(3)
+    layers = sfft.rfft2(rng.random((k, 12, 12)) * (rng.random((k, 1, 1)) > 0.4))
+    for kwargs in (dict(truth_layers=layers, photons=500.0), dict(noise_variance=[1e-3, 2e-3, 5e-4])):
+        def evaluate(d, jacobian=False):
+            return expected_refocusing_error(design_camera(cam, d), jacobian=jacobian, **kwargs)
+
+        result, oracle = evaluate(distances, jacobian=True), finite_jacobian(evaluate, distances)
+        np.testing.assert_allclose(result.re_jacobian, oracle, atol=1e-5 * np.abs(oracle).max())
+

@@ -1,6 +1,7 @@
 """Optimised plane placement and the fewest planes for a target, on a small model."""
 
 import json
+from dataclasses import replace
 
 import numpy as np
 import pytest
@@ -9,12 +10,15 @@ from test_expected_error import small_camera
 from focalstack.cli import main
 from focalstack.design.expected_error import DepthPrior, ScenePrior, design_camera
 from focalstack.design.optimise import (
+    distances_jacobian,
     distances_of,
     distinct_image_gap,
     image_range,
+    optimise_design,
     optimise_planes,
     parameters_of,
     planes_for_target,
+    predict,
 )
 from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX, check_design
 from focalstack.errors import FocalstackError
@@ -139,3 +143,68 @@ def test_cli_from_stack(tmp_path, capsys):
                  "--json"]) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["prior"]["depth"] == "pilot stack" and out["predicted"]["max_re"] <= out["rule_predicted"]["max_re"]
+
+
+def test_the_parameters_jacobian_is_the_derivative_of_the_distances():
+    low, high, gap = 0.050, 0.060, 1e-4
+    free = high - low - 3 * gap
+    t = np.random.default_rng(2).normal(size=5)
+    step = 1e-6
+    oracle = np.stack([(distances_of(t + e, low, free, gap) - distances_of(t - e, low, free, gap)) / (2 * step)
+                       for e in np.eye(5) * step], axis=1)
+    np.testing.assert_allclose(distances_jacobian(t, free), oracle, atol=1e-12)
+
+
+def test_no_random_feasible_design_beats_the_optimum():
+    """The gradient search's design against 60 random feasible designs of the same constraints (the search space
+    sampled, an oracle of the optimiser's own claim): none has a lower predicted max RE."""
+    cam = small_camera()
+    prior = ScenePrior(DepthPrior.from_histogram(np.array([0.4, 0.5, 2.0]), np.array([1.0, 2.0, 1.0])))
+    result = optimise_planes(cam, 3, prior, photons=300, min_gap=2e-4)
+    low, high = image_range(cam)
+    free = high - low - 2 * 2e-4
+    rng = np.random.default_rng(5)
+    sampled = [predict(cam, distances_of(t, low, free, 2e-4), prior, photons=300).max_re
+               for t in rng.normal(size=(60, 4)) * 2]
+    assert result.optimised.max_re <= min(sampled)
+    assert result.optimised.max_re < result.rule.max_re
+
+
+def test_the_layer_search_takes_the_best_count():
+    """``max_layers``: each count of graphene layers per transparent plane is the optimum of its own search (the
+    same as ``optimise_planes`` at that count), and the chosen one is the lowest; at 300 photons the front planes
+    gain from more light: two layers beat one."""
+    cam = small_camera()
+    search = optimise_design(cam, 3, photons=300, max_layers=2, max_evaluations=30)
+    assert [t["layers"] for t in search.trials] == [1, 2]
+    for t in search.trials:
+        alone = optimise_planes(cam, 3, photons=300, layers=t["layers"], max_evaluations=30)
+        assert t["max_re"] == pytest.approx(alone.optimised.max_re, rel=1e-12)
+    assert search.trials[1]["max_re"] < search.trials[0]["max_re"] and search.layers == 2
+    assert search.best.optimised.max_re == min(t["max_re"] for t in search.trials)
+
+
+@pytest.mark.slow
+def test_the_aperture_search_against_a_scan():
+    """``aperture_range``: the bounded search's aperture against a scan of nine apertures over the range (each
+    optimised alone, with the photon budget of the same exposure, P (D/D0)^2): within 2 % of the scan's best."""
+    cam = small_camera()
+    search = optimise_design(cam, 3, photons=300, aperture_range=(0.003, 0.009), max_evaluations=30)
+    assert 0.003 <= search.aperture_diameter <= 0.009
+    assert search.photons == pytest.approx(300 * (search.aperture_diameter / 0.006) ** 2)
+    scan = [optimise_planes(replace(cam, aperture_diameter=d, du=None), 3, photons=300 * (d / 0.006) ** 2,
+                            max_evaluations=30).optimised.max_re for d in np.linspace(0.003, 0.009, 9)]
+    assert search.best.optimised.max_re <= min(scan) * 1.02
+
+
+def test_cli_search_of_layers_and_aperture(capsys):
+    args = ["design", *SMALL, "--planes", "2", "--optimise", "--max-layers", "2", "--json"]
+    assert main(args) == 0
+    out = json.loads(capsys.readouterr().out)
+    assert out["layers"] in (1, 2) and len(out["search"]) == 2 and out["aperture_diameter"] == pytest.approx(0.006)
+    for extra, message in ((["--max-layers", "2"], "with --optimise"),
+                           (["--optimise", "--max-layers", "2", "--layers", "3"], "not both"),
+                           (["--optimise", "--aperture-range", "0.008", "0.004"], "increasing")):
+        assert main(["design", *SMALL, "--planes", "2", *extra]) == 2
+        err = capsys.readouterr().err.strip().splitlines()
+        assert len(err) == 1 and message in err[0]
