@@ -65,9 +65,10 @@ What it leaves out, and so what a measurement adds to it:
 * that ``prior`` re-learns its layer weights on every stack: the estimator here is the pilot's.
 
 Measured by ``focalstack study design`` (64 px, 5 x 5 views, 5 planes, 2048-spp stacks at 1000 photons,
-pilot prior; ``prior``'s finite-field solve): the rule's stacks within 1.33x (0.092 / 0.074 room, 0.027 / 0.025
-disks-far, 0.051 / 0.038 disks-spread), the optimised designs of the disks at 0.70x (disks-far, too optimistic)
-and 1.04x (disks-spread) of their measured max RE; over the six designs Spearman 0.94, largest error 38 %.
+pilot prior; ``prior``'s finite-field solve; the gradient search's designs): the rule's stacks within 1.33x
+(0.092 / 0.074 room, 0.027 / 0.025 disks-far, 0.051 / 0.038 disks-spread), the optimised designs at 1.34x
+(room), 0.94x (disks-far) and 1.12x (disks-spread) of their measured max RE; over the six designs Spearman 0.94,
+largest error 34 %.
 The study also measures the split of :attr:`ExpectedError.signal_re` and :attr:`ExpectedError.noise_re`
 (``prior``'s fit held; the numbers in the README): the detector noise's part is predicted well on those
 designs, the signal's part of the disks' optimised designs is not.

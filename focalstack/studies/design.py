@@ -22,9 +22,10 @@ and ``disks-spread`` (three disks at 0.35 m, 0.9 m and 2.4 m: both ends and the 
    estimator changed (the pilot's layer weights held, its EM run to convergence: :func:`error_parts`), the
    error split as the model splits its prediction, and the design on the model's own data
    (:func:`model_data`: ``W A L`` of its truth with the same noise, no model error). On the full configuration
-   the optimised designs meet the pilot prior's targets on the model's own data (0.77x, 0.95x, 0.80x the rule)
-   and miss them on the ray-traced stacks (0.79x, 1.31x, 0.98x): the forward model's error against ray tracing
-   on the optimised designs, not the optimiser's search, is what the misses measure.
+   the optimised designs meet the pilot prior's targets on the model's own data (0.77x, 0.83x, 0.84x the rule)
+   and on the ray-traced stacks meet "never 5 % worse" but reach 0.85x on the room only (0.79x, 1.04x, 0.94x):
+   the forward model's error against ray tracing on the optimised designs, not the optimiser's search, is what
+   the misses measure.
 
 Two predictions per design and prior: ``predicted``, the number the optimiser minimised (detector noise
 of ``P`` only, the model's grid), and ``predicted_stack``, the model given what the reconstruction sees

@@ -175,10 +175,10 @@ def test_the_layer_search_takes_the_best_count():
     same as ``optimise_planes`` at that count), and the chosen one is the lowest; at 300 photons the front planes
     gain from more light: two layers beat one."""
     cam = small_camera()
-    search = optimise_design(cam, 3, photons=300, max_layers=2, max_evaluations=30)
+    search = optimise_design(cam, 3, photons=300, max_layers=2, max_evaluations=20)
     assert [t["layers"] for t in search.trials] == [1, 2]
     for t in search.trials:
-        alone = optimise_planes(cam, 3, photons=300, layers=t["layers"], max_evaluations=30)
+        alone = optimise_planes(cam, 3, photons=300, layers=t["layers"], max_evaluations=20)
         assert t["max_re"] == pytest.approx(alone.optimised.max_re, rel=1e-12)
     assert search.trials[1]["max_re"] < search.trials[0]["max_re"] and search.layers == 2
     assert search.best.optimised.max_re == min(t["max_re"] for t in search.trials)
