@@ -86,6 +86,7 @@ bench: $(STAMP)
 	$(PY) bench/viewer.py --out $(OUT)/bench/viewer.json
 	$(PY) bench/sampling.py --out $(OUT)/bench/sampling.json
 	$(PY) bench/design_gap.py --out $(OUT)/bench/design_gap.json
+	$(PY) bench/design_gradient.py --out $(OUT)/bench/design_gradient.json
 
 clean:
 	rm -rf $(OUT) .pytest_cache
