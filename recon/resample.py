@@ -149,9 +149,7 @@ def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, k
     (the overlaps' edges, the centres and the physical pixel's sinc all move with ``M``; exact between the
     magnifications at which two pixel edges meet, where the overlap has a kink).
     """
-    overlap, rate = _overlap(n, magnification), _overlap_rate(n, magnification)
-    covered = overlap.sum(axis=1, keepdims=True)
-    r = (overlap / covered)[keep]
+    r = box_resampling_matrix(n, magnification)[keep]     # refuses a magnification that leaves pixels unlit
     x = np.arange(n) - (n - 1) / 2
     f = np.asarray(frequencies, dtype=float)
     inward = np.exp(-2j * np.pi * np.outer(x[keep], f))
@@ -163,7 +161,9 @@ def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, k
     ratio = np.where(valid, np.sinc(magnification * f) * response / model, 0.0)
     if not derivative:
         return ratio
-    r_rate = (rate / covered - overlap * rate.sum(axis=1, keepdims=True) / covered**2)[keep]
+    overlap, rate = _overlap(n, magnification), _overlap_rate(n, magnification)
+    covered = overlap.sum(axis=1, keepdims=True)
+    r_rate = (rate / covered - overlap * rate.sum(axis=1, keepdims=True) / covered**2)[keep]   # d(O / covered)
     response_rate = (inward * (r_rate @ outward + r @ (outward * 2j * np.pi * np.outer(x, f)))).mean(axis=0).real
     ratio_rate = (f * sinc_derivative(magnification * f) * response
                   + np.sinc(magnification * f) * response_rate) / model

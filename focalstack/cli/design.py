@@ -75,7 +75,8 @@ def _table(label, distances, result, focal_length):
 
     worst = int(np.argmax(result.re))
     click.echo(f"{label}: predicted max RE {result.max_re:.4f} (mean {result.mean_re:.4f}); at its depth "
-               f"{result.depths[worst] * 1e3:.1f} mm, {result.signal_re[worst]:.4f} from the scene lost on noise-free data "
+               f"{result.depths[worst] * 1e3:.1f} mm, {result.signal_re[worst]:.4f} from the scene lost on noise-free "
+               "data "
                f"and {result.noise_re[worst]:.4f} from the noise")
     # The model's derivative at the worst depth: how far the max RE moves if one plane is placed 10 um deeper.
     slope = None if result.re_jacobian is None else result.re_jacobian[worst] * SENSITIVITY_STEP
@@ -133,8 +134,8 @@ def _table(label, distances, result, focal_length):
 @click.option("--json", "as_json", is_flag=True, help="Print one JSON object (metres, radians).")
 @click.option("--plot", type=click.Path(dir_okay=False), help="Draw the sector and the slices (and RE) to this PNG.")
 def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_planes, photons, read_noise, min_gap,
-           layers, max_layers, aperture_range, depths, from_stack, scene, aperture, pixel_pitch, resolution, views, contrast, exponent, predict,
-           as_json, plot) -> None:
+           layers, max_layers, aperture_range, depths, from_stack, scene, aperture, pixel_pitch, resolution, views,
+           contrast, exponent, predict, as_json, plot) -> None:
     """Place detector planes for objects between NEAR and FAR (DESIGN.md section 4).
 
     With --optimise, --target-re or --predict, the expected refocusing error of the default
@@ -146,7 +147,8 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
         raise FocalstackError("give --optimise or --target-re, not both")
     searched = max_layers is not None or aperture_range is not None
     if searched and not optimise:
-        raise FocalstackError("--max-layers and --aperture-range choose them with --optimise: add it")
+        raise FocalstackError("--max-layers and --aperture-range are choices of --optimise (not of --target-re or a "
+                              "rule's placement)")
     if max_layers is not None and layers != 1:
         raise FocalstackError("give --layers (a given count) or --max-layers (the count chosen), not both")
     if target_re is None and n_planes is None:
@@ -179,8 +181,9 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
     search = None
     if optimise:
         if searched:
+            counts = range(1, max_layers + 1) if max_layers is not None else (layers,)
             search = optimise_design(cam, n_planes, prior, photons=photons, read_noise=read_noise, min_gap=min_gap,
-                                     max_layers=max_layers or 1, aperture_range=aperture_range)
+                                     layer_counts=counts, aperture_range=aperture_range)
             result = search.best
         else:
             result = optimise_planes(cam, n_planes, prior, photons=photons, read_noise=read_noise, min_gap=min_gap,
@@ -205,10 +208,13 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
                f"{near * 1e3:.1f} mm to {far * 1e3:.1f} mm, {photons:g} photons, read noise {read_noise:g} e-, "
                f"prior {prior.to_dict()['depth'] or 'flat in 1/z'}")
     if search is not None:
-        click.echo(f"{'layers':>6}  {'aperture [mm]':>13}  {'photons':>9}  {'optimised max RE':>16}  {'rule max RE':>11}")
+        click.echo(f"{'layers':>6}  {'aperture [mm]':>13}  {'photons':>9}  {'optimised max RE':>16}  "
+                   f"{'rule max RE':>11}")
         for t in search.trials:
+            scores = ("planes do not fit", "") if t["max_re"] is None else (f"{t['max_re']:.4f}",
+                                                                            f"{t['rule_max_re']:.4f}")
             click.echo(f"{t['layers']:>6}  {t['aperture_diameter'] * 1e3:>13.3f}  {t['photons']:>9.4g}  "
-                       f"{t['max_re']:>16.4f}  {t['rule_max_re']:>11.4f}")
+                       f"{scores[0]:>16}  {scores[1]:>11}")
         click.echo(f"chosen: {search.layers} graphene layer(s) per transparent plane, D = "
                    f"{search.aperture_diameter * 1e3:.3f} mm, {search.photons:.4g} photons")
     for label, result_ in designs.items():

@@ -681,7 +681,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         prior's statistics.
     jacobian : bool, keyword-only
         Also :attr:`ExpectedError.re_jacobian`, the derivative of every depth's error in every plane's distance, in
-        closed form (forward mode, one tangent per plane; :func:`error_tangents`): it moves the plane's row of
+        closed form (forward mode, one tangent per plane; :class:`PosteriorTangents`): it moves the plane's row of
         ``B`` and its noise's colour and, for the reference plane, the whole grid (every plane's blur and
         magnification, the layers' disparities, the refocused rows). Exact while the design keeps its number of
         layers (which steps with ``F_ref``) and no swept depth is focused on the reference plane (a kink).
@@ -760,7 +760,8 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     rows = max(1, BLOCK // fx.size)
     for start in range(0, ny, rows):
         y = slice(start, min(ny, start + rows))
-        noise = v * npix * (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T   # (F, N)
+        colour = (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T          # (F, N)
+        noise = v * npix * colour
         b = stack.block(y).reshape(-1, n, disparities.size) / np.sqrt(noise)[..., None]  # whitened B: (F, N, K)
         h = refocus.block(y).reshape(-1, depths.size, disparities.size)          # (F, D, K)
         if truth_layers is None:
@@ -790,8 +791,7 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
         for j, rate in enumerate(rates):
             shape_rate = rate.plane_shears[:, None, None] * (rate_y[:, y, None] * shape_x[:, None, :]
                                                        + shape_y[:, y, None] * rate_x[:, None, :])
-            shape = (shape_y[:, y, None] * shape_x[:, None, :]).reshape(n, -1).T
-            noise_rate = npix * (shot_variance * rate.weights * shape + v * shape_rate.reshape(n, -1).T)  # (F, N)
+            noise_rate = npix * (shot_variance * rate.weights * colour + v * shape_rate.reshape(n, -1).T)  # (F, N)
             db = stack.tangent(y, rate.plane_shears, rate.disparities).reshape(b.shape) / np.sqrt(noise)[..., None] \
                 + b * (rate.weights - noise_rate / (2 * noise))[..., None]
             dh = refocus.tangent(y, rate.depth_shears, rate.disparities).reshape(h.shape) if rate.moves_grid else None
@@ -807,10 +807,23 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
 
 @dataclass(frozen=True)
 class ParameterRate:
-    """How the model's geometry moves with one plane's distance ``F_j`` (per metre): the planes' shears
-    :math:`b_i = F_{ref}/F_i - 1` (also their magnifications' rates, :math:`M_i = 1 + b_i`), their detection
-    weights' relative rates (:math:`w_i \\propto M_i^2`, :attr:`~focalstack.camera.Camera.weights`), the layers'
-    disparities, the refocused depths' shears; ``moves_grid`` when ``F_j`` is the reference plane's."""
+    """How the model's geometry moves with one plane's distance ``F_j``.
+
+    Attributes
+    ----------
+    plane_shears : ndarray, shape (N,)
+        :math:`\\partial b_i / \\partial F_j` [1/m] of the planes' shears :math:`b_i = F_{ref}/F_i - 1`, also the
+        rates of their magnifications :math:`M_i = 1 + b_i`.
+    weights : ndarray, shape (N,)
+        :math:`\\partial \\log w_i / \\partial F_j` [1/m] of the detection weights (:math:`w_i \\propto M_i^2`,
+        :attr:`~focalstack.camera.Camera.weights`).
+    disparities : ndarray, shape (K,)
+        :math:`\\partial s_k / \\partial F_j` [pixels per view step per m] of the layers' disparities.
+    depth_shears : ndarray, shape (D,)
+        :math:`\\partial b_p / \\partial F_j` [1/m] of the refocused depths' shears.
+    moves_grid : bool
+        Whether ``F_j`` is the reference plane's (then every entry above moves).
+    """
 
     plane_shears: np.ndarray
     weights: np.ndarray
@@ -856,7 +869,13 @@ class PosteriorTangents:
     ``MAX_SNR`` over its gain :math:`\sum_i |B_{ik}|^2`, which moves with ``B``.
     """
 
-    def __init__(self, b, h, ce, ce_uncapped, hg, residual, cy, ct=None, zt=None) -> None:
+    def __init__(self, b: np.ndarray, h: np.ndarray, ce: np.ndarray, ce_uncapped: np.ndarray, hg: np.ndarray,
+                 residual: np.ndarray, cy: np.ndarray, ct: np.ndarray | None = None,
+                 zt: np.ndarray | None = None) -> None:
+        """``b`` ``(F, N, K)`` the whitened stack, ``h`` ``(F, D, K)`` the refocusing rows, ``ce`` and ``ce_uncapped``
+        ``(F, K)`` the estimator's layer variances after and before the cap, ``hg`` ``(F, D, N)``, ``residual``
+        ``(F, D, K)`` and ``cy`` ``(F, N, N)`` the evaluation's :math:`hG`, :math:`r` and :math:`C_y`; the truth as
+        its layer variances ``ct`` ``(F, K)`` or one scene's layers ``zt`` ``(F, K)``."""
         self.b, self.h, self.ce, self.hg, self.residual, self.ct, self.zt = b, h, ce, hg, residual, ct, zt
         self.b_h = b.conj().transpose(0, 2, 1)                                    # (F, K, N)
         self.gain = np.einsum("fik,fik->fk", b, b.conj()).real

@@ -23,6 +23,7 @@ smallest ``N`` whose optimised design reaches the target.
 from __future__ import annotations
 
 from dataclasses import dataclass, replace
+from typing import Sequence
 
 import numpy as np
 from scipy.optimize import minimize
@@ -249,7 +250,8 @@ class DesignSearch:
     aperture_diameter, photons : float
         Its aperture [m] and the photon budget there.
     trials : list of dict
-        ``layers``, ``aperture_diameter`` [m], ``photons``, ``max_re`` (optimised) and ``rule_max_re`` per trial.
+        ``layers``, ``aperture_diameter`` [m], ``photons``, ``max_re`` (optimised) and ``rule_max_re`` per trial;
+        both ``None`` for an aperture at which the planes do not fit (its distinct-image gap too wide).
     """
 
     best: OptimisedDesign
@@ -260,7 +262,7 @@ class DesignSearch:
 
     def to_dict(self) -> dict:
         return {**self.best.to_dict(), "layers": self.layers, "aperture_diameter": self.aperture_diameter,
-                "photons": self.photons, "search": self.trials}
+                "photons_at_aperture": self.photons, "search": self.trials}
 
 
 #: Relative tolerance of the aperture search (of the range's width).
@@ -268,42 +270,69 @@ APERTURE_TOLERANCE = 0.01
 
 
 def optimise_design(camera: Camera, n_planes: int, scene: ScenePrior | None = None, *, photons: float,
-                    read_noise: float = 0.0, min_gap: float | None = None, max_layers: int = 1,
+                    read_noise: float = 0.0, min_gap: float | None = None, layer_counts: Sequence[int] = (1,),
                     aperture_range: tuple[float, float] | None = None, grid=None,
                     max_evaluations: int = MAX_EVALUATIONS) -> DesignSearch:
     r""":func:`optimise_planes` also over the graphene layers per transparent plane and the aperture diameter.
 
-    Every count ``1 .. max_layers`` of layers per transparent plane (the same on every plane: each sheet takes
-    2.3 % more of the light from the planes behind it and gives its own plane that much more) is optimised, and
-    with ``aperture_range`` ``(D_min, D_max)`` [m] the aperture too, by a bounded scalar search of the optimised
-    max RE (SciPy's ``minimize_scalar``, to :data:`APERTURE_TOLERANCE` of the range; both ends tried as well).
-    The photon budget is that of the same scene and exposure through each aperture, :math:`P\,(D/D_0)^2` with
-    ``D_0`` the camera's: a wider aperture gathers more light and sees more parallax. Each aperture's error is
-    against its own refocused images (what its light field refocuses to), and ``min_gap`` ``None`` is each
-    aperture's own :func:`distinct_image_gap`.
+    Each count of ``layer_counts`` (the same on every transparent plane: each sheet takes 2.3 % more of the light
+    from the planes behind it and gives its own plane that much more) is optimised, and with ``aperture_range``
+    the aperture too, by a bounded scalar search of the optimised max RE (SciPy's ``minimize_scalar``, to
+    :data:`APERTURE_TOLERANCE` of the range; both ends tried as well). The photon budget is that of the same scene
+    and exposure through each aperture, :math:`P\,(D/D_0)^2` with ``D_0`` the camera's: a wider aperture gathers
+    more light and sees more parallax. Each aperture's error is against its own refocused images (what its light
+    field refocuses to).
+
+    Parameters
+    ----------
+    camera, n_planes, scene, photons, read_noise, grid, max_evaluations
+        As :func:`optimise_planes` (``photons`` at the camera's own aperture ``D_0``).
+    min_gap : float or None, keyword-only
+        As :func:`optimise_planes`; ``None`` is each aperture's own :func:`distinct_image_gap` (an aperture at
+        which the planes then do not fit is skipped).
+    layer_counts : sequence of int, keyword-only
+        Graphene layers per transparent plane to try (one plane: only the first, the plane is opaque).
+    aperture_range : (float, float) or None, keyword-only
+        ``(D_min, D_max)`` [m] to search, or ``None``: the camera's aperture.
+
+    Returns
+    -------
+    DesignSearch
     """
     from scipy.optimize import minimize_scalar
 
-    max_layers = integer("max layers", max_layers, minimum=1)
+    counts = [integer("graphene layers", k, minimum=1) for k in layer_counts]
+    n = integer("the number of planes", n_planes, minimum=1)
+    if not counts:
+        raise FocalstackError("give at least one count of graphene layers to try")
+    counts = counts[:1] if n == 1 else counts
     number("photons", photons, low=0)
     d0 = camera.aperture_diameter
     if aperture_range is not None:
         lo, hi = (number("aperture diameter [m]", d, low=0) for d in aperture_range)
         if not lo < hi:
             raise FocalstackError(f"the aperture range must be two increasing diameters, got {lo:g} and {hi:g} m")
-    trials, designs = [], {}
+    low, high = image_range(camera)
+    trials, designs = [], []
 
     def trial(diameter: float, layers: int) -> float:
-        cam = replace(camera, aperture_diameter=float(diameter), du=None)
+        cam = camera if diameter == d0 else replace(camera, aperture_diameter=float(diameter), du=None)
         budget = photons * (diameter / d0) ** 2
-        result = optimise_planes(cam, n_planes, scene, photons=budget, read_noise=read_noise, min_gap=min_gap,
+        entry = {"layers": layers, "aperture_diameter": float(diameter), "photons": budget, "max_re": None,
+                 "rule_max_re": None}
+        trials.append(entry)
+        try:
+            _check_feasible(n, low, high, resolved_min_gap(cam, min_gap))
+        except FocalstackError:     # this aperture's distinct-image gap leaves no room for the planes
+            designs.append(None)
+            return np.inf
+        result = optimise_planes(cam, n, scene, photons=budget, read_noise=read_noise, min_gap=min_gap,
                                  layers=layers, grid=grid, max_evaluations=max_evaluations)
-        trials.append({"layers": layers, "aperture_diameter": float(diameter), "photons": budget,
-                       "max_re": result.optimised.max_re, "rule_max_re": result.rule.max_re})
-        designs[len(trials) - 1] = result
+        entry.update(max_re=result.optimised.max_re, rule_max_re=result.rule.max_re)
+        designs.append(result)
         return result.optimised.max_re
 
-    for layers in range(1, max_layers + 1):
+    for layers in counts:
         if aperture_range is None:
             trial(d0, layers)
             continue
@@ -311,7 +340,11 @@ def optimise_design(camera: Camera, n_planes: int, scene: ScenePrior | None = No
         trial(hi, layers)
         minimize_scalar(lambda d: trial(d, layers), bounds=(lo, hi), method="bounded",
                         options={"xatol": APERTURE_TOLERANCE * (hi - lo)})
-    index = int(np.argmin([t["max_re"] for t in trials]))
+    scores = [np.inf if t["max_re"] is None else t["max_re"] for t in trials]
+    if not np.isfinite(min(scores)):
+        raise FocalstackError(f"{n} planes fit at no aperture tried: their distinct-image gap is too wide; use "
+                              "fewer planes, a wider aperture range or a smaller --min-gap")
+    index = int(np.argmin(scores))
     best = trials[index]
     return DesignSearch(designs[index], best["layers"], best["aperture_diameter"], best["photons"], trials)
 

@@ -312,8 +312,9 @@ def finite_jacobian(evaluate, distances, step=1e-8):
                                                            ("physical", "cells", 300.0), ("matched", "cells", 30.0),
                                                            ("physical", "disc", 1e8)])
 def test_the_jacobian_is_the_derivative_in_every_plane_distance(pixel_grid, aperture, photons):
-    """``re_jacobian`` against central differences of the model, for each aperture model and pixel grid, with the
-    prior's cap binding on some layers (1e8 photons) and not: the reference plane's column moves the whole grid
+    """``re_jacobian`` against central differences of the model, for each aperture model and pixel grid, at low
+    and at high signal (1e8 photons; the prior's cap, which binds near 1e12 here, is tested on its own below):
+    the reference plane's column moves the whole grid
     (its layers' disparities, every blur and magnification, the refocused rows), the others one row each. The
     design is off the rule so that no swept depth is focused on the reference plane (a kink of the refocusing)."""
     cam = small_camera()
@@ -351,3 +352,36 @@ def test_the_jacobian_of_one_known_scene_and_of_given_noise():
         result, oracle = evaluate(distances, jacobian=True), finite_jacobian(evaluate, distances)
         np.testing.assert_allclose(result.re_jacobian, oracle, atol=1e-5 * np.abs(oracle).max())
 
+
+
+def test_the_posterior_tangents_follow_the_cap():
+    """:class:`PosteriorTangents` along a random tangent of ``b`` and ``h`` against central differences of the
+    error and signal powers written out (:math:`C_e` capped at ``MAX_SNR`` over each layer's gain,
+    :math:`hG = h C_e B^H (B C_e B^H + I)^{-1}`), with the cap binding on about half the layers: the cap's own
+    derivative is part of the tangent."""
+    from focalstack.design.expected_error import PosteriorTangents
+    from focalstack.recon.priors import MAX_SNR
+
+    rng = np.random.default_rng(4)
+    f, n, k, d = 5, 3, 6, 2
+    cplx = lambda *shape: rng.normal(size=shape) + 1j * rng.normal(size=shape)  # noqa: E731
+    b, db, h, dh = cplx(f, n, k), cplx(f, n, k), cplx(f, d, k), cplx(f, d, k)
+    gain = np.einsum("fik,fik->fk", b, b.conj()).real
+    uncapped = MAX_SNR / gain * np.where(rng.random((f, k)) < 0.5, 0.3, 3.0)   # half above the cap
+    ct = rng.random((f, k))
+
+    def powers(b, h):
+        ce = np.minimum(uncapped, MAX_SNR / np.einsum("fik,fik->fk", b, b.conj()).real)
+        cy = np.einsum("fik,fk,fjk->fij", b, ce, b.conj()) + np.eye(n)
+        hg = np.einsum("fdk,fk,fik->fdi", h, ce, b.conj()) @ np.linalg.inv(cy)
+        r = h - hg @ b
+        error = np.einsum("fdk,fk->fd", np.abs(r) ** 2, ct) + (np.abs(hg) ** 2).sum(axis=-1)
+        return error, np.einsum("fdk,fk->fd", np.abs(h) ** 2, ct), ce, cy, hg, r
+
+    error, power, ce, cy, hg, r = powers(b, h)
+    assert 0.3 < (ce < uncapped).mean() < 0.7
+    tangent = PosteriorTangents(b, h, ce, uncapped, hg, r, cy, ct).along(db, dh)
+    step = 1e-7
+    plus, minus = powers(b + step * db, h + step * dh), powers(b - step * db, h - step * dh)
+    for got, i in zip(tangent, (0, 1)):
+        np.testing.assert_allclose(got, (plus[i] - minus[i]) / (2 * step), rtol=1e-6, atol=1e-9 * np.abs(got).max())

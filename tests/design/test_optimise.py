@@ -171,11 +171,11 @@ def test_no_random_feasible_design_beats_the_optimum():
 
 
 def test_the_layer_search_takes_the_best_count():
-    """``max_layers``: each count of graphene layers per transparent plane is the optimum of its own search (the
+    """``layer_counts``: each count of graphene layers per transparent plane is the optimum of its own search (the
     same as ``optimise_planes`` at that count), and the chosen one is the lowest; at 300 photons the front planes
     gain from more light: two layers beat one."""
     cam = small_camera()
-    search = optimise_design(cam, 3, photons=300, max_layers=2, max_evaluations=20)
+    search = optimise_design(cam, 3, photons=300, layer_counts=(1, 2), max_evaluations=20)
     assert [t["layers"] for t in search.trials] == [1, 2]
     for t in search.trials:
         alone = optimise_planes(cam, 3, photons=300, layers=t["layers"], max_evaluations=20)
@@ -202,9 +202,24 @@ def test_cli_search_of_layers_and_aperture(capsys):
     assert main(args) == 0
     out = json.loads(capsys.readouterr().out)
     assert out["layers"] in (1, 2) and len(out["search"]) == 2 and out["aperture_diameter"] == pytest.approx(0.006)
-    for extra, message in ((["--max-layers", "2"], "with --optimise"),
+    for extra, message in ((["--max-layers", "2"], "choices of --optimise"),
+                           (["--target-re", "0.1", "--aperture-range", "0.004", "0.008"], "choices of --optimise"),
                            (["--optimise", "--max-layers", "2", "--layers", "3"], "not both"),
                            (["--optimise", "--aperture-range", "0.008", "0.004"], "increasing")):
         assert main(["design", *SMALL, "--planes", "2", *extra]) == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and message in err[0]
+
+
+def test_apertures_where_the_planes_do_not_fit_are_skipped_and_none_is_refused():
+    """Each aperture takes its own distinct-image gap (wider for a smaller aperture): where the planes do not fit
+    the trial is recorded without a score; when they fit at none the search refuses in one line. A given
+    ``--layers`` count is the one searched with the aperture."""
+    cam = small_camera()
+    with pytest.raises(FocalstackError, match="fit at no aperture"):
+        optimise_design(cam, 3, photons=300, aperture_range=(1e-4, 2e-4))
+    search = optimise_design(cam, 3, photons=300, layer_counts=(3,), aperture_range=(2e-4, 0.006),
+                             max_evaluations=8)
+    skipped = [t for t in search.trials if t["max_re"] is None]
+    assert skipped and all(t["aperture_diameter"] < 0.003 for t in skipped)
+    assert {t["layers"] for t in search.trials} == {3} and search.layers == 3

@@ -64,3 +64,11 @@ def test_the_reference_plane_is_not_resampled_and_does_not_move():
     f = np.linspace(0, 0.5, 9)
     values, rates = axis_transfers(np.array([1.05, 1.0]), 32, f, derivative=True)
     assert np.array_equal(values[1], np.ones_like(f)) and not rates[1].any() and rates[0].any()
+
+
+def test_a_plane_that_leaves_pixels_unlit_is_refused_with_or_without_the_derivative():
+    from focalstack.errors import FocalstackError
+
+    for derivative in (False, True):
+        with pytest.raises(FocalstackError, match="without any physical pixel"):
+            resampling_transfer(16, 0.8, np.linspace(0, 0.5, 3), derivative=derivative)
