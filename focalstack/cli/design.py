@@ -188,7 +188,9 @@ def design(near, far, focal_length, n_planes, rule, optimise, target_re, max_pla
         else:
             result = optimise_planes(cam, n_planes, prior, photons=photons, read_noise=read_noise, min_gap=min_gap,
                                      layers=layers)
-        designs = {"optimised": result.optimised, "Fourier rule": result.rule}
+        chosen = "" if search is None else (f" ({search.layers} layer(s) per plane, D = "
+                                            f"{search.aperture_diameter * 1e3:.3g} mm)")
+        designs = {f"optimised{chosen}": result.optimised, f"Fourier rule{chosen}": result.rule}
         out = {"rule": "optimised", "focal_length": cam.focal_length, "near": near, "far": far,
                "photons": photons, "read_noise": read_noise, "layers": layers, "prior": prior.to_dict(),
                **(result.to_dict() if search is None else search.to_dict())}
