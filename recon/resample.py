@@ -37,12 +37,17 @@ from focalstack.errors import FocalstackError
 from focalstack.files import FocalStack
 
 
-def _overlap(n: int, magnification: float) -> np.ndarray:
-    """``O[k, j]``: length (in ``dx``) shared by reference pixel ``k`` and physical pixel ``j``."""
+def _overlap(n: int, magnification: float, *, rate: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
+    """``O[k, j]``: length (in ``dx``) shared by reference pixel ``k`` and physical pixel ``j``; with ``rate``, also
+    ``dO[k, j]/dM`` (each physical edge ``M e`` that bounds the shared length moves at ``e``)."""
     edges = np.arange(n + 1) - n / 2
     ref_lo, ref_hi = edges[:-1, None], edges[1:, None]
     phys_lo, phys_hi = magnification * edges[None, :-1], magnification * edges[None, 1:]
-    return np.clip(np.minimum(ref_hi, phys_hi) - np.maximum(ref_lo, phys_lo), 0.0, None)
+    overlap = np.clip(np.minimum(ref_hi, phys_hi) - np.maximum(ref_lo, phys_lo), 0.0, None)
+    if not rate:
+        return overlap
+    moving = np.where(phys_hi < ref_hi, edges[None, 1:], 0.0) - np.where(phys_lo > ref_lo, edges[None, :-1], 0.0)
+    return overlap, np.where(overlap > 0, moving, 0.0)
 
 
 def uncovered_pixels(n: int, magnification: float) -> int:
@@ -126,15 +131,6 @@ def sinc_derivative(t: np.ndarray) -> np.ndarray:
     return np.where(t != 0, (np.cos(np.pi * safe) - np.sinc(safe)) / safe, 0.0)
 
 
-def _overlap_rate(n: int, magnification: float) -> np.ndarray:
-    """``dO[k, j]/dM`` of :func:`_overlap`: each physical edge ``M e`` that bounds the shared length moves at ``e``."""
-    edges = np.arange(n + 1) - n / 2
-    ref_lo, ref_hi = edges[:-1, None], edges[1:, None]
-    phys_lo, phys_hi = magnification * edges[None, :-1], magnification * edges[None, 1:]
-    rate = np.where(phys_hi < ref_hi, edges[None, 1:], 0.0) - np.where(phys_lo > ref_lo, edges[None, :-1], 0.0)
-    return np.where(_overlap(n, magnification) > 0, rate, 0.0)
-
-
 def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, keep: slice = slice(None), *,
                         derivative: bool = False) -> np.ndarray | tuple[np.ndarray, np.ndarray]:
     r"""Mean transfer function of :func:`box_resampling_matrix` over pixels ``keep`` (default all ``n``).
@@ -161,7 +157,7 @@ def resampling_transfer(n: int, magnification: float, frequencies: np.ndarray, k
     ratio = np.where(valid, np.sinc(magnification * f) * response / model, 0.0)
     if not derivative:
         return ratio
-    overlap, rate = _overlap(n, magnification), _overlap_rate(n, magnification)
+    overlap, rate = _overlap(n, magnification, rate=True)
     covered = overlap.sum(axis=1, keepdims=True)
     r_rate = (rate / covered - overlap * rate.sum(axis=1, keepdims=True) / covered**2)[keep]   # d(O / covered)
     response_rate = (inward * (r_rate @ outward + r @ (outward * 2j * np.pi * np.outer(x, f)))).mean(axis=0).real

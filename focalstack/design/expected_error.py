@@ -99,7 +99,6 @@ from focalstack.placement import image_distance
 from focalstack.recon.layers import (
     disc_offsets,
     disc_stack,
-    disc_transfer,
     disc_transfer_rate,
     layer_disparities,
     layer_factor_rates,
@@ -478,7 +477,8 @@ class DiscMatrices:
                                             - b[:, None] * cam.du / cam.pixel_pitch) * (cam.aperture_diameter / cam.du)
         if self.cached[0] != (y.start, y.stop):     # the transfers and their slopes: one block, every tangent
             radius, w = self.radius[y][..., None, None], np.asarray(self.weights, dtype=float)[:, None]
-            self.cached = ((y.start, y.stop), w * disc_transfer(np.abs(self.offsets), radius),
+            self.cached = ((y.start, y.stop),
+                           disc_stack(self.camera, self.distances, self.weights, self.disparities, self.radius[y]),
                            w * disc_transfer_rate(np.abs(self.offsets), radius))
         _, value, slope = self.cached
         rate = slope * rho_rate                                                                   # (Fy_b, Fx, N, K)
@@ -747,11 +747,13 @@ def expected_refocusing_error(camera: Camera, scene: ScenePrior | None = None, *
     if pixel_grid == "physical":
         shape_y = np.array([resampled_noise_shape(m, fy) for m in camera.magnifications])   # (N, Fy)
         shape_x = np.array([resampled_noise_shape(m, fx) for m in camera.magnifications])   # (N, Fx)
-        rate_y = np.array([resampled_noise_shape_rate(m, fy) for m in camera.magnifications])
-        rate_x = np.array([resampled_noise_shape_rate(m, fx) for m in camera.magnifications])
     else:
         shape_y, shape_x = np.ones((n, fy.size)), np.ones((n, fx.size))
+    if jacobian:   # the noise colour's derivatives in the magnifications (none on the matched grid)
         rate_y, rate_x = np.zeros_like(shape_y), np.zeros_like(shape_x)
+        if pixel_grid == "physical":
+            rate_y = np.array([resampled_noise_shape_rate(m, fy) for m in camera.magnifications])
+            rate_x = np.array([resampled_noise_shape_rate(m, fx) for m in camera.magnifications])
     rates = parameter_rates(camera, disparities, depth_images) if jacobian else []
     error_rate, power_rate = np.zeros((depths.size, n)), np.zeros((depths.size, n))
     signal_err = np.zeros(depths.size)
