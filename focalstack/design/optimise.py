@@ -39,6 +39,7 @@ from focalstack.design.expected_error import (
 from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX
 from focalstack.errors import FocalstackError
 from focalstack.placement import MIN_PLANE_GAP, image_distance, place_planes
+from focalstack.progress import progress_bar
 from focalstack.recon.metrics import sweep_depths
 
 #: Exponent of the smooth maximum.
@@ -161,7 +162,7 @@ def predict(camera: Camera, distances, scene: ScenePrior, *, photons: float, rea
 
 def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = None, *, photons: float,
                     read_noise: float = 0.0, min_gap: float | None = None, layers: int = 1, grid=None,
-                    max_evaluations: int = MAX_EVALUATIONS) -> OptimisedDesign:
+                    max_evaluations: int = MAX_EVALUATIONS, progress: bool = True) -> OptimisedDesign:
     """Plane distances minimising the predicted max RE (module docstring).
 
     Parameters
@@ -182,6 +183,9 @@ def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = No
     grid : (int, int) or None, keyword-only
         Frequency grid of the model (default the camera's resolution); the search runs on at most
         :data:`OPTIMISE_GRID` per axis, the designs returned are evaluated on ``grid``.
+    progress : bool, keyword-only
+        Report the search's model evaluations (:func:`~focalstack.progress.progress_bar`); ``False`` where a
+        caller reports its own stages.
     """
     scene = ScenePrior() if scene is None else scene
     n = integer("the number of planes", n_planes, minimum=1)
@@ -203,29 +207,32 @@ def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = No
         nonlocal count
         result = predict(camera, d, scene, depths=sweep, jacobian=True, **coarse)
         count += 1
+        bar.update()
         if result.max_re < best["max"]:
             best.update(max=result.max_re, distances=d)
         power = result.re**SMOOTH_MAX
         gradient = (power / result.re) / power.sum() @ result.re_jacobian @ distances_jacobian(t, free)
         return float(np.log(np.mean(power)) / SMOOTH_MAX), gradient
 
-    if n == 1:
-        # one plane: only its position; a scan of the range is cheaper and sure
-        for d in np.linspace(low, high, 33):
-            result = predict(camera, [d], scene, depths=sweep, **coarse)
-            count += 1
-            if result.max_re < best["max"]:
-                best.update(max=result.max_re, distances=np.array([d]))
-        candidates.append(best["distances"])
-    else:
-        starts = [rule, place_planes(camera.focal_length, near, far, n, rule="uniform").distances]
-        for start in starts:
-            if np.diff(start).min() < min_gap:
-                start = low + (np.arange(n) + 0.5) * (high - low) / n  # evenly spaced: the widest gaps
-            best["max"] = np.inf
-            minimize(objective, parameters_of(start, low, high, min_gap), jac=True, method="L-BFGS-B",
-                     options={"maxfun": int(max_evaluations), "ftol": 1e-7, "gtol": 1e-7})
+    with progress_bar(desc=f"design ({n} planes)", unit="evaluation", enabled=progress) as bar:
+        if n == 1:
+            # one plane: only its position; a scan of the range is cheaper and sure
+            for d in np.linspace(low, high, 33):
+                result = predict(camera, [d], scene, depths=sweep, **coarse)
+                count += 1
+                bar.update()
+                if result.max_re < best["max"]:
+                    best.update(max=result.max_re, distances=np.array([d]))
             candidates.append(best["distances"])
+        else:
+            starts = [rule, place_planes(camera.focal_length, near, far, n, rule="uniform").distances]
+            for start in starts:
+                if np.diff(start).min() < min_gap:
+                    start = low + (np.arange(n) + 0.5) * (high - low) / n  # evenly spaced: the widest gaps
+                best["max"] = np.inf
+                minimize(objective, parameters_of(start, low, high, min_gap), jac=True, method="L-BFGS-B",
+                         options={"maxfun": int(max_evaluations), "ftol": 1e-7, "gtol": 1e-7})
+                candidates.append(best["distances"])
     rule_result = predict(camera, rule, scene, jacobian=True, **kwargs)
     # Each start's best on the search grid, judged on the full one (the grids can order near-equal designs
     # differently), and the rule where it is feasible; with their derivatives, the placement's sensitivity.
@@ -272,7 +279,7 @@ APERTURE_TOLERANCE = 0.01
 def optimise_design(camera: Camera, n_planes: int, scene: ScenePrior | None = None, *, photons: float,
                     read_noise: float = 0.0, min_gap: float | None = None, layer_counts: Sequence[int] = (1,),
                     aperture_range: tuple[float, float] | None = None, grid=None,
-                    max_evaluations: int = MAX_EVALUATIONS) -> DesignSearch:
+                    max_evaluations: int = MAX_EVALUATIONS, progress: bool = True) -> DesignSearch:
     r""":func:`optimise_planes` also over the graphene layers per transparent plane and the aperture diameter.
 
     Each count of ``layer_counts`` (the same on every transparent plane: each sheet takes 2.3 % more of the light
@@ -294,6 +301,8 @@ def optimise_design(camera: Camera, n_planes: int, scene: ScenePrior | None = No
         Graphene layers per transparent plane to try (one plane: only the first, the plane is opaque).
     aperture_range : (float, float) or None, keyword-only
         ``(D_min, D_max)`` [m] to search, or ``None``: the camera's aperture.
+    progress : bool, keyword-only
+        Report the trials (:func:`~focalstack.progress.progress_bar`).
 
     Returns
     -------
@@ -321,29 +330,31 @@ def optimise_design(camera: Camera, n_planes: int, scene: ScenePrior | None = No
         entry = {"layers": layers, "aperture_diameter": float(diameter), "photons": budget, "max_re": None,
                  "rule_max_re": None}
         trials.append(entry)
+        bar.update()
         try:
             _check_feasible(n, low, high, resolved_min_gap(cam, min_gap))
         except FocalstackError:     # this aperture's distinct-image gap leaves no room for the planes
             designs.append(None)
             return np.inf
         result = optimise_planes(cam, n, scene, photons=budget, read_noise=read_noise, min_gap=min_gap,
-                                 layers=layers, grid=grid, max_evaluations=max_evaluations)
+                                 layers=layers, grid=grid, max_evaluations=max_evaluations, progress=False)
         entry.update(max_re=result.optimised.max_re, rule_max_re=result.rule.max_re)
         designs.append(result)
         return result.optimised.max_re
 
-    for layers in counts:
-        if aperture_range is None:
-            trial(d0, layers)
-            continue
-        trial(lo, layers)
-        trial(hi, layers)
-        minimize_scalar(lambda d: trial(d, layers), bounds=(lo, hi), method="bounded",
-                        options={"xatol": APERTURE_TOLERANCE * (hi - lo)})
-    scores = [np.inf if t["max_re"] is None else t["max_re"] for t in trials]
-    if not np.isfinite(min(scores)):
-        raise FocalstackError(f"{n} planes fit at no aperture tried: their distinct-image gap is too wide; use "
-                              "fewer planes, a wider aperture range or a smaller --min-gap")
+    with progress_bar(desc=f"design ({n} planes, layers and aperture)", unit="trial", enabled=progress) as bar:
+        for layers in counts:
+            if aperture_range is None:
+                trial(d0, layers)
+                continue
+            trial(lo, layers)
+            trial(hi, layers)
+            minimize_scalar(lambda d: trial(d, layers), bounds=(lo, hi), method="bounded",
+                            options={"xatol": APERTURE_TOLERANCE * (hi - lo)})
+        scores = [np.inf if t["max_re"] is None else t["max_re"] for t in trials]
+        if not np.isfinite(min(scores)):   # inside the stage, as above
+            raise FocalstackError(f"{n} planes fit at no aperture tried: their distinct-image gap is too wide; use "
+                                  "fewer planes, a wider aperture range or a smaller --min-gap")
     index = int(np.argmin(scores))
     best = trials[index]
     return DesignSearch(designs[index], best["layers"], best["aperture_diameter"], best["photons"], trials)
@@ -370,13 +381,15 @@ class TargetAnswer:
 
 def planes_for_target(camera: Camera, target_re: float, scene: ScenePrior | None = None, *, photons: float,
                       read_noise: float = 0.0, max_planes: int = 8, min_gap: float | None = None, layers: int = 1,
-                      grid=None, max_evaluations: int = MAX_EVALUATIONS // 2) -> TargetAnswer:
+                      grid=None, max_evaluations: int = MAX_EVALUATIONS // 2,
+                      progress: bool = True) -> TargetAnswer:
     """The smallest ``N <= max_planes`` whose optimised design's predicted max RE is at most ``target_re``.
 
     The curve goes on to ``max_planes`` for both placements, or to the most planes ``min_gap`` (default
     :func:`distinct_image_gap`) lets into the image range (the rule's needs the Fourier rule's distances to
     respect ``min_gap``; where they do not, its entry is ``None``). Raises a
-    :class:`~focalstack.errors.FocalstackError` when no ``N`` reaches the target.
+    :class:`~focalstack.errors.FocalstackError` when no ``N`` reaches the target. ``progress`` reports each ``N``
+    (:func:`~focalstack.progress.progress_bar`).
     """
     target = number("target RE", target_re, low=0)
     max_planes = integer("max planes", max_planes, minimum=1)
@@ -385,20 +398,23 @@ def planes_for_target(camera: Camera, target_re: float, scene: ScenePrior | None
     low, high = image_range(camera)
     counts, rule_re, opt_re = [], [], []
     found, distances = None, None
-    for n in range(1, max_planes + 1):
-        if high - low - (n - 1) * min_gap <= 0:
-            break
-        result = optimise_planes(camera, n, scene, photons=photons, read_noise=read_noise, min_gap=min_gap,
-                                 layers=layers, grid=grid, max_evaluations=max_evaluations)
-        rule_ok = n == 1 or np.diff(result.rule_distances).min() >= min_gap
-        counts.append(n)
-        rule_re.append(result.rule.max_re if rule_ok else None)
-        opt_re.append(result.optimised.max_re)
-        if found is None and result.optimised.max_re <= target:
-            found, distances = n, result.distances
-    if found is None:
-        best = min(opt_re) if opt_re else float("nan")
-        raise FocalstackError(f"no design of 1 to {counts[-1] if counts else 0} planes reaches a predicted max RE of "
-                              f"{target:g} at {photons:g} photons (best {best:.3g}): raise the photon budget, allow "
-                              f"more planes (--max-planes) or relax the target")
+    with progress_bar(total=max_planes, desc="design (planes for the target)", unit="count",
+                      enabled=progress) as bar:
+        for n in range(1, max_planes + 1):
+            if high - low - (n - 1) * min_gap <= 0:
+                break
+            result = optimise_planes(camera, n, scene, photons=photons, read_noise=read_noise, min_gap=min_gap,
+                                     layers=layers, grid=grid, max_evaluations=max_evaluations, progress=False)
+            bar.update()
+            rule_ok = n == 1 or np.diff(result.rule_distances).min() >= min_gap
+            counts.append(n)
+            rule_re.append(result.rule.max_re if rule_ok else None)
+            opt_re.append(result.optimised.max_re)
+            if found is None and result.optimised.max_re <= target:
+                found, distances = n, result.distances
+        if found is None:   # inside the stage: a failed stage reports nothing, the error's line is the last word
+            best = min(opt_re) if opt_re else float("nan")
+            raise FocalstackError(f"no design of 1 to {counts[-1] if counts else 0} planes reaches a predicted max RE "
+                                  f"of {target:g} at {photons:g} photons (best {best:.3g}): raise the photon budget, "
+                                  f"allow more planes (--max-planes) or relax the target")
     return TargetAnswer(target, found, distances, counts, rule_re, opt_re, min_gap)

@@ -173,7 +173,7 @@ def prepare(config: dict[str, Any], renders: Path) -> dict[str, Any]:
         for name in PRIORS:
             prior = prior_of(config, scene, name)
             result = optimise_planes(cam, n, prior, photons=config["photons"], read_noise=config["read_noise"],
-                                     min_gap=config["min_gap"])
+                                     min_gap=config["min_gap"], progress=False)
             rule_key, count = explicit_design(result.distances)
             ensure_stack(renders, spec, rule_key, count)
             designs[name] = {"distances": result.distances.tolist(), "rule_distances": result.rule_distances.tolist(),

@@ -223,3 +223,21 @@ def test_apertures_where_the_planes_do_not_fit_are_skipped_and_none_is_refused()
     skipped = [t for t in search.trials if t["max_re"] is None]
     assert skipped and all(t["aperture_diameter"] < 0.003 for t in skipped)
     assert {t["layers"] for t in search.trials} == {3} and search.layers == 3
+
+
+@pytest.mark.parametrize("extra, stage", [(["--planes", "2", "--optimise"], "design (2 planes): "),
+                                          (["--planes", "2", "--optimise", "--max-layers", "2"],
+                                           "design (2 planes, layers and aperture): 2 trials"),
+                                          (["--target-re", "0.2", "--max-planes", "2"],
+                                           "design (planes for the target): ")])
+def test_cli_searches_report_their_stage_and_quiet_silences_it(extra, stage, capsys):
+    """Into a pipe each search prints one line when its stage ends; ``-q`` prints nothing; a search that fails
+    leaves its error's one line alone (the bad-input test above)."""
+    assert main(["design", *SMALL, *extra, "--json"]) == 0
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(stage) and " in " in err[0]
+    assert main(["design", "-q", *SMALL, *extra, "--json"]) == 0
+    assert capsys.readouterr().err == ""
+    assert main(["design", *SMALL, "--planes", "3", "--optimise", "--aperture-range", "1e-4", "2e-4"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "fit at no aperture" in err[0]
