@@ -59,7 +59,17 @@ def _scene_prior(depths, pilot, contrast, exponent):
     if depths and pilot is not None:
         raise FocalstackError("give --depths or --from-stack, not both")
     if pilot is not None:
-        return ScenePrior.from_stack(pilot)
+        import warnings
+
+        from focalstack.recon.history import SolverWarning
+
+        # The pilot's fit may warn (a scene outside the layer model): one line each, as recon prints them.
+        with warnings.catch_warnings(record=True) as caught:
+            warnings.simplefilter("always", SolverWarning)
+            prior = ScenePrior.from_stack(pilot)
+        for message in dict.fromkeys(str(w.message) for w in caught):
+            click.echo(f"focalstack: warning: {message}", err=True)
+        return prior
     depth = DepthPrior.from_file(depths) if depths else None
     return ScenePrior(depth, contrast=contrast, spectral_exponent=exponent)
 

@@ -145,6 +145,25 @@ def test_cli_from_stack(tmp_path, capsys):
     assert out["prior"]["depth"] == "pilot stack" and out["predicted"]["max_re"] <= out["rule_predicted"]["max_re"]
 
 
+def test_cli_from_a_constant_or_black_stack(tmp_path, capsys):
+    """A stack from elsewhere with no content (constant, no noise record) still designs, the pilot fit's warning in
+    one line, as ``recon`` prints it; a black one is refused in one line, exit 2."""
+    from focalstack.files import FocalStack, write_stack
+
+    cam = small_camera(n_planes=3, resolution=16)
+    for name, value in (("constant", 0.4), ("black", 0.0)):
+        data = np.full((3, 16, 16), value, dtype=np.float32) * cam.weights[:, None, None].astype(np.float32)
+        write_stack(tmp_path / f"{name}.exr", FocalStack(data, cam, "matched"))
+    assert main(["design", "--from-stack", str(tmp_path / "constant.exr"), "--planes", "2", "--optimise",
+                 "--json"]) == 0
+    captured = capsys.readouterr()
+    assert 0 < json.loads(captured.out)["predicted"]["max_re"] < 1
+    assert all(line.startswith(("focalstack: warning: ", "design (")) for line in captured.err.strip().splitlines())
+    assert main(["design", "--from-stack", str(tmp_path / "black.exr"), "--planes", "2", "--optimise"]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and "black" in err[0]
+
+
 def test_the_parameters_jacobian_is_the_derivative_of_the_distances():
     low, high, gap = 0.050, 0.060, 1e-4
     free = high - low - 3 * gap
