@@ -115,6 +115,11 @@ def _check_feasible(n: int, low: float, high: float, min_gap: float) -> float:
     return free
 
 
+def keeps_gap(distances: np.ndarray, min_gap: float) -> bool:
+    """Whether neighbouring planes at ``distances`` [m] are at least ``min_gap`` [m] apart (one plane always is)."""
+    return np.size(distances) == 1 or float(np.diff(distances).min()) >= min_gap
+
+
 def distances_of(t: np.ndarray, low: float, free: float, min_gap: float) -> np.ndarray:
     """Plane distances of the free parameters ``t`` (``N + 1`` of them; module docstring)."""
     e = np.exp(t - t.max())
@@ -227,7 +232,7 @@ def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = No
         else:
             starts = [rule, place_planes(camera.focal_length, near, far, n, rule="uniform").distances]
             for start in starts:
-                if np.diff(start).min() < min_gap:
+                if not keeps_gap(start, min_gap):
                     start = low + (np.arange(n) + 0.5) * (high - low) / n  # evenly spaced: the widest gaps
                 best["max"] = np.inf
                 minimize(objective, parameters_of(start, low, high, min_gap), jac=True, method="L-BFGS-B",
@@ -237,7 +242,7 @@ def optimise_planes(camera: Camera, n_planes: int, scene: ScenePrior | None = No
     # Each start's best on the search grid, judged on the full one (the grids can order near-equal designs
     # differently), and the rule where it is feasible; with their derivatives, the placement's sensitivity.
     judged = [(predict(camera, d, scene, jacobian=True, **kwargs), np.asarray(d, dtype=float)) for d in candidates]
-    if n == 1 or np.diff(rule).min() >= min_gap:
+    if keeps_gap(rule, min_gap):
         judged.append((rule_result, rule))
     optimised, distances = min(judged, key=lambda pair: pair[0].max_re)
     return OptimisedDesign(distances, optimised, rule_result, rule, count,
@@ -406,7 +411,7 @@ def planes_for_target(camera: Camera, target_re: float, scene: ScenePrior | None
             result = optimise_planes(camera, n, scene, photons=photons, read_noise=read_noise, min_gap=min_gap,
                                      layers=layers, grid=grid, max_evaluations=max_evaluations, progress=False)
             bar.update()
-            rule_ok = n == 1 or np.diff(result.rule_distances).min() >= min_gap
+            rule_ok = keeps_gap(result.rule_distances, min_gap)
             counts.append(n)
             rule_re.append(result.rule.max_re if rule_ok else None)
             opt_re.append(result.optimised.max_re)
