@@ -83,6 +83,7 @@ bench: $(STAMP)
 	$(PY) bench/render.py --out $(OUT)/bench/render.json
 	$(PY) bench/recon.py --out $(OUT)/bench/recon.json
 	$(PY) bench/panel.py --out $(OUT)/bench/panel.json --cache $(OUT)/bench/renders
+	$(PY) bench/laplace_factor.py --out $(OUT)/bench/laplace_factor.json --cache $(OUT)/bench/renders
 	$(PY) bench/viewer.py --out $(OUT)/bench/viewer.json
 	$(PY) bench/sampling.py --out $(OUT)/bench/sampling.json
 	$(PY) bench/design_gap.py --out $(OUT)/bench/design_gap.json

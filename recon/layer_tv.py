@@ -95,16 +95,20 @@ per pixel summed over the layers (:func:`laplace_weight`):
 .. math:: \mu_{rel} = \kappa \,/\, \overline{\textstyle\sum_k \|\nabla\zeta_{0,k}(\mathbf x)\|_2}
 
 over every pixel of the start :math:`\zeta_0`, clipped to :data:`WEIGHT_RANGE`, with one factor
-:math:`\kappa` (:data:`LAPLACE_FACTOR`, chosen on the 64 px rendered disks of ``bench/panel.py``, where the
-best weight is 0.056). It needs no trial solve. The sum makes the weight independent of how many layers the
+:math:`\kappa` (:data:`LAPLACE_FACTOR`), chosen on scenes the panel of ``bench/panel.py`` does not report
+(``bench/laplace_factor.py``: ``disks-spread`` and ``disks-far`` at the panel's two sizes, with and without their
+Monte Carlo record, the factor of least worst ratio to a sweep's best): there :math:`\kappa = 1.7` is within 1.10
+times the best max RE on all eight stacks, where the 3.6 chosen before on the panel's own 64 px disks was 1.81
+times on the 64 px ``disks-spread``. It needs no trial solve. The sum makes the weight independent of how many layers the
 working range is cut into: empty layers add nothing, where the maximum-likelihood scale of a per-layer law,
 :math:`\hat b = \overline{\|\nabla\zeta_k\|}/2` over layers and pixels (the rule this one replaced, with
 the scale taken twice that), falls with every layer added, and :math:`K` grows with the views and the
 resolution (8 layers at 48 px x 5 x 5 views, 26 on the demo's 151 px x 11 x 11, 50 at 301 px x 11 x 11).
-Measured, weight and max RE against the best of a sweep: the demo's stack 0.057 and 0.0199 (with the edges
-extended and the factor 5: 0.068 and 0.0205, the per-layer rule 0.357 and 0.048, best 0.03 and 0.019); the
+Measured, weight and max RE against the best of a sweep: the demo's stack 0.027 and 0.0193 (with the factor
+3.6: 0.057 and 0.0199; with the edges extended and the factor 5: 0.068 and 0.0205, the per-layer rule 0.357 and
+0.048, best 0.03 and 0.019); the
 full-size disks (301 px, 11 x 11 views, edges extended, factor 5) 0.117 and 0.022 (per-layer: 1.17 and 0.069;
-best 0.1 and 0.022); on the panel's eight ray-traced stacks within 1.17 times the best everywhere. Before either, the discrepancy
+best 0.1 and 0.022); on the panel's eight ray-traced stacks within 1.13 times the best everywhere (3.6: 1.17). Before either, the discrepancy
 principle on the learned noise missed the best weight by up to 1.6 times on the panel: there the best
 weight's misfit lies anywhere from 0.2 to 1.3 times the learned noise.
 """
@@ -133,9 +137,9 @@ STEPS_PER_ITERATION = 10
 #: Range of the data-chosen relative weight ``mu_rel`` (:func:`laplace_weight`; a constant scene has no
 #: gradient, and any weight gives its light field).
 WEIGHT_RANGE = (1e-5, 1e1)
-#: The Laplace rule's factor (:func:`laplace_weight`), chosen on the 64 px rendered disks of ``bench/panel.py`` (its
-#: best weight there 0.056, where the factor 5 of the edge-extended data picked 0.077).
-LAPLACE_FACTOR = 3.6
+#: The Laplace rule's factor (:func:`laplace_weight`), chosen on held-out scenes by ``bench/laplace_factor.py``
+#: (module docstring).
+LAPLACE_FACTOR = 1.7
 #: Smallest relative layer weight ``d_k / max d`` in the TV weights: an unused layer costs at most 100x.
 LAYER_WEIGHT_FLOOR = 1e-4
 #: ADMM penalty over the weight where it starts, ``kappa = rho / mu_rel``: the shrinkage threshold is

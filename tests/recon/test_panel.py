@@ -7,6 +7,7 @@ sweeps each solver's parameter with the truth. The full panel (48 and 64 px) is 
 import importlib.util
 from pathlib import Path
 
+import numpy as np
 import pytest
 
 ROOT = Path(__file__).resolve().parents[2]
@@ -44,8 +45,8 @@ def test_the_weight_and_iteration_defaults_stay_within_their_bound(panel_rows, r
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="issue 18 open: tv ends worse than prior on the disks (rendered, without "
-                                       "their record, at 1e4 photons) and on the room at 1e4 photons")
+@pytest.mark.xfail(strict=True, reason="issue 18 open: tv ends worse than prior at 1e4 photons, on the disks "
+                                       "and on the room (Stein's estimate of the stack's risk picks its weight)")
 def test_tv_and_the_default_solver_meet_their_references(panel_rows):
     panel, rows = panel_rows
     failures = []
@@ -60,3 +61,23 @@ def test_tv_and_the_default_solver_meet_their_references(panel_rows):
             failures.append(f"{name}: the default solver {row['default_solver']['max_re']:.4f} against gd (paper) "
                             f"{row['gd_paper']:.4f}")
     assert not failures, failures
+
+
+def test_the_laplace_factor_is_the_least_worst_ratio_of_its_sweeps(monkeypatch):
+    """Two held-out sweeps, parabolas in log weight with their minima at 1x and 4x the rule's weight: the
+    factor of least worst ratio lies halfway between in log (2x the shipped factor), where both ratios are equal."""
+    monkeypatch.syspath_prepend(str(ROOT / "bench"))
+    spec = importlib.util.spec_from_file_location("laplace_factor", ROOT / "bench" / "laplace_factor.py")
+    bench = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(bench)
+    weights = np.logspace(-4, 0, 161)
+    cases = []
+    for optimum in (1.0, 4.0):
+        rule = 0.01
+        re = 0.02 * (1 + np.log(weights / (rule * optimum)) ** 2)
+        cases.append({"rule_weight": rule, "best": 0.02, "sweep": list(zip(weights, re))})
+    assert bench.interpolated_re(cases[0]["sweep"], 0.01) == pytest.approx(0.02, rel=1e-3)
+    worst = [bench.worst_ratio(cases, f) for f in bench.FACTORS]
+    chosen = bench.FACTORS[int(np.argmin(worst))]
+    assert chosen / bench.LAPLACE_FACTOR == pytest.approx(2.0, rel=0.03)
+    assert min(worst) == pytest.approx(1 + np.log(2.0) ** 2, rel=1e-2)
