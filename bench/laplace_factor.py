@@ -3,11 +3,12 @@
 ``tv``'s weight on a stack whose noise is a Monte Carlo record or an estimate is
 ``mu = kappa / mean(sum_k |grad zeta_k|)`` (:func:`focalstack.recon.layer_tv.laplace_weight`): linear in
 the factor ``kappa`` (:data:`~focalstack.recon.layer_tv.LAPLACE_FACTOR`). This bench ray traces the
-held-out scenes ``disks-spread`` and ``disks-far`` at the panel's two sizes (48 px x 5 x 5 views and
-64 px x 7 x 7, the panel's samples per pixel; :mod:`panel`'s cache), takes each render with its Monte
-Carlo record and without it, and for each of the eight stacks solves ``tv`` at its default and sweeps
-its weight with the truth (:func:`panel.sweep_weight`). The factor it reports is the one of least worst
-ratio ``max RE(kappa) / best max RE`` over the eight, read from the sweeps (piecewise linear in
+held-out scenes ``disks-spread``, ``disks-far`` (disks) and ``shelf`` (a path-traced still life, made for
+this) at the panel's two sizes (48 px x 5 x 5 views and 64 px x 7 x 7, the panel's samples per pixel;
+:mod:`panel`'s cache), takes each render with its Monte Carlo record and without it, and for each of the
+twelve stacks solves ``tv`` at its default and sweeps its weight with the truth (:func:`panel.sweep_weight`).
+The factor it reports is the one of least worst ratio ``max RE(kappa) / best max RE`` over the twelve, read
+from the sweeps (piecewise linear in
 ``log mu``); then every stack is solved again at that factor's weight, so that the ratios it prints
 are measured, not read. The panel's scenes (``disks``, ``room``) never enter the choice.
 
@@ -31,7 +32,7 @@ from focalstack.recon.layer_tv import LAPLACE_FACTOR
 from focalstack.recon.reconstruct import reconstruct
 
 #: The held-out scenes and sizes (scene, pixels, views per side), and the stacks of each.
-HELD_OUT = (("disks-spread", 48, 5), ("disks-far", 48, 5), ("disks-spread", 64, 7), ("disks-far", 64, 7))
+HELD_OUT = tuple((scene, *size) for size in ((48, 5), (64, 7)) for scene in ("disks-spread", "disks-far", "shelf"))
 DATA = ("rendered", "norecord")
 #: Factors tried on the sweeps (log grid).
 FACTORS = np.logspace(-0.5, 1.0, 151)

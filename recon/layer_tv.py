@@ -84,8 +84,11 @@ stacks of ``bench/panel.py`` against the best of a sweep with the truth: within 
 white-noise and noise-free stacks, 1.29x on the noise-free 48 px disks (0.00114 against the best 0.00056); on
 the rendered stacks it picked too small a weight for the room (1.31x at 48 px, with the data on the stack
 extended by its edges: the stack does not see the light-field error a larger weight removes), which is why the
-Monte Carlo records keep the Laplace rule. It costs ``2 x 8 x`` :data:`RISK_STEPS` ADMM steps, 3.2 times the
-solve's own 100, and the probed data's finite-field start.
+Monte Carlo records keep the Laplace rule. On the held-out disks (README, "Beyond the panel") it holds at 1e4
+photons (1.00-1.07x) but not at high signal (noise-free 1.11-2.31x, 1e6 photons 1.13-1.36x), where it picks
+weights 2 to 300 times the best (noise-free best 1e-5 to 3e-4, at or below the least candidate). It costs
+``2 x 8 x`` :data:`RISK_STEPS` ADMM steps, 3.2 times the solve's own 100, and the probed data's finite-field
+start.
 
 Laplace. The objective is the negative log posterior of a Laplace prior on the scene's gradients in its
 layers, :math:`p \propto \exp(-\sum_k \|\nabla\zeta_k\|_2 / b)` per pixel, with the data in units of their
@@ -96,19 +99,20 @@ per pixel summed over the layers (:func:`laplace_weight`):
 
 over every pixel of the start :math:`\zeta_0`, clipped to :data:`WEIGHT_RANGE`, with one factor
 :math:`\kappa` (:data:`LAPLACE_FACTOR`), chosen on scenes the panel of ``bench/panel.py`` does not report
-(``bench/laplace_factor.py``: ``disks-spread`` and ``disks-far`` at the panel's two sizes, with and without their
-Monte Carlo record, the factor of least worst ratio to a sweep's best): there :math:`\kappa = 1.7` is within 1.10
-times the best max RE on all eight stacks, where the 3.6 chosen before on the panel's own 64 px disks was 1.81
-times on the 64 px ``disks-spread``. It needs no trial solve. The sum makes the weight independent of how many layers the
+(``bench/laplace_factor.py``: ``disks-spread``, ``disks-far`` and the still life ``shelf`` at the panel's two
+sizes, with and without their Monte Carlo record, the factor of least worst ratio to a sweep's best): there
+:math:`\kappa = 1.86` is within 1.18 times the best max RE on all twelve stacks, where the 3.6 chosen before on
+the panel's own 64 px disks was 1.81 times on the 64 px ``disks-spread``. Each stack's own best factor lies anywhere
+from 1.0 to 4.8 over the twelve (the disks mostly 1.0 to 1.9, the shelf 2 to 4.7): no one factor fits every scene. It needs no trial solve. The sum makes the weight independent of how many layers the
 working range is cut into: empty layers add nothing, where the maximum-likelihood scale of a per-layer law,
 :math:`\hat b = \overline{\|\nabla\zeta_k\|}/2` over layers and pixels (the rule this one replaced, with
 the scale taken twice that), falls with every layer added, and :math:`K` grows with the views and the
 resolution (8 layers at 48 px x 5 x 5 views, 26 on the demo's 151 px x 11 x 11, 50 at 301 px x 11 x 11).
-Measured, weight and max RE against the best of a sweep: the demo's stack 0.027 and 0.0193 (with the factor
+Measured, weight and max RE against the best of a sweep: the demo's stack 0.030 and 0.0192 (with the factor
 3.6: 0.057 and 0.0199; with the edges extended and the factor 5: 0.068 and 0.0205, the per-layer rule 0.357 and
 0.048, best 0.03 and 0.019); the
 full-size disks (301 px, 11 x 11 views, edges extended, factor 5) 0.117 and 0.022 (per-layer: 1.17 and 0.069;
-best 0.1 and 0.022); on the panel's eight ray-traced stacks within 1.13 times the best everywhere (3.6: 1.17). Before either, the discrepancy
+best 0.1 and 0.022); on the panel's eight ray-traced stacks within 1.11 times the best everywhere (3.6: 1.17). Before either, the discrepancy
 principle on the learned noise missed the best weight by up to 1.6 times on the panel: there the best
 weight's misfit lies anywhere from 0.2 to 1.3 times the learned noise.
 """
@@ -139,7 +143,7 @@ STEPS_PER_ITERATION = 10
 WEIGHT_RANGE = (1e-5, 1e1)
 #: The Laplace rule's factor (:func:`laplace_weight`), chosen on held-out scenes by ``bench/laplace_factor.py``
 #: (module docstring).
-LAPLACE_FACTOR = 1.7
+LAPLACE_FACTOR = 1.86
 #: Smallest relative layer weight ``d_k / max d`` in the TV weights: an unused layer costs at most 100x.
 LAYER_WEIGHT_FLOOR = 1e-4
 #: ADMM penalty over the weight where it starts, ``kappa = rho / mu_rel``: the shrinkage threshold is

@@ -289,7 +289,7 @@ def test_a_noise_free_stack_chooses_a_weight_inside_the_bracket(noise_free_plane
 
 
 @pytest.mark.xfail(strict=True, reason="issue 18 open: on this noise-free 12 px plane both rules pick weights "
-                                       "far above the best (Laplace 0.14, risk 0.024: max RE 0.045 and 0.035, where "
+                                       "far above the best (Laplace 0.073, risk 0.024: max RE 0.041 and 0.035, where "
                                        "1e-4 reaches 0.0052 and the prior's finite-field mean 0.0060)")
 def test_a_noise_free_stack_keeps_the_prior_quality(noise_free_plane):
     """tv by the risk estimate (the registry's rule for a noise-free stack) is no worse than where it starts."""

@@ -45,6 +45,25 @@ def test_available_lists_the_shipped_scenes():
     assert {"uniform", "disks", "room"} <= set(scenes.available())
 
 
+def test_the_held_out_shelf_lies_inside_its_working_range_and_its_field():
+    """Every vertex of the shelf's objects between the near and far ends of its working range, and every object but
+    the backdrop (the back wall and the board, which run off the field's edges) inside the field of view at its own
+    depth: the held-out renders see the whole still life (bench/laplace_factor.py chooses tv's factor on them)."""
+    scene = scenes.load_scene("shelf")
+    cam = scene.camera
+    assert scene.builder == "room" and cam.working_range == (1.45, 2.05)
+    near, far = cam.working_range
+    # Half the sensor over the image distance of each depth: the tangent of the half field of view.
+    half_sensor = cam.resolution[0] * cam.pixel_pitch / 2
+    for name, mesh in room.room_meshes(scene.objects).items():
+        z = mesh.vertices[:, 2]
+        assert near <= z.min() and z.max() <= far, name
+        if name in ("back_wall", "shelf_board"):
+            continue
+        image = 1 / (1 / cam.focal_length - 1 / z)
+        assert np.all(np.abs(mesh.vertices[:, :2]) <= half_sensor / image[:, None] * z[:, None]), name
+
+
 @pytest.mark.parametrize("name", ["uniform", "disks", "room"])
 def test_shipped_scene_loads_with_the_issue_camera(name):
     scene = scenes.load_scene(name)
