@@ -8,9 +8,8 @@ this) at the panel's two sizes (48 px x 5 x 5 views and 64 px x 7 x 7, the panel
 :mod:`panel`'s cache), takes each render with its Monte Carlo record and without it, and for each of the
 twelve stacks solves ``tv`` at its default and sweeps its weight with the truth (:func:`panel.sweep_weight`).
 The factor it reports is the one of least worst ratio ``max RE(kappa) / best max RE`` over the twelve, read
-from the sweeps (piecewise linear in
-``log mu``); then every stack is solved again at that factor's weight, so that the ratios it prints
-are measured, not read. The panel's scenes (``disks``, ``room``) never enter the choice.
+from the sweeps (piecewise linear in ``log mu``); then every stack is solved again at that factor's weight,
+so that the ratios it prints are measured, not read. The panel's scenes (``disks``, ``room``) never enter the choice.
 
 Writes ``--out`` (JSON: every sweep, the factors' worst ratios, the chosen factor's measured ratios)
 and the markdown table beside it (``.md``), and prints the table.
