@@ -84,6 +84,8 @@ bench: $(STAMP)
 	$(PY) bench/recon.py --out $(OUT)/bench/recon.json
 	$(PY) bench/panel.py --out $(OUT)/bench/panel.json --cache $(OUT)/bench/renders
 	$(PY) bench/laplace_factor.py --out $(OUT)/bench/laplace_factor.json --cache $(OUT)/bench/renders
+	$(PY) bench/panel.py --out $(OUT)/bench/panel_heldout.json --cache $(OUT)/bench/renders --solvers direct,layers,fista,cg \
+	    --scenes disks-spread:48:5,disks-far:48:5,shelf:48:5,disks-spread:64:7,disks-far:64:7,shelf:64:7
 	$(PY) bench/viewer.py --out $(OUT)/bench/viewer.json
 	$(PY) bench/sampling.py --out $(OUT)/bench/sampling.json
 	$(PY) bench/design_gap.py --out $(OUT)/bench/design_gap.json
