@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, Real, common_options
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, Real, common_options, warn
 from focalstack.design.sampling import MIN_BLUR_SEPARATION_PX
 from focalstack.errors import FocalstackError
 from focalstack.output import strict_json
@@ -68,7 +68,7 @@ def _scene_prior(depths, pilot, contrast, exponent):
             warnings.simplefilter("always", SolverWarning)
             prior = ScenePrior.from_stack(pilot)
         for message in dict.fromkeys(str(w.message) for w in caught):
-            click.echo(f"focalstack: warning: {message}", err=True)
+            warn(message)
         return prior
     depth = DepthPrior.from_file(depths) if depths else None
     return ScenePrior(depth, contrast=contrast, spectral_exponent=exponent)

@@ -194,3 +194,8 @@ def common_options(command: click.Command) -> click.Command:
                                 f"${threads.THREADS_ENV}).")(command)
     return click.option("-q", "--quiet", is_flag=True, expose_value=False, callback=_quiet,
                         help="No progress output (a bar on a terminal, one line per stage in a log).")(command)
+
+
+def warn(message: str) -> None:
+    """One warning line on standard error, ``focalstack: warning: MESSAGE``: every command's warnings look alike."""
+    click.echo(f"focalstack: warning: {message}", err=True)

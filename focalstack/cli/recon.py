@@ -13,6 +13,7 @@ from focalstack.cli.params import (
     iterations_help,
     output_option,
     solver_help,
+    warn,
     weight_help,
 )
 from focalstack.cli.sizes import check_reconstruction
@@ -97,7 +98,7 @@ def recon(stack_path: str, output: str, solver: str, weighting: str, iterations:
     # The solves' warnings, once each, then the camera check's (focalstack.recon.camera_check).
     for message in dict.fromkeys([*(m for h in histories for m in h["notes"].get("warnings", [])),
                                   *made.get("warnings", [])]):
-        click.echo(f"focalstack: warning: {message}", err=True)
+        warn(message)
     click.echo(f"wrote {output} ({lf.camera.views[0]} x {lf.camera.views[1]} views, margin {lf.margin})")
 
 

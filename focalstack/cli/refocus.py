@@ -5,7 +5,7 @@ from __future__ import annotations
 import click
 
 from focalstack.camera import refocus_distance
-from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, common_options, output_option
+from focalstack.cli.params import DISTANCE, OBJECT_DISTANCE, Count, common_options, output_option, warn
 from focalstack.cli.sizes import check_sweep
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield
@@ -45,8 +45,8 @@ def refocus(lightfield: str, output: str, depth: float | None, image_distance: f
         click.echo(f"refocused to F = {distance * 1e3:.4f} mm (objects at {z * 1e3:.1f} mm)")
         near, far = lf.camera.working_range or (z, z)
         if not near <= z <= far:  # computable, but outside the depths the camera was designed to focus
-            click.echo(f"focalstack: warning: objects at {z * 1e3:.1f} mm lie outside the camera's working range "
-                       f"{near:g}-{far:g} m (the depths its focal stack covers)", err=True)
+            warn(f"objects at {z * 1e3:.1f} mm lie outside the camera's working range {near:g}-{far:g} m (the "
+                 f"depths its focal stack covers)")
     else:
         if fusion == "fusion":
             check_sweep(lf, depths)  # the plane sweep's cost volume, refused with its estimate

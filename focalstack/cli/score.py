@@ -8,7 +8,7 @@ from typing import Sequence
 import click
 import numpy as np
 
-from focalstack.cli.params import common_options
+from focalstack.cli.params import common_options, warn
 from focalstack.errors import FocalstackError
 from focalstack.files import read_lightfield
 from focalstack.output import refuse_overwrite, strict_json
@@ -70,7 +70,7 @@ def score(lightfield: str, truth: str, as_json: bool, plot: str | None, other_tr
     else:
         _print_scores(sweep, quality, floor, other_truth, plot)
     for warning in caught:
-        click.echo(f"focalstack: warning: {warning.message}", err=True)
+        warn(str(warning.message))
 
 
 def _print_scores(sweep: dict, quality: dict, floor: dict | None, other_truth, plot) -> None:
