@@ -23,12 +23,12 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
-from panel import max_re, panel_data, panel_stacks, sweep_weight
+from panel import FLOOR_LIMITED, max_re, panel_data, panel_stacks, sweep_weight
 
 from focalstack.output import write_json, write_text
 from focalstack.provenance import provenance
 from focalstack.recon.layer_tv import LAPLACE_FACTOR
-from focalstack.recon.reconstruct import reconstruct
+from focalstack.recon.reconstruct import reconstruct, trivial_lightfield
 
 #: The held-out scenes and sizes (scene, pixels, views per side), and the stacks of each.
 HELD_OUT = tuple((scene, *size) for size in ((48, 5), (64, 7)) for scene in ("disks-spread", "disks-far", "shelf"))
@@ -50,7 +50,8 @@ def worst_ratio(cases: list[dict[str, Any]], factor: float) -> float:
 
 def main(argv: list[str] | None = None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    parser.add_argument("--out", type=Path, default=Path("out/bench/laplace_factor.json"), help="JSON to write (and .md)")
+    parser.add_argument("--out", type=Path, default=Path("out/bench/laplace_factor.json"),
+                        help="JSON to write (and .md)")
     parser.add_argument("--cache", type=Path, default=Path("out/bench/renders"), help="render cache folder")
     args = parser.parse_args(argv)
     cases, stacks = [], []
@@ -63,7 +64,8 @@ def main(argv: list[str] | None = None) -> int:
             weight = lf.extra["reconstruction"]["history"]["settings"]["weight"]
             best_at, best, sweep = sweep_weight(case, truth, "tv", weight)
             cases.append({"scene": scene, "resolution": resolution, "views": views, "data": name,
-                          "truth_floor": floor, "rule_weight": weight, "rule_max_re": max_re(lf, truth),
+                          "truth_floor": floor, "trivial": max_re(trivial_lightfield(case, margin=truth.margin), truth),
+                          "rule_weight": weight, "rule_max_re": max_re(lf, truth),
                           "prior": max_re(reconstruct(case, solver="prior"), truth),
                           "best_at": best_at, "best": best, "sweep": sweep})
             stacks.append((case, truth))
@@ -91,13 +93,18 @@ def table(result: dict[str, Any]) -> str:
     shipped, chosen = result["shipped_factor"], result["chosen_factor"]
     lines = [f"Laplace factor: shipped {shipped:.3g}, least worst ratio on the held-out stacks {chosen:.3g} "
              f"(worst measured {result['shipped_worst_measured']:.2f} and {result['chosen_worst_measured']:.2f})", "",
-             f"| case | prior | best (weight) | factor {shipped:.3g}: max RE (weight) | ratio | "
+             f"| case | truth floor | trivial | prior | best (weight) | factor {shipped:.3g}: max RE (weight) | "
+             f"ratio | "
              f"factor {chosen:.3g}: max RE (weight) | ratio |",
-             "|---|---:|---:|---:|---:|---:|---:|"]
+             "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for c in result["cases"]:
-        lines.append(f"| {c['scene']} {c['resolution']} px, {c['data']} | {c['prior']:.4f} | "
-                     f"{c['best']:.4f} ({c['best_at']:.3g}) | {c['rule_max_re']:.4f} ({c['rule_weight']:.3g}) | "
-                     f"{c['rule_max_re'] / c['best']:.2f} | {c['chosen_max_re']:.4f} ({c['chosen_weight']:.3g}) | "
+        # Within FLOOR_LIMITED of the truth's own render noise a score is limited by the truth (the panel's mark).
+        mark = lambda value: " (truth-limited)" if value < FLOOR_LIMITED * c["truth_floor"] else ""  # noqa: E731
+        lines.append(f"| {c['scene']} {c['resolution']} px, {c['data']} | {c['truth_floor']:.4f} | "
+                     f"{c['trivial']:.4f} | {c['prior']:.4f}{mark(c['prior'])} | "
+                     f"{c['best']:.4f} ({c['best_at']:.3g}) | {c['rule_max_re']:.4f}{mark(c['rule_max_re'])} "
+                     f"({c['rule_weight']:.3g}) | {c['rule_max_re'] / c['best']:.2f} | "
+                     f"{c['chosen_max_re']:.4f}{mark(c['chosen_max_re'])} ({c['chosen_weight']:.3g}) | "
                      f"{c['chosen_max_re'] / c['best']:.2f} |")
     return "\n".join(lines)
 
