@@ -99,12 +99,13 @@ def table(result: dict[str, Any]) -> str:
              "|---|---:|---:|---:|---:|---:|---:|---:|---:|"]
     for c in result["cases"]:
         # Within FLOOR_LIMITED of the truth's own render noise a score is limited by the truth (the panel's mark).
-        mark = lambda value: " (truth-limited)" if value < FLOOR_LIMITED * c["truth_floor"] else ""  # noqa: E731
+        mark = lambda value: ", truth-limited" if value < FLOOR_LIMITED * c["truth_floor"] else ""  # noqa: E731
+        prior = f"{c['prior']:.4f}" + (" (truth-limited)" if mark(c["prior"]) else "")
         lines.append(f"| {c['scene']} {c['resolution']} px, {c['data']} | {c['truth_floor']:.4f} | "
-                     f"{c['trivial']:.4f} | {c['prior']:.4f}{mark(c['prior'])} | "
-                     f"{c['best']:.4f} ({c['best_at']:.3g}) | {c['rule_max_re']:.4f}{mark(c['rule_max_re'])} "
-                     f"({c['rule_weight']:.3g}) | {c['rule_max_re'] / c['best']:.2f} | "
-                     f"{c['chosen_max_re']:.4f}{mark(c['chosen_max_re'])} ({c['chosen_weight']:.3g}) | "
+                     f"{c['trivial']:.4f} | {prior} | {c['best']:.4f} ({c['best_at']:.3g}) | "
+                     f"{c['rule_max_re']:.4f} ({c['rule_weight']:.3g}{mark(c['rule_max_re'])}) | "
+                     f"{c['rule_max_re'] / c['best']:.2f} | "
+                     f"{c['chosen_max_re']:.4f} ({c['chosen_weight']:.3g}{mark(c['chosen_max_re'])}) | "
                      f"{c['chosen_max_re'] / c['best']:.2f} |")
     return "\n".join(lines)
 
